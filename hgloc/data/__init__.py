@@ -1,0 +1,24 @@
+"""Data: 7-Scenes reading, shard preparation, the shard dataset and kornia augmentation.
+
+Names are resolved lazily so that importing one submodule does not pull in h5py or torchvision.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "ShardDataset": "hgloc.data.shards",
+    "load_manifest": "hgloc.data.shards",
+    "prepare": "hgloc.data.prepare",
+    "TrainAugment": "hgloc.data.augment",
+    "EvalAugment": "hgloc.data.augment",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'hgloc.data' has no attribute {name!r}")

@@ -1,0 +1,15 @@
+"""Exceptions that carry a user-facing message; the CLI prints them and exits with status 1."""
+
+from __future__ import annotations
+
+
+class HglocError(Exception):
+    """An error whose message names the file or object at fault and what is wrong with it."""
+
+
+class DataError(HglocError, ValueError):
+    """Bad or missing input data: a 7-Scenes tree, a shard, a manifest, an image."""
+
+
+class CheckpointError(HglocError, ValueError):
+    """A checkpoint that is missing, corrupt, or does not match what was asked for."""
