@@ -36,6 +36,7 @@ __all__ = [
     "relative_pose",
     "rotation_error_deg",
     "rotation_matrix_check",
+    "safe_norm",
     "translation_error",
 ]
 
@@ -103,18 +104,24 @@ def rotation_matrix_check(R: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return ortho, torch.linalg.det(R)
 
 
-def project_to_rotation(R: torch.Tensor) -> torch.Tensor:
-    """Return the rotation nearest (Frobenius norm) to each ``(*, 3, 3)`` matrix.
+def project_to_rotation(R: torch.Tensor, iterations: int = 50) -> torch.Tensor:
+    """Return the orthogonal polar factor of each ``(*, 3, 3)`` matrix: the nearest rotation.
 
-    Uses the SVD ``R = U S V^T`` and returns ``U diag(1, 1, det(U V^T)) V^T``, the orthogonal
-    Procrustes solution restricted to ``SO(3)``. kornia has no such projection.
+    For a matrix with positive determinant the orthogonal polar factor is the rotation
+    nearest to it in the Frobenius norm. It is computed with Higham's Newton iteration
+    ``X <- (X + X^-T) / 2``, which converges quadratically (3-4 steps for real 7-Scenes
+    poses) and, unlike an SVD, has well-defined gradients at exact rotations, whose
+    singular values coincide. kornia has no such projection.
     """
-    R = as_tensor(R)
-    U, _, Vh = torch.linalg.svd(R)
-    d = torch.linalg.det(U @ Vh)
-    D = torch.ones(*R.shape[:-2], 3, dtype=R.dtype, device=R.device)
-    D = torch.cat([D[..., :2], d[..., None]], dim=-1)
-    return U @ torch.diag_embed(D) @ Vh
+    X = as_tensor(R)
+    tol = 4 * torch.finfo(X.dtype).eps
+    for _ in range(iterations):
+        X_next = 0.5 * (X + torch.linalg.inv(X).transpose(-1, -2))
+        done = bool(((X_next - X).abs() <= tol).all())
+        X = X_next
+        if done:
+            break
+    return X
 
 
 def matrix_to_pose(
@@ -137,7 +144,9 @@ def matrix_to_pose(
     """
     T = as_tensor(T)
     if T.ndim < 2 or tuple(T.shape[-2:]) not in ((4, 4), (3, 4)):
-        raise ValueError(f"pose matrix must have shape (*, 4, 4) or (*, 3, 4), got {tuple(T.shape)}")
+        raise ValueError(
+            f"pose matrix must have shape (*, 4, 4) or (*, 3, 4), got {tuple(T.shape)}"
+        )
     _check_finite(T, "pose matrix")
     R = T[..., :3, :3]
     ortho, det = rotation_matrix_check(R)
@@ -206,7 +215,8 @@ def relative_pose(
     return compose_poses(qi, ti, q2, t2)
 
 
-def _safe_norm(v: torch.Tensor) -> torch.Tensor:
+def safe_norm(v: torch.Tensor) -> torch.Tensor:
+    """Return the Euclidean norm over the last dimension, with gradient 0 (not NaN) at 0."""
     # sqrt has an infinite derivative at 0; route zero vectors through a constant so the
     # gradient there is 0 instead of NaN, without biasing tiny non-zero norms.
     sq = (v * v).sum(dim=-1)
@@ -227,7 +237,7 @@ def rotation_error_deg(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
     _check_last(q1, (4,), "q1")
     _check_last(q2, (4,), "q2")
     r = (_quat(q1).conj() * _quat(q2)).data
-    return torch.rad2deg(2 * torch.atan2(_safe_norm(r[..., 1:]), r[..., 0].abs()))
+    return torch.rad2deg(2 * torch.atan2(safe_norm(r[..., 1:]), r[..., 0].abs()))
 
 
 def translation_error(t1: torch.Tensor, t2: torch.Tensor) -> torch.Tensor:
@@ -238,4 +248,4 @@ def translation_error(t1: torch.Tensor, t2: torch.Tensor) -> torch.Tensor:
     t1, t2 = as_tensor(t1), as_tensor(t2)
     _check_last(t1, (3,), "t1")
     _check_last(t2, (3,), "t2")
-    return _safe_norm(t1 - t2)
+    return safe_norm(t1 - t2)

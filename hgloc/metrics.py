@@ -1,0 +1,206 @@
+"""Localization metrics: per-frame errors, summaries, cumulative curves and Table-1 rows.
+
+Also holds the paper's Table 1 (median translation in metres, median rotation in degrees,
+per scene and method) as reference data. Imports only torch, kornia and numpy.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from hgloc.geometry import as_tensor, rotation_error_deg, translation_error
+
+__all__ = [
+    "DEFAULT_THRESHOLDS",
+    "PAPER_TABLE1",
+    "PRESET_TO_METHOD",
+    "cumulative_curve",
+    "format_result",
+    "paper_result",
+    "pose_errors",
+    "summarize",
+    "threshold_key",
+]
+
+#: (metres, degrees) pairs reported as accuracy fractions by :func:`summarize`.
+DEFAULT_THRESHOLDS: tuple[tuple[float, float], ...] = ((0.05, 5.0), (0.10, 10.0), (0.25, 10.0))
+
+_SCENE_ORDER = ("chess", "fire", "heads", "office", "pumpkin", "redkitchen", "stairs")
+
+
+def _table(rows: list[tuple]) -> dict[str, tuple[float, float | None]]:
+    return dict(zip(_SCENE_ORDER, rows))
+
+
+#: Melekhov et al. (ICCVW 2017), Table 1: median (translation m, rotation deg) per scene.
+#: VidLoc reports no orientation error (None).
+PAPER_TABLE1: dict[str, dict[str, tuple[float, float | None]]] = {
+    "PoseNet": _table(
+        [
+            (0.32, 8.12),
+            (0.47, 14.4),
+            (0.29, 12.0),
+            (0.48, 7.68),
+            (0.47, 8.42),
+            (0.59, 8.64),
+            (0.47, 13.8),
+        ]
+    ),
+    "Bayesian PoseNet": _table(
+        [
+            (0.37, 7.24),
+            (0.43, 13.7),
+            (0.31, 12.0),
+            (0.48, 8.04),
+            (0.61, 7.08),
+            (0.58, 7.54),
+            (0.48, 13.1),
+        ]
+    ),
+    "LSTM-Pose": _table(
+        [
+            (0.24, 5.77),
+            (0.34, 11.9),
+            (0.21, 13.7),
+            (0.30, 8.08),
+            (0.33, 7.00),
+            (0.37, 8.83),
+            (0.40, 13.7),
+        ]
+    ),
+    "VidLoc": _table(
+        [
+            (0.18, None),
+            (0.26, None),
+            (0.14, None),
+            (0.26, None),
+            (0.36, None),
+            (0.31, None),
+            (0.26, None),
+        ]
+    ),
+    "Hourglass-Pose": _table(
+        [
+            (0.15, 6.53),
+            (0.29, 11.59),
+            (0.21, 14.52),
+            (0.21, 9.25),
+            (0.27, 6.93),
+            (0.27, 9.82),
+            (0.29, 13.07),
+        ]
+    ),
+    "HourglassSum-Pose": _table(
+        [
+            (0.15, 6.17),
+            (0.27, 10.84),
+            (0.19, 11.63),
+            (0.21, 8.48),
+            (0.25, 7.01),
+            (0.27, 10.15),
+            (0.29, 12.46),
+        ]
+    ),
+}
+
+#: The paper's "Average" row, as printed (not recomputed).
+PAPER_TABLE1_AVERAGE: dict[str, tuple[float, float | None]] = {
+    "PoseNet": (0.44, 10.4),
+    "Bayesian PoseNet": (0.47, 9.81),
+    "LSTM-Pose": (0.31, 9.85),
+    "VidLoc": (0.25, None),
+    "Hourglass-Pose": (0.24, 10.24),
+    "HourglassSum-Pose": (0.23, 9.53),
+}
+
+#: hgloc model presets that correspond to a method of the paper's Table 1.
+PRESET_TO_METHOD = {"hourglass-pose": "Hourglass-Pose", "hourglasssum-pose": "HourglassSum-Pose"}
+
+
+def paper_result(scene: str, method: str) -> tuple[float, float | None] | None:
+    """Return the paper's (median m, median deg) for ``scene`` and ``method``, or None.
+
+    ``method`` is a Table 1 column name ("HourglassSum-Pose") or an hgloc preset name
+    ("hourglasssum-pose"); ``scene`` a 7-Scenes folder name ("redkitchen") or "average".
+    """
+    method = PRESET_TO_METHOD.get(method, method)
+    if scene == "average":
+        return PAPER_TABLE1_AVERAGE.get(method)
+    return PAPER_TABLE1.get(method, {}).get(scene)
+
+
+def pose_errors(
+    q_pred: torch.Tensor, t_pred: torch.Tensor, q_true: torch.Tensor, t_true: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Return per-frame ``(translation error m (*,), rotation error deg (*,))``.
+
+    Quaternions are wxyz ``(*, 4)`` (normalised internally, sign-invariant); translations
+    ``(*, 3)`` camera centres in metres.
+    """
+    return translation_error(t_pred, t_true), rotation_error_deg(q_pred, q_true)
+
+
+def threshold_key(metres: float, degrees: float) -> str:
+    """Return the summary key of an accuracy threshold, e.g. ``"0.05m_5deg"``."""
+    return f"{metres:g}m_{degrees:g}deg"
+
+
+def summarize(
+    t_err,
+    r_err,
+    thresholds: tuple[tuple[float, float], ...] = DEFAULT_THRESHOLDS,
+) -> dict:
+    """Return summary statistics of per-frame errors.
+
+    Args:
+        t_err: translation errors in metres ``(N,)``.
+        r_err: rotation errors in degrees ``(N,)``.
+        thresholds: ``(metres, degrees)`` pairs; a frame counts as within a threshold when
+            both its errors are at most the pair's values.
+
+    Returns:
+        A dict with ``frames``, ``median_translation_m``, ``median_rotation_deg``,
+        ``mean_translation_m``, ``mean_rotation_deg`` and ``accuracy`` (``{"0.05m_5deg":
+        fraction, ...}``), all plain Python floats (JSON-ready). The median is the usual
+        one (mean of the two middle values for an even count), as numpy computes it.
+    """
+    t = as_tensor(t_err).detach().reshape(-1).double().cpu().numpy()
+    r = as_tensor(r_err).detach().reshape(-1).double().cpu().numpy()
+    if t.shape != r.shape:
+        raise ValueError(f"t_err and r_err differ in size: {t.shape[0]} vs {r.shape[0]}")
+    if t.size == 0:
+        raise ValueError("no errors to summarize (empty input)")
+    return {
+        "frames": int(t.size),
+        "median_translation_m": float(np.median(t)),
+        "median_rotation_deg": float(np.median(r)),
+        "mean_translation_m": float(t.mean()),
+        "mean_rotation_deg": float(r.mean()),
+        "accuracy": {
+            threshold_key(m, d): float(((t <= m) & (r <= d)).mean()) for m, d in thresholds
+        },
+    }
+
+
+def cumulative_curve(errors, max_value: float | None = None, num: int = 200):
+    """Return ``(x, fraction)`` numpy arrays: the fraction of frames with error <= x.
+
+    ``x`` is a uniform grid of ``num`` points from 0 to ``max_value`` (default: the largest
+    error), ready for ``plt.plot(x, fraction)`` as in the paper's Figure 3.
+    """
+    e = np.sort(as_tensor(errors).detach().reshape(-1).double().cpu().numpy())
+    if e.size == 0:
+        raise ValueError("no errors for a cumulative curve (empty input)")
+    top = float(e[-1]) if max_value is None else float(max_value)
+    x = np.linspace(0.0, top if top > 0 else 1.0, num)
+    return x, np.searchsorted(e, x, side="right") / e.size
+
+
+def format_result(translation_m: float, rotation_deg: float | None) -> str:
+    """Return a Table-1 style cell: ``"0.23m, 9.53°"`` (``"0.25m, N/A"`` without rotation)."""
+    if rotation_deg is None or (isinstance(rotation_deg, float) and math.isnan(rotation_deg)):
+        return f"{translation_m:.2f}m, N/A"
+    return f"{translation_m:.2f}m, {rotation_deg:.2f}°"
