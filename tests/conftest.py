@@ -21,3 +21,19 @@ def dtype(request) -> torch.dtype:
 @pytest.fixture
 def generator() -> torch.Generator:
     return torch.Generator().manual_seed(0)
+
+
+@pytest.fixture(scope="session")
+def tiny_data(tmp_path_factory):
+    """A small synthetic scene, rendered and prepared once per session: ``(data_dir, scene)``.
+
+    48x64 renders stored with smaller side 32: 2 train sequences of 12 frames, 1 test of 8.
+    """
+    from hgloc.data.prepare import prepare
+    from hgloc.synth import synth_scene
+
+    root = tmp_path_factory.mktemp("tiny")
+    synth_scene(root / "raw", scene="tinyroom", train_seqs=(1, 2), test_seqs=(3,), frames=12,
+                seed=0, image_size=(48, 64), progress=False)  # fmt: skip
+    prepare(root / "raw", root / "data", workers=0, image_size=32, progress=False)
+    return root / "data", "tinyroom"

@@ -10,6 +10,10 @@ import importlib
 _EXPORTS = {
     "ShardDataset": "hgloc.data.shards",
     "load_manifest": "hgloc.data.shards",
+    "list_prepared_scenes": "hgloc.data.shards",
+    "find_scenes": "hgloc.data.sevenscenes",
+    "open_scene": "hgloc.data.sevenscenes",
+    "resize_smaller_side": "hgloc.data.augment",
     "prepare": "hgloc.data.prepare",
     "TrainAugment": "hgloc.data.augment",
     "EvalAugment": "hgloc.data.augment",

@@ -1,0 +1,7 @@
+"""``python -m hgloc``: the same as the ``hgloc`` command (needed under torchrun)."""
+
+import sys
+
+from hgloc.cli import main
+
+sys.exit(main())

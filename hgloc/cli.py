@@ -1,0 +1,419 @@
+"""The ``hgloc`` command: thin argument parsing over the library functions.
+
+Exit status: 0 on success, 1 on a runtime error (bad data, bad checkpoint: the message
+names the file and the problem), 2 on a usage error (argparse).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from hgloc.errors import HglocError
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers, got {text!r}"
+        ) from None
+
+
+def _size(text: str) -> tuple[int, int]:
+    vals = _ints(text.replace("x", ","))
+    if len(vals) == 1:
+        vals = vals * 2
+    if len(vals) != 2 or min(vals) < 1:
+        raise argparse.ArgumentTypeError(f"expected a size N or HxW, got {text!r}")
+    return vals
+
+
+def _names(text: str) -> list[str]:
+    return [v.strip() for v in text.split(",") if v.strip()]
+
+
+def _parser() -> argparse.ArgumentParser:
+    fmt = argparse.ArgumentDefaultsHelpFormatter
+    p = argparse.ArgumentParser(
+        prog="hgloc",
+        description="Image-based camera localization with hourglass networks (Melekhov et al., ICCVW 2017).",
+    )
+    from hgloc import __version__
+
+    p.add_argument("--version", action="version", version=f"hgloc {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser(
+        "prepare",
+        help="turn 7-Scenes (folders or official zips) into HDF5 shards",
+        formatter_class=fmt,
+    )
+    s.add_argument(
+        "--root",
+        required=True,
+        type=Path,
+        help="folder holding scene folders (chess/seq-01/...) or the official archives (chess.zip)",
+    )
+    s.add_argument(
+        "--out",
+        required=True,
+        type=Path,
+        help="output folder: OUT/<scene>/manifest.json and <split>-NNNNN.h5",
+    )
+    s.add_argument(
+        "--scenes",
+        type=_names,
+        default=None,
+        help="comma-separated scene names (default: every scene in --root)",
+    )
+    s.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="decoding processes (default: all cores; 0 = in-process)",
+    )
+    s.add_argument("--frames-per-shard", type=int, default=1000, help="frames per HDF5 shard")
+    s.add_argument(
+        "--compression",
+        choices=["none", "lzf", "gzip"],
+        default="none",
+        help="HDF5 compression of images",
+    )
+    s.add_argument(
+        "--on-error",
+        choices=["fail", "skip"],
+        default="fail",
+        help="stop at a bad frame, or leave it out and list it under 'skipped'",
+    )
+    s.add_argument(
+        "--depth",
+        action="store_true",
+        help="also store depth maps (uint16 mm, nearest-neighbour rescaled)",
+    )
+    s.add_argument(
+        "--image-size",
+        type=int,
+        default=256,
+        help="smaller side of the stored images in pixels (the paper: 256)",
+    )
+    s.add_argument("--no-progress", action="store_true", help="hide progress bars")
+
+    s = sub.add_parser("train", help="train a model on one prepared scene", formatter_class=fmt)
+    s.add_argument("--data", required=True, type=Path, help="folder written by 'hgloc prepare'")
+    s.add_argument("--scene", required=True, help="scene name inside --data")
+    s.add_argument("--model", default="hourglasssum-pose", help="model preset (see 'hgloc models')")
+    s.add_argument(
+        "--out",
+        required=True,
+        type=Path,
+        help="run folder for config.json, metrics.jsonl, last.pt, best.pt",
+    )
+    s.add_argument("--epochs", type=int, default=120, help="epochs (the paper: 50 + 40 + 30)")
+    s.add_argument(
+        "--milestones",
+        type=_ints,
+        default=None,
+        help="epochs at which lr drops 10x (default: 50/120 and 90/120 of --epochs)",
+    )
+    s.add_argument(
+        "--batch-size",
+        type=int,
+        default=40,
+        help="global batch size, split across torchrun processes",
+    )
+    s.add_argument(
+        "--lr", type=float, default=1e-3, help="initial learning rate (Adam, betas 0.9/0.99)"
+    )
+    s.add_argument("--weight-decay", type=float, default=1e-5, help="Adam weight decay")
+    s.add_argument(
+        "--beta",
+        type=float,
+        default=None,
+        help="orientation weight of the loss (default: per scene, see docs/training.md)",
+    )
+    s.add_argument(
+        "--loss",
+        choices=["beta", "learned"],
+        default="beta",
+        help="fixed-beta loss or learned homoscedastic weighting",
+    )
+    s.add_argument(
+        "--encoder-weights",
+        default="imagenet",
+        help="imagenet (torchvision cache), none (random init), or a state-dict FILE",
+    )
+    s.add_argument(
+        "--crop-size", type=_size, default=(224, 224), help="training/eval crop, N or HxW"
+    )
+    s.add_argument(
+        "--jitter",
+        type=float,
+        default=None,
+        help="colour-jitter strength (default: off, as in the paper)",
+    )
+    s.add_argument(
+        "--fusion",
+        choices=["none", "concat", "sum"],
+        default=None,
+        help="override the preset's skip fusion",
+    )
+    s.add_argument(
+        "--head", choices=["conv", "spp"], default=None, help="override the preset's head"
+    )
+    s.add_argument("--spp-levels", type=_ints, default=None, help="SPP pyramid levels, e.g. 1,2,4")
+    s.add_argument(
+        "--hidden",
+        type=int,
+        default=None,
+        help="width of the regressor's FC layer (the paper: 2048)",
+    )
+    s.add_argument("--dropout", type=float, default=None, help="regressor dropout (the paper: 0.5)")
+    s.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    s.add_argument(
+        "--device", choices=["auto", "cpu", "cuda"], default="auto", help="training device"
+    )
+    s.add_argument(
+        "--precision",
+        choices=["auto", "fp32", "bf16"],
+        default="auto",
+        help="auto = bf16 autocast on CUDA, fp32 on CPU",
+    )
+    s.add_argument("--workers", type=int, default=4, help="DataLoader worker processes")
+    s.add_argument("--in-memory", action="store_true", help="load the shards into RAM")
+    s.add_argument(
+        "--eval-every",
+        type=int,
+        default=10,
+        help="validate on the test split every N epochs (and at the end)",
+    )
+    s.add_argument("--seed", type=int, default=0, help="random seed")
+    s.add_argument("--no-progress", action="store_true", help="hide progress bars")
+
+    s = sub.add_parser("eval", help="evaluate checkpoints on test splits", formatter_class=fmt)
+    s.add_argument(
+        "--checkpoint",
+        required=True,
+        nargs="+",
+        type=Path,
+        help="checkpoint file(s) (best.pt or last.pt)",
+    )
+    s.add_argument("--data", required=True, type=Path, help="folder written by 'hgloc prepare'")
+    s.add_argument(
+        "--scene",
+        type=_names,
+        default=None,
+        help="scene name(s) (default: each checkpoint's own scene)",
+    )
+    s.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="output folder for summary.json, errors.csv, cdf.png, hist.png",
+    )
+    s.add_argument(
+        "--table", type=Path, default=None, help="also write one markdown table of all results here"
+    )
+    s.add_argument(
+        "--baseline", action="store_true", help="add the mean-pose baseline's row for each scene"
+    )
+    s.add_argument("--batch-size", type=int, default=64, help="evaluation batch size")
+    s.add_argument(
+        "--device", choices=["auto", "cpu", "cuda"], default="auto", help="evaluation device"
+    )
+    s.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+
+    s = sub.add_parser(
+        "localize", help="predict the pose of image files (one JSON line each)", formatter_class=fmt
+    )
+    s.add_argument("--checkpoint", required=True, type=Path, help="checkpoint file")
+    s.add_argument("images", nargs="+", type=Path, help="image files (PNG or JPEG)")
+    s.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="device")
+
+    s = sub.add_parser(
+        "synth", help="render a synthetic scene in the 7-Scenes layout", formatter_class=fmt
+    )
+    s.add_argument("out", type=Path, help="output root (the scene lands in OUT/<scene>)")
+    s.add_argument("--scene", default="synthroom", help="scene name")
+    s.add_argument("--train-seqs", type=_ints, default=(1, 2), help="training sequence numbers")
+    s.add_argument("--test-seqs", type=_ints, default=(3,), help="test sequence numbers")
+    s.add_argument("--frames", type=int, default=100, help="frames per sequence")
+    s.add_argument("--seed", type=int, default=0, help="random seed")
+    s.add_argument(
+        "--zipped", action="store_true", help="write the official archive layout (OUT/<scene>.zip)"
+    )
+    s.add_argument(
+        "--overwrite", action="store_true", help="replace an existing scene of that name"
+    )
+
+    s = sub.add_parser(
+        "demo",
+        help="synth -> prepare -> train -> eval on CPU in a few minutes",
+        formatter_class=fmt,
+    )
+    s.add_argument("--out", type=Path, default=Path("cache/demo"), help="working folder")
+    s.add_argument("--device", choices=["auto", "cpu", "cuda"], default="cpu", help="device")
+
+    sub.add_parser("models", help="list model presets with parameter counts", formatter_class=fmt)
+    return p
+
+
+def _cmd_prepare(a) -> int:
+    from hgloc.data.prepare import prepare
+
+    paths = prepare(
+        a.root, a.out, a.scenes, workers=a.workers, frames_per_shard=a.frames_per_shard,
+        compression=a.compression, on_error=a.on_error, depth=a.depth,
+        image_size=a.image_size, progress=not a.no_progress,
+    )  # fmt: skip
+    for p in paths:
+        print(p)
+    return 0
+
+
+def _cmd_train(a) -> int:
+    from hgloc.train import TrainConfig, train
+
+    overrides = {
+        "fusion": a.fusion,
+        "head": a.head,
+        "spp_levels": a.spp_levels,
+        "hidden": a.hidden,
+        "dropout": a.dropout,
+    }
+    weights = None if a.encoder_weights.lower() == "none" else a.encoder_weights
+    config = TrainConfig(
+        data=str(a.data), scene=a.scene, out=str(a.out), model=a.model,
+        model_options={k: v for k, v in overrides.items() if v is not None},
+        epochs=a.epochs, milestones=a.milestones, lr=a.lr, weight_decay=a.weight_decay,
+        batch_size=a.batch_size, beta=a.beta, loss=a.loss, encoder_weights=weights,
+        crop_size=a.crop_size, jitter=a.jitter, device=a.device, precision=a.precision,
+        workers=a.workers, in_memory=a.in_memory, seed=a.seed, eval_every=a.eval_every,
+        resume=a.resume, progress=not a.no_progress,
+    )  # fmt: skip
+    run = train(config)
+    print(f"run: {run}")
+    return 0
+
+
+def _cmd_eval(a) -> int:
+    from hgloc.evaluate import evaluate, mean_pose_baseline, results_table
+    from hgloc.metrics import format_result
+
+    jobs = [(c, s) for c in a.checkpoint for s in (a.scene or [None])]
+    summaries = []
+    for i, (ckpt, scene) in enumerate(jobs):
+        out = (
+            a.out
+            if (a.out is None or len(jobs) == 1)
+            else a.out / f"{i:02d}_{ckpt.parent.name}_{scene or 'own'}"
+        )
+        s = evaluate(
+            ckpt, a.data, scene, out, batch_size=a.batch_size, device=a.device, workers=a.workers
+        )
+        summaries.append(s)
+        paper = s["paper"]
+        ref = (
+            f"   (paper: {format_result(paper['median_translation_m'], paper['median_rotation_deg'])})"
+            if paper
+            else ""
+        )
+        print(
+            f"{s['scene']:<12} {s['model']:<20} {format_result(s['median_translation_m'], s['median_rotation_deg'])}{ref}"
+        )
+        if out is not None:
+            print(
+                f"  wrote {out / 'summary.json'}, {out / 'errors.csv'}, {out / 'cdf.png'}, {out / 'hist.png'}"
+            )
+    if a.baseline:
+        for scene in dict.fromkeys(s["scene"] for s in summaries):
+            b = mean_pose_baseline(a.data, scene)
+            summaries.append(b)
+            print(
+                f"{scene:<12} {'mean-pose':<20} {format_result(b['median_translation_m'], b['median_rotation_deg'])}"
+            )
+    if a.table is not None:
+        a.table.parent.mkdir(parents=True, exist_ok=True)
+        a.table.write_text(results_table(summaries))
+        print(f"table: {a.table}")
+    return 0
+
+
+def _cmd_localize(a) -> int:
+    from hgloc.evaluate import localize
+
+    failed = 0
+    for rec in localize(a.checkpoint, a.images, device=a.device):
+        if "error" in rec:
+            failed += 1
+            print(f"hgloc localize: {rec['image']}: {rec['error']}", file=sys.stderr)
+        else:
+            print(json.dumps(rec), flush=True)
+    return 1 if failed else 0
+
+
+def _cmd_synth(a) -> int:
+    from hgloc.synth import synth_scene
+
+    path = synth_scene(
+        a.out, scene=a.scene, train_seqs=a.train_seqs, test_seqs=a.test_seqs,
+        frames=a.frames, seed=a.seed, zipped=a.zipped, overwrite=a.overwrite,
+    )  # fmt: skip
+    print(path)
+    return 0
+
+
+def _cmd_demo(a) -> int:
+    from hgloc.demo import run_demo
+
+    return run_demo(a.out, device=a.device)
+
+
+def _cmd_models(a) -> int:
+    from hgloc.models import describe_presets
+
+    rows = describe_presets()
+    keys = list(rows[0].keys())
+    width = {
+        k: max(len(k), *(len(f"{r[k]:,}" if isinstance(r[k], int) else str(r[k])) for r in rows))
+        for k in keys
+    }
+    print("  ".join(k.ljust(width[k]) for k in keys))
+    for r in rows:
+        print(
+            "  ".join(
+                (f"{r[k]:,}" if isinstance(r[k], int) else str(r[k])).ljust(width[k]) for k in keys
+            )
+        )
+    return 0
+
+
+COMMANDS = {
+    "prepare": _cmd_prepare,
+    "train": _cmd_train,
+    "eval": _cmd_eval,
+    "localize": _cmd_localize,
+    "synth": _cmd_synth,
+    "demo": _cmd_demo,
+    "models": _cmd_models,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the ``hgloc`` command line; return the exit status."""
+    args = _parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except (HglocError, FileExistsError) as err:
+        print(f"hgloc {args.command}: error: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"hgloc {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

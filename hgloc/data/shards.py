@@ -1,0 +1,261 @@
+"""The shard schema and :class:`ShardDataset`, the training/evaluation view of prepared scenes.
+
+A prepared scene is ``ROOT/<scene>/manifest.json`` plus HDF5 shards
+``ROOT/<scene>/<split>-NNNNN.h5`` (written by :func:`hgloc.data.prepare.prepare`; schema in
+``docs/data-format.md``). Each shard holds ``images (N, H, W, 3) uint8`` (RGB, smaller side
+256, one image per chunk), ``q (N, 4) float32`` (wxyz, ``w >= 0``), ``t (N, 3) float32``
+(camera centre, metres; ``world_from_cam``), ``seq (N,)`` and ``frame (N,)`` ints, and with
+``--depth`` also ``depth (N, H, W) uint16`` (millimetres, 0 invalid).
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from hgloc.errors import DataError
+
+__all__ = [
+    "MANIFEST_NAME",
+    "SCHEMA_VERSION",
+    "ShardDataset",
+    "list_prepared_scenes",
+    "load_manifest",
+    "shard_name",
+]
+
+#: Version of the manifest and shard layout; bumped on any incompatible change.
+SCHEMA_VERSION = 1
+MANIFEST_NAME = "manifest.json"
+_MANIFEST_KEYS = (
+    "schema_version",
+    "scene",
+    "image_size",
+    "mean",
+    "std",
+    "splits",
+    "skipped",
+    "source",
+)
+_DATASETS = {"images": np.uint8, "q": np.float32, "t": np.float32, "seq": None, "frame": None}
+
+
+def shard_name(split: str, index: int) -> str:
+    """Return the file name of shard ``index`` of ``split`` (``train-00000.h5``)."""
+    return f"{split}-{index:05d}.h5"
+
+
+def load_manifest(root: str | os.PathLike, scene: str) -> dict:
+    """Return the manifest of prepared scene ``scene`` under ``root``, checked.
+
+    Raises:
+        DataError: naming the file, when it is missing, not JSON, of another schema version
+            or lacks a required key.
+    """
+    path = Path(root) / scene / MANIFEST_NAME
+    if not path.is_file():
+        found = list_prepared_scenes(root) if Path(root).is_dir() else []
+        raise DataError(
+            f"no manifest {path}: scene {scene!r} is not prepared (or its preparation did not "
+            f"finish); run `hgloc prepare`. Prepared scenes in {root}: {', '.join(found) or 'none'}"
+        )
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise DataError(f"{path}: unreadable manifest ({err})") from None
+    if not isinstance(manifest, dict):
+        raise DataError(f"{path}: not an hgloc manifest (a JSON object expected)")
+    version = manifest.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise DataError(
+            f"{path}: schema_version {version!r}, this hgloc reads {SCHEMA_VERSION}: "
+            "re-run `hgloc prepare` into a fresh folder"
+        )
+    missing = [k for k in _MANIFEST_KEYS if k not in manifest]
+    if missing:
+        raise DataError(f"{path}: manifest lacks key(s) {', '.join(missing)}")
+    return manifest
+
+
+def list_prepared_scenes(root: str | os.PathLike) -> list[str]:
+    """Return the sorted names of the scenes under ``root`` that have a manifest."""
+    root = Path(root)
+    if not root.is_dir():
+        return []
+    return sorted(p.name for p in root.iterdir() if (p / MANIFEST_NAME).is_file())
+
+
+def check_shard(f: h5py.File, expected_frames: int | None = None) -> int:
+    """Return the frame count of an open shard after checking its schema and datasets.
+
+    Raises:
+        DataError: naming the file, for a foreign file, another schema version, or missing,
+            mistyped or inconsistent datasets.
+    """
+    name = f.filename
+    version = f.attrs.get("schema_version")
+    if version is None:
+        raise DataError(f"{name}: not an hgloc shard (no schema_version attribute)")
+    if int(version) != SCHEMA_VERSION:
+        raise DataError(
+            f"{name}: shard schema_version {version}, this hgloc reads {SCHEMA_VERSION}"
+        )
+    for key, dtype in _DATASETS.items():
+        if key not in f or not isinstance(f[key], h5py.Dataset):
+            raise DataError(f"{name}: shard lacks the dataset {key!r}")
+        if dtype is not None and f[key].dtype != dtype:
+            raise DataError(
+                f"{name}: dataset {key!r} has dtype {f[key].dtype}, expected {np.dtype(dtype)}"
+            )
+    n = f["images"].shape[0]
+    shapes = {"images": (n, None, None, 3), "q": (n, 4), "t": (n, 3), "seq": (n,), "frame": (n,)}
+    for key, want in shapes.items():
+        got = f[key].shape
+        if len(got) != len(want) or any(w is not None and g != w for g, w in zip(got, want)):
+            raise DataError(f"{name}: dataset {key!r} has shape {got}, expected {want} (None: any)")
+    if expected_frames is not None and n != expected_frames:
+        raise DataError(
+            f"{name}: holds {n} frames, the manifest says {expected_frames}: re-run `hgloc prepare`"
+        )
+    return n
+
+
+class ShardDataset(Dataset):
+    """Frames of one split of a prepared scene, as ``dict`` samples for a ``DataLoader``.
+
+    ``ds[i]`` is ``{"image": uint8 (3, H, W), "q": float32 (4,), "t": float32 (3,),
+    "seq": int, "frame": int}`` (wxyz quaternion with ``w >= 0``, camera centre ``t``;
+    ``world_from_cam``). HDF5 files are opened lazily in each process, so the dataset is safe
+    with ``DataLoader(num_workers > 0)``: no h5py handle is pickled.
+
+    Args:
+        root: the ``prepare`` output folder.
+        scene: scene name.
+        split: ``train`` or ``test``.
+        in_memory: load every image of the split into one contiguous uint8 tensor up front.
+
+    Attributes:
+        manifest: the scene's manifest (dict).
+        mean, std: per-channel image statistics of the train split, 0..1 scale (tuples of 3).
+        image_size: ``(H, W)`` of the stored images.
+        scene, split: as given.
+
+    Raises:
+        DataError: naming the file, for a missing/bad manifest, split or shard.
+    """
+
+    def __init__(self, root: str | os.PathLike, scene: str, split: str, in_memory: bool = False):
+        self.root, self.scene, self.split = Path(root), scene, split
+        self.manifest = load_manifest(root, scene)
+        splits = self.manifest["splits"]
+        if split not in splits:
+            raise DataError(
+                f"{self.root / scene / MANIFEST_NAME}: no split {split!r} (has: {', '.join(splits)})"
+            )
+        self.mean = tuple(float(v) for v in self.manifest["mean"])
+        self.std = tuple(float(v) for v in self.manifest["std"])
+        self.image_size = tuple(int(v) for v in self.manifest["image_size"])
+        self.files = [self.root / scene / s["file"] for s in splits[split]["shards"]]
+        q, t, seq, frame, counts = [], [], [], [], []
+        for path, entry in zip(self.files, splits[split]["shards"]):
+            with _open(path) as f:
+                counts.append(check_shard(f, int(entry["frames"])))
+                if counts[-1] and tuple(f["images"].shape[1:3]) != self.image_size:
+                    raise DataError(
+                        f"{path}: images are {tuple(f['images'].shape[1:3])}, manifest says {self.image_size}"
+                    )
+                q.append(f["q"][()])
+                t.append(f["t"][()])
+                seq.append(f["seq"][()])
+                frame.append(f["frame"][()])
+        self._offsets = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)]).tolist()
+        self._q = torch.from_numpy(np.concatenate(q) if q else np.zeros((0, 4), np.float32))
+        self._t = torch.from_numpy(np.concatenate(t) if t else np.zeros((0, 3), np.float32))
+        self._seq = np.concatenate(seq).astype(np.int64) if seq else np.zeros(0, np.int64)
+        self._frame = np.concatenate(frame).astype(np.int64) if frame else np.zeros(0, np.int64)
+        self._handles: dict[int, h5py.File] = {}
+        self._pid = os.getpid()
+        self.images = self._load_images() if in_memory else None
+
+    def _load_images(self) -> torch.Tensor:
+        h, w = self.image_size
+        out = torch.empty((len(self), h, w, 3), dtype=torch.uint8)
+        for k, path in enumerate(self.files):
+            lo, hi = self._offsets[k], self._offsets[k + 1]
+            if hi > lo:
+                with _open(path) as f:
+                    f["images"].read_direct(out[lo:hi].numpy())
+        return out
+
+    def __len__(self) -> int:
+        return self._offsets[-1]
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_handles"] = {}
+        return state
+
+    def _file(self, k: int) -> h5py.File:
+        if self._pid != os.getpid():  # forked: never use the parent's handles
+            self._handles, self._pid = {}, os.getpid()
+        f = self._handles.get(k)
+        if f is None:
+            f = self._handles[k] = _open(self.files[k])
+        return f
+
+    def _image(self, i: int) -> np.ndarray | torch.Tensor:
+        if self.images is not None:
+            return self.images[i]
+        k = bisect.bisect_right(self._offsets, i) - 1
+        return torch.from_numpy(self._file(k)["images"][i - self._offsets[k]])
+
+    def __getitem__(self, i: int) -> dict:
+        n = len(self)
+        if not -n <= i < n:
+            raise IndexError(f"index {i} out of range for {n} frames of {self.scene}/{self.split}")
+        i = int(i) % n
+        return {
+            "image": self._image(i).permute(2, 0, 1),
+            "q": self._q[i],
+            "t": self._t[i],
+            "seq": int(self._seq[i]),
+            "frame": int(self._frame[i]),
+        }
+
+    def poses(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Return ``(q (N, 4), t (N, 3))`` float32 of the whole split, without reading images."""
+        return self._q.clone(), self._t.clone()
+
+    def close(self) -> None:
+        """Close the HDF5 files this process opened (they reopen on the next access)."""
+        if self._pid == os.getpid():
+            for f in self._handles.values():
+                f.close()
+        self._handles = {}
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown
+            pass
+
+    def __repr__(self) -> str:
+        return (
+            f"ShardDataset({str(self.root)!r}, {self.scene!r}, {self.split!r}, frames={len(self)})"
+        )
+
+
+def _open(path: Path) -> h5py.File:
+    if not path.is_file():
+        raise DataError(f"missing shard {path}: re-run `hgloc prepare`")
+    try:
+        return h5py.File(path, "r")
+    except OSError as err:
+        raise DataError(f"{path}: not a readable HDF5 shard ({err})") from None

@@ -1,0 +1,96 @@
+"""``hgloc demo``: the whole pipeline on a synthetic scene, on CPU, in a few minutes.
+
+synth (7-Scenes layout) -> prepare (HDF5 shards) -> train -> eval, then the result beside the
+mean-pose baseline. The demo shrinks the paper's setup to fit a laptop CPU: images stored
+with smaller side 64 instead of 256, 56x56 crops instead of 224, the SPP head with a
+256-wide regressor, random encoder initialisation (no ImageNet weights are downloaded) and
+a short schedule. Real 7-Scenes needs the full preset and pretrained weights
+(see docs/reproducing.md).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["DemoConfig", "run_demo"]
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """Sizes of the demo; the defaults finish in a few minutes on 2 CPU cores."""
+
+    scene: str = "synthroom"
+    frames: int = 200
+    render_size: tuple[int, int] = (480, 640)
+    image_size: int = 64
+    crop: int = 56
+    epochs: int = 30
+    batch_size: int = 32
+    lr: float = 2e-3
+    beta: float = 1.0
+    seed: int = 0
+
+
+def _step(msg: str, t0: float) -> None:
+    print(f"[{time.perf_counter() - t0:6.1f}s] {msg}", flush=True)
+
+
+def run_demo(
+    out, device: str = "cpu", config: DemoConfig = DemoConfig(), progress: bool = True
+) -> int:
+    """Run the demo in ``out``; return 0 when the model beats half the mean-pose errors, else 1."""
+    from hgloc.data.prepare import prepare
+    from hgloc.evaluate import evaluate, mean_pose_baseline
+    from hgloc.metrics import format_result
+    from hgloc.synth import synth_scene
+    from hgloc.train import TrainConfig, train
+
+    out = Path(out)
+    t0 = time.perf_counter()
+    raw, data, run, ev = out / "raw", out / "data", out / "run", out / "eval"
+    c = config
+    if not (raw / c.scene / "TestSplit.txt").exists():
+        _step(
+            f"rendering {3 * c.frames} synthetic frames in the 7-Scenes layout -> {raw / c.scene}",
+            t0,
+        )
+        synth_scene(raw, scene=c.scene, train_seqs=(1, 2), test_seqs=(3,), frames=c.frames,
+                    seed=c.seed, image_size=c.render_size, progress=progress)  # fmt: skip
+    _step(f"preparing HDF5 shards (smaller side {c.image_size}) -> {data / c.scene}", t0)
+    prepare(raw, data, [c.scene], image_size=c.image_size, progress=progress)
+    _step(
+        f"training hourglasssum-pose (SPP head, {c.crop}x{c.crop} crops, {c.epochs} epochs) on {device}; "
+        "encoder weights: random init (the demo downloads nothing; real data needs ImageNet weights)",
+        t0,
+    )
+    train(TrainConfig(
+        data=str(data), scene=c.scene, out=str(run), model="hourglasssum-pose",
+        model_options={"head": "spp", "hidden": 256, "spp_levels": [1, 2, 4]},
+        encoder_weights=None, crop_size=(c.crop, c.crop), epochs=c.epochs, batch_size=c.batch_size,
+        lr=c.lr, beta=c.beta, device=device, workers=0, in_memory=True, eval_every=10,
+        seed=c.seed, progress=progress,
+    ))  # fmt: skip
+    _step("evaluating best.pt on the test sequence", t0)
+    summary = evaluate(run / "best.pt", data, c.scene, ev, device=device, progress=progress)
+    base = mean_pose_baseline(data, c.scene)
+    ratio_t = summary["median_translation_m"] / base["median_translation_m"]
+    ratio_r = summary["median_rotation_deg"] / base["median_rotation_deg"]
+    print()
+    print("| scene | method | median error | vs mean pose |")
+    print("| --- | --- | --- | --- |")
+    print(f"| {c.scene} | hourglasssum-pose (demo) | "
+          f"{format_result(summary['median_translation_m'], summary['median_rotation_deg'])} | "
+          f"{ratio_t:.2f}x, {ratio_r:.2f}x |")  # fmt: skip
+    print(f"| {c.scene} | mean pose of training set | "
+          f"{format_result(base['median_translation_m'], base['median_rotation_deg'])} | 1.00x, 1.00x |")  # fmt: skip
+    print()
+    print(f"summary: {ev / 'summary.json'}")
+    print(f"curves:  {ev / 'cdf.png'}")
+    _step("done", t0)
+    if ratio_t <= 0.5 and ratio_r <= 0.5:
+        print("the model learned: both median errors are at most half the mean-pose baseline's")
+        return 0
+    print("the model did NOT reach half the mean-pose errors; see metrics.jsonl in", run)
+    return 1

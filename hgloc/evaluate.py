@@ -1,0 +1,272 @@
+"""Evaluation of checkpoints on a scene's test split, single-image localization, and baselines.
+
+``evaluate(checkpoint, data, scene=None, out=None) -> dict`` writes ``summary.json``,
+``errors.csv``, ``cdf.png`` (the paper's Figure 3) and ``hist.png`` (Figure 4) and returns
+the summary; ``localize(checkpoint, images)`` yields one pose per image file.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import torch
+from torch.utils.data import DataLoader
+from tqdm.auto import tqdm
+
+from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
+from hgloc.errors import DataError, HglocError
+from hgloc.geometry import canonical_quaternion
+from hgloc.metrics import format_result, paper_result, pose_errors, summarize
+
+__all__ = [
+    "evaluate",
+    "localize",
+    "mean_pose_baseline",
+    "predict",
+    "results_table",
+]
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise HglocError("--device cuda was asked for, but CUDA is not available here")
+    return torch.device(name)
+
+
+@torch.no_grad()
+def predict(
+    model: torch.nn.Module,
+    dataset,
+    crop_size: tuple[int, int],
+    mean: Sequence[float],
+    std: Sequence[float],
+    device: torch.device,
+    batch_size: int = 64,
+    workers: int = 0,
+    progress: bool = False,
+) -> dict[str, torch.Tensor]:
+    """Return predictions over a :class:`~hgloc.data.ShardDataset` with centre crops.
+
+    Returns a dict of CPU tensors: ``q_pred (N, 4)`` (unit, ``w >= 0``), ``t_pred (N, 3)``,
+    ``q_true``, ``t_true``, ``seq (N,)``, ``frame (N,)``. The model is left in eval mode.
+    """
+    from hgloc.data.augment import EvalAugment
+
+    augment = EvalAugment(tuple(crop_size), mean, std).to(device)
+    was_training = model.training
+    model.eval()
+    out: dict[str, list] = {k: [] for k in ("q_pred", "t_pred", "q_true", "t_true", "seq", "frame")}
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers)
+    for batch in tqdm(loader, desc="evaluate", disable=not progress, leave=False, unit="batch"):
+        q, t = model(augment(batch["image"].to(device)))
+        out["q_pred"].append(canonical_quaternion(q.float()).cpu())
+        out["t_pred"].append(t.float().cpu())
+        for k in ("q", "t"):
+            out[f"{k}_true"].append(batch[k])
+        out["seq"].append(torch.as_tensor(batch["seq"]))
+        out["frame"].append(torch.as_tensor(batch["frame"]))
+    if was_training:
+        model.train()
+    if not out["q_pred"]:
+        raise DataError("no frames to evaluate (empty split)")
+    return {k: torch.cat(v) for k, v in out.items()}
+
+
+def _atomic_write(path: Path, write) -> None:
+    tmp = path.with_name(path.name + ".tmp" + path.suffix)
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def _write_csv(path: Path, pred: dict, t_err, r_err) -> None:
+    def write(tmp):
+        with open(tmp, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(
+                ["seq", "frame", "translation_error_m", "rotation_error_deg"]
+                + [f"q_pred_{c}" for c in "wxyz"]
+                + [f"t_pred_{c}" for c in "xyz"]
+                + [f"q_true_{c}" for c in "wxyz"]
+                + [f"t_true_{c}" for c in "xyz"]
+            )
+            for i in range(len(t_err)):
+                row = [
+                    int(pred["seq"][i]),
+                    int(pred["frame"][i]),
+                    f"{float(t_err[i]):.6f}",
+                    f"{float(r_err[i]):.6f}",
+                ]
+                for k in ("q_pred", "t_pred", "q_true", "t_true"):
+                    row += [f"{float(v):.7f}" for v in pred[k][i]]
+                w.writerow(row)
+
+    _atomic_write(path, write)
+
+
+def _plots(out: Path, label: str, t_err, r_err) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hgloc.metrics import cumulative_curve
+
+    specs = [("translation error (m)", t_err), ("rotation error (deg)", r_err)]
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    for ax, (xlabel, err) in zip(axes, specs):
+        x, frac = cumulative_curve(err, num=300)
+        ax.plot(x, frac * 100, label=label)
+        ax.set(xlabel=xlabel, ylabel="frames (%)", ylim=(0, 100), xlim=(0, x[-1]))
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right")
+    fig.suptitle("cumulative error")
+    fig.tight_layout()
+    _atomic_write(out / "cdf.png", lambda p: fig.savefig(p, dpi=110, format="png"))
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    for ax, (xlabel, err) in zip(axes, specs[::-1]):
+        ax.hist(err.numpy(), bins=40, color="tab:blue", alpha=0.8)
+        ax.set(xlabel=xlabel, ylabel="frames")
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"error histograms: {label}")
+    fig.tight_layout()
+    _atomic_write(out / "hist.png", lambda p: fig.savefig(p, dpi=110, format="png"))
+    plt.close(fig)
+
+
+def evaluate(
+    checkpoint,
+    data,
+    scene: str | None = None,
+    out=None,
+    *,
+    batch_size: int = 64,
+    device: str = "auto",
+    workers: int = 0,
+    progress: bool = True,
+) -> dict:
+    """Evaluate a checkpoint on the test split of ``scene`` (default: the checkpoint's scene).
+
+    Writes ``summary.json``, ``errors.csv``, ``cdf.png`` and ``hist.png`` into ``out``
+    (when given) and returns the summary dict (keys of :func:`hgloc.metrics.summarize` plus
+    ``scene``, ``model``, ``checkpoint`` and ``paper``: the paper's Table 1 numbers for
+    that scene and method, or None).
+    """
+    from hgloc.data.shards import ShardDataset
+
+    ckpt = load_checkpoint(checkpoint)
+    model = model_from_checkpoint(ckpt, checkpoint)
+    scene = scene or ckpt["scene"]
+    dev = _device(device)
+    ds = ShardDataset(data, scene, "test")
+    if min(ds.image_size) != ckpt["image_size"]:
+        raise DataError(
+            f"{data}/{scene}: images have smaller side {min(ds.image_size)}, but {checkpoint} "
+            f"was trained on smaller side {ckpt['image_size']}"
+        )
+    pred = predict(
+        model.to(dev), ds, tuple(ckpt["crop_size"]), ckpt["stats"]["mean"], ckpt["stats"]["std"], dev,
+        batch_size=batch_size, workers=workers, progress=progress,
+    )  # fmt: skip
+    t_err, r_err = pose_errors(pred["q_pred"], pred["t_pred"], pred["q_true"], pred["t_true"])
+    name = ckpt["model_config"].get("name", "model")
+    paper = paper_result(scene, name)
+    summary = {
+        "scene": scene,
+        "model": name,
+        "checkpoint": str(checkpoint),
+        "epoch": ckpt.get("epoch"),
+        **summarize(t_err, r_err),
+        "paper": None
+        if paper is None
+        else {"median_translation_m": paper[0], "median_rotation_deg": paper[1]},
+    }
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        _write_csv(out / "errors.csv", pred, t_err, r_err)
+        _plots(out, f"{name} ({scene})", t_err, r_err)
+        _atomic_write(
+            out / "summary.json", lambda p: p.write_text(json.dumps(summary, indent=2) + "\n")
+        )
+    return summary
+
+
+def results_table(summaries: Sequence[dict]) -> str:
+    """Return a markdown table of summaries: measured medians beside the paper's Table 1 row."""
+    lines = [
+        "| scene | model | frames | measured | paper | within 0.25 m, 10° |",
+        "| --- | --- | ---: | --- | --- | ---: |",
+    ]
+    for s in summaries:
+        paper = s.get("paper")
+        ref = (
+            format_result(paper["median_translation_m"], paper["median_rotation_deg"])
+            if paper
+            else "—"
+        )
+        acc = s["accuracy"].get("0.25m_10deg")
+        lines.append(
+            f"| {s['scene']} | {s['model']} | {s['frames']} | "
+            f"{format_result(s['median_translation_m'], s['median_rotation_deg'])} | {ref} | "
+            f"{'—' if acc is None else f'{100 * acc:.1f}%'} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def mean_pose_baseline(data, scene: str) -> dict:
+    """Return the summary of predicting the training split's mean pose for every test frame.
+
+    The mean orientation is the quaternion average of Markley et al. (kornia's
+    ``average_quaternions``); the mean position is the centroid of the camera centres.
+    """
+    from kornia.geometry.quaternion import Quaternion, average_quaternions
+
+    from hgloc.data.shards import ShardDataset
+
+    q_train, t_train = ShardDataset(data, scene, "train").poses()
+    q_test, t_test = ShardDataset(data, scene, "test").poses()
+    q_mean = canonical_quaternion(average_quaternions(Quaternion(q_train.double())).data).float()
+    t_mean = t_train.double().mean(0).float()
+    t_err, r_err = pose_errors(q_mean.expand_as(q_test), t_mean.expand_as(t_test), q_test, t_test)
+    return {"scene": scene, "model": "mean-pose", **summarize(t_err, r_err), "paper": None}
+
+
+def localize(checkpoint, images: Sequence, device: str = "auto") -> Iterator[dict]:
+    """Yield ``{"image", "q", "t"}`` per image file, or ``{"image", "error"}`` when unreadable.
+
+    Each image gets the evaluation preprocessing of the checkpoint: rescaling so the smaller
+    side matches training, a centre crop, and the training scene's normalisation.
+    """
+    from torchvision.io import ImageReadMode, decode_image, read_file
+
+    from hgloc.data.augment import EvalAugment, resize_smaller_side
+
+    ckpt = load_checkpoint(checkpoint)
+    dev = _device(device)
+    model = model_from_checkpoint(ckpt, checkpoint).to(dev)
+    augment = EvalAugment(tuple(ckpt["crop_size"]), ckpt["stats"]["mean"], ckpt["stats"]["std"]).to(
+        dev
+    )
+    for image in images:
+        try:
+            rgb = decode_image(read_file(str(image)), mode=ImageReadMode.RGB)
+        except Exception as err:  # torchvision raises RuntimeError/ValueError/OSError variously
+            yield {"image": str(image), "error": f"cannot read image: {err}"}
+            continue
+        x = resize_smaller_side(rgb, ckpt["image_size"])[None].to(dev)
+        with torch.no_grad():
+            q, t = model(augment(x))
+        q = canonical_quaternion(q.float())[0].cpu()
+        yield {
+            "image": str(image),
+            "q": [round(float(v), 7) for v in q],
+            "t": [round(float(v), 6) for v in t[0].cpu()],
+        }

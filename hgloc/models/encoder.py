@@ -1,0 +1,196 @@
+"""ResNet34 encoder: torchvision's ResNet34 without ``avgpool`` and ``fc`` (paper, Table 2).
+
+The encoder returns the outputs of its four residual stages, which feed the decoder's skip
+connections. At a ``224 x 224`` input they are ``64x56x56``, ``128x28x28``, ``256x14x14`` and
+``512x7x7`` (strides 4, 8, 16 and 32).
+
+Weights (``weights=``):
+
+- ``"imagenet"``: torchvision's ``ResNet34_Weights.IMAGENET1K_V1``, read from torch.hub's cache
+  (``torch.hub.get_dir()/checkpoints/resnet34-b627a593.pth``, i.e. under ``$TORCH_HOME``).
+  When the file is not cached, torchvision is asked to download it; if that fails (offline)
+  a :class:`~hgloc.errors.CheckpointError` names the expected file and the alternatives.
+- a path: a state dict saved with ``torch.save`` -- a plain torchvision ResNet34 state dict
+  (``fc.*`` keys are ignored), this encoder's own, or a whole hgloc model's (keys prefixed
+  ``encoder.``; the other keys are ignored).
+- ``None``: random initialisation (torchvision's), with a warning unless ``warn=False``.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+from urllib.parse import urlparse
+
+import torch
+from torch import nn
+from torchvision.models import ResNet34_Weights, resnet34
+
+from hgloc.errors import CheckpointError
+
+__all__ = [
+    "STAGE_CHANNELS",
+    "STAGE_STRIDES",
+    "ResNet34Encoder",
+    "imagenet_cache_path",
+    "load_encoder_state_dict",
+]
+
+#: Channels of the four residual stages' outputs.
+STAGE_CHANNELS: tuple[int, int, int, int] = (64, 128, 256, 512)
+#: Downsampling factor of each stage's output relative to the input image.
+STAGE_STRIDES: tuple[int, int, int, int] = (4, 8, 16, 32)
+
+_IMAGENET = ResNet34_Weights.IMAGENET1K_V1
+_LAYERS = ("conv1", "bn1", "relu", "maxpool", "layer1", "layer2", "layer3", "layer4")
+_DROPPED_PREFIXES = ("fc.",)
+
+
+def imagenet_cache_path() -> Path:
+    """Return where torch.hub caches torchvision's ImageNet ResNet34 weights.
+
+    ``torch.hub.get_dir()/checkpoints/<file name of ResNet34_Weights.IMAGENET1K_V1.url>``,
+    which follows ``$TORCH_HOME`` (default ``~/.cache/torch``).
+    """
+    file_name = os.path.basename(urlparse(_IMAGENET.url).path)
+    return Path(torch.hub.get_dir()) / "checkpoints" / file_name
+
+
+def _download_imagenet_state_dict() -> dict[str, torch.Tensor]:
+    # A separate function so that tests can simulate being offline without a network call.
+    return _IMAGENET.get_state_dict(progress=True)
+
+
+def _imagenet_state_dict() -> dict[str, torch.Tensor]:
+    path = imagenet_cache_path()
+    if path.is_file():
+        return _read_state_dict(path)
+    try:
+        return _download_imagenet_state_dict()
+    except Exception as exc:  # offline, proxy, disk full: all end the same way for the user
+        raise CheckpointError(
+            f"ImageNet weights for ResNet34 are not cached at {path} and could not be "
+            f"downloaded from {_IMAGENET.url} ({type(exc).__name__}: {exc}). Either place "
+            f"that file there (set TORCH_HOME to choose the cache folder), pass "
+            f"weights=<path to a ResNet34 state dict>, or pass weights=None for a random "
+            f"initialisation (accuracy on real data needs pretrained weights)."
+        ) from exc
+
+
+def _read_state_dict(path: Path) -> dict[str, torch.Tensor]:
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise CheckpointError(f"cannot read encoder weights from {path}: {exc}") from exc
+    # Accept a training checkpoint that nests its state dict.
+    for key in ("state_dict", "model"):
+        if isinstance(obj, Mapping) and isinstance(obj.get(key), Mapping):
+            obj = obj[key]
+    if not isinstance(obj, Mapping) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
+        raise CheckpointError(
+            f"{path} does not hold a state dict (a mapping of names to tensors); "
+            f"got {type(obj).__name__}"
+        )
+    return dict(obj)
+
+
+def _encoder_keys(state_dict: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Strip an ``encoder.`` prefix (whole-model state dicts) and drop the classifier."""
+    if any(k.startswith("encoder.") for k in state_dict):
+        state_dict = {
+            k[len("encoder.") :]: v for k, v in state_dict.items() if k.startswith("encoder.")
+        }
+    return {k: v for k, v in state_dict.items() if not k.startswith(_DROPPED_PREFIXES)}
+
+
+def load_encoder_state_dict(
+    encoder: ResNet34Encoder, state_dict: Mapping[str, torch.Tensor], source: str
+) -> None:
+    """Copy ``state_dict`` into ``encoder``; raise :class:`CheckpointError` naming ``source``.
+
+    Args:
+        encoder: the encoder to fill.
+        state_dict: a torchvision ResNet34 state dict, optionally prefixed ``encoder.``.
+        source: the file (or description) the weights came from, for error messages.
+    """
+    weights = _encoder_keys(state_dict)
+    own = encoder.state_dict()
+    missing = sorted(set(own) - set(weights))
+    unexpected = sorted(set(weights) - set(own))
+    wrong = sorted(k for k in set(own) & set(weights) if own[k].shape != weights[k].shape)
+    if missing or unexpected or wrong:
+        parts = []
+        for label, keys in (("missing", missing), ("unexpected", unexpected), ("shape", wrong)):
+            if keys:
+                shown = ", ".join(keys[:5]) + (
+                    f", ... ({len(keys)} in all)" if len(keys) > 5 else ""
+                )
+                parts.append(f"{label} keys: {shown}")
+        raise CheckpointError(
+            f"{source} is not a ResNet34 state dict (plain or with an 'encoder.' prefix): "
+            + "; ".join(parts)
+        )
+    encoder.load_state_dict(weights, strict=True)
+
+
+class ResNet34Encoder(nn.Module):
+    """ResNet34 without ``avgpool`` and ``fc``, returning the four residual stages' outputs.
+
+    Parameter names match torchvision's ``resnet34`` (``conv1.weight``, ``layer1.0...``), so
+    its state dicts load directly.
+
+    Args:
+        weights: ``"imagenet"``, ``None`` or a path to a state dict (see the module docstring).
+        warn: warn when ``weights`` is ``None`` (builders pass ``False`` when a checkpoint's
+            state dict is loaded afterwards).
+
+    Raises:
+        CheckpointError: the ImageNet weights are unavailable or a weights file does not fit.
+    """
+
+    out_channels = STAGE_CHANNELS
+    strides = STAGE_STRIDES
+
+    def __init__(self, weights: str | os.PathLike | None = "imagenet", warn: bool = True) -> None:
+        super().__init__()
+        net = resnet34(weights=None)
+        for name in _LAYERS:
+            setattr(self, name, getattr(net, name))
+        if weights is None:
+            if warn:
+                warnings.warn(
+                    "ResNet34 encoder initialised randomly (weights=None); accuracy on real "
+                    "data needs pretrained weights (weights='imagenet' or a state dict path).",
+                    UserWarning,
+                    stacklevel=2,
+                )
+        elif isinstance(weights, str) and weights == "imagenet":
+            load_encoder_state_dict(self, _imagenet_state_dict(), str(imagenet_cache_path()))
+        else:
+            path = Path(weights)
+            if not path.is_file():
+                raise CheckpointError(
+                    f"encoder weights file {path} does not exist; pass weights='imagenet', "
+                    f"weights=None or the path of a ResNet34 state dict"
+                )
+            load_encoder_state_dict(self, _read_state_dict(path), str(path))
+
+    def forward(self, image_B3HW: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Return the four stage outputs for a batch of images.
+
+        Args:
+            image_B3HW: float images ``(B, 3, H, W)``, normalised.
+
+        Returns:
+            ``(stage1, stage2, stage3, stage4)`` of shapes ``(B, 64, H/4, W/4)``,
+            ``(B, 128, H/8, W/8)``, ``(B, 256, H/16, W/16)``, ``(B, 512, H/32, W/32)``
+            (sizes rounded up when ``H``, ``W`` are not multiples of 32).
+        """
+        x = self.maxpool(self.relu(self.bn1(self.conv1(image_B3HW))))
+        s1 = self.layer1(x)
+        s2 = self.layer2(s1)
+        s3 = self.layer3(s2)
+        s4 = self.layer4(s3)
+        return s1, s2, s3, s4

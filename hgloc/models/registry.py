@@ -1,0 +1,342 @@
+"""The model registry: named presets, ``build_model`` and self-describing configs.
+
+One dict, :data:`PRESETS`, maps a preset name to its defaults and builder; train, eval, the
+CLI and the recipes all go through it. Every built model carries ``model.config``, a plain
+JSON-able dict ``{"name": preset, **resolved options}`` that :func:`model_from_config`
+turns back into the same architecture (checkpoints store it beside the state dict).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from torch import nn
+
+from hgloc.geometry import canonical_quaternion
+from hgloc.models.decoder import FUSIONS, HourglassDecoder
+from hgloc.models.encoder import ResNet34Encoder
+from hgloc.models.heads import HEADS, ConvHead, GlobalPoolHead, PoseRegressor, SPPHead
+
+__all__ = [
+    "PRESETS",
+    "PoseModel",
+    "Preset",
+    "build_model",
+    "count_parameters",
+    "describe_presets",
+    "list_presets",
+    "model_from_config",
+    "register_preset",
+]
+
+
+class PoseModel(nn.Module):
+    """Encoder, optional decoder, head and regressor: an image batch to a camera pose.
+
+    Args:
+        encoder: returns the four stage maps (:class:`~hgloc.models.encoder.ResNet34Encoder`).
+        decoder: merges the stages into one map; ``None`` uses the last stage (``resnet34-pose``).
+        head: turns the map into a vector with an ``out_features`` attribute.
+        regressor: :class:`~hgloc.models.heads.PoseRegressor`.
+
+    Attributes:
+        config: the JSON-able dict the registry built it from (set by :func:`build_model`).
+    """
+
+    def __init__(
+        self,
+        encoder: nn.Module,
+        decoder: nn.Module | None,
+        head: nn.Module,
+        regressor: PoseRegressor,
+    ) -> None:
+        super().__init__()
+        self.encoder = encoder
+        self.decoder = decoder
+        self.head = head
+        self.regressor = regressor
+        self.config: dict[str, Any] = {}
+
+    def forward(self, image_B3HW: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Return the camera pose ``(q, t)`` (camera-to-world) for each image.
+
+        Args:
+            image_B3HW: float images ``(B, 3, H, W)`` normalised with the scene statistics;
+                contiguous or ``torch.channels_last``.
+
+        Returns:
+            ``q (B, 4)`` as ``(w, x, y, z)``: raw (unnormalised) in training mode, unit norm with
+            ``w >= 0`` in eval mode; ``t (B, 3)`` the camera centre in metres.
+        """
+        if image_B3HW.ndim != 4 or image_B3HW.shape[1] != 3 or not image_B3HW.is_floating_point():
+            raise ValueError(
+                f"expected float images (B, 3, H, W), got {image_B3HW.dtype} "
+                f"{tuple(image_B3HW.shape)}"
+            )
+        stages = self.encoder(image_B3HW)
+        fmap = stages[-1] if self.decoder is None else self.decoder(stages)
+        q, t = self.regressor(self.head(fmap))
+        if not self.training:
+            q = canonical_quaternion(q)
+        return q, t
+
+
+Builder = Callable[[dict[str, Any], ResNet34Encoder], PoseModel]
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named architecture: every option it accepts with its default, and its builder.
+
+    Args:
+        name: the registry key.
+        description: one line for ``hgloc models``.
+        defaults: option name -> default; the options a preset accepts are exactly these keys.
+        build: ``(resolved options, encoder) -> PoseModel``.
+        input_multiple: ``input_size`` must be a multiple of it (32 where skips must align).
+    """
+
+    name: str
+    description: str
+    defaults: Mapping[str, Any]
+    build: Builder = field(repr=False)
+    input_multiple: int = 1
+
+
+#: The one registry: preset name -> :class:`Preset`.
+PRESETS: dict[str, Preset] = {}
+
+
+def register_preset(preset: Preset) -> Preset:
+    """Add ``preset`` to :data:`PRESETS` (names must be new) and return it."""
+    if preset.name in PRESETS:
+        raise ValueError(f"preset {preset.name!r} is already registered")
+    PRESETS[preset.name] = preset
+    return preset
+
+
+# ---- option validation: each returns the JSON-able canonical value --------------------------
+
+
+def _choice(valid: Sequence[str]) -> Callable[[str, Any], str]:
+    def check(name: str, value: Any) -> str:
+        if value not in valid:
+            raise ValueError(f"{name}={value!r} is not valid; choose one of {', '.join(valid)}")
+        return value
+
+    return check
+
+
+def _positive_ints(name: str, value: Any, length: int | None = None) -> list[int]:
+    values = [value] * (length or 1) if isinstance(value, int) else list(value)
+    ok = values and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in values)
+    if not ok or (length is not None and len(values) != length):
+        what = f"{length} positive integers" if length else "positive integers"
+        raise ValueError(f"{name} must be {what}, got {value!r}")
+    return values
+
+
+def _input_size(name: str, value: Any) -> list[int]:
+    return _positive_ints(name, value, length=2)
+
+
+def _spp_levels(name: str, value: Any) -> list[int]:
+    return _positive_ints(name, value)
+
+
+def _hidden(name: str, value: Any) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return value
+
+
+def _dropout(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < 1:
+        raise ValueError(f"{name} must be a probability in [0, 1), got {value!r}")
+    return float(value)
+
+
+def _weights(name: str, value: Any) -> str | None:
+    if value is None or (isinstance(value, str) and value.lower() == "none"):
+        return None
+    if isinstance(value, (str, os.PathLike)):
+        return "imagenet" if value == "imagenet" else os.fspath(value)
+    raise ValueError(f"{name} must be 'imagenet', None or a path, got {value!r}")
+
+
+_VALIDATORS: dict[str, Callable[[str, Any], Any]] = {
+    "fusion": _choice(FUSIONS),
+    "head": _choice(HEADS),
+    "spp_levels": _spp_levels,
+    "dropout": _dropout,
+    "hidden": _hidden,
+    "weights": _weights,
+    "input_size": _input_size,
+}
+
+
+def _resolve(name: str, options: Mapping[str, Any]) -> tuple[Preset, dict[str, Any]]:
+    if name not in PRESETS:
+        raise ValueError(f"unknown model preset {name!r}; valid presets: {', '.join(PRESETS)}")
+    preset = PRESETS[name]
+    unknown = sorted(set(options) - set(preset.defaults))
+    if unknown:
+        raise ValueError(
+            f"unknown option(s) {', '.join(unknown)} for preset {name!r}; "
+            f"valid options: {', '.join(sorted(preset.defaults))}"
+        )
+    merged = {**preset.defaults, **options}
+    config = {key: _VALIDATORS[key](key, merged[key]) for key in sorted(merged)}
+    if any(side % preset.input_multiple for side in config["input_size"]):
+        raise ValueError(
+            f"input_size={config['input_size']} must be multiples of {preset.input_multiple} "
+            f"for preset {name!r} (its skip connections must align), e.g. 224 or 256"
+        )
+    return preset, config
+
+
+def _build(name: str, options: Mapping[str, Any], encoder_weights: Any, warn: bool) -> PoseModel:
+    preset, config = _resolve(name, options)
+    encoder = ResNet34Encoder(encoder_weights(config), warn=warn)
+    model = preset.build(config, encoder)
+    model.config = {"name": name, **config}
+    return model
+
+
+def build_model(name: str, **options: Any) -> PoseModel:
+    """Return a new model of preset ``name`` with ``options`` merged over its defaults.
+
+    Args:
+        name: one of :func:`list_presets` (``resnet34-pose``, ``hourglass-pose``,
+            ``hourglasssum-pose``).
+        **options: ``weights`` (``"imagenet"`` default, ``None`` or a state dict path),
+            ``dropout`` (0.5), ``hidden`` (2048), ``input_size`` ``(H, W)`` (224, 224); the
+            hourglass presets also take ``fusion`` (``none|concat|sum``), ``head``
+            (``conv|spp``) and ``spp_levels`` ((1, 2, 4)).
+
+    Raises:
+        ValueError: unknown preset or option, or an invalid value (the message lists the
+            valid ones).
+        CheckpointError: the encoder weights are unavailable (see
+            :class:`~hgloc.models.encoder.ResNet34Encoder`).
+
+    Example:
+        >>> model = build_model("hourglasssum-pose", weights=None, head="spp")  # doctest: +SKIP
+    """
+    return _build(name, options, encoder_weights=lambda cfg: cfg["weights"], warn=True)
+
+
+def model_from_config(config: Mapping[str, Any], weights: Any = None) -> PoseModel:
+    """Return a fresh model with the architecture that ``config`` (a ``model.config``) describes.
+
+    Args:
+        config: ``{"name": preset, **options}``, e.g. read back from a checkpoint.
+        weights: encoder weights to load now; ``None`` (default) initialises the encoder
+            randomly and silently, since a checkpoint's state dict is loaded afterwards.
+            ``model.config["weights"]`` keeps the value recorded in ``config`` unless
+            ``weights`` is given.
+
+    Raises:
+        ValueError: ``config`` has no ``name``, or an unknown preset or option.
+    """
+    if "name" not in config:
+        raise ValueError(f"model config has no 'name' key (a preset): {dict(config)!r}")
+    options = {k: v for k, v in config.items() if k != "name"}
+    if weights is not None:
+        options["weights"] = weights
+    return _build(
+        config["name"],
+        options,
+        encoder_weights=lambda cfg: None if weights is None else cfg["weights"],
+        warn=False,
+    )
+
+
+def list_presets() -> list[str]:
+    """Return the registered preset names, in registration order."""
+    return list(PRESETS)
+
+
+def count_parameters(model: nn.Module, trainable_only: bool = False) -> int:
+    """Return the number of parameters (elements) of ``model``."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad or not trainable_only)
+
+
+def describe_presets(input_size: Sequence[int] = (224, 224)) -> list[dict[str, Any]]:
+    """Return one JSON-able row per preset: name, fusion, head, parameters, description.
+
+    Models are built on the ``meta`` device, so this is instant and allocates no weights.
+    """
+    rows = []
+    for name, preset in PRESETS.items():
+        options = {"input_size": input_size} if "input_size" in preset.defaults else {}
+        with torch.device("meta"):
+            model = model_from_config({"name": name, **options})
+        rows.append(
+            {
+                "name": name,
+                "fusion": model.config.get("fusion"),
+                "head": model.config.get("head", "avgpool"),
+                "parameters": count_parameters(model),
+                "description": preset.description,
+            }
+        )
+    return rows
+
+
+# ---- presets ---------------------------------------------------------------------------------
+
+_COMMON = {"weights": "imagenet", "dropout": 0.5, "hidden": 2048, "input_size": (224, 224)}
+
+
+def _build_resnet_pose(config: dict[str, Any], encoder: ResNet34Encoder) -> PoseModel:
+    head = GlobalPoolHead(encoder.out_channels[-1])
+    regressor = PoseRegressor(head.out_features, config["hidden"], config["dropout"])
+    return PoseModel(encoder, None, head, regressor)
+
+
+_HEAD_BUILDERS: dict[str, Callable[[int, dict[str, Any]], nn.Module]] = {
+    "conv": lambda channels, config: ConvHead(channels, config["input_size"]),
+    "spp": lambda channels, config: SPPHead(channels, config["spp_levels"]),
+}
+
+
+def _build_hourglass(config: dict[str, Any], encoder: ResNet34Encoder) -> PoseModel:
+    decoder = HourglassDecoder(config["fusion"], encoder.out_channels)
+    head = _HEAD_BUILDERS[config["head"]](decoder.out_channels, config)
+    regressor = PoseRegressor(head.out_features, config["hidden"], config["dropout"])
+    return PoseModel(encoder, decoder, head, regressor)
+
+
+_HOURGLASS = {**_COMMON, "fusion": "concat", "head": "conv", "spp_levels": (1, 2, 4)}
+
+register_preset(
+    Preset(
+        "resnet34-pose",
+        "ResNet34 encoder + global average pooling + regressor (PoseNet-style baseline)",
+        _COMMON,
+        _build_resnet_pose,
+    )
+)
+register_preset(
+    Preset(
+        "hourglass-pose",
+        "Hourglass-Pose: ResNet34 encoder, up-conv decoder with concatenated skips",
+        {**_HOURGLASS, "fusion": "concat"},
+        _build_hourglass,
+        input_multiple=32,
+    )
+)
+register_preset(
+    Preset(
+        "hourglasssum-pose",
+        "HourglassSum-Pose: ResNet34 encoder, up-conv decoder with summed skips",
+        {**_HOURGLASS, "fusion": "sum"},
+        _build_hourglass,
+        input_multiple=32,
+    )
+)
