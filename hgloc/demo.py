@@ -2,9 +2,9 @@
 
 synth (7-Scenes layout) -> prepare (HDF5 shards) -> train -> eval, then the result beside the
 mean-pose baseline. The demo shrinks the paper's setup to fit a laptop CPU: images stored
-with smaller side 64 instead of 256, 56x56 crops instead of 224, the SPP head with a
-256-wide regressor, random encoder initialisation (no ImageNet weights are downloaded) and
-a short schedule. Real 7-Scenes needs the full preset and pretrained weights
+with smaller side 40 instead of 256, 32x32 crops instead of 224, the SPP head with a
+256-wide regressor and dropout 0.2, random encoder initialisation (no ImageNet weights are
+downloaded) and a 60-epoch schedule with one lr drop. Real 7-Scenes needs the full preset and pretrained weights
 (see docs/reproducing.md).
 """
 
@@ -24,11 +24,14 @@ class DemoConfig:
     scene: str = "synthroom"
     frames: int = 200
     render_size: tuple[int, int] = (480, 640)
-    image_size: int = 64
-    crop: int = 56
-    epochs: int = 30
+    image_size: int = 40
+    crop: int = 32
+    epochs: int = 60
+    milestones: tuple[int, ...] = (45,)
     batch_size: int = 32
-    lr: float = 2e-3
+    lr: float = 1e-3
+    dropout: float = 0.2
+    hidden: int = 256
     beta: float = 1.0
     seed: int = 0
 
@@ -67,8 +70,8 @@ def run_demo(
     )
     train(TrainConfig(
         data=str(data), scene=c.scene, out=str(run), model="hourglasssum-pose",
-        model_options={"head": "spp", "hidden": 256, "spp_levels": [1, 2, 4]},
-        encoder_weights=None, crop_size=(c.crop, c.crop), epochs=c.epochs, batch_size=c.batch_size,
+        model_options={"head": "spp", "hidden": c.hidden, "spp_levels": [1, 2, 4], "dropout": c.dropout},
+        encoder_weights=None, crop_size=(c.crop, c.crop), epochs=c.epochs, milestones=c.milestones, batch_size=c.batch_size,
         lr=c.lr, beta=c.beta, device=device, workers=0, in_memory=True, eval_every=10,
         seed=c.seed, progress=progress,
     ))  # fmt: skip

@@ -244,12 +244,15 @@ def _train(config: TrainConfig, d: _Dist) -> Path:
     train_ds = ShardDataset(config.data, config.scene, "train", in_memory=config.in_memory)
     test_ds = ShardDataset(config.data, config.scene, "test", in_memory=config.in_memory)
     torch.manual_seed(config.seed)  # model initialisation is identical on every rank
-    model = build_model(
-        config.model,
-        weights=config.encoder_weights,
-        input_size=tuple(config.crop_size),
-        **config.model_options,
-    ).to(device)
+    try:
+        model = build_model(
+            config.model,
+            weights=config.encoder_weights,
+            input_size=tuple(config.crop_size),
+            **config.model_options,
+        ).to(device)
+    except ValueError as err:  # unknown preset or option, bad sizes: a usage problem
+        raise HglocError(f"cannot build model {config.model!r}: {err}") from None
     loss_fn = build_loss(config.loss, config.resolved_beta()).to(device)
     params = list(model.parameters()) + list(loss_fn.parameters())
     # The fused kernel is ~5x faster than the default on CPU (measured: 19 vs 94 ms per step
