@@ -294,46 +294,27 @@ def _train(config: TrainConfig, d: _Dist) -> Path:
         _atomic_text(out / "metrics.jsonl", "".join(line + "\n" for line in kept))
         writer = _tensorboard(out)
 
+    def save(name: str, epoch: int, resumable: bool) -> None:
+        extra = {"optimizer": opt, "sched": sched, "loss_fn": loss_fn} if resumable else {}
+        _save(out / name, model, full, stats, config, epoch, best, **extra)
+
     for epoch in range(start, config.epochs + 1):
         torch.manual_seed(_epoch_seed(config, epoch, d.rank))
-        record = _train_epoch(
-            net,
-            loss_fn,
-            opt,
-            augment,
-            _loader(train_ds, config, d, epoch, device),
-            device,
-            config,
-            d,
-            epoch,
-        )
+        loader = _loader(train_ds, config, d, epoch, device)
+        record = _train_epoch(net, loss_fn, opt, augment, loader, device, config, d, epoch)
         sched.step()
-        last = epoch == config.epochs
-        if last or (config.eval_every and epoch % config.eval_every == 0):
-            val = None
+        if epoch == config.epochs or (config.eval_every and epoch % config.eval_every == 0):
             if d.main:
-                val = _validation(model, test_ds, config, device)
-                record["val"] = val
+                record["val"] = _validation(model, test_ds, config, device)
+                if record["val"]["median_translation_m"] < best:
+                    best = record["val"]["median_translation_m"]
+                    save("best.pt", epoch, resumable=False)
             if d.world > 1:
-                dist.barrier()
-            if d.main and val["median_translation_m"] < best:
-                best = val["median_translation_m"]
-                _save(out / "best.pt", model, full, stats, config, epoch, best)
+                dist.barrier()  # the other ranks wait while rank 0 validates
         if d.main:
             with open(out / "metrics.jsonl", "a") as f:
                 f.write(json.dumps(record) + "\n")
-            _save(
-                out / "last.pt",
-                model,
-                full,
-                stats,
-                config,
-                epoch,
-                best,
-                opt=opt,
-                sched=sched,
-                loss_fn=loss_fn,
-            )
+            save("last.pt", epoch, resumable=True)
             if writer is not None:
                 for k, v in record.items():
                     if isinstance(v, (int, float)):
@@ -408,8 +389,9 @@ def _atomic_text(path: Path, text: str) -> None:
 
 
 def _save(
-    path, model, full, stats, config, epoch, best, opt=None, sched=None, loss_fn=None
+    path, model, full, stats, config, epoch, best, optimizer=None, sched=None, loss_fn=None
 ) -> None:
+    """Write a checkpoint; with ``optimizer`` it is resumable (a ``last.pt``), else lean."""
     ckpt = make_checkpoint(
         model,
         stats=stats,
@@ -420,8 +402,8 @@ def _save(
         train_config=full,
     )
     ckpt["best_median_translation_m"] = best if math.isfinite(best) else None
-    if opt is not None:
-        ckpt["optimizer"] = opt.state_dict()
+    if optimizer is not None:
+        ckpt["optimizer"] = optimizer.state_dict()
         ckpt["scheduler"] = sched.state_dict()
         ckpt["loss_state"] = loss_fn.state_dict()
         ckpt["rng"] = torch.get_rng_state()
