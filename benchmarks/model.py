@@ -105,7 +105,8 @@ def run(
                 best[i] = min(best[i], seconds)
     for row, seconds in zip(rows, best):
         row["images_per_s"] = batch / seconds
-        row["ratio"] = row["images_per_s"] * best[0] / batch
+    for row in rows:
+        row["ratio"] = row["images_per_s"] / rows[0]["images_per_s"]
     return rows
 
 

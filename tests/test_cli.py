@@ -36,26 +36,59 @@ def test_models_lists_presets(capsys):
 
 def test_synth_then_prepare_cli(tmp_path, capsys):
     raw, data = tmp_path / "raw", tmp_path / "data"
-    assert main(["synth", str(raw), "--scene", "clir", "--frames", "3", "--train-seqs", "1", "--test-seqs", "2"]) == 0
+    assert (
+        main(
+            [
+                "synth",
+                str(raw),
+                "--scene",
+                "clir",
+                "--frames",
+                "3",
+                "--train-seqs",
+                "1",
+                "--test-seqs",
+                "2",
+            ]
+        )
+        == 0
+    )
     assert (raw / "clir" / "seq-02" / "frame-000002.pose.txt").is_file()
-    assert main(["synth", str(raw), "--scene", "clir", "--frames", "3"]) == 1  # exists: no silent overwrite
+    assert (
+        main(["synth", str(raw), "--scene", "clir", "--frames", "3"]) == 1
+    )  # exists: no silent overwrite
     assert "already exists" in capsys.readouterr().err
     assert main(["prepare", "--root", str(raw), "--out", str(data), "--workers", "0", "--image-size", "48",
                  "--no-progress"]) == 0  # fmt: skip
     manifest = json.loads((data / "clir" / "manifest.json").read_text())
     assert manifest["splits"]["train"]["frames"] == 3 and min(manifest["image_size"]) == 48
-    assert main(["prepare", "--root", str(raw), "--out", str(data), "--scenes", "nope", "--no-progress"]) == 1
+    assert (
+        main(
+            ["prepare", "--root", str(raw), "--out", str(data), "--scenes", "nope", "--no-progress"]
+        )
+        == 1
+    )
     assert "nope" in capsys.readouterr().err
 
 
 def test_python_m_hgloc():
-    proc = subprocess.run([sys.executable, "-m", "hgloc", "--version"], capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "hgloc", "--version"], capture_output=True, text=True
+    )
     assert proc.returncode == 0 and proc.stdout.startswith("hgloc ")
 
 
 def test_demo_pipeline_small(tmp_path, capsys):
     # The real demo's sizes take minutes (run by `make demo`); this checks its wiring end to end.
-    config = DemoConfig(frames=6, render_size=(48, 64), image_size=32, crop=32, epochs=2, milestones=(1,), batch_size=4)
+    config = DemoConfig(
+        frames=6,
+        render_size=(48, 64),
+        image_size=32,
+        crop=32,
+        epochs=2,
+        milestones=(1,),
+        batch_size=4,
+    )
     code = run_demo(tmp_path / "demo", config=config, progress=False)
     out = capsys.readouterr().out
     assert code in (0, 1)

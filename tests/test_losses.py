@@ -44,7 +44,7 @@ def test_pose_loss_scale_invariant_in_prediction_and_zero_at_fit():
 
 def test_learned_loss_initial_values_and_formula():
     loss = LearnedPoseLoss()
-    assert float(loss.s_t) == 0.0 and float(loss.s_q) == -3.0
+    assert loss.s_t.item() == 0.0 and loss.s_q.item() == -3.0
     assert {n for n, _ in loss.named_parameters()} == {"s_t", "s_q"}
     q_pred, t_pred, q_true, t_true = _batch(torch.float32)
     total, parts = loss(q_pred, t_pred, q_true, t_true)
