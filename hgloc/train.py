@@ -347,6 +347,8 @@ def _train_epoch(net, loss_fn, opt, augment, loader, device, config, d: _Dist, e
         loss, parts = loss_fn(q_pred.float(), t_pred.float(), q_true, t_true)
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        if d.world > 1:
+            _average_gradients(loss_fn)
         opt.step()
         n = image.shape[0]
         seen += n
@@ -363,6 +365,15 @@ def _train_epoch(net, loss_fn, opt, augment, loader, device, config, d: _Dist, e
     if hasattr(loss_fn, "s_t"):
         record["s_t"], record["s_q"] = float(loss_fn.s_t), float(loss_fn.s_q)
     return record
+
+
+def _average_gradients(module: torch.nn.Module) -> None:
+    # DDP averages the model's gradients; the learned loss weights live outside the DDP
+    # module, so average theirs here or the ranks' s_t, s_q would drift apart.
+    for p in module.parameters():
+        if p.grad is not None:
+            dist.all_reduce(p.grad)
+            p.grad /= dist.get_world_size()
 
 
 def _validation(model, test_ds, config: TrainConfig, device: torch.device) -> dict:

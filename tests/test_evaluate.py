@@ -58,6 +58,21 @@ def test_corrupt_and_foreign_checkpoints(tiny_data, tmp_path, capsys):
     assert "not an hgloc checkpoint" in capsys.readouterr().err
 
 
+def test_checkpoint_from_another_model(tiny_data, run, tmp_path, capsys):
+    import torch
+
+    from hgloc.checkpoint import load_checkpoint
+
+    data, _ = tiny_data
+    ckpt = load_checkpoint(run / "best.pt")
+    ckpt["model_config"] = {**ckpt["model_config"], "fusion": "concat"}  # weights are for "sum"
+    other = tmp_path / "other.pt"
+    torch.save(ckpt, other)
+    assert main(["eval", "--checkpoint", str(other), "--data", str(data)]) == 1
+    err = capsys.readouterr().err
+    assert "other.pt" in err and "do not match" in err
+
+
 def test_localize(tiny_data, run, tmp_path, capsys):
     data, scene = tiny_data
     frames = sorted((data.parent / "raw" / scene / "seq-03").glob("*.color.png"))[:3]

@@ -126,7 +126,7 @@ def test_ddp_two_gloo_processes(tiny_data, tmp_path):
         "-m", "hgloc", "train", "--data", str(data), "--scene", scene, "--out", str(run),
         "--head", "spp", "--hidden", "128", "--spp-levels", "1,2", "--encoder-weights", "none",
         "--crop-size", "32", "--epochs", "2", "--batch-size", "8", "--workers", "0", "--device", "cpu",
-        "--no-progress",
+        "--loss", "learned", "--no-progress",
     ]  # fmt: skip
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
@@ -135,6 +135,8 @@ def test_ddp_two_gloo_processes(tiny_data, tmp_path):
     assert [r["epoch"] for r in recs] == [1, 2]
     config = json.loads((run / "config.json").read_text())
     assert config["world_size"] == 2 and config["batch_per_rank"] == 4
+    # The learned loss weights moved (their gradients are averaged across ranks).
+    assert recs[-1]["s_q"] != -3.0
     assert sorted(p.name for p in run.iterdir() if p.is_file()) == [
         "best.pt",
         "config.json",
