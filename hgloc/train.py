@@ -33,7 +33,7 @@ from hgloc.data.shards import ShardDataset
 from hgloc.errors import CheckpointError, HglocError
 from hgloc.evaluate import predict
 from hgloc.losses import build_loss
-from hgloc.metrics import pose_errors, summarize
+from hgloc.metrics import format_result, pose_errors, summarize
 from hgloc.models import build_model
 
 __all__ = ["DEFAULT_BETA", "TrainConfig", "default_beta", "train"]
@@ -312,6 +312,8 @@ def _train(config: TrainConfig, d: _Dist) -> Path:
             if d.world > 1:
                 dist.barrier()  # the other ranks wait while rank 0 validates
         if d.main:
+            if config.progress:
+                tqdm.write(_epoch_line(record, config.epochs))
             with open(out / "metrics.jsonl", "a") as f:
                 f.write(json.dumps(record) + "\n")
             save("last.pt", epoch, resumable=True)
@@ -365,6 +367,18 @@ def _train_epoch(net, loss_fn, opt, augment, loader, device, config, d: _Dist, e
     if hasattr(loss_fn, "s_t"):
         record["s_t"], record["s_q"] = float(loss_fn.s_t), float(loss_fn.s_q)
     return record
+
+
+def _epoch_line(record: dict, epochs: int) -> str:
+    line = (
+        f"epoch {record['epoch']}/{epochs}  loss {record['loss']:.4f} "
+        f"(t {record['loss_t']:.4f}, q {record['loss_q']:.4f})  lr {record['lr']:.0e}  "
+        f"{record['images_per_s']:.0f} img/s"
+    )
+    if "val" in record:
+        v = record["val"]
+        line += f"  val {format_result(v['median_translation_m'], v['median_rotation_deg'])}"
+    return line
 
 
 def _average_gradients(module: torch.nn.Module) -> None:

@@ -312,17 +312,30 @@ def test_prepare_reads_both_synth_layouts_identically(tmp_path):
     from hgloc.data.prepare import prepare
     from hgloc.geometry import pose_to_matrix
 
-    kw = dict(scene="lay", train_seqs=(1,), test_seqs=(2,), frames=4, seed=3, image_size=(48, 64), progress=False)
+    kw = dict(
+        scene="lay",
+        train_seqs=(1,),
+        test_seqs=(2,),
+        frames=4,
+        seed=3,
+        image_size=(48, 64),
+        progress=False,
+    )
     synth_scene(tmp_path / "folders", **kw)
     synth_scene(tmp_path / "zips", zipped=True, **kw)
     shards = {}
     for layout in ("folders", "zips"):
-        (manifest,) = prepare(tmp_path / layout, tmp_path / f"out-{layout}", workers=0, image_size=32, progress=False)
+        (manifest,) = prepare(
+            tmp_path / layout, tmp_path / f"out-{layout}", workers=0, image_size=32, progress=False
+        )
         with h5py.File(manifest.parent / "test-00000.h5") as f:
             shards[layout] = {k: f[k][()] for k in ("images", "q", "t", "seq", "frame")}
     for key in shards["folders"]:
         np.testing.assert_array_equal(shards["folders"][key], shards["zips"][key])
     # The shard poses are the pose files' matrices.
     T = parse_pose((tmp_path / "folders" / "lay" / "seq-02" / "frame-000001.pose.txt").read_text())
-    got = pose_to_matrix(torch.from_numpy(shards["folders"]["q"][1]).double(), torch.from_numpy(shards["folders"]["t"][1]).double())
+    got = pose_to_matrix(
+        torch.from_numpy(shards["folders"]["q"][1]).double(),
+        torch.from_numpy(shards["folders"]["t"][1]).double(),
+    )
     np.testing.assert_allclose(got.numpy(), T, atol=1e-5)
