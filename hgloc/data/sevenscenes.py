@@ -14,6 +14,7 @@ or, as the official archives: ``ROOT/<scene>.zip`` holding ``<scene>/TrainSplit.
 
 from __future__ import annotations
 
+import abc
 import os
 import re
 import struct
@@ -185,7 +186,7 @@ def _group_frames(names, where: str) -> dict[int, dict[str, str]]:
     return frames
 
 
-class SceneSource:
+class SceneSource(abc.ABC):
     """One 7-Scenes scene, from a folder or an official archive (see :func:`open_scene`).
 
     Handles are opened lazily and per process: a source can be pickled (to worker processes)
@@ -218,28 +219,29 @@ class SceneSource:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - a no-op for layouts without handles
         """Close any open file handles (they are reopened on the next read)."""
 
-    # -- to implement -------------------------------------------------------------------
+    # -- implemented by each layout -----------------------------------------------------
+    @abc.abstractmethod
     def _read_text(self, name: str) -> str | None:
-        raise NotImplementedError
+        """Return the text of a top-level file of the scene, or None when it is absent."""
 
+    @abc.abstractmethod
     def _sequence_files(self, seq: int) -> tuple[dict[int, dict[str, str]], dict[str, str]]:
         """Return ``({frame: {kind: name}}, {name: stamp})`` of one sequence."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def read(self, rec: FrameRecord, kind: str) -> bytes:
         """Return the raw bytes of ``kind`` (``color``, ``depth``, ``pose``) of frame ``rec``."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def describe(self, rec: FrameRecord | None = None, kind: str = "color", name: str = "") -> str:
         """Return a user-facing location of a file of this scene, for messages."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def has_sequence(self, seq: int) -> bool:
         """Return whether sequence ``seq`` is present."""
-        raise NotImplementedError
 
     # -- shared -------------------------------------------------------------------------
     def split_sequences(self, split: str) -> list[int]:
