@@ -375,19 +375,20 @@ def _cmd_demo(a) -> int:
 def _cmd_models(a) -> int:
     from hgloc.models import describe_presets
 
+    def cell(v) -> str:
+        return "-" if v is None else f"{v:,}" if isinstance(v, int) else str(v)
+
     rows = describe_presets()
     keys = list(rows[0].keys())
-    width = {
-        k: max(len(k), *(len(f"{r[k]:,}" if isinstance(r[k], int) else str(r[k])) for r in rows))
-        for k in keys
-    }
-    print("  ".join(k.ljust(width[k]) for k in keys))
+    width = {k: max(len(k), *(len(cell(r[k])) for r in rows)) for k in keys}
+    print("  ".join(k.ljust(width[k]) for k in keys).rstrip())
     for r in rows:
-        print(
-            "  ".join(
-                (f"{r[k]:,}" if isinstance(r[k], int) else str(r[k])).ljust(width[k]) for k in keys
-            )
-        )
+        print("  ".join(cell(r[k]).ljust(width[k]) for k in keys).rstrip())
+    print(
+        "\nparameters at 224x224 input. The conv head's FC layer (32x56x56 = 100,352 -> 2048) alone\n"
+        "has 205.5M parameters (~0.8 GB of fp32 weights; Adam triples that); '--head spp' replaces\n"
+        "the conv module with spatial pyramid pooling (~27-30M parameters in all)."
+    )
     return 0
 
 
