@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 __all__ = [
-    "SMOKE",
+    "SMOKE_MODEL",
+    "SMOKE_TRAIN",
     "Variant",
     "recipe_parser",
     "resolve_data",
@@ -36,15 +37,16 @@ class Variant:
     train: dict = field(default_factory=dict)
 
 
-#: Training overrides of ``--smoke``: tiny images, crops and regressor, no ImageNet weights.
-SMOKE = {
+#: ``--smoke``: training overrides (tiny crops and batches, no ImageNet weights) and model
+#: options (a narrow regressor) for a run of seconds.
+SMOKE_TRAIN = {
     "crop_size": (32, 32),
     "batch_size": 8,
     "encoder_weights": None,
     "workers": 0,
     "eval_every": 0,
-    "hidden": 64,
 }
+SMOKE_MODEL = {"hidden": 64}
 
 
 def recipe_parser(description: str) -> argparse.ArgumentParser:
@@ -101,13 +103,10 @@ def resolve_data(args: argparse.Namespace) -> tuple[Path, list[str]]:
 def _train_config(args, data: Path, scene: str, variant: Variant, run: Path):
     from hgloc.train import TrainConfig
 
-    options = dict(variant.options)
-    overrides = dict(variant.train)
+    options, overrides = dict(variant.options), dict(variant.train)
     if args.smoke:
-        smoke = dict(SMOKE)
-        options.setdefault("hidden", smoke.pop("hidden"))
-        smoke.pop("hidden", None)
-        overrides = {**smoke, **overrides}
+        options = {**SMOKE_MODEL, **options}
+        overrides = {**SMOKE_TRAIN, **overrides}
     weights = None if str(args.encoder_weights).lower() == "none" else args.encoder_weights
     base = dict(
         data=str(data), scene=scene, out=str(run), model=variant.model, model_options=options,

@@ -253,6 +253,8 @@ def _train(config: TrainConfig, d: _Dist) -> Path:
         ).to(device)
     except ValueError as err:  # unknown preset or option, bad sizes: a usage problem
         raise HglocError(f"cannot build model {config.model!r}: {err}") from None
+    if device.type == "cuda":
+        model = model.to(memory_format=torch.channels_last)  # before the optimiser sees it
     loss_fn = build_loss(config.loss, config.resolved_beta()).to(device)
     params = list(model.parameters()) + list(loss_fn.parameters())
     # The fused kernel is ~5x faster than the default on CPU (measured: 19 vs 94 ms per step
@@ -263,8 +265,6 @@ def _train(config: TrainConfig, d: _Dist) -> Path:
     sched = torch.optim.lr_scheduler.MultiStepLR(
         opt, list(config.resolved_milestones()), config.lr_gamma
     )
-    if device.type == "cuda":
-        model = model.to(memory_format=torch.channels_last)
     stats = {
         "mean": list(train_ds.mean),
         "std": list(train_ds.std),
