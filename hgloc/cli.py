@@ -411,6 +411,9 @@ def main(argv: list[str] | None = None) -> int:
     except (HglocError, FileExistsError) as err:
         print(f"hgloc {args.command}: error: {err}", file=sys.stderr)
         return 1
+    except ValueError as err:  # an argument value the library rejected: a usage error
+        print(f"hgloc {args.command}: error: {err}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"hgloc {args.command}: interrupted", file=sys.stderr)
         return 130

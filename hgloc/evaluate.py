@@ -261,6 +261,9 @@ def localize(checkpoint, images: Sequence, device: str = "auto") -> Iterator[dic
         except Exception as err:  # torchvision raises RuntimeError/ValueError/OSError variously
             yield {"image": str(image), "error": f"cannot read image: {err}"}
             continue
+        if rgb.dtype != torch.uint8:  # e.g. a 16-bit depth PNG picked up by a glob
+            yield {"image": str(image), "error": f"not an 8-bit colour image ({rgb.dtype})"}
+            continue
         x = resize_smaller_side(rgb, ckpt["image_size"])[None].to(dev)
         with torch.no_grad():
             q, t = model(augment(x))

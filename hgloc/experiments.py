@@ -113,7 +113,9 @@ def _train_config(args, data: Path, scene: str, variant: Variant, run: Path):
         epochs=args.epochs or (1 if args.smoke else 120), encoder_weights=weights, device=args.device,
         workers=args.workers, seed=args.seed, progress=not args.no_progress,
     )  # fmt: skip
-    return TrainConfig(**{**base, **overrides})
+    # An interrupted run continues from its last.pt instead of starting over.
+    resume = (run / "last.pt").exists()
+    return TrainConfig(**{**base, "resume": resume, **overrides})
 
 
 def run_variants(args: argparse.Namespace, variants: Sequence[Variant]) -> list[dict]:

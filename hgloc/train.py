@@ -137,7 +137,10 @@ def _resolve_device(name: str, local_rank: int) -> torch.device:
 
 def _autocast(device: torch.device, precision: str):
     if precision == "auto":
-        precision = "bf16" if device.type == "cuda" else "fp32"
+        # bf16 autocast pays off on tensor cores with native bf16 (Ampere, compute 8.x, and
+        # newer); older GPUs emulate it, so "auto" keeps fp32 there.
+        native = device.type == "cuda" and torch.cuda.get_device_capability(device)[0] >= 8
+        precision = "bf16" if native else "fp32"
     if precision == "fp32":
         return nullcontext()
     if precision == "bf16":
@@ -153,8 +156,25 @@ def _validate(config: TrainConfig, world: int) -> None:
             f"--batch-size {config.batch_size} must be a positive multiple of the "
             f"number of processes ({world}): it is the global batch, split across ranks"
         )
+    if config.batch_size // world < 2:
+        raise HglocError(
+            f"--batch-size {config.batch_size} gives {config.batch_size // world} frame(s) per "
+            "process: BatchNorm needs at least 2"
+        )
     if config.loss not in ("beta", "learned"):
         raise HglocError(f"unknown loss {config.loss!r}: expected beta or learned")
+    if not config.resolved_beta() > 0:
+        raise HglocError(f"--beta must be positive, got {config.beta}")
+
+
+def _check_crop(config: TrainConfig, ds) -> None:
+    h, w = ds.image_size
+    ch, cw = config.crop_size
+    if ch > h or cw > w:
+        raise HglocError(
+            f"--crop-size {ch}x{cw} is larger than the prepared images of {config.data}/"
+            f"{config.scene} ({h}x{w}): prepare with a larger --image-size or crop smaller"
+        )
 
 
 def _epoch_seed(config: TrainConfig, epoch: int, rank: int) -> int:
@@ -196,11 +216,14 @@ def _tensorboard(out: Path):
 def _read_metrics(path: Path, upto_epoch: int) -> list[str]:
     if not path.exists():
         return []
-    return [
-        line
-        for line in path.read_text().splitlines()
-        if line and json.loads(line)["epoch"] <= upto_epoch
-    ]
+    kept = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line)["epoch"] <= upto_epoch:
+                kept.append(line)
+        except (ValueError, KeyError, TypeError):
+            continue  # a line half-written when the run was killed
+    return kept
 
 
 def _full_config(config: TrainConfig, model, d: _Dist, device: torch.device) -> dict:
@@ -243,6 +266,7 @@ def _train(config: TrainConfig, d: _Dist) -> Path:
     out = Path(config.out)
     train_ds = ShardDataset(config.data, config.scene, "train", in_memory=config.in_memory)
     test_ds = ShardDataset(config.data, config.scene, "test", in_memory=config.in_memory)
+    _check_crop(config, train_ds)
     torch.manual_seed(config.seed)  # model initialisation is identical on every rank
     try:
         model = build_model(
@@ -306,19 +330,23 @@ def _train(config: TrainConfig, d: _Dist) -> Path:
         if epoch == config.epochs or (config.eval_every and epoch % config.eval_every == 0):
             if d.main:
                 record["val"] = _validation(model, test_ds, config, device)
-                if record["val"]["median_translation_m"] < best:
-                    best = record["val"]["median_translation_m"]
+                median = record["val"]["median_translation_m"]
+                # A non-finite median never counts as better, but the last epoch writes a
+                # best.pt if no validation produced one, so every finished run has one.
+                better = math.isfinite(median) and median < best
+                if better or (epoch == config.epochs and not (out / "best.pt").exists()):
+                    best = median if better else best
                     save("best.pt", epoch, resumable=False)
             if d.world > 1:
                 dist.barrier()  # the other ranks wait while rank 0 validates
         if d.main:
-            if config.progress:
-                tqdm.write(_epoch_line(record, config.epochs))
+            tqdm.write(_epoch_line(record, config.epochs))
             with open(out / "metrics.jsonl", "a") as f:
                 f.write(json.dumps(record) + "\n")
             save("last.pt", epoch, resumable=True)
             if writer is not None:
-                for k, v in record.items():
+                scalars = {**record, **{f"val/{k}": v for k, v in record.get("val", {}).items()}}
+                for k, v in scalars.items():
                     if isinstance(v, (int, float)):
                         writer.add_scalar(k, v, epoch)
     if writer is not None:
@@ -361,8 +389,17 @@ def _train_epoch(net, loss_fn, opt, augment, loader, device, config, d: _Dist, e
             loss=f"{loss.item():.4f}", img_s=f"{seen * d.world / (time.perf_counter() - t0):.1f}"
         )
     elapsed = time.perf_counter() - t0
+    if d.world > 1:  # epoch means over all ranks' frames, not rank 0's alone
+        sums = torch.tensor(
+            [total["loss"], total["loss_t"], total["loss_q"], seen],
+            dtype=torch.float64,
+            device=device,
+        )
+        dist.all_reduce(sums)
+        total = dict(zip(("loss", "loss_t", "loss_q"), sums[:3].tolist()))
+        seen = int(sums[3].item()) // d.world
     record = {"epoch": epoch, "lr": opt.param_groups[0]["lr"], "time_s": elapsed}
-    record.update({k: v / max(seen, 1) for k, v in total.items()})
+    record.update({k: v / max(seen * d.world, 1) for k, v in total.items()})
     record["images_per_s"] = seen * d.world / elapsed if elapsed > 0 else 0.0
     if hasattr(loss_fn, "s_t"):
         record["s_t"], record["s_q"] = float(loss_fn.s_t), float(loss_fn.s_q)
@@ -435,6 +472,18 @@ def _save(
     atomic_save(ckpt, path)
 
 
+def _match_state_layout(opt: torch.optim.Optimizer) -> None:
+    # load_state_dict keeps the saved tensors' strides, but the fused Adam kernel assumes
+    # each moment buffer has its parameter's layout (channels_last on CUDA, contiguous on
+    # CPU): a resume on the other kind of device would otherwise silently corrupt updates.
+    for group in opt.param_groups:
+        for p in group["params"]:
+            state = opt.state.get(p, {})
+            for k, v in state.items():
+                if isinstance(v, torch.Tensor) and v.shape == p.shape:
+                    state[k] = torch.empty_like(p).copy_(v)
+
+
 def _restore(path: Path, model, loss_fn, opt, sched, config: TrainConfig) -> tuple[int, float]:
     if not path.exists():
         raise CheckpointError(f"--resume: {path} does not exist (nothing to resume)")
@@ -446,11 +495,20 @@ def _restore(path: Path, model, loss_fn, opt, sched, config: TrainConfig) -> tup
             f"--resume: {path} was written for model {ckpt['model_config']}, "
             f"but this run builds {model.config}"
         )
-    model.load_state_dict(ckpt["model"])
-    loss_fn.load_state_dict(ckpt["loss_state"])
-    opt.load_state_dict(ckpt["optimizer"])
-    sched.load_state_dict(ckpt["scheduler"])
-    torch.set_rng_state(ckpt["rng"])
+    saved_loss = ckpt.get("train_config", {}).get("loss")
+    if saved_loss is not None and saved_loss != config.loss:
+        raise CheckpointError(
+            f"--resume: {path} was trained with --loss {saved_loss}, not {config.loss}"
+        )
+    try:
+        model.load_state_dict(ckpt["model"])
+        loss_fn.load_state_dict(ckpt["loss_state"])
+        opt.load_state_dict(ckpt["optimizer"])
+        sched.load_state_dict(ckpt["scheduler"])
+        torch.set_rng_state(ckpt["rng"])
+    except (RuntimeError, ValueError, KeyError, TypeError) as err:
+        raise CheckpointError(f"--resume: {path} does not fit this run: {err}") from None
+    _match_state_layout(opt)
     done = int(ckpt["epoch"])
     # The schedule follows this run's configuration (a resumed run may extend --epochs):
     # reapply its milestones, multiplying the way MultiStepLR does so the lr is bit-identical.
@@ -462,5 +520,6 @@ def _restore(path: Path, model, loss_fn, opt, sched, config: TrainConfig) -> tup
             lr *= config.lr_gamma
     for group in opt.param_groups:
         group["lr"] = lr
+        group["weight_decay"] = config.weight_decay
     best = ckpt.get("best_median_translation_m")
     return done + 1, math.inf if best is None else float(best)

@@ -77,12 +77,13 @@ def test_localize(tiny_data, run, tmp_path, capsys):
     data, scene = tiny_data
     frames = sorted((data.parent / "raw" / scene / "seq-03").glob("*.color.png"))[:3]
     missing = tmp_path / "missing.png"
-    assert (
-        main(["localize", "--checkpoint", str(run / "best.pt"), *map(str, frames), str(missing)])
-        == 1
-    )
+    depth = frames[0].with_name(
+        frames[0].name.replace("color", "depth")
+    )  # 16-bit: refused, not fatal
+    args = [str(depth), *map(str, frames), str(missing)]
+    assert main(["localize", "--checkpoint", str(run / "best.pt"), *args]) == 1
     captured = capsys.readouterr()
     lines = [json.loads(line) for line in captured.out.splitlines()]
     assert [rec["image"] for rec in lines] == list(map(str, frames))
     assert all(len(rec["q"]) == 4 and len(rec["t"]) == 3 and rec["q"][0] >= 0 for rec in lines)
-    assert "missing.png" in captured.err
+    assert "missing.png" in captured.err and "not an 8-bit colour image" in captured.err

@@ -14,6 +14,7 @@ import torch
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
 from hgloc.cli import main
 from hgloc.data.shards import ShardDataset
+from hgloc.errors import CheckpointError
 from hgloc.evaluate import mean_pose_baseline, predict
 from hgloc.metrics import pose_errors, summarize
 from hgloc.train import TrainConfig, train
@@ -143,3 +144,61 @@ def test_ddp_two_gloo_processes(tiny_data, tmp_path):
         "last.pt",
         "metrics.jsonl",
     ]
+
+
+def test_bad_settings_are_clear_errors(tiny_data, tmp_path, capsys):
+    data, scene = tiny_data
+    base = ["train", "--data", str(data), "--scene", scene, "--out", str(tmp_path / "x"), "--encoder-weights",
+            "none", "--head", "spp", "--workers", "0", "--no-progress"]  # fmt: skip
+    for extra, message in [
+        (["--crop-size", "64"], "larger than the prepared images"),
+        (["--crop-size", "32", "--batch-size", "1"], "BatchNorm needs at least 2"),
+        (["--crop-size", "32", "--beta", "0"], "--beta must be positive"),
+    ]:
+        assert main([*base, *extra]) == 1
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "x" / "config.json").exists()
+
+
+def test_resume_with_other_loss_and_torn_metrics(tiny_data, tmp_path, capsys):
+    data, scene = tiny_data
+    run = train(_config(data, scene, tmp_path / "r", epochs=1))
+    with open(run / "metrics.jsonl", "a") as f:
+        f.write('{"epoch": 2, "lo')  # a line cut short by a kill
+    resumed = train(_config(data, scene, tmp_path / "r", epochs=2, resume=True))
+    assert [r["epoch"] for r in _records(resumed)] == [1, 2]
+    with pytest.raises(CheckpointError, match="--loss beta"):
+        train(_config(data, scene, tmp_path / "r", epochs=3, resume=True, loss="learned"))
+
+
+def test_optimizer_state_takes_the_parameter_layout():
+    from hgloc.train import _match_state_layout
+
+    p = torch.nn.Parameter(torch.randn(2, 3, 4, 4))
+    opt = torch.optim.Adam([p], fused=True)
+    p.grad = torch.randn_like(p)
+    opt.step()
+    state = opt.state[p]
+    state["exp_avg"] = state["exp_avg"].contiguous(memory_format=torch.channels_last)
+    before = state["exp_avg"].clone()
+    _match_state_layout(opt)
+    assert opt.state[p]["exp_avg"].stride() == p.stride()
+    assert torch.equal(opt.state[p]["exp_avg"], before)
+
+
+def test_best_checkpoint_written_even_if_validation_is_nan(tiny_data, tmp_path, monkeypatch):
+    import hgloc.train as train_module
+
+    data, scene = tiny_data
+    nan = {
+        k: float("nan")
+        for k in (
+            "median_translation_m",
+            "median_rotation_deg",
+            "mean_translation_m",
+            "mean_rotation_deg",
+        )
+    }
+    monkeypatch.setattr(train_module, "_validation", lambda *a, **k: dict(nan))
+    run = train(_config(data, scene, tmp_path / "n", epochs=2, eval_every=1))
+    assert load_checkpoint(run / "best.pt")["epoch"] == 2

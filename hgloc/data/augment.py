@@ -1,8 +1,9 @@
 """Image preprocessing: the shard rescale and kornia pipelines applied to whole batches.
 
-Randomness: kornia draws its augmentation parameters from the **global** torch RNG (on the
-CPU), so ``torch.manual_seed(s)`` before a run makes :class:`TrainAugment` reproducible; a
-separate ``torch.Generator`` cannot be passed to it.
+Randomness: kornia draws its augmentation parameters from the **global** torch RNG of the
+batch's device (seeded on every device by ``torch.manual_seed``), so ``torch.manual_seed(s)``
+before a run makes :class:`TrainAugment` reproducible; a separate ``torch.Generator``
+cannot be passed to it.
 """
 
 from __future__ import annotations
@@ -111,8 +112,9 @@ class TrainAugment(nn.Module):
     Args:
         crop_size: ``(h, w)`` of the crops.
         mean, std: per-channel statistics on the 0..1 scale (the manifest's); required.
-        jitter: ``None`` (off) or kornia ``ColorJitter`` arguments: a dict such as
-            ``{"brightness": 0.2, "contrast": 0.2}`` or a tuple ``(b, c, s, h)``.
+        jitter: ``None`` (off); a float ``x`` (brightness, contrast and saturation ``x``, hue
+            0: what ``hgloc train --jitter x`` passes); or kornia ``ColorJitter`` arguments: a
+            dict such as ``{"brightness": 0.2, "contrast": 0.2}`` or a tuple ``(b, c, s, h)``.
 
     Input uint8 ``(B, 3, H, W)`` on any device; output float32 ``(B, 3, h, w)`` there.
     """
@@ -122,13 +124,16 @@ class TrainAugment(nn.Module):
         crop_size: tuple[int, int] = (224, 224),
         mean: Sequence[float] | None = None,
         std: Sequence[float] | None = None,
-        jitter: dict | Sequence[float] | None = None,
+        jitter: float | dict | Sequence[float] | None = None,
     ):
         super().__init__()
         self.crop_size = tuple(crop_size)
         self.crop = K.RandomCrop(self.crop_size)
         if jitter is None:
             self.jitter = None
+        elif isinstance(jitter, (int, float)):
+            # One strength for brightness, contrast and saturation (hue untouched): --jitter X.
+            self.jitter = K.ColorJitter(float(jitter), float(jitter), float(jitter), 0.0, p=1.0)
         elif isinstance(jitter, dict):
             self.jitter = K.ColorJitter(**{"p": 1.0, **jitter})
         else:

@@ -88,3 +88,13 @@ def test_requires_stats_and_uint8():
         TrainAugment((224, 224))
     with pytest.raises(ValueError, match="uint8"):
         EvalAugment((224, 224), MEAN, STD)(torch.zeros(1, 3, 256, 256))
+
+
+def test_jitter_strength_float_as_the_cli_passes():
+    from hgloc.data.augment import TrainAugment as _TA
+
+    aug = _TA((16, 16), (0.5, 0.5, 0.5), (0.2, 0.2, 0.2), jitter=0.2)
+    x = torch.randint(0, 256, (2, 3, 20, 20), dtype=torch.uint8)
+    torch.manual_seed(0)
+    out = aug(x)
+    assert out.shape == (2, 3, 16, 16) and torch.isfinite(out).all()
