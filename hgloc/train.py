@@ -135,17 +135,22 @@ def _resolve_device(name: str, local_rank: int) -> torch.device:
     return torch.device("cpu")
 
 
-def _autocast(device: torch.device, precision: str):
+def _resolve_precision(device: torch.device, precision: str) -> str:
+    """Return ``"bf16"`` or ``"fp32"`` for a ``--precision`` value on ``device``."""
     if precision == "auto":
         # bf16 autocast pays off on tensor cores with native bf16 (Ampere, compute 8.x, and
         # newer); older GPUs emulate it, so "auto" keeps fp32 there.
         native = device.type == "cuda" and torch.cuda.get_device_capability(device)[0] >= 8
-        precision = "bf16" if native else "fp32"
-    if precision == "fp32":
+        return "bf16" if native else "fp32"
+    if precision not in ("fp32", "bf16"):
+        raise HglocError(f"unknown precision {precision!r}: expected auto, fp32 or bf16")
+    return precision
+
+
+def _autocast(device: torch.device, precision: str):
+    if _resolve_precision(device, precision) == "fp32":
         return nullcontext()
-    if precision == "bf16":
-        return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
-    raise HglocError(f"unknown precision {precision!r}: expected auto, fp32 or bf16")
+    return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
 
 
 def _validate(config: TrainConfig, world: int) -> None:
@@ -235,6 +240,7 @@ def _full_config(config: TrainConfig, model, d: _Dist, device: torch.device) -> 
         "world_size": d.world,
         "batch_per_rank": config.batch_size // d.world,
         "device_resolved": str(device),
+        "precision_resolved": _resolve_precision(device, config.precision),
         "hgloc_version": __version__,
         "torch_version": str(torch.__version__),
     }
