@@ -32,6 +32,14 @@ def _config(data, scene, out, **kw) -> TrainConfig:
     return TrainConfig(**base)
 
 
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
 def _records(run):
     return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
 
@@ -123,7 +131,7 @@ def test_ddp_two_gloo_processes(tiny_data, tmp_path):
     data, scene = tiny_data
     run = tmp_path / "ddp"
     cmd = [
-        sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29517",
+        sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", str(_free_port()),
         "-m", "hgloc", "train", "--data", str(data), "--scene", scene, "--out", str(run),
         "--head", "spp", "--hidden", "128", "--spp-levels", "1,2", "--encoder-weights", "none",
         "--crop-size", "32", "--epochs", "2", "--batch-size", "8", "--workers", "0", "--device", "cpu",
