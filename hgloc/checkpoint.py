@@ -6,13 +6,13 @@ A checkpoint is a plain dict saved with :func:`torch.save` and always loaded wit
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import torch
 
 from hgloc import __version__
 from hgloc.errors import CheckpointError
+from hgloc.utils import atomic_write
 
 FORMAT = "hgloc-checkpoint"
 VERSION = 1
@@ -48,11 +48,7 @@ def make_checkpoint(
 
 def atomic_save(obj, path) -> Path:
     """Save ``obj`` with torch.save to a temporary name, then rename it to ``path``."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-    return path
+    return atomic_write(path, lambda tmp: torch.save(obj, tmp))
 
 
 def load_checkpoint(path, map_location="cpu") -> dict:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -18,9 +17,10 @@ from torch.utils.data import DataLoader
 from tqdm.auto import tqdm
 
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
-from hgloc.errors import DataError, HglocError
+from hgloc.errors import DataError
 from hgloc.geometry import canonical_quaternion
 from hgloc.metrics import format_result, paper_result, pose_errors, summarize
+from hgloc.utils import atomic_write, device_type
 
 __all__ = [
     "evaluate",
@@ -29,14 +29,6 @@ __all__ = [
     "predict",
     "results_table",
 ]
-
-
-def _device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise HglocError("--device cuda was asked for, but CUDA is not available here")
-    return torch.device(name)
 
 
 @torch.no_grad()
@@ -78,12 +70,6 @@ def predict(
     return {k: torch.cat(v) for k, v in out.items()}
 
 
-def _atomic_write(path: Path, write) -> None:
-    tmp = path.with_name(path.name + ".tmp" + path.suffix)
-    write(tmp)
-    os.replace(tmp, path)
-
-
 def _write_csv(path: Path, pred: dict, t_err, r_err) -> None:
     def write(tmp):
         with open(tmp, "w", newline="") as f:
@@ -106,7 +92,7 @@ def _write_csv(path: Path, pred: dict, t_err, r_err) -> None:
                     row += [f"{float(v):.7f}" for v in pred[k][i]]
                 w.writerow(row)
 
-    _atomic_write(path, write)
+    atomic_write(path, write)
 
 
 def _plots(out: Path, label: str, t_err, r_err) -> None:
@@ -127,7 +113,7 @@ def _plots(out: Path, label: str, t_err, r_err) -> None:
         ax.legend(loc="lower right")
     fig.suptitle("cumulative error")
     fig.tight_layout()
-    _atomic_write(out / "cdf.png", lambda p: fig.savefig(p, dpi=110, format="png"))
+    atomic_write(out / "cdf.png", lambda p: fig.savefig(p, dpi=110, format="png"))
     plt.close(fig)
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
@@ -137,7 +123,7 @@ def _plots(out: Path, label: str, t_err, r_err) -> None:
         ax.grid(alpha=0.3)
     fig.suptitle(f"error histograms: {label}")
     fig.tight_layout()
-    _atomic_write(out / "hist.png", lambda p: fig.savefig(p, dpi=110, format="png"))
+    atomic_write(out / "hist.png", lambda p: fig.savefig(p, dpi=110, format="png"))
     plt.close(fig)
 
 
@@ -164,7 +150,7 @@ def evaluate(
     ckpt = load_checkpoint(checkpoint)
     model = model_from_checkpoint(ckpt, checkpoint)
     scene = scene or ckpt["scene"]
-    dev = _device(device)
+    dev = torch.device(device_type(device))
     ds = ShardDataset(data, scene, "test")
     if min(ds.image_size) != ckpt["image_size"]:
         raise DataError(
@@ -193,7 +179,7 @@ def evaluate(
         out.mkdir(parents=True, exist_ok=True)
         _write_csv(out / "errors.csv", pred, t_err, r_err)
         _plots(out, f"{name} ({scene})", t_err, r_err)
-        _atomic_write(
+        atomic_write(
             out / "summary.json", lambda p: p.write_text(json.dumps(summary, indent=2) + "\n")
         )
     return summary
@@ -250,7 +236,7 @@ def localize(checkpoint, images: Sequence, device: str = "auto") -> Iterator[dic
     from hgloc.data.augment import EvalAugment, resize_smaller_side
 
     ckpt = load_checkpoint(checkpoint)
-    dev = _device(device)
+    dev = torch.device(device_type(device))
     model = model_from_checkpoint(ckpt, checkpoint).to(dev)
     augment = EvalAugment(tuple(ckpt["crop_size"]), ckpt["stats"]["mean"], ckpt["stats"]["std"]).to(
         dev

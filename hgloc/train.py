@@ -35,6 +35,7 @@ from hgloc.evaluate import predict
 from hgloc.losses import build_loss
 from hgloc.metrics import format_result, pose_errors, summarize
 from hgloc.models import build_model
+from hgloc.utils import atomic_write, device_type
 
 __all__ = ["DEFAULT_BETA", "TrainConfig", "default_beta", "train"]
 
@@ -120,19 +121,6 @@ def _init_distributed(device_kind: str) -> _Dist:
     if not dist.is_initialized():
         dist.init_process_group(backend="nccl" if device_kind == "cuda" else "gloo")
     return _Dist(dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0")))
-
-
-def _resolve_device(name: str, local_rank: int) -> torch.device:
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name == "cuda":
-        if not torch.cuda.is_available():
-            raise HglocError("--device cuda was asked for, but CUDA is not available here")
-        torch.cuda.set_device(local_rank)
-        return torch.device("cuda", local_rank)
-    if name != "cpu":
-        raise HglocError(f"unknown device {name!r}: expected auto, cpu or cuda")
-    return torch.device("cpu")
 
 
 def _resolve_precision(device: torch.device, precision: str) -> str:
@@ -253,12 +241,7 @@ def train(config: TrainConfig) -> Path:
         HglocError: bad configuration, missing data, or a ``--resume`` without a usable
             ``last.pt``.
     """
-    device_kind = (
-        "cuda"
-        if config.device == "cuda" or (config.device == "auto" and torch.cuda.is_available())
-        else "cpu"
-    )
-    d = _init_distributed(device_kind)
+    d = _init_distributed(device_type(config.device))
     try:
         return _train(config, d)
     finally:
@@ -268,7 +251,11 @@ def train(config: TrainConfig) -> Path:
 
 def _train(config: TrainConfig, d: _Dist) -> Path:
     _validate(config, d.world)
-    device = _resolve_device(config.device, d.local_rank)
+    if device_type(config.device) == "cuda":
+        torch.cuda.set_device(d.local_rank)
+        device = torch.device("cuda", d.local_rank)
+    else:
+        device = torch.device("cpu")
     out = Path(config.out)
     train_ds = ShardDataset(config.data, config.scene, "train", in_memory=config.in_memory)
     test_ds = ShardDataset(config.data, config.scene, "test", in_memory=config.in_memory)
@@ -319,9 +306,11 @@ def _train(config: TrainConfig, d: _Dist) -> Path:
     writer = None
     if d.main:
         out.mkdir(parents=True, exist_ok=True)
-        _atomic_text(out / "config.json", json.dumps(full, indent=2, default=str) + "\n")
+        config_text = json.dumps(full, indent=2, default=str) + "\n"
+        atomic_write(out / "config.json", lambda p: p.write_text(config_text))
         kept = _read_metrics(out / "metrics.jsonl", start - 1) if config.resume else []
-        _atomic_text(out / "metrics.jsonl", "".join(line + "\n" for line in kept))
+        kept_text = "".join(line + "\n" for line in kept)
+        atomic_write(out / "metrics.jsonl", lambda p: p.write_text(kept_text))
         writer = _tensorboard(out)
 
     def save(name: str, epoch: int, resumable: bool) -> None:
@@ -448,12 +437,6 @@ def _validation(model, test_ds, config: TrainConfig, device: torch.device) -> di
             "mean_rotation_deg",
         )
     }
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _save(

@@ -39,6 +39,7 @@ from hgloc.data.sevenscenes import (
 from hgloc.data.shards import MANIFEST_NAME, SCHEMA_VERSION, shard_name
 from hgloc.errors import DataError
 from hgloc.geometry import matrix_to_pose
+from hgloc.utils import atomic_write
 
 __all__ = ["prepare", "prepare_scene"]
 
@@ -540,9 +541,7 @@ def _write_json_if_changed(path: Path, obj: dict) -> None:
     text = json.dumps(obj, indent=2) + "\n"
     if path.is_file() and path.read_text() == text:
         return
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: tmp.write_text(text))
 
 
 def _remove_temps(out_dir: Path) -> None:
