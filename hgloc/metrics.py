@@ -6,6 +6,7 @@ per scene and method) as reference data. Imports only torch, kornia and numpy.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -138,14 +139,24 @@ def pose_errors(
     """Return per-frame ``(translation error m (*,), rotation error deg (*,))``.
 
     Quaternions are wxyz ``(*, 4)`` (normalised internally, sign-invariant); translations
-    ``(*, 3)`` camera centres in metres.
+    ``(*, 3)`` camera centres in metres. Both results have the promoted dtype of the four
+    inputs (float16/bfloat16 are computed in float32). A frame whose predicted or true
+    quaternion has (near) zero norm gets a NaN rotation error (see :mod:`hgloc.geometry`);
+    :func:`summarize` counts such frames as invalid.
     """
+    ts = [as_tensor(x) for x in (q_pred, t_pred, q_true, t_true)]
+    out = functools.reduce(torch.promote_types, (t.dtype for t in ts))
+    q_pred, t_pred, q_true, t_true = (t.to(out) for t in ts)
     return translation_error(t_pred, t_true), rotation_error_deg(q_pred, q_true)
 
 
 def threshold_key(metres: float, degrees: float) -> str:
     """Return the summary key of an accuracy threshold, e.g. ``"0.05m_5deg"``."""
     return f"{metres:g}m_{degrees:g}deg"
+
+
+def _errors(x) -> np.ndarray:
+    return as_tensor(x).detach().reshape(-1).double().cpu().numpy()
 
 
 def summarize(
@@ -162,25 +173,42 @@ def summarize(
             both its errors are at most the pair's values.
 
     Returns:
-        A dict with ``frames``, ``median_translation_m``, ``median_rotation_deg``,
-        ``mean_translation_m``, ``mean_rotation_deg`` and ``accuracy`` (``{"0.05m_5deg":
-        fraction, ...}``), all plain Python floats (JSON-ready). The median is the usual
-        one (mean of the two middle values for an even count), as numpy computes it.
+        A dict with ``frames``, ``invalid_frames``, ``median_translation_m``,
+        ``median_rotation_deg``, ``mean_translation_m``, ``mean_rotation_deg`` and
+        ``accuracy`` (``{"0.05m_5deg": fraction, ...}``), plain Python ints and floats. The
+        median is the usual one (mean of the two middle values for an even count), as numpy
+        computes it.
+
+    Invalid frames: a frame is invalid when either of its errors is not finite (NaN, as
+    :func:`pose_errors` gives for a zero quaternion, or inf). ``invalid_frames`` counts them.
+    Statistics are over all ``frames``, each non-finite error counting as ``+inf`` (an
+    infinitely bad prediction): an invalid frame is never within a threshold (fractions keep
+    all frames in the denominator), any invalid error makes its mean ``inf``, and its median
+    is ``inf`` when at least half of its errors are. So a model that predicts NaN everywhere
+    gets accuracy 0 and ``inf`` medians, never a good score. Each median and mean uses its
+    own errors: a frame with a NaN rotation but a finite translation error still
+    contributes that translation error. ``inf`` is kept as ``float("inf")``; ``json.dumps``
+    writes it as ``Infinity`` (which Python's ``json`` reads back, strict JSON parsers do not).
     """
-    t = as_tensor(t_err).detach().reshape(-1).double().cpu().numpy()
-    r = as_tensor(r_err).detach().reshape(-1).double().cpu().numpy()
+    t = _errors(t_err)
+    r = _errors(r_err)
     if t.shape != r.shape:
         raise ValueError(f"t_err and r_err differ in size: {t.shape[0]} vs {r.shape[0]}")
     if t.size == 0:
         raise ValueError("no errors to summarize (empty input)")
+    invalid = ~(np.isfinite(t) & np.isfinite(r))
+    t = np.where(np.isfinite(t), t, np.inf)
+    r = np.where(np.isfinite(r), r, np.inf)
     return {
         "frames": int(t.size),
+        "invalid_frames": int(invalid.sum()),
         "median_translation_m": float(np.median(t)),
         "median_rotation_deg": float(np.median(r)),
         "mean_translation_m": float(t.mean()),
         "mean_rotation_deg": float(r.mean()),
         "accuracy": {
-            threshold_key(m, d): float(((t <= m) & (r <= d)).mean()) for m, d in thresholds
+            threshold_key(m, d): float(((t <= m) & (r <= d) & ~invalid).mean())
+            for m, d in thresholds
         },
     }
 
@@ -189,14 +217,20 @@ def cumulative_curve(errors, max_value: float | None = None, num: int = 200):
     """Return ``(x, fraction)`` numpy arrays: the fraction of frames with error <= x.
 
     ``x`` is a uniform grid of ``num`` points from 0 to ``max_value`` (default: the largest
-    error), ready for ``plt.plot(x, fraction)`` as in the paper's Figure 3.
+    finite error), ready for ``plt.plot(x, fraction)`` as in the paper's Figure 3.
+    Non-finite errors (invalid frames) are never <= x but stay in the denominator, so with
+    any of them the curve never reaches 1; with only non-finite errors it is 0 on ``[0, 1]``.
     """
-    e = np.sort(as_tensor(errors).detach().reshape(-1).double().cpu().numpy())
+    e = _errors(errors)
     if e.size == 0:
         raise ValueError("no errors for a cumulative curve (empty input)")
-    top = float(e[-1]) if max_value is None else float(max_value)
+    finite = np.sort(e[np.isfinite(e)])
+    if max_value is not None:
+        top = float(max_value)
+    else:
+        top = float(finite[-1]) if finite.size else 0.0
     x = np.linspace(0.0, top if top > 0 else 1.0, num)
-    return x, np.searchsorted(e, x, side="right") / e.size
+    return x, np.searchsorted(finite, x, side="right") / e.size
 
 
 def format_result(translation_m: float, rotation_deg: float | None) -> str:

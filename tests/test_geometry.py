@@ -11,16 +11,21 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from hgloc.geometry import (
+    LAST_ROW_TOLERANCE,
     canonical_quaternion,
+    check_pose_matrix,
     compose_poses,
     invert_pose,
     matrix_to_pose,
+    normalize_quaternion,
     pose_to_matrix,
     project_to_rotation,
     quaternion_wxyz_to_xyzw,
     quaternion_xyzw_to_wxyz,
     relative_pose,
     rotation_error_deg,
+    rotation_matrix_check,
+    safe_norm,
     translation_error,
 )
 
@@ -176,6 +181,8 @@ def test_accepts_real_7scenes_pose_deviation():
         (torch.diag(torch.tensor([1.0, 1.0, -1.0, 1.0])), "not a rotation"),
         (torch.full((4, 4), float("nan")), "non-finite"),
         (torch.eye(3), "shape"),
+        (torch.diag(torch.tensor([1.0, 1.0, 1.0, 5.0])), "last row 0 0 0 5, not 0 0 0 1"),
+        (torch.tensor([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1e-3, 1]]), "last row"),
     ],
 )
 def test_matrix_to_pose_rejects(bad, match):
@@ -257,3 +264,140 @@ def test_project_to_rotation_matches_svd():
     ref = U @ Vt  # det > 0 here: the perturbation is far too small to reflect
     got = project_to_rotation(torch.from_numpy(R)).numpy()
     np.testing.assert_allclose(got, ref, atol=1e-12)
+
+
+# -- degenerate inputs, scale safety and dtypes --------------------------------------------
+
+IDENTITY = (1.0, 0.0, 0.0, 0.0)
+
+
+def test_zero_quaternion_gives_nan_rotation_error(device, dtype):
+    q = torch.tensor([[0.0, 0, 0, 0], IDENTITY, [0.5, 0.5, 0.5, 0.5]], dtype=dtype, device=device)
+    ref = torch.tensor(IDENTITY, dtype=dtype, device=device)
+    e = rotation_error_deg(q, ref)
+    assert torch.isnan(e[0]) and e[1] == 0 and abs(e[2].item() - 120) < 1e-3
+    e2 = rotation_error_deg(ref, q)  # either side
+    assert torch.isnan(e2[0]) and torch.isfinite(e2[1:]).all()
+    assert torch.isnan(rotation_error_deg(torch.zeros(4, dtype=dtype, device=device), ref))
+
+
+def test_nan_element_leaves_other_gradients_finite():
+    q = torch.tensor([[0.0, 0, 0, 0], [0.9, 0.1, 0.2, 0.3]], dtype=torch.float64)
+    q.requires_grad_(True)
+    e = rotation_error_deg(q, torch.tensor(IDENTITY, dtype=torch.float64))
+    assert torch.isnan(e[0])
+    e[1].backward()
+    assert torch.isfinite(q.grad).all() and (q.grad[0] == 0).all()
+
+
+def _raises_zero(fn):
+    with pytest.raises(ValueError, match=r"zero norm at index 1.*names no rotation"):
+        fn()
+
+
+def test_zero_quaternion_conversions_raise():
+    q = torch.tensor([IDENTITY, (0.0, 0.0, 0.0, 0.0)])
+    good = torch.tensor([IDENTITY, IDENTITY])
+    t = torch.zeros(2, 3)
+    _raises_zero(lambda: normalize_quaternion(q))
+    _raises_zero(lambda: canonical_quaternion(q))
+    _raises_zero(lambda: pose_to_matrix(q, t))
+    _raises_zero(lambda: invert_pose(q, t))
+    _raises_zero(lambda: compose_poses(q, t, good, t))
+    _raises_zero(lambda: compose_poses(good, t, q, t))
+    _raises_zero(lambda: relative_pose(good, t, q, t))
+    with pytest.raises(ValueError, match="zero norm: no component"):  # no index when unbatched
+        canonical_quaternion(torch.zeros(4))
+
+
+def test_near_zero_threshold_is_the_dtype_tiny():
+    # A subnormal-only quaternion is invalid; anything with a normal component is exact.
+    ref = torch.tensor(IDENTITY)
+    assert torch.isnan(rotation_error_deg(torch.tensor([1e-39, 1e-39, 0, 0]), ref))
+    assert torch.isnan(rotation_error_deg(torch.tensor([1e-5, 0, 0, 0]).half(), ref.half()))
+    tiny = torch.tensor([1e-30, 1e-30, 0, 0])
+    assert abs(rotation_error_deg(tiny, ref).item() - 90) < 1e-4
+    assert torch.allclose(canonical_quaternion(-tiny), torch.tensor([0.5**0.5, 0.5**0.5, 0, 0]))
+    assert torch.isfinite(normalize_quaternion(torch.tensor([1e-4, 0, 0, 0]).half())).all()
+
+
+def test_norms_are_scale_safe():
+    ref = torch.tensor(IDENTITY)
+    huge = torch.tensor([1e20, 1e20, 0.0, 0.0])  # its squares overflow float32
+    assert abs(rotation_error_deg(huge, ref).item() - 90) < 1e-4
+    assert torch.allclose(normalize_quaternion(huge), torch.tensor([0.5**0.5, 0.5**0.5, 0, 0]))
+    R = pose_to_matrix(huge, torch.zeros(3))[:3, :3]
+    assert torch.isfinite(R).all() and torch.allclose(R @ R.T, torch.eye(3), atol=1e-6)
+    t = torch.tensor([3e20, 4e20, 0.0])
+    assert torch.allclose(translation_error(t, torch.zeros(3)), torch.tensor(5e20))
+    assert torch.allclose(safe_norm(torch.tensor([3e-25, 4e-25, 0.0])), torch.tensor(5e-25))
+
+
+@pytest.mark.parametrize("low", [torch.float16, torch.bfloat16], ids=["float16", "bfloat16"])
+def test_low_precision_inputs_compute_in_float32(low, device):
+    rot = Rotation.random(8, random_state=21)
+    T64 = _matrices(rot).to(device)
+    T = T64.to(low)
+    q, t = matrix_to_pose(T)
+    assert q.dtype == low and t.dtype == low and q.device.type == device.type
+    q_ref, _ = matrix_to_pose(T.double())  # the same (rounded) input, in float64
+    assert (q.double() - q_ref).abs().max() < 1e-2
+    e = rotation_error_deg(q, q_ref.to(low))
+    assert e.dtype == low and (e.float() < 2).all()
+    M = pose_to_matrix(q, t)
+    assert M.dtype == low and (M.double() - T.double()).abs().max() < 2e-2
+    assert canonical_quaternion(q).dtype == low and normalize_quaternion(q).dtype == low
+    for out in (*compose_poses(q, t, q, t), *invert_pose(q, t), *relative_pose(q, t, q, t)):
+        assert out.dtype == low
+    assert translation_error(t, t).dtype == low and safe_norm(t).dtype == low
+    assert project_to_rotation(T[:, :3, :3]).dtype == low
+    ortho, det = rotation_matrix_check(T[:, :3, :3])
+    assert ortho.dtype == low and det.dtype == low
+    check_pose_matrix(T)
+
+
+def test_mixed_dtypes_promote():
+    q32 = torch.tensor([[0.9, 0.1, 0.2, 0.3]])
+    q64, t32 = q32.double(), torch.zeros(1, 3)
+    assert rotation_error_deg(q32, q64).dtype == torch.float64
+    assert rotation_error_deg(q32.half(), q32).dtype == torch.float32
+    assert rotation_error_deg(q32.half(), q32.bfloat16()).dtype == torch.float32
+    assert pose_to_matrix(q32, t32.double()).dtype == torch.float64
+    assert pose_to_matrix(q64, t32).dtype == torch.float64
+    assert all(x.dtype == torch.float64 for x in compose_poses(q32, t32, q64, t32))
+    assert all(x.dtype == torch.float64 for x in invert_pose(q32, t32.double()))
+    assert translation_error(t32, t32.double()).dtype == torch.float64
+    # The float64 side is not rounded to float32.
+    q_fine = torch.tensor([1.0, 1e-9, 0, 0], dtype=torch.float64)
+    assert rotation_error_deg(torch.tensor(IDENTITY), q_fine).item() > 0
+
+
+def test_check_pose_matrix():
+    T = _matrices(Rotation.random(3, random_state=5))
+    check_pose_matrix(T)
+    check_pose_matrix(T[:, :3])  # (*, 3, 4): no last row to check
+    check_pose_matrix(T.numpy())
+    bad = T.clone()
+    bad[2, 3, 3] = 1 + 2 * LAST_ROW_TOLERANCE
+    with pytest.raises(ValueError, match=r"pose matrix at index 2 has last row 0 0 0 1\.00002"):
+        check_pose_matrix(bad)
+    bad = T.clone()
+    bad[1, :3, :3] *= 1.1
+    with pytest.raises(ValueError, match="at index 1 is not a rotation within tolerance 0.01"):
+        check_pose_matrix(bad)
+    check_pose_matrix(bad, tolerance=0.5)
+    bad[0, 0, 3] = float("inf")
+    with pytest.raises(ValueError, match="non-finite values .* at index 0"):
+        check_pose_matrix(bad)
+    # matrix_to_pose raises exactly what check_pose_matrix raises.
+    T5 = torch.eye(4)
+    T5[3, 3] = 5
+    with pytest.raises(ValueError) as a:
+        check_pose_matrix(T5)
+    with pytest.raises(ValueError) as b:
+        matrix_to_pose(T5)
+    assert (
+        str(a.value)
+        == str(b.value)
+        == "pose matrix has last row 0 0 0 5, not 0 0 0 1 (tolerance 1e-05)"
+    )

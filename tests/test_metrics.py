@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -38,7 +40,7 @@ def test_summarize_values():
     t = torch.tensor([0.01, 0.02, 0.2, 0.5])
     r = torch.tensor([1.0, 7.0, 3.0, 20.0])
     s = summarize(t, r)
-    assert s["frames"] == 4
+    assert s["frames"] == 4 and s["invalid_frames"] == 0
     assert s["median_translation_m"] == pytest.approx(0.11)
     assert s["median_rotation_deg"] == pytest.approx(5.0)
     assert s["mean_translation_m"] == pytest.approx(0.1825)
@@ -79,3 +81,52 @@ def test_paper_table():
         # The printed averages agree with the per-scene medians to the paper's rounding.
         mean_t = np.mean([r[0] for r in rows.values()])
         assert abs(mean_t - PAPER_TABLE1_AVERAGE[method][0]) < 0.011, method
+
+
+def test_pose_errors_nan_for_zero_quaternion_and_promote(dtype):
+    q_true = torch.tensor([[1.0, 0, 0, 0]] * 3, dtype=dtype)
+    q_pred = torch.tensor([[0.0, 0, 0, 0], [1.0, 0, 0, 0], [0.0, 0, 0, 1.0]], dtype=dtype)
+    t = torch.zeros(3, 3, dtype=dtype)
+    te, re = pose_errors(q_pred, t + 1, q_true, t)
+    assert torch.isnan(re[0]) and re[1] == 0 and abs(re[2].item() - 180) < 1e-4
+    assert torch.isfinite(te).all() and te.dtype == re.dtype == dtype
+    # low precision computes in float32 and returns its dtype; mixed dtypes promote
+    te, re = pose_errors(q_pred.half(), t.half(), q_true.half(), t.half())
+    assert te.dtype == re.dtype == torch.float16 and torch.isnan(re[0])
+    te, re = pose_errors(q_pred.float(), t.float(), q_true.double(), t.half())
+    assert te.dtype == re.dtype == torch.float64
+
+
+def test_summarize_counts_invalid_frames_as_infinitely_bad():
+    nan = float("nan")
+    t = torch.tensor([0.01, 0.02, nan, 0.5])
+    r = torch.tensor([1.0, nan, 3.0, 20.0])
+    s = summarize(t, r)
+    assert s["frames"] == 4 and s["invalid_frames"] == 2
+    assert s["median_translation_m"] == pytest.approx((0.02 + 0.5) / 2)  # [.01 .02 .5 inf]
+    assert s["median_rotation_deg"] == pytest.approx((3.0 + 20.0) / 2)  # [1 3 20 inf]
+    assert s["mean_translation_m"] == s["mean_rotation_deg"] == float("inf")
+    # frame 1 has a tiny translation error but a NaN rotation: never accurate
+    assert s["accuracy"] == {"0.05m_5deg": 0.25, "0.1m_10deg": 0.25, "0.25m_10deg": 0.25}
+    assert summarize(t, r, thresholds=((float("inf"), float("inf")),))["accuracy"] == {
+        "infm_infdeg": 0.5
+    }
+
+
+def test_summarize_all_invalid_never_looks_good():
+    nan = torch.full((5,), float("nan"))
+    s = summarize(nan, nan)
+    assert s["invalid_frames"] == 5 and set(s["accuracy"].values()) == {0.0}
+    assert s["median_translation_m"] == s["median_rotation_deg"] == float("inf")
+    assert json.loads(json.dumps(s))["median_rotation_deg"] == float("inf")  # "Infinity"
+    # A NaN translation alone also invalidates its frame.
+    s = summarize(torch.tensor([nan[0], 0.0]), torch.tensor([0.0, 0.0]))
+    assert s["invalid_frames"] == 1 and s["accuracy"]["0.05m_5deg"] == 0.5
+
+
+def test_cumulative_curve_ignores_non_finite_for_grid_but_counts_them():
+    x, frac = cumulative_curve(np.array([0.1, 0.2, np.nan, np.inf]) - 1e-9, num=3)
+    np.testing.assert_allclose(x, [0, 0.1 - 1e-9, 0.2 - 1e-9])
+    np.testing.assert_allclose(frac, [0, 0.25, 0.5])  # never 1: two frames are invalid
+    x, frac = cumulative_curve(torch.full((4,), float("nan")), num=5)
+    assert np.isfinite(x).all() and x[-1] == 1.0 and (frac == 0).all()

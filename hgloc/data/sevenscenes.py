@@ -67,11 +67,19 @@ def format_pose(world_from_cam: np.ndarray) -> str:
 
 
 def parse_pose(text: str, name: str = "pose") -> np.ndarray:
-    """Return the 4x4 float64 matrix of a pose file's text.
+    """Return the validated 4x4 float64 matrix of a pose file's text.
+
+    The matrix is checked by :func:`hgloc.geometry.check_pose_matrix`, the validation that
+    :func:`hgloc.geometry.matrix_to_pose` applies too (imported here, so that the format
+    primitives of this module need no torch until a pose is parsed).
 
     Raises:
-        ValueError: naming ``name``, when the text does not hold exactly 16 finite numbers.
+        ValueError: naming ``name``, when the text does not hold exactly 16 numbers or they
+            fail :func:`~hgloc.geometry.check_pose_matrix` (non-finite values, a last row
+            other than ``0 0 0 1``, or a rotation block that is not a rotation).
     """
+    from hgloc.geometry import check_pose_matrix
+
     try:
         values = [float(tok) for tok in text.split()]
     except ValueError as err:
@@ -79,8 +87,10 @@ def parse_pose(text: str, name: str = "pose") -> np.ndarray:
     if len(values) != 16:
         raise ValueError(f"{name}: malformed pose file: expected 16 values, found {len(values)}")
     T = np.array(values, dtype=np.float64).reshape(4, 4)
-    if not np.isfinite(T).all():
-        raise ValueError(f"{name}: malformed pose file: non-finite values")
+    try:
+        check_pose_matrix(T)
+    except ValueError as err:
+        raise ValueError(f"{name}: malformed pose file: {err}") from None
     return T
 
 
@@ -307,21 +317,16 @@ class SceneSource(abc.ABC):
         """Return the 4x4 float64 ``world_from_cam`` matrix of ``rec``.
 
         Raises:
-            DataError: missing file, not 16 finite numbers, or a last row other than 0 0 0 1.
-                Whether the rotation block is a rotation is checked by
-                :func:`hgloc.geometry.matrix_to_pose`.
+            DataError: naming the file, when it is missing or :func:`parse_pose` rejects it
+                (not 16 numbers, or a matrix that fails
+                :func:`hgloc.geometry.check_pose_matrix`).
         """
         where = self.describe(rec, "pose")
         data = self._require(rec, "pose")
         try:
-            T = parse_pose(data.decode("ascii", errors="replace"), where)
+            return parse_pose(data.decode("ascii", errors="replace"), where)
         except ValueError as err:
             raise DataError(f"scene {self.name!r}: {err}") from None
-        if np.abs(T[3] - (0, 0, 0, 1)).max() > 1e-6:
-            raise DataError(
-                f"scene {self.name!r}: {where}: malformed pose: last row is {T[3]}, not 0 0 0 1"
-            )
-        return T
 
 
 class FolderScene(SceneSource):

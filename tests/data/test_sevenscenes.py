@@ -15,10 +15,13 @@ from hgloc.data.sevenscenes import (
     decode_color,
     decode_depth,
     find_scenes,
+    format_pose,
     format_split,
     open_scene,
+    parse_pose,
 )
 from hgloc.errors import DataError
+from hgloc.geometry import check_pose_matrix, matrix_to_pose
 
 
 @pytest.fixture(params=["folder", "zip"])
@@ -126,3 +129,51 @@ def test_unreadable_file_names_it(folder_root):
     (folder_root / "chess" / rec.color).unlink()  # listed, then gone: an OS error on read
     with pytest.raises(DataError, match="cannot read .*frame-000000.color.png"):
         src.read_color(rec)
+
+
+def _last_row_5() -> np.ndarray:
+    T = np.eye(4)
+    T[3, 3] = 5.0
+    return T
+
+
+def _geometry_message(T: np.ndarray) -> str:
+    with pytest.raises(ValueError) as err:
+        matrix_to_pose(T)
+    return str(err.value)
+
+
+@pytest.mark.parametrize("layout", ["folder", "zip"])
+def test_read_pose_rejects_what_matrix_to_pose_rejects(layout, tmp_path, chess_files):
+    files = dict(chess_files[0])
+    files["seq-01/frame-000001.pose.txt"] = format_pose(_last_row_5()).encode()
+    (write_folder if layout == "folder" else write_zip)(tmp_path, "chess", files)
+    src = open_scene(tmp_path, "chess")
+    rec = next(r for r in src.frames("train") if (r.seq, r.frame) == (1, 1))
+    with pytest.raises(DataError) as err:
+        src.read_pose(rec)
+    msg = str(err.value)
+    expected = _geometry_message(_last_row_5())
+    assert expected == "pose matrix has last row 0 0 0 5, not 0 0 0 1 (tolerance 1e-05)"
+    assert msg.endswith(expected) and "frame-000001.pose.txt" in msg and "chess" in msg
+    other = next(r for r in src.frames("train") if (r.seq, r.frame) == (1, 0))
+    assert src.read_pose(other).shape == (4, 4)
+
+
+@pytest.mark.parametrize(
+    "T",
+    [
+        _last_row_5(),
+        np.diag([2.0, 2.0, 2.0, 1.0]),  # not a rotation
+        np.diag([1.0, 1.0, -1.0, 1.0]),  # a reflection
+        np.where(np.eye(4) > 0, np.nan, 0.0),  # non-finite
+    ],
+    ids=["last_row", "scaled", "reflection", "nan"],
+)
+def test_parse_pose_uses_check_pose_matrix(T):
+    with pytest.raises(ValueError) as want:
+        check_pose_matrix(T)
+    with pytest.raises(ValueError) as got:
+        parse_pose(" ".join(f"{v:.7e}" for v in T.flat), "x/frame-000007.pose.txt")
+    assert str(got.value) == f"x/frame-000007.pose.txt: malformed pose file: {want.value}"
+    assert _geometry_message(T) == str(want.value)
