@@ -7,7 +7,6 @@ names the file and the problem), 2 on a usage error (argparse).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -227,11 +226,32 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
 
     s = sub.add_parser(
-        "localize", help="predict the pose of image files (one JSON line each)", formatter_class=fmt
+        "localize",
+        help="predict the camera pose of image files",
+        description="Predict the camera pose of each image file. A file that cannot be "
+        "localized (a directory, missing, undecodable, a depth map, smaller than the "
+        "checkpoint's crop, aspect ratio beyond 8:1) is reported on stderr as "
+        "'hgloc localize: FILE: why' and the others go on; the exit status is then 1.",
+        formatter_class=fmt,
     )
     s.add_argument("--checkpoint", required=True, type=Path, help="checkpoint file")
-    s.add_argument("images", nargs="+", type=Path, help="image files (PNG or JPEG)")
+    s.add_argument("images", nargs="+", type=Path, help="image files (PNG, JPEG or WebP)")
     s.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="device")
+    s.add_argument("--batch-size", type=int, default=16, help="images per forward pass")
+    s.add_argument(
+        "--format",
+        choices=["jsonl", "csv", "poses", "colmap"],
+        default="jsonl",
+        help="jsonl: {image, q, t} per line; csv: image,qw,qx,qy,qz,tx,ty,tz; poses: "
+        "'name qw qx qy qz tx ty tz' camera-to-world; colmap: the same line world-to-camera "
+        "(hloc, visuallocalization.net)",
+    )
+    s.add_argument(
+        "--output",
+        type=Path,
+        default=None,
+        help="write the poses to this file, atomically (default: stdout)",
+    )
 
     s = sub.add_parser(
         "synth", help="render a synthetic scene in the 7-Scenes layout", formatter_class=fmt
@@ -343,15 +363,41 @@ def _cmd_eval(a) -> int:
 
 
 def _cmd_localize(a) -> int:
-    from hgloc.evaluate import localize
+    from hgloc.localize import localize
+    from hgloc.posefile import NAMED_FORMATS, name_problem, write_poses
 
+    fmt, convention = NAMED_FORMATS[a.format]
+    if fmt != "jsonl":  # names go into the file as given: check them before any work
+        seen: set[str] = set()
+        for name in map(str, a.images):
+            problem = name_problem(name, fmt)
+            if problem is not None:
+                raise ValueError(f"--format {a.format} cannot hold the image name {problem}")
+            if name in seen:
+                raise ValueError(f"{name} is given twice; --format {a.format} needs unique names")
+            seen.add(name)
+    if a.output is not None and a.output.is_dir():
+        raise HglocError(f"--output {a.output} is a directory")
+    records = localize(a.checkpoint, a.images, device=a.device, batch_size=a.batch_size)
     failed = 0
-    for rec in localize(a.checkpoint, a.images, device=a.device):
-        if "error" in rec:
-            failed += 1
-            print(f"hgloc localize: {rec['image']}: {rec['error']}", file=sys.stderr)
-        else:
-            print(json.dumps(rec), flush=True)
+
+    def poses():
+        nonlocal failed
+        for rec in records:
+            if "error" in rec:
+                failed += 1
+                print(
+                    f"hgloc localize: {rec['image']}: {rec['error']}", file=sys.stderr, flush=True
+                )
+            else:
+                yield rec
+
+    if a.output is None:
+        write_poses(sys.stdout, poses(), convention, fmt)
+    else:
+        a.output.parent.mkdir(parents=True, exist_ok=True)
+        n = write_poses(a.output, poses(), convention, fmt)
+        print(f"wrote {n} pose(s) to {a.output} ({a.format})")
     return 1 if failed else 0
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import csv
 import json
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -225,37 +225,5 @@ def mean_pose_baseline(data, scene: str) -> dict:
     return {"scene": scene, "model": "mean-pose", **summarize(t_err, r_err), "paper": None}
 
 
-def localize(checkpoint, images: Sequence, device: str = "auto") -> Iterator[dict]:
-    """Yield ``{"image", "q", "t"}`` per image file, or ``{"image", "error"}`` when unreadable.
-
-    Each image gets the evaluation preprocessing of the checkpoint: rescaling so the smaller
-    side matches training, a centre crop, and the training scene's normalisation.
-    """
-    from torchvision.io import ImageReadMode, decode_image, read_file
-
-    from hgloc.data.augment import EvalAugment, resize_smaller_side
-
-    ckpt = load_checkpoint(checkpoint)
-    dev = torch.device(device_type(device))
-    model = model_from_checkpoint(ckpt, checkpoint).to(dev)
-    augment = EvalAugment(tuple(ckpt["crop_size"]), ckpt["stats"]["mean"], ckpt["stats"]["std"]).to(
-        dev
-    )
-    for image in images:
-        try:
-            rgb = decode_image(read_file(str(image)), mode=ImageReadMode.RGB)
-        except Exception as err:  # torchvision raises RuntimeError/ValueError/OSError variously
-            yield {"image": str(image), "error": f"cannot read image: {err}"}
-            continue
-        if rgb.dtype != torch.uint8:  # e.g. a 16-bit depth PNG picked up by a glob
-            yield {"image": str(image), "error": f"not an 8-bit colour image ({rgb.dtype})"}
-            continue
-        x = resize_smaller_side(rgb, ckpt["image_size"])[None].to(dev)
-        with torch.no_grad():
-            q, t = model(augment(x))
-        q = canonical_quaternion(q.float())[0].cpu()
-        yield {
-            "image": str(image),
-            "q": [round(float(v), 7) for v in q],
-            "t": [round(float(v), 6) for v in t[0].cpu()],
-        }
+# Moved to hgloc.localize (per-file checks, batching); re-exported for existing callers.
+from hgloc.localize import localize  # noqa: E402

@@ -1,0 +1,219 @@
+"""Poses of image files: ``localize(checkpoint, images)``, one record per file, in order.
+
+Every file is checked before it reaches the model, and a file that cannot be localized
+gives an ``{"image", "error"}`` record while the others go on. Refused:
+
+- a directory, a missing or unreadable file, an empty file;
+- bytes that do not decode as a PNG, JPEG, WebP or (single-frame) GIF;
+- a 16-bit single-channel PNG: a depth map (7-Scenes ``*.depth.png``), not a photo;
+- an image whose smaller side is below the crop's larger side, ``max(crop_size)`` of the
+  checkpoint (224 for the paper's models): its crop would come from an upsampled image;
+- an image whose aspect ratio exceeds :data:`MAX_ASPECT` (8:1): rescaled to the
+  checkpoint's smaller side, its larger side would be absurd (the centre crop would see
+  a sliver of it).
+
+Colour images are decoded as prepare decodes them (:func:`hgloc.data.sevenscenes.decode_color`):
+grey images become RGB, 16-bit colour PNGs are reduced to 8 bits (``v // 257``). Images are
+then preprocessed one by one (rescale to the checkpoint's smaller side, centre crop,
+normalisation) and go through the model in batches of ``batch_size``. Sizes in messages
+are width x height.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+import torch
+
+from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
+from hgloc.errors import DataError
+from hgloc.geometry import canonical_quaternion
+from hgloc.utils import device_type
+
+__all__ = ["MAX_ASPECT", "check_image", "localize", "read_image"]
+
+#: Largest accepted ratio of an image's larger side to its smaller side.
+MAX_ASPECT = 8.0
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# torchvision's messages start with the C++ function and source location: drop those.
+_CPP_LOCATION = re.compile(r"\b[\w:<>]+, /\S+\.(?:cpp|h):\d+, ")
+
+
+def _png_depth_and_colour(data: bytes) -> tuple[int, int] | None:
+    """Return ``(bit depth, colour type)`` from a PNG's IHDR chunk, or None if not a PNG."""
+    if len(data) < 26 or not data.startswith(_PNG_SIGNATURE) or data[12:16] != b"IHDR":
+        return None
+    return data[24], data[25]
+
+
+def read_image(path) -> torch.Tensor:
+    """Return the RGB image ``(3, H, W)`` uint8 of the file at ``path``.
+
+    Raises:
+        DataError: with a message (not naming the file) saying why it cannot be read:
+            a directory, missing, unreadable, empty, not a decodable image, a depth map,
+            an animation.
+    """
+    from hgloc.data.sevenscenes import decode_color
+
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except IsADirectoryError:
+        raise DataError("is a directory") from None
+    except FileNotFoundError:
+        raise DataError("no such file") from None
+    except PermissionError:
+        raise DataError("cannot read: permission denied") from None
+    except OSError as err:
+        raise DataError(f"cannot read: {err.strerror or err}") from None
+    if not data:
+        raise DataError("empty file")
+    png = _png_depth_and_colour(data)
+    if png is not None and png[0] == 16 and png[1] in (0, 4):  # grey or grey + alpha
+        raise DataError(
+            "not an 8-bit colour image: a 16-bit single-channel PNG (a depth map?); "
+            "colour images (8- or 16-bit) are accepted"
+        )
+    name = str(path)
+    try:
+        rgb = decode_color(data, name)
+    except DataError as err:
+        msg = str(err).removeprefix(f"{name}: ")
+        raise DataError(_CPP_LOCATION.sub("", msg)) from None
+    except Exception as err:  # torchvision raises a variety of types
+        raise DataError(f"cannot decode image ({type(err).__name__}: {err})") from None
+    if rgb.ndim != 3:  # an animated GIF decodes to (frames, 3, H, W)
+        raise DataError(f"an animation of {rgb.shape[0]} frames, not a single image")
+    return rgb
+
+
+def check_image(height: int, width: int, image_size: int, crop_size: tuple[int, int]) -> str | None:
+    """Return why an image of ``height x width`` cannot be localized by a checkpoint, or None.
+
+    ``image_size`` is the checkpoint's smaller side after rescaling and ``crop_size`` its
+    ``(h, w)`` centre crop. The smaller side must be at least ``max(crop_size)`` (so the
+    crop never comes from an upsampled image), the aspect ratio at most :data:`MAX_ASPECT`,
+    and the crop must fit the rescaled image.
+    """
+    from hgloc.data.augment import smaller_side_size
+
+    smallest = max(crop_size)
+    if min(height, width) < smallest:
+        return (
+            f"image is {width}x{height}; the smallest accepted smaller side is {smallest} "
+            "pixels for this checkpoint"
+        )
+    aspect = max(height, width) / min(height, width)
+    if aspect > MAX_ASPECT:
+        return (
+            f"image is {width}x{height} (aspect ratio {aspect:.1f}:1); at most "
+            f"{MAX_ASPECT:g}:1 is accepted"
+        )
+    h, w = smaller_side_size(height, width, image_size)
+    if h < crop_size[0] or w < crop_size[1]:
+        return (
+            f"image is {width}x{height}: rescaled to {w}x{h}, it cannot hold the checkpoint's "
+            f"{crop_size[1]}x{crop_size[0]} crop"
+        )
+    return None
+
+
+def localize(
+    checkpoint, images: Iterable, device: str = "auto", *, batch_size: int = 16
+) -> Iterator[dict]:
+    """Yield one record per image file, in the order given.
+
+    A record is ``{"image": str, "q": [w, x, y, z], "t": [x, y, z]}``: the camera-to-world
+    pose (``w >= 0``; q rounded to 7 decimals, t to 6), or ``{"image": str, "error": str}``
+    for a file that cannot be localized (see the module docstring); the others go on.
+
+    Each image gets the evaluation preprocessing of the checkpoint: rescaling so the
+    smaller side matches training, a centre crop, and the training scene's normalisation.
+    Crops go through the model ``batch_size`` at a time; records are yielded after each
+    batch (errors right away when no image is waiting). Batching does not change the poses.
+
+    Args:
+        checkpoint: an hgloc checkpoint file.
+        images: image paths (a single path is accepted too).
+        device: ``auto``, ``cpu`` or ``cuda``.
+        batch_size: images per forward pass (>= 1).
+
+    Raises:
+        CheckpointError: the checkpoint is missing, corrupt or does not match its model.
+        ValueError: ``batch_size`` < 1.
+    """
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
+    if isinstance(images, (str, os.PathLike)):
+        images = [images]
+    return _localize(checkpoint, images, device, batch_size)
+
+
+def _localize(checkpoint, images: Iterable, device: str, batch_size: int) -> Iterator[dict]:
+    from hgloc.data.augment import EvalAugment, resize_smaller_side
+
+    ckpt = load_checkpoint(checkpoint)
+    dev = torch.device(device_type(device))
+    model = model_from_checkpoint(ckpt, checkpoint).to(dev)
+    crop_size = tuple(int(v) for v in ckpt["crop_size"])
+    image_size = int(ckpt["image_size"])
+    augment = EvalAugment(crop_size, ckpt["stats"]["mean"], ckpt["stats"]["std"]).to(dev)
+
+    # Records in input order; a pending image is a dict holding its crop until its batch runs.
+    queue: list[dict] = []
+    crops: list[torch.Tensor] = []
+
+    def run_batch() -> Iterator[dict]:
+        if crops:
+            with torch.no_grad():
+                q, t = model(torch.cat(crops))
+            q, t = q.float().cpu(), t.float().cpu()
+            valid = torch.isfinite(q).all(-1) & torch.isfinite(t).all(-1)
+            valid &= q.abs().amax(-1) >= torch.finfo(q.dtype).tiny  # a zero q is no rotation
+            if bool(valid.any()):
+                q[valid] = canonical_quaternion(q[valid])
+            ok = valid.tolist()
+            i = 0
+            for rec in queue:
+                if "pending" not in rec:
+                    continue
+                del rec["pending"]
+                if ok[i]:
+                    rec["q"] = [round(float(v), 7) for v in q[i]]
+                    rec["t"] = [round(float(v), 6) for v in t[i]]
+                else:
+                    rec["error"] = (
+                        "the model gave no valid pose (NaN, inf or a zero quaternion: a damaged checkpoint?)"
+                    )
+                i += 1
+        yield from queue
+        queue.clear()
+        crops.clear()
+
+    for image in images:
+        rec: dict = {"image": str(image)}
+        try:
+            rgb = read_image(image)
+        except DataError as err:
+            rec["error"] = str(err)
+        else:
+            problem = check_image(*rgb.shape[-2:], image_size, crop_size)
+            if problem is not None:
+                rec["error"] = problem
+        if "error" in rec:
+            queue.append(rec)
+            if not crops:
+                yield from run_batch()
+            continue
+        x = resize_smaller_side(rgb.to(dev), image_size)
+        crops.append(augment(x[None]))
+        rec["pending"] = True
+        queue.append(rec)
+        if len(crops) >= batch_size:
+            yield from run_batch()
+    yield from run_batch()
