@@ -250,7 +250,7 @@ def _parser() -> argparse.ArgumentParser:
         "--output",
         type=Path,
         default=None,
-        help="write the poses to this file, atomically (default: stdout)",
+        help="write the poses to this file (atomically) instead of stdout",
     )
 
     s = sub.add_parser(
