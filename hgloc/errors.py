@@ -13,3 +13,11 @@ class DataError(HglocError, ValueError):
 
 class CheckpointError(HglocError, ValueError):
     """A checkpoint that is missing, corrupt, or does not match what was asked for."""
+
+
+class DiskFullError(HglocError):
+    """A write failed for want of space (ENOSPC) or quota (EDQUOT); nothing was replaced."""
+
+
+class FolderBusyError(HglocError):
+    """An output folder is locked by another running process (``hgloc.utils.folder_lock``)."""
