@@ -1,18 +1,24 @@
 """Self-describing checkpoints: model config, weights, normalisation stats and crop size.
 
 A checkpoint is a plain dict saved with :func:`torch.save` and always loaded with
-``torch.load(..., weights_only=True)``, so opening one never runs pickled code.
+``torch.load(..., weights_only=True)``, so opening one never runs pickled code. No
+checkpoint with non-finite weights is ever written (:func:`make_checkpoint` and
+:func:`atomic_save` refuse), and one that holds them (an old diverged run) is refused by
+:func:`model_from_checkpoint`.
 """
 
 from __future__ import annotations
 
+import re
+import zipfile
+from collections.abc import Mapping
 from pathlib import Path
 
 import torch
 
 from hgloc import __version__
 from hgloc.errors import CheckpointError
-from hgloc.utils import atomic_write
+from hgloc.utils import atomic_write, remove_stale_temps
 
 FORMAT = "hgloc-checkpoint"
 VERSION = 1
@@ -23,17 +29,75 @@ def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
     return model.module if hasattr(model, "module") else model
 
 
+def nonfinite_parameters(state: Mapping) -> tuple[list[str], int]:
+    """Return ``(names, total)``: the floating-point tensors of ``state`` holding a NaN or
+    infinity, and how many floating-point tensors it has (parameters and buffers)."""
+    bad, total = [], 0
+    for name, v in state.items():
+        if isinstance(v, torch.Tensor) and (v.is_floating_point() or v.is_complex()):
+            total += 1
+            if not bool(torch.isfinite(v).all()):
+                bad.append(name)
+    return bad, total
+
+
+def _nonfinite_text(bad: list[str], total: int) -> str:
+    shown = ", ".join(bad[:3]) + (", ..." if len(bad) > 3 else "")
+    return f"non-finite weights in {len(bad)} of {total} parameters [{shown}]"
+
+
+def assert_finite_state(state: Mapping, what: str = "the model") -> bool:
+    """Return True when every floating-point tensor of the state dict ``state`` is finite.
+
+    For training loops: call it on ``model.state_dict()`` before writing a checkpoint (or
+    after an optimiser step) to stop a diverged run before its weights reach a file.
+
+    Raises:
+        CheckpointError: "<what> has non-finite weights in N of M parameters [names]
+            (a diverged run?); refusing to write a checkpoint of it".
+    """
+    bad, total = nonfinite_parameters(state)
+    if bad:
+        raise CheckpointError(
+            f"{what} has {_nonfinite_text(bad, total)} (a diverged run?); "
+            "refusing to write a checkpoint of it"
+        )
+    return True
+
+
+def check_finite_weights(ckpt: Mapping, path="checkpoint") -> None:
+    """Check that a loaded checkpoint's model weights are all finite.
+
+    Raises:
+        CheckpointError: "<path>: holds non-finite weights in N of M parameters (a diverged
+            run?); use an earlier checkpoint [names]".
+    """
+    bad, total = nonfinite_parameters(ckpt.get("model", {}))
+    if bad:
+        shown = ", ".join(bad[:3]) + (", ..." if len(bad) > 3 else "")
+        raise CheckpointError(
+            f"{path}: holds non-finite weights in {len(bad)} of {total} parameters "
+            f"(a diverged run?); use an earlier checkpoint [non-finite: {shown}]"
+        )
+
+
 def make_checkpoint(
     model, *, stats: dict, crop_size, scene: str, epoch: int, image_size: int = 256, **extra
 ) -> dict:
-    """Return the checkpoint dict of ``model`` (its ``config`` and weights) plus its data settings."""
+    """Return the checkpoint dict of ``model`` (its ``config`` and weights) plus its data settings.
+
+    Raises:
+        CheckpointError: the model's weights are not all finite (see :func:`assert_finite_state`).
+    """
     model = _unwrap(model)
+    weights = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    assert_finite_state(weights, f"model {model.config.get('name', '')}".strip())
     return {
         "format": FORMAT,
         "version": VERSION,
         "hgloc_version": __version__,
         "model_config": dict(model.config),
-        "model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "model": weights,
         "stats": {
             "mean": [float(v) for v in stats["mean"]],
             "std": [float(v) for v in stats["std"]],
@@ -46,9 +110,50 @@ def make_checkpoint(
     }
 
 
+def is_torch_checkpoint(path) -> bool:
+    """Return whether ``path`` looks like a file written by :func:`torch.save` (zip format).
+
+    Cheap: reads the zip magic and the archive's central directory, never the tensors.
+    """
+    try:
+        with open(path, "rb") as fh:
+            if fh.read(4) != b"PK\x03\x04":
+                return False
+            names = zipfile.ZipFile(fh).namelist()
+    except (OSError, zipfile.BadZipFile, ValueError):
+        return False
+    roots = {n.split("/", 1)[0] for n in names}
+    return len(roots) == 1 and f"{roots.pop()}/data.pkl" in names
+
+
+def _torch_save(obj, tmp: Path) -> None:
+    # Through a Python file object, so a failed write surfaces as the OSError (ENOSPC...)
+    # chained to torch's RuntimeError instead of only "unexpected pos ...".
+    with open(tmp, "wb") as fh:
+        torch.save(obj, fh)
+
+
 def atomic_save(obj, path) -> Path:
-    """Save ``obj`` with torch.save to a temporary name, then rename it to ``path``."""
-    return atomic_write(path, lambda tmp: torch.save(obj, tmp))
+    """Save ``obj`` with torch.save to a temporary name, then rename it to ``path``.
+
+    Temporary files of dead processes left in the folder (``.<name>.pt.tmp-<pid>.pt``, same
+    suffix as ``path``) are removed first; a running writer's never are.
+
+    Raises:
+        CheckpointError: ``obj`` is a checkpoint dict whose ``model`` weights are not all
+            finite.
+        HglocError: ``path`` exists and is not a torch checkpoint (it is never replaced).
+        DiskFullError: no space left ("no space left on device: PATH ..."); ``path`` is
+            left as it was and the temporary file removed.
+    """
+    path = Path(path)
+    if isinstance(obj, Mapping) and isinstance(obj.get("model"), Mapping):
+        assert_finite_state(obj["model"], f"{path}: the model")
+    remove_stale_temps(path.parent, f"*{path.suffix}")  # what a killed writer left
+    return atomic_write(
+        path, lambda tmp: _torch_save(obj, tmp), is_ours=is_torch_checkpoint,
+        what="a torch checkpoint",
+    )  # fmt: skip
 
 
 def load_checkpoint(path, map_location="cpu") -> dict:
@@ -65,7 +170,8 @@ def load_checkpoint(path, map_location="cpu") -> dict:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as err:
         raise CheckpointError(
-            f"{path}: not a readable checkpoint (corrupt or truncated?): {err}"
+            f"{path}: not a readable hgloc checkpoint (corrupt, truncated, or not a "
+            f"checkpoint); hgloc never unpickles arbitrary objects (here: {_unreadable(path, err)})"
         ) from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not an hgloc checkpoint (no '{FORMAT}' format tag)")
@@ -79,9 +185,42 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     return ckpt
 
 
+_GLOBAL_RE = re.compile(r"Unsupported global: GLOBAL ([\w.]+)")
+
+
+def _unreadable(path: Path, err: Exception) -> str:
+    """Why ``torch.load`` failed, in hgloc's words (torch's advice to unpickle is left out)."""
+    if isinstance(err, PermissionError):
+        return "permission denied"
+    if isinstance(err, OSError):
+        return err.strerror or type(err).__name__
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4)
+    except OSError as e:
+        return e.strerror or type(e).__name__
+    if not head:
+        return "the file is empty"
+    if head != b"PK\x03\x04":
+        return "not a torch zip archive"
+    if not is_torch_checkpoint(path):
+        return "a zip file that is not a torch archive, or a truncated one"
+    m = _GLOBAL_RE.search(str(err))
+    if m:
+        return f"it holds a pickled object of type {m[1]}, which is never loaded"
+    return "the archive is damaged or holds more than tensors and plain values"
+
+
 def model_from_checkpoint(ckpt: dict, path="checkpoint") -> torch.nn.Module:
-    """Return the model a checkpoint describes, with its weights loaded, in eval mode."""
+    """Return the model a checkpoint describes, with its weights loaded, in eval mode.
+
+    Raises:
+        CheckpointError: the model cannot be rebuilt, its weights do not fit it, or they are
+            not all finite (a diverged run: see :func:`check_finite_weights`).
+    """
     from hgloc.models import model_from_config
+
+    check_finite_weights(ckpt, path)
 
     try:
         model = model_from_config(ckpt["model_config"])
