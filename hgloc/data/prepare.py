@@ -7,16 +7,24 @@ under a temporary name and renamed into place, each carrying a fingerprint of it
 and options; a rerun reuses every shard whose fingerprint still matches, so an interrupted
 run followed by a rerun gives the same files as one clean run, and an unchanged rerun
 rewrites nothing.
+
+Each scene's output folder is locked (:func:`hgloc.utils.folder_lock`) for the whole of its
+preparation, so a second run on the same folder fails at once instead of deleting the first
+one's files. A full disk ends in :class:`~hgloc.errors.DiskFullError` with no temporary
+file left and every complete shard intact; files in the way that ``prepare`` did not make
+(a foreign ``manifest.json`` or ``train-00000.h5``) are never replaced or deleted.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import math
 import multiprocessing as mp
 import os
 import re
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -39,9 +47,19 @@ from hgloc.data.sevenscenes import (
 from hgloc.data.shards import MANIFEST_NAME, SCHEMA_VERSION, shard_name
 from hgloc.errors import DataError
 from hgloc.geometry import matrix_to_pose
-from hgloc.utils import atomic_write
+from hgloc.utils import (
+    atomic_write,
+    check_replaceable,
+    ensure_dir,
+    folder_lock,
+    remove_stale_temps,
+)
 
-__all__ = ["prepare", "prepare_scene"]
+__all__ = ["MAX_IMAGE_SIZE", "prepare", "prepare_scene"]
+
+#: Largest ``image_size`` (stored smaller side, pixels); the stored longer side may be at
+#: most twice this (aspect kept).
+MAX_IMAGE_SIZE = 4096
 
 COMPRESSIONS = ("none", "lzf", "gzip")
 ON_ERROR = ("fail", "skip")
@@ -71,6 +89,7 @@ def prepare(
     depth: bool = False,
     image_size: int = SHARD_SIZE,
     progress: bool = True,
+    allow_upscale: bool = True,
 ) -> list[Path]:
     """Prepare shards of 7-Scenes scenes and return the paths of their manifests.
 
@@ -87,14 +106,23 @@ def prepare(
             the manifest's ``skipped``.
         depth: also store depth maps ``(N, H, W)`` uint16 (nearest-neighbour rescale, 0 invalid).
         image_size: smaller side of the stored images in pixels (the paper's 256; the CPU
-            demo and the tests use smaller ones).
+            demo and the tests use smaller ones); 8 to :data:`MAX_IMAGE_SIZE`, checked
+            against the first frame of each scene before any work.
         progress: show a tqdm bar per scene and split.
+        allow_upscale: accept an ``image_size`` above the smaller side of a scene's source
+            images (upscaling adds no detail; the tests' tiny scenes rely on it).
 
     Returns:
         ``out/<scene>/manifest.json`` of each prepared scene, in order.
 
     Raises:
         DataError: no scene in ``root``, an unknown scene name, or bad input (see ``on_error``).
+        ValueError: a bad option value, ``image_size`` included.
+        FolderBusyError: another process is preparing one of the scenes into ``out``.
+        DiskFullError: no space left ("no space left on device: PATH ..."); no temporary
+            file is left and every shard already complete stays intact.
+        HglocError: ``out`` cannot be created (a parent is a regular file, permission
+            denied), or a file in the way was not made by ``prepare``.
     """
     if compression not in COMPRESSIONS:
         raise ValueError(f"compression must be one of {COMPRESSIONS}, got {compression!r}")
@@ -102,8 +130,8 @@ def prepare(
         raise ValueError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
     if frames_per_shard < 1:
         raise ValueError(f"frames_per_shard must be >= 1, got {frames_per_shard}")
-    if image_size < 8:
-        raise ValueError(f"image_size must be >= 8 pixels, got {image_size}")
+    _check_image_size(image_size)
+    ensure_dir(out, "output folder", create=False)
     found = find_scenes(root)
     if not found:
         raise DataError(
@@ -120,12 +148,17 @@ def prepare(
         )
     opts = _Options(size=image_size, compression=compression, depth=depth)
     manifests = []
-    for name in names:
-        with open_scene(root, name) as src:
+    with contextlib.ExitStack() as stack:
+        sources = [stack.enter_context(open_scene(root, name)) for name in names]
+        for src in sources:  # every check before any work
+            _check_image_size(image_size, _first_frame_size(src), src.name, allow_upscale)
+        for name in names:  # fail at once if another run holds any of them
+            stack.enter_context(_lock(Path(out) / name))
+        for src in sources:
             manifests.append(
-                prepare_scene(
+                _prepare_locked(
                     src,
-                    Path(out) / name,
+                    Path(out) / src.name,
                     opts=opts,
                     workers=workers,
                     frames_per_shard=frames_per_shard,
@@ -134,6 +167,47 @@ def prepare(
                 )
             )
     return manifests
+
+
+def _lock(out_dir: Path):
+    return folder_lock(out_dir, doing="prepared", hint="wait for it or use another --out")
+
+
+def _check_image_size(size: int, source_size=None, scene: str = "", allow_upscale=True) -> None:
+    """Reject an ``image_size`` out of range, or too large for a scene's ``(H, W)`` sources."""
+    if not 8 <= size <= MAX_IMAGE_SIZE:
+        raise ValueError(
+            f"image_size must be 8 to {MAX_IMAGE_SIZE} pixels (the stored smaller side), got {size}"
+        )
+    if source_size is None:
+        return
+    h, w = source_size
+    if not allow_upscale and size > min(h, w):
+        raise ValueError(
+            f"image_size {size} is larger than the smaller side of scene {scene!r}'s images "
+            f"({w}x{h}, width x height): upscaling adds no detail; use at most {min(h, w)}"
+        )
+    sh, sw = smaller_side_size(h, w, size)
+    if max(sh, sw) > 2 * MAX_IMAGE_SIZE:
+        raise ValueError(
+            f"image_size {size} would store {sw}x{sh} images from scene {scene!r}'s {w}x{h} "
+            f"ones (width x height): at most {2 * MAX_IMAGE_SIZE} pixels per side"
+        )
+
+
+def _first_frame_size(src: SceneSource) -> tuple[int, int] | None:
+    """Return ``(H, W)`` of a scene's first frame, or None when it cannot be read (the
+    preparation itself then reports the problem, as ``on_error`` says)."""
+    for split in SPLITS:
+        try:
+            for seq in sorted(set(src.split_sequences(split))):
+                recs = src.sequence_frames(seq, split)
+                if recs:
+                    img = decode_color(src.read_color(recs[0]), src.describe(recs[0], "color"))
+                    return tuple(img.shape[-2:])
+        except DataError:
+            return None
+    return None
 
 
 def prepare_scene(
@@ -146,12 +220,42 @@ def prepare_scene(
     on_error: str = "fail",
     progress: bool = True,
 ) -> Path:
-    """Prepare one opened scene into ``out_dir`` and return its manifest path (see :func:`prepare`)."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    _remove_temps(out_dir)
+    """Prepare one opened scene into ``out_dir`` and return its manifest path (see :func:`prepare`).
+
+    ``out_dir`` is locked for the whole preparation (:func:`hgloc.utils.folder_lock`).
+    """
+    _check_image_size(opts.size, _first_frame_size(src), src.name)
+    with _lock(Path(out_dir)):
+        return _prepare_locked(
+            src,
+            Path(out_dir),
+            opts=opts,
+            workers=workers,
+            frames_per_shard=frames_per_shard,
+            on_error=on_error,
+            progress=progress,
+        )
+
+
+def _prepare_locked(
+    src: SceneSource,
+    out_dir: Path,
+    *,
+    opts: _Options,
+    workers: int | None,
+    frames_per_shard: int,
+    on_error: str,
+    progress: bool,
+) -> Path:
+    remove_stale_temps(out_dir)  # what a killed run left; never a live process's file
     skipped: list[dict] = []
     plan = {split: _list_split(src, split, on_error, skipped) for split in SPLITS}
+    # Nothing prepare did not make is ever replaced: check what is in the way before work.
+    check_replaceable(out_dir / MANIFEST_NAME, _is_manifest, "an hgloc manifest")
+    for split in SPLITS:
+        n = sum(len(recs) for recs in plan[split].values())
+        for index in range(math.ceil(n / frames_per_shard)):
+            check_replaceable(out_dir / shard_name(split, index), _is_shard, "an hgloc shard")
     runner = _Runner(src, opts, workers)
     state = _SceneState()
     try:
@@ -173,7 +277,7 @@ def prepare_scene(
     manifest = _manifest(src, plan, state, skipped, opts, frames_per_shard)
     kept = {s["file"] for split in SPLITS for s in manifest["splits"][split]["shards"]}
     for p in out_dir.iterdir():
-        if _SHARD_RE.match(p.name) and p.name not in kept:
+        if _SHARD_RE.match(p.name) and p.name not in kept and _is_shard(p):
             p.unlink()
     path = out_dir / MANIFEST_NAME
     _write_json_if_changed(path, manifest)
@@ -334,21 +438,29 @@ def _shard(src, out_dir, split, index, recs, opts, on_error, runner, state, bar)
         bar.update(len(recs))
         return info
     manifest = out_dir / MANIFEST_NAME
-    if manifest.exists():  # the scene is about to change: it is not complete until rewritten
-        manifest.unlink()
-    tmp = out_dir / f".{path.name}.tmp-{os.getpid()}"
-    try:
-        with h5py.File(tmp, "w") as f:
-            info = _write_shard(f, src, split, index, recs, fp, opts, on_error, runner, state, bar)
-        os.replace(tmp, path)
-        info["file"] = path.name
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    if manifest.exists() and _is_manifest(manifest):
+        manifest.unlink()  # the scene is about to change: it is not complete until rewritten
+    out: dict = {}
+
+    def write(tmp: Path) -> None:
+        fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
+        try:
+            guard = _GuardedFile(fd)
+            with h5py.File(guard, "w") as f:
+                out["info"] = _write_shard(
+                    f, guard, src, split, index, recs, fp, opts, on_error, runner, state, bar
+                )
+            guard.check()
+        finally:
+            os.close(fd)
+
+    atomic_write(path, write, is_ours=_is_shard, what="an hgloc shard")
+    info = out["info"]
+    info["file"] = path.name
     return info
 
 
-def _write_shard(f, src, split, index, recs, fp, opts, on_error, runner, state, bar) -> dict:
+def _write_shard(f, guard, src, split, index, recs, fp, opts, on_error, runner, state, bar) -> dict:
     writer = _ShardWriter(f, len(recs), opts)
     skipped: list[dict] = []
     source_size = state.source_size
@@ -380,6 +492,7 @@ def _write_shard(f, src, split, index, recs, fp, opts, on_error, runner, state, 
         source_size = source_size or res["source_size"]
         writer.add(res)
         sums += np.stack([res["sum"], res["sumsq"]])
+        guard.check()  # a full disk: stop now rather than decode the rest of the shard
     image_size = smaller_side_size(*source_size, opts.size) if source_size else (0, 0)
     writer.finish(image_size)
     attrs = {
@@ -402,7 +515,7 @@ def _write_shard(f, src, split, index, recs, fp, opts, on_error, runner, state, 
 
 def _info(f: h5py.File, attrs) -> dict:
     return {
-        "file": Path(f.filename).name,
+        "file": Path(str(f.filename)).name,
         "frames": int(f["q"].shape[0]),
         "fingerprint": str(attrs["fingerprint"]),
         "image_size": [int(v) for v in attrs["image_size"]],
@@ -539,13 +652,154 @@ def _manifest(src, plan, state, skipped, opts, frames_per_shard) -> dict:
 
 def _write_json_if_changed(path: Path, obj: dict) -> None:
     text = json.dumps(obj, indent=2) + "\n"
-    if path.is_file() and path.read_text() == text:
-        return
-    atomic_write(path, lambda tmp: tmp.write_text(text))
+    with contextlib.suppress(OSError, UnicodeDecodeError):
+        if path.is_file() and path.read_text() == text:
+            return
+    atomic_write(path, lambda tmp: tmp.write_text(text), is_ours=_is_manifest,
+                 what="an hgloc manifest")  # fmt: skip
 
 
-def _remove_temps(out_dir: Path) -> None:
-    """Remove temporary files an interrupted run left (``.<name>.tmp-<pid>``)."""
-    for p in out_dir.iterdir():
-        if p.name.startswith(".") and ".tmp-" in p.name:
-            p.unlink()
+# -- what prepare made ----------------------------------------------------------------------
+
+
+def _is_shard(path: Path) -> bool:
+    """Whether ``path`` is an HDF5 shard that prepare wrote (its schema attributes)."""
+    try:
+        with h5py.File(path, "r") as f:
+            return "schema_version" in f.attrs and "fingerprint" in f.attrs
+    except Exception:  # not HDF5, unreadable, a folder...
+        return False
+
+
+def _is_manifest(path: Path) -> bool:
+    """Whether ``path`` is a manifest that prepare wrote (a JSON object with its keys)."""
+    try:
+        if path.stat().st_size > 64 << 20:
+            return False
+        m = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(m, dict) and {"schema_version", "scene", "splits"} <= m.keys()
+
+
+# -- writing through a full disk -----------------------------------------------------------
+
+
+class _GuardedFile:
+    """The file object h5py writes a shard through (its ``fileobj`` driver).
+
+    HDF5 must never see a failed write: closing a file after one crashes the process (a
+    segfault at close or at exit, seen with h5py 3.16 / HDF5 2.0 on a full disk). So the
+    first ``OSError`` (ENOSPC...) is kept in :attr:`error`; from then on writes go to memory
+    (reads are served from there, so HDF5 stays consistent) until the file is closed and
+    :meth:`check` raises the error. The shard writer checks after every frame, so little
+    more than one frame and HDF5's caches is held in memory.
+    """
+
+    def __init__(self, fd: int):
+        self.fd, self.pos = fd, 0
+        self.error: OSError | None = None
+        self._mem: list[tuple[int, bytes]] = []  # writes after the failure, in order
+        self._size = 0  # logical file size after the failure
+        self._disk = 0  # bytes of the file on disk still valid after the failure
+
+    def check(self) -> None:
+        """Raise the write error met so far, if any."""
+        if self.error is not None:
+            raise self.error
+
+    def _fail(self, err: OSError) -> None:
+        if self.error is None:
+            self.error = err
+            self._size = self._disk = os.fstat(self.fd).st_size
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        if whence == 0:
+            self.pos = offset
+        elif whence == 1:
+            self.pos += offset
+        else:
+            self.pos = self._eof() + offset
+        return self.pos
+
+    def tell(self) -> int:
+        return self.pos
+
+    def _eof(self) -> int:
+        return os.fstat(self.fd).st_size if self.error is None else self._size
+
+    def write(self, data) -> int:
+        view = memoryview(data).cast("B")
+        n = len(view)
+        if self.error is None:
+            try:
+                done = 0
+                while done < n:
+                    done += _pwrite(self.fd, view[done:], self.pos + done)
+            except OSError as err:
+                self._fail(err)
+        if self.error is not None:
+            self._mem.append((self.pos, bytes(view)))
+            self._size = max(self._size, self.pos + n)
+        self.pos += n
+        return n
+
+    def readinto(self, buf) -> int:
+        view = memoryview(buf).cast("B")
+        start = self.pos
+        if self.error is None:
+            got = _pread_into(self.fd, view, start)
+        else:
+            end = min(start + len(view), self._size)
+            got = max(0, end - start)
+            on_disk = _pread_into(self.fd, view[: max(0, min(end, self._disk) - start)], start)
+            view[on_disk:got] = bytes(got - on_disk)
+            for off, data in self._mem:
+                lo, hi = max(off, start), min(off + len(data), end)
+                if lo < hi:
+                    view[lo - start : hi - start] = data[lo - off : hi - off]
+        self.pos += got
+        return got
+
+    def read(self, n: int = -1) -> bytes:
+        n = max(self._eof() - self.pos, 0) if n is None or n < 0 else n
+        buf = bytearray(n)
+        return bytes(buf[: self.readinto(buf)])
+
+    def truncate(self, size: int | None = None) -> int:
+        size = self.pos if size is None else size
+        if self.error is None:
+            try:
+                os.ftruncate(self.fd, size)
+                return size
+            except OSError as err:
+                self._fail(err)
+        self._size, self._disk = size, min(self._disk, size)
+        self._mem = [(o, d[: size - o]) for o, d in self._mem if o < size]
+        return size
+
+    def flush(self) -> None:
+        pass  # unbuffered: every write went to the OS already
+
+    def readable(self) -> bool:
+        return True
+
+    def writable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+
+_pwrite: Callable[[int, memoryview, int], int] = os.pwrite  # patched by the tests
+
+
+def _pread_into(fd: int, view: memoryview, offset: int) -> int:
+    """Read into ``view`` from ``offset`` until it is full or the file ends; return the count."""
+    done = 0
+    while done < len(view):
+        n = os.preadv(fd, [view[done:]], offset + done)
+        if n == 0:
+            break
+        done += n
+    return done
