@@ -43,7 +43,7 @@ __all__ = [
 
 #: errno values that mean "the file system (or the user's quota) has no room left".
 NO_SPACE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT})
-_NO_SPACE_TEXT = ("no space left on device", "disk quota exceeded", "enospc", "edquot")
+_NO_SPACE_TEXT = ("no space left on device", "disk quota exceeded")
 #: ``.<name>.tmp-<pid><suffix>``: the temporary names :func:`temp_path` makes.
 _TEMP_RE = re.compile(r"^\.(?P<name>.+)\.tmp-(?P<pid>\d+)(?P<suffix>\.[^.]*)?$")
 #: File name of the lock :func:`folder_lock` holds in a folder.
@@ -77,10 +77,10 @@ def is_disk_full(err: BaseException | None) -> bool:
         seen.add(id(err))
         if isinstance(err, DiskFullError):
             return True
-        if isinstance(err, OSError) and err.errno in NO_SPACE_ERRNOS:
-            return True
-        text = str(err).lower()
-        if any(t in text for t in _NO_SPACE_TEXT):
+        if isinstance(err, OSError) and err.errno is not None:
+            if err.errno in NO_SPACE_ERRNOS:
+                return True
+        elif any(t in str(err).lower() for t in _NO_SPACE_TEXT):
             return True
         err = err.__cause__ or err.__context__
     return False

@@ -152,6 +152,10 @@ def test_is_disk_full():
     assert is_disk_full(no_space()) and is_disk_full(_chained(no_space(errno.EDQUOT)))
     assert not is_disk_full(OSError(errno.EIO, "I/O error")) and not is_disk_full(None)
     assert not is_disk_full(RuntimeError("unexpected pos 576 vs 534"))
+    # the words in a path are not the error
+    assert not is_disk_full(
+        FileNotFoundError(errno.ENOENT, "missing", "/no space left on device/x")
+    )
 
 
 # -- ensure_dir ---------------------------------------------------------------------------
@@ -185,6 +189,18 @@ def test_ensure_dir_permission_denied(tmp_path):
             ensure_dir(ro / "out")
     finally:
         ro.chmod(0o700)
+
+
+def test_ensure_dir_permission_denied_patched(tmp_path, monkeypatch):
+    monkeypatch.setattr(os, "access", lambda path, mode: False)  # as a non-root user sees it
+    with pytest.raises(HglocError) as err:
+        ensure_dir(tmp_path / "out" / "chess")
+    assert str(err.value) == (
+        f"output folder {tmp_path / 'out' / 'chess'}: cannot be created, permission denied "
+        f"in {tmp_path}"
+    )
+    with pytest.raises(HglocError, match="not writable"):
+        ensure_dir(tmp_path, create=False)
 
 
 def test_ensure_dir_full_disk(tmp_path, monkeypatch):
