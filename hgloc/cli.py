@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from hgloc.errors import HglocError
+from hgloc.precision import PRECISIONS
 
 
 def _ints(text: str) -> tuple[int, ...]:
@@ -109,7 +110,7 @@ def _parser() -> argparse.ArgumentParser:
         "--out",
         required=True,
         type=Path,
-        help="run folder for config.json, metrics.jsonl, last.pt, best.pt",
+        help="run folder for config.json, metrics.jsonl, last.pt, final.pt (and best.pt with --val)",
     )
     s.add_argument("--epochs", type=int, default=120, help="epochs (the paper: 50 + 40 + 30)")
     s.add_argument(
@@ -171,15 +172,31 @@ def _parser() -> argparse.ArgumentParser:
         help="width of the regressor's FC layer (the paper: 2048)",
     )
     s.add_argument("--dropout", type=float, default=None, help="regressor dropout (the paper: 0.5)")
+    s.add_argument(
+        "--val",
+        default="none",
+        help="validation frames held out of the training split, for best.pt: none, auto (one "
+        "whole sequence if the scene has 3+, else the last 15%% of each), or seq-N[,seq-M]",
+    )
+    s.add_argument(
+        "--monitor-test",
+        action="store_true",
+        help="also record test-split errors every --eval-every epochs (curves only: never "
+        "used to choose anything)",
+    )
     s.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    s.add_argument(
+        "--overwrite", action="store_true", help="replace the run already in OUT (deletes its files)"
+    )
     s.add_argument(
         "--device", choices=["auto", "cpu", "cuda"], default="auto", help="training device"
     )
     s.add_argument(
         "--precision",
-        choices=["auto", "fp32", "bf16"],
+        choices=list(PRECISIONS),
         default="auto",
-        help="auto = bf16 autocast on CUDA, fp32 on CPU",
+        help="auto = bf16 autocast on GPUs with native bf16, else fp32; tf32 = fp32 storage "
+        "with TF32 tensor-core math (CUDA); the pose outputs and the loss are fp32 always",
     )
     s.add_argument("--workers", type=int, default=4, help="DataLoader worker processes")
     s.add_argument("--in-memory", action="store_true", help="load the shards into RAM")
@@ -187,7 +204,8 @@ def _parser() -> argparse.ArgumentParser:
         "--eval-every",
         type=int,
         default=10,
-        help="validate on the test split every N epochs (and at the end)",
+        help="evaluate the --val frames (and with --monitor-test the test split) every N "
+        "epochs and at the end; 0 = only at the end",
     )
     s.add_argument("--seed", type=int, default=0, help="random seed")
     s.add_argument("--no-progress", action="store_true", help="hide progress bars")
@@ -311,8 +329,9 @@ def _cmd_train(a) -> int:
         epochs=a.epochs, milestones=a.milestones, lr=a.lr, weight_decay=a.weight_decay,
         batch_size=a.batch_size, beta=a.beta, loss=a.loss, encoder_weights=weights,
         crop_size=a.crop_size, jitter=a.jitter, device=a.device, precision=a.precision,
-        workers=a.workers, in_memory=a.in_memory, seed=a.seed, eval_every=a.eval_every,
-        resume=a.resume, progress=not a.no_progress,
+        workers=a.workers, in_memory=a.in_memory, seed=a.seed, val=a.val,
+        monitor_test=a.monitor_test, eval_every=a.eval_every, resume=a.resume,
+        overwrite=a.overwrite, progress=not a.no_progress,
     )  # fmt: skip
     run = train(config)
     print(f"run: {run}")
@@ -344,6 +363,7 @@ def _cmd_eval(a) -> int:
         print(
             f"{s['scene']:<12} {s['model']:<20} {format_result(s['median_translation_m'], s['median_rotation_deg'])}{ref}"
         )
+        print(f"  checkpoint epoch {s['checkpoint_epoch']}, selected on: {s['selected_on']}")
         if out is not None:
             print(
                 f"  wrote {out / 'summary.json'}, {out / 'errors.csv'}, {out / 'cdf.png'}, {out / 'hist.png'}"
@@ -454,7 +474,10 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)
-    except (HglocError, FileExistsError) as err:
+    except HglocError as err:
+        print(f"hgloc {args.command}: error: {err}", file=sys.stderr)
+        return err.exit_code
+    except FileExistsError as err:
         print(f"hgloc {args.command}: error: {err}", file=sys.stderr)
         return 1
     except ValueError as err:  # an argument value the library rejected: a usage error

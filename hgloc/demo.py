@@ -73,10 +73,10 @@ def run_demo(
         model_options={"head": "spp", "hidden": c.hidden, "spp_levels": [1, 2, 4], "dropout": c.dropout},
         encoder_weights=None, crop_size=(c.crop, c.crop), epochs=c.epochs, milestones=c.milestones, batch_size=c.batch_size,
         lr=c.lr, beta=c.beta, device=device, workers=0, in_memory=True, eval_every=10,
-        seed=c.seed, progress=progress,
+        monitor_test=True, overwrite=True, seed=c.seed, progress=progress,
     ))  # fmt: skip
-    _step("evaluating best.pt on the test sequence", t0)
-    summary = evaluate(run / "best.pt", data, c.scene, ev, device=device, progress=progress)
+    _step("evaluating final.pt (the end of the schedule; nothing chosen on test) on the test sequence", t0)
+    summary = evaluate(run / "final.pt", data, c.scene, ev, device=device, progress=progress)
     base = mean_pose_baseline(data, c.scene)
     ratio_t = summary["median_translation_m"] / base["median_translation_m"]
     ratio_r = summary["median_rotation_deg"] / base["median_rotation_deg"]

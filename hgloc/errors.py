@@ -1,10 +1,13 @@
-"""Exceptions that carry a user-facing message; the CLI prints them and exits with status 1."""
+"""Exceptions that carry a user-facing message; the CLI prints them and exits with their
+``exit_code`` (1 unless a class says otherwise; the codes are listed in docs/troubleshooting.md)."""
 
 from __future__ import annotations
 
 
 class HglocError(Exception):
     """An error whose message names the file or object at fault and what is wrong with it."""
+
+    exit_code = 1
 
 
 class DataError(HglocError, ValueError):
@@ -13,6 +16,12 @@ class DataError(HglocError, ValueError):
 
 class CheckpointError(HglocError, ValueError):
     """A checkpoint that is missing, corrupt, or does not match what was asked for."""
+
+
+class DivergenceError(HglocError):
+    """Training met a non-finite loss, gradient or weight; no checkpoint holds such weights."""
+
+    exit_code = 3
 
 
 class DiskFullError(HglocError):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import json
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -19,12 +20,13 @@ from tqdm.auto import tqdm
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
 from hgloc.errors import DataError
 from hgloc.geometry import canonical_quaternion
-from hgloc.metrics import format_result, paper_result, pose_errors, summarize
+from hgloc.metrics import format_result, pose_errors, summarize
 from hgloc.utils import atomic_write, device_type
 
 __all__ = [
     "evaluate",
     "localize",
+    "mean_pose",
     "mean_pose_baseline",
     "predict",
     "results_table",
@@ -57,7 +59,7 @@ def predict(
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers)
     for batch in tqdm(loader, desc="evaluate", disable=not progress, leave=False, unit="batch"):
         q, t = model(augment(batch["image"].to(device)))
-        out["q_pred"].append(canonical_quaternion(q.float()).cpu())
+        out["q_pred"].append(canonical_quaternion(q.float(), invalid="nan").cpu())
         out["t_pred"].append(t.float().cpu())
         for k in ("q", "t"):
             out[f"{k}_true"].append(batch[k])
@@ -96,6 +98,20 @@ def _write_csv(path: Path, pred: dict, t_err, r_err) -> None:
 
 
 def _plots(out: Path, label: str, t_err, r_err) -> None:
+    finite = torch.isfinite(t_err) & torch.isfinite(r_err)
+    if not bool(finite.any()):
+        warnings.warn(
+            f"{out}: no frame has finite errors (the model predicts NaN or inf?): "
+            "cdf.png and hist.png are not drawn",
+            stacklevel=2,
+        )
+        return
+    if not bool(finite.all()):
+        warnings.warn(
+            f"{out}: {int((~finite).sum())} frame(s) with non-finite errors are left out of the plots",
+            stacklevel=2,
+        )
+    t_err, r_err = t_err[finite], r_err[finite]
     import matplotlib
 
     matplotlib.use("Agg")
@@ -162,27 +178,41 @@ def evaluate(
         batch_size=batch_size, workers=workers, progress=progress,
     )  # fmt: skip
     t_err, r_err = pose_errors(pred["q_pred"], pred["t_pred"], pred["q_true"], pred["t_true"])
+    from hgloc.paper import paper_row
+
     name = ckpt["model_config"].get("name", "model")
-    paper = paper_result(scene, name)
     summary = {
         "scene": scene,
         "model": name,
+        "model_config": ckpt["model_config"],
         "checkpoint": str(checkpoint),
         "epoch": ckpt.get("epoch"),
+        **_provenance(ckpt),
         **summarize(t_err, r_err),
-        "paper": None
-        if paper is None
-        else {"median_translation_m": paper[0], "median_rotation_deg": paper[1]},
+        "paper": paper_row(scene, ckpt["model_config"]),
     }
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         _write_csv(out / "errors.csv", pred, t_err, r_err)
-        _plots(out, f"{name} ({scene})", t_err, r_err)
+        # The summary first: a plot that cannot be drawn never costs the numbers.
         atomic_write(
             out / "summary.json", lambda p: p.write_text(json.dumps(summary, indent=2) + "\n")
         )
+        _plots(out, f"{name} ({scene})", t_err, r_err)
     return summary
+
+
+def _provenance(ckpt: dict) -> dict:
+    """Return what a report must say about a checkpoint: which epoch, chosen how, in what precision."""
+    train_config = ckpt.get("train_config", {})
+    return {
+        "checkpoint_epoch": ckpt.get("epoch"),
+        "selected_on": ckpt.get("selected_on", "unknown (checkpoint written before hgloc 0.2)"),
+        # How the weights were trained; evaluation itself always runs in float32.
+        "precision": train_config.get("precision_resolved", "unknown"),
+        "eval_precision": "fp32",
+    }
 
 
 def results_table(summaries: Sequence[dict]) -> str:
@@ -207,20 +237,28 @@ def results_table(summaries: Sequence[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def mean_pose(q: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Return the mean pose ``(q (4,), t (3,))`` float32 of poses ``q (N, 4)``, ``t (N, 3)``.
+
+    The mean orientation is the quaternion average of Markley et al. (kornia's
+    ``average_quaternions``, sign-invariant); the mean position is the centroid.
+    """
+    from kornia.geometry.quaternion import Quaternion, average_quaternions
+
+    q_mean = canonical_quaternion(average_quaternions(Quaternion(q.double())).data).float()
+    return q_mean, t.double().mean(0).float()
+
+
 def mean_pose_baseline(data, scene: str) -> dict:
     """Return the summary of predicting the training split's mean pose for every test frame.
 
     The mean orientation is the quaternion average of Markley et al. (kornia's
     ``average_quaternions``); the mean position is the centroid of the camera centres.
     """
-    from kornia.geometry.quaternion import Quaternion, average_quaternions
-
     from hgloc.data.shards import ShardDataset
 
-    q_train, t_train = ShardDataset(data, scene, "train").poses()
+    q_mean, t_mean = mean_pose(*ShardDataset(data, scene, "train").poses())
     q_test, t_test = ShardDataset(data, scene, "test").poses()
-    q_mean = canonical_quaternion(average_quaternions(Quaternion(q_train.double())).data).float()
-    t_mean = t_train.double().mean(0).float()
     t_err, r_err = pose_errors(q_mean.expand_as(q_test), t_mean.expand_as(t_test), q_test, t_test)
     return {"scene": scene, "model": "mean-pose", **summarize(t_err, r_err), "paper": None}
 

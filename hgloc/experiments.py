@@ -5,12 +5,18 @@ A recipe names its variants (model preset + options + training overrides) and ca
 with its evaluation in ``eval/``, and is skipped when its ``eval/summary.json`` exists, so
 an interrupted recipe resumes where it stopped. ``--smoke`` swaps the data for a tiny
 synthetic scene and the paper's sizes for tiny ones, to check a recipe end to end.
+
+The protocol (docs/reproducing.md): every run trains on the whole training split and is
+reported at the end of its schedule (``final.pt``) on the test split; nothing is chosen on
+the test split. What a recipe must choose (``beta_grid``'s beta) it chooses on validation
+frames held out of the training split, then retrains the choice on the full split.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,9 +26,11 @@ __all__ = [
     "SMOKE_TRAIN",
     "Variant",
     "recipe_parser",
+    "protocol_note",
     "resolve_data",
     "run_recipe",
     "run_variants",
+    "train_variant",
     "write_report",
 ]
 
@@ -49,8 +57,16 @@ SMOKE_TRAIN = {
 SMOKE_MODEL = {"hidden": 64}
 
 
-def recipe_parser(description: str) -> argparse.ArgumentParser:
-    """Return the argument parser every recipe shares."""
+def _size(text: str) -> tuple[int, int]:
+    from hgloc.cli import _size as parse
+
+    return parse(text)
+
+
+def recipe_parser(description: str, precision: str = "auto") -> argparse.ArgumentParser:
+    """Return the argument parser every recipe shares (``precision``: its ``--precision`` default)."""
+    from hgloc.precision import PRECISIONS
+
     p = argparse.ArgumentParser(
         description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
     )
@@ -74,6 +90,27 @@ def recipe_parser(description: str) -> argparse.ArgumentParser:
     )
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument(
+        "--crop-size",
+        type=_size,
+        default=None,
+        help="crop N or HxW (default: 224; 32 with --smoke)",
+    )
+    p.add_argument(
+        "--batch-size", type=int, default=None, help="batch size (default: 40; 8 with --smoke)"
+    )
+    p.add_argument(
+        "--image-size",
+        type=int,
+        default=32,
+        help="with --smoke: smaller side of the prepared synthetic images",
+    )
+    p.add_argument(
+        "--precision",
+        choices=list(PRECISIONS),
+        default=precision,
+        help="training precision (see 'hgloc train --help' and docs/training.md)",
+    )
+    p.add_argument(
         "--smoke", action="store_true", help="tiny synthetic end-to-end check (well under a minute)"
     )
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
@@ -90,7 +127,7 @@ def resolve_data(args: argparse.Namespace) -> tuple[Path, list[str]]:
         if not (raw / "smokeroom" / "TestSplit.txt").exists():
             synth_scene(raw, scene="smokeroom", train_seqs=(1,), test_seqs=(2,), frames=10, seed=args.seed,
                         image_size=(48, 64), progress=False)  # fmt: skip
-        prepare(raw, data, ["smokeroom"], workers=0, image_size=32, progress=False)
+        prepare(raw, data, ["smokeroom"], workers=0, image_size=args.image_size, progress=False)
         return data, ["smokeroom"]
     from hgloc.data.shards import list_prepared_scenes
 
@@ -111,11 +148,37 @@ def _train_config(args, data: Path, scene: str, variant: Variant, run: Path):
     base = dict(
         data=str(data), scene=scene, out=str(run), model=variant.model, model_options=options,
         epochs=args.epochs or (1 if args.smoke else 120), encoder_weights=weights, device=args.device,
-        workers=args.workers, seed=args.seed, progress=not args.no_progress,
+        workers=args.workers, seed=args.seed, precision=args.precision, progress=not args.no_progress,
     )  # fmt: skip
-    # An interrupted run continues from its last.pt instead of starting over.
+    given = {"crop_size": args.crop_size, "batch_size": args.batch_size}
+    # An interrupted run continues from its last.pt instead of starting over; a folder a
+    # run died in before its first last.pt is started afresh.
     resume = (run / "last.pt").exists()
-    return TrainConfig(**{**base, "resume": resume, **overrides})
+    flags = {"resume": resume, "overwrite": not resume}
+    return TrainConfig(
+        **{**base, **flags, **overrides, **{k: v for k, v in given.items() if v is not None}}
+    )
+
+
+def train_variant(args: argparse.Namespace, data: Path, scene: str, variant: Variant, run: Path):
+    """Train ``variant`` on ``scene`` into ``run`` unless its ``final.pt`` exists; return ``run``."""
+    from hgloc.train import train
+
+    if (run / "final.pt").exists():
+        return run
+    print(f"train {variant.label}/{scene} -> {run}", flush=True)
+    return train(_train_config(args, data, scene, variant, run))
+
+
+def protocol_note(summaries: Sequence[dict]) -> str:
+    """Return the sentence a report needs: what was selected, and on which frames."""
+    epochs = sorted({str(s.get("checkpoint_epoch")) for s in summaries})
+    chosen = sorted({str(s.get("selected_on")) for s in summaries})
+    return (
+        f"Reported: each run's checkpoint at epoch {', '.join(epochs)} (selected on: "
+        f"{'; '.join(chosen)}), evaluated on the whole test split of each scene. "
+        "No choice was made on the test split."
+    )
 
 
 def run_variants(args: argparse.Namespace, variants: Sequence[Variant]) -> list[dict]:
@@ -124,7 +187,6 @@ def run_variants(args: argparse.Namespace, variants: Sequence[Variant]) -> list[
     Each summary gains ``variant`` (the label). Runs live in ``OUT/runs/<label>/<scene>``.
     """
     from hgloc.evaluate import evaluate
-    from hgloc.train import train
 
     data, scenes = resolve_data(args)
     summaries = []
@@ -136,11 +198,10 @@ def run_variants(args: argparse.Namespace, variants: Sequence[Variant]) -> list[
                 summary = json.loads(done.read_text())
                 print(f"skip {variant.label}/{scene}: done ({done})")
             else:
-                print(f"run {variant.label}/{scene} -> {run}", flush=True)
-                train(_train_config(args, data, scene, variant, run))
+                train_variant(args, data, scene, variant, run)
                 device = "cpu" if args.device == "cpu" else "auto"
                 summary = evaluate(
-                    run / "best.pt", data, scene, run / "eval", device=device, progress=False
+                    run / "final.pt", data, scene, run / "eval", device=device, progress=False
                 )
             summaries.append({**summary, "variant": variant.label})
     return summaries
@@ -156,14 +217,22 @@ def write_report(
     from hgloc.metrics import format_result
 
     out.mkdir(parents=True, exist_ok=True)
-    lines = [f"# {title}", "", "| scene | variant | median error | mean error | within 0.25 m, 10° | frames |",
-             "| --- | --- | --- | --- | ---: | ---: |"]  # fmt: skip
+    lines = [f"# {title}", "", "| scene | variant | median error | paper | mean error | within 0.25 m, 10° | frames |",
+             "| --- | --- | --- | --- | --- | ---: | ---: |"]  # fmt: skip
     for s in summaries:
+        paper = s.get("paper")
+        ref = (
+            format_result(paper["median_translation_m"], paper["median_rotation_deg"])
+            if paper
+            else "—"
+        )
         lines.append(
             f"| {s['scene']} | {s['variant']} | {format_result(s['median_translation_m'], s['median_rotation_deg'])} | "
-            f"{format_result(s['mean_translation_m'], s['mean_rotation_deg'])} | "
+            f"{ref} | {format_result(s['mean_translation_m'], s['mean_rotation_deg'])} | "
             f"{100 * s['accuracy'].get('0.25m_10deg', float('nan')):.1f}% | {s['frames']} |"
-        )
+        )  # fmt: skip
+    lines += ["", protocol_note(summaries), "The paper column is filled only for the variants "
+              "the paper reports (concat or sum fusion with the conv head)."]  # fmt: skip
     md = out / f"{name}.md"
     md.write_text(markdown if markdown is not None else "\n".join(lines) + "\n")
     png = out / f"{name}.png"
@@ -202,8 +271,9 @@ def _bar_plot(path: Path, title: str, summaries: Sequence[dict]) -> None:
 
 
 def run_recipe(
-    doc: str, name: str, title: str, variants, argv=None, add_arguments=None, markdown=None
-) -> Path:
+    doc: str, name: str, title: str, variants, argv=None, add_arguments=None, markdown=None,
+    precision: str = "auto", run=None,
+) -> Path:  # fmt: skip
     """Parse a recipe's arguments, run its variants and write its report; return the table path.
 
     Args:
@@ -214,15 +284,26 @@ def run_recipe(
         argv: arguments (default: ``sys.argv[1:]``).
         add_arguments: optional ``parser -> None`` adding recipe-specific flags.
         markdown: optional ``summaries -> str`` replacing the default table.
+        precision: the recipe's ``--precision`` default.
+        run: optional ``(args, variants) -> summaries`` replacing :func:`run_variants`.
+
+    Library errors (bad data, bad settings) end the recipe with one line on stderr and
+    the error's exit code, not a traceback.
     """
-    parser = recipe_parser(doc.strip().splitlines()[0])
+    from hgloc.errors import HglocError
+
+    parser = recipe_parser(doc.strip().splitlines()[0], precision=precision)
     if add_arguments is not None:
         add_arguments(parser)
     args = parser.parse_args(argv)
-    summaries = run_variants(args, variants(args))
-    md, png = write_report(
-        args.out, name, title, summaries, markdown(summaries) if markdown else None
-    )
+    try:
+        summaries = (run or run_variants)(args, variants(args))
+        md, png = write_report(
+            args.out, name, title, summaries, markdown(summaries) if markdown else None
+        )
+    except HglocError as err:
+        print(f"{name}: error: {err}", file=sys.stderr)
+        raise SystemExit(err.exit_code) from None
     print(md.read_text())
     print(f"wrote {md} and {png}")
     return md

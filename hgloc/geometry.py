@@ -142,33 +142,44 @@ def _unit_quaternion(
     return torch.where(bad, math.nan, s / n)
 
 
-def normalize_quaternion(q: torch.Tensor) -> torch.Tensor:
+def normalize_quaternion(q: torch.Tensor, invalid: str = "raise") -> torch.Tensor:
     """Return ``q / ||q||`` for quaternions ``(*, 4)`` (any component order).
 
     The norm is computed scale-safely (no overflow or underflow for any finite ``q``).
+    ``invalid="nan"`` returns NaN rows for (near) zero quaternions instead of raising, and
+    never synchronises with the device: the form for network outputs and losses, where a
+    diverged model must surface as a non-finite loss, not as an exception mid-step.
 
     Raises:
-        ValueError: a quaternion of (near) zero norm (see the module docstring).
+        ValueError: with ``invalid="raise"``, a quaternion of (near) zero norm (see the
+            module docstring).
     """
     (q,), out = _inputs(q)
-    return _unit_quaternion(q, out, "quaternion").to(out)
+    return _unit_quaternion(q, out, "quaternion", _invalid(invalid)).to(out)
 
 
 def _canonical(u: torch.Tensor) -> torch.Tensor:
     return torch.where(u[..., :1] < 0, -u, u)
 
 
-def canonical_quaternion(q: torch.Tensor) -> torch.Tensor:
+def canonical_quaternion(q: torch.Tensor, invalid: str = "raise") -> torch.Tensor:
     """Return the unit ``(w, x, y, z)`` quaternion ``(*, 4)`` of the same rotation with ``w >= 0``.
 
     ``q`` and ``-q`` are the same rotation; the canonical representative makes regression
-    targets unique. The input is normalised first.
+    targets unique. The input is normalised first; ``invalid`` as in
+    :func:`normalize_quaternion`.
 
     Raises:
-        ValueError: a quaternion of (near) zero norm (see the module docstring).
+        ValueError: with ``invalid="raise"``, a quaternion of (near) zero norm.
     """
     (q,), out = _inputs(q)
-    return _canonical(_unit_quaternion(q, out, "quaternion")).to(out)
+    return _canonical(_unit_quaternion(q, out, "quaternion", _invalid(invalid))).to(out)
+
+
+def _invalid(mode: str) -> str:
+    if mode not in ("raise", "nan"):
+        raise ValueError(f"invalid must be 'raise' or 'nan', got {mode!r}")
+    return mode
 
 
 def quaternion_xyzw_to_wxyz(q_xyzw: torch.Tensor) -> torch.Tensor:

@@ -14,7 +14,7 @@ def _pose_terms(q_pred, t_pred, q_true, t_true) -> tuple[torch.Tensor, torch.Ten
     """Return batch means of ``||t - t^||`` and ``||q - q^/||q^|| ||``."""
     # Zero-safe norms keep the gradient finite at a perfect fit.
     loss_t = translation_error(t_pred, t_true).mean()
-    loss_q = safe_norm(as_tensor(q_true) - normalize_quaternion(q_pred)).mean()
+    loss_q = safe_norm(as_tensor(q_true) - normalize_quaternion(q_pred, invalid="nan")).mean()
     return loss_t, loss_q
 
 

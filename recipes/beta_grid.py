@@ -1,12 +1,22 @@
-"""The paper's beta grid: HourglassSum-Pose trained with beta = 1..10.
+"""The paper's beta grid: HourglassSum-Pose trained with beta = 1..10, chosen on validation.
 
-The paper tunes beta between 1 and 10 per scene. Writes OUT/beta_grid.md and
-OUT/beta_grid.png; --betas picks the grid (with --smoke, three values by default).
+The paper tunes beta between 1 and 10 per scene without saying on which frames. Here the
+choice never sees the test split: each beta trains with `--val auto` (frames held out of
+the training split), the beta with the best validation score at the end of its schedule
+is chosen, and that beta is retrained on the full training split and reported on test.
+Writes OUT/beta_grid.md (validation columns per beta, the test column of the chosen one),
+OUT/beta_choice.json and OUT/beta_grid.png; --betas picks the grid (with --smoke, three
+values by default).
 """
 
 from __future__ import annotations
 
-from hgloc.experiments import Variant, run_recipe
+import dataclasses
+import json
+import math
+
+from hgloc.experiments import Variant, resolve_data, run_recipe, train_variant
+from hgloc.metrics import format_result
 
 
 def variants(args) -> list[Variant]:
@@ -19,5 +29,86 @@ def add_arguments(parser) -> None:
                         help="comma-separated beta values (default: 1,2,...,10)")  # fmt: skip
 
 
+def end_of_schedule_validation(run) -> dict:
+    """Return the ``val`` record of the last epoch in ``run/metrics.jsonl``."""
+    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    last = records[-1]
+    if "val" not in last:
+        raise SystemExit(f"{run}/metrics.jsonl: the last epoch has no validation record")
+    return last["val"]
+
+
+def choose(grid: list[dict]) -> dict:
+    """Return the grid entry with the lowest finite validation score (the first on ties)."""
+    finite = [g for g in grid if math.isfinite(g["val"]["score"])]
+    if not finite:
+        raise SystemExit("no beta reached a finite validation score")
+    return min(finite, key=lambda g: g["val"]["score"])
+
+
+def run_grid(args, grid_variants: list[Variant]) -> list[dict]:
+    from hgloc.evaluate import evaluate
+
+    data, scenes = resolve_data(args)
+    device = "cpu" if args.device == "cpu" else "auto"
+    summaries, choice = [], {}
+    for scene in scenes:
+        grid = []
+        for v in grid_variants:
+            held = dataclasses.replace(v, train={**v.train, "val": "auto"})
+            run = train_variant(
+                args, data, scene, held, args.out / "runs" / "val" / v.label / scene
+            )
+            config = json.loads((run / "config.json").read_text())
+            grid.append({"beta": v.train["beta"], "val": end_of_schedule_validation(run),
+                         "validation": config["validation"]})  # fmt: skip
+        best = choose(grid)
+        label = f"beta-{best['beta']:g}"
+        chosen = next(v for v in grid_variants if v.label == label)
+        run = args.out / "runs" / "chosen" / label / scene
+        done = run / "eval" / "summary.json"
+        if done.exists():
+            print(f"skip chosen/{label}/{scene}: done ({done})")
+            summary = json.loads(done.read_text())
+        else:
+            train_variant(args, data, scene, chosen, run)
+            summary = evaluate(run / "final.pt", data, scene, run / "eval", device=device,
+                               progress=False)  # fmt: skip
+        choice[scene] = {"beta": best["beta"], "val_score": best["val"]["score"],
+                         "validation": best["validation"], "grid": grid}  # fmt: skip
+        summaries.append({**summary, "variant": f"{label} (chosen)", "grid": grid,
+                          "chosen_beta": best["beta"], "validation": best["validation"]})  # fmt: skip
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "beta_choice.json").write_text(json.dumps(choice, indent=2) + "\n")
+    return summaries
+
+
+def markdown(summaries: list[dict]) -> str:
+    """Return the report: validation medians and score per beta, test of the chosen beta."""
+    lines = ["# Beta grid: chosen on validation, reported on test", "",
+             "| scene | beta | validation median | validation score | test median (retrained on the full train split) |",
+             "| --- | ---: | --- | ---: | --- |"]  # fmt: skip
+    for s in summaries:
+        for g in s["grid"]:
+            v = g["val"]
+            mark = g["beta"] == s["chosen_beta"]
+            test = (
+                format_result(s["median_translation_m"], s["median_rotation_deg"]) if mark else ""
+            )
+            lines.append(
+                f"| {s['scene']} | {g['beta']:g}{' (chosen)' if mark else ''} | "
+                f"{format_result(v['median_translation_m'], v['median_rotation_deg'])} | "
+                f"{v['score']:.3f} | {test} |"
+            )
+    lines += ["", "Selected: per scene, the beta with the lowest validation score (median "
+              "translation and rotation errors each divided by the mean-pose predictor's on the "
+              "same frames, summed) at the end of its schedule. Validation frames: "
+              + "; ".join(f"{s['scene']}: {s['validation']}" for s in summaries)
+              + ". The chosen beta was retrained on every training frame and is reported at the "
+              "end of its schedule on the test split, which no choice saw."]  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
 if __name__ == "__main__":
-    run_recipe(__doc__, "beta_grid", "Beta grid", variants, add_arguments=add_arguments)
+    run_recipe(__doc__, "beta_grid", "Beta grid (chosen on validation, test of the chosen)",
+               variants, add_arguments=add_arguments, markdown=markdown, run=run_grid)  # fmt: skip

@@ -1,13 +1,16 @@
 """Reproduce the paper's Table 1: Hourglass-Pose and HourglassSum-Pose on every scene.
 
 Writes OUT/table1.md (the paper's columns beside the measured ones, their ratio, and the
-average row) and OUT/table1.png. Finished (variant, scene) runs are skipped, so rerunning
-resumes. Example (GPU): python recipes/table1.py --data cache/7scenes --out cache/runs/table1
+average row) and OUT/table1.png. Every run trains on the whole training split and is reported
+at the end of its schedule (final.pt) on the test split: nothing is selected on test. The
+precision defaults to tf32 (fp32 storage, TF32 tensor-core math on CUDA; fp32 on CPU).
+Finished (variant, scene) runs are skipped, so rerunning resumes.
+Example (GPU): python recipes/table1.py --data cache/7scenes --out cache/runs/table1
 """
 
 from __future__ import annotations
 
-from hgloc.experiments import Variant, run_recipe
+from hgloc.experiments import Variant, protocol_note, run_recipe
 from hgloc.metrics import format_result, paper_result
 
 VARIANTS = [
@@ -47,7 +50,14 @@ def table1(summaries: list[dict]) -> str:
         if len(scenes) == 7
         else "\nThe paper's average row needs all seven scenes; the average here is over the scenes run.\n"
     )
-    return "# Table 1: median translation and rotation errors\n\n" + "\n".join(lines) + "\n" + note
+    protocol = "\n" + protocol_note(summaries) + "\n"
+    return (
+        "# Table 1: median translation and rotation errors\n\n"
+        + "\n".join(lines)
+        + "\n"
+        + note
+        + protocol
+    )
 
 
 if __name__ == "__main__":
@@ -57,4 +67,5 @@ if __name__ == "__main__":
         "Table 1: Hourglass-Pose vs HourglassSum-Pose",
         lambda args: VARIANTS,
         markdown=table1,
+        precision="tf32",
     )

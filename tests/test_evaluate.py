@@ -24,7 +24,7 @@ def run(tiny_data, tmp_path_factory):
 def test_eval_writes_documented_outputs(tiny_data, run, tmp_path, capsys):
     data, scene = tiny_data
     out = tmp_path / "eval"
-    assert main(["eval", "--checkpoint", str(run / "best.pt"), "--data", str(data), "--out", str(out),
+    assert main(["eval", "--checkpoint", str(run / "final.pt"), "--data", str(data), "--out", str(out),
                  "--table", str(tmp_path / "t.md"), "--baseline", "--device", "cpu"]) == 0  # fmt: skip
     summary = json.loads((out / "summary.json").read_text())
     for key in ("scene", "model", "frames", "median_translation_m", "median_rotation_deg",
@@ -64,7 +64,7 @@ def test_checkpoint_from_another_model(tiny_data, run, tmp_path, capsys):
     from hgloc.checkpoint import load_checkpoint
 
     data, _ = tiny_data
-    ckpt = load_checkpoint(run / "best.pt")
+    ckpt = load_checkpoint(run / "final.pt")
     ckpt["model_config"] = {**ckpt["model_config"], "fusion": "concat"}  # weights are for "sum"
     other = tmp_path / "other.pt"
     torch.save(ckpt, other)
@@ -81,7 +81,7 @@ def test_localize(tiny_data, run, tmp_path, capsys):
         frames[0].name.replace("color", "depth")
     )  # 16-bit: refused, not fatal
     args = [str(depth), *map(str, frames), str(missing)]
-    assert main(["localize", "--checkpoint", str(run / "best.pt"), *args]) == 1
+    assert main(["localize", "--checkpoint", str(run / "final.pt"), *args]) == 1
     captured = capsys.readouterr()
     lines = [json.loads(line) for line in captured.out.splitlines()]
     assert [rec["image"] for rec in lines] == list(map(str, frames))

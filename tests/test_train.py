@@ -48,19 +48,21 @@ def test_training_fits_and_beats_mean_pose(tiny_data, tmp_path):
     data, scene = tiny_data
     # Without dropout the training loss is a clean signal of fitting.
     options = {**SMALL, "dropout": 0.0}
-    config = _config(data, scene, tmp_path / "run", epochs=30, milestones=(25,), beta=1.0, lr=3e-3)
+    config = _config(data, scene, tmp_path / "run", epochs=30, milestones=(25,), beta=1.0, lr=3e-3,
+                     monitor_test=True)  # fmt: skip
     run = train(dataclasses.replace(config, model_options=options))
     recs = _records(run)
     assert [r["epoch"] for r in recs] == list(range(1, 31))
     assert recs[-1]["loss"] < 0.3 * recs[0]["loss"]
     assert {"loss", "loss_t", "loss_q", "lr", "time_s", "images_per_s"} <= recs[0].keys()
-    assert "val" in recs[-1] and recs[-1]["lr"] == pytest.approx(3e-4)
-    for name in ("config.json", "metrics.jsonl", "last.pt", "best.pt"):
+    assert "test" in recs[-1] and "val" not in recs[-1] and recs[-1]["lr"] == pytest.approx(3e-4)
+    for name in ("config.json", "metrics.jsonl", "last.pt", "final.pt"):
         assert (run / name).is_file()
+    assert not (run / "best.pt").exists()  # no validation split: nothing to choose
     config = json.loads((run / "config.json").read_text())
     assert config["model_config"]["name"] == "hourglasssum-pose" and config["beta"] == 1.0
-    # Lean best.pt, full last.pt.
-    assert "optimizer" not in load_checkpoint(run / "best.pt")
+    # Lean final.pt, full last.pt.
+    assert "optimizer" not in load_checkpoint(run / "final.pt")
     assert "optimizer" in load_checkpoint(run / "last.pt")
     # On the frames it fitted, the model is far better than predicting the mean pose.
     ckpt = load_checkpoint(run / "last.pt")
@@ -147,8 +149,8 @@ def test_ddp_two_gloo_processes(tiny_data, tmp_path):
     # The learned loss weights moved (their gradients are averaged across ranks).
     assert recs[-1]["s_q"] != -3.0
     assert sorted(p.name for p in run.iterdir() if p.is_file()) == [
-        "best.pt",
         "config.json",
+        "final.pt",
         "last.pt",
         "metrics.jsonl",
     ]
@@ -207,6 +209,6 @@ def test_best_checkpoint_written_even_if_validation_is_nan(tiny_data, tmp_path, 
             "mean_rotation_deg",
         )
     }
-    monkeypatch.setattr(train_module, "_validation", lambda *a, **k: dict(nan))
-    run = train(_config(data, scene, tmp_path / "n", epochs=2, eval_every=1))
+    monkeypatch.setattr(train_module._Evaluator, "_run", lambda *a, **k: dict(nan))
+    run = train(_config(data, scene, tmp_path / "n", epochs=2, eval_every=1, val="auto"))
     assert load_checkpoint(run / "best.pt")["epoch"] == 2

@@ -233,6 +233,10 @@ class ShardDataset(Dataset):
         """Return ``(q (N, 4), t (N, 3))`` float32 of the whole split, without reading images."""
         return self._q.clone(), self._t.clone()
 
+    def frame_ids(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return ``(seq (N,), frame (N,))`` int64 numbers of every frame, without reading images."""
+        return self._seq.copy(), self._frame.copy()
+
     def close(self) -> None:
         """Close the HDF5 files this process opened (they reopen on the next access)."""
         if self._pid == os.getpid():

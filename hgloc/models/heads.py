@@ -122,7 +122,11 @@ class PoseRegressor(nn.Module):
     def forward(self, x_BF: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Return the raw ``(q (B, 4), t (B, 3))`` for features ``(B, in_features)``.
 
-        In training mode BatchNorm1d needs ``B > 1``.
+        In training mode BatchNorm1d needs ``B > 1``. Under autocast the output layers
+        FC_q and FC_t run in float32 (autocast disabled, their input cast up), so the pose
+        is never rounded to bf16: ~1 cm on a 4 m translation, ~0.4 deg on q.
         """
         h = self.dropout(self.relu(self.bn(self.fc(x_BF))))
-        return self.fc_q(h), self.fc_t(h)
+        with torch.autocast(device_type=h.device.type, enabled=False):
+            h = h.float()
+            return self.fc_q(h), self.fc_t(h)

@@ -79,9 +79,10 @@ class PoseModel(nn.Module):
             )
         stages = self.encoder(image_B3HW)
         fmap = stages[-1] if self.decoder is None else self.decoder(stages)
-        q, t = self.regressor(self.head(fmap))
+        q, t = self.regressor(self.head(fmap))  # float32 even under autocast
         if not self.training:
-            q = canonical_quaternion(q)
+            with torch.autocast(device_type=q.device.type, enabled=False):
+                q = canonical_quaternion(q, invalid="nan")
         return q, t
 
 
