@@ -47,60 +47,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"hgloc {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
+    from hgloc.cliargs import add_options as _add_options
+    from hgloc.data.options import PrepareConfig
+
     s = sub.add_parser(
         "prepare",
-        help="turn 7-Scenes (folders or official zips) into HDF5 shards",
+        help="turn 7-Scenes, Cambridge Landmarks, a COLMAP model or a pose list into HDF5 shards",
         formatter_class=fmt,
     )
-    s.add_argument(
-        "--root",
-        required=True,
-        type=Path,
-        help="folder holding scene folders (chess/seq-01/...) or the official archives (chess.zip)",
-    )
-    s.add_argument(
-        "--out",
-        required=True,
-        type=Path,
-        help="output folder: OUT/<scene>/manifest.json and <split>-NNNNN.h5",
-    )
-    s.add_argument(
-        "--scenes",
-        type=_names,
-        default=None,
-        help="comma-separated scene names (default: every scene in --root)",
-    )
-    s.add_argument(
-        "--workers",
-        type=int,
-        default=None,
-        help="decoding processes (default: all cores; 0 = in-process)",
-    )
-    s.add_argument("--frames-per-shard", type=int, default=1000, help="frames per HDF5 shard")
-    s.add_argument(
-        "--compression",
-        choices=["none", "lzf", "gzip"],
-        default="none",
-        help="HDF5 compression of images",
-    )
-    s.add_argument(
-        "--on-error",
-        choices=["fail", "skip"],
-        default="fail",
-        help="stop at a bad frame, or leave it out and list it under 'skipped'",
-    )
-    s.add_argument(
-        "--depth",
-        action="store_true",
-        help="also store depth maps (uint16 mm, nearest-neighbour rescaled)",
-    )
-    s.add_argument(
-        "--image-size",
-        type=int,
-        default=256,
-        help="smaller side of the stored images in pixels (the paper: 256)",
-    )
-    s.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    _add_options(s, PrepareConfig)
 
     s = sub.add_parser("train", help="train a model on one prepared scene", formatter_class=fmt)
     s.add_argument("--data", required=True, type=Path, help="folder written by 'hgloc prepare'")
@@ -271,21 +226,14 @@ def _parser() -> argparse.ArgumentParser:
         help="write the poses to this file (atomically) instead of stdout",
     )
 
+    from hgloc.synth.synthesize import SynthConfig
+
     s = sub.add_parser(
-        "synth", help="render a synthetic scene in the 7-Scenes layout", formatter_class=fmt
+        "synth",
+        help="render a synthetic scene in a dataset's layout (7-Scenes, Cambridge, COLMAP, poses)",
+        formatter_class=fmt,
     )
-    s.add_argument("out", type=Path, help="output root (the scene lands in OUT/<scene>)")
-    s.add_argument("--scene", default="synthroom", help="scene name")
-    s.add_argument("--train-seqs", type=_ints, default=(1, 2), help="training sequence numbers")
-    s.add_argument("--test-seqs", type=_ints, default=(3,), help="test sequence numbers")
-    s.add_argument("--frames", type=int, default=100, help="frames per sequence")
-    s.add_argument("--seed", type=int, default=0, help="random seed")
-    s.add_argument(
-        "--zipped", action="store_true", help="write the official archive layout (OUT/<scene>.zip)"
-    )
-    s.add_argument(
-        "--overwrite", action="store_true", help="replace an existing scene of that name"
-    )
+    _add_options(s, SynthConfig)
 
     s = sub.add_parser(
         "demo",
@@ -300,14 +248,11 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _cmd_prepare(a) -> int:
-    from hgloc.data.prepare import prepare
+    from hgloc.cliargs import from_args as _from_args
+    from hgloc.data.options import PrepareConfig
+    from hgloc.data.prepare import run_prepare
 
-    paths = prepare(
-        a.root, a.out, a.scenes, workers=a.workers, frames_per_shard=a.frames_per_shard,
-        compression=a.compression, on_error=a.on_error, depth=a.depth,
-        image_size=a.image_size, progress=not a.no_progress,
-    )  # fmt: skip
-    for p in paths:
+    for p in run_prepare(_from_args(PrepareConfig, a)):
         print(p)
     return 0
 
@@ -422,13 +367,10 @@ def _cmd_localize(a) -> int:
 
 
 def _cmd_synth(a) -> int:
-    from hgloc.synth import synth_scene
+    from hgloc.cliargs import from_args as _from_args
+    from hgloc.synth.synthesize import SynthConfig, run_synth
 
-    path = synth_scene(
-        a.out, scene=a.scene, train_seqs=a.train_seqs, test_seqs=a.test_seqs,
-        frames=a.frames, seed=a.seed, zipped=a.zipped, overwrite=a.overwrite,
-    )  # fmt: skip
-    print(path)
+    print(run_synth(_from_args(SynthConfig, a)))
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Data: 7-Scenes reading, shard preparation, the shard dataset and kornia augmentation.
+"""Data: dataset readers, shard preparation, the shard dataset and kornia augmentation.
 
 Names are resolved lazily so that importing one submodule does not pull in h5py or torchvision.
 """
@@ -14,7 +14,12 @@ _EXPORTS = {
     "find_scenes": "hgloc.data.sevenscenes",
     "open_scene": "hgloc.data.sevenscenes",
     "resize_smaller_side": "hgloc.data.augment",
+    "decode_color": "hgloc.data.images",
+    "decode_depth": "hgloc.data.images",
     "prepare": "hgloc.data.prepare",
+    "run_prepare": "hgloc.data.prepare",
+    "PrepareConfig": "hgloc.data.options",
+    "default_beta_from_poses": "hgloc.data.stats",
     "TrainAugment": "hgloc.data.augment",
     "EvalAugment": "hgloc.data.augment",
 }

@@ -15,13 +15,20 @@ import torch
 import torchvision.transforms.v2.functional as TF
 from torch import nn
 
-__all__ = ["EvalAugment", "TrainAugment", "resize_smaller_side", "smaller_side_size"]
+__all__ = [
+    "DEFAULT_IMAGE_SIZE",
+    "EvalAugment",
+    "TrainAugment",
+    "resize_smaller_side",
+    "smaller_side_size",
+]
 
-#: The smaller image side after rescaling, as in the paper (then cropped to 224).
-SHARD_SIZE = 256
+#: The smaller image side after rescaling (``prepare --image-size``), as in the paper (then
+#: cropped to 224).
+DEFAULT_IMAGE_SIZE = 256
 
 
-def smaller_side_size(height: int, width: int, size: int = SHARD_SIZE) -> tuple[int, int]:
+def smaller_side_size(height: int, width: int, size: int = DEFAULT_IMAGE_SIZE) -> tuple[int, int]:
     """Return ``(h, w)`` with the smaller side ``size`` and the aspect kept (640x480 -> 341x256).
 
     The longer side is truncated, as ``torchvision.transforms.Resize(size)`` does.
@@ -31,7 +38,7 @@ def smaller_side_size(height: int, width: int, size: int = SHARD_SIZE) -> tuple[
     return int(size * height / width), size
 
 
-def resize_smaller_side(images_u8: torch.Tensor, size: int = SHARD_SIZE) -> torch.Tensor:
+def resize_smaller_side(images_u8: torch.Tensor, size: int = DEFAULT_IMAGE_SIZE) -> torch.Tensor:
     """Return images rescaled so that their smaller side is ``size``, antialiased bilinear.
 
     The one rescale used both to build shards and for single-image inference.

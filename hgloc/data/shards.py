@@ -1,8 +1,9 @@
-"""The shard schema and :class:`ShardDataset`, the training/evaluation view of prepared scenes.
+""":class:`ShardDataset`, the training/evaluation view of prepared scenes.
 
 A prepared scene is ``ROOT/<scene>/manifest.json`` plus HDF5 shards
-``ROOT/<scene>/<split>-NNNNN.h5`` (written by :func:`hgloc.data.prepare.prepare`; schema in
-``docs/data-format.md``). Each shard holds ``images (N, H, W, 3) uint8`` (RGB, smaller side
+``ROOT/<scene>/<split>-NNNNN.h5`` (written by :func:`hgloc.data.prepare.prepare`; the schema
+is read and written by :mod:`hgloc.data.schema`, whose names are re-exported here, and
+documented in ``docs/data-format.md``). Each shard holds ``images (N, H, W, 3) uint8`` (RGB, smaller side
 256, one image per chunk), ``q (N, 4) float32`` (wxyz, ``w >= 0``), ``t (N, 3) float32``
 (camera centre, metres; ``world_from_cam``), ``seq (N,)`` and ``frame (N,)`` ints, and with
 ``--depth`` also ``depth (N, H, W) uint16`` (millimetres, 0 invalid).
@@ -11,7 +12,6 @@ A prepared scene is ``ROOT/<scene>/manifest.json`` plus HDF5 shards
 from __future__ import annotations
 
 import bisect
-import json
 import os
 from pathlib import Path
 
@@ -20,111 +20,26 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from hgloc.data.schema import (
+    MANIFEST_NAME,
+    SCHEMA_VERSION,
+    check_shard,
+    list_prepared_scenes,
+    load_manifest,
+    shard_name,
+)
+from hgloc.data.schema import open_shard as _open
 from hgloc.errors import DataError
 
 __all__ = [
     "MANIFEST_NAME",
     "SCHEMA_VERSION",
     "ShardDataset",
+    "check_shard",
     "list_prepared_scenes",
     "load_manifest",
     "shard_name",
 ]
-
-#: Version of the manifest and shard layout; bumped on any incompatible change.
-SCHEMA_VERSION = 1
-MANIFEST_NAME = "manifest.json"
-_MANIFEST_KEYS = (
-    "schema_version",
-    "scene",
-    "image_size",
-    "mean",
-    "std",
-    "splits",
-    "skipped",
-    "source",
-)
-_DATASETS = {"images": np.uint8, "q": np.float32, "t": np.float32, "seq": None, "frame": None}
-
-
-def shard_name(split: str, index: int) -> str:
-    """Return the file name of shard ``index`` of ``split`` (``train-00000.h5``)."""
-    return f"{split}-{index:05d}.h5"
-
-
-def load_manifest(root: str | os.PathLike, scene: str) -> dict:
-    """Return the manifest of prepared scene ``scene`` under ``root``, checked.
-
-    Raises:
-        DataError: naming the file, when it is missing, not JSON, of another schema version
-            or lacks a required key.
-    """
-    path = Path(root) / scene / MANIFEST_NAME
-    if not path.is_file():
-        found = list_prepared_scenes(root) if Path(root).is_dir() else []
-        raise DataError(
-            f"no manifest {path}: scene {scene!r} is not prepared (or its preparation did not "
-            f"finish); run `hgloc prepare`. Prepared scenes in {root}: {', '.join(found) or 'none'}"
-        )
-    try:
-        manifest = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise DataError(f"{path}: unreadable manifest ({err})") from None
-    if not isinstance(manifest, dict):
-        raise DataError(f"{path}: not an hgloc manifest (a JSON object expected)")
-    version = manifest.get("schema_version")
-    if version != SCHEMA_VERSION:
-        raise DataError(
-            f"{path}: schema_version {version!r}, this hgloc reads {SCHEMA_VERSION}: "
-            "re-run `hgloc prepare` into a fresh folder"
-        )
-    missing = [k for k in _MANIFEST_KEYS if k not in manifest]
-    if missing:
-        raise DataError(f"{path}: manifest lacks key(s) {', '.join(missing)}")
-    return manifest
-
-
-def list_prepared_scenes(root: str | os.PathLike) -> list[str]:
-    """Return the sorted names of the scenes under ``root`` that have a manifest."""
-    root = Path(root)
-    if not root.is_dir():
-        return []
-    return sorted(p.name for p in root.iterdir() if (p / MANIFEST_NAME).is_file())
-
-
-def check_shard(f: h5py.File, expected_frames: int | None = None) -> int:
-    """Return the frame count of an open shard after checking its schema and datasets.
-
-    Raises:
-        DataError: naming the file, for a foreign file, another schema version, or missing,
-            mistyped or inconsistent datasets.
-    """
-    name = f.filename
-    version = f.attrs.get("schema_version")
-    if version is None:
-        raise DataError(f"{name}: not an hgloc shard (no schema_version attribute)")
-    if int(version) != SCHEMA_VERSION:
-        raise DataError(
-            f"{name}: shard schema_version {version}, this hgloc reads {SCHEMA_VERSION}"
-        )
-    for key, dtype in _DATASETS.items():
-        if key not in f or not isinstance(f[key], h5py.Dataset):
-            raise DataError(f"{name}: shard lacks the dataset {key!r}")
-        if dtype is not None and f[key].dtype != dtype:
-            raise DataError(
-                f"{name}: dataset {key!r} has dtype {f[key].dtype}, expected {np.dtype(dtype)}"
-            )
-    n = f["images"].shape[0]
-    shapes = {"images": (n, None, None, 3), "q": (n, 4), "t": (n, 3), "seq": (n,), "frame": (n,)}
-    for key, want in shapes.items():
-        got = f[key].shape
-        if len(got) != len(want) or any(w is not None and g != w for g, w in zip(got, want)):
-            raise DataError(f"{name}: dataset {key!r} has shape {got}, expected {want} (None: any)")
-    if expected_frames is not None and n != expected_frames:
-        raise DataError(
-            f"{name}: holds {n} frames, the manifest says {expected_frames}: re-run `hgloc prepare`"
-        )
-    return n
 
 
 class ShardDataset(Dataset):
@@ -254,12 +169,3 @@ class ShardDataset(Dataset):
         return (
             f"ShardDataset({str(self.root)!r}, {self.scene!r}, {self.split!r}, frames={len(self)})"
         )
-
-
-def _open(path: Path) -> h5py.File:
-    if not path.is_file():
-        raise DataError(f"missing shard {path}: re-run `hgloc prepare`")
-    try:
-        return h5py.File(path, "r")
-    except OSError as err:
-        raise DataError(f"{path}: not a readable HDF5 shard ({err})") from None

@@ -152,14 +152,15 @@ def test_changed_options_rebuild_and_stale_shards_removed(folder_root, tmp_path)
 _CRASH = """
 import os, signal, sys
 import hgloc.data.prepare as P
+import hgloc.data.workers as W
 calls = [0]
-work = P._work
+work = W._work
 def dying(*args):
     calls[0] += 1
     if calls[0] == 5:  # mid-way through the second shard, its temp file open
         os.kill(os.getpid(), signal.SIGKILL)
     return work(*args)
-P._work = dying
+W._work = dying
 P.prepare(sys.argv[1], sys.argv[2], workers=0, frames_per_shard=3, depth=True, progress=False)
 """
 

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from test_prepare import OPTS, assert_same_shards, comparable, manifest
 
-import hgloc.data.prepare as P
+import hgloc.data.guard as G
 from hgloc.cli import main
 from hgloc.data.prepare import prepare
 from hgloc.errors import DiskFullError, FolderBusyError, HglocError
@@ -73,8 +73,9 @@ _SLOW = """
 import sys, time
 from pathlib import Path
 import hgloc.data.prepare as P
+import hgloc.data.workers as W
 go = Path(sys.argv[3])
-work = P._work
+work = W._work
 def waiting(*args):  # hold the first run mid-shard (its temp file open) until told to go
     deadline = time.time() + 200
     while not go.exists():
@@ -82,7 +83,7 @@ def waiting(*args):  # hold the first run mid-shard (its temp file open) until t
             raise SystemExit("never told to go")
         time.sleep(0.05)
     return work(*args)
-P._work = waiting
+W._work = waiting
 P.prepare(sys.argv[1], sys.argv[2], workers=0, frames_per_shard=3, depth=True, progress=False)
 """
 
@@ -165,7 +166,7 @@ def _budget(monkeypatch, nbytes: int) -> None:
         left[0] -= n
         return os.pwrite(fd, data, offset)
 
-    monkeypatch.setattr(P, "_pwrite", pwrite)
+    monkeypatch.setattr(G, "_pwrite", pwrite)
 
 
 def test_full_disk_patched_clear_error_exit_1(folder_root, tmp_path, monkeypatch, capsys):
@@ -209,7 +210,7 @@ def test_guarded_file_stays_consistent_after_a_failed_write(tmp_path, monkeypatc
     images = rng.integers(0, 256, size=(6, 40, 50, 3), dtype=np.uint8)
     path = tmp_path / "x.h5"
     fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_TRUNC)
-    guard = P._GuardedFile(fd)
+    guard = G.GuardedFile(fd)
     with h5py.File(guard, "w") as f:  # written to the end, as if nobody checked
         d = f.create_dataset("images", (8, 40, 50, 3), np.uint8, chunks=(1, 40, 50, 3),
                              maxshape=(None, 40, 50, 3))  # fmt: skip

@@ -1,0 +1,269 @@
+"""File access shared by every dataset reader: folders and zip archives, read in place.
+
+- :class:`Archive`: one zip file opened lazily and per process (a pickled archive reopens
+  in the worker that uses it; no handle crosses a process boundary), with random access
+  to *stored* nested archives (7-Scenes' ``seq-XX.zip``) through :class:`_Slice`.
+- :class:`Tree` and its two layouts :class:`FolderTree` / :class:`ZipTree`: the files of
+  one scene by relative name, whether extracted or inside an archive (Cambridge
+  Landmarks' ``<Scene>.zip``, image folders of COLMAP projects and pose lists).
+
+Member names of archives are only ever matched against expected names
+(:func:`clean_member`), never joined to a filesystem path.
+"""
+
+from __future__ import annotations
+
+import abc
+import os
+import struct
+import zipfile
+from pathlib import Path
+
+from hgloc.errors import DataError
+
+__all__ = ["Archive", "FolderTree", "Tree", "ZipTree", "clean_member", "zip_prefix"]
+
+_ZIP_ERRORS = (OSError, KeyError, zipfile.BadZipFile, ValueError, RuntimeError, EOFError)
+
+
+def clean_member(name: str) -> str:
+    """Return a zip member name with ``\\`` as ``/`` and no leading ``./`` or ``/``."""
+    name = name.replace("\\", "/")
+    while name.startswith("./"):
+        name = name[2:]
+    return name.lstrip("/")
+
+
+def zip_prefix(names, stem: str, markers) -> str | None:
+    """Return the folder inside an archive that holds one of ``markers`` (``chess/``), or None.
+
+    ``names`` are cleaned member names. The folder must be at the top (``<dir>/marker``) or
+    the archive root; ``stem`` (the archive's name) wins when several folders qualify.
+    """
+    dirs = set()
+    for clean in names:
+        head, _, base = clean.rpartition("/")
+        if base in markers and "/" not in head:
+            dirs.add(head)
+    for cand in (stem, ""):
+        if cand in dirs:
+            return f"{cand}/" if cand else ""
+    return f"{sorted(dirs)[0]}/" if len(dirs) == 1 else None
+
+
+class _Slice:
+    """A read-only, seekable file over ``[start, start + size)`` of a file descriptor.
+
+    Lets :class:`zipfile.ZipFile` read a *stored* nested archive in place with random access
+    (``pread``, no shared position); seeking in a ``ZipExtFile`` instead re-reads from the
+    start of the member on every backward seek.
+    """
+
+    def __init__(self, fd: int, start: int, size: int):
+        self._fd, self._start, self._size, self._pos = fd, start, size, 0
+
+    def seekable(self) -> bool:
+        return True
+
+    def readable(self) -> bool:
+        return True
+
+    def tell(self) -> int:
+        return self._pos
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        base = {0: 0, 1: self._pos, 2: self._size}[whence]
+        self._pos = max(0, base + offset)
+        return self._pos
+
+    def read(self, n: int = -1) -> bytes:
+        left = self._size - self._pos
+        n = left if n is None or n < 0 else min(n, left)
+        if n <= 0:
+            return b""
+        data = os.pread(self._fd, n, self._start + self._pos)
+        self._pos += len(data)
+        return data
+
+    def close(self) -> None:
+        pass
+
+
+class Archive:
+    """A zip archive opened lazily in each process that reads it.
+
+    Args:
+        path: the archive.
+        label: prefix of error messages (``"scene 'chess': "``).
+    """
+
+    def __init__(self, path: str | os.PathLike, label: str = ""):
+        self.path, self.label = Path(path), label
+        self._zip = self._fd = self._pid = None
+        self._nested: dict[str, zipfile.ZipFile] = {}
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_zip": None, "_fd": None, "_pid": None, "_nested": {}}
+
+    def _check_pid(self) -> None:
+        if self._pid != os.getpid():  # a fork inherited handles: never share them
+            self._zip, self._fd, self._nested, self._pid = None, None, {}, os.getpid()
+
+    def zip(self) -> zipfile.ZipFile:
+        """Return the open archive.
+
+        Raises:
+            DataError: ``<label>cannot open archive PATH: why``.
+        """
+        self._check_pid()
+        if self._zip is None:
+            try:
+                self._zip = zipfile.ZipFile(self.path)
+                self._fd = os.open(self.path, os.O_RDONLY)
+            except (OSError, zipfile.BadZipFile, ValueError) as err:
+                self._zip = None
+                raise DataError(f"{self.label}cannot open archive {self.path}: {err}") from None
+        return self._zip
+
+    def infos(self) -> dict[str, zipfile.ZipInfo]:
+        """Return ``{clean member name: ZipInfo}`` of every member."""
+        return {clean_member(i.filename): i for i in self.zip().infolist()}
+
+    def nested(self, member: str) -> zipfile.ZipFile:
+        """Return the nested archive stored as ``member`` (opened once per process).
+
+        Stored (uncompressed) members are read with random access straight from the outer
+        file; compressed ones through a seekable stream, which works but is slower.
+
+        Raises:
+            DataError: ``<label>broken sequence archive PATH:member: why``.
+        """
+        outer = self.zip()
+        if member not in self._nested:
+            try:
+                info = outer.getinfo(member)
+                if info.compress_type == zipfile.ZIP_STORED and not info.flag_bits & 1:
+                    head = os.pread(self._fd, 30, info.header_offset)
+                    if len(head) != 30 or head[:4] != b"PK\x03\x04":
+                        raise zipfile.BadZipFile("bad local header")
+                    name_len, extra_len = struct.unpack("<HH", head[26:30])
+                    start = info.header_offset + 30 + name_len + extra_len
+                    fileobj = _Slice(self._fd, start, info.compress_size)
+                else:
+                    fileobj = outer.open(member)
+                self._nested[member] = zipfile.ZipFile(fileobj)
+            except (OSError, zipfile.BadZipFile, ValueError, RuntimeError) as err:
+                raise DataError(
+                    f"{self.label}broken sequence archive {self.path}:{member}: {err}"
+                ) from None
+        return self._nested[member]
+
+    def close(self) -> None:
+        """Close the handles of this process (they reopen on the next read)."""
+        for z in self._nested.values():
+            z.close()
+        if self._zip is not None and self._pid == os.getpid():
+            self._zip.close()
+            os.close(self._fd)
+        self._zip, self._fd, self._nested = None, None, {}
+
+
+class Tree(abc.ABC):
+    """The files of one scene by relative name (``seq1/frame00001.png``)."""
+
+    def __init__(self, path: str | os.PathLike, label: str = ""):
+        self.path, self.label = Path(path), label
+
+    @abc.abstractmethod
+    def stamp(self, rel: str) -> str | None:
+        """Return ``size:mtime_ns`` (folders) or ``size:crc32`` (archives), None when absent."""
+
+    @abc.abstractmethod
+    def read(self, rel: str) -> bytes:
+        """Return a file's bytes. Raises :class:`DataError` naming it when absent or unreadable."""
+
+    @abc.abstractmethod
+    def describe(self, rel: str) -> str:
+        """Return a user-facing location of ``rel`` for messages."""
+
+    def read_text(self, rel: str) -> str | None:
+        """Return a text file (UTF-8, BOM dropped, undecodable bytes replaced) or None when absent."""
+        if self.stamp(rel) is None:
+            return None
+        data = self.read(rel)
+        return data.decode("utf-8-sig", errors="replace")
+
+    def close(self) -> None:  # noqa: B027 - a no-op for folders
+        """Close open handles (they reopen on the next read)."""
+
+
+class FolderTree(Tree):
+    """Files under a folder."""
+
+    layout = "folder"
+
+    def stamp(self, rel):
+        try:
+            st = (self.path / rel).stat()
+        except OSError:
+            return None
+        return f"{st.st_size}:{st.st_mtime_ns}" if os.path.isfile(self.path / rel) else None
+
+    def read(self, rel):
+        path = self.path / rel
+        try:
+            return path.read_bytes()
+        except FileNotFoundError:
+            raise DataError(f"{self.label}missing file {path}") from None
+        except OSError as err:
+            raise DataError(f"{self.label}cannot read {path}: {err.strerror or err}") from None
+
+    def describe(self, rel):
+        return str(self.path / rel)
+
+
+class ZipTree(Tree):
+    """Files under ``prefix`` inside an archive, read in place (nothing is extracted)."""
+
+    layout = "zip"
+
+    def __init__(self, path, prefix: str = "", label: str = ""):
+        super().__init__(path, label)
+        self.prefix = prefix
+        self.archive = Archive(path, label)
+        self._index: dict[str, zipfile.ZipInfo] | None = None
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_index": None}
+
+    def index(self) -> dict[str, zipfile.ZipInfo]:
+        """Return ``{relative name: ZipInfo}`` of the members under the prefix."""
+        if self._index is None:
+            n = len(self.prefix)
+            self._index = {
+                clean[n:]: info
+                for clean, info in self.archive.infos().items()
+                if clean.startswith(self.prefix) and not clean.endswith("/")
+            }
+        return self._index
+
+    def stamp(self, rel):
+        info = self.index().get(rel)
+        return None if info is None else f"{info.file_size}:{info.CRC:08x}"
+
+    def read(self, rel):
+        info = self.index().get(rel)
+        if info is None:
+            raise DataError(f"{self.label}missing file {self.describe(rel)}")
+        try:
+            return self.archive.zip().read(info)
+        except DataError:
+            raise
+        except _ZIP_ERRORS as err:
+            raise DataError(f"{self.label}cannot read {self.describe(rel)}: {err}") from None
+
+    def describe(self, rel):
+        return f"{self.path}:{self.prefix}{rel}"
+
+    def close(self):
+        self.archive.close()

@@ -1,0 +1,40 @@
+"""Synthetic data: a small textured room rendered along hand-held trajectories, written in the
+layout of a real dataset (tests, demo).
+
+- :mod:`hgloc.synth.scene`: the room (a 4 x 3 x 2.6 m box with furniture, z up, floor at
+  ``z = 0``) and its procedural textures;
+- :mod:`hgloc.synth.render`: the Kinect-like pinhole camera (OpenCV axes) and ray casting;
+- :mod:`hgloc.synth.trajectories`: smooth camera paths, one per sequence, from ``(seed, seq)``;
+- :mod:`hgloc.synth.writer`: the one writer of every dataset layout (also used by the tests);
+- :mod:`hgloc.synth.synthesize`: :func:`synth_scene` / ``hgloc synth``.
+
+Names are resolved lazily, so that importing this package pulls in neither torch nor kornia.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "OBJECT_BOXES": "hgloc.synth.scene",
+    "ROOM_BOUNDS": "hgloc.synth.scene",
+    "INVALID_DEPTH": "hgloc.synth.render",
+    "MAX_DEPTH_M": "hgloc.synth.render",
+    "MIN_DEPTH_M": "hgloc.synth.render",
+    "intrinsics_matrix": "hgloc.synth.render",
+    "render_frames": "hgloc.synth.render",
+    "DEFAULT_FRAMES": "hgloc.synth.trajectories",
+    "trajectory": "hgloc.synth.trajectories",
+    "LAYOUTS": "hgloc.synth.writer",
+    "SynthConfig": "hgloc.synth.synthesize",
+    "run_synth": "hgloc.synth.synthesize",
+    "synth_scene": "hgloc.synth.synthesize",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'hgloc.synth' has no attribute {name!r}")

@@ -1,0 +1,187 @@
+"""``hgloc synth``: render the room along trajectories and write it in a dataset's layout."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+from collections import deque
+from collections.abc import Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from hgloc.cliargs import option, parse_ints
+from hgloc.synth.render import check_image_size, intrinsics_matrix, render_frames
+from hgloc.synth.trajectories import DEFAULT_FRAMES, trajectory
+from hgloc.synth.writer import LAYOUTS, Frame, layout_groups, write_tree
+
+__all__ = ["SynthConfig", "run_synth", "synth_scene"]
+
+_CHUNK = 2  # frames rendered per step before their PNG encoding is queued
+_PNG_LEVEL = 1  # zlib level: ~4x faster to encode than 6, files ~30% larger
+
+
+@dataclass(frozen=True, kw_only=True)
+class SynthConfig:
+    """Everything ``hgloc synth`` takes; :func:`run_synth` runs it."""
+
+    out: Path = option(
+        parse=Path, positional=True, help="output root (the scene lands in OUT/<scene>)"
+    )
+    scene: str = option("synthroom", help="scene name")
+    train_seqs: tuple[int, ...] = option((1, 2), parse=parse_ints, help="training sequence numbers")
+    test_seqs: tuple[int, ...] = option((3,), parse=parse_ints, help="test sequence numbers")
+    frames: int = option(DEFAULT_FRAMES, help="frames per sequence")
+    seed: int = option(0, help="random seed")
+    zipped: bool = option(False, help="write the official archive layout (OUT/<scene>.zip)")
+    overwrite: bool = option(False, help="replace an existing scene of that name")
+    image_size: tuple[int, int] = option((480, 640), cli=False, help="(H, W) of the renders")
+    progress: bool = option(True, cli=False, help="show a progress bar")
+
+
+def run_synth(config: SynthConfig) -> Path:
+    """Run :func:`synth_scene` with the settings of ``config`` (what ``hgloc synth`` does)."""
+    kwargs = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
+    return synth_scene(kwargs.pop("out"), **kwargs)
+
+
+def _check_seqs(seqs: Iterable[int], name: str) -> list[int]:
+    seqs = list(seqs)
+    if not seqs:
+        raise ValueError(f"{name} must list at least one sequence")
+    if any(isinstance(s, bool) or not isinstance(s, int | np.integer) or s < 1 for s in seqs):
+        raise ValueError(f"{name} must be positive integers, got {seqs}")
+    if len(set(seqs)) != len(seqs):
+        raise ValueError(f"{name} lists a sequence twice: {seqs}")
+    return [int(s) for s in seqs]
+
+
+def _encode(rgb: torch.Tensor, depth_mm: torch.Tensor | None) -> tuple[bytes, bytes | None]:
+    """Return the PNG bytes of one frame's colour image and (if given) 16-bit depth map."""
+    from PIL import Image
+    from torchvision.io import encode_png
+
+    color = encode_png(rgb, compression_level=_PNG_LEVEL).numpy().tobytes()
+    if depth_mm is None:
+        return color, None
+    buf = io.BytesIO()
+    # PIL maps uint16 arrays to mode "I;16", which it writes as a 16-bit greyscale PNG.
+    Image.fromarray(depth_mm.numpy()).save(buf, format="PNG", compress_level=_PNG_LEVEL)
+    return color, buf.getvalue()
+
+
+def _sequence_frames(seq: int, job: dict) -> Iterator[Frame]:
+    """Yield a sequence's frames in order, rendering as it goes."""
+    poses = trajectory(seq, job["frames"], job["seed"])
+    pending: deque = deque()
+    pool, bar = job["pool"], job["bar"]
+
+    def drain(keep: int) -> Iterator[Frame]:
+        while len(pending) > keep:
+            index, pose, work = pending.popleft()
+            color, depth = work.result()
+            yield Frame(seq, index, pose.numpy(), color, depth)
+            bar.update(1)
+
+    for start in range(0, job["frames"], _CHUNK):
+        chunk = poses[start : start + _CHUNK]
+        rgb, depth = render_frames(chunk, job["image_size"], job["K"])
+        # PNG encoding runs on the pool (zlib releases the GIL) while the next chunk renders.
+        for i, (img, d, pose) in enumerate(zip(rgb, depth, chunk)):
+            d = d if job["depth"] else None
+            pending.append((start + i, pose, pool.submit(_encode, img, d)))
+        yield from drain(keep=2 * _CHUNK)
+    yield from drain(keep=0)
+
+
+def _target(out: Path, scene: str, layout: str, zipped: bool) -> tuple[Path, str]:
+    """Return the path a layout writes to and its container."""
+    if layout == "7scenes":
+        return out / (f"{scene}.zip" if zipped else scene), ("nested-zip" if zipped else "folder")
+    if zipped:
+        raise ValueError(f"--zipped applies to the 7scenes layout only, not {layout!r}")
+    return out / scene, "folder"
+
+
+def synth_scene(
+    out,
+    *,
+    scene: str = "synthroom",
+    train_seqs: Iterable[int] = (1, 2),
+    test_seqs: Iterable[int] = (3,),
+    frames: int = DEFAULT_FRAMES,
+    seed: int = 0,
+    zipped: bool = False,
+    image_size: tuple[int, int] = (480, 640),
+    progress: bool = True,
+    overwrite: bool = False,
+) -> Path:
+    """Render the synthetic room along trajectories and write it in the 7-Scenes layout.
+
+    Writes ``out/<scene>/`` (``TrainSplit.txt``, ``TestSplit.txt``, ``seq-XX/frame-XXXXXX.*``)
+    or, with ``zipped``, ``out/<scene>.zip`` nesting one ``<scene>/seq-XX.zip`` per sequence,
+    as the official downloads do. Either appears atomically (written under a temporary name,
+    then renamed). Colour is 8-bit RGB PNG, depth 16-bit PNG of z-depth in millimetres
+    (:data:`~hgloc.synth.render.INVALID_DEPTH` outside the sensor range), poses
+    camera-to-world 4x4 text files. Same arguments give byte-identical files.
+
+    Args:
+        out: parent folder (created if missing).
+        scene: scene name: the folder or archive name.
+        train_seqs: sequence numbers of the training split.
+        test_seqs: sequence numbers of the test split (disjoint from ``train_seqs``).
+        frames: frames per sequence (>= 1).
+        seed: seed of the trajectories (the room itself never changes).
+        zipped: write the official archive layout instead of folders.
+        image_size: ``(H, W)``; intrinsics are the Kinect's scaled from 640 x 480.
+        progress: show a tqdm progress bar.
+        overwrite: replace an existing output instead of raising.
+
+    Returns:
+        The scene folder or archive written.
+
+    Raises:
+        ValueError: bad sequence lists (empty, repeated, overlapping, not positive), frames
+            < 1, bad image size or scene name.
+        FileExistsError: the output exists and ``overwrite`` is false.
+    """
+    layout = "7scenes"
+    train, test = _check_seqs(train_seqs, "train_seqs"), _check_seqs(test_seqs, "test_seqs")
+    overlap = sorted(set(train) & set(test))
+    if overlap:
+        raise ValueError(f"train_seqs and test_seqs overlap: sequence(s) {overlap} in both")
+    if isinstance(frames, bool) or not isinstance(frames, int | np.integer) or frames < 1:
+        raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
+    if not scene or scene in (".", "..") or any(c in scene for c in "/\\"):
+        raise ValueError(f"scene must be a plain folder name, got {scene!r}")
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
+    image_size = check_image_size(image_size)
+    out = Path(out)
+    target, container = _target(out, scene, layout, zipped)
+    if target.exists() and not overwrite:
+        raise FileExistsError(f"{target} already exists (pass overwrite=True to replace it)")
+    K = intrinsics_matrix(image_size)
+    splits = {"train": train, "test": test}
+    total = (len(train) + len(test)) * int(frames)
+    # One render thread plus one encoding thread fill two cores; torch's own pool on top of
+    # the encoder oversubscribes them and runs several times slower on a busy machine.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(max(1, threads - 1))
+    try:
+        with (
+            ThreadPoolExecutor(max_workers=1) as pool,
+            tqdm(total=total, disable=not progress, unit="frame", desc=f"synth {scene}") as bar,
+        ):
+            job = {"frames": int(frames), "seed": seed, "image_size": image_size, "K": K,
+                   "pool": pool, "bar": bar, "depth": layout == "7scenes"}  # fmt: skip
+            groups = layout_groups(layout, splits, lambda seq: _sequence_frames(seq, job),
+                                   K=K.numpy(), image_size=image_size)  # fmt: skip
+            write_tree(target, groups, container)
+    finally:
+        torch.set_num_threads(threads)
+    return target

@@ -1,0 +1,206 @@
+"""Writing a scene's frames in a dataset's layout: the one writer of ``hgloc synth`` and the tests.
+
+A layout turns :class:`Frame` objects (pose, encoded images) into *groups* of files,
+``(group, [(relative name, bytes), ...])``, produced lazily so that a renderer can stream
+frames through it; :func:`write_tree` then writes the groups as a folder, a flat archive
+(``<scene>.zip`` holding ``<scene>/...``) or the 7-Scenes official archive (one nested
+``<scene>/<group>.zip`` per sequence), each atomically (written under a temporary name,
+then renamed). Same input, same bytes: archive members carry a fixed timestamp.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import zipfile
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hgloc.data.sevenscenes import (
+    SPLIT_FILES,
+    format_pose,
+    format_split,
+    frame_stem,
+    sequence_dirname,
+)
+
+__all__ = [
+    "CONTAINERS",
+    "LAYOUTS",
+    "Frame",
+    "group_files",
+    "layout_groups",
+    "write_tree",
+]
+
+#: ``hgloc synth --layout`` values: the dataset layouts a scene can be written in.
+LAYOUTS = ("7scenes",)
+#: How groups of files are stored: a folder, one flat archive, or 7-Scenes' nested archives.
+CONTAINERS = ("folder", "zip", "nested-zip")
+
+# A fixed timestamp keeps archives byte-identical between runs.
+_ZIP_DATE = (2017, 10, 22, 0, 0, 0)
+
+Entries = Iterable[tuple[str, bytes]]
+Group = tuple[str, Entries]
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One frame to write: its numbers, camera-to-world pose and encoded images.
+
+    Attributes:
+        seq, frame: sequence and frame number.
+        world_from_cam: ``(4, 4)`` camera-to-world matrix (OpenCV camera axes, metres).
+        color: the encoded colour image (PNG).
+        depth: the encoded 16-bit depth PNG (7-Scenes only), or None.
+    """
+
+    seq: int
+    frame: int
+    world_from_cam: np.ndarray
+    color: bytes
+    depth: bytes | None = None
+
+
+def _sevenscenes(splits: Mapping[str, Sequence[int]], frames: Callable[[int], Iterable[Frame]]):
+    top = [(SPLIT_FILES[split], format_split(list(seqs)).encode("ascii")) for split, seqs in
+           splits.items()]  # fmt: skip
+
+    def sequence(seq: int) -> Iterator[tuple[str, bytes]]:
+        sdir = sequence_dirname(seq)
+        for f in frames(seq):
+            stem = f"{sdir}/{frame_stem(f.frame)}"
+            yield f"{stem}.color.png", f.color
+            if f.depth is not None:
+                yield f"{stem}.depth.png", f.depth
+            yield f"{stem}.pose.txt", format_pose(f.world_from_cam).encode("ascii")
+
+    seqs = sorted(s for seqs in splits.values() for s in seqs)
+    return [("", top)] + [(sequence_dirname(s), sequence(s)) for s in seqs]
+
+
+def layout_groups(
+    layout: str,
+    splits: Mapping[str, Sequence[int]],
+    frames: Callable[[int], Iterable[Frame]],
+    **camera,
+) -> list[Group]:
+    """Return the groups of files of a scene in ``layout`` (see the module docstring).
+
+    Args:
+        layout: one of :data:`LAYOUTS`.
+        splits: ``{"train": [seq, ...], "test": [seq, ...]}``.
+        frames: the frames of one sequence, in order (called once per sequence, lazily).
+        camera: ``K`` (3, 3) and ``image_size`` (H, W), for layouts that store the camera.
+
+    Groups are consumed in order: files listing every frame come after the frames.
+    """
+    if layout == "7scenes":
+        return _sevenscenes(splits, frames)
+    raise ValueError(f"unknown layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
+
+
+def group_files(files: Mapping[str, bytes]) -> list[Group]:
+    """Return ``{relative name: bytes}`` as groups: top-level files, then one per folder."""
+    groups: dict[str, list[tuple[str, bytes]]] = {"": []}
+    for rel, data in files.items():
+        head = rel.split("/")[0] if "/" in rel else ""
+        groups.setdefault(head, []).append((rel, data))
+    return [(name, groups[name]) for name in sorted(groups)]
+
+
+def _zip_info(name: str, compress: int = zipfile.ZIP_STORED) -> zipfile.ZipInfo:
+    info = zipfile.ZipInfo(name, date_time=_ZIP_DATE)
+    info.compress_type = compress
+    is_dir = name.endswith("/")
+    info.external_attr = ((0o40755 if is_dir else 0o100644) << 16) | (0x10 if is_dir else 0)
+    return info
+
+
+def _zip_add(archive: zipfile.ZipFile, name: str, data: bytes = b"") -> None:
+    # PNGs and nested zips are already compressed; deflating them again only costs time.
+    stored = name.endswith((".png", ".zip", "/"))
+    archive.writestr(_zip_info(name, zipfile.ZIP_STORED if stored else zipfile.ZIP_DEFLATED), data)
+
+
+def _write_zip(partial: Path, scene: str, groups: list[Group], nested: bool, deflate) -> None:
+    inner = partial.with_name(f"{partial.name}.seq")
+    try:
+        with zipfile.ZipFile(partial, "w") as outer:
+            _zip_add(outer, f"{scene}/")
+            for group, entries in groups:
+                if not nested or not group:
+                    for rel, data in entries:
+                        _zip_add(outer, f"{scene}/{rel}", data)
+                    continue
+                with zipfile.ZipFile(inner, "w") as archive:
+                    _zip_add(archive, f"{group}/")
+                    for rel, data in entries:
+                        _zip_add(archive, rel, data)
+                method = zipfile.ZIP_DEFLATED if group in deflate else zipfile.ZIP_STORED
+                info = _zip_info(f"{scene}/{group}.zip", method)
+                info.file_size = inner.stat().st_size  # lets zipfile pick zip64 when needed
+                with open(inner, "rb") as src, outer.open(info, "w") as dst:
+                    shutil.copyfileobj(src, dst, 1 << 20)
+    finally:
+        inner.unlink(missing_ok=True)
+
+
+def _write_folder(partial: Path, groups: list[Group]) -> None:
+    partial.mkdir()
+    for _, entries in groups:
+        for rel, data in entries:
+            path = partial / rel
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)
+
+
+def write_tree(
+    target: str | os.PathLike,
+    groups: list[Group],
+    container: str = "folder",
+    *,
+    deflate: Iterable[str] = (),
+) -> Path:
+    """Write groups of files to ``target`` atomically, replacing what was there; return it.
+
+    Args:
+        target: ``.../<scene>`` (a folder) or ``.../<scene>.zip``.
+        groups: ``(group, entries)`` pairs, e.g. from :func:`layout_groups` or
+            :func:`group_files`.
+        container: ``folder`` (files at ``target/<name>``), ``zip`` (members
+            ``<scene>/<name>``) or ``nested-zip`` (top-level files as members
+            ``<scene>/<name>``, every other group as a nested archive ``<scene>/<group>.zip``
+            whose members keep their names ``<group>/...``: 7-Scenes' official layout).
+        deflate: groups whose nested archive is stored deflated in the outer one (the
+            official archives store them uncompressed; the tests read both).
+    """
+    if container not in CONTAINERS:
+        raise ValueError(f"unknown container {container!r}: expected one of {CONTAINERS}")
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    scene = target.stem if container != "folder" else target.name
+    partial = target.with_name(f".{target.name}.partial-{os.getpid()}")
+    old = target.with_name(f".{target.name}.old-{os.getpid()}")
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.unlink(missing_ok=True)
+    try:
+        if container == "folder":
+            _write_folder(partial, groups)
+        else:
+            _write_zip(partial, scene, groups, container == "nested-zip", set(deflate))
+        # A directory cannot be replaced in one step: move the old one aside first.
+        if target.is_dir() and not target.is_symlink():
+            os.replace(target, old)
+        os.replace(partial, target)
+        shutil.rmtree(old, ignore_errors=True)
+    finally:
+        if partial.is_dir():
+            shutil.rmtree(partial, ignore_errors=True)
+        else:
+            partial.unlink(missing_ok=True)
+    return target
