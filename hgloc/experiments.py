@@ -123,11 +123,20 @@ def resolve_data(args: argparse.Namespace) -> tuple[Path, list[str]]:
         from hgloc.data.prepare import prepare
         from hgloc.synth import synth_scene
 
-        raw, data = args.out / "smoke-raw", args.out / "smoke-data"
-        if not (raw / "smokeroom" / "TestSplit.txt").exists():
+        # --smoke-layout (when the recipe has it): the dataset layout of the smoke scene.
+        layout = getattr(args, "smoke_layout", None) or "7scenes"
+        suffix = "" if layout == "7scenes" else f"-{layout}"
+        raw, data = args.out / f"smoke-raw{suffix}", args.out / f"smoke-data{suffix}"
+        markers = {"7scenes": "TestSplit.txt", "cambridge": "dataset_test.txt"}
+        marker = markers.get(layout, "test_images.txt")
+        if not (raw / "smokeroom" / marker).exists():
             synth_scene(raw, scene="smokeroom", train_seqs=(1,), test_seqs=(2,), frames=10, seed=args.seed,
-                        image_size=(48, 64), progress=False)  # fmt: skip
-        prepare(raw, data, ["smokeroom"], workers=0, image_size=args.image_size, progress=False)
+                        image_size=(48, 64), progress=False, layout=layout, overwrite=True)  # fmt: skip
+        listed = layout in ("colmap", "poses")
+        split = {"test_list": raw / "smokeroom" / "test_images.txt"} if listed else {}
+        root = raw / "smokeroom" if split else raw
+        prepare(root, data, ["smokeroom"], format=layout, workers=0, image_size=args.image_size,
+                progress=False, **split)  # fmt: skip
         return data, ["smokeroom"]
     from hgloc.data.shards import list_prepared_scenes
 

@@ -233,8 +233,14 @@ def cumulative_curve(errors, max_value: float | None = None, num: int = 200):
     return x, np.searchsorted(finite, x, side="right") / e.size
 
 
-def format_result(translation_m: float, rotation_deg: float | None) -> str:
-    """Return a Table-1 style cell: ``"0.23m, 9.53°"`` (``"0.25m, N/A"`` without rotation)."""
+def format_result(translation_m: float, rotation_deg: float | None, unit: str = "m") -> str:
+    """Return a Table-1 style cell: ``"0.23m, 9.53°"`` (``"0.25m, N/A"`` without rotation).
+
+    ``unit`` names the translation's unit, the prepared scene's manifest ``units``: ``"m"``
+    is written right after the number as in the paper; any other (``"model units"`` for an
+    unscaled COLMAP model) after a space: ``"0.23 model units, 9.53°"``.
+    """
+    value = f"{translation_m:.2f}{unit}" if unit == "m" else f"{translation_m:.2f} {unit}"
     if rotation_deg is None or (isinstance(rotation_deg, float) and math.isnan(rotation_deg)):
-        return f"{translation_m:.2f}m, N/A"
-    return f"{translation_m:.2f}m, {rotation_deg:.2f}°"
+        return f"{value}, N/A"
+    return f"{value}, {rotation_deg:.2f}°"

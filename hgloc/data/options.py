@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hgloc.cliargs import names, option
+from hgloc.data.formats import FORMATS
 
 __all__ = ["COMPRESSIONS", "MAX_IMAGE_SIZE", "ON_ERROR", "PrepareConfig"]
 
@@ -25,15 +26,53 @@ MAX_IMAGE_SIZE = 4096
 class PrepareConfig:
     """Everything ``hgloc prepare`` takes; :func:`hgloc.data.prepare.run_prepare` runs it."""
 
-    root: Path = option(
+    root: Path | None = option(
+        None,
         parse=Path,
-        help="folder holding scene folders (chess/seq-01/...) or the official archives (chess.zip)",
+        help="folder holding scene folders (chess/seq-01/...) or the official archives "
+        "(chess.zip, KingsCollege.zip), or a COLMAP project (sparse/0, images/); not needed "
+        "for --poses",
     )
     out: Path = option(
         parse=Path, help="output folder: OUT/<scene>/manifest.json and <split>-NNNNN.h5"
     )
     scenes: list[str] | None = option(
-        None, parse=names, help="comma-separated scene names (default: every scene in --root)"
+        None,
+        parse=names,
+        help="comma-separated scene names (default: every scene in --root); for colmap and "
+        "poses the one scene's name (default: the project's or pose file's folder name)",
+    )
+    format: str | None = option(
+        None,
+        choices=FORMATS,
+        help="the dataset in --root (default: detected from its files; an error names the "
+        "candidates when more than one fits)",
+    )
+    poses: Path | None = option(
+        None,
+        parse=Path,
+        help="--format poses: the pose list, 'name qw qx qy qz tx ty tz' per line, "
+        "camera-to-world (default: ROOT/poses.txt)",
+    )
+    images: Path | None = option(
+        None,
+        parse=Path,
+        help="--format colmap|poses: the folder the image names are relative to (default: "
+        "images/ beside the model or pose list)",
+    )
+    test_list: Path | None = option(
+        None,
+        parse=Path,
+        help="--format colmap|poses: file naming the test images, one a line (the rest train)",
+    )
+    test_glob: str | None = option(
+        None,
+        help="--format colmap|poses: pattern choosing the test images, e.g. 'query/*'",
+    )
+    scale: float | None = option(
+        None,
+        help="--format colmap|poses: metres per unit of the translations (without it a "
+        "COLMAP model's units stay 'model units')",
     )
     workers: int | None = option(
         None, help="decoding processes (default: all cores; 0 = in-process)"

@@ -29,9 +29,11 @@ from dataclasses import asdict
 from pathlib import Path
 
 import h5py
+import numpy as np
 from tqdm.auto import tqdm
 
 from hgloc.data.augment import DEFAULT_IMAGE_SIZE, smaller_side_size
+from hgloc.data.formats import FORMATS, Selection, check_options, detect_format, open_sources
 from hgloc.data.guard import GuardedFile
 from hgloc.data.images import decode_color
 from hgloc.data.options import COMPRESSIONS, MAX_IMAGE_SIZE, ON_ERROR, PrepareConfig
@@ -46,10 +48,10 @@ from hgloc.data.schema import (
     is_shard,
     read_shard_summary,
     shard_name,
+    shard_poses,
     write_manifest,
 )
-from hgloc.data.sevenscenes import find_scenes, open_scene
-from hgloc.data.stats import image_stats
+from hgloc.data.stats import default_beta_from_poses, image_stats
 from hgloc.data.workers import Runner, ShardOptions
 from hgloc.errors import DataError
 from hgloc.utils import atomic_write, check_replaceable, ensure_dir, folder_lock, remove_stale_temps
@@ -72,10 +74,16 @@ def run_prepare(config: PrepareConfig) -> list[Path]:
 
 
 def prepare(
-    root: str | os.PathLike,
+    root: str | os.PathLike | None,
     out: str | os.PathLike,
     scenes: Sequence[str] | str | None = None,
     *,
+    format: str | None = None,
+    poses: str | os.PathLike | None = None,
+    images: str | os.PathLike | None = None,
+    test_list: str | os.PathLike | None = None,
+    test_glob: str | None = None,
+    scale: float | None = None,
     workers: int | None = None,
     frames_per_shard: int = 1000,
     compression: str = "none",
@@ -85,20 +93,30 @@ def prepare(
     progress: bool = True,
     allow_upscale: bool = True,
 ) -> list[Path]:
-    """Prepare shards of 7-Scenes scenes and return the paths of their manifests.
+    """Prepare shards of the scenes of a dataset and return the paths of their manifests.
 
     Args:
-        root: a folder of scene folders (``chess/seq-01/...``) or of official archives
-            (``chess.zip`` holding ``chess/seq-01.zip``), or one scene folder.
+        root: 7-Scenes: a folder of scene folders (``chess/seq-01/...``) or of official
+            archives (``chess.zip`` holding ``chess/seq-01.zip``), or one scene folder.
+            Cambridge Landmarks: likewise with ``KingsCollege/`` or ``KingsCollege.zip``.
+            COLMAP: the project (``sparse/0``, ``images/``) or the model folder. A pose list:
+            the folder of ``poses.txt`` and ``images/`` (or None with ``poses``).
         out: output folder; scene ``s`` goes to ``out/s/``.
         scenes: names (a list or ``"a,b"``) to prepare; ``None`` prepares every scene found.
+            For ``colmap`` and ``poses``: the one scene's name.
+        format: ``7scenes``, ``cambridge``, ``colmap`` or ``poses``; None detects it
+            (:func:`hgloc.data.formats.detect_format`).
+        poses, images: the pose list and the image folder (``colmap``: the image folder).
+        test_list, test_glob: the test images of ``colmap`` and ``poses`` (one is required:
+            there is no default split).
+        scale: metres per unit of the translations (``colmap``, ``poses``).
         workers: decoding processes; ``None`` uses every core, ``0`` or ``1`` decodes in-process.
         frames_per_shard: most frames per ``.h5`` file.
         compression: ``none``, ``lzf`` or ``gzip`` for the image (and depth) datasets.
         on_error: ``fail`` raises :class:`DataError` on the first bad frame (no manifest is
             left claiming completeness); ``skip`` leaves bad frames out and lists them under
             the manifest's ``skipped``.
-        depth: also store depth maps ``(N, H, W)`` uint16 (nearest-neighbour rescale, 0 invalid).
+        depth: also store depth maps ``(N, H, W)`` uint16 (7-Scenes only).
         image_size: smaller side of the stored images in pixels (the paper's 256; the CPU
             demo and the tests use smaller ones); 8 to :data:`MAX_IMAGE_SIZE`, checked
             against the first frame of each scene before any work.
@@ -110,13 +128,16 @@ def prepare(
         ``out/<scene>/manifest.json`` of each prepared scene, in order.
 
     Raises:
-        DataError: no scene in ``root``, an unknown scene name, or bad input (see ``on_error``).
-        ValueError: a bad option value, ``image_size`` included.
+        DataError: no scene in ``root``, an unknown scene name, an undecided format, or bad
+            input (see ``on_error``).
+        ValueError: a bad option value, ``image_size`` included, or an option the format
+            does not take.
         FolderBusyError: another process is preparing one of the scenes into ``out``.
         DiskFullError: no space left ("no space left on device: PATH ..."); no temporary
             file is left and every shard already complete stays intact.
         HglocError: ``out`` cannot be created (a parent is a regular file, permission
-            denied), or a file in the way was not made by ``prepare``.
+            denied), a file in the way was not made by ``prepare``, or ``colmap`` without
+            pycolmap (the message says what to install).
     """
     if compression not in COMPRESSIONS:
         raise ValueError(f"compression must be one of {COMPRESSIONS}, got {compression!r}")
@@ -124,27 +145,29 @@ def prepare(
         raise ValueError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
     if frames_per_shard < 1:
         raise ValueError(f"frames_per_shard must be >= 1, got {frames_per_shard}")
+    if format is not None and format not in FORMATS:
+        raise ValueError(f"format must be one of {FORMATS}, got {format!r}")
     _check_image_size(image_size)
     ensure_dir(out, "output folder", create=False)
-    found = find_scenes(root)
-    if not found:
-        raise DataError(
-            f"no 7-Scenes scene in {root}: expected folders <scene>/ or archives <scene>.zip "
-            "holding TrainSplit.txt and TestSplit.txt"
-        )
     if isinstance(scenes, str):
         scenes = [s.strip() for s in scenes.split(",") if s.strip()]
-    names = list(found) if scenes is None else list(dict.fromkeys(scenes))
-    unknown = [s for s in names if s not in found]
-    if unknown:
-        raise DataError(
-            f"scene(s) {', '.join(unknown)} not found in {root} (found: {', '.join(found)})"
-        )
+    fmt = format or detect_format(root, poses)
+    check_options(fmt, depth=depth, poses=poses, images=images, test_list=test_list,
+                          test_glob=test_glob, scale=scale)  # fmt: skip
+    sel = Selection(
+        root=None if root is None else Path(root),
+        scenes=None if scenes is None else tuple(scenes),
+        poses=None if poses is None else Path(poses),
+        images=None if images is None else Path(images),
+        test_list=None if test_list is None else Path(test_list),
+        test_glob=test_glob,
+        scale=scale,
+    )
     opts = ShardOptions(size=image_size, compression=compression, depth=depth)
     settings = _Settings(opts, workers, frames_per_shard, on_error, progress)
     manifests = []
     with contextlib.ExitStack() as stack:
-        sources = [stack.enter_context(open_scene(root, name)) for name in names]
+        sources = open_sources(fmt, sel, stack)
         for src in sources:  # every check before any work
             _check_image_size(image_size, _first_frame_size(src), src.name, allow_upscale)
         for src in sources:  # fail at once if another run holds any of them
@@ -370,17 +393,32 @@ class _SceneJob:
             }
             for split in SPLITS
         }
+        if getattr(src, "named", False):  # names are not implied by seq/frame: list them
+            for split in SPLITS:
+                left = {(e["seq"], e["frame"]) for sh in self.shards[split] for e in sh["skipped"]}
+                splits[split]["names"] = [
+                    r.color for r in plan[split].records if (r.seq, r.frame) not in left
+                ]
+        poses = [shard_poses(self.out_dir / sh["file"]) for sh in train if sh["frames"]]
+        q = np.concatenate([p[0] for p in poses])
+        t = np.concatenate([p[1] for p in poses])
+        source = {"path": str(src.path.resolve()), "layout": src.layout}
+        if getattr(src, "images", None) is not None:
+            source["images"] = str(Path(src.images).resolve())
         h, w = smaller_side_size(*self.source_size, opts.size)
         return {
             "schema_version": SCHEMA_VERSION,
             "scene": src.name,
+            "dataset": src.dataset,
+            "units": src.units,
             "image_size": [h, w],
             "source_image_size": list(self.source_size),
             "mean": mean,
             "std": std,
+            "default_beta": default_beta_from_poses(q, t),
             "splits": splits,
             "skipped": skipped,
             "depth": opts.depth,
-            "source": {"path": str(src.path.resolve()), "layout": src.layout},
+            "source": source,
             "options": {**asdict(opts), "frames_per_shard": self.s.frames_per_shard},
         }

@@ -39,6 +39,7 @@ __all__ = [
     "open_shard",
     "read_shard_summary",
     "shard_name",
+    "shard_poses",
     "write_manifest",
 ]
 
@@ -212,6 +213,12 @@ def read_shard_summary(path: Path, fingerprint: str) -> dict | None:
         return None
     info["file"] = path.name
     return info
+
+
+def shard_poses(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``(q (N, 4), t (N, 3))`` float32 of a shard, without reading its images."""
+    with open_shard(path) as f:
+        return f["q"][()], f["t"][()]
 
 
 # -- shards: writing --------------------------------------------------------------------------

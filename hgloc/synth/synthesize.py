@@ -37,7 +37,17 @@ class SynthConfig:
     test_seqs: tuple[int, ...] = option((3,), parse=parse_ints, help="test sequence numbers")
     frames: int = option(DEFAULT_FRAMES, help="frames per sequence")
     seed: int = option(0, help="random seed")
-    zipped: bool = option(False, help="write the official archive layout (OUT/<scene>.zip)")
+    layout: str = option(
+        "7scenes",
+        choices=LAYOUTS,
+        help="the dataset layout to write: 7scenes (the demo's), cambridge (dataset_*.txt), "
+        "colmap (sparse/0 via pycolmap, images/, test_images.txt) or poses (poses.txt, images/, "
+        "test_images.txt)",
+    )
+    zipped: bool = option(
+        False,
+        help="write the official archive layout (OUT/<scene>.zip; 7scenes and cambridge)",
+    )
     overwrite: bool = option(False, help="replace an existing scene of that name")
     image_size: tuple[int, int] = option((480, 640), cli=False, help="(H, W) of the renders")
     progress: bool = option(True, cli=False, help="show a progress bar")
@@ -100,11 +110,11 @@ def _sequence_frames(seq: int, job: dict) -> Iterator[Frame]:
 
 def _target(out: Path, scene: str, layout: str, zipped: bool) -> tuple[Path, str]:
     """Return the path a layout writes to and its container."""
-    if layout == "7scenes":
-        return out / (f"{scene}.zip" if zipped else scene), ("nested-zip" if zipped else "folder")
-    if zipped:
-        raise ValueError(f"--zipped applies to the 7scenes layout only, not {layout!r}")
-    return out / scene, "folder"
+    if not zipped:
+        return out / scene, "folder"
+    if layout not in ("7scenes", "cambridge"):
+        raise ValueError(f"zipped applies to the 7scenes and cambridge layouts, not {layout!r}")
+    return out / f"{scene}.zip", ("nested-zip" if layout == "7scenes" else "zip")
 
 
 def synth_scene(
@@ -119,15 +129,20 @@ def synth_scene(
     image_size: tuple[int, int] = (480, 640),
     progress: bool = True,
     overwrite: bool = False,
+    layout: str = "7scenes",
 ) -> Path:
-    """Render the synthetic room along trajectories and write it in the 7-Scenes layout.
+    """Render the synthetic room along trajectories and write it in a dataset's layout.
 
-    Writes ``out/<scene>/`` (``TrainSplit.txt``, ``TestSplit.txt``, ``seq-XX/frame-XXXXXX.*``)
-    or, with ``zipped``, ``out/<scene>.zip`` nesting one ``<scene>/seq-XX.zip`` per sequence,
-    as the official downloads do. Either appears atomically (written under a temporary name,
-    then renamed). Colour is 8-bit RGB PNG, depth 16-bit PNG of z-depth in millimetres
+    ``layout="7scenes"`` (the default) writes ``out/<scene>/`` (``TrainSplit.txt``,
+    ``TestSplit.txt``, ``seq-XX/frame-XXXXXX.*``) or, with ``zipped``, ``out/<scene>.zip``
+    nesting one ``<scene>/seq-XX.zip`` per sequence, as the official downloads do. Colour is
+    8-bit RGB PNG, depth 16-bit PNG of z-depth in millimetres
     (:data:`~hgloc.synth.render.INVALID_DEPTH` outside the sensor range), poses
-    camera-to-world 4x4 text files. Same arguments give byte-identical files.
+    camera-to-world 4x4 text files. The other layouts write the same frames (same PNG bytes,
+    same poses; no depth) as Cambridge Landmarks (``zipped``: ``<scene>.zip`` holding
+    ``<scene>/``), a COLMAP project (pycolmap, the true intrinsics) or a pose list; see
+    :func:`hgloc.synth.writer.layout_groups`. The output appears atomically (written under a
+    temporary name, then renamed); same arguments give byte-identical files.
 
     Args:
         out: parent folder (created if missing).
@@ -140,16 +155,17 @@ def synth_scene(
         image_size: ``(H, W)``; intrinsics are the Kinect's scaled from 640 x 480.
         progress: show a tqdm progress bar.
         overwrite: replace an existing output instead of raising.
+        layout: ``7scenes``, ``cambridge``, ``colmap`` (needs pycolmap) or ``poses``.
 
     Returns:
         The scene folder or archive written.
 
     Raises:
         ValueError: bad sequence lists (empty, repeated, overlapping, not positive), frames
-            < 1, bad image size or scene name.
+            < 1, bad image size, scene name or layout, ``zipped`` with colmap or poses.
+        HglocError: ``layout="colmap"`` without pycolmap (the message says what to install).
         FileExistsError: the output exists and ``overwrite`` is false.
     """
-    layout = "7scenes"
     train, test = _check_seqs(train_seqs, "train_seqs"), _check_seqs(test_seqs, "test_seqs")
     overlap = sorted(set(train) & set(test))
     if overlap:
@@ -163,6 +179,10 @@ def synth_scene(
     image_size = check_image_size(image_size)
     out = Path(out)
     target, container = _target(out, scene, layout, zipped)
+    if layout == "colmap":
+        from hgloc.data.colmap import require_pycolmap
+
+        require_pycolmap("hgloc synth --layout colmap")
     if target.exists() and not overwrite:
         raise FileExistsError(f"{target} already exists (pass overwrite=True to replace it)")
     K = intrinsics_matrix(image_size)

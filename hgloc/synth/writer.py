@@ -10,8 +10,10 @@ then renamed). Same input, same bytes: archive members carry a fixed timestamp.
 
 from __future__ import annotations
 
+import io
 import os
 import shutil
+import tempfile
 import zipfile
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -19,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hgloc.data import cambridge
 from hgloc.data.sevenscenes import (
     SPLIT_FILES,
     format_pose,
@@ -29,15 +32,26 @@ from hgloc.data.sevenscenes import (
 
 __all__ = [
     "CONTAINERS",
+    "IMAGES_DIR",
     "LAYOUTS",
+    "MODEL_DIR",
+    "POSES_FILE",
+    "TEST_LIST",
     "Frame",
     "group_files",
+    "image_name",
     "layout_groups",
     "write_tree",
 ]
 
 #: ``hgloc synth --layout`` values: the dataset layouts a scene can be written in.
-LAYOUTS = ("7scenes",)
+LAYOUTS = ("7scenes", "cambridge", "colmap", "poses")
+#: In the ``colmap`` and ``poses`` layouts: the test images, one name a line (for
+#: ``prepare --test-list``), the image folder, the pose list and the model folder.
+TEST_LIST = "test_images.txt"
+IMAGES_DIR = "images"
+POSES_FILE = "poses.txt"
+MODEL_DIR = "sparse/0"
 #: How groups of files are stored: a folder, one flat archive, or 7-Scenes' nested archives.
 CONTAINERS = ("folder", "zip", "nested-zip")
 
@@ -83,6 +97,84 @@ def _sevenscenes(splits: Mapping[str, Sequence[int]], frames: Callable[[int], It
     return [("", top)] + [(sequence_dirname(s), sequence(s)) for s in seqs]
 
 
+def image_name(seq: int, frame: int) -> str:
+    """Return the image name of a frame in the non-7-Scenes layouts (Cambridge's naming)."""
+    return f"seq{seq}/frame{frame:05d}.png"
+
+
+def _camera_to_world(T: np.ndarray) -> tuple[list[float], list[float]]:
+    """Return ``(q, t)`` lists of a 4x4 camera-to-world matrix (projected, ``w >= 0``)."""
+    import torch
+
+    from hgloc.geometry import matrix_to_pose
+
+    q, t = matrix_to_pose(torch.as_tensor(np.asarray(T, dtype=np.float64)))
+    return q.tolist(), t.tolist()
+
+
+class _Table:
+    """The frames' poses, gathered while the images stream past: ``[(split, name, q, t)]``."""
+
+    def __init__(self, splits: Mapping[str, Sequence[int]], frames, prefix: str = ""):
+        self.split_of = {s: split for split, seqs in splits.items() for s in seqs}
+        self.seqs = sorted(self.split_of)
+        self.frames, self.prefix, self.rows = frames, prefix, []
+
+    def images(self, seq: int) -> Iterator[tuple[str, bytes]]:
+        for f in self.frames(seq):
+            name = image_name(seq, f.frame)
+            self.rows.append((self.split_of[seq], name, *_camera_to_world(f.world_from_cam)))
+            yield self.prefix + name, f.color
+
+    def groups(self) -> list[Group]:
+        return [(f"seq{s}", self.images(s)) for s in self.seqs]
+
+    def test_list(self) -> tuple[str, bytes]:
+        names = [name for split, name, _, _ in self.rows if split == "test"]
+        return TEST_LIST, "".join(f"{n}\n" for n in names).encode()
+
+
+def _cambridge(splits, frames) -> list[Group]:
+    table = _Table(splits, frames)
+
+    def top() -> Iterator[tuple[str, bytes]]:
+        for split, fname in cambridge.SPLIT_FILES.items():
+            rows = [(n, *cambridge.from_pose(q, t)) for s, n, q, t in table.rows if s == split]
+            yield fname, cambridge.format_dataset(rows, decimals=10).encode("ascii")
+
+    return table.groups() + [("", top())]
+
+
+def _poses(splits, frames) -> list[Group]:
+    table = _Table(splits, frames, prefix=f"{IMAGES_DIR}/")
+
+    def top() -> Iterator[tuple[str, bytes]]:
+        from hgloc.posefile import write_poses
+
+        buf = io.StringIO()
+        write_poses(buf, ({"image": n, "q": q, "t": t} for _, n, q, t in table.rows))
+        yield POSES_FILE, buf.getvalue().encode("utf-8")
+        yield table.test_list()
+
+    return table.groups() + [("", top())]
+
+
+def _colmap(splits, frames, K, image_size) -> list[Group]:
+    table = _Table(splits, frames, prefix=f"{IMAGES_DIR}/")
+
+    def top() -> Iterator[tuple[str, bytes]]:
+        from hgloc.data.colmap import write_model
+
+        _, names, q, t = zip(*table.rows) if table.rows else ((), (), (), ())
+        with tempfile.TemporaryDirectory() as tmp:
+            write_model(tmp, names, np.array(q), np.array(t), K, image_size)
+            for path in sorted(Path(tmp).iterdir()):
+                yield f"{MODEL_DIR}/{path.name}", path.read_bytes()
+        yield table.test_list()
+
+    return table.groups() + [("", top())]
+
+
 def layout_groups(
     layout: str,
     splits: Mapping[str, Sequence[int]],
@@ -95,12 +187,33 @@ def layout_groups(
         layout: one of :data:`LAYOUTS`.
         splits: ``{"train": [seq, ...], "test": [seq, ...]}``.
         frames: the frames of one sequence, in order (called once per sequence, lazily).
-        camera: ``K`` (3, 3) and ``image_size`` (H, W), for layouts that store the camera.
+        camera: ``K`` (3, 3) and ``image_size`` (H, W), for layouts that store the camera
+            (``colmap``).
+
+    The layouts (``seq`` numbers as given; names ``seqN/frameXXXXX.png`` outside 7-Scenes):
+
+    - ``7scenes``: ``TrainSplit.txt``, ``TestSplit.txt``, ``seq-XX/frame-XXXXXX.{color.png,
+      depth.png,pose.txt}`` (depth only for frames that carry it);
+    - ``cambridge``: ``seqN/frameXXXXX.png``, ``dataset_train.txt``, ``dataset_test.txt``
+      (centre and world-to-camera quaternion, 10 decimals);
+    - ``colmap``: ``images/seqN/frameXXXXX.png``, a binary model ``sparse/0/`` (one PINHOLE
+      camera with ``K``; written by pycolmap) and ``test_images.txt``;
+    - ``poses``: ``images/...``, ``poses.txt`` (camera-to-world, :mod:`hgloc.posefile`) and
+      ``test_images.txt``.
 
     Groups are consumed in order: files listing every frame come after the frames.
     """
     if layout == "7scenes":
         return _sevenscenes(splits, frames)
+    if layout == "cambridge":
+        return _cambridge(splits, frames)
+    if layout == "poses":
+        return _poses(splits, frames)
+    if layout == "colmap":
+        from hgloc.data.colmap import require_pycolmap
+
+        require_pycolmap("hgloc synth --layout colmap")  # before any rendering
+        return _colmap(splits, frames, camera["K"], camera["image_size"])
     raise ValueError(f"unknown layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
 
 

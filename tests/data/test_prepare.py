@@ -323,8 +323,10 @@ def test_unknown_scene_and_empty_root(folder_root, tmp_path):
     with pytest.raises(DataError, match="kitchen"):
         prepare(folder_root, tmp_path / "out", scenes=["kitchen"], **OPTS)
     (tmp_path / "empty").mkdir()
-    with pytest.raises(DataError, match="no 7-Scenes scene"):
+    with pytest.raises(DataError, match="no dataset recognised in .*empty: expected 7-Scenes"):
         prepare(tmp_path / "empty", tmp_path / "out", **OPTS)
+    with pytest.raises(DataError, match="no 7-Scenes scene"):
+        prepare(tmp_path / "empty", tmp_path / "out", format="7scenes", **OPTS)
 
 
 def test_all_scenes_by_default_and_by_name(tmp_path, chess_files):
