@@ -165,38 +165,13 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0, help="random seed")
     s.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
+    from hgloc import cliargs as _cliargs
+    from hgloc.evaluate import EvalConfig
+    from hgloc.export import ExportConfig
+    from hgloc.localize import LocalizeConfig
+
     s = sub.add_parser("eval", help="evaluate checkpoints on test splits", formatter_class=fmt)
-    s.add_argument(
-        "--checkpoint",
-        required=True,
-        nargs="+",
-        type=Path,
-        help="checkpoint file(s) (best.pt or last.pt)",
-    )
-    s.add_argument("--data", required=True, type=Path, help="folder written by 'hgloc prepare'")
-    s.add_argument(
-        "--scene",
-        type=_names,
-        default=None,
-        help="scene name(s) (default: each checkpoint's own scene)",
-    )
-    s.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        help="output folder for summary.json, errors.csv, cdf.png, hist.png",
-    )
-    s.add_argument(
-        "--table", type=Path, default=None, help="also write one markdown table of all results here"
-    )
-    s.add_argument(
-        "--baseline", action="store_true", help="add the mean-pose baseline's row for each scene"
-    )
-    s.add_argument("--batch-size", type=int, default=64, help="evaluation batch size")
-    s.add_argument(
-        "--device", choices=["auto", "cpu", "cuda"], default="auto", help="evaluation device"
-    )
-    s.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    _cliargs.add_options(s, EvalConfig)
 
     s = sub.add_parser(
         "localize",
@@ -207,24 +182,19 @@ def _parser() -> argparse.ArgumentParser:
         "'hgloc localize: FILE: why' and the others go on; the exit status is then 1.",
         formatter_class=fmt,
     )
-    s.add_argument("--checkpoint", required=True, type=Path, help="checkpoint file")
-    s.add_argument("images", nargs="+", type=Path, help="image files (PNG, JPEG or WebP)")
-    s.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="device")
-    s.add_argument("--batch-size", type=int, default=16, help="images per forward pass")
-    s.add_argument(
-        "--format",
-        choices=["jsonl", "csv", "poses", "colmap"],
-        default="jsonl",
-        help="jsonl: {image, q, t} per line; csv: image,qw,qx,qy,qz,tx,ty,tz; poses: "
-        "'name qw qx qy qz tx ty tz' camera-to-world; colmap: the same line world-to-camera "
-        "(hloc, visuallocalization.net)",
+    _cliargs.add_options(s, LocalizeConfig)
+
+    s = sub.add_parser(
+        "export",
+        help="export a checkpoint as a deployable model (torch.export .pt2, ONNX)",
+        description="Write DIR/model.pt2 (torch.export), DIR/model.onnx and DIR/model.json. "
+        "Each takes uint8 RGB images (B, H, W, 3) at the camera's resolution and returns the "
+        "camera-to-world pose q (B, 4; w, x, y, z; w >= 0) and t (B, 3; metres): the resize, "
+        "centre crop and normalisation are inside, so neither hgloc nor the manifest is "
+        "needed to run them. See docs/outputs.md.",
+        formatter_class=fmt,
     )
-    s.add_argument(
-        "--output",
-        type=Path,
-        default=None,
-        help="write the poses to this file (atomically) instead of stdout",
-    )
+    _cliargs.add_options(s, ExportConfig)
 
     from hgloc.synth.synthesize import SynthConfig
 
@@ -284,86 +254,40 @@ def _cmd_train(a) -> int:
 
 
 def _cmd_eval(a) -> int:
-    from hgloc.evaluate import evaluate, mean_pose_baseline, results_table
-    from hgloc.metrics import format_result
+    from hgloc.cliargs import from_args
+    from hgloc.evaluate import EvalConfig, evaluate_many
+    from hgloc.reporting import eval_lines
 
-    jobs = [(c, s) for c in a.checkpoint for s in (a.scene or [None])]
-    summaries = []
-    for i, (ckpt, scene) in enumerate(jobs):
-        out = (
-            a.out
-            if (a.out is None or len(jobs) == 1)
-            else a.out / f"{i:02d}_{ckpt.parent.name}_{scene or 'own'}"
-        )
-        s = evaluate(
-            ckpt, a.data, scene, out, batch_size=a.batch_size, device=a.device, workers=a.workers
-        )
-        summaries.append(s)
-        paper = s["paper"]
-        ref = (
-            f"   (paper: {format_result(paper['median_translation_m'], paper['median_rotation_deg'])})"
-            if paper
-            else ""
-        )
-        print(
-            f"{s['scene']:<12} {s['model']:<20} {format_result(s['median_translation_m'], s['median_rotation_deg'])}{ref}"
-        )
-        print(f"  checkpoint epoch {s['checkpoint_epoch']}, selected on: {s['selected_on']}")
-        if out is not None:
-            print(
-                f"  wrote {out / 'summary.json'}, {out / 'errors.csv'}, {out / 'cdf.png'}, {out / 'hist.png'}"
-            )
-    if a.baseline:
-        for scene in dict.fromkeys(s["scene"] for s in summaries):
-            b = mean_pose_baseline(a.data, scene)
-            summaries.append(b)
-            print(
-                f"{scene:<12} {'mean-pose':<20} {format_result(b['median_translation_m'], b['median_rotation_deg'])}"
-            )
-    if a.table is not None:
-        a.table.parent.mkdir(parents=True, exist_ok=True)
-        a.table.write_text(results_table(summaries))
-        print(f"table: {a.table}")
+    config = from_args(EvalConfig, a)
+
+    def show(summary: dict) -> None:
+        for line in eval_lines(summary):
+            print(line, flush=True)
+
+    evaluate_many(config, on_result=show)
+    if config.table is not None:
+        print(f"table: {config.table}")
     return 0
 
 
 def _cmd_localize(a) -> int:
-    from hgloc.localize import localize
-    from hgloc.posefile import NAMED_FORMATS, name_problem, write_poses
+    from hgloc.cliargs import from_args
+    from hgloc.localize import LocalizeConfig, run_localize
 
-    fmt, convention = NAMED_FORMATS[a.format]
-    if fmt != "jsonl":  # names go into the file as given: check them before any work
-        seen: set[str] = set()
-        for name in map(str, a.images):
-            problem = name_problem(name, fmt)
-            if problem is not None:
-                raise ValueError(f"--format {a.format} cannot hold the image name {problem}")
-            if name in seen:
-                raise ValueError(f"{name} is given twice; --format {a.format} needs unique names")
-            seen.add(name)
-    if a.output is not None and a.output.is_dir():
-        raise HglocError(f"--output {a.output} is a directory")
-    records = localize(a.checkpoint, a.images, device=a.device, batch_size=a.batch_size)
-    failed = 0
-
-    def poses():
-        nonlocal failed
-        for rec in records:
-            if "error" in rec:
-                failed += 1
-                print(
-                    f"hgloc localize: {rec['image']}: {rec['error']}", file=sys.stderr, flush=True
-                )
-            else:
-                yield rec
-
-    if a.output is None:
-        write_poses(sys.stdout, poses(), convention, fmt)
-    else:
-        a.output.parent.mkdir(parents=True, exist_ok=True)
-        n = write_poses(a.output, poses(), convention, fmt)
-        print(f"wrote {n} pose(s) to {a.output} ({a.format})")
+    config = from_args(LocalizeConfig, a)
+    n, failed = run_localize(config)
+    if config.output is not None:
+        print(f"wrote {n} pose(s) to {config.output} ({config.format})")
     return 1 if failed else 0
+
+
+def _cmd_export(a) -> int:
+    from hgloc.cliargs import from_args
+    from hgloc.export import ExportConfig, export
+
+    for line in export(from_args(ExportConfig, a)):
+        print(line, flush=True)
+    return 0
 
 
 def _cmd_synth(a) -> int:
@@ -405,6 +329,7 @@ COMMANDS = {
     "train": _cmd_train,
     "eval": _cmd_eval,
     "localize": _cmd_localize,
+    "export": _cmd_export,
     "synth": _cmd_synth,
     "demo": _cmd_demo,
     "models": _cmd_models,

@@ -46,7 +46,7 @@ def run_demo(
     """Run the demo in ``out``; return 0 when the model beats half the mean-pose errors, else 1."""
     from hgloc.data.prepare import prepare
     from hgloc.evaluate import evaluate, mean_pose_baseline
-    from hgloc.metrics import format_result
+    from hgloc.reporting import demo_table
     from hgloc.synth import synth_scene
     from hgloc.train import TrainConfig, train
 
@@ -81,16 +81,11 @@ def run_demo(
     ratio_t = summary["median_translation_m"] / base["median_translation_m"]
     ratio_r = summary["median_rotation_deg"] / base["median_rotation_deg"]
     print()
-    print("| scene | method | median error | vs mean pose |")
-    print("| --- | --- | --- | --- |")
-    print(f"| {c.scene} | hourglasssum-pose (demo) | "
-          f"{format_result(summary['median_translation_m'], summary['median_rotation_deg'])} | "
-          f"{ratio_t:.2f}x, {ratio_r:.2f}x |")  # fmt: skip
-    print(f"| {c.scene} | mean pose of training set | "
-          f"{format_result(base['median_translation_m'], base['median_rotation_deg'])} | 1.00x, 1.00x |")  # fmt: skip
-    print()
-    print(f"summary: {ev / 'summary.json'}")
-    print(f"curves:  {ev / 'cdf.png'}")
+    print(demo_table(c.scene, summary, base))
+    print(f"summary:    {ev / 'summary.json'} (per frame: errors.csv, predictions.txt)")
+    print(f"trajectory: {ev / 'trajectory.png'} (true paths, predicted centres coloured by error)")
+    print(f"curves:     {ev / 'cdf.png'}, {ev / 'errors_over_time.png'}")
+    print(f"uncertainty: hgloc eval --checkpoint {run / 'final.pt'} --data {data} --samples 20 --out DIR")
     _step("done", t0)
     if ratio_t <= 0.5 and ratio_r <= 0.5:
         print("the model learned: both median errors are at most half the mean-pose baseline's")

@@ -223,23 +223,10 @@ def write_report(
 
     The markdown is a table of variants x scenes unless ``markdown`` gives the text.
     """
-    from hgloc.metrics import format_result
+    from hgloc.reporting import variants_table
 
     out.mkdir(parents=True, exist_ok=True)
-    lines = [f"# {title}", "", "| scene | variant | median error | paper | mean error | within 0.25 m, 10° | frames |",
-             "| --- | --- | --- | --- | --- | ---: | ---: |"]  # fmt: skip
-    for s in summaries:
-        paper = s.get("paper")
-        ref = (
-            format_result(paper["median_translation_m"], paper["median_rotation_deg"])
-            if paper
-            else "—"
-        )
-        lines.append(
-            f"| {s['scene']} | {s['variant']} | {format_result(s['median_translation_m'], s['median_rotation_deg'])} | "
-            f"{ref} | {format_result(s['mean_translation_m'], s['mean_rotation_deg'])} | "
-            f"{100 * s['accuracy'].get('0.25m_10deg', float('nan')):.1f}% | {s['frames']} |"
-        )  # fmt: skip
+    lines = [f"# {title}", "", variants_table(summaries).rstrip("\n")]
     lines += ["", protocol_note(summaries), "The paper column is filled only for the variants "
               "the paper reports (concat or sum fusion with the conv head)."]  # fmt: skip
     md = out / f"{name}.md"
@@ -250,33 +237,9 @@ def write_report(
 
 
 def _bar_plot(path: Path, title: str, summaries: Sequence[dict]) -> None:
-    import matplotlib
+    from hgloc.reporting import bar_plot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    scenes = list(dict.fromkeys(s["scene"] for s in summaries))
-    variants = list(dict.fromkeys(s["variant"] for s in summaries))
-    by = {(s["scene"], s["variant"]): s for s in summaries}
-    fig, axes = plt.subplots(1, 2, figsize=(max(6, 1.6 * len(scenes) + 3), 3.6))
-    width = 0.8 / len(variants)
-    for ax, key, label in zip(
-        axes,
-        ("median_translation_m", "median_rotation_deg"),
-        ("median translation (m)", "median rotation (deg)"),
-    ):
-        for i, v in enumerate(variants):
-            vals = [by[(sc, v)][key] if (sc, v) in by else np.nan for sc in scenes]
-            ax.bar(np.arange(len(scenes)) + i * width, vals, width, label=v)
-        ax.set_xticks(np.arange(len(scenes)) + 0.4 - width / 2, scenes, rotation=30)
-        ax.set_ylabel(label)
-        ax.grid(axis="y", alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    bar_plot(path, title, summaries)
 
 
 def run_recipe(

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import io
 import json
 import struct
 import zlib
+from pathlib import Path
 
 import pytest
 import torch
@@ -269,3 +271,68 @@ def test_pose_formats_check_names_first(ckpt, frames, tmp_path, capsys):
     assert _cli(ckpt, [spaced, spaced]) == 0  # jsonl holds any name, repeated or not
     assert _cli(ckpt, [frames[0]], "--output", str(tmp_path)) == 1
     assert "is a directory" in capsys.readouterr().err
+
+
+def test_samples_give_the_mean_pose_and_its_spread(ckpt, frames, tmp_path, capsys):
+    assert _cli(ckpt, frames[:3], "--samples", "5") == 0
+    records = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    for r in records:
+        assert list(r) == ["image", "q", "t", "t_spread_m", "r_spread_deg"]
+        assert r["t_spread_m"] > 0 and r["r_spread_deg"] > 0 and r["q"][0] >= 0
+    # The mean pose does not depend on the batch an image is in.
+    one = list(localize(ckpt, frames[:3], device="cpu", batch_size=1, samples=5))
+    for a, b in zip(one, records):
+        assert a["q"] == pytest.approx(b["q"], abs=1e-5) and a["t"] == pytest.approx(
+            b["t"], abs=1e-5
+        )
+        assert a["t_spread_m"] == pytest.approx(b["t_spread_m"], abs=1e-5)
+    plain = list(localize(ckpt, frames[:1], device="cpu"))[0]
+    assert plain["q"] != records[0]["q"]
+    out = tmp_path / "poses.txt"
+    assert _cli(ckpt, frames[:3], "--samples", "5", "--format", "poses", "--output", str(out)) == 0
+    names, q, t = read_poses(out)
+    assert torch.allclose(
+        t, torch.tensor([r["t"] for r in records], dtype=torch.float64), atol=1e-6
+    )
+    out = tmp_path / "poses.jsonl"
+    assert _cli(ckpt, frames[:2], "--samples", "5", "--output", str(out)) == 0
+    assert [json.loads(line) for line in out.read_text().splitlines()] == records[:2]
+
+
+def test_samples_with_zero_dropout_and_bad_counts(ckpt, frames, tmp_path, capsys):
+    from hgloc.checkpoint import load_checkpoint
+
+    c = load_checkpoint(ckpt)
+    c["model_config"] = {**c["model_config"], "dropout": 0.0}
+    path = tmp_path / "nodrop.pt"
+    torch.save(c, path)
+    assert _cli(path, frames[:2], "--samples", "3") == 0  # dropout 0: a zero spread
+    records = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert all(r["t_spread_m"] == 0 for r in records)
+    assert _cli(ckpt, frames[:1], "--samples", "1") == 2
+    assert "at least 2" in capsys.readouterr().err
+
+
+def test_localize_config_matches_the_command_line(ckpt, frames):
+    import argparse
+
+    from hgloc.cliargs import add_options, from_args
+    from hgloc.localize import LocalizeConfig, run_localize
+
+    parser = add_options(argparse.ArgumentParser(), LocalizeConfig)
+    config = from_args(
+        LocalizeConfig, parser.parse_args(["--checkpoint", str(ckpt), "a.png", "b.png"])
+    )
+    assert config.images == (Path("a.png"), Path("b.png")) and config.format == "jsonl"
+    assert (config.batch_size, config.device, config.samples, config.output) == (
+        16,
+        "auto",
+        0,
+        None,
+    )
+    out, err = io.StringIO(), io.StringIO()
+    config = LocalizeConfig(
+        checkpoint=ckpt, images=[frames[0], "missing.png"], device="cpu", format="csv"
+    )
+    assert run_localize(config, stdout=out, stderr=err) == (1, 1)
+    assert out.getvalue().startswith("image,qw") and "missing.png: no such file" in err.getvalue()

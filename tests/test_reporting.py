@@ -1,0 +1,208 @@
+"""hgloc.reporting (tables, plots, files it may replace) and hgloc.utils.progress."""
+
+from __future__ import annotations
+
+import io
+import warnings
+
+import pytest
+import torch
+
+from hgloc import reporting
+from hgloc.errors import HglocError
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def _summary(scene="chess", model="hourglasssum-pose", **extra):
+    return {
+        "scene": scene, "model": model, "frames": 10, "median_translation_m": 0.2,
+        "median_rotation_deg": 7.5, "mean_translation_m": 0.3, "mean_rotation_deg": 9.0,
+        "accuracy": {"0.25m_10deg": 0.6}, "paper": None, "checkpoint_epoch": 3,
+        "selected_on": "final", **extra,
+    }  # fmt: skip
+
+
+def test_evaluate_reexports_results_table():
+    import hgloc.evaluate as ev
+
+    assert ev.results_table is reporting.results_table and "results_table" in ev.__all__
+
+
+def test_tables():
+    paper = {"median_translation_m": 0.15, "median_rotation_deg": 6.17}
+    table = reporting.results_table([_summary(paper=paper), _summary(scene="fire")])
+    lines = table.splitlines()
+    assert lines[0] == reporting.RESULTS_HEADER and len(lines) == 4
+    assert "| chess | hourglasssum-pose | 10 | 0.20m, 7.50° | 0.15m, 6.17° | 60.0% |" == lines[2]
+    assert "| — |" in lines[3]
+    rows = reporting.variants_table([_summary(variant="sum")]).splitlines()
+    assert rows[0] == reporting.VARIANTS_HEADER
+    assert rows[2] == "| chess | sum | 0.20m, 7.50° | — | 0.30m, 9.00° | 60.0% | 10 |"
+    demo = reporting.demo_table(
+        "room", _summary(), _summary(median_translation_m=0.4, median_rotation_deg=15.0)
+    )
+    assert "| room | hourglasssum-pose (demo) | 0.20m, 7.50° | 0.50x, 0.50x |" in demo
+    lines = reporting.eval_lines({**_summary(), "outputs": ["a/summary.json", "a/cdf.png"]})
+    assert lines[0].startswith("chess") and "selected on: final" in lines[1]
+    assert lines[-1] == "  wrote a/summary.json, a/cdf.png"
+    assert "mean-pose" in reporting.baseline_line(_summary(model="mean-pose"))
+
+
+def test_write_table_refuses_other_files(tmp_path):
+    table = tmp_path / "t.md"
+    reporting.write_table(table, reporting.results_table([_summary()]))
+    reporting.write_table(
+        table, reporting.results_table([_summary(scene="fire")])
+    )  # ours: replaced
+    assert "fire" in table.read_text()
+    note = tmp_path / "notes.md"
+    note.write_text("# my notes\n")
+    with pytest.raises(HglocError, match="notes.md: exists and is not a results table"):
+        reporting.write_table(note, "| x |\n")
+    assert note.read_text() == "# my notes\n"
+    report = tmp_path / "report.md"
+    report.write_text("# title\n\n" + reporting.variants_table([_summary(variant="v")]))
+    assert reporting.is_our_table(report)
+
+
+def _pred(n=40, seqs=(3, 5)):
+    g = torch.Generator().manual_seed(0)
+    k = torch.arange(n, dtype=torch.float64)
+    t_true = torch.stack([torch.cos(k / 6) * 2, torch.sin(k / 6), 0.1 * torch.sin(k / 3)], -1)
+    t_pred = t_true + 0.1 * torch.randn(n, 3, generator=g, dtype=torch.float64)
+    seq = torch.tensor([seqs[int(i) * len(seqs) // n] for i in range(n)])
+    return {"seq": seq, "frame": torch.arange(n) % (n // len(seqs)), "t_true": t_true, "t_pred": t_pred,
+            "q_pred": torch.tensor([[1.0, 0, 0, 0]]).expand(n, 4)}  # fmt: skip
+
+
+def test_view_axes_take_the_largest_spread():
+    t = torch.tensor([[0.0, 5.0, 0.1], [0.0, -5.0, -0.1], [1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    assert reporting.view_axes(t) == ((1, 0), (1, 2))
+
+
+def test_eval_plots_write_pngs_and_skip_non_finite(tmp_path):
+    pred = _pred()
+    t_err = (pred["t_pred"] - pred["t_true"]).norm(dim=-1)
+    r_err = t_err * 30
+    pred["t_pred"][4] = float("nan")
+    t_err[4] = float("nan")
+    r_err[7] = float("inf")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        written = reporting.eval_plots(tmp_path, "model (room)", pred, t_err, r_err)
+    names = sorted(p.name for p in written)
+    assert names == ["cdf.png", "errors_over_time.png", "hist.png", "trajectory.png"]
+    for p in written:
+        assert p.read_bytes()[:8] == PNG and reporting.is_our_png(p)
+    text = " ".join(str(w.message) for w in caught)
+    assert "2 of 40 frame(s) with non-finite errors" in text
+    assert "1 of 40 frame(s) with a non-finite prediction" in text
+
+
+def test_eval_plots_with_nothing_finite_warns(tmp_path):
+    pred = _pred(n=4, seqs=(1,))
+    nan = torch.full((4,), float("nan"))
+    pred["t_pred"][:] = float("nan")
+    with pytest.warns(UserWarning, match="not drawn"):
+        assert reporting.eval_plots(tmp_path, "x", pred, nan, nan) == []
+
+
+def test_uncertainty_plot(tmp_path):
+    from hgloc.uncertainty import uncertainty_summary
+
+    g = torch.Generator().manual_seed(0)
+    spread = torch.rand(50, generator=g) + 0.01
+    err = spread * (1 + torch.rand(50, generator=g))
+    u = uncertainty_summary(err, err * 10, spread, spread * 10, samples=8, seed=0)
+    path = reporting.uncertainty_plot(
+        tmp_path / "u.png", "x", err, err * 10, spread, spread * 10, u
+    )
+    assert path.read_bytes()[:8] == PNG
+
+
+def test_pngs_replace_only_their_own(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from torchvision.io import encode_png
+
+    photo = tmp_path / "trajectory.png"
+    photo.write_bytes(encode_png(torch.zeros(3, 4, 4, dtype=torch.uint8)).numpy().tobytes())
+    assert not reporting.is_our_png(photo)
+    before = photo.read_bytes()
+    with pytest.raises(
+        HglocError, match="trajectory.png: exists and is not a plot written by hgloc"
+    ):
+        reporting.save_png(plt.figure(), photo)
+    assert photo.read_bytes() == before
+    text = tmp_path / "x.png"
+    text.write_text("hello")
+    assert not reporting.is_our_png(text)
+    ours = reporting.save_png(plt.figure(), tmp_path / "ours.png")
+    assert reporting.is_our_png(ours)
+    old = tmp_path / "old.png"  # a plot of an older hgloc: matplotlib's own Software chunk
+    fig = plt.figure()
+    fig.savefig(old, format="png")
+    plt.close(fig)
+    assert reporting.is_our_png(old)
+
+
+def test_bar_plot_via_experiments(tmp_path):
+    from hgloc.experiments import write_report
+
+    summaries = [_summary(variant="a"), _summary(scene="fire", variant="b")]
+    md, png = write_report(tmp_path, "t", "Title", summaries)
+    text = md.read_text()
+    assert text.startswith("# Title\n\n" + reporting.VARIANTS_HEADER)
+    assert "| fire | b |" in text and png.read_bytes()[:8] == PNG
+
+
+# -- progress --------------------------------------------------------------------------------
+
+
+class _Stream(io.StringIO):
+    def __init__(self, tty: bool):
+        super().__init__()
+        self.tty = tty
+
+    def isatty(self) -> bool:
+        return self.tty
+
+
+def test_progress_modes():
+    from hgloc.utils import progress_mode
+
+    assert progress_mode("auto", _Stream(True)) == "bar"
+    assert progress_mode("auto", _Stream(False)) == "off"
+    assert progress_mode(True, _Stream(False)) == "off"
+    assert progress_mode(False) == "off" and progress_mode(None) == "off"
+    assert progress_mode("lines") == "lines" and progress_mode("bar", _Stream(False)) == "bar"
+    with pytest.raises(ValueError, match="unknown progress mode"):
+        progress_mode("fancy")
+
+
+def test_progress_writes_no_carriage_returns_off_a_terminal():
+    from hgloc.utils import progress
+
+    log = _Stream(False)
+    assert list(progress(range(50), mode="auto", desc="x", file=log)) == list(range(50))
+    assert log.getvalue() == ""
+    log = _Stream(False)
+    bar = progress(range(50), mode="lines", desc="epoch 1", unit="batch", file=log, interval=0)
+    for _ in bar:
+        bar.set_postfix(loss=0.5)
+    lines = log.getvalue().splitlines()
+    assert "\r" not in log.getvalue() and len(lines) == 50
+    assert lines[-1].startswith("epoch 1: 50/50 (100%) [") and lines[-1].endswith("loss=0.5")
+    log = _Stream(False)
+    with progress(total=10, mode="lines", desc="prep", file=log, interval=3600) as p:
+        for _ in range(10):
+            p.update(1)
+    assert log.getvalue().splitlines() == [log.getvalue().splitlines()[0]]  # one line at the end
+    assert log.getvalue().startswith("prep: 10/10 (100%)")
+    tty = _Stream(True)
+    for _ in progress(range(3), mode="auto", desc="bar", file=tty):
+        pass
+    assert "\r" in tty.getvalue()  # a real bar on a terminal
