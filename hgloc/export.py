@@ -319,7 +319,13 @@ def _example(deploy: DeployModel, batch: int = 2) -> torch.Tensor:
 
 
 def export_program(deploy: DeployModel):
-    """Return ``torch.export.export`` of ``deploy`` with a dynamic batch dimension."""
+    """Return ``torch.export.export`` of ``deploy`` with a dynamic batch dimension.
+
+    The weights are frozen (``requires_grad=False``) first, so the program's outputs are plain
+    tensors for inference (no autograd graph, ``.numpy()`` works).
+    """
+    for param in deploy.parameters():
+        param.requires_grad_(False)
     batch = torch.export.Dim("batch", min=1, max=4096)
     with torch.no_grad():
         return torch.export.export(
