@@ -20,6 +20,8 @@ _EXPORTS = {
     "run_prepare": "hgloc.data.prepare",
     "PrepareConfig": "hgloc.data.options",
     "default_beta_from_poses": "hgloc.data.stats",
+    "FORMATS": "hgloc.data.formats",
+    "detect_format": "hgloc.data.formats",
     "TrainAugment": "hgloc.data.augment",
     "EvalAugment": "hgloc.data.augment",
 }

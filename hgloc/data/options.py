@@ -40,25 +40,25 @@ class PrepareConfig:
         None,
         parse=names,
         help="comma-separated scene names (default: every scene in --root); for colmap and "
-        "poses the one scene's name (default: the project's or pose file's folder name)",
+        "poses the one scene's name, else the project's or pose file's folder name",
     )
     format: str | None = option(
         None,
         choices=FORMATS,
-        help="the dataset in --root (default: detected from its files; an error names the "
-        "candidates when more than one fits)",
+        help="the dataset in --root; detected from its files when not given (an error names "
+        "the candidates when more than one fits)",
     )
     poses: Path | None = option(
         None,
         parse=Path,
         help="--format poses: the pose list, 'name qw qx qy qz tx ty tz' per line, "
-        "camera-to-world (default: ROOT/poses.txt)",
+        "camera-to-world; ROOT/poses.txt when not given",
     )
     images: Path | None = option(
         None,
         parse=Path,
-        help="--format colmap|poses: the folder the image names are relative to (default: "
-        "images/ beside the model or pose list)",
+        help="--format colmap|poses: the folder the image names are relative to; images/ "
+        "beside the model or pose list when not given",
     )
     test_list: Path | None = option(
         None,

@@ -211,3 +211,25 @@ def test_parse_dataset_names_file_and_line():
     assert [r.name for r in rows] == ["x.png"] and rows[0].where == "D:3"
     [(err, file)] = problems
     assert str(err) == "D:4: not a data line: 'foo'" and file == "D:4"
+
+
+def test_workers_and_reruns(tmp_path):
+    root = write_scene(tmp_path / "src", scene_files(), zipped=True)
+    (one,) = prepare(root, tmp_path / "o1", **OPTS)
+    (two,) = prepare(root, tmp_path / "o2", **{**OPTS, "workers": 2})
+    for split in ("train", "test"):
+        a, b = shards(one.parent, split), shards(two.parent, split)
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key])
+    # A changed pose in dataset_test.txt rebuilds the test shard only (poses are inputs).
+    folder = write_scene(tmp_path / "f", scene_files())
+    (m,) = prepare(folder, tmp_path / "o3", **OPTS)
+    before = {p.name: p.stat().st_mtime_ns for p in m.parent.iterdir()}
+    prepare(folder, tmp_path / "o3", **OPTS)
+    assert {p.name: p.stat().st_mtime_ns for p in m.parent.iterdir()} == before
+    moved = [(TEST[0][0], (0.0, 0.0, 2.5), TEST[0][2])]
+    (folder / "ShopFacade" / "dataset_test.txt").write_text(format_dataset(moved))
+    prepare(folder, tmp_path / "o3", **OPTS)
+    after = {p.name: p.stat().st_mtime_ns for p in m.parent.iterdir()}
+    assert {k for k in after if after[k] != before[k]} == {"test-00000.h5", "manifest.json"}
+    np.testing.assert_allclose(shards(m.parent, "test")["t"][0], [0, 0, 2.5])
