@@ -244,7 +244,8 @@ def save_png(fig, path) -> Path:
     meta = {"Software": f"hgloc {__version__} (matplotlib {matplotlib.__version__})"}
     try:
         return atomic_write(
-            path, lambda p: fig.savefig(p, dpi=_DPI, format="png", metadata=meta),
+            path,
+            lambda p: fig.savefig(p, dpi=_DPI, format="png", metadata=meta, bbox_inches="tight"),
             is_ours=is_our_png, what="a plot written by hgloc",
         )  # fmt: skip
     finally:
@@ -331,7 +332,7 @@ def trajectory_plot(path, label: str, seq, t_true, t_pred, t_err) -> Path:
     plt = _pyplot()
     seq, tt, tp, err = _np(seq).astype(int), _np(t_true), _np(t_pred), _np(t_err)
     views = view_axes(tt)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5.0))
+    fig, axes = plt.subplots(1, 2, figsize=(9.6, 4.4))
     vmax = float(np.percentile(err, 98)) if len(err) else 1.0
     vmax = vmax if vmax > 0 else 1.0
     points = None
@@ -356,10 +357,8 @@ def trajectory_plot(path, label: str, seq, t_true, t_pred, t_err) -> Path:
     axes[0].legend(fontsize=8, loc="best")
     if points is not None:
         bar = fig.colorbar(points, ax=list(axes), shrink=0.85, pad=0.02)
-        bar.set_label(
-            "translation error (m)" + (" (clipped at 98th percentile)" if len(err) > 50 else "")
-        )
-    fig.suptitle(f"camera centres, true (lines) and predicted (points): {label}")
+        bar.set_label("translation error (m)" + (", capped at 98th pct." if len(err) > 50 else ""))
+    fig.suptitle(f"{label}: true camera paths (lines), predicted centres (points)", fontsize=11)
     return save_png(fig, path)
 
 

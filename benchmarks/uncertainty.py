@@ -1,0 +1,92 @@
+"""Cost of Monte Carlo dropout (``--samples N``) against one plain forward pass.
+
+Times, on the same batch and model (eval mode, random weights), a plain forward pass (the
+baseline), ``hgloc.uncertainty.mc_dropout_forward`` with the layers before the first
+dropout shared (``share="features"``, hgloc's default) and with the images repeated
+(``share="input"``, ``N`` times the work in one batch), and prints each one's time as a
+multiple of the plain pass. The cases take turns and each keeps its fastest of ``--iters``
+runs (timeit's habit), so load from other processes hits all of them alike::
+
+    .venv/bin/python -m benchmarks.uncertainty --samples 20 --size 224 --batch 4 --hidden 2048
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from hgloc.models import model_from_config
+from hgloc.uncertainty import mc_dropout_forward
+
+
+def run(
+    samples=20, size=224, batch=4, hidden=2048, head="spp", iters=3, device="cpu"
+) -> list[dict]:
+    """Return one row per case: ``case``, ``seconds`` (fastest run), ``ratio`` (to one pass)."""
+    import warnings
+
+    dev = torch.device(device)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = model_from_config({"name": "hourglasssum-pose", "head": head, "hidden": hidden,
+                                   "input_size": (size, size), "weights": None})  # fmt: skip
+    model = model.to(dev).eval()
+    x = torch.randn(batch, 3, size, size, generator=torch.Generator().manual_seed(0)).to(dev)
+
+    def plain():
+        with torch.no_grad():
+            model(x)
+
+    cases = {
+        "one forward pass (baseline)": plain,
+        f"MC dropout, {samples} samples, shared features (default)": lambda: mc_dropout_forward(
+            model, x, samples, share="features"
+        ),
+        f"MC dropout, {samples} samples, images repeated": lambda: mc_dropout_forward(
+            model, x, samples, share="input"
+        ),
+    }
+    for fn in cases.values():  # warm-up
+        fn()
+    best = dict.fromkeys(cases, float("inf"))
+    for _ in range(iters):
+        for name, fn in cases.items():
+            if dev.type == "cuda":
+                torch.cuda.synchronize(dev)
+            t0 = time.perf_counter()
+            fn()
+            if dev.type == "cuda":
+                torch.cuda.synchronize(dev)
+            best[name] = min(best[name], time.perf_counter() - t0)
+    base = best["one forward pass (baseline)"]
+    return [
+        {"case": k, "seconds": v, "images_per_s": batch / v, "ratio": v / base}
+        for k, v in best.items()
+    ]
+
+
+def main(argv=None) -> list[dict]:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--samples", type=int, default=20)
+    p.add_argument("--size", type=int, default=224, help="crop size of the model's input")
+    p.add_argument("--batch", type=int, default=4)
+    p.add_argument("--hidden", type=int, default=2048, help="regressor width (the demo: 256)")
+    p.add_argument("--head", default="spp", choices=["spp", "conv"])
+    p.add_argument("--iters", type=int, default=3)
+    p.add_argument("--device", default="cpu")
+    a = p.parse_args(argv)
+    rows = run(a.samples, a.size, a.batch, a.hidden, a.head, a.iters, a.device)
+    print(f"hourglasssum-pose head={a.head} hidden={a.hidden}, {a.size}x{a.size}, batch {a.batch}, "
+          f"{a.device}, {torch.get_num_threads()} threads, torch {torch.__version__}")  # fmt: skip
+    print(f"{'case':<58} {'time':>10} {'img/s':>8} {'x one pass':>11}")
+    for r in rows:
+        print(
+            f"{r['case']:<58} {r['seconds'] * 1000:>8.1f}ms {r['images_per_s']:>8.1f} {r['ratio']:>10.2f}x"
+        )
+    return rows
+
+
+if __name__ == "__main__":
+    main()
