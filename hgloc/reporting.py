@@ -5,7 +5,8 @@ Tables (strings, markdown):
 - :func:`results_table`: measured medians beside the paper's Table 1 (``hgloc eval --table``);
 - :func:`variants_table`: variants x scenes with means and accuracy (the recipes' reports);
 - :func:`demo_table`: the demo's result beside the mean-pose baseline;
-- :func:`eval_lines`, :func:`baseline_line`: what ``hgloc eval`` prints per result.
+- :func:`eval_lines`, :func:`baseline_line`: what ``hgloc eval`` prints per result;
+- :func:`presets_table`: ``hgloc models``' aligned columns of model presets.
 
 Plots (PNG files, written atomically; see :func:`save_png`):
 
@@ -50,6 +51,7 @@ __all__ = [
     "hist_plot",
     "is_our_png",
     "is_our_table",
+    "presets_table",
     "results_table",
     "save_png",
     "trajectory_plot",
@@ -159,6 +161,24 @@ def baseline_line(baseline: dict) -> str:
         f"{b['scene']:<12} {'mean-pose':<20} "
         f"{format_result(b['median_translation_m'], b['median_rotation_deg'])}"
     )
+
+
+def presets_table(rows: Sequence[dict]) -> str:
+    """Return rows of equal keys (``hgloc.models.describe_presets()``) as aligned text columns.
+
+    None is shown as ``-`` and integers with thousands separators; trailing spaces are cut.
+    """
+    if not rows:
+        return ""
+
+    def cell(v) -> str:
+        return "-" if v is None else f"{v:,}" if isinstance(v, int) else str(v)
+
+    keys = list(rows[0].keys())
+    width = {k: max(len(k), *(len(cell(r[k])) for r in rows)) for k in keys}
+    lines = ["  ".join(k.ljust(width[k]) for k in keys).rstrip()]
+    lines += ["  ".join(cell(r[k]).ljust(width[k]) for k in keys).rstrip() for r in rows]
+    return "\n".join(lines) + "\n"
 
 
 def is_our_table(path) -> bool:

@@ -43,10 +43,23 @@ def test_tables():
         "room", _summary(), _summary(median_translation_m=0.4, median_rotation_deg=15.0)
     )
     assert "| room | hourglasssum-pose (demo) | 0.20m, 7.50° | 0.50x, 0.50x |" in demo
-    lines = reporting.eval_lines({**_summary(), "outputs": ["a/summary.json", "a/cdf.png"]})
+    lines = reporting.eval_lines(
+        {**_summary(), "checkpoint": "run/final.pt", "outputs": ["a/summary.json", "a/cdf.png"]}
+    )
     assert lines[0].startswith("chess") and "selected on: final" in lines[1]
     assert lines[-1] == "  wrote a/summary.json, a/cdf.png"
     assert "mean-pose" in reporting.baseline_line(_summary(model="mean-pose"))
+
+
+def test_presets_table_is_what_hgloc_models_prints(capsys):
+    from hgloc.cli import main
+    from hgloc.models import describe_presets
+
+    assert main(["models"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.startswith(reporting.presets_table(describe_presets()))
+    text = reporting.presets_table([{"name": "a", "params": 1234567, "head": None}])
+    assert text == "name  params     head\na     1,234,567  -\n"
 
 
 def test_write_table_refuses_other_files(tmp_path):
