@@ -48,6 +48,8 @@ from kornia.geometry.conversions import (
 )
 from kornia.geometry.quaternion import Quaternion
 
+from hgloc.shapes import check_shape
+
 __all__ = [
     "LAST_ROW_TOLERANCE",
     "ROTATION_TOLERANCE",
@@ -103,9 +105,7 @@ def _inputs(*xs) -> tuple[list[torch.Tensor], torch.dtype]:
 
 
 def _check_last(x: torch.Tensor, shape: tuple[int, ...], name: str) -> None:
-    if tuple(x.shape[-len(shape) :]) != shape or x.ndim < len(shape):
-        want = "(*, " + ", ".join(map(str, shape)) + ")"
-        raise ValueError(f"{name} must have shape {want}, got {tuple(x.shape)}")
+    check_shape(x, "*, " + ", ".join(map(str, shape)), name)
 
 
 def _first_index(mask: torch.Tensor) -> str:

@@ -7,7 +7,10 @@ from torch import nn
 
 from hgloc.geometry import as_tensor, normalize_quaternion, safe_norm, translation_error
 
-__all__ = ["LearnedPoseLoss", "PoseLoss", "build_loss"]
+__all__ = ["LOSSES", "LearnedPoseLoss", "PoseLoss", "build_loss"]
+
+#: ``--loss`` values: the paper's fixed beta, or learned homoscedastic weighting.
+LOSSES = ("beta", "learned")
 
 
 def _pose_terms(q_pred, t_pred, q_true, t_true) -> tuple[torch.Tensor, torch.Tensor]:
@@ -80,4 +83,4 @@ def build_loss(kind: str, beta: float = 1.0) -> nn.Module:
         return PoseLoss(beta)
     if kind == "learned":
         return LearnedPoseLoss()
-    raise ValueError(f"unknown loss {kind!r}: expected 'beta' or 'learned'")
+    raise ValueError(f"unknown loss {kind!r}: expected one of {', '.join(LOSSES)}")

@@ -1,7 +1,7 @@
 """Localization metrics: per-frame errors, summaries, cumulative curves and Table-1 rows.
 
-Also holds the paper's Table 1 (median translation in metres, median rotation in degrees,
-per scene and method) as reference data. Imports only torch, kornia and numpy.
+The paper's Table 1 is re-exported from :mod:`hgloc.paper`. Imports only torch, kornia and
+numpy.
 """
 
 from __future__ import annotations
@@ -14,9 +14,14 @@ import torch
 
 from hgloc.geometry import as_tensor, rotation_error_deg, translation_error
 
+# The paper's numbers live in hgloc.paper (one home per fact); they stay importable from
+# here, where the first release put them.
+from hgloc.paper import PAPER_TABLE1, PAPER_TABLE1_AVERAGE, PRESET_TO_METHOD, paper_result
+
 __all__ = [
     "DEFAULT_THRESHOLDS",
     "PAPER_TABLE1",
+    "PAPER_TABLE1_AVERAGE",
     "PRESET_TO_METHOD",
     "cumulative_curve",
     "format_result",
@@ -28,109 +33,6 @@ __all__ = [
 
 #: (metres, degrees) pairs reported as accuracy fractions by :func:`summarize`.
 DEFAULT_THRESHOLDS: tuple[tuple[float, float], ...] = ((0.05, 5.0), (0.10, 10.0), (0.25, 10.0))
-
-_SCENE_ORDER = ("chess", "fire", "heads", "office", "pumpkin", "redkitchen", "stairs")
-
-
-def _table(rows: list[tuple]) -> dict[str, tuple[float, float | None]]:
-    return dict(zip(_SCENE_ORDER, rows))
-
-
-#: Melekhov et al. (ICCVW 2017), Table 1: median (translation m, rotation deg) per scene.
-#: VidLoc reports no orientation error (None).
-PAPER_TABLE1: dict[str, dict[str, tuple[float, float | None]]] = {
-    "PoseNet": _table(
-        [
-            (0.32, 8.12),
-            (0.47, 14.4),
-            (0.29, 12.0),
-            (0.48, 7.68),
-            (0.47, 8.42),
-            (0.59, 8.64),
-            (0.47, 13.8),
-        ]
-    ),
-    "Bayesian PoseNet": _table(
-        [
-            (0.37, 7.24),
-            (0.43, 13.7),
-            (0.31, 12.0),
-            (0.48, 8.04),
-            (0.61, 7.08),
-            (0.58, 7.54),
-            (0.48, 13.1),
-        ]
-    ),
-    "LSTM-Pose": _table(
-        [
-            (0.24, 5.77),
-            (0.34, 11.9),
-            (0.21, 13.7),
-            (0.30, 8.08),
-            (0.33, 7.00),
-            (0.37, 8.83),
-            (0.40, 13.7),
-        ]
-    ),
-    "VidLoc": _table(
-        [
-            (0.18, None),
-            (0.26, None),
-            (0.14, None),
-            (0.26, None),
-            (0.36, None),
-            (0.31, None),
-            (0.26, None),
-        ]
-    ),
-    "Hourglass-Pose": _table(
-        [
-            (0.15, 6.53),
-            (0.29, 11.59),
-            (0.21, 14.52),
-            (0.21, 9.25),
-            (0.27, 6.93),
-            (0.27, 9.82),
-            (0.29, 13.07),
-        ]
-    ),
-    "HourglassSum-Pose": _table(
-        [
-            (0.15, 6.17),
-            (0.27, 10.84),
-            (0.19, 11.63),
-            (0.21, 8.48),
-            (0.25, 7.01),
-            (0.27, 10.15),
-            (0.29, 12.46),
-        ]
-    ),
-}
-
-#: The paper's "Average" row, as printed (not recomputed).
-PAPER_TABLE1_AVERAGE: dict[str, tuple[float, float | None]] = {
-    "PoseNet": (0.44, 10.4),
-    "Bayesian PoseNet": (0.47, 9.81),
-    "LSTM-Pose": (0.31, 9.85),
-    "VidLoc": (0.25, None),
-    "Hourglass-Pose": (0.24, 10.24),
-    "HourglassSum-Pose": (0.23, 9.53),
-}
-
-#: hgloc model presets that correspond to a method of the paper's Table 1.
-PRESET_TO_METHOD = {"hourglass-pose": "Hourglass-Pose", "hourglasssum-pose": "HourglassSum-Pose"}
-
-
-def paper_result(scene: str, method: str) -> tuple[float, float | None] | None:
-    """Return the paper's (median m, median deg) for ``scene`` and ``method``, or None.
-
-    ``method`` is a Table 1 column name ("HourglassSum-Pose") or an hgloc preset name
-    ("hourglasssum-pose"); ``scene`` a 7-Scenes folder name ("redkitchen") or "average".
-    """
-    method = PRESET_TO_METHOD.get(method, method)
-    if scene == "average":
-        return PAPER_TABLE1_AVERAGE.get(method)
-    return PAPER_TABLE1.get(method, {}).get(scene)
 
 
 def pose_errors(

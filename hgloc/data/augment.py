@@ -18,6 +18,7 @@ from torch import nn
 __all__ = [
     "DEFAULT_IMAGE_SIZE",
     "EvalAugment",
+    "EvalTransform",
     "TrainAugment",
     "resize_smaller_side",
     "smaller_side_size",
@@ -155,8 +156,8 @@ class TrainAugment(nn.Module):
         return self.normalize(self.jitter(x_u8.float().div_(255)))
 
 
-class EvalAugment(nn.Module):
-    """Evaluation pipeline: centre crop and normalisation with scene stats.
+class EvalTransform(nn.Module):
+    """Evaluation preprocessing (no augmentation): centre crop and normalisation with scene stats.
 
     The crop's top-left corner is ``((H - h) // 2, (W - w) // 2)`` (kornia's ``CenterCrop``).
     Input uint8 ``(B, 3, H, W)`` on any device; output float32 ``(B, 3, h, w)`` there.
@@ -176,3 +177,7 @@ class EvalAugment(nn.Module):
     def forward(self, images_u8: torch.Tensor) -> torch.Tensor:
         _check_batch(images_u8)
         return self.normalize.from_uint8(_crop_u8(images_u8, self.crop, self.crop_size))
+
+
+#: The name of 0.1, kept for code that imports it: :class:`EvalTransform` augments nothing.
+EvalAugment = EvalTransform

@@ -20,6 +20,7 @@ from hgloc.geometry import canonical_quaternion
 from hgloc.models.decoder import FUSIONS, HourglassDecoder
 from hgloc.models.encoder import ResNet34Encoder
 from hgloc.models.heads import HEADS, ConvHead, GlobalPoolHead, PoseRegressor, SPPHead
+from hgloc.shapes import check_shape
 
 __all__ = [
     "PRESETS",
@@ -72,11 +73,9 @@ class PoseModel(nn.Module):
             ``q (B, 4)`` as ``(w, x, y, z)``: raw (unnormalised) in training mode, unit norm with
             ``w >= 0`` in eval mode; ``t (B, 3)`` the camera centre in metres.
         """
-        if image_B3HW.ndim != 4 or image_B3HW.shape[1] != 3 or not image_B3HW.is_floating_point():
-            raise ValueError(
-                f"expected float images (B, 3, H, W), got {image_B3HW.dtype} "
-                f"{tuple(image_B3HW.shape)}"
-            )
+        check_shape(image_B3HW, "B, 3, H, W", "images")
+        if not image_B3HW.is_floating_point():
+            raise ValueError(f"images must be float (normalised), got {image_B3HW.dtype}")
         stages = self.encoder(image_B3HW)
         fmap = stages[-1] if self.decoder is None else self.decoder(stages)
         q, t = self.regressor(self.head(fmap))  # float32 even under autocast
