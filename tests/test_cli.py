@@ -78,6 +78,7 @@ def test_python_m_hgloc():
     assert proc.returncode == 0 and proc.stdout.startswith("hgloc ")
 
 
+@pytest.mark.slow
 def test_demo_pipeline_small(tmp_path, capsys):
     # The real demo's sizes take minutes (run by `make demo`); this checks its wiring end to end.
     config = DemoConfig(
@@ -91,7 +92,17 @@ def test_demo_pipeline_small(tmp_path, capsys):
     )
     code = run_demo(tmp_path / "demo", config=config, progress=False)
     out = capsys.readouterr().out
-    assert code in (0, 1)
     assert "mean pose of training set" in out and "summary:" in out
     summary = json.loads((tmp_path / "demo" / "eval" / "summary.json").read_text())
     assert summary["scene"] == "synthroom" and summary["frames"] == 6
+    assert summary["selected_on"] == "end of schedule" and summary["checkpoint_epoch"] == 2
+    # The exit code is the demo's rule: 0 exactly when both medians are at most half the
+    # mean-pose baseline's on the same test frames.
+    from hgloc.evaluate import mean_pose_baseline
+
+    base = mean_pose_baseline(tmp_path / "demo" / "data", "synthroom")
+    learned = (
+        summary["median_translation_m"] <= 0.5 * base["median_translation_m"]
+        and summary["median_rotation_deg"] <= 0.5 * base["median_rotation_deg"]
+    )
+    assert code == (0 if learned else 1)
