@@ -1,4 +1,4 @@
-"""``make bench``: the loader, prepare, model and train-step benchmarks, then one summary table.
+"""``make bench``: the loader, prepare, model, train-step and Table 1 budget benchmarks, then one summary table.
 
 Sizes are chosen to finish in a few minutes on a 2-core CPU; pass ``--full`` for the
 benchmarks' own defaults (larger batches, more iterations).
@@ -11,7 +11,7 @@ import platform
 
 import torch
 
-from benchmarks import loader, model, prepare, train_step
+from benchmarks import loader, model, prepare, table1_budget, train_step
 
 
 def main(argv=None) -> None:
@@ -58,6 +58,17 @@ def main(argv=None) -> None:
                 r["variant"],
                 f"{r['images_per_s']:.2f} img/s",
                 f"{r['ratio']:.2f}x vs default Adam",
+            )
+        )
+    budget = table1_budget.main(["--quick"] if quick else [])
+    before, after = budget["projection"][0], budget["projection"][-1]
+    for r in (before, after):
+        summary.append(
+            (
+                "table1 budget",
+                f"last.pt {r['last.pt']}, jobs {r['jobs']}",
+                f"{r['total'] / 3600:.2f} h projected",
+                f"checkpoints {100 * r['checkpoint_share']:.1f}% of the time",
             )
         )
     device = torch.cuda.get_device_name() if torch.cuda.is_available() else "no GPU"

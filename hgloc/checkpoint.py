@@ -9,8 +9,10 @@ checkpoint with non-finite weights is ever written (:func:`make_checkpoint` and
 
 from __future__ import annotations
 
+import math
 import re
 import zipfile
+from collections import Counter
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -235,3 +237,93 @@ def model_from_checkpoint(ckpt: dict, path="checkpoint") -> torch.nn.Module:
             f"{path}: weights do not match model {ckpt['model_config'].get('name')}: {err}"
         ) from None
     return model.eval()
+
+
+def save_run_checkpoint(
+    path, model, *, train_config: dict, stats: dict, crop_size, scene: str, epoch: int,
+    epochs: int, best: float, selected_on: str, optimizer=None, scheduler=None, loss_fn=None,
+) -> Path:  # fmt: skip
+    """Write a training run's checkpoint; with ``optimizer`` it is resumable (a ``last.pt``).
+
+    Without optimiser state it is lean (``final.pt``, ``best.pt``): weights, data settings,
+    ``epoch`` of ``epochs``, ``selected_on`` (``"end of schedule"`` or ``"validation: ..."``)
+    and the best validation score so far (None when there is none).
+    """
+    ckpt = make_checkpoint(
+        model, stats=stats, crop_size=list(crop_size), image_size=stats["image_size"],
+        scene=scene, epoch=epoch, train_config=train_config, selected_on=selected_on,
+        epochs=epochs,
+    )  # fmt: skip
+    ckpt["best_val_score"] = best if math.isfinite(best) else None
+    if optimizer is not None:
+        ckpt["optimizer"] = optimizer.state_dict()
+        ckpt["scheduler"] = scheduler.state_dict()
+        ckpt["loss_state"] = loss_fn.state_dict()
+        ckpt["rng"] = torch.get_rng_state()
+    return atomic_save(ckpt, path)
+
+
+def match_state_layout(opt: torch.optim.Optimizer) -> None:
+    """Give every optimiser moment buffer its parameter's memory layout.
+
+    ``load_state_dict`` keeps the saved tensors' strides, but the fused Adam kernel assumes
+    each buffer has its parameter's layout (channels_last on CUDA, contiguous on CPU): a
+    resume on the other kind of device would otherwise silently corrupt updates.
+    """
+    for group in opt.param_groups:
+        for p in group["params"]:
+            state = opt.state.get(p, {})
+            for k, v in state.items():
+                if isinstance(v, torch.Tensor) and v.shape == p.shape:
+                    state[k] = torch.empty_like(p).copy_(v)
+
+
+def restore_training_state(path: Path, model, loss_fn, opt, sched, config) -> tuple[int, float]:
+    """Load a ``last.pt`` into a run's objects; return ``(first epoch to run, best score)``.
+
+    ``config`` is the resumed run's :class:`~hgloc.train.TrainConfig`: its model, loss and
+    validation split must be the checkpoint's; its schedule (a resumed run may extend
+    ``epochs``), learning rate and weight decay apply from here on.
+
+    Raises:
+        CheckpointError: no file, no optimiser state, or a checkpoint of another run.
+    """
+    if not path.exists():
+        raise CheckpointError(f"--resume: {path} does not exist (nothing to resume)")
+    ckpt = load_checkpoint(path)
+    if "optimizer" not in ckpt:
+        raise CheckpointError(f"--resume: {path} holds no optimiser state (not a last.pt)")
+    if ckpt["model_config"] != model.config:
+        raise CheckpointError(
+            f"--resume: {path} was written for model {ckpt['model_config']}, "
+            f"but this run builds {model.config}"
+        )
+    saved = ckpt.get("train_config", {})
+    for key, flag in (("loss", "--loss"), ("val", "--val")):
+        if key in saved and saved[key] != getattr(config, key):
+            raise CheckpointError(
+                f"--resume: {path} was trained with {flag} {saved[key]}, not {getattr(config, key)}"
+            )
+    try:
+        model.load_state_dict(ckpt["model"])
+        loss_fn.load_state_dict(ckpt["loss_state"])
+        opt.load_state_dict(ckpt["optimizer"])
+        sched.load_state_dict(ckpt["scheduler"])
+        torch.set_rng_state(ckpt["rng"])
+    except (RuntimeError, ValueError, KeyError, TypeError) as err:
+        raise CheckpointError(f"--resume: {path} does not fit this run: {err}") from None
+    match_state_layout(opt)
+    done = int(ckpt["epoch"])
+    # The schedule follows this run's configuration: reapply its milestones, multiplying
+    # the way MultiStepLR does so the lr is bit-identical to an uninterrupted run's.
+    milestones = config.resolved_milestones()
+    sched.milestones = Counter(milestones)
+    lr = config.lr
+    for m in sorted(milestones):
+        if m <= done:
+            lr *= config.lr_gamma
+    for group in opt.param_groups:
+        group["lr"] = lr
+        group["weight_decay"] = config.weight_decay
+    best = ckpt.get("best_val_score")
+    return done + 1, math.inf if best is None else float(best)

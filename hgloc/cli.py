@@ -7,33 +7,14 @@ names the file and the problem), 2 on a usage error (argparse).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
-from pathlib import Path
 
+from hgloc.cliargs import add_options, from_args
+from hgloc.demo import DemoConfig
 from hgloc.errors import HglocError
-from hgloc.precision import PRECISIONS
-
-
-def _ints(text: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated integers, got {text!r}"
-        ) from None
-
-
-def _size(text: str) -> tuple[int, int]:
-    vals = _ints(text.replace("x", ","))
-    if len(vals) == 1:
-        vals = vals * 2
-    if len(vals) != 2 or min(vals) < 1:
-        raise argparse.ArgumentTypeError(f"expected a size N or HxW, got {text!r}")
-    return vals
-
-
-def _names(text: str) -> list[str]:
-    return [v.strip() for v in text.split(",") if v.strip()]
+from hgloc.models.options import ModelOverrides
+from hgloc.train import TrainConfig
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -58,112 +39,8 @@ def _parser() -> argparse.ArgumentParser:
     _add_options(s, PrepareConfig)
 
     s = sub.add_parser("train", help="train a model on one prepared scene", formatter_class=fmt)
-    s.add_argument("--data", required=True, type=Path, help="folder written by 'hgloc prepare'")
-    s.add_argument("--scene", required=True, help="scene name inside --data")
-    s.add_argument("--model", default="hourglasssum-pose", help="model preset (see 'hgloc models')")
-    s.add_argument(
-        "--out",
-        required=True,
-        type=Path,
-        help="run folder for config.json, metrics.jsonl, last.pt, final.pt (and best.pt with --val)",
-    )
-    s.add_argument("--epochs", type=int, default=120, help="epochs (the paper: 50 + 40 + 30)")
-    s.add_argument(
-        "--milestones",
-        type=_ints,
-        default=None,
-        help="epochs at which lr drops 10x (default: 50/120 and 90/120 of --epochs)",
-    )
-    s.add_argument(
-        "--batch-size",
-        type=int,
-        default=40,
-        help="global batch size, split across torchrun processes",
-    )
-    s.add_argument(
-        "--lr", type=float, default=1e-3, help="initial learning rate (Adam, betas 0.9/0.99)"
-    )
-    s.add_argument("--weight-decay", type=float, default=1e-5, help="Adam weight decay")
-    s.add_argument(
-        "--beta",
-        type=float,
-        default=None,
-        help="orientation weight of the loss (default: per scene, see docs/training.md)",
-    )
-    s.add_argument(
-        "--loss",
-        choices=["beta", "learned"],
-        default="beta",
-        help="fixed-beta loss or learned homoscedastic weighting",
-    )
-    s.add_argument(
-        "--encoder-weights",
-        default="imagenet",
-        help="imagenet (torchvision cache), none (random init), or a state-dict FILE",
-    )
-    s.add_argument(
-        "--crop-size", type=_size, default=(224, 224), help="training/eval crop, N or HxW"
-    )
-    s.add_argument(
-        "--jitter",
-        type=float,
-        default=None,
-        help="colour-jitter strength (default: off, as in the paper)",
-    )
-    s.add_argument(
-        "--fusion",
-        choices=["none", "concat", "sum"],
-        default=None,
-        help="override the preset's skip fusion",
-    )
-    s.add_argument(
-        "--head", choices=["conv", "spp"], default=None, help="override the preset's head"
-    )
-    s.add_argument("--spp-levels", type=_ints, default=None, help="SPP pyramid levels, e.g. 1,2,4")
-    s.add_argument(
-        "--hidden",
-        type=int,
-        default=None,
-        help="width of the regressor's FC layer (the paper: 2048)",
-    )
-    s.add_argument("--dropout", type=float, default=None, help="regressor dropout (the paper: 0.5)")
-    s.add_argument(
-        "--val",
-        default="none",
-        help="validation frames held out of the training split, for best.pt: none, auto (one "
-        "whole sequence if the scene has 3+, else the last 15%% of each), or seq-N[,seq-M]",
-    )
-    s.add_argument(
-        "--monitor-test",
-        action="store_true",
-        help="also record test-split errors every --eval-every epochs (curves only: never "
-        "used to choose anything)",
-    )
-    s.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    s.add_argument(
-        "--overwrite", action="store_true", help="replace the run already in OUT (deletes its files)"
-    )
-    s.add_argument(
-        "--device", choices=["auto", "cpu", "cuda"], default="auto", help="training device"
-    )
-    s.add_argument(
-        "--precision",
-        choices=list(PRECISIONS),
-        default="auto",
-        help="auto = bf16 autocast on GPUs with native bf16, else fp32; tf32 = fp32 storage "
-        "with TF32 tensor-core math (CUDA); the pose outputs and the loss are fp32 always",
-    )
-    s.add_argument("--workers", type=int, default=4, help="DataLoader worker processes")
-    s.add_argument("--in-memory", action="store_true", help="load the shards into RAM")
-    s.add_argument(
-        "--eval-every",
-        type=int,
-        default=10,
-        help="evaluate the --val frames (and with --monitor-test the test split) every N "
-        "epochs and at the end; 0 = only at the end",
-    )
-    s.add_argument("--seed", type=int, default=0, help="random seed")
-    s.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    add_options(s, TrainConfig)
+    add_options(s.add_argument_group("model options (override the preset)"), ModelOverrides)
 
     from hgloc import cliargs as _cliargs
     from hgloc.evaluate import EvalConfig
@@ -210,8 +87,7 @@ def _parser() -> argparse.ArgumentParser:
         help="synth -> prepare -> train -> eval on CPU in a few minutes",
         formatter_class=fmt,
     )
-    s.add_argument("--out", type=Path, default=Path("cache/demo"), help="working folder")
-    s.add_argument("--device", choices=["auto", "cpu", "cuda"], default="cpu", help="device")
+    add_options(s, DemoConfig)
 
     sub.add_parser("models", help="list model presets with parameter counts", formatter_class=fmt)
     return p
@@ -228,27 +104,10 @@ def _cmd_prepare(a) -> int:
 
 
 def _cmd_train(a) -> int:
-    from hgloc.train import TrainConfig, train
+    from hgloc.train import train
 
-    overrides = {
-        "fusion": a.fusion,
-        "head": a.head,
-        "spp_levels": a.spp_levels,
-        "hidden": a.hidden,
-        "dropout": a.dropout,
-    }
-    weights = None if a.encoder_weights.lower() == "none" else a.encoder_weights
-    config = TrainConfig(
-        data=str(a.data), scene=a.scene, out=str(a.out), model=a.model,
-        model_options={k: v for k, v in overrides.items() if v is not None},
-        epochs=a.epochs, milestones=a.milestones, lr=a.lr, weight_decay=a.weight_decay,
-        batch_size=a.batch_size, beta=a.beta, loss=a.loss, encoder_weights=weights,
-        crop_size=a.crop_size, jitter=a.jitter, device=a.device, precision=a.precision,
-        workers=a.workers, in_memory=a.in_memory, seed=a.seed, val=a.val,
-        monitor_test=a.monitor_test, eval_every=a.eval_every, resume=a.resume,
-        overwrite=a.overwrite, progress=not a.no_progress,
-    )  # fmt: skip
-    run = train(config)
+    overrides = from_args(ModelOverrides, a).as_options()
+    run = train(from_args(TrainConfig, a, model_options=overrides))
     print(f"run: {run}")
     return 0
 
@@ -301,21 +160,15 @@ def _cmd_synth(a) -> int:
 def _cmd_demo(a) -> int:
     from hgloc.demo import run_demo
 
-    return run_demo(a.out, device=a.device)
+    config = from_args(DemoConfig, a)
+    return run_demo(config.out, device=config.device, config=config)
 
 
 def _cmd_models(a) -> int:
     from hgloc.models import describe_presets
+    from hgloc.reporting import presets_table
 
-    def cell(v) -> str:
-        return "-" if v is None else f"{v:,}" if isinstance(v, int) else str(v)
-
-    rows = describe_presets()
-    keys = list(rows[0].keys())
-    width = {k: max(len(k), *(len(cell(r[k])) for r in rows)) for k in keys}
-    print("  ".join(k.ljust(width[k]) for k in keys).rstrip())
-    for r in rows:
-        print("  ".join(cell(r[k]).ljust(width[k]) for k in keys).rstrip())
+    print(presets_table(describe_presets()).rstrip("\n"))
     print(
         "\nparameters at 224x224 input. The conv head's FC layer (32x56x56 = 100,352 -> 2048) alone\n"
         "has 205.5M parameters (~0.8 GB of fp32 weights; Adam triples that); '--head spp' replaces\n"
@@ -350,6 +203,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:  # an argument value the library rejected: a usage error
         print(f"hgloc {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `hgloc models | head`: the reader left early, not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         print(f"hgloc {args.command}: interrupted", file=sys.stderr)
         return 130

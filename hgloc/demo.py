@@ -14,26 +14,35 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from hgloc.cliargs import option
+from hgloc.utils import DEVICES
+
 __all__ = ["DemoConfig", "run_demo"]
 
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """Sizes of the demo; the defaults finish in a few minutes on 2 CPU cores."""
+    """Where and on what the demo runs (``hgloc demo``'s options), and its sizes.
 
-    scene: str = "synthroom"
-    frames: int = 200
-    render_size: tuple[int, int] = (480, 640)
-    image_size: int = 40
-    crop: int = 32
-    epochs: int = 60
-    milestones: tuple[int, ...] = (45,)
-    batch_size: int = 32
-    lr: float = 1e-3
-    dropout: float = 0.2
-    hidden: int = 256
-    beta: float = 1.0
-    seed: int = 0
+    The sizes' defaults finish in a few minutes on 2 CPU cores; only ``out`` and ``device``
+    are command-line options.
+    """
+
+    out: str = option("cache/demo", help="working folder")
+    device: str = option("cpu", choices=DEVICES, help="device")
+    scene: str = option("synthroom", cli=False, help="scene name")
+    frames: int = option(200, cli=False, help="frames per sequence")
+    render_size: tuple[int, int] = option((480, 640), cli=False, help="rendered image size")
+    image_size: int = option(40, cli=False, help="stored smaller side")
+    crop: int = option(32, cli=False, help="crop side")
+    epochs: int = option(60, cli=False, help="epochs")
+    milestones: tuple[int, ...] = option((45,), cli=False, help="lr milestones")
+    batch_size: int = option(32, cli=False, help="batch size")
+    lr: float = option(1e-3, cli=False, help="learning rate")
+    dropout: float = option(0.2, cli=False, help="regressor dropout")
+    hidden: int = option(256, cli=False, help="regressor width")
+    beta: float = option(1.0, cli=False, help="loss beta")
+    seed: int = option(0, cli=False, help="random seed")
 
 
 def _step(msg: str, t0: float) -> None:
@@ -75,7 +84,10 @@ def run_demo(
         lr=c.lr, beta=c.beta, device=device, workers=0, in_memory=True, eval_every=10,
         monitor_test=True, overwrite=True, seed=c.seed, progress=progress,
     ))  # fmt: skip
-    _step("evaluating final.pt (the end of the schedule; nothing chosen on test) on the test sequence", t0)
+    _step(
+        "evaluating final.pt (the end of the schedule; nothing chosen on test) on the test sequence",
+        t0,
+    )
     summary = evaluate(run / "final.pt", data, c.scene, ev, device=device, progress=progress)
     base = mean_pose_baseline(data, c.scene)
     ratio_t = summary["median_translation_m"] / base["median_translation_m"]
@@ -85,7 +97,9 @@ def run_demo(
     print(f"summary:    {ev / 'summary.json'} (per frame: errors.csv, predictions.txt)")
     print(f"trajectory: {ev / 'trajectory.png'} (true paths, predicted centres coloured by error)")
     print(f"curves:     {ev / 'cdf.png'}, {ev / 'errors_over_time.png'}")
-    print(f"uncertainty: hgloc eval --checkpoint {run / 'final.pt'} --data {data} --samples 20 --out DIR")
+    print(
+        f"uncertainty: hgloc eval --checkpoint {run / 'final.pt'} --data {data} --samples 20 --out DIR"
+    )
     _step("done", t0)
     if ratio_t <= 0.5 and ratio_r <= 0.5:
         print("the model learned: both median errors are at most half the mean-pose baseline's")

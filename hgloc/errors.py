@@ -30,3 +30,13 @@ class DiskFullError(HglocError):
 
 class FolderBusyError(HglocError):
     """An output folder is locked by another running process (``hgloc.utils.folder_lock``)."""
+
+
+class Preempted(HglocError):
+    """Training stopped by SIGTERM/SIGINT after writing a resumable ``last.pt``.
+
+    Exit code 75 (``EX_TEMPFAIL`` of sysexits.h: try again later), so that schedulers
+    requeue the job; the message is the command that resumes the run.
+    """
+
+    exit_code = 75

@@ -436,7 +436,15 @@ def evaluate(
             f"mean of {samples} Monte Carlo dropout passes" if samples else "one forward pass"
         ),
         **summarize(t_err, r_err),
-        "paper": paper_row(scene, ckpt["model_config"]),
+        # The translation unit of the prepared data ("m", or "model units" for an unscaled
+        # COLMAP model); the paper's row only for 7-Scenes, the data set it reports.
+        "dataset": ds.manifest.get("dataset", "7scenes"),
+        "units": ds.manifest.get("units", "m"),
+        "paper": (
+            paper_row(scene, ckpt["model_config"])
+            if ds.manifest.get("dataset", "7scenes") == "7scenes"
+            else None
+        ),
     }
     if samples:
         summary["uncertainty"] = _uncertainty(pred, t_err, r_err, samples, seed)

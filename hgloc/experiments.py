@@ -21,9 +21,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hgloc.cliargs import add_options, option, parse_size
+from hgloc.precision import PRECISIONS
+from hgloc.synth.writer import LAYOUTS
+from hgloc.utils import DEVICES
+
 __all__ = [
     "SMOKE_MODEL",
     "SMOKE_TRAIN",
+    "RecipeConfig",
     "Variant",
     "recipe_parser",
     "protocol_note",
@@ -57,64 +63,57 @@ SMOKE_TRAIN = {
 SMOKE_MODEL = {"hidden": 64}
 
 
-def _size(text: str) -> tuple[int, int]:
-    from hgloc.cli import _size as parse
+@dataclass(frozen=True)
+class RecipeConfig:
+    """The options every recipe shares (its ``--help``); recipes add their own flags."""
 
-    return parse(text)
+    out: Path = option(help="output folder (runs, table, plot)")
+    data: Path = option(Path("cache/7scenes"), help="folder written by 'hgloc prepare'")
+    scenes: str | None = option(None, help="comma-separated scenes (default: every prepared scene)")
+    epochs: int | None = option(
+        None, help="epochs per run (default: the paper's 120; 1 with --smoke)"
+    )
+    device: str = option("auto", choices=DEVICES, help="device")
+    workers: int = option(4, help="DataLoader workers")
+    encoder_weights: str = option("imagenet", help="imagenet, none, or a state-dict file")
+    seed: int = option(0, help="random seed")
+    crop_size: tuple[int, int] | None = option(
+        None, parse=parse_size, help="crop N or HxW (default: 224; 32 with --smoke)"
+    )
+    batch_size: int | None = option(None, help="batch size (default: 40; 8 with --smoke)")
+    image_size: int = option(32, help="with --smoke: smaller side of the prepared synthetic images")
+    precision: str = option(
+        "auto",
+        choices=PRECISIONS,
+        help="training precision (see 'hgloc train --help' and docs/training.md)",
+    )
+    smoke: bool = option(False, help="tiny synthetic end-to-end check (well under a minute)")
+    smoke_layout: str = option(
+        "7scenes",
+        choices=LAYOUTS,
+        help="with --smoke: the dataset layout the synthetic scene is written in and read from",
+    )
+    progress: bool = option(True, help="hide progress bars")
+    jobs: int = option(
+        1,
+        help="trainings at once, each a separate 'hgloc train' process with its output in "
+        "RUN/train.log: one per GPU round-robin, several sharing a GPU when N exceeds them "
+        "(1 = one after the other in this process)",
+    )
+    gpus: str | None = option(
+        None,
+        help="with --jobs: comma-separated CUDA device ids, one per training as its "
+        "CUDA_VISIBLE_DEVICES (default: every visible GPU)",
+    )
+    compile: bool = option(False, help="torch.compile each model (see 'hgloc train --help')")
 
 
 def recipe_parser(description: str, precision: str = "auto") -> argparse.ArgumentParser:
     """Return the argument parser every recipe shares (``precision``: its ``--precision`` default)."""
-    from hgloc.precision import PRECISIONS
-
     p = argparse.ArgumentParser(
         description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
     )
-    p.add_argument(
-        "--data", type=Path, default=Path("cache/7scenes"), help="folder written by 'hgloc prepare'"
-    )
-    p.add_argument("--out", type=Path, required=True, help="output folder (runs, table, plot)")
-    p.add_argument(
-        "--scenes", default=None, help="comma-separated scenes (default: every prepared scene)"
-    )
-    p.add_argument(
-        "--epochs",
-        type=int,
-        default=None,
-        help="epochs per run (default: the paper's 120; 1 with --smoke)",
-    )
-    p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="device")
-    p.add_argument("--workers", type=int, default=4, help="DataLoader workers")
-    p.add_argument(
-        "--encoder-weights", default="imagenet", help="imagenet, none, or a state-dict file"
-    )
-    p.add_argument("--seed", type=int, default=0, help="random seed")
-    p.add_argument(
-        "--crop-size",
-        type=_size,
-        default=None,
-        help="crop N or HxW (default: 224; 32 with --smoke)",
-    )
-    p.add_argument(
-        "--batch-size", type=int, default=None, help="batch size (default: 40; 8 with --smoke)"
-    )
-    p.add_argument(
-        "--image-size",
-        type=int,
-        default=32,
-        help="with --smoke: smaller side of the prepared synthetic images",
-    )
-    p.add_argument(
-        "--precision",
-        choices=list(PRECISIONS),
-        default=precision,
-        help="training precision (see 'hgloc train --help' and docs/training.md)",
-    )
-    p.add_argument(
-        "--smoke", action="store_true", help="tiny synthetic end-to-end check (well under a minute)"
-    )
-    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
-    return p
+    return add_options(p, RecipeConfig, defaults={"precision": precision})
 
 
 def resolve_data(args: argparse.Namespace) -> tuple[Path, list[str]]:
@@ -157,7 +156,8 @@ def _train_config(args, data: Path, scene: str, variant: Variant, run: Path):
     base = dict(
         data=str(data), scene=scene, out=str(run), model=variant.model, model_options=options,
         epochs=args.epochs or (1 if args.smoke else 120), encoder_weights=weights, device=args.device,
-        workers=args.workers, seed=args.seed, precision=args.precision, progress=not args.no_progress,
+        workers=args.workers, seed=args.seed, precision=args.precision, progress=args.progress,
+        compile=getattr(args, "compile", False),
     )  # fmt: skip
     given = {"crop_size": args.crop_size, "batch_size": args.batch_size}
     # An interrupted run continues from its last.pt instead of starting over; a folder a
@@ -170,13 +170,22 @@ def _train_config(args, data: Path, scene: str, variant: Variant, run: Path):
 
 
 def train_variant(args: argparse.Namespace, data: Path, scene: str, variant: Variant, run: Path):
-    """Train ``variant`` on ``scene`` into ``run`` unless its ``final.pt`` exists; return ``run``."""
+    """Train ``variant`` on ``scene`` into ``run`` unless its ``final.pt`` exists; return ``run``.
+
+    Raises:
+        Preempted: a signal stopped the training after it wrote ``last.pt``; rerunning the
+            recipe resumes it.
+    """
+    from hgloc.errors import Preempted
     from hgloc.train import train
 
     if (run / "final.pt").exists():
         return run
     print(f"train {variant.label}/{scene} -> {run}", flush=True)
-    return train(_train_config(args, data, scene, variant, run))
+    try:
+        return train(_train_config(args, data, scene, variant, run))
+    except Preempted as err:
+        raise Preempted(f"{err}\n(or rerun this recipe: it resumes every unfinished run)") from None
 
 
 def protocol_note(summaries: Sequence[dict]) -> str:
@@ -194,25 +203,41 @@ def run_variants(args: argparse.Namespace, variants: Sequence[Variant]) -> list[
     """Train and evaluate every variant on every scene (skipping finished runs); return summaries.
 
     Each summary gains ``variant`` (the label). Runs live in ``OUT/runs/<label>/<scene>``.
+    With ``--jobs N`` (N > 1) up to N trainings run at once as child processes
+    (:func:`hgloc.preempt.train_jobs`), each evaluated here as soon as it finishes.
     """
     from hgloc.evaluate import evaluate
 
     data, scenes = resolve_data(args)
+    device = "cpu" if args.device == "cpu" else "auto"
+    runs = [(v, s, args.out / "runs" / v.label / s) for v in variants for s in scenes]
+
+    fresh = {}  # run -> summary of the runs evaluated just now
+
+    def evaluate_run(scene, variant, run) -> dict:
+        summary = evaluate(
+            run / "final.pt", data, scene, run / "eval", device=device, progress=False
+        )
+        fresh[run] = summary
+        return summary
+
+    if getattr(args, "jobs", 1) > 1:
+        from hgloc.preempt import train_jobs
+
+        todo = [(s, v, r) for v, s, r in runs if not (r / "eval" / "summary.json").exists()]
+        train_jobs(args, data, todo, on_done=evaluate_run)
     summaries = []
-    for variant in variants:
-        for scene in scenes:
-            run = args.out / "runs" / variant.label / scene
-            done = run / "eval" / "summary.json"
-            if done.exists():
-                summary = json.loads(done.read_text())
-                print(f"skip {variant.label}/{scene}: done ({done})")
-            else:
-                train_variant(args, data, scene, variant, run)
-                device = "cpu" if args.device == "cpu" else "auto"
-                summary = evaluate(
-                    run / "final.pt", data, scene, run / "eval", device=device, progress=False
-                )
-            summaries.append({**summary, "variant": variant.label})
+    for variant, scene, run in runs:
+        done = run / "eval" / "summary.json"
+        if run in fresh:
+            summary = fresh[run]
+        elif done.exists():
+            summary = json.loads(done.read_text())
+            print(f"skip {variant.label}/{scene}: done ({done})")
+        else:
+            train_variant(args, data, scene, variant, run)
+            summary = evaluate_run(scene, variant, run)
+        summaries.append({**summary, "variant": variant.label})
     return summaries
 
 

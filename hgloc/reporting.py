@@ -86,7 +86,7 @@ def results_table(summaries: Sequence[dict]) -> str:
         acc = s["accuracy"].get("0.25m_10deg")
         lines.append(
             f"| {s['scene']} | {s['model']} | {s['frames']} | "
-            f"{format_result(s['median_translation_m'], s['median_rotation_deg'])} | {_paper_cell(s)} | "
+            f"{format_result(s['median_translation_m'], s['median_rotation_deg'], unit=s.get('units', 'm'))} | {_paper_cell(s)} | "
             f"{'—' if acc is None else f'{100 * acc:.1f}%'} |"
         )  # fmt: skip
     return "\n".join(lines) + "\n"
@@ -97,8 +97,8 @@ def variants_table(summaries: Sequence[dict]) -> str:
     lines = [VARIANTS_HEADER, "| --- | --- | --- | --- | --- | ---: | ---: |"]
     for s in summaries:
         lines.append(
-            f"| {s['scene']} | {s['variant']} | {format_result(s['median_translation_m'], s['median_rotation_deg'])} | "
-            f"{_paper_cell(s)} | {format_result(s['mean_translation_m'], s['mean_rotation_deg'])} | "
+            f"| {s['scene']} | {s['variant']} | {format_result(s['median_translation_m'], s['median_rotation_deg'], unit=s.get('units', 'm'))} | "
+            f"{_paper_cell(s)} | {format_result(s['mean_translation_m'], s['mean_rotation_deg'], unit=s.get('units', 'm'))} | "
             f"{100 * s['accuracy'].get('0.25m_10deg', float('nan')):.1f}% | {s['frames']} |"
         )  # fmt: skip
     return "\n".join(lines) + "\n"
@@ -112,7 +112,7 @@ def demo_table(scene: str, summary: dict, baseline: dict) -> str:
         "| scene | method | median error | vs mean pose |",
         "| --- | --- | --- | --- |",
         f"| {scene} | hourglasssum-pose (demo) | "
-        f"{format_result(summary['median_translation_m'], summary['median_rotation_deg'])} | "
+        f"{format_result(summary['median_translation_m'], summary['median_rotation_deg'], unit=summary.get('units', 'm'))} | "
         f"{ratio_t:.2f}x, {ratio_r:.2f}x |",
         f"| {scene} | mean pose of training set | "
         f"{format_result(baseline['median_translation_m'], baseline['median_rotation_deg'])} | 1.00x, 1.00x |",
@@ -130,7 +130,7 @@ def eval_lines(summary: dict) -> list[str]:
     ref = f"   (paper: {_paper_cell(s)})" if s.get("paper") else ""
     lines = [
         f"{s['scene']:<12} {s['model']:<20} "
-        f"{format_result(s['median_translation_m'], s['median_rotation_deg'])}{ref}",
+        f"{format_result(s['median_translation_m'], s['median_rotation_deg'], unit=s.get('units', 'm'))}{ref}",
         f"  checkpoint epoch {s['checkpoint_epoch']}, selected on: {s['selected_on']}",
     ]
     u = s.get("uncertainty")

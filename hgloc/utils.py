@@ -387,8 +387,8 @@ def device_type(name: str) -> str:
         return "cuda" if torch.cuda.is_available() else "cpu"
     if name == "cuda" and not torch.cuda.is_available():
         raise HglocError("--device cuda was asked for, but CUDA is not available here")
-    if name not in ("cpu", "cuda"):
-        raise HglocError(f"unknown device {name!r}: expected auto, cpu or cuda")
+    if name not in DEVICES:
+        raise HglocError(f"unknown device {name!r}: expected {', '.join(DEVICES)}")
     return name
 
 

@@ -47,36 +47,66 @@ def choose(grid: list[dict]) -> dict:
 
 
 def run_grid(args, grid_variants: list[Variant]) -> list[dict]:
+    """Train the grid with validation, choose per scene, retrain and evaluate the choices.
+
+    With ``--jobs N`` (N > 1) the grid's trainings of every scene run N at once, then the
+    chosen betas' retrainings (:func:`hgloc.preempt.train_jobs`); the choices are the same.
+    """
     from hgloc.evaluate import evaluate
+    from hgloc.preempt import train_jobs
 
     data, scenes = resolve_data(args)
     device = "cpu" if args.device == "cpu" else "auto"
-    summaries, choice = [], {}
+    concurrent = getattr(args, "jobs", 1) > 1
+    held = {
+        v.label: dataclasses.replace(v, train={**v.train, "val": "auto"}) for v in grid_variants
+    }
+
+    def grid_run(v, scene):
+        return args.out / "runs" / "val" / v.label / scene
+
+    if concurrent:
+        train_jobs(
+            args, data, [(s, held[v.label], grid_run(v, s)) for s in scenes for v in grid_variants]
+        )
+    chosen = {}
     for scene in scenes:
         grid = []
         for v in grid_variants:
-            held = dataclasses.replace(v, train={**v.train, "val": "auto"})
-            run = train_variant(
-                args, data, scene, held, args.out / "runs" / "val" / v.label / scene
-            )
+            run = train_variant(args, data, scene, held[v.label], grid_run(v, scene))
             config = json.loads((run / "config.json").read_text())
             grid.append({"beta": v.train["beta"], "val": end_of_schedule_validation(run),
                          "validation": config["validation"]})  # fmt: skip
         best = choose(grid)
         label = f"beta-{best['beta']:g}"
-        chosen = next(v for v in grid_variants if v.label == label)
-        run = args.out / "runs" / "chosen" / label / scene
+        variant = next(v for v in grid_variants if v.label == label)
+        chosen[scene] = (grid, best, variant, args.out / "runs" / "chosen" / label / scene)
+
+    fresh = {}  # run -> summary of the runs evaluated just now
+
+    def evaluate_run(scene, variant, run) -> dict:
+        fresh[run] = evaluate(run / "final.pt", data, scene, run / "eval", device=device,
+                              progress=False)  # fmt: skip
+        return fresh[run]
+
+    if concurrent:
+        todo = [(s, v, r) for s, (_, _, v, r) in chosen.items()
+                if not (r / "eval" / "summary.json").exists()]  # fmt: skip
+        train_jobs(args, data, todo, on_done=evaluate_run)
+    summaries, choice = [], {}
+    for scene, (grid, best, variant, run) in chosen.items():
         done = run / "eval" / "summary.json"
-        if done.exists():
-            print(f"skip chosen/{label}/{scene}: done ({done})")
+        if run in fresh:
+            summary = fresh[run]
+        elif done.exists():
+            print(f"skip chosen/{variant.label}/{scene}: done ({done})")
             summary = json.loads(done.read_text())
         else:
-            train_variant(args, data, scene, chosen, run)
-            summary = evaluate(run / "final.pt", data, scene, run / "eval", device=device,
-                               progress=False)  # fmt: skip
+            train_variant(args, data, scene, variant, run)
+            summary = evaluate_run(scene, variant, run)
         choice[scene] = {"beta": best["beta"], "val_score": best["val"]["score"],
                          "validation": best["validation"], "grid": grid}  # fmt: skip
-        summaries.append({**summary, "variant": f"{label} (chosen)", "grid": grid,
+        summaries.append({**summary, "variant": f"{variant.label} (chosen)", "grid": grid,
                           "chosen_beta": best["beta"], "validation": best["validation"]})  # fmt: skip
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "beta_choice.json").write_text(json.dumps(choice, indent=2) + "\n")

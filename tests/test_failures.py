@@ -9,30 +9,14 @@ from __future__ import annotations
 import json
 import shutil
 
+import helpers
 import pytest
 import torch
 
-from hgloc.checkpoint import atomic_save, load_checkpoint, make_checkpoint
+from hgloc.checkpoint import load_checkpoint
 from hgloc.cli import main
-from hgloc.models import build_model
 
-
-def _checkpoint(tiny_data, path, tweak=None):
-    from hgloc.data.shards import load_manifest
-
-    data, scene = tiny_data
-    manifest = load_manifest(data, scene)
-    torch.manual_seed(0)
-    model = build_model(
-        "hourglasssum-pose", weights=None, head="spp", hidden=32, input_size=(32, 32)
-    )
-    if tweak is not None:
-        tweak(model)
-    stats = {"mean": manifest["mean"], "std": manifest["std"]}
-    ckpt = make_checkpoint(model.eval(), stats=stats, crop_size=(32, 32), scene=scene, epoch=1,
-                           image_size=32)  # fmt: skip
-    atomic_save(ckpt, path)
-    return path
+_checkpoint = helpers.tiny_checkpoint
 
 
 def _zero_q(model):

@@ -6,6 +6,7 @@ import json
 import shutil
 
 import h5py
+import helpers
 import numpy as np
 import pytest
 import torch
@@ -16,15 +17,11 @@ from hgloc.data.splits import TAIL_FRACTION, holdout
 from hgloc.errors import HglocError
 from hgloc.train import TrainConfig, train
 
-SMALL = {"head": "spp", "hidden": 64, "spp_levels": [1, 2]}
+SMALL = helpers.SMALL
 
 
 def _config(data, scene, out, **kw) -> TrainConfig:
-    base = dict(
-        data=str(data), scene=scene, out=str(out), model_options=SMALL, encoder_weights=None,
-        crop_size=(32, 32), batch_size=8, epochs=2, workers=0, eval_every=1, progress=False,
-    )  # fmt: skip
-    return TrainConfig(**{**base, **kw})
+    return helpers.tiny_config(data, scene, out, **{"eval_every": 1, **kw})
 
 
 def _records(run):

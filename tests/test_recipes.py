@@ -20,6 +20,9 @@ def _smoke(name, out, *extra):
     return cmd, subprocess.run(cmd, capture_output=True, text=True, timeout=300)
 
 
+pytestmark = pytest.mark.slow
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_recipe_smoke(name, tmp_path):
     out = tmp_path / name
@@ -113,3 +116,12 @@ def test_recipe_errors_are_one_line(tmp_path):
     assert proc.returncode == 1
     assert "Traceback" not in proc.stderr
     assert proc.stderr.strip().startswith("table1: error: --crop-size 64x64 is larger")
+
+
+def test_table1_smoke_on_a_cambridge_layout(tmp_path):
+    out = tmp_path / "cam"
+    _, proc = _smoke("table1", out, "--smoke-layout", "cambridge")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(next(out.glob("runs/*/smokeroom/eval/summary.json")).read_text())
+    assert summary["dataset"] == "cambridge" and summary["paper"] is None
+    assert "smokeroom" in (out / "table1.md").read_text()

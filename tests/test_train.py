@@ -44,6 +44,7 @@ def _records(run):
     return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_training_fits_and_beats_mean_pose(tiny_data, tmp_path):
     data, scene = tiny_data
     # Without dropout the training loss is a clean signal of fitting.
@@ -129,6 +130,7 @@ def test_bad_scene_and_missing_shards(tiny_data, tmp_path, capsys):
     assert exc.value.code == 2
 
 
+@pytest.mark.slow
 def test_ddp_two_gloo_processes(tiny_data, tmp_path):
     data, scene = tiny_data
     run = tmp_path / "ddp"
@@ -182,7 +184,7 @@ def test_resume_with_other_loss_and_torn_metrics(tiny_data, tmp_path, capsys):
 
 
 def test_optimizer_state_takes_the_parameter_layout():
-    from hgloc.train import _match_state_layout
+    from hgloc.checkpoint import match_state_layout as _match_state_layout
 
     p = torch.nn.Parameter(torch.randn(2, 3, 4, 4))
     opt = torch.optim.Adam([p], fused=True)
@@ -197,7 +199,7 @@ def test_optimizer_state_takes_the_parameter_layout():
 
 
 def test_best_checkpoint_written_even_if_validation_is_nan(tiny_data, tmp_path, monkeypatch):
-    import hgloc.train as train_module
+    import hgloc.validation as validation
 
     data, scene = tiny_data
     nan = {
@@ -209,6 +211,6 @@ def test_best_checkpoint_written_even_if_validation_is_nan(tiny_data, tmp_path, 
             "mean_rotation_deg",
         )
     }
-    monkeypatch.setattr(train_module._Evaluator, "_run", lambda *a, **k: dict(nan))
+    monkeypatch.setattr(validation.Evaluator, "_run", lambda *a, **k: dict(nan))
     run = train(_config(data, scene, tmp_path / "n", epochs=2, eval_every=1, val="auto"))
     assert load_checkpoint(run / "best.pt")["epoch"] == 2

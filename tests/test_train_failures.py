@@ -5,29 +5,17 @@ from __future__ import annotations
 import json
 import shutil
 
+import helpers
 import pytest
 import torch
 
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
 from hgloc.cli import main
 from hgloc.errors import DivergenceError
-from hgloc.train import TrainConfig, train
+from hgloc.train import train
 
-SMALL = {"head": "spp", "hidden": 64, "spp_levels": [1, 2]}
-
-
-def _config(data, scene, out, **kw) -> TrainConfig:
-    base = dict(
-        data=str(data), scene=scene, out=str(out), model_options=SMALL, encoder_weights=None,
-        crop_size=(32, 32), batch_size=8, epochs=2, workers=0, eval_every=0, progress=False,
-    )  # fmt: skip
-    return TrainConfig(**{**base, **kw})
-
-
-def _cli(data, scene, out, *extra) -> list[str]:
-    return ["train", "--data", str(data), "--scene", scene, "--out", str(out), "--head", "spp",
-            "--hidden", "64", "--spp-levels", "1,2", "--encoder-weights", "none", "--crop-size", "32", "--batch-size", "8",
-            "--workers", "0", "--no-progress", *extra]  # fmt: skip
+_config = helpers.tiny_config
+_cli = helpers.train_cli
 
 
 def test_divergence_stops_and_keeps_the_last_good_checkpoint(tiny_data, tmp_path, capsys):

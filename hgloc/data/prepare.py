@@ -30,7 +30,6 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-from tqdm.auto import tqdm
 
 from hgloc.data.augment import DEFAULT_IMAGE_SIZE, smaller_side_size
 from hgloc.data.formats import FORMATS, Selection, check_options, detect_format, open_sources
@@ -54,7 +53,14 @@ from hgloc.data.schema import (
 from hgloc.data.stats import default_beta_from_poses, image_stats
 from hgloc.data.workers import Runner, ShardOptions
 from hgloc.errors import DataError
-from hgloc.utils import atomic_write, check_replaceable, ensure_dir, folder_lock, remove_stale_temps
+from hgloc.utils import (
+    atomic_write,
+    check_replaceable,
+    ensure_dir,
+    folder_lock,
+    remove_stale_temps,
+)
+from hgloc.utils import progress as progress_bar
 
 __all__ = [
     "COMPRESSIONS",
@@ -272,8 +278,8 @@ class _SceneJob:
         try:
             for split in SPLITS:
                 recs = plan[split].records
-                with tqdm(total=len(recs), desc=f"{self.src.name}/{split}", unit="frame",
-                          disable=not s.progress) as self.bar:  # fmt: skip
+                with progress_bar(total=len(recs), desc=f"{self.src.name}/{split}", unit="frame",
+                              mode=s.progress, leave=True) as self.bar:  # fmt: skip
                     for index, start in enumerate(range(0, len(recs), s.frames_per_shard)):
                         chunk = recs[start : start + s.frames_per_shard]
                         self._add(split, self._shard(split, index, chunk))

@@ -12,12 +12,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from hgloc.cliargs import option, parse_ints
 from hgloc.synth.render import check_image_size, intrinsics_matrix, render_frames
 from hgloc.synth.trajectories import DEFAULT_FRAMES, trajectory
 from hgloc.synth.writer import LAYOUTS, Frame, layout_groups, write_tree
+from hgloc.utils import progress as progress_bar
 
 __all__ = ["SynthConfig", "run_synth", "synth_scene"]
 
@@ -195,7 +195,7 @@ def synth_scene(
     try:
         with (
             ThreadPoolExecutor(max_workers=1) as pool,
-            tqdm(total=total, disable=not progress, unit="frame", desc=f"synth {scene}") as bar,
+            progress_bar(total=total, mode=progress, unit="frame", desc=f"synth {scene}") as bar,
         ):
             job = {"frames": int(frames), "seed": seed, "image_size": image_size, "K": K,
                    "pool": pool, "bar": bar, "depth": layout == "7scenes"}  # fmt: skip

@@ -43,6 +43,14 @@ def test_train_eval_localize(layout, tmp_path):
                        device="cpu", progress=False)  # fmt: skip
     assert math.isfinite(summary["median_translation_m"])
     assert math.isfinite(summary["median_rotation_deg"])
+    # An unscaled COLMAP model is in model units, and the paper has no row for either.
+    assert summary["units"] == m["units"] == ("model units" if layout == "colmap" else "m")
+    assert summary["dataset"] == layout and summary["paper"] is None
+    from hgloc.reporting import results_table
+
+    assert f"{summary['median_translation_m']:.2f} model units" in results_table([summary]) or (
+        layout != "colmap"
+    )
     images = root / "images" if layout == "colmap" else root
     files = [images / name for name in m["splits"]["test"]["names"][:2]]
     records = list(localize(run / "final.pt", files, device="cpu"))

@@ -1,0 +1,51 @@
+"""Builders shared by the tests in this folder: tiny training configs and checkpoints."""
+
+from __future__ import annotations
+
+import torch
+
+from hgloc.checkpoint import atomic_save, make_checkpoint
+from hgloc.train import TrainConfig
+
+#: A model small enough to train in seconds on CPU: SPP head, a 64-wide regressor.
+SMALL = {"head": "spp", "hidden": 64, "spp_levels": [1, 2]}
+
+
+def tiny_config(data, scene, out, **overrides) -> TrainConfig:
+    """Return a TrainConfig of a 2-epoch CPU run on the tiny scene (32 crops, batch 8)."""
+    base = dict(
+        data=str(data), scene=scene, out=str(out), model_options=SMALL, encoder_weights=None,
+        crop_size=(32, 32), batch_size=8, epochs=2, workers=0, eval_every=0, progress=False,
+    )  # fmt: skip
+    return TrainConfig(**{**base, **overrides})
+
+
+def train_cli(data, scene, out, *extra) -> list[str]:
+    """Return ``hgloc train`` arguments for the same tiny run (add ``--epochs`` etc.)."""
+    return ["train", "--data", str(data), "--scene", scene, "--out", str(out), "--head", "spp",
+            "--hidden", "64", "--spp-levels", "1,2", "--encoder-weights", "none",
+            "--crop-size", "32", "--batch-size", "8", "--workers", "0", "--no-progress",
+            *extra]  # fmt: skip
+
+
+def tiny_checkpoint(tiny_data, path, tweak=None, **extra):
+    """Write an untrained tiny model's checkpoint with the tiny scene's stats; return ``path``.
+
+    ``tweak(model)`` may change the weights first; ``extra`` goes into the checkpoint.
+    """
+    from hgloc.data.shards import load_manifest
+    from hgloc.models import build_model
+
+    data, scene = tiny_data
+    manifest = load_manifest(data, scene)
+    torch.manual_seed(0)
+    model = build_model(
+        "hourglasssum-pose", weights=None, head="spp", hidden=32, input_size=(32, 32)
+    )
+    if tweak is not None:
+        tweak(model)
+    stats = {"mean": manifest["mean"], "std": manifest["std"]}
+    ckpt = make_checkpoint(model.eval(), stats=stats, crop_size=(32, 32), scene=scene, epoch=1,
+                           image_size=32, **extra)  # fmt: skip
+    atomic_save(ckpt, path)
+    return path
