@@ -24,7 +24,7 @@ from pathlib import Path
 
 import torch
 
-from benchmarks import table1_budget, train_step
+from benchmarks import table1_budget, train_step, write_json_report
 
 
 def _device_info(device: str) -> dict:
@@ -112,9 +112,7 @@ def main(argv=None) -> dict:
     report["table1_budget"] = table1_budget.main(
         budget + (["--quick"] if a.quick else ["--compile"])
     )
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(report, indent=2) + "\n")
-    print(f"wrote {a.out}")
+    write_json_report(a.out, report)
     return report
 
 

@@ -48,6 +48,8 @@ from pathlib import Path
 
 import torch
 
+from benchmarks import write_json_report
+
 #: 7-Scenes frames per split (train, test): Shotton et al. 2013, the dataset's TrainSplit/TestSplit.
 SPLITS = {
     "chess": (4000, 2000),
@@ -526,9 +528,7 @@ def main(argv=None) -> dict:
         f"{100 * after['checkpoint_share']:.1f}% after ({ratio:.0f}x less checkpoint time)"
     )
     if a.out is not None:
-        a.out.parent.mkdir(parents=True, exist_ok=True)
-        a.out.write_text(json.dumps(report, indent=2) + "\n")
-        print(f"wrote {a.out}")
+        write_json_report(a.out, report)
     return report
 
 

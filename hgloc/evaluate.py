@@ -38,9 +38,9 @@ from hgloc.utils import (
     PROGRESS_MODES,
     atomic_write,
     check_replaceable,
-    device_type,
     ensure_dir,
     progress,
+    resolve_device,
 )
 
 __all__ = [
@@ -410,7 +410,7 @@ def evaluate(
     ckpt = load_checkpoint(checkpoint)
     model = model_from_checkpoint(ckpt, checkpoint)
     scene = scene or ckpt["scene"]
-    dev = torch.device(device_type(device))
+    dev = torch.device(resolve_device(device))
     ds = ShardDataset(data, scene, "test")
     if min(ds.image_size) != ckpt["image_size"]:
         raise DataError(

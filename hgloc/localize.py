@@ -40,7 +40,7 @@ from hgloc.cliargs import option
 from hgloc.errors import DataError, HglocError
 from hgloc.geometry import canonical_quaternion
 from hgloc.posefile import NAMED_FORMATS
-from hgloc.utils import DEVICES, PROGRESS_MODES, device_type, progress
+from hgloc.utils import DEVICES, PROGRESS_MODES, progress, resolve_device
 
 __all__ = [
     "MAX_ASPECT",
@@ -197,7 +197,7 @@ def _localize(
     from hgloc.uncertainty import dropout_layers, mc_dropout_pose
 
     ckpt = load_checkpoint(checkpoint)
-    dev = torch.device(device_type(device))
+    dev = torch.device(resolve_device(device))
     model = model_from_checkpoint(ckpt, checkpoint).to(dev)
     crop_size = tuple(int(v) for v in ckpt["crop_size"])
     image_size = int(ckpt["image_size"])

@@ -75,7 +75,7 @@ from hgloc.runlog import (
     remove_run,
     tensorboard,
 )
-from hgloc.utils import DEVICES, atomic_write, device_type, folder_lock, remove_stale_temps
+from hgloc.utils import DEVICES, atomic_write, folder_lock, remove_stale_temps, resolve_device
 from hgloc.utils import progress as progress_bar
 from hgloc.validation import Evaluator, validation_score
 
@@ -203,7 +203,7 @@ def train(config: TrainConfig) -> Path:
     # A second signal exits at once; files are renamed into place only when complete, so
     # removing this process's temporary files leaves the previous last.pt intact.
     with preempt.StopSignals(on_second=lambda: preempt.remove_own_temps(out)) as stop:
-        d = init_distributed(device_type(config.device))
+        d = init_distributed(resolve_device(config.device))
         try:
             return _train(config, d, stop)
         finally:
@@ -378,7 +378,7 @@ def _train(config: TrainConfig, d: DistInfo, stop: preempt.StopSignals) -> Path:
     _check_config(config, d.world)
     out = Path(config.out)
     check_out(out, config)
-    if device_type(config.device) == "cuda":
+    if resolve_device(config.device) == "cuda":
         torch.cuda.set_device(d.local_rank)
         device = torch.device("cuda", d.local_rank)
     else:

@@ -33,6 +33,7 @@ __all__ = [
     "atomic_write",
     "check_replaceable",
     "device_type",
+    "resolve_device",
     "disk_full_error",
     "ensure_dir",
     "folder_lock",
@@ -377,7 +378,7 @@ def folder_lock(
 # -- devices -------------------------------------------------------------------------------
 
 
-def device_type(name: str) -> str:
+def resolve_device(name: str) -> str:
     """Return ``"cuda"`` or ``"cpu"`` for a ``--device`` value (``auto``, ``cpu``, ``cuda``).
 
     Raises:
@@ -390,6 +391,10 @@ def device_type(name: str) -> str:
     if name not in DEVICES:
         raise HglocError(f"unknown device {name!r}: expected {', '.join(DEVICES)}")
     return name
+
+
+#: The name of 0.1 (it resolves a device, it is not a type): kept for code that imports it.
+device_type = resolve_device
 
 
 # -- progress ------------------------------------------------------------------------------

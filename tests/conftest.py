@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+
 import pytest
 import torch
 
@@ -37,3 +40,35 @@ def tiny_data(tmp_path_factory):
                 seed=0, image_size=(48, 64), progress=False)  # fmt: skip
     prepare(root / "raw", root / "data", workers=0, image_size=32, progress=False)
     return root / "data", "tinyroom"
+
+
+@pytest.fixture
+def tmpfs(tmp_path):
+    """Return ``mount(size_mb) -> Path``: a small tmpfs, unmounted after the test.
+
+    Skips the test where mounting is not permitted (the full-disk tests patch the write
+    calls as well, so they run everywhere).
+    """
+    mounts = []
+
+    def mount(size_mb: int):
+        mnt = tmp_path / f"small-{len(mounts)}"
+        mnt.mkdir()
+        try:
+            proc = subprocess.run(
+                ["mount", "-t", "tmpfs", "-o", f"size={size_mb}m", "tmpfs", str(mnt)],
+                capture_output=True,
+                text=True,
+            )
+        except FileNotFoundError:
+            pytest.skip("no mount command")
+        if proc.returncode != 0:
+            pytest.skip(f"cannot mount a tmpfs here: {proc.stderr.strip()}")
+        mounts.append(mnt)
+        return mnt
+
+    yield mount
+    for mnt in mounts:
+        subprocess.run(["umount", str(mnt)], check=False)
+        if os.path.ismount(mnt):
+            subprocess.run(["umount", "-l", str(mnt)], check=False)

@@ -29,7 +29,14 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from hgloc.data.imagelist import ImageListScene, Row, canonical_qt
-from hgloc.data.sources import Archive, FolderTree, ZipTree, clean_member, zip_prefix
+from hgloc.data.sources import (
+    Archive,
+    FolderTree,
+    ZipTree,
+    clean_member,
+    find_scene_names,
+    zip_prefix,
+)
 from hgloc.errors import DataError
 
 __all__ = [
@@ -213,18 +220,7 @@ def find_scenes(root: str | os.PathLike) -> list[str]:
     Raises:
         DataError: ``root`` is not a folder.
     """
-    root = Path(root)
-    if not root.is_dir():
-        raise DataError(f"Cambridge Landmarks root {root} is not a folder")
-    if _is_scene_dir(root):
-        return [root.name]
-    names = set()
-    for entry in sorted(root.iterdir()):
-        if entry.is_dir() and _is_scene_dir(entry):
-            names.add(entry.name)
-        elif entry.is_file() and entry.suffix.lower() == ".zip" and is_scene_zip(entry):
-            names.add(entry.stem)
-    return sorted(names)
+    return find_scene_names(root, "Cambridge Landmarks", _is_scene_dir, is_scene_zip)
 
 
 def open_scene(root: str | os.PathLike, name: str) -> CambridgeScene:

@@ -28,7 +28,7 @@ import numpy as np
 from hgloc.data import scene as _scene
 from hgloc.data.images import decode_color, decode_depth
 from hgloc.data.scene import Listing, Problems, SceneSource
-from hgloc.data.sources import clean_member, zip_prefix
+from hgloc.data.sources import clean_member, find_scene_names, zip_prefix
 from hgloc.errors import DataError
 
 __all__ = [
@@ -362,20 +362,9 @@ def find_scenes(root: str | os.PathLike) -> list[str]:
     Raises:
         DataError: ``root`` is not a folder.
     """
-    root = Path(root)
-    if not root.is_dir():
-        raise DataError(f"7-Scenes root {root} is not a folder")
-    if _is_scene_dir(root):
-        return [root.name]
-    names = set()
-    for entry in sorted(root.iterdir()):
-        if entry.is_dir() and _is_scene_dir(entry):
-            names.add(entry.name)
-        elif (
-            entry.is_file() and entry.suffix.lower() == ".zip" and is_scene_zip(entry) is not False
-        ):
-            names.add(entry.stem)
-    return sorted(names)
+    # An archive that cannot be read (is_scene_zip gives None) is listed, so that opening
+    # it reports the problem.
+    return find_scene_names(root, "7-Scenes", _is_scene_dir, lambda p: is_scene_zip(p) is not False)
 
 
 def open_scene(root: str | os.PathLike, name: str) -> SevenScenesSource:

@@ -21,7 +21,15 @@ from pathlib import Path
 
 from hgloc.errors import DataError
 
-__all__ = ["Archive", "FolderTree", "Tree", "ZipTree", "clean_member", "zip_prefix"]
+__all__ = [
+    "Archive",
+    "FolderTree",
+    "Tree",
+    "ZipTree",
+    "clean_member",
+    "find_scene_names",
+    "zip_prefix",
+]
 
 _ZIP_ERRORS = (OSError, KeyError, zipfile.BadZipFile, ValueError, RuntimeError, EOFError)
 
@@ -267,3 +275,26 @@ class ZipTree(Tree):
 
     def close(self):
         self.archive.close()
+
+
+def find_scene_names(root, dataset: str, is_scene_dir, is_scene_zip) -> list[str]:
+    """Return the sorted names of the scenes under ``root``: folders and ``<name>.zip`` archives.
+
+    ``is_scene_dir(path)`` and ``is_scene_zip(path)`` say whether a folder or archive holds
+    a scene of this dataset; a ``root`` that is itself a scene folder gives its own name.
+
+    Raises:
+        DataError: ``root`` is not a folder (``dataset`` names the kind of root).
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError(f"{dataset} root {root} is not a folder")
+    if is_scene_dir(root):
+        return [root.name]
+    names = set()
+    for entry in sorted(root.iterdir()):
+        if entry.is_dir() and is_scene_dir(entry):
+            names.add(entry.name)
+        elif entry.is_file() and entry.suffix.lower() == ".zip" and is_scene_zip(entry):
+            names.add(entry.stem)
+    return sorted(names)

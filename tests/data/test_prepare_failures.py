@@ -228,26 +228,9 @@ def test_guarded_file_stays_consistent_after_a_failed_write(tmp_path, monkeypatc
 
 
 @pytest.fixture
-def small_fs(tmp_path):
+def small_fs(tmpfs):
     """A 3 MB tmpfs (skipped where mounting is not permitted)."""
-    mnt = tmp_path / "small"
-    mnt.mkdir()
-    try:
-        proc = subprocess.run(
-            ["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mnt)],
-            capture_output=True,
-            text=True,
-        )
-    except FileNotFoundError:
-        pytest.skip("no mount command")
-    if proc.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {proc.stderr.strip()}")
-    try:
-        yield mnt
-    finally:
-        subprocess.run(["umount", str(mnt)], check=False)
-        if os.path.ismount(mnt):
-            subprocess.run(["umount", "-l", str(mnt)], check=False)
+    return tmpfs(3)
 
 
 def test_full_disk_tmpfs_no_crash(folder_root, small_fs):

@@ -1,4 +1,8 @@
-"""The prepared device check runs (as a CPU dry run), so a session with a GPU can use it as is."""
+"""The benchmarks run end to end at tiny sizes (the timings themselves are never asserted).
+
+The prepared device check runs as a CPU dry run, so a session with a GPU can use it as is;
+the model benchmark reports ratios to its baseline.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +11,7 @@ import json
 import pytest
 
 
+@pytest.mark.slow
 def test_gpu_check_dry_run(tmp_path):
     gpu_check = pytest.importorskip("benchmarks.gpu_check")
     report = gpu_check.main(["--device", "cpu", "--quick", "--out", str(tmp_path / "g.json")])
@@ -48,3 +53,16 @@ def test_table1_budget_projection_arithmetic():
     # Two jobs on one GPU hide everything but the GPU's own work.
     two = budget.project(rates, every_min=10.0, jobs=2, gpus=1)
     assert after["compute"] <= two["total"] < after["total"]
+
+
+@pytest.mark.filterwarnings("ignore:ResNet34 encoder initialised randomly")
+def test_model_benchmark_main_small(capsys):
+    bench = pytest.importorskip(
+        "benchmarks.model", reason="run as `python -m pytest` from the repo"
+    )
+    rows = bench.main(["--batch", "2", "--size", "32", "--iters", "1", "--warmup", "0"])
+    assert [r["model"] for r in rows][0] == bench.BASELINE
+    assert {r["model"] for r in rows} >= {"resnet34-pose", "hourglass-pose", "hourglasssum-pose"}
+    assert rows[0]["ratio"] == 1.0
+    assert all(r["images_per_s"] > 0 and r["gflops_per_image"] > 0 for r in rows)
+    assert "ratio" in capsys.readouterr().out
