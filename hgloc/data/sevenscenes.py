@@ -17,6 +17,7 @@ or, as the official archives: ``ROOT/<scene>.zip`` holding ``<scene>/TrainSplit.
 
 from __future__ import annotations
 
+import abc
 import os
 import re
 import zipfile
@@ -190,17 +191,17 @@ class SevenScenesSource(SceneSource):
     dataset = "7scenes"
 
     # -- implemented by each layout -----------------------------------------------------
+    @abc.abstractmethod
     def _read_text(self, name: str) -> str | None:
         """Return the text of a top-level file of the scene, or None when it is absent."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def _sequence_files(self, seq: int) -> tuple[dict[int, dict[str, str]], dict[str, str]]:
         """Return ``({frame: {kind: name}}, {name: stamp})`` of one sequence."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def has_sequence(self, seq: int) -> bool:
         """Return whether sequence ``seq`` is present."""
-        raise NotImplementedError
 
     # -- shared -------------------------------------------------------------------------
     def split_sequences(self, split: str) -> list[int]:
