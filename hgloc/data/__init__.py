@@ -5,7 +5,7 @@ Names are resolved lazily so that importing one submodule does not pull in h5py 
 
 from __future__ import annotations
 
-import importlib
+from hgloc.lazy import lazy_exports
 
 _EXPORTS = {
     "ShardDataset": "hgloc.data.shards",
@@ -26,10 +26,4 @@ _EXPORTS = {
     "EvalAugment": "hgloc.data.augment",
 }
 
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'hgloc.data' has no attribute {name!r}")
+__getattr__, __all__ = lazy_exports(__name__, _EXPORTS)

@@ -13,7 +13,7 @@ Names are resolved lazily, so that importing this package pulls in neither torch
 
 from __future__ import annotations
 
-import importlib
+from hgloc.lazy import lazy_exports
 
 _EXPORTS = {
     "OBJECT_BOXES": "hgloc.synth.scene",
@@ -31,10 +31,4 @@ _EXPORTS = {
     "synth_scene": "hgloc.synth.synthesize",
 }
 
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'hgloc.synth' has no attribute {name!r}")
+__getattr__, __all__ = lazy_exports(__name__, _EXPORTS)
