@@ -16,89 +16,73 @@ from hgloc.errors import HglocError
 from hgloc.models.options import ModelOverrides
 from hgloc.train import TrainConfig
 
+_LOCALIZE = (
+    "Predict the camera pose of each image file. A file that cannot be localized (a "
+    "directory, missing, undecodable, a depth map, smaller than the checkpoint's crop, aspect "
+    "ratio beyond 8:1) is reported on stderr as 'hgloc localize: FILE: why' and the others go "
+    "on; the exit status is then 1."
+)
+_EXPORT = (
+    "Write DIR/model.pt2 (torch.export), DIR/model.onnx and DIR/model.json. Each takes uint8 "
+    "RGB images (B, H, W, 3) at the camera's resolution and returns the camera-to-world pose "
+    "q (B, 4; w, x, y, z; w >= 0) and t (B, 3; metres): the resize, centre crop and "
+    "normalisation are inside, so neither hgloc nor the manifest is needed to run them. See "
+    "docs/outputs.md."
+)
+
+
+def _subcommands() -> list[tuple[str, str, str | None, list]]:
+    """``(name, help, description, options)``; options: config classes, or (group, class)."""
+    from hgloc.data.options import PrepareConfig
+    from hgloc.evaluate import EvalConfig
+    from hgloc.export import ExportConfig
+    from hgloc.localize import LocalizeConfig
+    from hgloc.synth.synthesize import SynthConfig
+
+    return [
+        ("prepare", "turn 7-Scenes, Cambridge Landmarks, a COLMAP model or a pose list into "
+         "HDF5 shards", None, [PrepareConfig]),
+        ("train", "train a model on one prepared scene", None,
+         [TrainConfig, ("model options (override the preset)", ModelOverrides)]),
+        ("eval", "evaluate checkpoints on test splits", None, [EvalConfig]),
+        ("localize", "predict the camera pose of image files", _LOCALIZE, [LocalizeConfig]),
+        ("export", "export a checkpoint as a deployable model (torch.export .pt2, ONNX)",
+         _EXPORT, [ExportConfig]),
+        ("synth", "render a synthetic scene in a dataset's layout (7-Scenes, Cambridge, "
+         "COLMAP, poses)", None, [SynthConfig]),
+        ("demo", "synth -> prepare -> train -> eval on CPU in a few minutes", None, [DemoConfig]),
+        ("models", "list model presets with parameter counts", None, []),
+    ]  # fmt: skip
+
 
 def _parser() -> argparse.ArgumentParser:
-    fmt = argparse.ArgumentDefaultsHelpFormatter
+    from hgloc import __version__
+
     p = argparse.ArgumentParser(
         prog="hgloc",
         description="Image-based camera localization with hourglass networks (Melekhov et al., ICCVW 2017).",
     )
-    from hgloc import __version__
-
     p.add_argument("--version", action="version", version=f"hgloc {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    from hgloc.cliargs import add_options as _add_options
-    from hgloc.data.options import PrepareConfig
-
-    s = sub.add_parser(
-        "prepare",
-        help="turn 7-Scenes, Cambridge Landmarks, a COLMAP model or a pose list into HDF5 shards",
-        formatter_class=fmt,
-    )
-    _add_options(s, PrepareConfig)
-
-    s = sub.add_parser("train", help="train a model on one prepared scene", formatter_class=fmt)
-    add_options(s, TrainConfig)
-    add_options(s.add_argument_group("model options (override the preset)"), ModelOverrides)
-
-    from hgloc import cliargs as _cliargs
-    from hgloc.evaluate import EvalConfig
-    from hgloc.export import ExportConfig
-    from hgloc.localize import LocalizeConfig
-
-    s = sub.add_parser("eval", help="evaluate checkpoints on test splits", formatter_class=fmt)
-    _cliargs.add_options(s, EvalConfig)
-
-    s = sub.add_parser(
-        "localize",
-        help="predict the camera pose of image files",
-        description="Predict the camera pose of each image file. A file that cannot be "
-        "localized (a directory, missing, undecodable, a depth map, smaller than the "
-        "checkpoint's crop, aspect ratio beyond 8:1) is reported on stderr as "
-        "'hgloc localize: FILE: why' and the others go on; the exit status is then 1.",
-        formatter_class=fmt,
-    )
-    _cliargs.add_options(s, LocalizeConfig)
-
-    s = sub.add_parser(
-        "export",
-        help="export a checkpoint as a deployable model (torch.export .pt2, ONNX)",
-        description="Write DIR/model.pt2 (torch.export), DIR/model.onnx and DIR/model.json. "
-        "Each takes uint8 RGB images (B, H, W, 3) at the camera's resolution and returns the "
-        "camera-to-world pose q (B, 4; w, x, y, z; w >= 0) and t (B, 3; metres): the resize, "
-        "centre crop and normalisation are inside, so neither hgloc nor the manifest is "
-        "needed to run them. See docs/outputs.md.",
-        formatter_class=fmt,
-    )
-    _cliargs.add_options(s, ExportConfig)
-
-    from hgloc.synth.synthesize import SynthConfig
-
-    s = sub.add_parser(
-        "synth",
-        help="render a synthetic scene in a dataset's layout (7-Scenes, Cambridge, COLMAP, poses)",
-        formatter_class=fmt,
-    )
-    _add_options(s, SynthConfig)
-
-    s = sub.add_parser(
-        "demo",
-        help="synth -> prepare -> train -> eval on CPU in a few minutes",
-        formatter_class=fmt,
-    )
-    add_options(s, DemoConfig)
-
-    sub.add_parser("models", help="list model presets with parameter counts", formatter_class=fmt)
+    for name, help, description, options in _subcommands():
+        s = sub.add_parser(
+            name, help=help, description=description,
+            formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        )  # fmt: skip
+        for cls in options:
+            if isinstance(cls, tuple):
+                group, cls = cls
+                add_options(s.add_argument_group(group), cls)
+            else:
+                add_options(s, cls)
     return p
 
 
 def _cmd_prepare(a) -> int:
-    from hgloc.cliargs import from_args as _from_args
     from hgloc.data.options import PrepareConfig
     from hgloc.data.prepare import run_prepare
 
-    for p in run_prepare(_from_args(PrepareConfig, a)):
+    for p in run_prepare(from_args(PrepareConfig, a)):
         print(p)
     return 0
 
@@ -113,7 +97,6 @@ def _cmd_train(a) -> int:
 
 
 def _cmd_eval(a) -> int:
-    from hgloc.cliargs import from_args
     from hgloc.evaluate import EvalConfig, evaluate_many
     from hgloc.reporting import eval_lines
 
@@ -130,7 +113,6 @@ def _cmd_eval(a) -> int:
 
 
 def _cmd_localize(a) -> int:
-    from hgloc.cliargs import from_args
     from hgloc.localize import LocalizeConfig, run_localize
 
     config = from_args(LocalizeConfig, a)
@@ -141,7 +123,6 @@ def _cmd_localize(a) -> int:
 
 
 def _cmd_export(a) -> int:
-    from hgloc.cliargs import from_args
     from hgloc.export import ExportConfig, export
 
     for line in export(from_args(ExportConfig, a)):
@@ -150,10 +131,9 @@ def _cmd_export(a) -> int:
 
 
 def _cmd_synth(a) -> int:
-    from hgloc.cliargs import from_args as _from_args
     from hgloc.synth.synthesize import SynthConfig, run_synth
 
-    print(run_synth(_from_args(SynthConfig, a)))
+    print(run_synth(from_args(SynthConfig, a)))
     return 0
 
 
