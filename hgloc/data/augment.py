@@ -110,7 +110,17 @@ def _check_batch(images_u8: torch.Tensor) -> None:
         )
 
 
-class TrainAugment(nn.Module):
+class _CropNormalize(nn.Module):
+    """What both pipelines hold: a kornia crop of ``crop_size`` and the scene's normalisation."""
+
+    def __init__(self, crop_cls, crop_size, mean, std):
+        super().__init__()
+        self.crop_size = tuple(crop_size)
+        self.crop = crop_cls(self.crop_size)
+        self.normalize = _Normalize(mean, std)
+
+
+class TrainAugment(_CropNormalize):
     """Training pipeline: random crop, optional colour jitter, normalisation with scene stats.
 
     Crop boxes are sampled by ``kornia.augmentation.RandomCrop`` and applied by slicing the
@@ -134,9 +144,7 @@ class TrainAugment(nn.Module):
         std: Sequence[float] | None = None,
         jitter: float | dict | Sequence[float] | None = None,
     ):
-        super().__init__()
-        self.crop_size = tuple(crop_size)
-        self.crop = K.RandomCrop(self.crop_size)
+        super().__init__(K.RandomCrop, crop_size, mean, std)
         if jitter is None:
             self.jitter = None
         elif isinstance(jitter, (int, float)):
@@ -146,7 +154,6 @@ class TrainAugment(nn.Module):
             self.jitter = K.ColorJitter(**{"p": 1.0, **jitter})
         else:
             self.jitter = K.ColorJitter(*jitter, p=1.0)
-        self.normalize = _Normalize(mean, std)
 
     def forward(self, images_u8: torch.Tensor) -> torch.Tensor:
         _check_batch(images_u8)
@@ -156,23 +163,15 @@ class TrainAugment(nn.Module):
         return self.normalize(self.jitter(x_u8.float().div_(255)))
 
 
-class EvalTransform(nn.Module):
+class EvalTransform(_CropNormalize):
     """Evaluation preprocessing (no augmentation): centre crop and normalisation with scene stats.
 
     The crop's top-left corner is ``((H - h) // 2, (W - w) // 2)`` (kornia's ``CenterCrop``).
     Input uint8 ``(B, 3, H, W)`` on any device; output float32 ``(B, 3, h, w)`` there.
     """
 
-    def __init__(
-        self,
-        crop_size: tuple[int, int] = (224, 224),
-        mean: Sequence[float] | None = None,
-        std: Sequence[float] | None = None,
-    ):
-        super().__init__()
-        self.crop_size = tuple(crop_size)
-        self.crop = K.CenterCrop(self.crop_size)
-        self.normalize = _Normalize(mean, std)
+    def __init__(self, crop_size: tuple[int, int] = (224, 224), mean=None, std=None):
+        super().__init__(K.CenterCrop, crop_size, mean, std)
 
     def forward(self, images_u8: torch.Tensor) -> torch.Tensor:
         _check_batch(images_u8)
