@@ -93,7 +93,7 @@ def main(argv=None) -> dict:
         {"head": "conv"},
         size,
         batch,
-        a.device,
+        device=a.device,
         iters=3 if a.quick else 10,
         warmup=1 if a.quick else 3,
     )

@@ -26,6 +26,7 @@ import torch
 from PIL import Image
 from torch.utils.data import DataLoader, Dataset
 
+from benchmarks import print_rows
 from hgloc.data.augment import TrainAugment
 from hgloc.data.prepare import prepare
 from hgloc.data.sevenscenes import (
@@ -182,9 +183,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         f"loader throughput, batch {BATCH}, 224 crops, {rows[0]['frames']} frames, "
         f"{args.workers} workers, {rows[0]['machine']}"
     )
-    print(f"{'method':32s} {'images/s':>10s} {'vs PNG':>8s}")
-    for r in rows:
-        print(f"{r['method']:32s} {r['images_per_s']:10.1f} {r['ratio_vs_png']:7.1f}x")
+    print_rows(rows, [("method", "method", "32s"), ("images/s", "images_per_s", "10.1f"),
+                      ("vs PNG", "ratio_vs_png", "7.1fx")])  # fmt: skip
     return rows
 
 

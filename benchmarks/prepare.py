@@ -18,6 +18,7 @@ from pathlib import Path
 
 import torch
 
+from benchmarks import print_rows
 from benchmarks.loader import machine, make_scene
 from hgloc.data.augment import resize_smaller_side
 from hgloc.data.prepare import prepare
@@ -116,9 +117,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
             make_scene(root, frames=args.frames)
         rows = run(root, scene, tmp, args.workers, with_zip=not args.no_zip)
     print(f"prepare throughput, {rows[0]['frames']} frames of 640x480, {rows[0]['machine']}")
-    print(f"{'method':36s} {'frames/s':>9s} {'vs decode':>10s}")
-    for r in rows:
-        print(f"{r['method']:36s} {r['frames_per_s']:9.1f} {r['ratio_vs_decode']:9.2f}x")
+    print_rows(rows, [("method", "method", "36s"), ("frames/s", "frames_per_s", "9.1f"),
+                      ("vs decode", "ratio_vs_decode", "9.2fx")])  # fmt: skip
     return rows
 
 

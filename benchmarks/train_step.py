@@ -15,6 +15,7 @@ from contextlib import nullcontext
 
 import torch
 
+from benchmarks import print_rows
 from hgloc.data.augment import TrainAugment
 from hgloc.losses import PoseLoss
 from hgloc.models import build_model
@@ -42,7 +43,7 @@ def _variants(device: torch.device) -> list[dict]:
     return rows
 
 
-def _step_seconds(model, opt, augment, loss_fn, batch, v, device) -> float:
+def _step_seconds(model, opt, augment, loss_fn, batch, *, v: dict, device) -> float:
     images_u8, q, t = batch
     if device.type == "cuda":
         torch.cuda.synchronize()
@@ -63,7 +64,7 @@ def _step_seconds(model, opt, augment, loss_fn, batch, v, device) -> float:
 
 
 def run(
-    model_name: str, options: dict, size: int, batch: int, device: str, iters: int, warmup: int
+    model_name: str, options: dict, size: int, batch: int, *, device: str, iters: int, warmup: int
 ) -> list[dict]:
     """Return one row per variant with ``images_per_s`` and ``ratio`` (to the baseline)."""
     dev = torch.device(device)
@@ -86,7 +87,7 @@ def run(
         )
         best = float("inf")
         for i in range(warmup + iters):
-            s = _step_seconds(model, opt, augment, PoseLoss(3.0), (images, q, t), v, dev)
+            s = _step_seconds(model, opt, augment, PoseLoss(3.0), (images, q, t), v=v, device=dev)
             if i >= warmup:
                 best = min(best, s)
         rows.append({**v, "model": model_name, "images_per_s": batch / best})
@@ -112,11 +113,11 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--iters", type=int, default=5, help="timed steps (the fastest counts)")
     p.add_argument("--warmup", type=int, default=2, help="untimed steps")
     a = p.parse_args(argv)
-    rows = run(a.model, {"head": a.head}, a.size, a.batch, a.device, a.iters, a.warmup)
+    rows = run(a.model, {"head": a.head}, a.size, a.batch, device=a.device, iters=a.iters,
+               warmup=a.warmup)  # fmt: skip
     print(f"train step ({a.model}, head {a.head}), batch {a.batch}, {a.size}x{a.size}, {a.device}")
-    print(f"{'variant':36s} {'images/s':>9s} {'ratio':>7s}")
-    for r in rows:
-        print(f"{r['variant']:36s} {r['images_per_s']:9.2f} {r['ratio']:6.2f}x")
+    print_rows(rows, [("variant", "variant", "36s"), ("images/s", "images_per_s", "9.2f"),
+                      ("ratio", "ratio", "6.2fx")])  # fmt: skip
     return rows
 
 

@@ -13,16 +13,16 @@ runs (timeit's habit), so load from other processes hits all of them alike::
 from __future__ import annotations
 
 import argparse
-import time
 
 import torch
 
+from benchmarks import case_rows, fastest, print_rows
 from hgloc.models import model_from_config
 from hgloc.uncertainty import mc_dropout_forward
 
 
 def run(
-    samples=20, size=224, batch=4, hidden=2048, head="spp", iters=3, device="cpu"
+    samples=20, size=224, batch=4, *, hidden=2048, head="spp", iters=3, device="cpu"
 ) -> list[dict]:
     """Return one row per case: ``case``, ``seconds`` (fastest run), ``ratio`` (to one pass)."""
     import warnings
@@ -48,23 +48,8 @@ def run(
             model, x, samples, share="input"
         ),
     }
-    for fn in cases.values():  # warm-up
-        fn()
-    best = dict.fromkeys(cases, float("inf"))
-    for _ in range(iters):
-        for name, fn in cases.items():
-            if dev.type == "cuda":
-                torch.cuda.synchronize(dev)
-            t0 = time.perf_counter()
-            fn()
-            if dev.type == "cuda":
-                torch.cuda.synchronize(dev)
-            best[name] = min(best[name], time.perf_counter() - t0)
-    base = best["one forward pass (baseline)"]
-    return [
-        {"case": k, "seconds": v, "images_per_s": batch / v, "ratio": v / base}
-        for k, v in best.items()
-    ]
+    best = fastest(cases, iters, dev)
+    return case_rows(best, batch, "one forward pass (baseline)", ratio="cost")
 
 
 def main(argv=None) -> list[dict]:
@@ -77,14 +62,14 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--iters", type=int, default=3)
     p.add_argument("--device", default="cpu")
     a = p.parse_args(argv)
-    rows = run(a.samples, a.size, a.batch, a.hidden, a.head, a.iters, a.device)
+    rows = run(a.samples, a.size, a.batch, hidden=a.hidden, head=a.head, iters=a.iters,
+               device=a.device)  # fmt: skip
     print(f"hourglasssum-pose head={a.head} hidden={a.hidden}, {a.size}x{a.size}, batch {a.batch}, "
           f"{a.device}, {torch.get_num_threads()} threads, torch {torch.__version__}")  # fmt: skip
-    print(f"{'case':<58} {'time':>10} {'img/s':>8} {'x one pass':>11}")
     for r in rows:
-        print(
-            f"{r['case']:<58} {r['seconds'] * 1000:>8.1f}ms {r['images_per_s']:>8.1f} {r['ratio']:>10.2f}x"
-        )
+        r["ms"] = r["seconds"] * 1000
+    print_rows(rows, [("case", "case", "58s"), ("ms", "ms", "10.1f"),
+                      ("img/s", "images_per_s", "8.1f"), ("x one pass", "ratio", "10.2fx")])  # fmt: skip
     return rows
 
 
