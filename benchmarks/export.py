@@ -2,9 +2,9 @@
 
 All cases take the same uint8 camera images ``(B, H, W, 3)`` and do the whole job (resize,
 centre crop, normalisation, model, canonical sign): the eager baseline is
-``hgloc.export.DeployModel`` run by PyTorch; then its ``torch.export`` program
+``hgloc.deploy.DeployModel`` run by PyTorch; then its ``torch.export`` program
 (``.module()``, as ``torch.export.load("model.pt2")`` gives it) and, with onnxruntime
-installed, the ONNX model (whose resize is the exact matrix form, see hgloc.export). The cases
+installed, the ONNX model (whose resize is the exact matrix form, see hgloc.deploy). The cases
 take turns and each keeps its fastest of ``--iters`` runs; ratios are to the eager baseline::
 
     .venv/bin/python -m benchmarks.export --input 480x640 --image-size 256 --crop 224 --batch 4
@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import time
 
 import torch
 
+from benchmarks import case_rows, fastest, print_rows
 from hgloc.cliargs import parse_size
-from hgloc.export import DeployModel, export_onnx, export_program
+from hgloc.deploy import DeployModel
+from hgloc.export import export_onnx, export_program
 from hgloc.models import model_from_config
 
 
@@ -53,19 +54,8 @@ def run(
         feed = {"image": x.numpy()}
         cases["ONNX model, onnxruntime"] = lambda: session.run(None, feed)
     with torch.inference_mode():
-        for fn in cases.values():
-            fn()
-        best = dict.fromkeys(cases, float("inf"))
-        for _ in range(iters):
-            for name, fn in cases.items():
-                t0 = time.perf_counter()
-                fn()
-                best[name] = min(best[name], time.perf_counter() - t0)
-    base = best["eager DeployModel (baseline)"]
-    return [
-        {"case": k, "seconds": v, "images_per_s": batch / v, "ratio": base / v}
-        for k, v in best.items()
-    ]
+        best = fastest(cases, iters)
+    return case_rows(best, batch, "eager DeployModel (baseline)")
 
 
 def main(argv=None) -> list[dict]:
@@ -81,9 +71,8 @@ def main(argv=None) -> list[dict]:
     print(f"hourglasssum-pose head=spp hidden={a.hidden}: uint8 {a.input[0]}x{a.input[1]} -> "
           f"{a.image_size} -> crop {a.crop}, batch {a.batch}, CPU, {torch.get_num_threads()} threads, "
           f"torch {torch.__version__}")  # fmt: skip
-    print(f"{'case':<32} {'img/s':>8} {'x eager':>8}")
-    for r in rows:
-        print(f"{r['case']:<32} {r['images_per_s']:>8.2f} {r['ratio']:>7.2f}x")
+    print_rows(rows, [("case", "case", "32s"), ("img/s", "images_per_s", "8.2f"),
+                      ("x eager", "ratio", "7.2fx")])  # fmt: skip
     return rows
 
 

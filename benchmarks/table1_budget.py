@@ -78,51 +78,49 @@ def _config(model: str, options: dict, size: int, batch: int, device: str, out="
     )  # fmt: skip
 
 
-def step_rate(
-    model: str,
-    options: dict,
-    size: int,
-    batch: int,
-    device: torch.device,
-    precision: str,
-    iters: int,
-    warmup: int,
-    compile: bool = False,
-) -> tuple[dict, tuple]:
-    """Time the trainer's step; return ``(row, (model, loss_fn, opt, sched, augment))``."""
+def _trainer_run(cfg, device: torch.device, precision: str, compile: bool = False):
+    """The trainer's own :class:`hgloc.loop.Run` for ``cfg`` (no data, no evaluator)."""
     from hgloc.data.augment import TrainAugment
-    from hgloc.divergence import grad_norm
-    from hgloc.precision import autocast, precision_context, resolve_precision
+    from hgloc.distributed import DistInfo
+    from hgloc.loop import Run
+    from hgloc.preempt import StopSignals
     from hgloc.train import _build
 
+    model, loss_fn, opt, sched = _build(cfg, device)
+    augment = TrainAugment(tuple(cfg.crop_size), (0.5, 0.5, 0.5), (0.25, 0.25, 0.25)).to(device)
+    side = round(cfg.crop_size[0] * 256 / 224)
+    return Run(
+        config=cfg, d=DistInfo(), device=device, precision=precision, out=Path(cfg.out or "."),
+        net=torch.compile(model) if compile else model, model=model, loss_fn=loss_fn, opt=opt,
+        sched=sched, augment=augment, evaluator=None, train_ds=None,
+        full_config={"model": cfg.model}, validation="", best=math.inf,
+        stats={"mean": [0.5] * 3, "std": [0.25] * 3, "image_size": side}, stop=StopSignals(),
+    )  # fmt: skip
+
+
+def step_rate(
+    model: str, options: dict, size: int, batch: int, *, device: torch.device, precision: str,
+    iters: int, warmup: int, compile: bool = False,
+) -> tuple[dict, object]:  # fmt: skip
+    """Time the trainer's step (:meth:`hgloc.loop.Run.step`); return ``(row, run)``."""
+    from hgloc.precision import precision_context, resolve_precision
+
     cfg = _config(model, options, size, batch, device.type)
+    resolved = resolve_precision(device, precision)
     start = time.perf_counter()
-    net, loss_fn, opt, sched = _build(cfg, device)
+    run = _trainer_run(cfg, device, resolved, compile=compile)
     _sync(device)
     build_s = time.perf_counter() - start
-    fn = torch.compile(net) if compile else net
     side = round(size * 256 / 224)
     g = torch.Generator().manual_seed(0)
     images = torch.randint(0, 256, (batch, 3, side, side * 4 // 3), generator=g, dtype=torch.uint8)
     images = images.to(device)
     q = torch.nn.functional.normalize(torch.randn(batch, 4, generator=g), dim=-1).to(device)
     t = torch.randn(batch, 3, generator=g).to(device)
-    augment = TrainAugment((size, size), (0.5, 0.5, 0.5), (0.25, 0.25, 0.25)).to(device)
-    resolved = resolve_precision(device, precision)
-    params = [p for grp in opt.param_groups for p in grp["params"]]
-    net.train()
+    run.net.train()
 
     def step():
-        x = augment(images)
-        if device.type == "cuda":
-            x = x.contiguous(memory_format=torch.channels_last)
-        with autocast(device, resolved):
-            q_pred, t_pred = fn(x)
-        loss, _ = loss_fn(q_pred.float(), t_pred.float(), q, t)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        grad_norm(params)
-        opt.step()
+        run.step(images, q, t)
 
     with precision_context(device, resolved):
         start = time.perf_counter()
@@ -140,9 +138,9 @@ def step_rate(
     row = {
         "model": model, "compile": compile, "precision": resolved, "batch": batch, "size": size,
         "images_per_s": batch * iters / seconds, "build_s": build_s, "first_step_s": first_s,
-        "parameters": sum(p.numel() for p in net.parameters()),
+        "parameters": sum(p.numel() for p in run.model.parameters()),
     }  # fmt: skip
-    return row, (net, loss_fn, opt, sched, augment)
+    return row, run
 
 
 def make_shards(root: Path, frames: int, test_frames: int, side: int) -> tuple[Path, str]:
@@ -176,21 +174,15 @@ def loader_rate(data: Path, scene: str, batch: int, workers: int, device: torch.
     return n / (time.perf_counter() - start)
 
 
-def checkpoint_seconds(objs, cfg, folder: Path, side: int, repeats: int) -> dict:
+def checkpoint_seconds(run, folder: Path, side: int, repeats: int) -> dict:
     """Seconds of the trainer's last.pt and final.pt writes (mean of ``repeats``)."""
-    from hgloc.distributed import DistInfo
-    from hgloc.preempt import StopSignals
-    from hgloc.runlog import END_OF_SCHEDULE
-    from hgloc.train import _Run
+    import dataclasses
 
-    net, loss_fn, opt, sched, augment = objs
-    device = next(net.parameters()).device
-    run = _Run(
-        config=cfg, d=DistInfo(), device=device, precision="fp32", out=folder, net=net,
-        model=net, loss_fn=loss_fn, opt=opt, sched=sched, augment=augment, evaluator=None,
-        train_ds=None, full_config={"model": cfg.model}, validation="", best=math.inf,
-        stats={"mean": [0.5] * 3, "std": [0.25] * 3, "image_size": side}, stop=StopSignals(),
-    )  # fmt: skip
+    from hgloc.runlog import END_OF_SCHEDULE
+
+    run.out, run.config = folder, dataclasses.replace(run.config, out=str(folder))
+    run.stats = {**run.stats, "image_size": side}
+    net, opt, device = run.model, run.opt, run.device
     last, final = [], []
     for _ in range(repeats):
         start = time.perf_counter()
@@ -373,7 +365,8 @@ def measure(a) -> dict:
     startup = startup_seconds()
     for model in models:
         kept = None  # one paper model in memory at a time
-        row, objs = step_rate(model, options, size, batch, device, a.precision, iters, warmup)
+        kw = {"device": device, "precision": a.precision, "iters": iters, "warmup": warmup}
+        row, objs = step_rate(model, options, size, batch, **kw)
         steps.append(row)
         setup[model] = startup + row["build_s"]
         print(
@@ -382,9 +375,7 @@ def measure(a) -> dict:
             flush=True,
         )
         if a.compile and model == models[-1]:  # one model: compiling takes a minute or more
-            crow, _ = step_rate(
-                model, options, size, batch, device, a.precision, iters, warmup, compile=True
-            )
+            crow, _ = step_rate(model, options, size, batch, compile=True, **kw)
             steps.append(crow)
             print(
                 f"step {model} --compile: {crow['images_per_s']:.1f} img/s "
@@ -397,15 +388,14 @@ def measure(a) -> dict:
     report["models"] = list(models)
     with tempfile.TemporaryDirectory(dir=a.ckpt_dir, prefix=".table1_budget-") as tmp:
         tmp = Path(tmp)
-        need = sum(t.numel() * t.element_size() for t in kept[0].state_dict().values()) * 3.2
+        need = sum(t.numel() * t.element_size() for t in kept.model.state_dict().values()) * 3.2
         free = shutil.disk_usage(tmp).free
         if free < 2 * need:
             raise SystemExit(
                 f"table1_budget: {free / 1e9:.1f} GB free in {a.ckpt_dir}; "
                 f"need {2 * need / 1e9:.1f} GB"
             )
-        cfg = _config(models[-1], options, size, batch, device.type, out=tmp)
-        report["checkpoint"] = checkpoint_seconds(kept, cfg, tmp, side, repeats=1 if a.quick else 2)
+        report["checkpoint"] = checkpoint_seconds(kept, tmp, side, repeats=1 if a.quick else 2)
         c = report["checkpoint"]
         print(f"checkpoint: last.pt {c['last_pt_gb']:.2f} GB in {c['last_pt_s']:.2f} s, final.pt "
               f"{c['final_pt_gb']:.2f} GB in {c['final_pt_s']:.2f} s, "
@@ -420,7 +410,7 @@ def measure(a) -> dict:
             f"{report['loader']['workers_2']:.1f} with 2",
             flush=True,
         )
-        report["eval"] = eval_rates(kept[0], data, scene, size, device, tmp)
+        report["eval"] = eval_rates(kept.model, data, scene, size, device, tmp)
         print(
             f"evaluation: {report['eval']['images_per_s']:.1f} img/s, "
             f"{report['eval']['fixed_s']:.1f} s fixed",

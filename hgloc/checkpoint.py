@@ -20,7 +20,7 @@ import torch
 
 from hgloc import __version__
 from hgloc.errors import CheckpointError
-from hgloc.utils import atomic_write, remove_stale_temps
+from hgloc.files import atomic_write, remove_stale_temps
 
 FORMAT = "hgloc-checkpoint"
 VERSION = 1
@@ -242,12 +242,14 @@ def model_from_checkpoint(ckpt: dict, path="checkpoint") -> torch.nn.Module:
 def save_run_checkpoint(
     path, model, *, train_config: dict, stats: dict, crop_size, scene: str, epoch: int,
     epochs: int, best: float, selected_on: str, optimizer=None, scheduler=None, loss_fn=None,
+    extra: dict | None = None,
 ) -> Path:  # fmt: skip
     """Write a training run's checkpoint; with ``optimizer`` it is resumable (a ``last.pt``).
 
     Without optimiser state it is lean (``final.pt``, ``best.pt``): weights, data settings,
     ``epoch`` of ``epochs``, ``selected_on`` (``"end of schedule"`` or ``"validation: ..."``)
-    and the best validation score so far (None when there is none).
+    and the best validation score so far (None when there is none). ``extra``: more keys
+    of plain types (the trainer's mid-epoch ``position``).
     """
     ckpt = make_checkpoint(
         model, stats=stats, crop_size=list(crop_size), image_size=stats["image_size"],
@@ -260,6 +262,7 @@ def save_run_checkpoint(
         ckpt["scheduler"] = scheduler.state_dict()
         ckpt["loss_state"] = loss_fn.state_dict()
         ckpt["rng"] = torch.get_rng_state()
+    ckpt.update(extra or {})
     return atomic_save(ckpt, path)
 
 

@@ -33,6 +33,7 @@ from typing import Any
 
 __all__ = [
     "add_options",
+    "check_positive",
     "from_args",
     "names",
     "option",
@@ -100,6 +101,16 @@ def parse_size(text: str) -> tuple[int, int]:
 def names(text: str) -> list[str]:
     """Parse ``"a, b"`` into ``["a", "b"]``."""
     return [v.strip() for v in text.split(",") if v.strip()]
+
+
+def check_positive(name: str, value) -> None:
+    """Check a setting that must be a positive integer (``batch_size``; a bool is not one).
+
+    Raises:
+        ValueError: naming the setting.
+    """
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
 
 
 def _base_type(hint) -> Any:

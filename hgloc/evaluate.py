@@ -10,7 +10,8 @@
   and predicted centres), ``errors_over_time.png`` and, with ``samples``, ``uncertainty.png``
   (plots: :mod:`hgloc.reporting`; see docs/outputs.md),
 
-and returns the summary. None of these files replaces one that hgloc did not write.
+and returns the summary. None of these files replaces one that hgloc did not write
+(the files, their writers and recognisers: :mod:`hgloc.results`).
 :class:`EvalConfig` and :func:`evaluate_many` are ``hgloc eval``: several checkpoints and
 scenes, the baseline and one table. ``samples=N`` (``--samples N``) reports the mean pose
 of ``N`` Monte Carlo dropout passes and its spread (:mod:`hgloc.uncertainty`).
@@ -18,9 +19,6 @@ of ``N`` Monte Carlo dropout passes and its spread (:mod:`hgloc.uncertainty`).
 
 from __future__ import annotations
 
-import csv
-import json
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,20 +26,28 @@ from pathlib import Path
 import torch
 
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
-from hgloc.cliargs import names, option
+from hgloc.cliargs import check_positive, names, option
 from hgloc.errors import DataError
+from hgloc.files import check_replaceable, ensure_dir
 from hgloc.geometry import canonical_quaternion
 from hgloc.metrics import pose_errors, summarize
-from hgloc.reporting import is_our_png, is_our_table, results_table, write_table
-from hgloc.utils import (
-    DEVICES,
-    PROGRESS_MODES,
-    atomic_write,
-    check_replaceable,
-    ensure_dir,
-    progress,
-    resolve_device,
+from hgloc.reporting import is_our_table, results_table, write_table
+from hgloc.results import (
+    check_outputs,
+    output_files,
+    write_errors,
+    write_predictions,
+    write_summary,
 )
+from hgloc.uncertainty import (
+    check_samples,
+    mc_dropout_forward,
+    samples_option,
+    seed_option,
+    summarize_samples,
+    uncertainty_summary,
+)
+from hgloc.utils import DEVICES, PROGRESS_MODES, progress, progress_option, resolve_device
 
 __all__ = [
     "EvalConfig",
@@ -54,9 +60,6 @@ __all__ = [
     "predict",
     "results_table",
 ]
-
-CSV_HEADER = ("seq", "frame", "translation_error_m", "rotation_error_deg")
-SPREAD_COLUMNS = ("translation_spread_m", "rotation_spread_deg")
 
 
 @dataclass(frozen=True)
@@ -82,34 +85,17 @@ class EvalConfig:
     batch_size: int = option(64, help="evaluation batch size")
     device: str = option("auto", choices=DEVICES, help="evaluation device")
     workers: int = option(0, help="DataLoader worker processes")
-    samples: int = option(
-        0,
-        help="Monte Carlo dropout: N >= 2 stochastic forward passes per image (dropout on, "
-        "BatchNorm in eval mode); report their mean pose, its spread, and how well the spread "
-        "predicts the error (summary.json 'uncertainty', uncertainty.png); 0 = one plain pass",
+    samples: int = samples_option(
+        " (dropout on, BatchNorm in eval mode); report their mean pose, its spread, and how "
+        "well the spread predicts the error (summary.json 'uncertainty', uncertainty.png)"
     )
-    seed: int = option(0, help="seed of the dropout masks with --samples")
-    progress: str = option(
-        "auto",
-        choices=PROGRESS_MODES,
-        help="progress display: auto = a bar when stderr is a terminal, else none; bar; lines "
-        "(a plain line every 30 s, for logs); off",
-    )
+    seed: int = seed_option()
+    progress: str = progress_option()
 
     def __post_init__(self):
         fix = object.__setattr__
-        fix(
-            self,
-            "checkpoint",
-            tuple(
-                Path(c)
-                for c in (
-                    [self.checkpoint]
-                    if isinstance(self.checkpoint, (str, Path))
-                    else self.checkpoint
-                )
-            ),
-        )
+        ckpts = [self.checkpoint] if isinstance(self.checkpoint, (str, Path)) else self.checkpoint
+        fix(self, "checkpoint", tuple(Path(c) for c in ckpts))
         fix(self, "data", Path(self.data))
         if isinstance(self.scene, str):
             fix(self, "scene", tuple(names(self.scene)))
@@ -120,8 +106,8 @@ class EvalConfig:
                 fix(self, key, Path(getattr(self, key)))
         if not self.checkpoint:
             raise ValueError("at least one checkpoint is needed")
-        _check_positive("batch_size", self.batch_size)
-        _check_samples(self.samples)
+        check_positive("batch_size", self.batch_size)
+        check_samples(self.samples)
         if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 0:
             raise ValueError(f"workers must be an integer >= 0, got {self.workers!r}")
         if self.device not in DEVICES:
@@ -142,18 +128,6 @@ class EvalConfig:
         ]
 
 
-def _check_positive(name: str, value) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-
-
-def _check_samples(samples) -> None:
-    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 0 or samples == 1:
-        raise ValueError(
-            f"samples must be 0 (one plain pass) or at least 2 Monte Carlo dropout passes, got {samples!r}"
-        )
-
-
 @torch.no_grad()
 def predict(
     model: torch.nn.Module,
@@ -162,6 +136,7 @@ def predict(
     mean: Sequence[float],
     std: Sequence[float],
     device: torch.device,
+    *,
     batch_size: int = 64,
     workers: int = 0,
     progress: bool | str = False,
@@ -181,9 +156,8 @@ def predict(
     from torch.utils.data import DataLoader
 
     from hgloc.data.augment import EvalAugment
-    from hgloc.uncertainty import mc_dropout_forward, summarize_samples
 
-    _check_samples(samples)
+    check_samples(samples)
     augment = EvalAugment(tuple(crop_size), mean, std).to(device)
     was_training = model.training
     model.eval()
@@ -224,152 +198,6 @@ def progress_bar(iterable, mode, desc: str):
     return progress(iterable, mode=mode, desc=desc, unit="batch", leave=False)
 
 
-# -- output files: what may be replaced ------------------------------------------------------
-
-
-def _head(path, n: int = 4096) -> bytes:
-    try:
-        with open(path, "rb") as fh:
-            return fh.read(n)
-    except OSError:
-        return b""
-
-
-def is_our_summary(path) -> bool:
-    """Whether ``path`` is a ``summary.json`` that hgloc wrote (a JSON object with ``scene`` and ``frames``)."""
-    path = Path(path)
-    try:
-        if path.stat().st_size > 64 << 20 or not _head(path, 64).lstrip().startswith(b"{"):
-            return False
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return False
-    return isinstance(data, dict) and "scene" in data and "frames" in data
-
-
-def is_our_errors_csv(path) -> bool:
-    """Whether ``path`` is an ``errors.csv`` that hgloc wrote (its header)."""
-    return _head(path, 256).startswith(",".join(CSV_HEADER).encode() + b",")
-
-
-def is_our_pose_list(path) -> bool:
-    """Whether ``path`` is an empty file or a pose list that :func:`hgloc.posefile.read_poses` accepts."""
-    from hgloc.errors import HglocError
-    from hgloc.posefile import read_poses
-
-    path = Path(path)
-    try:
-        if path.stat().st_size == 0:
-            return True
-        if path.stat().st_size > 256 << 20 or b"\0" in _head(path):
-            return False
-        read_poses(path, format="txt")
-    except (OSError, HglocError, ValueError):
-        return False
-    return True
-
-
-def output_files(samples: int = 0) -> dict[str, tuple[Callable[[Path], bool], str]]:
-    """Return the files :func:`evaluate` writes: ``name -> (is_ours, what)``."""
-    png = (is_our_png, "a plot written by hgloc")
-    files = {
-        "summary.json": (is_our_summary, "an hgloc evaluation summary"),
-        "errors.csv": (is_our_errors_csv, "an hgloc errors.csv"),
-        "predictions.txt": (is_our_pose_list, "a pose list"),
-        "cdf.png": png,
-        "hist.png": png,
-        "trajectory.png": png,
-        "errors_over_time.png": png,
-    }
-    if samples:
-        files["uncertainty.png"] = png
-    return files
-
-
-def check_outputs(out, samples: int = 0) -> None:
-    """Check, before any work, that evaluating into folder ``out`` replaces only hgloc's files.
-
-    Raises:
-        HglocError: ``out`` cannot be a folder (a file is in the way, no permission), or one
-            of the files it would write exists and is something else (it names the file).
-    """
-    out = Path(out)
-    ensure_dir(out, "--out folder", create=False)
-    for name, (is_ours, what) in output_files(samples).items():
-        path = out / name
-        if path.is_dir():
-            from hgloc.errors import HglocError
-
-            raise HglocError(f"{path}: is a folder; refusing to replace it with {what}")
-        check_replaceable(path, is_ours, what)
-
-
-def _write_json(path: Path, summary: dict) -> None:
-    text = json.dumps(summary, indent=2) + "\n"
-    atomic_write(path, lambda p: p.write_text(text), is_ours=is_our_summary,
-                 what="an hgloc evaluation summary")  # fmt: skip
-
-
-def _write_csv(path: Path, pred: dict, t_err, r_err) -> None:
-    spread = "t_spread_m" in pred
-
-    def write(tmp):
-        with open(tmp, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(
-                list(CSV_HEADER)
-                + [f"q_pred_{c}" for c in "wxyz"]
-                + [f"t_pred_{c}" for c in "xyz"]
-                + [f"q_true_{c}" for c in "wxyz"]
-                + [f"t_true_{c}" for c in "xyz"]
-                + (list(SPREAD_COLUMNS) if spread else [])
-            )
-            for i in range(len(t_err)):
-                row = [
-                    int(pred["seq"][i]),
-                    int(pred["frame"][i]),
-                    f"{float(t_err[i]):.6f}",
-                    f"{float(r_err[i]):.6f}",
-                ]
-                for k in ("q_pred", "t_pred", "q_true", "t_true"):
-                    row += [f"{float(v):.7f}" for v in pred[k][i]]
-                if spread:
-                    row += [
-                        f"{float(pred['t_spread_m'][i]):.6f}",
-                        f"{float(pred['r_spread_deg'][i]):.6f}",
-                    ]
-                w.writerow(row)
-
-    atomic_write(path, write, is_ours=is_our_errors_csv, what="an hgloc errors.csv")
-
-
-def frame_name(seq: int, frame: int) -> str:
-    """Return the 7-Scenes file name of a frame, ``seq-XX/frame-XXXXXX.color.png``."""
-    return f"seq-{int(seq):02d}/frame-{int(frame):06d}.color.png"
-
-
-def _write_predictions(path: Path, pred: dict) -> int:
-    from hgloc.posefile import write_poses
-
-    q, t = pred["q_pred"], pred["t_pred"]
-    ok = torch.isfinite(q).all(-1) & torch.isfinite(t).all(-1)
-    if not bool(ok.all()):
-        warnings.warn(
-            f"{path}: {int((~ok).sum())} frame(s) without a finite predicted pose are left out",
-            stacklevel=3,
-        )
-    records = [
-        {
-            "image": frame_name(pred["seq"][i], pred["frame"][i]),
-            "q": q[i].tolist(),
-            "t": t[i].tolist(),
-        }
-        for i in torch.nonzero(ok).flatten().tolist()
-    ]
-    check_replaceable(path, is_our_pose_list, "a pose list")
-    return write_poses(path, records, "cam_to_world", "txt")
-
-
 # -- evaluation ------------------------------------------------------------------------------
 
 
@@ -403,7 +231,7 @@ def evaluate(
     """
     from hgloc.data.shards import ShardDataset
 
-    _check_samples(samples)
+    check_samples(samples)
     if out is not None:
         out = Path(out)
         check_outputs(out, samples)
@@ -451,9 +279,9 @@ def evaluate(
     if out is not None:
         ensure_dir(out, "--out folder")
         # The summary first: a plot that cannot be drawn never costs the numbers.
-        _write_json(out / "summary.json", summary)
-        _write_csv(out / "errors.csv", pred, t_err, r_err)
-        _write_predictions(out / "predictions.txt", pred)
+        write_summary(out / "summary.json", summary)
+        write_errors(out / "errors.csv", pred, t_err, r_err)
+        write_predictions(out / "predictions.txt", pred)
         from hgloc.reporting import eval_plots
 
         written = [out / "summary.json", out / "errors.csv", out / "predictions.txt"]
@@ -465,8 +293,6 @@ def evaluate(
 
 
 def _uncertainty(pred: dict, t_err, r_err, samples: int, seed: int) -> dict:
-    from hgloc.uncertainty import uncertainty_summary
-
     block = uncertainty_summary(
         t_err, r_err, pred["t_spread_m"], pred["r_spread_deg"], samples=samples, seed=seed
     )

@@ -204,7 +204,7 @@ def run_variants(args: argparse.Namespace, variants: Sequence[Variant]) -> list[
 
     Each summary gains ``variant`` (the label). Runs live in ``OUT/runs/<label>/<scene>``.
     With ``--jobs N`` (N > 1) up to N trainings run at once as child processes
-    (:func:`hgloc.preempt.train_jobs`), each evaluated here as soon as it finishes.
+    (:func:`hgloc.jobs.train_jobs`), each evaluated here as soon as it finishes.
     """
     from hgloc.evaluate import evaluate
 
@@ -222,7 +222,7 @@ def run_variants(args: argparse.Namespace, variants: Sequence[Variant]) -> list[
         return summary
 
     if getattr(args, "jobs", 1) > 1:
-        from hgloc.preempt import train_jobs
+        from hgloc.jobs import train_jobs
 
         todo = [(s, v, r) for v, s, r in runs if not (r / "eval" / "summary.json").exists()]
         train_jobs(args, data, todo, on_done=evaluate_run)
@@ -268,7 +268,7 @@ def _bar_plot(path: Path, title: str, summaries: Sequence[dict]) -> None:
 
 
 def run_recipe(
-    doc: str, name: str, title: str, variants, argv=None, add_arguments=None, markdown=None,
+    doc: str, name: str, title: str, variants, *, argv=None, add_arguments=None, markdown=None,
     precision: str = "auto", run=None,
 ) -> Path:  # fmt: skip
     """Parse a recipe's arguments, run its variants and write its report; return the table path.

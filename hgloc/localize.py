@@ -12,11 +12,11 @@ gives an ``{"image", "error"}`` record while the others go on. Refused:
   checkpoint's smaller side, its larger side would be absurd (the centre crop would see
   a sliver of it).
 
-Colour images are decoded as prepare decodes them (:func:`hgloc.data.sevenscenes.decode_color`):
-grey images become RGB, 16-bit colour PNGs are reduced to 8 bits (``v // 257``). Images are
-then preprocessed one by one (rescale to the checkpoint's smaller side, centre crop,
-normalisation) and go through the model in batches of ``batch_size``. Sizes in messages
-are width x height.
+Files are read by :func:`hgloc.data.images.read_image`, which decodes colour images as
+prepare decodes them: grey images become RGB, 16-bit colour PNGs are reduced to 8 bits
+(``v // 257``). Images are then preprocessed one by one (rescale to the checkpoint's smaller
+side, centre crop, normalisation) and go through the model in batches of ``batch_size``.
+Sizes in messages are width x height.
 
 With ``samples=N`` (``hgloc localize --samples N``) each pose is the mean of ``N`` Monte Carlo
 dropout passes and its record adds the spread (:mod:`hgloc.uncertainty`). :class:`LocalizeConfig`
@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import sys
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -36,11 +35,19 @@ from pathlib import Path
 import torch
 
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
-from hgloc.cliargs import option
+from hgloc.cliargs import check_positive, option
+from hgloc.data.images import read_image
 from hgloc.errors import DataError, HglocError
 from hgloc.geometry import canonical_quaternion
 from hgloc.posefile import NAMED_FORMATS
-from hgloc.utils import DEVICES, PROGRESS_MODES, progress, resolve_device
+from hgloc.uncertainty import (
+    check_samples,
+    dropout_layers,
+    mc_dropout_pose,
+    samples_option,
+    seed_option,
+)
+from hgloc.utils import DEVICES, progress, progress_option, resolve_device
 
 __all__ = [
     "MAX_ASPECT",
@@ -53,59 +60,6 @@ __all__ = [
 
 #: Largest accepted ratio of an image's larger side to its smaller side.
 MAX_ASPECT = 8.0
-
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-# torchvision's messages start with the C++ function and source location: drop those.
-_CPP_LOCATION = re.compile(r"\b[\w:<>]+, /\S+\.(?:cpp|h):\d+, ")
-
-
-def _png_depth_and_colour(data: bytes) -> tuple[int, int] | None:
-    """Return ``(bit depth, colour type)`` from a PNG's IHDR chunk, or None if not a PNG."""
-    if len(data) < 26 or not data.startswith(_PNG_SIGNATURE) or data[12:16] != b"IHDR":
-        return None
-    return data[24], data[25]
-
-
-def read_image(path) -> torch.Tensor:
-    """Return the RGB image ``(3, H, W)`` uint8 of the file at ``path``.
-
-    Raises:
-        DataError: with a message (not naming the file) saying why it cannot be read:
-            a directory, missing, unreadable, empty, not a decodable image, a depth map,
-            an animation.
-    """
-    from hgloc.data.sevenscenes import decode_color
-
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except IsADirectoryError:
-        raise DataError("is a directory") from None
-    except FileNotFoundError:
-        raise DataError("no such file") from None
-    except PermissionError:
-        raise DataError("cannot read: permission denied") from None
-    except OSError as err:
-        raise DataError(f"cannot read: {err.strerror or err}") from None
-    if not data:
-        raise DataError("empty file")
-    png = _png_depth_and_colour(data)
-    if png is not None and png[0] == 16 and png[1] in (0, 4):  # grey or grey + alpha
-        raise DataError(
-            "not an 8-bit colour image: a 16-bit single-channel PNG (a depth map?); "
-            "colour images (8- or 16-bit) are accepted"
-        )
-    name = str(path)
-    try:
-        rgb = decode_color(data, name)
-    except DataError as err:
-        msg = str(err).removeprefix(f"{name}: ")
-        raise DataError(_CPP_LOCATION.sub("", msg)) from None
-    except Exception as err:  # torchvision raises a variety of types
-        raise DataError(f"cannot decode image ({type(err).__name__}: {err})") from None
-    if rgb.ndim != 3:  # an animated GIF decodes to (frames, 3, H, W)
-        raise DataError(f"an animation of {rgb.shape[0]} frames, not a single image")
-    return rgb
 
 
 def check_image(height: int, width: int, image_size: int, crop_size: tuple[int, int]) -> str | None:
@@ -179,22 +133,19 @@ def localize(
         HglocError: ``samples`` given for a model without dropout.
         ValueError: ``batch_size`` < 1, ``samples`` 1 or negative.
     """
-    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-        raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
-    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 0 or samples == 1:
-        raise ValueError(
-            f"samples must be 0 (one plain pass) or at least 2 Monte Carlo dropout passes, got {samples!r}"
-        )
+    check_positive("batch_size", batch_size)
+    check_samples(samples)
     if isinstance(images, (str, os.PathLike)):
         images = [images]
-    return _localize(checkpoint, images, device, batch_size, samples, seed, progress)
+    return _localize(
+        checkpoint, images, device, batch_size=batch_size, samples=samples, seed=seed, show=progress
+    )
 
 
 def _localize(
-    checkpoint, images: Iterable, device: str, batch_size: int, samples: int, seed: int, show
+    checkpoint, images: Iterable, device: str, *, batch_size: int, samples: int, seed: int, show
 ) -> Iterator[dict]:
     from hgloc.data.augment import EvalAugment, resize_smaller_side
-    from hgloc.uncertainty import dropout_layers, mc_dropout_pose
 
     ckpt = load_checkpoint(checkpoint)
     dev = torch.device(resolve_device(device))
@@ -301,19 +252,12 @@ class LocalizeConfig:
     output: Path | None = option(
         None, help="write the poses to this file (atomically) instead of stdout"
     )
-    samples: int = option(
-        0,
-        help="Monte Carlo dropout: N >= 2 stochastic forward passes per image; the pose is "
-        "their mean and jsonl records add t_spread_m and r_spread_deg (the other formats "
-        "hold the mean pose only); 0 = one plain pass",
+    samples: int = samples_option(
+        "; the pose is their mean and jsonl records add t_spread_m and r_spread_deg (the "
+        "other formats hold the mean pose only)"
     )
-    seed: int = option(0, help="seed of the dropout masks with --samples")
-    progress: str = option(
-        "auto",
-        choices=PROGRESS_MODES,
-        help="progress display on stderr: auto = a bar when stderr is a terminal; bar; lines "
-        "(a plain line every 30 s); off",
-    )
+    seed: int = seed_option()
+    progress: str = progress_option()
 
     def __post_init__(self):
         fix = object.__setattr__
@@ -363,8 +307,8 @@ def run_localize(config: LocalizeConfig, *, stdout=None, stderr=None) -> tuple[i
         ValueError: an image name the format cannot hold, or a repeated one (before any work).
         HglocError: ``output`` is a folder; a bad checkpoint.
     """
+    from hgloc.files import atomic_write, ensure_dir
     from hgloc.posefile import write_poses
-    from hgloc.utils import atomic_write, ensure_dir
 
     stdout = sys.stdout if stdout is None else stdout
     stderr = sys.stderr if stderr is None else stderr

@@ -32,9 +32,10 @@ from pathlib import Path
 
 import torch
 
+from hgloc.data.fields import parse_numbers
 from hgloc.errors import DataError
+from hgloc.files import atomic_write
 from hgloc.geometry import canonical_quaternion, invert_pose
-from hgloc.utils import atomic_write
 
 __all__ = [
     "CONVENTIONS",
@@ -146,7 +147,7 @@ def write_poses(
 
     Args:
         path_or_file: a path (written atomically: the complete file or nothing, via
-            :func:`hgloc.utils.atomic_write`) or an open text file (written and flushed a
+            :func:`hgloc.files.atomic_write`) or an open text file (written and flushed a
             record at a time, e.g. ``sys.stdout``).
         records: mappings ``{"image", "q", "t"}`` with camera-to-world poses, as
             :func:`hgloc.localize.localize` yields (``q`` wxyz, unit within
@@ -186,19 +187,6 @@ def write_poses(
     return count[0]
 
 
-def _numbers(fields: list[str], where: str) -> list[float]:
-    out = []
-    for col, text in zip(CSV_HEADER[1:], fields):
-        try:
-            v = float(text)
-        except ValueError:
-            raise DataError(f"{where}: {col} is not a number: {text!r}") from None
-        if not math.isfinite(v):
-            raise DataError(f"{where}: {col} is not finite: {text!r}")
-        out.append(v)
-    return out
-
-
 def _content_lines(path: Path) -> Iterator[tuple[int, str]]:
     try:
         text = path.read_text(encoding="utf-8-sig")  # universal newlines: CRLF read as LF
@@ -232,7 +220,7 @@ def _parse_jsonl(where: str, line: str) -> tuple[str, list[float]]:
         raise DataError(f"{where}: q must have 4 values and t 3, got {len(q)} and {len(t)}")
     if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in q + t):
         raise DataError(f"{where}: q and t must hold numbers")
-    return name, _numbers([repr(float(v)) for v in q + t], where)
+    return name, parse_numbers([repr(float(v)) for v in q + t], where, CSV_HEADER[1:])
 
 
 def read_poses(
@@ -287,7 +275,7 @@ def read_poses(
                 raise DataError(
                     f"{where}: expected 8 columns (name qw qx qy qz tx ty tz), got {len(fields)}"
                 )
-            name, vals = fields[0], _numbers(fields[1:], where)
+            name, vals = fields[0], parse_numbers(fields[1:], where, CSV_HEADER[1:])
         norm = math.sqrt(sum(v * v for v in vals[:4]))
         if abs(norm - 1) > UNIT_TOLERANCE:
             raise DataError(

@@ -1,4 +1,4 @@
-"""Stopping without losing work, and several trainings at once.
+"""Stopping without losing work: stop signals, resumable exits, the command that resumes.
 
 **Preemption** (docs/training.md, "Preemption"): while :class:`StopSignals` is active (it
 is, for the whole of :func:`hgloc.train.train`), the first SIGTERM or SIGINT only asks the
@@ -7,18 +7,15 @@ raises :class:`~hgloc.errors.Preempted` (exit code :data:`EXIT_PREEMPTED`, 75 =
 ``EX_TEMPFAIL``, so that a scheduler requeues the job), whose message is the exact
 ``hgloc train ... --resume`` command (:func:`resume_command`). A second signal exits at
 once with ``128 + signal`` after removing this process's temporary files: files are only
-ever renamed into place complete (:func:`hgloc.utils.atomic_write`), so the previous
+ever renamed into place complete (:func:`hgloc.files.atomic_write`), so the previous
 ``last.pt`` is what remains. Under torchrun the ranks agree on the step to stop at
 (:func:`agreed`, a one-value all-reduce every few steps).
 
-**Concurrent trainings** (``recipes/*.py --jobs N``): :func:`run_jobs` runs child processes,
-up to N at once, each on its own GPU round-robin (``CUDA_VISIBLE_DEVICES``; several share
-one when N exceeds them), with each child's output in a log file of its run folder and
-one prefixed line per event on the parent's terminal. A stop signal to the parent is
-passed to every child once (each writes its ``last.pt``), and a child whose parent dies
-gets a SIGTERM (Linux: ``PR_SET_PDEATHSIG``, see :data:`PARENT_ENV`). :func:`train_jobs` is the recipes' use of it; the
-command of each child is :func:`train_argv` of its :class:`~hgloc.train.TrainConfig`,
-checked to parse back into the same configuration.
+**Concurrent trainings** (``recipes/*.py --jobs N``) are run by :mod:`hgloc.jobs`; this
+module gives it the command of each child, :func:`train_argv` of its
+:class:`~hgloc.train.TrainConfig` (checked to parse back into the same configuration), and
+:data:`PARENT_ENV`, with which a child whose parent dies gets a SIGTERM (Linux:
+``PR_SET_PDEATHSIG``).
 """
 
 from __future__ import annotations
@@ -28,29 +25,22 @@ import dataclasses
 import os
 import shlex
 import signal
-import subprocess
 import sys
 import threading
-import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable
 from pathlib import Path
 
 from hgloc.cliargs import parse_size
-from hgloc.errors import HglocError, Preempted
+from hgloc.errors import Preempted
 
 __all__ = [
     "EXIT_PREEMPTED",
-    "Job",
     "StopSignals",
     "agreed",
     "ignore_stop_signals",
     "remove_own_temps",
     "resume_command",
-    "run_jobs",
     "train_argv",
-    "train_jobs",
-    "visible_gpus",
 ]
 
 #: Exit code of a run stopped by a signal after writing its ``last.pt`` (``EX_TEMPFAIL``).
@@ -59,7 +49,7 @@ EXIT_PREEMPTED = Preempted.exit_code
 #: The signals that ask a run to stop.
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
-#: Set by :func:`run_jobs` for its children: the parent's pid. A child's
+#: Set by :func:`hgloc.jobs.run_jobs` for its children: the parent's pid. A child's
 #: :class:`StopSignals` then asks the kernel for a SIGTERM when the parent dies (Linux), so
 #: no training outlives its recipe (it stops as on any SIGTERM: last.pt, exit 75).
 PARENT_ENV = "HGLOC_STOP_WITH_PARENT"
@@ -282,172 +272,3 @@ def resume_command(config, world: int = 1) -> str:
         )
         return f"{launch} -m hgloc train {shlex.join(argv)}"
     return shlex.join(["hgloc", "train", *argv])
-
-
-# -- several trainings at once -------------------------------------------------------------
-
-
-@dataclass
-class Job:
-    """One child process of :func:`run_jobs`: its name (for messages), command and log file."""
-
-    name: str
-    argv: list[str]
-    log: Path
-    env: dict = field(default_factory=dict)
-    on_done: Callable[[], None] | None = None
-
-
-def visible_gpus(gpus: str | None = None) -> list[str]:
-    """Return the CUDA device ids children may use: ``--gpus``, else every visible one.
-
-    The ids are those ``CUDA_VISIBLE_DEVICES`` takes (as this process sees them: the
-    entries of its own ``CUDA_VISIBLE_DEVICES`` when that is set).
-    """
-    if gpus:
-        return [g.strip() for g in str(gpus).split(",") if g.strip()]
-    mask = os.environ.get("CUDA_VISIBLE_DEVICES")
-    if mask is not None:
-        return [g.strip() for g in mask.split(",") if g.strip() and g.strip() != "-1"]
-    try:
-        import torch
-
-        return [str(i) for i in range(torch.cuda.device_count())]
-    except Exception:
-        return []
-
-
-def _tail(path: Path, lines: int = 15) -> list[str]:
-    try:
-        return path.read_text(errors="replace").splitlines()[-lines:]
-    except OSError:
-        return []
-
-
-def _print(line: str) -> None:
-    print(line, flush=True)
-
-
-def run_jobs(
-    jobs: Sequence[Job], max_jobs: int, gpus: Sequence[str] = (), say: Callable = _print
-) -> None:
-    """Run ``jobs`` as child processes, at most ``max_jobs`` at once; return when all ended.
-
-    A child gets the GPU (of ``gpus``) with the fewest children on it as its only
-    ``CUDA_VISIBLE_DEVICES`` (none set when ``gpus`` is empty), its own session (a
-    terminal's Ctrl-C reaches the parent only, which passes it on once) and its output in
-    ``job.log`` (appended). ``job.on_done()`` runs here when a child exits 0, while the
-    others go on. After a failure no new child starts; the running ones finish.
-
-    Raises:
-        Preempted: a stop signal reached this process or a child; every child that was
-            running wrote its ``last.pt``: rerunning the same command resumes them.
-        HglocError: a child failed (its exit code; the last lines of its log are shown).
-    """
-    if max_jobs < 1:
-        raise HglocError(f"--jobs must be at least 1, got {max_jobs}")
-    pending = list(jobs)
-    running: dict[subprocess.Popen, tuple[Job, str | None, float, object]] = {}
-    load = {g: 0 for g in gpus}
-    failed: list[tuple[Job, int]] = []
-    preempted: list[Job] = []
-    forwarded = False
-
-    def kill_children() -> None:
-        for proc in list(running):
-            try:
-                proc.send_signal(signal.SIGTERM)
-            except OSError:
-                pass
-
-    with StopSignals(on_second=kill_children, what="the recipe's trainings") as stop:
-        while running or (pending and not (stop.requested or failed)):
-            if stop.requested and not forwarded:
-                forwarded = True
-                kill_children()  # each child: finish the step, write last.pt, exit 75
-            while pending and len(running) < max_jobs and not (stop.requested or failed):
-                job = pending.pop(0)
-                gpu = min(gpus, key=lambda g: load[g]) if gpus else None
-                env = {
-                    **os.environ,
-                    "PYTHONUNBUFFERED": "1",
-                    PARENT_ENV: str(os.getpid()),
-                    **job.env,
-                }
-                if gpu is not None:
-                    env["CUDA_VISIBLE_DEVICES"] = gpu
-                    load[gpu] += 1
-                job.log.parent.mkdir(parents=True, exist_ok=True)
-                log = open(job.log, "ab")
-                proc = subprocess.Popen(
-                    job.argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                    env=env, start_new_session=True,
-                )  # fmt: skip
-                running[proc] = (job, gpu, time.perf_counter(), log)
-                where = f"GPU {gpu}" if gpu is not None else "no GPU assigned"
-                say(f"[{job.name}] started ({where}, pid {proc.pid}); output: {job.log}")
-            finished = [p for p in running if p.poll() is not None]
-            for proc in finished:
-                job, gpu, t0, log = running.pop(proc)
-                log.close()
-                if gpu is not None:
-                    load[gpu] -= 1
-                rc, took = proc.returncode, time.perf_counter() - t0
-                if rc == 0:
-                    say(f"[{job.name}] finished in {took:.1f} s")
-                    if job.on_done is not None:
-                        try:
-                            job.on_done()
-                        except HglocError as err:
-                            say(f"[{job.name}] error: {err}")
-                            failed.append((job, err.exit_code))
-                elif rc == EXIT_PREEMPTED:
-                    say(f"[{job.name}] stopped after writing last.pt (exit {rc})")
-                    preempted.append(job)
-                else:
-                    say(f"[{job.name}] failed with exit code {rc}; the end of {job.log}:")
-                    for line in _tail(job.log):
-                        say(f"[{job.name}]   {line}")
-                    failed.append((job, rc))
-            if running and not finished:
-                time.sleep(0.1)
-    if failed:
-        job, rc = failed[0]
-        err = HglocError(
-            f"{len(failed)} training(s) failed, first {job.name} (exit {rc}; see {job.log})"
-            + (f"; {len(pending)} not started" if pending else "")
-        )
-        err.exit_code = rc if rc > 0 else 1
-        raise err
-    if preempted or stop.requested:
-        stopped = ", ".join(j.name for j in preempted) or "none was running"
-        raise Preempted(
-            f"stopped by {stop.name if stop.requested else 'a signal to the trainings'}; "
-            f"stopped trainings (last.pt written): {stopped}. Rerun the same command to "
-            "resume them"
-        )
-
-
-def train_jobs(args, data, items, on_done: Callable | None = None) -> None:
-    """Train recipe runs as ``--jobs`` children: ``items`` are ``(scene, variant, run)``.
-
-    Each child is ``python -m hgloc train`` with the configuration
-    :func:`hgloc.experiments.train_variant` would use (resuming a run that has a
-    ``last.pt``), without progress bars, its output in ``RUN/train.log``. Runs with a
-    ``final.pt`` are skipped. ``on_done(scene, variant, run)`` runs in this process when a
-    child succeeds (the recipes evaluate there while the other children train).
-    """
-    from hgloc.experiments import _train_config
-
-    jobs = []
-    for scene, variant, run in items:
-        if (Path(run) / "final.pt").exists():
-            continue
-        config = dataclasses.replace(
-            _train_config(args, data, scene, variant, Path(run)), progress=False
-        )
-        argv = [sys.executable, "-m", "hgloc", "train", *train_argv(config)]
-        done = None if on_done is None else (lambda s=scene, v=variant, r=run: on_done(s, v, r))
-        jobs.append(Job(f"{variant.label}/{scene}", argv, Path(run) / "train.log", on_done=done))
-    gpus = [] if args.device == "cpu" else visible_gpus(getattr(args, "gpus", None))
-    run_jobs(jobs, getattr(args, "jobs", 1), gpus)

@@ -19,7 +19,7 @@ Plots (PNG files, written atomically; see :func:`save_png`):
 - :func:`eval_plots`: all of an evaluation's plots, with the warnings for non-finite frames.
 
 Files hgloc may replace. Every writer here refuses to replace a file it did not make
-(:func:`hgloc.utils.atomic_write` with ``is_ours``): a PNG must carry a ``Software`` text
+(:func:`hgloc.files.atomic_write` with ``is_ours``): a PNG must carry a ``Software`` text
 chunk naming hgloc or matplotlib (what these plots write; :func:`is_our_png`), a table must
 start with one of the headers written here (:func:`is_our_table`).
 """
@@ -35,8 +35,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hgloc.files import atomic_write
 from hgloc.metrics import format_result
-from hgloc.utils import atomic_write
 
 __all__ = [
     "RESULTS_HEADER",
@@ -417,8 +417,13 @@ def errors_over_time_plot(path, label: str, seq, frame, t_err, r_err) -> Path:
     return save_png(fig, path)
 
 
-def uncertainty_plot(path, label: str, t_err, r_err, t_spread, r_spread, uncertainty: dict) -> Path:
+def uncertainty_plot(
+    path, label: str, t_err, r_err, *, t_spread, r_spread, uncertainty: dict
+) -> Path:
     """Write ``uncertainty.png``: spread against error, and the sparsification curves.
+
+    ``t_spread``, ``r_spread`` are the frames' spreads and ``uncertainty`` the block of
+    :func:`hgloc.uncertainty.uncertainty_summary` (its Spearman correlations and curves).
 
     Top: each frame's spread against its error (log axes), with the Spearman correlation.
     Bottom: median error of the most certain X% of frames (ordered by spread), beside the
@@ -484,20 +489,9 @@ def eval_plots(
     t_err, r_err = torch.as_tensor(t_err), torch.as_tensor(r_err)
     written: list[Path] = []
     finite = torch.isfinite(t_err) & torch.isfinite(r_err)
-    n = len(t_err)
-    if not bool(finite.any()):
-        warnings.warn(
-            f"{out}: no frame has finite errors (the model predicts NaN or inf?): "
-            "cdf.png, hist.png and errors_over_time.png are not drawn",
-            stacklevel=2,
-        )
-    else:
-        if not bool(finite.all()):
-            warnings.warn(
-                f"{out}: {int((~finite).sum())} of {n} frame(s) with non-finite errors are left "
-                "out of cdf.png, hist.png and errors_over_time.png",
-                stacklevel=2,
-            )
+    plots = "cdf.png, hist.png and errors_over_time.png"
+    none = f"no frame has finite errors (the model predicts NaN or inf?): {plots} are not drawn"
+    if _frames_kept(out, finite, none=none, some=f"with non-finite errors are left out of {plots}"):
         te, re_ = t_err[finite], r_err[finite]
         written.append(cdf_plot(out / "cdf.png", label, te, re_))
         written.append(hist_plot(out / "hist.png", label, te, re_))
@@ -505,27 +499,34 @@ def eval_plots(
             out / "errors_over_time.png", label, pred["seq"][finite], pred["frame"][finite], te, re_
         ))  # fmt: skip
     pos = torch.isfinite(pred["t_pred"]).all(-1) & torch.isfinite(t_err)
-    if not bool(pos.any()):
-        warnings.warn(
-            f"{out}: no finite predicted position: trajectory.png is not drawn", stacklevel=2
-        )
-    else:
-        if not bool(pos.all()):
-            warnings.warn(
-                f"{out}: {int((~pos).sum())} of {n} frame(s) with a non-finite prediction are "
-                "left out of trajectory.png",
-                stacklevel=2,
-            )
+    none = "no finite predicted position: trajectory.png is not drawn"
+    if _frames_kept(
+        out, pos, none=none, some="with a non-finite prediction are left out of trajectory.png"
+    ):
         written.append(trajectory_plot(
             out / "trajectory.png", label, pred["seq"][pos], pred["t_true"][pos],
             pred["t_pred"][pos], t_err[pos],
         ))  # fmt: skip
     if uncertainty is not None:
         written.append(uncertainty_plot(
-            out / "uncertainty.png", label, t_err, r_err, pred["t_spread_m"],
-            pred["r_spread_deg"], uncertainty,
+            out / "uncertainty.png", label, t_err, r_err, t_spread=pred["t_spread_m"],
+            r_spread=pred["r_spread_deg"], uncertainty=uncertainty,
         ))  # fmt: skip
     return written
+
+
+def _frames_kept(out, mask, *, none: str, some: str) -> bool:
+    """Warn of the frames ``mask`` leaves out of a plot; return whether any frame is kept.
+
+    The warning (attributed to :func:`eval_plots`' caller) is ``OUT: none`` when no frame
+    is kept, else ``OUT: K of N frame(s) some`` when some are left out.
+    """
+    if not bool(mask.any()):
+        warnings.warn(f"{out}: {none}", stacklevel=3)
+        return False
+    if not bool(mask.all()):
+        warnings.warn(f"{out}: {int((~mask).sum())} of {len(mask)} frame(s) {some}", stacklevel=3)
+    return True
 
 
 # -- recipes -----------------------------------------------------------------------------

@@ -49,17 +49,21 @@ import numpy as np
 import torch
 from torch import nn
 
+from hgloc.cliargs import option
 from hgloc.errors import HglocError
 
 __all__ = [
     "FRACTIONS",
     "SHARE_MODES",
+    "check_samples",
     "chordal_mean",
     "dropout_layers",
     "mc_dropout_forward",
     "mc_dropout_pose",
     "rankdata",
     "sample_seed",
+    "samples_option",
+    "seed_option",
     "sparsification",
     "spearman",
     "summarize_samples",
@@ -345,3 +349,37 @@ def uncertainty_summary(
             "rotation_deg": _finite(sparsification(r_err, r_spread, [0.25])[0]),
         },
     }
+
+
+# -- the --samples and --seed options of hgloc eval and hgloc localize -------------------------
+
+
+def samples_option(effect: str):
+    """Return the ``samples`` field of a command's config: its Monte Carlo dropout passes.
+
+    ``effect`` is what the command makes of the passes, set into the shared help text
+    ("Monte Carlo dropout: N >= 2 stochastic forward passes per image{effect}; 0 = one
+    plain pass"). Check the value with :func:`check_samples`.
+    """
+    return option(
+        0,
+        help=f"Monte Carlo dropout: N >= 2 stochastic forward passes per image{effect}; "
+        "0 = one plain pass",
+    )
+
+
+def seed_option():
+    """Return the ``seed`` field of a command's config: the seed of the dropout masks."""
+    return option(0, help="seed of the dropout masks with --samples")
+
+
+def check_samples(samples) -> None:
+    """Check a ``samples`` setting: 0 (one plain pass) or at least 2 passes.
+
+    Raises:
+        ValueError: ``samples`` is 1, negative or not an integer.
+    """
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 0 or samples == 1:
+        raise ValueError(
+            f"samples must be 0 (one plain pass) or at least 2 Monte Carlo dropout passes, got {samples!r}"
+        )

@@ -50,10 +50,10 @@ def run_grid(args, grid_variants: list[Variant]) -> list[dict]:
     """Train the grid with validation, choose per scene, retrain and evaluate the choices.
 
     With ``--jobs N`` (N > 1) the grid's trainings of every scene run N at once, then the
-    chosen betas' retrainings (:func:`hgloc.preempt.train_jobs`); the choices are the same.
+    chosen betas' retrainings (:func:`hgloc.jobs.train_jobs`); the choices are the same.
     """
     from hgloc.evaluate import evaluate
-    from hgloc.preempt import train_jobs
+    from hgloc.jobs import train_jobs
 
     data, scenes = resolve_data(args)
     device = "cpu" if args.device == "cpu" else "auto"

@@ -1,11 +1,18 @@
-"""Builders shared by the tests in this folder: tiny training configs and checkpoints."""
+"""Builders shared by the tests: tiny training configs and checkpoints, temporary files.
+
+torch and hgloc.train are imported on demand, so that the file-safety tests
+(tests/test_files.py, tests/data/test_prepare_failures.py) stay light.
+"""
 
 from __future__ import annotations
 
-import torch
+import subprocess
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
 
-from hgloc.checkpoint import atomic_save, make_checkpoint
-from hgloc.train import TrainConfig
+if TYPE_CHECKING:
+    from hgloc.train import TrainConfig
 
 #: A model small enough to train in seconds on CPU: SPP head, a 64-wide regressor.
 SMALL = {"head": "spp", "hidden": 64, "spp_levels": [1, 2]}
@@ -13,6 +20,8 @@ SMALL = {"head": "spp", "hidden": 64, "spp_levels": [1, 2]}
 
 def tiny_config(data, scene, out, **overrides) -> TrainConfig:
     """Return a TrainConfig of a 2-epoch CPU run on the tiny scene (32 crops, batch 8)."""
+    from hgloc.train import TrainConfig
+
     base = dict(
         data=str(data), scene=scene, out=str(out), model_options=SMALL, encoder_weights=None,
         crop_size=(32, 32), batch_size=8, epochs=2, workers=0, eval_every=0, progress=False,
@@ -28,11 +37,15 @@ def train_cli(data, scene, out, *extra) -> list[str]:
             *extra]  # fmt: skip
 
 
-def tiny_checkpoint(tiny_data, path, tweak=None, **extra):
+def tiny_checkpoint(tiny_data, path, tweak=None, *, epoch: int = 1, **extra):
     """Write an untrained tiny model's checkpoint with the tiny scene's stats; return ``path``.
 
-    ``tweak(model)`` may change the weights first; ``extra`` goes into the checkpoint.
+    Crop 32, image size 32. ``tweak(model)`` may change the weights first; ``extra`` goes
+    into the checkpoint.
     """
+    import torch
+
+    from hgloc.checkpoint import atomic_save, make_checkpoint
     from hgloc.data.shards import load_manifest
     from hgloc.models import build_model
 
@@ -45,7 +58,19 @@ def tiny_checkpoint(tiny_data, path, tweak=None, **extra):
     if tweak is not None:
         tweak(model)
     stats = {"mean": manifest["mean"], "std": manifest["std"]}
-    ckpt = make_checkpoint(model.eval(), stats=stats, crop_size=(32, 32), scene=scene, epoch=1,
-                           image_size=32, **extra)  # fmt: skip
+    ckpt = make_checkpoint(model.eval(), stats=stats, crop_size=(32, 32), scene=scene,
+                           epoch=epoch, image_size=32, **extra)  # fmt: skip
     atomic_save(ckpt, path)
     return path
+
+
+def temps(folder: Path) -> list[str]:
+    """Return the names of the temporary files (``.<name>.tmp-<pid><suffix>``) in ``folder``."""
+    return sorted(p.name for p in folder.iterdir() if ".tmp-" in p.name)
+
+
+def dead_pid() -> int:
+    """The pid of a process that has ended (and been reaped)."""
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid

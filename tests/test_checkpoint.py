@@ -7,10 +7,10 @@ import os
 import pickle
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 import torch
+from helpers import dead_pid, temps
 
 import hgloc.checkpoint as checkpoint
 from hgloc.checkpoint import (
@@ -45,16 +45,6 @@ def ckpt_of(model: torch.nn.Module) -> dict:
     return make_checkpoint(
         model, stats={"mean": [0.5] * 3, "std": [0.2] * 3}, crop_size=(8, 8), scene="s", epoch=1
     )
-
-
-def dead_pid() -> int:
-    proc = subprocess.Popen([sys.executable, "-c", "pass"])
-    proc.wait()
-    return proc.pid
-
-
-def temps(folder: Path) -> list[str]:
-    return sorted(p.name for p in folder.iterdir() if ".tmp-" in p.name)
 
 
 # -- unreadable files ---------------------------------------------------------------------

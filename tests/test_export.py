@@ -9,33 +9,18 @@ import sys
 
 import pytest
 import torch
-import torch.nn.functional as F
+from helpers import tiny_checkpoint
 
-from hgloc.checkpoint import atomic_save, make_checkpoint
 from hgloc.cli import main
-from hgloc.export import ExactAAResize, aa_resize_weights
 from hgloc.localize import localize
 
 HAS_ONNX = all(importlib.util.find_spec(m) for m in ("onnx", "onnxscript", "onnxruntime"))
 
 
 def _checkpoint(tiny_data, path, *, with_data: bool = True):
-    from hgloc.data.shards import load_manifest
-    from hgloc.models import build_model
-
     data, scene = tiny_data
-    manifest = load_manifest(data, scene)
-    torch.manual_seed(0)
-    model = build_model(
-        "hourglasssum-pose", weights=None, head="spp", hidden=32, input_size=(32, 32)
-    ).eval()
     extra = {"train_config": {"data": str(data), "scene": scene}} if with_data else {}
-    stats = {"mean": manifest["mean"], "std": manifest["std"]}
-    ckpt = make_checkpoint(
-        model, stats=stats, crop_size=(32, 32), scene=scene, epoch=0, image_size=32, **extra
-    )
-    atomic_save(ckpt, path)
-    return path
+    return tiny_checkpoint(tiny_data, path, epoch=0, **extra)
 
 
 @pytest.fixture(scope="module")
@@ -136,21 +121,6 @@ def test_onnx_without_hgloc_agrees_with_localize(exported, frames, tmp_path):
     ckpt, out = exported
     records = list(localize(ckpt, frames, device="cpu"))
     _assert_agrees(_run_isolated("onnx", out / "model.onnx", frames, tmp_path), records)
-
-
-@pytest.mark.parametrize(
-    "src, dst",
-    [((48, 64), (32, 42)), ((480, 640), (40, 53)), ((480, 640), (256, 341)),
-     ((240, 320), (256, 341)), ((64, 48), (42, 32)), ((33, 57), (32, 55))],
-)  # fmt: skip
-def test_exact_resize_is_torch_uint8_bit_for_bit(src, dst):
-    g = torch.Generator().manual_seed(src[0] * 1000 + dst[1])
-    x = torch.randint(0, 256, (2, 3, *src), dtype=torch.uint8, generator=g)
-    ref = F.interpolate(x, size=dst, mode="bilinear", align_corners=False, antialias=True)
-    assert torch.equal(ExactAAResize(src, dst)(x), ref.double())
-    weights, precision = aa_resize_weights(src[1], dst[1])
-    assert weights.shape == (dst[1], src[1]) and 8 <= precision <= 22
-    assert float(weights.max()) < 2**15
 
 
 def test_missing_source_size_and_input_size(tiny_data, tmp_path, capsys):

@@ -14,7 +14,8 @@ from pathlib import Path
 import pytest
 
 from hgloc.errors import HglocError, Preempted
-from hgloc.preempt import Job, resume_command, run_jobs, train_argv, visible_gpus
+from hgloc.jobs import Job, run_jobs, visible_gpus
+from hgloc.preempt import resume_command, train_argv
 from hgloc.train import TrainConfig
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
@@ -135,7 +136,7 @@ PARENT = r"""
 import sys
 from pathlib import Path
 from hgloc.errors import Preempted
-from hgloc.preempt import Job, run_jobs
+from hgloc.jobs import Job, run_jobs
 
 folder = Path(sys.argv[1])
 child = (
@@ -192,7 +193,7 @@ def test_a_child_is_stopped_when_its_recipe_dies(tmp_path):
     parent = (
         "import sys\n"
         "from pathlib import Path\n"
-        "from hgloc.preempt import Job, run_jobs\n"
+        "from hgloc.jobs import Job, run_jobs\n"
         f"run_jobs([Job('orphan', [sys.executable, {str(script)!r}, {str(tmp_path)!r}],"
         f" Path({str(tmp_path)!r}, 'orphan.log'))], 1, [])\n"
     )

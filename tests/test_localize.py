@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 import torch
+from helpers import tiny_checkpoint
 from torchvision.io import encode_png
 
-from hgloc.checkpoint import atomic_save, make_checkpoint
 from hgloc.cli import main
 from hgloc.localize import MAX_ASPECT, check_image, localize
 from hgloc.posefile import read_poses
@@ -21,24 +21,7 @@ from hgloc.posefile import read_poses
 @pytest.fixture(scope="module")
 def ckpt(tiny_data, tmp_path_factory):
     """An untrained model's checkpoint on the tiny scene's stats: crop 32, image size 32."""
-    from hgloc.data.shards import load_manifest
-    from hgloc.models import build_model
-
-    data, scene = tiny_data
-    manifest = load_manifest(data, scene)
-    torch.manual_seed(0)
-    model = build_model(
-        "hourglasssum-pose", weights=None, head="spp", hidden=32, input_size=(32, 32)
-    ).eval()
-    path = tmp_path_factory.mktemp("localize") / "model.pt"
-    stats = {"mean": manifest["mean"], "std": manifest["std"]}
-    atomic_save(
-        make_checkpoint(
-            model, stats=stats, crop_size=(32, 32), scene=scene, epoch=0, image_size=32
-        ),
-        path,
-    )
-    return path
+    return tiny_checkpoint(tiny_data, tmp_path_factory.mktemp("localize") / "model.pt", epoch=0)
 
 
 @pytest.fixture(scope="module")

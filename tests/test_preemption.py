@@ -34,6 +34,7 @@ from pathlib import Path
 marks, modes, argv = Path(sys.argv[1]), sys.argv[2].split(","), sys.argv[3:]
 import torch
 import hgloc.checkpoint as C
+import hgloc.loop as L
 import hgloc.train as T
 from hgloc.cli import main
 
@@ -49,7 +50,7 @@ rank = os.environ.get("RANK", "0")
 for mode in modes:
     name, _, arg = mode.partition("=")
     if name == "stop-check-every":  # under torchrun: agree on stopping after every step
-        T.STOP_CHECK_EVERY = int(arg)
+        L.STOP_CHECK_EVERY = int(arg)
     if name == "pause-step":  # pause before the Nth training step of this process
         at, _, only = arg.partition("@")
         if only in ("", rank):
@@ -61,12 +62,12 @@ for mode in modes:
                 return forward(self, x)
             T.TrainAugment.forward = patched
     if name == "hang-epoch":  # hang when the epoch starts (the test kills the process)
-        epoch = T._Run.epoch
+        epoch = L.Run.epoch
         def hang(self, e, at=int(arg), epoch=epoch):
             if e == at:
                 wait_for("epoch")
             return epoch(self, e)
-        T._Run.epoch = hang
+        L.Run.epoch = hang
     if name == "slow-last-write":  # write half of last.pt, then wait (the test signals)
         save = C._torch_save
         def slow(obj, tmp, save=save):

@@ -85,19 +85,19 @@ def test_holdout_rules():
 
 
 def test_val_auto_never_trains_on_a_held_out_frame(tiny_data, tmp_path, monkeypatch):
-    import hgloc.train as train_module
+    import hgloc.loop as loop_module
 
     data, scene = tiny_data
     full = ShardDataset(data, scene, "train")
     seq, frame = full.frame_ids()
     seen = []
-    real_loader = train_module._loader
+    real_loader = loop_module.epoch_loader
 
     def spy(ds, *args, **kwargs):
         seen.append(ds)
         return real_loader(ds, *args, **kwargs)
 
-    monkeypatch.setattr(train_module, "_loader", spy)
+    monkeypatch.setattr(loop_module, "epoch_loader", spy)
     run = train(_config(data, scene, tmp_path / "v", val="auto", epochs=3))
     trained = set(np.asarray(seen[0].indices).tolist())
     split = holdout(seq, frame, "auto")

@@ -59,12 +59,15 @@ def _backproject(depth_mm: np.ndarray, world_from_cam: np.ndarray, K: np.ndarray
     return cam @ world_from_cam[:3, :3].T + world_from_cam[:3, 3], (v, u)
 
 
+def _small(out, **kwargs) -> Path:
+    """The small two-sequence scene (seq-01 train, seq-02 test) under ``out``."""
+    base = {"train_seqs": (1,), "test_seqs": (2,), "frames": FRAMES, "image_size": SMALL}
+    return synth_scene(out, progress=False, **{**base, **kwargs})
+
+
 @pytest.fixture(scope="module")
 def small_scene(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("synth")
-    return synth_scene(
-        out, train_seqs=(1,), test_seqs=(2,), frames=FRAMES, image_size=SMALL, progress=False
-    )
+    return _small(tmp_path_factory.mktemp("synth"))
 
 
 def _read_frame(seq_dir: Path, index: int):
@@ -194,24 +197,9 @@ def test_trajectory_is_smooth_and_inside_the_room():
 
 
 def test_same_seed_same_bytes_other_seed_differs(tmp_path, small_scene):
-    again = synth_scene(
-        tmp_path / "a",
-        train_seqs=(1,),
-        test_seqs=(2,),
-        frames=FRAMES,
-        image_size=SMALL,
-        progress=False,
-    )
+    again = _small(tmp_path / "a")
     assert _tree(again) == _tree(small_scene)
-    other = synth_scene(
-        tmp_path / "b",
-        train_seqs=(1,),
-        test_seqs=(2,),
-        frames=FRAMES,
-        image_size=SMALL,
-        seed=1,
-        progress=False,
-    )
+    other = _small(tmp_path / "b", seed=1)
     first, second = _tree(small_scene), _tree(other)
     assert first.keys() == second.keys()
     for name in first:
@@ -220,15 +208,7 @@ def test_same_seed_same_bytes_other_seed_differs(tmp_path, small_scene):
 
 
 def test_zipped_layout_matches_folders(tmp_path, small_scene):
-    archive = synth_scene(
-        tmp_path,
-        train_seqs=(1,),
-        test_seqs=(2,),
-        frames=FRAMES,
-        image_size=SMALL,
-        zipped=True,
-        progress=False,
-    )
+    archive = _small(tmp_path, zipped=True)
     assert archive == tmp_path / "synthroom.zip"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["synthroom.zip"]
     folder = _tree(small_scene)
@@ -247,15 +227,7 @@ def test_zipped_layout_matches_folders(tmp_path, small_scene):
                 assert sorted(members) == sorted(f"{seq}/{n}" for n in _frame_names(FRAMES))
                 for name in members:
                     assert inner.read(name) == folder[name], name
-    again = synth_scene(
-        tmp_path / "again",
-        train_seqs=(1,),
-        test_seqs=(2,),
-        frames=FRAMES,
-        image_size=SMALL,
-        zipped=True,
-        progress=False,
-    )
+    again = _small(tmp_path / "again", zipped=True)
     assert again.read_bytes() == archive.read_bytes()
 
 

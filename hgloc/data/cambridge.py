@@ -28,6 +28,7 @@ import zipfile
 from collections.abc import Iterable
 from pathlib import Path
 
+from hgloc.data.fields import parse_numbers
 from hgloc.data.imagelist import ImageListScene, Row, canonical_qt
 from hgloc.data.sources import (
     Archive,
@@ -149,15 +150,7 @@ def _parse_row(fields: list[str], at: str) -> Row:
             f"{at}: expected 8 values (image X Y Z W P Q R), got {len(fields)}: "
             f"{' '.join(fields)!r}"
         )
-    values = []
-    for col, text in zip("XYZWPQR", fields[1:]):
-        try:
-            v = float(text)
-        except ValueError:
-            raise DataError(f"{at}: {col} is not a number: {text!r}") from None
-        if not math.isfinite(v):
-            raise DataError(f"{at}: {col} is not finite: {text!r}")
-        values.append(v)
+    values = parse_numbers(fields[1:], at, "XYZWPQR")
     centre, q = values[:3], values[3:]
     norm = math.sqrt(sum(v * v for v in q))
     if abs(norm - 1) > UNIT_TOLERANCE:

@@ -1,7 +1,13 @@
-"""Image decoding shared by ``prepare`` and ``localize``: one decoder for colour, one for depth."""
+"""Image decoding shared by ``prepare`` and ``localize``: one decoder for colour, one for depth.
+
+:func:`read_image` is localize's reader of an image file: :func:`decode_color` with the
+refusals a photo needs (a depth map, an animation) and messages that do not name the file.
+"""
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hgloc.errors import DataError
@@ -10,7 +16,11 @@ if TYPE_CHECKING:
     import numpy as np
     import torch
 
-__all__ = ["decode_color", "decode_depth"]
+__all__ = ["decode_color", "decode_depth", "read_image"]
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# torchvision's messages start with the C++ function and source location: drop those.
+_CPP_LOCATION = re.compile(r"\b[\w:<>]+, /\S+\.(?:cpp|h):\d+, ")
 
 
 def _bytes_tensor(data: bytes, name: str):
@@ -59,3 +69,50 @@ def decode_depth(data: bytes, name: str = "depth") -> np.ndarray:
             f"{name}: depth must be a 1-channel 16-bit PNG, got {img.shape[0]} channel(s) of {img.dtype}"
         )
     return img[0].numpy()
+
+
+def _png_depth_and_colour(data: bytes) -> tuple[int, int] | None:
+    """Return ``(bit depth, colour type)`` from a PNG's IHDR chunk, or None if not a PNG."""
+    if len(data) < 26 or not data.startswith(_PNG_SIGNATURE) or data[12:16] != b"IHDR":
+        return None
+    return data[24], data[25]
+
+
+def read_image(path) -> torch.Tensor:
+    """Return the RGB image ``(3, H, W)`` uint8 of the file at ``path``.
+
+    Raises:
+        DataError: with a message (not naming the file) saying why it cannot be read:
+            a directory, missing, unreadable, empty, not a decodable image, a depth map,
+            an animation.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except IsADirectoryError:
+        raise DataError("is a directory") from None
+    except FileNotFoundError:
+        raise DataError("no such file") from None
+    except PermissionError:
+        raise DataError("cannot read: permission denied") from None
+    except OSError as err:
+        raise DataError(f"cannot read: {err.strerror or err}") from None
+    if not data:
+        raise DataError("empty file")
+    png = _png_depth_and_colour(data)
+    if png is not None and png[0] == 16 and png[1] in (0, 4):  # grey or grey + alpha
+        raise DataError(
+            "not an 8-bit colour image: a 16-bit single-channel PNG (a depth map?); "
+            "colour images (8- or 16-bit) are accepted"
+        )
+    name = str(path)
+    try:
+        rgb = decode_color(data, name)
+    except DataError as err:
+        msg = str(err).removeprefix(f"{name}: ")
+        raise DataError(_CPP_LOCATION.sub("", msg)) from None
+    except Exception as err:  # torchvision raises a variety of types
+        raise DataError(f"cannot decode image ({type(err).__name__}: {err})") from None
+    if rgb.ndim != 3:  # an animated GIF decodes to (frames, 3, H, W)
+        raise DataError(f"an animation of {rgb.shape[0]} frames, not a single image")
+    return rgb

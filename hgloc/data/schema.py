@@ -23,7 +23,7 @@ import h5py
 import numpy as np
 
 from hgloc.errors import DataError
-from hgloc.utils import atomic_write
+from hgloc.files import atomic_write
 
 __all__ = [
     "MANIFEST_NAME",

@@ -4,8 +4,10 @@ the package's scene writer (:mod:`hgloc.synth.writer`)."""
 from __future__ import annotations
 
 import io
+import json
 from pathlib import Path
 
+import h5py
 import numpy as np
 from PIL import Image
 from scipy.spatial.transform import Rotation
@@ -66,3 +68,14 @@ def write_zip(root: Path, name: str, files: dict, deflate_seqs=(3,)) -> Path:
     """Write the official layout: name.zip holding name/*Split.txt and name/seq-XX.zip."""
     deflate = [f"seq-{s:02d}" for s in deflate_seqs]
     return write_tree(root / f"{name}.zip", group_files(files), "nested-zip", deflate=deflate)
+
+
+def read_manifest(folder: Path) -> dict:
+    """The ``manifest.json`` that ``hgloc prepare`` wrote in a scene's output folder."""
+    return json.loads((folder / "manifest.json").read_text())
+
+
+def read_shard(folder: Path, split: str) -> dict:
+    """Every dataset of a split's first shard, as numpy arrays."""
+    with h5py.File(folder / f"{split}-00000.h5") as f:
+        return {k: f[k][()] for k in f}

@@ -3,15 +3,13 @@ archives read in place, detection."""
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
-import h5py
 import numpy as np
 import pytest
 import torch
-from scene_tree import png_bytes
+from scene_tree import png_bytes, read_manifest, read_shard
 
 from hgloc.data.cambridge import format_dataset, parse_dataset, to_pose
 from hgloc.data.prepare import prepare
@@ -51,20 +49,14 @@ def write_scene(root: Path, files: dict, name: str = "ShopFacade", zipped: bool 
     return root
 
 
-def shards(out: Path, split: str) -> dict:
-    with h5py.File(out / f"{split}-00000.h5") as f:
-        return {k: f[k][()] for k in f}
-
-
-def manifest(out: Path) -> dict:
-    return json.loads((out / "manifest.json").read_text())
-
-
 def test_hand_computed_poses_are_the_conjugate_rotation_and_the_centre(tmp_path):
     root = write_scene(tmp_path / "src", scene_files())
     (m,) = prepare(root, tmp_path / "out", **OPTS)  # format detected
-    assert manifest(m.parent)["dataset"] == "cambridge" and manifest(m.parent)["units"] == "m"
-    got = shards(m.parent, "train")
+    assert (
+        read_manifest(m.parent)["dataset"] == "cambridge"
+        and read_manifest(m.parent)["units"] == "m"
+    )
+    got = read_shard(m.parent, "train")
     assert got["seq"].tolist() == [1, 1, 2] and got["frame"].tolist() == [1, 2, 7]
     # 90 degrees about z world-to-camera: camera-to-world is -90 degrees about z.
     np.testing.assert_allclose(got["q"][1], [S, 0, 0, -S], atol=1e-6)
@@ -78,10 +70,10 @@ def test_hand_computed_poses_are_the_conjugate_rotation_and_the_centre(tmp_path)
     np.testing.assert_allclose(T[:3, 1], [-0.015836, 0.044984, -0.998862], atol=1e-5)
     np.testing.assert_allclose(T[:3, 3], SHOP_C, atol=1e-5)
     assert (got["q"][:, 0] >= 0).all()
-    test = shards(m.parent, "test")
+    test = read_shard(m.parent, "test")
     # 180 degrees about x is its own inverse; with w = 0 the sign is free.
     np.testing.assert_allclose(np.abs(test["q"][0]), [0, 1, 0, 0], atol=1e-6)
-    m = manifest(m.parent)
+    m = read_manifest(m.parent)
     assert m["splits"]["test"]["names"] == ["seq3/frame00000.png"]
     assert m["splits"]["train"]["sequences"] == [1, 2] and m["source"]["layout"] == "folder"
     assert m["default_beta"] > 0
@@ -105,7 +97,7 @@ def test_crlf_bom_extra_headers_and_blank_lines_read_the_same(tmp_path):
     files["dataset_test.txt"] = b"\n".join(files["dataset_test.txt"].splitlines()[3:])  # no header
     odd = prepare(write_scene(tmp_path / "b", files), tmp_path / "ob", **OPTS)[0]
     for split in ("train", "test"):
-        a, b = shards(plain.parent, split), shards(odd.parent, split)
+        a, b = read_shard(plain.parent, split), read_shard(odd.parent, split)
         for key in ("images", "q", "t", "seq", "frame"):
             np.testing.assert_array_equal(a[key], b[key])
 
@@ -135,7 +127,7 @@ def test_a_bad_row_fails_naming_the_line_or_is_skipped(case, tmp_path):
     assert "dataset_train.txt:7: " in str(err.value) and problem in str(err.value)
     assert not (tmp_path / "out" / "ShopFacade" / "manifest.json").exists()
     prepare(root, tmp_path / "out", on_error="skip", **OPTS)
-    m = manifest(tmp_path / "out" / "ShopFacade")
+    m = read_manifest(tmp_path / "out" / "ShopFacade")
     assert m["splits"]["train"]["frames"] == len(TRAIN)
     [entry] = m["skipped"]
     assert entry["file"] == "dataset_train.txt:7" and entry["seq"] is None
@@ -149,7 +141,7 @@ def test_missing_image_fails_or_is_skipped(tmp_path):
     with pytest.raises(DataError, match=r"missing file .*ShopFacade/seq1/frame00002\.png"):
         prepare(root, tmp_path / "out", **OPTS)
     prepare(root, tmp_path / "out", on_error="skip", **OPTS)
-    m = manifest(tmp_path / "out" / "ShopFacade")
+    m = read_manifest(tmp_path / "out" / "ShopFacade")
     [entry] = m["skipped"]
     assert (entry["seq"], entry["frame"], entry["file"]) == (1, 2, "seq1/frame00002.png")
     assert m["splits"]["train"]["frames"] == 2
@@ -171,10 +163,10 @@ def test_official_archive_read_in_place_gives_the_same_shards(tmp_path):
     assert sorted(p.name for p in root.iterdir()) == ["ShopFacade.zip"]
     (zipped,) = prepare(root, tmp_path / "ob", **OPTS)
     for split in ("train", "test"):
-        a, b = shards(folder.parent, split), shards(zipped.parent, split)
+        a, b = read_shard(folder.parent, split), read_shard(zipped.parent, split)
         for key in a:
             np.testing.assert_array_equal(a[key], b[key])
-    m = manifest(zipped.parent)
+    m = read_manifest(zipped.parent)
     assert m["source"]["layout"] == "zip" and m["source"]["path"].endswith("ShopFacade.zip")
     files = scene_files()
     del files["seq1/frame00001.png"]
@@ -199,7 +191,7 @@ def test_detection_and_ambiguity(tmp_path, chess_files):
     assert "more than one kind of dataset" in msg and "--format 7scenes|cambridge" in msg
     assert "chess" in msg and "ShopFacade" in msg
     (m,) = prepare(root, tmp_path / "o3", format="7scenes", **OPTS)
-    assert manifest(m.parent)["dataset"] == "7scenes"
+    assert read_manifest(m.parent)["dataset"] == "7scenes"
     with pytest.raises(ValueError, match="--depth does not apply to --format cambridge"):
         prepare(root, tmp_path / "o4", format="cambridge", depth=True, **OPTS)
     with pytest.raises(ValueError, match="--test-glob does not apply"):
@@ -218,7 +210,7 @@ def test_workers_and_reruns(tmp_path):
     (one,) = prepare(root, tmp_path / "o1", **OPTS)
     (two,) = prepare(root, tmp_path / "o2", **{**OPTS, "workers": 2})
     for split in ("train", "test"):
-        a, b = shards(one.parent, split), shards(two.parent, split)
+        a, b = read_shard(one.parent, split), read_shard(two.parent, split)
         for key in a:
             np.testing.assert_array_equal(a[key], b[key])
     # A changed pose in dataset_test.txt rebuilds the test shard only (poses are inputs).
@@ -232,4 +224,4 @@ def test_workers_and_reruns(tmp_path):
     prepare(folder, tmp_path / "o3", **OPTS)
     after = {p.name: p.stat().st_mtime_ns for p in m.parent.iterdir()}
     assert {k for k in after if after[k] != before[k]} == {"test-00000.h5", "manifest.json"}
-    np.testing.assert_allclose(shards(m.parent, "test")["t"][0], [0, 0, 2.5])
+    np.testing.assert_allclose(read_shard(m.parent, "test")["t"][0], [0, 0, 2.5])

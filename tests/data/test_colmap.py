@@ -3,14 +3,12 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
-import h5py
 import numpy as np
 import pytest
-from scene_tree import png_bytes
+from scene_tree import png_bytes, read_manifest, read_shard
 from scipy.spatial.transform import Rotation
 
 from hgloc.cli import main
@@ -51,19 +49,10 @@ def colmap_project(root: Path, binary: bool = True) -> Path:
     return root
 
 
-def read(out: Path, split: str) -> dict:
-    with h5py.File(out / f"{split}-00000.h5") as f:
-        return {k: f[k][()] for k in f}
-
-
-def manifest(out: Path) -> dict:
-    return json.loads((out / "manifest.json").read_text())
-
-
 def check_poses(out: Path, q: np.ndarray, t: np.ndarray, scale: float = 1.0) -> None:
-    m = manifest(out)
+    m = read_manifest(out)
     for split in ("train", "test"):
-        got = read(out, split)
+        got = read_shard(out, split)
         idx = [NAMES.index(n) for n in m["splits"][split]["names"]]
         dots = np.abs((got["q"].astype(np.float64) * q[idx]).sum(axis=1))
         np.testing.assert_allclose(dots, 1.0, atol=1e-6)  # same rotation, up to sign
@@ -76,7 +65,7 @@ def test_model_written_by_pycolmap_round_trips_through_prepare(binary, tmp_path)
     root = colmap_project(tmp_path / "proj", binary=binary)
     (m,) = prepare(root, tmp_path / "out", test_list=root / "test.txt", **OPTS)  # detected
     assert m == tmp_path / "out" / "proj" / "manifest.json"
-    man = manifest(m.parent)
+    man = read_manifest(m.parent)
     assert man["dataset"] == "colmap" and man["units"] == "model units"
     assert man["splits"]["test"]["names"] == ["query/img_a.png", "query/img_b.png"]
     assert man["splits"]["train"]["names"] == NAMES[:3]
@@ -84,7 +73,7 @@ def test_model_written_by_pycolmap_round_trips_through_prepare(binary, tmp_path)
     assert man["source"]["images"] == str((root / "images").resolve())
     check_poses(m.parent, *known_poses())
     # db/seq1, db/seq2 -> sequences 1 and 2 (their digits); query/ -> its own sequence.
-    assert read(m.parent, "train")["seq"].tolist() == [1, 1, 2]
+    assert read_shard(m.parent, "train")["seq"].tolist() == [1, 1, 2]
 
 
 def test_old_text_model_without_rigs_and_frames(tmp_path):
@@ -103,15 +92,17 @@ def test_scale_doubles_translations(tmp_path):
     pytest.importorskip("pycolmap")
     root = colmap_project(tmp_path / "proj")
     (m,) = prepare(root, tmp_path / "out", test_glob="query/*", scale=2.0, **OPTS)
-    assert manifest(m.parent)["units"] == "m"
+    assert read_manifest(m.parent)["units"] == "m"
     check_poses(m.parent, *known_poses(), scale=2.0)
     (m1,) = prepare(root, tmp_path / "out1", test_glob="query/*", **OPTS)
     np.testing.assert_allclose(
-        read(m.parent, "train")["t"], 2 * read(m1.parent, "train")["t"], rtol=1e-6
+        read_shard(m.parent, "train")["t"], 2 * read_shard(m1.parent, "train")["t"], rtol=1e-6
     )
-    np.testing.assert_array_equal(read(m.parent, "train")["q"], read(m1.parent, "train")["q"])
-    assert manifest(m.parent)["default_beta"] == pytest.approx(
-        2 * manifest(m1.parent)["default_beta"], rel=0.06
+    np.testing.assert_array_equal(
+        read_shard(m.parent, "train")["q"], read_shard(m1.parent, "train")["q"]
+    )
+    assert read_manifest(m.parent)["default_beta"] == pytest.approx(
+        2 * read_manifest(m1.parent)["default_beta"], rel=0.06
     )  # beta scales with the units (two significant digits)
     with pytest.raises(ValueError, match="--scale must be a positive number"):
         prepare(root, tmp_path / "o2", test_glob="query/*", scale=-1.0, **OPTS)
@@ -142,7 +133,7 @@ def test_missing_image_fails_or_is_skipped(tmp_path):
     with pytest.raises(DataError, match="missing file .*img_002.png"):
         prepare(root, tmp_path / "out", test_glob="query/*", **OPTS)
     (m,) = prepare(root, tmp_path / "out", test_glob="query/*", on_error="skip", **OPTS)
-    man = manifest(m.parent)
+    man = read_manifest(m.parent)
     assert [e["file"] for e in man["skipped"]] == [NAMES[1]]
     assert man["splits"]["train"]["names"] == [NAMES[0], NAMES[2]]
 
@@ -184,13 +175,13 @@ def test_pose_list_round_trips_and_scales(tmp_path):
     (m,) = prepare(None, tmp_path / "out", poses=root / "poses.txt", images=root / "images",
                    test_glob="query/*", **OPTS)  # fmt: skip
     assert m.parent.name == "myroom"  # the pose file's folder
-    man = manifest(m.parent)
+    man = read_manifest(m.parent)
     assert man["dataset"] == "poses" and man["units"] == "m"
     check_poses(m.parent, *known_poses())
     (m2,) = prepare(
         root, tmp_path / "o2", test_glob="query/*", scale=2.0, scenes=["other"], **OPTS
     )  # fmt: skip  (format detected from poses.txt beside images/)
-    assert m2.parent.name == "other" and manifest(m2.parent)["dataset"] == "poses"
+    assert m2.parent.name == "other" and read_manifest(m2.parent)["dataset"] == "poses"
     check_poses(m2.parent, *known_poses(), scale=2.0)
     with pytest.raises(DataError, match="leak"):
         prepare(root, tmp_path / "o3", **OPTS)

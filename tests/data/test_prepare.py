@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -14,7 +13,15 @@ import h5py
 import numpy as np
 import pytest
 import torch
-from scene_tree import FRAMES, SIZE, png_bytes, random_pose, write_folder, write_zip
+from scene_tree import (
+    FRAMES,
+    SIZE,
+    png_bytes,
+    random_pose,
+    read_manifest,
+    write_folder,
+    write_zip,
+)
 
 from hgloc.data.prepare import prepare
 from hgloc.data.sevenscenes import format_pose, format_split
@@ -44,10 +51,6 @@ def assert_same_shards(a: Path, b: Path) -> None:
             np.testing.assert_array_equal(sa[name][k], sb[name][k], err_msg=f"{name}/{k}")
 
 
-def manifest(scene_dir: Path) -> dict:
-    return json.loads((scene_dir / "manifest.json").read_text())
-
-
 def comparable(m: dict) -> dict:
     """A manifest without what legitimately differs between layouts (source, fingerprints)."""
     m = {k: v for k, v in m.items() if k != "source"}
@@ -63,7 +66,7 @@ def mtimes(scene_dir: Path) -> dict:
 
 
 def test_counts_shapes_and_manifest(prepared):
-    m = manifest(prepared / "chess")
+    m = read_manifest(prepared / "chess")
     assert m["schema_version"] == 1 and m["scene"] == "chess"
     assert m["image_size"] == [256, 341]  # 80x60 -> smaller side 256, aspect kept
     assert m["splits"]["train"]["frames"] == N_TRAIN and m["splits"]["test"]["frames"] == N_TEST
@@ -100,7 +103,7 @@ def test_stats_equal_direct_numpy_over_train(prepared):
     shards = read_shards(prepared / "chess")
     imgs = np.concatenate([v["images"] for k, v in shards.items() if k.startswith("train")])
     x = imgs.reshape(-1, 3).astype(np.float64) / 255
-    m = manifest(prepared / "chess")
+    m = read_manifest(prepared / "chess")
     np.testing.assert_allclose(m["mean"], x.mean(0), rtol=1e-10)
     np.testing.assert_allclose(m["std"], x.std(0), rtol=1e-10)
 
@@ -115,9 +118,9 @@ def test_depth_rescaled_nearest_invalid_zero(prepared, chess_files):
 def test_zip_layout_gives_identical_shards(prepared, zip_root, tmp_path):
     prepare(zip_root, tmp_path / "out", **OPTS)
     assert_same_shards(prepared / "chess", tmp_path / "out" / "chess")
-    mz = manifest(tmp_path / "out" / "chess")
+    mz = read_manifest(tmp_path / "out" / "chess")
     assert mz["source"]["layout"] == "zip"
-    assert comparable(mz) == comparable(manifest(prepared / "chess"))
+    assert comparable(mz) == comparable(read_manifest(prepared / "chess"))
 
 
 def test_workers_two_matches_in_process(prepared, zip_root, tmp_path):
@@ -180,7 +183,7 @@ def test_resume_after_kill_equals_clean_run(folder_root, tmp_path, prepared):
     assert (out / "chess" / "train-00000.h5").stat().st_mtime_ns == first  # reused
     assert not any(".tmp-" in p.name for p in (out / "chess").iterdir())
     assert_same_shards(prepared / "chess", out / "chess")
-    assert comparable(manifest(out / "chess")) == comparable(manifest(prepared / "chess"))
+    assert comparable(read_manifest(out / "chess")) == comparable(read_manifest(prepared / "chess"))
 
 
 # -- bad input ----------------------------------------------------------------------------
@@ -230,12 +233,17 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("case", sorted(CASES))
-def test_bad_frame_fails_naming_file(case, chess_files, tmp_path):
+def _bad_source(case: str, chess_files, tmp_path: Path) -> tuple[Path, str, str]:
+    """The chess tree with ``CASES[case]`` applied to frame 1: ``(root, suffix, problem)``."""
     mutate, suffix, problem = CASES[case]
     files = dict(chess_files[0])
     mutate(files)
-    root = write_folder(tmp_path / "src", "chess", files).parent
+    return write_folder(tmp_path / "src", "chess", files).parent, suffix, problem
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_bad_frame_fails_naming_file(case, chess_files, tmp_path):
+    root, suffix, problem = _bad_source(case, chess_files, tmp_path)
     with pytest.raises(DataError) as err:
         prepare(root, tmp_path / "out", **OPTS)
     msg = str(err.value)
@@ -245,12 +253,9 @@ def test_bad_frame_fails_naming_file(case, chess_files, tmp_path):
 
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_bad_frame_skipped_and_listed(case, chess_files, tmp_path):
-    mutate, suffix, problem = CASES[case]
-    files = dict(chess_files[0])
-    mutate(files)
-    root = write_folder(tmp_path / "src", "chess", files).parent
+    root, suffix, problem = _bad_source(case, chess_files, tmp_path)
     prepare(root, tmp_path / "out", **{**OPTS, "on_error": "skip"})
-    m = manifest(tmp_path / "out" / "chess")
+    m = read_manifest(tmp_path / "out" / "chess")
     assert m["splits"]["train"]["frames"] == N_TRAIN - 1
     [entry] = m["skipped"]
     assert (entry["split"], entry["seq"], entry["frame"]) == ("train", 1, 1)
@@ -293,7 +298,7 @@ def test_broken_sequence_zip(zip_root, tmp_path):
     with pytest.raises(DataError, match="seq-01.zip"):
         prepare(zip_root, tmp_path / "out", **OPTS)
     prepare(zip_root, tmp_path / "out", **{**OPTS, "on_error": "skip"})
-    m = manifest(tmp_path / "out" / "chess")
+    m = read_manifest(tmp_path / "out" / "chess")
     assert m["splits"]["train"]["frames"] == len(FRAMES[2])
     [entry] = m["skipped"]
     assert entry["seq"] == 1 and entry["frame"] is None and "seq-01.zip" in entry["reason"]
@@ -337,7 +342,7 @@ def test_all_scenes_by_default_and_by_name(tmp_path, chess_files):
     write_zip(tmp_path / "src", "fire", files)
     out = prepare(tmp_path / "src", tmp_path / "out", **OPTS)
     assert out == [tmp_path / "out" / s / "manifest.json" for s in ("chess", "fire")]
-    assert manifest(tmp_path / "out" / "fire")["splits"]["test"]["frames"] == 6
+    assert read_manifest(tmp_path / "out" / "fire")["splits"]["test"]["frames"] == 6
     assert prepare(tmp_path / "src", tmp_path / "o2", scenes="fire", **OPTS) == [
         tmp_path / "o2" / "fire" / "manifest.json"
     ]

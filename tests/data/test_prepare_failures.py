@@ -18,13 +18,15 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from test_prepare import OPTS, assert_same_shards, comparable, manifest
+from helpers import dead_pid, temps
+from scene_tree import read_manifest
+from test_prepare import OPTS, assert_same_shards, comparable
 
 import hgloc.data.guard as G
 from hgloc.cli import main
 from hgloc.data.prepare import prepare
 from hgloc.errors import DiskFullError, FolderBusyError, HglocError
-from hgloc.utils import LOCK_NAME, folder_lock
+from hgloc.files import LOCK_NAME, folder_lock
 
 REPO = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
@@ -41,16 +43,6 @@ def cli(root: Path, out: Path, *extra: str) -> subprocess.CompletedProcess:
 
 def digests(folder: Path) -> dict:
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir())}
-
-
-def temps(folder: Path) -> list[str]:
-    return sorted(p.name for p in folder.iterdir() if ".tmp-" in p.name)
-
-
-def dead_pid() -> int:
-    proc = subprocess.Popen([sys.executable, "-c", "pass"])
-    proc.wait()
-    return proc.pid
 
 
 # -- two runs on one output folder --------------------------------------------------------
@@ -118,7 +110,7 @@ def test_two_concurrent_runs_second_fails_first_unharmed(folder_root, tmp_path, 
             first.kill()
         first.wait()
     assert_same_shards(prepared / "chess", out / "chess")
-    assert comparable(manifest(out / "chess")) == comparable(manifest(prepared / "chess"))
+    assert comparable(read_manifest(out / "chess")) == comparable(read_manifest(prepared / "chess"))
     assert sorted(p.name for p in (out / "chess").iterdir() if p.name.startswith(".")) == []
 
 
