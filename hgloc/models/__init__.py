@@ -14,9 +14,9 @@ See ``docs/models.md`` for the presets, options and parameter counts.
 from hgloc.models.decoder import FUSIONS, HourglassDecoder
 from hgloc.models.encoder import ResNet34Encoder, imagenet_cache_path
 from hgloc.models.heads import HEADS, ConvHead, GlobalPoolHead, PoseRegressor, SPPHead
+from hgloc.models.pose import PoseModel
 from hgloc.models.registry import (
     PRESETS,
-    PoseModel,
     Preset,
     build_model,
     count_parameters,
