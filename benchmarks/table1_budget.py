@@ -84,9 +84,9 @@ def _trainer_run(cfg, device: torch.device, precision: str, compile: bool = Fals
     from hgloc.distributed import DistInfo
     from hgloc.loop import Run
     from hgloc.preempt import StopSignals
-    from hgloc.train import _build
+    from hgloc.train import build_training
 
-    model, loss_fn, opt, sched = _build(cfg, device)
+    model, loss_fn, opt, sched = build_training(cfg, device)
     augment = TrainAugment(tuple(cfg.crop_size), (0.5, 0.5, 0.5), (0.25, 0.25, 0.25)).to(device)
     side = round(cfg.crop_size[0] * 256 / 224)
     return Run(

@@ -63,6 +63,7 @@ __all__ = [
     "DEFAULT_BETA",
     "RUN_FILES",
     "TrainConfig",
+    "build_training",
     "default_beta",
     "train",
     "validation_score",
@@ -279,7 +280,16 @@ def _full_config(
     }
 
 
-def _build(config: TrainConfig, device: torch.device):
+def build_training(config: TrainConfig, device: torch.device):
+    """Return the run's ``(model, loss_fn, optimizer, scheduler)`` on ``device``.
+
+    What :func:`train` trains, built the same way for anyone who times or inspects it
+    (``benchmarks/table1_budget.py``): seeded initialisation, channels_last on CUDA, fused
+    Adam (0.9, 0.99) over the model's and the loss's parameters, the multi-step schedule.
+
+    Raises:
+        HglocError: an unknown preset or option, or sizes the model cannot take.
+    """
     torch.manual_seed(config.seed)  # model initialisation is identical on every rank
     try:
         model = build_model(
@@ -322,7 +332,7 @@ def _train(config: TrainConfig, d: DistInfo, stop: preempt.StopSignals) -> Path:
     _check_data(config, sizes, full_train.image_size, d.world)
     precision = resolve_precision(device, config.precision)
     config, beta_source = _resolve_beta(config, full_train.manifest)
-    model, loss_fn, opt, sched = _build(config, device)
+    model, loss_fn, opt, sched = build_training(config, device)
     stats = {
         "mean": list(full_train.mean),
         "std": list(full_train.std),
