@@ -41,7 +41,16 @@ from hgloc.validation import Evaluator
 if TYPE_CHECKING:
     from hgloc.train import TrainConfig
 
-__all__ = ["STOP_CHECK_EVERY", "Run", "Stop", "epoch_loader", "read_position", "run_lock"]
+__all__ = [
+    "STOP_CHECK_EVERY",
+    "Run",
+    "Stop",
+    "epoch_loader",
+    "epoch_seed",
+    "read_position",
+    "run_lock",
+    "train_epoch",
+]
 
 #: Steps between the stop checks under torchrun (an all-reduce of one value; one process
 #: checks its own flag after every step).
