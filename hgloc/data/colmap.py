@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hgloc.data.imagelist import ImageListScene, Row, canonical_qt, select_test
+from hgloc.data.imagelist import ImageListScene, split_rows
 from hgloc.data.poselist import check_scale
 from hgloc.data.sources import FolderTree
 from hgloc.errors import DataError, HglocError
@@ -196,12 +196,7 @@ def open_model(
     names, q, t = read_model(model)
     if not names:
         raise DataError(f"{model}: no registered image (no image has a pose)")
-    test = select_test(names, split.get("test_list"), split.get("test_glob"), f"scene {name!r}")
-    rows: dict[str, list[Row]] = {"train": [], "test": []}
-    for i, n in enumerate(names):
-        rows["test" if n in test else "train"].append(
-            Row(n, canonical_qt(q[i], t[i] * value), f"{model}:{n}")
-        )
+    rows = split_rows(names, q, t, split=split, scene=name, source=model, scale=value)
     scene = ColmapScene(model, name, FolderTree(images, f"scene {name!r}: "), rows)
     scene.units = "m" if scale is not None else "model units"
     scene.images = images

@@ -20,7 +20,15 @@ from hgloc.data.scene import SPLITS, FrameRecord, Listing, Problems, SceneSource
 from hgloc.data.sources import Tree
 from hgloc.errors import DataError
 
-__all__ = ["NO_SPLIT", "ImageListScene", "Row", "canonical_qt", "number_names", "select_test"]
+__all__ = [
+    "NO_SPLIT",
+    "ImageListScene",
+    "Row",
+    "canonical_qt",
+    "number_names",
+    "select_test",
+    "split_rows",
+]
 
 _DIGITS = re.compile(r"(\d+)\D*$")
 _INT32 = 2**31 - 1
@@ -133,6 +141,23 @@ def select_test(
     if test == known:
         raise DataError(f"{what} chooses every image of {where}: nothing is left to train on")
     return test
+
+
+def split_rows(names, q, t, *, split: dict, scene: str, source, scale: float = 1.0) -> dict:
+    """Return ``{"train": [Row, ...], "test": [...]}`` of a table with no split of its own.
+
+    The test images are chosen by ``split`` (``{"test_list": FILE or None, "test_glob":
+    PATTERN or None}``, see :func:`select_test`); poses are made canonical
+    (:func:`canonical_qt`) with the translations times ``scale``; each row names
+    ``source:name`` in messages. Used by the COLMAP and pose-list readers.
+    """
+    test = select_test(names, split.get("test_list"), split.get("test_glob"), f"scene {scene!r}")
+    q, t = np.asarray(q, np.float64), np.asarray(t, np.float64)
+    rows: dict[str, list[Row]] = {"train": [], "test": []}
+    for i, n in enumerate(names):
+        row = Row(n, canonical_qt(q[i], t[i] * scale), f"{source}:{n}")
+        rows["test" if n in test else "train"].append(row)
+    return rows
 
 
 class ImageListScene(SceneSource):

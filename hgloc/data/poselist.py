@@ -13,7 +13,7 @@ import math
 import os
 from pathlib import Path
 
-from hgloc.data.imagelist import ImageListScene, Row, canonical_qt, select_test
+from hgloc.data.imagelist import ImageListScene, split_rows
 from hgloc.data.sources import FolderTree
 from hgloc.errors import DataError
 
@@ -71,11 +71,7 @@ def open_pose_list(
     names, q, t = read_poses(poses, convention="cam_to_world")
     if not names:
         raise DataError(f"{poses}: holds no pose")
-    test = select_test(names, split.get("test_list"), split.get("test_glob"), f"scene {name!r}")
-    rows: dict[str, list[Row]] = {"train": [], "test": []}
-    for i, n in enumerate(names):
-        row = Row(n, canonical_qt(q[i].tolist(), (t[i] * scale).tolist()), f"{poses}:{n}")
-        rows["test" if n in test else "train"].append(row)
+    rows = split_rows(names, q, t, split=split, scene=name, source=poses, scale=scale)
     scene = PoseListScene(poses, name, FolderTree(images, f"scene {name!r}: "), rows)
     scene.images = images
     return scene
