@@ -19,13 +19,12 @@ from pathlib import Path
 
 import pytest
 import torch
+from helpers import tiny_config, train_cli
 
 import hgloc.checkpoint as checkpoint_module
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
 from hgloc.cli import main
 from hgloc.train import TrainConfig, train
-
-SMALL = {"head": "spp", "hidden": 64, "spp_levels": [1, 2]}
 
 CHILD = r"""
 import io, os, sys, time
@@ -85,18 +84,11 @@ sys.exit(main(argv))
 
 
 def _config(data, scene, out, **kw) -> TrainConfig:
-    base = dict(
-        data=str(data), scene=scene, out=str(out), model_options=SMALL, encoder_weights=None,
-        crop_size=(32, 32), batch_size=8, epochs=5, workers=0, eval_every=0, progress=False,
-    )  # fmt: skip
-    return TrainConfig(**{**base, **kw})
+    return tiny_config(data, scene, out, **{"epochs": 5, **kw})
 
 
 def _cli(data, scene, out, *extra) -> list[str]:
-    return ["train", "--data", str(data), "--scene", scene, "--out", str(out), "--head", "spp",
-            "--hidden", "64", "--spp-levels", "1,2", "--encoder-weights", "none",
-            "--crop-size", "32", "--batch-size", "8", "--workers", "0", "--eval-every", "0",
-            "--no-progress", *extra]  # fmt: skip
+    return train_cli(data, scene, out, "--eval-every", "0", *extra)
 
 
 def _env() -> dict:
