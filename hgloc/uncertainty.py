@@ -49,7 +49,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from hgloc.cliargs import option
+from hgloc.cliargs import check_positive, option
 from hgloc.errors import HglocError
 
 __all__ = [
@@ -177,8 +177,7 @@ def mc_dropout_forward(
         HglocError: the model has no dropout layer, or one of another kind.
         ValueError: ``samples`` < 1 or an unknown ``share``.
     """
-    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
-        raise ValueError(f"samples must be a positive integer, got {samples!r}")
+    check_positive("samples", samples)
     if share not in SHARE_MODES:
         raise ValueError(f"unknown share mode {share!r}: expected {', '.join(SHARE_MODES)}")
     ids = list(range(first_sample, first_sample + samples))

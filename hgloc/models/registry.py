@@ -19,6 +19,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from hgloc.cliargs import check_positive
 from hgloc.models.decoder import FUSIONS, HourglassDecoder
 from hgloc.models.encoder import ResNet34Encoder
 from hgloc.models.heads import HEADS, ConvHead, GlobalPoolHead, PoseRegressor, SPPHead
@@ -100,8 +101,7 @@ def _spp_levels(name: str, value: Any) -> list[int]:
 
 
 def _hidden(name: str, value: Any) -> int:
-    if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    check_positive(name, value)
     return value
 
 
