@@ -222,11 +222,14 @@ class Run:
         if resumable:
             self.save_last(epoch)
             return
+        self._write(name, epoch, selected_on)
+
+    def _write(self, name: str, epoch: int, selected_on: str, **resumable) -> None:
         c = self.config
         save_run_checkpoint(
             self.out / name, self.model, train_config=self.full_config, stats=self.stats,
             crop_size=c.crop_size, scene=c.scene, epoch=epoch, epochs=c.epochs, best=self.best,
-            selected_on=selected_on,
+            selected_on=selected_on, **resumable,
         )  # fmt: skip
 
     def save_last(self, done: int, stopped: Stop | None = None) -> None:
@@ -256,12 +259,9 @@ class Run:
                 "seed": c.seed, "ranks": ranks,
             }  # fmt: skip
         if d.main:
-            save_run_checkpoint(
-                self.out / "last.pt", self.model, train_config=self.full_config,
-                stats=self.stats, crop_size=c.crop_size, scene=c.scene, epoch=done,
-                epochs=c.epochs, best=self.best, selected_on=END_OF_SCHEDULE,
-                optimizer=self.opt, scheduler=self.sched, loss_fn=self.loss_fn,
-                extra=None if position is None else {"position": position},
+            self._write(
+                "last.pt", done, END_OF_SCHEDULE, optimizer=self.opt, scheduler=self.sched,
+                loss_fn=self.loss_fn, extra=None if position is None else {"position": position},
             )  # fmt: skip
             self.saved_at = time.monotonic()
         self.saved = (done, stopped.step if stopped is not None else 0)
