@@ -22,6 +22,7 @@ from pathlib import Path
 
 import torch
 
+from hgloc.data.sevenscenes import frame_stem, sequence_dirname
 from hgloc.files import atomic_write, check_replaceable, ensure_dir
 from hgloc.reporting import is_our_png
 
@@ -175,7 +176,7 @@ def write_errors(path: Path, pred: dict, t_err, r_err) -> None:
 
 def frame_name(seq: int, frame: int) -> str:
     """Return the 7-Scenes file name of a frame, ``seq-XX/frame-XXXXXX.color.png``."""
-    return f"seq-{int(seq):02d}/frame-{int(frame):06d}.color.png"
+    return f"{sequence_dirname(int(seq))}/{frame_stem(int(frame))}.color.png"
 
 
 def write_predictions(path: Path, pred: dict) -> int:
