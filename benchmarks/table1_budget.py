@@ -78,6 +78,11 @@ def _config(model: str, options: dict, size: int, batch: int, device: str, out="
     )  # fmt: skip
 
 
+def _stored_side(crop: int) -> int:
+    """The stored smaller side for a crop side, in the paper's ratio (256 for 224)."""
+    return round(crop * 256 / 224)
+
+
 def _trainer_run(cfg, device: torch.device, precision: str, compile: bool = False):
     """The trainer's own :class:`hgloc.loop.Run` for ``cfg`` (no data, no evaluator)."""
     from hgloc.data.augment import TrainAugment
@@ -88,7 +93,7 @@ def _trainer_run(cfg, device: torch.device, precision: str, compile: bool = Fals
 
     model, loss_fn, opt, sched = build_training(cfg, device)
     augment = TrainAugment(tuple(cfg.crop_size), (0.5, 0.5, 0.5), (0.25, 0.25, 0.25)).to(device)
-    side = round(cfg.crop_size[0] * 256 / 224)
+    side = _stored_side(cfg.crop_size[0])
     return Run(
         config=cfg, d=DistInfo(), device=device, precision=precision, out=Path(cfg.out or "."),
         net=torch.compile(model) if compile else model, model=model, loss_fn=loss_fn, opt=opt,
@@ -111,7 +116,7 @@ def step_rate(
     run = _trainer_run(cfg, device, resolved, compile=compile)
     _sync(device)
     build_s = time.perf_counter() - start
-    side = round(size * 256 / 224)
+    side = _stored_side(size)
     g = torch.Generator().manual_seed(0)
     images = torch.randint(0, 256, (batch, 3, side, side * 4 // 3), generator=g, dtype=torch.uint8)
     images = images.to(device)
@@ -174,14 +179,13 @@ def loader_rate(data: Path, scene: str, batch: int, workers: int, device: torch.
     return n / (time.perf_counter() - start)
 
 
-def checkpoint_seconds(run, folder: Path, side: int, repeats: int) -> dict:
+def checkpoint_seconds(run, folder: Path, repeats: int) -> dict:
     """Seconds of the trainer's last.pt and final.pt writes (mean of ``repeats``)."""
     import dataclasses
 
     from hgloc.runlog import END_OF_SCHEDULE
 
     run.out, run.config = folder, dataclasses.replace(run.config, out=str(folder))
-    run.stats = {**run.stats, "image_size": side}
     net, opt, device = run.model, run.opt, run.device
     last, final = [], []
     for _ in range(repeats):
@@ -352,7 +356,7 @@ def measure(a) -> dict:
         batch = a.batch or (BATCH if cuda else 4)
         iters, warmup = a.iters or (20 if cuda else 2), 5 if cuda else 1
         (frames, test_frames), models = ((400, 40) if cuda else (80, 8)), MODELS
-    side = round(size * 256 / 224)
+    side = _stored_side(size)
     gpu = torch.cuda.get_device_name(device) if cuda else "no GPU"
     where = f"{os.cpu_count()}-core {platform.machine()} CPU, {gpu}, torch {torch.__version__}"
     note = "" if cuda and batch == BATCH and size == 224 and not a.quick else (
@@ -395,7 +399,7 @@ def measure(a) -> dict:
                 f"table1_budget: {free / 1e9:.1f} GB free in {a.ckpt_dir}; "
                 f"need {2 * need / 1e9:.1f} GB"
             )
-        report["checkpoint"] = checkpoint_seconds(kept, tmp, side, repeats=1 if a.quick else 2)
+        report["checkpoint"] = checkpoint_seconds(kept, tmp, repeats=1 if a.quick else 2)
         c = report["checkpoint"]
         print(f"checkpoint: last.pt {c['last_pt_gb']:.2f} GB in {c['last_pt_s']:.2f} s, final.pt "
               f"{c['final_pt_gb']:.2f} GB in {c['final_pt_s']:.2f} s, "
