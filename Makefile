@@ -14,11 +14,12 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-test: $(STAMP)
-	$(PY) -m pytest -q
+test: $(STAMP)  # the import layers (pyproject.toml), then the suite on every core
+	$(VENV)/bin/lint-imports --no-cache
+	$(PY) -m pytest -q -n auto
 
 test-fast: $(STAMP)  # everything but the end-to-end runs marked slow (recipes, DDP, demo)
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -n auto -m "not slow"
 
 demo: $(STAMP)
 	$(VENV)/bin/hgloc demo --out cache/demo
@@ -27,7 +28,7 @@ bench: $(STAMP)
 	$(PY) -m benchmarks.run_all
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .
+	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check . && $(VENV)/bin/lint-imports --no-cache
 
 clean:
 	rm -rf $(VENV) cache/demo

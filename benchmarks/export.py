@@ -2,9 +2,9 @@
 
 All cases take the same uint8 camera images ``(B, H, W, 3)`` and do the whole job (resize,
 centre crop, normalisation, model, canonical sign): the eager baseline is
-``hgloc.deploy.DeployModel`` run by PyTorch; then its ``torch.export`` program
+``hgloc.deploy.model.DeployModel`` run by PyTorch; then its ``torch.export`` program
 (``.module()``, as ``torch.export.load("model.pt2")`` gives it) and, with onnxruntime
-installed, the ONNX model (whose resize is the exact matrix form, see hgloc.deploy). The cases
+installed, the ONNX model (whose resize is the exact matrix form, see hgloc.deploy.model). The cases
 take turns and each keeps its fastest of ``--iters`` runs; ratios are to the eager baseline::
 
     .venv/bin/python -m benchmarks.export --input 480x640 --image-size 256 --crop 224 --batch 4
@@ -18,10 +18,10 @@ import importlib.util
 import torch
 
 from benchmarks import case_rows, fastest, print_rows
-from hgloc.cliargs import parse_size
-from hgloc.deploy import DeployModel
-from hgloc.export import export_onnx, export_program
+from hgloc.deploy.export import export_onnx, export_program
+from hgloc.deploy.model import DeployModel
 from hgloc.models import model_from_config
+from hgloc.options import parse_size
 
 
 def run(

@@ -28,12 +28,12 @@ from torch.utils.data import DataLoader, Dataset
 
 from benchmarks import print_rows
 from hgloc.data.augment import TrainAugment
-from hgloc.data.prepare import prepare
-from hgloc.data.sevenscenes import (
+from hgloc.data.prepare.pipeline import prepare
+from hgloc.data.readers.sevenscenes import open_scene
+from hgloc.data.readers.sevenscenes.layout import (
     format_pose,
     format_split,
     frame_stem,
-    open_scene,
     sequence_dirname,
 )
 from hgloc.data.shards import ShardDataset

@@ -21,8 +21,9 @@ import torch
 from benchmarks import print_rows
 from benchmarks.loader import machine, make_scene
 from hgloc.data.augment import resize_smaller_side
-from hgloc.data.prepare import prepare
-from hgloc.data.sevenscenes import decode_color, open_scene
+from hgloc.data.images import decode_color
+from hgloc.data.prepare.pipeline import prepare
+from hgloc.data.readers.sevenscenes import open_scene
 
 
 def zip_scene(scene: Path, out_root: Path) -> Path:

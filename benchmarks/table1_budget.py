@@ -10,10 +10,10 @@ hourglasssum-pose, conv head, ~230M parameters) at batch 40 and 224x224 crops:
   640x480 frames prepared at smaller side 256 (what a GPU run's workers do);
 - **checkpoint** write seconds: the resumable ``last.pt`` (weights + Adam state, 2.76 GB for
   the paper's model) and the lean ``final.pt``, written atomically and fsynced by
-  ``hgloc.train`` itself, plus the device-to-host snapshot a background writer would need;
-- **evaluation** images/s (centre crops, float32, ``hgloc.evaluate.predict``) and the fixed
+  ``hgloc.training.train`` itself, plus the device-to-host snapshot a background writer would need;
+- **evaluation** images/s (centre crops, float32, ``hgloc.evaluation.evaluate.predict``) and the fixed
   cost of one ``evaluate`` (model load, files, plots);
-- **setup**: a process start (``import hgloc.train``) and the model build,
+- **setup**: a process start (``import hgloc.training.train``) and the model build,
 
 then projects the wall time of Table 1 (both models on the seven scenes, 120 epochs: 14
 runs, 6.24M training images) from the real 7-Scenes split sizes, one run after the other
@@ -70,7 +70,7 @@ def _sync(device: torch.device) -> None:
 
 
 def _config(model: str, options: dict, size: int, batch: int, device: str, out="", **kw):
-    from hgloc.train import TrainConfig
+    from hgloc.training.config import TrainConfig
 
     return TrainConfig(
         data="", scene="chess", out=str(out), model=model, model_options=options,
@@ -84,12 +84,12 @@ def _stored_side(crop: int) -> int:
 
 
 def _trainer_run(cfg, device: torch.device, precision: str, compile: bool = False):
-    """The trainer's own :class:`hgloc.loop.Run` for ``cfg`` (no data, no evaluator)."""
+    """The trainer's own :class:`hgloc.training.loop.Run` for ``cfg`` (no data, no evaluator)."""
     from hgloc.data.augment import TrainAugment
-    from hgloc.distributed import DistInfo
-    from hgloc.loop import Run
-    from hgloc.preempt import StopSignals
-    from hgloc.train import build_training
+    from hgloc.training.distributed import DistInfo
+    from hgloc.training.loop import Run
+    from hgloc.training.signals import StopSignals
+    from hgloc.training.train import build_training
 
     model, loss_fn, opt, sched = build_training(cfg, device)
     augment = TrainAugment(tuple(cfg.crop_size), (0.5, 0.5, 0.5), (0.25, 0.25, 0.25)).to(device)
@@ -107,8 +107,8 @@ def step_rate(
     model: str, options: dict, size: int, batch: int, *, device: torch.device, precision: str,
     iters: int, warmup: int, compile: bool = False,
 ) -> tuple[dict, object]:  # fmt: skip
-    """Time the trainer's step (:meth:`hgloc.loop.Run.step`); return ``(row, run)``."""
-    from hgloc.precision import precision_context, resolve_precision
+    """Time the trainer's step (:meth:`hgloc.training.loop.Run.step`); return ``(row, run)``."""
+    from hgloc.training.precision import precision_context, resolve_precision
 
     cfg = _config(model, options, size, batch, device.type)
     resolved = resolve_precision(device, precision)
@@ -151,7 +151,7 @@ def step_rate(
 def make_shards(root: Path, frames: int, test_frames: int, side: int) -> tuple[Path, str]:
     """A synthetic 640x480 scene prepared at smaller side ``side``: ``(data, scene)``."""
     from benchmarks.loader import make_scene
-    from hgloc.data.prepare import prepare
+    from hgloc.data.prepare.pipeline import prepare
 
     make_scene(root / "src", name="budget", frames=frames, test_frames=test_frames)
     prepare(root / "src", root / "data", scenes=["budget"], workers=min(4, os.cpu_count() or 1),
@@ -183,7 +183,7 @@ def checkpoint_seconds(run, folder: Path, repeats: int) -> dict:
     """Seconds of the trainer's last.pt and final.pt writes (mean of ``repeats``)."""
     import dataclasses
 
-    from hgloc.runlog import END_OF_SCHEDULE
+    from hgloc.training.runfolder import END_OF_SCHEDULE
 
     run.out, run.config = folder, dataclasses.replace(run.config, out=str(folder))
     net, opt, device = run.model, run.opt, run.device
@@ -193,7 +193,7 @@ def checkpoint_seconds(run, folder: Path, repeats: int) -> dict:
         run.save_last(1)
         last.append(time.perf_counter() - start)
         start = time.perf_counter()
-        run.save("final.pt", 1, END_OF_SCHEDULE, resumable=False)
+        run.save("final.pt", 1, END_OF_SCHEDULE)
         final.append(time.perf_counter() - start)
     # What a background writer would first need: a host copy of every tensor.
     _sync(device)
@@ -216,7 +216,7 @@ def checkpoint_seconds(run, folder: Path, repeats: int) -> dict:
 def eval_rates(net, data: Path, scene: str, size: int, device: torch.device, folder: Path) -> dict:
     """Evaluation images/s (``predict``) and the fixed seconds of one ``evaluate`` call."""
     from hgloc.data.shards import ShardDataset
-    from hgloc.evaluate import evaluate, predict
+    from hgloc.evaluation.evaluate import evaluate, predict
 
     ds = ShardDataset(data, scene, "train")
     predict(net, ds, (size, size), ds.mean, ds.std, device)  # warm-up
@@ -234,7 +234,7 @@ def eval_rates(net, data: Path, scene: str, size: int, device: torch.device, fol
 
 def startup_seconds() -> float:
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-c", "import hgloc.train"], check=True)
+    subprocess.run([sys.executable, "-c", "import hgloc.training.train"], check=True)
     return time.perf_counter() - start
 
 

@@ -2,6 +2,6 @@
 
 import sys
 
-from hgloc.cli import main
+from hgloc.cli.main import main
 
 sys.exit(main())

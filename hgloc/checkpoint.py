@@ -19,8 +19,9 @@ from pathlib import Path
 import torch
 
 from hgloc import __version__
+from hgloc.atomic import atomic_write, remove_stale_temps
 from hgloc.errors import CheckpointError
-from hgloc.files import atomic_write, remove_stale_temps
+from hgloc.models import model_from_config
 
 FORMAT = "hgloc-checkpoint"
 VERSION = 1
@@ -220,7 +221,6 @@ def model_from_checkpoint(ckpt: dict, path="checkpoint") -> torch.nn.Module:
         CheckpointError: the model cannot be rebuilt, its weights do not fit it, or they are
             not all finite (a diverged run: see :func:`check_finite_weights`).
     """
-    from hgloc.models import model_from_config
 
     check_finite_weights(ckpt, path)
 
@@ -284,7 +284,7 @@ def match_state_layout(opt: torch.optim.Optimizer) -> None:
 def restore_training_state(path: Path, model, loss_fn, opt, sched, config) -> tuple[int, float]:
     """Load a ``last.pt`` into a run's objects; return ``(first epoch to run, best score)``.
 
-    ``config`` is the resumed run's :class:`~hgloc.train.TrainConfig`: its model, loss and
+    ``config`` is the resumed run's :class:`~hgloc.training.train.TrainConfig`: its model, loss and
     validation split must be the checkpoint's; its schedule (a resumed run may extend
     ``epochs``), learning rate and weight decay apply from here on.
 

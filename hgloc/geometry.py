@@ -238,7 +238,7 @@ def check_pose_matrix(T: torch.Tensor, tolerance: float = ROTATION_TOLERANCE) ->
     """Check camera-to-world matrices ``(*, 4, 4)`` or ``(*, 3, 4)``; return None or raise.
 
     The one validation of pose matrices, shared by :func:`matrix_to_pose` and the 7-Scenes
-    reader (:func:`hgloc.data.sevenscenes.parse_pose`). A matrix passes when it has the
+    reader (:func:`hgloc.data.readers.sevenscenes.layout.parse_pose`). A matrix passes when it has the
     right shape, only finite values, a last row (4x4 only) within :data:`LAST_ROW_TOLERANCE`
     of ``0 0 0 1``, and a rotation block with ``max |R^T R - I|`` and ``|det R - 1|`` at most
     ``tolerance``. float16/bfloat16 are checked in float32.

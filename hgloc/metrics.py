@@ -1,6 +1,6 @@
 """Localization metrics: per-frame errors, summaries, cumulative curves and Table-1 rows.
 
-The paper's Table 1 is re-exported from :mod:`hgloc.paper`. Imports only torch, kornia and
+The paper's Table 1 is in :mod:`hgloc.paper`. Imports only torch, kornia and
 numpy.
 """
 
@@ -14,18 +14,10 @@ import torch
 
 from hgloc.geometry import as_tensor, rotation_error_deg, translation_error
 
-# The paper's numbers live in hgloc.paper (one home per fact); they stay importable from
-# here, where the first release put them.
-from hgloc.paper import PAPER_TABLE1, PAPER_TABLE1_AVERAGE, PRESET_TO_METHOD, paper_result
-
 __all__ = [
     "DEFAULT_THRESHOLDS",
-    "PAPER_TABLE1",
-    "PAPER_TABLE1_AVERAGE",
-    "PRESET_TO_METHOD",
     "cumulative_curve",
     "format_result",
-    "paper_result",
     "pose_errors",
     "summarize",
     "threshold_key",

@@ -6,7 +6,8 @@ The paper compares concatenation (Hourglass-Pose) with element-wise sum (Hourgla
 
 from __future__ import annotations
 
-from hgloc.experiments import Variant, run_recipe
+from hgloc.experiments.recipe import run_recipe
+from hgloc.experiments.variants import Variant
 
 
 def variants(args) -> list[Variant]:

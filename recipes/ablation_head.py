@@ -6,7 +6,8 @@ Writes OUT/ablation_head.md and OUT/ablation_head.png.
 
 from __future__ import annotations
 
-from hgloc.experiments import Variant, run_recipe
+from hgloc.experiments.recipe import run_recipe
+from hgloc.experiments.variants import Variant
 
 
 def variants(args) -> list[Variant]:

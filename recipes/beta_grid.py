@@ -15,7 +15,8 @@ import dataclasses
 import json
 import math
 
-from hgloc.experiments import Variant, resolve_data, run_recipe, train_variant
+from hgloc.experiments.recipe import resolve_data, run_recipe, train_variant
+from hgloc.experiments.variants import Variant
 from hgloc.metrics import format_result
 
 
@@ -50,10 +51,10 @@ def run_grid(args, grid_variants: list[Variant]) -> list[dict]:
     """Train the grid with validation, choose per scene, retrain and evaluate the choices.
 
     With ``--jobs N`` (N > 1) the grid's trainings of every scene run N at once, then the
-    chosen betas' retrainings (:func:`hgloc.jobs.train_jobs`); the choices are the same.
+    chosen betas' retrainings (:func:`hgloc.experiments.jobs.train_jobs`); the choices are the same.
     """
-    from hgloc.evaluate import evaluate
-    from hgloc.jobs import train_jobs
+    from hgloc.evaluation.evaluate import evaluate
+    from hgloc.experiments.jobs import train_jobs
 
     data, scenes = resolve_data(args)
     device = "cpu" if args.device == "cpu" else "auto"

@@ -1,12 +1,13 @@
 """Fixed beta vs learned homoscedastic weighting (Kendall & Cipolla 2017).
 
-Fixed: the per-scene default beta of hgloc.train. Learned: s_t, s_q trained with the model
+Fixed: the per-scene default beta of hgloc.training.train. Learned: s_t, s_q trained with the model
 (initial 0 and -3). Writes OUT/learned_weights.md and OUT/learned_weights.png.
 """
 
 from __future__ import annotations
 
-from hgloc.experiments import Variant, run_recipe
+from hgloc.experiments.recipe import run_recipe
+from hgloc.experiments.variants import Variant
 
 
 def variants(args) -> list[Variant]:

@@ -10,8 +10,10 @@ Example (GPU): python recipes/table1.py --data cache/7scenes --out cache/runs/ta
 
 from __future__ import annotations
 
-from hgloc.experiments import Variant, protocol_note, run_recipe
-from hgloc.metrics import format_result, paper_result
+from hgloc.experiments.recipe import protocol_note, run_recipe
+from hgloc.experiments.variants import Variant
+from hgloc.metrics import format_result
+from hgloc.paper import paper_result
 
 VARIANTS = [
     Variant("hourglass-pose", "hourglass-pose"),

@@ -32,7 +32,7 @@ def tiny_data(tmp_path_factory):
 
     48x64 renders stored with smaller side 32: 2 train sequences of 12 frames, 1 test of 8.
     """
-    from hgloc.data.prepare import prepare
+    from hgloc.data.prepare.pipeline import prepare
     from hgloc.synth import synth_scene
 
     root = tmp_path_factory.mktemp("tiny")

@@ -1,6 +1,6 @@
 """Builders shared by the tests: tiny training configs and checkpoints, temporary files.
 
-torch and hgloc.train are imported on demand, so that the file-safety tests
+torch and hgloc.training.train are imported on demand, so that the file-safety tests
 (tests/test_files.py, tests/data/test_prepare_failures.py) stay light.
 """
 
@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from hgloc.train import TrainConfig
+    from hgloc.training.config import TrainConfig
 
 #: A model small enough to train in seconds on CPU: SPP head, a 64-wide regressor.
 SMALL = {"head": "spp", "hidden": 64, "spp_levels": [1, 2]}
@@ -20,7 +20,7 @@ SMALL = {"head": "spp", "hidden": 64, "spp_levels": [1, 2]}
 
 def tiny_config(data, scene, out, **overrides) -> TrainConfig:
     """Return a TrainConfig of a 2-epoch CPU run on the tiny scene (32 crops, batch 8)."""
-    from hgloc.train import TrainConfig
+    from hgloc.training.config import TrainConfig
 
     base = dict(
         data=str(data), scene=scene, out=str(out), model_options=SMALL, encoder_weights=None,
@@ -46,7 +46,7 @@ def tiny_checkpoint(tiny_data, path, tweak=None, *, epoch: int = 1, **extra):
     import torch
 
     from hgloc.checkpoint import atomic_save, make_checkpoint
-    from hgloc.data.shards import load_manifest
+    from hgloc.data.prepare.schema import load_manifest
     from hgloc.models import build_model
 
     data, scene = tiny_data

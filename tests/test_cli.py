@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-from hgloc.cli import COMMANDS, main
-from hgloc.demo import DemoConfig, run_demo
+from hgloc.cli.demo import DemoConfig, run_demo
+from hgloc.cli.main import COMMANDS, main
 
 
 @pytest.mark.parametrize("command", sorted(COMMANDS))
@@ -98,7 +98,7 @@ def test_demo_pipeline_small(tmp_path, capsys):
     assert summary["selected_on"] == "end of schedule" and summary["checkpoint_epoch"] == 2
     # The exit code is the demo's rule: 0 exactly when both medians are at most half the
     # mean-pose baseline's on the same test frames.
-    from hgloc.evaluate import mean_pose_baseline
+    from hgloc.evaluation.evaluate import mean_pose_baseline
 
     base = mean_pose_baseline(tmp_path / "demo" / "data", "synthroom")
     learned = (

@@ -8,7 +8,7 @@ import dataclasses
 
 import pytest
 
-from hgloc.cli import _parser
+from hgloc.cli.main import _parser
 
 #: The flags and defaults of 0.1 (snapshot taken from its parser before the derivation).
 #: A ``store_true`` flag is listed with False; ``--no-progress`` keeps its name (its
@@ -64,8 +64,8 @@ def test_every_old_flag_keeps_its_default(command):
 
 
 def test_train_defaults_come_from_the_dataclass():
-    from hgloc.cliargs import from_args
-    from hgloc.train import TrainConfig
+    from hgloc.options import from_args
+    from hgloc.training.config import TrainConfig
 
     args = _parser().parse_args(["train", "--data", "d", "--scene", "s", "--out", "o"])
     config = from_args(TrainConfig, args)

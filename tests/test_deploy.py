@@ -1,4 +1,4 @@
-"""hgloc.deploy: the network with localize's preprocessing inside, before any serialisation.
+"""hgloc.deploy.model: the network with localize's preprocessing inside, before any serialisation.
 
 The exported files are tested in tests/test_export.py.
 """
@@ -12,7 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from hgloc.deploy import DeployModel, ExactAAResize, aa_resize_weights, source_image_size
+from hgloc.deploy.model import DeployModel, ExactAAResize, aa_resize_weights, source_image_size
 
 MEAN, STD = [0.5, 0.45, 0.4], [0.25, 0.25, 0.25]
 
@@ -32,7 +32,7 @@ def _images(size, batch=3):
 
 @pytest.mark.parametrize("size", [(48, 64), (40, 40)])
 def test_preprocessing_is_localizes_and_both_resizes_agree(size):
-    from hgloc.data.augment import EvalAugment, resize_smaller_side
+    from hgloc.data.augment import EvalTransform, resize_smaller_side
 
     x = _images(size)
     aten = DeployModel(_Probe(), size, 32, (32, 32), MEAN, STD)
@@ -40,7 +40,7 @@ def test_preprocessing_is_localizes_and_both_resizes_agree(size):
     with torch.no_grad():
         q, t = aten(x)
         q_exact, t_exact = exact(x)
-        augment = EvalAugment((32, 32), MEAN, STD)
+        augment = EvalTransform((32, 32), MEAN, STD)
         crops = augment(resize_smaller_side(x.permute(0, 3, 1, 2), 32))
         q_ref, t_ref = _Probe()(crops)
     assert torch.allclose(t, t_ref, atol=1e-5) and torch.allclose(t_exact, t, atol=1e-6)

@@ -9,9 +9,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from hgloc.cli import main
-from hgloc.posefile import read_poses
-from hgloc.train import TrainConfig, train
+from hgloc.cli.main import main
+from hgloc.data.readers.posefile import read_poses
+from hgloc.training.config import TrainConfig
+from hgloc.training.train import train
 
 
 @pytest.fixture(scope="module")
@@ -139,8 +140,8 @@ def test_eval_samples_adds_uncertainty(tiny_data, run, tmp_path, capsys):
 def test_eval_config_matches_the_command_line(tiny_data, run, tmp_path):
     import argparse
 
-    from hgloc.cliargs import add_options, from_args
-    from hgloc.evaluate import EvalConfig, evaluate_many
+    from hgloc.evaluation.evaluate import EvalConfig, evaluate_many
+    from hgloc.options import add_options, from_args
 
     parser = add_options(argparse.ArgumentParser(), EvalConfig)
     config = from_args(EvalConfig, parser.parse_args(["--checkpoint", "a.pt", "b.pt", "--data", "d",
@@ -168,7 +169,7 @@ def test_eval_config_matches_the_command_line(tiny_data, run, tmp_path):
 
 
 def test_non_finite_predictions_are_skipped_with_a_warning(tiny_data, run, tmp_path, monkeypatch):
-    import hgloc.evaluate as ev
+    import hgloc.evaluation.evaluate as ev
 
     data, scene = tiny_data
     real = ev.model_from_checkpoint

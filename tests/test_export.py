@@ -11,8 +11,8 @@ import pytest
 import torch
 from helpers import tiny_checkpoint
 
-from hgloc.cli import main
-from hgloc.localize import localize
+from hgloc.cli.main import main
+from hgloc.deploy.localize import localize
 
 HAS_ONNX = all(importlib.util.find_spec(m) for m in ("onnx", "onnxscript", "onnxruntime"))
 
@@ -76,7 +76,7 @@ print(json.dumps({"q": q.tolist(), "t": t.tolist()}))
 def _run_isolated(kind, model, frames, tmp_path):
     import numpy as np
 
-    from hgloc.localize import read_image
+    from hgloc.data.images import read_image
 
     x = torch.stack([read_image(f).permute(1, 2, 0) for f in frames]).numpy()
     np.save(tmp_path / "images.npy", x)
@@ -142,7 +142,7 @@ def test_missing_source_size_and_input_size(tiny_data, tmp_path, capsys):
 
 
 def test_refuses_foreign_files_and_missing_onnx(tiny_data, tmp_path, capsys, monkeypatch):
-    import hgloc.export as ex
+    import hgloc.deploy.export as ex
 
     ckpt = _checkpoint(tiny_data, tmp_path / "m.pt")
     out = tmp_path / "deploy"

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from hgloc.checkpoint import load_checkpoint
-from hgloc.cli import main
+from hgloc.cli.main import main
 
 _checkpoint = helpers.tiny_checkpoint
 
@@ -69,7 +69,7 @@ def test_eval_table_never_replaces_a_checkpoint(tiny_data, tmp_path, capsys):
 
 
 def test_a_scene_with_one_training_frame_fails_before_any_file(tmp_path, capsys):
-    from hgloc.data.prepare import prepare
+    from hgloc.data.prepare.pipeline import prepare
     from hgloc.synth import synth_scene
 
     synth_scene(tmp_path / "raw", scene="one", train_seqs=(1,), test_seqs=(2,), frames=1,
@@ -85,7 +85,7 @@ def test_a_scene_with_one_training_frame_fails_before_any_file(tmp_path, capsys)
 
 
 def test_matrix_rules_are_the_readers_rules():
-    from hgloc.data.sevenscenes import parse_pose
+    from hgloc.data.readers.sevenscenes.layout import parse_pose
     from hgloc.geometry import matrix_to_pose
 
     T = torch.eye(4)

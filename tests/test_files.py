@@ -1,4 +1,4 @@
-"""hgloc.files: atomic writes on a full disk, foreign files, output folders, stale temps, locks."""
+"""hgloc.atomic: atomic writes on a full disk, foreign files, output folders, stale temps, locks."""
 
 from __future__ import annotations
 
@@ -15,17 +15,16 @@ from pathlib import Path
 import pytest
 from helpers import dead_pid, temps
 
-from hgloc.errors import DiskFullError, FolderBusyError, HglocError
-from hgloc.files import (
-    LOCK_NAME,
+from hgloc.atomic import (
     atomic_write,
     ensure_dir,
-    folder_lock,
     is_disk_full,
     pid_alive,
     remove_stale_temps,
     temp_path,
 )
+from hgloc.errors import DiskFullError, FolderBusyError, HglocError
+from hgloc.locks import LOCK_NAME, folder_lock
 
 REPO = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
@@ -244,7 +243,7 @@ def test_temp_path_naming(tmp_path):
 
 _HOLD = """
 import os, sys, time
-from hgloc.files import folder_lock
+from hgloc.locks import folder_lock
 with folder_lock(sys.argv[1]):
     print("locked", flush=True)
     if sys.argv[2] == "fork-and-die":
@@ -274,7 +273,7 @@ def test_lock_busy_names_holder_and_is_released_on_exit(tmp_path):
     with folder_lock(folder) as lock:
         assert lock == folder / LOCK_NAME and lock.is_file()
         proc = subprocess.run(
-            [sys.executable, "-c", f"from hgloc.files import folder_lock\nfolder_lock({str(folder)!r}).__enter__()"],
+            [sys.executable, "-c", f"from hgloc.locks import folder_lock\nfolder_lock({str(folder)!r}).__enter__()"],
             env=ENV, capture_output=True, text=True, timeout=120,
         )  # fmt: skip
         assert proc.returncode == 1

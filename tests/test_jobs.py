@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 
 from hgloc.errors import HglocError, Preempted
-from hgloc.jobs import Job, run_jobs, visible_gpus
-from hgloc.preempt import resume_command, train_argv
-from hgloc.train import TrainConfig
+from hgloc.experiments.jobs import Job, run_jobs, visible_gpus
+from hgloc.training.command import resume_command, train_argv
+from hgloc.training.config import TrainConfig
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 
@@ -63,9 +63,9 @@ def test_train_argv_rebuilds_the_configuration():
     argv = train_argv(config)
     assert argv[argv.index("--crop-size") + 1] == "32x48"
     assert "--no-progress" in argv and "--in-memory" in argv and "--resume" not in argv
-    from hgloc.cli import _parser
-    from hgloc.cliargs import from_args
+    from hgloc.cli.main import _parser
     from hgloc.models.options import ModelOverrides
+    from hgloc.options import from_args
 
     args = _parser().parse_args(["train", *argv])
     back = from_args(TrainConfig, args, model_options=from_args(ModelOverrides, args).as_options())
@@ -136,7 +136,7 @@ PARENT = r"""
 import sys
 from pathlib import Path
 from hgloc.errors import Preempted
-from hgloc.jobs import Job, run_jobs
+from hgloc.experiments.jobs import Job, run_jobs
 
 folder = Path(sys.argv[1])
 child = (
@@ -175,7 +175,7 @@ def test_a_signal_to_the_parent_reaches_each_child_once(tmp_path):
 ORPHAN = r"""
 import sys, time
 from pathlib import Path
-from hgloc.preempt import StopSignals
+from hgloc.training.signals import StopSignals
 
 folder = Path(sys.argv[1])
 with StopSignals() as stop:
@@ -193,7 +193,7 @@ def test_a_child_is_stopped_when_its_recipe_dies(tmp_path):
     parent = (
         "import sys\n"
         "from pathlib import Path\n"
-        "from hgloc.jobs import Job, run_jobs\n"
+        "from hgloc.experiments.jobs import Job, run_jobs\n"
         f"run_jobs([Job('orphan', [sys.executable, {str(script)!r}, {str(tmp_path)!r}],"
         f" Path({str(tmp_path)!r}, 'orphan.log'))], 1, [])\n"
     )

@@ -1,4 +1,4 @@
-"""hgloc.localize and ``hgloc localize``: per-file errors, batching, output formats."""
+"""hgloc.deploy.localize and ``hgloc localize``: per-file errors, batching, output formats."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ import torch
 from helpers import tiny_checkpoint
 from torchvision.io import encode_png
 
-from hgloc.cli import main
-from hgloc.localize import MAX_ASPECT, check_image, localize
-from hgloc.posefile import read_poses
+from hgloc.cli.main import main
+from hgloc.data.readers.posefile import read_poses
+from hgloc.deploy.localize import MAX_ASPECT, check_image, localize
 
 
 @pytest.fixture(scope="module")
@@ -156,7 +156,7 @@ def test_extreme_aspect_reported(ckpt, tmp_path):
 
 
 def test_invalid_model_output_is_an_error(ckpt, frames, monkeypatch):
-    import hgloc.localize as loc
+    import hgloc.deploy.localize as loc
 
     class Broken(torch.nn.Module):  # NaN for the first image, a zero quaternion for the second
         def forward(self, x):
@@ -178,12 +178,6 @@ def test_bad_batch_size(ckpt, frames, capsys):
     args = ["localize", "--checkpoint", str(ckpt), "--batch-size", "0", str(frames[0])]
     assert main(args) == 2
     assert "batch_size" in capsys.readouterr().err
-
-
-def test_evaluate_reexports_localize():
-    import hgloc.evaluate as ev
-
-    assert ev.localize is localize and "localize" in ev.__all__
 
 
 def _cli(ckpt, frames, *extra):
@@ -299,8 +293,8 @@ def test_samples_with_zero_dropout_and_bad_counts(ckpt, frames, tmp_path, capsys
 def test_localize_config_matches_the_command_line(ckpt, frames):
     import argparse
 
-    from hgloc.cliargs import add_options, from_args
-    from hgloc.localize import LocalizeConfig, run_localize
+    from hgloc.deploy.localize import LocalizeConfig, run_localize
+    from hgloc.options import add_options, from_args
 
     parser = add_options(argparse.ArgumentParser(), LocalizeConfig)
     config = from_args(

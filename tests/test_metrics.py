@@ -10,15 +10,8 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from hgloc.geometry import quaternion_xyzw_to_wxyz
-from hgloc.metrics import (
-    PAPER_TABLE1,
-    PAPER_TABLE1_AVERAGE,
-    cumulative_curve,
-    format_result,
-    paper_result,
-    pose_errors,
-    summarize,
-)
+from hgloc.metrics import cumulative_curve, format_result, pose_errors, summarize
+from hgloc.paper import PAPER_TABLE1, PAPER_TABLE1_AVERAGE, paper_result
 
 
 def test_pose_errors_and_summary_are_sign_invariant():

@@ -1,4 +1,4 @@
-"""hgloc.posefile: pose list / COLMAP / CSV / JSONL writers and their strict readers."""
+"""hgloc.data.readers.posefile: pose list / COLMAP / CSV / JSONL writers and their strict readers."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import math
 import pytest
 import torch
 
+from hgloc.data.readers.posefile import NAMED_FORMATS, name_problem, read_poses, write_poses
 from hgloc.errors import DataError
 from hgloc.geometry import canonical_quaternion, pose_to_matrix
-from hgloc.posefile import NAMED_FORMATS, name_problem, read_poses, write_poses
 
 
 def _records(n=6, seed=0):

@@ -23,8 +23,9 @@ from helpers import tiny_config, train_cli
 
 import hgloc.checkpoint as checkpoint_module
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
-from hgloc.cli import main
-from hgloc.train import TrainConfig, train
+from hgloc.cli.main import main
+from hgloc.training.config import TrainConfig
+from hgloc.training.train import train
 
 CHILD = r"""
 import io, os, sys, time
@@ -33,9 +34,9 @@ from pathlib import Path
 marks, modes, argv = Path(sys.argv[1]), sys.argv[2].split(","), sys.argv[3:]
 import torch
 import hgloc.checkpoint as C
-import hgloc.loop as L
-import hgloc.train as T
-from hgloc.cli import main
+import hgloc.training.loop as L
+import hgloc.training.train as T
+from hgloc.cli.main import main
 
 def wait_for(name):
     (marks / f"at-{name}").write_text(str(os.getpid()))
@@ -303,8 +304,8 @@ def test_torchrun_ranks_stop_at_the_same_step_and_resume_exactly(tiny_data, tmp_
 def test_a_signal_before_the_first_step_keeps_the_mid_epoch_last_pt(
     tiny_data, tmp_path, straight, monkeypatch
 ):
-    import hgloc.preempt as preempt_module
-    import hgloc.train as train_module
+    import hgloc.training.signals as preempt_module
+    import hgloc.training.train as train_module
     from hgloc.errors import Preempted
 
     data, scene = tiny_data

@@ -15,7 +15,8 @@ from hgloc.checkpoint import load_checkpoint
 from hgloc.data.shards import ShardDataset
 from hgloc.data.splits import TAIL_FRACTION, holdout
 from hgloc.errors import HglocError
-from hgloc.train import TrainConfig, train
+from hgloc.training.config import TrainConfig
+from hgloc.training.train import train
 
 SMALL = helpers.SMALL
 
@@ -85,7 +86,7 @@ def test_holdout_rules():
 
 
 def test_val_auto_never_trains_on_a_held_out_frame(tiny_data, tmp_path, monkeypatch):
-    import hgloc.loop as loop_module
+    import hgloc.training.loop as loop_module
 
     data, scene = tiny_data
     full = ShardDataset(data, scene, "train")
@@ -119,7 +120,7 @@ def test_val_auto_never_trains_on_a_held_out_frame(tiny_data, tmp_path, monkeypa
 
 
 def test_validation_score_is_relative_to_the_mean_pose():
-    from hgloc.train import validation_score
+    from hgloc.training.validation import validation_score
 
     base = {"median_translation_m": 2.0, "median_rotation_deg": 40.0}
     assert validation_score(base, base) == pytest.approx(2.0)
@@ -164,7 +165,7 @@ def test_paper_column_only_for_the_paper_variants():
 
 
 def test_summary_states_its_provenance(tiny_data, tmp_path):
-    from hgloc.evaluate import evaluate
+    from hgloc.evaluation.evaluate import evaluate
 
     data, scene = tiny_data
     run = train(_config(data, scene, tmp_path / "p", val="auto", epochs=1, precision="bf16"))

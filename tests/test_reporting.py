@@ -1,4 +1,4 @@
-"""hgloc.reporting: tables, plots, and the files it may replace."""
+"""hgloc.reporting.plots: tables, plots, and the files it may replace."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import warnings
 import pytest
 import torch
 
-from hgloc import reporting
 from hgloc.errors import HglocError
+from hgloc.reporting import plots, tables
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -22,60 +22,52 @@ def _summary(scene="chess", model="hourglasssum-pose", **extra):
     }  # fmt: skip
 
 
-def test_evaluate_reexports_results_table():
-    import hgloc.evaluate as ev
-
-    assert ev.results_table is reporting.results_table and "results_table" in ev.__all__
-
-
 def test_tables():
     paper = {"median_translation_m": 0.15, "median_rotation_deg": 6.17}
-    table = reporting.results_table([_summary(paper=paper), _summary(scene="fire")])
+    table = tables.results_table([_summary(paper=paper), _summary(scene="fire")])
     lines = table.splitlines()
-    assert lines[0] == reporting.RESULTS_HEADER and len(lines) == 4
+    assert lines[0] == tables.RESULTS_HEADER and len(lines) == 4
     assert "| chess | hourglasssum-pose | 10 | 0.20m, 7.50° | 0.15m, 6.17° | 60.0% |" == lines[2]
     assert "| — |" in lines[3]
-    rows = reporting.variants_table([_summary(variant="sum")]).splitlines()
-    assert rows[0] == reporting.VARIANTS_HEADER
+    rows = tables.variants_table([_summary(variant="sum")]).splitlines()
+    assert rows[0] == tables.VARIANTS_HEADER
     assert rows[2] == "| chess | sum | 0.20m, 7.50° | — | 0.30m, 9.00° | 60.0% | 10 |"
-    demo = reporting.demo_table(
+    demo = tables.demo_table(
         "room", _summary(), _summary(median_translation_m=0.4, median_rotation_deg=15.0)
     )
     assert "| room | hourglasssum-pose (demo) | 0.20m, 7.50° | 0.50x, 0.50x |" in demo
-    lines = reporting.eval_lines(
+    lines = tables.eval_lines(
         {**_summary(), "checkpoint": "run/final.pt", "outputs": ["a/summary.json", "a/cdf.png"]}
     )
     assert lines[0].startswith("chess") and "selected on: final" in lines[1]
     assert lines[-1] == "  wrote a/summary.json, a/cdf.png"
-    assert "mean-pose" in reporting.baseline_line(_summary(model="mean-pose"))
+    assert "mean-pose" in tables.baseline_line(_summary(model="mean-pose"))
 
 
 def test_presets_table_is_what_hgloc_models_prints(capsys):
-    from hgloc.cli import main
+    from hgloc.cli.main import main
     from hgloc.models import describe_presets
 
     assert main(["models"]) == 0
     printed = capsys.readouterr().out
-    assert printed.startswith(reporting.presets_table(describe_presets()))
-    text = reporting.presets_table([{"name": "a", "params": 1234567, "head": None}])
+    assert printed.startswith(tables.presets_table(describe_presets()))
+    text = tables.presets_table([{"name": "a", "params": 1234567, "head": None}])
     assert text == "name  params     head\na     1,234,567  -\n"
 
 
 def test_write_table_refuses_other_files(tmp_path):
     table = tmp_path / "t.md"
-    reporting.write_table(table, reporting.results_table([_summary()]))
-    reporting.write_table(
-        table, reporting.results_table([_summary(scene="fire")])
-    )  # ours: replaced
+    tables.write_table(table, tables.results_table([_summary()]))
+    tables.write_table(table, tables.results_table([_summary(scene="fire")]))  # ours: replaced
     assert "fire" in table.read_text()
     note = tmp_path / "notes.md"
     note.write_text("# my notes\n")
     with pytest.raises(HglocError, match="notes.md: exists and is not a results table"):
-        reporting.write_table(note, "| x |\n")
+        tables.write_table(note, "| x |\n")
     assert note.read_text() == "# my notes\n"
     report = tmp_path / "report.md"
-    report.write_text("# title\n\n" + reporting.variants_table([_summary(variant="v")]))
-    assert reporting.is_our_table(report)
+    report.write_text("# title\n\n" + tables.variants_table([_summary(variant="v")]))
+    assert tables.is_our_table(report)
 
 
 def _pred(n=40, seqs=(3, 5)):
@@ -90,7 +82,7 @@ def _pred(n=40, seqs=(3, 5)):
 
 def test_view_axes_take_the_largest_spread():
     t = torch.tensor([[0.0, 5.0, 0.1], [0.0, -5.0, -0.1], [1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
-    assert reporting.view_axes(t) == ((1, 0), (1, 2))
+    assert plots.view_axes(t) == ((1, 0), (1, 2))
 
 
 def test_eval_plots_write_pngs_and_skip_non_finite(tmp_path):
@@ -102,11 +94,11 @@ def test_eval_plots_write_pngs_and_skip_non_finite(tmp_path):
     r_err[7] = float("inf")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        written = reporting.eval_plots(tmp_path, "model (room)", pred, t_err, r_err)
+        written = plots.eval_plots(tmp_path, "model (room)", pred, t_err, r_err)
     names = sorted(p.name for p in written)
     assert names == ["cdf.png", "errors_over_time.png", "hist.png", "trajectory.png"]
     for p in written:
-        assert p.read_bytes()[:8] == PNG and reporting.is_our_png(p)
+        assert p.read_bytes()[:8] == PNG and plots.is_our_png(p)
     text = " ".join(str(w.message) for w in caught)
     assert "2 of 40 frame(s) with non-finite errors" in text
     assert "1 of 40 frame(s) with a non-finite prediction" in text
@@ -117,17 +109,17 @@ def test_eval_plots_with_nothing_finite_warns(tmp_path):
     nan = torch.full((4,), float("nan"))
     pred["t_pred"][:] = float("nan")
     with pytest.warns(UserWarning, match="not drawn"):
-        assert reporting.eval_plots(tmp_path, "x", pred, nan, nan) == []
+        assert plots.eval_plots(tmp_path, "x", pred, nan, nan) == []
 
 
 def test_uncertainty_plot(tmp_path):
-    from hgloc.uncertainty import uncertainty_summary
+    from hgloc.evaluation.uncertainty import uncertainty_summary
 
     g = torch.Generator().manual_seed(0)
     spread = torch.rand(50, generator=g) + 0.01
     err = spread * (1 + torch.rand(50, generator=g))
     u = uncertainty_summary(err, err * 10, spread, spread * 10, samples=8, seed=0)
-    path = reporting.uncertainty_plot(
+    path = plots.uncertainty_plot(
         tmp_path / "u.png", "x", err, err * 10, t_spread=spread, r_spread=spread * 10, uncertainty=u
     )
     assert path.read_bytes()[:8] == PNG
@@ -142,32 +134,32 @@ def test_pngs_replace_only_their_own(tmp_path):
 
     photo = tmp_path / "trajectory.png"
     photo.write_bytes(encode_png(torch.zeros(3, 4, 4, dtype=torch.uint8)).numpy().tobytes())
-    assert not reporting.is_our_png(photo)
+    assert not plots.is_our_png(photo)
     before = photo.read_bytes()
     with pytest.raises(
         HglocError, match="trajectory.png: exists and is not a plot written by hgloc"
     ):
-        reporting.save_png(plt.figure(), photo)
+        plots.save_png(plt.figure(), photo)
     assert photo.read_bytes() == before
     text = tmp_path / "x.png"
     text.write_text("hello")
-    assert not reporting.is_our_png(text)
-    ours = reporting.save_png(plt.figure(), tmp_path / "ours.png")
-    assert reporting.is_our_png(ours)
+    assert not plots.is_our_png(text)
+    ours = plots.save_png(plt.figure(), tmp_path / "ours.png")
+    assert plots.is_our_png(ours)
     old = tmp_path / "old.png"  # a plot of an older hgloc: matplotlib's own Software chunk
     fig = plt.figure()
     fig.savefig(old, format="png")
     plt.close(fig)
-    assert reporting.is_our_png(old)
+    assert plots.is_our_png(old)
 
 
 def test_bar_plot_via_experiments(tmp_path):
-    from hgloc.experiments import write_report
+    from hgloc.experiments.recipe import write_report
 
     summaries = [_summary(variant="a"), _summary(scene="fire", variant="b")]
     md, png = write_report(tmp_path, "t", "Title", summaries)
     text = md.read_text()
-    assert text.startswith("# Title\n\n" + reporting.VARIANTS_HEADER)
+    assert text.startswith("# Title\n\n" + tables.VARIANTS_HEADER)
     assert "| fire | b |" in text and png.read_bytes()[:8] == PNG
 
 

@@ -1,4 +1,4 @@
-"""hgloc.results: the files hgloc eval writes, their writers and the recognisers that let them be replaced."""
+"""hgloc.evaluation.outputs: the files hgloc eval writes, their writers and the recognisers that let them be replaced."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import json
 import pytest
 import torch
 
-from hgloc import results
+from hgloc.data.readers.posefile import read_poses
 from hgloc.errors import HglocError
-from hgloc.posefile import read_poses
+from hgloc.evaluation import outputs as results
 
 
 def _pred(n: int = 3, spread: bool = False) -> dict:
@@ -31,7 +31,7 @@ def test_frame_name_is_the_7scenes_file_name():
 
 
 def test_evaluate_reexports_output_files():
-    import hgloc.evaluate as ev
+    import hgloc.evaluation.evaluate as ev
 
     assert ev.output_files is results.output_files and "output_files" in ev.__all__
 

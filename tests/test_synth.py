@@ -15,7 +15,7 @@ import torch
 from PIL import Image
 from torchvision.io import ImageReadMode, decode_png
 
-from hgloc.data.sevenscenes import format_pose, parse_pose, parse_split
+from hgloc.data.readers.sevenscenes.layout import format_pose, parse_pose, parse_split
 from hgloc.synth import (
     INVALID_DEPTH,
     OBJECT_BOXES,
@@ -284,7 +284,7 @@ def test_intrinsics_default_to_the_kinect_scaled():
 def test_prepare_reads_both_synth_layouts_identically(tmp_path):
     import h5py
 
-    from hgloc.data.prepare import prepare
+    from hgloc.data.prepare.pipeline import prepare
     from hgloc.geometry import pose_to_matrix
 
     kw = dict(
@@ -331,7 +331,7 @@ _COLMAP = pytest.param(
 def _prepared(tmp_path: Path, layout: str) -> dict:
     import h5py
 
-    from hgloc.data.prepare import prepare
+    from hgloc.data.prepare.pipeline import prepare
 
     root = synth_scene(tmp_path / layout, layout=layout, **LAYOUT_KW)
     extra = {"test_list": root / "test_images.txt"} if layout in ("colmap", "poses") else {}

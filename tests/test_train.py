@@ -12,12 +12,13 @@ import pytest
 import torch
 
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
-from hgloc.cli import main
+from hgloc.cli.main import main
 from hgloc.data.shards import ShardDataset
 from hgloc.errors import CheckpointError
-from hgloc.evaluate import mean_pose_baseline, predict
+from hgloc.evaluation.evaluate import mean_pose_baseline, predict
 from hgloc.metrics import pose_errors, summarize
-from hgloc.train import TrainConfig, train
+from hgloc.training.config import TrainConfig
+from hgloc.training.train import train
 
 SMALL = {"head": "spp", "hidden": 128, "spp_levels": [1, 2]}
 
@@ -199,7 +200,7 @@ def test_optimizer_state_takes_the_parameter_layout():
 
 
 def test_best_checkpoint_written_even_if_validation_is_nan(tiny_data, tmp_path, monkeypatch):
-    import hgloc.validation as validation
+    import hgloc.training.validation as validation
 
     data, scene = tiny_data
     nan = {

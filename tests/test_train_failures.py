@@ -10,9 +10,9 @@ import pytest
 import torch
 
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
-from hgloc.cli import main
+from hgloc.cli.main import main
 from hgloc.errors import DivergenceError
-from hgloc.train import train
+from hgloc.training.train import train
 
 _config = helpers.tiny_config
 _cli = helpers.train_cli

@@ -1,4 +1,4 @@
-"""hgloc.uncertainty: Monte Carlo dropout mechanics, the mean pose and spread, and their statistics."""
+"""hgloc.evaluation.uncertainty: Monte Carlo dropout mechanics, the mean pose and spread, and their statistics."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from hgloc.errors import HglocError
-from hgloc.uncertainty import (
+from hgloc.evaluation.uncertainty import (
     chordal_mean,
     mc_dropout_forward,
     mc_dropout_pose,
@@ -83,7 +83,7 @@ def test_samples_differ_and_do_not_depend_on_the_batch(model, images):
 
 def test_mask_statistics():
     """Feature-wise: each kept feature is x / (1 - p); about p of them are zero."""
-    from hgloc.uncertainty import _sampling
+    from hgloc.evaluation.uncertainty import _sampling
 
     net = torch.nn.Sequential(torch.nn.Identity(), torch.nn.Dropout(0.3))
     x = torch.ones(2, 4000)

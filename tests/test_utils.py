@@ -1,4 +1,4 @@
-"""hgloc.utils: progress display (bars on a terminal, plain lines in logs)."""
+"""hgloc.progress: progress display (bars on a terminal, plain lines in logs)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ class _Stream(io.StringIO):
 
 
 def test_progress_modes():
-    from hgloc.utils import progress_mode
+    from hgloc.progress import progress_mode
 
     assert progress_mode("auto", _Stream(True)) == "bar"
     assert progress_mode("auto", _Stream(False)) == "off"
@@ -29,7 +29,7 @@ def test_progress_modes():
 
 
 def test_progress_writes_no_carriage_returns_off_a_terminal():
-    from hgloc.utils import progress
+    from hgloc.progress import progress
 
     log = _Stream(False)
     assert list(progress(range(50), mode="auto", desc="x", file=log)) == list(range(50))
@@ -56,8 +56,8 @@ def test_progress_writes_no_carriage_returns_off_a_terminal():
 def test_resolve_device(monkeypatch):
     import torch
 
+    from hgloc.devices import resolve_device
     from hgloc.errors import HglocError
-    from hgloc.utils import device_type, resolve_device
 
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     assert resolve_device("auto") == "cpu" and resolve_device("cpu") == "cpu"
@@ -67,4 +67,3 @@ def test_resolve_device(monkeypatch):
         resolve_device("tpu")
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
     assert resolve_device("auto") == "cuda" and resolve_device("cuda") == "cuda"
-    assert device_type is resolve_device  # the 0.1 name

@@ -17,7 +17,6 @@ from torch import nn
 
 __all__ = [
     "DEFAULT_IMAGE_SIZE",
-    "EvalAugment",
     "EvalTransform",
     "TrainAugment",
     "resize_smaller_side",
@@ -176,7 +175,3 @@ class EvalTransform(_CropNormalize):
     def forward(self, images_u8: torch.Tensor) -> torch.Tensor:
         _check_batch(images_u8)
         return self.normalize.from_uint8(_crop_u8(images_u8, self.crop, self.crop_size))
-
-
-#: The name of 0.1, kept for code that imports it: :class:`EvalTransform` augments nothing.
-EvalAugment = EvalTransform

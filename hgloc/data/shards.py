@@ -1,8 +1,8 @@
 """:class:`ShardDataset`, the training/evaluation view of prepared scenes.
 
 A prepared scene is ``ROOT/<scene>/manifest.json`` plus HDF5 shards
-``ROOT/<scene>/<split>-NNNNN.h5`` (written by :func:`hgloc.data.prepare.prepare`; the schema
-is read and written by :mod:`hgloc.data.schema`, whose names are re-exported here, and
+``ROOT/<scene>/<split>-NNNNN.h5`` (written by :func:`hgloc.data.prepare.pipeline.prepare`; the schema
+is read and written by :mod:`hgloc.data.prepare.schema`, whose names are re-exported here, and
 documented in ``docs/data-format.md``). Each shard holds ``images (N, H, W, 3) uint8`` (RGB, smaller side
 256, one image per chunk), ``q (N, 4) float32`` (wxyz, ``w >= 0``), ``t (N, 3) float32``
 (camera centre, metres; ``world_from_cam``), ``seq (N,)`` and ``frame (N,)`` ints, and with
@@ -20,26 +20,15 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from hgloc.data.schema import (
+from hgloc.data.prepare.schema import (
     MANIFEST_NAME,
-    SCHEMA_VERSION,
     check_shard,
-    list_prepared_scenes,
     load_manifest,
-    shard_name,
 )
-from hgloc.data.schema import open_shard as _open
+from hgloc.data.prepare.schema import open_shard as _open
 from hgloc.errors import DataError
 
-__all__ = [
-    "MANIFEST_NAME",
-    "SCHEMA_VERSION",
-    "ShardDataset",
-    "check_shard",
-    "list_prepared_scenes",
-    "load_manifest",
-    "shard_name",
-]
+__all__ = ["ShardDataset"]
 
 
 class ShardDataset(Dataset):

@@ -127,6 +127,6 @@ class PoseRegressor(nn.Module):
         is never rounded to bf16: ~1 cm on a 4 m translation, ~0.4 deg on q.
         """
         h = self.dropout(self.relu(self.bn(self.fc(x_BF))))
-        with torch.autocast(device_type=h.device.type, enabled=False):
+        with torch.autocast(h.device.type, enabled=False):
             h = h.float()
             return self.fc_q(h), self.fc_t(h)

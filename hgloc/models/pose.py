@@ -62,6 +62,6 @@ class PoseModel(nn.Module):
         fmap = stages[-1] if self.decoder is None else self.decoder(stages)
         q, t = self.regressor(self.head(fmap))  # float32 even under autocast
         if not self.training:
-            with torch.autocast(device_type=q.device.type, enabled=False):
+            with torch.autocast(q.device.type, enabled=False):
                 q = canonical_quaternion(q, invalid="nan")
         return q, t

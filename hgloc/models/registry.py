@@ -19,11 +19,11 @@ from typing import Any
 import torch
 from torch import nn
 
-from hgloc.cliargs import check_positive
 from hgloc.models.decoder import FUSIONS, HourglassDecoder
 from hgloc.models.encoder import ResNet34Encoder
 from hgloc.models.heads import HEADS, ConvHead, GlobalPoolHead, PoseRegressor, SPPHead
 from hgloc.models.pose import PoseModel
+from hgloc.options import check_positive
 
 __all__ = [
     "PRESETS",

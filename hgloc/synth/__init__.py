@@ -1,7 +1,7 @@
 """Synthetic data: a small textured room rendered along hand-held trajectories, written in the
 layout of a real dataset (tests, demo).
 
-- :mod:`hgloc.synth.scene`: the room (a 4 x 3 x 2.6 m box with furniture, z up, floor at
+- :mod:`hgloc.synth.room`: the room (a 4 x 3 x 2.6 m box with furniture, z up, floor at
   ``z = 0``) and its procedural textures;
 - :mod:`hgloc.synth.render`: the Kinect-like pinhole camera (OpenCV axes) and ray casting;
 - :mod:`hgloc.synth.trajectories`: smooth camera paths, one per sequence, from ``(seed, seq)``;
@@ -16,8 +16,8 @@ from __future__ import annotations
 from hgloc.lazy import lazy_exports
 
 _EXPORTS = {
-    "OBJECT_BOXES": "hgloc.synth.scene",
-    "ROOM_BOUNDS": "hgloc.synth.scene",
+    "OBJECT_BOXES": "hgloc.synth.room",
+    "ROOM_BOUNDS": "hgloc.synth.room",
     "INVALID_DEPTH": "hgloc.synth.render",
     "MAX_DEPTH_M": "hgloc.synth.render",
     "MIN_DEPTH_M": "hgloc.synth.render",

@@ -17,9 +17,9 @@ import torch.nn.functional as F
 from kornia.geometry import create_meshgrid
 from kornia.geometry.camera import unproject_points
 
-from hgloc.data.sevenscenes import KINECT_INTRINSICS
+from hgloc.data.readers.sevenscenes.layout import KINECT_INTRINSICS
 from hgloc.geometry import as_tensor
-from hgloc.synth.scene import OBJECT_BOXES, scene_tables
+from hgloc.synth.room import OBJECT_BOXES, scene_tables
 
 __all__ = [
     "INVALID_DEPTH",
@@ -114,7 +114,7 @@ def _hit(origin: torch.Tensor, dirs: torch.Tensor, scene: dict, rects):
     Args:
         origin: camera centre ``(3,)``.
         dirs: world ray directions ``(H, W, 3)`` whose camera z component is 1.
-        scene: :func:`~hgloc.synth.scene.scene_tables`.
+        scene: :func:`~hgloc.synth.room.scene_tables`.
         rects: :func:`_box_rects` of this camera.
     """
     # Exact zeros would make 0 * inf = nan in the slab tests below.

@@ -13,11 +13,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hgloc.cliargs import option, parse_ints
+from hgloc.data.readers.colmap import require_pycolmap
+from hgloc.options import option, parse_ints
+from hgloc.progress import progress as progress_bar
 from hgloc.synth.render import check_image_size, intrinsics_matrix, render_frames
 from hgloc.synth.trajectories import DEFAULT_FRAMES, trajectory
 from hgloc.synth.writer import LAYOUTS, Frame, layout_groups, write_tree
-from hgloc.utils import progress as progress_bar
 
 __all__ = ["SynthConfig", "run_synth", "synth_scene"]
 
@@ -180,8 +181,6 @@ def synth_scene(
     out = Path(out)
     target, container = _target(out, scene, layout, zipped)
     if layout == "colmap":
-        from hgloc.data.colmap import require_pycolmap
-
         require_pycolmap("hgloc synth --layout colmap")
     if target.exists() and not overwrite:
         raise FileExistsError(f"{target} already exists (pass overwrite=True to replace it)")

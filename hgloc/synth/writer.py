@@ -21,14 +21,17 @@ from pathlib import Path
 
 import numpy as np
 
-from hgloc.data import cambridge
-from hgloc.data.sevenscenes import (
+from hgloc.data.readers import cambridge
+from hgloc.data.readers.colmap import require_pycolmap, write_model
+from hgloc.data.readers.posefile import write_poses
+from hgloc.data.readers.sevenscenes.layout import (
     SPLIT_FILES,
     format_pose,
     format_split,
     frame_stem,
     sequence_dirname,
 )
+from hgloc.geometry import matrix_to_pose
 
 __all__ = [
     "CONTAINERS",
@@ -106,8 +109,6 @@ def _camera_to_world(T: np.ndarray) -> tuple[list[float], list[float]]:
     """Return ``(q, t)`` lists of a 4x4 camera-to-world matrix (projected, ``w >= 0``)."""
     import torch
 
-    from hgloc.geometry import matrix_to_pose
-
     q, t = matrix_to_pose(torch.as_tensor(np.asarray(T, dtype=np.float64)))
     return q.tolist(), t.tolist()
 
@@ -149,7 +150,6 @@ def _poses(splits, frames) -> list[Group]:
     table = _Table(splits, frames, prefix=f"{IMAGES_DIR}/")
 
     def top() -> Iterator[tuple[str, bytes]]:
-        from hgloc.posefile import write_poses
 
         buf = io.StringIO()
         write_poses(buf, ({"image": n, "q": q, "t": t} for _, n, q, t in table.rows))
@@ -163,7 +163,6 @@ def _colmap(splits, frames, K, image_size) -> list[Group]:
     table = _Table(splits, frames, prefix=f"{IMAGES_DIR}/")
 
     def top() -> Iterator[tuple[str, bytes]]:
-        from hgloc.data.colmap import write_model
 
         _, names, q, t = zip(*table.rows) if table.rows else ((), (), (), ())
         with tempfile.TemporaryDirectory() as tmp:
@@ -198,7 +197,7 @@ def layout_groups(
       (centre and world-to-camera quaternion, 10 decimals);
     - ``colmap``: ``images/seqN/frameXXXXX.png``, a binary model ``sparse/0/`` (one PINHOLE
       camera with ``K``; written by pycolmap) and ``test_images.txt``;
-    - ``poses``: ``images/...``, ``poses.txt`` (camera-to-world, :mod:`hgloc.posefile`) and
+    - ``poses``: ``images/...``, ``poses.txt`` (camera-to-world, :mod:`hgloc.data.readers.posefile`) and
       ``test_images.txt``.
 
     Groups are consumed in order: files listing every frame come after the frames.
@@ -210,8 +209,6 @@ def layout_groups(
     if layout == "poses":
         return _poses(splits, frames)
     if layout == "colmap":
-        from hgloc.data.colmap import require_pycolmap
-
         require_pycolmap("hgloc synth --layout colmap")  # before any rendering
         return _colmap(splits, frames, camera["K"], camera["image_size"])
     raise ValueError(f"unknown layout {layout!r}: expected one of {', '.join(LAYOUTS)}")

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 from scene_tree import scene_files, write_folder, write_zip
 
-from hgloc.data.prepare import prepare
+from hgloc.data.prepare.pipeline import prepare
 
 
 @pytest.fixture(scope="session")

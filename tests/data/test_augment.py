@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from hgloc.data.augment import EvalAugment, TrainAugment, resize_smaller_side
+from hgloc.data.augment import EvalTransform, TrainAugment, resize_smaller_side
 
 MEAN, STD = (0.4, 0.5, 0.6), (0.2, 0.25, 0.3)
 
@@ -31,14 +31,14 @@ def test_resize_smaller_side():
         resize_smaller_side(torch.zeros(3, 10, 10))
 
 
-@pytest.mark.parametrize("cls", [TrainAugment, EvalAugment])
+@pytest.mark.parametrize("cls", [TrainAugment, EvalTransform])
 def test_shapes_dtype_device(cls, device):
     aug = cls((224, 224), MEAN, STD).to(device)
     out = aug(images().to(device))
     assert out.shape == (2, 3, 224, 224) and out.dtype == torch.float32 and out.device == device
 
 
-@pytest.mark.parametrize("cls", [TrainAugment, EvalAugment])
+@pytest.mark.parametrize("cls", [TrainAugment, EvalTransform])
 def test_mean_image_normalises_to_zero(cls):
     value = torch.tensor([102, 128, 153], dtype=torch.uint8)  # x/255 in the mean below
     mean = tuple(float(v) / 255 for v in value)
@@ -51,7 +51,7 @@ def test_mean_image_normalises_to_zero(cls):
 
 def test_center_crop_is_centred():
     x = images(1, 256, 341)
-    out = EvalAugment((224, 224), (0, 0, 0), (1, 1, 1))(x)
+    out = EvalTransform((224, 224), (0, 0, 0), (1, 1, 1))(x)
     top, left = (256 - 224) // 2, (341 - 224) // 2
     torch.testing.assert_close(out, x[..., top : top + 224, left : left + 224].float() / 255)
 
@@ -87,7 +87,7 @@ def test_requires_stats_and_uint8():
     with pytest.raises(ValueError, match="mean and std"):
         TrainAugment((224, 224))
     with pytest.raises(ValueError, match="uint8"):
-        EvalAugment((224, 224), MEAN, STD)(torch.zeros(1, 3, 256, 256))
+        EvalTransform((224, 224), MEAN, STD)(torch.zeros(1, 3, 256, 256))
 
 
 def test_jitter_strength_float_as_the_cli_passes():

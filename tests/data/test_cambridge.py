@@ -11,8 +11,8 @@ import pytest
 import torch
 from scene_tree import png_bytes, read_manifest, read_shard
 
-from hgloc.data.cambridge import format_dataset, parse_dataset, to_pose
-from hgloc.data.prepare import prepare
+from hgloc.data.prepare.pipeline import prepare
+from hgloc.data.readers.cambridge import format_dataset, parse_dataset, to_pose
 from hgloc.errors import DataError
 from hgloc.geometry import pose_to_matrix
 from hgloc.synth.writer import group_files, write_tree

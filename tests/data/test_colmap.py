@@ -11,11 +11,11 @@ import pytest
 from scene_tree import png_bytes, read_manifest, read_shard
 from scipy.spatial.transform import Rotation
 
-from hgloc.cli import main
-from hgloc.data.prepare import prepare
+from hgloc.cli.main import main
+from hgloc.data.prepare.pipeline import prepare
+from hgloc.data.readers.posefile import write_poses
 from hgloc.errors import DataError, HglocError
 from hgloc.geometry import canonical_quaternion, quaternion_xyzw_to_wxyz
-from hgloc.posefile import write_poses
 
 OPTS = {"workers": 0, "image_size": 16, "progress": False}
 NAMES = ["db/seq1/img_001.png", "db/seq1/img_002.png", "db/seq2/img_001.png",
@@ -40,7 +40,7 @@ def write_images(folder: Path, names=NAMES) -> Path:
 
 
 def colmap_project(root: Path, binary: bool = True) -> Path:
-    from hgloc.data.colmap import write_model
+    from hgloc.data.readers.colmap import write_model
 
     q, t = known_poses()
     write_model(root / "sparse" / "0", NAMES, q, t, K, (24, 32), binary=binary)

@@ -8,11 +8,12 @@ import math
 
 import pytest
 
-from hgloc.data.prepare import prepare
-from hgloc.evaluate import evaluate
-from hgloc.localize import localize
+from hgloc.data.prepare.pipeline import prepare
+from hgloc.deploy.localize import localize
+from hgloc.evaluation.evaluate import evaluate
 from hgloc.synth import synth_scene
-from hgloc.train import TrainConfig, train
+from hgloc.training.config import TrainConfig
+from hgloc.training.train import train
 
 _COLMAP = pytest.param(
     "colmap",
@@ -46,7 +47,7 @@ def test_train_eval_localize(layout, tmp_path):
     # An unscaled COLMAP model is in model units, and the paper has no row for either.
     assert summary["units"] == m["units"] == ("model units" if layout == "colmap" else "m")
     assert summary["dataset"] == layout and summary["paper"] is None
-    from hgloc.reporting import results_table
+    from hgloc.reporting.tables import results_table
 
     assert f"{summary['median_translation_m']:.2f} model units" in results_table([summary]) or (
         layout != "colmap"

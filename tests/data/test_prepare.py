@@ -23,8 +23,8 @@ from scene_tree import (
     write_zip,
 )
 
-from hgloc.data.prepare import prepare
-from hgloc.data.sevenscenes import format_pose, format_split
+from hgloc.data.prepare.pipeline import prepare
+from hgloc.data.readers.sevenscenes.layout import format_pose, format_split
 from hgloc.errors import DataError
 from hgloc.geometry import pose_to_matrix, project_to_rotation
 
@@ -154,8 +154,8 @@ def test_changed_options_rebuild_and_stale_shards_removed(folder_root, tmp_path)
 
 _CRASH = """
 import os, signal, sys
-import hgloc.data.prepare as P
-import hgloc.data.workers as W
+import hgloc.data.prepare.pipeline as P
+import hgloc.data.prepare.workers as W
 calls = [0]
 work = W._work
 def dying(*args):

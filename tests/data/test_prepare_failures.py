@@ -22,11 +22,11 @@ from helpers import dead_pid, temps
 from scene_tree import read_manifest
 from test_prepare import OPTS, assert_same_shards, comparable
 
-import hgloc.data.guard as G
-from hgloc.cli import main
-from hgloc.data.prepare import prepare
+import hgloc.data.prepare.guard as G
+from hgloc.cli.main import main
+from hgloc.data.prepare.pipeline import prepare
 from hgloc.errors import DiskFullError, FolderBusyError, HglocError
-from hgloc.files import LOCK_NAME, folder_lock
+from hgloc.locks import LOCK_NAME, folder_lock
 
 REPO = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
@@ -35,7 +35,16 @@ CLI_OPTS = ["--workers", "0", "--frames-per-shard", "3", "--depth", "--no-progre
 
 def cli(root: Path, out: Path, *extra: str) -> subprocess.CompletedProcess:
     """``hgloc prepare`` in a new process (as a user runs it)."""
-    cmd = [sys.executable, "-m", "hgloc.cli", "prepare", "--root", str(root), "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "hgloc.cli.main",
+        "prepare",
+        "--root",
+        str(root),
+        "--out",
+        str(out),
+    ]
     return subprocess.run(
         cmd + CLI_OPTS + list(extra), env=ENV, capture_output=True, text=True, timeout=300
     )
@@ -64,8 +73,8 @@ def test_held_lock_makes_prepare_fail_at_once(folder_root, tmp_path):
 _SLOW = """
 import sys, time
 from pathlib import Path
-import hgloc.data.prepare as P
-import hgloc.data.workers as W
+import hgloc.data.prepare.pipeline as P
+import hgloc.data.prepare.workers as W
 go = Path(sys.argv[3])
 work = W._work
 def waiting(*args):  # hold the first run mid-shard (its temp file open) until told to go

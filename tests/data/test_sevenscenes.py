@@ -11,15 +11,9 @@ import pytest
 import torch
 from scene_tree import FRAMES, SIZE, png_bytes, write_folder, write_zip
 
-from hgloc.data.sevenscenes import (
-    decode_color,
-    decode_depth,
-    find_scenes,
-    format_pose,
-    format_split,
-    open_scene,
-    parse_pose,
-)
+from hgloc.data.images import decode_color, decode_depth
+from hgloc.data.readers.sevenscenes import find_scenes, open_scene
+from hgloc.data.readers.sevenscenes.layout import format_pose, format_split, parse_pose
 from hgloc.errors import DataError
 from hgloc.geometry import check_pose_matrix, matrix_to_pose
 

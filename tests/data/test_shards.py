@@ -12,7 +12,8 @@ import torch
 from scene_tree import FRAMES
 from torch.utils.data import DataLoader
 
-from hgloc.data.shards import ShardDataset, list_prepared_scenes, load_manifest
+from hgloc.data.prepare.schema import list_prepared_scenes, load_manifest
+from hgloc.data.shards import ShardDataset
 from hgloc.errors import DataError
 
 N_TRAIN = len(FRAMES[1]) + len(FRAMES[2])

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from hgloc.data.stats import FALLBACK_BETA, default_beta_from_poses
+from hgloc.data.prepare.stats import FALLBACK_BETA, default_beta_from_poses
 
 
 def _about_z(deg: float) -> list[float]:

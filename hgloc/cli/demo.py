@@ -1,0 +1,109 @@
+"""``hgloc demo``: the whole pipeline on a synthetic scene, on CPU, in a few minutes.
+
+synth (7-Scenes layout) -> prepare (HDF5 shards) -> train -> eval, then the result beside the
+mean-pose baseline. The demo shrinks the paper's setup to fit a laptop CPU: images stored
+with smaller side 40 instead of 256, 32x32 crops instead of 224, the SPP head with a
+256-wide regressor and dropout 0.2, random encoder initialisation (no ImageNet weights are
+downloaded) and a 60-epoch schedule with one lr drop. Real 7-Scenes needs the full preset and pretrained weights
+(see docs/reproducing.md).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from hgloc.data.prepare.pipeline import prepare
+from hgloc.devices import DEVICES
+from hgloc.evaluation.evaluate import evaluate, mean_pose_baseline
+from hgloc.options import option
+from hgloc.reporting.tables import demo_table
+from hgloc.synth import synth_scene
+from hgloc.training.config import TrainConfig
+from hgloc.training.train import train
+
+__all__ = ["DemoConfig", "run_demo"]
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """Where and on what the demo runs (``hgloc demo``'s options), and its sizes.
+
+    The sizes' defaults finish in a few minutes on 2 CPU cores; only ``out`` and ``device``
+    are command-line options.
+    """
+
+    out: str = option("cache/demo", help="working folder")
+    device: str = option("cpu", choices=DEVICES, help="device")
+    scene: str = option("synthroom", cli=False, help="scene name")
+    frames: int = option(200, cli=False, help="frames per sequence")
+    render_size: tuple[int, int] = option((480, 640), cli=False, help="rendered image size")
+    image_size: int = option(40, cli=False, help="stored smaller side")
+    crop: int = option(32, cli=False, help="crop side")
+    epochs: int = option(60, cli=False, help="epochs")
+    milestones: tuple[int, ...] = option((45,), cli=False, help="lr milestones")
+    batch_size: int = option(32, cli=False, help="batch size")
+    lr: float = option(1e-3, cli=False, help="learning rate")
+    dropout: float = option(0.2, cli=False, help="regressor dropout")
+    hidden: int = option(256, cli=False, help="regressor width")
+    beta: float = option(1.0, cli=False, help="loss beta")
+    seed: int = option(0, cli=False, help="random seed")
+
+
+def _step(msg: str, t0: float) -> None:
+    print(f"[{time.perf_counter() - t0:6.1f}s] {msg}", flush=True)
+
+
+def run_demo(
+    out, device: str = "cpu", config: DemoConfig = DemoConfig(), progress: bool = True
+) -> int:
+    """Run the demo in ``out``; return 0 when the model beats half the mean-pose errors, else 1."""
+
+    out = Path(out)
+    t0 = time.perf_counter()
+    raw, data, run, ev = out / "raw", out / "data", out / "run", out / "eval"
+    c = config
+    if not (raw / c.scene / "TestSplit.txt").exists():
+        _step(
+            f"rendering {3 * c.frames} synthetic frames in the 7-Scenes layout -> {raw / c.scene}",
+            t0,
+        )
+        synth_scene(raw, scene=c.scene, train_seqs=(1, 2), test_seqs=(3,), frames=c.frames,
+                    seed=c.seed, image_size=c.render_size, progress=progress)  # fmt: skip
+    _step(f"preparing HDF5 shards (smaller side {c.image_size}) -> {data / c.scene}", t0)
+    prepare(raw, data, [c.scene], image_size=c.image_size, progress=progress)
+    _step(
+        f"training hourglasssum-pose (SPP head, {c.crop}x{c.crop} crops, {c.epochs} epochs) on {device}; "
+        "encoder weights: random init (the demo downloads nothing; real data needs ImageNet weights)",
+        t0,
+    )
+    train(TrainConfig(
+        data=str(data), scene=c.scene, out=str(run), model="hourglasssum-pose",
+        model_options={"head": "spp", "hidden": c.hidden, "spp_levels": [1, 2, 4], "dropout": c.dropout},
+        encoder_weights=None, crop_size=(c.crop, c.crop), epochs=c.epochs, milestones=c.milestones, batch_size=c.batch_size,
+        lr=c.lr, beta=c.beta, device=device, workers=0, in_memory=True, eval_every=10,
+        monitor_test=True, overwrite=True, seed=c.seed, progress=progress,
+    ))  # fmt: skip
+    _step(
+        "evaluating final.pt (the end of the schedule; nothing chosen on test) on the test sequence",
+        t0,
+    )
+    summary = evaluate(run / "final.pt", data, c.scene, ev, device=device, progress=progress)
+    base = mean_pose_baseline(data, c.scene)
+    ratio_t = summary["median_translation_m"] / base["median_translation_m"]
+    ratio_r = summary["median_rotation_deg"] / base["median_rotation_deg"]
+    print()
+    print(demo_table(c.scene, summary, base))
+    print(f"summary:    {ev / 'summary.json'} (per frame: errors.csv, predictions.txt)")
+    print(f"trajectory: {ev / 'trajectory.png'} (true paths, predicted centres coloured by error)")
+    print(f"curves:     {ev / 'cdf.png'}, {ev / 'errors_over_time.png'}")
+    print(
+        f"uncertainty: hgloc eval --checkpoint {run / 'final.pt'} --data {data} --samples 20 --out DIR"
+    )
+    _step("done", t0)
+    if ratio_t <= 0.5 and ratio_r <= 0.5:
+        print("the model learned: both median errors are at most half the mean-pose baseline's")
+        return 0
+    print("the model did NOT reach half the mean-pose errors; see metrics.jsonl in", run)
+    return 1

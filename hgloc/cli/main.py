@@ -1,0 +1,188 @@
+"""The ``hgloc`` command: thin argument parsing over the library functions.
+
+Exit status: 0 on success, 1 on a runtime error (bad data, bad checkpoint: the message
+names the file and the problem), 2 on a usage error (argparse).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from hgloc import __version__
+from hgloc.cli.demo import DemoConfig, run_demo
+from hgloc.data.prepare.config import PrepareConfig
+from hgloc.data.prepare.pipeline import run_prepare
+from hgloc.deploy.export import ExportConfig, export
+from hgloc.deploy.localize import LocalizeConfig, run_localize
+from hgloc.errors import HglocError
+from hgloc.evaluation.evaluate import EvalConfig, evaluate_many
+from hgloc.models import describe_presets
+from hgloc.models.options import ModelOverrides
+from hgloc.options import add_options, from_args
+from hgloc.reporting.tables import eval_lines, presets_table
+from hgloc.synth.synthesize import SynthConfig, run_synth
+from hgloc.training.config import TrainConfig
+from hgloc.training.train import train
+
+_LOCALIZE = (
+    "Predict the camera pose of each image file. A file that cannot be localized (a "
+    "directory, missing, undecodable, a depth map, smaller than the checkpoint's crop, aspect "
+    "ratio beyond 8:1) is reported on stderr as 'hgloc localize: FILE: why' and the others go "
+    "on; the exit status is then 1."
+)
+_EXPORT = (
+    "Write DIR/model.pt2 (torch.export), DIR/model.onnx and DIR/model.json. Each takes uint8 "
+    "RGB images (B, H, W, 3) at the camera's resolution and returns the camera-to-world pose "
+    "q (B, 4; w, x, y, z; w >= 0) and t (B, 3; metres): the resize, centre crop and "
+    "normalisation are inside, so neither hgloc nor the manifest is needed to run them. See "
+    "docs/outputs.md."
+)
+
+
+def _subcommands() -> list[tuple[str, str, str | None, list]]:
+    """``(name, help, description, options)``; options: config classes, or (group, class)."""
+
+    return [
+        ("prepare", "turn 7-Scenes, Cambridge Landmarks, a COLMAP model or a pose list into "
+         "HDF5 shards", None, [PrepareConfig]),
+        ("train", "train a model on one prepared scene", None,
+         [TrainConfig, ("model options (override the preset)", ModelOverrides)]),
+        ("eval", "evaluate checkpoints on test splits", None, [EvalConfig]),
+        ("localize", "predict the camera pose of image files", _LOCALIZE, [LocalizeConfig]),
+        ("export", "export a checkpoint as a deployable model (torch.export .pt2, ONNX)",
+         _EXPORT, [ExportConfig]),
+        ("synth", "render a synthetic scene in a dataset's layout (7-Scenes, Cambridge, "
+         "COLMAP, poses)", None, [SynthConfig]),
+        ("demo", "synth -> prepare -> train -> eval on CPU in a few minutes", None, [DemoConfig]),
+        ("models", "list model presets with parameter counts", None, []),
+    ]  # fmt: skip
+
+
+def _parser() -> argparse.ArgumentParser:
+
+    p = argparse.ArgumentParser(
+        prog="hgloc",
+        description="Image-based camera localization with hourglass networks (Melekhov et al., ICCVW 2017).",
+    )
+    p.add_argument("--version", action="version", version=f"hgloc {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, help, description, options in _subcommands():
+        s = sub.add_parser(
+            name, help=help, description=description,
+            formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        )  # fmt: skip
+        for cls in options:
+            if isinstance(cls, tuple):
+                group, cls = cls
+                add_options(s.add_argument_group(group), cls)
+            else:
+                add_options(s, cls)
+    return p
+
+
+def _cmd_prepare(a) -> int:
+
+    for p in run_prepare(from_args(PrepareConfig, a)):
+        print(p)
+    return 0
+
+
+def _cmd_train(a) -> int:
+
+    overrides = from_args(ModelOverrides, a).as_options()
+    run = train(from_args(TrainConfig, a, model_options=overrides))
+    print(f"run: {run}")
+    return 0
+
+
+def _cmd_eval(a) -> int:
+
+    config = from_args(EvalConfig, a)
+
+    def show(summary: dict) -> None:
+        for line in eval_lines(summary):
+            print(line, flush=True)
+
+    evaluate_many(config, on_result=show)
+    if config.table is not None:
+        print(f"table: {config.table}")
+    return 0
+
+
+def _cmd_localize(a) -> int:
+
+    config = from_args(LocalizeConfig, a)
+    n, failed = run_localize(config)
+    if config.output is not None:
+        print(f"wrote {n} pose(s) to {config.output} ({config.format})")
+    return 1 if failed else 0
+
+
+def _cmd_export(a) -> int:
+
+    for line in export(from_args(ExportConfig, a)):
+        print(line, flush=True)
+    return 0
+
+
+def _cmd_synth(a) -> int:
+
+    print(run_synth(from_args(SynthConfig, a)))
+    return 0
+
+
+def _cmd_demo(a) -> int:
+
+    config = from_args(DemoConfig, a)
+    return run_demo(config.out, device=config.device, config=config)
+
+
+def _cmd_models(a) -> int:
+
+    print(presets_table(describe_presets()).rstrip("\n"))
+    print(
+        "\nparameters at 224x224 input. The conv head's FC layer (32x56x56 = 100,352 -> 2048) alone\n"
+        "has 205.5M parameters (~0.8 GB of fp32 weights; Adam triples that); '--head spp' replaces\n"
+        "the conv module with spatial pyramid pooling (~27-30M parameters in all)."
+    )
+    return 0
+
+
+COMMANDS = {
+    "prepare": _cmd_prepare,
+    "train": _cmd_train,
+    "eval": _cmd_eval,
+    "localize": _cmd_localize,
+    "export": _cmd_export,
+    "synth": _cmd_synth,
+    "demo": _cmd_demo,
+    "models": _cmd_models,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the ``hgloc`` command line; return the exit status."""
+    args = _parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except HglocError as err:
+        print(f"hgloc {args.command}: error: {err}", file=sys.stderr)
+        return err.exit_code
+    except FileExistsError as err:
+        print(f"hgloc {args.command}: error: {err}", file=sys.stderr)
+        return 1
+    except ValueError as err:  # an argument value the library rejected: a usage error
+        print(f"hgloc {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # `hgloc models | head`: the reader left early, not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    except KeyboardInterrupt:
+        print(f"hgloc {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,98 @@
+"""``hgloc prepare``'s settings: :class:`PrepareConfig`, declared once for the CLI and the API.
+
+Light to import (no torch, no h5py): the CLI builds its parser from it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from hgloc.data.readers.formats import FORMATS
+from hgloc.options import names, option
+
+__all__ = ["COMPRESSIONS", "MAX_IMAGE_SIZE", "ON_ERROR", "PrepareConfig"]
+
+#: ``--compression`` values (HDF5 filters of the image and depth datasets).
+COMPRESSIONS = ("none", "lzf", "gzip")
+#: ``--on-error`` values: stop at the first bad frame, or leave it out and list it.
+ON_ERROR = ("fail", "skip")
+#: Largest ``image_size`` (stored smaller side, pixels); the stored longer side may be at
+#: most twice this (aspect kept).
+MAX_IMAGE_SIZE = 4096
+
+
+@dataclass(frozen=True, kw_only=True)
+class PrepareConfig:
+    """Everything ``hgloc prepare`` takes; :func:`hgloc.data.prepare.pipeline.run_prepare` runs it."""
+
+    root: Path | None = option(
+        None,
+        parse=Path,
+        help="folder holding scene folders (chess/seq-01/...) or the official archives "
+        "(chess.zip, KingsCollege.zip), or a COLMAP project (sparse/0, images/); not needed "
+        "for --poses",
+    )
+    out: Path = option(
+        parse=Path, help="output folder: OUT/<scene>/manifest.json and <split>-NNNNN.h5"
+    )
+    scenes: list[str] | None = option(
+        None,
+        parse=names,
+        help="comma-separated scene names (default: every scene in --root); for colmap and "
+        "poses the one scene's name, else the project's or pose file's folder name",
+    )
+    format: str | None = option(
+        None,
+        choices=FORMATS,
+        help="the dataset in --root; detected from its files when not given (an error names "
+        "the candidates when more than one fits)",
+    )
+    poses: Path | None = option(
+        None,
+        parse=Path,
+        help="--format poses: the pose list, 'name qw qx qy qz tx ty tz' per line, "
+        "camera-to-world; ROOT/poses.txt when not given",
+    )
+    images: Path | None = option(
+        None,
+        parse=Path,
+        help="--format colmap|poses: the folder the image names are relative to; images/ "
+        "beside the model or pose list when not given",
+    )
+    test_list: Path | None = option(
+        None,
+        parse=Path,
+        help="--format colmap|poses: file naming the test images, one a line (the rest train)",
+    )
+    test_glob: str | None = option(
+        None,
+        help="--format colmap|poses: pattern choosing the test images, e.g. 'query/*'",
+    )
+    scale: float | None = option(
+        None,
+        help="--format colmap|poses: metres per unit of the translations (without it a "
+        "COLMAP model's units stay 'model units')",
+    )
+    workers: int | None = option(
+        None, help="decoding processes (default: all cores; 0 = in-process)"
+    )
+    frames_per_shard: int = option(1000, help="frames per HDF5 shard")
+    compression: str = option("none", choices=COMPRESSIONS, help="HDF5 compression of images")
+    on_error: str = option(
+        "fail",
+        choices=ON_ERROR,
+        help="stop at a bad frame, or leave it out and list it under 'skipped'",
+    )
+    depth: bool = option(
+        False, help="also store depth maps (uint16 mm, nearest-neighbour rescaled)"
+    )
+    image_size: int = option(
+        256, help="smaller side of the stored images in pixels (the paper: 256)"
+    )
+    progress: bool = option(True, flag="--no-progress", help="hide progress bars")
+    allow_upscale: bool = option(
+        True,
+        cli=False,
+        help="accept an image_size above the smaller side of the source images",
+    )

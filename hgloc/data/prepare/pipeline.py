@@ -1,0 +1,193 @@
+"""Building shards: decode, rescale, pose conversion, statistics, atomic and resumable writes.
+
+``prepare(root, out)`` turns every scene under ``root`` into ``out/<scene>/<split>-NNNNN.h5``
+shards and a ``manifest.json`` written last (schema: :mod:`hgloc.data.prepare.schema`,
+``docs/data-format.md``). The scenes come from a reader per dataset (a
+:class:`~hgloc.data.readers.base.SceneSource`, see :mod:`hgloc.data.readers.sevenscenes`). Shards are
+written under a temporary name and renamed into place, each carrying a fingerprint of its
+inputs and options; a rerun reuses every shard whose fingerprint still matches, so an
+interrupted run followed by a rerun gives the same files as one clean run, and an unchanged
+rerun rewrites nothing.
+
+Each scene's output folder is locked (:func:`hgloc.locks.folder_lock`) for the whole of its
+preparation, so a second run on the same folder fails at once instead of deleting the first
+one's files. A full disk ends in :class:`~hgloc.errors.DiskFullError` with no temporary
+file left and every complete shard intact; files in the way that ``prepare`` did not make
+(a foreign ``manifest.json`` or ``train-00000.h5``) are never replaced or deleted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+from hgloc.atomic import ensure_dir
+from hgloc.data.augment import DEFAULT_IMAGE_SIZE, smaller_side_size
+from hgloc.data.images import decode_color
+from hgloc.data.prepare.config import COMPRESSIONS, MAX_IMAGE_SIZE, ON_ERROR, PrepareConfig
+from hgloc.data.prepare.scene_job import SceneJob, Settings
+from hgloc.data.prepare.workers import ShardOptions
+from hgloc.data.readers.base import SceneSource
+from hgloc.data.readers.formats import (
+    FORMATS,
+    Selection,
+    check_options,
+    detect_format,
+    open_sources,
+)
+from hgloc.errors import DataError
+from hgloc.locks import folder_lock
+
+__all__ = ["prepare", "run_prepare"]
+
+
+def run_prepare(config: PrepareConfig) -> list[Path]:
+    """Run :func:`prepare` with the settings of ``config`` (what ``hgloc prepare`` does)."""
+    kwargs = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
+    return prepare(kwargs.pop("root"), kwargs.pop("out"), kwargs.pop("scenes"), **kwargs)
+
+
+def prepare(
+    root: str | os.PathLike | None,
+    out: str | os.PathLike,
+    scenes: Sequence[str] | str | None = None,
+    *,
+    format: str | None = None,
+    poses: str | os.PathLike | None = None,
+    images: str | os.PathLike | None = None,
+    test_list: str | os.PathLike | None = None,
+    test_glob: str | None = None,
+    scale: float | None = None,
+    workers: int | None = None,
+    frames_per_shard: int = 1000,
+    compression: str = "none",
+    on_error: str = "fail",
+    depth: bool = False,
+    image_size: int = DEFAULT_IMAGE_SIZE,
+    progress: bool = True,
+    allow_upscale: bool = True,
+) -> list[Path]:
+    """Prepare shards of the scenes of a dataset and return the paths of their manifests.
+
+    Args:
+        root: 7-Scenes: a folder of scene folders (``chess/seq-01/...``) or of official
+            archives (``chess.zip`` holding ``chess/seq-01.zip``), or one scene folder.
+            Cambridge Landmarks: likewise with ``KingsCollege/`` or ``KingsCollege.zip``.
+            COLMAP: the project (``sparse/0``, ``images/``) or the model folder. A pose list:
+            the folder of ``poses.txt`` and ``images/`` (or None with ``poses``).
+        out: output folder; scene ``s`` goes to ``out/s/``.
+        scenes: names (a list or ``"a,b"``) to prepare; ``None`` prepares every scene found.
+            For ``colmap`` and ``poses``: the one scene's name.
+        format: ``7scenes``, ``cambridge``, ``colmap`` or ``poses``; None detects it
+            (:func:`hgloc.data.readers.formats.detect_format`).
+        poses, images: the pose list and the image folder (``colmap``: the image folder).
+        test_list, test_glob: the test images of ``colmap`` and ``poses`` (one is required:
+            there is no default split).
+        scale: metres per unit of the translations (``colmap``, ``poses``).
+        workers: decoding processes; ``None`` uses every core, ``0`` or ``1`` decodes in-process.
+        frames_per_shard: most frames per ``.h5`` file.
+        compression: ``none``, ``lzf`` or ``gzip`` for the image (and depth) datasets.
+        on_error: ``fail`` raises :class:`DataError` on the first bad frame (no manifest is
+            left claiming completeness); ``skip`` leaves bad frames out and lists them under
+            the manifest's ``skipped``.
+        depth: also store depth maps ``(N, H, W)`` uint16 (7-Scenes only).
+        image_size: smaller side of the stored images in pixels (the paper's 256; the CPU
+            demo and the tests use smaller ones); 8 to :data:`MAX_IMAGE_SIZE`, checked
+            against the first frame of each scene before any work.
+        progress: show a tqdm bar per scene and split.
+        allow_upscale: accept an ``image_size`` above the smaller side of a scene's source
+            images (upscaling adds no detail; the tests' tiny scenes rely on it).
+
+    Returns:
+        ``out/<scene>/manifest.json`` of each prepared scene, in order.
+
+    Raises:
+        DataError: no scene in ``root``, an unknown scene name, an undecided format, or bad
+            input (see ``on_error``).
+        ValueError: a bad option value, ``image_size`` included, or an option the format
+            does not take.
+        FolderBusyError: another process is preparing one of the scenes into ``out``.
+        DiskFullError: no space left ("no space left on device: PATH ..."); no temporary
+            file is left and every shard already complete stays intact.
+        HglocError: ``out`` cannot be created (a parent is a regular file, permission
+            denied), a file in the way was not made by ``prepare``, or ``colmap`` without
+            pycolmap (the message says what to install).
+    """
+    if compression not in COMPRESSIONS:
+        raise ValueError(f"compression must be one of {COMPRESSIONS}, got {compression!r}")
+    if on_error not in ON_ERROR:
+        raise ValueError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
+    if frames_per_shard < 1:
+        raise ValueError(f"frames_per_shard must be >= 1, got {frames_per_shard}")
+    if format is not None and format not in FORMATS:
+        raise ValueError(f"format must be one of {FORMATS}, got {format!r}")
+    _check_image_size(image_size)
+    ensure_dir(out, "output folder", create=False)
+    if isinstance(scenes, str):
+        scenes = [s.strip() for s in scenes.split(",") if s.strip()]
+    fmt = format or detect_format(root, poses)
+    check_options(fmt, depth=depth, poses=poses, images=images, test_list=test_list,
+                          test_glob=test_glob, scale=scale)  # fmt: skip
+    sel = Selection(
+        root=None if root is None else Path(root),
+        scenes=None if scenes is None else tuple(scenes),
+        poses=None if poses is None else Path(poses),
+        images=None if images is None else Path(images),
+        test_list=None if test_list is None else Path(test_list),
+        test_glob=test_glob,
+        scale=scale,
+    )
+    opts = ShardOptions(size=image_size, compression=compression, depth=depth)
+    settings = Settings(opts, workers, frames_per_shard, on_error, progress)
+    manifests = []
+    with contextlib.ExitStack() as stack:
+        sources = open_sources(fmt, sel, stack)
+        for src in sources:  # every check before any work
+            _check_image_size(image_size, _first_frame_size(src), src.name, allow_upscale)
+        for src in sources:  # fail at once if another run holds any of them
+            stack.enter_context(_lock(Path(out) / src.name))
+        for src in sources:
+            manifests.append(SceneJob(src, Path(out) / src.name, settings).run())
+    return manifests
+
+
+def _lock(out_dir: Path):
+    return folder_lock(out_dir, doing="prepared", hint="wait for it or use another --out")
+
+
+def _check_image_size(size: int, source_size=None, scene: str = "", allow_upscale=True) -> None:
+    """Reject an ``image_size`` out of range, or too large for a scene's ``(H, W)`` sources."""
+    if not 8 <= size <= MAX_IMAGE_SIZE:
+        raise ValueError(
+            f"image_size must be 8 to {MAX_IMAGE_SIZE} pixels (the stored smaller side), got {size}"
+        )
+    if source_size is None:
+        return
+    h, w = source_size
+    if not allow_upscale and size > min(h, w):
+        raise ValueError(
+            f"image_size {size} is larger than the smaller side of scene {scene!r}'s images "
+            f"({w}x{h}, width x height): upscaling adds no detail; use at most {min(h, w)}"
+        )
+    sh, sw = smaller_side_size(h, w, size)
+    if max(sh, sw) > 2 * MAX_IMAGE_SIZE:
+        raise ValueError(
+            f"image_size {size} would store {sw}x{sh} images from scene {scene!r}'s {w}x{h} "
+            f"ones (width x height): at most {2 * MAX_IMAGE_SIZE} pixels per side"
+        )
+
+
+def _first_frame_size(src: SceneSource) -> tuple[int, int] | None:
+    """Return ``(H, W)`` of a scene's first frame, or None when it cannot be read (the
+    preparation itself then reports the problem, as ``on_error`` says)."""
+    rec = src.first_record()
+    if rec is None:
+        return None
+    try:
+        img = decode_color(src.read_color(rec), src.describe(rec, "color"))
+    except DataError:
+        return None
+    return tuple(img.shape[-2:])

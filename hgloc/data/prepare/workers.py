@@ -1,0 +1,113 @@
+"""Decoding frames for ``prepare``: image, pose, depth and pixel sums, in-process or in a pool."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from hgloc.data.augment import DEFAULT_IMAGE_SIZE, resize_smaller_side
+from hgloc.data.images import decode_color, decode_depth
+from hgloc.data.prepare.stats import pixel_sums
+from hgloc.data.readers.base import FrameRecord, SceneSource
+from hgloc.errors import DataError
+
+__all__ = ["Runner", "ShardOptions"]
+
+_BATCH = 8  # frames per worker task
+
+
+@dataclass(frozen=True)
+class ShardOptions:
+    """What a shard's content depends on besides its input files (part of the fingerprint)."""
+
+    size: int = DEFAULT_IMAGE_SIZE
+    compression: str = "none"
+    depth: bool = False
+
+
+_WORKER: dict = {}
+
+
+def _init_worker(src: SceneSource, opts: ShardOptions) -> None:
+    torch.set_num_threads(1)  # one decode per process; threads would oversubscribe the cores
+    _WORKER.update(src=src, opts=opts)
+
+
+def _work_batch(recs: list[FrameRecord]) -> list[dict]:
+    return [_work(_WORKER["src"], r, _WORKER["opts"]) for r in recs]
+
+
+def _work(src: SceneSource, rec: FrameRecord, opts: ShardOptions) -> dict:
+    """Return one frame decoded, rescaled and converted, or the error that stopped it."""
+    kind = "color"
+    try:
+        img = decode_color(src.read_color(rec), src.describe(rec, "color"))
+        kind = "pose"
+        q, t = src.camera_pose(rec)
+        kind = "color"
+        small = resize_smaller_side(img, opts.size)
+        hwc = small.permute(1, 2, 0).contiguous().numpy()
+        out = {"rec": rec, "error": None, "image": hwc, "source_size": tuple(img.shape[-2:])}
+        out["q"], out["t"] = q.astype(np.float32), t.astype(np.float32)
+        out["sum"], out["sumsq"] = pixel_sums(hwc)
+        if opts.depth:
+            kind = "depth"
+            out["depth"] = _depth(
+                decode_depth(src.read_depth(rec), src.describe(rec, "depth")), hwc.shape[:2]
+            )
+        return out
+    except DataError as err:
+        msg = str(err)
+        if not msg.startswith("scene "):
+            msg = f"scene {src.name!r}: {msg}"
+        return {"rec": rec, "error": msg, "file": rec.name(kind)}
+
+
+def _depth(depth_u16: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Return a depth map with 65535 set to 0 (invalid), nearest-neighbour rescaled to ``size``."""
+    d = np.where(depth_u16 == 65535, 0, depth_u16).astype(
+        np.float32
+    )  # float32 holds uint16 exactly
+    if d.shape != tuple(size):
+        d = torch.nn.functional.interpolate(
+            torch.from_numpy(d)[None, None], size=size, mode="nearest-exact"
+        )
+        d = d[0, 0].numpy()
+    return d.astype(np.uint16)
+
+
+class Runner:
+    """Decodes frames in order, in-process or in a lazily started pool of processes.
+
+    ``runner(recs)`` yields one result per record, in order: ``{"rec", "error": None,
+    "image", "source_size", "q", "t", "sum", "sumsq"[, "depth"]}`` or ``{"rec", "error",
+    "file"}``.
+    """
+
+    def __init__(self, src: SceneSource, opts: ShardOptions, workers: int | None):
+        self.src, self.opts = src, opts
+        self.workers = len(os.sched_getaffinity(0)) if workers is None else int(workers)
+        self.pool = None
+
+    def __call__(self, recs: list[FrameRecord]) -> Iterator[dict]:
+        if self.workers <= 1:
+            return (_work(self.src, r, self.opts) for r in recs)
+        if self.pool is None:
+            methods = mp.get_all_start_methods()
+            ctx = mp.get_context("fork" if "fork" in methods else "spawn")
+            self.pool = ctx.Pool(
+                self.workers, initializer=_init_worker, initargs=(self.src, self.opts)
+            )
+        batches = [recs[i : i + _BATCH] for i in range(0, len(recs), _BATCH)]
+        return (res for batch in self.pool.imap(_work_batch, batches) for res in batch)
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.terminate()
+            self.pool.join()
+            self.pool = None

@@ -1,0 +1,201 @@
+"""COLMAP reconstructions (``sparse/0``-style models, text or binary) with their image folder.
+
+Read with pycolmap, an optional dependency (``pip install "hgloc[colmap]"``). COLMAP stores
+``cam_from_world`` (world-to-camera): ``x_cam = R x_world + t``; hgloc's camera-to-world
+pose is its inverse, ``q = R^T`` as a quaternion and ``t = -R^T t`` (the camera centre,
+:meth:`pycolmap.Image.projection_center`). Model units are whatever the reconstruction
+used: ``--scale`` (metres per model unit) turns them into metres, otherwise the manifest's
+``units`` is ``model units``. The test split is chosen by ``--test-list`` or
+``--test-glob``, never interleaved. Images without a pose (not registered) are not frames.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from hgloc.data.readers.access import FolderTree
+from hgloc.data.readers.imagelist import ImageListScene, split_rows
+from hgloc.data.readers.poselist import check_scale
+from hgloc.errors import DataError, HglocError
+from hgloc.geometry import invert_pose, matrix_to_pose
+
+__all__ = [
+    "INSTALL",
+    "ColmapScene",
+    "find_model",
+    "open_model",
+    "read_model",
+    "require_pycolmap",
+    "write_model",
+]
+
+#: What to install for ``--format colmap`` and ``hgloc synth --layout colmap``.
+INSTALL = 'pip install "hgloc[colmap]"  (or: pip install pycolmap)'
+_MODEL_FILES = (("cameras.bin", "images.bin"), ("cameras.txt", "images.txt"))
+
+
+def require_pycolmap(what: str = "--format colmap"):
+    """Return the ``pycolmap`` module, or raise :class:`HglocError` saying what to install."""
+    try:
+        import pycolmap
+    except ImportError:
+        raise HglocError(
+            f"{what} reads and writes COLMAP models with pycolmap, which is not installed: "
+            f"{INSTALL}"
+        ) from None
+    return pycolmap
+
+
+def _is_model(path: Path) -> bool:
+    return any(all((path / f).is_file() for f in files) for files in _MODEL_FILES)
+
+
+def find_model(root: str | os.PathLike) -> Path | None:
+    """Return the model folder of a COLMAP project: ``ROOT/sparse/0``, ``ROOT/sparse`` or
+    ``ROOT`` itself (the first holding ``cameras`` and ``images`` files), or None."""
+    root = Path(root)
+    for cand in (root / "sparse" / "0", root / "sparse", root):
+        if cand.is_dir() and _is_model(cand):
+            return cand
+    return None
+
+
+def _project(model: Path) -> Path:
+    """Return the project folder of a model folder (``proj/sparse/0`` -> ``proj``)."""
+    if model.parent.name == "sparse":
+        return model.parent.parent
+    if model.name == "sparse":
+        return model.parent
+    return model
+
+
+def read_model(model: str | os.PathLike) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Return ``(names, q (N, 4), t (N, 3))``: camera-to-world poses of the registered images.
+
+    ``q`` is wxyz with ``w >= 0``, ``t`` the camera centre (model units), float64, in image
+    id order.
+
+    Raises:
+        HglocError: pycolmap is not installed (the message says what to install).
+        DataError: the folder is not a readable model.
+    """
+    import torch
+
+    pycolmap = require_pycolmap()
+    model = Path(model)
+    try:
+        rec = pycolmap.Reconstruction(str(model))
+    except Exception as err:  # pycolmap raises RuntimeError/ValueError for broken models
+        raise DataError(f"{model}: not a readable COLMAP model ({err})") from None
+    names, mats = [], []
+    for _, image in sorted(rec.images.items()):
+        has_pose = getattr(image, "has_pose", True)
+        if not (has_pose() if callable(has_pose) else has_pose):
+            continue
+        cam_from_world = image.cam_from_world
+        if callable(cam_from_world):  # a method in pycolmap >= 3.12
+            cam_from_world = cam_from_world()
+        M = np.asarray(cam_from_world.matrix(), dtype=np.float64)  # (3, 4): [R | t]
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = M[:, :3].T, -M[:, :3].T @ M[:, 3]  # world_from_cam
+        names.append(image.name)
+        mats.append(T)
+    if not names:
+        return [], np.zeros((0, 4)), np.zeros((0, 3))
+    q, t = matrix_to_pose(torch.from_numpy(np.stack(mats)))
+    return names, q.numpy(), t.numpy()
+
+
+def write_model(
+    model: str | os.PathLike, names, q, t, K, image_size, *, binary: bool = True
+) -> Path:
+    """Write a COLMAP model of images with known camera-to-world poses and one pinhole camera.
+
+    Args:
+        model: the folder (created); ``cameras``, ``images``, ``points3D`` (empty), and with
+            pycolmap 4 ``rigs`` and ``frames``, as ``.bin`` (or ``.txt`` with ``binary=False``).
+        names: image names.
+        q, t: ``(N, 4)`` wxyz and ``(N, 3)`` camera-to-world poses (``t`` the centres).
+        K: ``(3, 3)`` intrinsics (a ``PINHOLE`` camera: fx, fy, cx, cy).
+        image_size: ``(H, W)`` of the images.
+    """
+    pycolmap = require_pycolmap("writing a COLMAP model")
+
+    model = Path(model)
+    model.mkdir(parents=True, exist_ok=True)
+    K = np.asarray(K, dtype=np.float64)
+    h, w = (int(v) for v in image_size)
+    rec = pycolmap.Reconstruction()
+    camera = pycolmap.Camera(camera_id=1, model="PINHOLE", width=w, height=h,
+                             params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]])  # fmt: skip
+    rec.add_camera_with_trivial_rig(camera)
+    import torch
+
+    q_cw, t_cw = invert_pose(torch.as_tensor(np.asarray(q, np.float64)),
+                             torch.as_tensor(np.asarray(t, np.float64)))  # fmt: skip
+    for i, name in enumerate(names):
+        qw, qx, qy, qz = q_cw[i].tolist()
+        pose = pycolmap.Rigid3d(pycolmap.Rotation3d(np.array([qx, qy, qz, qw])), t_cw[i].numpy())
+        image = pycolmap.Image(name=name, camera_id=1, image_id=i + 1)
+        rec.add_image_with_trivial_frame(image, pose)
+    (rec.write_binary if binary else rec.write_text)(str(model))
+    return model
+
+
+class ColmapScene(ImageListScene):
+    """A COLMAP model and its image folder."""
+
+    dataset = "colmap"
+    layout = "folder"
+
+
+def open_model(
+    root: str | os.PathLike,
+    name: str | None = None,
+    *,
+    images: str | os.PathLike | None = None,
+    split: dict,
+    scale: float | None = None,
+) -> ColmapScene:
+    """Return the scene of a COLMAP project or model folder.
+
+    Args:
+        root: the project (holding ``sparse/0`` or ``sparse``) or the model folder itself.
+        name: scene name (default: the project folder's name).
+        images: the image folder (default: ``images/`` of the project).
+        split: ``{"test_list": FILE or None, "test_glob": PATTERN or None}``.
+        scale: metres per model unit; without it the units are ``model units``.
+
+    Raises:
+        HglocError: pycolmap is not installed.
+        DataError: no model, no image folder, or a bad test split.
+    """
+    require_pycolmap()
+    root = Path(root)
+    model = find_model(root)
+    if model is None:
+        raise DataError(
+            f"no COLMAP model in {root}: expected {root}/sparse/0/, {root}/sparse/ or {root} "
+            "holding cameras.bin and images.bin (or the .txt files)"
+        )
+    project = _project(model)
+    name = name or project.resolve().name
+    if images is None:
+        images = project / "images"
+        if not images.is_dir():
+            raise DataError(f"scene {name!r}: no image folder {images}: pass --images DIR")
+    images = Path(images)
+    if not images.is_dir():
+        raise DataError(f"scene {name!r}: image folder {images} is not a folder (--images)")
+    value = check_scale(scale)
+    names, q, t = read_model(model)
+    if not names:
+        raise DataError(f"{model}: no registered image (no image has a pose)")
+    rows = split_rows(names, q, t, split=split, scene=name, source=model, scale=value)
+    scene = ColmapScene(model, name, FolderTree(images, f"scene {name!r}: "), rows)
+    scene.units = "m" if scale is not None else "model units"
+    scene.images = images
+    return scene

@@ -1,0 +1,293 @@
+"""Pose files: write and strictly read the text formats other localization tools exchange.
+
+Formats (``format=``):
+
+- ``"txt"``: one line per image, ``name qw qx qy qz tx ty tz``, whitespace separated. With
+  ``convention="cam_to_world"`` this is the plain pose list (hgloc's own convention:
+  ``q`` rotates camera axes into the world, ``t`` is the camera centre); with
+  ``convention="world_to_cam"`` it is the COLMAP-style file that hloc and the
+  visuallocalization.net benchmark take (``q`` the conjugate rotation, ``t = -R^T c``).
+- ``"csv"``: a header ``image,qw,qx,qy,qz,tx,ty,tz`` then one row per image.
+- ``"jsonl"``: one ``{"image": ..., "q": [...], "t": [...]}`` object per line (what
+  ``hgloc localize`` prints by default).
+
+:data:`NAMED_FORMATS` maps the ``hgloc localize --format`` names (``jsonl``, ``csv``,
+``poses``, ``colmap``) to ``(format, convention)``.
+
+Quaternions are ``(w, x, y, z)``. Readers accept blank lines, ``#`` comment lines, CRLF
+line ends and a UTF-8 BOM, and reject anything else with a :class:`~hgloc.errors.DataError`
+naming the file and line: a wrong column count, a value that is not a finite number, a
+quaternion whose norm is off 1 by more than :data:`UNIT_TOLERANCE`, a duplicate name.
+Values are written to 10 decimals (a round trip is exact to ~1e-10).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from collections.abc import Iterable, Iterator, Mapping
+from pathlib import Path
+
+import torch
+
+from hgloc.atomic import atomic_write
+from hgloc.data.readers.fields import parse_numbers
+from hgloc.errors import DataError
+from hgloc.geometry import canonical_quaternion, invert_pose
+
+__all__ = [
+    "CONVENTIONS",
+    "CSV_HEADER",
+    "FORMATS",
+    "NAMED_FORMATS",
+    "UNIT_TOLERANCE",
+    "name_problem",
+    "read_poses",
+    "write_poses",
+]
+
+CONVENTIONS = ("cam_to_world", "world_to_cam")
+FORMATS = ("txt", "csv", "jsonl")
+#: ``hgloc localize --format`` names -> ``(format, convention)``.
+NAMED_FORMATS = {
+    "jsonl": ("jsonl", "cam_to_world"),
+    "csv": ("csv", "cam_to_world"),
+    "poses": ("txt", "cam_to_world"),
+    "colmap": ("txt", "world_to_cam"),
+}
+CSV_HEADER = ("image", "qw", "qx", "qy", "qz", "tx", "ty", "tz")
+#: Largest accepted ``| ||q|| - 1 |`` of a quaternion read or written.
+UNIT_TOLERANCE = 1e-3
+_DECIMALS = 10
+
+
+def _check_choice(value: str, choices, what: str) -> None:
+    if value not in choices:
+        raise ValueError(f"unknown {what} {value!r}: expected one of {', '.join(choices)}")
+
+
+def name_problem(name: str, format: str = "txt") -> str | None:
+    """Return why ``name`` cannot be written as an image name in ``format``, or None.
+
+    ``txt`` names must be non-empty and hold no whitespace; ``csv`` names no line breaks
+    and no surrounding whitespace; in both a leading ``#`` would read back as a comment.
+    """
+    _check_choice(format, FORMATS, "pose file format")
+    if format == "jsonl":
+        return None
+    if not name:
+        return "an empty name"
+    if format == "txt" and any(c.isspace() for c in name):
+        return f"{name!r} contains whitespace, which the pose list format cannot hold"
+    if format == "csv" and ("\n" in name or "\r" in name or name != name.strip()):
+        return f"{name!r} has a line break or surrounding whitespace"
+    if name.startswith("#"):
+        return f"{name!r} starts with '#', which reads back as a comment"
+    return None
+
+
+def _fmt(v: float) -> str:
+    v = round(float(v), _DECIMALS)
+    return repr(v + 0.0)  # + 0.0 turns -0.0 into 0.0
+
+
+def _record_pose(rec: Mapping, index: int, convention: str) -> tuple[str, list, list]:
+    if "error" in rec or "q" not in rec or "t" not in rec:
+        raise ValueError(
+            f"record {index} ({rec.get('image')!r}) has no pose: {rec.get('error', 'no q/t')}"
+        )
+    name = str(rec["image"])
+    q = torch.as_tensor([float(v) for v in rec["q"]], dtype=torch.float64)
+    t = torch.as_tensor([float(v) for v in rec["t"]], dtype=torch.float64)
+    if q.shape != (4,) or t.shape != (3,):
+        raise ValueError(f"record {index} ({name!r}): q must have 4 values and t 3")
+    if not bool(torch.isfinite(q).all() and torch.isfinite(t).all()):
+        raise ValueError(f"record {index} ({name!r}): pose is not finite")
+    norm = float(q.norm())
+    if abs(norm - 1) > UNIT_TOLERANCE:
+        raise ValueError(f"record {index} ({name!r}): quaternion norm {norm:.6g} is not 1")
+    if convention == "world_to_cam":
+        q, t = invert_pose(q, t)  # normalises; q canonical
+    elif q[0] < 0:
+        q = -q
+    return name, q.tolist(), t.tolist()
+
+
+def _lines(records: Iterable[Mapping], convention: str, format: str) -> Iterator[str]:
+    if format == "csv":
+        yield ",".join(CSV_HEADER) + "\n"
+    seen: set[str] = set()
+    for i, rec in enumerate(records):
+        name, q, t = _record_pose(rec, i, convention)
+        problem = name_problem(name, format)
+        if problem is not None:
+            raise ValueError(f"record {i}: cannot write image name {problem}")
+        if format != "jsonl":
+            if name in seen:
+                raise ValueError(f"record {i}: duplicate image name {name!r}")
+            seen.add(name)
+        if format == "jsonl":
+            if convention == "world_to_cam":
+                q, t = [float(_fmt(v)) for v in q], [float(_fmt(v)) for v in t]
+            yield json.dumps({"image": name, "q": q, "t": t}) + "\n"
+        elif format == "csv":
+            buf = io.StringIO()
+            csv.writer(buf, lineterminator="\n").writerow([name, *map(_fmt, q + t)])
+            yield buf.getvalue()
+        else:
+            yield " ".join([name, *map(_fmt, q + t)]) + "\n"
+
+
+def write_poses(
+    path_or_file, records: Iterable[Mapping], convention: str = "cam_to_world", format: str = "txt"
+) -> int:
+    """Write pose records and return how many poses were written.
+
+    Args:
+        path_or_file: a path (written atomically: the complete file or nothing, via
+            :func:`hgloc.atomic.atomic_write`) or an open text file (written and flushed a
+            record at a time, e.g. ``sys.stdout``).
+        records: mappings ``{"image", "q", "t"}`` with camera-to-world poses, as
+            :func:`hgloc.deploy.localize.localize` yields (``q`` wxyz, unit within
+            :data:`UNIT_TOLERANCE`). For arrays use
+            ``[{"image": n, "q": q, "t": t} for n, q, t in zip(names, qs, ts)]``.
+        convention: ``cam_to_world`` (written as given, sign made ``w >= 0``) or
+            ``world_to_cam`` (each pose inverted first).
+        format: ``txt``, ``csv`` or ``jsonl`` (see the module docstring).
+
+    Raises:
+        ValueError: a record without a pose (an ``error`` record), a non-unit or non-finite
+            pose, a name the format cannot hold (see :func:`name_problem`), or a duplicate
+            name (``txt``, ``csv``). Nothing is left at ``path`` then.
+    """
+    _check_choice(convention, CONVENTIONS, "pose convention")
+    _check_choice(format, FORMATS, "pose file format")
+    header = 1 if format == "csv" else 0
+
+    def write(f, flush: bool) -> int:
+        n = 0
+        for line in _lines(records, convention, format):
+            f.write(line)
+            n += 1
+            if flush:
+                f.flush()
+        return n - header
+
+    if hasattr(path_or_file, "write"):
+        return write(path_or_file, flush=True)
+    count: list[int] = []
+
+    def write_path(tmp: Path) -> None:
+        with open(tmp, "w", encoding="utf-8", newline="") as f:
+            count.append(write(f, flush=False))
+
+    atomic_write(path_or_file, write_path)
+    return count[0]
+
+
+def _content_lines(path: Path) -> Iterator[tuple[int, str]]:
+    try:
+        text = path.read_text(encoding="utf-8-sig")  # universal newlines: CRLF read as LF
+    except IsADirectoryError:
+        raise DataError(f"{path}: is a directory, not a pose file") from None
+    except FileNotFoundError:
+        raise DataError(f"{path}: pose file not found") from None
+    except UnicodeDecodeError as err:
+        raise DataError(f"{path}: not a UTF-8 text file ({err.reason})") from None
+    except OSError as err:
+        raise DataError(f"{path}: cannot read: {err.strerror or err}") from None
+    for n, line in enumerate(text.split("\n"), 1):
+        line = line.strip()
+        if line and not line.startswith("#"):
+            yield n, line
+
+
+def _parse_jsonl(where: str, line: str) -> tuple[str, list[float]]:
+    try:
+        rec = json.loads(line)
+    except json.JSONDecodeError as err:
+        raise DataError(f"{where}: not a JSON object: {err.msg}") from None
+    if not isinstance(rec, dict):
+        raise DataError(f"{where}: not a JSON object")
+    if "error" in rec:
+        raise DataError(f"{where}: an error record ({rec['error']}), not a pose")
+    name, q, t = rec.get("image"), rec.get("q"), rec.get("t")
+    if not isinstance(name, str) or not isinstance(q, list) or not isinstance(t, list):
+        raise DataError(f"{where}: expected keys image (a string), q and t (lists)")
+    if len(q) != 4 or len(t) != 3:
+        raise DataError(f"{where}: q must have 4 values and t 3, got {len(q)} and {len(t)}")
+    if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in q + t):
+        raise DataError(f"{where}: q and t must hold numbers")
+    return name, parse_numbers([repr(float(v)) for v in q + t], where, CSV_HEADER[1:])
+
+
+def read_poses(
+    path, convention: str = "cam_to_world", format: str = "auto"
+) -> tuple[list[str], torch.Tensor, torch.Tensor]:
+    """Return ``(names, q (N, 4), t (N, 3))`` of a pose file, always camera-to-world.
+
+    Args:
+        path: the file.
+        convention: what the file holds: ``cam_to_world`` or ``world_to_cam`` (a COLMAP /
+            hloc / visuallocalization.net file); the latter is inverted on reading.
+        format: ``txt``, ``csv``, ``jsonl``, or ``auto``: ``jsonl`` when the first content
+            line starts with ``{``, ``csv`` when it is the CSV header, else ``txt``.
+
+    Returns:
+        Names in file order, float64 unit quaternions wxyz with ``w >= 0`` and translations
+        (camera centres in the world).
+
+    Raises:
+        DataError: ``path:line: what is wrong`` (see the module docstring), or an
+            unreadable file.
+    """
+    _check_choice(convention, CONVENTIONS, "pose convention")
+    _check_choice(format, ("auto", *FORMATS), "pose file format")
+    path = Path(path)
+    names: list[str] = []
+    values: list[list[float]] = []
+    first_line: dict[str, int] = {}
+    header = ",".join(CSV_HEADER)
+    header_seen = False
+    for n, line in _content_lines(path):
+        where = f"{path}:{n}"
+        if format == "auto":
+            if line.startswith("{"):
+                format = "jsonl"
+            elif line.replace(" ", "") == header:
+                format = "csv"
+            else:
+                format = "txt"
+        if format == "csv" and not header_seen:
+            if line.replace(" ", "") != header:
+                raise DataError(f"{where}: expected the CSV header {header}")
+            header_seen = True
+            continue
+        if format == "jsonl":
+            name, vals = _parse_jsonl(where, line)
+        else:
+            fields = next(csv.reader([line])) if format == "csv" else line.split()
+            if format == "csv":
+                fields = [f.strip() for f in fields]
+            if len(fields) != 8:
+                raise DataError(
+                    f"{where}: expected 8 columns (name qw qx qy qz tx ty tz), got {len(fields)}"
+                )
+            name, vals = fields[0], parse_numbers(fields[1:], where, CSV_HEADER[1:])
+        norm = math.sqrt(sum(v * v for v in vals[:4]))
+        if abs(norm - 1) > UNIT_TOLERANCE:
+            raise DataError(
+                f"{where}: quaternion norm is {norm:.6g}, not 1 (tolerance {UNIT_TOLERANCE:g})"
+            )
+        if name in first_line:
+            raise DataError(f"{where}: duplicate name {name!r} (first on line {first_line[name]})")
+        first_line[name] = n
+        names.append(name)
+        values.append(vals)
+    v = torch.tensor(values, dtype=torch.float64).reshape(-1, 7)
+    q, t = canonical_quaternion(v[:, :4]), v[:, 4:].clone()
+    if convention == "world_to_cam" and len(names):
+        q, t = invert_pose(q, t)
+    return names, q, t

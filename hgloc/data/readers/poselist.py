@@ -1,0 +1,77 @@
+"""A plain pose list plus an image folder: ``name qw qx qy qz tx ty tz`` per image.
+
+The file is hgloc's own pose list (camera-to-world: ``q`` rotates camera axes into the
+world, ``t`` is the camera centre, metres), read strictly by
+:func:`hgloc.data.readers.posefile.read_poses` (any bad line stops the run, whatever ``--on-error``).
+Images are ``--images DIR/<name>``; the test split is chosen by ``--test-list`` or
+``--test-glob`` (:func:`hgloc.data.readers.imagelist.select_test`), never interleaved.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+from hgloc.data.readers.access import FolderTree
+from hgloc.data.readers.imagelist import ImageListScene, split_rows
+from hgloc.data.readers.posefile import read_poses
+from hgloc.errors import DataError
+
+__all__ = ["POSES_FILE", "PoseListScene", "check_scale", "open_pose_list"]
+
+#: The pose list ``--root`` is searched for when ``--poses`` is not given.
+POSES_FILE = "poses.txt"
+
+
+def check_scale(scale) -> float:
+    """Return ``scale`` (metres per unit of the input's translations) as a float, checked."""
+    if scale is None:
+        return 1.0
+    scale = float(scale)
+    if not (math.isfinite(scale) and scale > 0):
+        raise ValueError(f"--scale must be a positive number (metres per model unit), got {scale}")
+    return scale
+
+
+class PoseListScene(ImageListScene):
+    """A scene from a pose list and an image folder."""
+
+    dataset = "poses"
+    layout = "folder"
+
+
+def open_pose_list(
+    poses: str | os.PathLike,
+    images: str | os.PathLike,
+    name: str | None = None,
+    *,
+    split: dict,
+    scale: float | None = None,
+) -> PoseListScene:
+    """Return the scene of a pose list.
+
+    Args:
+        poses: the pose list file (``name qw qx qy qz tx ty tz`` per line, camera-to-world).
+        images: the folder the names are relative to.
+        name: scene name (default: the pose file's folder's name).
+        split: ``{"test_list": FILE or None, "test_glob": PATTERN or None}``.
+        scale: metres per unit of the file's translations (default 1).
+
+    Raises:
+        DataError: an unreadable or malformed pose list, a missing image folder, or a bad
+            test split (see :func:`~hgloc.data.readers.imagelist.select_test`).
+    """
+
+    poses, images = Path(poses), Path(images)
+    name = name or poses.resolve().parent.name
+    if not images.is_dir():
+        raise DataError(f"scene {name!r}: image folder {images} is not a folder (--images)")
+    scale = check_scale(scale)
+    names, q, t = read_poses(poses, convention="cam_to_world")
+    if not names:
+        raise DataError(f"{poses}: holds no pose")
+    rows = split_rows(names, q, t, split=split, scene=name, source=poses, scale=scale)
+    scene = PoseListScene(poses, name, FolderTree(images, f"scene {name!r}: "), rows)
+    scene.images = images
+    return scene

@@ -1,0 +1,58 @@
+"""A 7-Scenes scene extracted to folders: ``ROOT/<scene>/seq-XX/frame-XXXXXX.*``."""
+
+from __future__ import annotations
+
+import os
+
+from hgloc.data.readers.sevenscenes.layout import (
+    FRAME_RE,
+    SPLIT_FILES,
+    SevenScenesSource,
+    group_frames,
+    sequence_dirname,
+)
+from hgloc.errors import DataError
+
+__all__ = ["FolderScene", "is_scene_dir"]
+
+
+class FolderScene(SevenScenesSource):
+    """A scene extracted to ``ROOT/<scene>/`` (``seq-XX/frame-XXXXXX.*`` files)."""
+
+    layout = "folder"
+
+    def _read_text(self, name: str) -> str | None:
+        p = self.path / name
+        return p.read_text(errors="replace") if p.is_file() else None
+
+    def has_sequence(self, seq: int) -> bool:
+        return (self.path / sequence_dirname(seq)).is_dir()
+
+    def _sequence_files(self, seq):
+        sdir = sequence_dirname(seq)
+        names, stamps = [], {}
+        with os.scandir(self.path / sdir) as it:
+            for entry in it:
+                if FRAME_RE.match(entry.name) and entry.is_file():
+                    rel = f"{sdir}/{entry.name}"
+                    st = entry.stat()
+                    stamps[rel] = f"{st.st_size}:{st.st_mtime_ns}"
+                    names.append((entry.name, rel))
+        return group_frames(names, self.describe(name=sdir)), stamps
+
+    def read(self, rec, kind):
+        path = self.path / rec.name(kind)
+        try:
+            return path.read_bytes()
+        except OSError as err:
+            raise DataError(
+                f"scene {self.name!r}: cannot read {path}: {err.strerror or err}"
+            ) from None
+
+    def describe(self, rec=None, kind="color", name=""):
+        return str(self.path / (rec.name(kind) if rec is not None else name))
+
+
+def is_scene_dir(path) -> bool:
+    """Return whether ``path`` is a scene folder (it holds a split file)."""
+    return any((path / f).is_file() for f in SPLIT_FILES.values())

@@ -1,0 +1,290 @@
+"""Microsoft 7-Scenes: file formats, scene facts, frame records and the layout's scene source.
+
+The folders and the official archives are read by :mod:`~hgloc.data.readers.sevenscenes.folders`
+and :mod:`~hgloc.data.readers.sevenscenes.zips`; images are decoded by :mod:`hgloc.data.images`.
+
+Layout of one scene as downloaded and extracted::
+
+    ROOT/<scene>/TrainSplit.txt          lines "sequence1", "sequence2", ...
+    ROOT/<scene>/TestSplit.txt
+    ROOT/<scene>/seq-01/frame-000000.color.png   640x480 RGB
+    ROOT/<scene>/seq-01/frame-000000.depth.png   640x480 uint16 millimetres, 0/65535 invalid
+    ROOT/<scene>/seq-01/frame-000000.pose.txt    4x4 world_from_cam, "%.7e"-style values
+
+or, as the official archives: ``ROOT/<scene>.zip`` holding ``<scene>/TrainSplit.txt``,
+``<scene>/TestSplit.txt`` and one ``<scene>/seq-XX.zip`` per sequence.
+"""
+
+from __future__ import annotations
+
+import abc
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from hgloc.data.readers import base as _scene
+from hgloc.data.readers.base import Listing, Problems, SceneSource
+from hgloc.errors import DataError
+from hgloc.geometry import check_pose_matrix, matrix_to_pose
+
+__all__ = [
+    "FRAME_RE",
+    "KINECT_INTRINSICS",
+    "SCENES",
+    "SPLIT_FILES",
+    "FrameRecord",
+    "SevenScenesSource",
+    "format_pose",
+    "format_split",
+    "frame_stem",
+    "group_frames",
+    "parse_pose",
+    "parse_split",
+    "sequence_dirname",
+]
+
+#: The seven scenes, with the paper's Table 1 frame counts and spatial extents.
+SCENES: dict[str, dict] = {
+    "chess": {"train": 4000, "test": 2000, "extent": "3x2x1m"},
+    "fire": {"train": 2000, "test": 2000, "extent": "2.5x1x1m"},
+    "heads": {"train": 1000, "test": 1000, "extent": "2x0.5x1m"},
+    "office": {"train": 6000, "test": 4000, "extent": "2.5x2x1.5m"},
+    "pumpkin": {"train": 4000, "test": 2000, "extent": "2.5x2x1m"},
+    "redkitchen": {"train": 7000, "test": 5000, "extent": "4x3x1.5m"},
+    "stairs": {"train": 2000, "test": 1000, "extent": "2.5x2x1.5m"},
+}
+
+#: Kinect colour camera intrinsics commonly used with 7-Scenes (pixels, 640x480).
+KINECT_INTRINSICS = {"fx": 585.0, "fy": 585.0, "cx": 320.0, "cy": 240.0}
+
+SPLIT_FILES = {"train": "TrainSplit.txt", "test": "TestSplit.txt"}
+
+_SEQUENCE_RE = re.compile(r"^\s*sequence\s*(\d+)\s*$", re.IGNORECASE)
+
+
+def format_pose_value(v: float) -> str:
+    """Return one pose value as the real files write it: ``%.7e``, 3-digit exponent, width 15."""
+    mantissa, exponent = f"{v:.7e}".split("e")
+    return f"{mantissa}e{exponent[0]}{int(exponent[1:]):03d}".rjust(15)
+
+
+def format_pose(world_from_cam: np.ndarray) -> str:
+    """Return the text of a ``frame-XXXXXX.pose.txt`` file for a 4x4 matrix.
+
+    Each value is followed by a TAB and each row ends in CRLF, as in the real dataset.
+    """
+    T = np.asarray(world_from_cam, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"pose matrix must be 4x4, got shape {T.shape}")
+    return "".join("".join(format_pose_value(v) + "\t" for v in row) + "\r\n" for row in T)
+
+
+def parse_pose(text: str, name: str = "pose") -> np.ndarray:
+    """Return the validated 4x4 float64 matrix of a pose file's text.
+
+    The matrix is checked by :func:`hgloc.geometry.check_pose_matrix`, the validation that
+    :func:`hgloc.geometry.matrix_to_pose` applies too (imported here, so that the format
+    primitives of this module need no torch until a pose is parsed).
+
+    Raises:
+        ValueError: naming ``name``, when the text does not hold exactly 16 numbers or they
+            fail :func:`~hgloc.geometry.check_pose_matrix` (non-finite values, a last row
+            other than ``0 0 0 1``, or a rotation block that is not a rotation).
+    """
+
+    try:
+        values = [float(tok) for tok in text.split()]
+    except ValueError as err:
+        raise ValueError(f"{name}: malformed pose file ({err})") from None
+    if len(values) != 16:
+        raise ValueError(f"{name}: malformed pose file: expected 16 values, found {len(values)}")
+    T = np.array(values, dtype=np.float64).reshape(4, 4)
+    try:
+        check_pose_matrix(T)
+    except ValueError as err:
+        raise ValueError(f"{name}: malformed pose file: {err}") from None
+    return T
+
+
+def format_split(sequences: list[int]) -> str:
+    """Return the text of a ``TrainSplit.txt``/``TestSplit.txt`` listing ``sequences``."""
+    return "".join(f"sequence{s}\r\n" for s in sequences)
+
+
+def parse_split(text: str, name: str = "split file") -> list[int]:
+    """Return the sequence numbers listed in a split file's text (``sequence1`` ...)."""
+    seqs = []
+    for lineno, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            continue
+        m = _SEQUENCE_RE.match(line)
+        if m is None:
+            raise ValueError(f"{name}: line {lineno}: expected 'sequenceN', got {line.strip()!r}")
+        seqs.append(int(m.group(1)))
+    if not seqs:
+        raise ValueError(f"{name}: lists no sequence")
+    return seqs
+
+
+def sequence_dirname(seq: int) -> str:
+    """Return the folder name of sequence ``seq`` (``seq-01``)."""
+    return f"seq-{seq:02d}"
+
+
+def frame_stem(frame: int) -> str:
+    """Return the file stem of frame ``frame`` (``frame-000000``)."""
+    return f"frame-{frame:06d}"
+
+
+# --------------------------------------------------------------------------------------
+# Reader: scenes from extracted folders or from the official zip archives, read in place.
+# --------------------------------------------------------------------------------------
+
+KINDS = _scene.KINDS
+_SUFFIX = {"color": ".color.png", "depth": ".depth.png", "pose": ".pose.txt"}
+FRAME_RE = re.compile(r"^frame-(\d+)\.(color\.png|depth\.png|pose\.txt)$")
+_KIND_OF = {"color.png": "color", "depth.png": "depth", "pose.txt": "pose"}
+
+
+@dataclass(frozen=True)
+class FrameRecord(_scene.FrameRecord):
+    """A 7-Scenes frame (see :class:`hgloc.data.readers.base.FrameRecord`); absent files are named
+    as the dataset would name them (``seq-01/frame-000007.pose.txt``)."""
+
+    def name(self, kind: str) -> str:
+        return (
+            getattr(self, kind)
+            or f"{sequence_dirname(self.seq)}/{frame_stem(self.frame)}{_SUFFIX[kind]}"
+        )
+
+
+def group_frames(names, where: str) -> dict[int, dict[str, str]]:
+    """Return ``{frame: {kind: name}}`` from ``(basename, full name)`` pairs."""
+    frames: dict[int, dict[str, str]] = {}
+    for base, full in names:
+        m = FRAME_RE.match(base)
+        if m is None:
+            continue
+        kind = _KIND_OF[m.group(2)]
+        entry = frames.setdefault(int(m.group(1)), {})
+        if kind in entry:
+            raise DataError(
+                f"{where}: two files for frame {m.group(1)} {kind}: {entry[kind]!r}, {full!r}"
+            )
+        entry[kind] = full
+    return frames
+
+
+class SevenScenesSource(SceneSource):
+    """One 7-Scenes scene, from a folder or an official archive (see :func:`open_scene`)."""
+
+    dataset = "7scenes"
+
+    # -- implemented by each layout -----------------------------------------------------
+    @abc.abstractmethod
+    def _read_text(self, name: str) -> str | None:
+        """Return the text of a top-level file of the scene, or None when it is absent."""
+
+    @abc.abstractmethod
+    def _sequence_files(self, seq: int) -> tuple[dict[int, dict[str, str]], dict[str, str]]:
+        """Return ``({frame: {kind: name}}, {name: stamp})`` of one sequence."""
+
+    @abc.abstractmethod
+    def has_sequence(self, seq: int) -> bool:
+        """Return whether sequence ``seq`` is present."""
+
+    # -- shared -------------------------------------------------------------------------
+    def split_sequences(self, split: str) -> list[int]:
+        """Return the sequence numbers of ``split`` (``train``/``test``) from its split file."""
+        if split not in SPLIT_FILES:
+            raise ValueError(f"split must be one of {sorted(SPLIT_FILES)}, got {split!r}")
+        fname = SPLIT_FILES[split]
+        text = self._read_text(fname)
+        where = self.describe(name=fname)
+        if text is None:
+            raise DataError(f"scene {self.name!r}: missing split file {where}")
+        try:
+            return parse_split(text, where)
+        except ValueError as err:
+            raise DataError(f"scene {self.name!r}: {err}") from None
+
+    def sequence_frames(self, seq: int, split: str) -> list[FrameRecord]:
+        """Return the frames of sequence ``seq``, ordered by frame number.
+
+        Raises:
+            DataError: the sequence is missing, its archive is broken, or it holds no frame.
+        """
+        if not self.has_sequence(seq):
+            raise DataError(
+                f"scene {self.name!r}: sequence {seq} listed in {SPLIT_FILES[split]} is missing: "
+                f"{self.describe(name=sequence_dirname(seq))}"
+            )
+        frames, stamps = self._sequence_files(seq)
+        if not frames:
+            raise DataError(
+                f"scene {self.name!r}: no frame-XXXXXX files in {self.describe(name=sequence_dirname(seq))}"
+            )
+        recs = []
+        for frame in sorted(frames):
+            files = frames[frame]
+            names = tuple(files.get(k) for k in KINDS)
+            stamp = tuple(stamps.get(n, "-") if n else "-" for n in names)
+            recs.append(FrameRecord(self.name, split, seq, frame, *names, stamp))
+        return recs
+
+    def frames(self, split: str) -> list[FrameRecord]:
+        """Return every frame of ``split``, ordered by sequence then frame number."""
+        return [
+            r
+            for seq in sorted(self.split_sequences(split))
+            for r in self.sequence_frames(seq, split)
+        ]
+
+    def list_split(self, split: str, problems: Problems) -> Listing:
+        """Return the frames of ``split``; a missing or broken sequence goes to ``problems``."""
+        seqs = sorted(set(self.split_sequences(split)))
+        recs: list[FrameRecord] = []
+        for seq in seqs:
+            try:
+                recs.extend(self.sequence_frames(seq, split))
+            except DataError as err:
+                problems.report(err, split, seq, None, sequence_dirname(seq))
+        return Listing(recs, seqs)
+
+    def first_record(self) -> FrameRecord | None:
+        for split in _scene.SPLITS:
+            try:
+                for seq in sorted(set(self.split_sequences(split))):
+                    recs = self.sequence_frames(seq, split)
+                    if recs:
+                        return recs[0]
+            except DataError:
+                return None
+        return None
+
+    def read_pose(self, rec: FrameRecord) -> np.ndarray:
+        """Return the 4x4 float64 ``world_from_cam`` matrix of ``rec``.
+
+        Raises:
+            DataError: naming the file, when it is missing or :func:`parse_pose` rejects it
+                (not 16 numbers, or a matrix that fails
+                :func:`hgloc.geometry.check_pose_matrix`).
+        """
+        where = self.describe(rec, "pose")
+        data = self._require(rec, "pose")
+        try:
+            return parse_pose(data.decode("ascii", errors="replace"), where)
+        except ValueError as err:
+            raise DataError(f"scene {self.name!r}: {err}") from None
+
+    def camera_pose(self, rec: FrameRecord) -> tuple[np.ndarray, np.ndarray]:
+        """Return ``(q, t)`` float64 of the pose file (projected onto a rotation, ``w >= 0``)."""
+        import torch
+
+        T = self.read_pose(rec)
+        try:
+            q, t = matrix_to_pose(torch.from_numpy(T))
+        except ValueError as err:
+            raise DataError(f"{self.describe(rec, 'pose')}: {err}") from None
+        return q.numpy(), t.numpy()

@@ -1,0 +1,351 @@
+"""Poses of image files: ``localize(checkpoint, images)``, one record per file, in order.
+
+Every file is checked before it reaches the model, and a file that cannot be localized
+gives an ``{"image", "error"}`` record while the others go on. Refused:
+
+- a directory, a missing or unreadable file, an empty file;
+- bytes that do not decode as a PNG, JPEG, WebP or (single-frame) GIF;
+- a 16-bit single-channel PNG: a depth map (7-Scenes ``*.depth.png``), not a photo;
+- an image whose smaller side is below the crop's larger side, ``max(crop_size)`` of the
+  checkpoint (224 for the paper's models): its crop would come from an upsampled image;
+- an image whose aspect ratio exceeds :data:`MAX_ASPECT` (8:1): rescaled to the
+  checkpoint's smaller side, its larger side would be absurd (the centre crop would see
+  a sliver of it).
+
+Files are read by :func:`hgloc.data.images.read_image`, which decodes colour images as
+prepare decodes them: grey images become RGB, 16-bit colour PNGs are reduced to 8 bits
+(``v // 257``). Images are then preprocessed one by one (rescale to the checkpoint's smaller
+side, centre crop, normalisation) and go through the model in batches of ``batch_size``.
+Sizes in messages are width x height.
+
+With ``samples=N`` (``hgloc localize --samples N``) each pose is the mean of ``N`` Monte Carlo
+dropout passes and its record adds the spread (:mod:`hgloc.evaluation.uncertainty`). :class:`LocalizeConfig`
+and :func:`run_localize` are the ``hgloc localize`` command.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from hgloc.atomic import atomic_write, ensure_dir
+from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
+from hgloc.data.augment import EvalTransform, resize_smaller_side, smaller_side_size
+from hgloc.data.images import read_image
+from hgloc.data.readers.posefile import NAMED_FORMATS, name_problem, write_poses
+from hgloc.devices import DEVICES, resolve_device
+from hgloc.errors import DataError, HglocError
+from hgloc.evaluation.uncertainty import (
+    check_samples,
+    dropout_layers,
+    mc_dropout_pose,
+    samples_option,
+    seed_option,
+)
+from hgloc.geometry import canonical_quaternion
+from hgloc.options import check_positive, option
+from hgloc.progress import progress, progress_option
+
+__all__ = [
+    "MAX_ASPECT",
+    "LocalizeConfig",
+    "check_image",
+    "localize",
+    "run_localize",
+]
+
+#: Largest accepted ratio of an image's larger side to its smaller side.
+MAX_ASPECT = 8.0
+
+
+def check_image(height: int, width: int, image_size: int, crop_size: tuple[int, int]) -> str | None:
+    """Return why an image of ``height x width`` cannot be localized by a checkpoint, or None.
+
+    ``image_size`` is the checkpoint's smaller side after rescaling and ``crop_size`` its
+    ``(h, w)`` centre crop. The smaller side must be at least ``max(crop_size)`` (so the
+    crop never comes from an upsampled image), the aspect ratio at most :data:`MAX_ASPECT`,
+    and the crop must fit the rescaled image.
+    """
+
+    smallest = max(crop_size)
+    if min(height, width) < smallest:
+        return (
+            f"image is {width}x{height}; the smallest accepted smaller side is {smallest} "
+            "pixels for this checkpoint"
+        )
+    aspect = max(height, width) / min(height, width)
+    if aspect > MAX_ASPECT:
+        return (
+            f"image is {width}x{height} (aspect ratio {aspect:.1f}:1); at most "
+            f"{MAX_ASPECT:g}:1 is accepted"
+        )
+    h, w = smaller_side_size(height, width, image_size)
+    if h < crop_size[0] or w < crop_size[1]:
+        return (
+            f"image is {width}x{height}: rescaled to {w}x{h}, it cannot hold the checkpoint's "
+            f"{crop_size[1]}x{crop_size[0]} crop"
+        )
+    return None
+
+
+def localize(
+    checkpoint,
+    images: Iterable,
+    device: str = "auto",
+    *,
+    batch_size: int = 16,
+    samples: int = 0,
+    seed: int = 0,
+    progress: bool | str = False,
+) -> Iterator[dict]:
+    """Yield one record per image file, in the order given.
+
+    A record is ``{"image": str, "q": [w, x, y, z], "t": [x, y, z]}``: the camera-to-world
+    pose (``w >= 0``; q rounded to 7 decimals, t to 6), or ``{"image": str, "error": str}``
+    for a file that cannot be localized (see the module docstring); the others go on.
+    With ``samples >= 2`` the pose is the mean of that many Monte Carlo dropout passes
+    (chordal mean rotation, masks from ``seed``; :mod:`hgloc.evaluation.uncertainty`) and the record
+    adds ``t_spread_m`` (RMS distance of the samples' positions from the mean, metres) and
+    ``r_spread_deg`` (RMS angle of the samples' rotations from the mean, degrees), rounded
+    to 6 decimals. Neither depends on the batch an image is in.
+
+    Each image gets the evaluation preprocessing of the checkpoint: rescaling so the
+    smaller side matches training, a centre crop, and the training scene's normalisation.
+    Crops go through the model ``batch_size`` at a time; records are yielded after each
+    batch (errors right away when no image is waiting). Batching does not change the poses.
+
+    Args:
+        checkpoint: an hgloc checkpoint file.
+        images: image paths (a single path is accepted too).
+        device: ``auto``, ``cpu`` or ``cuda``.
+        batch_size: images per forward pass (>= 1).
+        samples: 0 (one plain pass) or the number of Monte Carlo dropout passes (>= 2).
+        seed: seed of the dropout masks.
+        progress: a :data:`hgloc.progress.PROGRESS_MODES` value or a bool (images done).
+
+    Raises:
+        CheckpointError: the checkpoint is missing, corrupt or does not match its model.
+        HglocError: ``samples`` given for a model without dropout.
+        ValueError: ``batch_size`` < 1, ``samples`` 1 or negative.
+    """
+    check_positive("batch_size", batch_size)
+    check_samples(samples)
+    if isinstance(images, (str, os.PathLike)):
+        images = [images]
+    return _localize(
+        checkpoint, images, device, batch_size=batch_size, samples=samples, seed=seed, show=progress
+    )
+
+
+def _localize(
+    checkpoint, images: Iterable, device: str, *, batch_size: int, samples: int, seed: int, show
+) -> Iterator[dict]:
+
+    ckpt = load_checkpoint(checkpoint)
+    dev = torch.device(resolve_device(device))
+    model = model_from_checkpoint(ckpt, checkpoint).to(dev)
+    crop_size = tuple(int(v) for v in ckpt["crop_size"])
+    image_size = int(ckpt["image_size"])
+    augment = EvalTransform(crop_size, ckpt["stats"]["mean"], ckpt["stats"]["std"]).to(dev)
+    if samples and not dropout_layers(model):
+        raise HglocError(
+            f"{checkpoint}: the model has no dropout layer; --samples (Monte Carlo dropout) needs one"
+        )
+
+    # Records in input order; a pending image is a dict holding its crop until its batch runs.
+    queue: list[dict] = []
+    crops: list[torch.Tensor] = []
+
+    def run_batch() -> Iterator[dict]:
+        if crops:
+            spread = None
+            with torch.no_grad():
+                if samples:
+                    m = mc_dropout_pose(model, torch.cat(crops), samples, seed=seed)
+                    q, t = m["q"], m["t"]
+                    spread = (m["t_spread_m"].cpu(), m["r_spread_deg"].cpu())
+                else:
+                    q, t = model(torch.cat(crops))
+            q, t = q.float().cpu(), t.float().cpu()
+            valid = torch.isfinite(q).all(-1) & torch.isfinite(t).all(-1)
+            valid &= q.abs().amax(-1) >= torch.finfo(q.dtype).tiny  # a zero q is no rotation
+            if bool(valid.any()):
+                q[valid] = canonical_quaternion(q[valid])
+            ok = valid.tolist()
+            i = 0
+            for rec in queue:
+                if "pending" not in rec:
+                    continue
+                del rec["pending"]
+                if ok[i]:
+                    rec["q"] = [round(float(v), 7) for v in q[i]]
+                    rec["t"] = [round(float(v), 6) for v in t[i]]
+                    if spread is not None:
+                        rec["t_spread_m"] = round(float(spread[0][i]), 6)
+                        rec["r_spread_deg"] = round(float(spread[1][i]), 6)
+                else:
+                    rec["error"] = (
+                        "the model gave no valid pose (NaN, inf or a zero quaternion: a damaged checkpoint?)"
+                    )
+                i += 1
+        yield from queue
+        queue.clear()
+        crops.clear()
+
+    bar = progress(None, mode=show, desc="localize", unit="image", total=_length(images))
+    for image in images:
+        bar.update(1)
+        rec: dict = {"image": str(image)}
+        try:
+            rgb = read_image(image)
+        except DataError as err:
+            rec["error"] = str(err)
+        else:
+            problem = check_image(*rgb.shape[-2:], image_size, crop_size)
+            if problem is not None:
+                rec["error"] = problem
+        if "error" in rec:
+            queue.append(rec)
+            if not crops:
+                yield from run_batch()
+            continue
+        x = resize_smaller_side(rgb.to(dev), image_size)
+        crops.append(augment(x[None]))
+        rec["pending"] = True
+        queue.append(rec)
+        if len(crops) >= batch_size:
+            yield from run_batch()
+    yield from run_batch()
+    bar.close()
+
+
+def _length(items) -> int | None:
+    try:
+        return len(items)
+    except TypeError:
+        return None
+
+
+@dataclass(frozen=True)
+class LocalizeConfig:
+    """``hgloc localize``: poses of image files, written as one of the pose formats."""
+
+    checkpoint: Path = option(help="checkpoint file")
+    images: tuple[Path, ...] = option(
+        positional=True, nargs="+", help="image files (PNG, JPEG or WebP)"
+    )
+    device: str = option("auto", choices=DEVICES, help="device")
+    batch_size: int = option(16, help="images per forward pass")
+    format: str = option(
+        "jsonl",
+        choices=tuple(NAMED_FORMATS),
+        help="jsonl: {image, q, t} per line; csv: image,qw,qx,qy,qz,tx,ty,tz; poses: "
+        "'name qw qx qy qz tx ty tz' camera-to-world; colmap: the same line world-to-camera "
+        "(hloc, visuallocalization.net)",
+    )
+    output: Path | None = option(
+        None, help="write the poses to this file (atomically) instead of stdout"
+    )
+    samples: int = samples_option(
+        "; the pose is their mean and jsonl records add t_spread_m and r_spread_deg (the "
+        "other formats hold the mean pose only)"
+    )
+    seed: int = seed_option()
+    progress: str = progress_option()
+
+    def __post_init__(self):
+        fix = object.__setattr__
+        fix(self, "checkpoint", Path(self.checkpoint))
+        images = [self.images] if isinstance(self.images, (str, os.PathLike)) else self.images
+        fix(self, "images", tuple(Path(p) for p in images))
+        if self.output is not None:
+            fix(self, "output", Path(self.output))
+        if self.format not in NAMED_FORMATS:
+            raise ValueError(f"unknown format {self.format!r}: expected {', '.join(NAMED_FORMATS)}")
+
+
+def _check_names(config: LocalizeConfig) -> None:
+
+    fmt, _ = NAMED_FORMATS[config.format]
+    if fmt == "jsonl":  # names go into the file as given: check them before any work
+        return
+    seen: set[str] = set()
+    for name in map(str, config.images):
+        problem = name_problem(name, fmt)
+        if problem is not None:
+            raise ValueError(f"--format {config.format} cannot hold the image name {problem}")
+        if name in seen:
+            raise ValueError(f"{name} is given twice; --format {config.format} needs unique names")
+        seen.add(name)
+
+
+def _jsonl_with_spread(f, records: Iterable[dict]) -> int:
+    n = 0
+    for rec in records:
+        f.write(json.dumps(rec) + "\n")
+        f.flush()
+        n += 1
+    return n
+
+
+def run_localize(config: LocalizeConfig, *, stdout=None, stderr=None) -> tuple[int, int]:
+    """Run ``hgloc localize``: write the poses of ``config.images``; return ``(written, failed)``.
+
+    Poses go to ``config.output`` (atomically) or ``stdout`` in ``config.format``; each
+    file that cannot be localized is reported on ``stderr`` as ``hgloc localize: FILE: why``
+    while the others go on. With ``samples`` and the ``jsonl`` format, records carry the
+    spreads (:func:`localize`).
+
+    Raises:
+        ValueError: an image name the format cannot hold, or a repeated one (before any work).
+        HglocError: ``output`` is a folder; a bad checkpoint.
+    """
+
+    stdout = sys.stdout if stdout is None else stdout
+    stderr = sys.stderr if stderr is None else stderr
+    fmt, convention = NAMED_FORMATS[config.format]
+    _check_names(config)
+    if config.output is not None and config.output.is_dir():
+        raise HglocError(f"--output {config.output} is a directory")
+    records = localize(
+        config.checkpoint, config.images, device=config.device, batch_size=config.batch_size,
+        samples=config.samples, seed=config.seed, progress=config.progress,
+    )  # fmt: skip
+    failed = 0
+
+    def poses():
+        nonlocal failed
+        for rec in records:
+            if "error" in rec:
+                failed += 1
+                print(f"hgloc localize: {rec['image']}: {rec['error']}", file=stderr, flush=True)
+            else:
+                yield rec
+
+    spread = config.samples and fmt == "jsonl"
+    if config.output is None:
+        n = (
+            _jsonl_with_spread(stdout, poses())
+            if spread
+            else write_poses(stdout, poses(), convention, fmt)
+        )
+    else:
+        ensure_dir(config.output.parent, "--output folder")
+        if spread:
+            count: list[int] = []
+
+            def write(tmp):
+                with open(tmp, "w", encoding="utf-8") as f:
+                    count.append(_jsonl_with_spread(f, poses()))
+
+            atomic_write(config.output, write)
+            n = count[0]
+        else:
+            n = write_poses(config.output, poses(), convention, fmt)
+    return n, failed

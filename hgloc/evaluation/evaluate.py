@@ -1,0 +1,382 @@
+"""Evaluation of checkpoints on a scene's test split, and the mean-pose baseline.
+
+``evaluate(checkpoint, data, scene=None, out=None) -> dict`` writes, into ``out``:
+
+- ``summary.json`` (always first: a plot that cannot be drawn never costs the numbers),
+- ``errors.csv`` (per-frame errors and poses),
+- ``predictions.txt`` (the predicted poses in the ``poses`` format of :mod:`hgloc.data.readers.posefile`:
+  ``seq-XX/frame-XXXXXX.color.png qw qx qy qz tx ty tz``, camera-to-world),
+- ``cdf.png`` (the paper's Figure 3), ``hist.png`` (Figure 4), ``trajectory.png`` (true paths
+  and predicted centres), ``errors_over_time.png`` and, with ``samples``, ``uncertainty.png``
+  (plots: :mod:`hgloc.reporting.plots`; see docs/outputs.md),
+
+and returns the summary. None of these files replaces one that hgloc did not write
+(the files, their writers and recognisers: :mod:`hgloc.evaluation.outputs`).
+:class:`EvalConfig` and :func:`evaluate_many` are ``hgloc eval``: several checkpoints and
+scenes, the baseline and one table. ``samples=N`` (``--samples N``) reports the mean pose
+of ``N`` Monte Carlo dropout passes and its spread (:mod:`hgloc.evaluation.uncertainty`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from hgloc.atomic import check_replaceable, ensure_dir
+from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
+from hgloc.data.augment import EvalTransform
+from hgloc.data.shards import ShardDataset
+from hgloc.devices import DEVICES, resolve_device
+from hgloc.errors import DataError, HglocError
+from hgloc.evaluation.outputs import (
+    check_outputs,
+    write_errors,
+    write_predictions,
+    write_summary,
+)
+from hgloc.evaluation.uncertainty import (
+    check_samples,
+    mc_dropout_forward,
+    samples_option,
+    seed_option,
+    summarize_samples,
+    uncertainty_summary,
+)
+from hgloc.geometry import canonical_quaternion
+from hgloc.metrics import pose_errors, summarize
+from hgloc.options import check_positive, names, option
+from hgloc.paper import paper_row
+from hgloc.progress import PROGRESS_MODES, progress, progress_option
+from hgloc.reporting.plots import eval_plots
+from hgloc.reporting.tables import is_our_table, results_table, write_table
+
+__all__ = [
+    "EvalConfig",
+    "evaluate",
+    "evaluate_many",
+    "mean_pose",
+    "mean_pose_baseline",
+    "predict",
+]
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """``hgloc eval``: checkpoints x scenes, each evaluated on its test split.
+
+    With several checkpoints or scenes, job ``i`` writes into ``OUT/<i>_<run>_<scene>``
+    (``<run>`` the checkpoint's folder name, ``<scene>`` ``own`` for the checkpoint's own).
+    """
+
+    checkpoint: tuple[Path, ...] = option(nargs="+", help="checkpoint file(s) (best.pt or last.pt)")
+    data: Path = option(help="folder written by 'hgloc prepare'")
+    scene: tuple[str, ...] | None = option(
+        None, parse=names, help="scene name(s) (default: each checkpoint's own scene)"
+    )
+    out: Path | None = option(
+        None,
+        help="output folder for summary.json, errors.csv, predictions.txt, cdf.png, hist.png, "
+        "trajectory.png, errors_over_time.png (and uncertainty.png with --samples)",
+    )
+    table: Path | None = option(None, help="also write one markdown table of all results here")
+    baseline: bool = option(False, help="add the mean-pose baseline's row for each scene")
+    batch_size: int = option(64, help="evaluation batch size")
+    device: str = option("auto", choices=DEVICES, help="evaluation device")
+    workers: int = option(0, help="DataLoader worker processes")
+    samples: int = samples_option(
+        " (dropout on, BatchNorm in eval mode); report their mean pose, its spread, and how "
+        "well the spread predicts the error (summary.json 'uncertainty', uncertainty.png)"
+    )
+    seed: int = seed_option()
+    progress: str = progress_option()
+
+    def __post_init__(self):
+        fix = object.__setattr__
+        ckpts = [self.checkpoint] if isinstance(self.checkpoint, (str, Path)) else self.checkpoint
+        fix(self, "checkpoint", tuple(Path(c) for c in ckpts))
+        fix(self, "data", Path(self.data))
+        if isinstance(self.scene, str):
+            fix(self, "scene", tuple(names(self.scene)))
+        elif self.scene is not None:
+            fix(self, "scene", tuple(self.scene))
+        for key in ("out", "table"):
+            if getattr(self, key) is not None:
+                fix(self, key, Path(getattr(self, key)))
+        if not self.checkpoint:
+            raise ValueError("at least one checkpoint is needed")
+        check_positive("batch_size", self.batch_size)
+        check_samples(self.samples)
+        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 0:
+            raise ValueError(f"workers must be an integer >= 0, got {self.workers!r}")
+        if self.device not in DEVICES:
+            raise ValueError(f"unknown device {self.device!r}: expected {', '.join(DEVICES)}")
+        if self.progress not in PROGRESS_MODES and not isinstance(self.progress, bool):
+            raise ValueError(
+                f"unknown progress mode {self.progress!r}: expected {', '.join(PROGRESS_MODES)}"
+            )
+
+    def jobs(self) -> list[tuple[Path, str | None, Path | None]]:
+        """Return ``(checkpoint, scene or None, output folder or None)`` per evaluation."""
+        pairs = [(c, s) for c in self.checkpoint for s in (self.scene or [None])]
+        if self.out is None or len(pairs) == 1:
+            return [(c, s, self.out) for c, s in pairs]
+        return [
+            (c, s, self.out / f"{i:02d}_{c.parent.name}_{s or 'own'}")
+            for i, (c, s) in enumerate(pairs)
+        ]
+
+
+@torch.no_grad()
+def predict(
+    model: torch.nn.Module,
+    dataset,
+    crop_size: tuple[int, int],
+    mean: Sequence[float],
+    std: Sequence[float],
+    device: torch.device,
+    *,
+    batch_size: int = 64,
+    workers: int = 0,
+    progress: bool | str = False,
+    samples: int = 0,
+    seed: int = 0,
+) -> dict[str, torch.Tensor]:
+    """Return predictions over a :class:`~hgloc.data.ShardDataset` with centre crops.
+
+    Returns a dict of CPU tensors: ``q_pred (N, 4)`` (unit, ``w >= 0``; NaN rows for an
+    invalid output), ``t_pred (N, 3)``, ``q_true``, ``t_true``, ``seq (N,)``, ``frame (N,)``.
+    With ``samples >= 2`` the predicted pose is the mean of that many Monte Carlo dropout
+    passes (:func:`hgloc.evaluation.uncertainty.mc_dropout_forward`, masks from ``seed``) and the dict
+    also holds ``t_spread_m (N,)``, ``r_spread_deg (N,)`` and the plain pass's ``q_single``,
+    ``t_single``. ``progress``: a :data:`hgloc.progress.PROGRESS_MODES` value or a bool. The
+    model is left in eval mode.
+    """
+    from torch.utils.data import DataLoader
+
+    check_samples(samples)
+    augment = EvalTransform(tuple(crop_size), mean, std).to(device)
+    was_training = model.training
+    model.eval()
+    keys = ["q_pred", "t_pred", "q_true", "t_true", "seq", "frame"]
+    if samples:
+        keys += ["t_spread_m", "r_spread_deg", "q_single", "t_single"]
+    out: dict[str, list] = {k: [] for k in keys}
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers)
+    for batch in progress_bar(loader, progress, "evaluate"):
+        x = augment(batch["image"].to(device))
+        q, t = model(x)
+        q1 = canonical_quaternion(q.float(), invalid="nan").cpu()
+        t1 = t.float().cpu()
+        if samples:
+            m = summarize_samples(*mc_dropout_forward(model, x, samples, seed=seed))
+            out["q_pred"].append(m["q"].cpu())
+            out["t_pred"].append(m["t"].cpu())
+            out["t_spread_m"].append(m["t_spread_m"].cpu())
+            out["r_spread_deg"].append(m["r_spread_deg"].cpu())
+            out["q_single"].append(q1)
+            out["t_single"].append(t1)
+        else:
+            out["q_pred"].append(q1)
+            out["t_pred"].append(t1)
+        for k in ("q", "t"):
+            out[f"{k}_true"].append(batch[k])
+        out["seq"].append(torch.as_tensor(batch["seq"]))
+        out["frame"].append(torch.as_tensor(batch["frame"]))
+    if was_training:
+        model.train()
+    if not out["q_pred"]:
+        raise DataError("no frames to evaluate (empty split)")
+    return {k: torch.cat(v) for k, v in out.items()}
+
+
+def progress_bar(iterable, mode, desc: str):
+    """``hgloc.progress.progress`` over batches (``mode`` a ``--progress`` value or a bool)."""
+    return progress(iterable, mode=mode, desc=desc, unit="batch", leave=False)
+
+
+# -- evaluation ------------------------------------------------------------------------------
+
+
+def evaluate(
+    checkpoint,
+    data,
+    scene: str | None = None,
+    out=None,
+    *,
+    batch_size: int = 64,
+    device: str = "auto",
+    workers: int = 0,
+    progress: bool | str = True,
+    samples: int = 0,
+    seed: int = 0,
+) -> dict:
+    """Evaluate a checkpoint on the test split of ``scene`` (default: the checkpoint's scene).
+
+    Writes the files of the module docstring into ``out`` (when given; they are checked
+    before any work: none replaces a file hgloc did not write) and returns the summary:
+    the keys of :func:`hgloc.metrics.summarize` plus ``scene``, ``model``, ``checkpoint``,
+    ``pose_estimate`` and ``paper`` (the paper's Table 1 numbers for that scene and method,
+    or None), with ``samples >= 2`` an ``uncertainty`` block
+    (:func:`hgloc.evaluation.uncertainty.uncertainty_summary` plus the plain pass's medians), and, in the
+    returned dict only, ``outputs``: the files written.
+
+    Raises:
+        CheckpointError, DataError: a bad checkpoint, or data that does not fit it.
+        HglocError: an output file exists and is not hgloc's (nothing is written then).
+        ValueError: ``samples`` is 1 or negative.
+    """
+
+    check_samples(samples)
+    if out is not None:
+        out = Path(out)
+        check_outputs(out, samples)
+    ckpt = load_checkpoint(checkpoint)
+    model = model_from_checkpoint(ckpt, checkpoint)
+    scene = scene or ckpt["scene"]
+    dev = torch.device(resolve_device(device))
+    ds = ShardDataset(data, scene, "test")
+    if min(ds.image_size) != ckpt["image_size"]:
+        raise DataError(
+            f"{data}/{scene}: images have smaller side {min(ds.image_size)}, but {checkpoint} "
+            f"was trained on smaller side {ckpt['image_size']}"
+        )
+    pred = predict(
+        model.to(dev), ds, tuple(ckpt["crop_size"]), ckpt["stats"]["mean"], ckpt["stats"]["std"], dev,
+        batch_size=batch_size, workers=workers, progress=progress, samples=samples, seed=seed,
+    )  # fmt: skip
+    t_err, r_err = pose_errors(pred["q_pred"], pred["t_pred"], pred["q_true"], pred["t_true"])
+
+    name = ckpt["model_config"].get("name", "model")
+    summary = {
+        "scene": scene,
+        "model": name,
+        "model_config": ckpt["model_config"],
+        "checkpoint": str(checkpoint),
+        "epoch": ckpt.get("epoch"),
+        **_provenance(ckpt),
+        "pose_estimate": (
+            f"mean of {samples} Monte Carlo dropout passes" if samples else "one forward pass"
+        ),
+        **summarize(t_err, r_err),
+        # The translation unit of the prepared data ("m", or "model units" for an unscaled
+        # COLMAP model); the paper's row only for 7-Scenes, the data set it reports.
+        "dataset": ds.manifest.get("dataset", "7scenes"),
+        "units": ds.manifest.get("units", "m"),
+        "paper": (
+            paper_row(scene, ckpt["model_config"])
+            if ds.manifest.get("dataset", "7scenes") == "7scenes"
+            else None
+        ),
+    }
+    if samples:
+        summary["uncertainty"] = _uncertainty(pred, t_err, r_err, samples, seed)
+    if out is not None:
+        ensure_dir(out, "--out folder")
+        # The summary first: a plot that cannot be drawn never costs the numbers.
+        write_summary(out / "summary.json", summary)
+        write_errors(out / "errors.csv", pred, t_err, r_err)
+        write_predictions(out / "predictions.txt", pred)
+
+        written = [out / "summary.json", out / "errors.csv", out / "predictions.txt"]
+        written += eval_plots(
+            out, f"{name} ({scene})", pred, t_err, r_err, summary.get("uncertainty")
+        )
+        summary["outputs"] = [str(p) for p in written]
+    return summary
+
+
+def _uncertainty(pred: dict, t_err, r_err, samples: int, seed: int) -> dict:
+    block = uncertainty_summary(
+        t_err, r_err, pred["t_spread_m"], pred["r_spread_deg"], samples=samples, seed=seed
+    )
+    t1, r1 = pose_errors(pred["q_single"], pred["t_single"], pred["q_true"], pred["t_true"])
+    single = summarize(t1, r1)
+    block["single_pass"] = {
+        k: single[k] for k in ("median_translation_m", "median_rotation_deg", "invalid_frames")
+    }
+    return block
+
+
+def evaluate_many(
+    config: EvalConfig, on_result: Callable[[dict], None] | None = None
+) -> list[dict]:
+    """Run ``hgloc eval``: every checkpoint x scene of ``config``, the baselines, the table.
+
+    Every output (folders, files, the table) is checked before the first evaluation, so a
+    path that would replace a file hgloc did not write (``--table RUN/final.pt``) fails at
+    once and touches nothing. ``on_result(summary)`` is called after each evaluation and
+    each baseline (the CLI prints there). Returns the summaries in that order: one per job
+    (:func:`evaluate`), then with ``baseline`` one per scene (:func:`mean_pose_baseline`).
+
+    Raises:
+        HglocError: as :func:`evaluate`; ``table`` exists and is not a table hgloc wrote.
+    """
+    jobs = config.jobs()
+    if config.table is not None:
+        ensure_dir(config.table.parent, "--table folder", create=False)
+        if config.table.is_dir():
+            raise HglocError(f"{config.table}: is a folder; --table needs a file name")
+        check_replaceable(config.table, is_our_table, "a results table written by hgloc")
+    for _, _, out in jobs:
+        if out is not None:
+            check_outputs(out, config.samples)
+    summaries = []
+    for ckpt, scene, out in jobs:
+        s = evaluate(
+            ckpt, config.data, scene, out, batch_size=config.batch_size, device=config.device,
+            workers=config.workers, progress=config.progress, samples=config.samples,
+            seed=config.seed,
+        )  # fmt: skip
+        summaries.append(s)
+        if on_result is not None:
+            on_result(s)
+    if config.baseline:
+        for scene in dict.fromkeys(s["scene"] for s in summaries):
+            b = mean_pose_baseline(config.data, scene)
+            summaries.append(b)
+            if on_result is not None:
+                on_result(b)
+    if config.table is not None:
+        ensure_dir(config.table.parent, "--table folder")
+        write_table(config.table, results_table(summaries))
+    return summaries
+
+
+def _provenance(ckpt: dict) -> dict:
+    """Return what a report must say about a checkpoint: which epoch, chosen how, in what precision."""
+    train_config = ckpt.get("train_config", {})
+    return {
+        "checkpoint_epoch": ckpt.get("epoch"),
+        "selected_on": ckpt.get("selected_on", "unknown (checkpoint written before hgloc 0.2)"),
+        # How the weights were trained; evaluation itself always runs in float32.
+        "precision": train_config.get("precision_resolved", "unknown"),
+        "eval_precision": "fp32",
+    }
+
+
+def mean_pose(q: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Return the mean pose ``(q (4,), t (3,))`` float32 of poses ``q (N, 4)``, ``t (N, 3)``.
+
+    The mean orientation is the quaternion average of Markley et al. (kornia's
+    ``average_quaternions``, sign-invariant); the mean position is the centroid.
+    """
+    from kornia.geometry.quaternion import Quaternion, average_quaternions
+
+    q_mean = canonical_quaternion(average_quaternions(Quaternion(q.double())).data).float()
+    return q_mean, t.double().mean(0).float()
+
+
+def mean_pose_baseline(data, scene: str) -> dict:
+    """Return the summary of predicting the training split's mean pose for every test frame.
+
+    The mean orientation is the quaternion average of Markley et al. (kornia's
+    ``average_quaternions``); the mean position is the centroid of the camera centres.
+    """
+
+    q_mean, t_mean = mean_pose(*ShardDataset(data, scene, "train").poses())
+    q_test, t_test = ShardDataset(data, scene, "test").poses()
+    t_err, r_err = pose_errors(q_mean.expand_as(q_test), t_mean.expand_as(t_test), q_test, t_test)
+    return {"scene": scene, "model": "mean-pose", **summarize(t_err, r_err), "paper": None}

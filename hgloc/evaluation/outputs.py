@@ -1,0 +1,203 @@
+"""The files ``hgloc eval`` writes, their writers, and the recognisers that let them be replaced.
+
+:func:`hgloc.evaluation.evaluate.evaluate` writes into its output folder (docs/outputs.md):
+
+- ``summary.json`` (:func:`write_summary`; recognised by :func:`is_our_summary`),
+- ``errors.csv``: per-frame errors and poses (:func:`write_errors`; :func:`is_our_errors_csv`),
+- ``predictions.txt``: the predicted poses as a pose list of :mod:`hgloc.data.readers.posefile`, named
+  like the 7-Scenes files (:func:`write_predictions`, :func:`frame_name`; :func:`is_our_pose_list`),
+- the plots of :func:`hgloc.reporting.plots.eval_plots` (recognised by :func:`hgloc.reporting.plots.is_our_png`).
+
+:func:`output_files` lists them all with their recognisers, and :func:`check_outputs` checks,
+before any work, that evaluating into a folder replaces none that hgloc did not write.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+
+from hgloc.atomic import atomic_write, check_replaceable, ensure_dir
+from hgloc.data.readers.posefile import read_poses, write_poses
+from hgloc.data.readers.sevenscenes.layout import frame_stem, sequence_dirname
+from hgloc.errors import HglocError
+from hgloc.reporting.plots import is_our_png
+
+__all__ = [
+    "CSV_HEADER",
+    "SPREAD_COLUMNS",
+    "check_outputs",
+    "frame_name",
+    "is_our_errors_csv",
+    "is_our_pose_list",
+    "is_our_summary",
+    "output_files",
+    "write_errors",
+    "write_predictions",
+    "write_summary",
+]
+
+#: The first columns of ``errors.csv`` (the predicted and true poses follow).
+CSV_HEADER = ("seq", "frame", "translation_error_m", "rotation_error_deg")
+#: The last columns of ``errors.csv`` with Monte Carlo dropout (``--samples``).
+SPREAD_COLUMNS = ("translation_spread_m", "rotation_spread_deg")
+
+
+# -- recognisers: what may be replaced -------------------------------------------------------
+
+
+def _head(path, n: int = 4096) -> bytes:
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(n)
+    except OSError:
+        return b""
+
+
+def is_our_summary(path) -> bool:
+    """Whether ``path`` is a ``summary.json`` that hgloc wrote (a JSON object with ``scene`` and ``frames``)."""
+    path = Path(path)
+    try:
+        if path.stat().st_size > 64 << 20 or not _head(path, 64).lstrip().startswith(b"{"):
+            return False
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and "scene" in data and "frames" in data
+
+
+def is_our_errors_csv(path) -> bool:
+    """Whether ``path`` is an ``errors.csv`` that hgloc wrote (its header)."""
+    return _head(path, 256).startswith(",".join(CSV_HEADER).encode() + b",")
+
+
+def is_our_pose_list(path) -> bool:
+    """Whether ``path`` is an empty file or a pose list that :func:`hgloc.data.readers.posefile.read_poses` accepts."""
+
+    path = Path(path)
+    try:
+        if path.stat().st_size == 0:
+            return True
+        if path.stat().st_size > 256 << 20 or b"\0" in _head(path):
+            return False
+        read_poses(path, format="txt")
+    except (OSError, HglocError, ValueError):
+        return False
+    return True
+
+
+def output_files(samples: int = 0) -> dict[str, tuple[Callable[[Path], bool], str]]:
+    """Return the files :func:`hgloc.evaluation.evaluate.evaluate` writes: ``name -> (is_ours, what)``."""
+    png = (is_our_png, "a plot written by hgloc")
+    files = {
+        "summary.json": (is_our_summary, "an hgloc evaluation summary"),
+        "errors.csv": (is_our_errors_csv, "an hgloc errors.csv"),
+        "predictions.txt": (is_our_pose_list, "a pose list"),
+        "cdf.png": png,
+        "hist.png": png,
+        "trajectory.png": png,
+        "errors_over_time.png": png,
+    }
+    if samples:
+        files["uncertainty.png"] = png
+    return files
+
+
+def check_outputs(out, samples: int = 0) -> None:
+    """Check, before any work, that evaluating into folder ``out`` replaces only hgloc's files.
+
+    Raises:
+        HglocError: ``out`` cannot be a folder (a file is in the way, no permission), or one
+            of the files it would write exists and is something else (it names the file).
+    """
+    out = Path(out)
+    ensure_dir(out, "--out folder", create=False)
+    for name, (is_ours, what) in output_files(samples).items():
+        path = out / name
+        if path.is_dir():
+            raise HglocError(f"{path}: is a folder; refusing to replace it with {what}")
+        check_replaceable(path, is_ours, what)
+
+
+# -- writers ---------------------------------------------------------------------------------
+
+
+def write_summary(path: Path, summary: dict) -> None:
+    """Write ``summary.json`` atomically (refusing to replace a file that is not one)."""
+    text = json.dumps(summary, indent=2) + "\n"
+    atomic_write(path, lambda p: p.write_text(text), is_ours=is_our_summary,
+                 what="an hgloc evaluation summary")  # fmt: skip
+
+
+def write_errors(path: Path, pred: dict, t_err, r_err) -> None:
+    """Write ``errors.csv``: per frame its errors, predicted and true poses (and spreads).
+
+    ``pred`` is what :func:`hgloc.evaluation.evaluate.predict` returns; the spread columns
+    (:data:`SPREAD_COLUMNS`) are written when it holds ``t_spread_m``.
+    """
+    spread = "t_spread_m" in pred
+
+    def write(tmp):
+        with open(tmp, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(
+                list(CSV_HEADER)
+                + [f"q_pred_{c}" for c in "wxyz"]
+                + [f"t_pred_{c}" for c in "xyz"]
+                + [f"q_true_{c}" for c in "wxyz"]
+                + [f"t_true_{c}" for c in "xyz"]
+                + (list(SPREAD_COLUMNS) if spread else [])
+            )
+            for i in range(len(t_err)):
+                row = [
+                    int(pred["seq"][i]),
+                    int(pred["frame"][i]),
+                    f"{float(t_err[i]):.6f}",
+                    f"{float(r_err[i]):.6f}",
+                ]
+                for k in ("q_pred", "t_pred", "q_true", "t_true"):
+                    row += [f"{float(v):.7f}" for v in pred[k][i]]
+                if spread:
+                    row += [
+                        f"{float(pred['t_spread_m'][i]):.6f}",
+                        f"{float(pred['r_spread_deg'][i]):.6f}",
+                    ]
+                w.writerow(row)
+
+    atomic_write(path, write, is_ours=is_our_errors_csv, what="an hgloc errors.csv")
+
+
+def frame_name(seq: int, frame: int) -> str:
+    """Return the 7-Scenes file name of a frame, ``seq-XX/frame-XXXXXX.color.png``."""
+    return f"{sequence_dirname(int(seq))}/{frame_stem(int(frame))}.color.png"
+
+
+def write_predictions(path: Path, pred: dict) -> int:
+    """Write ``predictions.txt``: the finite predicted poses as a camera-to-world pose list.
+
+    Frames without a finite predicted pose are left out, with a warning (attributed to the
+    caller of :func:`hgloc.evaluation.evaluate.evaluate`). Returns the number of poses written.
+    """
+
+    q, t = pred["q_pred"], pred["t_pred"]
+    ok = torch.isfinite(q).all(-1) & torch.isfinite(t).all(-1)
+    if not bool(ok.all()):
+        warnings.warn(
+            f"{path}: {int((~ok).sum())} frame(s) without a finite predicted pose are left out",
+            stacklevel=3,
+        )
+    records = [
+        {
+            "image": frame_name(pred["seq"][i], pred["frame"][i]),
+            "q": q[i].tolist(),
+            "t": t[i].tolist(),
+        }
+        for i in torch.nonzero(ok).flatten().tolist()
+    ]
+    check_replaceable(path, is_our_pose_list, "a pose list")
+    return write_poses(path, records, "cam_to_world", "txt")

@@ -1,0 +1,199 @@
+"""Several training runs at once, one GPU each: a bounded job queue over subprocesses.
+
+``recipes/*.py --jobs N``: :func:`run_jobs` runs child processes, up to N at once, each on
+its own GPU round-robin (``CUDA_VISIBLE_DEVICES``; several share one when N exceeds them),
+with each child's output in a log file of its run folder and one prefixed line per event
+on the parent's terminal. A stop signal to the parent is passed to every child once (each
+writes its ``last.pt``), and a child whose parent dies gets a SIGTERM (Linux:
+``PR_SET_PDEATHSIG``, see :data:`hgloc.training.signals.PARENT_ENV`). :func:`train_jobs` is the
+recipes' use of it; the command of each child is :func:`hgloc.training.signals.train_argv` of its
+:class:`~hgloc.training.train.TrainConfig`, checked to parse back into the same configuration.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hgloc.errors import HglocError, Preempted
+from hgloc.experiments.variants import train_config
+from hgloc.training.command import train_argv
+from hgloc.training.signals import EXIT_PREEMPTED, PARENT_ENV, StopSignals
+
+__all__ = [
+    "Job",
+    "run_jobs",
+    "train_jobs",
+    "visible_gpus",
+]
+
+
+@dataclass
+class Job:
+    """One child process of :func:`run_jobs`: its name (for messages), command and log file."""
+
+    name: str
+    argv: list[str]
+    log: Path
+    env: dict = field(default_factory=dict)
+    on_done: Callable[[], None] | None = None
+
+
+def visible_gpus(gpus: str | None = None) -> list[str]:
+    """Return the CUDA device ids children may use: ``--gpus``, else every visible one.
+
+    The ids are those ``CUDA_VISIBLE_DEVICES`` takes (as this process sees them: the
+    entries of its own ``CUDA_VISIBLE_DEVICES`` when that is set).
+    """
+    if gpus:
+        return [g.strip() for g in str(gpus).split(",") if g.strip()]
+    mask = os.environ.get("CUDA_VISIBLE_DEVICES")
+    if mask is not None:
+        return [g.strip() for g in mask.split(",") if g.strip() and g.strip() != "-1"]
+    try:
+        import torch
+
+        return [str(i) for i in range(torch.cuda.device_count())]
+    except Exception:
+        return []
+
+
+def _tail(path: Path, lines: int = 15) -> list[str]:
+    try:
+        return path.read_text(errors="replace").splitlines()[-lines:]
+    except OSError:
+        return []
+
+
+def _print(line: str) -> None:
+    print(line, flush=True)
+
+
+def run_jobs(
+    jobs: Sequence[Job], max_jobs: int, gpus: Sequence[str] = (), say: Callable = _print
+) -> None:
+    """Run ``jobs`` as child processes, at most ``max_jobs`` at once; return when all ended.
+
+    A child gets the GPU (of ``gpus``) with the fewest children on it as its only
+    ``CUDA_VISIBLE_DEVICES`` (none set when ``gpus`` is empty), its own session (a
+    terminal's Ctrl-C reaches the parent only, which passes it on once) and its output in
+    ``job.log`` (appended). ``job.on_done()`` runs here when a child exits 0, while the
+    others go on. After a failure no new child starts; the running ones finish.
+
+    Raises:
+        Preempted: a stop signal reached this process or a child; every child that was
+            running wrote its ``last.pt``: rerunning the same command resumes them.
+        HglocError: a child failed (its exit code; the last lines of its log are shown).
+    """
+    if max_jobs < 1:
+        raise HglocError(f"--jobs must be at least 1, got {max_jobs}")
+    pending = list(jobs)
+    running: dict[subprocess.Popen, tuple[Job, str | None, float, object]] = {}
+    load = {g: 0 for g in gpus}
+    failed: list[tuple[Job, int]] = []
+    preempted: list[Job] = []
+    forwarded = False
+
+    def kill_children() -> None:
+        for proc in list(running):
+            try:
+                proc.send_signal(signal.SIGTERM)
+            except OSError:
+                pass
+
+    with StopSignals(on_second=kill_children, what="the recipe's trainings") as stop:
+        while running or (pending and not (stop.requested or failed)):
+            if stop.requested and not forwarded:
+                forwarded = True
+                kill_children()  # each child: finish the step, write last.pt, exit 75
+            while pending and len(running) < max_jobs and not (stop.requested or failed):
+                job = pending.pop(0)
+                gpu = min(gpus, key=lambda g: load[g]) if gpus else None
+                env = {
+                    **os.environ,
+                    "PYTHONUNBUFFERED": "1",
+                    PARENT_ENV: str(os.getpid()),
+                    **job.env,
+                }
+                if gpu is not None:
+                    env["CUDA_VISIBLE_DEVICES"] = gpu
+                    load[gpu] += 1
+                job.log.parent.mkdir(parents=True, exist_ok=True)
+                log = open(job.log, "ab")
+                proc = subprocess.Popen(
+                    job.argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                    env=env, start_new_session=True,
+                )  # fmt: skip
+                running[proc] = (job, gpu, time.perf_counter(), log)
+                where = f"GPU {gpu}" if gpu is not None else "no GPU assigned"
+                say(f"[{job.name}] started ({where}, pid {proc.pid}); output: {job.log}")
+            finished = [p for p in running if p.poll() is not None]
+            for proc in finished:
+                job, gpu, t0, log = running.pop(proc)
+                log.close()
+                if gpu is not None:
+                    load[gpu] -= 1
+                rc, took = proc.returncode, time.perf_counter() - t0
+                if rc == 0:
+                    say(f"[{job.name}] finished in {took:.1f} s")
+                    if job.on_done is not None:
+                        try:
+                            job.on_done()
+                        except HglocError as err:
+                            say(f"[{job.name}] error: {err}")
+                            failed.append((job, err.exit_code))
+                elif rc == EXIT_PREEMPTED:
+                    say(f"[{job.name}] stopped after writing last.pt (exit {rc})")
+                    preempted.append(job)
+                else:
+                    say(f"[{job.name}] failed with exit code {rc}; the end of {job.log}:")
+                    for line in _tail(job.log):
+                        say(f"[{job.name}]   {line}")
+                    failed.append((job, rc))
+            if running and not finished:
+                time.sleep(0.1)
+    if failed:
+        job, rc = failed[0]
+        err = HglocError(
+            f"{len(failed)} training(s) failed, first {job.name} (exit {rc}; see {job.log})"
+            + (f"; {len(pending)} not started" if pending else "")
+        )
+        err.exit_code = rc if rc > 0 else 1
+        raise err
+    if preempted or stop.requested:
+        stopped = ", ".join(j.name for j in preempted) or "none was running"
+        raise Preempted(
+            f"stopped by {stop.name if stop.requested else 'a signal to the trainings'}; "
+            f"stopped trainings (last.pt written): {stopped}. Rerun the same command to "
+            "resume them"
+        )
+
+
+def train_jobs(args, data, items, on_done: Callable | None = None) -> None:
+    """Train recipe runs as ``--jobs`` children: ``items`` are ``(scene, variant, run)``.
+
+    Each child is ``python -m hgloc train`` with the configuration
+    :func:`hgloc.experiments.recipe.train_variant` would use (resuming a run that has a
+    ``last.pt``), without progress bars, its output in ``RUN/train.log``. Runs with a
+    ``final.pt`` are skipped. ``on_done(scene, variant, run)`` runs in this process when a
+    child succeeds (the recipes evaluate there while the other children train).
+    """
+    jobs = []
+    for scene, variant, run in items:
+        if (Path(run) / "final.pt").exists():
+            continue
+        config = dataclasses.replace(
+            train_config(args, data, scene, variant, Path(run)), progress=False
+        )
+        argv = [sys.executable, "-m", "hgloc", "train", *train_argv(config)]
+        done = None if on_done is None else (lambda s=scene, v=variant, r=run: on_done(s, v, r))
+        jobs.append(Job(f"{variant.label}/{scene}", argv, Path(run) / "train.log", on_done=done))
+    gpus = [] if args.device == "cpu" else visible_gpus(getattr(args, "gpus", None))
+    run_jobs(jobs, getattr(args, "jobs", 1), gpus)

@@ -1,0 +1,255 @@
+"""Running model variants over scenes and reporting them: the machinery behind ``recipes/``.
+
+A recipe names its variants (model preset + options + training overrides) and calls
+:func:`run_variants`; each (variant, scene) run lands in ``OUT/runs/<variant>/<scene>/``
+with its evaluation in ``eval/``, and is skipped when its ``eval/summary.json`` exists, so
+an interrupted recipe resumes where it stopped. ``--smoke`` swaps the data for a tiny
+synthetic scene and the paper's sizes for tiny ones, to check a recipe end to end.
+
+The protocol (docs/reproducing.md): every run trains on the whole training split and is
+reported at the end of its schedule (``final.pt``) on the test split; nothing is chosen on
+the test split. What a recipe must choose (``beta_grid``'s beta) it chooses on validation
+frames held out of the training split, then retrains the choice on the full split.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from hgloc.data.prepare.pipeline import prepare
+from hgloc.data.prepare.schema import list_prepared_scenes
+from hgloc.devices import DEVICES
+from hgloc.errors import HglocError, Preempted
+from hgloc.evaluation.evaluate import evaluate
+from hgloc.experiments.jobs import train_jobs
+from hgloc.experiments.variants import Variant, train_config
+from hgloc.options import add_options, option, parse_size
+from hgloc.reporting.plots import bar_plot
+from hgloc.reporting.tables import variants_table
+from hgloc.synth import synth_scene
+from hgloc.synth.writer import LAYOUTS
+from hgloc.training.precision import PRECISIONS
+from hgloc.training.train import train
+
+__all__ = [
+    "RecipeConfig",
+    "recipe_parser",
+    "protocol_note",
+    "resolve_data",
+    "run_recipe",
+    "run_variants",
+    "train_variant",
+    "write_report",
+]
+
+
+@dataclass(frozen=True)
+class RecipeConfig:
+    """The options every recipe shares (its ``--help``); recipes add their own flags."""
+
+    out: Path = option(help="output folder (runs, table, plot)")
+    data: Path = option(Path("cache/7scenes"), help="folder written by 'hgloc prepare'")
+    scenes: str | None = option(None, help="comma-separated scenes (default: every prepared scene)")
+    epochs: int | None = option(
+        None, help="epochs per run (default: the paper's 120; 1 with --smoke)"
+    )
+    device: str = option("auto", choices=DEVICES, help="device")
+    workers: int = option(4, help="DataLoader workers")
+    encoder_weights: str = option("imagenet", help="imagenet, none, or a state-dict file")
+    seed: int = option(0, help="random seed")
+    crop_size: tuple[int, int] | None = option(
+        None, parse=parse_size, help="crop N or HxW (default: 224; 32 with --smoke)"
+    )
+    batch_size: int | None = option(None, help="batch size (default: 40; 8 with --smoke)")
+    image_size: int = option(32, help="with --smoke: smaller side of the prepared synthetic images")
+    precision: str = option(
+        "auto",
+        choices=PRECISIONS,
+        help="training precision (see 'hgloc train --help' and docs/training.md)",
+    )
+    smoke: bool = option(False, help="tiny synthetic end-to-end check (well under a minute)")
+    smoke_layout: str = option(
+        "7scenes",
+        choices=LAYOUTS,
+        help="with --smoke: the dataset layout the synthetic scene is written in and read from",
+    )
+    progress: bool = option(True, help="hide progress bars")
+    jobs: int = option(
+        1,
+        help="trainings at once, each a separate 'hgloc train' process with its output in "
+        "RUN/train.log: one per GPU round-robin, several sharing a GPU when N exceeds them "
+        "(1 = one after the other in this process)",
+    )
+    gpus: str | None = option(
+        None,
+        help="with --jobs: comma-separated CUDA device ids, one per training as its "
+        "CUDA_VISIBLE_DEVICES (default: every visible GPU)",
+    )
+    compile: bool = option(False, help="torch.compile each model (see 'hgloc train --help')")
+
+
+def recipe_parser(description: str, precision: str = "auto") -> argparse.ArgumentParser:
+    """Return the argument parser every recipe shares (``precision``: its ``--precision`` default)."""
+    p = argparse.ArgumentParser(
+        description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
+    return add_options(p, RecipeConfig, defaults={"precision": precision})
+
+
+def resolve_data(args: argparse.Namespace) -> tuple[Path, list[str]]:
+    """Return ``(data_dir, scenes)``; with ``--smoke``, render and prepare a tiny scene first."""
+    if args.smoke:
+        # --smoke-layout (when the recipe has it): the dataset layout of the smoke scene.
+        layout = getattr(args, "smoke_layout", None) or "7scenes"
+        suffix = "" if layout == "7scenes" else f"-{layout}"
+        raw, data = args.out / f"smoke-raw{suffix}", args.out / f"smoke-data{suffix}"
+        markers = {"7scenes": "TestSplit.txt", "cambridge": "dataset_test.txt"}
+        marker = markers.get(layout, "test_images.txt")
+        if not (raw / "smokeroom" / marker).exists():
+            synth_scene(raw, scene="smokeroom", train_seqs=(1,), test_seqs=(2,), frames=10, seed=args.seed,
+                        image_size=(48, 64), progress=False, layout=layout, overwrite=True)  # fmt: skip
+        listed = layout in ("colmap", "poses")
+        split = {"test_list": raw / "smokeroom" / "test_images.txt"} if listed else {}
+        root = raw / "smokeroom" if split else raw
+        prepare(root, data, ["smokeroom"], format=layout, workers=0, image_size=args.image_size,
+                progress=False, **split)  # fmt: skip
+        return data, ["smokeroom"]
+
+    scenes = [s for s in (args.scenes or "").split(",") if s] or list_prepared_scenes(args.data)
+    if not scenes:
+        raise SystemExit(f"no prepared scene in {args.data}: run 'hgloc prepare' first")
+    return args.data, scenes
+
+
+def train_variant(args: argparse.Namespace, data: Path, scene: str, variant: Variant, run: Path):
+    """Train ``variant`` on ``scene`` into ``run`` unless its ``final.pt`` exists; return ``run``.
+
+    Raises:
+        Preempted: a signal stopped the training after it wrote ``last.pt``; rerunning the
+            recipe resumes it.
+    """
+
+    if (run / "final.pt").exists():
+        return run
+    print(f"train {variant.label}/{scene} -> {run}", flush=True)
+    try:
+        return train(train_config(args, data, scene, variant, run))
+    except Preempted as err:
+        raise Preempted(f"{err}\n(or rerun this recipe: it resumes every unfinished run)") from None
+
+
+def protocol_note(summaries: Sequence[dict]) -> str:
+    """Return the sentence a report needs: what was selected, and on which frames."""
+    epochs = sorted({str(s.get("checkpoint_epoch")) for s in summaries})
+    chosen = sorted({str(s.get("selected_on")) for s in summaries})
+    return (
+        f"Reported: each run's checkpoint at epoch {', '.join(epochs)} (selected on: "
+        f"{'; '.join(chosen)}), evaluated on the whole test split of each scene. "
+        "No choice was made on the test split."
+    )
+
+
+def run_variants(args: argparse.Namespace, variants: Sequence[Variant]) -> list[dict]:
+    """Train and evaluate every variant on every scene (skipping finished runs); return summaries.
+
+    Each summary gains ``variant`` (the label). Runs live in ``OUT/runs/<label>/<scene>``.
+    With ``--jobs N`` (N > 1) up to N trainings run at once as child processes
+    (:func:`hgloc.experiments.jobs.train_jobs`), each evaluated here as soon as it finishes.
+    """
+
+    data, scenes = resolve_data(args)
+    device = "cpu" if args.device == "cpu" else "auto"
+    runs = [(v, s, args.out / "runs" / v.label / s) for v in variants for s in scenes]
+
+    fresh = {}  # run -> summary of the runs evaluated just now
+
+    def evaluate_run(scene, variant, run) -> dict:
+        summary = evaluate(
+            run / "final.pt", data, scene, run / "eval", device=device, progress=False
+        )
+        fresh[run] = summary
+        return summary
+
+    if getattr(args, "jobs", 1) > 1:
+        todo = [(s, v, r) for v, s, r in runs if not (r / "eval" / "summary.json").exists()]
+        train_jobs(args, data, todo, on_done=evaluate_run)
+    summaries = []
+    for variant, scene, run in runs:
+        done = run / "eval" / "summary.json"
+        if run in fresh:
+            summary = fresh[run]
+        elif done.exists():
+            summary = json.loads(done.read_text())
+            print(f"skip {variant.label}/{scene}: done ({done})")
+        else:
+            train_variant(args, data, scene, variant, run)
+            summary = evaluate_run(scene, variant, run)
+        summaries.append({**summary, "variant": variant.label})
+    return summaries
+
+
+def write_report(
+    out: Path, name: str, title: str, summaries: Sequence[dict], markdown: str | None = None
+) -> tuple[Path, Path]:
+    """Write ``OUT/<name>.md`` and ``OUT/<name>.png`` (median errors per variant and scene, as bars).
+
+    The markdown is a table of variants x scenes unless ``markdown`` gives the text.
+    """
+
+    out.mkdir(parents=True, exist_ok=True)
+    lines = [f"# {title}", "", variants_table(summaries).rstrip("\n")]
+    lines += ["", protocol_note(summaries), "The paper column is filled only for the variants "
+              "the paper reports (concat or sum fusion with the conv head)."]  # fmt: skip
+    md = out / f"{name}.md"
+    md.write_text(markdown if markdown is not None else "\n".join(lines) + "\n")
+    png = out / f"{name}.png"
+    _bar_plot(png, title, summaries)
+    return md, png
+
+
+def _bar_plot(path: Path, title: str, summaries: Sequence[dict]) -> None:
+
+    bar_plot(path, title, summaries)
+
+
+def run_recipe(
+    doc: str, name: str, title: str, variants, *, argv=None, add_arguments=None, markdown=None,
+    precision: str = "auto", run=None,
+) -> Path:  # fmt: skip
+    """Parse a recipe's arguments, run its variants and write its report; return the table path.
+
+    Args:
+        doc: the recipe's docstring (its first line is the ``--help`` description).
+        name: file stem of the outputs (``OUT/<name>.md``, ``OUT/<name>.png``).
+        title: the plot's title.
+        variants: ``args -> list[Variant]``.
+        argv: arguments (default: ``sys.argv[1:]``).
+        add_arguments: optional ``parser -> None`` adding recipe-specific flags.
+        markdown: optional ``summaries -> str`` replacing the default table.
+        precision: the recipe's ``--precision`` default.
+        run: optional ``(args, variants) -> summaries`` replacing :func:`run_variants`.
+
+    Library errors (bad data, bad settings) end the recipe with one line on stderr and
+    the error's exit code, not a traceback.
+    """
+
+    parser = recipe_parser(doc.strip().splitlines()[0], precision=precision)
+    if add_arguments is not None:
+        add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        summaries = (run or run_variants)(args, variants(args))
+        md, png = write_report(
+            args.out, name, title, summaries, markdown(summaries) if markdown else None
+        )
+    except HglocError as err:
+        print(f"{name}: error: {err}", file=sys.stderr)
+        raise SystemExit(err.exit_code) from None
+    print(md.read_text())
+    print(f"wrote {md} and {png}")
+    return md

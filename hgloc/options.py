@@ -1,0 +1,198 @@
+"""Command-line options derived from config dataclasses: one place for each setting.
+
+A config dataclass declares every setting once, with its type, default, help text and
+choices, through :func:`option`::
+
+    @dataclass(frozen=True)
+    class EvalConfig:
+        data: str = option(help="folder written by 'hgloc prepare'")      # required
+        batch_size: int = option(64, help="evaluation batch size")
+        device: str = option("auto", choices=DEVICES, help="evaluation device")
+
+:func:`add_options` turns the fields into ``argparse`` options (``batch_size`` becomes
+``--batch-size``; a ``bool`` defaulting to False a ``store_true`` flag, one defaulting to
+True a ``--no-<name>`` flag; ``X | None`` parses as ``X``), and :func:`from_args` builds
+the dataclass back from the parsed namespace. The CLI (:mod:`hgloc.cli.main`) and the recipes
+(:mod:`hgloc.experiments.recipe`) build their parsers this way, so a default or a choice list
+changed in the dataclass changes ``--help`` and the parsed value alike.
+
+argparse is the library here because the standard library suffices: the derivation is
+~100 lines over :func:`dataclasses.fields`, adds no dependency, and keeps today's flag
+names and help layout exactly (see docs/architecture.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import types
+import typing
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "add_options",
+    "check_positive",
+    "from_args",
+    "names",
+    "option",
+    "parse_ints",
+    "parse_size",
+]
+
+_MISSING = dataclasses.MISSING
+
+
+def option(
+    default: Any = _MISSING,
+    *,
+    help: str,
+    choices: Sequence | None = None,
+    parse: Callable[[str], Any] | None = None,
+    flag: str | None = None,
+    positional: bool = False,
+    nargs: str | None = None,
+    metavar: str | None = None,
+    cli: bool = True,
+    default_factory: Callable[[], Any] | None = None,
+) -> Any:
+    """Return a dataclass field carrying its command-line description.
+
+    Args:
+        default: the default; omitted for a required setting.
+        help: the ``--help`` text (argparse adds the default).
+        choices: allowed values (a tuple owned by the module that uses them).
+        parse: converts the command-line string (default: from the field's type).
+        flag: the option name when not ``--<field-name>`` (e.g. ``"--no-progress"``).
+        positional: a positional argument instead of an option.
+        nargs: as in argparse (``"+"`` for a list).
+        metavar: as in argparse.
+        cli: False for settings that only the Python API sets.
+        default_factory: as in :func:`dataclasses.field`, for mutable defaults.
+    """
+    meta = {"help": help, "choices": choices, "parse": parse, "flag": flag,
+            "positional": positional, "nargs": nargs, "metavar": metavar, "cli": cli}  # fmt: skip
+    if default_factory is not None:
+        return dataclasses.field(default_factory=default_factory, metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def parse_ints(text: str) -> tuple[int, ...]:
+    """Parse ``"1,2,4"`` into ``(1, 2, 4)``."""
+    try:
+        return tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers, got {text!r}"
+        ) from None
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """Parse ``"224"`` or ``"224x320"`` into ``(H, W)``."""
+    vals = parse_ints(text.replace("x", ","))
+    if len(vals) == 1:
+        vals = vals * 2
+    if len(vals) != 2 or min(vals) < 1:
+        raise argparse.ArgumentTypeError(f"expected a size N or HxW, got {text!r}")
+    return vals
+
+
+def names(text: str) -> list[str]:
+    """Parse ``"a, b"`` into ``["a", "b"]``."""
+    return [v.strip() for v in text.split(",") if v.strip()]
+
+
+def check_positive(name: str, value) -> None:
+    """Check a setting that must be a positive integer (``batch_size``; a bool is not one).
+
+    Raises:
+        ValueError: naming the setting.
+    """
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+
+
+def _base_type(hint) -> Any:
+    """Return the type a command-line string converts to for a field annotation."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        return _base_type(args[0]) if len(args) == 1 else str
+    if origin in (list, tuple):
+        args = [a for a in typing.get_args(hint) if a is not Ellipsis]
+        return _base_type(args[0]) if args else str
+    return hint if hint in (int, float, str, Path) else str
+
+
+def _cli_fields(cls, exclude: Iterable[str]) -> list[dataclasses.Field]:
+    skip = set(exclude)
+    return [
+        f for f in dataclasses.fields(cls) if f.metadata.get("cli", False) and f.name not in skip
+    ]
+
+
+def add_options(
+    parser: argparse.ArgumentParser,
+    cls,
+    *,
+    exclude: Iterable[str] = (),
+    defaults: dict | None = None,
+) -> argparse.ArgumentParser:
+    """Add an option to ``parser`` for every command-line field of dataclass ``cls``.
+
+    ``defaults`` replaces dataclass defaults for this parser only (e.g. a recipe whose
+    precision defaults to ``tf32``). Returns ``parser``.
+    """
+    hints = typing.get_type_hints(cls)
+    defaults = defaults or {}
+    for f in _cli_fields(cls, exclude):
+        meta = f.metadata
+        if f.name in defaults:
+            default = defaults[f.name]
+        elif f.default is not _MISSING:
+            default = f.default
+        elif f.default_factory is not _MISSING:
+            default = f.default_factory()
+        else:
+            default = _MISSING
+        kwargs: dict[str, Any] = {"help": meta["help"]}
+        hint = hints[f.name]
+        if hint is bool:
+            flag = meta["flag"] or (
+                f"--no-{f.name.replace('_', '-')}"
+                if default is True
+                else f"--{f.name.replace('_', '-')}"
+            )
+            action = "store_false" if default is True else "store_true"
+            if action == "store_false":
+                # "--no-x (default: True)" would read as the opposite of what it means; the
+                # zero-width %(default) stops ArgumentDefaultsHelpFormatter from adding it.
+                kwargs["help"] = f"{kwargs['help']} (default: off)%(default).0s"
+            parser.add_argument(flag, dest=f.name, action=action, **kwargs)
+            continue
+        kwargs["type"] = meta["parse"] or _base_type(hint)
+        for key in ("choices", "nargs", "metavar"):
+            if meta[key] is not None:
+                kwargs[key] = list(meta[key]) if key == "choices" else meta[key]
+        if meta["positional"]:
+            if default is not _MISSING:
+                kwargs.update(default=default, nargs=kwargs.get("nargs", "?"))
+            parser.add_argument(f.name, **kwargs)
+            continue
+        flag = meta["flag"] or f"--{f.name.replace('_', '-')}"
+        if default is _MISSING:
+            kwargs["required"] = True
+        else:
+            kwargs["default"] = default
+        parser.add_argument(flag, dest=f.name, **kwargs)
+    return parser
+
+
+def from_args(cls, args: argparse.Namespace, **overrides):
+    """Return ``cls`` built from the parsed ``args`` (fields absent from it keep their defaults)."""
+    kwargs = {
+        f.name: getattr(args, f.name) for f in dataclasses.fields(cls) if hasattr(args, f.name)
+    }
+    kwargs.update(overrides)
+    return cls(**kwargs)

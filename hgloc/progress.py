@@ -1,0 +1,173 @@
+"""Progress display for long work: ``--progress auto|bar|lines|off`` (tqdm bars on a terminal,
+plain lines in logs)."""
+
+from __future__ import annotations
+
+import contextlib
+import time
+
+from hgloc.options import option
+
+__all__ = ["LINE_INTERVAL", "PROGRESS_MODES", "progress", "progress_mode", "progress_option"]
+
+#: ``--progress`` values: ``auto`` (a bar when the bar's stream, stderr, is a terminal,
+#: else nothing), ``bar`` (always a tqdm bar), ``lines`` (a plain line every
+#: :data:`LINE_INTERVAL` seconds and one at the end: for logs), ``off``.
+PROGRESS_MODES = ("auto", "bar", "lines", "off")
+#: Seconds between two lines of ``--progress lines``.
+LINE_INTERVAL = 30.0
+
+
+def progress_option():
+    """Return the ``progress`` field of a command's config: ``--progress`` (:data:`PROGRESS_MODES`)."""
+
+    return option(
+        "auto",
+        choices=PROGRESS_MODES,
+        help="progress display on stderr: auto = a bar when stderr is a terminal, else none; "
+        "bar; lines (a plain line every 30 s, for logs); off",
+    )
+
+
+def progress_mode(mode="auto", stream=None) -> str:
+    """Return ``"bar"``, ``"lines"`` or ``"off"`` for a ``--progress`` value.
+
+    ``auto`` is ``bar`` when ``stream`` (default ``sys.stderr``, where bars are drawn) is a
+    terminal and ``off`` otherwise, so a log never receives carriage-return frames. For
+    callers with a boolean ``progress`` setting, True means ``auto`` and False or None
+    ``off``.
+
+    Raises:
+        ValueError: an unknown mode.
+    """
+    import sys
+
+    if mode is True:
+        mode = "auto"
+    if mode is False or mode is None:
+        return "off"
+    if mode not in PROGRESS_MODES:
+        raise ValueError(f"unknown progress mode {mode!r}: expected {', '.join(PROGRESS_MODES)}")
+    if mode != "auto":
+        return mode
+    stream = sys.stderr if stream is None else stream
+    try:
+        tty = bool(stream.isatty())
+    except (AttributeError, ValueError, OSError):  # closed or not a real file
+        tty = False
+    return "bar" if tty else "off"
+
+
+def progress(
+    iterable=None,
+    *,
+    mode="auto",
+    desc: str | None = None,
+    total: int | None = None,
+    unit: str = "it",
+    leave: bool = False,
+    file=None,
+    interval: float = LINE_INTERVAL,
+    **tqdm_kwargs,
+):
+    """Wrap ``iterable`` (or count ``update()`` calls) with progress in ``mode`` (:data:`PROGRESS_MODES`).
+
+    A drop-in for ``tqdm(iterable, desc=..., total=..., unit=..., leave=..., disable=...)``:
+    the object returned iterates, and has ``update``, ``set_postfix``, ``set_description``,
+    ``close`` and works as a context manager, in every mode. ``bar`` is tqdm (extra keyword
+    arguments go to it); ``off`` is tqdm disabled; ``lines`` prints
+    ``desc: n/total (p%) [elapsed, rate unit/s] postfix`` to ``file`` (default stderr) at
+    most every ``interval`` seconds and once at the end.
+    """
+    resolved = progress_mode(mode, file)
+    if resolved == "lines":
+        return _ProgressLines(
+            iterable, desc=desc, total=total, unit=unit, file=file, interval=interval
+        )
+    from tqdm.auto import tqdm
+
+    return tqdm(iterable, desc=desc, total=total, unit=unit, leave=leave, file=file,
+                disable=resolved == "off", **tqdm_kwargs)  # fmt: skip
+
+
+class _ProgressLines:
+    """``--progress lines``: tqdm's interface, printing whole lines (no carriage returns)."""
+
+    def __init__(
+        self, iterable=None, *, desc=None, total=None, unit="it", file=None, interval=LINE_INTERVAL
+    ):
+        if total is None and iterable is not None:
+            with contextlib.suppress(TypeError):
+                total = len(iterable)
+        self.iterable, self.desc, self.total, self.unit = iterable, desc, total, unit
+        self.file, self.interval = file, float(interval)
+        self.n, self.postfix, self._shown = 0, "", 0
+        self._start = self._last = time.monotonic()
+        self._closed = False
+
+    def __iter__(self):
+        try:
+            for item in self.iterable:
+                yield item
+                self.update(1)
+        finally:
+            self.close()
+
+    def __len__(self) -> int:
+        return self.total if self.total is not None else len(self.iterable)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def update(self, n: int = 1) -> None:
+        self.n += n
+        now = time.monotonic()
+        if now - self._last >= self.interval:
+            self._last = now
+            self._print(now)
+
+    def set_postfix(self, ordered_dict=None, refresh: bool = True, **kwargs) -> None:
+        items = {**(ordered_dict or {}), **kwargs}
+        self.postfix = ", ".join(f"{k}={v}" for k, v in items.items())
+
+    def set_postfix_str(self, s: str = "", refresh: bool = True) -> None:
+        self.postfix = str(s)
+
+    def set_description(self, desc: str | None = None, refresh: bool = True) -> None:
+        self.desc = desc
+
+    def refresh(self) -> None:
+        pass
+
+    @staticmethod
+    def write(s: str, file=None, end: str = "\n") -> None:
+        import sys
+
+        print(s, end=end, file=file or sys.stdout, flush=True)
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            if self.n != self._shown:
+                self._print(time.monotonic())
+
+    def _print(self, now: float) -> None:
+        import sys
+
+        self._shown = self.n
+        elapsed = now - self._start
+        count = (
+            f"{self.n}/{self.total} ({100 * self.n / self.total:.0f}%)"
+            if self.total
+            else f"{self.n}"
+        )
+        rate = f"{self.n / elapsed:.1f} {self.unit}/s" if elapsed > 0 else f"- {self.unit}/s"
+        line = f"{self.desc + ': ' if self.desc else ''}{count} [{elapsed:.0f}s, {rate}]"
+        print(
+            line + (f" {self.postfix}" if self.postfix else ""),
+            file=self.file or sys.stderr,
+            flush=True,
+        )

@@ -1,0 +1,184 @@
+"""Every table hgloc shows (``hgloc eval``, the recipes, the CLI and the demo); the plots are in
+:mod:`hgloc.reporting.plots`.
+
+Tables (strings, markdown):
+
+- :func:`results_table`: measured medians beside the paper's Table 1 (``hgloc eval --table``);
+- :func:`variants_table`: variants x scenes with means and accuracy (the recipes' reports);
+- :func:`demo_table`: the demo's result beside the mean-pose baseline;
+- :func:`eval_lines`, :func:`baseline_line`: what ``hgloc eval`` prints per result;
+- :func:`presets_table`: ``hgloc models``' aligned columns of model presets.
+
+Files hgloc may replace. Every writer here refuses to replace a file it did not make
+(:func:`hgloc.atomic.atomic_write` with ``is_ours``): a PNG must carry a ``Software`` text
+chunk naming hgloc or matplotlib (what these plots write; :func:`is_our_png`), a table must
+start with one of the headers written here (:func:`is_our_table`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from hgloc.atomic import atomic_write
+from hgloc.metrics import format_result
+
+__all__ = [
+    "RESULTS_HEADER",
+    "VARIANTS_HEADER",
+    "baseline_line",
+    "demo_table",
+    "eval_lines",
+    "is_our_table",
+    "presets_table",
+    "results_table",
+    "variants_table",
+    "write_table",
+]
+
+RESULTS_HEADER = "| scene | model | frames | measured | paper | within 0.25 m, 10° |"
+VARIANTS_HEADER = (
+    "| scene | variant | median error | paper | mean error | within 0.25 m, 10° | frames |"
+)
+
+
+# -- tables --------------------------------------------------------------------------------
+
+
+def _paper_cell(s: dict) -> str:
+    paper = s.get("paper")
+    if not paper:
+        return "—"
+    return format_result(paper["median_translation_m"], paper["median_rotation_deg"])
+
+
+def results_table(summaries: Sequence[dict]) -> str:
+    """Return a markdown table of summaries: measured medians beside the paper's Table 1 row."""
+    lines = [RESULTS_HEADER, "| --- | --- | ---: | --- | --- | ---: |"]
+    for s in summaries:
+        acc = s["accuracy"].get("0.25m_10deg")
+        lines.append(
+            f"| {s['scene']} | {s['model']} | {s['frames']} | "
+            f"{format_result(s['median_translation_m'], s['median_rotation_deg'], unit=s.get('units', 'm'))} | {_paper_cell(s)} | "
+            f"{'—' if acc is None else f'{100 * acc:.1f}%'} |"
+        )  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def variants_table(summaries: Sequence[dict]) -> str:
+    """Return the recipes' markdown table: one row per summary (which carries ``variant``)."""
+    lines = [VARIANTS_HEADER, "| --- | --- | --- | --- | --- | ---: | ---: |"]
+    for s in summaries:
+        lines.append(
+            f"| {s['scene']} | {s['variant']} | {format_result(s['median_translation_m'], s['median_rotation_deg'], unit=s.get('units', 'm'))} | "
+            f"{_paper_cell(s)} | {format_result(s['mean_translation_m'], s['mean_rotation_deg'], unit=s.get('units', 'm'))} | "
+            f"{100 * s['accuracy'].get('0.25m_10deg', float('nan')):.1f}% | {s['frames']} |"
+        )  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def demo_table(scene: str, summary: dict, baseline: dict) -> str:
+    """Return the demo's markdown table: the model beside the training set's mean pose."""
+    ratio_t = summary["median_translation_m"] / baseline["median_translation_m"]
+    ratio_r = summary["median_rotation_deg"] / baseline["median_rotation_deg"]
+    return "\n".join([
+        "| scene | method | median error | vs mean pose |",
+        "| --- | --- | --- | --- |",
+        f"| {scene} | hourglasssum-pose (demo) | "
+        f"{format_result(summary['median_translation_m'], summary['median_rotation_deg'], unit=summary.get('units', 'm'))} | "
+        f"{ratio_t:.2f}x, {ratio_r:.2f}x |",
+        f"| {scene} | mean pose of training set | "
+        f"{format_result(baseline['median_translation_m'], baseline['median_rotation_deg'])} | 1.00x, 1.00x |",
+    ]) + "\n"  # fmt: skip
+
+
+def eval_lines(summary: dict) -> list[str]:
+    """Return what ``hgloc eval`` prints for one summary (without a newline each).
+
+    A mean-pose baseline (a summary without ``checkpoint``) gets :func:`baseline_line`.
+    """
+    s = summary
+    if "checkpoint" not in s:
+        return [baseline_line(s)]
+    ref = f"   (paper: {_paper_cell(s)})" if s.get("paper") else ""
+    lines = [
+        f"{s['scene']:<12} {s['model']:<20} "
+        f"{format_result(s['median_translation_m'], s['median_rotation_deg'], unit=s.get('units', 'm'))}{ref}",
+        f"  checkpoint epoch {s['checkpoint_epoch']}, selected on: {s['selected_on']}",
+    ]
+    u = s.get("uncertainty")
+    if u:
+        curve = u["sparsification"]
+        c25 = u.get("most_certain_25pct", {})
+
+        def num(v, unit):
+            return "n/a" if v is None else f"{v:.3f}{unit}"
+
+        lines.append(
+            f"  uncertainty ({u['samples']} dropout samples): Spearman(spread, error) "
+            f"translation {num(u['spearman_translation'], '')}, rotation "
+            f"{num(u['spearman_rotation'], '')}; most certain 25%: "
+            f"{num(c25.get('translation_m'), ' m')}, {num(c25.get('rotation_deg'), '°')} "
+            f"(all: {num(curve['translation_m']['by_spread'][-1], ' m')}, "
+            f"{num(curve['rotation_deg']['by_spread'][-1], '°')})"
+        )
+    if s.get("outputs"):
+        lines.append("  wrote " + ", ".join(s["outputs"]))
+    return lines
+
+
+def baseline_line(baseline: dict) -> str:
+    """Return what ``hgloc eval --baseline`` prints for a mean-pose baseline summary."""
+    b = baseline
+    return (
+        f"{b['scene']:<12} {'mean-pose':<20} "
+        f"{format_result(b['median_translation_m'], b['median_rotation_deg'])}"
+    )
+
+
+def presets_table(rows: Sequence[dict]) -> str:
+    """Return rows of equal keys (``hgloc.models.describe_presets()``) as aligned text columns.
+
+    None is shown as ``-`` and integers with thousands separators; trailing spaces are cut.
+    """
+    if not rows:
+        return ""
+
+    def cell(v) -> str:
+        return "-" if v is None else f"{v:,}" if isinstance(v, int) else str(v)
+
+    keys = list(rows[0].keys())
+    width = {k: max(len(k), *(len(cell(r[k])) for r in rows)) for k in keys}
+    lines = ["  ".join(k.ljust(width[k]) for k in keys).rstrip()]
+    lines += ["  ".join(cell(r[k]).ljust(width[k]) for k in keys).rstrip() for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def is_our_table(path) -> bool:
+    """Whether ``path`` is a markdown table hgloc wrote (it starts with one of the headers here).
+
+    Also true for a recipe report (``# title`` then the variants table).
+    """
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4096)
+    except OSError:
+        return False
+    try:
+        lines = head.decode("utf-8").splitlines()
+    except UnicodeDecodeError:
+        return False
+    firsts = [line for line in lines[:3] if line.strip()]
+    return any(line in (RESULTS_HEADER, VARIANTS_HEADER) for line in firsts)
+
+
+def write_table(path, text: str) -> Path:
+    """Write a table atomically, refusing to replace a file that is not a table hgloc wrote.
+
+    Raises:
+        HglocError: ``path`` exists and is something else (a checkpoint, a note...) or a folder.
+    """
+    return atomic_write(
+        path, lambda p: p.write_text(text, encoding="utf-8"), is_ours=is_our_table,
+        what="a results table written by hgloc",
+    )  # fmt: skip

@@ -1,0 +1,283 @@
+"""Per-scene training on prepared shards, with the paper's schedule, checkpoints, resume and DDP.
+
+``train(TrainConfig(...)) -> Path`` is the library entry point; ``hgloc train`` parses
+arguments into a :class:`TrainConfig` and calls it. Under ``torchrun`` (``WORLD_SIZE > 1``)
+the same function runs DistributedDataParallel: gloo on CPU, NCCL on CUDA.
+
+The protocol (docs/training.md): the result of a run is the end of its schedule,
+``final.pt`` (lean) and ``last.pt`` (resumable). Nothing is chosen on the test split:
+``--monitor-test`` records test errors under ``test`` for curves only. With a validation
+split held out of the training frames (``--val auto|seq-N``), ``best.pt`` is the
+checkpoint with the best validation score (see :func:`validation_score`).
+
+Outputs in the run folder: ``config.json`` (everything needed to rerun), ``metrics.jsonl``
+(one record per epoch), ``last.pt`` (weights + optimiser/scheduler/RNG state: at most every
+``--save-every-min`` minutes, every ``--save-every`` epochs, at the end, and when a signal
+stops the run), ``final.pt`` (weights at the end of the schedule) and, with validation,
+``best.pt``.
+
+Checkpoint policy and preemption (docs/training.md): writing the paper model's 2.76 GB
+``last.pt`` takes seconds, an epoch of a small scene on a GPU about as long, so ``last.pt``
+is written by time, not every epoch. SIGTERM/SIGINT finish the current step and write a
+``last.pt`` that records the position inside the epoch (step, per-rank RNG states, the
+epoch's running loss sums); ``--resume`` skips the batches already trained (the epoch's
+shuffle is seeded) and continues with the weights of an uninterrupted run
+(:mod:`hgloc.training.signals`, exit code 75).
+
+This module checks the configuration and the data and builds the run's objects; the loop
+itself (epochs, steps, checkpoints, preemption) is :mod:`hgloc.training.loop`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+
+import torch
+from torch.utils.data import Subset
+
+from hgloc import __version__
+from hgloc.atomic import atomic_write, remove_stale_temps
+from hgloc.checkpoint import restore_training_state
+from hgloc.data.augment import TrainAugment
+from hgloc.data.shards import ShardDataset
+from hgloc.data.splits import Holdout, holdout, parse_val
+from hgloc.devices import resolve_device
+from hgloc.errors import HglocError
+from hgloc.losses import LOSSES, build_loss
+from hgloc.models import build_model
+from hgloc.training import signals
+from hgloc.training.config import TrainConfig
+from hgloc.training.distributed import DistInfo, agreed, init_distributed, shutdown
+from hgloc.training.loop import Run, read_position, run_lock
+from hgloc.training.precision import precision_context, resolve_precision
+from hgloc.training.runfolder import check_out, read_metrics, remove_run, tensorboard
+from hgloc.training.validation import Evaluator
+
+__all__ = ["build_training", "train"]
+
+
+def train(config: TrainConfig) -> Path:
+    """Train one model on one scene; return the run folder.
+
+    Raises:
+        HglocError: bad configuration, missing data, an existing run folder without
+            ``resume``/``overwrite``, or a ``--resume`` without a usable ``last.pt``.
+        DivergenceError: a non-finite loss or gradient; no checkpoint holds those weights.
+        Preempted: SIGTERM or SIGINT stopped the run after the current step; ``last.pt``
+            holds its exact position and the message the command that resumes it.
+    """
+    out = Path(config.out)
+    # A second signal exits at once; files are renamed into place only when complete, so
+    # removing this process's temporary files leaves the previous last.pt intact.
+    with signals.StopSignals(on_second=lambda: signals.remove_own_temps(out)) as stop:
+        d = init_distributed(resolve_device(config.device))
+        try:
+            return _train(config, d, stop)
+        finally:
+            shutdown(d)
+
+
+def _check_config(config: TrainConfig, world: int) -> None:
+    if config.epochs < 1:
+        raise HglocError(f"--epochs must be at least 1, got {config.epochs}")
+    if config.batch_size < 1 or config.batch_size % world:
+        raise HglocError(
+            f"--batch-size {config.batch_size} must be a positive multiple of the "
+            f"number of processes ({world}): it is the global batch, split across ranks"
+        )
+    if config.batch_size // world < 2:
+        raise HglocError(
+            f"--batch-size {config.batch_size} gives {config.batch_size // world} frame(s) per "
+            "process: BatchNorm needs at least 2"
+        )
+    if config.loss not in LOSSES:
+        raise HglocError(f"unknown loss {config.loss!r}: expected {', '.join(LOSSES)}")
+    if not config.resolved_beta() > 0:
+        raise HglocError(f"--beta must be positive, got {config.beta}")
+    if config.eval_every < 0:
+        raise HglocError(
+            f"--eval-every must be 0 (only at the end) or more, got {config.eval_every}"
+        )
+    if not config.save_every_min >= 0 or config.save_every < 0:
+        raise HglocError(
+            f"--save-every-min ({config.save_every_min}) and --save-every ({config.save_every}) "
+            "must be 0 or more"
+        )
+    if config.resume and config.overwrite:
+        raise HglocError(
+            "--resume and --overwrite exclude each other: continue a run, or replace it"
+        )
+    parse_val(config.val)
+
+
+def _check_data(config: TrainConfig, sizes: dict, image_size: tuple[int, int], world: int) -> None:
+    where = f"{config.data}/{config.scene}"
+    for split in ("train", "test"):
+        if sizes[split] == 0:
+            raise HglocError(
+                f"{where}: the {split} split has no frames (were they all skipped by prepare?)"
+            )
+    per_rank = sizes["train"] // world
+    if per_rank < 2:
+        raise HglocError(
+            f"{where}: {sizes['train']} training frame(s) for {world} process(es): BatchNorm "
+            "needs batches of at least 2 frames per process"
+        )
+    h, w = image_size
+    ch, cw = config.crop_size
+    if ch > h or cw > w:
+        raise HglocError(
+            f"--crop-size {ch}x{cw} is larger than the prepared images of {where} ({h}x{w}): "
+            "prepare with a larger --image-size or crop smaller"
+        )
+
+
+def _resolve_beta(config: TrainConfig, manifest: dict) -> tuple[TrainConfig, str]:
+    """Return the config with its beta fixed, and where that beta came from.
+
+    Given: as given. 7-Scenes: the per-scene default derived from the paper's errors
+    (:data:`hgloc.paper.DEFAULT_BETA`). Other data: the manifest's ``default_beta``, derived
+    by ``hgloc prepare`` from the training set's own spread (docs/data-format.md).
+    """
+    if config.beta is not None:
+        return config, "--beta"
+    if manifest.get("dataset", "7scenes") == "7scenes":
+        return config, "hgloc.paper.DEFAULT_BETA (balanced at the paper's errors)"
+    beta = float(manifest.get("default_beta", 3.0))
+    return dataclasses.replace(config, beta=beta), "manifest default_beta (training-set spread)"
+
+
+def _full_config(
+    config, model, d: DistInfo, device, precision: str, split: Holdout, *, beta_source: str
+) -> dict:
+    return {
+        **dataclasses.asdict(config),
+        "beta": config.resolved_beta(),
+        "beta_source": beta_source,
+        "milestones": list(config.resolved_milestones()),
+        "model_config": model.config,
+        "world_size": d.world,
+        "batch_per_rank": config.batch_size // d.world,
+        "device_resolved": str(device),
+        "precision_resolved": precision,
+        "validation": split.description or None,
+        "hgloc_version": __version__,
+        "torch_version": str(torch.__version__),
+    }
+
+
+def build_training(config: TrainConfig, device: torch.device):
+    """Return the run's ``(model, loss_fn, optimizer, scheduler)`` on ``device``.
+
+    What :func:`train` trains, built the same way for anyone who times or inspects it
+    (``benchmarks/table1_budget.py``): seeded initialisation, channels_last on CUDA, fused
+    Adam (0.9, 0.99) over the model's and the loss's parameters, the multi-step schedule.
+
+    Raises:
+        HglocError: an unknown preset or option, or sizes the model cannot take.
+    """
+    torch.manual_seed(config.seed)  # model initialisation is identical on every rank
+    try:
+        model = build_model(
+            config.model,
+            weights=config.encoder_weights,
+            input_size=tuple(config.crop_size),
+            **config.model_options,
+        ).to(device)
+    except ValueError as err:  # unknown preset or option, bad sizes: a usage problem
+        raise HglocError(f"cannot build model {config.model!r}: {err}") from None
+    if device.type == "cuda":
+        model = model.to(memory_format=torch.channels_last)  # before the optimiser sees it
+    loss_fn = build_loss(config.loss, config.resolved_beta()).to(device)
+    # The fused kernel is ~5x faster than the default on CPU (measured: 19 vs 94 ms per step
+    # for 26M parameters) and is the fast path on CUDA too.
+    opt = torch.optim.Adam(
+        list(model.parameters()) + list(loss_fn.parameters()),
+        lr=config.lr, betas=(0.9, 0.99), weight_decay=config.weight_decay, fused=True,
+    )  # fmt: skip
+    sched = torch.optim.lr_scheduler.MultiStepLR(
+        opt, list(config.resolved_milestones()), config.lr_gamma
+    )
+    return model, loss_fn, opt, sched
+
+
+def _train(config: TrainConfig, d: DistInfo, stop: signals.StopSignals) -> Path:
+    _check_config(config, d.world)
+    out = Path(config.out)
+    check_out(out, config)
+    if resolve_device(config.device) == "cuda":
+        torch.cuda.set_device(d.local_rank)
+        device = torch.device("cuda", d.local_rank)
+    else:
+        device = torch.device("cpu")
+    full_train = ShardDataset(config.data, config.scene, "train", in_memory=config.in_memory)
+    test_ds = ShardDataset(config.data, config.scene, "test")
+    split = holdout(*full_train.frame_ids(), config.val, where=f"{config.data}/{config.scene}")
+    train_ds = Subset(full_train, split.train.tolist()) if split.enabled else full_train
+    sizes = {"train": len(train_ds), "test": len(test_ds)}
+    _check_data(config, sizes, full_train.image_size, d.world)
+    precision = resolve_precision(device, config.precision)
+    config, beta_source = _resolve_beta(config, full_train.manifest)
+    model, loss_fn, opt, sched = build_training(config, device)
+    stats = {
+        "mean": list(full_train.mean),
+        "std": list(full_train.std),
+        "image_size": min(full_train.image_size),
+    }
+    augment = TrainAugment(
+        tuple(config.crop_size), full_train.mean, full_train.std, jitter=config.jitter
+    ).to(device)
+    evaluator = Evaluator(config, full_train, test_ds, split)
+
+    start, best, position = 1, math.inf, None
+    if config.resume:
+        start, best = restore_training_state(out / "last.pt", model, loss_fn, opt, sched, config)
+        position = read_position(out / "last.pt", config, d)
+    # Round-trip through JSON so checkpoints hold plain types only (weights_only loading).
+    full = json.loads(
+        json.dumps(
+            _full_config(config, model, d, device, precision, split, beta_source=beta_source),
+            default=str,
+        )
+    )
+    net = (
+        torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
+        if d.world > 1
+        else model
+    )
+    if config.compile:
+        net = torch.compile(net)
+    run = Run(
+        config=config, d=d, device=device, precision=precision, out=out, net=net, model=model,
+        loss_fn=loss_fn, opt=opt, sched=sched, augment=augment, evaluator=evaluator,
+        train_ds=train_ds, full_config=full, stats=stats, validation=split.description,
+        best=best, stop=stop, position=position,
+        saved=(start - 1, position["step"] if position else 0) if config.resume else None,
+    )  # fmt: skip
+    with contextlib.ExitStack() as stack:
+        if d.main:
+            stack.enter_context(run_lock(out))
+            if config.overwrite:
+                remove_run(out)
+            remove_stale_temps(out)  # what a killed run of this folder left
+            config_text = json.dumps(full, indent=2, default=str) + "\n"
+            atomic_write(out / "config.json", lambda p: p.write_text(config_text))
+            kept = read_metrics(out / "metrics.jsonl", start - 1) if config.resume else []
+            kept_text = "".join(line + "\n" for line in kept)
+            atomic_write(out / "metrics.jsonl", lambda p: p.write_text(kept_text))
+            run.writer = tensorboard(out)
+            stack.callback(run.close)
+        with precision_context(device, precision):
+            run.saved_at = time.monotonic()
+            if agreed(stop, d, device):  # a signal while the run was being set up
+                run.preempt(start - 1)
+            for epoch in range(start, config.epochs + 1):
+                run.epoch(epoch)
+    return out
