@@ -40,8 +40,9 @@ def _device_info(device: str) -> dict:
 
 
 def _end_to_end(device: str, quick: bool, tmp: Path) -> dict:
+    from hgloc.data.prepare.config import PrepareConfig
     from hgloc.data.prepare.pipeline import prepare
-    from hgloc.evaluation.evaluate import evaluate
+    from hgloc.evaluation.evaluate import EvalConfig, evaluate
     from hgloc.synth import synth_scene
     from hgloc.training.config import TrainConfig
     from hgloc.training.train import train
@@ -51,7 +52,11 @@ def _end_to_end(device: str, quick: bool, tmp: Path) -> dict:
     )
     synth_scene(tmp / "raw", scene="gpuroom", train_seqs=(1, 2), test_seqs=(3,), frames=frames,
                 image_size=render, progress=False)  # fmt: skip
-    prepare(tmp / "raw", tmp / "data", workers=0, image_size=side, progress=False)
+    prepare(
+        PrepareConfig(
+            root=tmp / "raw", out=tmp / "data", workers=0, image_size=side, progress=False
+        )
+    )
     start = time.perf_counter()
     run = train(TrainConfig(
         data=str(tmp / "data"), scene="gpuroom", out=str(tmp / "run"), encoder_weights=None,
@@ -61,7 +66,13 @@ def _end_to_end(device: str, quick: bool, tmp: Path) -> dict:
     seconds = time.perf_counter() - start
     records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     summary = evaluate(
-        run / "final.pt", tmp / "data", out=tmp / "eval", device=device, progress=False
+        EvalConfig(
+            checkpoint=run / "final.pt",
+            data=tmp / "data",
+            out=tmp / "eval",
+            device=device,
+            progress=False,
+        )
     )
     return {
         "train_seconds": seconds,

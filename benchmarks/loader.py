@@ -28,6 +28,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from benchmarks import print_rows
 from hgloc.data.augment import TrainAugment
+from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.data.readers.sevenscenes import open_scene
 from hgloc.data.readers.sevenscenes.layout import (
@@ -111,7 +112,7 @@ def machine() -> str:
 
 
 def run(root: Path, scene: str, out: Path, workers: int, epochs: int) -> list[dict]:
-    prepare(root, out, scenes=[scene], workers=workers, progress=False)
+    prepare(PrepareConfig(root=root, out=out, scenes=[scene], workers=workers, progress=False))
     src = open_scene(root, scene)
     if src.layout != "folder":
         raise SystemExit("the PNG baseline needs the extracted folder layout")

@@ -22,6 +22,7 @@ from benchmarks import print_rows
 from benchmarks.loader import machine, make_scene
 from hgloc.data.augment import resize_smaller_side
 from hgloc.data.images import decode_color
+from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.data.readers.sevenscenes import open_scene
 
@@ -68,17 +69,35 @@ def run(root: Path, scene: str, tmp: Path, workers: int, with_zip: bool = True) 
         ("decode + resize (in-process)", _timed(decode_resize)),
         (
             "prepare workers=0",
-            _timed(lambda: prepare(root, tmp / "o0", [scene], workers=0, progress=False)),
+            _timed(
+                lambda: prepare(
+                    PrepareConfig(
+                        root=root, out=tmp / "o0", scenes=[scene], workers=0, progress=False
+                    )
+                )
+            ),
         ),
         (
             f"prepare workers={workers}",
-            _timed(lambda: prepare(root, tmp / "oN", [scene], workers=workers, progress=False)),
+            _timed(
+                lambda: prepare(
+                    PrepareConfig(
+                        root=root, out=tmp / "oN", scenes=[scene], workers=workers, progress=False
+                    )
+                )
+            ),
         ),
     ]
     if with_zip and src.layout == "folder":
         zroot = tmp / "zip"
         zip_scene(src.path, zroot)
-        t = _timed(lambda: prepare(zroot, tmp / "oz", [scene], workers=workers, progress=False))
+        t = _timed(
+            lambda: prepare(
+                PrepareConfig(
+                    root=zroot, out=tmp / "oz", scenes=[scene], workers=workers, progress=False
+                )
+            )
+        )
         rows.append((f"prepare from zip workers={workers}", t))
     base = n / rows[0][1]
     return [

@@ -86,20 +86,25 @@ def _stored_side(crop: int) -> int:
 def _trainer_run(cfg, device: torch.device, precision: str, compile: bool = False):
     """The trainer's own :class:`hgloc.training.loop.Run` for ``cfg`` (no data, no evaluator)."""
     from hgloc.data.augment import TrainAugment
+    from hgloc.training.checkpoints import Checkpoints, Trained
     from hgloc.training.distributed import DistInfo
-    from hgloc.training.loop import Run
+    from hgloc.training.loop import Preemption, Run, RunData
     from hgloc.training.signals import StopSignals
     from hgloc.training.train import build_training
 
     model, loss_fn, opt, sched = build_training(cfg, device)
     augment = TrainAugment(tuple(cfg.crop_size), (0.5, 0.5, 0.5), (0.25, 0.25, 0.25)).to(device)
     side = _stored_side(cfg.crop_size[0])
+    net = torch.compile(model) if compile else model
     return Run(
-        config=cfg, d=DistInfo(), device=device, precision=precision, out=Path(cfg.out or "."),
-        net=torch.compile(model) if compile else model, model=model, loss_fn=loss_fn, opt=opt,
-        sched=sched, augment=augment, evaluator=None, train_ds=None,
-        full_config={"model": cfg.model}, validation="", best=math.inf,
-        stats={"mean": [0.5] * 3, "std": [0.25] * 3, "image_size": side}, stop=StopSignals(),
+        config=cfg, d=DistInfo(), device=device, precision=precision,
+        trained=Trained(net=net, model=model, loss_fn=loss_fn, opt=opt, sched=sched),
+        data=RunData(train_ds=None, augment=augment, evaluator=None),
+        files=Checkpoints(
+            out=Path(cfg.out or "."), full_config={"model": cfg.model}, validation="",
+            best=math.inf, stats={"mean": [0.5] * 3, "std": [0.25] * 3, "image_size": side},
+        ),
+        preemption=Preemption(StopSignals()),
     )  # fmt: skip
 
 
@@ -122,7 +127,7 @@ def step_rate(
     images = images.to(device)
     q = torch.nn.functional.normalize(torch.randn(batch, 4, generator=g), dim=-1).to(device)
     t = torch.randn(batch, 3, generator=g).to(device)
-    run.net.train()
+    run.trained.net.train()
 
     def step():
         run.step(images, q, t)
@@ -143,7 +148,7 @@ def step_rate(
     row = {
         "model": model, "compile": compile, "precision": resolved, "batch": batch, "size": size,
         "images_per_s": batch * iters / seconds, "build_s": build_s, "first_step_s": first_s,
-        "parameters": sum(p.numel() for p in run.model.parameters()),
+        "parameters": sum(p.numel() for p in run.trained.model.parameters()),
     }  # fmt: skip
     return row, run
 
@@ -151,11 +156,12 @@ def step_rate(
 def make_shards(root: Path, frames: int, test_frames: int, side: int) -> tuple[Path, str]:
     """A synthetic 640x480 scene prepared at smaller side ``side``: ``(data, scene)``."""
     from benchmarks.loader import make_scene
+    from hgloc.data.prepare.config import PrepareConfig
     from hgloc.data.prepare.pipeline import prepare
 
     make_scene(root / "src", name="budget", frames=frames, test_frames=test_frames)
-    prepare(root / "src", root / "data", scenes=["budget"], workers=min(4, os.cpu_count() or 1),
-            image_size=side, progress=False)  # fmt: skip
+    prepare(PrepareConfig(root=root / "src", out=root / "data", scenes=["budget"],
+                          workers=min(4, os.cpu_count() or 1), image_size=side, progress=False))  # fmt: skip
     return root / "data", "budget"
 
 
@@ -185,8 +191,8 @@ def checkpoint_seconds(run, folder: Path, repeats: int) -> dict:
 
     from hgloc.training.runfolder import END_OF_SCHEDULE
 
-    run.out, run.config = folder, dataclasses.replace(run.config, out=str(folder))
-    net, opt, device = run.model, run.opt, run.device
+    run.files.out, run.config = folder, dataclasses.replace(run.config, out=str(folder))
+    net, opt, device = run.trained.model, run.trained.opt, run.device
     last, final = [], []
     for _ in range(repeats):
         start = time.perf_counter()
@@ -216,7 +222,7 @@ def checkpoint_seconds(run, folder: Path, repeats: int) -> dict:
 def eval_rates(net, data: Path, scene: str, size: int, device: torch.device, folder: Path) -> dict:
     """Evaluation images/s (``predict``) and the fixed seconds of one ``evaluate`` call."""
     from hgloc.data.shards import ShardDataset
-    from hgloc.evaluation.evaluate import evaluate, predict
+    from hgloc.evaluation.evaluate import EvalConfig, evaluate, predict
 
     ds = ShardDataset(data, scene, "train")
     predict(net, ds, (size, size), ds.mean, ds.std, device)  # warm-up
@@ -227,7 +233,16 @@ def eval_rates(net, data: Path, scene: str, size: int, device: torch.device, fol
     rate = len(ds) / (time.perf_counter() - start)
     test = ShardDataset(data, scene, "test")
     start = time.perf_counter()
-    evaluate(folder / "final.pt", data, scene, folder / "eval", device=device.type, progress=False)
+    evaluate(
+        EvalConfig(
+            checkpoint=folder / "final.pt",
+            data=data,
+            scene=scene,
+            out=folder / "eval",
+            device=device.type,
+            progress=False,
+        )
+    )
     wall = time.perf_counter() - start
     return {"images_per_s": rate, "fixed_s": max(0.0, wall - len(test) / rate), "frames": len(ds)}
 
@@ -392,7 +407,8 @@ def measure(a) -> dict:
     report["models"] = list(models)
     with tempfile.TemporaryDirectory(dir=a.ckpt_dir, prefix=".table1_budget-") as tmp:
         tmp = Path(tmp)
-        need = sum(t.numel() * t.element_size() for t in kept.model.state_dict().values()) * 3.2
+        weights = kept.trained.model.state_dict().values()
+        need = sum(t.numel() * t.element_size() for t in weights) * 3.2
         free = shutil.disk_usage(tmp).free
         if free < 2 * need:
             raise SystemExit(
@@ -414,7 +430,7 @@ def measure(a) -> dict:
             f"{report['loader']['workers_2']:.1f} with 2",
             flush=True,
         )
-        report["eval"] = eval_rates(kept.model, data, scene, size, device, tmp)
+        report["eval"] = eval_rates(kept.trained.model, data, scene, size, device, tmp)
         print(
             f"evaluation: {report['eval']['images_per_s']:.1f} img/s, "
             f"{report['eval']['fixed_s']:.1f} s fixed",

@@ -22,6 +22,7 @@ from hgloc import __version__
 from hgloc.atomic import atomic_write, remove_stale_temps
 from hgloc.errors import CheckpointError
 from hgloc.models import model_from_config
+from hgloc.paper import IMAGE_SIZE
 
 FORMAT = "hgloc-checkpoint"
 VERSION = 1
@@ -85,7 +86,7 @@ def check_finite_weights(ckpt: Mapping, path="checkpoint") -> None:
 
 
 def make_checkpoint(
-    model, *, stats: dict, crop_size, scene: str, epoch: int, image_size: int = 256, **extra
+    model, *, stats: dict, crop_size, scene: str, epoch: int, image_size: int = IMAGE_SIZE, **extra
 ) -> dict:
     """Return the checkpoint dict of ``model`` (its ``config`` and weights) plus its data settings.
 

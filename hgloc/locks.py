@@ -46,26 +46,8 @@ def _holder(fd: int) -> dict:
     return {}
 
 
-@contextlib.contextmanager
-def folder_lock(
-    folder,
-    *,
-    doing: str = "prepared",
-    hint: str = "wait for it or use another --out",
-) -> Iterator[Path]:
-    """Hold an exclusive lock on ``folder`` (created if missing) for the ``with`` block.
-
-    The lock is ``flock(LOCK_EX | LOCK_NB)`` on ``folder/.lock``, which records the holder's
-    pid and host; the OS releases it when the process ends, however it ends (``kill -9``
-    included), and the file is removed on a normal exit. Yields the lock file's path.
-
-    Raises:
-        FolderBusyError: another process holds it: "FOLDER is being <doing> by another
-            process (pid N on HOST); <hint>".
-        HglocError: the folder cannot be created, or its file system does not support locks.
-    """
-    folder = ensure_dir(folder)
-    lock = folder / LOCK_NAME
+def _acquire(folder: Path, lock: Path, doing: str, hint: str) -> int:
+    """Return a descriptor of ``lock`` holding ``flock(LOCK_EX)`` on the file that is there."""
     while True:
         try:
             fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
@@ -95,8 +77,31 @@ def folder_lock(
         except FileNotFoundError:
             same = False
         if same:
-            break
+            return fd
         os.close(fd)
+
+
+@contextlib.contextmanager
+def folder_lock(
+    folder,
+    *,
+    doing: str = "prepared",
+    hint: str = "wait for it or use another --out",
+) -> Iterator[Path]:
+    """Hold an exclusive lock on ``folder`` (created if missing) for the ``with`` block.
+
+    The lock is ``flock(LOCK_EX | LOCK_NB)`` on ``folder/.lock``, which records the holder's
+    pid and host; the OS releases it when the process ends, however it ends (``kill -9``
+    included), and the file is removed on a normal exit. Yields the lock file's path.
+
+    Raises:
+        FolderBusyError: another process holds it: "FOLDER is being <doing> by another
+            process (pid N on HOST); <hint>".
+        HglocError: the folder cannot be created, or its file system does not support locks.
+    """
+    folder = ensure_dir(folder)
+    lock = folder / LOCK_NAME
+    fd = _acquire(folder, lock, doing, hint)
     _HELD_LOCKS.add(fd)
     try:
         info = {"pid": os.getpid(), "host": socket.gethostname(), "since": time.time()}

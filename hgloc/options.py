@@ -56,6 +56,7 @@ def option(
     metavar: str | None = None,
     cli: bool = True,
     default_factory: Callable[[], Any] | None = None,
+    switches: dict[str, tuple[Any, str]] | None = None,
 ) -> Any:
     """Return a dataclass field carrying its command-line description.
 
@@ -70,9 +71,12 @@ def option(
         metavar: as in argparse.
         cli: False for settings that only the Python API sets.
         default_factory: as in :func:`dataclasses.field`, for mutable defaults.
+        switches: further flags that each set the field to one value, ``{flag: (value,
+            help)}`` (``--no-progress`` is ``--progress off``).
     """
     meta = {"help": help, "choices": choices, "parse": parse, "flag": flag,
-            "positional": positional, "nargs": nargs, "metavar": metavar, "cli": cli}  # fmt: skip
+            "positional": positional, "nargs": nargs, "metavar": metavar, "cli": cli,
+            "switches": switches or {}}  # fmt: skip
     if default_factory is not None:
         return dataclasses.field(default_factory=default_factory, metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -186,13 +190,26 @@ def add_options(
         else:
             kwargs["default"] = default
         parser.add_argument(flag, dest=f.name, **kwargs)
+        _add_switches(parser, f.name, meta.get("switches", {}))
     return parser
+
+
+def _add_switches(parser, dest: str, switches: dict[str, tuple[Any, str]]) -> None:
+    """Add each switch of a field: a flag without a value storing its constant in ``dest``.
+
+    A switch's own default is False ("not given", as for any ``store_true`` flag); the
+    parsed default is the field's, because argparse takes the first default of a ``dest``
+    and the field's option comes first. The zero-width ``%(default)`` keeps
+    ArgumentDefaultsHelpFormatter from printing that False.
+    """
+    for switch, (value, help) in switches.items():
+        parser.add_argument(switch, dest=dest, action="store_const", const=value, default=False,
+                            help=f"{help}%(default).0s")  # fmt: skip
 
 
 def from_args(cls, args: argparse.Namespace, **overrides):
     """Return ``cls`` built from the parsed ``args`` (fields absent from it keep their defaults)."""
-    kwargs = {
-        f.name: getattr(args, f.name) for f in dataclasses.fields(cls) if hasattr(args, f.name)
-    }
+    parsed = vars(args)
+    kwargs = {f.name: parsed[f.name] for f in dataclasses.fields(cls) if f.name in parsed}
     kwargs.update(overrides)
     return cls(**kwargs)

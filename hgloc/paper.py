@@ -13,17 +13,55 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 __all__ = [
+    "ADAM_BETAS",
+    "BATCH_SIZE",
+    "CROP_SIZE",
     "DEFAULT_BETA",
+    "DROPOUT",
+    "EPOCHS",
+    "HIDDEN",
+    "IMAGE_SIZE",
+    "LR",
+    "LR_GAMMA",
+    "LR_STAGES",
+    "WEIGHT_DECAY",
     "PAPER_TABLE1",
     "PAPER_TABLE1_AVERAGE",
     "PAPER_VARIANTS",
     "PRESET_TO_METHOD",
     "SEVEN_SCENES",
     "default_beta",
+    "lr_milestones",
     "paper_method",
     "paper_result",
     "paper_row",
 ]
+
+#: The paper's training setup (Section 4): images rescaled to smaller side 256, random
+#: 224x224 crops, Adam with betas (0.9, 0.99) and weight decay 1e-5, batch 40, lr 1e-3 for
+#: 50 epochs, then 1e-4 for 40 and 1e-5 for 30 (120 in all), dropout 0.5 after the
+#: 2048-wide localization layer. Every default that means "the paper's" reads these.
+IMAGE_SIZE = 256
+CROP_SIZE = 224
+LR_STAGES = (50, 40, 30)
+EPOCHS = sum(LR_STAGES)
+BATCH_SIZE = 40
+LR = 1e-3
+LR_GAMMA = 0.1
+ADAM_BETAS = (0.9, 0.99)
+WEIGHT_DECAY = 1e-5
+DROPOUT = 0.5
+HIDDEN = 2048
+
+
+def lr_milestones(epochs: int = EPOCHS) -> tuple[int, int]:
+    """Return the epochs at which the lr drops: the paper's 50 and 90 of 120, scaled to ``epochs``.
+
+    At least 1 each (MultiStepLR applies a milestone of 0 before the first epoch).
+    """
+    first, second = LR_STAGES[0], LR_STAGES[0] + LR_STAGES[1]
+    return (max(1, round(epochs * first / EPOCHS)), max(1, round(epochs * second / EPOCHS)))
+
 
 #: Default beta per 7-Scenes scene. The paper only says beta lies in 1..10; these values
 #: balance the two loss terms at the paper's own HourglassSum-Pose errors (beta ~ t_med /

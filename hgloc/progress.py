@@ -8,7 +8,14 @@ import time
 
 from hgloc.options import option
 
-__all__ = ["LINE_INTERVAL", "PROGRESS_MODES", "progress", "progress_mode", "progress_option"]
+__all__ = [
+    "LINE_INTERVAL",
+    "PROGRESS_MODES",
+    "as_mode",
+    "progress",
+    "progress_mode",
+    "progress_option",
+]
 
 #: ``--progress`` values: ``auto`` (a bar when the bar's stream, stderr, is a terminal,
 #: else nothing), ``bar`` (always a tqdm bar), ``lines`` (a plain line every
@@ -18,15 +25,40 @@ PROGRESS_MODES = ("auto", "bar", "lines", "off")
 LINE_INTERVAL = 30.0
 
 
-def progress_option():
-    """Return the ``progress`` field of a command's config: ``--progress`` (:data:`PROGRESS_MODES`)."""
+def progress_option(*, no_progress: bool = False, cli: bool = True):
+    """Return the ``progress`` field of a command's config: ``--progress`` (:data:`PROGRESS_MODES`).
 
+    ``no_progress``: also accept ``--no-progress`` (the switch of hgloc 0.1), meaning
+    ``--progress off``. ``cli``: False for a setting only the Python API sets.
+    """
+
+    switches = {"--no-progress": ("off", "hide progress bars (same as --progress off)")}
     return option(
         "auto",
         choices=PROGRESS_MODES,
         help="progress display on stderr: auto = a bar when stderr is a terminal, else none; "
         "bar; lines (a plain line every 30 s, for logs); off",
+        switches=switches if no_progress else None,
+        cli=cli,
     )
+
+
+def as_mode(value) -> str:
+    """Return the :data:`PROGRESS_MODES` value of a ``progress`` setting.
+
+    True (the boolean setting of hgloc 0.1 and of config.json files it wrote) is ``auto``,
+    False or None ``off``.
+
+    Raises:
+        ValueError: an unknown mode.
+    """
+    if value is True:
+        return "auto"
+    if value is False or value is None:
+        return "off"
+    if value not in PROGRESS_MODES:
+        raise ValueError(f"unknown progress mode {value!r}: expected {', '.join(PROGRESS_MODES)}")
+    return value
 
 
 def progress_mode(mode="auto", stream=None) -> str:
@@ -42,12 +74,7 @@ def progress_mode(mode="auto", stream=None) -> str:
     """
     import sys
 
-    if mode is True:
-        mode = "auto"
-    if mode is False or mode is None:
-        return "off"
-    if mode not in PROGRESS_MODES:
-        raise ValueError(f"unknown progress mode {mode!r}: expected {', '.join(PROGRESS_MODES)}")
+    mode = as_mode(mode)
     if mode != "auto":
         return mode
     stream = sys.stderr if stream is None else stream

@@ -10,7 +10,7 @@ from hgloc.experiments.recipe import run_recipe
 from hgloc.experiments.variants import Variant
 
 
-def variants(args) -> list[Variant]:
+def variants(config) -> list[Variant]:
     return [Variant(f"head-{h}", "hourglasssum-pose", {"head": h}) for h in ("conv", "spp")]
 
 

@@ -10,7 +10,7 @@ from hgloc.experiments.recipe import run_recipe
 from hgloc.experiments.variants import Variant
 
 
-def variants(args) -> list[Variant]:
+def variants(config) -> list[Variant]:
     return [
         Variant("resnet34-pose", "resnet34-pose"),
         Variant("hourglasssum-pose", "hourglasssum-pose"),

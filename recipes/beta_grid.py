@@ -14,20 +14,45 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from dataclasses import dataclass
 
-from hgloc.experiments.recipe import resolve_data, run_recipe, train_variant
+from hgloc.experiments.jobs import train_jobs
+from hgloc.experiments.recipe import (
+    RecipeConfig,
+    evaluate_run,
+    resolve_data,
+    run_recipe,
+    train_variant,
+)
 from hgloc.experiments.variants import Variant
 from hgloc.metrics import format_result
+from hgloc.options import option
 
 
-def variants(args) -> list[Variant]:
-    betas = args.betas or ([1.0, 5.0, 10.0] if args.smoke else [float(b) for b in range(1, 11)])
-    return [Variant(f"beta-{b:g}", "hourglasssum-pose", train={"beta": b}) for b in betas]
+def _floats(text: str) -> list[float]:
+    return [float(v) for v in text.split(",")]
 
 
-def add_arguments(parser) -> None:
-    parser.add_argument("--betas", type=lambda s: [float(v) for v in s.split(",")], default=None,
-                        help="comma-separated beta values (default: 1,2,...,10)")  # fmt: skip
+@dataclass(frozen=True)
+class BetaGridConfig(RecipeConfig):
+    """Every recipe's options and the grid's ``--betas``."""
+
+    betas: list[float] | None = option(
+        None, parse=_floats, help="comma-separated beta values (default: 1,2,...,10)"
+    )
+
+    def resolved_betas(self) -> list[float]:
+        """Return the grid: ``betas``, else 1..10, or three values with ``--smoke``."""
+        if self.betas:
+            return list(self.betas)
+        return [1.0, 5.0, 10.0] if self.smoke else [float(b) for b in range(1, 11)]
+
+
+def variants(config: BetaGridConfig) -> list[Variant]:
+    return [
+        Variant(f"beta-{b:g}", "hourglasssum-pose", train={"beta": b})
+        for b in config.resolved_betas()
+    ]
 
 
 def end_of_schedule_validation(run) -> dict:
@@ -47,53 +72,50 @@ def choose(grid: list[dict]) -> dict:
     return min(finite, key=lambda g: g["val"]["score"])
 
 
-def run_grid(args, grid_variants: list[Variant]) -> list[dict]:
+def run_grid(config: BetaGridConfig, grid_variants: list[Variant]) -> list[dict]:
     """Train the grid with validation, choose per scene, retrain and evaluate the choices.
 
     With ``--jobs N`` (N > 1) the grid's trainings of every scene run N at once, then the
     chosen betas' retrainings (:func:`hgloc.experiments.jobs.train_jobs`); the choices are the same.
     """
-    from hgloc.evaluation.evaluate import evaluate
-    from hgloc.experiments.jobs import train_jobs
-
-    data, scenes = resolve_data(args)
-    device = "cpu" if args.device == "cpu" else "auto"
-    concurrent = getattr(args, "jobs", 1) > 1
+    data, scenes = resolve_data(config)
+    concurrent = config.jobs > 1
     held = {
         v.label: dataclasses.replace(v, train={**v.train, "val": "auto"}) for v in grid_variants
     }
 
     def grid_run(v, scene):
-        return args.out / "runs" / "val" / v.label / scene
+        return config.out / "runs" / "val" / v.label / scene
 
     if concurrent:
         train_jobs(
-            args, data, [(s, held[v.label], grid_run(v, s)) for s in scenes for v in grid_variants]
+            config,
+            data,
+            [(s, held[v.label], grid_run(v, s)) for s in scenes for v in grid_variants],
         )
     chosen = {}
     for scene in scenes:
         grid = []
         for v in grid_variants:
-            run = train_variant(args, data, scene, held[v.label], grid_run(v, scene))
-            config = json.loads((run / "config.json").read_text())
+            run = train_variant(config, data, scene, held[v.label], grid_run(v, scene))
+            saved = json.loads((run / "config.json").read_text())
             grid.append({"beta": v.train["beta"], "val": end_of_schedule_validation(run),
-                         "validation": config["validation"]})  # fmt: skip
+                         "validation": saved["validation"]})  # fmt: skip
         best = choose(grid)
         label = f"beta-{best['beta']:g}"
         variant = next(v for v in grid_variants if v.label == label)
-        chosen[scene] = (grid, best, variant, args.out / "runs" / "chosen" / label / scene)
+        chosen[scene] = (grid, best, variant, config.out / "runs" / "chosen" / label / scene)
 
     fresh = {}  # run -> summary of the runs evaluated just now
 
-    def evaluate_run(scene, variant, run) -> dict:
-        fresh[run] = evaluate(run / "final.pt", data, scene, run / "eval", device=device,
-                              progress=False)  # fmt: skip
+    def evaluate_fresh(scene, variant, run) -> dict:
+        fresh[run] = evaluate_run(config, data, scene, run)
         return fresh[run]
 
     if concurrent:
         todo = [(s, v, r) for s, (_, _, v, r) in chosen.items()
                 if not (r / "eval" / "summary.json").exists()]  # fmt: skip
-        train_jobs(args, data, todo, on_done=evaluate_run)
+        train_jobs(config, data, todo, on_done=evaluate_fresh)
     summaries, choice = [], {}
     for scene, (grid, best, variant, run) in chosen.items():
         done = run / "eval" / "summary.json"
@@ -103,14 +125,14 @@ def run_grid(args, grid_variants: list[Variant]) -> list[dict]:
             print(f"skip chosen/{variant.label}/{scene}: done ({done})")
             summary = json.loads(done.read_text())
         else:
-            train_variant(args, data, scene, variant, run)
-            summary = evaluate_run(scene, variant, run)
+            train_variant(config, data, scene, variant, run)
+            summary = evaluate_fresh(scene, variant, run)
         choice[scene] = {"beta": best["beta"], "val_score": best["val"]["score"],
                          "validation": best["validation"], "grid": grid}  # fmt: skip
         summaries.append({**summary, "variant": f"{variant.label} (chosen)", "grid": grid,
                           "chosen_beta": best["beta"], "validation": best["validation"]})  # fmt: skip
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "beta_choice.json").write_text(json.dumps(choice, indent=2) + "\n")
+    config.out.mkdir(parents=True, exist_ok=True)
+    (config.out / "beta_choice.json").write_text(json.dumps(choice, indent=2) + "\n")
     return summaries
 
 
@@ -142,4 +164,4 @@ def markdown(summaries: list[dict]) -> str:
 
 if __name__ == "__main__":
     run_recipe(__doc__, "beta_grid", "Beta grid (chosen on validation, test of the chosen)",
-               variants, add_arguments=add_arguments, markdown=markdown, run=run_grid)  # fmt: skip
+               variants, markdown=markdown, run=run_grid, config_class=BetaGridConfig)  # fmt: skip

@@ -10,7 +10,7 @@ from hgloc.experiments.recipe import run_recipe
 from hgloc.experiments.variants import Variant
 
 
-def variants(args) -> list[Variant]:
+def variants(config) -> list[Variant]:
     return [Variant("beta-default"), Variant("learned", train={"loss": "learned"})]
 
 

@@ -67,7 +67,7 @@ if __name__ == "__main__":
         __doc__,
         "table1",
         "Table 1: Hourglass-Pose vs HourglassSum-Pose",
-        lambda args: VARIANTS,
+        lambda config: VARIANTS,
         markdown=table1,
         precision="tf32",
     )

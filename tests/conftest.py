@@ -8,6 +8,18 @@ import subprocess
 import pytest
 import torch
 
+
+def pytest_configure(config):
+    """Under xdist, split the cores between the workers: one torch thread pool per core, not
+    one per worker per core (two workers' oversubscribed pools contend on every step).
+    Child processes (torchrun, recipes, hgloc) inherit OMP_NUM_THREADS."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if os.environ.get("PYTEST_XDIST_WORKER") and workers > 1:
+        threads = max(1, (os.cpu_count() or 1) // workers)
+        os.environ["OMP_NUM_THREADS"] = str(threads)
+        torch.set_num_threads(threads)
+
+
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
 
@@ -32,13 +44,18 @@ def tiny_data(tmp_path_factory):
 
     48x64 renders stored with smaller side 32: 2 train sequences of 12 frames, 1 test of 8.
     """
+    from hgloc.data.prepare.config import PrepareConfig
     from hgloc.data.prepare.pipeline import prepare
     from hgloc.synth import synth_scene
 
     root = tmp_path_factory.mktemp("tiny")
     synth_scene(root / "raw", scene="tinyroom", train_seqs=(1, 2), test_seqs=(3,), frames=12,
                 seed=0, image_size=(48, 64), progress=False)  # fmt: skip
-    prepare(root / "raw", root / "data", workers=0, image_size=32, progress=False)
+    prepare(
+        PrepareConfig(
+            root=root / "raw", out=root / "data", workers=0, image_size=32, progress=False
+        )
+    )
     return root / "data", "tinyroom"
 
 
@@ -72,3 +89,39 @@ def tmpfs(tmp_path):
         subprocess.run(["umount", str(mnt)], check=False)
         if os.path.ismount(mnt):
             subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+@pytest.fixture(scope="session")
+def straight(tiny_data, tmp_path_factory):
+    """An uninterrupted 5-epoch tiny run with --save-every-min large: ``(run, writes)``.
+
+    The reference that the preemption tests (training/test_loop, training/test_signals,
+    e2e/test_preemption) resume against; trained once per session (per xdist worker).
+    """
+    import hgloc.checkpoint as checkpoint_module
+    from hgloc.training.train import train
+    from tests.helpers import CheckpointWrites, tiny_config
+
+    data, scene = tiny_data
+    w = CheckpointWrites()
+    checkpoint_module._torch_save = w
+    try:
+        out = tmp_path_factory.mktemp("straight") / "run"
+        run = train(tiny_config(data, scene, out, epochs=5, save_every_min=1e6))
+    finally:
+        checkpoint_module._torch_save = w.orig
+    return run, w.seen
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tiny_data, tmp_path_factory):
+    """A 1-epoch run on the tiny scene (SPP head, hidden 64), read-only for the tests: RUN."""
+    from hgloc.training.config import TrainConfig
+    from hgloc.training.train import train
+
+    data, scene = tiny_data
+    out = tmp_path_factory.mktemp("evalrun") / "run"
+    return train(TrainConfig(
+        data=str(data), scene=scene, out=str(out), model_options={"head": "spp", "hidden": 64},
+        encoder_weights=None, crop_size=(32, 32), batch_size=8, epochs=1, workers=0, progress=False,
+    ))  # fmt: skip

@@ -1,7 +1,7 @@
 """Builders shared by the tests: tiny training configs and checkpoints, temporary files.
 
 torch and hgloc.training.train are imported on demand, so that the file-safety tests
-(tests/test_files.py, tests/data/test_prepare_failures.py) stay light.
+(tests/test_atomic.py, tests/data/prepare/test_pipeline.py) stay light.
 """
 
 from __future__ import annotations
@@ -74,3 +74,49 @@ def dead_pid() -> int:
     proc = subprocess.Popen([sys.executable, "-c", "pass"])
     proc.wait()
     return proc.pid
+
+
+#: The repository root (tests/ sits right under it), for recipes/, docs/ and PYTHONPATH.
+REPO = Path(__file__).resolve().parents[1]
+
+
+class CheckpointWrites:
+    """Records ``(file, epoch)`` of every checkpoint written in this process.
+
+    Installed in place of ``hgloc.checkpoint._torch_save`` (by monkeypatch, or by hand).
+    """
+
+    def __init__(self):
+        import hgloc.checkpoint as checkpoint_module
+
+        self.seen: list[tuple[str, int]] = []
+        self.orig = checkpoint_module._torch_save
+
+    def __call__(self, obj, tmp):
+        name = Path(tmp).name.split(".tmp-")[0].lstrip(".")
+        self.seen.append((name, obj["epoch"]))
+        return self.orig(obj, tmp)
+
+
+def shared_folder(tmp_path_factory, name: str, make) -> Path:
+    """Return a folder that ``make(folder)`` fills once per test session, across xdist workers.
+
+    The first worker to ask builds it (under a file lock, in the folder all workers' temporary
+    folders share); the others wait for it and reuse it. Tests must only read it.
+    """
+    import os
+    import shutil
+
+    from filelock import FileLock
+
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent
+    folder = root / f"shared-{name}"
+    with FileLock(f"{folder}.lock"):
+        if not (folder / ".done").exists():
+            shutil.rmtree(folder, ignore_errors=True)
+            folder.mkdir(parents=True)
+            make(folder)
+            (folder / ".done").touch()
+    return folder

@@ -10,7 +10,6 @@ import sys
 
 import pytest
 import torch
-from helpers import dead_pid, temps
 
 import hgloc.checkpoint as checkpoint
 from hgloc.checkpoint import (
@@ -25,6 +24,7 @@ from hgloc.checkpoint import (
     model_from_checkpoint,
 )
 from hgloc.errors import CheckpointError, DiskFullError, HglocError
+from tests.helpers import dead_pid, temps
 
 UNREADABLE = "not a readable hgloc checkpoint (corrupt, truncated, or not a checkpoint); hgloc never unpickles arbitrary objects"
 
@@ -45,9 +45,6 @@ def ckpt_of(model: torch.nn.Module) -> dict:
     return make_checkpoint(
         model, stats={"mean": [0.5] * 3, "std": [0.2] * 3}, crop_size=(8, 8), scene="s", epoch=1
     )
-
-
-# -- unreadable files ---------------------------------------------------------------------
 
 
 def _text(p):
@@ -85,6 +82,41 @@ FILES = {
 }
 
 
+def _nan_checkpoint() -> dict:
+    ckpt = ckpt_of(Tiny())
+    ckpt["model"]["fc.weight"] = torch.full((2, 3), float("nan"))
+    return ckpt
+
+
+class _FullFile:
+    """A real file whose writes fail with ENOSPC once ``budget`` bytes went through."""
+
+    def __init__(self, fh, budget: int):
+        self.fh, self.budget = fh, budget
+
+    def write(self, data) -> int:
+        n = len(memoryview(data).cast("B"))
+        if n > self.budget:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        self.budget -= n
+        return self.fh.write(data)
+
+    def __getattr__(self, name):
+        return getattr(self.fh, name)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.fh.close()
+
+
+@pytest.fixture
+def small_fs(tmpfs):
+    """A 2 MB tmpfs (skipped where mounting is not permitted)."""
+    return tmpfs(2)
+
+
 @pytest.mark.parametrize("case", sorted(FILES))
 def test_unreadable_file_never_suggests_unpickling(case, tmp_path):
     make, why = FILES[case]
@@ -104,9 +136,6 @@ def test_missing_and_not_hgloc(tmp_path):
     torch.save({"w": torch.ones(1)}, tmp_path / "plain.pt")
     with pytest.raises(CheckpointError, match="not an hgloc checkpoint"):
         load_checkpoint(tmp_path / "plain.pt")
-
-
-# -- non-finite weights -------------------------------------------------------------------
 
 
 def test_assert_finite_state():
@@ -131,12 +160,6 @@ def test_make_checkpoint_refuses_non_finite_weights():
         ckpt_of(model)
 
 
-def _nan_checkpoint() -> dict:
-    ckpt = ckpt_of(Tiny())
-    ckpt["model"]["fc.weight"] = torch.full((2, 3), float("nan"))
-    return ckpt
-
-
 def test_atomic_save_refuses_non_finite_weights(tmp_path):
     with pytest.raises(CheckpointError, match="non-finite weights in 1 of 6 parameters"):
         atomic_save(_nan_checkpoint(), tmp_path / "last.pt")
@@ -158,9 +181,6 @@ def test_model_from_checkpoint_refuses_non_finite_weights(tmp_path):
     )
     assert "fc.weight" in str(err.value)
     check_finite_weights(ckpt_of(Tiny()), path)  # finite: no error
-
-
-# -- atomic_save --------------------------------------------------------------------------
 
 
 def test_atomic_save_round_trip_and_replaces_own_checkpoint(tmp_path, monkeypatch):
@@ -211,29 +231,6 @@ def test_atomic_save_removes_stale_temps_of_dead_runs_only(tmp_path):
         live.wait()
 
 
-class _FullFile:
-    """A real file whose writes fail with ENOSPC once ``budget`` bytes went through."""
-
-    def __init__(self, fh, budget: int):
-        self.fh, self.budget = fh, budget
-
-    def write(self, data) -> int:
-        n = len(memoryview(data).cast("B"))
-        if n > self.budget:
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        self.budget -= n
-        return self.fh.write(data)
-
-    def __getattr__(self, name):
-        return getattr(self.fh, name)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.fh.close()
-
-
 def test_atomic_save_full_disk_patched(tmp_path, monkeypatch):
     path = tmp_path / "last.pt"
     atomic_save(ckpt_of(Tiny()), path)
@@ -252,12 +249,6 @@ def test_atomic_save_full_disk_patched(tmp_path, monkeypatch):
     assert load_checkpoint(path)["epoch"] == 1
 
 
-@pytest.fixture
-def small_fs(tmpfs):
-    """A 2 MB tmpfs (skipped where mounting is not permitted)."""
-    return tmpfs(2)
-
-
 def test_atomic_save_full_disk_tmpfs(small_fs):
     path = small_fs / "last.pt"
     atomic_save(ckpt_of(Tiny()), path)
@@ -269,3 +260,18 @@ def test_atomic_save_full_disk_tmpfs(small_fs):
     assert str(err.value).startswith(f"no space left on device: {path}")
     assert path.read_bytes() == before and temps(small_fs) == []
     assert load_checkpoint(path)["epoch"] == 1
+
+
+def test_optimizer_state_takes_the_parameter_layout():
+    from hgloc.checkpoint import match_state_layout as _match_state_layout
+
+    p = torch.nn.Parameter(torch.randn(2, 3, 4, 4))
+    opt = torch.optim.Adam([p], fused=True)
+    p.grad = torch.randn_like(p)
+    opt.step()
+    state = opt.state[p]
+    state["exp_avg"] = state["exp_avg"].contiguous(memory_format=torch.channels_last)
+    before = state["exp_avg"].clone()
+    _match_state_layout(opt)
+    assert opt.state[p]["exp_avg"].stride() == p.stride()
+    assert torch.equal(opt.state[p]["exp_avg"], before)

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import pytest
 
-DOCS = Path(__file__).resolve().parents[1] / "docs"
+from tests.helpers import REPO
+
+DOCS = REPO / "docs"
 _BLOCK = re.compile(r"```python\n(.*?)```", re.DOTALL)
 
 

@@ -14,10 +14,12 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.devices import DEVICES
-from hgloc.evaluation.evaluate import evaluate, mean_pose_baseline
+from hgloc.evaluation.evaluate import EvalConfig, evaluate, mean_pose_baseline
 from hgloc.options import option
+from hgloc.progress import progress_option
 from hgloc.reporting.tables import demo_table
 from hgloc.synth import synth_scene
 from hgloc.training.config import TrainConfig
@@ -30,12 +32,13 @@ __all__ = ["DemoConfig", "run_demo"]
 class DemoConfig:
     """Where and on what the demo runs (``hgloc demo``'s options), and its sizes.
 
-    The sizes' defaults finish in a few minutes on 2 CPU cores; only ``out`` and ``device``
-    are command-line options.
+    The sizes' defaults finish in a few minutes on 2 CPU cores; only ``out``, ``device`` and
+    ``progress`` are command-line options.
     """
 
     out: str = option("cache/demo", help="working folder")
     device: str = option("cpu", choices=DEVICES, help="device")
+    progress: str = progress_option()
     scene: str = option("synthroom", cli=False, help="scene name")
     frames: int = option(200, cli=False, help="frames per sequence")
     render_size: tuple[int, int] = option((480, 640), cli=False, help="rendered image size")
@@ -55,15 +58,13 @@ def _step(msg: str, t0: float) -> None:
     print(f"[{time.perf_counter() - t0:6.1f}s] {msg}", flush=True)
 
 
-def run_demo(
-    out, device: str = "cpu", config: DemoConfig = DemoConfig(), progress: bool = True
-) -> int:
-    """Run the demo in ``out``; return 0 when the model beats half the mean-pose errors, else 1."""
+def run_demo(config: DemoConfig = DemoConfig()) -> int:
+    """Run the demo in ``config.out``; return 0 when the model beats half the mean-pose
+    errors, else 1."""
 
-    out = Path(out)
+    c, out, device, progress = config, Path(config.out), config.device, config.progress
     t0 = time.perf_counter()
     raw, data, run, ev = out / "raw", out / "data", out / "run", out / "eval"
-    c = config
     if not (raw / c.scene / "TestSplit.txt").exists():
         _step(
             f"rendering {3 * c.frames} synthetic frames in the 7-Scenes layout -> {raw / c.scene}",
@@ -72,7 +73,8 @@ def run_demo(
         synth_scene(raw, scene=c.scene, train_seqs=(1, 2), test_seqs=(3,), frames=c.frames,
                     seed=c.seed, image_size=c.render_size, progress=progress)  # fmt: skip
     _step(f"preparing HDF5 shards (smaller side {c.image_size}) -> {data / c.scene}", t0)
-    prepare(raw, data, [c.scene], image_size=c.image_size, progress=progress)
+    prepare(PrepareConfig(root=raw, out=data, scenes=[c.scene], image_size=c.image_size,
+                          progress=progress))  # fmt: skip
     _step(
         f"training hourglasssum-pose (SPP head, {c.crop}x{c.crop} crops, {c.epochs} epochs) on {device}; "
         "encoder weights: random init (the demo downloads nothing; real data needs ImageNet weights)",
@@ -89,7 +91,8 @@ def run_demo(
         "evaluating final.pt (the end of the schedule; nothing chosen on test) on the test sequence",
         t0,
     )
-    summary = evaluate(run / "final.pt", data, c.scene, ev, device=device, progress=progress)
+    summary = evaluate(EvalConfig(checkpoint=run / "final.pt", data=data, scene=c.scene, out=ev,
+                                  device=device, progress=progress))  # fmt: skip
     base = mean_pose_baseline(data, c.scene)
     ratio_t = summary["median_translation_m"] / base["median_translation_m"]
     ratio_r = summary["median_rotation_deg"] / base["median_rotation_deg"]

@@ -13,11 +13,12 @@ import sys
 from hgloc import __version__
 from hgloc.cli.demo import DemoConfig, run_demo
 from hgloc.data.prepare.config import PrepareConfig
-from hgloc.data.prepare.pipeline import run_prepare
+from hgloc.data.prepare.pipeline import prepare
 from hgloc.deploy.export import ExportConfig, export
 from hgloc.deploy.localize import LocalizeConfig, run_localize
 from hgloc.errors import HglocError
 from hgloc.evaluation.evaluate import EvalConfig, evaluate_many
+from hgloc.evaluation.score import ScoreConfig, run_score
 from hgloc.models import describe_presets
 from hgloc.models.options import ModelOverrides
 from hgloc.options import add_options, from_args
@@ -41,6 +42,15 @@ _EXPORT = (
 )
 
 
+_SCORE = (
+    "Score pose files (hgloc's, hloc's, DSAC*'s, ...) with the visual-localization benchmark's "
+    "rules: per frame the translation error (camera centres) and rotation error, a frame "
+    "without an estimate counted as a failure; per method and scene the medians, the recall "
+    "at 5 cm / 5 deg, 10 cm / 10 deg and 25 cm / 2 deg, and the recall of the pose error "
+    "max(cm, deg) at --threshold. See docs/outputs.md."
+)
+
+
 def _subcommands() -> list[tuple[str, str, str | None, list]]:
     """``(name, help, description, options)``; options: config classes, or (group, class)."""
 
@@ -56,6 +66,8 @@ def _subcommands() -> list[tuple[str, str, str | None, list]]:
         ("synth", "render a synthetic scene in a dataset's layout (7-Scenes, Cambridge, "
          "COLMAP, poses)", None, [SynthConfig]),
         ("demo", "synth -> prepare -> train -> eval on CPU in a few minutes", None, [DemoConfig]),
+        ("score", "score pose estimates of any method against a ground truth (recalls, "
+         "medians, missing frames)", _SCORE, [ScoreConfig]),
         ("models", "list model presets with parameter counts", None, []),
     ]  # fmt: skip
 
@@ -84,7 +96,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def _cmd_prepare(a) -> int:
 
-    for p in run_prepare(from_args(PrepareConfig, a)):
+    for p in prepare(from_args(PrepareConfig, a)):
         print(p)
     return 0
 
@@ -135,8 +147,13 @@ def _cmd_synth(a) -> int:
 
 def _cmd_demo(a) -> int:
 
-    config = from_args(DemoConfig, a)
-    return run_demo(config.out, device=config.device, config=config)
+    return run_demo(from_args(DemoConfig, a))
+
+
+def _cmd_score(a) -> int:
+
+    run_score(from_args(ScoreConfig, a))
+    return 0
 
 
 def _cmd_models(a) -> int:
@@ -158,6 +175,7 @@ COMMANDS = {
     "export": _cmd_export,
     "synth": _cmd_synth,
     "demo": _cmd_demo,
+    "score": _cmd_score,
     "models": _cmd_models,
 }
 

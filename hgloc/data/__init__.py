@@ -17,7 +17,6 @@ _EXPORTS = {
     "decode_color": "hgloc.data.images",
     "decode_depth": "hgloc.data.images",
     "prepare": "hgloc.data.prepare.pipeline",
-    "run_prepare": "hgloc.data.prepare.pipeline",
     "PrepareConfig": "hgloc.data.prepare.config",
     "default_beta_from_poses": "hgloc.data.prepare.stats",
     "FORMATS": "hgloc.data.readers.formats",

@@ -15,6 +15,8 @@ import torch
 import torchvision.transforms.v2.functional as TF
 from torch import nn
 
+from hgloc.paper import CROP_SIZE, IMAGE_SIZE
+
 __all__ = [
     "DEFAULT_IMAGE_SIZE",
     "EvalTransform",
@@ -25,7 +27,7 @@ __all__ = [
 
 #: The smaller image side after rescaling (``prepare --image-size``), as in the paper (then
 #: cropped to 224).
-DEFAULT_IMAGE_SIZE = 256
+DEFAULT_IMAGE_SIZE = IMAGE_SIZE
 
 
 def smaller_side_size(height: int, width: int, size: int = DEFAULT_IMAGE_SIZE) -> tuple[int, int]:
@@ -138,7 +140,7 @@ class TrainAugment(_CropNormalize):
 
     def __init__(
         self,
-        crop_size: tuple[int, int] = (224, 224),
+        crop_size: tuple[int, int] = (CROP_SIZE, CROP_SIZE),
         mean: Sequence[float] | None = None,
         std: Sequence[float] | None = None,
         jitter: float | dict | Sequence[float] | None = None,
@@ -169,7 +171,7 @@ class EvalTransform(_CropNormalize):
     Input uint8 ``(B, 3, H, W)`` on any device; output float32 ``(B, 3, h, w)`` there.
     """
 
-    def __init__(self, crop_size: tuple[int, int] = (224, 224), mean=None, std=None):
+    def __init__(self, crop_size: tuple[int, int] = (CROP_SIZE, CROP_SIZE), mean=None, std=None):
         super().__init__(K.CenterCrop, crop_size, mean, std)
 
     def forward(self, images_u8: torch.Tensor) -> torch.Tensor:

@@ -180,33 +180,23 @@ def _onnx_available() -> bool:
     return all(importlib.util.find_spec(m) is not None for m in ("onnx", "onnxscript"))
 
 
-def export(config: ExportConfig) -> list[str]:
-    """Write the deployable model files of ``config``; return lines saying what was written.
-
-    Everything is built (and, with ``check``, compared with the checkpoint's own model on a
-    random image: 1e-4 on q and t) before the first file is written.
-
-    Raises:
-        HglocError: ONNX asked for without the ``onnx``/``onnxscript`` packages (checked before
-            any work); no input size; an exported model that does not reproduce the
-            checkpoint; an output file that exists and is not one hgloc exported.
-        CheckpointError: a bad checkpoint.
-    """
-
-    out = config.out
+def _check_targets(config: ExportConfig, files: dict) -> None:
+    """Refuse (before any work) missing ONNX packages, a missing --out, files hgloc did not write."""
     if "onnx" in config.formats and not _onnx_available():
         raise HglocError(
             "ONNX export needs the onnx and onnxscript packages: pip install 'hgloc[export]' "
             "(or pass --formats pt2 for the torch.export program only)"
         )
-    files = {"json": out / "model.json", "pt2": out / "model.pt2", "onnx": out / "model.onnx"}
-    ensure_dir(out, "--out folder", create=False)
+    ensure_dir(config.out, "--out folder", create=False)
     check_replaceable(files["json"], _is_our_json, "a model.json written by hgloc export")
     if "pt2" in config.formats:
         check_replaceable(files["pt2"], _is_pt2, "a torch.export program")
     if "onnx" in config.formats:
         check_replaceable(files["onnx"], _is_our_onnx, "an ONNX model written by hgloc export")
-    deploy, ckpt, where = build_deploy_model(config.checkpoint, config.input_size)
+
+
+def _exported(config: ExportConfig, deploy: DeployModel, ckpt: dict):
+    """Return ``(program, proto)`` (None where not asked for), checked against ``deploy``."""
     example = _example(deploy)
     with torch.no_grad():
         ref = deploy(example)
@@ -229,6 +219,27 @@ def export(config: ExportConfig) -> list[str]:
                 proto.SerializeToString(), providers=["CPUExecutionProvider"]
             )
             _check_close("model.onnx", session.run(None, {"image": example.numpy()}), ref)
+    return program, proto
+
+
+def export(config: ExportConfig) -> list[str]:
+    """Write the deployable model files of ``config``; return lines saying what was written.
+
+    Everything is built (and, with ``check``, compared with the checkpoint's own model on a
+    random image: 1e-4 on q and t) before the first file is written.
+
+    Raises:
+        HglocError: ONNX asked for without the ``onnx``/``onnxscript`` packages (checked before
+            any work); no input size; an exported model that does not reproduce the
+            checkpoint; an output file that exists and is not one hgloc exported.
+        CheckpointError: a bad checkpoint.
+    """
+
+    out = config.out
+    files = {"json": out / "model.json", "pt2": out / "model.pt2", "onnx": out / "model.onnx"}
+    _check_targets(config, files)
+    deploy, ckpt, where = build_deploy_model(config.checkpoint, config.input_size)
+    program, proto = _exported(config, deploy, ckpt)
     info = _model_json(config, deploy, ckpt, where, __version__)
     ensure_dir(out, "--out folder")
     lines = []

@@ -1,4 +1,5 @@
-"""Poses of image files: ``localize(checkpoint, images)``, one record per file, in order.
+"""Poses of image files: ``localize(LocalizeConfig(checkpoint=...), images)``, one record per
+file, in order.
 
 Every file is checked before it reaches the model, and a file that cannot be localized
 gives an ``{"image", "error"}`` record while the others go on. Refused:
@@ -50,7 +51,7 @@ from hgloc.evaluation.uncertainty import (
 )
 from hgloc.geometry import canonical_quaternion
 from hgloc.options import check_positive, option
-from hgloc.progress import progress, progress_option
+from hgloc.progress import as_mode, progress, progress_option
 
 __all__ = [
     "MAX_ASPECT",
@@ -94,16 +95,7 @@ def check_image(height: int, width: int, image_size: int, crop_size: tuple[int, 
     return None
 
 
-def localize(
-    checkpoint,
-    images: Iterable,
-    device: str = "auto",
-    *,
-    batch_size: int = 16,
-    samples: int = 0,
-    seed: int = 0,
-    progress: bool | str = False,
-) -> Iterator[dict]:
+def localize(config: LocalizeConfig, images: Iterable | None = None) -> Iterator[dict]:
     """Yield one record per image file, in the order given.
 
     A record is ``{"image": str, "q": [w, x, y, z], "t": [x, y, z]}``: the camera-to-world
@@ -121,84 +113,85 @@ def localize(
     batch (errors right away when no image is waiting). Batching does not change the poses.
 
     Args:
-        checkpoint: an hgloc checkpoint file.
-        images: image paths (a single path is accepted too).
-        device: ``auto``, ``cpu`` or ``cuda``.
-        batch_size: images per forward pass (>= 1).
-        samples: 0 (one plain pass) or the number of Monte Carlo dropout passes (>= 2).
-        seed: seed of the dropout masks.
-        progress: a :data:`hgloc.progress.PROGRESS_MODES` value or a bool (images done).
+        config: the checkpoint, ``device``, ``batch_size`` (images per forward pass),
+            ``samples`` (0: one plain pass, or the number of Monte Carlo dropout passes),
+            ``seed`` (of the dropout masks) and ``progress`` (images done); its ``format``
+            and ``output`` are :func:`run_localize`'s.
+        images: image paths (a single path is accepted too, and any iterable: records come
+            as they are done); default ``config.images``.
 
     Raises:
         CheckpointError: the checkpoint is missing, corrupt or does not match its model.
         HglocError: ``samples`` given for a model without dropout.
-        ValueError: ``batch_size`` < 1, ``samples`` 1 or negative.
     """
-    check_positive("batch_size", batch_size)
-    check_samples(samples)
+    images = config.images if images is None else images
     if isinstance(images, (str, os.PathLike)):
         images = [images]
-    return _localize(
-        checkpoint, images, device, batch_size=batch_size, samples=samples, seed=seed, show=progress
-    )
+    return _localize(config, images)
 
 
-def _localize(
-    checkpoint, images: Iterable, device: str, *, batch_size: int, samples: int, seed: int, show
-) -> Iterator[dict]:
+class _Batches:
+    """Records in input order, each pending image holding its crop until its batch runs."""
 
+    def __init__(self, model, samples: int, seed: int):
+        self.model, self.samples, self.seed = model, samples, seed
+        self.queue: list[dict] = []
+        self.crops: list[torch.Tensor] = []
+
+    def run(self) -> Iterator[dict]:
+        """Run the waiting crops through the model; yield every queued record, in order."""
+        if self.crops:
+            self._fill(*self._poses())
+        yield from self.queue
+        self.queue.clear()
+        self.crops.clear()
+
+    def _poses(self):
+        spread = None
+        with torch.no_grad():
+            if self.samples:
+                m = mc_dropout_pose(self.model, torch.cat(self.crops), self.samples, seed=self.seed)
+                q, t = m["q"], m["t"]
+                spread = (m["t_spread_m"].cpu(), m["r_spread_deg"].cpu())
+            else:
+                q, t = self.model(torch.cat(self.crops))
+        q, t = q.float().cpu(), t.float().cpu()
+        valid = torch.isfinite(q).all(-1) & torch.isfinite(t).all(-1)
+        valid &= q.abs().amax(-1) >= torch.finfo(q.dtype).tiny  # a zero q is no rotation
+        if bool(valid.any()):
+            q[valid] = canonical_quaternion(q[valid])
+        return q, t, valid.tolist(), spread
+
+    def _fill(self, q, t, ok: list[bool], spread) -> None:
+        pending = [rec for rec in self.queue if rec.pop("pending", False)]
+        for i, rec in enumerate(pending):
+            if not ok[i]:
+                rec["error"] = (
+                    "the model gave no valid pose (NaN, inf or a zero quaternion: a damaged checkpoint?)"
+                )
+                continue
+            rec["q"] = [round(float(v), 7) for v in q[i]]
+            rec["t"] = [round(float(v), 6) for v in t[i]]
+            if spread is not None:
+                rec["t_spread_m"] = round(float(spread[0][i]), 6)
+                rec["r_spread_deg"] = round(float(spread[1][i]), 6)
+
+
+def _localize(config: LocalizeConfig, images: Iterable) -> Iterator[dict]:
+
+    checkpoint = config.checkpoint
     ckpt = load_checkpoint(checkpoint)
-    dev = torch.device(resolve_device(device))
+    dev = torch.device(resolve_device(config.device))
     model = model_from_checkpoint(ckpt, checkpoint).to(dev)
     crop_size = tuple(int(v) for v in ckpt["crop_size"])
     image_size = int(ckpt["image_size"])
     augment = EvalTransform(crop_size, ckpt["stats"]["mean"], ckpt["stats"]["std"]).to(dev)
-    if samples and not dropout_layers(model):
+    if config.samples and not dropout_layers(model):
         raise HglocError(
             f"{checkpoint}: the model has no dropout layer; --samples (Monte Carlo dropout) needs one"
         )
-
-    # Records in input order; a pending image is a dict holding its crop until its batch runs.
-    queue: list[dict] = []
-    crops: list[torch.Tensor] = []
-
-    def run_batch() -> Iterator[dict]:
-        if crops:
-            spread = None
-            with torch.no_grad():
-                if samples:
-                    m = mc_dropout_pose(model, torch.cat(crops), samples, seed=seed)
-                    q, t = m["q"], m["t"]
-                    spread = (m["t_spread_m"].cpu(), m["r_spread_deg"].cpu())
-                else:
-                    q, t = model(torch.cat(crops))
-            q, t = q.float().cpu(), t.float().cpu()
-            valid = torch.isfinite(q).all(-1) & torch.isfinite(t).all(-1)
-            valid &= q.abs().amax(-1) >= torch.finfo(q.dtype).tiny  # a zero q is no rotation
-            if bool(valid.any()):
-                q[valid] = canonical_quaternion(q[valid])
-            ok = valid.tolist()
-            i = 0
-            for rec in queue:
-                if "pending" not in rec:
-                    continue
-                del rec["pending"]
-                if ok[i]:
-                    rec["q"] = [round(float(v), 7) for v in q[i]]
-                    rec["t"] = [round(float(v), 6) for v in t[i]]
-                    if spread is not None:
-                        rec["t_spread_m"] = round(float(spread[0][i]), 6)
-                        rec["r_spread_deg"] = round(float(spread[1][i]), 6)
-                else:
-                    rec["error"] = (
-                        "the model gave no valid pose (NaN, inf or a zero quaternion: a damaged checkpoint?)"
-                    )
-                i += 1
-        yield from queue
-        queue.clear()
-        crops.clear()
-
-    bar = progress(None, mode=show, desc="localize", unit="image", total=_length(images))
+    batches = _Batches(model, config.samples, config.seed)
+    bar = progress(None, mode=config.progress, desc="localize", unit="image", total=_length(images))
     for image in images:
         bar.update(1)
         rec: dict = {"image": str(image)}
@@ -210,18 +203,17 @@ def _localize(
             problem = check_image(*rgb.shape[-2:], image_size, crop_size)
             if problem is not None:
                 rec["error"] = problem
+        batches.queue.append(rec)
         if "error" in rec:
-            queue.append(rec)
-            if not crops:
-                yield from run_batch()
+            if not batches.crops:
+                yield from batches.run()
             continue
         x = resize_smaller_side(rgb.to(dev), image_size)
-        crops.append(augment(x[None]))
+        batches.crops.append(augment(x[None]))
         rec["pending"] = True
-        queue.append(rec)
-        if len(crops) >= batch_size:
-            yield from run_batch()
-    yield from run_batch()
+        if len(batches.crops) >= config.batch_size:
+            yield from batches.run()
+    yield from batches.run()
     bar.close()
 
 
@@ -238,7 +230,7 @@ class LocalizeConfig:
 
     checkpoint: Path = option(help="checkpoint file")
     images: tuple[Path, ...] = option(
-        positional=True, nargs="+", help="image files (PNG, JPEG or WebP)"
+        (), positional=True, nargs="+", help="image files (PNG, JPEG or WebP)"
     )
     device: str = option("auto", choices=DEVICES, help="device")
     batch_size: int = option(16, help="images per forward pass")
@@ -266,6 +258,9 @@ class LocalizeConfig:
         fix(self, "images", tuple(Path(p) for p in images))
         if self.output is not None:
             fix(self, "output", Path(self.output))
+        check_positive("batch_size", self.batch_size)
+        check_samples(self.samples)
+        fix(self, "progress", as_mode(self.progress))
         if self.format not in NAMED_FORMATS:
             raise ValueError(f"unknown format {self.format!r}: expected {', '.join(NAMED_FORMATS)}")
 
@@ -313,10 +308,7 @@ def run_localize(config: LocalizeConfig, *, stdout=None, stderr=None) -> tuple[i
     _check_names(config)
     if config.output is not None and config.output.is_dir():
         raise HglocError(f"--output {config.output} is a directory")
-    records = localize(
-        config.checkpoint, config.images, device=config.device, batch_size=config.batch_size,
-        samples=config.samples, seed=config.seed, progress=config.progress,
-    )  # fmt: skip
+    records = localize(config)
     failed = 0
 
     def poses():

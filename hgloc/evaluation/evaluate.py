@@ -1,6 +1,6 @@
 """Evaluation of checkpoints on a scene's test split, and the mean-pose baseline.
 
-``evaluate(checkpoint, data, scene=None, out=None) -> dict`` writes, into ``out``:
+``evaluate(EvalConfig(checkpoint=..., data=..., out=...)) -> dict`` writes, into ``out``:
 
 - ``summary.json`` (always first: a plot that cannot be drawn never costs the numbers),
 - ``errors.csv`` (per-frame errors and poses),
@@ -19,6 +19,7 @@ of ``N`` Monte Carlo dropout passes and its spread (:mod:`hgloc.evaluation.uncer
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -49,7 +50,7 @@ from hgloc.geometry import canonical_quaternion
 from hgloc.metrics import pose_errors, summarize
 from hgloc.options import check_positive, names, option
 from hgloc.paper import paper_row
-from hgloc.progress import PROGRESS_MODES, progress, progress_option
+from hgloc.progress import as_mode, progress, progress_option
 from hgloc.reporting.plots import eval_plots
 from hgloc.reporting.tables import is_our_table, results_table, write_table
 
@@ -113,10 +114,7 @@ class EvalConfig:
             raise ValueError(f"workers must be an integer >= 0, got {self.workers!r}")
         if self.device not in DEVICES:
             raise ValueError(f"unknown device {self.device!r}: expected {', '.join(DEVICES)}")
-        if self.progress not in PROGRESS_MODES and not isinstance(self.progress, bool):
-            raise ValueError(
-                f"unknown progress mode {self.progress!r}: expected {', '.join(PROGRESS_MODES)}"
-            )
+        fix(self, "progress", as_mode(self.progress))
 
     def jobs(self) -> list[tuple[Path, str | None, Path | None]]:
         """Return ``(checkpoint, scene or None, output folder or None)`` per evaluation."""
@@ -166,30 +164,28 @@ def predict(
     out: dict[str, list] = {k: [] for k in keys}
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers)
     for batch in progress_bar(loader, progress, "evaluate"):
-        x = augment(batch["image"].to(device))
-        q, t = model(x)
-        q1 = canonical_quaternion(q.float(), invalid="nan").cpu()
-        t1 = t.float().cpu()
-        if samples:
-            m = summarize_samples(*mc_dropout_forward(model, x, samples, seed=seed))
-            out["q_pred"].append(m["q"].cpu())
-            out["t_pred"].append(m["t"].cpu())
-            out["t_spread_m"].append(m["t_spread_m"].cpu())
-            out["r_spread_deg"].append(m["r_spread_deg"].cpu())
-            out["q_single"].append(q1)
-            out["t_single"].append(t1)
-        else:
-            out["q_pred"].append(q1)
-            out["t_pred"].append(t1)
-        for k in ("q", "t"):
-            out[f"{k}_true"].append(batch[k])
-        out["seq"].append(torch.as_tensor(batch["seq"]))
-        out["frame"].append(torch.as_tensor(batch["frame"]))
+        rows = _predict_batch(model, augment(batch["image"].to(device)), samples, seed)
+        rows.update(q_true=batch["q"], t_true=batch["t"], seq=torch.as_tensor(batch["seq"]),
+                    frame=torch.as_tensor(batch["frame"]))  # fmt: skip
+        for k, v in rows.items():
+            out[k].append(v)
     if was_training:
         model.train()
     if not out["q_pred"]:
         raise DataError("no frames to evaluate (empty split)")
     return {k: torch.cat(v) for k, v in out.items()}
+
+
+def _predict_batch(model, x: torch.Tensor, samples: int, seed: int) -> dict[str, torch.Tensor]:
+    """Return the predicted rows of one batch of crops ``x`` (CPU tensors, keys of :func:`predict`)."""
+    q, t = model(x)
+    q1 = canonical_quaternion(q.float(), invalid="nan").cpu()
+    t1 = t.float().cpu()
+    if not samples:
+        return {"q_pred": q1, "t_pred": t1}
+    m = summarize_samples(*mc_dropout_forward(model, x, samples, seed=seed))
+    return {"q_pred": m["q"].cpu(), "t_pred": m["t"].cpu(), "t_spread_m": m["t_spread_m"].cpu(),
+            "r_spread_deg": m["r_spread_deg"].cpu(), "q_single": q1, "t_single": t1}  # fmt: skip
 
 
 def progress_bar(iterable, mode, desc: str):
@@ -200,24 +196,14 @@ def progress_bar(iterable, mode, desc: str):
 # -- evaluation ------------------------------------------------------------------------------
 
 
-def evaluate(
-    checkpoint,
-    data,
-    scene: str | None = None,
-    out=None,
-    *,
-    batch_size: int = 64,
-    device: str = "auto",
-    workers: int = 0,
-    progress: bool | str = True,
-    samples: int = 0,
-    seed: int = 0,
-) -> dict:
-    """Evaluate a checkpoint on the test split of ``scene`` (default: the checkpoint's scene).
+def evaluate(config: EvalConfig) -> dict:
+    """Evaluate ``config``'s checkpoint on the test split of its scene (default: the checkpoint's).
 
-    Writes the files of the module docstring into ``out`` (when given; they are checked
-    before any work: none replaces a file hgloc did not write) and returns the summary:
-    the keys of :func:`hgloc.metrics.summarize` plus ``scene``, ``model``, ``checkpoint``,
+    ``config`` names one checkpoint and at most one scene (:func:`evaluate_many` runs
+    several); its ``table`` and ``baseline`` are :func:`evaluate_many`'s. Writes the files of
+    the module docstring into ``config.out`` (when given; they are checked before any work:
+    none replaces a file hgloc did not write) and returns the summary: the keys of
+    :func:`hgloc.metrics.summarize` plus ``scene``, ``model``, ``checkpoint``,
     ``pose_estimate`` and ``paper`` (the paper's Table 1 numbers for that scene and method,
     or None), with ``samples >= 2`` an ``uncertainty`` block
     (:func:`hgloc.evaluation.uncertainty.uncertainty_summary` plus the plain pass's medians), and, in the
@@ -226,33 +212,56 @@ def evaluate(
     Raises:
         CheckpointError, DataError: a bad checkpoint, or data that does not fit it.
         HglocError: an output file exists and is not hgloc's (nothing is written then).
-        ValueError: ``samples`` is 1 or negative.
+        ValueError: several checkpoints or scenes in ``config``.
     """
 
-    check_samples(samples)
+    jobs = config.jobs()
+    if len(jobs) != 1:
+        raise ValueError(
+            f"evaluate() takes one checkpoint and at most one scene, got {len(jobs)} "
+            "evaluations: use evaluate_many()"
+        )
+    ((checkpoint, scene, out),) = jobs
     if out is not None:
-        out = Path(out)
-        check_outputs(out, samples)
+        check_outputs(out, config.samples)
     ckpt = load_checkpoint(checkpoint)
     model = model_from_checkpoint(ckpt, checkpoint)
     scene = scene or ckpt["scene"]
-    dev = torch.device(resolve_device(device))
+    dev = torch.device(resolve_device(config.device))
+    ds = _test_split(config.data, scene, ckpt, checkpoint)
+    pred = predict(
+        model.to(dev), ds, tuple(ckpt["crop_size"]), ckpt["stats"]["mean"], ckpt["stats"]["std"],
+        dev, batch_size=config.batch_size, workers=config.workers, progress=config.progress,
+        samples=config.samples, seed=config.seed,
+    )  # fmt: skip
+    t_err, r_err = pose_errors(pred["q_pred"], pred["t_pred"], pred["q_true"], pred["t_true"])
+    summary = _summary(ckpt, checkpoint, scene, ds.manifest, t_err, r_err, config.samples)
+    if config.samples:
+        summary["uncertainty"] = _uncertainty(pred, t_err, r_err, config.samples, config.seed)
+    if out is not None:
+        summary["outputs"] = [str(p) for p in _write_outputs(out, summary, pred, t_err, r_err)]
+    return summary
+
+
+def _test_split(data, scene: str, ckpt: dict, checkpoint) -> ShardDataset:
+    """Return the test split of ``scene``, checked to have the checkpoint's smaller side."""
     ds = ShardDataset(data, scene, "test")
     if min(ds.image_size) != ckpt["image_size"]:
         raise DataError(
             f"{data}/{scene}: images have smaller side {min(ds.image_size)}, but {checkpoint} "
             f"was trained on smaller side {ckpt['image_size']}"
         )
-    pred = predict(
-        model.to(dev), ds, tuple(ckpt["crop_size"]), ckpt["stats"]["mean"], ckpt["stats"]["std"], dev,
-        batch_size=batch_size, workers=workers, progress=progress, samples=samples, seed=seed,
-    )  # fmt: skip
-    t_err, r_err = pose_errors(pred["q_pred"], pred["t_pred"], pred["q_true"], pred["t_true"])
+    return ds
 
-    name = ckpt["model_config"].get("name", "model")
-    summary = {
+
+def _summary(ckpt: dict, checkpoint, scene: str, manifest: dict, t_err, r_err, samples: int):
+    """Return the summary of one evaluation (without its uncertainty block and outputs)."""
+    # The translation unit of the prepared data ("m", or "model units" for an unscaled
+    # COLMAP model); the paper's row only for 7-Scenes, the data set it reports.
+    dataset = manifest.get("dataset", "7scenes")
+    return {
         "scene": scene,
-        "model": name,
+        "model": ckpt["model_config"].get("name", "model"),
         "model_config": ckpt["model_config"],
         "checkpoint": str(checkpoint),
         "epoch": ckpt.get("epoch"),
@@ -261,31 +270,25 @@ def evaluate(
             f"mean of {samples} Monte Carlo dropout passes" if samples else "one forward pass"
         ),
         **summarize(t_err, r_err),
-        # The translation unit of the prepared data ("m", or "model units" for an unscaled
-        # COLMAP model); the paper's row only for 7-Scenes, the data set it reports.
-        "dataset": ds.manifest.get("dataset", "7scenes"),
-        "units": ds.manifest.get("units", "m"),
-        "paper": (
-            paper_row(scene, ckpt["model_config"])
-            if ds.manifest.get("dataset", "7scenes") == "7scenes"
-            else None
-        ),
+        "dataset": dataset,
+        "units": manifest.get("units", "m"),
+        "paper": paper_row(scene, ckpt["model_config"]) if dataset == "7scenes" else None,
     }
-    if samples:
-        summary["uncertainty"] = _uncertainty(pred, t_err, r_err, samples, seed)
-    if out is not None:
-        ensure_dir(out, "--out folder")
-        # The summary first: a plot that cannot be drawn never costs the numbers.
-        write_summary(out / "summary.json", summary)
-        write_errors(out / "errors.csv", pred, t_err, r_err)
-        write_predictions(out / "predictions.txt", pred)
 
-        written = [out / "summary.json", out / "errors.csv", out / "predictions.txt"]
-        written += eval_plots(
-            out, f"{name} ({scene})", pred, t_err, r_err, summary.get("uncertainty")
-        )
-        summary["outputs"] = [str(p) for p in written]
-    return summary
+
+def _write_outputs(out: Path, summary: dict, pred: dict, t_err, r_err) -> list[Path]:
+    """Write an evaluation's files into ``out``; return them."""
+    ensure_dir(out, "--out folder")
+    # The summary first: a plot that cannot be drawn never costs the numbers.
+    write_summary(out / "summary.json", summary)
+    write_errors(out / "errors.csv", pred, t_err, r_err)
+    write_predictions(out / "predictions.txt", pred)
+    write_predictions(out / "estimates.txt", pred, "world_to_cam", warn=False)
+    written = [
+        out / name for name in ("summary.json", "errors.csv", "predictions.txt", "estimates.txt")
+    ]
+    title = f"{summary['model']} ({summary['scene']})"
+    return written + eval_plots(out, title, pred, t_err, r_err, summary.get("uncertainty"))
 
 
 def _uncertainty(pred: dict, t_err, r_err, samples: int, seed: int) -> dict:
@@ -325,11 +328,9 @@ def evaluate_many(
             check_outputs(out, config.samples)
     summaries = []
     for ckpt, scene, out in jobs:
-        s = evaluate(
-            ckpt, config.data, scene, out, batch_size=config.batch_size, device=config.device,
-            workers=config.workers, progress=config.progress, samples=config.samples,
-            seed=config.seed,
-        )  # fmt: skip
+        one = dataclasses.replace(config, checkpoint=(ckpt,), scene=None if scene is None
+                                  else (scene,), out=out, table=None, baseline=False)  # fmt: skip
+        s = evaluate(one)
         summaries.append(s)
         if on_result is not None:
             on_result(s)

@@ -6,6 +6,7 @@
 - ``errors.csv``: per-frame errors and poses (:func:`write_errors`; :func:`is_our_errors_csv`),
 - ``predictions.txt``: the predicted poses as a pose list of :mod:`hgloc.data.readers.posefile`, named
   like the 7-Scenes files (:func:`write_predictions`, :func:`frame_name`; :func:`is_our_pose_list`),
+- ``estimates.txt``: the same poses world-to-camera (the visual-localization benchmark's format),
 - the plots of :func:`hgloc.reporting.plots.eval_plots` (recognised by :func:`hgloc.reporting.plots.is_our_png`).
 
 :func:`output_files` lists them all with their recognisers, and :func:`check_outputs` checks,
@@ -98,6 +99,7 @@ def output_files(samples: int = 0) -> dict[str, tuple[Callable[[Path], bool], st
         "summary.json": (is_our_summary, "an hgloc evaluation summary"),
         "errors.csv": (is_our_errors_csv, "an hgloc errors.csv"),
         "predictions.txt": (is_our_pose_list, "a pose list"),
+        "estimates.txt": (is_our_pose_list, "a pose list"),
         "cdf.png": png,
         "hist.png": png,
         "trajectory.png": png,
@@ -177,16 +179,22 @@ def frame_name(seq: int, frame: int) -> str:
     return f"{sequence_dirname(int(seq))}/{frame_stem(int(frame))}.color.png"
 
 
-def write_predictions(path: Path, pred: dict) -> int:
-    """Write ``predictions.txt``: the finite predicted poses as a camera-to-world pose list.
+def write_predictions(
+    path: Path, pred: dict, convention: str = "cam_to_world", *, warn: bool = True
+) -> int:
+    """Write the finite predicted poses as a pose list; return the number of poses written.
 
-    Frames without a finite predicted pose are left out, with a warning (attributed to the
-    caller of :func:`hgloc.evaluation.evaluate.evaluate`). Returns the number of poses written.
+    ``predictions.txt`` is camera-to-world (hgloc's convention); ``estimates.txt`` is the same
+    poses world-to-camera (``convention="world_to_cam"``), the visual-localization benchmark's
+    format, ready for ``hgloc score`` or that benchmark's own evaluator. Names are
+    ``seq-XX/frame-XXXXXX.color.png``. Frames without a finite predicted pose are left out,
+    with a warning (attributed to the caller of :func:`hgloc.evaluation.evaluate.evaluate`)
+    unless ``warn`` is false (the second file of the same poses).
     """
 
     q, t = pred["q_pred"], pred["t_pred"]
     ok = torch.isfinite(q).all(-1) & torch.isfinite(t).all(-1)
-    if not bool(ok.all()):
+    if warn and not bool(ok.all()):
         warnings.warn(
             f"{path}: {int((~ok).sum())} frame(s) without a finite predicted pose are left out",
             stacklevel=3,
@@ -200,4 +208,4 @@ def write_predictions(path: Path, pred: dict) -> int:
         for i in torch.nonzero(ok).flatten().tolist()
     ]
     check_replaceable(path, is_our_pose_list, "a pose list")
-    return write_poses(path, records, "cam_to_world", "txt")
+    return write_poses(path, records, convention, "txt")

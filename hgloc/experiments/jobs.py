@@ -94,94 +94,111 @@ def run_jobs(
     """
     if max_jobs < 1:
         raise HglocError(f"--jobs must be at least 1, got {max_jobs}")
-    pending = list(jobs)
-    running: dict[subprocess.Popen, tuple[Job, str | None, float, object]] = {}
-    load = {g: 0 for g in gpus}
-    failed: list[tuple[Job, int]] = []
-    preempted: list[Job] = []
-    forwarded = False
+    pool = _Pool(list(jobs), gpus, say)
+    with StopSignals(on_second=pool.kill, what="the recipe's trainings") as stop:
+        forwarded = False
+        while pool.running or (pool.pending and not (stop.requested or pool.failed)):
+            if stop.requested and not forwarded:
+                forwarded = True
+                pool.kill()  # each child: finish the step, write last.pt, exit 75
+            while (pool.pending and len(pool.running) < max_jobs
+                   and not (stop.requested or pool.failed)):  # fmt: skip
+                pool.start(pool.pending.pop(0))
+            finished = [p for p in pool.running if p.poll() is not None]
+            for proc in finished:
+                pool.finish(proc)
+            if pool.running and not finished:
+                time.sleep(0.1)
+    pool.raise_outcome(stop)
 
-    def kill_children() -> None:
-        for proc in list(running):
+
+class _Pool:
+    """The state of :func:`run_jobs`: waiting jobs, running children, the GPUs' load, outcomes."""
+
+    def __init__(self, pending: list[Job], gpus: Sequence[str], say: Callable):
+        self.pending, self.gpus, self.say = pending, list(gpus), say
+        self.running: dict[subprocess.Popen, tuple[Job, str | None, float, object]] = {}
+        self.load = {g: 0 for g in self.gpus}
+        self.failed: list[tuple[Job, int]] = []
+        self.preempted: list[Job] = []
+
+    def kill(self) -> None:
+        """Send SIGTERM to every running child."""
+        for proc in list(self.running):
             try:
                 proc.send_signal(signal.SIGTERM)
             except OSError:
                 pass
 
-    with StopSignals(on_second=kill_children, what="the recipe's trainings") as stop:
-        while running or (pending and not (stop.requested or failed)):
-            if stop.requested and not forwarded:
-                forwarded = True
-                kill_children()  # each child: finish the step, write last.pt, exit 75
-            while pending and len(running) < max_jobs and not (stop.requested or failed):
-                job = pending.pop(0)
-                gpu = min(gpus, key=lambda g: load[g]) if gpus else None
-                env = {
-                    **os.environ,
-                    "PYTHONUNBUFFERED": "1",
-                    PARENT_ENV: str(os.getpid()),
-                    **job.env,
-                }
-                if gpu is not None:
-                    env["CUDA_VISIBLE_DEVICES"] = gpu
-                    load[gpu] += 1
-                job.log.parent.mkdir(parents=True, exist_ok=True)
-                log = open(job.log, "ab")
-                proc = subprocess.Popen(
-                    job.argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                    env=env, start_new_session=True,
-                )  # fmt: skip
-                running[proc] = (job, gpu, time.perf_counter(), log)
-                where = f"GPU {gpu}" if gpu is not None else "no GPU assigned"
-                say(f"[{job.name}] started ({where}, pid {proc.pid}); output: {job.log}")
-            finished = [p for p in running if p.poll() is not None]
-            for proc in finished:
-                job, gpu, t0, log = running.pop(proc)
-                log.close()
-                if gpu is not None:
-                    load[gpu] -= 1
-                rc, took = proc.returncode, time.perf_counter() - t0
-                if rc == 0:
-                    say(f"[{job.name}] finished in {took:.1f} s")
-                    if job.on_done is not None:
-                        try:
-                            job.on_done()
-                        except HglocError as err:
-                            say(f"[{job.name}] error: {err}")
-                            failed.append((job, err.exit_code))
-                elif rc == EXIT_PREEMPTED:
-                    say(f"[{job.name}] stopped after writing last.pt (exit {rc})")
-                    preempted.append(job)
-                else:
-                    say(f"[{job.name}] failed with exit code {rc}; the end of {job.log}:")
-                    for line in _tail(job.log):
-                        say(f"[{job.name}]   {line}")
-                    failed.append((job, rc))
-            if running and not finished:
-                time.sleep(0.1)
-    if failed:
-        job, rc = failed[0]
-        err = HglocError(
-            f"{len(failed)} training(s) failed, first {job.name} (exit {rc}; see {job.log})"
-            + (f"; {len(pending)} not started" if pending else "")
-        )
-        err.exit_code = rc if rc > 0 else 1
-        raise err
-    if preempted or stop.requested:
-        stopped = ", ".join(j.name for j in preempted) or "none was running"
-        raise Preempted(
-            f"stopped by {stop.name if stop.requested else 'a signal to the trainings'}; "
-            f"stopped trainings (last.pt written): {stopped}. Rerun the same command to "
-            "resume them"
-        )
+    def start(self, job: Job) -> None:
+        """Start ``job`` on the least loaded GPU, its output appended to ``job.log``."""
+        gpu = min(self.gpus, key=lambda g: self.load[g]) if self.gpus else None
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid()), **job.env}
+        if gpu is not None:
+            env["CUDA_VISIBLE_DEVICES"] = gpu
+            self.load[gpu] += 1
+        job.log.parent.mkdir(parents=True, exist_ok=True)
+        log = open(job.log, "ab")
+        proc = subprocess.Popen(
+            job.argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            env=env, start_new_session=True,
+        )  # fmt: skip
+        self.running[proc] = (job, gpu, time.perf_counter(), log)
+        where = f"GPU {gpu}" if gpu is not None else "no GPU assigned"
+        self.say(f"[{job.name}] started ({where}, pid {proc.pid}); output: {job.log}")
+
+    def finish(self, proc: subprocess.Popen) -> None:
+        """Record the outcome of the exited child ``proc`` (running ``on_done`` after success)."""
+        job, gpu, t0, log = self.running.pop(proc)
+        log.close()
+        if gpu is not None:
+            self.load[gpu] -= 1
+        rc, took, say = proc.returncode, time.perf_counter() - t0, self.say
+        if rc == 0:
+            say(f"[{job.name}] finished in {took:.1f} s")
+            if job.on_done is not None:
+                try:
+                    job.on_done()
+                except HglocError as err:
+                    say(f"[{job.name}] error: {err}")
+                    self.failed.append((job, err.exit_code))
+        elif rc == EXIT_PREEMPTED:
+            say(f"[{job.name}] stopped after writing last.pt (exit {rc})")
+            self.preempted.append(job)
+        else:
+            say(f"[{job.name}] failed with exit code {rc}; the end of {job.log}:")
+            for line in _tail(job.log):
+                say(f"[{job.name}]   {line}")
+            self.failed.append((job, rc))
+
+    def raise_outcome(self, stop) -> None:
+        """Raise what ended the jobs early: a failure, else a stop signal (nothing when all ran)."""
+        if self.failed:
+            job, rc = self.failed[0]
+            err = HglocError(
+                f"{len(self.failed)} training(s) failed, first {job.name} (exit {rc}; see "
+                f"{job.log})" + (f"; {len(self.pending)} not started" if self.pending else "")
+            )
+            err.exit_code = rc if rc > 0 else 1
+            raise err
+        if self.preempted or stop.requested:
+            stopped = ", ".join(j.name for j in self.preempted) or "none was running"
+            raise Preempted(
+                f"stopped by {stop.name if stop.requested else 'a signal to the trainings'}; "
+                f"stopped trainings (last.pt written): {stopped}. Rerun the same command to "
+                "resume them"
+            )
 
 
-def train_jobs(args, data, items, on_done: Callable | None = None) -> None:
+def train_jobs(config, data, items, on_done: Callable | None = None) -> None:
     """Train recipe runs as ``--jobs`` children: ``items`` are ``(scene, variant, run)``.
+
+    ``config`` is the recipe's :class:`~hgloc.experiments.recipe.RecipeConfig` (its
+    ``jobs``, ``gpus`` and ``device`` decide where the children run).
 
     Each child is ``python -m hgloc train`` with the configuration
     :func:`hgloc.experiments.recipe.train_variant` would use (resuming a run that has a
-    ``last.pt``), without progress bars, its output in ``RUN/train.log``. Runs with a
+    ``last.pt``), with ``--progress off``, its output in ``RUN/train.log``. Runs with a
     ``final.pt`` are skipped. ``on_done(scene, variant, run)`` runs in this process when a
     child succeeds (the recipes evaluate there while the other children train).
     """
@@ -189,11 +206,11 @@ def train_jobs(args, data, items, on_done: Callable | None = None) -> None:
     for scene, variant, run in items:
         if (Path(run) / "final.pt").exists():
             continue
-        config = dataclasses.replace(
-            train_config(args, data, scene, variant, Path(run)), progress=False
+        child = dataclasses.replace(
+            train_config(config, data, scene, variant, Path(run)), progress="off"
         )
-        argv = [sys.executable, "-m", "hgloc", "train", *train_argv(config)]
+        argv = [sys.executable, "-m", "hgloc", "train", *train_argv(child)]
         done = None if on_done is None else (lambda s=scene, v=variant, r=run: on_done(s, v, r))
         jobs.append(Job(f"{variant.label}/{scene}", argv, Path(run) / "train.log", on_done=done))
-    gpus = [] if args.device == "cpu" else visible_gpus(getattr(args, "gpus", None))
-    run_jobs(jobs, getattr(args, "jobs", 1), gpus)
+    gpus = [] if config.device == "cpu" else visible_gpus(config.gpus)
+    run_jobs(jobs, config.jobs, gpus)

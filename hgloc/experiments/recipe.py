@@ -21,14 +21,17 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.data.prepare.schema import list_prepared_scenes
 from hgloc.devices import DEVICES
 from hgloc.errors import HglocError, Preempted
-from hgloc.evaluation.evaluate import evaluate
+from hgloc.evaluation.evaluate import EvalConfig, evaluate
 from hgloc.experiments.jobs import train_jobs
-from hgloc.experiments.variants import Variant, train_config
-from hgloc.options import add_options, option, parse_size
+from hgloc.experiments.variants import SMOKE_EPOCHS, SMOKE_TRAIN, Variant, train_config
+from hgloc.options import add_options, from_args, option, parse_size
+from hgloc.paper import BATCH_SIZE, CROP_SIZE, EPOCHS
+from hgloc.progress import progress_option
 from hgloc.reporting.plots import bar_plot
 from hgloc.reporting.tables import variants_table
 from hgloc.synth import synth_scene
@@ -38,6 +41,7 @@ from hgloc.training.train import train
 
 __all__ = [
     "RecipeConfig",
+    "evaluate_run",
     "recipe_parser",
     "protocol_note",
     "resolve_data",
@@ -50,22 +54,29 @@ __all__ = [
 
 @dataclass(frozen=True)
 class RecipeConfig:
-    """The options every recipe shares (its ``--help``); recipes add their own flags."""
+    """The options every recipe shares (its ``--help``); a recipe with flags of its own
+    subclasses it (``recipes/beta_grid.py``'s ``--betas``) and passes the subclass to
+    :func:`run_recipe`. ``None`` settings mean the paper's value, or ``--smoke``'s: the
+    ``resolved_*`` methods say which."""
 
     out: Path = option(help="output folder (runs, table, plot)")
     data: Path = option(Path("cache/7scenes"), help="folder written by 'hgloc prepare'")
     scenes: str | None = option(None, help="comma-separated scenes (default: every prepared scene)")
     epochs: int | None = option(
-        None, help="epochs per run (default: the paper's 120; 1 with --smoke)"
+        None, help=f"epochs per run (default: the paper's {EPOCHS}; {SMOKE_EPOCHS} with --smoke)"
     )
     device: str = option("auto", choices=DEVICES, help="device")
     workers: int = option(4, help="DataLoader workers")
     encoder_weights: str = option("imagenet", help="imagenet, none, or a state-dict file")
     seed: int = option(0, help="random seed")
     crop_size: tuple[int, int] | None = option(
-        None, parse=parse_size, help="crop N or HxW (default: 224; 32 with --smoke)"
+        None,
+        parse=parse_size,
+        help=f"crop N or HxW (default: {CROP_SIZE}; {SMOKE_TRAIN['crop_size'][0]} with --smoke)",
     )
-    batch_size: int | None = option(None, help="batch size (default: 40; 8 with --smoke)")
+    batch_size: int | None = option(
+        None, help=f"batch size (default: {BATCH_SIZE}; {SMOKE_TRAIN['batch_size']} with --smoke)"
+    )
     image_size: int = option(32, help="with --smoke: smaller side of the prepared synthetic images")
     precision: str = option(
         "auto",
@@ -78,7 +89,7 @@ class RecipeConfig:
         choices=LAYOUTS,
         help="with --smoke: the dataset layout the synthetic scene is written in and read from",
     )
-    progress: bool = option(True, help="hide progress bars")
+    progress: str = progress_option(no_progress=True)
     jobs: int = option(
         1,
         help="trainings at once, each a separate 'hgloc train' process with its output in "
@@ -92,41 +103,87 @@ class RecipeConfig:
     )
     compile: bool = option(False, help="torch.compile each model (see 'hgloc train --help')")
 
+    def __post_init__(self):
+        fix = object.__setattr__
+        fix(self, "out", Path(self.out))
+        fix(self, "data", Path(self.data))
 
-def recipe_parser(description: str, precision: str = "auto") -> argparse.ArgumentParser:
-    """Return the argument parser every recipe shares (``precision``: its ``--precision`` default)."""
+    def resolved_epochs(self) -> int:
+        """Return the epochs per run: ``epochs``, else the paper's, or ``--smoke``'s."""
+        return self.epochs or (SMOKE_EPOCHS if self.smoke else EPOCHS)
+
+    def resolved_crop_size(self) -> tuple[int, int]:
+        """Return the crop: ``crop_size``, else the paper's, or ``--smoke``'s."""
+        if self.crop_size is not None:
+            return tuple(self.crop_size)
+        return tuple(SMOKE_TRAIN["crop_size"]) if self.smoke else (CROP_SIZE, CROP_SIZE)
+
+    def resolved_batch_size(self) -> int:
+        """Return the batch size: ``batch_size``, else the paper's, or ``--smoke``'s."""
+        if self.batch_size is not None:
+            return self.batch_size
+        return SMOKE_TRAIN["batch_size"] if self.smoke else BATCH_SIZE
+
+    def resolved_encoder_weights(self) -> str | None:
+        """Return the encoder weights as TrainConfig takes them (``none`` is None)."""
+        return None if str(self.encoder_weights).lower() == "none" else self.encoder_weights
+
+    def scene_list(self) -> list[str]:
+        """Return the scenes given by ``scenes`` (empty: every prepared scene)."""
+        return [s for s in (self.scenes or "").split(",") if s]
+
+    def eval_device(self) -> str:
+        """Return the device of the evaluations: ``cpu`` when training on CPU, else ``auto``."""
+        return "cpu" if self.device == "cpu" else "auto"
+
+
+def recipe_parser(
+    description: str, precision: str = "auto", config_class: type[RecipeConfig] = RecipeConfig
+) -> argparse.ArgumentParser:
+    """Return the argument parser of a recipe: the options of ``config_class`` (every recipe's
+    :class:`RecipeConfig` and the recipe's own), ``precision`` its ``--precision`` default."""
     p = argparse.ArgumentParser(
         description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
     )
-    return add_options(p, RecipeConfig, defaults={"precision": precision})
+    return add_options(p, config_class, defaults={"precision": precision})
 
 
-def resolve_data(args: argparse.Namespace) -> tuple[Path, list[str]]:
+def resolve_data(config: RecipeConfig) -> tuple[Path, list[str]]:
     """Return ``(data_dir, scenes)``; with ``--smoke``, render and prepare a tiny scene first."""
-    if args.smoke:
-        # --smoke-layout (when the recipe has it): the dataset layout of the smoke scene.
-        layout = getattr(args, "smoke_layout", None) or "7scenes"
-        suffix = "" if layout == "7scenes" else f"-{layout}"
-        raw, data = args.out / f"smoke-raw{suffix}", args.out / f"smoke-data{suffix}"
-        markers = {"7scenes": "TestSplit.txt", "cambridge": "dataset_test.txt"}
-        marker = markers.get(layout, "test_images.txt")
-        if not (raw / "smokeroom" / marker).exists():
-            synth_scene(raw, scene="smokeroom", train_seqs=(1,), test_seqs=(2,), frames=10, seed=args.seed,
-                        image_size=(48, 64), progress=False, layout=layout, overwrite=True)  # fmt: skip
-        listed = layout in ("colmap", "poses")
-        split = {"test_list": raw / "smokeroom" / "test_images.txt"} if listed else {}
-        root = raw / "smokeroom" if split else raw
-        prepare(root, data, ["smokeroom"], format=layout, workers=0, image_size=args.image_size,
-                progress=False, **split)  # fmt: skip
-        return data, ["smokeroom"]
-
-    scenes = [s for s in (args.scenes or "").split(",") if s] or list_prepared_scenes(args.data)
+    if config.smoke:
+        return _smoke_data(config), ["smokeroom"]
+    scenes = config.scene_list() or list_prepared_scenes(config.data)
     if not scenes:
-        raise SystemExit(f"no prepared scene in {args.data}: run 'hgloc prepare' first")
-    return args.data, scenes
+        raise SystemExit(f"no prepared scene in {config.data}: run 'hgloc prepare' first")
+    return config.data, scenes
 
 
-def train_variant(args: argparse.Namespace, data: Path, scene: str, variant: Variant, run: Path):
+def _smoke_data(config: RecipeConfig) -> Path:
+    """Render the ``--smoke`` scene in ``--smoke-layout`` and prepare it; return the data folder."""
+    layout = config.smoke_layout
+    suffix = "" if layout == "7scenes" else f"-{layout}"
+    raw, data = config.out / f"smoke-raw{suffix}", config.out / f"smoke-data{suffix}"
+    markers = {"7scenes": "TestSplit.txt", "cambridge": "dataset_test.txt"}
+    marker = markers.get(layout, "test_images.txt")
+    if not (raw / "smokeroom" / marker).exists():
+        synth_scene(raw, scene="smokeroom", train_seqs=(1,), test_seqs=(2,), frames=10,
+                    seed=config.seed, image_size=(48, 64), progress="off", layout=layout,
+                    overwrite=True)  # fmt: skip
+    listed = layout in ("colmap", "poses")
+    split = {"test_list": raw / "smokeroom" / "test_images.txt"} if listed else {}
+    root = raw / "smokeroom" if split else raw
+    prepare(PrepareConfig(root=root, out=data, scenes=["smokeroom"], format=layout, workers=0,
+                          image_size=config.image_size, progress="off", **split))  # fmt: skip
+    return data
+
+
+def evaluate_run(config: RecipeConfig, data: Path, scene: str, run: Path) -> dict:
+    """Evaluate ``run``'s ``final.pt`` on ``scene``'s test split into ``run/eval``; return the summary."""
+    return evaluate(EvalConfig(checkpoint=run / "final.pt", data=data, scene=scene,
+                               out=run / "eval", device=config.eval_device(), progress="off"))  # fmt: skip
+
+
+def train_variant(config: RecipeConfig, data: Path, scene: str, variant: Variant, run: Path):
     """Train ``variant`` on ``scene`` into ``run`` unless its ``final.pt`` exists; return ``run``.
 
     Raises:
@@ -138,7 +195,7 @@ def train_variant(args: argparse.Namespace, data: Path, scene: str, variant: Var
         return run
     print(f"train {variant.label}/{scene} -> {run}", flush=True)
     try:
-        return train(train_config(args, data, scene, variant, run))
+        return train(train_config(config, data, scene, variant, run))
     except Preempted as err:
         raise Preempted(f"{err}\n(or rerun this recipe: it resumes every unfinished run)") from None
 
@@ -154,7 +211,7 @@ def protocol_note(summaries: Sequence[dict]) -> str:
     )
 
 
-def run_variants(args: argparse.Namespace, variants: Sequence[Variant]) -> list[dict]:
+def run_variants(config: RecipeConfig, variants: Sequence[Variant]) -> list[dict]:
     """Train and evaluate every variant on every scene (skipping finished runs); return summaries.
 
     Each summary gains ``variant`` (the label). Runs live in ``OUT/runs/<label>/<scene>``.
@@ -162,22 +219,18 @@ def run_variants(args: argparse.Namespace, variants: Sequence[Variant]) -> list[
     (:func:`hgloc.experiments.jobs.train_jobs`), each evaluated here as soon as it finishes.
     """
 
-    data, scenes = resolve_data(args)
-    device = "cpu" if args.device == "cpu" else "auto"
-    runs = [(v, s, args.out / "runs" / v.label / s) for v in variants for s in scenes]
+    data, scenes = resolve_data(config)
+    runs = [(v, s, config.out / "runs" / v.label / s) for v in variants for s in scenes]
 
     fresh = {}  # run -> summary of the runs evaluated just now
 
-    def evaluate_run(scene, variant, run) -> dict:
-        summary = evaluate(
-            run / "final.pt", data, scene, run / "eval", device=device, progress=False
-        )
-        fresh[run] = summary
-        return summary
+    def evaluate_fresh(scene, variant, run) -> dict:
+        fresh[run] = evaluate_run(config, data, scene, run)
+        return fresh[run]
 
-    if getattr(args, "jobs", 1) > 1:
+    if config.jobs > 1:
         todo = [(s, v, r) for v, s, r in runs if not (r / "eval" / "summary.json").exists()]
-        train_jobs(args, data, todo, on_done=evaluate_run)
+        train_jobs(config, data, todo, on_done=evaluate_fresh)
     summaries = []
     for variant, scene, run in runs:
         done = run / "eval" / "summary.json"
@@ -187,8 +240,8 @@ def run_variants(args: argparse.Namespace, variants: Sequence[Variant]) -> list[
             summary = json.loads(done.read_text())
             print(f"skip {variant.label}/{scene}: done ({done})")
         else:
-            train_variant(args, data, scene, variant, run)
-            summary = evaluate_run(scene, variant, run)
+            train_variant(config, data, scene, variant, run)
+            summary = evaluate_fresh(scene, variant, run)
         summaries.append({**summary, "variant": variant.label})
     return summaries
 
@@ -218,8 +271,8 @@ def _bar_plot(path: Path, title: str, summaries: Sequence[dict]) -> None:
 
 
 def run_recipe(
-    doc: str, name: str, title: str, variants, *, argv=None, add_arguments=None, markdown=None,
-    precision: str = "auto", run=None,
+    doc: str, name: str, title: str, variants, *, argv=None, markdown=None,
+    precision: str = "auto", run=None, config_class: type[RecipeConfig] = RecipeConfig,
 ) -> Path:  # fmt: skip
     """Parse a recipe's arguments, run its variants and write its report; return the table path.
 
@@ -227,25 +280,24 @@ def run_recipe(
         doc: the recipe's docstring (its first line is the ``--help`` description).
         name: file stem of the outputs (``OUT/<name>.md``, ``OUT/<name>.png``).
         title: the plot's title.
-        variants: ``args -> list[Variant]``.
+        variants: ``config -> list[Variant]``.
         argv: arguments (default: ``sys.argv[1:]``).
-        add_arguments: optional ``parser -> None`` adding recipe-specific flags.
         markdown: optional ``summaries -> str`` replacing the default table.
         precision: the recipe's ``--precision`` default.
-        run: optional ``(args, variants) -> summaries`` replacing :func:`run_variants`.
+        run: optional ``(config, variants) -> summaries`` replacing :func:`run_variants`.
+        config_class: the recipe's settings, :class:`RecipeConfig` or a subclass declaring
+            the recipe's own flags with :func:`hgloc.options.option`.
 
     Library errors (bad data, bad settings) end the recipe with one line on stderr and
     the error's exit code, not a traceback.
     """
 
-    parser = recipe_parser(doc.strip().splitlines()[0], precision=precision)
-    if add_arguments is not None:
-        add_arguments(parser)
-    args = parser.parse_args(argv)
+    parser = recipe_parser(doc.strip().splitlines()[0], precision, config_class)
+    config = from_args(config_class, parser.parse_args(argv))
     try:
-        summaries = (run or run_variants)(args, variants(args))
+        summaries = (run or run_variants)(config, variants(config))
         md, png = write_report(
-            args.out, name, title, summaries, markdown(summaries) if markdown else None
+            config.out, name, title, summaries, markdown(summaries) if markdown else None
         )
     except HglocError as err:
         print(f"{name}: error: {err}", file=sys.stderr)

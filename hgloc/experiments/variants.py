@@ -9,7 +9,7 @@ from pathlib import Path
 
 from hgloc.training.config import TrainConfig
 
-__all__ = ["SMOKE_MODEL", "SMOKE_TRAIN", "Variant", "train_config"]
+__all__ = ["SMOKE_EPOCHS", "SMOKE_MODEL", "SMOKE_TRAIN", "Variant", "train_config"]
 
 
 @dataclass(frozen=True)
@@ -32,24 +32,30 @@ SMOKE_TRAIN = {
     "eval_every": 0,
 }
 SMOKE_MODEL = {"hidden": 64}
+#: ``--smoke``: epochs per run unless ``--epochs`` is given.
+SMOKE_EPOCHS = 1
 
 
-def train_config(args, data: Path, scene: str, variant: Variant, run: Path) -> TrainConfig:
+def train_config(config, data: Path, scene: str, variant: Variant, run: Path) -> TrainConfig:
     """Return the training configuration of ``variant`` on ``scene`` in ``run`` (resuming a
-    ``last.pt`` left there), as the recipe's options give it."""
+    ``last.pt`` left there), as the recipe's options give it.
+
+    ``config`` is the recipe's :class:`~hgloc.experiments.recipe.RecipeConfig`. A crop or
+    batch size given on the command line wins over the variant's and ``--smoke``'s.
+    """
 
     options, overrides = dict(variant.options), dict(variant.train)
-    if args.smoke:
+    if config.smoke:
         options = {**SMOKE_MODEL, **options}
         overrides = {**SMOKE_TRAIN, **overrides}
-    weights = None if str(args.encoder_weights).lower() == "none" else args.encoder_weights
     base = dict(
         data=str(data), scene=scene, out=str(run), model=variant.model, model_options=options,
-        epochs=args.epochs or (1 if args.smoke else 120), encoder_weights=weights, device=args.device,
-        workers=args.workers, seed=args.seed, precision=args.precision, progress=args.progress,
-        compile=getattr(args, "compile", False),
+        epochs=config.resolved_epochs(), encoder_weights=config.resolved_encoder_weights(),
+        crop_size=config.resolved_crop_size(), batch_size=config.resolved_batch_size(),
+        device=config.device, workers=config.workers, seed=config.seed,
+        precision=config.precision, progress=config.progress, compile=config.compile,
     )  # fmt: skip
-    given = {"crop_size": args.crop_size, "batch_size": args.batch_size}
+    given = {"crop_size": config.crop_size, "batch_size": config.batch_size}
     # An interrupted run continues from its last.pt instead of starting over; a folder a
     # run died in before its first last.pt is started afresh.
     resume = (run / "last.pt").exists()

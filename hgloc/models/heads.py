@@ -22,6 +22,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from hgloc.models.decoder import conv_relu_bn, xavier_init
+from hgloc.paper import CROP_SIZE, DROPOUT, HIDDEN
 
 __all__ = ["HEADS", "ConvHead", "GlobalPoolHead", "PoseRegressor", "SPPHead"]
 
@@ -42,7 +43,10 @@ class ConvHead(nn.Module):
     """
 
     def __init__(
-        self, in_channels: int, input_size: Sequence[int] = (224, 224), channels: int = 32
+        self,
+        in_channels: int,
+        input_size: Sequence[int] = (CROP_SIZE, CROP_SIZE),
+        channels: int = 32,
     ) -> None:
         super().__init__()
         h, w = input_size
@@ -109,7 +113,7 @@ class PoseRegressor(nn.Module):
         dropout: dropout probability after it (the paper: 0.5).
     """
 
-    def __init__(self, in_features: int, hidden: int = 2048, dropout: float = 0.5) -> None:
+    def __init__(self, in_features: int, hidden: int = HIDDEN, dropout: float = DROPOUT) -> None:
         super().__init__()
         self.fc = nn.Linear(in_features, hidden)
         self.bn = nn.BatchNorm1d(hidden)

@@ -24,6 +24,7 @@ from hgloc.models.encoder import ResNet34Encoder
 from hgloc.models.heads import HEADS, ConvHead, GlobalPoolHead, PoseRegressor, SPPHead
 from hgloc.models.pose import PoseModel
 from hgloc.options import check_positive
+from hgloc.paper import CROP_SIZE, DROPOUT, HIDDEN
 
 __all__ = [
     "PRESETS",
@@ -241,7 +242,12 @@ def describe_presets(input_size: Sequence[int] = (224, 224)) -> list[dict[str, A
 
 # ---- presets ---------------------------------------------------------------------------------
 
-_COMMON = {"weights": "imagenet", "dropout": 0.5, "hidden": 2048, "input_size": (224, 224)}
+_COMMON = {
+    "weights": "imagenet",
+    "dropout": DROPOUT,
+    "hidden": HIDDEN,
+    "input_size": (CROP_SIZE, CROP_SIZE),
+}
 
 
 def _build_resnet_pose(config: dict[str, Any], encoder: ResNet34Encoder) -> PoseModel:

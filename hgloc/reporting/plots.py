@@ -33,6 +33,7 @@ from hgloc.atomic import atomic_write
 from hgloc.metrics import cumulative_curve, format_result
 
 __all__ = [
+    "recall_curves_plot",
     "bar_plot",
     "cdf_plot",
     "errors_over_time_plot",
@@ -388,5 +389,24 @@ def bar_plot(path, title: str, summaries: Sequence[dict]) -> Path:
         ax.grid(axis="y", alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.suptitle(title)
+    fig.tight_layout()
+    return save_png(fig, path)
+
+
+def recall_curves_plot(path, curves: dict, *, xlabel: str, max_value: float = 30.0) -> Path:
+    """Write one cumulative curve per method (``{label: errors}``, inf = failure) to ``path``.
+
+    The y axis is the fraction of all frames (failures included) with an error at most x.
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    xs = np.linspace(0.0, max_value, 301)
+    for label, errors in curves.items():
+        err = np.asarray(errors, dtype=np.float64)
+        frac = (err[None, :] <= xs[:, None]).mean(axis=1) if err.size else np.zeros_like(xs)
+        ax.plot(xs, frac * 100, label=label)
+    ax.set(xlabel=xlabel, ylabel="frames (%)", ylim=(0, 100), xlim=(0, max_value))
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize="small")
     fig.tight_layout()
     return save_png(fig, path)

@@ -16,6 +16,7 @@ import torch
 from hgloc.data.readers.colmap import require_pycolmap
 from hgloc.options import option, parse_ints
 from hgloc.progress import progress as progress_bar
+from hgloc.progress import progress_option
 from hgloc.synth.render import check_image_size, intrinsics_matrix, render_frames
 from hgloc.synth.trajectories import DEFAULT_FRAMES, trajectory
 from hgloc.synth.writer import LAYOUTS, Frame, layout_groups, write_tree
@@ -51,7 +52,7 @@ class SynthConfig:
     )
     overwrite: bool = option(False, help="replace an existing scene of that name")
     image_size: tuple[int, int] = option((480, 640), cli=False, help="(H, W) of the renders")
-    progress: bool = option(True, cli=False, help="show a progress bar")
+    progress: str = progress_option()
 
 
 def run_synth(config: SynthConfig) -> Path:
@@ -107,6 +108,21 @@ def _sequence_frames(seq: int, job: dict) -> Iterator[Frame]:
             pending.append((start + i, pose, pool.submit(_encode, img, d)))
         yield from drain(keep=2 * _CHUNK)
     yield from drain(keep=0)
+
+
+def _check_args(train_seqs, test_seqs, frames, scene: str, layout: str) -> tuple[list, list]:
+    """Return the checked training and test sequence numbers; raise ValueError on bad arguments."""
+    train, test = _check_seqs(train_seqs, "train_seqs"), _check_seqs(test_seqs, "test_seqs")
+    overlap = sorted(set(train) & set(test))
+    if overlap:
+        raise ValueError(f"train_seqs and test_seqs overlap: sequence(s) {overlap} in both")
+    if isinstance(frames, bool) or not isinstance(frames, int | np.integer) or frames < 1:
+        raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
+    if not scene or scene in (".", "..") or any(c in scene for c in "/\\"):
+        raise ValueError(f"scene must be a plain folder name, got {scene!r}")
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
+    return train, test
 
 
 def _target(out: Path, scene: str, layout: str, zipped: bool) -> tuple[Path, str]:
@@ -167,16 +183,7 @@ def synth_scene(
         HglocError: ``layout="colmap"`` without pycolmap (the message says what to install).
         FileExistsError: the output exists and ``overwrite`` is false.
     """
-    train, test = _check_seqs(train_seqs, "train_seqs"), _check_seqs(test_seqs, "test_seqs")
-    overlap = sorted(set(train) & set(test))
-    if overlap:
-        raise ValueError(f"train_seqs and test_seqs overlap: sequence(s) {overlap} in both")
-    if isinstance(frames, bool) or not isinstance(frames, int | np.integer) or frames < 1:
-        raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
-    if not scene or scene in (".", "..") or any(c in scene for c in "/\\"):
-        raise ValueError(f"scene must be a plain folder name, got {scene!r}")
-    if layout not in LAYOUTS:
-        raise ValueError(f"unknown layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
+    train, test = _check_args(train_seqs, test_seqs, frames, scene, layout)
     image_size = check_image_size(image_size)
     out = Path(out)
     target, container = _target(out, scene, layout, zipped)

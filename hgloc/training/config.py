@@ -7,7 +7,17 @@ from dataclasses import dataclass
 from hgloc.devices import DEVICES
 from hgloc.losses import LOSSES
 from hgloc.options import option, parse_ints, parse_size
-from hgloc.paper import default_beta
+from hgloc.paper import (
+    BATCH_SIZE,
+    CROP_SIZE,
+    EPOCHS,
+    LR,
+    LR_GAMMA,
+    WEIGHT_DECAY,
+    default_beta,
+    lr_milestones,
+)
+from hgloc.progress import as_mode, progress_option
 from hgloc.training.precision import PRECISIONS
 
 __all__ = ["TrainConfig"]
@@ -34,16 +44,16 @@ class TrainConfig:
     model_options: dict = option(
         default_factory=dict, cli=False, help="preset options (the CLI: --fusion, --head, ...)"
     )
-    epochs: int = option(120, help="epochs (the paper: 50 + 40 + 30)")
+    epochs: int = option(EPOCHS, help="epochs (the paper: 50 + 40 + 30)")
     milestones: tuple[int, ...] | None = option(
         None,
         parse=parse_ints,
         help="epochs at which lr drops 10x (default: 50/120 and 90/120 of --epochs)",
     )
-    lr: float = option(1e-3, help="initial learning rate (Adam, betas 0.9/0.99)")
-    lr_gamma: float = option(0.1, cli=False, help="lr factor at each milestone")
-    weight_decay: float = option(1e-5, help="Adam weight decay")
-    batch_size: int = option(40, help="global batch size, split across torchrun processes")
+    lr: float = option(LR, help="initial learning rate (Adam, betas 0.9/0.99)")
+    lr_gamma: float = option(LR_GAMMA, cli=False, help="lr factor at each milestone")
+    weight_decay: float = option(WEIGHT_DECAY, help="Adam weight decay")
+    batch_size: int = option(BATCH_SIZE, help="global batch size, split across torchrun processes")
     beta: float | None = option(
         None, help="orientation weight of the loss (default: per scene, see docs/training.md)"
     )
@@ -54,7 +64,7 @@ class TrainConfig:
         "imagenet", help="imagenet (torchvision cache), none (random init), or a state-dict FILE"
     )
     crop_size: tuple[int, int] = option(
-        (224, 224), parse=parse_size, help="training/eval crop, N or HxW"
+        (CROP_SIZE, CROP_SIZE), parse=parse_size, help="training/eval crop, N or HxW"
     )
     jitter: float | None = option(
         None, help="colour-jitter strength (default: off, as in the paper)"
@@ -100,14 +110,17 @@ class TrainConfig:
     )
     resume: bool = option(False, help="continue from OUT/last.pt")
     overwrite: bool = option(False, help="replace the run already in OUT (deletes its files)")
-    progress: bool = option(True, help="hide progress bars")
+    progress: str = progress_option(no_progress=True)
+
+    def __post_init__(self):
+        # A config.json of hgloc 0.1 holds progress true/false: the modes auto/off.
+        object.__setattr__(self, "progress", as_mode(self.progress))
 
     def resolved_milestones(self) -> tuple[int, ...]:
         """Return the lr milestones: given ones, or the paper's 50/90 of 120 scaled to ``epochs``."""
         if self.milestones is not None:
             return tuple(int(m) for m in self.milestones)
-        # At least 1: MultiStepLR applies a milestone of 0 before the first epoch.
-        return (max(1, round(self.epochs * 50 / 120)), max(1, round(self.epochs * 90 / 120)))
+        return lr_milestones(self.epochs)
 
     def resolved_beta(self) -> float:
         return float(self.beta) if self.beta is not None else default_beta(self.scene)

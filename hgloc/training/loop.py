@@ -4,11 +4,11 @@
 loss, the optimiser and the schedule, and hands them to a :class:`Run`; this module does
 the rest: each epoch's seeded loader (:func:`epoch_loader`), the steps (:meth:`Run.step`:
 augment, forward under autocast, float32 loss, backward, optimiser step), the divergence
-checks without a sync per step (:mod:`hgloc.training.divergence`), the checkpoint policy
+checks without a sync per step (:mod:`hgloc.training.divergence`), the checkpoints
 (``last.pt`` by time or epoch count, ``final.pt`` at the end of the schedule, ``best.pt``
-on validation) and preemption: a stop signal is taken after a whole step and leaves a
-``last.pt`` that records the position inside the epoch (:func:`read_position` continues
-it exactly).
+on validation; the policy is :mod:`hgloc.training.checkpoints`) and preemption: a stop
+signal is taken after a whole step and leaves a ``last.pt`` that records the position inside
+the epoch (:func:`hgloc.training.checkpoints.read_position` continues it exactly).
 """
 
 from __future__ import annotations
@@ -19,18 +19,18 @@ import json
 import math
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 from tqdm.auto import tqdm
 
-from hgloc.checkpoint import save_run_checkpoint
-from hgloc.errors import CheckpointError, FolderBusyError, HglocError, Preempted
+from hgloc.errors import FolderBusyError, HglocError, Preempted
 from hgloc.locks import folder_lock
 from hgloc.progress import progress as progress_bar
 from hgloc.training import signals
+from hgloc.training.checkpoints import Checkpoints, Stop, Trained, stop_position
 from hgloc.training.command import resume_command
 from hgloc.training.config import TrainConfig
 from hgloc.training.distributed import DistInfo, agreed, all_reduce_sum, average_gradients
@@ -41,11 +41,11 @@ from hgloc.training.validation import Evaluator
 
 __all__ = [
     "STOP_CHECK_EVERY",
+    "Preemption",
     "Run",
-    "Stop",
+    "RunData",
     "epoch_loader",
     "epoch_seed",
-    "read_position",
     "run_lock",
     "train_epoch",
 ]
@@ -104,35 +104,6 @@ def epoch_loader(
     )
 
 
-def read_position(path: Path, config: TrainConfig, d: DistInfo) -> dict | None:
-    """Return this rank's mid-epoch position stored in ``last.pt`` (None at an epoch end).
-
-    Raises:
-        CheckpointError: the position cannot be continued exactly with this configuration.
-    """
-    # mmap: only the small position is read; the weights were loaded already.
-    pos = torch.load(path, map_location="cpu", weights_only=True, mmap=True).get("position")
-    if pos is None:
-        return None
-    words = {"world": "{} process(es)", "batch_size": "--batch-size {}", "seed": "--seed {}"}
-    need = {"world": d.world, "batch_size": config.batch_size, "seed": config.seed}
-    for key, value in need.items():
-        if pos[key] != value:
-            raise CheckpointError(
-                f"--resume: {path} stopped in the middle of epoch {pos['epoch']} (step "
-                f"{pos['step']}/{pos['steps']}) of a run with {words[key].format(pos[key])}; "
-                f"continuing it exactly needs the same, not {words[key].format(value)}"
-            )
-    mine = pos["ranks"][d.rank]
-    return {
-        **{k: pos[k] for k in ("epoch", "step", "steps", "elapsed")},
-        "seen": int(mine["seen"]),
-        "sums": mine["sums"].clone(),
-        "cpu_rng": mine["cpu_rng"].clone(),
-        "cuda_rng": None if mine["cuda_rng"] is None else mine["cuda_rng"].clone(),
-    }
-
-
 @contextlib.contextmanager
 def run_lock(out: Path):
     """Hold the run folder's lock: two trainings never write one folder."""
@@ -152,14 +123,20 @@ def run_lock(out: Path):
 
 
 @dataclass
-class Stop(Exception):
-    """Raised inside an epoch when the run is to stop there (after ``step`` of ``steps``)."""
+class RunData:
+    """What a run trains and validates on."""
 
-    step: int
-    steps: int
-    sums: torch.Tensor
-    seen: int
-    elapsed: float
+    train_ds: object
+    augment: torch.nn.Module  # the uint8 batch to the network's input (crop, jitter, normalise)
+    evaluator: Evaluator
+
+
+@dataclass
+class Preemption:
+    """A run's stop state: the signals it heeds, and a restored position inside an epoch."""
+
+    stop: signals.StopSignals
+    position: dict | None = None  # restored mid-epoch position, until that epoch runs
 
 
 @dataclass(kw_only=True)
@@ -170,28 +147,11 @@ class Run:
     d: DistInfo
     device: torch.device
     precision: str
-    out: Path
-    net: torch.nn.Module  # the model, or its DDP wrapper (compiled with --compile)
-    model: torch.nn.Module
-    loss_fn: torch.nn.Module
-    opt: torch.optim.Optimizer
-    sched: torch.optim.lr_scheduler.LRScheduler
-    augment: torch.nn.Module
-    evaluator: Evaluator
-    train_ds: object
-    full_config: dict
-    stats: dict
-    validation: str
-    best: float
-    stop: signals.StopSignals
-    position: dict | None = None  # restored mid-epoch position, until that epoch runs
-    saved: tuple[int, int] | None = None  # (epochs done, steps into the next) of last.pt
-    saved_at: float = 0.0  # time.monotonic() of the last last.pt write (or of the start)
-    writer: object = None
-    params: list = field(init=False, repr=False)  # what the optimiser updates (gradient norm)
-
-    def __post_init__(self) -> None:
-        self.params = [p for g in self.opt.param_groups for p in g["params"]]
+    trained: Trained  # model, loss, optimiser, schedule
+    data: RunData
+    files: Checkpoints  # the run folder's checkpoints and their bookkeeping
+    preemption: Preemption
+    writer: object = None  # TensorBoard's, or None
 
     def step(self, image: torch.Tensor, q_true: torch.Tensor, t_true: torch.Tensor):
         """One optimisation step on a uint8 batch already on the device.
@@ -201,32 +161,25 @@ class Run:
         ``(values, norm)`` on the device, unsynchronised: ``values`` = (loss, loss_t, loss_q)
         and the gradient norm, for the divergence check.
         """
-        x = self.augment(image)
+        tr = self.trained
+        x = self.data.augment(image)
         if self.device.type == "cuda":
             x = x.contiguous(memory_format=torch.channels_last)
         with autocast(self.device, self.precision):
-            q_pred, t_pred = self.net(x)
-        loss, parts = self.loss_fn(q_pred.float(), t_pred.float(), q_true, t_true)
-        self.opt.zero_grad(set_to_none=True)
+            q_pred, t_pred = tr.net(x)
+        loss, parts = tr.loss_fn(q_pred.float(), t_pred.float(), q_true, t_true)
+        tr.opt.zero_grad(set_to_none=True)
         loss.backward()
         if self.d.world > 1:
-            average_gradients(self.loss_fn)
+            average_gradients(tr.loss_fn)
         values = torch.stack([loss.detach(), parts["loss_t"].detach(), parts["loss_q"].detach()])
-        norm = grad_norm(self.params).to(self.device)
-        self.opt.step()
+        norm = grad_norm(tr.params).to(self.device)
+        tr.opt.step()
         return values, norm
 
     def save(self, name: str, epoch: int, selected_on: str) -> None:
         """Write the lean checkpoint ``name`` (``final.pt``, ``best.pt``): weights, no optimiser."""
-        self._write(name, epoch, selected_on)
-
-    def _write(self, name: str, epoch: int, selected_on: str, **resumable) -> None:
-        c = self.config
-        save_run_checkpoint(
-            self.out / name, self.model, train_config=self.full_config, stats=self.stats,
-            crop_size=c.crop_size, scene=c.scene, epoch=epoch, epochs=c.epochs, best=self.best,
-            selected_on=selected_on, **resumable,
-        )  # fmt: skip
+        self.files.write(name, self.trained, self.config, epoch, selected_on)
 
     def save_last(self, done: int, stopped: Stop | None = None) -> None:
         """Write ``last.pt`` after ``done`` whole epochs, and ``stopped.step`` more steps.
@@ -234,47 +187,25 @@ class Run:
         Rank 0 writes; with ``stopped`` under torchrun every rank must call it (each rank's
         RNG states and loss sums are gathered), and every rank waits for the write.
         """
-        c, d = self.config, self.d
+        c, d, tr = self.config, self.d, self.trained
         position = None
         if stopped is not None:
-            mine = {
-                "cpu_rng": torch.get_rng_state(),
-                "cuda_rng": (
-                    torch.cuda.get_rng_state(self.device) if self.device.type == "cuda" else None
-                ),
-                "sums": stopped.sums.detach().cpu(),
-                "seen": stopped.seen,
-            }
-            ranks = [mine]
-            if d.world > 1:
-                ranks = [None] * d.world
-                torch.distributed.all_gather_object(ranks, mine)
-            position = {
-                "epoch": done + 1, "step": stopped.step, "steps": stopped.steps,
-                "elapsed": stopped.elapsed, "world": d.world, "batch_size": c.batch_size,
-                "seed": c.seed, "ranks": ranks,
-            }  # fmt: skip
+            position = stop_position(done, stopped, c, d, self.device)
         if d.main:
-            self._write(
-                "last.pt", done, END_OF_SCHEDULE, optimizer=self.opt, scheduler=self.sched,
-                loss_fn=self.loss_fn, extra=None if position is None else {"position": position},
+            self.files.write(
+                "last.pt", tr, c, done, END_OF_SCHEDULE, optimizer=tr.opt, scheduler=tr.sched,
+                loss_fn=tr.loss_fn, extra=None if position is None else {"position": position},
             )  # fmt: skip
-            self.saved_at = time.monotonic()
-        self.saved = (done, stopped.step if stopped is not None else 0)
-
-    def _save_due(self, epoch: int) -> bool:
-        c = self.config
-        if epoch == c.epochs or (c.save_every and epoch % c.save_every == 0):
-            return True
-        return time.monotonic() - self.saved_at >= c.save_every_min * 60
+            self.files.saved_at = time.monotonic()
+        self.files.saved = (done, stopped.step if stopped is not None else 0)
 
     def preempt(self, done: int, stopped: Stop | None = None) -> None:
         """Write ``last.pt`` (unless it holds this state already) and raise Preempted."""
         c, d = self.config, self.d
-        pending = self.position  # restored from last.pt, its epoch not started: still there
+        pending = self.preemption.position  # restored, its epoch not started: still there
         if stopped is not None:
             self.save_last(done, stopped)
-        elif pending is None and self.saved != (done, 0):
+        elif pending is None and self.files.saved != (done, 0):
             self.save_last(done)
         if d.world > 1:
             torch.distributed.barrier()  # no rank exits while rank 0 writes
@@ -285,66 +216,85 @@ class Run:
             where = f"at epoch {done + 1}, step {step}/{steps}"
         else:
             where = f"after epoch {done} of {c.epochs}"
-        signal = self.stop.name if self.stop.requested else "a signal to another process"
+        stop = self.preemption.stop
+        signal = stop.name if stop.requested else "a signal to another process"
         raise Preempted(
-            f"stopped by {signal} {where}; {self.out / 'last.pt'} holds that state. "
+            f"stopped by {signal} {where}; {self.files.out / 'last.pt'} holds that state. "
             f"Resume with:\n  {resume_command(c, d.world)}"
         )
 
     def epoch(self, epoch: int) -> None:
-        c, d = self.config, self.d
+        c, d, model, out = self.config, self.d, self.trained.model, self.files.out
         torch.manual_seed(epoch_seed(c, epoch, d.rank))
-        resume = self.position if self.position and self.position["epoch"] == epoch else None
-        self.position = None
+        position = self.preemption.position
+        resume = position if position and position["epoch"] == epoch else None
+        self.preemption.position = None
         loader = epoch_loader(
-            self.train_ds, c, d, epoch, self.device, skip=resume["step"] if resume else 0
+            self.data.train_ds, c, d, epoch, self.device, skip=resume["step"] if resume else 0
         )
         try:
             record = train_epoch(self, loader, epoch, resume)
         except Stop as stopped:
-            check_weights(self.model, self.out, epoch)
+            check_weights(model, out, epoch)
             self.preempt(epoch - 1, stopped)
-        check_weights(self.model, self.out, epoch)
-        self.sched.step()
-        if self.evaluator.due(epoch):
+        check_weights(model, out, epoch)
+        self.trained.sched.step()
+        if self.data.evaluator.due(epoch):
             if d.main:
-                record.update(self.evaluator(self.model, self.device))
-                self._maybe_best(record, epoch)
+                record.update(self.data.evaluator(model, self.device))
+                if self.files.improved(c, record, epoch):
+                    self.save("best.pt", epoch, f"validation: {self.files.validation}")
             if d.world > 1:
                 torch.distributed.barrier()  # the other ranks wait while rank 0 evaluates
         if d.main:
             tqdm.write(epoch_line(record, c.epochs))
-            with open(self.out / "metrics.jsonl", "a") as f:
+            with open(out / "metrics.jsonl", "a") as f:
                 f.write(json.dumps(record) + "\n")
-            if self._save_due(epoch):
+            if self.files.due(c, epoch):
                 self.save_last(epoch)
             if epoch == c.epochs:
                 self.save("final.pt", epoch, END_OF_SCHEDULE)
             if self.writer is not None:
                 log_scalars(self.writer, record, epoch)
-        if epoch < c.epochs and agreed(self.stop, d, self.device):
+        if epoch < c.epochs and agreed(self.preemption.stop, d, self.device):
             self.preempt(epoch)  # a signal during the epoch's last step, evaluation or writes
-
-    def _maybe_best(self, record: dict, epoch: int) -> None:
-        if "val" not in record:
-            return
-        score = record["val"]["score"]
-        # A non-finite score never counts as better, but the last epoch writes a best.pt if
-        # no validation produced one, so every validated run has one.
-        better = math.isfinite(score) and score < self.best
-        last = epoch == self.config.epochs and not (self.out / "best.pt").exists()
-        if better or last:
-            self.best = score if better else self.best
-            self.save("best.pt", epoch, f"validation: {self.validation}")
 
     def close(self) -> None:
         if self.writer is not None:
             self.writer.close()
 
 
+def _restore_rng(resume: dict, device: torch.device) -> None:
+    torch.set_rng_state(resume["cpu_rng"])
+    if resume["cuda_rng"] is not None and device.type == "cuda":
+        torch.cuda.set_rng_state(resume["cuda_rng"], device)
+
+
+def _first_bad(first_bad: torch.Tensor, step: int, values: torch.Tensor, norm: torch.Tensor):
+    """``first_bad`` (step, loss parts, norm), or this step's if it is the first non-finite one."""
+    device = first_bad.device
+    bad = ~(torch.isfinite(values).all() & torch.isfinite(norm))
+    now = torch.cat([torch.tensor([step], dtype=torch.float64, device=device),
+                     values.double(), norm.double().reshape(1)])  # fmt: skip
+    return torch.where(bad & first_bad[0].isnan(), now, first_bad)
+
+
+def _epoch_record(run: Run, epoch: int, sums: torch.Tensor, seen: int, elapsed: float) -> dict:
+    """The epoch's ``metrics.jsonl`` record: means over all ranks' frames, not rank 0's alone."""
+    loss_fn = run.trained.loss_fn
+    totals = all_reduce_sum(torch.cat([sums, sums.new_tensor([seen])]), run.d).tolist()
+    frames = max(totals[3], 1)
+    record = {"epoch": epoch, "lr": run.trained.opt.param_groups[0]["lr"], "time_s": elapsed}
+    record.update({k: v / frames for k, v in zip(("loss", "loss_t", "loss_q"), totals)})
+    record["images_per_s"] = totals[3] / elapsed if elapsed > 0 else 0.0
+    if hasattr(loss_fn, "s_t"):
+        record["s_t"], record["s_q"] = float(loss_fn.s_t), float(loss_fn.s_q)
+    return record
+
+
 def train_epoch(run: Run, loader: DataLoader, epoch: int, resume: dict | None = None) -> dict:
-    loss_fn, opt, device, config, d = run.loss_fn, run.opt, run.device, run.config, run.d
-    run.net.train()
+    device, config, d = run.device, run.config, run.d
+    run.trained.net.train()
     first_bad = torch.full((5,), math.nan, dtype=torch.float64, device=device)  # step, parts, norm
     done = resume["step"] if resume else 0  # steps of this epoch trained before a resume
     steps = done + len(loader)
@@ -355,9 +305,7 @@ def train_epoch(run: Run, loader: DataLoader, epoch: int, resume: dict | None = 
     t0 = time.perf_counter()
     batches = iter(loader)  # (starting the loader draws from the global RNG: restore after)
     if resume:
-        torch.set_rng_state(resume["cpu_rng"])
-        if resume["cuda_rng"] is not None and device.type == "cuda":
-            torch.cuda.set_rng_state(resume["cuda_rng"], device)
+        _restore_rng(resume, device)
     bar = progress_bar(
         batches,
         total=steps,
@@ -375,10 +323,7 @@ def train_epoch(run: Run, loader: DataLoader, epoch: int, resume: dict | None = 
             values, norm = run.step(image, q_true, t_true)
             # Tracked on the device (no sync per step); checked every CHECK_EVERY steps, and
             # always before anything is saved. Weights updated from a bad step are never saved.
-            bad = ~(torch.isfinite(values).all() & torch.isfinite(norm))
-            now = torch.cat([torch.tensor([step], dtype=torch.float64, device=device),
-                             values.double(), norm.double().reshape(1)])  # fmt: skip
-            first_bad = torch.where(bad & first_bad[0].isnan(), now, first_bad)
+            first_bad = _first_bad(first_bad, step, values, norm)
             n = image.shape[0]
             seen += n
             sums += values.double() * n
@@ -390,17 +335,8 @@ def train_epoch(run: Run, loader: DataLoader, epoch: int, resume: dict | None = 
                 )
             # A stop is taken after a whole step; the epoch's last step ends the epoch first.
             check = d.world == 1 or step % STOP_CHECK_EVERY == 0
-            if step < steps and check and agreed(run.stop, d, device):
+            if step < steps and check and agreed(run.preemption.stop, d, device):
                 raise_if_diverged(first_bad, config, epoch, steps)
                 raise Stop(step, steps, sums, seen, before + time.perf_counter() - t0)
     raise_if_diverged(first_bad, config, epoch, steps)
-    elapsed = before + time.perf_counter() - t0
-    # Epoch means over all ranks' frames, not rank 0's alone.
-    totals = all_reduce_sum(torch.cat([sums, sums.new_tensor([seen])]), d).tolist()
-    frames = max(totals[3], 1)
-    record = {"epoch": epoch, "lr": opt.param_groups[0]["lr"], "time_s": elapsed}
-    record.update({k: v / frames for k, v in zip(("loss", "loss_t", "loss_q"), totals)})
-    record["images_per_s"] = totals[3] / elapsed if elapsed > 0 else 0.0
-    if hasattr(loss_fn, "s_t"):
-        record["s_t"], record["s_q"] = float(loss_fn.s_t), float(loss_fn.s_q)
-    return record
+    return _epoch_record(run, epoch, sums, seen, before + time.perf_counter() - t0)

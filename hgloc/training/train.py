@@ -50,10 +50,12 @@ from hgloc.devices import resolve_device
 from hgloc.errors import HglocError
 from hgloc.losses import LOSSES, build_loss
 from hgloc.models import build_model
+from hgloc.paper import ADAM_BETAS
 from hgloc.training import signals
+from hgloc.training.checkpoints import Checkpoints, Trained, read_position
 from hgloc.training.config import TrainConfig
 from hgloc.training.distributed import DistInfo, agreed, init_distributed, shutdown
-from hgloc.training.loop import Run, read_position, run_lock
+from hgloc.training.loop import Preemption, Run, RunData, run_lock
 from hgloc.training.precision import precision_context, resolve_precision
 from hgloc.training.runfolder import check_out, read_metrics, remove_run, tensorboard
 from hgloc.training.validation import Evaluator
@@ -198,7 +200,7 @@ def build_training(config: TrainConfig, device: torch.device):
     # for 26M parameters) and is the fast path on CUDA too.
     opt = torch.optim.Adam(
         list(model.parameters()) + list(loss_fn.parameters()),
-        lr=config.lr, betas=(0.9, 0.99), weight_decay=config.weight_decay, fused=True,
+        lr=config.lr, betas=ADAM_BETAS, weight_decay=config.weight_decay, fused=True,
     )  # fmt: skip
     sched = torch.optim.lr_scheduler.MultiStepLR(
         opt, list(config.resolved_milestones()), config.lr_gamma
@@ -206,21 +208,54 @@ def build_training(config: TrainConfig, device: torch.device):
     return model, loss_fn, opt, sched
 
 
-def _train(config: TrainConfig, d: DistInfo, stop: signals.StopSignals) -> Path:
-    _check_config(config, d.world)
-    out = Path(config.out)
-    check_out(out, config)
+def _device(config: TrainConfig, d: DistInfo) -> torch.device:
     if resolve_device(config.device) == "cuda":
         torch.cuda.set_device(d.local_rank)
-        device = torch.device("cuda", d.local_rank)
-    else:
-        device = torch.device("cpu")
+        return torch.device("cuda", d.local_rank)
+    return torch.device("cpu")
+
+
+def _datasets(config: TrainConfig, d: DistInfo):
+    """Return ``(full_train, test_ds, split, train_ds)``, checked for what training needs."""
     full_train = ShardDataset(config.data, config.scene, "train", in_memory=config.in_memory)
     test_ds = ShardDataset(config.data, config.scene, "test")
     split = holdout(*full_train.frame_ids(), config.val, where=f"{config.data}/{config.scene}")
     train_ds = Subset(full_train, split.train.tolist()) if split.enabled else full_train
     sizes = {"train": len(train_ds), "test": len(test_ds)}
     _check_data(config, sizes, full_train.image_size, d.world)
+    return full_train, test_ds, split, train_ds
+
+
+def _network(model: torch.nn.Module, config: TrainConfig, d: DistInfo, device) -> torch.nn.Module:
+    """What the steps call: the model, wrapped in DDP under torchrun, compiled with --compile."""
+    net = (
+        torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
+        if d.world > 1
+        else model
+    )
+    return torch.compile(net) if config.compile else net
+
+
+def _start_folder(out: Path, config: TrainConfig, full: dict, start: int) -> None:
+    """Rank 0, holding the lock: clear the folder as asked, write config.json, metrics.jsonl."""
+    if config.overwrite:
+        remove_run(out)
+    remove_stale_temps(out)  # what a killed run of this folder left
+    config_text = json.dumps(full, indent=2, default=str) + "\n"
+    atomic_write(out / "config.json", lambda p: p.write_text(config_text))
+    kept = read_metrics(out / "metrics.jsonl", start - 1) if config.resume else []
+    kept_text = "".join(line + "\n" for line in kept)
+    atomic_write(out / "metrics.jsonl", lambda p: p.write_text(kept_text))
+
+
+def _train(config: TrainConfig, d: DistInfo, stop: signals.StopSignals) -> Path:
+    _check_config(config, d.world)
+    out = Path(config.out)
+    check_out(out, config)
+    device = _device(config, d)
+    full_train, test_ds, split, train_ds = _datasets(config, d)
     precision = resolve_precision(device, config.precision)
     config, beta_source = _resolve_beta(config, full_train.manifest)
     model, loss_fn, opt, sched = build_training(config, device)
@@ -245,37 +280,25 @@ def _train(config: TrainConfig, d: DistInfo, stop: signals.StopSignals) -> Path:
             default=str,
         )
     )
-    net = (
-        torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None
-        )
-        if d.world > 1
-        else model
-    )
-    if config.compile:
-        net = torch.compile(net)
+    net = _network(model, config, d, device)
     run = Run(
-        config=config, d=d, device=device, precision=precision, out=out, net=net, model=model,
-        loss_fn=loss_fn, opt=opt, sched=sched, augment=augment, evaluator=evaluator,
-        train_ds=train_ds, full_config=full, stats=stats, validation=split.description,
-        best=best, stop=stop, position=position,
-        saved=(start - 1, position["step"] if position else 0) if config.resume else None,
+        config=config, d=d, device=device, precision=precision,
+        trained=Trained(net=net, model=model, loss_fn=loss_fn, opt=opt, sched=sched),
+        data=RunData(train_ds, augment, evaluator),
+        files=Checkpoints(
+            out=out, full_config=full, stats=stats, validation=split.description, best=best,
+            saved=(start - 1, position["step"] if position else 0) if config.resume else None,
+        ),
+        preemption=Preemption(stop, position),
     )  # fmt: skip
     with contextlib.ExitStack() as stack:
         if d.main:
             stack.enter_context(run_lock(out))
-            if config.overwrite:
-                remove_run(out)
-            remove_stale_temps(out)  # what a killed run of this folder left
-            config_text = json.dumps(full, indent=2, default=str) + "\n"
-            atomic_write(out / "config.json", lambda p: p.write_text(config_text))
-            kept = read_metrics(out / "metrics.jsonl", start - 1) if config.resume else []
-            kept_text = "".join(line + "\n" for line in kept)
-            atomic_write(out / "metrics.jsonl", lambda p: p.write_text(kept_text))
+            _start_folder(out, config, full, start)
             run.writer = tensorboard(out)
             stack.callback(run.close)
         with precision_context(device, precision):
-            run.saved_at = time.monotonic()
+            run.files.saved_at = time.monotonic()
             if agreed(stop, d, device):  # a signal while the run was being set up
                 run.preempt(start - 1)
             for epoch in range(start, config.epochs + 1):

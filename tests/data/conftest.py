@@ -5,9 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from scene_tree import scene_files, write_folder, write_zip
 
+from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
+from tests.data.scene_tree import scene_files, write_folder, write_zip
 
 
 @pytest.fixture(scope="session")
@@ -34,5 +35,14 @@ def prepared(tmp_path_factory, chess_files) -> Path:
     """``prepare`` output of the folder scene (read-only for tests), 3 frames per shard, depth."""
     base = tmp_path_factory.mktemp("prepared")
     write_folder(base / "src", "chess", chess_files[0])
-    prepare(base / "src", base / "out", workers=0, frames_per_shard=3, depth=True, progress=False)
+    prepare(
+        PrepareConfig(
+            root=base / "src",
+            out=base / "out",
+            workers=0,
+            frames_per_shard=3,
+            depth=True,
+            progress=False,
+        )
+    )
     return base / "out"

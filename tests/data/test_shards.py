@@ -9,12 +9,12 @@ import h5py
 import numpy as np
 import pytest
 import torch
-from scene_tree import FRAMES
 from torch.utils.data import DataLoader
 
 from hgloc.data.prepare.schema import list_prepared_scenes, load_manifest
 from hgloc.data.shards import ShardDataset
 from hgloc.errors import DataError
+from tests.data.scene_tree import FRAMES
 
 N_TRAIN = len(FRAMES[1]) + len(FRAMES[2])
 

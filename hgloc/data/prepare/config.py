@@ -10,6 +10,8 @@ from pathlib import Path
 
 from hgloc.data.readers.formats import FORMATS
 from hgloc.options import names, option
+from hgloc.paper import IMAGE_SIZE
+from hgloc.progress import as_mode, progress_option
 
 __all__ = ["COMPRESSIONS", "MAX_IMAGE_SIZE", "ON_ERROR", "PrepareConfig"]
 
@@ -24,7 +26,12 @@ MAX_IMAGE_SIZE = 4096
 
 @dataclass(frozen=True, kw_only=True)
 class PrepareConfig:
-    """Everything ``hgloc prepare`` takes; :func:`hgloc.data.prepare.pipeline.run_prepare` runs it."""
+    """Everything ``hgloc prepare`` takes; :func:`hgloc.data.prepare.pipeline.prepare` runs it.
+
+    Paths may be given as strings and ``scenes`` as ``"a,b"``; the fields hold
+    :class:`~pathlib.Path` objects and a list. ``progress`` True or False (hgloc 0.1's
+    switch) means ``auto`` or ``off``.
+    """
 
     root: Path | None = option(
         None,
@@ -88,11 +95,22 @@ class PrepareConfig:
         False, help="also store depth maps (uint16 mm, nearest-neighbour rescaled)"
     )
     image_size: int = option(
-        256, help="smaller side of the stored images in pixels (the paper: 256)"
+        IMAGE_SIZE, help=f"smaller side of the stored images in pixels (the paper: {IMAGE_SIZE})"
     )
-    progress: bool = option(True, flag="--no-progress", help="hide progress bars")
+    progress: str = progress_option(no_progress=True)
     allow_upscale: bool = option(
         True,
         cli=False,
         help="accept an image_size above the smaller side of the source images",
     )
+
+    def __post_init__(self):
+        fix = object.__setattr__
+        for key in ("root", "out", "poses", "images", "test_list"):
+            if getattr(self, key) is not None:
+                fix(self, key, Path(getattr(self, key)))
+        if isinstance(self.scenes, str):
+            fix(self, "scenes", names(self.scenes))
+        elif self.scenes is not None:
+            fix(self, "scenes", list(self.scenes))
+        fix(self, "progress", as_mode(self.progress))

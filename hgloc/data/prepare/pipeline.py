@@ -1,6 +1,6 @@
 """Building shards: decode, rescale, pose conversion, statistics, atomic and resumable writes.
 
-``prepare(root, out)`` turns every scene under ``root`` into ``out/<scene>/<split>-NNNNN.h5``
+``prepare(PrepareConfig(root=..., out=...))`` turns every scene under ``root`` into ``out/<scene>/<split>-NNNNN.h5``
 shards and a ``manifest.json`` written last (schema: :mod:`hgloc.data.prepare.schema`,
 ``docs/data-format.md``). The scenes come from a reader per dataset (a
 :class:`~hgloc.data.readers.base.SceneSource`, see :mod:`hgloc.data.readers.sevenscenes`). Shards are
@@ -19,17 +19,15 @@ file left and every complete shard intact; files in the way that ``prepare`` did
 from __future__ import annotations
 
 import contextlib
-import dataclasses
-import os
-from collections.abc import Sequence
 from pathlib import Path
 
 from hgloc.atomic import ensure_dir
-from hgloc.data.augment import DEFAULT_IMAGE_SIZE, smaller_side_size
+from hgloc.data.augment import smaller_side_size
 from hgloc.data.images import decode_color
 from hgloc.data.prepare.config import COMPRESSIONS, MAX_IMAGE_SIZE, ON_ERROR, PrepareConfig
 from hgloc.data.prepare.scene_job import SceneJob, Settings
 from hgloc.data.prepare.workers import ShardOptions
+from hgloc.data.readers.access import check_scene_name
 from hgloc.data.readers.base import SceneSource
 from hgloc.data.readers.formats import (
     FORMATS,
@@ -41,38 +39,13 @@ from hgloc.data.readers.formats import (
 from hgloc.errors import DataError
 from hgloc.locks import folder_lock
 
-__all__ = ["prepare", "run_prepare"]
+__all__ = ["prepare"]
 
 
-def run_prepare(config: PrepareConfig) -> list[Path]:
-    """Run :func:`prepare` with the settings of ``config`` (what ``hgloc prepare`` does)."""
-    kwargs = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
-    return prepare(kwargs.pop("root"), kwargs.pop("out"), kwargs.pop("scenes"), **kwargs)
-
-
-def prepare(
-    root: str | os.PathLike | None,
-    out: str | os.PathLike,
-    scenes: Sequence[str] | str | None = None,
-    *,
-    format: str | None = None,
-    poses: str | os.PathLike | None = None,
-    images: str | os.PathLike | None = None,
-    test_list: str | os.PathLike | None = None,
-    test_glob: str | None = None,
-    scale: float | None = None,
-    workers: int | None = None,
-    frames_per_shard: int = 1000,
-    compression: str = "none",
-    on_error: str = "fail",
-    depth: bool = False,
-    image_size: int = DEFAULT_IMAGE_SIZE,
-    progress: bool = True,
-    allow_upscale: bool = True,
-) -> list[Path]:
+def prepare(config: PrepareConfig) -> list[Path]:
     """Prepare shards of the scenes of a dataset and return the paths of their manifests.
 
-    Args:
+    Args (the fields of ``config``, :class:`~hgloc.data.prepare.config.PrepareConfig`):
         root: 7-Scenes: a folder of scene folders (``chess/seq-01/...``) or of official
             archives (``chess.zip`` holding ``chess/seq-01.zip``), or one scene folder.
             Cambridge Landmarks: likewise with ``KingsCollege/`` or ``KingsCollege.zip``.
@@ -97,7 +70,7 @@ def prepare(
         image_size: smaller side of the stored images in pixels (the paper's 256; the CPU
             demo and the tests use smaller ones); 8 to :data:`MAX_IMAGE_SIZE`, checked
             against the first frame of each scene before any work.
-        progress: show a tqdm bar per scene and split.
+        progress: a :data:`hgloc.progress.PROGRESS_MODES` value: a bar per scene and split.
         allow_upscale: accept an ``image_size`` above the smaller side of a scene's source
             images (upscaling adds no detail; the tests' tiny scenes rely on it).
 
@@ -116,42 +89,56 @@ def prepare(
             denied), a file in the way was not made by ``prepare``, or ``colmap`` without
             pycolmap (the message says what to install).
     """
-    if compression not in COMPRESSIONS:
-        raise ValueError(f"compression must be one of {COMPRESSIONS}, got {compression!r}")
-    if on_error not in ON_ERROR:
-        raise ValueError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
-    if frames_per_shard < 1:
-        raise ValueError(f"frames_per_shard must be >= 1, got {frames_per_shard}")
-    if format is not None and format not in FORMATS:
-        raise ValueError(f"format must be one of {FORMATS}, got {format!r}")
-    _check_image_size(image_size)
-    ensure_dir(out, "output folder", create=False)
-    if isinstance(scenes, str):
-        scenes = [s.strip() for s in scenes.split(",") if s.strip()]
-    fmt = format or detect_format(root, poses)
-    check_options(fmt, depth=depth, poses=poses, images=images, test_list=test_list,
-                          test_glob=test_glob, scale=scale)  # fmt: skip
-    sel = Selection(
-        root=None if root is None else Path(root),
-        scenes=None if scenes is None else tuple(scenes),
-        poses=None if poses is None else Path(poses),
-        images=None if images is None else Path(images),
-        test_list=None if test_list is None else Path(test_list),
-        test_glob=test_glob,
-        scale=scale,
-    )
-    opts = ShardOptions(size=image_size, compression=compression, depth=depth)
-    settings = Settings(opts, workers, frames_per_shard, on_error, progress)
+    _check(config)
+    ensure_dir(config.out, "output folder", create=False)
+    fmt = config.format or detect_format(config.root, config.poses)
+    check_options(fmt, depth=config.depth, poses=config.poses, images=config.images,
+                  test_list=config.test_list, test_glob=config.test_glob, scale=config.scale)  # fmt: skip
+    settings = _settings(config)
     manifests = []
     with contextlib.ExitStack() as stack:
-        sources = open_sources(fmt, sel, stack)
+        sources = open_sources(fmt, _selection(config), stack)
         for src in sources:  # every check before any work
-            _check_image_size(image_size, _first_frame_size(src), src.name, allow_upscale)
+            check_scene_name(src.name)  # out/<scene> is always a child of out
+            _check_image_size(config.image_size, _first_frame_size(src), src.name,
+                              config.allow_upscale)  # fmt: skip
         for src in sources:  # fail at once if another run holds any of them
-            stack.enter_context(_lock(Path(out) / src.name))
+            stack.enter_context(_lock(config.out / src.name))
         for src in sources:
-            manifests.append(SceneJob(src, Path(out) / src.name, settings).run())
+            manifests.append(SceneJob(src, config.out / src.name, settings).run())
     return manifests
+
+
+def _check(config: PrepareConfig) -> None:
+    """Reject a bad option value of ``config`` before any work (``ValueError``)."""
+    if config.compression not in COMPRESSIONS:
+        raise ValueError(f"compression must be one of {COMPRESSIONS}, got {config.compression!r}")
+    if config.on_error not in ON_ERROR:
+        raise ValueError(f"on_error must be one of {ON_ERROR}, got {config.on_error!r}")
+    if config.frames_per_shard < 1:
+        raise ValueError(f"frames_per_shard must be >= 1, got {config.frames_per_shard}")
+    if config.format is not None and config.format not in FORMATS:
+        raise ValueError(f"format must be one of {FORMATS}, got {config.format!r}")
+    _check_image_size(config.image_size)
+
+
+def _selection(config: PrepareConfig) -> Selection:
+    """Return what to read: the reader's :class:`Selection` of ``config``."""
+    return Selection(
+        root=config.root,
+        scenes=None if config.scenes is None else tuple(config.scenes),
+        poses=config.poses,
+        images=config.images,
+        test_list=config.test_list,
+        test_glob=config.test_glob,
+        scale=config.scale,
+    )
+
+
+def _settings(config: PrepareConfig) -> Settings:
+    """Return how to write each scene: the :class:`Settings` (and shard options) of ``config``."""
+    opts = ShardOptions(size=config.image_size, compression=config.compression, depth=config.depth)
+    return Settings(opts, config.workers, config.frames_per_shard, config.on_error, config.progress)
 
 
 def _lock(out_dir: Path):

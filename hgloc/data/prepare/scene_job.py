@@ -54,7 +54,7 @@ class Settings:
     workers: int | None
     frames_per_shard: int
     on_error: str
-    progress: bool
+    progress: str  # a hgloc.progress.PROGRESS_MODES value
 
 
 class SceneJob:

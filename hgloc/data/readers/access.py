@@ -8,13 +8,19 @@
   Landmarks' ``<Scene>.zip``, image folders of COLMAP projects and pose lists).
 
 Member names of archives are only ever matched against expected names
-(:func:`clean_member`), never joined to a filesystem path.
+(:func:`clean_member`), never joined to a filesystem path. Names that come from a dataset's
+tables (pose lists, Cambridge ``dataset_*.txt``, COLMAP models) are checked by
+:func:`image_name_problem` (a relative path of plain components) and, in folders, resolved
+with their symlinks by :meth:`FolderTree.check`: nothing outside the image folder is read.
+Scene names, which name the output folder ``--out/<scene>``, are single path components
+(:func:`check_scene_name`). See ``docs/security.md``.
 """
 
 from __future__ import annotations
 
 import abc
 import os
+import re
 import struct
 import zipfile
 from pathlib import Path
@@ -26,12 +32,82 @@ __all__ = [
     "FolderTree",
     "Tree",
     "ZipTree",
+    "check_image_name",
+    "check_inside",
+    "check_scene_name",
     "clean_member",
     "find_scene_names",
+    "image_name_problem",
     "zip_prefix",
 ]
 
 _ZIP_ERRORS = (OSError, KeyError, zipfile.BadZipFile, ValueError, RuntimeError, EOFError)
+_DRIVE = re.compile(r"^[A-Za-z]:")
+
+
+def image_name_problem(name: str) -> str | None:
+    """Return why ``name`` cannot be an image name relative to its root, or None.
+
+    A name must be a relative path of plain components: not empty, not absolute (``/x``,
+    ``C:x``), no ``..``, ``.`` or empty component, no NUL; ``\\`` counts as a separator too
+    (``..\\x.png`` is refused), so that no name can step outside its root.
+    """
+    if not isinstance(name, str) or not name:
+        return "empty"
+    if "\0" in name:
+        return "a name with a NUL character"
+    unified = name.replace("\\", "/")
+    if unified.startswith("/") or _DRIVE.match(unified):
+        return "an absolute path"
+    if any(part in ("", ".", "..") for part in unified.split("/")):
+        return "a path with a '..', '.' or empty component"
+    return None
+
+
+def check_image_name(name: str, where: str) -> str:
+    """Return ``name`` when :func:`image_name_problem` finds nothing.
+
+    Raises:
+        DataError: ``WHERE: image name 'NAME' is ...: not a relative path inside the image
+            folder`` (``where`` names the file and line).
+    """
+    problem = image_name_problem(name)
+    if problem is not None:
+        raise DataError(
+            f"{where}: image name {name!r} is {problem}: image names must be relative paths "
+            "that stay inside the image folder"
+        )
+    return name
+
+
+def check_scene_name(name, what: str = "scene name") -> str:
+    """Return ``name`` when it is a single path component (it names ``--out/<name>``).
+
+    Raises:
+        DataError: an empty name, ``.``, ``..``, or one holding ``/``, ``\\`` or NUL.
+    """
+    if not isinstance(name, str) or name in ("", ".", "..") or any(c in name for c in "/\\\0"):
+        raise DataError(
+            f"{what} {name!r} is not a single folder name (no '/', '\\', '..', '.' or empty "
+            "name): a scene is prepared into a child folder of --out named after it"
+        )
+    return name
+
+
+def check_inside(root: str | os.PathLike, path: str | os.PathLike, label: str = "") -> Path:
+    """Return ``path`` resolved (symlinks too) when it lies inside ``root`` (resolved).
+
+    Raises:
+        DataError: ``<label>PATH resolves to REAL, outside ROOT``.
+    """
+    real_root = Path(root).resolve()
+    real = Path(path).resolve()
+    if real != real_root and not real.is_relative_to(real_root):
+        raise DataError(
+            f"{label}{path} resolves to {real}, outside {real_root}: files outside the "
+            "dataset's folder are never read"
+        )
+    return real
 
 
 def clean_member(name: str) -> str:
@@ -194,6 +270,16 @@ class Tree(abc.ABC):
     def describe(self, rel: str) -> str:
         """Return a user-facing location of ``rel`` for messages."""
 
+    def check(self, rel: str) -> None:
+        """Raise :class:`DataError` (saying why, not where) when ``rel`` may not be read:
+        a name that is not a plain relative path (:func:`image_name_problem`)."""
+        problem = image_name_problem(rel)
+        if problem is not None:
+            raise DataError(
+                f"image name {rel!r} is {problem}: image names must be relative paths that "
+                "stay inside the image folder"
+            )
+
     def read_text(self, rel: str) -> str | None:
         """Return a text file (UTF-8, BOM dropped, undecodable bytes replaced) or None when absent."""
         if self.stamp(rel) is None:
@@ -210,17 +296,32 @@ class FolderTree(Tree):
 
     layout = "folder"
 
+    def check(self, rel):
+        super().check(rel)
+        real_root = self.path.resolve()
+        real = (self.path / rel).resolve()
+        if not real.is_relative_to(real_root):
+            raise DataError(
+                f"image {rel!r} resolves to {real}, outside the image folder {real_root} "
+                "(a symlink out of it): files outside the dataset's folder are never read"
+            )
+
     def stamp(self, rel):
         try:
+            self.check(rel)
             st = (self.path / rel).stat()
-        except OSError:
+        except (OSError, DataError):
             return None
         return f"{st.st_size}:{st.st_mtime_ns}" if os.path.isfile(self.path / rel) else None
 
     def read(self, rel):
         path = self.path / rel
         try:
-            return path.read_bytes()
+            self.check(rel)
+        except DataError as err:
+            raise DataError(f"{self.label}{path}: {err}") from None
+        try:
+            return path.resolve().read_bytes()
         except FileNotFoundError:
             raise DataError(f"{self.label}missing file {path}") from None
         except OSError as err:
@@ -251,7 +352,9 @@ class ZipTree(Tree):
             self._index = {
                 clean[n:]: info
                 for clean, info in self.archive.infos().items()
-                if clean.startswith(self.prefix) and not clean.endswith("/")
+                if clean.startswith(self.prefix)
+                and not clean.endswith("/")
+                and image_name_problem(clean[n:]) is None  # "../x" members never match
             }
         return self._index
 
@@ -290,11 +393,11 @@ def find_scene_names(root, dataset: str, is_scene_dir, is_scene_zip) -> list[str
     if not root.is_dir():
         raise DataError(f"{dataset} root {root} is not a folder")
     if is_scene_dir(root):
-        return [root.name]
+        return [check_scene_name(root.resolve().name, f"{dataset} root {root}: scene name")]
     names = set()
     for entry in sorted(root.iterdir()):
         if entry.is_dir() and is_scene_dir(entry):
-            names.add(entry.name)
+            names.add(check_scene_name(entry.name, f"{entry}: scene name"))
         elif entry.is_file() and entry.suffix.lower() == ".zip" and is_scene_zip(entry):
-            names.add(entry.stem)
+            names.add(check_scene_name(entry.stem, f"archive {entry}: scene name"))
     return sorted(names)

@@ -11,9 +11,10 @@ quaternion ``(w, x, y, z)`` of the **world-to-camera** rotation, as VisualSFM's 
 stores it. hgloc's camera-to-world orientation is its conjugate and ``t = (X, Y, Z)``
 (:func:`to_pose`; the evidence is in ``docs/data-format.md``).
 
-Reading is tolerant of what the real files contain (header lines recognised by content,
-not counted; blank lines; CRLF; a BOM) and strict about the rest: a data line that does not
-parse, a quaternion whose norm is off 1 by more than :data:`UNIT_TOLERANCE`, a non-finite
+Reading is tolerant of what the real files contain (the exact header lines of
+:data:`HEADER`, or none; blank lines; CRLF; a BOM) and strict about the rest: any other line
+that does not parse as a row (a typo in the first row is not taken for a header), an image
+name that is not a relative path inside the scene (``../x.png``, ``/abs.png``), a quaternion whose norm is off 1 by more than :data:`UNIT_TOLERANCE`, a non-finite
 value, a camera centre farther than :data:`MAX_POSITION_M` from the origin (GreatCourt's
 ``dataset_train.txt`` has one such row) or a name listed twice is a problem of that line:
 a :class:`~hgloc.errors.DataError` naming the file and line, or, with ``--on-error skip``,
@@ -32,11 +33,13 @@ from hgloc.data.readers.access import (
     Archive,
     FolderTree,
     ZipTree,
+    check_image_name,
+    check_scene_name,
     clean_member,
     find_scene_names,
     zip_prefix,
 )
-from hgloc.data.readers.fields import parse_numbers
+from hgloc.data.readers.fields import MAX_POSITION_M, parse_numbers
 from hgloc.data.readers.imagelist import ImageListScene, Row, canonical_qt
 from hgloc.errors import DataError
 
@@ -63,9 +66,9 @@ HEADER = ("Visual Landmark Dataset V1", "ImageFile, Camera Position [X Y Z W P Q
 #: Largest accepted ``| ||q|| - 1 |`` (as :data:`hgloc.data.readers.posefile.UNIT_TOLERANCE`); the
 #: files print 6 decimals, so real rows are off by ~1e-6.
 UNIT_TOLERANCE = 1e-3
-#: Largest accepted distance of a camera centre from the origin in any axis, metres: the
-#: scenes span at most a few hundred metres around their model's origin.
-MAX_POSITION_M = 1e4
+# MAX_POSITION_M (hgloc.data.readers.fields, re-exported): the largest accepted distance of
+# a camera centre from the origin in any axis, metres (10 km); the scenes span at most a few
+# hundred metres around their model's origin.
 _IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 
@@ -107,12 +110,15 @@ def parse_dataset(
 ) -> tuple[list[Row], list[tuple]]:
     """Return ``(rows, problems)`` of a ``dataset_*.txt``'s text.
 
-    A line whose first field names an image (``.png``, ``.jpg``) is a data line; any other
-    non-blank line before the first data line is a header line (so extra or missing header
-    lines are fine), and after it a problem. ``rows`` carry hgloc's camera-to-world pose
-    (:func:`to_pose`); ``problems`` are ``(DataError, "file:line")`` pairs, the error naming
-    the file (``where``), the line and what is wrong; ``file`` (default: the last part of
-    ``where``) is the short name that the manifest's ``skipped`` entries give.
+    Header lines are recognised only as the exact lines of :data:`HEADER` (surrounding
+    whitespace aside) before the first data row, and may be missing; blank lines are
+    skipped. Every other line is a data row ``image X Y Z W P Q R``, and one that does not
+    parse (a first field that does not name a ``.png``/``.jpg`` image, a wrong count, ...) is
+    a problem of that line: a typo in the first row is never taken for a header. ``rows``
+    carry hgloc's camera-to-world pose (:func:`to_pose`); ``problems`` are
+    ``(DataError, "file:line")`` pairs, the error naming the file (``where``), the line and
+    what is wrong; ``file`` (default: the last part of ``where``) is the short name that the
+    manifest's ``skipped`` entries give.
     """
     rows: list[Row] = []
     problems: list[tuple] = []
@@ -120,18 +126,15 @@ def parse_dataset(
     data_started = False
     fname = file or Path(where).name
     for lineno, raw in enumerate(text.lstrip("\ufeff").splitlines(), 1):
-        fields = raw.split()
-        if not fields:
+        line = raw.strip()
+        if not line:
             continue
         at = f"{where}:{lineno}"
-        if not _is_data_line(fields[0]):
-            if data_started:
-                problems.append((DataError(f"{at}: not a data line: {raw.strip()!r}"),
-                                 f"{fname}:{lineno}"))  # fmt: skip
+        if line in HEADER and not data_started:
             continue
         data_started = True
         try:
-            row = _parse_row(fields, at)
+            row = _parse_row(line.split(), line, at)
             if row.name in first_line:
                 raise DataError(
                     f"{at}: {row.name!r} is listed twice (first on line {first_line[row.name]})"
@@ -144,12 +147,19 @@ def parse_dataset(
     return rows, problems
 
 
-def _parse_row(fields: list[str], at: str) -> Row:
+def _parse_row(fields: list[str], line: str, at: str) -> Row:
+    if not _is_data_line(fields[0]):
+        known = " / ".join(repr(h) for h in HEADER)
+        raise DataError(
+            f"{at}: not a data line (image X Y Z W P Q R, the image a .png or .jpg name) nor "
+            f"a header line ({known}): {line!r}"
+        )
     if len(fields) != 8:
         raise DataError(
             f"{at}: expected 8 values (image X Y Z W P Q R), got {len(fields)}: "
             f"{' '.join(fields)!r}"
         )
+    name = check_image_name(fields[0].replace("\\", "/"), at)
     values = parse_numbers(fields[1:], at, "XYZWPQR")
     centre, q = values[:3], values[3:]
     norm = math.sqrt(sum(v * v for v in q))
@@ -162,7 +172,7 @@ def _parse_row(fields: list[str], at: str) -> Row:
             f"{at}: camera centre {' '.join(fields[1:4])} is more than {MAX_POSITION_M:g} m from "
             "the origin: not a plausible position (--on-error skip leaves the row out)"
         )
-    return Row(fields[0].replace("\\", "/"), to_pose(centre, q), at)
+    return Row(name, to_pose(centre, q), at)
 
 
 class CambridgeScene(ImageListScene):
@@ -223,8 +233,9 @@ def open_scene(root: str | os.PathLike, name: str) -> CambridgeScene:
         DataError: no such scene, an archive that cannot be opened, or a missing split file.
     """
     root = Path(root)
+    check_scene_name(name)
     label = f"scene {name!r}: "
-    for folder in ((root,) if root.name == name else ()) + (root / name,):
+    for folder in ((root,) if root.resolve().name == name else ()) + (root / name,):
         if folder.is_dir() and _is_scene_dir(folder):
             return CambridgeScene(folder, name, FolderTree(folder, label))
     archive = root / f"{name}.zip"

@@ -7,17 +7,25 @@ pose is its inverse, ``q = R^T`` as a quaternion and ``t = -R^T t`` (the camera 
 used: ``--scale`` (metres per model unit) turns them into metres, otherwise the manifest's
 ``units`` is ``model units``. The test split is chosen by ``--test-list`` or
 ``--test-glob``, never interleaved. Images without a pose (not registered) are not frames.
+Image names must stay inside the image folder (no ``..``, absolute path or symlink out of
+it); zero, non-finite or non-unit quaternions, non-finite translations, centres beyond
+:data:`~hgloc.data.readers.fields.MAX_POSITION_M` and names listed twice are errors naming
+``images.txt``/``frames.txt`` and the line (``images.bin`` and the image id for binary
+models).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from hgloc.data.readers.access import FolderTree
+from hgloc.data.readers.access import FolderTree, check_scene_name
 from hgloc.data.readers.imagelist import ImageListScene, split_rows
+from hgloc.data.readers.posefile import UNIT_TOLERANCE
 from hgloc.data.readers.poselist import check_scale
 from hgloc.errors import DataError, HglocError
 from hgloc.geometry import invert_pose, matrix_to_pose
@@ -28,6 +36,7 @@ __all__ = [
     "find_model",
     "open_model",
     "read_model",
+    "read_model_table",
     "require_pycolmap",
     "write_model",
 ]
@@ -72,41 +81,128 @@ def _project(model: Path) -> Path:
     return model
 
 
+def _text_locations(model: Path) -> tuple[dict[int, str], dict[int, str]]:
+    """Return ``({image id: "images.txt:LINE"}, {frame id: "frames.txt:LINE"})`` of a text
+    model (empty for a binary one), for messages."""
+    images: dict[int, str] = {}
+    frames: dict[int, str] = {}
+    path = model / "images.txt"
+    if path.is_file():
+        lines = path.read_bytes().decode("utf-8-sig", errors="replace").split("\n")
+        content = [(n, ln) for n, ln in enumerate(lines, 1) if not ln.lstrip().startswith("#")]
+        for n, ln in content[::2]:  # an image line, then its (possibly empty) points line
+            head = ln.split(maxsplit=1)
+            if head and head[0].isdigit():
+                images[int(head[0])] = f"{path}:{n}"
+    path = model / "frames.txt"
+    if path.is_file():
+        text = path.read_bytes().decode("utf-8-sig", errors="replace")
+        for n, ln in enumerate(text.split("\n"), 1):
+            head = ln.split(maxsplit=1)
+            if head and head[0].isdigit():
+                frames[int(head[0])] = f"{path}:{n}"
+    return images, frames
+
+
+@contextlib.contextmanager
+def _readable(model: Path):
+    """Yield ``model``, or a temporary copy of it with the UTF-8 BOMs of its text files
+    dropped (COLMAP's parser takes a BOM for part of the first value); the input is never
+    modified."""
+    texts = [p for p in model.glob("*.txt") if p.is_file()]
+    if not any(p.read_bytes()[:3] == b"\xef\xbb\xbf" for p in texts):
+        yield model
+        return
+    with tempfile.TemporaryDirectory(prefix="hgloc-colmap-") as tmp:
+        for p in model.iterdir():
+            if p.is_file() and p.suffix in (".txt", ".bin"):
+                data = p.read_bytes()
+                if p.suffix == ".txt" and data[:3] == b"\xef\xbb\xbf":
+                    data = data[3:]
+                (Path(tmp) / p.name).write_bytes(data)
+        yield Path(tmp)
+
+
 def read_model(model: str | os.PathLike) -> tuple[list[str], np.ndarray, np.ndarray]:
     """Return ``(names, q (N, 4), t (N, 3))``: camera-to-world poses of the registered images.
 
-    ``q`` is wxyz with ``w >= 0``, ``t`` the camera centre (model units), float64, in image
-    id order.
+    :func:`read_model_table` without the locations; the checks and errors are the same.
+    """
+    names, q, t, _ = read_model_table(model)
+    return names, q, t
+
+
+def read_model_table(
+    model: str | os.PathLike,
+) -> tuple[list[str], np.ndarray, np.ndarray, list[str]]:
+    """Return ``(names, q (N, 4), t (N, 3), wheres)``: the registered images' poses.
+
+    ``q`` is camera-to-world wxyz with ``w >= 0``, ``t`` the camera centre (model units),
+    float64, in image id order; ``wheres[i]`` names the image's row (``images.txt:LINE``,
+    or ``images.bin (image id N)``). A UTF-8 BOM at the start of a text file is accepted.
 
     Raises:
         HglocError: pycolmap is not installed (the message says what to install).
-        DataError: the folder is not a readable model.
+        DataError: the folder is not a readable model; or, naming the file and line (text)
+            or image id (binary): a quaternion that is zero, not finite or off unit norm by
+            more than :data:`~hgloc.data.readers.posefile.UNIT_TOLERANCE` (COLMAP would
+            silently normalise it), a non-finite translation, an image name listed twice.
     """
     import torch
 
     pycolmap = require_pycolmap()
     model = Path(model)
     try:
-        rec = pycolmap.Reconstruction(str(model))
+        with _readable(model) as readable:
+            rec = pycolmap.Reconstruction(str(readable))
     except Exception as err:  # pycolmap raises RuntimeError/ValueError for broken models
         raise DataError(f"{model}: not a readable COLMAP model ({err})") from None
-    names, mats = [], []
-    for _, image in sorted(rec.images.items()):
+    text_images, text_frames = _text_locations(model)
+    names, mats, wheres = [], [], []
+    first: dict[str, str] = {}
+    for image_id, image in sorted(rec.images.items()):
+        where = text_images.get(image_id, f"{model / 'images.bin'} (image id {image_id})")
+        if image.name in first:
+            raise DataError(
+                f"{where}: image name {image.name!r} is listed twice (first at {first[image.name]})"
+            )
+        first[image.name] = where
         has_pose = getattr(image, "has_pose", True)
         if not (has_pose() if callable(has_pose) else has_pose):
             continue
         cam_from_world = image.cam_from_world
         if callable(cam_from_world):  # a method in pycolmap >= 3.12
             cam_from_world = cam_from_world()
+        frame_id = getattr(image, "frame_id", None)
+        pose_at = text_frames.get(frame_id, where) if frame_id is not None else where
+        if frame_id is not None and text_frames:
+            pose_at = f"{pose_at} (frame of image {image.name!r})"
+        _check_rigid(cam_from_world, pose_at)
         M = np.asarray(cam_from_world.matrix(), dtype=np.float64)  # (3, 4): [R | t]
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = M[:, :3].T, -M[:, :3].T @ M[:, 3]  # world_from_cam
         names.append(image.name)
         mats.append(T)
+        wheres.append(where)
     if not names:
-        return [], np.zeros((0, 4)), np.zeros((0, 3))
+        return [], np.zeros((0, 4)), np.zeros((0, 3)), []
     q, t = matrix_to_pose(torch.from_numpy(np.stack(mats)))
-    return names, q.numpy(), t.numpy()
+    return names, q.numpy(), t.numpy(), wheres
+
+
+def _check_rigid(cam_from_world, where: str) -> None:
+    """Raise :class:`DataError` for a stored rotation that cannot be right (before COLMAP's
+    matrix hides it) or a non-finite translation."""
+    quat = np.asarray(cam_from_world.rotation.quat, dtype=np.float64)  # xyzw, as stored
+    norm = float(np.linalg.norm(quat))
+    if not np.isfinite(quat).all() or abs(norm - 1) > UNIT_TOLERANCE:
+        raise DataError(
+            f"{where}: quaternion (w x y z) {quat[3]:g} {quat[0]:g} {quat[1]:g} {quat[2]:g} has "
+            f"norm {norm:.6g}, not 1 (tolerance {UNIT_TOLERANCE:g}): not a rotation"
+        )
+    t = np.asarray(cam_from_world.translation, dtype=np.float64)
+    if not np.isfinite(t).all():
+        raise DataError(f"{where}: translation {' '.join(f'{v:g}' for v in t)} is not finite")
 
 
 def write_model(
@@ -182,7 +278,7 @@ def open_model(
             "holding cameras.bin and images.bin (or the .txt files)"
         )
     project = _project(model)
-    name = name or project.resolve().name
+    name = check_scene_name(name or project.resolve().name)
     if images is None:
         images = project / "images"
         if not images.is_dir():
@@ -191,10 +287,12 @@ def open_model(
     if not images.is_dir():
         raise DataError(f"scene {name!r}: image folder {images} is not a folder (--images)")
     value = check_scale(scale)
-    names, q, t = read_model(model)
+    names, q, t, wheres = read_model_table(model)
     if not names:
         raise DataError(f"{model}: no registered image (no image has a pose)")
-    rows = split_rows(names, q, t, split=split, scene=name, source=model, scale=value)
+    rows = split_rows(
+        names, q, t, split=split, scene=name, source=model, scale=value, wheres=wheres
+    )
     scene = ColmapScene(model, name, FolderTree(images, f"scene {name!r}: "), rows)
     scene.units = "m" if scale is not None else "model units"
     scene.images = images

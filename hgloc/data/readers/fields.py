@@ -10,6 +10,26 @@ import math
 
 from hgloc.errors import DataError
 
+__all__ = ["MAX_POSITION_M", "check_position", "parse_numbers"]
+
+#: Largest accepted translation (camera centre) in any axis, metres (model units for a COLMAP
+#: model without ``--scale``), in every reader: the scenes hgloc localizes in span at most a
+#: few hundred metres around their origin, so a value beyond 10 km is a broken row.
+MAX_POSITION_M = 1e4
+
+
+def check_position(t, where: str, what: str = "camera centre") -> None:
+    """Raise :class:`DataError` naming ``where`` when ``t`` is non-finite or farther than
+    :data:`MAX_POSITION_M` from the origin in an axis."""
+    values = [float(v) for v in t]
+    if not all(math.isfinite(v) for v in values):
+        raise DataError(f"{where}: {what} {' '.join(map(repr, values))} is not finite")
+    if max((abs(v) for v in values), default=0.0) > MAX_POSITION_M:
+        raise DataError(
+            f"{where}: {what} {' '.join(f'{v:g}' for v in values)} is more than "
+            f"{MAX_POSITION_M:g} m from the origin: not a plausible position"
+        )
+
 
 def parse_numbers(fields: list[str], where: str, names) -> list[float]:
     """Return ``fields`` as finite floats.

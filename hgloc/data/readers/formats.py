@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hgloc.data.readers import cambridge, sevenscenes
-from hgloc.data.readers.access import clean_member, zip_prefix
+from hgloc.data.readers.access import check_scene_name, clean_member, zip_prefix
 from hgloc.data.readers.colmap import find_model, open_model
 from hgloc.data.readers.poselist import POSES_FILE, open_pose_list
 from hgloc.errors import DataError
@@ -182,6 +182,8 @@ def open_sources(fmt: str, sel: Selection, stack: contextlib.ExitStack) -> list:
         HglocError: ``colmap`` without pycolmap.
     """
     split = {"test_list": sel.test_list, "test_glob": sel.test_glob}
+    for scene in sel.scenes or ():  # each names the output folder --out/<scene>
+        check_scene_name(scene, "--scenes")
     if fmt in ("7scenes", "cambridge"):
         reader = sevenscenes if fmt == "7scenes" else cambridge
         if sel.root is None:

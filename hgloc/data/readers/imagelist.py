@@ -16,8 +16,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from hgloc.data.readers.access import Tree
+from hgloc.data.readers.access import Tree, check_image_name
 from hgloc.data.readers.base import SPLITS, FrameRecord, Listing, Problems, SceneSource
+from hgloc.data.readers.fields import check_position
 from hgloc.errors import DataError
 
 __all__ = [
@@ -122,8 +123,18 @@ def select_test(
             text = path.read_text(encoding="utf-8-sig")
         except OSError as err:
             raise DataError(f"--test-list {path}: cannot read: {err.strerror or err}") from None
-        chosen = [ln.strip() for ln in text.splitlines()]
-        chosen = [n for n in chosen if n and not n.startswith("#")]
+        chosen, first_line = [], {}
+        for lineno, raw in enumerate(text.lstrip("\ufeff").splitlines(), 1):
+            n = raw.strip()
+            if not n or n.startswith("#"):
+                continue
+            if n in first_line:
+                raise DataError(
+                    f"--test-list {path}:{lineno}: {n!r} is listed twice (first on line "
+                    f"{first_line[n]})"
+                )
+            first_line[n] = lineno
+            chosen.append(n)
         missing = [n for n in chosen if n not in known]
         if missing:
             more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
@@ -143,19 +154,36 @@ def select_test(
     return test
 
 
-def split_rows(names, q, t, *, split: dict, scene: str, source, scale: float = 1.0) -> dict:
+def split_rows(
+    names, q, t, *, split: dict, scene: str, source, scale: float = 1.0, wheres=None
+) -> dict:
     """Return ``{"train": [Row, ...], "test": [...]}`` of a table with no split of its own.
 
     The test images are chosen by ``split`` (``{"test_list": FILE or None, "test_glob":
     PATTERN or None}``, see :func:`select_test`); poses are made canonical
     (:func:`canonical_qt`) with the translations times ``scale``; each row names
-    ``source:name`` in messages. Used by the COLMAP and pose-list readers.
+    ``wheres[i]`` (file and line; default ``source:name``) in messages. Used by the COLMAP
+    and pose-list readers.
+
+    Raises:
+        DataError: naming the file and line, for an image name that is not a relative path
+            inside the image folder, a name listed twice, or a translation farther than
+            :data:`~hgloc.data.readers.fields.MAX_POSITION_M` from the origin; or a bad
+            test split (:func:`select_test`).
     """
+    wheres = list(wheres) if wheres is not None else [f"{source}:{n}" for n in names]
+    first: dict[str, str] = {}
+    for n, where in zip(names, wheres):
+        check_image_name(n, where)
+        if n in first:
+            raise DataError(f"{where}: image {n!r} is listed twice (first at {first[n]})")
+        first[n] = where
     test = select_test(names, split.get("test_list"), split.get("test_glob"), f"scene {scene!r}")
     q, t = np.asarray(q, np.float64), np.asarray(t, np.float64)
     rows: dict[str, list[Row]] = {"train": [], "test": []}
     for i, n in enumerate(names):
-        row = Row(n, canonical_qt(q[i], t[i] * scale), f"{source}:{n}")
+        check_position(t[i] * scale, wheres[i], "translation")
+        row = Row(n, canonical_qt(q[i], t[i] * scale), wheres[i])
         rows["test" if n in test else "train"].append(row)
     return rows
 
@@ -196,6 +224,11 @@ class ImageListScene(SceneSource):
             problems.report(err, split, None, None, file)
         recs = []
         for row in self.rows[split]:
+            try:
+                self.tree.check(row.name)  # no name, no symlink out of the image folder
+            except DataError as err:
+                problems.report(DataError(f"{row.where}: {err}"), split, None, None, row.where)
+                continue
             seq, frame = self.numbers[row.name]
             stamp = self.tree.stamp(row.name) or "-"
             recs.append(

@@ -44,6 +44,7 @@ __all__ = [
     "NAMED_FORMATS",
     "UNIT_TOLERANCE",
     "name_problem",
+    "read_pose_table",
     "read_poses",
     "write_poses",
 ]
@@ -228,6 +229,20 @@ def read_poses(
 ) -> tuple[list[str], torch.Tensor, torch.Tensor]:
     """Return ``(names, q (N, 4), t (N, 3))`` of a pose file, always camera-to-world.
 
+    :func:`read_pose_table` without the line numbers; the arguments, checks and errors are
+    the same.
+    """
+    names, q, t, _ = read_pose_table(path, convention, format)
+    return names, q, t
+
+
+def read_pose_table(
+    path, convention: str = "cam_to_world", format: str = "auto"
+) -> tuple[list[str], torch.Tensor, torch.Tensor, list[int]]:
+    """Return ``(names, q (N, 4), t (N, 3), lines)`` of a pose file, always camera-to-world.
+
+    ``lines[i]`` is the line number (from 1) of ``names[i]``, for messages about the rows.
+
     Args:
         path: the file.
         convention: what the file holds: ``cam_to_world`` or ``world_to_cam`` (a COLMAP /
@@ -290,4 +305,4 @@ def read_poses(
     q, t = canonical_quaternion(v[:, :4]), v[:, 4:].clone()
     if convention == "world_to_cam" and len(names):
         q, t = invert_pose(q, t)
-    return names, q, t
+    return names, q, t, list(first_line.values())

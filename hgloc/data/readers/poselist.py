@@ -3,7 +3,9 @@
 The file is hgloc's own pose list (camera-to-world: ``q`` rotates camera axes into the
 world, ``t`` is the camera centre, metres), read strictly by
 :func:`hgloc.data.readers.posefile.read_poses` (any bad line stops the run, whatever ``--on-error``).
-Images are ``--images DIR/<name>``; the test split is chosen by ``--test-list`` or
+Images are ``--images DIR/<name>``, and a name must stay inside ``DIR`` (no ``..``, no
+absolute path, no symlink out of it: a :class:`~hgloc.errors.DataError` naming the line);
+translations beyond :data:`~hgloc.data.readers.fields.MAX_POSITION_M` are refused. The test split is chosen by ``--test-list`` or
 ``--test-glob`` (:func:`hgloc.data.readers.imagelist.select_test`), never interleaved.
 """
 
@@ -13,9 +15,9 @@ import math
 import os
 from pathlib import Path
 
-from hgloc.data.readers.access import FolderTree
+from hgloc.data.readers.access import FolderTree, check_scene_name
 from hgloc.data.readers.imagelist import ImageListScene, split_rows
-from hgloc.data.readers.posefile import read_poses
+from hgloc.data.readers.posefile import read_pose_table
 from hgloc.errors import DataError
 
 __all__ = ["POSES_FILE", "PoseListScene", "check_scale", "open_pose_list"]
@@ -64,14 +66,17 @@ def open_pose_list(
     """
 
     poses, images = Path(poses), Path(images)
-    name = name or poses.resolve().parent.name
+    name = check_scene_name(name or poses.resolve().parent.name)
     if not images.is_dir():
         raise DataError(f"scene {name!r}: image folder {images} is not a folder (--images)")
     scale = check_scale(scale)
-    names, q, t = read_poses(poses, convention="cam_to_world")
+    names, q, t, lines = read_pose_table(poses, convention="cam_to_world")
     if not names:
         raise DataError(f"{poses}: holds no pose")
-    rows = split_rows(names, q, t, split=split, scene=name, source=poses, scale=scale)
+    wheres = [f"{poses}:{n}" for n in lines]
+    rows = split_rows(
+        names, q, t, split=split, scene=name, source=poses, scale=scale, wheres=wheres
+    )
     scene = PoseListScene(poses, name, FolderTree(images, f"scene {name!r}: "), rows)
     scene.images = images
     return scene

@@ -21,7 +21,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from hgloc.data.readers.access import find_scene_names
+from hgloc.data.readers.access import check_scene_name, find_scene_names
 from hgloc.data.readers.sevenscenes.folders import FolderScene, is_scene_dir
 from hgloc.data.readers.sevenscenes.layout import SevenScenesSource
 from hgloc.data.readers.sevenscenes.zips import ZipScene, is_scene_zip
@@ -55,7 +55,8 @@ def open_scene(root: str | os.PathLike, name: str) -> SevenScenesSource:
         DataError: no such scene, or an archive that cannot be opened.
     """
     root = Path(root)
-    if is_scene_dir(root) and root.name == name:
+    check_scene_name(name)
+    if is_scene_dir(root) and root.resolve().name == name:
         return FolderScene(root, name)
     if (root / name).is_dir() and is_scene_dir(root / name):
         return FolderScene(root / name, name)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+from hgloc.data.readers.access import check_inside
 from hgloc.data.readers.sevenscenes.layout import (
     FRAME_RE,
     SPLIT_FILES,
@@ -23,7 +24,15 @@ class FolderScene(SevenScenesSource):
 
     def _read_text(self, name: str) -> str | None:
         p = self.path / name
-        return p.read_text(errors="replace") if p.is_file() else None
+        if not p.is_file():
+            return None
+        real = check_inside(self.path, p, f"scene {self.name!r}: ")
+        try:
+            return real.read_bytes().decode("utf-8-sig", errors="replace")
+        except OSError as err:
+            raise DataError(
+                f"scene {self.name!r}: cannot read {p}: {err.strerror or err}"
+            ) from None
 
     def has_sequence(self, seq: int) -> bool:
         return (self.path / sequence_dirname(seq)).is_dir()
@@ -42,8 +51,9 @@ class FolderScene(SevenScenesSource):
 
     def read(self, rec, kind):
         path = self.path / rec.name(kind)
+        real = check_inside(self.path, path, f"scene {self.name!r}: ")  # no symlink out
         try:
-            return path.read_bytes()
+            return real.read_bytes()
         except OSError as err:
             raise DataError(
                 f"scene {self.name!r}: cannot read {path}: {err.strerror or err}"

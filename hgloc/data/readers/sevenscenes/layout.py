@@ -25,11 +25,15 @@ import numpy as np
 
 from hgloc.data.readers import base as _scene
 from hgloc.data.readers.base import Listing, Problems, SceneSource
+from hgloc.data.readers.fields import check_position
 from hgloc.errors import DataError
 from hgloc.geometry import check_pose_matrix, matrix_to_pose
 
 __all__ = [
     "FRAME_RE",
+    "COLOR_FROM_DEPTH",
+    "COLOR_INTRINSICS",
+    "DEPTH_INTRINSICS",
     "KINECT_INTRINSICS",
     "SCENES",
     "SPLIT_FILES",
@@ -55,8 +59,23 @@ SCENES: dict[str, dict] = {
     "stairs": {"train": 2000, "test": 1000, "extent": "2.5x2x1.5m"},
 }
 
-#: Kinect colour camera intrinsics commonly used with 7-Scenes (pixels, 640x480).
+#: Kinect intrinsics commonly used with 7-Scenes (pixels, 640x480): the depth camera's
+#: (the synthetic renderer's default camera).
 KINECT_INTRINSICS = {"fx": 585.0, "fy": 585.0, "cx": 320.0, "cy": 240.0}
+#: The depth camera's intrinsics (640x480); the raw depth maps are in this camera.
+DEPTH_INTRINSICS = KINECT_INTRINSICS
+#: The colour camera's intrinsics (640x480): the RGB focal of the dataset page.
+COLOR_INTRINSICS = {"fx": 525.0, "fy": 525.0, "cx": 320.0, "cy": 240.0}
+#: ``color_from_depth``: the Kinect depth-to-RGB calibration (metres; maps points in the depth
+#: camera's frame to the colour camera's), as DSAC*'s setup scripts use it. The 7-Scenes
+#: ``pose.txt`` is the depth camera's ``world_from_cam``; the colour camera's is
+#: ``pose @ inv(COLOR_FROM_DEPTH)`` (what the D-SLAM files of the pGT benchmark hold).
+COLOR_FROM_DEPTH = (
+    (0.99996518012567637, 0.0026765126468950343, -0.0079041012313000904, -0.025558943178152542),
+    (-0.0027409311281316700, 0.99996302803027592, -0.0081504520778013286, 0.00010109636268061706),
+    (0.0078819942130445332, 0.0081718328771890631, 0.99993554558014031, 0.0020318321729487039),
+    (0.0, 0.0, 0.0, 1.0),
+)
 
 SPLIT_FILES = {"train": "TrainSplit.txt", "test": "TestSplit.txt"}
 
@@ -94,7 +113,7 @@ def parse_pose(text: str, name: str = "pose") -> np.ndarray:
     """
 
     try:
-        values = [float(tok) for tok in text.split()]
+        values = [float(tok) for tok in text.lstrip("\ufeff").split()]
     except ValueError as err:
         raise ValueError(f"{name}: malformed pose file ({err})") from None
     if len(values) != 16:
@@ -115,7 +134,7 @@ def format_split(sequences: list[int]) -> str:
 def parse_split(text: str, name: str = "split file") -> list[int]:
     """Return the sequence numbers listed in a split file's text (``sequence1`` ...)."""
     seqs = []
-    for lineno, line in enumerate(text.splitlines(), 1):
+    for lineno, line in enumerate(text.lstrip("\ufeff").splitlines(), 1):
         if not line.strip():
             continue
         m = _SEQUENCE_RE.match(line)
@@ -205,9 +224,23 @@ class SevenScenesSource(SceneSource):
         if text is None:
             raise DataError(f"scene {self.name!r}: missing split file {where}")
         try:
-            return parse_split(text, where)
+            seqs = parse_split(text, where)
         except ValueError as err:
             raise DataError(f"scene {self.name!r}: {err}") from None
+        other = next(s for s in SPLIT_FILES if s != split)
+        other_text = self._read_text(SPLIT_FILES[other])
+        if other_text is not None:
+            try:
+                both = sorted(set(seqs) & set(parse_split(other_text)))
+            except ValueError:
+                both = []  # the other split's own listing reports its problem
+            if both:
+                files = [self.describe(name=SPLIT_FILES[s]) for s in SPLIT_FILES]
+                raise DataError(
+                    f"scene {self.name!r}: sequence(s) {', '.join(map(str, both))} listed in "
+                    f"both {files[0]} and {files[1]}: a test sequence must not be trained on"
+                )
+        return seqs
 
     def sequence_frames(self, seq: int, split: str) -> list[FrameRecord]:
         """Return the frames of sequence ``seq``, ordered by frame number.
@@ -274,7 +307,7 @@ class SevenScenesSource(SceneSource):
         where = self.describe(rec, "pose")
         data = self._require(rec, "pose")
         try:
-            return parse_pose(data.decode("ascii", errors="replace"), where)
+            return parse_pose(data.decode("utf-8-sig", errors="replace"), where)
         except ValueError as err:
             raise DataError(f"scene {self.name!r}: {err}") from None
 
@@ -283,6 +316,9 @@ class SevenScenesSource(SceneSource):
         import torch
 
         T = self.read_pose(rec)
+        check_position(
+            T[:3, 3], f"scene {self.name!r}: {self.describe(rec, 'pose')}", "translation"
+        )
         try:
             q, t = matrix_to_pose(torch.from_numpy(T))
         except ValueError as err:

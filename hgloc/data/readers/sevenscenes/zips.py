@@ -62,7 +62,8 @@ class ZipScene(SevenScenesSource):
 
     def _read_text(self, name):
         try:
-            return self.archive.zip().read(self.prefix + name).decode(errors="replace")
+            data = self.archive.zip().read(self.prefix + name)
+            return data.decode("utf-8-sig", errors="replace")
         except KeyError:
             return None
         except DataError:

@@ -1,0 +1,151 @@
+"""A run's checkpoints: what they hold, when ``last.pt`` is due, and the position inside an epoch.
+
+:class:`Trained` is what a run trains and its checkpoints hold (the model, its loss, the
+optimiser and the schedule); :class:`Checkpoints` is the run folder's bookkeeping (where they
+go, what describes them, the best validation score so far, which state ``last.pt`` holds and
+when it was written) and the policy: ``last.pt`` every ``--save-every`` epochs, every
+``--save-every-min`` minutes and at the end; ``best.pt`` on a better validation score (or at
+the end, if none wrote one). A run stopped inside an epoch (:class:`Stop`) leaves its position
+in ``last.pt`` (:func:`stop_position`); :func:`read_position` reads it back for ``--resume``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from hgloc.checkpoint import save_run_checkpoint
+from hgloc.errors import CheckpointError
+from hgloc.training.config import TrainConfig
+from hgloc.training.distributed import DistInfo
+
+__all__ = ["Checkpoints", "Stop", "Trained", "read_position", "stop_position"]
+
+
+@dataclass
+class Stop(Exception):
+    """Raised inside an epoch when the run is to stop there (after ``step`` of ``steps``)."""
+
+    step: int
+    steps: int
+    sums: torch.Tensor
+    seen: int
+    elapsed: float
+
+
+@dataclass(kw_only=True)
+class Trained:
+    """What a run trains, and what its checkpoints hold."""
+
+    net: torch.nn.Module  # the model, or its DDP wrapper (compiled with --compile)
+    model: torch.nn.Module
+    loss_fn: torch.nn.Module
+    opt: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.LRScheduler
+    params: list = field(init=False, repr=False)  # what the optimiser updates (gradient norm)
+
+    def __post_init__(self) -> None:
+        self.params = [p for g in self.opt.param_groups for p in g["params"]]
+
+
+@dataclass(kw_only=True)
+class Checkpoints:
+    """The run folder's checkpoints: where they go, what describes them, when they are due."""
+
+    out: Path
+    full_config: dict  # RUN/config.json, inside every checkpoint
+    stats: dict
+    validation: str  # the held-out split's description: what best.pt was selected on
+    best: float = math.inf  # the best validation score so far
+    saved: tuple[int, int] | None = None  # (epochs done, steps into the next) of last.pt
+    saved_at: float = 0.0  # time.monotonic() of the last last.pt write (or of the start)
+
+    def write(
+        self, name: str, trained: Trained, config: TrainConfig, epoch: int, selected_on: str,
+        **resumable,
+    ) -> None:  # fmt: skip
+        """Write checkpoint ``name``; ``resumable``: the optimiser, schedule, ... of last.pt."""
+        c = config
+        save_run_checkpoint(
+            self.out / name, trained.model, train_config=self.full_config, stats=self.stats,
+            crop_size=c.crop_size, scene=c.scene, epoch=epoch, epochs=c.epochs, best=self.best,
+            selected_on=selected_on, **resumable,
+        )  # fmt: skip
+
+    def due(self, config: TrainConfig, epoch: int) -> bool:
+        """Whether ``last.pt`` is to be written after ``epoch``."""
+        c = config
+        if epoch == c.epochs or (c.save_every and epoch % c.save_every == 0):
+            return True
+        return time.monotonic() - self.saved_at >= c.save_every_min * 60
+
+    def improved(self, config: TrainConfig, record: dict, epoch: int) -> bool:
+        """Whether ``record``'s validation makes a ``best.pt`` (:attr:`best` is updated)."""
+        if "val" not in record:
+            return False
+        score = record["val"]["score"]
+        # A non-finite score never counts as better, but the last epoch writes a best.pt if
+        # no validation produced one, so every validated run has one.
+        better = math.isfinite(score) and score < self.best
+        last = epoch == config.epochs and not (self.out / "best.pt").exists()
+        if better or last:
+            self.best = score if better else self.best
+            return True
+        return False
+
+
+def stop_position(
+    done: int, stopped: Stop, config: TrainConfig, d: DistInfo, device: torch.device
+) -> dict:
+    """The position ``last.pt`` records for a run stopped in epoch ``done + 1``.
+
+    Under torchrun every rank must call it: each rank's RNG states and loss sums are gathered.
+    """
+    mine = {
+        "cpu_rng": torch.get_rng_state(),
+        "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
+        "sums": stopped.sums.detach().cpu(),
+        "seen": stopped.seen,
+    }
+    ranks = [mine]
+    if d.world > 1:
+        ranks = [None] * d.world
+        torch.distributed.all_gather_object(ranks, mine)
+    return {
+        "epoch": done + 1, "step": stopped.step, "steps": stopped.steps,
+        "elapsed": stopped.elapsed, "world": d.world, "batch_size": config.batch_size,
+        "seed": config.seed, "ranks": ranks,
+    }  # fmt: skip
+
+
+def read_position(path: Path, config: TrainConfig, d: DistInfo) -> dict | None:
+    """Return this rank's mid-epoch position stored in ``last.pt`` (None at an epoch end).
+
+    Raises:
+        CheckpointError: the position cannot be continued exactly with this configuration.
+    """
+    # mmap: only the small position is read; the weights were loaded already.
+    pos = torch.load(path, map_location="cpu", weights_only=True, mmap=True).get("position")
+    if pos is None:
+        return None
+    words = {"world": "{} process(es)", "batch_size": "--batch-size {}", "seed": "--seed {}"}
+    need = {"world": d.world, "batch_size": config.batch_size, "seed": config.seed}
+    for key, value in need.items():
+        if pos[key] != value:
+            raise CheckpointError(
+                f"--resume: {path} stopped in the middle of epoch {pos['epoch']} (step "
+                f"{pos['step']}/{pos['steps']}) of a run with {words[key].format(pos[key])}; "
+                f"continuing it exactly needs the same, not {words[key].format(value)}"
+            )
+    mine = pos["ranks"][d.rank]
+    return {
+        **{k: pos[k] for k in ("epoch", "step", "steps", "elapsed")},
+        "seen": int(mine["seen"]),
+        "sums": mine["sums"].clone(),
+        "cpu_rng": mine["cpu_rng"].clone(),
+        "cuda_rng": None if mine["cuda_rng"] is None else mine["cuda_rng"].clone(),
+    }

@@ -1,0 +1,113 @@
+"""The hgloc command line: help, exit codes, and every flag of hgloc 0.1 with its default."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import subprocess
+import sys
+
+import pytest
+
+from hgloc.cli.main import COMMANDS, _parser, main
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_help(command, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main([command, "--help"])
+    assert exc.value.code == 0
+    assert "usage: hgloc " + command in capsys.readouterr().out
+
+
+def test_usage_error_exit_2(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["prepare", "--root", "x"])
+    assert exc.value.code == 2
+
+
+def test_models_lists_presets(capsys):
+    assert main(["models"]) == 0
+    out = capsys.readouterr().out
+    for name in ("resnet34-pose", "hourglass-pose", "hourglasssum-pose"):
+        assert name in out
+    assert "229,598,439" in out  # hourglasssum-pose at 224: the ~205M-parameter FC head
+
+
+def test_python_m_hgloc():
+    proc = subprocess.run(
+        [sys.executable, "-m", "hgloc", "--version"], capture_output=True, text=True
+    )
+    assert proc.returncode == 0 and proc.stdout.startswith("hgloc ")
+
+
+#: The flags and defaults of 0.1 (snapshot taken from its parser before the derivation).
+#: A ``store_true`` flag is listed with False; ``--no-progress`` keeps its name (its
+#: destination is now ``progress``, default True).
+FLAGS_0_1 = {
+    "prepare": {"--root": None, "--out": None, "--scenes": None, "--workers": None,
+                "--frames-per-shard": 1000, "--compression": "none", "--on-error": "fail",
+                "--depth": False, "--image-size": 256, "--no-progress": False},
+    "train": {"--data": None, "--scene": None, "--model": "hourglasssum-pose", "--out": None,
+              "--epochs": 120, "--milestones": None, "--batch-size": 40, "--lr": 0.001,
+              "--weight-decay": 1e-05, "--beta": None, "--loss": "beta",
+              "--encoder-weights": "imagenet", "--crop-size": (224, 224), "--jitter": None,
+              "--fusion": None, "--head": None, "--spp-levels": None, "--hidden": None,
+              "--dropout": None, "--val": "none", "--monitor-test": False, "--resume": False,
+              "--overwrite": False, "--device": "auto", "--precision": "auto", "--workers": 4,
+              "--in-memory": False, "--eval-every": 10, "--seed": 0, "--no-progress": False},
+    "eval": {"--checkpoint": None, "--data": None, "--scene": None, "--out": None,
+             "--table": None, "--baseline": False, "--batch-size": 64, "--device": "auto",
+             "--workers": 0},
+    "localize": {"--checkpoint": None, "--device": "auto", "--batch-size": 16,
+                 "--format": "jsonl", "--output": None},
+    "synth": {"--scene": "synthroom", "--train-seqs": (1, 2), "--test-seqs": (3,),
+              "--frames": 100, "--seed": 0, "--zipped": False, "--overwrite": False},
+    "demo": {"--out": "cache/demo", "--device": "cpu"},
+    "models": {},
+}  # fmt: skip
+
+
+def _subparsers() -> dict[str, argparse.ArgumentParser]:
+    p = _parser()
+    sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
+    return dict(sub.choices)
+
+
+def _norm(v):
+    if isinstance(v, (list, tuple)):
+        return tuple(v)
+    return str(v) if hasattr(v, "__fspath__") else v
+
+
+@pytest.mark.parametrize("command", sorted(FLAGS_0_1))
+def test_every_old_flag_keeps_its_default(command):
+    parser = _subparsers()[command]
+    actions = {s: a for a in parser._actions for s in a.option_strings}
+    for flag, default in FLAGS_0_1[command].items():
+        assert flag in actions, f"hgloc {command} {flag} is gone"
+        action = actions[flag]
+        if flag.startswith("--no-"):
+            assert isinstance(action, argparse._StoreFalseAction) or action.default is False
+            continue
+        assert _norm(action.default) == _norm(default), (command, flag, action.default)
+        assert action.help and "%" not in action.help.replace("%%", ""), (command, flag)
+
+
+def test_train_defaults_come_from_the_dataclass():
+    from hgloc.options import from_args
+    from hgloc.training.config import TrainConfig
+
+    args = _parser().parse_args(["train", "--data", "d", "--scene", "s", "--out", "o"])
+    config = from_args(TrainConfig, args)
+    for f in dataclasses.fields(TrainConfig):
+        if f.metadata.get("cli") and f.name not in ("data", "scene", "out"):
+            assert getattr(config, f.name) == f.default, f.name
+
+
+def test_help_documents_every_flag_with_its_default(capsys):
+    for command, parser in _subparsers().items():
+        text = parser.format_help()
+        for flag in FLAGS_0_1.get(command, {}):
+            assert flag in text, (command, flag)
+        assert "(default:" in text or command == "models", command

@@ -1,0 +1,147 @@
+"""hgloc prepare and localize's decoder on hostile input: names escaping their root, scene
+names escaping --out, an image header claiming 10^10 pixels (docs/security.md). Each refusal
+is a DataError (exit code 1) naming the file, and the input files are left byte-identical."""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hgloc.data.images import MAX_PIXELS, decode_color, decode_depth, header_size, read_image
+from hgloc.data.prepare.config import PrepareConfig
+from hgloc.data.prepare.pipeline import prepare
+from hgloc.errors import DataError
+from tests.data.scene_tree import png_bytes
+
+OPTS = {"workers": 0, "image_size": 16, "progress": False}
+NAMES = ["db/a.png", "db/b.png", "query/c.png"]
+
+
+def _run(**kw):
+    return prepare(PrepareConfig(**{**OPTS, **kw}))
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+
+def bomb_png(width: int = 100_000, height: int = 100_000) -> bytes:
+    """A valid-looking PNG of a few dozen bytes whose IHDR (valid CRC) claims width x height."""
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)  # 8-bit RGB
+    idat = zlib.compress(b"\0" * 64)
+    return (
+        b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", idat) + _chunk(b"IEND", b"")
+    )
+
+
+def _digest(root: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and not p.is_symlink()
+    }
+
+
+def _pose_list(base: Path, extra: str | None = None, images: dict | None = None) -> Path:
+    root = base / "room"
+    for i, name in enumerate(NAMES):
+        (root / "images" / name).parent.mkdir(parents=True, exist_ok=True)
+        rng = np.random.default_rng(i)
+        (root / "images" / name).write_bytes(png_bytes(rng.integers(0, 256, (24, 32, 3), np.uint8)))
+    for name, data in (images or {}).items():
+        (root / "images" / name).write_bytes(data)
+    lines = [f"{n} 1 0 0 0 {i} 0 0" for i, n in enumerate(NAMES + list(images or {}))]
+    if extra is not None:
+        lines.append(f"{extra} 1 0 0 0 0 0 1")
+    (root / "poses.txt").write_text("\n".join(lines) + "\n")
+    return root
+
+
+def test_bomb_png_header_is_what_the_test_claims():
+    data = bomb_png()
+    assert len(data) < 400 and header_size(data) == (100_000, 100_000)
+    assert 100_000 * 100_000 > MAX_PIXELS == 50_000_000
+
+
+def test_decoders_refuse_a_header_claiming_too_many_pixels_before_decoding(tmp_path):
+    for decode in (decode_color, decode_depth):
+        with pytest.raises(DataError) as err:
+            decode(bomb_png(), "room/images/huge.png")
+        assert str(err.value).startswith(
+            "room/images/huge.png: the image header claims 100000x100000"
+        )
+        assert err.value.exit_code == 1
+    path = tmp_path / "huge.png"
+    path.write_bytes(bomb_png())
+    with pytest.raises(DataError, match=r"^the image header claims 100000x100000 pixels"):
+        read_image(path)  # localize's reader; localize prefixes the path
+    assert path.read_bytes() == bomb_png()
+    small = png_bytes(np.zeros((4, 6, 3), np.uint8))
+    assert header_size(small) == (6, 4) and tuple(decode_color(small).shape) == (3, 4, 6)
+
+
+def test_prepare_refuses_an_image_bomb_by_name(tmp_path):
+    root = _pose_list(tmp_path, images={"db/huge.png": bomb_png()})
+    before = _digest(tmp_path)
+    with pytest.raises(DataError) as err:
+        _run(root=root, out=tmp_path / "out", test_glob="query/*")
+    assert f"{root / 'images' / 'db' / 'huge.png'}: the image header claims" in str(err.value)
+    assert not (tmp_path / "out" / "room" / "manifest.json").exists()
+    (m,) = _run(root=root, out=tmp_path / "skip", test_glob="query/*", on_error="skip")
+    assert "db/huge.png" in m.read_text() and "100000x100000" in m.read_text()
+    assert _digest(tmp_path / "room") == {
+        k[5:]: v for k, v in before.items() if k.startswith("room/")
+    }
+
+
+@pytest.mark.parametrize(
+    "name", ["../../outside/secret.png", "ABS", "db/../../../outside/secret.png"]
+)
+def test_prepare_refuses_a_pose_list_name_outside_the_image_folder(tmp_path, name):
+    (tmp_path / "outside").mkdir()
+    secret = tmp_path / "outside" / "secret.png"
+    secret.write_bytes(png_bytes(np.full((24, 32, 3), 7, np.uint8)))
+    name = str(secret) if name == "ABS" else name
+    root = _pose_list(tmp_path, extra=name)
+    before = _digest(tmp_path)
+    for on_error in ("fail", "skip"):  # the pose list is read strictly
+        with pytest.raises(DataError) as err:
+            _run(root=root, out=tmp_path / "out", test_glob="query/*", on_error=on_error)
+        assert f"{root / 'poses.txt'}:4: image name {name!r}" in str(err.value)
+        assert err.value.exit_code == 1
+    assert not (tmp_path / "out" / "room").exists()
+    assert _digest(tmp_path) == before
+
+
+def test_prepare_skips_or_refuses_a_symlink_out_of_the_image_folder(tmp_path):
+    (tmp_path / "outside").mkdir()
+    (tmp_path / "outside" / "secret.png").write_bytes(png_bytes(np.full((24, 32, 3), 7, np.uint8)))
+    root = _pose_list(tmp_path, extra="db/link.png")
+    (root / "images" / "db" / "link.png").symlink_to(tmp_path / "outside" / "secret.png")
+    before = _digest(tmp_path)
+    with pytest.raises(DataError, match=r"poses.txt:4: image 'db/link.png' resolves to .*outside"):
+        _run(root=root, out=tmp_path / "out", test_glob="query/*")
+    (m,) = _run(root=root, out=tmp_path / "out", test_glob="query/*", on_error="skip")
+    text = m.read_text()
+    assert "db/link.png" in text and "resolves to" in text
+    assert _digest(tmp_path / "room") == {
+        k[5:]: v for k, v in before.items() if k.startswith("room/")
+    }
+
+
+@pytest.mark.parametrize("scene", ["../escaped", "/tmp/abs-scene", "..", "."])
+def test_prepare_scene_name_cannot_leave_out(tmp_path, scene):
+    root = _pose_list(tmp_path)
+    out = tmp_path / "deep" / "out"
+    out.mkdir(parents=True)
+    before = sorted(p.name for p in tmp_path.rglob("*"))
+    with pytest.raises(DataError, match="not a single folder name") as err:
+        _run(root=root, out=out, test_glob="query/*", scenes=[scene])
+    assert err.value.exit_code == 1
+    assert sorted(p.name for p in tmp_path.rglob("*")) == before
+    assert not Path("/tmp/abs-scene").exists() or scene != "/tmp/abs-scene"

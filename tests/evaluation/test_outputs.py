@@ -1,0 +1,93 @@
+"""hgloc.evaluation.outputs: the files hgloc eval writes, their writers and the recognisers that let them be replaced."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+import torch
+
+from hgloc.data.readers.posefile import read_poses
+from hgloc.errors import HglocError
+from hgloc.evaluation import outputs as results
+
+
+def _pred(n: int = 3, spread: bool = False) -> dict:
+    g = torch.Generator().manual_seed(0)
+    q = torch.nn.functional.normalize(torch.randn(n, 4, generator=g), dim=-1).abs()
+    pred = {
+        "q_pred": q, "t_pred": torch.randn(n, 3, generator=g), "q_true": q.flip(0),
+        "t_true": torch.randn(n, 3, generator=g), "seq": torch.full((n,), 3),
+        "frame": torch.arange(n),
+    }  # fmt: skip
+    if spread:
+        pred["t_spread_m"], pred["r_spread_deg"] = torch.rand(n, generator=g), torch.rand(n)
+    return pred
+
+
+def test_frame_name_is_the_7scenes_file_name():
+    assert results.frame_name(3, 12) == "seq-03/frame-000012.color.png"
+
+
+@pytest.mark.parametrize("spread", [False, True])
+def test_errors_csv_columns_and_recogniser(tmp_path, spread):
+    path = tmp_path / "errors.csv"
+    pred = _pred(spread=spread)
+    results.write_errors(path, pred, torch.tensor([0.1, 0.2, 0.3]), torch.tensor([1.0, 2.0, 3.0]))
+    rows = list(csv.DictReader(path.open()))
+    assert list(rows[0])[:4] == list(results.CSV_HEADER) and len(rows) == 3
+    assert rows[2]["frame"] == "2" and rows[1]["translation_error_m"] == "0.200000"
+    assert (set(results.SPREAD_COLUMNS) <= rows[0].keys()) == spread
+    assert results.is_our_errors_csv(path)
+    path.write_text("seq,frame\n")
+    assert not results.is_our_errors_csv(path)
+
+
+def test_summary_recogniser(tmp_path):
+    path = tmp_path / "summary.json"
+    results.write_summary(path, {"scene": "chess", "frames": 3})
+    assert json.loads(path.read_text()) == {"scene": "chess", "frames": 3}
+    assert results.is_our_summary(path)
+    for foreign in ("[1, 2]\n", '{"scene": "chess"}\n', "not json"):
+        path.write_text(foreign)
+        assert not results.is_our_summary(path)
+    with pytest.raises(HglocError, match="exists and is not an hgloc evaluation summary"):
+        results.write_summary(path, {"scene": "chess", "frames": 3})
+    assert path.read_text() == "not json"
+    assert not results.is_our_summary(tmp_path / "missing.json")
+
+
+def test_predictions_leave_out_non_finite_poses(tmp_path):
+    path = tmp_path / "predictions.txt"
+    pred = _pred()
+    pred["t_pred"][1] = float("nan")
+    with pytest.warns(UserWarning, match="1 frame\\(s\\) without a finite predicted pose"):
+        assert results.write_predictions(path, pred) == 2
+    names, q, t = read_poses(path)
+    assert names == ["seq-03/frame-000000.color.png", "seq-03/frame-000002.color.png"]
+    assert torch.allclose(t.float(), pred["t_pred"][[0, 2]], atol=1e-6)
+    assert results.is_our_pose_list(path)
+    path.write_bytes(b"")
+    assert results.is_our_pose_list(path)
+    path.write_bytes(b"\x00\x01")
+    assert not results.is_our_pose_list(path)
+
+
+def test_output_files_and_check_outputs(tmp_path):
+    assert "uncertainty.png" not in results.output_files()
+    assert list(results.output_files(samples=4))[-1] == "uncertainty.png"
+    out = tmp_path / "eval"
+    results.check_outputs(out)  # a folder that does not exist yet is fine
+    assert not out.exists()
+    out.mkdir()
+    (out / "cdf.png").mkdir()
+    with pytest.raises(HglocError, match="cdf.png: is a folder"):
+        results.check_outputs(out)
+    (out / "cdf.png").rmdir()
+    (out / "predictions.txt").write_bytes(b"\x00")
+    with pytest.raises(HglocError, match="predictions.txt: exists and is not a pose list"):
+        results.check_outputs(out)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(HglocError):
+        results.check_outputs(tmp_path / "file")

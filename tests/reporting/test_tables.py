@@ -1,0 +1,65 @@
+"""hgloc.reporting.tables: result tables, the presets table, and the files they may replace."""
+
+from __future__ import annotations
+
+import pytest
+
+from hgloc.errors import HglocError
+from hgloc.reporting import tables
+
+
+def _summary(scene="chess", model="hourglasssum-pose", **extra):
+    return {
+        "scene": scene, "model": model, "frames": 10, "median_translation_m": 0.2,
+        "median_rotation_deg": 7.5, "mean_translation_m": 0.3, "mean_rotation_deg": 9.0,
+        "accuracy": {"0.25m_10deg": 0.6}, "paper": None, "checkpoint_epoch": 3,
+        "selected_on": "final", **extra,
+    }  # fmt: skip
+
+
+def test_tables():
+    paper = {"median_translation_m": 0.15, "median_rotation_deg": 6.17}
+    table = tables.results_table([_summary(paper=paper), _summary(scene="fire")])
+    lines = table.splitlines()
+    assert lines[0] == tables.RESULTS_HEADER and len(lines) == 4
+    assert "| chess | hourglasssum-pose | 10 | 0.20m, 7.50° | 0.15m, 6.17° | 60.0% |" == lines[2]
+    assert "| — |" in lines[3]
+    rows = tables.variants_table([_summary(variant="sum")]).splitlines()
+    assert rows[0] == tables.VARIANTS_HEADER
+    assert rows[2] == "| chess | sum | 0.20m, 7.50° | — | 0.30m, 9.00° | 60.0% | 10 |"
+    demo = tables.demo_table(
+        "room", _summary(), _summary(median_translation_m=0.4, median_rotation_deg=15.0)
+    )
+    assert "| room | hourglasssum-pose (demo) | 0.20m, 7.50° | 0.50x, 0.50x |" in demo
+    lines = tables.eval_lines(
+        {**_summary(), "checkpoint": "run/final.pt", "outputs": ["a/summary.json", "a/cdf.png"]}
+    )
+    assert lines[0].startswith("chess") and "selected on: final" in lines[1]
+    assert lines[-1] == "  wrote a/summary.json, a/cdf.png"
+    assert "mean-pose" in tables.baseline_line(_summary(model="mean-pose"))
+
+
+def test_presets_table_is_what_hgloc_models_prints(capsys):
+    from hgloc.cli.main import main
+    from hgloc.models import describe_presets
+
+    assert main(["models"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.startswith(tables.presets_table(describe_presets()))
+    text = tables.presets_table([{"name": "a", "params": 1234567, "head": None}])
+    assert text == "name  params     head\na     1,234,567  -\n"
+
+
+def test_write_table_refuses_other_files(tmp_path):
+    table = tmp_path / "t.md"
+    tables.write_table(table, tables.results_table([_summary()]))
+    tables.write_table(table, tables.results_table([_summary(scene="fire")]))  # ours: replaced
+    assert "fire" in table.read_text()
+    note = tmp_path / "notes.md"
+    note.write_text("# my notes\n")
+    with pytest.raises(HglocError, match="notes.md: exists and is not a results table"):
+        tables.write_table(note, "| x |\n")
+    assert note.read_text() == "# my notes\n"
+    report = tmp_path / "report.md"
+    report.write_text("# title\n\n" + tables.variants_table([_summary(variant="v")]))
+    assert tables.is_our_table(report)

@@ -1,0 +1,222 @@
+"""hgloc.atomic: atomic writes on a full disk, foreign files, output folders, stale temps, locks."""
+
+from __future__ import annotations
+
+import errno
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hgloc.atomic import (
+    atomic_write,
+    ensure_dir,
+    is_disk_full,
+    pid_alive,
+    remove_stale_temps,
+    temp_path,
+)
+from hgloc.errors import DiskFullError, HglocError
+from tests.helpers import dead_pid, temps
+
+
+def no_space(code: int = errno.ENOSPC) -> OSError:
+    return OSError(code, os.strerror(code))
+
+
+@pytest.fixture
+def sleeper():
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+    yield proc
+    proc.kill()
+    proc.wait()
+
+
+def _fail_in_write(p: Path, err: BaseException):
+    p.write_text("half")
+    raise err
+
+
+def _chained(err: OSError) -> RuntimeError:
+    # what torch.save to a file object raises: its own message, the OSError as context
+    try:
+        raise err
+    except OSError:
+        try:
+            raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 576")
+        except RuntimeError as outer:
+            return outer
+
+
+CASES = {
+    "enospc": lambda: no_space(),
+    "edquot": lambda: no_space(errno.EDQUOT),
+    "chained": lambda: _chained(no_space()),
+    "message_only": lambda: OSError("Can't write data (error message = 'No space left on device')"),
+}
+
+
+def test_atomic_write_replaces_and_leaves_no_temp(tmp_path):
+    path = tmp_path / "a.json"
+    assert atomic_write(path, lambda p: p.write_text("one")) == path
+    atomic_write(path, lambda p: p.write_text("two"))
+    assert path.read_text() == "two" and temps(tmp_path) == []
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_full_disk_in_write_is_a_clear_error_previous_file_intact(case, tmp_path):
+    path = tmp_path / "last.pt"
+    path.write_text("previous complete file")
+    with pytest.raises(DiskFullError) as err:
+        atomic_write(path, lambda p: _fail_in_write(p, CASES[case]()))
+    assert str(err.value).startswith(f"no space left on device: {path}")
+    assert isinstance(err.value, HglocError)
+    assert ("quota" in str(err.value)) == (case == "edquot")
+    assert path.read_text() == "previous complete file"
+    assert temps(tmp_path) == []
+
+
+def test_full_disk_in_rename(tmp_path, monkeypatch):
+    path = tmp_path / "m.json"
+    path.write_text("old")
+
+    def replace(src, dst):
+        raise no_space()
+
+    monkeypatch.setattr(os, "replace", replace)
+    with pytest.raises(DiskFullError, match=f"^no space left on device: {path}"):
+        atomic_write(path, lambda p: p.write_text("new"))
+    assert path.read_text() == "old" and temps(tmp_path) == []
+
+
+def test_other_errors_pass_through_and_temp_removed(tmp_path):
+    path = tmp_path / "x.txt"
+    with pytest.raises(ZeroDivisionError):
+        atomic_write(path, lambda p: (p.write_text("half"), 1 / 0))
+    with pytest.raises(PermissionError):
+        atomic_write(path, lambda p: _fail_in_write(p, PermissionError(errno.EACCES, "nope")))
+    assert not path.exists() and temps(tmp_path) == []
+
+
+def test_is_ours_refuses_foreign_file_before_writing(tmp_path):
+    path = tmp_path / "notes.md"
+    path.write_text("# my notes\n")
+    called = []
+    with pytest.raises(HglocError) as err:
+        atomic_write(
+            path, lambda p: called.append(p), is_ours=lambda p: False, what="an hgloc manifest"
+        )
+    assert str(err.value) == (
+        f"{path}: exists and is not an hgloc manifest; refusing to replace it "
+        "(move it away or choose another path)"
+    )
+    assert called == [] and path.read_text() == "# my notes\n"
+    atomic_write(path, lambda p: p.write_text("mine"), is_ours=lambda p: True)
+    assert path.read_text() == "mine"
+    new = tmp_path / "new.json"  # absent: is_ours is not asked
+    atomic_write(new, lambda p: p.write_text("{}"), is_ours=lambda p: 1 / 0)
+    assert new.read_text() == "{}"
+
+
+def test_folder_in_the_way_is_refused(tmp_path):
+    (tmp_path / "best.pt").mkdir()
+    with pytest.raises(HglocError, match="is a folder"):
+        atomic_write(tmp_path / "best.pt", lambda p: p.write_text("x"))
+
+
+def test_is_disk_full():
+    assert is_disk_full(no_space()) and is_disk_full(_chained(no_space(errno.EDQUOT)))
+    assert not is_disk_full(OSError(errno.EIO, "I/O error")) and not is_disk_full(None)
+    assert not is_disk_full(RuntimeError("unexpected pos 576 vs 534"))
+    # the words in a path are not the error
+    assert not is_disk_full(
+        FileNotFoundError(errno.ENOENT, "missing", "/no space left on device/x")
+    )
+
+
+def test_ensure_dir_creates_and_checks(tmp_path):
+    assert ensure_dir(tmp_path / "a" / "b") == tmp_path / "a" / "b"
+    assert (tmp_path / "a" / "b").is_dir()
+    assert ensure_dir(tmp_path / "c" / "d", create=False) == tmp_path / "c" / "d"
+    assert not (tmp_path / "c").exists()
+
+
+@pytest.mark.parametrize("create", [True, False])
+def test_ensure_dir_under_a_regular_file(tmp_path, create):
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(HglocError) as err:
+        ensure_dir(tmp_path / "file" / "out" / "chess", "output folder", create=create)
+    msg = str(err.value)
+    assert msg.startswith(f"output folder {tmp_path / 'file' / 'out' / 'chess'}: ")
+    assert f"{tmp_path / 'file'} is a regular file" in msg
+    with pytest.raises(HglocError, match="exists and is a file"):
+        ensure_dir(tmp_path / "file", create=create)
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write anywhere")
+def test_ensure_dir_permission_denied(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir(mode=0o500)
+    try:
+        with pytest.raises(HglocError, match="permission denied"):
+            ensure_dir(ro / "out")
+    finally:
+        ro.chmod(0o700)
+
+
+def test_ensure_dir_permission_denied_patched(tmp_path, monkeypatch):
+    monkeypatch.setattr(os, "access", lambda path, mode: False)  # as a non-root user sees it
+    with pytest.raises(HglocError) as err:
+        ensure_dir(tmp_path / "out" / "chess")
+    assert str(err.value) == (
+        f"output folder {tmp_path / 'out' / 'chess'}: cannot be created, permission denied "
+        f"in {tmp_path}"
+    )
+    with pytest.raises(HglocError, match="not writable"):
+        ensure_dir(tmp_path, create=False)
+
+
+def test_ensure_dir_full_disk(tmp_path, monkeypatch):
+    def mkdir(self, *a, **k):
+        raise no_space()
+
+    monkeypatch.setattr(Path, "mkdir", mkdir)
+    with pytest.raises(DiskFullError, match=f"^no space left on device: {tmp_path / 'out'}"):
+        ensure_dir(tmp_path / "out")
+
+
+def test_pid_alive(sleeper):
+    assert pid_alive(os.getpid()) and pid_alive(os.getppid()) and pid_alive(sleeper.pid)
+    assert not pid_alive(dead_pid())
+
+
+def test_remove_stale_temps_only_of_dead_processes(tmp_path, sleeper):
+    dead = dead_pid()
+    names = {
+        f".last.pt.tmp-{dead}.pt": True,  # a killed run's: removed
+        f".train-00000.h5.tmp-{dead}": True,  # older prepare naming, no suffix
+        f".best.pt.tmp-{sleeper.pid}.pt": False,  # a running writer's: kept
+        f".last.pt.tmp-{os.getpid()}.pt": False,
+        f".notes.txt.tmp-{dead}.txt": False,  # not matching the pattern
+        ".lock": False,
+        "last.pt": False,
+        f"last.pt.tmp-{dead}.pt": False,  # not our naming (no leading dot)
+    }
+    for name in names:
+        (tmp_path / name).write_text("x")
+    (tmp_path / f".dir.pt.tmp-{dead}.pt").mkdir()  # folders are never touched
+    removed = remove_stale_temps(tmp_path, "*.[ph][t5]")
+    assert sorted(p.name for p in removed) == sorted(n for n, gone in names.items() if gone)
+    left = {p.name for p in tmp_path.iterdir()}
+    assert left == {n for n, gone in names.items() if not gone} | {f".dir.pt.tmp-{dead}.pt"}
+    sleeper.kill()
+    sleeper.wait()
+    remove_stale_temps(tmp_path, "*.pt")
+    assert not (tmp_path / f".best.pt.tmp-{sleeper.pid}.pt").exists()
+    assert remove_stale_temps(tmp_path / "missing") == []
+
+
+def test_temp_path_naming(tmp_path):
+    assert temp_path(tmp_path / "last.pt").name == f".last.pt.tmp-{os.getpid()}.pt"
