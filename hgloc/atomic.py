@@ -9,6 +9,13 @@ quota) anywhere in the write or the rename ends in :class:`~hgloc.errors.DiskFul
 by a process that was killed are removed by the next writer of the folder
 (:func:`remove_stale_temps`), never those of a process that is still running. An output
 folder written by one process at a time is held with :func:`hgloc.locks.folder_lock`.
+
+Outputs (docs/security.md, "Outputs: nothing that is not ours is replaced"): a path is
+written only if it does not exist or is a regular file this command wrote before. Every
+:func:`atomic_write` refuses a folder, a device, a FIFO, a socket and a symlink whose target
+lies outside the file's folder (:func:`check_target`); :func:`check_output` adds the rest of
+the rule for a command's own outputs: never one of its inputs, never a file its recogniser
+(``is_ours``) does not accept.
 """
 
 from __future__ import annotations
@@ -18,14 +25,17 @@ import errno
 import fnmatch
 import os
 import re
-from collections.abc import Callable
+import stat
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from hgloc.errors import DiskFullError, HglocError
 
 __all__ = [
     "atomic_write",
+    "check_output",
     "check_replaceable",
+    "check_target",
     "disk_full_error",
     "ensure_dir",
     "is_disk_full",
@@ -127,13 +137,15 @@ def atomic_write(
     Raises:
         DiskFullError: ENOSPC/EDQUOT while writing, flushing or renaming ("no space left on
             device: PATH ...").
-        HglocError: ``path`` is a folder, or exists and ``is_ours`` rejects it.
+        HglocError: ``path`` is not a file that may be written (:func:`check_target`: a
+            folder, a device, a FIFO, a symlink out of its folder), or exists and
+            ``is_ours`` rejects it.
     """
     path = Path(path)
-    if path.is_dir():
-        raise HglocError(f"{path}: is a folder; refusing to replace it with {what}")
+    check_target(path, what)
     if is_ours is not None:
         check_replaceable(path, is_ours, what)
+    remove_stale_temps(path.parent, _glob_escape(path.name))  # what a killed writer left
     tmp = temp_path(path)
     try:
         write(tmp)
@@ -168,6 +180,86 @@ def check_replaceable(path, is_ours: Callable[[Path], bool], what: str) -> None:
             f"{path}: exists and is not {what}; refusing to replace it "
             "(move it away or choose another path)"
         )
+
+
+def _glob_escape(name: str) -> str:
+    return "".join(f"[{c}]" if c in "*?[" else c for c in name)
+
+
+def _kind(mode: int) -> str:
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def check_target(path, what: str = "a file hgloc writes") -> None:
+    """Refuse a ``path`` that no hgloc writer may replace, whatever it holds.
+
+    Refused: a folder; a device, FIFO or socket (``--output /dev/null`` would replace the
+    device node with a regular file); a symlink whose target lies outside the folder of
+    ``path`` (the write would land elsewhere, or replace the link to another file). A
+    missing path, a regular file and a symlink to a regular file in the same folder pass.
+
+    Raises:
+        HglocError: naming ``path`` and what it is.
+    """
+    path = Path(path)
+    try:
+        st = os.lstat(path)
+    except (FileNotFoundError, NotADirectoryError):
+        return
+    if stat.S_ISLNK(st.st_mode):
+        target = path.resolve()
+        if not target.is_relative_to(path.parent.resolve()):
+            raise HglocError(
+                f"{path}: is a symlink to {target}, outside its folder; refusing to replace "
+                f"it with {what} (remove the link or choose another path)"
+            )
+        try:
+            st = os.stat(path)
+        except FileNotFoundError:
+            return
+    if stat.S_ISDIR(st.st_mode):
+        raise HglocError(f"{path}: is a folder; refusing to replace it with {what}")
+    if not stat.S_ISREG(st.st_mode):
+        raise HglocError(
+            f"{path}: is {_kind(st.st_mode)}, not a regular file; refusing to replace it "
+            f"with {what} (choose a file path)"
+        )
+
+
+def check_output(
+    path,
+    is_ours: Callable[[Path], bool],
+    what: str,
+    *,
+    inputs: Iterable[tuple[str, object]] = (),
+) -> None:
+    """Check, before any work, that a command may write its output ``path``: the one rule.
+
+    ``path`` may be written only if it does not exist or is a regular file this command
+    wrote before (``is_ours`` recognises it, by content or a sidecar); never a folder,
+    device, FIFO or outside symlink (:func:`check_target`), never one of the command's
+    ``inputs`` (``(role, path)`` pairs such as ``("the checkpoint (--checkpoint)", ckpt)``).
+
+    Raises:
+        HglocError: naming ``path`` and why it is refused.
+    """
+    path = Path(path)
+    check_target(path, what)
+    if path.exists():
+        for role, source in inputs:
+            with contextlib.suppress(OSError):
+                if os.path.samefile(path, source):
+                    raise HglocError(
+                        f"{path}: is {role}; refusing to replace an input with {what} "
+                        "(choose another path)"
+                    )
+    check_replaceable(path, is_ours, what)
 
 
 def pid_alive(pid: int) -> bool:

@@ -5,10 +5,15 @@ A checkpoint is a plain dict saved with :func:`torch.save` and always loaded wit
 checkpoint with non-finite weights is ever written (:func:`make_checkpoint` and
 :func:`atomic_save` refuse), and one that holds them (an old diverged run) is refused by
 :func:`model_from_checkpoint`.
+
+A run's checkpoints also carry what ``eval``, ``localize`` and ``export`` need of its data
+(:func:`data_description`), so they work without it and from any working directory.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import re
 import zipfile
@@ -24,9 +29,68 @@ from hgloc.errors import CheckpointError
 from hgloc.models import model_from_config
 from hgloc.paper import IMAGE_SIZE
 
+__all__ = [
+    "DATA_KEYS", "FORMAT", "VERSION", "assert_finite_state", "atomic_save",
+    "check_finite_weights", "data_description", "data_fingerprint", "is_torch_checkpoint",
+    "load_checkpoint", "make_checkpoint", "match_state_layout", "model_from_checkpoint",
+    "nonfinite_parameters", "restore_training_state", "save_run_checkpoint",
+]  # fmt: skip
+
 FORMAT = "hgloc-checkpoint"
 VERSION = 1
 _REQUIRED = ("model_config", "model", "stats", "crop_size", "image_size")
+#: What a training run's checkpoints record of its data besides ``stats``, ``crop_size`` and
+#: ``image_size`` (:func:`data_description`); older checkpoints lack them.
+DATA_KEYS = ("source_image_size", "shard_image_size", "units", "pose_source", "intrinsics",
+             "dataset", "data_fingerprint")  # fmt: skip
+
+
+def data_fingerprint(manifest: Mapping) -> str:
+    """Return a short hash of a prepared scene's content, as its manifest describes it.
+
+    Over the scene name, the stored image size, the mean/std and, per split, the frame count
+    and each shard's file name, frame count and fingerprint: a copy of the data in another
+    folder has the same fingerprint, a re-prepared or changed scene another.
+    """
+    splits = {
+        name: {
+            "frames": int(split.get("frames", 0)),
+            "shards": [
+                [sh.get("file"), int(sh.get("frames", 0)), sh.get("fingerprint")]
+                for sh in split.get("shards", [])
+            ],
+        }
+        for name, split in manifest.get("splits", {}).items()
+    }
+    key = {
+        "scene": manifest.get("scene"),
+        "image_size": [int(v) for v in manifest.get("image_size", [])],
+        "mean": [float(v) for v in manifest.get("mean", [])],
+        "std": [float(v) for v in manifest.get("std", [])],
+        "splits": splits,
+    }
+    return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def data_description(manifest: Mapping) -> dict:
+    """Return the :data:`DATA_KEYS` a run's checkpoints record, from its scene's manifest.
+
+    ``source_image_size``: ``[H, W]`` of the camera images before ``prepare`` rescaled them
+    (None when the manifest does not say); ``shard_image_size``: ``[h, w]`` as stored;
+    ``units`` (``"m"`` unless the manifest says otherwise); ``pose_source`` (``"original"``
+    unless the manifest says otherwise); ``intrinsics`` (the manifest's, else None);
+    ``dataset``; ``data_fingerprint`` (:func:`data_fingerprint`).
+    """
+    size = manifest.get("source_image_size")
+    return {
+        "source_image_size": [int(v) for v in size] if size else None,
+        "shard_image_size": [int(v) for v in manifest.get("image_size", [])],
+        "units": manifest.get("units", "m"),
+        "pose_source": manifest.get("pose_source", "original"),
+        "intrinsics": manifest.get("intrinsics"),
+        "dataset": manifest.get("dataset", "7scenes"),
+        "data_fingerprint": data_fingerprint(manifest),
+    }
 
 
 def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
@@ -243,19 +307,20 @@ def model_from_checkpoint(ckpt: dict, path="checkpoint") -> torch.nn.Module:
 def save_run_checkpoint(
     path, model, *, train_config: dict, stats: dict, crop_size, scene: str, epoch: int,
     epochs: int, best: float, selected_on: str, optimizer=None, scheduler=None, loss_fn=None,
-    extra: dict | None = None,
+    extra: dict | None = None, data: Mapping | None = None,
 ) -> Path:  # fmt: skip
     """Write a training run's checkpoint; with ``optimizer`` it is resumable (a ``last.pt``).
 
     Without optimiser state it is lean (``final.pt``, ``best.pt``): weights, data settings,
     ``epoch`` of ``epochs``, ``selected_on`` (``"end of schedule"`` or ``"validation: ..."``)
     and the best validation score so far (None when there is none). ``extra``: more keys
-    of plain types (the trainer's mid-epoch ``position``).
+    of plain types (the trainer's mid-epoch ``position``). ``data``: what the checkpoint
+    records of its data (:func:`data_description`), so that it is used without the data.
     """
     ckpt = make_checkpoint(
         model, stats=stats, crop_size=list(crop_size), image_size=stats["image_size"],
         scene=scene, epoch=epoch, train_config=train_config, selected_on=selected_on,
-        epochs=epochs,
+        epochs=epochs, **dict(data or {}),
     )  # fmt: skip
     ckpt["best_val_score"] = best if math.isfinite(best) else None
     if optimizer is not None:

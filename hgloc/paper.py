@@ -3,9 +3,13 @@
 The paper's Table 1 has two hourglass methods: Hourglass-Pose (skip fusion by
 concatenation, the final conv module) and HourglassSum-Pose (element-wise sum, conv
 module). Any other variant (no skips, the SPP head, the plain ResNet34 regressor) has no
-paper row, whatever preset it was built from. This module is the one home of
-the paper's facts: Table 1 (:data:`PAPER_TABLE1`, its average row), the variant mapping,
-and hgloc's per-scene default beta derived from them. It imports nothing from hgloc.
+paper row, whatever preset it was built from; nor does a variant that differs from the
+paper's model in any other defining setting (:data:`PAPER_SETTINGS`: ImageNet encoder, the
+beta loss, hidden 2048, dropout 0.5, 224 crops, the original 7-Scenes poses). This module is
+the one home of the paper's facts: Table 1 (:data:`PAPER_TABLE1`, its average row), the
+variant mapping, and the per-scene beta derived from the paper's test results
+(:data:`PAPER_TEST_BETA`, used only when asked for: ``--beta paper``). It imports nothing
+from hgloc.
 """
 
 from __future__ import annotations
@@ -16,7 +20,6 @@ __all__ = [
     "ADAM_BETAS",
     "BATCH_SIZE",
     "CROP_SIZE",
-    "DEFAULT_BETA",
     "DROPOUT",
     "EPOCHS",
     "HIDDEN",
@@ -25,16 +28,22 @@ __all__ = [
     "LR_GAMMA",
     "LR_STAGES",
     "WEIGHT_DECAY",
+    "PAPER_BETA_NOTE",
+    "PAPER_BETA_SOURCE",
+    "PAPER_SETTINGS",
     "PAPER_TABLE1",
     "PAPER_TABLE1_AVERAGE",
+    "PAPER_TEST_BETA",
     "PAPER_VARIANTS",
     "PRESET_TO_METHOD",
     "SEVEN_SCENES",
-    "default_beta",
     "lr_milestones",
     "paper_method",
+    "paper_mismatch",
+    "paper_note",
     "paper_result",
     "paper_row",
+    "paper_test_beta",
 ]
 
 #: The paper's training setup (Section 4): images rescaled to smaller side 256, random
@@ -63,10 +72,13 @@ def lr_milestones(epochs: int = EPOCHS) -> tuple[int, int]:
     return (max(1, round(epochs * first / EPOCHS)), max(1, round(epochs * second / EPOCHS)))
 
 
-#: Default beta per 7-Scenes scene. The paper only says beta lies in 1..10; these values
-#: balance the two loss terms at the paper's own HourglassSum-Pose errors (beta ~ t_med /
-#: ||q - q'|| with ||q - q'|| ~ rot_med / 2 in radians), rounded. Other scenes get 3.
-DEFAULT_BETA = {
+#: Per-scene beta derived from the paper's TEST results: they balance the two loss terms at
+#: the paper's own HourglassSum-Pose test medians (beta ~ t_med / ||q - q'|| with
+#: ||q - q'|| ~ rot_med / 2 in radians), rounded. A hyperparameter taken from the numbers a
+#: reproduction is compared with, so never a default: only ``--beta paper`` uses them, and
+#: every run, summary and table that does says so (:data:`PAPER_BETA_NOTE`). The default
+#: beta comes from the training poses (``hgloc.data.prepare.stats.default_beta_from_poses``).
+PAPER_TEST_BETA = {
     "chess": 3.0,
     "fire": 3.0,
     "heads": 2.0,
@@ -75,11 +87,14 @@ DEFAULT_BETA = {
     "redkitchen": 3.0,
     "stairs": 3.0,
 }
+#: ``beta_source`` of a run trained with :data:`PAPER_TEST_BETA`, and its label in reports.
+PAPER_BETA_SOURCE = "paper test results"
+PAPER_BETA_NOTE = "beta derived from the paper's test results"
 
 
-def default_beta(scene: str) -> float:
-    """Return the default beta for ``scene`` (see :data:`DEFAULT_BETA`)."""
-    return DEFAULT_BETA.get(scene, 3.0)
+def paper_test_beta(scene: str) -> float | None:
+    """Return :data:`PAPER_TEST_BETA`'s value for ``scene``, None for a scene outside 7-Scenes."""
+    return PAPER_TEST_BETA.get(scene)
 
 
 #: The seven scenes in the order of the paper's Table 1.
@@ -191,25 +206,116 @@ def paper_result(scene: str, method: str) -> tuple[float, float | None] | None:
 PAPER_VARIANTS = {("concat", "conv"): "Hourglass-Pose", ("sum", "conv"): "HourglassSum-Pose"}
 
 
-def paper_method(model_config: Mapping) -> str | None:
-    """Return the Table 1 method a model config reproduces, or None if the paper has no such row.
+#: Every setting that defines the paper's model besides fusion and head, in the order they
+#: are checked: ``(label, where, key, the paper's value)``; ``where`` is ``"model"`` (the
+#: model config), ``"train"`` (a run's training config) or ``"data"`` (the poses trained on:
+#: the training config's or the manifest's ``pose_source``, "original" when absent).
+PAPER_SETTINGS = (
+    ("encoder weights", "model", "weights", "imagenet"),
+    ("loss", "train", "loss", "beta"),
+    ("hidden", "model", "hidden", HIDDEN),
+    ("dropout", "model", "dropout", DROPOUT),
+    ("fusion", "model", "fusion", ("concat", "sum")),
+    ("head", "model", "head", "conv"),
+    ("crop", "model", "input_size", (CROP_SIZE, CROP_SIZE)),
+    ("poses", "data", "pose_source", "original"),
+)
+#: The file name of torchvision's ImageNet ResNet34 weights (``--encoder-weights FILE`` offline).
+_IMAGENET_FILE = "resnet34-b627a593.pth"
 
-    ``model_config`` is a model's ``config`` (as stored in checkpoints): its skip fusion and
-    head decide, not its preset name, so ``hourglasssum-pose`` with ``fusion=none`` or
-    ``head=spp`` maps to None.
+
+def _matches(key: str, value, paper) -> bool:
+    if key == "weights" and isinstance(value, str):
+        name = value.replace("\\", "/").rsplit("/", 1)[-1]
+        return value.lower() == "imagenet" or name == _IMAGENET_FILE
+    if key == "input_size":
+        return value is not None and tuple(value) == paper
+    return value in paper if isinstance(paper, tuple) else value == paper
+
+
+def _show(value) -> str:
+    if isinstance(value, (list, tuple)):
+        return "x".join(str(v) for v in value)
+    return "none" if value is None else str(value)
+
+
+def paper_mismatch(
+    model_config: Mapping, train_config: Mapping | None = None, manifest: Mapping | None = None
+) -> str | None:
+    """Return the first setting in which a run differs from the paper's model, or None.
+
+    ``"loss learned"``, ``"hidden 64"``, ``"poses <source>"``... (:data:`PAPER_SETTINGS`, in
+    order). ``train_config`` is the run's training config (a checkpoint's ``train_config``);
+    without one the loss is ``not recorded``. ``manifest`` the prepared scene's manifest.
     """
-    if "fusion" not in model_config or "head" not in model_config:
+    data = {**(manifest or {}), **(train_config or {})}
+    for label, where, key, paper in PAPER_SETTINGS:
+        if where == "data":
+            sources = [(m or {}).get("pose_source", "original") for m in (manifest, train_config)]
+            value = next((v for v in sources if v != "original"), "original")
+        else:
+            given = model_config if where == "model" else data
+            if where == "train" and key not in given:
+                return f"{label} not recorded"
+            value = given.get(key)  # a model without it (no decoder: fusion none)
+        if not _matches(key, value, paper):
+            return f"{label} {_show(value)}"
+    return None
+
+
+def paper_method(
+    model_config: Mapping, train_config: Mapping | None = None, manifest: Mapping | None = None
+) -> str | None:
+    """Return the Table 1 method a run reproduces, or None if the paper has no such row.
+
+    Fusion and head pick the method (:data:`PAPER_VARIANTS`), not the preset name; every other
+    setting of :data:`PAPER_SETTINGS` must be the paper's too (:func:`paper_mismatch`), so
+    ``hourglasssum-pose`` with ``fusion=none``, ``head=spp``, the learned loss, a random
+    encoder or ``hidden=64`` maps to None. Without ``train_config`` only the model is checked.
+    """
+    if train_config is None:
+        train_config = {"loss": "beta"}
+    if paper_mismatch(model_config, train_config, manifest) is not None:
         return None
     return PAPER_VARIANTS.get((model_config["fusion"], model_config["head"]))
 
 
-def paper_row(scene: str, model_config: Mapping) -> dict | None:
+def paper_row(
+    scene: str,
+    model_config: Mapping,
+    train_config: Mapping | None = None,
+    manifest: Mapping | None = None,
+) -> dict | None:
     """Return ``{"method", "median_translation_m", "median_rotation_deg"}`` or None.
 
-    None when the variant is not one the paper reports, or the scene is not in Table 1.
+    None when the run is not the paper's variant (:func:`paper_method`), or the scene is not
+    in Table 1.
     """
-    method = paper_method(model_config)
+    method = paper_method(model_config, train_config, manifest)
     result = paper_result(scene, method) if method else None
     if result is None:
         return None
     return {"method": method, "median_translation_m": result[0], "median_rotation_deg": result[1]}
+
+
+def paper_note(
+    scene: str,
+    model_config: Mapping,
+    train_config: Mapping | None = None,
+    manifest: Mapping | None = None,
+) -> str | None:
+    """Return why a Table 1 scene has no paper numbers for this run, or None.
+
+    ``"paper: not this variant (loss learned)"``: the first differing setting. None when the
+    run has its paper row, or the scene is not in Table 1 (nothing to compare with).
+    """
+    if scene not in PAPER_TABLE1["HourglassSum-Pose"]:
+        return None
+    if paper_row(scene, model_config, train_config, manifest) is not None:
+        return None
+    if train_config is None:
+        train_config = {"loss": "beta"}
+    why = paper_mismatch(model_config, train_config, manifest)
+    if why is None:  # every setting matches but fusion/head are no Table 1 pair
+        why = f"fusion {_show(model_config.get('fusion'))}, head {_show(model_config.get('head'))}"
+    return f"paper: not this variant ({why})"

@@ -11,11 +11,10 @@ values by default).
 
 from __future__ import annotations
 
-import dataclasses
 import json
-import math
 from dataclasses import dataclass
 
+from hgloc.experiments.grid import GRID_BETAS, SMOKE_GRID_BETAS, grid_variants, train_grid
 from hgloc.experiments.jobs import train_jobs
 from hgloc.experiments.recipe import (
     RecipeConfig,
@@ -45,31 +44,11 @@ class BetaGridConfig(RecipeConfig):
         """Return the grid: ``betas``, else 1..10, or three values with ``--smoke``."""
         if self.betas:
             return list(self.betas)
-        return [1.0, 5.0, 10.0] if self.smoke else [float(b) for b in range(1, 11)]
+        return list(SMOKE_GRID_BETAS if self.smoke else GRID_BETAS)
 
 
 def variants(config: BetaGridConfig) -> list[Variant]:
-    return [
-        Variant(f"beta-{b:g}", "hourglasssum-pose", train={"beta": b})
-        for b in config.resolved_betas()
-    ]
-
-
-def end_of_schedule_validation(run) -> dict:
-    """Return the ``val`` record of the last epoch in ``run/metrics.jsonl``."""
-    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
-    last = records[-1]
-    if "val" not in last:
-        raise SystemExit(f"{run}/metrics.jsonl: the last epoch has no validation record")
-    return last["val"]
-
-
-def choose(grid: list[dict]) -> dict:
-    """Return the grid entry with the lowest finite validation score (the first on ties)."""
-    finite = [g for g in grid if math.isfinite(g["val"]["score"])]
-    if not finite:
-        raise SystemExit("no beta reached a finite validation score")
-    return min(finite, key=lambda g: g["val"]["score"])
+    return grid_variants(config.resolved_betas())
 
 
 def run_grid(config: BetaGridConfig, grid_variants: list[Variant]) -> list[dict]:
@@ -78,33 +57,14 @@ def run_grid(config: BetaGridConfig, grid_variants: list[Variant]) -> list[dict]
     With ``--jobs N`` (N > 1) the grid's trainings of every scene run N at once, then the
     chosen betas' retrainings (:func:`hgloc.experiments.jobs.train_jobs`); the choices are the same.
     """
+    if config.seeds != 1:
+        raise SystemExit("beta_grid: --seeds is not supported (it trains with --seed only)")
     data, scenes = resolve_data(config)
     concurrent = config.jobs > 1
-    held = {
-        v.label: dataclasses.replace(v, train={**v.train, "val": "auto"}) for v in grid_variants
+    chosen = {
+        scene: (grid, best, variant, config.out / "runs" / "chosen" / variant.label / scene)
+        for scene, (grid, best, variant) in train_grid(config, data, scenes, grid_variants).items()
     }
-
-    def grid_run(v, scene):
-        return config.out / "runs" / "val" / v.label / scene
-
-    if concurrent:
-        train_jobs(
-            config,
-            data,
-            [(s, held[v.label], grid_run(v, s)) for s in scenes for v in grid_variants],
-        )
-    chosen = {}
-    for scene in scenes:
-        grid = []
-        for v in grid_variants:
-            run = train_variant(config, data, scene, held[v.label], grid_run(v, scene))
-            saved = json.loads((run / "config.json").read_text())
-            grid.append({"beta": v.train["beta"], "val": end_of_schedule_validation(run),
-                         "validation": saved["validation"]})  # fmt: skip
-        best = choose(grid)
-        label = f"beta-{best['beta']:g}"
-        variant = next(v for v in grid_variants if v.label == label)
-        chosen[scene] = (grid, best, variant, config.out / "runs" / "chosen" / label / scene)
 
     fresh = {}  # run -> summary of the runs evaluated just now
 

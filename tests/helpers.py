@@ -6,6 +6,7 @@ torch and hgloc.training.train are imported on demand, so that the file-safety t
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -120,3 +121,78 @@ def shared_folder(tmp_path_factory, name: str, make) -> Path:
             make(folder)
             (folder / ".done").touch()
     return folder
+
+
+def write_pgt_files(scene_dir, out_dir, *, rgb: bool = False, shift=(0.0, 0.0, 0.0),
+                    drop=(), extra=(), focal: float = 525.0) -> dict:  # fmt: skip
+    """Write ``out_dir/<scene>_{train,test}.txt`` pGT files of a 7-Scenes folder's poses.
+
+    Each frame's ``pose.txt`` (camera-to-world) is written world-to-camera, as the files of
+    tsattler/visloc_pseudo_gt_limitations are; ``rgb`` moves it to the colour camera
+    (``pose @ inv(COLOR_FROM_DEPTH)``, the D-SLAM files), ``shift`` adds to every camera
+    centre, lines are written in reverse (the files have no order). ``drop``: ``(seq,
+    frame)`` left out; ``extra``: ``(split, seq, frame)`` lines added. Returns ``{(seq,
+    frame): 4x4 camera-to-world written}``.
+    """
+    import numpy as np
+    import torch
+
+    from hgloc.data.readers.pgt import format_pgt_line
+    from hgloc.data.readers.sevenscenes.layout import (
+        COLOR_FROM_DEPTH,
+        SPLIT_FILES,
+        parse_pose,
+        parse_split,
+    )
+    from hgloc.geometry import matrix_to_pose
+
+    scene_dir, out_dir = Path(scene_dir), Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = {}
+    for split, fname in SPLIT_FILES.items():
+        lines = []
+        for seq in parse_split((scene_dir / fname).read_text()):
+            for pose in sorted((scene_dir / f"seq-{seq:02d}").glob("frame-*.pose.txt")):
+                frame = int(pose.name.split(".")[0].split("-")[1])
+                T = parse_pose(pose.read_text())
+                if rgb:
+                    T = T @ np.linalg.inv(np.array(COLOR_FROM_DEPTH))
+                T[:3, 3] += np.asarray(shift)
+                written[seq, frame] = T
+                if (seq, frame) not in drop:
+                    q, t = matrix_to_pose(torch.from_numpy(T))
+                    lines.append(format_pgt_line(seq, frame, q, t, focal))
+        for sp, seq, frame in extra:
+            if sp == split:
+                lines.append(format_pgt_line(seq, frame, [1, 0, 0, 0], [0, 0, 0], focal))
+        name = f"{scene_dir.name}_{split}.txt"
+        (out_dir / name).write_text("".join(reversed(lines)))
+    return written
+
+
+#: The model options of the training tests' runs (tests/training, e2e/test_train_eval.py):
+#: SPP head, a 128-wide regressor.
+SPP_128 = {"head": "spp", "hidden": 128, "spp_levels": [1, 2]}
+
+
+def small_config(data, scene, out, **kw) -> TrainConfig:
+    """A 2-epoch run of the SPP model on 32x32 crops, seed 1: the training tests' config."""
+    from hgloc.training.config import TrainConfig
+
+    base = dict(
+        data=str(data), scene=scene, out=str(out), model="hourglasssum-pose", model_options=SPP_128,
+        encoder_weights=None, crop_size=(32, 32), batch_size=8, epochs=2, workers=0,
+        eval_every=0, progress=False, seed=1,
+    )  # fmt: skip
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def metrics_records(run) -> list[dict]:
+    """The records of a run's metrics.jsonl."""
+    return [json.loads(line) for line in (Path(run) / "metrics.jsonl").read_text().splitlines()]
+
+
+def protocol_config(data, scene, out, **kw) -> TrainConfig:
+    """:func:`tiny_config` validating every epoch (the protocol tests: best.pt, monitoring)."""
+    return tiny_config(data, scene, out, **{"eval_every": 1, **kw})

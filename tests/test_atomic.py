@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import os
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -12,6 +13,8 @@ import pytest
 
 from hgloc.atomic import (
     atomic_write,
+    check_output,
+    check_target,
     ensure_dir,
     is_disk_full,
     pid_alive,
@@ -220,3 +223,48 @@ def test_remove_stale_temps_only_of_dead_processes(tmp_path, sleeper):
 
 def test_temp_path_naming(tmp_path):
     assert temp_path(tmp_path / "last.pt").name == f".last.pt.tmp-{os.getpid()}.pt"
+
+
+def test_atomic_write_refuses_devices_fifos_and_outside_symlinks(tmp_path):
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    with pytest.raises(HglocError, match=f"{fifo}: is a FIFO, not a regular file"):
+        atomic_write(fifo, lambda p: p.write_text("x"))
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode) and temps(tmp_path) == []
+    with pytest.raises(HglocError, match="/dev/null: is a device, not a regular file"):
+        check_target("/dev/null")
+    outside = tmp_path / "outside.txt"
+    outside.write_text("theirs")
+    (tmp_path / "out").mkdir()
+    link = tmp_path / "out" / "link.txt"
+    link.symlink_to(outside)
+    with pytest.raises(HglocError, match="is a symlink to .*outside its folder"):
+        atomic_write(link, lambda p: p.write_text("x"))
+    assert link.is_symlink() and outside.read_text() == "theirs"
+    inside = tmp_path / "out" / "inside.txt"
+    (tmp_path / "out" / "real.txt").write_text("ours")
+    inside.symlink_to("real.txt")
+    atomic_write(inside, lambda p: p.write_text("new"))  # a link within the folder: replaced
+    assert inside.read_text() == "new" and not inside.is_symlink()
+
+
+def test_check_output_refuses_inputs_and_foreign_files(tmp_path):
+    ckpt = tmp_path / "final.pt"
+    ckpt.write_bytes(b"weights")
+    with pytest.raises(HglocError, match="final.pt: is the checkpoint; refusing to replace"):
+        check_output(ckpt, lambda p: True, "poses", inputs=[("the checkpoint", ckpt)])
+    with pytest.raises(HglocError, match="exists and is not poses"):
+        check_output(ckpt, lambda p: False, "poses")
+    check_output(tmp_path / "new.txt", lambda p: False, "poses")  # missing: fine
+    assert ckpt.read_bytes() == b"weights"
+
+
+def test_every_writer_removes_the_stale_temps_of_its_file(tmp_path, sleeper):
+    target = tmp_path / "poses.txt"
+    stale = tmp_path / f".poses.txt.tmp-{dead_pid()}.txt"
+    live = tmp_path / f".poses.txt.tmp-{sleeper.pid}.txt"
+    other = tmp_path / f".other.txt.tmp-{dead_pid()}.txt"
+    for p in (stale, live, other):
+        p.write_text("half")
+    atomic_write(target, lambda p: p.write_text("x"))
+    assert not stale.exists() and live.exists() and other.exists()

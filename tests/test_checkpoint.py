@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import errno
 import os
 import pickle
@@ -13,11 +14,14 @@ import torch
 
 import hgloc.checkpoint as checkpoint
 from hgloc.checkpoint import (
+    DATA_KEYS,
     FORMAT,
     VERSION,
     assert_finite_state,
     atomic_save,
     check_finite_weights,
+    data_description,
+    data_fingerprint,
     is_torch_checkpoint,
     load_checkpoint,
     make_checkpoint,
@@ -275,3 +279,49 @@ def test_optimizer_state_takes_the_parameter_layout():
     _match_state_layout(opt)
     assert opt.state[p]["exp_avg"].stride() == p.stride()
     assert torch.equal(opt.state[p]["exp_avg"], before)
+
+
+def _manifest() -> dict:
+    shard = {"file": "train-00000.h5", "frames": 24, "fingerprint": "abc"}
+    return {
+        "scene": "chess", "dataset": "7scenes", "image_size": [256, 341],
+        "source_image_size": [480, 640], "mean": [0.5, 0.4, 0.3], "std": [0.2, 0.2, 0.2],
+        "splits": {"train": {"frames": 24, "shards": [shard]},
+                   "test": {"frames": 0, "shards": []}},
+        "source": {"path": "/somewhere/7scenes", "layout": "folders"},
+    }  # fmt: skip
+
+
+def test_data_description_records_what_the_commands_need():
+    described = data_description(_manifest())
+    assert set(described) == set(DATA_KEYS)
+    assert described["source_image_size"] == [480, 640]
+    assert described["shard_image_size"] == [256, 341]
+    assert (described["units"], described["pose_source"]) == ("m", "original")
+    assert described["intrinsics"] is None and described["dataset"] == "7scenes"
+    K = {"fx": 585.0, "fy": 585.0, "cx": 320.0, "cy": 240.0}
+    other = {**_manifest(), "pose_source": "sfm", "intrinsics": K, "units": "model units"}
+    other.pop("source_image_size")  # a manifest of an older prepare
+    described = data_description(other)
+    assert (described["pose_source"], described["intrinsics"]) == ("sfm", K)
+    assert described["units"] == "model units" and described["source_image_size"] is None
+
+
+def test_data_fingerprint_follows_the_content_not_the_folder():
+    base = data_fingerprint(_manifest())
+    assert len(base) == 16 and base == data_fingerprint(copy.deepcopy(_manifest()))
+    moved = _manifest()
+    moved["source"]["path"] = "/elsewhere"
+    assert data_fingerprint(moved) == base
+    changes = [
+        lambda m: m["mean"].__setitem__(0, 0.51),
+        lambda m: m["std"].__setitem__(2, 0.21),
+        lambda m: m["splits"]["train"].__setitem__("frames", 23),
+        lambda m: m["splits"]["train"]["shards"][0].__setitem__("file", "train-00001.h5"),
+        lambda m: m["splits"]["train"]["shards"][0].__setitem__("fingerprint", "abd"),
+        lambda m: m.__setitem__("scene", "fire"),
+    ]
+    for change in changes:
+        m = _manifest()
+        change(m)
+        assert data_fingerprint(m) != base

@@ -17,7 +17,8 @@ from pathlib import Path
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.devices import DEVICES
-from hgloc.evaluation.evaluate import EvalConfig, evaluate, mean_pose_baseline
+from hgloc.evaluation.baseline import mean_pose_baseline
+from hgloc.evaluation.evaluate import EvalConfig, evaluate
 from hgloc.options import option
 from hgloc.progress import progress_option
 from hgloc.reporting.tables import demo_table

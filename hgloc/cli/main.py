@@ -14,6 +14,7 @@ from hgloc import __version__
 from hgloc.cli.demo import DemoConfig, run_demo
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
+from hgloc.data.views_preview import ViewsConfig, write_views
 from hgloc.deploy.export import ExportConfig, export
 from hgloc.deploy.localize import LocalizeConfig, run_localize
 from hgloc.errors import HglocError
@@ -68,6 +69,8 @@ def _subcommands() -> list[tuple[str, str, str | None, list]]:
         ("demo", "synth -> prepare -> train -> eval on CPU in a few minutes", None, [DemoConfig]),
         ("score", "score pose estimates of any method against a ground truth (recalls, "
          "medians, missing frames)", _SCORE, [ScoreConfig]),
+        ("views", "write warped views of a scene prepared with --depth as PNGs with their "
+         "poses (what train --novel-views trains on)", None, [ViewsConfig]),
         ("models", "list model presets with parameter counts", None, []),
     ]  # fmt: skip
 
@@ -156,6 +159,13 @@ def _cmd_score(a) -> int:
     return 0
 
 
+def _cmd_views(a) -> int:
+
+    for path in write_views(from_args(ViewsConfig, a)):
+        print(path)
+    return 0
+
+
 def _cmd_models(a) -> int:
 
     print(presets_table(describe_presets()).rstrip("\n"))
@@ -176,6 +186,7 @@ COMMANDS = {
     "synth": _cmd_synth,
     "demo": _cmd_demo,
     "score": _cmd_score,
+    "views": _cmd_views,
     "models": _cmd_models,
 }
 

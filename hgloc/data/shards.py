@@ -20,10 +20,13 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from hgloc.data.novel_views import depth_camera
 from hgloc.data.prepare.schema import (
     MANIFEST_NAME,
     check_shard,
     load_manifest,
+    pose_sources,
+    read_pose_set,
 )
 from hgloc.data.prepare.schema import open_shard as _open
 from hgloc.errors import DataError
@@ -44,20 +47,47 @@ class ShardDataset(Dataset):
         scene: scene name.
         split: ``train`` or ``test``.
         in_memory: load every image of the split into one contiguous uint8 tensor up front.
+        pose_source: the pose set whose ``q``/``t`` the samples carry (one of the manifest's
+            ``pose_sources``, ``prepare --pose-source``); None: the first, the shards' own
+            ``q``/``t``.
+        depth: also give each sample's ``depth`` ``(1, H, W)`` int32 millimetres in the colour
+            camera (``hgloc prepare --depth``; a :class:`DataError` naming it otherwise), and
+            set ``camera`` (:func:`hgloc.data.novel_views.depth_camera`).
 
     Attributes:
         manifest: the scene's manifest (dict).
         mean, std: per-channel image statistics of the train split, 0..1 scale (tuples of 3).
         image_size: ``(H, W)`` of the stored images.
         scene, split: as given.
+        pose_source: the pose set read (the manifest's first when None was given).
 
     Raises:
         DataError: naming the file, for a missing/bad manifest, split or shard.
     """
 
-    def __init__(self, root: str | os.PathLike, scene: str, split: str, in_memory: bool = False):
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        scene: str,
+        split: str,
+        in_memory: bool = False,
+        pose_source: str | None = None,
+        depth: bool = False,
+    ):
         self.root, self.scene, self.split = Path(root), scene, split
         self.manifest = load_manifest(root, scene)
+        sources = pose_sources(self.manifest)
+        if pose_source is not None and pose_source not in sources:
+            raise DataError(
+                f"{self.root / scene / MANIFEST_NAME}: no pose set {pose_source!r} (has: "
+                f"{', '.join(sources)}; `hgloc prepare --pose-source` stores others)"
+            )
+        self.pose_source = pose_source or sources[0]
+        own = self.pose_source == sources[0]  # the shards' q/t
+        # With depth: the colour camera of the registered depth maps (DataError without them).
+        self.camera = (
+            depth_camera(self.manifest, self.root / scene, self.pose_source) if depth else None
+        )
         splits = self.manifest["splits"]
         if split not in splits:
             raise DataError(
@@ -75,8 +105,11 @@ class ShardDataset(Dataset):
                     raise DataError(
                         f"{path}: images are {tuple(f['images'].shape[1:3])}, manifest says {self.image_size}"
                     )
-                q.append(f["q"][()])
-                t.append(f["t"][()])
+                if depth and counts[-1] and "depth" not in f:
+                    raise DataError(f"{path}: no depth dataset: run `hgloc prepare --depth` again")
+                qts = (f["q"][()], f["t"][()]) if own else read_pose_set(f, self.pose_source)
+                q.append(qts[0])
+                t.append(qts[1])
                 seq.append(f["seq"][()])
                 frame.append(f["frame"][()])
         self._offsets = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)]).tolist()
@@ -87,16 +120,18 @@ class ShardDataset(Dataset):
         self._handles: dict[int, h5py.File] = {}
         self._pid = os.getpid()
         self.images = self._load_images() if in_memory else None
+        self.depths = self._load_images("depth") if in_memory and depth else None
 
-    def _load_images(self) -> torch.Tensor:
+    def _load_images(self, name: str = "images") -> torch.Tensor:
         h, w = self.image_size
-        out = torch.empty((len(self), h, w, 3), dtype=torch.uint8)
+        shape, dtype = ((h, w, 3), np.uint8) if name == "images" else ((h, w), np.uint16)
+        out = np.empty((len(self), *shape), dtype=dtype)
         for k, path in enumerate(self.files):
             lo, hi = self._offsets[k], self._offsets[k + 1]
             if hi > lo:
                 with _open(path) as f:
-                    f["images"].read_direct(out[lo:hi].numpy())
-        return out
+                    f[name].read_direct(out[lo:hi])
+        return torch.from_numpy(out) if name == "images" else out
 
     def __len__(self) -> int:
         return self._offsets[-1]
@@ -120,18 +155,30 @@ class ShardDataset(Dataset):
         k = bisect.bisect_right(self._offsets, i) - 1
         return torch.from_numpy(self._file(k)["images"][i - self._offsets[k]])
 
+    def _depth(self, i: int) -> torch.Tensor:
+        """``(1, H, W)`` int32 millimetres (0 = none) of frame ``i``, in the colour camera."""
+        if self.depths is not None:
+            d = self.depths[i]
+        else:
+            k = bisect.bisect_right(self._offsets, i) - 1
+            d = self._file(k)["depth"][i - self._offsets[k]]
+        return torch.from_numpy(d.astype(np.int32))[None]
+
     def __getitem__(self, i: int) -> dict:
         n = len(self)
         if not -n <= i < n:
             raise IndexError(f"index {i} out of range for {n} frames of {self.scene}/{self.split}")
         i = int(i) % n
-        return {
+        sample = {
             "image": self._image(i).permute(2, 0, 1),
             "q": self._q[i],
             "t": self._t[i],
             "seq": int(self._seq[i]),
             "frame": int(self._frame[i]),
         }
+        if self.camera is not None:
+            sample["depth"] = self._depth(i)
+        return sample
 
     def poses(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Return ``(q (N, 4), t (N, 3))`` float32 of the whole split, without reading images."""

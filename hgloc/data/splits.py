@@ -48,7 +48,7 @@ def parse_val(spec: str) -> str | tuple[int, ...]:
     """Return ``"none"``, ``"auto"`` or the sequence numbers of a ``--val`` value.
 
     Raises:
-        HglocError: anything else, with the accepted forms.
+        ValueError: anything else, with the accepted forms (an argument error: exit code 2).
     """
     text = str(spec).strip().lower()
     if text in VAL_CHOICES:
@@ -57,7 +57,7 @@ def parse_val(spec: str) -> str | tuple[int, ...]:
     for part in text.split(","):
         m = _SEQ.match(part.strip())
         if not m:
-            raise HglocError(f"--val {spec!r}: expected none, auto or seq-N[,seq-M] (e.g. seq-02)")
+            raise ValueError(f"--val {spec!r}: expected none, auto or seq-N[,seq-M] (e.g. seq-02)")
         seqs.append(int(m.group(1)))
     return tuple(dict.fromkeys(seqs))
 
@@ -79,7 +79,8 @@ def holdout(seq: np.ndarray, frame: np.ndarray, spec: str, where: str = "scene")
         every frame.
 
     Raises:
-        HglocError: an unknown spec, a sequence that is not in the training split, or a
+        ValueError: an unknown spec (:func:`parse_val`).
+        HglocError: a sequence that is not in the training split, or a
             split that would leave nothing to train on.
     """
     seq, frame = np.asarray(seq, np.int64), np.asarray(frame, np.int64)

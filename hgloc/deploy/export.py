@@ -31,8 +31,9 @@ import torch
 
 from hgloc import __version__
 from hgloc.atomic import atomic_write, check_replaceable, ensure_dir
+from hgloc.data.prepare.config import MAX_IMAGE_SIZE
 from hgloc.deploy.model import DeployModel, build_deploy_model
-from hgloc.errors import HglocError
+from hgloc.errors import CheckpointError, HglocError
 from hgloc.options import names, option, parse_size
 
 __all__ = [
@@ -90,7 +91,27 @@ class ExportConfig:
             size = tuple(int(v) for v in self.input_size)
             if len(size) != 2 or min(size) < 1:
                 raise ValueError(f"input_size must be (H, W) > 0, got {self.input_size!r}")
+            if max(size) > MAX_IMAGE_SIZE:
+                raise ValueError(
+                    f"--input-size {size[0]}x{size[1]}: each side must be at most "
+                    f"{MAX_IMAGE_SIZE} pixels (MAX_IMAGE_SIZE)"
+                )
             fix(self, "input_size", size)
+
+
+def _check_sizes(checkpoint, ckpt: dict, input_size, where: str) -> None:
+    """Refuse a checkpoint whose ``image_size`` or input size (from ``where``) is absurd."""
+    image_size = int(ckpt["image_size"])
+    if not 1 <= image_size <= MAX_IMAGE_SIZE:
+        raise CheckpointError(
+            f"{checkpoint}: image_size {image_size} is outside 1 to {MAX_IMAGE_SIZE} pixels "
+            "(a damaged or foreign checkpoint?)"
+        )
+    if max(input_size) > MAX_IMAGE_SIZE:
+        raise CheckpointError(
+            f"{where}: input size {input_size[0]}x{input_size[1]} exceeds {MAX_IMAGE_SIZE} "
+            "pixels per side (pass --input-size HxW)"
+        )
 
 
 # -- files ---------------------------------------------------------------------------------
@@ -239,6 +260,7 @@ def export(config: ExportConfig) -> list[str]:
     files = {"json": out / "model.json", "pt2": out / "model.pt2", "onnx": out / "model.onnx"}
     _check_targets(config, files)
     deploy, ckpt, where = build_deploy_model(config.checkpoint, config.input_size)
+    _check_sizes(config.checkpoint, ckpt, deploy.input_size, where)
     program, proto = _exported(config, deploy, ckpt)
     info = _model_json(config, deploy, ckpt, where, __version__)
     ensure_dir(out, "--out folder")

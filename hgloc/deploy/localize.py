@@ -35,13 +35,15 @@ from pathlib import Path
 
 import torch
 
-from hgloc.atomic import atomic_write, ensure_dir
+from hgloc.atomic import atomic_write, check_output, ensure_dir
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
 from hgloc.data.augment import EvalTransform, resize_smaller_side, smaller_side_size
 from hgloc.data.images import read_image
-from hgloc.data.readers.posefile import NAMED_FORMATS, name_problem, write_poses
+from hgloc.data.prepare.config import MAX_IMAGE_SIZE
+from hgloc.data.readers.posefile import name_problem, write_poses
+from hgloc.deploy.formats import FORMATS, is_our_output, visloc_name
 from hgloc.devices import DEVICES, resolve_device
-from hgloc.errors import DataError, HglocError
+from hgloc.errors import CheckpointError, DataError, HglocError
 from hgloc.evaluation.uncertainty import (
     check_samples,
     dropout_layers,
@@ -181,11 +183,21 @@ def _localize(config: LocalizeConfig, images: Iterable) -> Iterator[dict]:
 
     checkpoint = config.checkpoint
     ckpt = load_checkpoint(checkpoint)
+    image_size = int(ckpt["image_size"])
+    if not 1 <= image_size <= MAX_IMAGE_SIZE:
+        raise CheckpointError(
+            f"{checkpoint}: image_size {image_size} is outside 1 to {MAX_IMAGE_SIZE} pixels "
+            "(a damaged or foreign checkpoint?)"
+        )
     dev = torch.device(resolve_device(config.device))
     model = model_from_checkpoint(ckpt, checkpoint).to(dev)
     crop_size = tuple(int(v) for v in ckpt["crop_size"])
-    image_size = int(ckpt["image_size"])
-    augment = EvalTransform(crop_size, ckpt["stats"]["mean"], ckpt["stats"]["std"]).to(dev)
+    try:
+        augment = EvalTransform(crop_size, ckpt["stats"]["mean"], ckpt["stats"]["std"]).to(dev)
+    except ValueError as err:  # std = 0: a damaged checkpoint, named
+        raise CheckpointError(
+            f"{checkpoint}: its normalisation stats are unusable: {err}"
+        ) from None
     if config.samples and not dropout_layers(model):
         raise HglocError(
             f"{checkpoint}: the model has no dropout layer; --samples (Monte Carlo dropout) needs one"
@@ -236,10 +248,11 @@ class LocalizeConfig:
     batch_size: int = option(16, help="images per forward pass")
     format: str = option(
         "jsonl",
-        choices=tuple(NAMED_FORMATS),
+        choices=tuple(FORMATS),
         help="jsonl: {image, q, t} per line; csv: image,qw,qx,qy,qz,tx,ty,tz; poses: "
         "'name qw qx qy qz tx ty tz' camera-to-world; colmap: the same line world-to-camera "
-        "(hloc, visuallocalization.net)",
+        "(hloc, visuallocalization.net); visloc: colmap's lines named "
+        "seq-XX/frame-XXXXXX.color.png (the benchmark's names, for hgloc score)",
     )
     output: Path | None = option(
         None, help="write the poses to this file (atomically) instead of stdout"
@@ -261,17 +274,21 @@ class LocalizeConfig:
         check_positive("batch_size", self.batch_size)
         check_samples(self.samples)
         fix(self, "progress", as_mode(self.progress))
-        if self.format not in NAMED_FORMATS:
-            raise ValueError(f"unknown format {self.format!r}: expected {', '.join(NAMED_FORMATS)}")
+        if self.format not in FORMATS:
+            raise ValueError(f"unknown format {self.format!r}: expected {', '.join(FORMATS)}")
+
+
+def _name(config: LocalizeConfig, image) -> str:
+    return visloc_name(image) if config.format == "visloc" else str(image)
 
 
 def _check_names(config: LocalizeConfig) -> None:
 
-    fmt, _ = NAMED_FORMATS[config.format]
+    fmt, _ = FORMATS[config.format]
     if fmt == "jsonl":  # names go into the file as given: check them before any work
         return
     seen: set[str] = set()
-    for name in map(str, config.images):
+    for name in (_name(config, p) for p in config.images):
         problem = name_problem(name, fmt)
         if problem is not None:
             raise ValueError(f"--format {config.format} cannot hold the image name {problem}")
@@ -289,25 +306,67 @@ def _jsonl_with_spread(f, records: Iterable[dict]) -> int:
     return n
 
 
+def _check_output(config: LocalizeConfig) -> None:
+    """The output rule (:func:`hgloc.atomic.check_output`) for ``--output``, before any work."""
+    out = config.output
+    if out.is_dir():
+        raise HglocError(f"--output {out} is a directory")
+    inputs = [("the checkpoint (--checkpoint)", config.checkpoint)]
+    inputs += [("one of the input images", image) for image in config.images]
+    check_output(out, lambda p: is_our_output(p, config.format),
+                 f"a localize output (--format {config.format})", inputs=inputs)  # fmt: skip
+    ensure_dir(out.parent, "--output folder", create=False)
+
+
+class _NothingProduced(Exception):
+    """Raised inside a write when no pose came: the output is left as it was."""
+
+
+def _write_output(config: LocalizeConfig, poses: Iterable[dict], stderr) -> int:
+    """Write the poses to ``config.output`` atomically; leave it untouched if there are none."""
+    fmt, convention = FORMATS[config.format]
+    spread = bool(config.samples) and fmt == "jsonl"
+    count: list[int] = []
+
+    def write(tmp):
+        with open(tmp, "w", encoding="utf-8", newline="") as f:
+            n = _jsonl_with_spread(f, poses) if spread else write_poses(f, poses, convention, fmt)
+        if not n:
+            raise _NothingProduced
+        count.append(n)
+
+    ensure_dir(config.output.parent, "--output folder")
+    try:
+        atomic_write(config.output, write)
+    except _NothingProduced:
+        print(f"hgloc localize: no pose to write: {config.output} was left as it was",
+              file=stderr, flush=True)  # fmt: skip
+        return 0
+    return count[0]
+
+
 def run_localize(config: LocalizeConfig, *, stdout=None, stderr=None) -> tuple[int, int]:
     """Run ``hgloc localize``: write the poses of ``config.images``; return ``(written, failed)``.
 
     Poses go to ``config.output`` (atomically) or ``stdout`` in ``config.format``; each
     file that cannot be localized is reported on ``stderr`` as ``hgloc localize: FILE: why``
     while the others go on. With ``samples`` and the ``jsonl`` format, records carry the
-    spreads (:func:`localize`).
+    spreads (:func:`localize`). ``output`` follows the output rule (docs/security.md):
+    written only if missing or a previous localize output of that format, never the
+    checkpoint, an input image, a device, a FIFO or a symlink out of its folder, and left
+    untouched when no image gave a pose.
 
     Raises:
         ValueError: an image name the format cannot hold, or a repeated one (before any work).
-        HglocError: ``output`` is a folder; a bad checkpoint.
+        HglocError: ``output`` is refused (before any work, naming it); a bad checkpoint.
     """
 
     stdout = sys.stdout if stdout is None else stdout
     stderr = sys.stderr if stderr is None else stderr
-    fmt, convention = NAMED_FORMATS[config.format]
+    fmt, convention = FORMATS[config.format]
     _check_names(config)
-    if config.output is not None and config.output.is_dir():
-        raise HglocError(f"--output {config.output} is a directory")
+    if config.output is not None:
+        _check_output(config)
     records = localize(config)
     failed = 0
 
@@ -318,26 +377,10 @@ def run_localize(config: LocalizeConfig, *, stdout=None, stderr=None) -> tuple[i
                 failed += 1
                 print(f"hgloc localize: {rec['image']}: {rec['error']}", file=stderr, flush=True)
             else:
-                yield rec
+                yield {**rec, "image": _name(config, rec["image"])}
 
-    spread = config.samples and fmt == "jsonl"
-    if config.output is None:
-        n = (
-            _jsonl_with_spread(stdout, poses())
-            if spread
-            else write_poses(stdout, poses(), convention, fmt)
-        )
-    else:
-        ensure_dir(config.output.parent, "--output folder")
-        if spread:
-            count: list[int] = []
-
-            def write(tmp):
-                with open(tmp, "w", encoding="utf-8") as f:
-                    count.append(_jsonl_with_spread(f, poses()))
-
-            atomic_write(config.output, write)
-            n = count[0]
-        else:
-            n = write_poses(config.output, poses(), convention, fmt)
-    return n, failed
+    if config.output is not None:
+        return _write_output(config, poses(), stderr), failed
+    if config.samples and fmt == "jsonl":
+        return _jsonl_with_spread(stdout, poses()), failed
+    return write_poses(stdout, poses(), convention, fmt), failed

@@ -19,8 +19,10 @@ each pass). It is bit-identical to ``torch.nn.functional.interpolate(uint8, anti
 (tests check it on several sizes) and costs ~0.5 GFLOP (float64) per 640x480 image.
 
 The input size is the scene's source image size (:func:`source_image_size`): taken from the
-checkpoint when it records ``source_image_size``, else from the manifest of the data it was
-trained on (``train_config.data/<scene>/manifest.json``), else it must be given
+checkpoint when it records ``source_image_size`` (every run's checkpoint does, where the
+manifest knew it), else from the manifest of the data it was trained on
+(``train_config.data/<scene>/manifest.json``; a relative ``data`` of an older run is also
+looked for relative to where that run trained), else it must be given
 (``hgloc export --input-size HxW``; it also overrides the recorded size, for a camera of
 another resolution).
 """
@@ -28,6 +30,7 @@ another resolution).
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import torch
@@ -172,16 +175,37 @@ def source_image_size(ckpt: dict, path="checkpoint") -> tuple[tuple[int, int] | 
     """Return ``((H, W) or None, where it came from)``: the recorded source image size."""
     if ckpt.get("source_image_size"):
         return tuple(int(v) for v in ckpt["source_image_size"]), f"{path} (source_image_size)"
-    data = (ckpt.get("train_config") or {}).get("data")
     scene = ckpt.get("scene")
-    if data and scene:
-        manifest = Path(data) / scene / "manifest.json"
+    folders = _data_folders(ckpt.get("train_config") or {}, path)
+    if not (folders and scene):
+        return None, "nowhere (the checkpoint names no training data)"
+    tried = []
+    for folder in folders:
+        manifest = folder / scene / "manifest.json"
         try:
             size = json.loads(manifest.read_text())["source_image_size"]
             return (int(size[0]), int(size[1])), str(manifest)
         except (OSError, ValueError, KeyError, TypeError, IndexError):
-            return None, f"{manifest} (not readable)"
-    return None, "nowhere (the checkpoint names no training data)"
+            tried.append(f"{manifest} (not readable)")
+    return None, " and ".join(tried)
+
+
+def _data_folders(train_config: dict, path) -> list[Path]:
+    """Where a checkpoint's training data may be: as recorded and, for a relative record
+    (checkpoints before paths were recorded absolute), also relative to where the training
+    ran: the checkpoint's folder less the run's recorded relative ``--out``."""
+    data, out = train_config.get("data"), train_config.get("out")
+    if not data:
+        return []
+    folders = [Path(data)]
+    if Path(data).is_absolute() or not out or Path(out).is_absolute():
+        return folders
+    run, parts = Path(path).resolve().parent, Path(os.path.normpath(out)).parts
+    if ".." not in parts and run.parts[-len(parts) :] == parts:
+        base = Path(*run.parts[: -len(parts)])
+        if (base / data).resolve() != Path(data).resolve():
+            folders.append(base / data)
+    return folders
 
 
 def build_deploy_model(

@@ -32,12 +32,14 @@ from hgloc.data.augment import EvalTransform
 from hgloc.data.shards import ShardDataset
 from hgloc.devices import DEVICES, resolve_device
 from hgloc.errors import DataError, HglocError
+from hgloc.evaluation.baseline import mean_pose_baseline
 from hgloc.evaluation.outputs import (
     check_outputs,
     write_errors,
     write_predictions,
     write_summary,
 )
+from hgloc.evaluation.truth import check_truth, trained_source, truth_summary
 from hgloc.evaluation.uncertainty import (
     check_samples,
     mc_dropout_forward,
@@ -49,17 +51,15 @@ from hgloc.evaluation.uncertainty import (
 from hgloc.geometry import canonical_quaternion
 from hgloc.metrics import pose_errors, summarize
 from hgloc.options import check_positive, names, option
-from hgloc.paper import paper_row
+from hgloc.paper import paper_note, paper_row
 from hgloc.progress import as_mode, progress, progress_option
 from hgloc.reporting.plots import eval_plots
-from hgloc.reporting.tables import is_our_table, results_table, write_table
+from hgloc.reporting.tables import is_our_table, results_table, truth_table, write_table
 
 __all__ = [
     "EvalConfig",
     "evaluate",
     "evaluate_many",
-    "mean_pose",
-    "mean_pose_baseline",
     "predict",
 ]
 
@@ -92,6 +92,13 @@ class EvalConfig:
         "well the spread predicts the error (summary.json 'uncertainty', uncertainty.png)"
     )
     seed: int = seed_option()
+    truth: tuple[str, ...] | None = option(
+        None,
+        parse=names,
+        help="also measure against these pose sets of the scene, comma-separated (prepare "
+        "--pose-source: original, dslam, sfm), one table column each and summary.json "
+        "'truth'; the main result is always the set the model was trained on",
+    )
     progress: str = progress_option()
 
     def __post_init__(self):
@@ -103,6 +110,10 @@ class EvalConfig:
             fix(self, "scene", tuple(names(self.scene)))
         elif self.scene is not None:
             fix(self, "scene", tuple(self.scene))
+        if isinstance(self.truth, str):
+            fix(self, "truth", tuple(names(self.truth)))
+        elif self.truth is not None:
+            fix(self, "truth", tuple(self.truth))
         for key in ("out", "table"):
             if getattr(self, key) is not None:
                 fix(self, key, Path(getattr(self, key)))
@@ -229,6 +240,8 @@ def evaluate(config: EvalConfig) -> dict:
     scene = scene or ckpt["scene"]
     dev = torch.device(resolve_device(config.device))
     ds = _test_split(config.data, scene, ckpt, checkpoint)
+    if config.truth:
+        check_truth(ds, config.truth)
     pred = predict(
         model.to(dev), ds, tuple(ckpt["crop_size"]), ckpt["stats"]["mean"], ckpt["stats"]["std"],
         dev, batch_size=config.batch_size, workers=config.workers, progress=config.progress,
@@ -238,14 +251,17 @@ def evaluate(config: EvalConfig) -> dict:
     summary = _summary(ckpt, checkpoint, scene, ds.manifest, t_err, r_err, config.samples)
     if config.samples:
         summary["uncertainty"] = _uncertainty(pred, t_err, r_err, config.samples, config.seed)
+    if config.truth:
+        summary["truth"] = truth_summary(ds, config.truth, pred)
     if out is not None:
         summary["outputs"] = [str(p) for p in _write_outputs(out, summary, pred, t_err, r_err)]
     return summary
 
 
 def _test_split(data, scene: str, ckpt: dict, checkpoint) -> ShardDataset:
-    """Return the test split of ``scene``, checked to have the checkpoint's smaller side."""
-    ds = ShardDataset(data, scene, "test")
+    """Return the test split of ``scene`` in the pose set the checkpoint was trained on,
+    checked to have the checkpoint's smaller side."""
+    ds = ShardDataset(data, scene, "test", pose_source=trained_source(ckpt))
     if min(ds.image_size) != ckpt["image_size"]:
         raise DataError(
             f"{data}/{scene}: images have smaller side {min(ds.image_size)}, but {checkpoint} "
@@ -272,8 +288,26 @@ def _summary(ckpt: dict, checkpoint, scene: str, manifest: dict, t_err, r_err, s
         **summarize(t_err, r_err),
         "dataset": dataset,
         "units": manifest.get("units", "m"),
-        "paper": paper_row(scene, ckpt["model_config"]) if dataset == "7scenes" else None,
+        **_paper_block(ckpt, scene, manifest, dataset),
     }
+
+
+def _paper_block(ckpt: dict, scene: str, manifest: dict, dataset: str) -> dict:
+    """Return the summary's ``paper`` (the paper's row, only for the paper's own variant on
+    7-Scenes), ``paper_note`` (why a Table 1 scene has none), ``beta``, ``beta_source`` and,
+    for a beta derived from the paper's test results, ``beta_note``."""
+    train = ckpt.get("train_config") or {}
+    args = (scene, ckpt["model_config"], train, manifest)
+    seven = dataset == "7scenes"
+    block = {"paper": paper_row(*args) if seven else None}
+    note = paper_note(*args) if seven else None
+    if note:
+        block["paper_note"] = note
+    if "beta_source" in train:
+        block.update(beta=train.get("beta"), beta_source=train["beta_source"])
+        if train.get("beta_note"):
+            block["beta_note"] = train["beta_note"]
+    return block
 
 
 def _write_outputs(out: Path, summary: dict, pred: dict, t_err, r_err) -> list[Path]:
@@ -282,8 +316,9 @@ def _write_outputs(out: Path, summary: dict, pred: dict, t_err, r_err) -> list[P
     # The summary first: a plot that cannot be drawn never costs the numbers.
     write_summary(out / "summary.json", summary)
     write_errors(out / "errors.csv", pred, t_err, r_err)
-    write_predictions(out / "predictions.txt", pred)
-    write_predictions(out / "estimates.txt", pred, "world_to_cam", warn=False)
+    dataset = summary.get("dataset", "7scenes")  # names the frames (12-Scenes: data/...)
+    write_predictions(out / "predictions.txt", pred, dataset=dataset)
+    write_predictions(out / "estimates.txt", pred, "world_to_cam", warn=False, dataset=dataset)
     written = [
         out / name for name in ("summary.json", "errors.csv", "predictions.txt", "estimates.txt")
     ]
@@ -342,42 +377,24 @@ def evaluate_many(
                 on_result(b)
     if config.table is not None:
         ensure_dir(config.table.parent, "--table folder")
-        write_table(config.table, results_table(summaries))
+        text = results_table(summaries)
+        if config.truth:
+            text += "\n" + truth_table(summaries)
+        write_table(config.table, text)
     return summaries
 
 
 def _provenance(ckpt: dict) -> dict:
     """Return what a report must say about a checkpoint: which epoch, chosen how, in what precision."""
     train_config = ckpt.get("train_config", {})
-    return {
+    block = {
         "checkpoint_epoch": ckpt.get("epoch"),
         "selected_on": ckpt.get("selected_on", "unknown (checkpoint written before hgloc 0.2)"),
         # How the weights were trained; evaluation itself always runs in float32.
         "precision": train_config.get("precision_resolved", "unknown"),
         "eval_precision": "fp32",
     }
-
-
-def mean_pose(q: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Return the mean pose ``(q (4,), t (3,))`` float32 of poses ``q (N, 4)``, ``t (N, 3)``.
-
-    The mean orientation is the quaternion average of Markley et al. (kornia's
-    ``average_quaternions``, sign-invariant); the mean position is the centroid.
-    """
-    from kornia.geometry.quaternion import Quaternion, average_quaternions
-
-    q_mean = canonical_quaternion(average_quaternions(Quaternion(q.double())).data).float()
-    return q_mean, t.double().mean(0).float()
-
-
-def mean_pose_baseline(data, scene: str) -> dict:
-    """Return the summary of predicting the training split's mean pose for every test frame.
-
-    The mean orientation is the quaternion average of Markley et al. (kornia's
-    ``average_quaternions``); the mean position is the centroid of the camera centres.
-    """
-
-    q_mean, t_mean = mean_pose(*ShardDataset(data, scene, "train").poses())
-    q_test, t_test = ShardDataset(data, scene, "test").poses()
-    t_err, r_err = pose_errors(q_mean.expand_as(q_test), t_mean.expand_as(t_test), q_test, t_test)
-    return {"scene": scene, "model": "mean-pose", **summarize(t_err, r_err), "paper": None}
+    if train_config.get("novel_views"):  # trained with warped views (hgloc train --novel-views)
+        keys = ("novel_views", "view_shift", "view_rot", "view_min_valid")
+        block["novel_views"] = {k: train_config.get(k) for k in keys}
+    return block

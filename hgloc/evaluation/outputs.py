@@ -7,7 +7,7 @@
 - ``predictions.txt``: the predicted poses as a pose list of :mod:`hgloc.data.readers.posefile`, named
   like the 7-Scenes files (:func:`write_predictions`, :func:`frame_name`; :func:`is_our_pose_list`),
 - ``estimates.txt``: the same poses world-to-camera (the visual-localization benchmark's format),
-- the plots of :func:`hgloc.reporting.plots.eval_plots` (recognised by :func:`hgloc.reporting.plots.is_our_png`).
+- the plots of :func:`hgloc.reporting.plots.eval_plots` (recognised by :func:`hgloc.reporting.png.is_our_png`).
 
 :func:`output_files` lists them all with their recognisers, and :func:`check_outputs` checks,
 before any work, that evaluating into a folder replaces none that hgloc did not write.
@@ -26,8 +26,9 @@ import torch
 from hgloc.atomic import atomic_write, check_replaceable, ensure_dir
 from hgloc.data.readers.posefile import read_poses, write_poses
 from hgloc.data.readers.sevenscenes.layout import frame_stem, sequence_dirname
+from hgloc.data.readers.twelvescenes import layout as twelvescenes
 from hgloc.errors import HglocError
-from hgloc.reporting.plots import is_our_png
+from hgloc.reporting.png import is_our_png
 
 __all__ = [
     "CSV_HEADER",
@@ -174,20 +175,30 @@ def write_errors(path: Path, pred: dict, t_err, r_err) -> None:
     atomic_write(path, write, is_ours=is_our_errors_csv, what="an hgloc errors.csv")
 
 
-def frame_name(seq: int, frame: int) -> str:
-    """Return the 7-Scenes file name of a frame, ``seq-XX/frame-XXXXXX.color.png``."""
+def frame_name(seq: int, frame: int, dataset: str = "7scenes") -> str:
+    """Return the benchmark's name of a frame: ``seq-XX/frame-XXXXXX.color.png`` (7-Scenes and
+    every dataset but 12-Scenes), ``data/frame-XXXXXX.color.jpg`` for ``dataset="12scenes"``
+    (its frames are numbered over the whole room)."""
+    if dataset == "12scenes":
+        return twelvescenes.frame_name(int(frame))
     return f"{sequence_dirname(int(seq))}/{frame_stem(int(frame))}.color.png"
 
 
 def write_predictions(
-    path: Path, pred: dict, convention: str = "cam_to_world", *, warn: bool = True
+    path: Path,
+    pred: dict,
+    convention: str = "cam_to_world",
+    *,
+    warn: bool = True,
+    dataset: str = "7scenes",
 ) -> int:
     """Write the finite predicted poses as a pose list; return the number of poses written.
 
     ``predictions.txt`` is camera-to-world (hgloc's convention); ``estimates.txt`` is the same
     poses world-to-camera (``convention="world_to_cam"``), the visual-localization benchmark's
     format, ready for ``hgloc score`` or that benchmark's own evaluator. Names are
-    ``seq-XX/frame-XXXXXX.color.png``. Frames without a finite predicted pose are left out,
+    :func:`frame_name`'s for ``dataset`` (the manifest's): ``seq-XX/frame-XXXXXX.color.png``,
+    for 12-Scenes ``data/frame-XXXXXX.color.jpg``. Frames without a finite predicted pose are left out,
     with a warning (attributed to the caller of :func:`hgloc.evaluation.evaluate.evaluate`)
     unless ``warn`` is false (the second file of the same poses).
     """
@@ -201,7 +212,7 @@ def write_predictions(
         )
     records = [
         {
-            "image": frame_name(pred["seq"][i], pred["frame"][i]),
+            "image": frame_name(pred["seq"][i], pred["frame"][i], dataset),
             "q": q[i].tolist(),
             "t": t[i].tolist(),
         }

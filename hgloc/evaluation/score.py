@@ -16,9 +16,9 @@ estimates (hloc, DSAC*, Active Search) are scored the same way:
 - every frame is scored (the benchmark's script samples 1,000 per scene by default: compare
   with its ``--error_max_images -1``).
 
-Names are matched as the benchmark writes them, ``seq-03/frame-000844.color.png``; hgloc's
-own names (``seq-03/frame-000844``, or with a scene folder in front) are accepted for the
-same frame.
+Names are matched as the benchmark writes them, ``seq-03/frame-000844.color.png`` (12-Scenes:
+``data/frame-000178.color.jpg``); hgloc's own names (``seq-03/frame-000844``, or with a scene
+folder in front) are accepted for the same frame.
 """
 
 from __future__ import annotations
@@ -56,20 +56,27 @@ __all__ = [
 RECALL_THRESHOLDS: tuple[tuple[float, float], ...] = ((5.0, 5.0), (10.0, 10.0), (25.0, 2.0))
 
 _FRAME_NAME = re.compile(r"(seq-\d+)/(frame-\d+)(?:\.color\.png)?$")
+_TWELVE_NAME = re.compile(r"(?:^|/)data/(frame-\d+)(?:\.color\.jpg)?$")
 
 
 def normalise_name(name: str) -> str:
-    """Return the benchmark's name of a frame: ``seq-XX/frame-XXXXXX.color.png``.
+    """Return the benchmark's name of a frame: ``seq-XX/frame-XXXXXX.color.png`` (7-Scenes),
+    ``data/frame-XXXXXX.color.jpg`` (12-Scenes).
 
     ``seq-03/frame-000844``, ``chess/seq-03/frame-000844.color.png`` and the benchmark's own
-    name all give ``seq-03/frame-000844.color.png``; a name of another shape is returned
-    as it is (stripped of a leading ``./``).
+    name all give ``seq-03/frame-000844.color.png``; ``data/frame-000178``,
+    ``apt1/kitchen/data/frame-000178.color.jpg`` and ``data/frame-000178.color.jpg`` give
+    ``data/frame-000178.color.jpg``. A name of another shape is returned as it is (stripped
+    of a leading ``./``).
     """
     name = name.strip().replace("\\", "/")
     while name.startswith("./"):
         name = name[2:]
     m = _FRAME_NAME.search(name)
-    return f"{m.group(1)}/{m.group(2)}.color.png" if m else name
+    if m:
+        return f"{m.group(1)}/{m.group(2)}.color.png"
+    m = _TWELVE_NAME.search(name)
+    return f"data/{m.group(1)}.color.jpg" if m else name
 
 
 def read_estimates(path, convention: str = "world_to_cam") -> dict[str, tuple[list, list]]:

@@ -29,6 +29,9 @@ repeated ``N`` times at that layer (for hgloc's models only the regressor's last
 ``N`` times); ``share="input"`` repeats the images instead (the same numbers, ``N`` times the
 cost); ``share="auto"`` tries ``features`` and falls back to ``input`` for a model whose
 branches do not allow it.
+Memory is bounded: beyond :data:`CHUNK_ROWS` rows (samples x images) the samples run in
+chunks, keeping only their poses, so ``--samples`` (at most :data:`MAX_SAMPLES`) costs time,
+not memory.
 
 Evaluation of the spread (:func:`uncertainty_summary`): the Spearman rank correlation of
 spread and error over the test frames, for translation and rotation, and the
@@ -54,7 +57,9 @@ from hgloc.geometry import rotation_error_deg
 from hgloc.options import check_positive, option
 
 __all__ = [
+    "CHUNK_ROWS",
     "FRACTIONS",
+    "MAX_SAMPLES",
     "SHARE_MODES",
     "check_samples",
     "chordal_mean",
@@ -75,6 +80,11 @@ __all__ = [
 FRACTIONS = tuple(round(0.1 * k, 1) for k in range(1, 11))
 #: ``mc_dropout_forward(share=...)`` values.
 SHARE_MODES = ("features", "input", "auto")
+#: Largest ``--samples`` (``hgloc eval`` and ``hgloc localize``).
+MAX_SAMPLES = 1000
+#: Rows (samples x images) of one forward pass: more samples run in chunks of this many rows,
+#: so memory does not grow with ``samples`` (the poses do not depend on the chunking).
+CHUNK_ROWS = 2048
 
 
 def dropout_layers(model: nn.Module) -> list[nn.Dropout]:
@@ -170,8 +180,9 @@ def mc_dropout_forward(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Return the raw poses of ``samples`` thinned networks: ``q (S, B, 4)``, ``t (S, B, 3)``.
 
-    One forward pass of the model (see the module docstring): ``x`` is the ``(B, 3, h, w)``
-    float batch the model takes. Sample ``k`` uses masks ``sample_seed(seed, first_sample +
+    One forward pass of the model (see the module docstring), or one per chunk of samples
+    when ``samples x B`` exceeds :data:`CHUNK_ROWS`: ``x`` is the ``(B, 3, h, w)`` float
+    batch the model takes. Sample ``k`` uses masks ``sample_seed(seed, first_sample +
     k)``, so ``samples=1, first_sample=k`` is pass ``k`` of ``samples=N`` on its own.
 
     Raises:
@@ -181,6 +192,16 @@ def mc_dropout_forward(
     check_positive("samples", samples)
     if share not in SHARE_MODES:
         raise ValueError(f"unknown share mode {share!r}: expected {', '.join(SHARE_MODES)}")
+    chunk = max(1, CHUNK_ROWS // max(1, x.shape[0]))
+    if samples > chunk:  # bounded memory: the samples in chunks, only their poses kept
+        kw = {"seed": seed, "share": share}
+        parts = [
+            mc_dropout_forward(
+                model, x, min(chunk, samples - k), first_sample=first_sample + k, **kw
+            )
+            for k in range(0, samples, chunk)
+        ]
+        return torch.cat([q for q, _ in parts]), torch.cat([t for _, t in parts])
     ids = list(range(first_sample, first_sample + samples))
     b = x.shape[0]
 
@@ -376,9 +397,14 @@ def check_samples(samples) -> None:
     """Check a ``samples`` setting: 0 (one plain pass) or at least 2 passes.
 
     Raises:
-        ValueError: ``samples`` is 1, negative or not an integer.
+        ValueError: ``samples`` is 1, negative, above :data:`MAX_SAMPLES` or not an integer.
     """
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 0 or samples == 1:
         raise ValueError(
             f"samples must be 0 (one plain pass) or at least 2 Monte Carlo dropout passes, got {samples!r}"
+        )
+    if samples > MAX_SAMPLES:
+        raise ValueError(
+            f"samples must be at most {MAX_SAMPLES} Monte Carlo dropout passes, got {samples} "
+            "(the spread of 1000 passes is already stable to a fraction of a percent)"
         )

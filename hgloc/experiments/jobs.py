@@ -211,6 +211,9 @@ def train_jobs(config, data, items, on_done: Callable | None = None) -> None:
         )
         argv = [sys.executable, "-m", "hgloc", "train", *train_argv(child)]
         done = None if on_done is None else (lambda s=scene, v=variant, r=run: on_done(s, v, r))
-        jobs.append(Job(f"{variant.label}/{scene}", argv, Path(run) / "train.log", on_done=done))
+        name = f"{variant.label}/{scene}"
+        if Path(run).name.startswith("seed-"):  # --seeds N: one job per seed
+            name += f"/{Path(run).name}"
+        jobs.append(Job(name, argv, Path(run) / "train.log", on_done=done))
     gpus = [] if config.device == "cpu" else visible_gpus(config.gpus)
     run_jobs(jobs, config.jobs, gpus)

@@ -28,14 +28,22 @@ from hgloc.devices import DEVICES
 from hgloc.errors import HglocError, Preempted
 from hgloc.evaluation.evaluate import EvalConfig, evaluate
 from hgloc.experiments.jobs import train_jobs
-from hgloc.experiments.variants import SMOKE_EPOCHS, SMOKE_TRAIN, Variant, train_config
-from hgloc.options import add_options, from_args, option, parse_size
-from hgloc.paper import BATCH_SIZE, CROP_SIZE, EPOCHS
+from hgloc.experiments.variants import (
+    SMOKE_EPOCHS,
+    SMOKE_TRAIN,
+    Variant,
+    seed_runs,
+    train_config,
+)
+from hgloc.options import add_options, check_positive, from_args, option, parse_size
+from hgloc.paper import BATCH_SIZE, CROP_SIZE, EPOCHS, PAPER_BETA_NOTE, PAPER_BETA_SOURCE
 from hgloc.progress import progress_option
 from hgloc.reporting.plots import bar_plot
+from hgloc.reporting.seeds import seed_groups, spread
 from hgloc.reporting.tables import variants_table
 from hgloc.synth import synth_scene
 from hgloc.synth.writer import LAYOUTS
+from hgloc.training.config import parse_beta
 from hgloc.training.precision import PRECISIONS
 from hgloc.training.train import train
 
@@ -102,11 +110,38 @@ class RecipeConfig:
         "CUDA_VISIBLE_DEVICES (default: every visible GPU)",
     )
     compile: bool = option(False, help="torch.compile each model (see 'hgloc train --help')")
+    beta: float | str | None = option(
+        None,
+        parse=parse_beta,
+        help="beta of the variants without their own: a number, or 'paper' (the per-scene "
+        "values derived from the paper's test results, labelled so in every table); default: "
+        "from each scene's training poses (docs/training.md)",
+    )
+    seeds: int = option(
+        1,
+        help="runs per variant and scene, seeds --seed .. --seed+N-1 (with N > 1 in "
+        "OUT/runs/<variant>/<scene>/seed-K); tables then show mean ± std over the N seeds",
+    )
 
     def __post_init__(self):
         fix = object.__setattr__
         fix(self, "out", Path(self.out))
         fix(self, "data", Path(self.data))
+        check_positive("seeds", self.seeds)
+        if isinstance(self.jobs, bool) or not isinstance(self.jobs, int) or self.jobs < 1:
+            raise ValueError(f"--jobs must be at least 1 (trainings at once), got {self.jobs!r}")
+        if self.gpus is not None:
+            ids = str(self.gpus).split(",")
+            bad = [
+                g
+                for g in ids
+                if not (g.strip().isdigit() or g.strip().startswith(("GPU-", "MIG-")))
+            ]
+            if bad:
+                raise ValueError(
+                    f"--gpus {self.gpus!r}: expected comma-separated CUDA device ids (0,1 or "
+                    f"GPU-/MIG- UUIDs), not {bad[0].strip()!r}"
+                )
 
     def resolved_epochs(self) -> int:
         """Return the epochs per run: ``epochs``, else the paper's, or ``--smoke``'s."""
@@ -214,13 +249,18 @@ def protocol_note(summaries: Sequence[dict]) -> str:
 def run_variants(config: RecipeConfig, variants: Sequence[Variant]) -> list[dict]:
     """Train and evaluate every variant on every scene (skipping finished runs); return summaries.
 
-    Each summary gains ``variant`` (the label). Runs live in ``OUT/runs/<label>/<scene>``.
+    Each summary gains ``variant`` (the label), ``seed``, and the run's ``beta`` and
+    ``beta_source`` (from its ``config.json`` for runs evaluated before summaries had them).
+    Runs live in ``OUT/runs/<label>/<scene>`` (``.../seed-K`` with ``--seeds N``, N > 1).
     With ``--jobs N`` (N > 1) up to N trainings run at once as child processes
     (:func:`hgloc.experiments.jobs.train_jobs`), each evaluated here as soon as it finishes.
+
+    Raises:
+        HglocError: a finished run was trained with another beta rule than asked now.
     """
 
     data, scenes = resolve_data(config)
-    runs = [(v, s, config.out / "runs" / v.label / s) for v in variants for s in scenes]
+    runs = seed_runs(config, variants, scenes)
 
     fresh = {}  # run -> summary of the runs evaluated just now
 
@@ -229,21 +269,65 @@ def run_variants(config: RecipeConfig, variants: Sequence[Variant]) -> list[dict
         return fresh[run]
 
     if config.jobs > 1:
-        todo = [(s, v, r) for v, s, r in runs if not (r / "eval" / "summary.json").exists()]
+        todo = [(s, v, r) for v, s, r, _ in runs if not (r / "eval" / "summary.json").exists()]
         train_jobs(config, data, todo, on_done=evaluate_fresh)
     summaries = []
-    for variant, scene, run in runs:
+    for variant, scene, run, seed in runs:
         done = run / "eval" / "summary.json"
         if run in fresh:
             summary = fresh[run]
         elif done.exists():
             summary = json.loads(done.read_text())
-            print(f"skip {variant.label}/{scene}: done ({done})")
+            where = variant.label + f"/{scene}" + (f"/{run.name}" if config.seeds > 1 else "")
+            print(f"skip {where}: done ({done})")
+            _check_beta(train_config(config, data, scene, variant, run), summary, run)
         else:
             train_variant(config, data, scene, variant, run)
             summary = evaluate_fresh(scene, variant, run)
-        summaries.append({**summary, "variant": variant.label})
+        summaries.append({**summary, **_beta_of(summary, run), "variant": variant.label,
+                          "seed": seed})  # fmt: skip
     return summaries
+
+
+#: ``beta_source`` as ``config.json`` wrote it before the rules were named.
+_LEGACY_BETA_SOURCES = {
+    "--beta": "given",
+    "hgloc.paper.DEFAULT_BETA (balanced at the paper's errors)": PAPER_BETA_SOURCE,
+    "manifest default_beta (training-set spread)": "training poses",
+}
+
+
+def _beta_of(summary: dict, run: Path) -> dict:
+    """Return the run's ``beta``, ``beta_source`` (and ``beta_note``): the summary's, else
+    its ``config.json``'s (named by today's rules)."""
+    if "beta_source" in summary:
+        saved = summary
+    else:
+        path = run / "config.json"
+        saved = json.loads(path.read_text()) if path.exists() else {}
+    if "beta_source" not in saved:
+        return {}
+    source = _LEGACY_BETA_SOURCES.get(saved["beta_source"], saved["beta_source"])
+    beta = {"beta": saved.get("beta"), "beta_source": source}
+    return {**beta, "beta_note": PAPER_BETA_NOTE} if source == PAPER_BETA_SOURCE else beta
+
+
+def _check_beta(wanted, summary: dict, run: Path) -> None:
+    """Refuse a finished run whose beta came by another rule (or number) than ``wanted``'s
+    (its TrainConfig): skipping it would report one beta under another's name."""
+    got = _beta_of(summary, run)
+    if not got:
+        return
+    rule = wanted.beta_rule()
+    same = got["beta_source"] == rule
+    if same and rule == "given":
+        same = float(got["beta"]) == float(wanted.beta)
+    if not same:
+        asked = wanted.beta if rule == "given" else rule
+        raise HglocError(
+            f"{run} was trained with beta {got['beta']} ({got['beta_source']}), not the beta "
+            f"asked for now ({asked}): give another --out, or the --beta it was run with"
+        )
 
 
 def write_report(
@@ -256,8 +340,10 @@ def write_report(
 
     out.mkdir(parents=True, exist_ok=True)
     lines = [f"# {title}", "", variants_table(summaries).rstrip("\n")]
-    lines += ["", protocol_note(summaries), "The paper column is filled only for the variants "
-              "the paper reports (concat or sum fusion with the conv head)."]  # fmt: skip
+    lines += ["", protocol_note(summaries), "The paper column is filled only for the paper's "
+              "own variant (ImageNet encoder, fixed-beta loss, hidden 2048, dropout 0.5, concat "
+              "or sum fusion with the conv head, 224 crops, the original poses); otherwise it "
+              "says which setting differs."]  # fmt: skip
     md = out / f"{name}.md"
     md.write_text(markdown if markdown is not None else "\n".join(lines) + "\n")
     png = out / f"{name}.png"
@@ -266,8 +352,11 @@ def write_report(
 
 
 def _bar_plot(path: Path, title: str, summaries: Sequence[dict]) -> None:
-
-    bar_plot(path, title, summaries)
+    """The bars: one per variant and scene, the mean over its seeds."""
+    keys = ("median_translation_m", "median_rotation_deg")
+    means = [{**g[0], **{k: spread([s[k] for s in g])[0] for k in keys}}
+             for g in seed_groups(summaries)]  # fmt: skip
+    bar_plot(path, title, means)
 
 
 def run_recipe(
@@ -293,7 +382,11 @@ def run_recipe(
     """
 
     parser = recipe_parser(doc.strip().splitlines()[0], precision, config_class)
-    config = from_args(config_class, parser.parse_args(argv))
+    try:
+        config = from_args(config_class, parser.parse_args(argv))
+    except ValueError as err:  # a setting the library rejects: a usage error
+        print(f"{name}: error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
     try:
         summaries = (run or run_variants)(config, variants(config))
         md, png = write_report(

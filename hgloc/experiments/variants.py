@@ -4,12 +4,13 @@ in-process runs and the ``--jobs`` children."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from hgloc.training.config import TrainConfig
 
-__all__ = ["SMOKE_EPOCHS", "SMOKE_MODEL", "SMOKE_TRAIN", "Variant", "train_config"]
+__all__ = ["SMOKE_EPOCHS", "SMOKE_MODEL", "SMOKE_TRAIN", "Variant", "seed_runs", "train_config"]
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,7 @@ def train_config(config, data: Path, scene: str, variant: Variant, run: Path) ->
         data=str(data), scene=scene, out=str(run), model=variant.model, model_options=options,
         epochs=config.resolved_epochs(), encoder_weights=config.resolved_encoder_weights(),
         crop_size=config.resolved_crop_size(), batch_size=config.resolved_batch_size(),
-        device=config.device, workers=config.workers, seed=config.seed,
+        device=config.device, workers=config.workers, seed=config.seed, beta=config.beta,
         precision=config.precision, progress=config.progress, compile=config.compile,
     )  # fmt: skip
     given = {"crop_size": config.crop_size, "batch_size": config.batch_size}
@@ -63,3 +64,23 @@ def train_config(config, data: Path, scene: str, variant: Variant, run: Path) ->
     return TrainConfig(
         **{**base, **flags, **overrides, **{k: v for k, v in given.items() if v is not None}}
     )
+
+
+def seed_runs(config, variants, scenes) -> list[tuple[Variant, str, Path, int]]:
+    """Return ``(variant, scene, run, seed)`` for every run of a recipe, seeds innermost.
+
+    ``--seeds N`` runs seeds ``--seed`` .. ``--seed + N - 1``: with N > 1 each variant
+    carries its seed as a training override and runs in ``OUT/runs/<label>/<scene>/seed-K``;
+    with N = 1 in ``OUT/runs/<label>/<scene>`` (the folders of recipes before ``--seeds``).
+    """
+    runs = []
+    for v in variants:
+        for scene in scenes:
+            base = config.out / "runs" / v.label / scene
+            if config.seeds == 1:
+                runs.append((v, scene, base, config.seed))
+                continue
+            for k in range(config.seed, config.seed + config.seeds):
+                seeded = dataclasses.replace(v, train={**v.train, "seed": k})
+                runs.append((seeded, scene, base / f"seed-{k}", k))
+    return runs

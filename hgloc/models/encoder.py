@@ -19,6 +19,7 @@ Weights (``weights=``):
 from __future__ import annotations
 
 import os
+import pickle
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
@@ -82,8 +83,19 @@ def _imagenet_state_dict() -> dict[str, torch.Tensor]:
 def _read_state_dict(path: Path) -> dict[str, torch.Tensor]:
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise CheckpointError(f"cannot read encoder weights from {path}: {exc}") from exc
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: encoder weights file not found") from None
+    except IsADirectoryError:
+        raise CheckpointError(f"{path}: is a folder, not an encoder weights file") from None
+    except Exception as exc:  # torch's text advises weights_only=False: never pass that on
+        unpickling = isinstance(exc, pickle.UnpicklingError) or "weights_only" in str(exc)
+        why = (
+            "holds objects other than tensors (only plain state dicts of tensors are read; "
+            "hgloc never unpickles code)"
+            if unpickling
+            else "is not a readable PyTorch state dict (corrupt, truncated or another format)"
+        )
+        raise CheckpointError(f"encoder weights {path}: {why}") from None
     # Accept a training checkpoint that nests its state dict.
     for key in ("state_dict", "model"):
         if isinstance(obj, Mapping) and isinstance(obj.get(key), Mapping):

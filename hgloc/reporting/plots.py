@@ -1,7 +1,7 @@
 """Every plot hgloc shows (``hgloc eval``, the recipes, the demo); the tables are in
 :mod:`hgloc.reporting.tables`.
 
-Plots (PNG files, written atomically; see :func:`save_png`):
+Plots (PNG files, written atomically by :func:`hgloc.reporting.png.save_png`):
 
 - :func:`cdf_plot` (``cdf.png``, the paper's Figure 3) and :func:`hist_plot` (``hist.png``,
   Figure 4);
@@ -13,14 +13,13 @@ Plots (PNG files, written atomically; see :func:`save_png`):
 
 Files hgloc may replace. Every writer here refuses to replace a file it did not make
 (:func:`hgloc.atomic.atomic_write` with ``is_ours``): a PNG must carry a ``Software`` text
-chunk naming hgloc or matplotlib (what these plots write; :func:`is_our_png`), a table must
+chunk naming hgloc or matplotlib (what these plots write; :func:`hgloc.reporting.png.is_our_png`), a table must
 start with one of the headers written here (:func:`is_our_table`).
 """
 
 from __future__ import annotations
 
 import math
-import struct
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -28,85 +27,20 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hgloc import __version__
-from hgloc.atomic import atomic_write
 from hgloc.metrics import cumulative_curve, format_result
+from hgloc.reporting.png import save_png
 
 __all__ = [
-    "recall_curves_plot",
     "bar_plot",
     "cdf_plot",
     "errors_over_time_plot",
     "eval_plots",
     "hist_plot",
-    "is_our_png",
-    "save_png",
+    "recall_curves_plot",
     "trajectory_plot",
     "uncertainty_plot",
     "view_axes",
 ]
-
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-_DPI = 110
-
-
-# -- PNG files -------------------------------------------------------------------------------
-
-
-def _png_text(path, limit: int = 1 << 16) -> dict[str, str] | None:
-    """Return the ``tEXt`` chunks before the image data of PNG ``path``, or None if not a PNG."""
-    try:
-        with open(path, "rb") as fh:
-            data = fh.read(limit)
-    except OSError:
-        return None
-    if not data.startswith(_PNG_SIGNATURE):
-        return None
-    out, pos = {}, 8
-    while pos + 8 <= len(data):
-        (length,) = struct.unpack(">I", data[pos : pos + 4])
-        kind = data[pos + 4 : pos + 8]
-        body = data[pos + 8 : pos + 8 + length]
-        if kind in (b"IDAT", b"IEND"):
-            break
-        if kind == b"tEXt" and b"\0" in body:
-            key, value = body.split(b"\0", 1)
-            out[key.decode("latin-1")] = value.decode("latin-1")
-        pos += 12 + length
-    return out
-
-
-def is_our_png(path) -> bool:
-    """Whether ``path`` is a PNG written by hgloc's plots (``Software`` names hgloc or matplotlib).
-
-    matplotlib is accepted too: plots written before hgloc named itself there carry
-    matplotlib's own ``Software`` chunk.
-    """
-    text = _png_text(path)
-    if text is None:
-        return False
-    software = text.get("Software", "").lower()
-    return software.startswith("hgloc") or software.startswith("matplotlib")
-
-
-def save_png(fig, path) -> Path:
-    """Save a matplotlib figure as a PNG atomically (``Software: hgloc ...``) and close it.
-
-    Raises:
-        HglocError: ``path`` exists and is not a PNG hgloc wrote (see :func:`is_our_png`).
-    """
-    import matplotlib
-    import matplotlib.pyplot as plt
-
-    meta = {"Software": f"hgloc {__version__} (matplotlib {matplotlib.__version__})"}
-    try:
-        return atomic_write(
-            path,
-            lambda p: fig.savefig(p, dpi=_DPI, format="png", metadata=meta, bbox_inches="tight"),
-            is_ours=is_our_png, what="a plot written by hgloc",
-        )  # fmt: skip
-    finally:
-        plt.close(fig)
 
 
 def _pyplot():

@@ -6,6 +6,7 @@ Tables (strings, markdown):
 - :func:`results_table`: measured medians beside the paper's Table 1 (``hgloc eval --table``);
 - :func:`variants_table`: variants x scenes with means and accuracy (the recipes' reports);
 - :func:`demo_table`: the demo's result beside the mean-pose baseline;
+- :func:`truth_table`: one model against several ground truths, a column each (``--truth``);
 - :func:`eval_lines`, :func:`baseline_line`: what ``hgloc eval`` prints per result;
 - :func:`presets_table`: ``hgloc models``' aligned columns of model presets.
 
@@ -22,6 +23,16 @@ from pathlib import Path
 
 from hgloc.atomic import atomic_write
 from hgloc.metrics import format_result
+from hgloc.reporting.seeds import (
+    BETA_MARK,
+    DIFF_MARK,
+    beta_footnote,
+    differs,
+    seed_groups,
+    seeds_line,
+    spread,
+    spread_result,
+)
 
 __all__ = [
     "RESULTS_HEADER",
@@ -32,6 +43,7 @@ __all__ = [
     "is_our_table",
     "presets_table",
     "results_table",
+    "truth_table",
     "variants_table",
     "write_table",
 ]
@@ -47,8 +59,8 @@ VARIANTS_HEADER = (
 
 def _paper_cell(s: dict) -> str:
     paper = s.get("paper")
-    if not paper:
-        return "—"
+    if not paper:  # the paper's variant only; else why not ("paper: not this variant (...)")
+        return s.get("paper_note") or "—"
     return format_result(paper["median_translation_m"], paper["median_rotation_deg"])
 
 
@@ -58,22 +70,82 @@ def results_table(summaries: Sequence[dict]) -> str:
     for s in summaries:
         acc = s["accuracy"].get("0.25m_10deg")
         lines.append(
-            f"| {s['scene']} | {s['model']} | {s['frames']} | "
+            f"| {s['scene']} | {s['model']}{_beta_mark(s)} | {s['frames']} | "
             f"{format_result(s['median_translation_m'], s['median_rotation_deg'], unit=s.get('units', 'm'))} | {_paper_cell(s)} | "
             f"{'—' if acc is None else f'{100 * acc:.1f}%'} |"
         )  # fmt: skip
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + _notes(beta_footnote(summaries, lambda s: s["model"]))) + "\n"
+
+
+def _beta_mark(s: dict) -> str:
+    return f" {BETA_MARK}" if s.get("beta_note") else ""
+
+
+def _notes(*notes: str) -> list[str]:
+    """The lines under a table: a blank line, then each non-empty note."""
+    kept = [n for n in notes if n]
+    return ["", *kept] if kept else []
 
 
 def variants_table(summaries: Sequence[dict]) -> str:
     """Return the recipes' markdown table: one row per summary (which carries ``variant``)."""
     lines = [VARIANTS_HEADER, "| --- | --- | --- | --- | --- | ---: | ---: |"]
+    if any(len(g) > 1 for g in seed_groups(summaries)):
+        return _seeds_table(lines, summaries)
     for s in summaries:
         lines.append(
-            f"| {s['scene']} | {s['variant']} | {format_result(s['median_translation_m'], s['median_rotation_deg'], unit=s.get('units', 'm'))} | "
+            f"| {s['scene']} | {s['variant']}{_beta_mark(s)} | {format_result(s['median_translation_m'], s['median_rotation_deg'], unit=s.get('units', 'm'))} | "
             f"{_paper_cell(s)} | {format_result(s['mean_translation_m'], s['mean_rotation_deg'], unit=s.get('units', 'm'))} | "
             f"{100 * s['accuracy'].get('0.25m_10deg', float('nan')):.1f}% | {s['frames']} |"
         )  # fmt: skip
+    return "\n".join(lines + _notes(beta_footnote(summaries))) + "\n"
+
+
+def _seeds_table(lines: list[str], summaries: Sequence[dict]) -> str:
+    """:func:`variants_table` over several seeds: one row per variant and scene, mean ± std."""
+    first: dict[str, list[dict]] = {}
+    for g in seed_groups(summaries):
+        s, unit = g[0], g[0].get("units", "m")
+        ref = first.setdefault(s["scene"], g)
+
+        def col(key, group=g):
+            return [x[key] for x in group]
+
+        marks = tuple(DIFF_MARK if ref is not g and differs(col(k), col(k, ref)) else ""
+                      for k in ("median_translation_m", "median_rotation_deg"))  # fmt: skip
+        acc = spread([100 * x["accuracy"].get("0.25m_10deg", float("nan")) for x in g])
+        lines.append(
+            f"| {s['scene']} | {s['variant']}{_beta_mark(s)} | "
+            f"{spread_result(col('median_translation_m'), col('median_rotation_deg'), unit, marks)} | "
+            f"{_paper_cell(s)} | {spread_result(col('mean_translation_m'), col('mean_rotation_deg'), unit)} | "
+            f"{acc[0]:.1f} ± {acc[1]:.1f}% | {s['frames']} |"
+        )  # fmt: skip
+    notes = _notes(seeds_line(summaries), beta_footnote(summaries))
+    return "\n".join(lines + notes) + "\n"
+
+
+def truth_table(summaries: Sequence[dict]) -> str:
+    """Return a markdown table of the summaries with a ``truth`` block (``hgloc eval
+    --truth``): a row per model and scene, the median errors against each pose set a column
+    (``*`` marks the set the model was trained on)."""
+    rows = [s for s in summaries if s.get("truth")]
+    sources = list(dict.fromkeys(src for s in rows for src in s["truth"]["sources"]))
+
+    def head(src: str) -> str:
+        trained = {s["truth"]["trained_on"] for s in rows}
+        return f"truth: {src}" + (" *" if trained == {src} else "")
+
+    lines = [
+        "| scene | model | frames | " + " | ".join(map(head, sources)) + " |",
+        "| --- | --- | ---: |" + " --- |" * len(sources),
+    ]
+    for s in rows:
+        cells = []
+        for src in sources:
+            r = s["truth"]["sources"].get(src)
+            cells.append("—" if r is None else format_result(
+                r["median_translation_m"], r["median_rotation_deg"], unit=s.get("units", "m")))  # fmt: skip
+        lines.append(f"| {s['scene']} | {s['model']} | {s['frames']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -101,11 +173,14 @@ def eval_lines(summary: dict) -> list[str]:
     if "checkpoint" not in s:
         return [baseline_line(s)]
     ref = f"   (paper: {_paper_cell(s)})" if s.get("paper") else ""
+    ref = ref or (f"   ({s['paper_note']})" if s.get("paper_note") else "")
     lines = [
         f"{s['scene']:<12} {s['model']:<20} "
         f"{format_result(s['median_translation_m'], s['median_rotation_deg'], unit=s.get('units', 'm'))}{ref}",
         f"  checkpoint epoch {s['checkpoint_epoch']}, selected on: {s['selected_on']}",
     ]
+    if s.get("beta_note"):
+        lines.append(f"  beta {s.get('beta')}: {s['beta_note']}")
     u = s.get("uncertainty")
     if u:
         curve = u["sparsification"]
@@ -122,6 +197,8 @@ def eval_lines(summary: dict) -> list[str]:
             f"(all: {num(curve['translation_m']['by_spread'][-1], ' m')}, "
             f"{num(curve['rotation_deg']['by_spread'][-1], '°')})"
         )
+    if s.get("truth"):
+        lines += ["  " + line for line in truth_table([s]).splitlines()]
     if s.get("outputs"):
         lines.append("  wrote " + ", ".join(s["outputs"]))
     return lines

@@ -14,12 +14,14 @@ import numpy as np
 import torch
 
 from hgloc.data.readers.colmap import require_pycolmap
+from hgloc.data.readers.twelvescenes.layout import scene_parts
+from hgloc.errors import HglocError
 from hgloc.options import option, parse_ints
 from hgloc.progress import progress as progress_bar
 from hgloc.progress import progress_option
 from hgloc.synth.render import check_image_size, intrinsics_matrix, render_frames
 from hgloc.synth.trajectories import DEFAULT_FRAMES, trajectory
-from hgloc.synth.writer import LAYOUTS, Frame, layout_groups, write_tree
+from hgloc.synth.writer import LAYOUTS, Frame, layout_groups, replace_problem, write_tree
 
 __all__ = ["SynthConfig", "run_synth", "synth_scene"]
 
@@ -43,14 +45,17 @@ class SynthConfig:
         "7scenes",
         choices=LAYOUTS,
         help="the dataset layout to write: 7scenes (the demo's), cambridge (dataset_*.txt), "
-        "colmap (sparse/0 via pycolmap, images/, test_images.txt) or poses (poses.txt, images/, "
-        "test_images.txt)",
+        "colmap (sparse/0 via pycolmap, images/, test_images.txt), poses (poses.txt, images/, "
+        "test_images.txt) or 12scenes (one room OUT/<apt>/<room>/ of a scene named <apt>-<room>)",
     )
     zipped: bool = option(
         False,
-        help="write the official archive layout (OUT/<scene>.zip; 7scenes and cambridge)",
+        help="write the official archive layout (OUT/<scene>.zip; 7scenes and cambridge; 12scenes: "
+        "OUT/<apt>.zip holding <apt>/<room>/)",
     )
-    overwrite: bool = option(False, help="replace an existing scene of that name")
+    overwrite: bool = option(
+        False, help="replace an existing scene of that name (only one hgloc synth wrote)"
+    )
     image_size: tuple[int, int] = option((480, 640), cli=False, help="(H, W) of the renders")
     progress: str = progress_option()
 
@@ -127,6 +132,12 @@ def _check_args(train_seqs, test_seqs, frames, scene: str, layout: str) -> tuple
 
 def _target(out: Path, scene: str, layout: str, zipped: bool) -> tuple[Path, str]:
     """Return the path a layout writes to and its container."""
+    if layout == "12scenes":  # a room <apt>-<room>: OUT/<apt>/<room>/ or OUT/<apt>.zip
+        parts = scene_parts(scene)
+        if parts is None:
+            raise ValueError(f"the 12scenes layout names a room <apt>-<room> (apt1-kitchen), "
+                             f"got scene {scene!r}")  # fmt: skip
+        return (out / f"{parts[0]}.zip", "zip") if zipped else (out / parts[0] / parts[1], "folder")
     if not zipped:
         return out / scene, "folder"
     if layout not in ("7scenes", "cambridge"):
@@ -171,8 +182,10 @@ def synth_scene(
         zipped: write the official archive layout instead of folders.
         image_size: ``(H, W)``; intrinsics are the Kinect's scaled from 640 x 480.
         progress: show a tqdm progress bar.
-        overwrite: replace an existing output instead of raising.
-        layout: ``7scenes``, ``cambridge``, ``colmap`` (needs pycolmap) or ``poses``.
+        overwrite: replace an existing output that synth wrote instead of raising.
+        layout: ``7scenes``, ``cambridge``, ``colmap`` (needs pycolmap), ``poses`` or
+            ``12scenes`` (``scene`` is ``<apt>-<room>``: ``out/<apt>/<room>/``, with
+            ``zipped`` ``out/<apt>.zip``; colour JPEG, depth PNG).
 
     Returns:
         The scene folder or archive written.
@@ -182,6 +195,9 @@ def synth_scene(
             < 1, bad image size, scene name or layout, ``zipped`` with colmap or poses.
         HglocError: ``layout="colmap"`` without pycolmap (the message says what to install).
         FileExistsError: the output exists and ``overwrite`` is false.
+        HglocError: ``overwrite`` and the output is not a scene synth wrote: a folder
+            without :data:`~hgloc.synth.writer.MARKER` or holding files it does not list, an
+            archive without synth's comment (a real scene is never deleted).
     """
     train, test = _check_args(train_seqs, test_seqs, frames, scene, layout)
     image_size = check_image_size(image_size)
@@ -189,9 +205,13 @@ def synth_scene(
     target, container = _target(out, scene, layout, zipped)
     if layout == "colmap":
         require_pycolmap("hgloc synth --layout colmap")
-    if target.exists() and not overwrite:
+    if (target.exists() or target.is_symlink()) and not overwrite:
         raise FileExistsError(f"{target} already exists (pass overwrite=True to replace it)")
+    problem = replace_problem(target)
+    if problem is not None:  # --overwrite replaces only a scene synth wrote, nothing else
+        raise HglocError(f"{problem}; --overwrite replaces only a scene hgloc synth wrote")
     K = intrinsics_matrix(image_size)
+    prefix = f"{scene_parts(scene)[1]}/" if layout == "12scenes" and zipped else ""
     splits = {"train": train, "test": test}
     total = (len(train) + len(test)) * int(frames)
     # One render thread plus one encoding thread fill two cores; torch's own pool on top of
@@ -204,9 +224,9 @@ def synth_scene(
             progress_bar(total=total, mode=progress, unit="frame", desc=f"synth {scene}") as bar,
         ):
             job = {"frames": int(frames), "seed": seed, "image_size": image_size, "K": K,
-                   "pool": pool, "bar": bar, "depth": layout == "7scenes"}  # fmt: skip
+                   "pool": pool, "bar": bar, "depth": layout in ("7scenes", "12scenes")}  # fmt: skip
             groups = layout_groups(layout, splits, lambda seq: _sequence_frames(seq, job),
-                                   K=K.numpy(), image_size=image_size)  # fmt: skip
+                                   K=K.numpy(), image_size=image_size, prefix=prefix)  # fmt: skip
             write_tree(target, groups, container)
     finally:
         torch.set_num_threads(threads)

@@ -6,11 +6,17 @@ frames through it; :func:`write_tree` then writes the groups as a folder, a flat
 (``<scene>.zip`` holding ``<scene>/...``) or the 7-Scenes official archive (one nested
 ``<scene>/<group>.zip`` per sequence), each atomically (written under a temporary name,
 then renamed). Same input, same bytes: archive members carry a fixed timestamp.
+
+Every tree it writes is marked as synthetic: a folder holds :data:`MARKER` (the list of the
+files written), an archive carries :data:`ZIP_COMMENT` as its comment. Replacing an existing
+tree (``hgloc synth --overwrite``) is refused unless it holds that marker and nothing but
+what was written (:func:`replace_problem`), so a real scene is never deleted.
 """
 
 from __future__ import annotations
 
 import io
+import json
 import os
 import shutil
 import tempfile
@@ -31,12 +37,15 @@ from hgloc.data.readers.sevenscenes.layout import (
     frame_stem,
     sequence_dirname,
 )
+from hgloc.data.readers.twelvescenes import layout as tw
+from hgloc.errors import HglocError
 from hgloc.geometry import matrix_to_pose
 
 __all__ = [
     "CONTAINERS",
     "IMAGES_DIR",
     "LAYOUTS",
+    "MARKER",
     "MODEL_DIR",
     "POSES_FILE",
     "TEST_LIST",
@@ -44,11 +53,13 @@ __all__ = [
     "group_files",
     "image_name",
     "layout_groups",
+    "replace_problem",
     "write_tree",
+    "ZIP_COMMENT",
 ]
 
 #: ``hgloc synth --layout`` values: the dataset layouts a scene can be written in.
-LAYOUTS = ("7scenes", "cambridge", "colmap", "poses")
+LAYOUTS = ("7scenes", "cambridge", "colmap", "poses", "12scenes")
 #: In the ``colmap`` and ``poses`` layouts: the test images, one name a line (for
 #: ``prepare --test-list``), the image folder, the pose list and the model folder.
 TEST_LIST = "test_images.txt"
@@ -57,9 +68,15 @@ POSES_FILE = "poses.txt"
 MODEL_DIR = "sparse/0"
 #: How groups of files are stored: a folder, one flat archive, or 7-Scenes' nested archives.
 CONTAINERS = ("folder", "zip", "nested-zip")
+#: The file in every folder :func:`write_tree` writes: a synthetic scene, and what it holds.
+MARKER = ".hgloc-synth.json"
+#: The comment of every archive :func:`write_tree` writes.
+ZIP_COMMENT = b"hgloc synth: a synthetic scene"
 
 # A fixed timestamp keeps archives byte-identical between runs.
 _ZIP_DATE = (2017, 10, 22, 0, 0, 0)
+# A 12-Scenes frame without a pose: its pose file holds INF values.
+_INF_POSE = "INF\tINF\tINF\tINF\r\n" * 4
 
 Entries = Iterable[tuple[str, bytes]]
 Group = tuple[str, Entries]
@@ -174,10 +191,44 @@ def _colmap(splits, frames, K, image_size) -> list[Group]:
     return table.groups() + [("", top())]
 
 
+def _jpeg(png: bytes) -> bytes:
+    import torch
+    from torchvision.io import decode_png, encode_jpeg
+
+    image = decode_png(torch.frombuffer(bytearray(png), dtype=torch.uint8))
+    return encode_jpeg(image, quality=90).numpy().tobytes()
+
+
+def _twelvescenes(splits, frames, K, image_size) -> list[Group]:
+    test = sorted(splits["test"])
+    seqs = test + sorted(s for split, ss in splits.items() if split != "test" for s in ss)
+    count = {"frames": 0, "test": 0}
+
+    def data() -> Iterator[tuple[str, bytes]]:
+        for seq in seqs:
+            for f in frames(seq):
+                n, count["frames"] = count["frames"], count["frames"] + 1
+                count["test"] += seq in test
+                yield tw.frame_name(n), _jpeg(f.color)
+                if f.depth is not None:
+                    yield tw.frame_name(n, "depth"), f.depth
+                inf = seq not in test and n == count["test"]  # the first training frame
+                pose = _INF_POSE if inf else format_pose(f.world_from_cam)
+                yield tw.frame_name(n, "pose"), pose.encode("ascii")
+
+    def top() -> Iterator[tuple[str, bytes]]:
+        yield tw.INFO_FILE, tw.format_info(K, image_size).encode("ascii")
+        yield tw.SPLIT_FILE, tw.format_split(count["test"], count["frames"]).encode("ascii")
+
+    return [(tw.DATA_DIR, data()), ("", top())]
+
+
 def layout_groups(
     layout: str,
     splits: Mapping[str, Sequence[int]],
     frames: Callable[[int], Iterable[Frame]],
+    *,
+    prefix: str = "",
     **camera,
 ) -> list[Group]:
     """Return the groups of files of a scene in ``layout`` (see the module docstring).
@@ -186,8 +237,10 @@ def layout_groups(
         layout: one of :data:`LAYOUTS`.
         splits: ``{"train": [seq, ...], "test": [seq, ...]}``.
         frames: the frames of one sequence, in order (called once per sequence, lazily).
+        prefix: a folder every name is put under (``kitchen/``: a 12-Scenes room inside
+            its apartment's archive).
         camera: ``K`` (3, 3) and ``image_size`` (H, W), for layouts that store the camera
-            (``colmap``).
+            (``colmap``, ``12scenes``).
 
     The layouts (``seq`` numbers as given; names ``seqN/frameXXXXX.png`` outside 7-Scenes):
 
@@ -198,10 +251,23 @@ def layout_groups(
     - ``colmap``: ``images/seqN/frameXXXXX.png``, a binary model ``sparse/0/`` (one PINHOLE
       camera with ``K``; written by pycolmap) and ``test_images.txt``;
     - ``poses``: ``images/...``, ``poses.txt`` (camera-to-world, :mod:`hgloc.data.readers.posefile`) and
-      ``test_images.txt``.
+      ``test_images.txt``;
+    - ``12scenes``: one room: ``data/frame-XXXXXX.{color.jpg,depth.png,pose.txt}`` numbered
+      from 0 over the test sequences, then the training ones (colour re-encoded as JPEG;
+      the first training frame's pose is ``INF``, as some real ones are), ``info.txt`` (``K``,
+      ``image_size``) and ``split.txt`` (the test frames first).
 
     Groups are consumed in order: files listing every frame come after the frames.
     """
+    groups = _layout_groups(layout, splits, frames, camera)
+    if not prefix:
+        return groups
+    return [(g, ((prefix + rel, data) for rel, data in entries)) for g, entries in groups]
+
+
+def _layout_groups(layout: str, splits, frames, camera: dict) -> list[Group]:
+    if layout == "12scenes":
+        return _twelvescenes(splits, frames, camera["K"], camera["image_size"])
     if layout == "7scenes":
         return _sevenscenes(splits, frames)
     if layout == "cambridge":
@@ -241,6 +307,7 @@ def _write_zip(partial: Path, scene: str, groups: list[Group], nested: bool, def
     inner = partial.with_name(f"{partial.name}.seq")
     try:
         with zipfile.ZipFile(partial, "w") as outer:
+            outer.comment = ZIP_COMMENT
             _zip_add(outer, f"{scene}/")
             for group, entries in groups:
                 if not nested or not group:
@@ -262,11 +329,52 @@ def _write_zip(partial: Path, scene: str, groups: list[Group], nested: bool, def
 
 def _write_folder(partial: Path, groups: list[Group]) -> None:
     partial.mkdir()
+    names = []
     for _, entries in groups:
         for rel, data in entries:
             path = partial / rel
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_bytes(data)
+            names.append(rel)
+    marker = {"written_by": "hgloc synth", "files": sorted(names)}
+    (partial / MARKER).write_text(json.dumps(marker, indent=1) + "\n")
+
+
+def _listed(target: Path) -> set[str] | None:
+    try:
+        files = json.loads((target / MARKER).read_text(encoding="utf-8"))["files"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return {str(f) for f in files} if isinstance(files, list) else None
+
+
+def replace_problem(target) -> str | None:
+    """Return why an existing ``target`` may not be replaced by :func:`write_tree`, or None.
+
+    A folder must hold :data:`MARKER` and no file it does not list; a file must be an
+    archive whose comment is :data:`ZIP_COMMENT`. Anything else (a real scene) is refused.
+    """
+    target = Path(target)
+    if target.is_symlink() or not target.exists():
+        return None if not target.is_symlink() else f"{target}: is a symlink"
+    if target.is_file():
+        try:
+            with zipfile.ZipFile(target) as z:
+                if z.comment == ZIP_COMMENT:
+                    return None
+        except (OSError, zipfile.BadZipFile):
+            pass
+        return (
+            f"{target}: is not an archive hgloc synth wrote (no {ZIP_COMMENT.decode()!r} comment)"
+        )
+    listed = _listed(target)
+    if listed is None:
+        return f"{target}: has no {MARKER} marker: not a scene hgloc synth wrote"
+    for path in sorted(target.rglob("*")):
+        rel = path.relative_to(target).as_posix()
+        if rel != MARKER and (path.is_symlink() or not path.is_dir()) and rel not in listed:
+            return f"{target}: holds {rel}, which hgloc synth did not write"
+    return None
 
 
 def write_tree(
@@ -288,10 +396,17 @@ def write_tree(
             whose members keep their names ``<group>/...``: 7-Scenes' official layout).
         deflate: groups whose nested archive is stored deflated in the outer one (the
             official archives store them uncompressed; the tests read both).
+
+    Raises:
+        HglocError: ``target`` exists and is not a tree this writer wrote
+            (:func:`replace_problem`); nothing is touched.
     """
     if container not in CONTAINERS:
         raise ValueError(f"unknown container {container!r}: expected one of {CONTAINERS}")
     target = Path(target)
+    problem = replace_problem(target)
+    if problem is not None:
+        raise HglocError(f"{problem}; refusing to replace it (move it away or choose another name)")
     target.parent.mkdir(parents=True, exist_ok=True)
     scene = target.stem if container != "folder" else target.name
     partial = target.with_name(f".{target.name}.partial-{os.getpid()}")

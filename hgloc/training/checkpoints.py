@@ -63,6 +63,7 @@ class Checkpoints:
     best: float = math.inf  # the best validation score so far
     saved: tuple[int, int] | None = None  # (epochs done, steps into the next) of last.pt
     saved_at: float = 0.0  # time.monotonic() of the last last.pt write (or of the start)
+    data: dict = field(default_factory=dict)  # what every checkpoint records of the data
 
     def write(
         self, name: str, trained: Trained, config: TrainConfig, epoch: int, selected_on: str,
@@ -73,7 +74,7 @@ class Checkpoints:
         save_run_checkpoint(
             self.out / name, trained.model, train_config=self.full_config, stats=self.stats,
             crop_size=c.crop_size, scene=c.scene, epoch=epoch, epochs=c.epochs, best=self.best,
-            selected_on=selected_on, **resumable,
+            selected_on=selected_on, data=self.data, **resumable,
         )  # fmt: skip
 
     def due(self, config: TrainConfig, epoch: int) -> bool:
@@ -122,25 +123,48 @@ def stop_position(
     }  # fmt: skip
 
 
-def read_position(path: Path, config: TrainConfig, d: DistInfo) -> dict | None:
-    """Return this rank's mid-epoch position stored in ``last.pt`` (None at an epoch end).
-
-    Raises:
-        CheckpointError: the position cannot be continued exactly with this configuration.
-    """
-    # mmap: only the small position is read; the weights were loaded already.
-    pos = torch.load(path, map_location="cpu", weights_only=True, mmap=True).get("position")
-    if pos is None:
-        return None
+def _differences(ckpt: dict, config: TrainConfig, d: DistInfo, data: dict | None) -> list:
+    """``(as stopped, as now)`` for each setting that differs of those an exact mid-epoch
+    resume needs unchanged: processes, ``--batch-size``, ``--seed``, ``--scene``, the data."""
+    pos = ckpt["position"]
     words = {"world": "{} process(es)", "batch_size": "--batch-size {}", "seed": "--seed {}"}
     need = {"world": d.world, "batch_size": config.batch_size, "seed": config.seed}
-    for key, value in need.items():
-        if pos[key] != value:
-            raise CheckpointError(
-                f"--resume: {path} stopped in the middle of epoch {pos['epoch']} (step "
-                f"{pos['step']}/{pos['steps']}) of a run with {words[key].format(pos[key])}; "
-                f"continuing it exactly needs the same, not {words[key].format(value)}"
-            )
+    diffs = [(words[k].format(pos[k]), words[k].format(v)) for k, v in need.items() if pos[k] != v]
+    if ckpt.get("scene") not in (None, config.scene):
+        diffs.append((f"--scene {ckpt['scene']}", f"--scene {config.scene}"))
+    # A last.pt written before checkpoints carried the fingerprint is not checked for it.
+    saved, now = ckpt.get("data_fingerprint"), (data or {}).get("data_fingerprint")
+    if saved and now and saved != now:
+        was = (ckpt.get("train_config") or {}).get("data", "?")
+        diffs.append((f"data {was} (fingerprint {saved})",
+                      f"data {Path(config.data).resolve()} (fingerprint {now})"))  # fmt: skip
+    return diffs
+
+
+def read_position(
+    path: Path, config: TrainConfig, d: DistInfo, data: dict | None = None
+) -> dict | None:
+    """Return this rank's mid-epoch position stored in ``last.pt`` (None at an epoch end).
+
+    ``data``: this run's :func:`hgloc.checkpoint.data_description`, whose fingerprint must be
+    the stopped run's (a ``last.pt`` without one is not checked for it).
+
+    Raises:
+        CheckpointError: the position cannot be continued exactly with this configuration
+            (naming every setting that differs: processes, batch size, seed, scene, data).
+    """
+    # mmap: only the small position is read; the weights were loaded already.
+    ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    pos = ckpt.get("position")
+    if pos is None:
+        return None
+    diffs = _differences(ckpt, config, d, data)
+    if diffs:
+        raise CheckpointError(
+            f"--resume: {path} stopped in the middle of epoch {pos['epoch']} (step "
+            f"{pos['step']}/{pos['steps']}) of a run with {', '.join(a for a, _ in diffs)}; "
+            f"continuing it exactly needs the same, not {', '.join(b for _, b in diffs)}"
+        )
     mine = pos["ranks"][d.rank]
     return {
         **{k: pos[k] for k in ("epoch", "step", "steps", "elapsed")},

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
+from collections.abc import Mapping
 from dataclasses import dataclass
 
+from hgloc.data.prepare.stats import FALLBACK_BETA
 from hgloc.devices import DEVICES
+from hgloc.errors import HglocError
 from hgloc.losses import LOSSES
 from hgloc.options import option, parse_ints, parse_size
 from hgloc.paper import (
@@ -13,14 +17,33 @@ from hgloc.paper import (
     EPOCHS,
     LR,
     LR_GAMMA,
+    PAPER_BETA_SOURCE,
+    PAPER_TEST_BETA,
     WEIGHT_DECAY,
-    default_beta,
     lr_milestones,
+    paper_test_beta,
 )
 from hgloc.progress import as_mode, progress_option
 from hgloc.training.precision import PRECISIONS
 
-__all__ = ["TrainConfig"]
+__all__ = ["BETA_SOURCES", "TrainConfig", "parse_beta"]
+
+#: ``config.json``'s ``beta_source``: a given number, the training poses' rule (the default),
+#: or the per-scene values derived from the paper's test results (``--beta paper``).
+BETA_SOURCES = ("given", "training poses", PAPER_BETA_SOURCE)
+
+
+def parse_beta(text: str, words: tuple[str, ...] = ("paper",)) -> float | str:
+    """Parse ``--beta``: a number, or one of ``words`` (``paper``; the recipes' table1 adds ``grid``)."""
+    word = str(text).strip().lower()
+    if word in words:
+        return word
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a number or {' or '.join(words)}, got {text!r}"
+        ) from None
 
 
 @dataclass(frozen=True)
@@ -54,8 +77,11 @@ class TrainConfig:
     lr_gamma: float = option(LR_GAMMA, cli=False, help="lr factor at each milestone")
     weight_decay: float = option(WEIGHT_DECAY, help="Adam weight decay")
     batch_size: int = option(BATCH_SIZE, help="global batch size, split across torchrun processes")
-    beta: float | None = option(
-        None, help="orientation weight of the loss (default: per scene, see docs/training.md)"
+    beta: float | str | None = option(
+        None,
+        parse=parse_beta,
+        help="orientation weight of the loss: a number, or 'paper' (the per-scene values derived "
+        "from the paper's test results); default: from the training poses (docs/training.md)",
     )
     loss: str = option(
         "beta", choices=LOSSES, help="fixed-beta loss or learned homoscedastic weighting"
@@ -69,6 +95,22 @@ class TrainConfig:
     jitter: float | None = option(
         None, help="colour-jitter strength (default: off, as in the paper)"
     )
+    novel_views: float = option(
+        0.0,
+        help="fraction of every batch replaced by views warped from its RGB-D frames, with "
+        "the moved camera's pose (0 = off; needs 'hgloc prepare --depth'; docs/training.md)",
+    )
+    view_shift: float = option(
+        0.1,
+        help="--novel-views: largest camera displacement in metres (with 5 deg: 88%% of a "
+        "synthetic view valid on average, none below 50%%; docs/training.md)",
+    )
+    view_rot: float = option(5.0, help="--novel-views: largest camera rotation in degrees")
+    view_min_valid: float = option(
+        0.5,
+        help="--novel-views: a warped view with fewer valid pixels than this fraction is "
+        "dropped and the original frame kept",
+    )
     device: str = option("auto", choices=DEVICES, help="training device")
     precision: str = option(
         "auto",
@@ -78,6 +120,11 @@ class TrainConfig:
     )
     workers: int = option(4, help="DataLoader worker processes")
     in_memory: bool = option(False, help="load the shards into RAM")
+    pose_source: str | None = option(
+        None,
+        help="the pose set to train and test against, one of the manifest's pose_sources "
+        "(hgloc prepare --pose-source: original, dslam, sfm); default: its first",
+    )
     seed: int = option(0, help="random seed")
     val: str = option(
         "none",
@@ -115,6 +162,41 @@ class TrainConfig:
     def __post_init__(self):
         # A config.json of hgloc 0.1 holds progress true/false: the modes auto/off.
         object.__setattr__(self, "progress", as_mode(self.progress))
+        if isinstance(self.beta, str) and self.beta != "paper":
+            raise ValueError(f"beta must be a number, 'paper' or None, got {self.beta!r}")
+
+    def check_options(self) -> None:
+        """Check the settings that need no data, before anything is written (exit code 2).
+
+        Raises:
+            ValueError: ``--epochs`` below 1, ``--lr`` not a positive number, ``--workers``
+                negative, ``--milestones`` not strictly increasing within 1..epochs,
+                ``--eval-every``/``--save-every``/``--save-every-min`` negative.
+        """
+        if isinstance(self.epochs, bool) or not isinstance(self.epochs, int) or self.epochs < 1:
+            raise ValueError(f"--epochs must be at least 1, got {self.epochs}")
+        if not (isinstance(self.lr, int | float) and 0 < self.lr < float("inf")):
+            raise ValueError(f"--lr must be a positive number, got {self.lr}")
+        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 0:
+            raise ValueError(
+                f"--workers must be 0 (load in the main process) or more, got {self.workers}"
+            )
+        if self.milestones is not None:
+            m = [int(v) for v in self.milestones]
+            if any(b <= a for a, b in zip(m, m[1:])) or any(not 1 <= v <= self.epochs for v in m):
+                raise ValueError(
+                    f"--milestones {','.join(map(str, m))} must be strictly increasing epochs "
+                    f"within 1..{self.epochs} (--epochs)"
+                )
+        if self.eval_every < 0:
+            raise ValueError(
+                f"--eval-every must be 0 (only at the end) or more, got {self.eval_every}"
+            )
+        if not self.save_every_min >= 0 or self.save_every < 0:
+            raise ValueError(
+                f"--save-every-min ({self.save_every_min}) and --save-every ({self.save_every}) "
+                "must be 0 or more"
+            )
 
     def resolved_milestones(self) -> tuple[int, ...]:
         """Return the lr milestones: given ones, or the paper's 50/90 of 120 scaled to ``epochs``."""
@@ -122,5 +204,28 @@ class TrainConfig:
             return tuple(int(m) for m in self.milestones)
         return lr_milestones(self.epochs)
 
-    def resolved_beta(self) -> float:
-        return float(self.beta) if self.beta is not None else default_beta(self.scene)
+    def beta_rule(self) -> str:
+        """Return the :data:`BETA_SOURCES` entry that gives this run's beta."""
+        if self.beta is None:
+            return "training poses"
+        return PAPER_BETA_SOURCE if self.beta == "paper" else "given"
+
+    def resolved_beta(self, manifest: Mapping | None = None) -> float:
+        """Return the beta: a given number; ``paper``: :data:`hgloc.paper.PAPER_TEST_BETA`;
+        default: the training poses' (``manifest``'s ``default_beta``, written by ``hgloc
+        prepare``; without a manifest :data:`~hgloc.data.prepare.stats.FALLBACK_BETA`).
+
+        Raises:
+            HglocError: ``paper`` for a scene the paper has no value for.
+        """
+        if self.beta == "paper":
+            beta = paper_test_beta(self.scene)
+            if beta is None:
+                raise HglocError(
+                    f"--beta paper: the paper's values are for the 7-Scenes scenes "
+                    f"({', '.join(PAPER_TEST_BETA)}), not {self.scene!r}"
+                )
+            return beta
+        if self.beta is not None:
+            return float(self.beta)
+        return float((manifest or {}).get("default_beta", FALLBACK_BETA))

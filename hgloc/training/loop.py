@@ -26,6 +26,7 @@ import torch
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 from tqdm.auto import tqdm
 
+from hgloc.data.novel_views import NovelViews
 from hgloc.errors import FolderBusyError, HglocError, Preempted
 from hgloc.locks import folder_lock
 from hgloc.progress import progress as progress_bar
@@ -46,6 +47,7 @@ __all__ = [
     "RunData",
     "epoch_loader",
     "epoch_seed",
+    "views_generator",
     "run_lock",
     "train_epoch",
 ]
@@ -59,6 +61,13 @@ def epoch_seed(config: TrainConfig, epoch: int, rank: int) -> int:
     # Every source of randomness in an epoch (shuffling, crops, dropout) derives from
     # (seed, epoch, rank), so resuming at an epoch boundary reproduces a straight run.
     return (config.seed * 1_000_003 + epoch * 7919 + rank * 104_729) % (2**63)
+
+
+def views_generator(config: TrainConfig, epoch: int, rank: int, step: int) -> torch.Generator:
+    """The CPU generator of step ``step``'s novel-view motions: a function of (seed, epoch,
+    rank, step) alone, so that a run resumed mid-epoch draws the motions of a straight one."""
+    seed = (epoch_seed(config, epoch, rank) * 1_000_033 + step * 2_654_435_761 + 1) % (2**63)
+    return torch.Generator().manual_seed(seed)
 
 
 class _Skip(torch.utils.data.Sampler):
@@ -129,6 +138,7 @@ class RunData:
     train_ds: object
     augment: torch.nn.Module  # the uint8 batch to the network's input (crop, jitter, normalise)
     evaluator: Evaluator
+    views: NovelViews | None = None  # --novel-views: part of each batch warped, else None
 
 
 @dataclass
@@ -320,6 +330,10 @@ def train_epoch(run: Run, loader: DataLoader, epoch: int, resume: dict | None = 
             image = batch["image"].to(device, non_blocking=True)
             q_true = batch["q"].to(device, non_blocking=True)
             t_true = batch["t"].to(device, non_blocking=True)
+            if run.data.views is not None:  # before the crop/normalise of run.step
+                gen = views_generator(config, epoch, d.rank, step)
+                depth = batch["depth"].to(device, non_blocking=True)
+                image, q_true, t_true, _ = run.data.views(image, depth, q_true, t_true, gen)
             values, norm = run.step(image, q_true, t_true)
             # Tracked on the device (no sync per step); checked every CHECK_EVERY steps, and
             # always before anything is saved. Weights updated from a bad step are never saved.

@@ -42,15 +42,17 @@ from torch.utils.data import Subset
 
 from hgloc import __version__
 from hgloc.atomic import atomic_write, remove_stale_temps
-from hgloc.checkpoint import restore_training_state
+from hgloc.checkpoint import data_description, restore_training_state
 from hgloc.data.augment import TrainAugment
+from hgloc.data.novel_views import NovelViews
+from hgloc.data.prepare.stats import default_beta_from_poses
 from hgloc.data.shards import ShardDataset
 from hgloc.data.splits import Holdout, holdout, parse_val
 from hgloc.devices import resolve_device
 from hgloc.errors import HglocError
 from hgloc.losses import LOSSES, build_loss
 from hgloc.models import build_model
-from hgloc.paper import ADAM_BETAS
+from hgloc.paper import ADAM_BETAS, PAPER_BETA_NOTE, PAPER_BETA_SOURCE
 from hgloc.training import signals
 from hgloc.training.checkpoints import Checkpoints, Trained, read_position
 from hgloc.training.config import TrainConfig
@@ -85,8 +87,8 @@ def train(config: TrainConfig) -> Path:
 
 
 def _check_config(config: TrainConfig, world: int) -> None:
-    if config.epochs < 1:
-        raise HglocError(f"--epochs must be at least 1, got {config.epochs}")
+    """Every check that needs no data, before the run folder is touched."""
+    config.check_options()  # argument errors: ValueError, exit code 2
     if config.batch_size < 1 or config.batch_size % world:
         raise HglocError(
             f"--batch-size {config.batch_size} must be a positive multiple of the "
@@ -101,20 +103,33 @@ def _check_config(config: TrainConfig, world: int) -> None:
         raise HglocError(f"unknown loss {config.loss!r}: expected {', '.join(LOSSES)}")
     if not config.resolved_beta() > 0:
         raise HglocError(f"--beta must be positive, got {config.beta}")
-    if config.eval_every < 0:
-        raise HglocError(
-            f"--eval-every must be 0 (only at the end) or more, got {config.eval_every}"
-        )
-    if not config.save_every_min >= 0 or config.save_every < 0:
-        raise HglocError(
-            f"--save-every-min ({config.save_every_min}) and --save-every ({config.save_every}) "
-            "must be 0 or more"
-        )
     if config.resume and config.overwrite:
         raise HglocError(
             "--resume and --overwrite exclude each other: continue a run, or replace it"
         )
     parse_val(config.val)
+
+
+def _check_views(config: TrainConfig) -> None:
+    """Reject bad ``--novel-views``/``--view-*`` values before any work."""
+    if not 0 <= config.novel_views <= 1:
+        raise HglocError(f"--novel-views must be a fraction in [0, 1], got {config.novel_views}")
+    if not (config.view_shift >= 0 and config.view_rot >= 0):
+        raise HglocError(
+            f"--view-shift ({config.view_shift}) and --view-rot ({config.view_rot}) must be >= 0"
+        )
+    if not 0 <= config.view_min_valid <= 1:
+        raise HglocError(f"--view-min-valid must be in [0, 1], got {config.view_min_valid}")
+
+
+def _novel_views(config: TrainConfig, full_train: ShardDataset) -> NovelViews | None:
+    """The batch's novel views (``--novel-views``), or None when off."""
+    if config.novel_views <= 0:
+        return None
+    cam = full_train.camera
+    return NovelViews(cam["K"], cam["label_from_color"], full_train.mean,
+                      fraction=config.novel_views, shift_m=config.view_shift,
+                      rot_deg=config.view_rot, min_valid=config.view_min_valid)  # fmt: skip
 
 
 def _check_data(config: TrainConfig, sizes: dict, image_size: tuple[int, int], world: int) -> None:
@@ -139,19 +154,27 @@ def _check_data(config: TrainConfig, sizes: dict, image_size: tuple[int, int], w
         )
 
 
-def _resolve_beta(config: TrainConfig, manifest: dict) -> tuple[TrainConfig, str]:
-    """Return the config with its beta fixed, and where that beta came from.
+def _resolve_beta(config: TrainConfig, full_train: ShardDataset) -> tuple[TrainConfig, str]:
+    """Return the config with its beta fixed, and the rule that gave it (``beta_source``).
 
-    Given: as given. 7-Scenes: the per-scene default derived from the paper's errors
-    (:data:`hgloc.paper.DEFAULT_BETA`). Other data: the manifest's ``default_beta``, derived
-    by ``hgloc prepare`` from the training set's own spread (docs/data-format.md).
+    Given: as given (``"given"``). ``--beta paper``: the per-scene value derived from the
+    paper's test results (:data:`hgloc.paper.PAPER_TEST_BETA`, ``"paper test results"``).
+    Default, on every data set: the training poses' spread (``"training poses"``), the
+    manifest's ``default_beta`` written by ``hgloc prepare`` (docs/data-format.md), computed
+    from the training split's poses for a manifest without one.
+
+    Raises:
+        HglocError: ``--beta paper`` on data that is not 7-Scenes.
     """
-    if config.beta is not None:
-        return config, "--beta"
-    if manifest.get("dataset", "7scenes") == "7scenes":
-        return config, "hgloc.paper.DEFAULT_BETA (balanced at the paper's errors)"
-    beta = float(manifest.get("default_beta", 3.0))
-    return dataclasses.replace(config, beta=beta), "manifest default_beta (training-set spread)"
+    rule, manifest = config.beta_rule(), full_train.manifest
+    if rule == PAPER_BETA_SOURCE and manifest.get("dataset", "7scenes") != "7scenes":
+        raise HglocError(
+            f"--beta paper: the paper's values are for 7-Scenes, not {manifest.get('dataset')} data"
+        )
+    if rule == "training poses" and "default_beta" not in manifest:
+        q, t = full_train.poses()
+        manifest = {"default_beta": default_beta_from_poses(q.numpy(), t.numpy())}
+    return dataclasses.replace(config, beta=config.resolved_beta(manifest)), rule
 
 
 def _full_config(
@@ -159,8 +182,12 @@ def _full_config(
 ) -> dict:
     return {
         **dataclasses.asdict(config),
+        # Absolute: the run and its checkpoints are read from any working directory.
+        "data": str(Path(config.data).resolve()),
+        "out": str(Path(config.out).resolve()),
         "beta": config.resolved_beta(),
         "beta_source": beta_source,
+        **({"beta_note": PAPER_BETA_NOTE} if beta_source == PAPER_BETA_SOURCE else {}),
         "milestones": list(config.resolved_milestones()),
         "model_config": model.config,
         "world_size": d.world,
@@ -217,8 +244,10 @@ def _device(config: TrainConfig, d: DistInfo) -> torch.device:
 
 def _datasets(config: TrainConfig, d: DistInfo):
     """Return ``(full_train, test_ds, split, train_ds)``, checked for what training needs."""
-    full_train = ShardDataset(config.data, config.scene, "train", in_memory=config.in_memory)
-    test_ds = ShardDataset(config.data, config.scene, "test")
+    source = config.pose_source
+    full_train = ShardDataset(config.data, config.scene, "train", in_memory=config.in_memory,
+                              pose_source=source, depth=config.novel_views > 0)  # fmt: skip
+    test_ds = ShardDataset(config.data, config.scene, "test", pose_source=source)
     split = holdout(*full_train.frame_ids(), config.val, where=f"{config.data}/{config.scene}")
     train_ds = Subset(full_train, split.train.tolist()) if split.enabled else full_train
     sizes = {"train": len(train_ds), "test": len(test_ds)}
@@ -252,18 +281,17 @@ def _start_folder(out: Path, config: TrainConfig, full: dict, start: int) -> Non
 
 def _train(config: TrainConfig, d: DistInfo, stop: signals.StopSignals) -> Path:
     _check_config(config, d.world)
+    _check_views(config)
     out = Path(config.out)
     check_out(out, config)
     device = _device(config, d)
     full_train, test_ds, split, train_ds = _datasets(config, d)
     precision = resolve_precision(device, config.precision)
-    config, beta_source = _resolve_beta(config, full_train.manifest)
+    config, beta_source = _resolve_beta(config, full_train)
     model, loss_fn, opt, sched = build_training(config, device)
-    stats = {
-        "mean": list(full_train.mean),
-        "std": list(full_train.std),
-        "image_size": min(full_train.image_size),
-    }
+    mean, std, side = list(full_train.mean), list(full_train.std), min(full_train.image_size)
+    stats = {"mean": mean, "std": std, "image_size": side}
+    described = data_description(full_train.manifest)  # what every checkpoint records of it
     augment = TrainAugment(
         tuple(config.crop_size), full_train.mean, full_train.std, jitter=config.jitter
     ).to(device)
@@ -272,7 +300,7 @@ def _train(config: TrainConfig, d: DistInfo, stop: signals.StopSignals) -> Path:
     start, best, position = 1, math.inf, None
     if config.resume:
         start, best = restore_training_state(out / "last.pt", model, loss_fn, opt, sched, config)
-        position = read_position(out / "last.pt", config, d)
+        position = read_position(out / "last.pt", config, d, described)
     # Round-trip through JSON so checkpoints hold plain types only (weights_only loading).
     full = json.loads(
         json.dumps(
@@ -280,14 +308,16 @@ def _train(config: TrainConfig, d: DistInfo, stop: signals.StopSignals) -> Path:
             default=str,
         )
     )
+    full["pose_source"] = full_train.pose_source  # the set trained on, resolved
     net = _network(model, config, d, device)
     run = Run(
         config=config, d=d, device=device, precision=precision,
         trained=Trained(net=net, model=model, loss_fn=loss_fn, opt=opt, sched=sched),
-        data=RunData(train_ds, augment, evaluator),
+        data=RunData(train_ds, augment, evaluator, _novel_views(config, full_train)),
         files=Checkpoints(
             out=out, full_config=full, stats=stats, validation=split.description, best=best,
             saved=(start - 1, position["step"] if position else 0) if config.resume else None,
+            data=described,
         ),
         preemption=Preemption(stop, position),
     )  # fmt: skip

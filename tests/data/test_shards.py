@@ -115,3 +115,21 @@ def test_foreign_or_bad_h5(copy):
         f["q"] = np.zeros((3, 4), np.float64)
     with pytest.raises(DataError, match="dataset 'q' has dtype float64"):
         ShardDataset(copy, "chess", "test")
+
+
+def test_schema_1_shards_still_read_as_one_pose_set(copy):
+    # A scene prepared before pose sets: schema_version 1, no poses/ group, no pose_sources.
+    new = ShardDataset(copy, "chess", "test")
+    path = copy / "chess" / "manifest.json"
+    path.write_text(json.dumps({**json.loads(path.read_text()), "schema_version": 1}))
+    for shard in (copy / "chess").glob("*.h5"):
+        with h5py.File(shard, "r+") as f:
+            f.attrs["schema_version"] = 1
+    old = ShardDataset(copy, "chess", "test", pose_source="original")
+    assert old.pose_source == "original" and torch.equal(old.poses()[1], new.poses()[1])
+    with pytest.raises(DataError, match=r"no pose set 'sfm' \(has: original"):
+        ShardDataset(copy, "chess", "test", pose_source="sfm")
+    with h5py.File(next((copy / "chess").glob("test-*.h5")), "r+") as f:
+        f.attrs["schema_version"] = 3
+    with pytest.raises(DataError, match="shard schema_version 3, this hgloc reads 1, 2"):
+        ShardDataset(copy, "chess", "test")

@@ -28,5 +28,6 @@ def test_holdout_rules():
         holdout(seq, frame, "seq-7")
     with pytest.raises(HglocError, match="every training frame"):
         holdout(seq, frame, "seq-1,seq-2,seq-3")
-    with pytest.raises(HglocError, match="expected none, auto or seq-N"):
+    with pytest.raises(ValueError, match="expected none, auto or seq-N") as err:
         holdout(seq, frame, "10%")
+    assert not isinstance(err.value, HglocError)  # an argument error: exit code 2

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import io
 import json
+import os
+import stat
 import struct
 import zlib
 from pathlib import Path
@@ -12,10 +14,13 @@ import pytest
 import torch
 from torchvision.io import encode_png
 
+from hgloc.checkpoint import load_checkpoint
 from hgloc.cli.main import main
-from hgloc.data.readers.posefile import read_poses
+from hgloc.data.readers.posefile import read_poses, write_poses
+from hgloc.deploy.formats import visloc_name
 from hgloc.deploy.localize import MAX_ASPECT, LocalizeConfig, check_image, localize
-from tests.helpers import tiny_checkpoint
+from hgloc.evaluation.uncertainty import MAX_SAMPLES
+from tests.helpers import dead_pid, temps, tiny_checkpoint
 
 
 @pytest.fixture(scope="module")
@@ -343,3 +348,104 @@ def test_localize(tiny_data, run, tmp_path, capsys):
     assert [rec["image"] for rec in lines] == list(map(str, frames))
     assert all(len(rec["q"]) == 4 and len(rec["t"]) == 3 and rec["q"][0] >= 0 for rec in lines)
     assert "missing.png" in captured.err and "not an 8-bit colour image" in captured.err
+
+
+# -- issue 22: the output rule, visloc, bounded --samples ----------------------------------
+
+
+def _snapshot(*paths):
+    return {p: p.read_bytes() for p in paths}
+
+
+def test_output_refuses_the_checkpoint_inputs_and_foreign_files(ckpt, frames, tmp_path, capsys):
+    notes = tmp_path / "notes.txt"
+    notes.write_text("my notes, not poses\n")
+    before = _snapshot(ckpt, frames[0], notes)
+    cases = [
+        (ckpt, "is the checkpoint (--checkpoint)"),
+        (frames[0], "is one of the input images"),
+        (notes, "exists and is not a localize output (--format poses)"),
+    ]
+    for target, why in cases:
+        assert _cli(ckpt, frames[:2], "--format", "poses", "--output", str(target)) == 1
+        err = capsys.readouterr().err
+        assert f"{target}: {why}" in err, err
+        assert "refusing to replace" in err
+    assert _snapshot(ckpt, frames[0], notes) == before
+    # --output onto the checkpoint is refused in every format, jsonl included.
+    assert _cli(ckpt, frames[:1], "--output", str(ckpt)) == 1
+    assert f"{ckpt}: is the checkpoint" in capsys.readouterr().err
+    assert _snapshot(ckpt) == {ckpt: before[ckpt]}
+
+
+def test_output_refuses_fifos_and_symlinks_out_of_the_folder(ckpt, frames, tmp_path, capsys):
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    assert _cli(ckpt, frames[:1], "--output", str(fifo)) == 1
+    assert f"{fifo}: is a FIFO, not a regular file" in capsys.readouterr().err
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
+    outside = tmp_path / "outside.txt"
+    outside.write_text("")  # empty: a pose list would be replaceable, the link is not
+    (tmp_path / "sub").mkdir()
+    link = tmp_path / "sub" / "poses.txt"
+    link.symlink_to(outside)
+    assert _cli(ckpt, frames[:1], "--format", "poses", "--output", str(link)) == 1
+    assert f"{link}: is a symlink to {outside.resolve()}, outside its folder" in (
+        capsys.readouterr().err
+    )
+    assert link.is_symlink() and outside.read_text() == ""
+
+
+def test_output_replaces_its_own_file_and_keeps_it_when_nothing_came(
+    ckpt, frames, tmp_path, capsys
+):
+    for fmt in ("poses", "csv", "jsonl", "visloc"):
+        out = tmp_path / f"out.{fmt}"
+        assert _cli(ckpt, frames[:2], "--format", fmt, "--output", str(out)) == 0
+        assert _cli(ckpt, frames[:1], "--format", fmt, "--output", str(out)) == 0  # ours
+        kept = out.read_bytes()
+        assert _cli(ckpt, [tmp_path / "missing.png"], "--format", fmt, "--output", str(out)) == 1
+        assert f"no pose to write: {out} was left as it was" in capsys.readouterr().err
+        assert out.read_bytes() == kept
+    never = tmp_path / "never.txt"
+    assert _cli(ckpt, [tmp_path / "missing.png"], "--output", str(never)) == 1
+    assert not never.exists() and temps(tmp_path) == []
+
+
+def test_output_removes_the_stale_temp_of_a_killed_run(ckpt, frames, tmp_path):
+    out = tmp_path / "poses.txt"
+    stale = tmp_path / f".poses.txt.tmp-{dead_pid()}.txt"
+    stale.write_text("half")
+    live = tmp_path / f".poses.txt.tmp-{os.getppid()}.txt"
+    live.write_text("a running writer's")
+    assert _cli(ckpt, frames[:1], "--format", "poses", "--output", str(out)) == 0
+    assert not stale.exists() and live.exists()
+
+
+def test_visloc_output_scores_zero_against_the_same_poses(ckpt, frames, tmp_path, capsys):
+    assert visloc_name(frames[0]) == f"seq-03/{frames[0].name}"
+    assert visloc_name("a/b.png") == "a/b.png"
+    assert _cli(ckpt, frames[:3]) == 0
+    records = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    est = tmp_path / "scene_hgloc.txt"
+    assert _cli(ckpt, frames[:3], "--format", "visloc", "--output", str(est)) == 0
+    names = [line.split()[0] for line in est.read_text().splitlines()]
+    assert names == [f"seq-03/{f.name}" for f in frames[:3]]
+    truth = tmp_path / "scene_test.txt"
+    write_poses(truth, [{**r, "image": visloc_name(r["image"])} for r in records], "world_to_cam")
+    report = tmp_path / "score.json"
+    assert main(["score", "--truth", str(truth), str(est), "--json", str(report)]) == 0
+    row = json.loads(report.read_text())["rows"][0]
+    assert row["scored"] == 3 and row["missing"] == 0
+    assert row["median_translation_cm"] < 1e-3 and row["median_rotation_deg"] < 1e-3
+
+
+def test_samples_are_capped_and_a_huge_image_size_is_named(ckpt, frames, tmp_path, capsys):
+    assert _cli(ckpt, frames[:1], "--samples", str(MAX_SAMPLES + 1)) == 2
+    assert f"samples must be at most {MAX_SAMPLES}" in capsys.readouterr().err
+    c = load_checkpoint(ckpt)
+    c["image_size"] = 10**6
+    bad = tmp_path / "huge.pt"
+    torch.save(c, bad)
+    assert _cli(bad, frames[:1]) == 1
+    assert f"{bad}: image_size 1000000 is outside 1 to 4096 pixels" in capsys.readouterr().err

@@ -71,6 +71,29 @@ def test_source_image_size_sources(tmp_path):
     assert source_image_size({})[0] is None
 
 
+def test_an_old_checkpoint_with_relative_paths_finds_its_manifest_from_elsewhere(
+    tmp_path, monkeypatch
+):
+    # A run of `make demo` before paths were recorded absolute: trained in tmp_path.
+    (tmp_path / "cache" / "data" / "room").mkdir(parents=True)
+    manifest = tmp_path / "cache" / "data" / "room" / "manifest.json"
+    manifest.write_text(json.dumps({"source_image_size": [120, 160]}))
+    (tmp_path / "cache" / "run").mkdir()
+    (tmp_path / "elsewhere").mkdir()
+    ckpt = {"train_config": {"data": "cache/data", "out": "./cache/run"}, "scene": "room"}
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    path = "../cache/run/final.pt"
+    assert source_image_size(ckpt, path) == ((120, 160), str(manifest))
+    manifest.unlink()
+    size, where = source_image_size(ckpt, path)
+    assert size is None
+    assert where == f"cache/data/room/manifest.json (not readable) and {manifest} (not readable)"
+    # Not under its recorded --out: only the recorded path is tried.
+    assert source_image_size(ckpt, "final.pt") == (
+        None, "cache/data/room/manifest.json (not readable)"
+    )  # fmt: skip
+
+
 @pytest.mark.parametrize(
     "src, dst",
     [((48, 64), (32, 42)), ((480, 640), (40, 53)), ((480, 640), (256, 341)),

@@ -31,7 +31,7 @@ def test_demo_pipeline_small(tmp_path, capsys):
     assert summary["selected_on"] == "end of schedule" and summary["checkpoint_epoch"] == 2
     # The exit code is the demo's rule: 0 exactly when both medians are at most half the
     # mean-pose baseline's on the same test frames.
-    from hgloc.evaluation.evaluate import mean_pose_baseline
+    from hgloc.evaluation.baseline import mean_pose_baseline
 
     base = mean_pose_baseline(tmp_path / "demo" / "data", "synthroom")
     learned = (

@@ -112,14 +112,20 @@ def test_table1_has_paper_columns(tmp_path):
     import runpy
 
     table1 = runpy.run_path(str(RECIPES / "table1.py"))["table1"]
+    papers = {"hourglass-pose": (0.15, 6.53), "hourglasssum-pose": (0.15, 6.17)}
     rows = [
-        {"scene": "chess", "variant": v, "median_translation_m": 0.3, "median_rotation_deg": 12.34}
-        for v in ("hourglass-pose", "hourglasssum-pose")
-    ]
+        {"scene": "chess", "variant": v, "median_translation_m": 0.3, "median_rotation_deg": 12.34,
+         "paper": {"median_translation_m": t, "median_rotation_deg": r}}
+        for v, (t, r) in papers.items()
+    ]  # fmt: skip
     md = table1(rows)
     assert "0.15m, 6.53°" in md and "0.15m, 6.17°" in md  # the paper's chess cells
     assert "2.00x, 1.89x" in md and "2.00x, 2.00x" in md  # measured / paper
     assert "| average |" in md
+    # Not the paper's variant (its summaries say why): no paper cell, no ratio.
+    note = "paper: not this variant (encoder weights none)"
+    other = table1([{**r, "paper": None, "paper_note": note} for r in rows])
+    assert "6.53°" not in other and other.count(note) == 2
 
 
 def test_beta_grid_chooses_on_validation_only(tmp_path):
@@ -210,3 +216,24 @@ def test_table1_jobs_2_runs_two_trainings_at_once_with_the_same_table(tmp_path, 
     again = _jobs_smoke(tmp_path / "two", "--jobs", "2")  # finished runs are skipped
     assert again.returncode == 0 and again.stdout.count("skip ") == 2
     assert "started" not in again.stdout
+
+
+def test_table1_seeds_2_jobs_2_prints_mean_and_std_cells(tmp_path, table1_smoke):
+    out = tmp_path / "seeds"
+    for variant in ("hourglass-pose", "hourglasssum-pose"):  # seed 0 is the shared run: linked
+        shutil.copytree(table1_smoke[1] / "runs" / variant / "smokeroom",
+                        out / "runs" / variant / "smokeroom" / "seed-0", copy_function=os.link)  # fmt: skip
+    proc = _jobs_smoke(out, "--seeds", "2", "--jobs", "2")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.count("] started (") == 2  # only seed 1 of each variant trained
+    for variant in ("hourglass-pose", "hourglasssum-pose"):
+        run = out / "runs" / variant / "smokeroom" / "seed-1"
+        assert json.loads((run / "config.json").read_text())["seed"] == 1
+    table = (out / "table1.md").read_text()
+    row = next(line for line in table.splitlines() if line.startswith("| smokeroom |"))
+    assert row.count(" ± ") == 4  # t and r of both variants: mean ± std over the seeds
+    assert "| average |" in table and "mean ± std over N = 2 seeds (0, 1)" in table
+    # The default beta came from the training poses, recorded as such.
+    saved = json.loads((table1_smoke[1] / "runs" / "hourglasssum-pose" / "smokeroom" /
+                        "config.json").read_text())  # fmt: skip
+    assert saved["beta_source"] == "training poses" and "beta_note" not in saved

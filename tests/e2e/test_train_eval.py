@@ -10,27 +10,15 @@ import torch
 
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
 from hgloc.data.shards import ShardDataset
-from hgloc.evaluation.evaluate import EvalConfig, mean_pose_baseline, predict
+from hgloc.evaluation.baseline import mean_pose_baseline
+from hgloc.evaluation.evaluate import EvalConfig, predict
 from hgloc.metrics import pose_errors, summarize
-from hgloc.training.config import TrainConfig
 from hgloc.training.train import train
 from tests import helpers
 
-SMALL = {"head": "spp", "hidden": 128, "spp_levels": [1, 2]}
-
-
-def _config(data, scene, out, **kw) -> TrainConfig:
-    base = dict(
-        data=str(data), scene=scene, out=str(out), model="hourglasssum-pose", model_options=SMALL,
-        encoder_weights=None, crop_size=(32, 32), batch_size=8, epochs=2, workers=0,
-        eval_every=0, progress=False, seed=1,
-    )  # fmt: skip
-    base.update(kw)
-    return TrainConfig(**base)
-
-
-def _records(run):
-    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+SMALL = helpers.SPP_128
+_config = helpers.small_config
+_records = helpers.metrics_records
 
 
 @pytest.mark.slow
@@ -70,8 +58,7 @@ def test_training_fits_and_beats_mean_pose(tiny_data, tmp_path):
     assert mean_pose_baseline(data, scene)["median_translation_m"] > 0.1
 
 
-def _protocol_config(data, scene, out, **kw) -> TrainConfig:
-    return helpers.tiny_config(data, scene, out, **{"eval_every": 1, **kw})
+_protocol_config = helpers.protocol_config
 
 
 def test_summary_states_its_provenance(tiny_data, tmp_path):

@@ -289,3 +289,22 @@ def test_eval_table_never_replaces_a_checkpoint(tiny_data, tmp_path, capsys):
     assert main(["eval", "--checkpoint", str(ckpt), "--data", str(data), "--table", str(ckpt)]) == 1
     assert "final.pt" in capsys.readouterr().err
     assert ckpt.read_bytes() == before
+
+
+def test_the_summarys_paper_block_and_beta_label():
+    from hgloc.evaluation.evaluate import _paper_block
+
+    model = {"name": "hourglasssum-pose", "fusion": "sum", "head": "conv", "hidden": 2048,
+             "dropout": 0.5, "weights": "imagenet", "input_size": [224, 224]}  # fmt: skip
+    train = {"loss": "beta", "beta": 3.0, "beta_source": "training poses"}
+    block = _paper_block({"model_config": model, "train_config": train}, "chess", {}, "7scenes")
+    assert block["paper"]["method"] == "HourglassSum-Pose" and "paper_note" not in block
+    assert (block["beta"], block["beta_source"]) == (3.0, "training poses")
+    learned = {**train, "loss": "learned", "beta_source": "paper test results",
+               "beta_note": "beta derived from the paper's test results"}  # fmt: skip
+    block = _paper_block({"model_config": model, "train_config": learned}, "chess", {}, "7scenes")
+    assert block["paper"] is None
+    assert block["paper_note"] == "paper: not this variant (loss learned)"
+    assert block["beta_note"] == "beta derived from the paper's test results"
+    other = _paper_block({"model_config": model, "train_config": train}, "chess", {}, "cambridge")
+    assert other["paper"] is None and "paper_note" not in other

@@ -30,6 +30,15 @@ def test_frame_name_is_the_7scenes_file_name():
     assert results.frame_name(3, 12) == "seq-03/frame-000012.color.png"
 
 
+def test_twelvescenes_frames_get_the_benchmarks_names(tmp_path):
+    assert results.frame_name(0, 178, "12scenes") == "data/frame-000178.color.jpg"
+    assert results.frame_name(3, 12, "cambridge") == "seq-03/frame-000012.color.png"
+    path = tmp_path / "estimates.txt"
+    assert results.write_predictions(path, _pred(2), "world_to_cam", dataset="12scenes") == 2
+    names, _, _ = read_poses(path, "world_to_cam")
+    assert names == ["data/frame-000000.color.jpg", "data/frame-000001.color.jpg"]
+
+
 @pytest.mark.parametrize("spread", [False, True])
 def test_errors_csv_columns_and_recogniser(tmp_path, spread):
     path = tmp_path / "errors.csv"

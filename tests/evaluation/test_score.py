@@ -75,6 +75,16 @@ def test_hgloc_names_and_camera_to_world_json_lines_match_the_benchmark(files, t
     assert normalise_name("./seq-01/frame-000007") == "seq-01/frame-000007.color.png"
 
 
+@pytest.mark.parametrize(
+    "name",
+    ["data/frame-000178.color.jpg", "data/frame-000178", "./data/frame-000178.color.jpg",
+     "apt1/kitchen/data/frame-000178.color.jpg", "apt1-kitchen\\data\\frame-000178"],
+)  # fmt: skip
+def test_twelvescenes_names_are_the_benchmarks(name):
+    assert normalise_name(name) == "data/frame-000178.color.jpg"
+    assert normalise_name("mydata/frame-000178.color.jpg") == "mydata/frame-000178.color.jpg"
+
+
 def test_outputs_and_errors(files, tmp_path, capsys):
     truth, est = files
     out_json, out_png = tmp_path / "score.json", tmp_path / "score.png"

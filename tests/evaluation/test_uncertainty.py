@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 import torch
 
 from hgloc.errors import HglocError
+from hgloc.evaluation import uncertainty
 from hgloc.evaluation.uncertainty import (
+    MAX_SAMPLES,
+    check_samples,
     chordal_mean,
     mc_dropout_forward,
     mc_dropout_pose,
@@ -18,6 +23,7 @@ from hgloc.evaluation.uncertainty import (
     summarize_samples,
     uncertainty_summary,
 )
+from tests.helpers import REPO
 
 
 def _model(dropout: float = 0.5):
@@ -179,3 +185,37 @@ def test_sparsification_and_summary():
     assert s["sparsification"]["translation_m"]["by_spread"][0] == math.inf
     assert s["spearman_translation"] == 1.0  # NaN errors are left out of the correlation
     assert s["most_certain_25pct"]["translation_m"] == sparsification(err, spread, [0.3])[0]
+
+
+_MEASURE = (
+    "import resource, subprocess, sys\n"
+    "subprocess.run([sys.executable, '-m', 'hgloc', *sys.argv[1:]], check=True)\n"
+    "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n"
+)
+
+
+def _peak_rss_mb(args: list[str]) -> float:
+    """The peak RSS (MB) of ``python -m hgloc ARGS``: RUSAGE_CHILDREN of a fresh parent."""
+    done = subprocess.run([sys.executable, "-c", _MEASURE, *args], check=True, cwd=REPO,
+                          capture_output=True, text=True)  # fmt: skip
+    return int(done.stdout.split()[-1]) / 1024
+
+
+def test_eval_memory_does_not_grow_with_samples(tiny_data, tiny_run, tmp_path):
+    """Peak RSS of ``eval --samples 1000`` stays within 100 MB of ``--samples 10`` (chunks)."""
+    data, scene = tiny_data
+    base = ["eval", "--checkpoint", str(tiny_run / "final.pt"), "--data", str(data),
+            "--scene", scene, "--device", "cpu", "--progress", "off"]  # fmt: skip
+    small = _peak_rss_mb([*base, "--out", str(tmp_path / "s10"), "--samples", "10"])
+    large = _peak_rss_mb([*base, "--out", str(tmp_path / "s1000"), "--samples", str(MAX_SAMPLES)])
+    print(f"peak RSS: --samples 10 {small:.0f} MB, --samples {MAX_SAMPLES} {large:.0f} MB")
+    assert large - small < 100, (small, large)
+
+
+def test_chunked_samples_equal_one_pass(model, images, monkeypatch):
+    whole = mc_dropout_forward(model, images, 7, seed=4)
+    monkeypatch.setattr(uncertainty, "CHUNK_ROWS", 6)  # 2 samples of 3 images per pass
+    q, t = mc_dropout_forward(model, images, 7, seed=4)
+    assert torch.allclose(q, whole[0], atol=1e-6) and torch.allclose(t, whole[1], atol=1e-6)
+    with pytest.raises(ValueError, match=f"at most {MAX_SAMPLES}"):
+        check_samples(MAX_SAMPLES + 1)

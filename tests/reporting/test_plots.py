@@ -7,8 +7,8 @@ import warnings
 import pytest
 import torch
 
-from hgloc.errors import HglocError
 from hgloc.reporting import plots, tables
+from hgloc.reporting.png import is_our_png
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -50,7 +50,7 @@ def test_eval_plots_write_pngs_and_skip_non_finite(tmp_path):
     names = sorted(p.name for p in written)
     assert names == ["cdf.png", "errors_over_time.png", "hist.png", "trajectory.png"]
     for p in written:
-        assert p.read_bytes()[:8] == PNG and plots.is_our_png(p)
+        assert p.read_bytes()[:8] == PNG and is_our_png(p)
     text = " ".join(str(w.message) for w in caught)
     assert "2 of 40 frame(s) with non-finite errors" in text
     assert "1 of 40 frame(s) with a non-finite prediction" in text
@@ -75,34 +75,6 @@ def test_uncertainty_plot(tmp_path):
         tmp_path / "u.png", "x", err, err * 10, t_spread=spread, r_spread=spread * 10, uncertainty=u
     )
     assert path.read_bytes()[:8] == PNG
-
-
-def test_pngs_replace_only_their_own(tmp_path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from torchvision.io import encode_png
-
-    photo = tmp_path / "trajectory.png"
-    photo.write_bytes(encode_png(torch.zeros(3, 4, 4, dtype=torch.uint8)).numpy().tobytes())
-    assert not plots.is_our_png(photo)
-    before = photo.read_bytes()
-    with pytest.raises(
-        HglocError, match="trajectory.png: exists and is not a plot written by hgloc"
-    ):
-        plots.save_png(plt.figure(), photo)
-    assert photo.read_bytes() == before
-    text = tmp_path / "x.png"
-    text.write_text("hello")
-    assert not plots.is_our_png(text)
-    ours = plots.save_png(plt.figure(), tmp_path / "ours.png")
-    assert plots.is_our_png(ours)
-    old = tmp_path / "old.png"  # a plot of an older hgloc: matplotlib's own Software chunk
-    fig = plt.figure()
-    fig.savefig(old, format="png")
-    plt.close(fig)
-    assert plots.is_our_png(old)
 
 
 def test_bar_plot_via_experiments(tmp_path):

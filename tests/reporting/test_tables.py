@@ -63,3 +63,28 @@ def test_write_table_refuses_other_files(tmp_path):
     report = tmp_path / "report.md"
     report.write_text("# title\n\n" + tables.variants_table([_summary(variant="v")]))
     assert tables.is_our_table(report)
+
+
+def _seeded(variant, seed, t, **extra):
+    return _summary(variant=variant, seed=seed, median_translation_m=t, **extra)
+
+
+def test_variants_table_over_seeds_and_its_notes():
+    runs = [_seeded("a", 0, 0.2), _seeded("a", 1, 0.21), _seeded("b", 0, 0.5),
+            _seeded("b", 1, 0.52)]  # fmt: skip
+    lines = tables.variants_table(runs).splitlines()
+    assert lines[0] == tables.VARIANTS_HEADER and len(lines) == 6
+    assert lines[2].startswith("| chess | a | 0.21 ± 0.01m, 7.50 ± 0.00° | — |")
+    assert "| chess | b | 0.51 ± 0.01m*, 7.50 ± 0.00° |" in lines[3]  # beyond both spreads
+    assert "60.0 ± 0.0%" in lines[3] and "N = 2 seeds (0, 1)" in lines[5]
+
+
+def test_why_the_paper_column_is_empty_and_the_paper_beta_label():
+    note = "paper: not this variant (loss learned)"
+    paper_beta = {"beta_source": "paper test results", "beta_note": "x", "beta": 3.0}
+    rows = tables.variants_table([_summary(variant="learned", paper_note=note, **paper_beta)])
+    assert f"| chess | learned † | 0.20m, 7.50° | {note} |" in rows
+    assert "† beta derived from the paper's test results (--beta paper): learned/chess." in rows
+    assert note in tables.results_table([_summary(paper_note=note)])
+    lines = tables.eval_lines({**_summary(paper_note=note, **paper_beta), "checkpoint": "c"})
+    assert lines[0].endswith(f"({note})") and lines[2] == "  beta 3.0: x"

@@ -4,6 +4,7 @@ the same scene in every layout preparing to the same shards."""
 from __future__ import annotations
 
 import io
+import json
 import zipfile
 from pathlib import Path
 
@@ -13,7 +14,9 @@ import torch
 from PIL import Image
 from torchvision.io import ImageReadMode, decode_png
 
+from hgloc.cli.main import main
 from hgloc.data.readers.sevenscenes.layout import format_pose, parse_pose, parse_split
+from hgloc.errors import HglocError
 from hgloc.synth import (
     INVALID_DEPTH,
     ROOM_BOUNDS,
@@ -21,6 +24,7 @@ from hgloc.synth import (
     render_frames,
     synth_scene,
 )
+from hgloc.synth.writer import MARKER, ZIP_COMMENT
 
 SMALL = (120, 160)  # a quarter of 640 x 480: the geometry tests need no more
 
@@ -57,7 +61,7 @@ def test_full_resolution_layout_and_formats(tmp_path):
     assert (root / "TrainSplit.txt").read_bytes() == b"sequence1\r\nsequence3\r\n"
     assert parse_split((root / "TestSplit.txt").read_text()) == [2]
     assert sorted(p.name for p in root.iterdir()) == [
-        "TestSplit.txt", "TrainSplit.txt", "seq-01", "seq-02", "seq-03",
+        MARKER, "TestSplit.txt", "TrainSplit.txt", "seq-01", "seq-02", "seq-03",
     ]  # fmt: skip
     for seq_dir in sorted(root.glob("seq-*")):
         assert {p.name for p in seq_dir.iterdir()} == _frame_names(2)
@@ -154,10 +158,45 @@ def test_existing_output_needs_overwrite(tmp_path):
     root = synth_scene(tmp_path, **args)
     with pytest.raises(FileExistsError, match="overwrite"):
         synth_scene(tmp_path, **args)
-    (root / "stale.txt").write_text("x")
     assert synth_scene(tmp_path, overwrite=True, **args) == root
-    assert not (root / "stale.txt").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["synthroom"]
+    # A file synth did not write is never deleted: --overwrite refuses, naming it.
+    (root / "stale.txt").write_text("x")
+    with pytest.raises(HglocError, match="holds stale.txt, which hgloc synth did not write"):
+        synth_scene(tmp_path, overwrite=True, **args)
+    assert (root / "stale.txt").read_text() == "x"
+
+
+def test_overwrite_refuses_a_real_scene(tmp_path, capsys):
+    """`hgloc synth DATA --scene redkitchen --overwrite` never deletes a real scene."""
+    real = tmp_path / "redkitchen"
+    (real / "seq-01").mkdir(parents=True)
+    (real / "seq-01" / "frame-000000.color.png").write_bytes(b"real")
+    (real / "TrainSplit.txt").write_text("sequence1\n")
+    before = {p: p.read_bytes() for p in real.rglob("*") if p.is_file()}
+    argv = ["synth", str(tmp_path), "--scene", "redkitchen", "--overwrite", "--frames", "1"]
+    assert main(argv) == 1
+    assert f"{real}: has no {MARKER} marker" in capsys.readouterr().err
+    assert {p: p.read_bytes() for p in real.rglob("*") if p.is_file()} == before
+    real_zip = tmp_path / "office.zip"
+    real_zip.write_bytes(b"PK not synth")
+    with pytest.raises(HglocError, match="not an archive hgloc synth wrote"):
+        synth_scene(tmp_path, scene="office", zipped=True, overwrite=True, frames=1,
+                    image_size=(24, 32), progress=False)  # fmt: skip
+    assert real_zip.read_bytes() == b"PK not synth"
+
+
+def test_synth_marks_its_scenes_and_replaces_them(tmp_path):
+    args = {"frames": 1, "image_size": (24, 32), "progress": False, "train_seqs": (1,),
+            "test_seqs": (2,)}  # fmt: skip
+    root = synth_scene(tmp_path, **args)
+    listed = json.loads((root / MARKER).read_text())["files"]
+    assert sorted(listed) == sorted(
+        p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file() and p.name != MARKER
+    )
+    archive = synth_scene(tmp_path, zipped=True, **args)
+    assert zipfile.ZipFile(archive).comment == ZIP_COMMENT
+    assert synth_scene(tmp_path, zipped=True, overwrite=True, **args) == archive
 
 
 def test_intrinsics_default_to_the_kinect_scaled():

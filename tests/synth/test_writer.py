@@ -10,11 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from torchvision.io import encode_png
 
 from hgloc.data.readers.sevenscenes.layout import parse_pose
+from hgloc.data.readers.twelvescenes.layout import parse_info, parse_split
 from hgloc.synth import (
     synth_scene,
 )
+from hgloc.synth.writer import MARKER, Frame, layout_groups
 
 LAYOUT_KW = dict(scene="lay", train_seqs=(1, 2), test_seqs=(3,), frames=4, seed=5,
                  image_size=(48, 64), progress=False)  # fmt: skip
@@ -115,7 +118,7 @@ def test_every_layout_prepares_to_the_same_shards(layout, tmp_path, sevenscenes_
 def test_cambridge_and_pose_list_layouts(tmp_path):
     root = synth_scene(tmp_path / "c", layout="cambridge", **{**LAYOUT_KW, "frames": 2})
     names = sorted(p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file())
-    assert names == ["dataset_test.txt", "dataset_train.txt"] + [
+    assert names == [MARKER, "dataset_test.txt", "dataset_train.txt"] + [
         f"seq{s}/frame{i:05d}.png" for s in (1, 2, 3) for i in range(2)
     ]
     lines = (root / "dataset_train.txt").read_text().splitlines()
@@ -130,8 +133,8 @@ def test_cambridge_and_pose_list_layouts(tmp_path):
     )
     with zipfile.ZipFile(archive) as z:
         members = sorted(n for n in z.namelist() if not n.endswith("/"))
-    assert members == sorted(f"lay/{n}" for n in names)
-    for name in names:
+    assert members == sorted(f"lay/{n}" for n in names if n != MARKER)  # the archive's comment
+    for name in names[1:]:
         with zipfile.ZipFile(archive) as z:
             assert z.read(f"lay/{name}") == (root / name).read_bytes()
     poses = synth_scene(tmp_path / "p", layout="poses", **{**LAYOUT_KW, "frames": 2})
@@ -143,3 +146,34 @@ def test_cambridge_and_pose_list_layouts(tmp_path):
         synth_scene(tmp_path / "x", layout="poses", zipped=True, **LAYOUT_KW)
     with pytest.raises(ValueError, match="unknown layout"):
         synth_scene(tmp_path / "x", layout="kitti", **LAYOUT_KW)
+
+
+def _png(value: int) -> bytes:
+    return encode_png(torch.full((3, 6, 8), value, dtype=torch.uint8)).numpy().tobytes()
+
+
+def test_twelvescenes_layout_numbers_frames_test_first_with_one_inf_pose():
+    def frames(seq):
+        for i in range(2):
+            yield Frame(seq, i, np.diag([1.0, 1, 1, 1]) + np.eye(4, k=3) * seq, _png(seq), b"D")
+
+    K = np.array([[10.0, 0, 4], [0, 10.0, 3], [0, 0, 1]])
+    groups = layout_groups("12scenes", {"train": [1, 2], "test": [3]}, frames, K=K,
+                           image_size=(6, 8), prefix="kitchen/")  # fmt: skip
+    files = {rel: data for _, entries in groups for rel, data in entries}
+    assert sorted(files)[:3] == ["kitchen/data/frame-000000.color.jpg",
+                                 "kitchen/data/frame-000000.depth.png",
+                                 "kitchen/data/frame-000000.pose.txt"]  # fmt: skip
+    assert (
+        len(files) == 6 * 3 + 2 and files["kitchen/data/frame-000000.color.jpg"][:2] == b"\xff\xd8"
+    )
+    assert parse_split(files["kitchen/split.txt"].decode()) == (0, 2)
+    assert parse_info(files["kitchen/info.txt"].decode())["color"]["fx"] == 10.0
+    poses = {n: files[f"kitchen/data/frame-{n:06d}.pose.txt"].decode() for n in range(6)}
+    assert [n for n, text in poses.items() if "INF" in text] == [2]  # the first training frame
+    assert parse_pose(poses[0])[0, 3] == 3.0 and parse_pose(poses[3])[0, 3] == 1.0
+
+
+def test_twelvescenes_scene_names_a_room(tmp_path):
+    with pytest.raises(ValueError, match="12scenes layout names a room <apt>-<room>"):
+        synth_scene(tmp_path, scene="room", layout="12scenes", frames=1, progress=False)

@@ -50,3 +50,8 @@ def test_train_argv_rebuilds_the_configuration():
     assert resume_command(config, world=4).startswith("torchrun --nproc-per-node 4 -m hgloc train ")
     with pytest.raises(ValueError, match="no 'hgloc train' flag"):
         train_argv(dataclasses.replace(config, model_options={"widths": 3}))
+
+
+def test_beta_paper_travels_to_the_jobs_children():
+    argv = train_argv(TrainConfig(data="d", scene="chess", out="o", beta="paper"))
+    assert argv[argv.index("--beta") + 1] == "paper"

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 
 import h5py
@@ -10,25 +9,11 @@ import numpy as np
 import torch
 
 from hgloc.checkpoint import load_checkpoint
-from hgloc.training.config import TrainConfig
 from hgloc.training.train import train
 from tests import helpers
 
-SMALL = {"head": "spp", "hidden": 128, "spp_levels": [1, 2]}
-
-
-def _config(data, scene, out, **kw) -> TrainConfig:
-    base = dict(
-        data=str(data), scene=scene, out=str(out), model="hourglasssum-pose", model_options=SMALL,
-        encoder_weights=None, crop_size=(32, 32), batch_size=8, epochs=2, workers=0,
-        eval_every=0, progress=False, seed=1,
-    )  # fmt: skip
-    base.update(kw)
-    return TrainConfig(**base)
-
-
-def _records(run):
-    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+_config = helpers.small_config
+_records = helpers.metrics_records
 
 
 def test_resume_gives_identical_weights(tiny_data, tmp_path):
@@ -44,8 +29,7 @@ def test_resume_gives_identical_weights(tiny_data, tmp_path):
     assert _records(straight)[1]["loss"] == _records(resumed)[1]["loss"]
 
 
-def _protocol_config(data, scene, out, **kw) -> TrainConfig:
-    return helpers.tiny_config(data, scene, out, **{"eval_every": 1, **kw})
+_protocol_config = helpers.protocol_config
 
 
 def _scramble_test_poses(data, scene, seed=0) -> None:

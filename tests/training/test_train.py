@@ -2,32 +2,24 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import os
 import shutil
+import signal
+from pathlib import Path
 
 import pytest
 
+import hgloc.training.train as train_module
+from hgloc.checkpoint import atomic_save, load_checkpoint
 from hgloc.cli.main import main
-from hgloc.errors import CheckpointError
-from hgloc.training.config import TrainConfig
+from hgloc.errors import CheckpointError, HglocError, Preempted
 from hgloc.training.train import train
 from tests import helpers
 
-SMALL = {"head": "spp", "hidden": 128, "spp_levels": [1, 2]}
-
-
-def _config(data, scene, out, **kw) -> TrainConfig:
-    base = dict(
-        data=str(data), scene=scene, out=str(out), model="hourglasssum-pose", model_options=SMALL,
-        encoder_weights=None, crop_size=(32, 32), batch_size=8, epochs=2, workers=0,
-        eval_every=0, progress=False, seed=1,
-    )  # fmt: skip
-    base.update(kw)
-    return TrainConfig(**base)
-
-
-def _records(run):
-    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+_config = helpers.small_config
+_records = helpers.metrics_records
 
 
 def test_resume_rejects_other_model(tiny_data, tmp_path):
@@ -158,3 +150,134 @@ def test_a_scene_with_one_training_frame_fails_before_any_file(tmp_path, capsys)
     assert code == 1
     assert "1 training frame(s)" in capsys.readouterr().err
     assert not out.exists()
+
+
+# -- a mid-epoch resume: the same data, scene, batch and seed, or nothing is written --------
+
+
+def _snapshot(folder: Path) -> dict:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def stopped(tiny_data, tmp_path_factory) -> Path:
+    """A 2-epoch tiny run stopped by SIGTERM at epoch 1, step 2/3 (read-only: copy it)."""
+    data, scene = tiny_data
+    out = tmp_path_factory.mktemp("stopped") / "run"
+    forward, calls = train_module.TrainAugment.forward, [0]
+
+    def signal_at_step_2(self, x):
+        calls[0] += 1
+        if calls[0] == 2:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return forward(self, x)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(train_module.TrainAugment, "forward", signal_at_step_2)
+        with pytest.raises(Preempted, match="at epoch 1, step 2/3"):
+            train(helpers.tiny_config(data, scene, out))
+    return out
+
+
+@pytest.fixture(scope="module")
+def other_data(tiny_data, tmp_path_factory) -> Path:
+    """The tiny scene with other statistics in its manifest: other data to train on."""
+    data, scene = tiny_data
+    other = tmp_path_factory.mktemp("other") / "data"
+    shutil.copytree(data, other)
+    manifest = json.loads((other / scene / "manifest.json").read_text())
+    manifest["mean"] = [v + 0.01 for v in manifest["mean"]]
+    (other / scene / "manifest.json").write_text(json.dumps(manifest))
+    return other
+
+
+def test_the_stopped_last_pt_records_the_data_fingerprint(stopped):
+    ckpt = load_checkpoint(stopped / "last.pt")
+    assert ckpt["position"]["step"] == 2 and len(ckpt["data_fingerprint"]) == 16
+
+
+def test_mid_epoch_resume_on_other_data_is_refused_and_writes_nothing(
+    tiny_data, stopped, other_data, capsys
+):
+    _, scene = tiny_data
+    before = _snapshot(stopped)
+    with pytest.raises(CheckpointError) as exc:
+        train(helpers.tiny_config(other_data, scene, stopped, resume=True))
+    message = str(exc.value)
+    assert "stopped in the middle of epoch 1 (step 2/3) of a run with data " in message
+    assert f"not data {other_data.resolve()} (fingerprint " in message
+    # The issue's command line: train --resume --data OTHER.
+    assert main(helpers.train_cli(other_data, scene, stopped, "--epochs", "2", "--resume")) == 1
+    assert "continuing it exactly needs the same, not data" in capsys.readouterr().err
+    assert _snapshot(stopped) == before
+
+
+def test_mid_epoch_resume_names_every_difference(tiny_data, stopped, tmp_path):
+    data, scene = tiny_data
+    renamed = tmp_path / "data"
+    shutil.copytree(data / scene, renamed / "otherroom")  # the same frames, another name
+    before = _snapshot(stopped)
+    config = helpers.tiny_config(renamed, "otherroom", stopped, resume=True, batch_size=4, seed=3)
+    with pytest.raises(CheckpointError) as exc:
+        train(config)
+    assert (
+        "of a run with --batch-size 8, --seed 0, --scene tinyroom; continuing it exactly needs "
+        "the same, not --batch-size 4, --seed 3, --scene otherroom"
+    ) in str(exc.value)
+    assert _snapshot(stopped) == before
+
+
+def test_mid_epoch_resume_on_a_copy_of_the_data_continues(tiny_data, stopped, tmp_path):
+    data, scene = tiny_data
+    shutil.copytree(data, tmp_path / "copy")  # moved data: the same fingerprint
+    run = tmp_path / "run"
+    shutil.copytree(stopped, run)
+    train(helpers.tiny_config(tmp_path / "copy", scene, run, resume=True))
+    assert load_checkpoint(run / "final.pt")["epoch"] == 2
+
+
+def test_a_last_pt_without_a_fingerprint_is_not_checked_for_it(
+    tiny_data, stopped, other_data, tmp_path
+):
+    _, scene = tiny_data
+    run = tmp_path / "run"
+    shutil.copytree(stopped, run)
+    ckpt = load_checkpoint(run / "last.pt")
+    del ckpt["data_fingerprint"]  # as written before checkpoints carried it
+    atomic_save(ckpt, run / "last.pt")
+    train(helpers.tiny_config(other_data, scene, run, resume=True))
+    assert load_checkpoint(run / "final.pt")["epoch"] == 2
+
+
+class _Split:
+    """What _resolve_beta reads of the training split: its manifest and poses."""
+
+    def __init__(self, manifest, poses=None):
+        self.manifest, self._poses = manifest, poses
+
+    def poses(self):
+        return self._poses
+
+
+def test_beta_resolution_and_its_source():
+    import torch
+
+    from hgloc.data.prepare.stats import default_beta_from_poses
+
+    c = _config("d", "chess", "o")
+    seven = {"dataset": "7scenes", "default_beta": 1.9}
+    assert train_module._resolve_beta(c, _Split(seven))[0].beta == 1.9
+    assert train_module._resolve_beta(c, _Split(seven))[1] == "training poses"
+    paper = train_module._resolve_beta(_config("d", "chess", "o", beta="paper"), _Split(seven))
+    assert (paper[0].beta, paper[1]) == (3.0, "paper test results")
+    given = train_module._resolve_beta(_config("d", "chess", "o", beta=5), _Split(seven))
+    assert (given[0].beta, given[1]) == (5.0, "given")
+    # A manifest from before default_beta: the same rule, from the training split's poses.
+    q = torch.nn.functional.normalize(torch.randn(20, 4), dim=1)
+    t = torch.randn(20, 3)
+    old = train_module._resolve_beta(c, _Split({"dataset": "7scenes"}, (q, t)))
+    assert old == (dataclasses.replace(c, beta=default_beta_from_poses(q.numpy(), t.numpy())),
+                   "training poses")  # fmt: skip
+    with pytest.raises(HglocError, match="--beta paper: the paper's values are for 7-Scenes"):
+        train_module._resolve_beta(_config("d", "chess", "o", beta="paper"),
+                                   _Split({"dataset": "cambridge"}))  # fmt: skip

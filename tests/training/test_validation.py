@@ -10,21 +10,11 @@ import pytest
 from hgloc.checkpoint import load_checkpoint
 from hgloc.data.shards import ShardDataset
 from hgloc.data.splits import TAIL_FRACTION, holdout
-from hgloc.training.config import TrainConfig
 from hgloc.training.train import train
 from tests import helpers
 
-SMALL = {"head": "spp", "hidden": 128, "spp_levels": [1, 2]}
-
-
-def _config(data, scene, out, **kw) -> TrainConfig:
-    base = dict(
-        data=str(data), scene=scene, out=str(out), model="hourglasssum-pose", model_options=SMALL,
-        encoder_weights=None, crop_size=(32, 32), batch_size=8, epochs=2, workers=0,
-        eval_every=0, progress=False, seed=1,
-    )  # fmt: skip
-    base.update(kw)
-    return TrainConfig(**base)
+_config = helpers.small_config
+_records = helpers.metrics_records
 
 
 def test_best_checkpoint_written_even_if_validation_is_nan(tiny_data, tmp_path, monkeypatch):
@@ -45,12 +35,7 @@ def test_best_checkpoint_written_even_if_validation_is_nan(tiny_data, tmp_path, 
     assert load_checkpoint(run / "best.pt")["epoch"] == 2
 
 
-def _protocol_config(data, scene, out, **kw) -> TrainConfig:
-    return helpers.tiny_config(data, scene, out, **{"eval_every": 1, **kw})
-
-
-def _records(run):
-    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+_protocol_config = helpers.protocol_config
 
 
 def test_val_auto_never_trains_on_a_held_out_frame(tiny_data, tmp_path, monkeypatch):

@@ -13,15 +13,28 @@ from hgloc.options import names, option
 from hgloc.paper import IMAGE_SIZE
 from hgloc.progress import as_mode, progress_option
 
-__all__ = ["COMPRESSIONS", "MAX_IMAGE_SIZE", "ON_ERROR", "PrepareConfig"]
+__all__ = [
+    "COMPRESSIONS",
+    "DEPTH_CAMERAS",
+    "MAX_IMAGE_SIZE",
+    "MAX_WORKERS",
+    "ON_ERROR",
+    "PrepareConfig",
+]
 
 #: ``--compression`` values (HDF5 filters of the image and depth datasets).
 COMPRESSIONS = ("none", "lzf", "gzip")
+#: ``--depth-camera`` values: the Kinect's own depth camera (7-Scenes: registered to the
+#: colour camera), or one camera for depth and colour (``hgloc synth``'s scenes); see
+#: :mod:`hgloc.data.prepare.depth`.
+DEPTH_CAMERAS = ("kinect", "synth")
 #: ``--on-error`` values: stop at the first bad frame, or leave it out and list it.
 ON_ERROR = ("fail", "skip")
 #: Largest ``image_size`` (stored smaller side, pixels); the stored longer side may be at
 #: most twice this (aspect kept).
 MAX_IMAGE_SIZE = 4096
+#: Largest ``--workers`` (decoding processes).
+MAX_WORKERS = 256
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -92,10 +105,33 @@ class PrepareConfig:
         help="stop at a bad frame, or leave it out and list it under 'skipped'",
     )
     depth: bool = option(
-        False, help="also store depth maps (uint16 mm, nearest-neighbour rescaled)"
+        False,
+        help="also store depth maps (uint16 mm, 0 = none) registered to the colour camera at "
+        "the stored size (7-Scenes only; docs/data-format.md)",
+    )
+    depth_camera: str | None = option(
+        None,
+        choices=DEPTH_CAMERAS,
+        help="with --depth: the camera of the depth maps: kinect (7-Scenes' own depth camera, "
+        "registered to the colour camera; the default) or synth (hgloc synth: one camera for "
+        "both)",
     )
     image_size: int = option(
         IMAGE_SIZE, help=f"smaller side of the stored images in pixels (the paper: {IMAGE_SIZE})"
+    )
+    pose_source: list[str] | None = option(
+        None,
+        parse=names,
+        help="7-Scenes: the pose set(s) to store, comma-separated: original (pose.txt, the "
+        "default and the paper's), dslam, sfm (the pGT files of --pgt); the first is the "
+        "shards' q/t, each is also poses/<source>/q,t,f",
+    )
+    pgt: Path | None = option(
+        None,
+        parse=Path,
+        help="--pose-source dslam|sfm: the pgt folder of tsattler/visloc_pseudo_gt_limitations "
+        "(PGT/<source>/7scenes/<scene>_<split>.txt), or, for one source, a folder holding "
+        "<scene>_train.txt and <scene>_test.txt",
     )
     progress: str = progress_option(no_progress=True)
     allow_upscale: bool = option(
@@ -106,11 +142,22 @@ class PrepareConfig:
 
     def __post_init__(self):
         fix = object.__setattr__
-        for key in ("root", "out", "poses", "images", "test_list"):
+        for key in ("root", "out", "poses", "images", "test_list", "pgt"):
             if getattr(self, key) is not None:
                 fix(self, key, Path(getattr(self, key)))
         if isinstance(self.scenes, str):
             fix(self, "scenes", names(self.scenes))
         elif self.scenes is not None:
             fix(self, "scenes", list(self.scenes))
+        if isinstance(self.pose_source, str):
+            fix(self, "pose_source", names(self.pose_source))
+        elif self.pose_source is not None:
+            fix(self, "pose_source", list(self.pose_source))
         fix(self, "progress", as_mode(self.progress))
+        w = self.workers
+        if w is not None and (
+            isinstance(w, bool) or not isinstance(w, int) or not 0 <= w <= MAX_WORKERS
+        ):
+            raise ValueError(
+                f"--workers must be 0 (decode in-process) to {MAX_WORKERS} processes, got {w!r}"
+            )

@@ -24,7 +24,14 @@ from pathlib import Path
 from hgloc.atomic import ensure_dir
 from hgloc.data.augment import smaller_side_size
 from hgloc.data.images import decode_color
-from hgloc.data.prepare.config import COMPRESSIONS, MAX_IMAGE_SIZE, ON_ERROR, PrepareConfig
+from hgloc.data.prepare.config import (
+    COMPRESSIONS,
+    DEPTH_CAMERAS,
+    MAX_IMAGE_SIZE,
+    ON_ERROR,
+    PrepareConfig,
+)
+from hgloc.data.prepare.posesets import PoseSets, check_pose_sources
 from hgloc.data.prepare.scene_job import SceneJob, Settings
 from hgloc.data.prepare.workers import ShardOptions
 from hgloc.data.readers.access import check_scene_name
@@ -66,7 +73,14 @@ def prepare(config: PrepareConfig) -> list[Path]:
         on_error: ``fail`` raises :class:`DataError` on the first bad frame (no manifest is
             left claiming completeness); ``skip`` leaves bad frames out and lists them under
             the manifest's ``skipped``.
-        depth: also store depth maps ``(N, H, W)`` uint16 (7-Scenes only).
+        depth: also store depth maps ``(N, H, W)`` uint16 mm registered to the colour camera
+            at the stored size (7-Scenes only; :mod:`hgloc.data.prepare.depth`).
+        depth_camera: with ``depth``: ``kinect`` (7-Scenes' depth camera, registered; the
+            default) or ``synth`` (``hgloc synth``'s scenes: depth already in the colour camera).
+        pose_source: 7-Scenes: the pose sets to store (``original``, ``dslam``, ``sfm``), the
+            first as the shards' ``q``/``t`` (:mod:`hgloc.data.prepare.posesets`); None: the
+            dataset's own poses only.
+        pgt: the folder of the pGT files (:func:`hgloc.data.readers.pgt.find_pgt_file`).
         image_size: smaller side of the stored images in pixels (the paper's 256; the CPU
             demo and the tests use smaller ones); 8 to :data:`MAX_IMAGE_SIZE`, checked
             against the first frame of each scene before any work.
@@ -94,6 +108,7 @@ def prepare(config: PrepareConfig) -> list[Path]:
     fmt = config.format or detect_format(config.root, config.poses)
     check_options(fmt, depth=config.depth, poses=config.poses, images=config.images,
                   test_list=config.test_list, test_glob=config.test_glob, scale=config.scale)  # fmt: skip
+    sources_asked = check_pose_sources(config.pose_source, config.pgt, fmt)
     settings = _settings(config)
     manifests = []
     with contextlib.ExitStack() as stack:
@@ -102,10 +117,12 @@ def prepare(config: PrepareConfig) -> list[Path]:
             check_scene_name(src.name)  # out/<scene> is always a child of out
             _check_image_size(config.image_size, _first_frame_size(src), src.name,
                               config.allow_upscale)  # fmt: skip
+        pose_sets = [None if sources_asked is None else PoseSets(sources_asked, config.pgt, src)
+                     for src in sources]  # fmt: skip
         for src in sources:  # fail at once if another run holds any of them
             stack.enter_context(_lock(config.out / src.name))
-        for src in sources:
-            manifests.append(SceneJob(src, config.out / src.name, settings).run())
+        for src, sets in zip(sources, pose_sets):
+            manifests.append(SceneJob(src, config.out / src.name, settings, sets).run())
     return manifests
 
 
@@ -117,6 +134,12 @@ def _check(config: PrepareConfig) -> None:
         raise ValueError(f"on_error must be one of {ON_ERROR}, got {config.on_error!r}")
     if config.frames_per_shard < 1:
         raise ValueError(f"frames_per_shard must be >= 1, got {config.frames_per_shard}")
+    if config.depth_camera is not None and not config.depth:
+        raise ValueError("--depth-camera applies with --depth only")
+    if config.depth_camera not in (None, *DEPTH_CAMERAS):
+        raise ValueError(
+            f"depth_camera must be one of {DEPTH_CAMERAS}, got {config.depth_camera!r}"
+        )
     if config.format is not None and config.format not in FORMATS:
         raise ValueError(f"format must be one of {FORMATS}, got {config.format!r}")
     _check_image_size(config.image_size)
@@ -137,7 +160,9 @@ def _selection(config: PrepareConfig) -> Selection:
 
 def _settings(config: PrepareConfig) -> Settings:
     """Return how to write each scene: the :class:`Settings` (and shard options) of ``config``."""
-    opts = ShardOptions(size=config.image_size, compression=config.compression, depth=config.depth)
+    camera = (config.depth_camera or "kinect") if config.depth else None
+    opts = ShardOptions(size=config.image_size, compression=config.compression,
+                        depth=config.depth, depth_camera=camera)  # fmt: skip
     return Settings(opts, config.workers, config.frames_per_shard, config.on_error, config.progress)
 
 

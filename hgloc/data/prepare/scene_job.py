@@ -23,7 +23,9 @@ import numpy as np
 
 from hgloc.atomic import atomic_write, check_replaceable, remove_stale_temps
 from hgloc.data.augment import smaller_side_size
+from hgloc.data.prepare.depth import manifest_block
 from hgloc.data.prepare.guard import GuardedFile
+from hgloc.data.prepare.posesets import PoseSets
 from hgloc.data.prepare.schema import (
     MANIFEST_NAME,
     SCHEMA_VERSION,
@@ -57,11 +59,18 @@ class Settings:
     progress: str  # a hgloc.progress.PROGRESS_MODES value
 
 
+def _options(opts: ShardOptions) -> dict:
+    """The shard options as the fingerprint and the manifest hold them (None left out)."""
+    return {k: v for k, v in asdict(opts).items() if v is not None}
+
+
 class SceneJob:
     """The preparation of one scene into its (locked) output folder."""
 
-    def __init__(self, src: SceneSource, out_dir: Path, settings: Settings):
+    def __init__(self, src: SceneSource, out_dir: Path, settings: Settings,
+                 pose_sets: PoseSets | None = None):  # fmt: skip
         self.src, self.out_dir, self.s = src, out_dir, settings
+        self.pose_sets = pose_sets  # several ground truths (prepare --pose-source)
         self.source_size: tuple[int, int] | None = None  # set by the first frame kept
         self.shards: dict[str, list[dict]] = {split: [] for split in SPLITS}
         self.runner: Runner | None = None
@@ -72,6 +81,9 @@ class SceneJob:
         remove_stale_temps(out_dir)  # what a killed run left; never a live process's file
         problems = Problems(s.on_error)
         plan = {split: self.src.list_split(split, problems) for split in SPLITS}
+        if self.pose_sets is not None:  # every frame needs a pose in every set
+            plan = {split: self.pose_sets.check(plan[split], split, problems, self.src)
+                    for split in SPLITS}  # fmt: skip
         # Nothing prepare did not make is ever replaced: check what is in the way before work.
         check_replaceable(out_dir / MANIFEST_NAME, is_manifest, "an hgloc manifest")
         for split in SPLITS:
@@ -108,10 +120,13 @@ class SceneJob:
             [r.seq, r.frame, r.color, r.pose, r.stamp[0], r.stamp[2]]
             + ([r.depth, r.stamp[1]] if opts.depth else [])
             + ([list(r.qt)] if r.qt is not None else [])
+            + (self.pose_sets.fingerprint_row(r) if self.pose_sets is not None else [])
             for r in recs
         ]
         size = list(self.source_size) if self.source_size else None
-        key = [SCHEMA_VERSION, asdict(opts), size, rows]
+        key = [SCHEMA_VERSION, _options(opts), size, rows]
+        if self.pose_sets is not None:
+            key.append(list(self.pose_sets.sources))
         return hashlib.sha256(json.dumps(key).encode()).hexdigest()
 
     def _shard(self, split: str, index: int, recs: list[FrameRecord]) -> dict:
@@ -134,8 +149,9 @@ class SceneJob:
                 guard = GuardedFile(fd)
                 with h5py.File(guard, "w") as f:
                     opts = self.s.opts
+                    sets = self.pose_sets.sources if self.pose_sets is not None else ()
                     writer = ShardWriter(f, len(recs), meta, compression=opts.compression,
-                                         depth=opts.depth)  # fmt: skip
+                                         depth=opts.depth, pose_sources=sets)  # fmt: skip
                     out["info"] = self._write_shard(writer, guard, recs)
                 guard.check()
             finally:
@@ -172,6 +188,8 @@ class SceneJob:
                              "file": res["file"], "reason": res["error"]})  # fmt: skip
                 continue
             source_size = source_size or res["source_size"]
+            if self.pose_sets is not None:
+                res = self.pose_sets.attach(res, split)
             writer.add(res, rec.seq, rec.frame)
             guard.check()  # a full disk: stop now rather than decode the rest of the shard
         image_size = smaller_side_size(*source_size, self.s.opts.size) if source_size else (0, 0)
@@ -214,7 +232,13 @@ class SceneJob:
         source = {"path": str(src.path.resolve()), "layout": src.layout}
         if getattr(src, "images", None) is not None:
             source["images"] = str(Path(src.images).resolve())
+        if getattr(src, "intrinsics", None) is not None:  # 12-Scenes' info.txt
+            source["intrinsics"] = src.intrinsics
         h, w = smaller_side_size(*self.source_size, opts.size)
+        extra = {}
+        if self.pose_sets is not None:
+            extra["pose_sources"] = list(self.pose_sets.sources)
+            source["pgt"] = self.pose_sets.describe()
         return {
             "schema_version": SCHEMA_VERSION,
             "scene": src.name,
@@ -227,7 +251,10 @@ class SceneJob:
             "default_beta": default_beta_from_poses(q, t),
             "splits": splits,
             "skipped": skipped,
-            "depth": opts.depth,
+            "depth": manifest_block(opts.depth_camera or "kinect", self.source_size, (h, w))
+            if opts.depth
+            else False,
             "source": source,
-            "options": {**asdict(opts), "frames_per_shard": self.s.frames_per_shard},
+            "options": {**_options(opts), "frames_per_shard": self.s.frames_per_shard},
+            **extra,
         }

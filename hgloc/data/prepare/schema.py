@@ -4,7 +4,9 @@ A prepared scene is ``ROOT/<scene>/manifest.json`` plus shards ``ROOT/<scene>/<s
 (``docs/data-format.md``). Each shard holds ``images (N, H, W, 3) uint8`` (RGB, one image
 per chunk), ``q (N, 4) float32`` (wxyz, ``w >= 0``), ``t (N, 3) float32`` (camera centre;
 ``world_from_cam``), ``seq (N,)`` and ``frame (N,)`` int32, and with ``--depth`` also
-``depth (N, H, W) uint16`` (millimetres, 0 invalid), plus the attributes written by
+``depth (N, H, W) uint16`` (millimetres, 0 invalid), with several pose sets (``prepare
+--pose-source``, schema 2) also ``poses/<source>/q``, ``t`` and ``f (N,) float32`` (the
+RGB focal, NaN when the source gives none) per set, plus the attributes written by
 :meth:`ShardWriter.finish`. :func:`hgloc.data.prepare.pipeline.prepare` writes through
 :class:`ShardWriter` and :func:`write_manifest`; :class:`hgloc.data.ShardDataset` reads
 through :func:`load_manifest`, :func:`open_shard` and :func:`check_shard`.
@@ -28,6 +30,8 @@ from hgloc.errors import DataError
 __all__ = [
     "MANIFEST_NAME",
     "SCHEMA_VERSION",
+    "POSE_SETS",
+    "READABLE_VERSIONS",
     "SHARD_RE",
     "ShardMeta",
     "ShardWriter",
@@ -37,14 +41,21 @@ __all__ = [
     "list_prepared_scenes",
     "load_manifest",
     "open_shard",
+    "pose_sources",
+    "read_pose_set",
     "read_shard_summary",
     "shard_name",
     "shard_poses",
     "write_manifest",
 ]
 
-#: Version of the manifest and shard layout; bumped on any incompatible change.
-SCHEMA_VERSION = 1
+#: Version of the manifest and shard layout; bumped on any incompatible change (2: pose
+#: sets, ``poses/<source>/...`` and the manifest's ``pose_sources``).
+SCHEMA_VERSION = 2
+#: Versions this hgloc reads (version 1 shards have one pose set, ``original``).
+READABLE_VERSIONS = (1, 2)
+#: The HDF5 group holding one group of ``q``, ``t``, ``f`` per pose set.
+POSE_SETS = "poses"
 MANIFEST_NAME = "manifest.json"
 #: Keys every manifest has (``dataset``, ``units``, ``default_beta`` and ``names`` came
 #: later and are optional when reading: a manifest without them is 7-Scenes in metres).
@@ -84,15 +95,27 @@ def load_manifest(root: str | os.PathLike, scene: str) -> dict:
     if not isinstance(manifest, dict):
         raise DataError(f"{path}: not an hgloc manifest (a JSON object expected)")
     version = manifest.get("schema_version")
-    if version != SCHEMA_VERSION:
+    if version not in READABLE_VERSIONS:
         raise DataError(
-            f"{path}: schema_version {version!r}, this hgloc reads {SCHEMA_VERSION}: "
+            f"{path}: schema_version {version!r}, this hgloc reads {_versions()}: "
             "re-run `hgloc prepare` into a fresh folder"
         )
     missing = [k for k in MANIFEST_KEYS if k not in manifest]
     if missing:
         raise DataError(f"{path}: manifest lacks key(s) {', '.join(missing)}")
     return manifest
+
+
+def _versions() -> str:
+    return ", ".join(map(str, READABLE_VERSIONS))
+
+
+def pose_sources(manifest: dict) -> list[str]:
+    """Return the pose sets of a prepared scene, the shards' ``q``/``t`` first.
+
+    A manifest without ``pose_sources`` (one pose set, any schema version) has ``original``.
+    """
+    return list(manifest.get("pose_sources") or ["original"])
 
 
 def list_prepared_scenes(root: str | os.PathLike) -> list[str]:
@@ -157,10 +180,8 @@ def check_shard(f: h5py.File, expected_frames: int | None = None) -> int:
     version = f.attrs.get("schema_version")
     if version is None:
         raise DataError(f"{name}: not an hgloc shard (no schema_version attribute)")
-    if int(version) != SCHEMA_VERSION:
-        raise DataError(
-            f"{name}: shard schema_version {version}, this hgloc reads {SCHEMA_VERSION}"
-        )
+    if int(version) not in READABLE_VERSIONS:
+        raise DataError(f"{name}: shard schema_version {version}, this hgloc reads {_versions()}")
     for key, dtype in DATASETS.items():
         if key not in f or not isinstance(f[key], h5py.Dataset):
             raise DataError(f"{name}: shard lacks the dataset {key!r}")
@@ -179,6 +200,27 @@ def check_shard(f: h5py.File, expected_frames: int | None = None) -> int:
             f"{name}: holds {n} frames, the manifest says {expected_frames}: re-run `hgloc prepare`"
         )
     return n
+
+
+def read_pose_set(f: h5py.File, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return ``(q (N, 4), t (N, 3), f (N,))`` float32 of pose set ``source`` of an open shard.
+
+    Raises:
+        DataError: naming the file, when the shard lacks the set or it has the wrong shape.
+    """
+    n = f["images"].shape[0]
+    out = []
+    for key, shape in (("q", (n, 4)), ("t", (n, 3)), ("f", (n,))):
+        path = f"{POSE_SETS}/{source}/{key}"
+        if path not in f or not isinstance(f[path], h5py.Dataset):
+            raise DataError(f"{f.filename}: shard lacks the pose set {source!r} ({path})")
+        if f[path].shape != shape or f[path].dtype != np.float32:
+            raise DataError(
+                f"{f.filename}: dataset {path!r} is {f[path].dtype} {f[path].shape}, "
+                f"expected float32 {shape}"
+            )
+        out.append(f[path][()])
+    return out[0], out[1], out[2]
 
 
 def _summary(f: h5py.File, attrs) -> dict:
@@ -243,6 +285,8 @@ class ShardWriter:
         meta: the shard's scene, split, index and fingerprint.
         compression: ``none``, ``lzf`` or ``gzip`` for images and depth.
         depth: whether frames carry depth maps.
+        pose_sources: the pose sets of each frame (``res["pose_sets"]``: ``{source: (q, t,
+            f)}``), stored under ``poses/<source>/``; empty for one pose set.
     """
 
     def __init__(
@@ -253,9 +297,11 @@ class ShardWriter:
         *,
         compression: str = "none",
         depth: bool = False,
+        pose_sources: tuple[str, ...] = (),
     ):
         self.f, self.cap, self.meta, self.n = f, max(capacity, 1), meta, 0
         self.compression, self.depth = compression, depth
+        self.pose_sources = tuple(pose_sources)
         self.created = False
         self.sums = np.zeros((2, 3), np.int64)
         self.skipped: list[dict] = []
@@ -281,6 +327,10 @@ class ShardWriter:
             f.create_dataset(name, shape=(cap, *shape), maxshape=(None, *shape), dtype=dtype)
         for name in ("seq", "frame"):
             f.create_dataset(name, shape=(cap,), maxshape=(None,), dtype=np.int32)
+        for source in self.pose_sources:
+            for name, shape in (("q", (4,)), ("t", (3,)), ("f", ())):
+                f.create_dataset(f"{POSE_SETS}/{source}/{name}", shape=(cap, *shape),
+                                 maxshape=(None, *shape), dtype=np.float32)  # fmt: skip
         self.created = True
 
     def add(self, res: dict, seq: int, frame: int) -> None:
@@ -294,6 +344,9 @@ class ShardWriter:
             f["depth"][i] = res["depth"]
         f["q"][i], f["t"][i] = res["q"], res["t"]
         f["seq"][i], f["frame"][i] = seq, frame
+        for source in self.pose_sources:
+            for name, value in zip("qtf", res["pose_sets"][source]):
+                f[f"{POSE_SETS}/{source}/{name}"][i] = value
         self.sums += np.stack([res["sum"], res["sumsq"]])
         self.n += 1
 
@@ -305,7 +358,10 @@ class ShardWriter:
         """Trim the datasets, write the attributes and return the shard's summary."""
         if not self.created:
             self._create(*image_size)
-        for ds in self.f.values():
+        datasets: list[h5py.Dataset] = []
+        self.f.visititems(lambda _, obj: datasets.append(obj) if isinstance(obj, h5py.Dataset)
+                          else None)  # fmt: skip
+        for ds in datasets:
             if ds.maxshape[0] is None:
                 ds.resize(self.n, axis=0)
         m = self.meta

@@ -12,6 +12,7 @@ import torch
 
 from hgloc.data.augment import DEFAULT_IMAGE_SIZE, resize_smaller_side
 from hgloc.data.images import decode_color, decode_depth
+from hgloc.data.prepare.depth import register_to_shard
 from hgloc.data.prepare.stats import pixel_sums
 from hgloc.data.readers.base import FrameRecord, SceneSource
 from hgloc.errors import DataError
@@ -28,6 +29,9 @@ class ShardOptions:
     size: int = DEFAULT_IMAGE_SIZE
     compression: str = "none"
     depth: bool = False
+    #: with ``depth``: a :data:`hgloc.data.prepare.depth.DEPTH_CAMERAS` value (None otherwise,
+    #: and left out of the fingerprint, so shards without depth keep theirs)
+    depth_camera: str | None = None
 
 
 _WORKER: dict = {}
@@ -57,8 +61,9 @@ def _work(src: SceneSource, rec: FrameRecord, opts: ShardOptions) -> dict:
         out["sum"], out["sumsq"] = pixel_sums(hwc)
         if opts.depth:
             kind = "depth"
-            out["depth"] = _depth(
-                decode_depth(src.read_depth(rec), src.describe(rec, "depth")), hwc.shape[:2]
+            raw = decode_depth(src.read_depth(rec), src.describe(rec, "depth"))
+            out["depth"] = register_to_shard(
+                raw, opts.depth_camera or "kinect", tuple(img.shape[-2:]), hwc.shape[:2]
             )
         return out
     except DataError as err:
@@ -66,19 +71,6 @@ def _work(src: SceneSource, rec: FrameRecord, opts: ShardOptions) -> dict:
         if not msg.startswith("scene "):
             msg = f"scene {src.name!r}: {msg}"
         return {"rec": rec, "error": msg, "file": rec.name(kind)}
-
-
-def _depth(depth_u16: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Return a depth map with 65535 set to 0 (invalid), nearest-neighbour rescaled to ``size``."""
-    d = np.where(depth_u16 == 65535, 0, depth_u16).astype(
-        np.float32
-    )  # float32 holds uint16 exactly
-    if d.shape != tuple(size):
-        d = torch.nn.functional.interpolate(
-            torch.from_numpy(d)[None, None], size=size, mode="nearest-exact"
-        )
-        d = d[0, 0].numpy()
-    return d.astype(np.uint16)
 
 
 class Runner:

@@ -7,10 +7,11 @@ says the same thing about a bad field, and so that the dataset readers stay free
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 from hgloc.errors import DataError
 
-__all__ = ["MAX_POSITION_M", "check_position", "parse_numbers"]
+__all__ = ["MAX_POSITION_M", "check_position", "parse_numbers", "read_text_file"]
 
 #: Largest accepted translation (camera centre) in any axis, metres (model units for a COLMAP
 #: model without ``--scale``), in every reader: the scenes hgloc localizes in span at most a
@@ -48,3 +49,22 @@ def parse_numbers(fields: list[str], where: str, names) -> list[float]:
             raise DataError(f"{where}: {col} is not finite: {text!r}")
         out.append(v)
     return out
+
+
+def read_text_file(path: Path, what: str) -> str:
+    """Return a UTF-8 text file's content (a BOM dropped, universal newlines).
+
+    Raises:
+        DataError: ``PATH: ...`` naming ``what`` (e.g. "pose file"): missing, a folder, not
+            UTF-8, or unreadable.
+    """
+    try:
+        return Path(path).read_text(encoding="utf-8-sig")
+    except IsADirectoryError:
+        raise DataError(f"{path}: is a directory, not a {what}") from None
+    except FileNotFoundError:
+        raise DataError(f"{path}: {what} not found") from None
+    except UnicodeDecodeError as err:
+        raise DataError(f"{path}: not a UTF-8 text file ({err.reason})") from None
+    except OSError as err:
+        raise DataError(f"{path}: cannot read: {err.strerror or err}") from None

@@ -3,7 +3,8 @@
 - ``7scenes``: :mod:`hgloc.data.readers.sevenscenes` (``TrainSplit.txt``/``TestSplit.txt``);
 - ``cambridge``: :mod:`hgloc.data.readers.cambridge` (``dataset_train.txt``/``dataset_test.txt``);
 - ``colmap``: :mod:`hgloc.data.readers.colmap` (``sparse/0`` with ``cameras``/``images`` files);
-- ``poses``: :mod:`hgloc.data.readers.poselist` (``poses.txt`` and ``images/``, or ``--poses``).
+- ``poses``: :mod:`hgloc.data.readers.poselist` (``poses.txt`` and ``images/``, or ``--poses``);
+- ``12scenes``: :mod:`hgloc.data.readers.twelvescenes` (``<apt>/<room>/split.txt``, ``<apt>.zip``).
 
 Light to import: the readers are imported when a scene is opened.
 """
@@ -16,7 +17,7 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from hgloc.data.readers import cambridge, sevenscenes
+from hgloc.data.readers import cambridge, sevenscenes, twelvescenes
 from hgloc.data.readers.access import check_scene_name, clean_member, zip_prefix
 from hgloc.data.readers.colmap import find_model, open_model
 from hgloc.data.readers.poselist import POSES_FILE, open_pose_list
@@ -25,12 +26,13 @@ from hgloc.errors import DataError
 __all__ = ["FORMATS", "Selection", "check_options", "detect_format", "open_sources"]
 
 #: ``--format`` values.
-FORMATS = ("7scenes", "cambridge", "colmap", "poses")
+FORMATS = ("7scenes", "cambridge", "colmap", "poses", "12scenes")
 _WHAT = {
     "7scenes": "7-Scenes scenes (TrainSplit.txt/TestSplit.txt)",
     "cambridge": "Cambridge Landmarks scenes (dataset_train.txt/dataset_test.txt)",
     "colmap": "a COLMAP model (sparse/0 with cameras and images files)",
     "poses": "a pose list (poses.txt beside images/)",
+    "12scenes": "12-Scenes rooms (<apt>/<room>/split.txt, <apt>.zip)",
 }
 _MARKERS = {
     "7scenes": ("TrainSplit.txt", "TestSplit.txt"),
@@ -94,6 +96,9 @@ def _scan(root: Path) -> tuple[dict[str, list[str]], list[str]]:
         found["colmap"] = [str(find_model(root))]
     if (root / "poses.txt").is_file():
         found["poses"] = [str(root / "poses.txt")]
+    rooms = twelvescenes.find_scenes(root)
+    if rooms:
+        found["12scenes"] = rooms
     return found, broken
 
 
@@ -143,6 +148,7 @@ def check_options(fmt: str, **given) -> None:
         "cambridge": set(),
         "colmap": {"images", "test_list", "test_glob", "scale"},
         "poses": {"poses", "images", "test_list", "test_glob", "scale"},
+        "12scenes": set(),
     }[fmt]
     for key, value in given.items():
         if value not in (None, False) and key not in takes:
@@ -153,6 +159,8 @@ def check_options(fmt: str, **given) -> None:
                 "test_glob": "its split comes from the dataset's own files",
                 "scale": "its poses are in metres",
             }.get(key, f"it applies to {'/'.join(f for f in takes) or 'other formats'}")
+            if key == "depth" and fmt == "12scenes":
+                why = "12-Scenes' depth maps (640x480) are not registered to its colour images"
             raise ValueError(f"{flag} does not apply to --format {fmt}: {why}")
 
 
@@ -184,6 +192,8 @@ def open_sources(fmt: str, sel: Selection, stack: contextlib.ExitStack) -> list:
     split = {"test_list": sel.test_list, "test_glob": sel.test_glob}
     for scene in sel.scenes or ():  # each names the output folder --out/<scene>
         check_scene_name(scene, "--scenes")
+    if fmt == "12scenes":
+        return _twelvescenes(sel, stack)
     if fmt in ("7scenes", "cambridge"):
         reader = sevenscenes if fmt == "7scenes" else cambridge
         if sel.root is None:
@@ -218,3 +228,16 @@ def open_sources(fmt: str, sel: Selection, stack: contextlib.ExitStack) -> list:
     else:
         raise ValueError(f"unknown format {fmt!r}: expected one of {', '.join(FORMATS)}")
     return [stack.enter_context(src)]
+
+
+def _twelvescenes(sel: Selection, stack: contextlib.ExitStack) -> list:
+    if sel.root is None:
+        raise DataError("--format 12scenes needs --root FOLDER")
+    found = twelvescenes.find_scenes(sel.root)
+    if not found:
+        raise DataError(
+            f"no 12-Scenes room in {sel.root}: expected archives <apt>.zip or folders "
+            "<apt>/<room>/ holding split.txt and info.txt (rooms are named <apt>-<room>)"
+        )
+    names = _names(found, sel.scenes, sel.root, "12scenes")
+    return [stack.enter_context(twelvescenes.open_scene(sel.root, n)) for n in names]

@@ -33,7 +33,7 @@ from pathlib import Path
 import torch
 
 from hgloc.atomic import atomic_write
-from hgloc.data.readers.fields import parse_numbers
+from hgloc.data.readers.fields import parse_numbers, read_text_file
 from hgloc.errors import DataError
 from hgloc.geometry import canonical_quaternion, invert_pose
 
@@ -189,16 +189,7 @@ def write_poses(
 
 
 def _content_lines(path: Path) -> Iterator[tuple[int, str]]:
-    try:
-        text = path.read_text(encoding="utf-8-sig")  # universal newlines: CRLF read as LF
-    except IsADirectoryError:
-        raise DataError(f"{path}: is a directory, not a pose file") from None
-    except FileNotFoundError:
-        raise DataError(f"{path}: pose file not found") from None
-    except UnicodeDecodeError as err:
-        raise DataError(f"{path}: not a UTF-8 text file ({err.reason})") from None
-    except OSError as err:
-        raise DataError(f"{path}: cannot read: {err.strerror or err}") from None
+    text = read_text_file(path, "pose file")  # universal newlines: CRLF read as LF
     for n, line in enumerate(text.split("\n"), 1):
         line = line.strip()
         if line and not line.startswith("#"):

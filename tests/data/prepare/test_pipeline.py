@@ -163,7 +163,7 @@ def _break_seq_zip(root: Path, seq: str = "seq-01") -> None:
 
 def test_counts_shapes_and_manifest(prepared):
     m = read_manifest(prepared / "chess")
-    assert m["schema_version"] == 1 and m["scene"] == "chess"
+    assert m["schema_version"] == 2 and m["scene"] == "chess"
     assert m["image_size"] == [256, 341]  # 80x60 -> smaller side 256, aspect kept
     assert m["splits"]["train"]["frames"] == N_TRAIN and m["splits"]["test"]["frames"] == N_TEST
     assert [s["file"] for s in m["splits"]["train"]["shards"]] == [
@@ -179,7 +179,7 @@ def test_counts_shapes_and_manifest(prepared):
     with h5py.File(prepared / "chess" / "train-00000.h5") as f:
         assert f["images"].chunks == (1, 256, 341, 3)
         assert f.attrs["scene"] == "chess" and f.attrs["split"] == "train"
-        assert f.attrs["schema_version"] == 1 and len(f.attrs["fingerprint"]) == 64
+        assert f.attrs["schema_version"] == 2 and len(f.attrs["fingerprint"]) == 64
 
 
 def test_poses_match_source_through_geometry(prepared, chess_files):
@@ -204,11 +204,13 @@ def test_stats_equal_direct_numpy_over_train(prepared):
     np.testing.assert_allclose(m["std"], x.std(0), rtol=1e-10)
 
 
-def test_depth_rescaled_nearest_invalid_zero(prepared, chess_files):
+def test_depth_registered_invalid_zero(prepared, chess_files):
+    # Registered to the colour camera (tests/data/prepare/test_depth.py checks the geometry):
+    # the source's 500..3999 mm move by the depth -> RGB offset (< 1% + 3 mm), 65535 is 0.
     d = read_shards(prepared / "chess")["test-00000.h5"]["depth"]
     assert d.dtype == np.uint16 and d.shape == (3, 256, 341)
     assert (d != 65535).all() and (d == 0).any()
-    assert set(np.unique(d)) - {0} <= set(range(500, 4000))
+    assert set(np.unique(d)) - {0} <= set(range(490, 4050))
 
 
 def test_zip_layout_gives_identical_shards(prepared, zip_root, tmp_path):

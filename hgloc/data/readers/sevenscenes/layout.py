@@ -3,16 +3,7 @@
 The folders and the official archives are read by :mod:`~hgloc.data.readers.sevenscenes.folders`
 and :mod:`~hgloc.data.readers.sevenscenes.zips`; images are decoded by :mod:`hgloc.data.images`.
 
-Layout of one scene as downloaded and extracted::
-
-    ROOT/<scene>/TrainSplit.txt          lines "sequence1", "sequence2", ...
-    ROOT/<scene>/TestSplit.txt
-    ROOT/<scene>/seq-01/frame-000000.color.png   640x480 RGB
-    ROOT/<scene>/seq-01/frame-000000.depth.png   640x480 uint16 millimetres, 0/65535 invalid
-    ROOT/<scene>/seq-01/frame-000000.pose.txt    4x4 world_from_cam, "%.7e"-style values
-
-or, as the official archives: ``ROOT/<scene>.zip`` holding ``<scene>/TrainSplit.txt``,
-``<scene>/TestSplit.txt`` and one ``<scene>/seq-XX.zip`` per sequence.
+The layout of a scene on disk is described in :mod:`hgloc.data.readers.sevenscenes`.
 """
 
 from __future__ import annotations

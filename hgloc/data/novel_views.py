@@ -1,0 +1,115 @@
+"""Novel views for training: part of a batch replaced by views warped from its own RGB-D frames.
+
+``hgloc train --novel-views P`` replaces a fraction ``P`` of every batch (uint8 images, as
+:class:`hgloc.data.shards.ShardDataset` gives them with ``depth=True``) by the same frames
+seen from a randomly moved camera (:func:`hgloc.views.random_perturbation`, then
+:func:`hgloc.views.warp_view`), labelled with the moved camera's pose
+(:func:`hgloc.views.moved_label`), before the crop/normalise pipeline of
+:mod:`hgloc.data.augment`. A view whose valid fraction is below ``min_valid`` is dropped
+and the original frame kept. Invalid pixels take the scene mean, so that they normalise to
+(about: the uint8 rounding leaves at most ``0.5 / 255 / std``) zero.
+
+The camera comes from the manifest's ``depth`` block (``hgloc prepare --depth``,
+:func:`depth_camera`): the colour intrinsics at the stored size, and ``label_from_color``
+for the dataset's own poses (7-Scenes: the depth camera's, ``inv(COLOR_FROM_DEPTH)``;
+``hgloc synth``: the identity). The pGT pose sets (``--pose-source sfm|dslam``) are
+colour-camera poses: identity.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from hgloc.data.prepare.schema import MANIFEST_NAME
+from hgloc.errors import DataError
+from hgloc.views import moved_label, random_perturbation, warp_view
+
+__all__ = ["NovelViews", "depth_camera"]
+
+#: Pose sets whose poses are those of the camera the manifest's ``label_from_color`` is for.
+_OWN_POSES = (None, "original")
+
+
+def depth_camera(manifest: dict, where, pose_source: str | None = None) -> dict:
+    """Return ``{"K": (3, 3), "label_from_color": (4, 4) or None}`` of a prepared scene.
+
+    Args:
+        manifest: the scene's manifest.
+        where: the scene's folder, for messages.
+        pose_source: the pose set the labels come from (``ShardDataset.pose_source``; None
+            or ``original``: the dataset's own).
+
+    Raises:
+        DataError: the scene has no depth, or depth prepared before it was registered to
+            the colour camera; the message says to run ``hgloc prepare --depth``.
+    """
+    block = manifest.get("depth")
+    if not isinstance(block, dict) or block.get("registered") is not True:
+        why = "no depth maps" if not block else "depth not registered to the colour camera"
+        raise DataError(
+            f"{where}/{MANIFEST_NAME}: {why} (novel views need depth in the colour camera): "
+            "prepare the scene again with `hgloc prepare --depth`"
+        )
+    k = block["intrinsics"]
+    K = torch.tensor([[k["fx"], 0.0, k["cx"]], [0.0, k["fy"], k["cy"]], [0.0, 0.0, 1.0]])
+    label = torch.tensor(block["label_from_color"], dtype=torch.float64)
+    if pose_source not in _OWN_POSES:
+        label = torch.eye(4, dtype=torch.float64)  # the pGT poses are the colour camera's
+    identity = torch.equal(label, torch.eye(4, dtype=label.dtype))
+    return {"K": K, "label_from_color": None if identity else label}
+
+
+class NovelViews:
+    """Replace ``fraction`` of a uint8 batch by warped views, with their labels.
+
+    Args:
+        K: ``(3, 3)`` colour intrinsics at the stored image size (:func:`depth_camera`).
+        label_from_color: ``(4, 4)`` or None (identity), see :func:`hgloc.views.moved_pose`.
+        mean: the scene's per-channel mean, 0..1 scale: the value of invalid pixels.
+        fraction: share of each batch replaced, in ``[0, 1]`` (rounded to whole frames).
+        shift_m, rot_deg: largest camera displacement (metres) and rotation (degrees).
+        min_valid: smallest valid fraction of a view that is used.
+    """
+
+    def __init__(self, K, label_from_color, mean, *, fraction: float, shift_m: float,
+                 rot_deg: float, min_valid: float):  # fmt: skip
+        self.K, self.label_from_color = K.float(), label_from_color
+        self.mean = torch.as_tensor(mean, dtype=torch.float32)
+        self.fraction, self.shift_m, self.rot_deg = fraction, shift_m, rot_deg
+        self.min_valid = min_valid
+
+    def count(self, batch: int) -> int:
+        """Frames replaced in a batch of ``batch`` (``round(fraction * batch)``, half up)."""
+        return min(batch, int(self.fraction * batch + 0.5))
+
+    def warp(self, image_u8, depth_mm, q, t, generator: torch.Generator):
+        """Return ``(image_u8, q, t, valid fraction (n,))`` of ``n`` warped views (all of them).
+
+        ``image_u8`` ``(n, 3, H, W)``, ``depth_mm`` ``(n, 1, H, W)`` millimetres (0 = none),
+        ``q`` ``(n, 4)``, ``t`` ``(n, 3)``; the motions are drawn from ``generator`` (CPU).
+        """
+        n, device = image_u8.shape[0], image_u8.device
+        motion = random_perturbation(generator, n, self.shift_m, self.rot_deg, device=device)
+        K = self.K.to(device).expand(n, 3, 3)
+        fill = self.mean.to(device)
+        depth = depth_mm.float() / 1000.0
+        warped, valid = warp_view(image_u8.float() / 255, depth, K, motion, fill=fill)
+        out = (warped * 255).round_().clamp_(0, 255).to(torch.uint8)
+        label = self.label_from_color
+        q2, t2 = moved_label(q.double(), t.double(), motion.double(),
+                             None if label is None else label.to(device))  # fmt: skip
+        return out, q2.to(q.dtype), t2.to(t.dtype), valid.flatten(1).float().mean(1)
+
+    def __call__(self, image_u8, depth_mm, q, t, generator: torch.Generator):
+        """Return the batch ``(image_u8, q, t)`` with its first ``count(B)`` frames replaced
+        by their warped views (those valid enough), and how many were replaced (a tensor)."""
+        n = self.count(image_u8.shape[0])
+        if n == 0:
+            return image_u8, q, t, torch.zeros((), dtype=torch.long, device=image_u8.device)
+        img, q2, t2, frac = self.warp(image_u8[:n], depth_mm[:n], q[:n], t[:n], generator)
+        ok = frac >= self.min_valid
+        image_u8, q, t = image_u8.clone(), q.clone(), t.clone()
+        image_u8[:n] = torch.where(ok[:, None, None, None], img, image_u8[:n])
+        q[:n] = torch.where(ok[:, None], q2, q[:n])
+        t[:n] = torch.where(ok[:, None], t2, t[:n])
+        return image_u8, q, t, ok.sum()

@@ -1,0 +1,81 @@
+"""The validation grid search for beta (``recipes/beta_grid.py``'s protocol, and
+``recipes/table1.py --beta grid``): each beta trains with ``--val auto`` (frames held out of
+the training split), and per scene the beta with the best validation score at the end of
+its schedule is chosen. The test split plays no part in the choice."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+from hgloc.experiments.jobs import train_jobs
+from hgloc.experiments.recipe import train_variant
+from hgloc.experiments.variants import Variant
+
+__all__ = [
+    "GRID_BETAS",
+    "SMOKE_GRID_BETAS",
+    "choose",
+    "end_of_schedule_validation",
+    "grid_variants",
+    "train_grid",
+]
+
+#: The paper's range for beta ("between 1 to 10"), and the ``--smoke`` grid.
+GRID_BETAS = tuple(float(b) for b in range(1, 11))
+SMOKE_GRID_BETAS = (1.0, 5.0, 10.0)
+
+
+def grid_variants(betas: Sequence[float], model: str = "hourglasssum-pose") -> list[Variant]:
+    """Return one variant per beta, labelled ``beta-<b>``."""
+    return [Variant(f"beta-{b:g}", model, train={"beta": float(b)}) for b in betas]
+
+
+def end_of_schedule_validation(run: Path) -> dict:
+    """Return the ``val`` record of the last epoch in ``run/metrics.jsonl``."""
+    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    last = records[-1]
+    if "val" not in last:
+        raise SystemExit(f"{run}/metrics.jsonl: the last epoch has no validation record")
+    return last["val"]
+
+
+def choose(grid: list[dict]) -> dict:
+    """Return the grid entry with the lowest finite validation score (the first on ties)."""
+    finite = [g for g in grid if math.isfinite(g["val"]["score"])]
+    if not finite:
+        raise SystemExit("no beta reached a finite validation score")
+    return min(finite, key=lambda g: g["val"]["score"])
+
+
+def train_grid(config, data: Path, scenes: Sequence[str], variants: Sequence[Variant]) -> dict:
+    """Train every variant of the grid with ``--val auto`` in ``OUT/runs/val/<label>/<scene>``
+    (finished runs are kept) and choose per scene; return ``{scene: (grid, best, variant)}``.
+
+    ``grid`` lists ``{"beta", "val", "validation"}`` per variant, ``best`` its chosen entry
+    (:func:`choose`), ``variant`` the chosen variant (without the held-out frames). With
+    ``--jobs N`` (N > 1) the trainings of every scene run N at once; the choices are the same.
+    """
+    held = {v.label: dataclasses.replace(v, train={**v.train, "val": "auto"}) for v in variants}
+
+    def grid_run(v, scene):
+        return config.out / "runs" / "val" / v.label / scene
+
+    if config.jobs > 1:
+        todo = [(s, held[v.label], grid_run(v, s)) for s in scenes for v in variants]
+        train_jobs(config, data, todo)
+    chosen = {}
+    for scene in scenes:
+        grid = []
+        for v in variants:
+            run = train_variant(config, data, scene, held[v.label], grid_run(v, scene))
+            saved = json.loads((run / "config.json").read_text())
+            grid.append({"beta": v.train["beta"], "val": end_of_schedule_validation(run),
+                         "validation": saved["validation"]})  # fmt: skip
+        best = choose(grid)
+        variant = next(v for v in variants if v.train["beta"] == best["beta"])
+        chosen[scene] = (grid, best, variant)
+    return chosen

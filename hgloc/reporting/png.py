@@ -1,0 +1,71 @@
+"""The PNG files hgloc writes: saved atomically with a ``Software: hgloc ...`` text chunk, and
+recognised by it, so that a rerun replaces its own plots and never a user's picture."""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+from hgloc import __version__
+from hgloc.atomic import atomic_write
+
+__all__ = ["is_our_png", "save_png"]
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_DPI = 110
+
+
+def _png_text(path, limit: int = 1 << 16) -> dict[str, str] | None:
+    """Return the ``tEXt`` chunks before the image data of PNG ``path``, or None if not a PNG."""
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(limit)
+    except OSError:
+        return None
+    if not data.startswith(_PNG_SIGNATURE):
+        return None
+    out, pos = {}, 8
+    while pos + 8 <= len(data):
+        (length,) = struct.unpack(">I", data[pos : pos + 4])
+        kind = data[pos + 4 : pos + 8]
+        body = data[pos + 8 : pos + 8 + length]
+        if kind in (b"IDAT", b"IEND"):
+            break
+        if kind == b"tEXt" and b"\0" in body:
+            key, value = body.split(b"\0", 1)
+            out[key.decode("latin-1")] = value.decode("latin-1")
+        pos += 12 + length
+    return out
+
+
+def is_our_png(path) -> bool:
+    """Whether ``path`` is a PNG written by hgloc's plots (``Software`` names hgloc or matplotlib).
+
+    matplotlib is accepted too: plots written before hgloc named itself there carry
+    matplotlib's own ``Software`` chunk.
+    """
+    text = _png_text(path)
+    if text is None:
+        return False
+    software = text.get("Software", "").lower()
+    return software.startswith("hgloc") or software.startswith("matplotlib")
+
+
+def save_png(fig, path) -> Path:
+    """Save a matplotlib figure as a PNG atomically (``Software: hgloc ...``) and close it.
+
+    Raises:
+        HglocError: ``path`` exists and is not a PNG hgloc wrote (see :func:`is_our_png`).
+    """
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    meta = {"Software": f"hgloc {__version__} (matplotlib {matplotlib.__version__})"}
+    try:
+        return atomic_write(
+            path,
+            lambda p: fig.savefig(p, dpi=_DPI, format="png", metadata=meta, bbox_inches="tight"),
+            is_ours=is_our_png, what="a plot written by hgloc",
+        )  # fmt: skip
+    finally:
+        plt.close(fig)

@@ -1,0 +1,61 @@
+"""hgloc.data.novel_views: the manifest's camera, the share replaced, rejection, labels."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from hgloc.data.novel_views import NovelViews, depth_camera
+from hgloc.errors import DataError
+
+K = torch.tensor([[40.0, 0, 20], [0, 40.0, 15], [0, 0, 1]])
+
+
+def _batch(b=4, depth_mm=2000):
+    g = torch.Generator().manual_seed(0)
+    image = torch.randint(0, 256, (b, 3, 30, 40), generator=g, dtype=torch.uint8)
+    depth = torch.full((b, 1, 30, 40), depth_mm, dtype=torch.int32)
+    q = torch.tensor([[1.0, 0, 0, 0]]).repeat(b, 1)
+    return image, depth, q, torch.zeros(b, 3)
+
+
+def _views(**kw):
+    base = dict(fraction=0.5, shift_m=0.1, rot_deg=5.0, min_valid=0.0)
+    return NovelViews(K, None, (0.5, 0.5, 0.5), **{**base, **kw})
+
+
+def test_half_the_batch_replaced_with_moved_labels():
+    image, depth, q, t = _batch()
+    img2, q2, t2, used = _views()(image, depth, q, t, torch.Generator().manual_seed(1))
+    assert int(used) == 2 and _views().count(5) == 3  # round half up
+    assert torch.equal(img2[2:], image[2:]) and torch.equal(t2[2:], t[2:])
+    assert not torch.equal(img2[:2], image[:2])
+    shift = t2[:2].norm(dim=1)
+    assert (shift > 0).all() and (shift <= 0.1 + 1e-6).all()  # the camera moved <= 0.1 m
+
+
+def test_views_below_min_valid_keep_the_original_frame():
+    image, depth, q, t = _batch(depth_mm=0)  # no depth: nothing valid
+    img2, q2, t2, used = _views(min_valid=0.5)(image, depth, q, t, torch.Generator())
+    assert int(used) == 0 and torch.equal(img2, image) and torch.equal(t2, t)
+
+
+def test_same_generator_seed_same_views():
+    args = _batch()
+    a = _views()(*args, torch.Generator().manual_seed(7))
+    b = _views()(*args, torch.Generator().manual_seed(7))
+    assert all(torch.equal(x, y) for x, y in zip(a, b))
+
+
+@pytest.mark.parametrize("depth", [False, True])
+def test_depth_camera_refuses_scenes_without_registered_depth(depth):
+    with pytest.raises(DataError, match="prepare --depth"):
+        depth_camera({"depth": depth}, "DATA/scene")
+
+
+def test_depth_camera_label_convention():
+    block = {"registered": True, "intrinsics": {"fx": 40, "fy": 40, "cx": 20, "cy": 15},
+             "label_from_color": [[1, 0, 0, 0.1], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}  # fmt: skip
+    cam = depth_camera({"depth": block}, "x", "original")
+    assert torch.equal(cam["K"], K) and cam["label_from_color"][0, 3] == 0.1
+    assert depth_camera({"depth": block}, "x", "dslam")["label_from_color"] is None

@@ -1,0 +1,173 @@
+"""Command-line options derived from config dataclasses (:mod:`hgloc.options`)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from hgloc.options import (
+    add_options,
+    check_positive,
+    from_args,
+    names,
+    option,
+    parse_ints,
+    parse_size,
+)
+
+
+@dataclass(frozen=True)
+class Cfg:
+    data: str = option(help="input folder")  # required
+    out: Path = option(Path("o"), help="output")
+    batch_size: int = option(8, help="batch size")
+    lr: float | None = option(None, help="learning rate")
+    levels: tuple[int, ...] = option((1, 2), parse=parse_ints, help="levels")
+    mode: str = option("a", choices=("a", "b"), help="mode")
+    fast: bool = option(False, help="go fast")
+    progress: bool = option(True, help="show progress")
+    api_only: int = option(3, cli=False, help="not on the command line")
+    tags: list = option(default_factory=list, cli=False, help="tags")
+    level: str = option("auto", help="level", switches={"--quiet": ("off", "be quiet")})
+
+
+def parser(**kw) -> argparse.ArgumentParser:
+    return add_options(argparse.ArgumentParser(), Cfg, **kw)
+
+
+def test_option_stores_its_metadata():
+    f = {f.name: f for f in dataclasses.fields(Cfg)}
+    assert f["mode"].metadata["choices"] == ("a", "b")
+    assert f["mode"].metadata["help"] == "mode"
+    assert f["api_only"].metadata["cli"] is False
+    assert f["tags"].default_factory() == [] and f["tags"].default is dataclasses.MISSING
+    assert f["data"].default is dataclasses.MISSING
+    assert f["level"].metadata["switches"] == {"--quiet": ("off", "be quiet")}
+    assert f["out"].metadata["switches"] == {}
+
+
+def test_parse_ints():
+    assert parse_ints("1,2,4") == (1, 2, 4)
+    assert parse_ints(" 3 , 5,") == (3, 5)
+    assert parse_ints("") == ()
+    with pytest.raises(argparse.ArgumentTypeError, match=r"comma-separated integers, got '1,x'"):
+        parse_ints("1,x")
+
+
+def test_parse_size():
+    assert parse_size("224") == (224, 224)
+    assert parse_size("224x320") == (224, 320)
+    assert parse_size("2,3") == (2, 3)
+    for bad in ("0", "1x2x3", "4x0", ""):
+        with pytest.raises(argparse.ArgumentTypeError, match="expected a size N or HxW"):
+            parse_size(bad)
+
+
+def test_names():
+    assert names("a, b,,c ") == ["a", "b", "c"]
+    assert names("") == []
+
+
+@pytest.mark.parametrize("value", [1, 40])
+def test_check_positive_accepts(value):
+    check_positive("batch_size", value)
+
+
+@pytest.mark.parametrize("value", [0, -1, 2.0, True, "3", None])
+def test_check_positive_rejects_naming_the_setting(value):
+    with pytest.raises(
+        ValueError, match=rf"^batch_size must be a positive integer, got {value!r}$"
+    ):
+        check_positive("batch_size", value)
+
+
+def test_defaults_and_types():
+    args = parser().parse_args(["--data", "d"])
+    assert args.data == "d"
+    assert args.out == Path("o")
+    assert args.batch_size == 8 and args.lr is None
+    assert args.levels == (1, 2) and args.mode == "a"
+    assert args.fast is False and args.progress is True
+    assert args.level == "auto"
+    assert not hasattr(args, "api_only") and not hasattr(args, "tags")
+
+
+def test_values_are_converted_from_the_annotation():
+    args = parser().parse_args(
+        ["--data", "d", "--out", "x/y", "--batch-size", "3", "--lr", "0.5", "--levels", "4,8"]
+    )
+    assert args.out == Path("x/y") and isinstance(args.out, Path)
+    assert args.batch_size == 3 and args.lr == 0.5
+    assert args.levels == (4, 8)
+
+
+def test_bool_flags():
+    p = parser()
+    assert p.parse_args(["--data", "d", "--fast"]).fast is True
+    assert p.parse_args(["--data", "d", "--no-progress"]).progress is False
+    with pytest.raises(SystemExit):
+        p.parse_args(["--data", "d", "--progress"])
+
+
+def test_help_of_a_no_flag_says_off_not_true():
+    text = parser().format_help()
+    assert "--no-progress" in text
+    p = add_options(
+        argparse.ArgumentParser(formatter_class=argparse.ArgumentDefaultsHelpFormatter), Cfg
+    )
+    helptext = " ".join(p.format_help().split())
+    assert "show progress (default: off)" in helptext
+    assert "(default: True)" not in helptext
+
+
+def test_required_and_choices(capsys):
+    with pytest.raises(SystemExit):
+        parser().parse_args([])
+    assert "--data" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        parser().parse_args(["--data", "d", "--mode", "c"])
+    assert "invalid choice: 'c'" in capsys.readouterr().err
+
+
+def test_switch_sets_the_field():
+    p = parser()
+    assert p.parse_args(["--data", "d", "--quiet"]).level == "off"
+    assert p.parse_args(["--data", "d", "--level", "x"]).level == "x"
+    assert p.parse_args(["--data", "d"]).level == "auto"
+
+
+def test_exclude_and_defaults():
+    p = parser(exclude=["mode"], defaults={"batch_size": 99, "data": "given"})
+    args = p.parse_args([])
+    assert args.batch_size == 99 and args.data == "given"
+    assert not hasattr(args, "mode")
+
+
+def test_positional_and_custom_flag():
+    @dataclass(frozen=True)
+    class P:
+        src: str = option(help="source", positional=True)
+        dst: str = option("here", help="destination", positional=True)
+        verbose: bool = option(False, flag="-v", help="chatty")
+        files: list[str] | None = option(None, nargs="+", help="files")
+
+    p = add_options(argparse.ArgumentParser(), P)
+    a = p.parse_args(["s", "-v", "--files", "a", "b"])
+    assert (a.src, a.dst, a.verbose, a.files) == ("s", "here", True, ["a", "b"])
+    assert p.parse_args(["s", "t"]).dst == "t"
+
+
+def test_from_args_builds_the_dataclass():
+    args = parser().parse_args(["--data", "d", "--mode", "b"])
+    cfg = from_args(Cfg, args, batch_size=5)
+    assert cfg == Cfg(data="d", mode="b", batch_size=5)
+    assert cfg.api_only == 3 and cfg.tags == []
+
+
+def test_from_args_ignores_unknown_names():
+    cfg = from_args(Cfg, argparse.Namespace(data="d", command="train"))
+    assert cfg == Cfg(data="d")
