@@ -196,3 +196,37 @@ def metrics_records(run) -> list[dict]:
 def protocol_config(data, scene, out, **kw) -> TrainConfig:
     """:func:`tiny_config` validating every epoch (the protocol tests: best.pt, monitoring)."""
     return tiny_config(data, scene, out, **{"eval_every": 1, **kw})
+
+
+def disk_budget(monkeypatch, nbytes: int) -> None:
+    """Make shard writes fail with ENOSPC once ``nbytes`` went to disk (a full disk)."""
+    import errno
+    import os
+
+    import hgloc.data.prepare.guard as guard
+
+    left = [nbytes]
+
+    def pwrite(fd, data, offset):
+        n = len(data)
+        if n > left[0]:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        left[0] -= n
+        return os.pwrite(fd, data, offset)
+
+    monkeypatch.setattr(guard, "_pwrite", pwrite)
+
+
+def surface_distance(points):
+    """Return each world point's distance ``(P,)`` to the nearest surface of the synthetic room."""
+    import numpy as np
+
+    from hgloc.synth import OBJECT_BOXES, ROOM_BOUNDS
+
+    lo, hi = ROOM_BOUNDS
+    dist = np.abs(np.minimum(points - lo, hi - points).min(axis=-1))  # to the room's walls
+    for box_lo, box_hi in OBJECT_BOXES:
+        q = np.maximum(box_lo - points, points - box_hi)  # box signed distance
+        sdf = np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(axis=-1), 0)
+        dist = np.minimum(dist, np.abs(sdf))
+    return dist

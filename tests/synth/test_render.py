@@ -12,13 +12,12 @@ from PIL import Image
 from hgloc.data.readers.sevenscenes.layout import parse_pose
 from hgloc.synth import (
     INVALID_DEPTH,
-    OBJECT_BOXES,
-    ROOM_BOUNDS,
     intrinsics_matrix,
     render_frames,
     synth_scene,
     trajectory,
 )
+from tests import helpers
 
 SMALL = (120, 160)  # a quarter of 640 x 480: the geometry tests need no more
 
@@ -26,16 +25,7 @@ SMALL = (120, 160)  # a quarter of 640 x 480: the geometry tests need no more
 FRAMES = 24  # per sequence: one loop round the room, 15 degrees apart
 
 
-def _surface_distance(points: np.ndarray) -> np.ndarray:
-    """Return each world point's distance ``(P,)`` to the nearest surface of the scene."""
-    lo, hi = ROOM_BOUNDS
-    dist = np.minimum(points - lo, hi - points).min(axis=-1)  # to the room's walls
-    dist = np.abs(dist)
-    for box_lo, box_hi in OBJECT_BOXES:
-        q = np.maximum(box_lo - points, points - box_hi)  # box signed distance
-        sdf = np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(axis=-1), 0)
-        dist = np.minimum(dist, np.abs(sdf))
-    return dist
+_surface_distance = helpers.surface_distance
 
 
 def _backproject(depth_mm: np.ndarray, world_from_cam: np.ndarray, K: np.ndarray):

@@ -6,22 +6,12 @@ import numpy as np
 import torch
 
 from hgloc.synth import (
-    OBJECT_BOXES,
     ROOM_BOUNDS,
     trajectory,
 )
+from tests import helpers
 
-
-def _surface_distance(points: np.ndarray) -> np.ndarray:
-    """Return each world point's distance ``(P,)`` to the nearest surface of the scene."""
-    lo, hi = ROOM_BOUNDS
-    dist = np.minimum(points - lo, hi - points).min(axis=-1)  # to the room's walls
-    dist = np.abs(dist)
-    for box_lo, box_hi in OBJECT_BOXES:
-        q = np.maximum(box_lo - points, points - box_hi)  # box signed distance
-        sdf = np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(axis=-1), 0)
-        dist = np.minimum(dist, np.abs(sdf))
-    return dist
+_surface_distance = helpers.surface_distance
 
 
 def test_trajectory_is_smooth_and_inside_the_room():

@@ -11,20 +11,9 @@ import numpy as np
 import pytest
 
 import hgloc.data.prepare.guard as G
+from tests import helpers
 
-
-def _budget(monkeypatch, nbytes: int) -> None:
-    """Make shard writes fail with ENOSPC once ``nbytes`` went to disk."""
-    left = [nbytes]
-
-    def pwrite(fd, data, offset):
-        n = len(data)
-        if n > left[0]:
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        left[0] -= n
-        return os.pwrite(fd, data, offset)
-
-    monkeypatch.setattr(G, "_pwrite", pwrite)
+_budget = helpers.disk_budget
 
 
 @pytest.mark.parametrize("budget", [0, 600, 2_000, 9_000, 30_000])

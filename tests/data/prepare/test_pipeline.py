@@ -3,7 +3,6 @@ and never loses a file: concurrent runs, stale temps, full disk, foreign files."
 
 from __future__ import annotations
 
-import errno
 import hashlib
 import json
 import os
@@ -20,7 +19,6 @@ import numpy as np
 import pytest
 import torch
 
-import hgloc.data.prepare.guard as G
 from hgloc.cli.main import main
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
@@ -28,6 +26,7 @@ from hgloc.data.readers.sevenscenes.layout import format_pose, format_split
 from hgloc.errors import DataError, DiskFullError, FolderBusyError, HglocError
 from hgloc.geometry import pose_to_matrix, project_to_rotation
 from hgloc.locks import LOCK_NAME, folder_lock
+from tests import helpers
 from tests.data.scene_tree import (
     FRAMES,
     SIZE,
@@ -419,18 +418,7 @@ P.prepare(P.PrepareConfig(root=sys.argv[1], out=sys.argv[2], workers=0, frames_p
 """
 
 
-def _budget(monkeypatch, nbytes: int) -> None:
-    """Make shard writes fail with ENOSPC once ``nbytes`` went to disk."""
-    left = [nbytes]
-
-    def pwrite(fd, data, offset):
-        n = len(data)
-        if n > left[0]:
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        left[0] -= n
-        return os.pwrite(fd, data, offset)
-
-    monkeypatch.setattr(G, "_pwrite", pwrite)
+_budget = helpers.disk_budget
 
 
 @pytest.fixture
