@@ -250,7 +250,22 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     missing = [k for k in _REQUIRED if k not in ckpt]
     if missing:
         raise CheckpointError(f"{path}: checkpoint lacks {', '.join(missing)}")
+    _check_stats(path, ckpt["stats"])
     return ckpt
+
+
+def _check_stats(path: Path, stats) -> None:
+    """Refuse normalisation stats that no image can be normalised with (a damaged file)."""
+    try:
+        mean, std = [float(v) for v in stats["mean"]], [float(v) for v in stats["std"]]
+    except (KeyError, TypeError, ValueError):
+        mean, std = [], []
+    usable = len(mean) == len(std) == 3 and all(math.isfinite(v) for v in mean + std)
+    if not usable or min(std) <= 0:
+        raise CheckpointError(
+            f"{path}: its normalisation stats are unusable (mean and std must be 3 finite "
+            f"values with std > 0)"
+        )
 
 
 _GLOBAL_RE = re.compile(r"Unsupported global: GLOBAL ([\w.]+)")

@@ -192,12 +192,7 @@ def _localize(config: LocalizeConfig, images: Iterable) -> Iterator[dict]:
     dev = torch.device(resolve_device(config.device))
     model = model_from_checkpoint(ckpt, checkpoint).to(dev)
     crop_size = tuple(int(v) for v in ckpt["crop_size"])
-    try:
-        augment = EvalTransform(crop_size, ckpt["stats"]["mean"], ckpt["stats"]["std"]).to(dev)
-    except ValueError as err:  # std = 0: a damaged checkpoint, named
-        raise CheckpointError(
-            f"{checkpoint}: its normalisation stats are unusable: {err}"
-        ) from None
+    augment = EvalTransform(crop_size, ckpt["stats"]["mean"], ckpt["stats"]["std"]).to(dev)
     if config.samples and not dropout_layers(model):
         raise HglocError(
             f"{checkpoint}: the model has no dropout layer; --samples (Monte Carlo dropout) needs one"

@@ -82,6 +82,11 @@ def test_checkpoint_with_zero_std_is_named(tiny_data, tmp_path, capsys):
     assert main(["localize", "--checkpoint", str(bad), "--device", "cpu", str(image)]) == 1
     err = capsys.readouterr().err
     assert f"{bad}: its normalisation stats are unusable" in err
+    # eval and export read checkpoints through the same loader: the same named refusal.
+    for cmd in (["eval", "--checkpoint", str(bad), "--data", str(data), "--device", "cpu"],
+                ["export", str(bad), "--out", str(tmp_path / "exported")]):  # fmt: skip
+        assert main(cmd) == 1, cmd
+        assert f"{bad}: its normalisation stats are unusable" in capsys.readouterr().err
     assert _documented("CHECKPOINT: its normalisation stats are unusable", 1)
 
 
