@@ -230,3 +230,25 @@ def surface_distance(points):
         sdf = np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(axis=-1), 0)
         dist = np.minimum(dist, np.abs(sdf))
     return dist
+
+
+def assert_same_weights(a, b) -> None:
+    """Assert that two checkpoints hold bit-identical weights (exact resume, seeded runs)."""
+    import torch
+
+    from hgloc.checkpoint import load_checkpoint
+
+    wa, wb = load_checkpoint(a)["model"], load_checkpoint(b)["model"]
+    assert wa.keys() == wb.keys()
+    for k in wa:
+        assert torch.equal(wa[k], wb[k]), k
+
+
+def summary_record(scene="chess", model="hourglasssum-pose", **extra) -> dict:
+    """An evaluation summary of fixed numbers, for the table and plot tests."""
+    return {
+        "scene": scene, "model": model, "frames": 10, "median_translation_m": 0.2,
+        "median_rotation_deg": 7.5, "mean_translation_m": 0.3, "mean_rotation_deg": 9.0,
+        "accuracy": {"0.25m_10deg": 0.6}, "paper": None, "checkpoint_epoch": 3,
+        "selected_on": "final", **extra,
+    }  # fmt: skip

@@ -25,6 +25,7 @@ from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
 from hgloc.cli.main import main
 from hgloc.training.config import TrainConfig
 from hgloc.training.train import train
+from tests import helpers
 from tests.helpers import CheckpointWrites, tiny_config, train_cli
 
 CHILD = r"""
@@ -124,15 +125,7 @@ def _wait(path: Path, proc, timeout: float = 600) -> str:
     return path.read_text()
 
 
-def _weights(path: Path) -> dict:
-    return load_checkpoint(path)["model"]
-
-
-def _assert_same_weights(a: Path, b: Path) -> None:
-    wa, wb = _weights(a), _weights(b)
-    assert wa.keys() == wb.keys()
-    for k in wa:
-        assert torch.equal(wa[k], wb[k]), k
+_assert_same_weights = helpers.assert_same_weights
 
 
 def _records(run: Path) -> list[dict]:

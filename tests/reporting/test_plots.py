@@ -9,17 +9,12 @@ import torch
 
 from hgloc.reporting import plots, tables
 from hgloc.reporting.png import is_our_png
+from tests import helpers
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
-def _summary(scene="chess", model="hourglasssum-pose", **extra):
-    return {
-        "scene": scene, "model": model, "frames": 10, "median_translation_m": 0.2,
-        "median_rotation_deg": 7.5, "mean_translation_m": 0.3, "mean_rotation_deg": 9.0,
-        "accuracy": {"0.25m_10deg": 0.6}, "paper": None, "checkpoint_epoch": 3,
-        "selected_on": "final", **extra,
-    }  # fmt: skip
+_summary = helpers.summary_record
 
 
 def _pred(n=40, seqs=(3, 5)):

@@ -6,15 +6,9 @@ import pytest
 
 from hgloc.errors import HglocError
 from hgloc.reporting import tables
+from tests import helpers
 
-
-def _summary(scene="chess", model="hourglasssum-pose", **extra):
-    return {
-        "scene": scene, "model": model, "frames": 10, "median_translation_m": 0.2,
-        "median_rotation_deg": 7.5, "mean_translation_m": 0.3, "mean_rotation_deg": 9.0,
-        "accuracy": {"0.25m_10deg": 0.6}, "paper": None, "checkpoint_epoch": 3,
-        "selected_on": "final", **extra,
-    }  # fmt: skip
+_summary = helpers.summary_record
 
 
 def test_tables():

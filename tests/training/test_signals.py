@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import os
 import signal
-from pathlib import Path
 
 import pytest
-import torch
 
-from hgloc.checkpoint import load_checkpoint
 from hgloc.training.config import TrainConfig
 from hgloc.training.train import train
+from tests import helpers
 from tests.helpers import tiny_config
 
 
@@ -19,15 +17,7 @@ def _config(data, scene, out, **kw) -> TrainConfig:
     return tiny_config(data, scene, out, **{"epochs": 5, **kw})
 
 
-def _weights(path: Path) -> dict:
-    return load_checkpoint(path)["model"]
-
-
-def _assert_same_weights(a: Path, b: Path) -> None:
-    wa, wb = _weights(a), _weights(b)
-    assert wa.keys() == wb.keys()
-    for k in wa:
-        assert torch.equal(wa[k], wb[k]), k
+_assert_same_weights = helpers.assert_same_weights
 
 
 def test_a_signal_before_the_first_step_keeps_the_mid_epoch_last_pt(
