@@ -19,7 +19,7 @@ from kornia.geometry.camera import unproject_points
 
 from hgloc.data.readers.sevenscenes.layout import KINECT_INTRINSICS
 from hgloc.geometry import as_tensor
-from hgloc.synth.room import OBJECT_BOXES, scene_tables
+from hgloc.synth.room import Room, scene_tables
 
 __all__ = [
     "INVALID_DEPTH",
@@ -77,7 +77,7 @@ def _camera_rays(K: torch.Tensor, height: int, width: int) -> torch.Tensor:
     return unproject_points(uv.reshape(-1, 2), ones, K).float().reshape(height, width, 3)
 
 
-def _box_rects(world_from_cam: torch.Tensor, K: torch.Tensor, height: int, width: int):
+def _box_rects(world_from_cam: torch.Tensor, K: torch.Tensor, height: int, width: int, boxes):
     """Return ``(m, v0, v1, u0, u1)`` per object box: a pixel rectangle holding its image.
 
     Boxes wholly behind the camera are left out; a box straddling the image plane gets the
@@ -85,7 +85,6 @@ def _box_rects(world_from_cam: torch.Tensor, K: torch.Tensor, height: int, width
     of the work since objects cover a small part of most frames.
     """
     R, origin = world_from_cam[:3, :3].double(), world_from_cam[:3, 3].double()
-    boxes = torch.from_numpy(OBJECT_BOXES)
     corners = torch.stack(
         [boxes[:, [a, b, c], [0, 1, 2]] for a in (0, 1) for b in (0, 1) for c in (0, 1)], dim=1
     )  # (B, 8, 3)
@@ -173,7 +172,7 @@ def _render_one(world_from_cam: torch.Tensor, rays_cam: torch.Tensor, K: torch.T
     R, origin = world_from_cam[:3, :3], world_from_cam[:3, 3]
     # Explicit sums instead of a matmul keep results bit-identical whatever BLAS does.
     dirs = rays_cam[..., :1] * R[:, 0] + rays_cam[..., 1:2] * R[:, 1] + rays_cam[..., 2:] * R[:, 2]
-    rects = _box_rects(world_from_cam, K, *rays_cam.shape[:2])
+    rects = _box_rects(world_from_cam, K, *rays_cam.shape[:2], scene["boxes64"])
     depth, face = _hit(origin, dirs, scene, rects)
     depth, face, dirs = depth.reshape(-1), face.reshape(-1), dirs.reshape(-1, 3)
     points = origin + depth[:, None] * dirs
@@ -181,7 +180,10 @@ def _render_one(world_from_cam: torch.Tensor, rays_cam: torch.Tensor, K: torch.T
 
 
 def render_frames(
-    world_from_cam, image_size: tuple[int, int] = (480, 640), intrinsics=None
+    world_from_cam,
+    image_size: tuple[int, int] = (480, 640),
+    intrinsics=None,
+    room: Room | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Return colour and depth images of the synthetic room seen from cameras.
 
@@ -190,6 +192,8 @@ def render_frames(
             axes (x right, y down, z forward), metres; cameras must be inside the room.
         image_size: ``(H, W)`` in pixels.
         intrinsics: see :func:`intrinsics_matrix` (default: Kinect, scaled to ``image_size``).
+        room: the room to render (default :data:`~hgloc.synth.room.DEFAULT_ROOM`); the poses
+            are in its frame.
 
     Returns:
         ``rgb`` ``(N, 3, H, W)`` uint8 and ``depth_mm`` ``(N, H, W)`` uint16: z-depth (along the
@@ -204,7 +208,7 @@ def render_frames(
     height, width = check_image_size(image_size)
     K = intrinsics_matrix((height, width), intrinsics)
     rays = _camera_rays(K, height, width)
-    scene = scene_tables()
+    scene = scene_tables(room)
     rgb = torch.empty(len(T), 3, height, width, dtype=torch.uint8)
     depth_mm = torch.empty(len(T), height, width, dtype=torch.uint16)
     for n, pose in enumerate(T.float()):

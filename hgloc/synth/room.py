@@ -13,12 +13,13 @@ from __future__ import annotations
 import colorsys
 import functools
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-__all__ = ["OBJECT_BOXES", "ROOM_BOUNDS", "scene_tables"]
+__all__ = ["DEFAULT_ROOM", "OBJECT_BOXES", "ROOM_BOUNDS", "Room", "scene_tables"]
 
 #: Room interior ``[[x, y, z]_min, [x, y, z]_max]`` in metres (world frame, z up, floor z = 0).
 ROOM_BOUNDS = np.array([[-2.0, -1.5, 0.0], [2.0, 1.5, 2.6]])
@@ -37,6 +38,77 @@ OBJECT_BOXES = np.array(
     ]
 )
 
+
+def _box_tuple(box) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    return tuple(float(v) for v in box[0]), tuple(float(v) for v in box[1])
+
+
+@dataclass(frozen=True)
+class Room:
+    """A room to render: interior bounds and the object boxes in it (world frame, z up).
+
+    The default (:data:`DEFAULT_ROOM`) is the fixed room of :data:`ROOM_BOUNDS` and
+    :data:`OBJECT_BOXES`; :meth:`resized` and :meth:`clear_of` make the room that
+    ``hgloc synth --trajectory`` fits around recorded cameras. Every box keeps the style of
+    the default object it came from (``looks[m]`` indexes :data:`OBJECT_BOXES`), so a bigger
+    room has walls and furniture of the same colours and patterns, further apart.
+
+    Attributes:
+        bounds: ``((x, y, z)_min, (x, y, z)_max)`` of the interior, metres.
+        boxes: ``((lo), (hi))`` corners per object box.
+        looks: per box, the index of the default object whose texture it wears.
+    """
+
+    bounds: tuple[tuple[float, ...], tuple[float, ...]]
+    boxes: tuple[tuple[tuple[float, ...], tuple[float, ...]], ...]
+    looks: tuple[int, ...]
+
+    def resized(self, bounds) -> Room:
+        """Return this room with new ``bounds``, its objects moved and stretched with it.
+
+        Horizontal box coordinates scale with the room about its centre (a cabinet against a
+        wall stays against it, the table stays in the middle); heights stay, except that a
+        box reaching the ceiling (the pillar) reaches the new one.
+        """
+        lo, hi = np.asarray(self.bounds[0]), np.asarray(self.bounds[1])
+        new_lo, new_hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+        if new_lo.shape != (3,) or new_hi.shape != (3,) or not (new_hi - new_lo > 0).all():
+            raise ValueError(f"room bounds must be ((x, y, z)_min, (x, y, z)_max), got {bounds}")
+        scale = (new_hi - new_lo) / (hi - lo)
+        boxes = []
+        for box_lo, box_hi in self.boxes:
+            b = np.array([box_lo, box_hi], dtype=np.float64)
+            b[:, :2] = new_lo[:2] + (b[:, :2] - lo[:2]) * scale[:2]
+            b[:, 2] = new_lo[2] + (b[:, 2] - lo[2])
+            if box_hi[2] >= hi[2]:
+                b[1, 2] = new_hi[2]
+            boxes.append(_box_tuple(b))
+        return Room(_box_tuple((new_lo, new_hi)), tuple(boxes), self.looks)
+
+    def clear_of(self, points, clearance: float) -> Room:
+        """Return this room without the boxes that come within ``clearance`` of any point.
+
+        Args:
+            points: ``(N, 3)`` positions (camera centres) in the room's frame.
+            clearance: metres.
+        """
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        keep = []
+        for m, (box_lo, box_hi) in enumerate(self.boxes):
+            gap = np.maximum(np.asarray(box_lo) - p, 0) + np.maximum(p - np.asarray(box_hi), 0)
+            if len(p) == 0 or np.linalg.norm(gap, axis=1).min() > clearance:
+                keep.append(m)
+        return Room(self.bounds, tuple(self.boxes[m] for m in keep),
+                    tuple(self.looks[m] for m in keep))  # fmt: skip
+
+
+#: The fixed room of :data:`ROOM_BOUNDS` and :data:`OBJECT_BOXES` (the demo's and the tests').
+DEFAULT_ROOM = Room(
+    _box_tuple(ROOM_BOUNDS),
+    tuple(_box_tuple(b) for b in OBJECT_BOXES),
+    tuple(range(len(OBJECT_BOXES))),
+)
+
 # Textures are sampled from one atlas at this density; 128 texels/m keeps the atlas ~15 MB
 # while staying sharper than the 64-128 px images the networks see.
 _TEXELS_PER_M = 128
@@ -53,10 +125,10 @@ def _rgb(h: float, s: float, v: float) -> np.ndarray:
     return np.array(colorsys.hsv_to_rgb(h % 1.0, s, v), dtype=np.float32)
 
 
-def _faces() -> list[dict]:
+def _faces(room: Room) -> list[dict]:
     """Return every face of the scene: room faces first (ids 0-5), then 6 per object box."""
     faces = []
-    boxes = [("room", ROOM_BOUNDS)] + [(f"box{m}", b) for m, b in enumerate(OBJECT_BOXES)]
+    boxes = [("room", room.bounds)] + [(f"box{m}", b) for m, b in enumerate(room.boxes)]
     for owner, (lo, hi) in boxes:
         for k in range(3):
             for side in (0, 1):
@@ -178,12 +250,12 @@ def _add_poster(albedo, a, b, size, gen: torch.Generator) -> torch.Tensor:
     return torch.where(inside, art, albedo)
 
 
-@functools.lru_cache(maxsize=1)
-def _scene() -> dict[str, torch.Tensor]:
-    """Return the scene's face tables and texture atlas (built once per process, read-only)."""
-    faces = _faces()
+@functools.lru_cache(maxsize=2)
+def _scene(room: Room) -> dict[str, torch.Tensor]:
+    """Return the scene's face tables and texture atlas (built once per room, read-only)."""
+    faces = _faces(room)
     gen = torch.Generator().manual_seed(_SCENE_SEED)
-    styles = _ROOM_STYLES + [s for s in _BOX_STYLES for _ in range(6)]
+    styles = _ROOM_STYLES + [_BOX_STYLES[m] for m in room.looks for _ in range(6)]
     shapes = [
         (max(4, round(f["size"][1] * _TEXELS_PER_M)), max(4, round(f["size"][0] * _TEXELS_PER_M)))
         for f in faces
@@ -205,13 +277,17 @@ def _scene() -> dict[str, torch.Tensor]:
         offset = (-f["origin"][0] * scale[0], -f["origin"][1] * scale[1])
         table.append([*f["uv_axes"], *scale, *offset, x0, y0, w, h, *f["normal"]])
     return {
-        "room": torch.tensor(ROOM_BOUNDS, dtype=torch.float32),
-        "boxes": torch.tensor(OBJECT_BOXES, dtype=torch.float32),
+        "room": torch.tensor(room.bounds, dtype=torch.float32),
+        "boxes": torch.tensor(room.boxes, dtype=torch.float32).reshape(-1, 2, 3),
+        "boxes64": torch.tensor(room.boxes, dtype=torch.float64).reshape(-1, 2, 3),
         "table": torch.tensor(table, dtype=torch.float32),
         "atlas": atlas[None],
     }
 
 
-def scene_tables() -> dict[str, torch.Tensor]:
-    """Return the scene's face tables and texture atlas (cached; read-only)."""
-    return _scene()
+def scene_tables(room: Room | None = None) -> dict[str, torch.Tensor]:
+    """Return the face tables and texture atlas of ``room`` (default: :data:`DEFAULT_ROOM`).
+
+    Cached per room; read-only.
+    """
+    return _scene(DEFAULT_ROOM if room is None else room)

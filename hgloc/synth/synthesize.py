@@ -15,10 +15,11 @@ import torch
 
 from hgloc.data.readers.colmap import require_pycolmap
 from hgloc.data.readers.twelvescenes.layout import scene_parts
-from hgloc.errors import HglocError
+from hgloc.errors import DataError, HglocError
 from hgloc.options import option, parse_ints
 from hgloc.progress import progress as progress_bar
 from hgloc.progress import progress_option
+from hgloc.synth.paths import PATH_CONVENTIONS, CameraPath, fit_room, read_path
 from hgloc.synth.render import check_image_size, intrinsics_matrix, render_frames
 from hgloc.synth.trajectories import DEFAULT_FRAMES, trajectory
 from hgloc.synth.writer import LAYOUTS, Frame, layout_groups, replace_problem, write_tree
@@ -55,6 +56,27 @@ class SynthConfig:
     )
     overwrite: bool = option(
         False, help="replace an existing scene of that name (only one hgloc synth wrote)"
+    )
+    trajectory: Path | None = option(
+        None,
+        parse=Path,
+        help="render along recorded camera paths instead of the room's own loops: the training "
+        "split's poses (a pose list, a visloc/COLMAP world-to-camera list such as the pGT files, "
+        "or a 7-Scenes scene folder's TrainSplit sequences); sequences and frame numbers come "
+        "from the seq-XX/frame-XXXXXX names; the room is fitted around every camera",
+    )
+    test_trajectory: Path | None = option(
+        None,
+        parse=Path,
+        help="--trajectory: the test split's poses (same forms; a scene folder's TestSplit "
+        "sequences; default: the TestSplit of a --trajectory scene folder)",
+    )
+    every: int = option(1, help="--trajectory: keep every N-th frame of each sequence")
+    trajectory_convention: str = option(
+        "auto",
+        choices=PATH_CONVENTIONS,
+        help="--trajectory: how pose files store poses (auto: 9-column visloc/pGT lists "
+        "world-to-camera, others camera-to-world like hgloc's pose lists)",
     )
     image_size: tuple[int, int] = option((480, 640), cli=False, help="(H, W) of the renders")
     progress: str = progress_option()
@@ -93,7 +115,12 @@ def _encode(rgb: torch.Tensor, depth_mm: torch.Tensor | None) -> tuple[bytes, by
 
 def _sequence_frames(seq: int, job: dict) -> Iterator[Frame]:
     """Yield a sequence's frames in order, rendering as it goes."""
-    poses = trajectory(seq, job["frames"], job["seed"])
+    path: CameraPath | None = job["paths"].get(seq) if job["paths"] else None
+    if path is None:
+        poses, numbers = trajectory(seq, job["frames"], job["seed"]), range(job["frames"])
+    else:  # recorded: write the file's poses and frame numbers, render in the room's frame
+        poses, numbers = path.world_from_cam, path.frames
+    room_from_world = job["room_from_world"]
     pending: deque = deque()
     pool, bar = job["pool"], job["bar"]
 
@@ -101,12 +128,13 @@ def _sequence_frames(seq: int, job: dict) -> Iterator[Frame]:
         while len(pending) > keep:
             index, pose, work = pending.popleft()
             color, depth = work.result()
-            yield Frame(seq, index, pose.numpy(), color, depth)
+            yield Frame(seq, numbers[index], pose.numpy(), color, depth)
             bar.update(1)
 
-    for start in range(0, job["frames"], _CHUNK):
+    for start in range(0, len(poses), _CHUNK):
         chunk = poses[start : start + _CHUNK]
-        rgb, depth = render_frames(chunk, job["image_size"], job["K"])
+        seen = chunk if room_from_world is None else room_from_world @ chunk
+        rgb, depth = render_frames(seen, job["image_size"], job["K"], room=job["room"])
         # PNG encoding runs on the pool (zlib releases the GIL) while the next chunk renders.
         for i, (img, d, pose) in enumerate(zip(rgb, depth, chunk)):
             d = d if job["depth"] else None
@@ -128,6 +156,32 @@ def _check_args(train_seqs, test_seqs, frames, scene: str, layout: str) -> tuple
     if layout not in LAYOUTS:
         raise ValueError(f"unknown layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
     return train, test
+
+
+def _recorded(trajectory, test_trajectory, every, convention, changed: bool):
+    """Return ``({"train": paths, "test": paths}, room_from_world, room)`` or None (no
+    ``trajectory``); raise ValueError/DataError on options that do not go together."""
+    if trajectory is None:
+        if test_trajectory is not None or every != 1:
+            raise ValueError("test_trajectory and every apply only with trajectory")
+        return None
+    if changed:
+        raise ValueError("train_seqs, test_seqs and frames do not apply with trajectory (its "
+                         "names give the sequences and frames; subsample with every)")  # fmt: skip
+    trajectory = Path(trajectory)
+    if test_trajectory is None and not trajectory.is_dir():
+        raise ValueError(f"{trajectory} is a pose file: give the test split's poses as "
+                         "test_trajectory (--test-trajectory)")  # fmt: skip
+    test_from = trajectory if test_trajectory is None else Path(test_trajectory)
+    paths = {"train": read_path(trajectory, "train", convention, every),
+             "test": read_path(test_from, "test", convention, every)}  # fmt: skip
+    both = sorted(set(paths["train"]) & set(paths["test"]))
+    if both:
+        raise DataError(f"{trajectory} and {test_from} both hold sequence(s) {both}: the "
+                        "training and test recordings must be different sequences")  # fmt: skip
+    poses = torch.cat([p.world_from_cam for split in paths.values() for p in split.values()])
+    room_from_world, room = fit_room(poses)
+    return paths, room_from_world, room
 
 
 def _target(out: Path, scene: str, layout: str, zipped: bool) -> tuple[Path, str]:
@@ -158,6 +212,10 @@ def synth_scene(
     progress: bool = True,
     overwrite: bool = False,
     layout: str = "7scenes",
+    trajectory=None,
+    test_trajectory=None,
+    every: int = 1,
+    trajectory_convention: str = "auto",
 ) -> Path:
     """Render the synthetic room along trajectories and write it in a dataset's layout.
 
@@ -186,13 +244,25 @@ def synth_scene(
         layout: ``7scenes``, ``cambridge``, ``colmap`` (needs pycolmap), ``poses`` or
             ``12scenes`` (``scene`` is ``<apt>-<room>``: ``out/<apt>/<room>/``, with
             ``zipped`` ``out/<apt>.zip``; colour JPEG, depth PNG).
+        trajectory: render along recorded poses instead (:func:`hgloc.synth.paths.read_path`:
+            a pose file or a 7-Scenes scene folder): the training split. The sequences and
+            frame numbers are the file's (``train_seqs``, ``test_seqs``, ``frames`` and
+            ``seed`` then do not apply), the poses written are the file's (its world frame)
+            and the room is fitted around all cameras (:func:`hgloc.synth.paths.fit_room`).
+        test_trajectory: the test split's poses (default: the ``TestSplit.txt`` sequences of
+            a ``trajectory`` scene folder).
+        every: with ``trajectory``: keep every ``every``-th frame of each sequence.
+        trajectory_convention: see :data:`hgloc.synth.paths.PATH_CONVENTIONS`.
 
     Returns:
         The scene folder or archive written.
 
     Raises:
         ValueError: bad sequence lists (empty, repeated, overlapping, not positive), frames
-            < 1, bad image size, scene name or layout, ``zipped`` with colmap or poses.
+            < 1, bad image size, scene name or layout, ``zipped`` with colmap or poses;
+            ``trajectory`` with sequence lists or ``frames``, ``test_trajectory`` or
+            ``every`` without it, a pose-file ``trajectory`` without ``test_trajectory``.
+        DataError: a malformed trajectory, or train and test trajectories sharing a sequence.
         HglocError: ``layout="colmap"`` without pycolmap (the message says what to install).
         FileExistsError: the output exists and ``overwrite`` is false.
         HglocError: ``overwrite`` and the output is not a scene synth wrote: a folder
@@ -200,6 +270,12 @@ def synth_scene(
             archive without synth's comment (a real scene is never deleted).
     """
     train, test = _check_args(train_seqs, test_seqs, frames, scene, layout)
+    recorded = _recorded(trajectory, test_trajectory, every, trajectory_convention,
+                         changed=(train, test, frames) != ([1, 2], [3], DEFAULT_FRAMES))  # fmt: skip
+    paths, room_from_world, room = recorded or ({}, None, None)
+    if paths:
+        train, test = sorted(paths["train"]), sorted(paths["test"])
+        paths = {**paths["train"], **paths["test"]}
     image_size = check_image_size(image_size)
     out = Path(out)
     target, container = _target(out, scene, layout, zipped)
@@ -213,7 +289,7 @@ def synth_scene(
     K = intrinsics_matrix(image_size)
     prefix = f"{scene_parts(scene)[1]}/" if layout == "12scenes" and zipped else ""
     splits = {"train": train, "test": test}
-    total = (len(train) + len(test)) * int(frames)
+    total = sum(len(p.frames) for p in paths.values()) or (len(train) + len(test)) * int(frames)
     # One render thread plus one encoding thread fill two cores; torch's own pool on top of
     # the encoder oversubscribes them and runs several times slower on a busy machine.
     threads = torch.get_num_threads()
@@ -224,7 +300,8 @@ def synth_scene(
             progress_bar(total=total, mode=progress, unit="frame", desc=f"synth {scene}") as bar,
         ):
             job = {"frames": int(frames), "seed": seed, "image_size": image_size, "K": K,
-                   "pool": pool, "bar": bar, "depth": layout in ("7scenes", "12scenes")}  # fmt: skip
+                   "pool": pool, "bar": bar, "depth": layout in ("7scenes", "12scenes"),
+                   "paths": paths, "room_from_world": room_from_world, "room": room}  # fmt: skip
             groups = layout_groups(layout, splits, lambda seq: _sequence_frames(seq, job),
                                    K=K.numpy(), image_size=image_size, prefix=prefix)  # fmt: skip
             write_tree(target, groups, container)

@@ -62,7 +62,9 @@ FLAGS_0_1 = {
     "localize": {"--checkpoint": None, "--device": "auto", "--batch-size": 16,
                  "--format": "jsonl", "--output": None},
     "synth": {"--scene": "synthroom", "--train-seqs": (1, 2), "--test-seqs": (3,),
-              "--frames": 100, "--seed": 0, "--zipped": False, "--overwrite": False},
+              "--frames": 100, "--seed": 0, "--zipped": False, "--overwrite": False,
+              "--trajectory": None, "--test-trajectory": None, "--every": 1,
+              "--trajectory-convention": "auto"},
     "demo": {"--out": "cache/demo", "--device": "cpu"},
     "models": {},
 }  # fmt: skip

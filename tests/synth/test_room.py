@@ -25,7 +25,7 @@ def test_objects_are_proper_boxes_inside_the_room():
 
 
 def test_faces():
-    faces = room._faces()
+    faces = room._faces(room.DEFAULT_ROOM)
     assert len(faces) == 6 * (1 + len(OBJECT_BOXES))
     floor = faces[4]  # room faces first: x-lo, x-hi, y-lo, y-hi, floor, ceiling
     assert (floor["owner"], floor["axis"], floor["side"]) == ("room", 2, 0)
@@ -67,7 +67,7 @@ def test_value_noise_is_smooth_seeded_and_bounded():
 
 
 def test_face_texture_in_range():
-    face = room._faces()[0]
+    face = room._faces(room.DEFAULT_ROOM)[0]
     tex = room._face_texture(face, room._ROOM_STYLES[0], (16, 24), torch.Generator().manual_seed(0))
     assert tex.shape == (3, 16, 24) and tex.min() >= 0 and tex.max() <= 1
     assert tex.std() > 0.01  # not flat
@@ -75,13 +75,13 @@ def test_face_texture_in_range():
 
 def test_scene_table_maps_every_face_to_its_tile(monkeypatch):
     monkeypatch.setattr(room, "_TEXELS_PER_M", 8)
-    tables = room._scene.__wrapped__()  # not the cached full-density scene
+    tables = room._scene.__wrapped__(room.DEFAULT_ROOM)  # not the cached full-density scene
     assert torch.equal(tables["room"], torch.tensor(ROOM_BOUNDS, dtype=torch.float32))
     assert tables["boxes"].shape == (8, 2, 3)
     table, atlas = tables["table"], tables["atlas"]
-    assert table.shape == (len(room._faces()), 13)
+    assert table.shape == (len(room._faces(room.DEFAULT_ROOM)), 13)
     assert atlas.shape[:3] == (1, 3, atlas.shape[2]) and atlas.shape[3] == room._ATLAS_WIDTH
-    for row, face in zip(table.tolist(), room._faces()):
+    for row, face in zip(table.tolist(), room._faces(room.DEFAULT_ROOM)):
         i, j, su, sv, ou, ov, x0, y0, w, h = row[:10]
         assert (i, j) == face["uv_axes"]
         assert su * face["size"][0] == pytest.approx(w, rel=1e-5)
