@@ -252,3 +252,49 @@ def summary_record(scene="chess", model="hourglasssum-pose", **extra) -> dict:
         "accuracy": {"0.25m_10deg": 0.6}, "paper": None, "checkpoint_epoch": 3,
         "selected_on": "final", **extra,
     }  # fmt: skip
+
+
+def random_poses(n: int, seed: int = 0):
+    """``n`` seeded camera-to-world 4x4 float64 matrices (any rotation, centres within 2 m)."""
+    import torch
+
+    from hgloc.geometry import pose_to_matrix
+
+    g = torch.Generator().manual_seed(seed)
+    q = torch.nn.functional.normalize(torch.randn(n, 4, generator=g, dtype=torch.float64), dim=-1)
+    t = 2 * torch.rand(n, 3, generator=g, dtype=torch.float64) - 1
+    return pose_to_matrix(q, t).numpy()
+
+
+def sevenscenes_pose_folder(scene_dir, poses: dict, train_seqs=(1,)) -> Path:
+    """Write a 7-Scenes scene folder of pose files only (no images): ``TrainSplit.txt``,
+    ``TestSplit.txt`` (the sequences of ``poses``) and ``seq-XX/frame-XXXXXX.pose.txt`` of
+    ``poses``: ``{(seq, frame): 4x4 world_from_cam}``. Returns the folder."""
+    from hgloc.data.readers.sevenscenes.layout import format_pose, format_split
+
+    scene_dir = Path(scene_dir)
+    scene_dir.mkdir(parents=True)
+    (scene_dir / "TrainSplit.txt").write_text(format_split(list(train_seqs)))
+    (scene_dir / "TestSplit.txt").write_text(format_split(sorted({s for s, _ in poses})))
+    for (seq, frame), T in poses.items():
+        (scene_dir / f"seq-{seq:02d}").mkdir(exist_ok=True)
+        (scene_dir / f"seq-{seq:02d}" / f"frame-{frame:06d}.pose.txt").write_text(format_pose(T))
+    return scene_dir
+
+
+def twelvescenes_pose_folder(room_dir, poses: list, test_frames: int) -> Path:
+    """Write a 12-Scenes room of pose files only: ``info.txt``, ``split.txt`` (the first
+    ``test_frames`` frames test) and ``data/frame-XXXXXX.pose.txt`` of ``poses`` (4x4
+    world_from_cam, or None: a pose of ``INF`` values). Returns the folder."""
+    from hgloc.data.readers.sevenscenes.layout import format_pose
+    from hgloc.data.readers.twelvescenes.layout import format_info, format_split
+
+    room_dir = Path(room_dir)
+    (room_dir / "data").mkdir(parents=True)
+    K = [[585.0, 0, 320], [0, 585.0, 240], [0, 0, 1]]
+    (room_dir / "info.txt").write_text(format_info(K, (480, 640)))
+    (room_dir / "split.txt").write_text(format_split(test_frames, len(poses)))
+    for n, T in enumerate(poses):
+        text = format_pose(T) if T is not None else "INF INF INF INF\r\n" * 4
+        (room_dir / "data" / f"frame-{n:06d}.pose.txt").write_text(text)
+    return room_dir

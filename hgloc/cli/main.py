@@ -48,7 +48,8 @@ _SCORE = (
     "rules: per frame the translation error (camera centres) and rotation error, a frame "
     "without an estimate counted as a failure; per method and scene the medians, the recall "
     "at 5 cm / 5 deg, 10 cm / 10 deg and 25 cm / 2 deg, and the recall of the pose error "
-    "max(cm, deg) at --threshold. See docs/outputs.md."
+    "max(cm, deg) at --threshold. The truth is a pose file or a folder of them, a prepared "
+    "dataset or a 7-Scenes or 12-Scenes folder (see --truth). See docs/outputs.md."
 )
 
 

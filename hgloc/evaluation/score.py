@@ -19,6 +19,13 @@ estimates (hloc, DSAC*, Active Search) are scored the same way:
 Names are matched as the benchmark writes them, ``seq-03/frame-000844.color.png`` (12-Scenes:
 ``data/frame-000178.color.jpg``); hgloc's own names (``seq-03/frame-000844``, or with a scene
 folder in front) are accepted for the same frame.
+
+The truth is a pose file, a folder of ``<scene>_test.txt`` pose files (``apt1_kitchen_test.txt``:
+the scene is the name before the last ``_``), or a dataset folder read by
+:func:`hgloc.evaluation.truth.dataset_truth` (a prepared dataset, a 7-Scenes or 12-Scenes
+folder; its docstring says whose camera each gives). With several scenes, an estimate file
+``<scene>_<method>.txt`` is scored against its scene (``-`` and ``_`` alike: ``apt1-kitchen``
+is ``apt1_kitchen``), or else against the scene a folder of its path is named after.
 """
 
 from __future__ import annotations
@@ -27,7 +34,6 @@ import dataclasses
 import json
 import math
 import re
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -35,8 +41,10 @@ import numpy as np
 import torch
 
 from hgloc.atomic import atomic_write
+from hgloc.data.readers.pgt import POSE_SOURCES
 from hgloc.data.readers.posefile import CONVENTIONS, read_poses
 from hgloc.errors import DataError
+from hgloc.evaluation.truth import dataset_truth
 from hgloc.metrics import pose_errors
 from hgloc.options import option
 from hgloc.reporting.plots import recall_curves_plot
@@ -85,8 +93,9 @@ def read_estimates(path, convention: str = "world_to_cam") -> dict[str, tuple[li
     The file is any format :func:`hgloc.data.readers.posefile.read_poses` reads (``hgloc
     localize``'s text, CSV and JSON lines, ``hgloc eval``'s ``predictions.txt``), and the
     benchmark's lists ``name qw qx qy qz tx ty tz [f ...]``, of which the first eight columns
-    are read (the ninth is the focal length of the ground-truth files). ``convention`` is what a text file holds; JSON lines are always
-    camera-to-world (what ``hgloc localize`` writes).
+    are read (the ninth is the focal length of the ground-truth files). ``convention`` is
+    what a text file holds; JSON lines are always camera-to-world (what ``hgloc localize``
+    writes).
 
     Raises:
         DataError: the reader's errors (``file:line: what``), or two names of one frame.
@@ -109,29 +118,9 @@ def _read_any(path: Path, convention: str):
         raise DataError(f"{path}: cannot read: {err.strerror or err}") from None
     if head == "{":
         return read_poses(path, "cam_to_world", "jsonl")
-    columns = _columns(path)
-    if columns is None or columns <= 8:
-        return read_poses(path, convention)
     # The benchmark's ground-truth lists carry the focal length as a ninth column, and some
-    # published estimates (DSAC*) two more values; its evaluator reads the first eight. The
-    # copy of those eight lives in a private temporary folder, never beside the input.
-    lines = path.read_text(encoding="utf-8-sig").splitlines()
-    kept = [" ".join(line.split()[:8]) if len(line.split()) > 8 else line for line in lines]
-    with tempfile.TemporaryDirectory(prefix="hgloc-score-") as folder:
-        tmp = Path(folder) / path.name
-        tmp.write_text("\n".join(kept) + "\n")
-        try:
-            return read_poses(tmp, convention, "txt")
-        except DataError as err:
-            raise DataError(str(err).replace(str(tmp), str(path))) from None
-
-
-def _columns(path: Path) -> int | None:
-    for line in path.read_text(encoding="utf-8-sig", errors="replace").splitlines():
-        line = line.strip()
-        if line and not line.startswith("#"):
-            return len(line.split())
-    return None
+    # published estimates (DSAC*) two more values; its evaluator reads the first eight.
+    return read_poses(path, convention, extra_columns=True)
 
 
 def score_frames(estimates: dict, truth: dict, *, threshold: float = 5.0, units_cm: float = 100.0):
@@ -186,8 +175,14 @@ class ScoreConfig:
 
     truth: str = option(
         help="the ground truth: a pose file (<scene>_test.txt: the scene is the name before "
-        "'_'), or a folder of such files (each estimate <scene>_<method>.txt is scored "
-        "against its scene's file)"
+        "the last '_'); a folder of such files; a prepared dataset (a scene folder with "
+        "manifest.json, or the 'hgloc prepare' --out folder: its test split's poses of "
+        "--pose-source); a 7-Scenes scene folder or root (TestSplit.txt and pose.txt files: "
+        "the Kinect depth camera's poses, which hgloc trains on and eval's estimates.txt "
+        "holds; the RGB camera's with --pose-source dslam); or a 12-Scenes room, apartment or "
+        "root (its pose.txt files). With several scenes, each estimate is scored against the "
+        "scene its file name (<scene>_<method>.txt) or else one of its folders is named after "
+        "('-' and '_' alike)"
     )
     estimates: tuple[str, ...] = option(
         (), positional=True, nargs="+", metavar="ESTIMATES",
@@ -203,36 +198,78 @@ class ScoreConfig:
     truth_convention: str = option(
         "world_to_cam", choices=CONVENTIONS, help="what the truth files hold"
     )
+    pose_source: str | None = option(
+        None,
+        choices=POSE_SOURCES,
+        help="the pose set of a dataset --truth: of a prepared one, one of its manifest's "
+        "pose_sources (default: its first, what 'hgloc train' trains on by default); of a "
+        "7-Scenes folder, original (default: pose.txt, the depth camera) or dslam (pose.txt "
+        "moved to the RGB camera by the Kinect depth-to-RGB calibration, as the pGT dslam "
+        "files); a 12-Scenes folder has original only; not for pose files",
+    )
     threshold: float = option(5.0, help="pose-error recall threshold: N cm and N degrees")
     units_cm: float = option(100.0, help="centimetres per unit of the poses (metres: 100)")
     plot: str | None = option(None, help="write the cumulative pose-error curves to this PNG")
     json: str | None = option(None, help="write every number printed to this JSON file")
 
 
-def _scene_of(path: Path) -> str:
-    return path.stem.split("_", 1)[0]
+def _truth_scene(path: Path) -> str:
+    """The scene of a truth file ``<scene>_test.txt``: its name before the last ``_``
+    (``apt1_kitchen_test.txt``: ``apt1_kitchen``)."""
+    return path.stem.rsplit("_", 1)[0]
+
+
+def _same_scene(a: str, b: str) -> bool:
+    # The benchmark names 12-Scenes rooms apt1_kitchen, hgloc apt1-kitchen.
+    return a.replace("-", "_") == b.replace("-", "_")
+
+
+def _named_for(stem: str, scene: str) -> bool:
+    """Whether a file name ``stem`` is ``<scene>`` or ``<scene>_<method>``."""
+    return _same_scene(stem[: len(scene)], scene) and stem[len(scene) : len(scene) + 1] in ("", "_")
+
+
+def _match_scene(path: Path, scenes) -> str | None:
+    """The scene of estimate file ``path`` among ``scenes``: the longest one its name starts
+    with before a ``_`` (``<scene>_<method>.txt``), else the nearest folder of its path named
+    as one (``runs/x/chess/eval/estimates.txt``); ``-`` and ``_`` alike. None: no scene."""
+    for scene in sorted(scenes, key=len, reverse=True):
+        if _named_for(path.stem, scene):
+            return scene
+    for part in reversed(path.parent.resolve().parts):
+        for scene in scenes:
+            if _same_scene(part, scene):
+                return scene
+    return None
 
 
 def _method_of(path: Path, scene: str) -> str:
-    stem = path.stem
-    return (
-        stem[len(scene) + 1 :]
-        if stem.startswith(f"{scene}_") and len(stem) > len(scene) + 1
-        else stem
-    )
+    rest = path.stem[len(scene) + 1 :]
+    return rest if rest and _named_for(path.stem, scene) else path.stem
 
 
-def _truths(config: ScoreConfig) -> dict[str, dict]:
+def _truths(config: ScoreConfig) -> tuple[dict[str, dict], bool]:
+    """Return ``({scene: truth}, by_name)``: ``by_name`` when estimates pick their scene by
+    name (a folder of pose files, a dataset of several scenes), else every estimate is scored
+    against the one scene."""
     root = Path(config.truth)
-    if root.is_dir():
-        files = sorted(root.glob("*_test.txt"))
-        if not files:
-            raise DataError(f"{root}: no <scene>_test.txt ground-truth file in this folder")
-    elif root.is_file():
-        files = [root]
-    else:
-        raise DataError(f"{root}: ground truth not found (a pose file or a folder of them)")
-    return {_scene_of(f): read_estimates(f, config.truth_convention) for f in files}
+    files = sorted(root.glob("*_test.txt")) if root.is_dir() else [root] if root.is_file() else []
+    if files:
+        if config.pose_source is not None:
+            raise DataError(
+                f"{root}: --pose-source {config.pose_source} picks a pose set of a prepared "
+                "dataset or a 7-Scenes folder; a pose file holds one (pass that set's file)"
+            )
+        truths = {_truth_scene(f): read_estimates(f, config.truth_convention) for f in files}
+        return truths, root.is_dir()
+    found = dataset_truth(root, config.pose_source) if root.is_dir() else None
+    if found is None:
+        raise DataError(
+            f"{root}: ground truth not found (a pose file, a folder of <scene>_test.txt files, "
+            "a prepared dataset, a 7-Scenes scene or root, or a 12-Scenes room or root)"
+        )
+    truths = {scene: {normalise_name(k): v for k, v in t.items()} for scene, t in found.items()}
+    return truths, len(truths) > 1
 
 
 def score(config: ScoreConfig) -> list[dict]:
@@ -243,14 +280,15 @@ def score(config: ScoreConfig) -> list[dict]:
     """
     if not config.estimates:
         raise DataError("hgloc score needs at least one estimates file")
-    truths = _truths(config)
+    truths, by_name = _truths(config)
     rows = []
     for est in map(Path, config.estimates):
-        scene = next(iter(truths)) if Path(config.truth).is_file() else _scene_of(est)
-        if scene not in truths:
+        scene = _match_scene(est, truths) if by_name else next(iter(truths))
+        if scene is None:
             raise DataError(
-                f"{est}: no ground truth for scene {scene!r} in {config.truth} "
-                f"(have: {', '.join(sorted(truths))})"
+                f"{est}: no ground truth for scene {est.stem.split('_', 1)[0]!r} in "
+                f"{config.truth} (have: {', '.join(sorted(truths))}; name the file "
+                "<scene>_<method>.txt)"
             )
         numbers = score_frames(
             read_estimates(est, config.convention), truths[scene],

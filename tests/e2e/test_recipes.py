@@ -174,6 +174,23 @@ def test_beta_grid_chooses_on_validation_only(tmp_path):
     assert not [line for line in rerun.stdout.splitlines() if line.startswith("train ")]
 
 
+def test_table1_beta_grid_trains_both_models_with_the_beta_chosen_on_validation(tmp_path):
+    out = tmp_path / "t1"
+    _, proc = _smoke("table1", out, "--beta", "grid")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    scores = _val_scores(out)  # the grid, per scene, before Table 1's runs
+    assert sorted(scores) == [1.0, 5.0, 10.0]
+    choice = json.loads((out / "beta_choice.json").read_text())["smokeroom"]
+    assert choice["beta"] == min(scores, key=scores.get)
+    assert choice["validation"].startswith("last 15% of seq-01")
+    for variant in ("hourglass-pose", "hourglasssum-pose"):
+        run = out / "runs" / variant / "smokeroom"
+        assert json.loads((run / "config.json").read_text())["beta"] == choice["beta"]
+        assert json.loads((run / "eval" / "summary.json").read_text())["frames"] > 0
+    table = (out / "table1.md").read_text()
+    assert "| smokeroom |" in table and "No choice was made on the test split" in table
+
+
 def test_recipe_errors_are_one_line(tmp_path):
     cmd, proc = _smoke("table1", tmp_path / "big", "--crop-size", "64")
     assert proc.returncode == 1

@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+import csv
+import dataclasses
 import json
 import math
 
+import numpy as np
 import pytest
 import torch
 
+from hgloc.data.readers.sevenscenes.layout import COLOR_FROM_DEPTH
 from hgloc.errors import DataError
 from hgloc.evaluation.score import ScoreConfig, normalise_name, read_estimates, run_score, score
-from hgloc.geometry import invert_pose
+from hgloc.geometry import invert_pose, matrix_to_pose
+from tests.helpers import sevenscenes_pose_folder, tiny_checkpoint
 
 
 def _w2c_line(name, angle_deg, centre, focal=None):
@@ -140,3 +145,134 @@ def test_eval_estimates_txt_scores_as_its_own_truth(tmp_path):
                                truth_convention="cam_to_world"))  # fmt: skip
     assert row["missing"] == 0 and row["extra"] == 0
     assert row["median_translation_cm"] < 1e-6 and row["median_rotation_deg"] < 1e-4
+
+
+def _twelve_line(n, centre, *extra):
+    """A 12-Scenes benchmark line of frame ``n``: an unrotated camera at ``centre``."""
+    return " ".join([f"data/frame-{n:06d}.color.jpg", "1 0 0 0", *(f"{-c:g}" for c in centre),
+                     *map(str, extra)])  # fmt: skip
+
+
+def test_twelvescenes_truth_files_split_their_scene_at_the_last_underscore(tmp_path):
+    truth = tmp_path / "pgt"
+    truth.mkdir()
+    centres = [(0.0, 0.0, 0.0), (1.0, 0.0, 0.0)]
+    for scene in ("apt1_kitchen", "apt2_luke"):
+        (truth / f"{scene}_test.txt").write_text(
+            "".join(_twelve_line(n, c, 1167.8) + "\n" for n, c in enumerate(centres))
+        )
+    exact = "".join(_twelve_line(n, c) + "\n" for n, c in enumerate(centres))
+    hloc, ours = tmp_path / "apt1_kitchen_hloc.txt", tmp_path / "apt1-kitchen_hgloc.txt"
+    hloc.write_text(exact)
+    ours.write_text(exact.replace("data/frame-000001.color.jpg 1 0 0 0 -1 ", "data/frame-000001 "
+                                  "1 0 0 0 -1.02 "))  # fmt: skip
+    dsac = tmp_path / "apt2_luke_dsac_rgb.txt"  # DSAC*'s two extra values per line
+    dsac.write_text("".join(_twelve_line(n, c, 0.5, 7) + "\n" for n, c in enumerate(centres)))
+    rows = score(ScoreConfig(estimates=(str(hloc), str(ours), str(dsac)), truth=str(truth)))
+    assert [(r["scene"], r["method"]) for r in rows] == [
+        ("apt1_kitchen", "hloc"), ("apt1_kitchen", "hgloc"), ("apt2_luke", "dsac_rgb")
+    ]  # fmt: skip
+    assert all(r["frames"] == r["scored"] == 2 and not r["extra"] for r in rows)
+    assert rows[1]["median_translation_cm"] == pytest.approx(1.0)  # (0 + 2 cm) / 2
+    assert rows[0]["pose_error_recall"] == rows[2]["pose_error_recall"] == 1.0
+
+
+def _camera(centre, angle_deg=0.0):
+    """A 4x4 world_from_cam: rotated by ``angle_deg`` about z, at ``centre``."""
+    a = math.radians(angle_deg)
+    T = np.eye(4)
+    T[:2, :2] = [[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]
+    T[:3, 3] = centre
+    return T
+
+
+@pytest.fixture
+def sevenscenes(tmp_path):
+    """A 7-Scenes root of two scenes of pose files (chess: NAMES at CENTRES, fire: one frame)."""
+    root = tmp_path / "7scenes"
+    sevenscenes_pose_folder(root / "chess", {(3, i): _camera(c) for i, c in enumerate(CENTRES)})
+    sevenscenes_pose_folder(root / "fire", {(2, 0): _camera((0.5, 0.5, 0.5))})
+    return root
+
+
+def test_a_sevenscenes_root_truth_gives_the_known_errors_per_scene(sevenscenes, files, tmp_path):
+    _, est = files  # chess: exact, 3 cm off, 7 deg off, missing, and one extra frame
+    fire = tmp_path / "runs" / "fire" / "eval" / "estimates.txt"  # its folder names the scene
+    fire.parent.mkdir(parents=True)
+    fire.write_text(_w2c_line("seq-02/frame-000000.color.png", 0.0, (0.5, 0.5, 0.53)) + "\n")
+    rows = score(ScoreConfig(estimates=(str(est), str(fire)), truth=str(sevenscenes)))
+    by = {r["scene"]: r for r in rows}
+    assert (by["chess"]["method"], by["fire"]["method"]) == ("mine", "estimates")
+    chess = by["chess"]
+    assert (chess["frames"], chess["scored"], chess["missing"], chess["extra"]) == (4, 3, 1, 1)
+    assert chess["median_translation_cm"] == pytest.approx(1.5, abs=1e-4)
+    assert chess["median_rotation_deg"] == pytest.approx(3.5, abs=1e-4)
+    assert chess["recall"] == pytest.approx({"5cm_5deg": 0.5, "10cm_10deg": 0.75, "25cm_2deg": 0.5})
+    assert by["fire"]["median_translation_cm"] == pytest.approx(3.0, abs=1e-4)
+    # One scene of the root: every estimate is scored against it, whatever its name.
+    (row,) = score(ScoreConfig(estimates=(str(fire),), truth=str(sevenscenes / "chess")))
+    assert row["scene"] == "chess" and row["missing"] == 4 and row["extra"] == 1
+    with pytest.raises(DataError, match="no ground truth for scene 'office'"):
+        other = tmp_path / "office_x.txt"
+        other.write_text(est.read_text())
+        score(ScoreConfig(estimates=(str(other),), truth=str(sevenscenes)))
+
+
+def test_a_sevenscenes_folder_with_pose_source_dslam_is_the_rgb_camera(sevenscenes, tmp_path):
+    depth_from_color = np.linalg.inv(np.array(COLOR_FROM_DEPTH))
+    lines = []
+    for name, c in zip(NAMES, CENTRES):
+        q, t = invert_pose(*matrix_to_pose(torch.from_numpy(_camera(c) @ depth_from_color)))
+        lines.append(" ".join([name, *(f"{v:.12f}" for v in [*q.tolist(), *t.tolist()])]))
+    rgb = tmp_path / "chess_rgb.txt"
+    rgb.write_text("\n".join(lines) + "\n")
+    config = ScoreConfig(estimates=(str(rgb),), truth=str(sevenscenes / "chess"))
+    (dslam,) = score(dataclasses.replace(config, pose_source="dslam"))
+    assert dslam["median_translation_cm"] < 1e-6 and dslam["median_rotation_deg"] < 1e-4
+    (original,) = score(config)  # pose.txt: the depth camera, 2.56 cm and 0.67 deg away
+    assert original["median_translation_cm"] == pytest.approx(2.56, abs=0.01)
+    assert original["median_rotation_deg"] == pytest.approx(0.67, abs=0.01)
+    with pytest.raises(DataError, match="--pose-source sfm: a 7-Scenes folder gives"):
+        score(dataclasses.replace(config, pose_source="sfm"))
+
+
+def test_pose_source_is_refused_for_pose_files_and_a_folder_of_no_truth(files, tmp_path):
+    truth, est = files
+    with pytest.raises(DataError, match=r"chess_test.txt: --pose-source sfm picks a pose set"):
+        score(ScoreConfig(estimates=(str(est),), truth=str(truth), pose_source="sfm"))
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(DataError, match=r"empty: ground truth not found \(a pose file, a folder"):
+        score(ScoreConfig(estimates=(str(est),), truth=str(empty)))
+
+
+def test_an_eval_scored_against_its_dataset_gives_exactly_the_evals_errors(tiny_data, tmp_path,
+                                                                            capsys):  # fmt: skip
+    from hgloc.cli.main import main
+
+    data, scene = tiny_data
+    ckpt = tiny_checkpoint(tiny_data, tmp_path / "model.pt")
+    out = tmp_path / "eval"
+    assert main(["eval", "--checkpoint", str(ckpt), "--data", str(data), "--out", str(out),
+                 "--device", "cpu", "--progress", "off"]) == 0  # fmt: skip
+    summary = json.loads((out / "summary.json").read_text())
+    with open(out / "errors.csv") as f:
+        errors = sorted(max(100 * float(r["translation_error_m"]), float(r["rotation_error_deg"]))
+                        for r in csv.DictReader(f))  # fmt: skip
+    raw = data.parent / "raw"  # the 7-Scenes folder it was prepared from
+    for truth in (data, data / scene, raw, raw / scene):
+        (row,) = score(ScoreConfig(estimates=(str(out / "estimates.txt"),), truth=str(truth)))
+        assert row["scene"] == scene, truth
+        assert row["frames"] == row["scored"] == summary["frames"] and not row["extra"]
+        assert row["median_translation_cm"] == pytest.approx(
+            100 * summary["median_translation_m"], abs=1e-3)  # fmt: skip
+        assert row["median_rotation_deg"] == pytest.approx(summary["median_rotation_deg"],
+                                                           abs=1e-3)  # fmt: skip
+        np.testing.assert_allclose(sorted(row["pose_errors"]), errors, atol=1e-3)
+    capsys.readouterr()
+    assert main(["score", "--truth", str(data), str(out / "estimates.txt")]) == 0
+    assert f"| estimates | {scene} | {summary['frames']} | {summary['frames']} | 0 | 0 |" in (
+        capsys.readouterr().out)  # fmt: skip
+    assert main(["score", "--truth", str(data), "--pose-source", "sfm",
+                 str(out / "estimates.txt")]) == 1  # fmt: skip
+    assert "manifest.json: no pose set 'sfm'" in capsys.readouterr().err

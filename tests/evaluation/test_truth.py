@@ -1,4 +1,5 @@
-"""hgloc eval --truth: the trained-on pose set, the check of the sets asked for, the block."""
+"""hgloc eval --truth (the trained-on pose set, the check of the sets asked for, the block) and
+the dataset truths of hgloc score --truth DIR (7-Scenes, 12-Scenes, prepared scenes)."""
 
 from __future__ import annotations
 
@@ -8,10 +9,14 @@ import numpy as np
 import pytest
 import torch
 
+from hgloc.data.readers.sevenscenes.layout import COLOR_FROM_DEPTH, format_pose, parse_pose
+from hgloc.data.shards import ShardDataset
 from hgloc.errors import DataError
 from hgloc.evaluation import truth
 from hgloc.evaluation.truth import check_truth, trained_source, truth_summary
+from hgloc.geometry import matrix_to_pose
 from hgloc.metrics import pose_errors, summarize
+from tests.helpers import random_poses, sevenscenes_pose_folder, twelvescenes_pose_folder
 
 SEQ, FRAME = np.array([3, 3, 4]), np.array([0, 1, 0])
 Q_TRUE = torch.tensor([[1.0, 0, 0, 0]] * 3)
@@ -135,3 +140,90 @@ def test_truth_summary_refuses_a_set_of_other_frames(shards, source):
     with pytest.raises(DataError) as err:
         truth_summary(ds, ["original", source], _pred())
     assert str(err.value) == f"{Path('/d/room')}: pose set {source!r} lists other frames"
+
+
+# -- dataset_truth: hgloc score --truth DIR -----------------------------------------------------
+
+
+def _expected(T) -> tuple[list, list]:
+    """``(q, t)`` camera-to-world of the matrix as a pose file stores it (``%.7e``)."""
+
+    q, t = matrix_to_pose(torch.from_numpy(parse_pose(format_pose(T))))
+    return q.tolist(), t.tolist()
+
+
+def _assert_poses(got: dict, want: dict, atol: float = 1e-9) -> None:
+    assert sorted(got) == sorted(want)
+    for name, (q, t) in want.items():
+        np.testing.assert_allclose(got[name][0], q, atol=atol, err_msg=name)
+        np.testing.assert_allclose(got[name][1], t, atol=atol, err_msg=name)
+
+
+def test_a_sevenscenes_root_gives_each_scenes_test_poses_of_the_depth_camera(tmp_path):
+    poses = {"chess": dict(zip([(3, 0), (3, 1), (4, 0)], random_poses(3, seed=1))),
+             "fire": dict(zip([(2, 7)], random_poses(1, seed=2)))}  # fmt: skip
+    for scene, table in poses.items():
+        sevenscenes_pose_folder(tmp_path / scene, table)
+    got = truth.dataset_truth(tmp_path)
+    assert list(got) == ["chess", "fire"]
+    for scene, table in poses.items():
+        want = {f"seq-{s:02d}/frame-{f:06d}.color.png": _expected(T) for (s, f), T in table.items()}
+        _assert_poses(got[scene], want)
+    # One scene folder alone gives that scene.
+    assert list(truth.dataset_truth(tmp_path / "fire")) == ["fire"]
+
+
+def test_a_sevenscenes_folders_dslam_poses_are_the_rgb_cameras(tmp_path):
+
+    table = dict(zip([(3, 0), (3, 1)], random_poses(2, seed=3)))
+    scene = sevenscenes_pose_folder(tmp_path / "chess", table)
+    got = truth.dataset_truth(scene, "dslam")["chess"]
+    depth_from_color = np.linalg.inv(np.array(COLOR_FROM_DEPTH))
+    for (s, f), T in table.items():
+        q, t = matrix_to_pose(torch.from_numpy(T @ depth_from_color))
+        name = f"seq-{s:02d}/frame-{f:06d}.color.png"
+        np.testing.assert_allclose(got[name][0], q.tolist(), atol=1e-6)
+        np.testing.assert_allclose(got[name][1], t.tolist(), atol=1e-6)
+        # The RGB camera sits ~2.56 cm from the depth camera.
+        assert np.linalg.norm(np.subtract(got[name][1], T[:3, 3])) == pytest.approx(
+            0.0256, abs=2e-4
+        )
+    with pytest.raises(DataError) as err:
+        truth.dataset_truth(scene, "sfm")
+    assert str(err.value).startswith(f"{scene}: --pose-source sfm: a 7-Scenes folder gives "
+                                     "original and dslam poses")  # fmt: skip
+
+
+def test_a_twelvescenes_room_leaves_out_its_frames_without_a_pose(tmp_path):
+
+    mats = list(random_poses(5, seed=4))
+    mats[1] = None  # an INF pose in the test split
+    room = twelvescenes_pose_folder(tmp_path / "apt1" / "kitchen", mats, test_frames=3)
+    got = truth.dataset_truth(tmp_path)
+    assert list(got) == ["apt1-kitchen"]
+    want = {f"data/frame-{n:06d}.color.jpg": _expected(mats[n]) for n in (0, 2)}
+    _assert_poses(got["apt1-kitchen"], want)
+    assert list(truth.dataset_truth(room)) == ["apt1-kitchen"]
+    with pytest.raises(DataError, match="a 12-Scenes folder gives original poses"):
+        truth.dataset_truth(room, "dslam")
+
+
+def test_a_prepared_dataset_gives_its_shards_test_poses_by_eval_names(tiny_data):
+
+    data, scene = tiny_data
+    ds = ShardDataset(data, scene, "test")
+    (seq, frame), (q, t) = ds.frame_ids(), ds.poses()
+    want = {f"seq-{s:02d}/frame-{f:06d}.color.png": (qi, ti)
+            for s, f, qi, ti in zip(seq, frame, q.tolist(), t.tolist())}  # fmt: skip
+    for path in (data, data / scene):  # the prepare output folder, or one scene of it
+        got = truth.dataset_truth(path)
+        assert list(got) == [scene]
+        _assert_poses(got[scene], want, atol=0)
+    assert truth.dataset_truth(data, "original").keys() == {scene}
+    with pytest.raises(DataError, match=r"manifest.json: no pose set 'sfm' \(has: original"):
+        truth.dataset_truth(data, "sfm")
+
+
+def test_a_folder_that_is_no_dataset_gives_none(tmp_path):
+    (tmp_path / "notes.txt").write_text("hello\n")
+    assert truth.dataset_truth(tmp_path) is None

@@ -216,19 +216,19 @@ def _parse_jsonl(where: str, line: str) -> tuple[str, list[float]]:
 
 
 def read_poses(
-    path, convention: str = "cam_to_world", format: str = "auto"
+    path, convention: str = "cam_to_world", format: str = "auto", *, extra_columns: bool = False
 ) -> tuple[list[str], torch.Tensor, torch.Tensor]:
     """Return ``(names, q (N, 4), t (N, 3))`` of a pose file, always camera-to-world.
 
     :func:`read_pose_table` without the line numbers; the arguments, checks and errors are
     the same.
     """
-    names, q, t, _ = read_pose_table(path, convention, format)
+    names, q, t, _ = read_pose_table(path, convention, format, extra_columns=extra_columns)
     return names, q, t
 
 
 def read_pose_table(
-    path, convention: str = "cam_to_world", format: str = "auto"
+    path, convention: str = "cam_to_world", format: str = "auto", *, extra_columns: bool = False
 ) -> tuple[list[str], torch.Tensor, torch.Tensor, list[int]]:
     """Return ``(names, q (N, 4), t (N, 3), lines)`` of a pose file, always camera-to-world.
 
@@ -240,6 +240,10 @@ def read_pose_table(
             hloc / visuallocalization.net file); the latter is inverted on reading.
         format: ``txt``, ``csv``, ``jsonl``, or ``auto``: ``jsonl`` when the first content
             line starts with ``{``, ``csv`` when it is the CSV header, else ``txt``.
+        extra_columns: accept ``txt`` and ``csv`` rows of more than 8 columns and read their
+            first 8 (the visual-localization benchmark's lists carry the focal length as a
+            ninth, some published estimates more values; its evaluator reads the first
+            eight). False (the default): a row of other than 8 columns is an error.
 
     Returns:
         Names in file order, float64 unit quaternions wxyz with ``w >= 0`` and translations
@@ -277,11 +281,11 @@ def read_pose_table(
             fields = next(csv.reader([line])) if format == "csv" else line.split()
             if format == "csv":
                 fields = [f.strip() for f in fields]
-            if len(fields) != 8:
-                raise DataError(
-                    f"{where}: expected 8 columns (name qw qx qy qz tx ty tz), got {len(fields)}"
-                )
-            name, vals = fields[0], parse_numbers(fields[1:], where, CSV_HEADER[1:])
+            if len(fields) != 8 and not (extra_columns and len(fields) > 8):
+                wanted = "at least 8" if extra_columns else "8"
+                raise DataError(f"{where}: expected {wanted} columns (name qw qx qy qz tx ty "
+                                f"tz), got {len(fields)}")  # fmt: skip
+            name, vals = fields[0], parse_numbers(fields[1:8], where, CSV_HEADER[1:])
         norm = math.sqrt(sum(v * v for v in vals[:4]))
         if abs(norm - 1) > UNIT_TOLERANCE:
             raise DataError(

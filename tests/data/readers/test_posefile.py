@@ -165,3 +165,24 @@ def test_negative_w_is_canonicalised(tmp_path):
     path = tmp_path / "p.txt"
     write_poses(path, [{"image": "a.png", "q": [-1.0, 0, 0, 0], "t": [0, 0, 0]}])
     assert path.read_text().split()[1] == "1.0"
+
+
+def test_extra_columns_reads_the_first_eight_and_is_off_by_default(tmp_path):
+    # The benchmark's truth lists carry the focal length as a ninth column, DSAC*'s
+    # estimates two more values; their evaluator reads the first eight.
+    plain, wide = tmp_path / "plain.txt", tmp_path / "wide.txt"
+    plain.write_text("a.png 0 1 0 0 1 2 3\nb.png 1 0 0 0 4 5 6\n")
+    wide.write_text("a.png 0 1 0 0 1 2 3 525.0\nb.png 1 0 0 0 4 5 6 0.5 7\n")
+    with pytest.raises(DataError, match=r"wide\.txt:1: expected 8 columns .*, got 9"):
+        read_poses(wide)
+    for convention in ("cam_to_world", "world_to_cam"):
+        names, q, t = read_poses(wide, convention, extra_columns=True)
+        want = read_poses(plain, convention)
+        assert names == want[0] and torch.equal(q, want[1]) and torch.equal(t, want[2])
+    csv_path = tmp_path / "wide.csv"
+    csv_path.write_text("image,qw,qx,qy,qz,tx,ty,tz\na.png,1,0,0,0,1,2,3,525\n")
+    assert read_poses(csv_path, extra_columns=True)[2].tolist() == [[1.0, 2.0, 3.0]]
+    short = tmp_path / "short.txt"
+    short.write_text("a.png 1 0 0 0 1 2\n")
+    with pytest.raises(DataError, match=r"short\.txt:1: expected at least 8 columns .*, got 7"):
+        read_poses(short, extra_columns=True)
