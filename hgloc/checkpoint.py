@@ -72,13 +72,14 @@ def data_fingerprint(manifest: Mapping) -> str:
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def data_description(manifest: Mapping) -> dict:
+def data_description(manifest: Mapping, pose_source: str | None = None) -> dict:
     """Return the :data:`DATA_KEYS` a run's checkpoints record, from its scene's manifest.
 
     ``source_image_size``: ``[H, W]`` of the camera images before ``prepare`` rescaled them
     (None when the manifest does not say); ``shard_image_size``: ``[h, w]`` as stored;
-    ``units`` (``"m"`` unless the manifest says otherwise); ``pose_source`` (``"original"``
-    unless the manifest says otherwise); ``intrinsics`` (the manifest's, else None);
+    ``units`` (``"m"`` unless the manifest says otherwise); ``pose_source`` (the pose set
+    trained on, ``pose_source`` as :class:`~hgloc.data.shards.ShardDataset` resolved it, else
+    ``"original"``); ``intrinsics`` (the manifest's, else None);
     ``dataset``; ``data_fingerprint`` (:func:`data_fingerprint`).
     """
     size = manifest.get("source_image_size")
@@ -86,7 +87,7 @@ def data_description(manifest: Mapping) -> dict:
         "source_image_size": [int(v) for v in size] if size else None,
         "shard_image_size": [int(v) for v in manifest.get("image_size", [])],
         "units": manifest.get("units", "m"),
-        "pose_source": manifest.get("pose_source", "original"),
+        "pose_source": pose_source or "original",
         "intrinsics": manifest.get("intrinsics"),
         "dataset": manifest.get("dataset", "7scenes"),
         "data_fingerprint": data_fingerprint(manifest),

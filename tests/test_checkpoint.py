@@ -300,9 +300,10 @@ def test_data_description_records_what_the_commands_need():
     assert (described["units"], described["pose_source"]) == ("m", "original")
     assert described["intrinsics"] is None and described["dataset"] == "7scenes"
     K = {"fx": 585.0, "fy": 585.0, "cx": 320.0, "cy": 240.0}
-    other = {**_manifest(), "pose_source": "sfm", "intrinsics": K, "units": "model units"}
+    other = {**_manifest(), "pose_sources": ["original", "sfm"], "intrinsics": K,
+             "units": "model units"}  # fmt: skip
     other.pop("source_image_size")  # a manifest of an older prepare
-    described = data_description(other)
+    described = data_description(other, "sfm")  # the set trained on, not the manifest's first
     assert (described["pose_source"], described["intrinsics"]) == ("sfm", K)
     assert described["units"] == "model units" and described["source_image_size"] is None
 

@@ -147,14 +147,23 @@ def read_position(
     """Return this rank's mid-epoch position stored in ``last.pt`` (None at an epoch end).
 
     ``data``: this run's :func:`hgloc.checkpoint.data_description`, whose fingerprint must be
-    the stopped run's (a ``last.pt`` without one is not checked for it).
+    the stopped run's (a ``last.pt`` without one is not checked for it), and whose pose set
+    must be the one the run trained on (checked at any resume, mid-epoch or not).
 
     Raises:
         CheckpointError: the position cannot be continued exactly with this configuration
-            (naming every setting that differs: processes, batch size, seed, scene, data).
+            (naming every setting that differs: processes, batch size, seed, scene, data), or
+            the run trained on another pose set.
     """
     # mmap: only the small position is read; the weights were loaded already.
     ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    trained, now = (
+        (ckpt.get("train_config") or {}).get("pose_source"),
+        (data or {}).get("pose_source"),
+    )
+    if trained and now and trained != now:  # any resume, at an epoch end too
+        raise CheckpointError(f"--resume: {path} was trained on the {trained} poses, not the {now} "
+                              "ones (--pose-source)")  # fmt: skip
     pos = ckpt.get("position")
     if pos is None:
         return None

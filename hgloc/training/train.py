@@ -291,7 +291,8 @@ def _train(config: TrainConfig, d: DistInfo, stop: signals.StopSignals) -> Path:
     model, loss_fn, opt, sched = build_training(config, device)
     mean, std, side = list(full_train.mean), list(full_train.std), min(full_train.image_size)
     stats = {"mean": mean, "std": std, "image_size": side}
-    described = data_description(full_train.manifest)  # what every checkpoint records of it
+    # What every checkpoint records of the data, with the pose set trained on.
+    described = data_description(full_train.manifest, full_train.pose_source)
     augment = TrainAugment(
         tuple(config.crop_size), full_train.mean, full_train.std, jitter=config.jitter
     ).to(device)

@@ -130,3 +130,12 @@ def test_read_position_refuses_another_setup(tmp_path, change, words):
     with pytest.raises(CheckpointError, match=rf"--resume: .*last.pt stopped in the middle of "
                        rf"epoch 2 \(step 3/10\) of {words}"):  # fmt: skip
         read_position(path, config, DistInfo())
+
+
+def test_read_position_refuses_another_pose_set_at_any_resume(tmp_path):
+    path = tmp_path / "last.pt"
+    torch.save({"epoch": 3, "train_config": {"pose_source": "sfm"}}, path)  # an epoch end
+    with pytest.raises(CheckpointError, match=r"last.pt was trained on the sfm poses, not the "
+                       r"original ones \(--pose-source\)"):  # fmt: skip
+        read_position(path, cfg(), DistInfo(), {"pose_source": "original"})
+    assert read_position(path, cfg(), DistInfo(), {"pose_source": "sfm"}) is None
