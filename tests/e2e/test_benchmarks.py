@@ -18,6 +18,8 @@ def test_gpu_check_dry_run(tmp_path):
         "adam fused",
     ]
     assert saved["end_to_end"]["precision"] == "fp32" and saved["end_to_end"]["eval_frames"] == 6
+    assert len(saved["end_to_end"]["novel_views_images_per_s_by_epoch"]) == 2
+    assert saved["warp_view"][0]["case"].startswith("warp_view 4x3x64x85 on cpu")
     budget = saved["table1_budget"]
     assert budget["note"].startswith("NOTE: measured at batch 8, crop 32")
     before, after = budget["projection"][0], budget["projection"][-1]
