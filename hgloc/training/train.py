@@ -69,7 +69,10 @@ def train(config: TrainConfig) -> Path:
     """Train one model on one scene; return the run folder.
 
     Raises:
-        HglocError: bad configuration, missing data, an existing run folder without
+        ValueError: a bad setting found before any data is read (an argument error: ``hgloc
+            train`` exits 2): ``--beta``, ``--batch-size``, ``--resume`` with
+            ``--overwrite``, ``--novel-views``/``--view-*`` out of range...
+        HglocError: a configuration the data rejects, missing data, an existing run folder without
             ``resume``/``overwrite``, or a ``--resume`` without a usable ``last.pt``.
         DivergenceError: a non-finite loss or gradient; no checkpoint holds those weights.
         Preempted: SIGTERM or SIGINT stopped the run after the current step; ``last.pt``
@@ -88,23 +91,24 @@ def train(config: TrainConfig) -> Path:
 
 def _check_config(config: TrainConfig, world: int) -> None:
     """Every check that needs no data, before the run folder is touched."""
-    config.check_options()  # argument errors: ValueError, exit code 2
+    # Argument errors, found before any data is read: ValueError, exit code 2.
+    config.check_options()
     if config.batch_size < 1 or config.batch_size % world:
-        raise HglocError(
+        raise ValueError(
             f"--batch-size {config.batch_size} must be a positive multiple of the "
             f"number of processes ({world}): it is the global batch, split across ranks"
         )
     if config.batch_size // world < 2:
-        raise HglocError(
+        raise ValueError(
             f"--batch-size {config.batch_size} gives {config.batch_size // world} frame(s) per "
             "process: BatchNorm needs at least 2"
         )
     if config.loss not in LOSSES:
-        raise HglocError(f"unknown loss {config.loss!r}: expected {', '.join(LOSSES)}")
+        raise ValueError(f"unknown loss {config.loss!r}: expected {', '.join(LOSSES)}")
     if not config.resolved_beta() > 0:
-        raise HglocError(f"--beta must be positive, got {config.beta}")
+        raise ValueError(f"--beta must be positive, got {config.beta}")
     if config.resume and config.overwrite:
-        raise HglocError(
+        raise ValueError(
             "--resume and --overwrite exclude each other: continue a run, or replace it"
         )
     parse_val(config.val)
@@ -113,13 +117,13 @@ def _check_config(config: TrainConfig, world: int) -> None:
 def _check_views(config: TrainConfig) -> None:
     """Reject bad ``--novel-views``/``--view-*`` values before any work."""
     if not 0 <= config.novel_views <= 1:
-        raise HglocError(f"--novel-views must be a fraction in [0, 1], got {config.novel_views}")
+        raise ValueError(f"--novel-views must be a fraction in [0, 1], got {config.novel_views}")
     if not (config.view_shift >= 0 and config.view_rot >= 0):
-        raise HglocError(
+        raise ValueError(
             f"--view-shift ({config.view_shift}) and --view-rot ({config.view_rot}) must be >= 0"
         )
     if not 0 <= config.view_min_valid <= 1:
-        raise HglocError(f"--view-min-valid must be in [0, 1], got {config.view_min_valid}")
+        raise ValueError(f"--view-min-valid must be in [0, 1], got {config.view_min_valid}")
 
 
 def _novel_views(config: TrainConfig, full_train: ShardDataset) -> NovelViews | None:

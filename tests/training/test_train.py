@@ -62,12 +62,12 @@ def test_bad_settings_are_clear_errors(tiny_data, tmp_path, capsys):
     data, scene = tiny_data
     base = ["train", "--data", str(data), "--scene", scene, "--out", str(tmp_path / "x"), "--encoder-weights",
             "none", "--head", "spp", "--workers", "0", "--no-progress"]  # fmt: skip
-    for extra, message in [
-        (["--crop-size", "64"], "larger than the prepared images"),
-        (["--crop-size", "32", "--batch-size", "1"], "BatchNorm needs at least 2"),
-        (["--crop-size", "32", "--beta", "0"], "--beta must be positive"),
+    for extra, message, code in [
+        (["--crop-size", "64"], "larger than the prepared images", 1),  # found in the data
+        (["--crop-size", "32", "--batch-size", "1"], "BatchNorm needs at least 2", 2),
+        (["--crop-size", "32", "--beta", "0"], "--beta must be positive", 2),
     ]:
-        assert main([*base, *extra]) == 1
+        assert main([*base, *extra]) == code
         assert message in capsys.readouterr().err
     assert not (tmp_path / "x" / "config.json").exists()
 
@@ -99,7 +99,7 @@ def test_existing_run_needs_resume_or_overwrite(tiny_data, tmp_path, capsys):
     assert (run / "last.pt").read_bytes() == before
     assert main(_cli(data, scene, run, "--epochs", "1", "--overwrite", "--seed", "5")) == 0
     assert json.loads((run / "config.json").read_text())["seed"] == 5
-    assert main(_cli(data, scene, run, "--resume", "--overwrite")) == 1
+    assert main(_cli(data, scene, run, "--resume", "--overwrite")) == 2  # a usage error
     assert "exclude each other" in capsys.readouterr().err
 
 
