@@ -12,7 +12,7 @@ and the original frame kept. Invalid pixels take the scene mean, so that they no
 The camera comes from the manifest's ``depth`` block (``hgloc prepare --depth``,
 :func:`depth_camera`): the colour intrinsics at the stored size, and ``label_from_color``
 for the dataset's own poses (7-Scenes: the depth camera's, ``inv(COLOR_FROM_DEPTH)``;
-``hgloc synth``: the identity). The pGT pose sets (``--pose-source sfm|dslam``) are
+12-Scenes and ``hgloc synth``: the identity). The pGT pose sets (``--pose-source sfm|dslam``) are
 colour-camera poses: identity.
 """
 

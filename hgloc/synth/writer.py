@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from hgloc.data.readers import cambridge
+from hgloc.data.readers.access import SYNTH_MARKER, SYNTH_ZIP_COMMENT
 from hgloc.data.readers.colmap import require_pycolmap, write_model
 from hgloc.data.readers.posefile import write_poses
 from hgloc.data.readers.sevenscenes.layout import (
@@ -68,10 +69,12 @@ POSES_FILE = "poses.txt"
 MODEL_DIR = "sparse/0"
 #: How groups of files are stored: a folder, one flat archive, or 7-Scenes' nested archives.
 CONTAINERS = ("folder", "zip", "nested-zip")
-#: The file in every folder :func:`write_tree` writes: a synthetic scene, and what it holds.
-MARKER = ".hgloc-synth.json"
+#: The file in every folder :func:`write_tree` writes: a synthetic scene, and what it holds
+#: (defined in the data layer, which detects synthetic scenes:
+#: :func:`hgloc.data.readers.access.is_synthetic`).
+MARKER = SYNTH_MARKER
 #: The comment of every archive :func:`write_tree` writes.
-ZIP_COMMENT = b"hgloc synth: a synthetic scene"
+ZIP_COMMENT = SYNTH_ZIP_COMMENT
 
 # A fixed timestamp keeps archives byte-identical between runs.
 _ZIP_DATE = (2017, 10, 22, 0, 0, 0)

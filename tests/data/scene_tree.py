@@ -1,10 +1,12 @@
 """Builders of small 7-Scenes trees, in both layouts (folders and official zips), written by
-the package's scene writer (:mod:`hgloc.synth.writer`)."""
+the package's scene writer (:mod:`hgloc.synth.writer`) and then :func:`unmark`-ed: they stand
+for real downloads (``prepare --depth`` takes the Kinect's depth camera for them)."""
 
 from __future__ import annotations
 
 import io
 import json
+import zipfile
 from pathlib import Path
 
 import h5py
@@ -12,7 +14,7 @@ import numpy as np
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
-from hgloc.synth.writer import Frame, group_files, layout_groups, write_tree
+from hgloc.synth.writer import MARKER, Frame, group_files, layout_groups, write_tree
 
 #: sequence -> frame numbers; seq 2 does not start at 0.
 FRAMES = {1: [0, 1, 2, 3], 2: [5, 6, 7], 3: [0, 1, 2]}
@@ -59,15 +61,27 @@ def scene_files(seed: int = 0, size=SIZE, frames=FRAMES, splits=SPLITS) -> tuple
     return files, poses
 
 
+def unmark(path: Path) -> Path:
+    """Remove what marks a tree :func:`~hgloc.synth.writer.write_tree` wrote as synthetic (a
+    folder's :data:`~hgloc.synth.writer.MARKER`, an archive's comment): a real download."""
+    if path.is_dir():
+        (path / MARKER).unlink()
+    else:
+        with zipfile.ZipFile(path, "a") as z:
+            z.comment = b""
+    return path
+
+
 def write_folder(root: Path, name: str, files: dict) -> Path:
     """Write ``files`` as the extracted folder ``root/name`` (through the package's writer)."""
-    return write_tree(root / name, group_files(files), "folder")
+    return unmark(write_tree(root / name, group_files(files), "folder"))
 
 
 def write_zip(root: Path, name: str, files: dict, deflate_seqs=(3,)) -> Path:
     """Write the official layout: name.zip holding name/*Split.txt and name/seq-XX.zip."""
     deflate = [f"seq-{s:02d}" for s in deflate_seqs]
-    return write_tree(root / f"{name}.zip", group_files(files), "nested-zip", deflate=deflate)
+    tree = write_tree(root / f"{name}.zip", group_files(files), "nested-zip", deflate=deflate)
+    return unmark(tree)
 
 
 def read_manifest(folder: Path) -> dict:

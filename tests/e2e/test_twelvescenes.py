@@ -1,4 +1,5 @@
-"""12-Scenes end to end through the command line: synth -> prepare -> train -> eval -> score."""
+"""12-Scenes end to end through the command line: synth -> prepare -> train -> eval -> score,
+and prepare --depth -> train --novel-views."""
 
 from __future__ import annotations
 
@@ -8,8 +9,10 @@ import pytest
 import torch
 
 from hgloc.cli.main import main
+from hgloc.data.prepare.depth import scale_intrinsics
 from hgloc.data.readers.sevenscenes.layout import parse_pose
 from hgloc.geometry import matrix_to_pose
+from hgloc.synth import synth_scene
 from tests.helpers import train_cli
 
 SCENE = "apt1-kitchen"
@@ -57,3 +60,30 @@ def test_twelvescenes_prepare_train_eval_score(tmp_path, capsys):
     (row,) = json.loads(report.read_text())["rows"]
     assert row["frames"] == row["scored"] == 3 and row["missing"] == 0 and row["extra"] == 0
     assert "| estimates |" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_synthetic_room_depth_and_novel_views(tmp_path, capsys):
+    """prepare --depth of a `synth --layout 12scenes` room takes the renderer's camera (its
+    marker says synth) without --depth-camera, and trains with novel views; --depth-camera
+    kinect is refused naming the room."""
+    raw, data = tmp_path / "raw", tmp_path / "data"
+    synth_scene(raw, scene=SCENE, layout="12scenes", train_seqs=(1, 2), test_seqs=(3,),
+                frames=6, image_size=(48, 64), progress=False)  # fmt: skip
+    prepare = ["prepare", "--root", str(raw), "--workers", "0", "--image-size", "32",
+               "--depth", "--no-progress"]  # fmt: skip
+    capsys.readouterr()
+    assert main([*prepare, "--out", str(tmp_path / "x"), "--depth-camera", "kinect"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith(f"hgloc prepare: error: scene '{SCENE}': --depth-camera kinect is ")
+    assert str(raw / "apt1" / "kitchen" / "info.txt") in err
+    assert main([*prepare, "--out", str(data)]) == 0
+    manifest = json.loads((data / SCENE / "manifest.json").read_text())
+    block, color = manifest["depth"], manifest["source"]["intrinsics"]["color"]
+    assert block["camera"] == "synth" and block["image_size"] == manifest["image_size"] == [32, 42]
+    # The renderer's camera is the one info.txt gives, at the stored size.
+    assert block["intrinsics"] == pytest.approx(scale_intrinsics(color, (48, 64), (32, 42)))
+    run = tmp_path / "run"
+    assert main(train_cli(data, SCENE, run, "--epochs", "1", "--novel-views", "0.5")) == 0
+    assert json.loads((run / "config.json").read_text())["novel_views"] == 0.5
+    assert (run / "final.pt").is_file()

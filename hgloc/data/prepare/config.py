@@ -25,9 +25,9 @@ __all__ = [
 #: ``--compression`` values (HDF5 filters of the image and depth datasets).
 COMPRESSIONS = ("none", "lzf", "gzip")
 #: ``--depth-camera`` values: the Kinect's own depth camera (7-Scenes: registered to the
-#: colour camera), or one camera for depth and colour (``hgloc synth``'s scenes); see
-#: :mod:`hgloc.data.prepare.depth`.
-DEPTH_CAMERAS = ("kinect", "synth")
+#: colour camera), one camera for depth and colour (``hgloc synth``'s scenes), or the
+#: cameras of a 12-Scenes room's ``info.txt``; see :mod:`hgloc.data.prepare.depth`.
+DEPTH_CAMERAS = ("kinect", "synth", "12scenes")
 #: ``--on-error`` values: stop at the first bad frame, or leave it out and list it.
 ON_ERROR = ("fail", "skip")
 #: Largest ``image_size`` (stored smaller side, pixels); the stored longer side may be at
@@ -107,14 +107,15 @@ class PrepareConfig:
     depth: bool = option(
         False,
         help="also store depth maps (uint16 mm, 0 = none) registered to the colour camera at "
-        "the stored size (7-Scenes only; docs/data-format.md)",
+        "the stored size (7-Scenes and 12-Scenes; docs/data-format.md)",
     )
     depth_camera: str | None = option(
         None,
         choices=DEPTH_CAMERAS,
         help="with --depth: the camera of the depth maps: kinect (7-Scenes' own depth camera, "
-        "registered to the colour camera; the default) or synth (hgloc synth: one camera for "
-        "both)",
+        "registered to the colour camera), synth (hgloc synth: one camera for both) or "
+        "12scenes (the room's info.txt); default: per scene, synth for a scene hgloc synth "
+        "wrote, else 12scenes for 12-Scenes and kinect for 7-Scenes",
     )
     image_size: int = option(
         IMAGE_SIZE, help=f"smaller side of the stored images in pixels (the paper: {IMAGE_SIZE})"

@@ -4,22 +4,33 @@
 measurement) *in the colour camera* at the shard resolution, and the manifest's ``depth``
 block holds that camera's intrinsics at the shard resolution (:func:`manifest_block`).
 
-Two depth cameras (``--depth-camera``, :data:`DEPTH_CAMERAS`):
+Three depth cameras (``--depth-camera``, :data:`DEPTH_CAMERAS`); without the option each
+scene gets its own (:func:`hgloc.data.prepare.pipeline.prepare`): ``synth`` for a scene
+``hgloc synth`` wrote (:func:`~hgloc.data.readers.access.is_synthetic`: its marker file or
+archive comment), else ``12scenes`` for a 12-Scenes room and ``kinect`` for a 7-Scenes scene.
 
-- ``kinect`` (7-Scenes, the default): the raw depth maps are the Kinect depth camera's
+- ``kinect`` (7-Scenes): the raw depth maps are the Kinect depth camera's
   (:data:`~hgloc.data.readers.sevenscenes.layout.DEPTH_INTRINSICS`), not registered to the
   colour image (:data:`~hgloc.data.readers.sevenscenes.layout.COLOR_INTRINSICS`,
   :data:`~hgloc.data.readers.sevenscenes.layout.COLOR_FROM_DEPTH`); the 7-Scenes poses are
   the depth camera's, so ``label_from_color = inv(COLOR_FROM_DEPTH)``.
-- ``synth`` (``hgloc synth``): depth and colour share one camera, the renderer's (the
-  Kinect's ``fx = fy = 585`` at 640x480, scaled to the image size); ``label_from_color`` is
-  the identity.
+- ``12scenes`` (12-Scenes): the room's ``info.txt`` (the scene's ``intrinsics``,
+  :func:`~hgloc.data.readers.twelvescenes.layout.parse_info`): the depth intrinsics at the
+  depth size it gives (640x480 in the real data), the colour ones at the colour size
+  (1296x968), each scaled to the real size of its map; ``color_from_depth`` from its
+  extrinsics (:func:`~hgloc.data.readers.twelvescenes.layout.color_from_depth`: the
+  identity; any other is refused, its convention being undocumented). The poses are taken
+  as the colour camera's: ``label_from_color`` is the identity.
+- ``synth`` (``hgloc synth``, in any layout): depth and colour share one camera, the
+  renderer's (the Kinect's ``fx = fy = 585`` at 640x480, scaled to the image size; what a
+  synthetic 12-Scenes room's ``info.txt`` holds too); ``label_from_color`` is the identity.
 
 Every measured depth pixel is projected into the colour camera with a z-buffer
 (:func:`hgloc.views.register_depth`). When the shard is no larger than the colour image
-(the usual case: 640x480 -> 341x256) the projection goes straight into the shard-sized
-colour camera: each shard pixel takes the nearest of the depth points that land in it, i.e.
-**min-pooling of the valid depths** in its footprint (no cracks, foreground kept at edges).
+(the usual case: 7-Scenes' 640x480 -> 341x256, 12-Scenes' 1296x968 -> 343x256 from 640x480
+depth maps) the projection goes straight into the shard-sized colour camera: each shard
+pixel takes the nearest of the depth points that land in it, i.e. **min-pooling of the
+valid depths** in its footprint (no cracks, foreground kept at edges).
 When the shard is larger (an upscale, as the tests' tiny scenes), the depth is registered
 at the colour image's size and upscaled nearest-neighbour.
 """
@@ -27,6 +38,7 @@ at the colour image's size and upscaled nearest-neighbour.
 from __future__ import annotations
 
 import functools
+import json
 
 import numpy as np
 import torch
@@ -39,6 +51,7 @@ from hgloc.data.readers.sevenscenes.layout import (
     DEPTH_INTRINSICS,
     KINECT_INTRINSICS,
 )
+from hgloc.data.readers.twelvescenes.layout import color_from_depth as info_color_from_depth
 from hgloc.views import register_depth
 
 __all__ = ["manifest_block", "register_to_shard", "scale_intrinsics"]
@@ -62,28 +75,44 @@ def _matrix(k: dict) -> torch.Tensor:
     return torch.tensor([[k["fx"], 0.0, k["cx"]], [0.0, k["fy"], k["cy"]], [0.0, 0.0, 1.0]])
 
 
-def _source_cameras(camera: str, color_size) -> tuple[dict, dict, np.ndarray]:
-    """``(depth intrinsics at 640x480 or None, colour intrinsics at color_size, color_from_depth)``."""
+def _size(camera: dict) -> tuple[int, int]:
+    return int(camera["height"]), int(camera["width"])
+
+
+def _source_cameras(camera: str, color_size, info: dict | None = None):
+    """``(depth intrinsics, the (H, W) they are given at, colour intrinsics at color_size,
+    color_from_depth)``; the first two are None where the depth camera is the colour one."""
     if camera == "kinect":
         color = scale_intrinsics(COLOR_INTRINSICS, _KINECT_SIZE, color_size)
-        return DEPTH_INTRINSICS, color, np.array(COLOR_FROM_DEPTH)
+        return DEPTH_INTRINSICS, _KINECT_SIZE, color, np.array(COLOR_FROM_DEPTH)
     if camera == "synth":  # hgloc.synth.render.intrinsics_matrix: 585 scaled by W/640, H/480
         sy, sx = color_size[0] / _KINECT_SIZE[0], color_size[1] / _KINECT_SIZE[1]
         k = KINECT_INTRINSICS
         color = {"fx": k["fx"] * sx, "fy": k["fy"] * sy, "cx": k["cx"] * sx, "cy": k["cy"] * sy}
-        return None, color, np.eye(4)
+        return None, None, color, np.eye(4)
+    if camera == "12scenes":
+        if info is None:
+            raise ValueError("the 12scenes depth camera needs the room's info.txt cameras (info)")
+        color = scale_intrinsics(info["color"], _size(info["color"]), color_size)
+        return info["depth"], _size(info["depth"]), color, info_color_from_depth(info)
     raise ValueError(f"depth camera must be one of {DEPTH_CAMERAS}, got {camera!r}")
 
 
+def _info_key(camera: str, info: dict | None) -> str | None:
+    """``info`` as a hashable key of the cache (only the ``12scenes`` camera reads it)."""
+    return json.dumps(info, sort_keys=True) if camera == "12scenes" and info is not None else None
+
+
 @functools.lru_cache(maxsize=8)
-def _cameras(camera: str, depth_size, color_size, shard_size):
+def _cameras(camera: str, depth_size, color_size, shard_size, info_key: str | None):
     """The matrices of one registration: ``(K_depth, K_target, color_from_depth, target_size)``."""
-    k_depth, k_color, color_from_depth = _source_cameras(camera, color_size)
-    # The depth camera: the Kinect's at the depth map's own size, or the colour camera itself.
+    info = None if info_key is None else json.loads(info_key)
+    k_depth, k_size, k_color, color_from_depth = _source_cameras(camera, color_size, info)
+    # The depth camera: its own at the depth map's real size, or the colour camera itself.
     if k_depth is None:
         k_depth = scale_intrinsics(k_color, color_size, depth_size)
     else:
-        k_depth = scale_intrinsics(k_depth, _KINECT_SIZE, depth_size)
+        k_depth = scale_intrinsics(k_depth, k_size, depth_size)
     upscale = shard_size[0] > color_size[0] or shard_size[1] > color_size[1]
     target = tuple(color_size) if upscale else tuple(shard_size)
     k_target = scale_intrinsics(k_color, color_size, target)
@@ -91,7 +120,9 @@ def _cameras(camera: str, depth_size, color_size, shard_size):
     return _matrix(k_depth)[None], _matrix(k_target)[None], T, target
 
 
-def register_to_shard(depth_u16: np.ndarray, camera: str, color_size, shard_size) -> np.ndarray:
+def register_to_shard(
+    depth_u16: np.ndarray, camera: str, color_size, shard_size, info: dict | None = None
+) -> np.ndarray:
     """Return one frame's depth in the colour camera at ``shard_size``, uint16 mm, 0 = none.
 
     Args:
@@ -99,10 +130,16 @@ def register_to_shard(depth_u16: np.ndarray, camera: str, color_size, shard_size
         camera: a :data:`DEPTH_CAMERAS` value.
         color_size: ``(H, W)`` of the frame's colour image.
         shard_size: ``(h, w)`` of the stored image.
+        info: with ``camera="12scenes"``: the room's cameras
+            (:func:`~hgloc.data.readers.twelvescenes.layout.parse_info`); read by no other.
+
+    Raises:
+        DataError: ``12scenes`` with extrinsics that are not the identity.
     """
     K_depth, K_target, color_from_depth, target = _cameras(
-        camera, tuple(depth_u16.shape), tuple(color_size), tuple(shard_size)
-    )
+        camera, tuple(depth_u16.shape), tuple(color_size), tuple(shard_size),
+        _info_key(camera, info),
+    )  # fmt: skip
     mm = torch.from_numpy(depth_u16.astype(np.float32))
     metres = torch.where(mm >= 65535, 0.0, mm / 1000.0)[None, None]
     z = register_depth(metres, K_depth, K_target, color_from_depth, target)
@@ -111,14 +148,15 @@ def register_to_shard(depth_u16: np.ndarray, camera: str, color_size, shard_size
     return torch.round(z[0, 0] * 1000).clamp(0, 65534).numpy().astype(np.uint16)
 
 
-def manifest_block(camera: str, color_size, shard_size) -> dict:
+def manifest_block(camera: str, color_size, shard_size, info: dict | None = None) -> dict:
     """The manifest's ``depth`` entry of a scene prepared with depth (docs/data-format.md).
 
-    ``intrinsics`` are the colour camera's at the shard size ``[h, w]``; ``label_from_color``
-    is the colour camera in the frame of the camera the stored poses describe (what
-    :func:`hgloc.views.moved_label` takes).
+    ``camera`` is the one used (a :data:`DEPTH_CAMERAS` value; ``info`` as for
+    :func:`register_to_shard`); ``intrinsics`` are the colour camera's at the shard size
+    ``[h, w]``; ``label_from_color`` is the colour camera in the frame of the camera the
+    stored poses describe (what :func:`hgloc.views.moved_label` takes).
     """
-    _, k_color, color_from_depth = _source_cameras(camera, color_size)
+    _, _, k_color, color_from_depth = _source_cameras(camera, color_size, info)
     k = scale_intrinsics(k_color, color_size, shard_size)
     label_from_color = np.linalg.inv(color_from_depth) if camera == "kinect" else np.eye(4)
     return {

@@ -34,7 +34,7 @@ from hgloc.data.prepare.config import (
 from hgloc.data.prepare.posesets import PoseSets, check_pose_sources
 from hgloc.data.prepare.scene_job import SceneJob, Settings
 from hgloc.data.prepare.workers import ShardOptions
-from hgloc.data.readers.access import check_scene_name
+from hgloc.data.readers.access import check_scene_name, is_synthetic
 from hgloc.data.readers.base import SceneSource
 from hgloc.data.readers.formats import (
     FORMATS,
@@ -43,6 +43,7 @@ from hgloc.data.readers.formats import (
     detect_format,
     open_sources,
 )
+from hgloc.data.readers.twelvescenes.layout import INFO_FILE, color_from_depth
 from hgloc.errors import DataError
 from hgloc.locks import folder_lock
 
@@ -74,9 +75,13 @@ def prepare(config: PrepareConfig) -> list[Path]:
             left claiming completeness); ``skip`` leaves bad frames out and lists them under
             the manifest's ``skipped``.
         depth: also store depth maps ``(N, H, W)`` uint16 mm registered to the colour camera
-            at the stored size (7-Scenes only; :mod:`hgloc.data.prepare.depth`).
-        depth_camera: with ``depth``: ``kinect`` (7-Scenes' depth camera, registered; the
-            default) or ``synth`` (``hgloc synth``'s scenes: depth already in the colour camera).
+            at the stored size (7-Scenes and 12-Scenes; :mod:`hgloc.data.prepare.depth`).
+        depth_camera: with ``depth``: ``kinect`` (7-Scenes' depth camera, registered),
+            ``synth`` (``hgloc synth``'s scenes: depth already in the colour camera) or
+            ``12scenes`` (the room's ``info.txt``); None chooses per scene
+            (:func:`_depth_camera`: ``synth`` for a scene ``hgloc synth`` wrote, else
+            ``12scenes`` for 12-Scenes and ``kinect`` for 7-Scenes). The manifest's
+            ``depth.camera`` records the one used.
         pose_source: 7-Scenes: the pose sets to store (``original``, ``dslam``, ``sfm``), the
             first as the shards' ``q``/``t`` (:mod:`hgloc.data.prepare.posesets`); None: the
             dataset's own poses only.
@@ -92,8 +97,9 @@ def prepare(config: PrepareConfig) -> list[Path]:
         ``out/<scene>/manifest.json`` of each prepared scene, in order.
 
     Raises:
-        DataError: no scene in ``root``, an unknown scene name, an undecided format, or bad
-            input (see ``on_error``).
+        DataError: no scene in ``root``, an unknown scene name, an undecided format, a
+            ``depth_camera`` that does not fit a scene or a 12-Scenes room whose ``info.txt``
+            extrinsics are not the identity (with ``depth``), or bad input (see ``on_error``).
         ValueError: a bad option value, ``image_size`` included, or an option the format
             does not take.
         FolderBusyError: another process is preparing one of the scenes into ``out``.
@@ -109,7 +115,6 @@ def prepare(config: PrepareConfig) -> list[Path]:
     check_options(fmt, depth=config.depth, poses=config.poses, images=config.images,
                   test_list=config.test_list, test_glob=config.test_glob, scale=config.scale)  # fmt: skip
     sources_asked = check_pose_sources(config.pose_source, config.pgt, fmt)
-    settings = _settings(config)
     manifests = []
     with contextlib.ExitStack() as stack:
         sources = open_sources(fmt, _selection(config), stack)
@@ -117,11 +122,14 @@ def prepare(config: PrepareConfig) -> list[Path]:
             check_scene_name(src.name)  # out/<scene> is always a child of out
             _check_image_size(config.image_size, _first_frame_size(src), src.name,
                               config.allow_upscale)  # fmt: skip
+        cameras = [_depth_camera(config.depth_camera, src) if config.depth else None
+                   for src in sources]  # fmt: skip
         pose_sets = [None if sources_asked is None else PoseSets(sources_asked, config.pgt, src)
                      for src in sources]  # fmt: skip
         for src in sources:  # fail at once if another run holds any of them
             stack.enter_context(_lock(config.out / src.name))
-        for src, sets in zip(sources, pose_sets):
+        for src, sets, camera in zip(sources, pose_sets, cameras):
+            settings = _settings(config, camera)
             manifests.append(SceneJob(src, config.out / src.name, settings, sets).run())
     return manifests
 
@@ -158,12 +166,45 @@ def _selection(config: PrepareConfig) -> Selection:
     )
 
 
-def _settings(config: PrepareConfig) -> Settings:
-    """Return how to write each scene: the :class:`Settings` (and shard options) of ``config``."""
-    camera = (config.depth_camera or "kinect") if config.depth else None
+def _settings(config: PrepareConfig, depth_camera: str | None = None) -> Settings:
+    """Return how to write a scene: the :class:`Settings` (and shard options) of ``config``,
+    with the scene's ``depth_camera`` (:func:`_depth_camera`; None without ``depth``)."""
+    camera = depth_camera if config.depth else None
     opts = ShardOptions(size=config.image_size, compression=config.compression,
                         depth=config.depth, depth_camera=camera)  # fmt: skip
     return Settings(opts, config.workers, config.frames_per_shard, config.on_error, config.progress)
+
+
+def _depth_camera(asked: str | None, src: SceneSource) -> str:
+    """Return the depth camera of a scene prepared with depth (:mod:`hgloc.data.prepare.depth`).
+
+    ``asked`` (``--depth-camera``) wins; without it ``synth`` for a scene ``hgloc synth``
+    wrote (:func:`~hgloc.data.readers.access.is_synthetic`), else ``12scenes`` for a
+    12-Scenes room and ``kinect`` for a 7-Scenes scene.
+
+    Raises:
+        DataError: naming the scene: ``kinect`` for a 12-Scenes room, ``12scenes`` for a
+            scene that is not one, or (``12scenes``) a room whose ``info.txt`` extrinsics are
+            not the identity (:func:`~hgloc.data.readers.twelvescenes.layout.color_from_depth`).
+    """
+    twelve = src.dataset == "12scenes"
+    own = "12scenes" if twelve else "kinect"
+    camera = asked or ("synth" if is_synthetic(src.path) else own)
+    if twelve and camera == "kinect":
+        raise DataError(
+            f"scene {src.name!r}: --depth-camera kinect is 7-Scenes' Kinect calibration, not "
+            f"this 12-Scenes room's (its cameras are in {src.describe(name=INFO_FILE)}): leave "
+            "--depth-camera out or pass --depth-camera 12scenes"
+        )
+    if camera == "12scenes":
+        if not twelve:
+            raise DataError(
+                f"scene {src.name!r} ({src.path}): --depth-camera 12scenes takes the cameras of "
+                f"a 12-Scenes room's {INFO_FILE}, and this is a {src.dataset} scene: leave "
+                "--depth-camera out or pass kinect or synth"
+            )
+        color_from_depth(src.intrinsics, src.describe(name=INFO_FILE))  # refused before work
+    return camera
 
 
 def _lock(out_dir: Path):

@@ -127,6 +127,8 @@ class SceneJob:
         key = [SCHEMA_VERSION, _options(opts), size, rows]
         if self.pose_sets is not None:
             key.append(list(self.pose_sets.sources))
+        if opts.depth and opts.depth_camera == "12scenes":  # the depth's cameras: info.txt
+            key.append(self.src.intrinsics)
         return hashlib.sha256(json.dumps(key).encode()).hexdigest()
 
     def _shard(self, split: str, index: int, recs: list[FrameRecord]) -> dict:
@@ -195,6 +197,12 @@ class SceneJob:
         image_size = smaller_side_size(*source_size, self.s.opts.size) if source_size else (0, 0)
         return writer.finish(image_size, source_size)
 
+    def _depth_block(self, shard_size) -> dict:
+        """The manifest's ``depth`` block: the camera used and its intrinsics at ``shard_size``."""
+        camera = self.s.opts.depth_camera or "kinect"
+        info = self.src.intrinsics if camera == "12scenes" else None
+        return manifest_block(camera, self.source_size, shard_size, info)
+
     def _manifest(self, plan: dict, listing_skipped: list[dict]) -> dict:
         src, opts = self.src, self.s.opts
         train = self.shards["train"]
@@ -251,9 +259,7 @@ class SceneJob:
             "default_beta": default_beta_from_poses(q, t),
             "splits": splits,
             "skipped": skipped,
-            "depth": manifest_block(opts.depth_camera or "kinect", self.source_size, (h, w))
-            if opts.depth
-            else False,
+            "depth": self._depth_block((h, w)) if opts.depth else False,
             "source": source,
             "options": {**_options(opts), "frames_per_shard": self.s.frames_per_shard},
             **extra,

@@ -29,8 +29,9 @@ class ShardOptions:
     size: int = DEFAULT_IMAGE_SIZE
     compression: str = "none"
     depth: bool = False
-    #: with ``depth``: a :data:`hgloc.data.prepare.depth.DEPTH_CAMERAS` value (None otherwise,
-    #: and left out of the fingerprint, so shards without depth keep theirs)
+    #: with ``depth``: a :data:`hgloc.data.prepare.config.DEPTH_CAMERAS` value, the scene's
+    #: (None otherwise, and left out of the fingerprint, so shards without depth keep theirs;
+    #: ``12scenes`` reads the source's ``intrinsics``, its ``info.txt``)
     depth_camera: str | None = None
 
 
@@ -62,8 +63,10 @@ def _work(src: SceneSource, rec: FrameRecord, opts: ShardOptions) -> dict:
         if opts.depth:
             kind = "depth"
             raw = decode_depth(src.read_depth(rec), src.describe(rec, "depth"))
+            camera = opts.depth_camera or "kinect"
+            info = src.intrinsics if camera == "12scenes" else None  # the room's info.txt
             out["depth"] = register_to_shard(
-                raw, opts.depth_camera or "kinect", tuple(img.shape[-2:]), hwc.shape[:2]
+                raw, camera, tuple(img.shape[-2:]), hwc.shape[:2], info
             )
         return out
     except DataError as err:

@@ -148,19 +148,17 @@ def check_options(fmt: str, **given) -> None:
         "cambridge": set(),
         "colmap": {"images", "test_list", "test_glob", "scale"},
         "poses": {"poses", "images", "test_list", "test_glob", "scale"},
-        "12scenes": set(),
+        "12scenes": {"depth"},
     }[fmt]
     for key, value in given.items():
         if value not in (None, False) and key not in takes:
             flag = "--" + key.replace("_", "-")
             why = {
-                "depth": "only 7-Scenes has depth maps",
+                "depth": "only 7-Scenes and 12-Scenes have depth maps",
                 "test_list": "its split comes from the dataset's own files",
                 "test_glob": "its split comes from the dataset's own files",
                 "scale": "its poses are in metres",
             }.get(key, f"it applies to {'/'.join(f for f in takes) or 'other formats'}")
-            if key == "depth" and fmt == "12scenes":
-                why = "12-Scenes' depth maps (640x480) are not registered to its colour images"
             raise ValueError(f"{flag} does not apply to --format {fmt}: {why}")
 
 

@@ -8,21 +8,25 @@ import h5py
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 from hgloc.data.prepare.config import PrepareConfig
-from hgloc.data.prepare.depth import scale_intrinsics
+from hgloc.data.prepare.depth import register_to_shard, scale_intrinsics
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.data.readers.sevenscenes.layout import (
     COLOR_FROM_DEPTH,
     COLOR_INTRINSICS,
     DEPTH_INTRINSICS,
+    format_pose,
 )
+from hgloc.data.readers.twelvescenes.layout import format_split, parse_info
+from hgloc.errors import DataError
 from hgloc.geometry import pose_to_matrix
 from hgloc.synth import synth_scene
 from hgloc.synth.render import INVALID_DEPTH, render_frames
 from hgloc.synth.trajectories import trajectory
-from hgloc.synth.writer import Frame, layout_groups, write_tree
-from tests.data.scene_tree import png_bytes
+from hgloc.synth.writer import MARKER, Frame, group_files, layout_groups, write_tree
+from tests.data.scene_tree import png_bytes, unmark
 
 OPTS = {"workers": 0, "progress": False, "depth": True}
 
@@ -85,7 +89,7 @@ def _kinect_scene(root, size=(120, 160), frames=3) -> np.ndarray:
                         png_bytes(rgb[i].permute(1, 2, 0).numpy()), png_bytes(depth[i].numpy()))
                   for i in range(frames)] for seq in (1, 2)}  # fmt: skip
     groups = layout_groups("7scenes", {"train": [1], "test": [2]}, lambda s: made[s])
-    write_tree(root / "chess", groups)
+    unmark(write_tree(root / "chess", groups))  # a real 7-Scenes scene: the Kinect's cameras
     return world_from_color.numpy(), depth.numpy()
 
 
@@ -106,6 +110,152 @@ def test_kinect_depth_is_registered_to_the_colour_camera(tmp_path):
     # The raw depth taken as the colour camera's (hgloc 0.1's nearest rescale) is far worse.
     naive = raw[:, ::2, ::2]
     assert _agreement(naive, truth.numpy())[2] > 4 * far + 0.05
+
+
+# -- 12-Scenes: the cameras of info.txt ------------------------------------------------------
+
+#: A 12-Scenes-like room at 1/8 of the real sizes: depth 60x80 (fx = fy = 585 @ 640, scaled),
+#: colour 121x162 (1296x968 / 8) with another focal; the same pose (extrinsics identity).
+DEPTH_K, DEPTH_SIZE = {"fx": 585 / 8, "fy": 585 / 8, "cx": 39.5, "cy": 29.5}, (60, 80)
+COLOR_K, COLOR_SIZE = {"fx": 160.0, "fy": 160.0, "cx": 80.5, "cy": 60.0}, (121, 162)
+EYE = " ".join(f"{v:g}" for v in np.eye(4).flatten())
+
+
+def _intrinsic(k: dict) -> str:
+    m = [k["fx"], 0, k["cx"], 0, 0, k["fy"], k["cy"], 0, 0, 0, 1, 0, 0, 0, 0, 1]
+    return " ".join(f"{v:.10g}" for v in m)
+
+
+def _info(color_extrinsic: str = EYE) -> str:
+    lines = {"m_colorWidth": COLOR_SIZE[1], "m_colorHeight": COLOR_SIZE[0],
+             "m_depthWidth": DEPTH_SIZE[1], "m_depthHeight": DEPTH_SIZE[0],
+             "m_calibrationColorIntrinsic": _intrinsic(COLOR_K),
+             "m_calibrationColorExtrinsic": color_extrinsic,
+             "m_calibrationDepthIntrinsic": _intrinsic(DEPTH_K),
+             "m_calibrationDepthExtrinsic": EYE}  # fmt: skip
+    return "".join(f"{k} = {v}\n" for k, v in lines.items())
+
+
+def _twelvescenes_room(root, info: str, frames: int = 4) -> np.ndarray:
+    """``root/apt1/kitchen/``, as the real rooms are (no synth marker): colour from the colour
+    camera (JPEG), depth from the depth camera at the same pose, the first frame the test."""
+    from torchvision.io import encode_jpeg
+
+    world_from_cam = trajectory(1, frames=frames, seed=3)
+    rgb, _ = render_frames(world_from_cam, COLOR_SIZE, COLOR_K)
+    _, depth = render_frames(world_from_cam, DEPTH_SIZE, DEPTH_K)
+    files = {"info.txt": info.encode(), "split.txt": format_split(1, frames).encode()}
+    for n in range(frames):
+        files[f"data/frame-{n:06d}.color.jpg"] = encode_jpeg(rgb[n], quality=95).numpy().tobytes()
+        files[f"data/frame-{n:06d}.depth.png"] = png_bytes(depth[n].numpy())
+        files[f"data/frame-{n:06d}.pose.txt"] = format_pose(world_from_cam[n].numpy()).encode()
+    unmark(write_tree(root / "apt1" / "kitchen", group_files(files)))
+    return depth.numpy()
+
+
+@pytest.mark.parametrize("shard", [COLOR_SIZE, (48, 64)], ids=["colour-size", "pooled"])
+def test_twelvescenes_registration_is_the_colour_cameras_depth(shard):
+    world_from_cam = trajectory(1, frames=3, seed=3)
+    _, raw = render_frames(world_from_cam, DEPTH_SIZE, DEPTH_K)
+    info = parse_info(_info())
+    stored = np.stack([register_to_shard(d.numpy(), "12scenes", COLOR_SIZE, shard, info)
+                       for d in raw])  # fmt: skip
+    _, truth = render_frames(world_from_cam, shard, scale_intrinsics(COLOR_K, COLOR_SIZE, shard))
+    covered, spurious, far = _agreement(stored, truth.numpy())
+    if shard == COLOR_SIZE:
+        # Each 60x80 depth point lands on one of the 121x162 colour pixels (~ a quarter of
+        # them have one): on those, median within 1 cm and >= 95% within 2 cm of the colour
+        # camera's own depth (depth edges may differ).
+        truth = truth.numpy().astype(np.float64)
+        both = (stored > 0) & (truth > 0) & (truth != INVALID_DEPTH)
+        diff = np.abs(stored - truth)[both]
+        assert covered >= 0.18 and np.median(diff) < 10 and (diff <= 20).mean() >= 0.95
+    else:
+        # Min-pooled into the smaller shard (nearer than the pixel centre's ray on slanted
+        # surfaces): 2% + 2 mm on >= 95% of the pixels, every pixel with depth.
+        assert covered >= 0.98 and far <= 0.05, (covered, far)
+    assert spurious <= 0.02
+
+
+def test_twelvescenes_prepare_depth_takes_info_txt(tmp_path):
+    raw = _twelvescenes_room(tmp_path / "raw", _info())
+    prepare(PrepareConfig(root=tmp_path / "raw", out=tmp_path / "out", image_size=48, **OPTS))
+    manifest, depth, q, t = _shard(tmp_path / "out", "apt1-kitchen")
+    block = manifest["depth"]
+    assert block["camera"] == manifest["options"]["depth_camera"] == "12scenes"
+    assert block["image_size"] == [48, 64] and depth.shape == (3, 48, 64)
+    assert block["label_from_color"] == np.eye(4).tolist()  # the poses are the colour camera's
+    assert _k(manifest) == pytest.approx(scale_intrinsics(COLOR_K, COLOR_SIZE, (48, 64)))
+    poses = pose_to_matrix(torch.from_numpy(q).double(), torch.from_numpy(t).double())
+    _, truth = render_frames(poses, (48, 64), _k(manifest))
+    covered, spurious, far = _agreement(depth, truth.numpy())
+    assert covered >= 0.98 and spurious <= 0.02 and far <= 0.05, (covered, spurious, far)
+    # The raw depth taken as the colour camera's (the 'synth' camera's view) is far worse.
+    naive = F.interpolate(torch.from_numpy(raw[1:]).float()[:, None], size=(48, 64),
+                          mode="nearest-exact")[:, 0].numpy().astype(np.uint16)  # fmt: skip
+    assert _agreement(naive, truth.numpy())[2] > 4 * far + 0.05
+
+
+def test_twelvescenes_extrinsics_other_than_identity_are_refused_before_work(tmp_path):
+    _twelvescenes_room(tmp_path / "raw", _info("1 0 0 0.025 0 1 0 0 0 0 1 0 0 0 0 1"), frames=2)
+    info = tmp_path / "raw" / "apt1" / "kitchen" / "info.txt"
+    with pytest.raises(DataError, match=rf"^{info}: m_calibrationColorExtrinsic is not the "
+                       "identity .*undocumented"):  # fmt: skip
+        prepare(PrepareConfig(root=tmp_path / "raw", out=tmp_path / "out", **OPTS))
+    assert not (tmp_path / "out" / "apt1-kitchen").exists()
+    # Without depth the extrinsics are not used: the room prepares.
+    prepare(PrepareConfig(root=tmp_path / "raw", out=tmp_path / "out", workers=0, progress=False))
+
+
+def test_kinect_depth_camera_on_twelvescenes_is_refused_naming_the_scene(tmp_path):
+    _twelvescenes_room(tmp_path / "raw", _info(), frames=2)
+    with pytest.raises(DataError, match=r"^scene 'apt1-kitchen': --depth-camera kinect is "
+                       r"7-Scenes' .*info\.txt\): leave --depth-camera out"):  # fmt: skip
+        prepare(PrepareConfig(root=tmp_path / "raw", out=tmp_path / "out", depth_camera="kinect",
+                              **OPTS))  # fmt: skip
+    _kinect_scene(tmp_path / "seven", frames=2)
+    with pytest.raises(DataError, match=r"^scene 'chess' \(.*\): --depth-camera 12scenes "
+                       "takes the cameras of a 12-Scenes room's info.txt, and this is a "
+                       "7scenes scene"):  # fmt: skip
+        prepare(PrepareConfig(root=tmp_path / "seven", out=tmp_path / "out",
+                              depth_camera="12scenes", **OPTS))  # fmt: skip
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+# -- the camera of a scene hgloc synth wrote -------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("layout", "zipped", "scene"),
+    [("7scenes", False, "room"), ("7scenes", True, "room"), ("12scenes", False, "apt1-room"),
+     ("12scenes", True, "apt1-room")],
+    ids=["7scenes-folder", "7scenes-zip", "12scenes-folder", "12scenes-zip"],
+)  # fmt: skip
+def test_a_scene_synth_wrote_gets_the_renderers_camera(layout, zipped, scene, tmp_path):
+    synth_scene(tmp_path / "raw", scene=scene, train_seqs=(1,), test_seqs=(2,), frames=3,
+                image_size=(24, 32), progress=False, layout=layout, zipped=zipped)  # fmt: skip
+    prepare(PrepareConfig(root=tmp_path / "raw", out=tmp_path / "out", image_size=12, **OPTS))
+    manifest, _, _, _ = _shard(tmp_path / "out", scene)
+    assert manifest["depth"]["camera"] == manifest["options"]["depth_camera"] == "synth"
+    assert manifest["depth"]["label_from_color"] == np.eye(4).tolist()
+    k = {"fx": 585 * 32 / 640, "fy": 585 * 24 / 480, "cx": 320 * 32 / 640, "cy": 240 * 24 / 480}
+    assert _k(manifest) == pytest.approx(scale_intrinsics(k, (24, 32), (12, 16)))
+    if layout == "12scenes":  # the renderer's camera is the one its info.txt gives
+        color = manifest["source"]["intrinsics"]["color"]
+        assert _k(manifest) == pytest.approx(scale_intrinsics(color, (24, 32), (12, 16)))
+
+
+def test_without_the_marker_a_sevenscenes_scene_gets_the_kinect(tmp_path):
+    synth_scene(tmp_path / "raw", scene="room", train_seqs=(1,), test_seqs=(2,), frames=2,
+                image_size=(24, 32), progress=False)  # fmt: skip
+    (tmp_path / "raw" / "room" / MARKER).unlink()
+    prepare(PrepareConfig(root=tmp_path / "raw", out=tmp_path / "out", image_size=12, **OPTS))
+    manifest, _, _, _ = _shard(tmp_path / "out", "room")
+    assert manifest["depth"]["camera"] == "kinect"
+    # --depth-camera wins over the detection.
+    prepare(PrepareConfig(root=tmp_path / "raw", out=tmp_path / "o2", image_size=12,
+                          depth_camera="synth", **OPTS))  # fmt: skip
+    assert _shard(tmp_path / "o2", "room")[0]["depth"]["camera"] == "synth"
 
 
 def test_depth_camera_needs_depth(tmp_path):

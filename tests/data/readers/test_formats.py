@@ -76,7 +76,7 @@ def test_nothing_recognised_names_broken_archives(tmp_path):
 @pytest.mark.parametrize(
     ("fmt", "given", "msg"),
     [("cambridge", {"depth": True}, "--depth does not apply to --format cambridge: only "
-      "7-Scenes has depth maps"),
+      "7-Scenes and 12-Scenes have depth maps"),
      ("7scenes", {"test_glob": "q/*"}, "--test-glob does not apply to --format 7scenes: its "
       "split comes from the dataset's own files"),
      ("cambridge", {"scale": 2.0}, "--scale does not apply to --format cambridge: its poses "
@@ -92,6 +92,7 @@ def test_check_options_refuses(fmt, given, msg):
 
 def test_check_options_accepts():
     check_options("7scenes", depth=True, scale=None, test_list=None, poses=False)
+    check_options("12scenes", depth=True, scale=None)
     check_options("poses", poses="p", images="i", test_glob="*", scale=2.0)
     check_options("colmap", images="i", test_list="t", scale=1.0, depth=False)
 

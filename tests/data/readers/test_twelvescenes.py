@@ -183,6 +183,7 @@ def test_a_split_that_leaves_nothing_to_train(tmp_path):
         src.list_split("train", Problems())
 
 
-def test_depth_is_refused_with_the_reason():
-    with pytest.raises(ValueError, match="--depth does not apply to --format 12scenes: 12-Scenes"):
-        check_options("12scenes", depth=True)
+def test_depth_is_taken_and_input_options_are_not():
+    check_options("12scenes", depth=True)  # registered by info.txt: see prepare/test_depth.py
+    with pytest.raises(ValueError, match="--scale does not apply to --format 12scenes"):
+        check_options("12scenes", depth=True, scale=2.0)

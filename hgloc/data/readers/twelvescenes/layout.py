@@ -22,6 +22,7 @@ __all__ = [
     "MAX_FRAME",
     "ROOMS",
     "SPLIT_FILE",
+    "color_from_depth",
     "format_info",
     "format_split",
     "frame_name",
@@ -128,6 +129,33 @@ def parse_info(text: str, where: str = INFO_FILE) -> dict:
             m = _numbers(*found[key], 16)
             info[name] = [m[i : i + 4] for i in range(0, 16, 4)]
     return info
+
+
+def color_from_depth(info: dict, where: str = INFO_FILE) -> np.ndarray:
+    """Return the ``(4, 4)`` transform from the depth camera to the colour camera of a room.
+
+    ``info`` is :func:`parse_info`'s. The real rooms' ``info.txt`` give identity
+    ``m_calibrationColorExtrinsic`` and ``m_calibrationDepthExtrinsic``: the two cameras are
+    taken as co-located, and the result is the identity. Neither the dataset nor its paper
+    says what a non-identity one would mean (which camera to which, in which direction), so
+    one is refused rather than guessed.
+
+    Raises:
+        DataError: naming ``where`` (the room's ``info.txt``): an extrinsic that is not the
+            identity.
+    """
+    for key, name in zip(_EXTRINSICS, ("color_extrinsic", "depth_extrinsic")):
+        m = info.get(name)
+        if m is not None and not np.allclose(np.asarray(m, dtype=np.float64), np.eye(4),
+                                             rtol=0.0, atol=1e-6):  # fmt: skip
+            values = " ".join(f"{v:g}" for row in m for v in row)
+            raise DataError(
+                f"{where}: {key} is not the identity ({values}): the convention of "
+                "12-Scenes' extrinsics (which camera to which, in which direction) is "
+                "undocumented, so hgloc does not guess it and cannot register this room's "
+                "depth to its colour camera (prepare it without --depth)"
+            )
+    return np.eye(4)
 
 
 def format_info(K, image_size, depth_size=None) -> str:

@@ -13,6 +13,7 @@ from hgloc.data.readers.twelvescenes.layout import (
     KIND_OF,
     MAX_FRAME,
     ROOMS,
+    color_from_depth,
     format_info,
     format_split,
     frame_name,
@@ -118,6 +119,20 @@ def test_parse_info_reads_extrinsics_bom_crlf_blank_lines_and_ignores_other_keys
     depth[0, 3] = 0.5
     assert info["depth_extrinsic"] == depth.tolist()
     assert info["color"]["fx"] == 572.0
+
+
+def test_color_from_depth_is_the_identity_of_identity_or_absent_extrinsics():
+    assert np.array_equal(color_from_depth(parse_info(INFO)), np.eye(4))  # none given
+    assert np.array_equal(color_from_depth(parse_info(format_info(K, (12, 16)))), np.eye(4))
+
+
+@pytest.mark.parametrize("key", ["m_calibrationColorExtrinsic", "m_calibrationDepthExtrinsic"])
+def test_color_from_depth_refuses_other_extrinsics_naming_info_txt(key):
+    info = parse_info(INFO + f"{key} = 1 0 0 0.025 0 1 0 0 0 0 1 0 0 0 0 1\n")
+    with pytest.raises(DataError, match=rf"^apt1/kitchen/info.txt: {key} is not the identity "
+                       r"\(1 0 0 0.025 .*\): the convention of 12-Scenes' extrinsics .* is "
+                       "undocumented"):  # fmt: skip
+        color_from_depth(info, "apt1/kitchen/info.txt")
 
 
 def test_format_info_round_trips_and_scales_the_depth_camera():
