@@ -28,7 +28,6 @@ from pathlib import Path
 import numpy as np
 
 from hgloc.data.readers import cambridge
-from hgloc.data.readers.access import SYNTH_MARKER, SYNTH_ZIP_COMMENT
 from hgloc.data.readers.colmap import require_pycolmap, write_model
 from hgloc.data.readers.posefile import write_poses
 from hgloc.data.readers.sevenscenes.layout import (
@@ -38,6 +37,7 @@ from hgloc.data.readers.sevenscenes.layout import (
     frame_stem,
     sequence_dirname,
 )
+from hgloc.data.readers.synthmark import SYNTH_MARKER, SYNTH_ZIP_COMMENT
 from hgloc.data.readers.twelvescenes import layout as tw
 from hgloc.errors import HglocError
 from hgloc.geometry import matrix_to_pose
@@ -71,7 +71,7 @@ MODEL_DIR = "sparse/0"
 CONTAINERS = ("folder", "zip", "nested-zip")
 #: The file in every folder :func:`write_tree` writes: a synthetic scene, and what it holds
 #: (defined in the data layer, which detects synthetic scenes:
-#: :func:`hgloc.data.readers.access.is_synthetic`).
+#: :func:`hgloc.data.readers.synthmark.is_synthetic`).
 MARKER = SYNTH_MARKER
 #: The comment of every archive :func:`write_tree` writes.
 ZIP_COMMENT = SYNTH_ZIP_COMMENT

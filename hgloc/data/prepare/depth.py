@@ -6,7 +6,7 @@ block holds that camera's intrinsics at the shard resolution (:func:`manifest_bl
 
 Three depth cameras (``--depth-camera``, :data:`DEPTH_CAMERAS`); without the option each
 scene gets its own (:func:`hgloc.data.prepare.pipeline.prepare`): ``synth`` for a scene
-``hgloc synth`` wrote (:func:`~hgloc.data.readers.access.is_synthetic`: its marker file or
+``hgloc synth`` wrote (:func:`~hgloc.data.readers.synthmark.is_synthetic`: its marker file or
 archive comment), else ``12scenes`` for a 12-Scenes room and ``kinect`` for a 7-Scenes scene.
 
 - ``kinect`` (7-Scenes): the raw depth maps are the Kinect depth camera's

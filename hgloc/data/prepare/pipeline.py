@@ -34,7 +34,7 @@ from hgloc.data.prepare.config import (
 from hgloc.data.prepare.posesets import PoseSets, check_pose_sources
 from hgloc.data.prepare.scene_job import SceneJob, Settings
 from hgloc.data.prepare.workers import ShardOptions
-from hgloc.data.readers.access import check_scene_name, is_synthetic
+from hgloc.data.readers.access import check_scene_name
 from hgloc.data.readers.base import SceneSource
 from hgloc.data.readers.formats import (
     FORMATS,
@@ -43,6 +43,7 @@ from hgloc.data.readers.formats import (
     detect_format,
     open_sources,
 )
+from hgloc.data.readers.synthmark import is_synthetic
 from hgloc.data.readers.twelvescenes.layout import INFO_FILE, color_from_depth
 from hgloc.errors import DataError
 from hgloc.locks import folder_lock
@@ -179,7 +180,7 @@ def _depth_camera(asked: str | None, src: SceneSource) -> str:
     """Return the depth camera of a scene prepared with depth (:mod:`hgloc.data.prepare.depth`).
 
     ``asked`` (``--depth-camera``) wins; without it ``synth`` for a scene ``hgloc synth``
-    wrote (:func:`~hgloc.data.readers.access.is_synthetic`), else ``12scenes`` for a
+    wrote (:func:`~hgloc.data.readers.synthmark.is_synthetic`), else ``12scenes`` for a
     12-Scenes room and ``kinect`` for a 7-Scenes scene.
 
     Raises:

@@ -14,10 +14,6 @@ tables (pose lists, Cambridge ``dataset_*.txt``, COLMAP models) are checked by
 with their symlinks by :meth:`FolderTree.check`: nothing outside the image folder is read.
 Scene names, which name the output folder ``--out/<scene>``, are single path components
 (:func:`check_scene_name`). See ``docs/security.md``.
-
-A scene ``hgloc synth`` wrote carries :data:`SYNTH_MARKER` (a folder) or
-:data:`SYNTH_ZIP_COMMENT` (an archive); :func:`is_synthetic` tells (``prepare --depth``
-takes the renderer's camera for it).
 """
 
 from __future__ import annotations
@@ -32,8 +28,6 @@ from pathlib import Path
 from hgloc.errors import DataError
 
 __all__ = [
-    "SYNTH_MARKER",
-    "SYNTH_ZIP_COMMENT",
     "Archive",
     "FolderTree",
     "Tree",
@@ -44,15 +38,8 @@ __all__ = [
     "clean_member",
     "find_scene_names",
     "image_name_problem",
-    "is_synthetic",
     "zip_prefix",
 ]
-
-#: The file in every folder ``hgloc synth`` writes (:func:`hgloc.synth.writer.write_tree`,
-#: which imports it from here): a synthetic scene, and the files it holds.
-SYNTH_MARKER = ".hgloc-synth.json"
-#: The comment of every archive ``hgloc synth`` writes.
-SYNTH_ZIP_COMMENT = b"hgloc synth: a synthetic scene"
 
 _ZIP_ERRORS = (OSError, KeyError, zipfile.BadZipFile, ValueError, RuntimeError, EOFError)
 _DRIVE = re.compile(r"^[A-Za-z]:")
@@ -105,23 +92,6 @@ def check_scene_name(name, what: str = "scene name") -> str:
             "name): a scene is prepared into a child folder of --out named after it"
         )
     return name
-
-
-def is_synthetic(path: str | os.PathLike) -> bool:
-    """Return whether ``path`` is a scene ``hgloc synth`` wrote.
-
-    That is a folder holding :data:`SYNTH_MARKER`, or an archive whose comment is
-    :data:`SYNTH_ZIP_COMMENT` (the whole archive: a 12-Scenes ``<apt>.zip`` of synthetic
-    rooms). Anything else, an unreadable archive included, is not.
-    """
-    path = Path(path)
-    if path.is_dir():
-        return (path / SYNTH_MARKER).is_file()
-    try:
-        with zipfile.ZipFile(path) as z:
-            return z.comment == SYNTH_ZIP_COMMENT
-    except (OSError, zipfile.BadZipFile, ValueError):
-        return False
 
 
 def check_inside(root: str | os.PathLike, path: str | os.PathLike, label: str = "") -> Path:

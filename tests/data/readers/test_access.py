@@ -11,8 +11,6 @@ import zipfile
 import pytest
 
 from hgloc.data.readers.access import (
-    SYNTH_MARKER,
-    SYNTH_ZIP_COMMENT,
     Archive,
     FolderTree,
     ZipTree,
@@ -22,11 +20,9 @@ from hgloc.data.readers.access import (
     clean_member,
     find_scene_names,
     image_name_problem,
-    is_synthetic,
     zip_prefix,
 )
 from hgloc.errors import DataError
-from hgloc.synth import writer
 
 
 @pytest.mark.parametrize(
@@ -217,17 +213,3 @@ def test_find_scene_names(tmp_path):
 def test_find_scene_names_needs_a_folder(tmp_path):
     with pytest.raises(DataError, match=rf"^7-Scenes root {tmp_path}/nope is not a folder$"):
         find_scene_names(tmp_path / "nope", "7-Scenes", lambda p: False, lambda p: False)
-
-
-def test_is_synthetic_reads_synths_marker_or_archive_comment(tmp_path):
-    assert (writer.MARKER, writer.ZIP_COMMENT) == (SYNTH_MARKER, SYNTH_ZIP_COMMENT)
-    files = [("", [("a.txt", b"a")])]
-    folder = writer.write_tree(tmp_path / "room", files)
-    archive = writer.write_tree(tmp_path / "room.zip", files, "zip")
-    assert is_synthetic(folder) and is_synthetic(archive)
-    (folder / SYNTH_MARKER).unlink()
-    with zipfile.ZipFile(archive, "a") as z:
-        z.comment = b"a real download"
-    (tmp_path / "broken.zip").write_bytes(b"not a zip")
-    for path in (folder, archive, tmp_path / "broken.zip", tmp_path / "missing"):
-        assert not is_synthetic(path), path
