@@ -34,6 +34,13 @@ from hgloc.errors import DataError
 __all__ = ["ShardDataset"]
 
 
+def _rebuild_command(root: Path, manifest: dict) -> str:
+    """The command that rebuilds a missing or damaged shard of a prepared scene."""
+    source = manifest.get("source")
+    where = source.get("path") if isinstance(source, dict) else None
+    return f"`hgloc prepare --root DATASET --out {root}` (DATASET: {where or 'its source'})"
+
+
 class ShardDataset(Dataset):
     """Frames of one split of a prepared scene, as ``dict`` samples for a ``DataLoader``.
 
@@ -97,9 +104,10 @@ class ShardDataset(Dataset):
         self.std = tuple(float(v) for v in self.manifest["std"])
         self.image_size = tuple(int(v) for v in self.manifest["image_size"])
         self.files = [self.root / scene / s["file"] for s in splits[split]["shards"]]
+        self.rebuild = _rebuild_command(self.root, self.manifest)
         q, t, seq, frame, counts = [], [], [], [], []
         for path, entry in zip(self.files, splits[split]["shards"]):
-            with _open(path) as f:
+            with _open(path, self.rebuild) as f:
                 counts.append(check_shard(f, int(entry["frames"])))
                 if counts[-1] and tuple(f["images"].shape[1:3]) != self.image_size:
                     raise DataError(
@@ -129,7 +137,7 @@ class ShardDataset(Dataset):
         for k, path in enumerate(self.files):
             lo, hi = self._offsets[k], self._offsets[k + 1]
             if hi > lo:
-                with _open(path) as f:
+                with _open(path, self.rebuild) as f:
                     f[name].read_direct(out[lo:hi])
         return torch.from_numpy(out) if name == "images" else out
 
@@ -146,7 +154,7 @@ class ShardDataset(Dataset):
             self._handles, self._pid = {}, os.getpid()
         f = self._handles.get(k)
         if f is None:
-            f = self._handles[k] = _open(self.files[k])
+            f = self._handles[k] = _open(self.files[k], self.rebuild)
         return f
 
     def _image(self, i: int) -> np.ndarray | torch.Tensor:

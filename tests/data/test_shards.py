@@ -133,3 +133,26 @@ def test_schema_1_shards_still_read_as_one_pose_set(copy):
         f.attrs["schema_version"] = 3
     with pytest.raises(DataError, match="shard schema_version 3, this hgloc reads 1, 2"):
         ShardDataset(copy, "chess", "test")
+
+
+def test_a_truncated_shard_is_called_damaged_with_the_prepare_command(copy):
+    shard = copy / "chess" / "test-00000.h5"
+    data = shard.read_bytes()
+    shard.write_bytes(data[: len(data) // 2])
+    with pytest.raises(DataError) as err:
+        ShardDataset(copy, "chess", "test")
+    msg = str(err.value)
+    assert msg.startswith(f"{shard}: damaged shard (cut short") and "not an hgloc" not in msg
+    assert f"rebuild it with `hgloc prepare --root DATASET --out {copy}` (DATASET: " in msg
+
+
+def test_a_manifest_naming_a_file_outside_its_folder_opens_nothing(copy, tmp_path):
+    outside = tmp_path / "outside.h5"
+    shutil.copy(copy / "chess" / "test-00000.h5", outside)  # a real shard: it would be read
+    path = copy / "chess" / "manifest.json"
+    m = json.loads(path.read_text())
+    m["splits"]["test"]["shards"][0]["file"] = "../../outside.h5"
+    path.write_text(json.dumps(m))
+    with pytest.raises(DataError, match=r"manifest.json: splits.test.shards\[0\].file: "
+                       "'../../outside.h5' is not a shard file name"):  # fmt: skip
+        ShardDataset(copy, "chess", "test")

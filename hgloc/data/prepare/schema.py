@@ -25,6 +25,7 @@ import h5py
 import numpy as np
 
 from hgloc.atomic import atomic_write
+from hgloc.data.prepare.manifest_check import check_manifest
 from hgloc.errors import DataError
 
 __all__ = [
@@ -78,8 +79,10 @@ def load_manifest(root: str | os.PathLike, scene: str) -> dict:
     """Return the manifest of prepared scene ``scene`` under ``root``, checked.
 
     Raises:
-        DataError: naming the file, when it is missing, not JSON, of another schema version
-            or lacks a required key.
+        DataError: naming the file, when it is missing, not JSON, of another schema version,
+            lacks a required key or holds a value that cannot be trusted
+            (:func:`~hgloc.data.prepare.manifest_check.check_manifest`: shard paths, frame
+            counts, mean/std, depth camera), naming the key.
     """
     path = Path(root) / scene / MANIFEST_NAME
     if not path.is_file():
@@ -103,6 +106,7 @@ def load_manifest(root: str | os.PathLike, scene: str) -> dict:
     missing = [k for k in MANIFEST_KEYS if k not in manifest]
     if missing:
         raise DataError(f"{path}: manifest lacks key(s) {', '.join(missing)}")
+    check_manifest(path, manifest)
     return manifest
 
 
@@ -159,13 +163,24 @@ def is_shard(path: Path) -> bool:
         return False
 
 
-def open_shard(path: Path) -> h5py.File:
-    """Return a shard opened read-only. Raises :class:`DataError` naming it when unreadable."""
+def open_shard(path: Path, rebuild: str = "`hgloc prepare`") -> h5py.File:
+    """Return a shard opened read-only; ``rebuild`` is the command that rebuilds it.
+
+    Raises:
+        DataError: naming it when missing, damaged (an HDF5 file cut short or corrupted;
+            ``prepare`` rewrites just those shards) or not HDF5.
+    """
     if not path.is_file():
-        raise DataError(f"missing shard {path}: re-run `hgloc prepare`")
+        raise DataError(f"missing shard {path}: rebuild it with {rebuild}")
     try:
         return h5py.File(path, "r")
     except OSError as err:
+        hdf5 = False
+        with contextlib.suppress(OSError), open(path, "rb") as f:
+            hdf5 = f.read(8) == b"\x89HDF\r\n\x1a\n"
+        if hdf5 or "truncated file" in str(err):
+            raise DataError(f"{path}: damaged shard (cut short or corrupted: {err}); remove it "
+                            f"and rebuild it with {rebuild}") from None  # fmt: skip
         raise DataError(f"{path}: not a readable HDF5 shard ({err})") from None
 
 

@@ -32,7 +32,8 @@ KEYS = ("schema_version", "scene", "image_size", "mean", "std", "splits", "skipp
 
 def manifest(**kw) -> dict:
     return {**{k: None for k in KEYS}, "schema_version": SCHEMA_VERSION, "scene": "s",
-            "splits": {}, **kw}  # fmt: skip
+            "splits": {}, "image_size": [4, 6], "mean": [0.5] * 3, "std": [0.2] * 3,
+            **kw}  # fmt: skip
 
 
 def test_shard_names():
@@ -187,9 +188,23 @@ def test_check_shard_errors(tmp_path):
 
 
 def test_open_shard_errors(tmp_path):
-    with pytest.raises(DataError, match=r"^missing shard .*none.h5: re-run `hgloc prepare`$"):
+    with pytest.raises(DataError, match=r"^missing shard .*none.h5: rebuild it with `hgloc "
+                       "prepare`$"):  # fmt: skip
         open_shard(tmp_path / "none.h5")
     (tmp_path / "bad.h5").write_text("text")
     with pytest.raises(DataError, match=r"bad.h5: not a readable HDF5 shard"):
         open_shard(tmp_path / "bad.h5")
     assert not is_shard(tmp_path / "bad.h5") and not is_shard(tmp_path)
+
+
+@pytest.mark.parametrize("keep", [3000, 0.5])
+def test_a_truncated_shard_is_damaged_with_the_command_that_rebuilds_it(tmp_path, keep):
+    path = tmp_path / "train-00000.h5"
+    write_shard(path, n=3)
+    data = path.read_bytes()
+    path.write_bytes(data[: keep if isinstance(keep, int) else int(len(data) * keep)])
+    with pytest.raises(DataError) as err:
+        open_shard(path, "`hgloc prepare --root R --out O`")
+    msg = str(err.value)
+    assert msg.startswith(f"{path}: damaged shard (cut short") and "not an hgloc" not in msg
+    assert msg.endswith("remove it and rebuild it with `hgloc prepare --root R --out O`")
