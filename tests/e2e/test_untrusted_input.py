@@ -5,6 +5,8 @@ is a DataError (exit code 1) naming the file, and the input files are left byte-
 from __future__ import annotations
 
 import hashlib
+import json
+import shutil
 import struct
 import zlib
 from pathlib import Path
@@ -12,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hgloc.cli.main import main
 from hgloc.data.images import MAX_PIXELS, decode_color, decode_depth, header_size, read_image
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
@@ -145,3 +148,49 @@ def test_prepare_scene_name_cannot_leave_out(tmp_path, scene):
     assert err.value.exit_code == 1
     assert sorted(p.name for p in tmp_path.rglob("*")) == before
     assert not Path("/tmp/abs-scene").exists() or scene != "/tmp/abs-scene"
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("file", "../../x.h5", "splits.test.shards[0].file: '../../x.h5' is not a shard file"),
+        ("file", "/etc/passwd", "splits.test.shards[0].file: '/etc/passwd' is not a shard file"),
+        ("frames", 41, "splits.test.frames: says 41 frames, its shards list"),
+        ("mean", float("nan"), "mean: [nan, "),
+    ],
+)
+def test_train_and_score_refuse_a_hand_edited_manifest_by_key(tiny_data, tmp_path, capsys, key,
+                                                              value, message):  # fmt: skip
+    data, scene = tiny_data
+    shutil.copytree(data / scene, tmp_path / "data" / scene)
+    path = tmp_path / "data" / scene / "manifest.json"
+    m = json.loads(path.read_text())
+    if key == "file":
+        m["splits"]["test"]["shards"][0]["file"] = value
+    elif key == "frames":
+        m["splits"]["test"]["frames"] = value
+    else:
+        m["mean"][0] = value
+    path.write_text(json.dumps(m))
+    estimates = tmp_path / "est.txt"
+    estimates.write_text("seq-03/frame-000000.color.png 1 0 0 0 0 0 0\n")
+    run = [
+        "train",
+        "--data",
+        str(tmp_path / "data"),
+        "--scene",
+        scene,
+        "--out",
+        str(tmp_path / "run"),
+        "--encoder-weights",
+        "none",
+        "--no-progress",
+        "--epochs",
+        "1",
+    ]
+    score = ["score", str(estimates), "--truth", str(tmp_path / "data" / scene)]  # fmt: skip
+    for argv in (run, score):
+        assert main(argv) == 1
+        err = capsys.readouterr().err
+        assert f"{path}: {message}" in err and "diverged" not in err, err
+    assert not (tmp_path / "run" / "last.pt").exists()

@@ -17,7 +17,9 @@ archive comment), else ``12scenes`` for a 12-Scenes room and ``kinect`` for a 7-
 - ``12scenes`` (12-Scenes): the room's ``info.txt`` (the scene's ``intrinsics``,
   :func:`~hgloc.data.readers.twelvescenes.layout.parse_info`): the depth intrinsics at the
   depth size it gives (640x480 in the real data), the colour ones at the colour size
-  (1296x968), each scaled to the real size of its map; ``color_from_depth`` from its
+  (1296x968), which must be the sizes of its depth maps and colour images (an ``info.txt``
+  that gives other sizes is refused, naming both: its intrinsics are not these images');
+  ``color_from_depth`` from its
   extrinsics (:func:`~hgloc.data.readers.twelvescenes.layout.color_from_depth`: the
   identity; any other is refused, its convention being undocumented). The poses are taken
   as the colour camera's: ``label_from_color`` is the identity.
@@ -52,6 +54,7 @@ from hgloc.data.readers.sevenscenes.layout import (
     KINECT_INTRINSICS,
 )
 from hgloc.data.readers.twelvescenes.layout import color_from_depth as info_color_from_depth
+from hgloc.errors import DataError
 from hgloc.views import register_depth
 
 __all__ = ["manifest_block", "register_to_shard", "scale_intrinsics"]
@@ -93,9 +96,22 @@ def _source_cameras(camera: str, color_size, info: dict | None = None):
     if camera == "12scenes":
         if info is None:
             raise ValueError("the 12scenes depth camera needs the room's info.txt cameras (info)")
+        _check_info_size(info, "color", color_size, ("m_colorWidth", "m_colorHeight"))
         color = scale_intrinsics(info["color"], _size(info["color"]), color_size)
         return info["depth"], _size(info["depth"]), color, info_color_from_depth(info)
     raise ValueError(f"depth camera must be one of {DEPTH_CAMERAS}, got {camera!r}")
+
+
+def _check_info_size(info: dict, kind: str, size, keys) -> None:
+    """Refuse images whose ``(H, W)`` is not the one ``info.txt`` gives their camera at."""
+    h, w = _size(info[kind])
+    if tuple(size) != (h, w):
+        raise DataError(
+            f"info.txt: {keys[0]} x {keys[1]} is {w}x{h}, but the {kind} images are "
+            f"{size[1]}x{size[0]} (width x height): its {kind} intrinsics do not describe "
+            "them (they would be scaled unevenly and the depth misplaced); fix info.txt, or "
+            "prepare the room without --depth"
+        )
 
 
 def _info_key(camera: str, info: dict | None) -> str | None:
@@ -109,6 +125,9 @@ def _cameras(camera: str, depth_size, color_size, shard_size, info_key: str | No
     info = None if info_key is None else json.loads(info_key)
     k_depth, k_size, k_color, color_from_depth = _source_cameras(camera, color_size, info)
     # The depth camera: its own at the depth map's real size, or the colour camera itself.
+    if camera == "12scenes":
+        keys = ("m_depthWidth", "m_depthHeight")
+        _check_info_size(info, "depth", depth_size, keys)
     if k_depth is None:
         k_depth = scale_intrinsics(k_color, color_size, depth_size)
     else:
@@ -134,7 +153,8 @@ def register_to_shard(
             (:func:`~hgloc.data.readers.twelvescenes.layout.parse_info`); read by no other.
 
     Raises:
-        DataError: ``12scenes`` with extrinsics that are not the identity.
+        DataError: ``12scenes`` with extrinsics that are not the identity, or colour or
+            depth images of another size than ``info.txt`` gives.
     """
     K_depth, K_target, color_from_depth, target = _cameras(
         camera, tuple(depth_u16.shape), tuple(color_size), tuple(shard_size),

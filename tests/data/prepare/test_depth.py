@@ -207,6 +207,19 @@ def test_twelvescenes_extrinsics_other_than_identity_are_refused_before_work(tmp
     prepare(PrepareConfig(root=tmp_path / "raw", out=tmp_path / "out", workers=0, progress=False))
 
 
+@pytest.mark.parametrize("kind", ["color", "depth"])
+def test_an_info_txt_size_other_than_the_images_is_refused_naming_both(tmp_path, kind):
+    key = {"color": "m_colorWidth", "depth": "m_depthWidth"}[kind]
+    width = {"color": COLOR_SIZE, "depth": DEPTH_SIZE}[kind][1]
+    _twelvescenes_room(tmp_path / "raw", _info().replace(f"{key} = {width}", f"{key} = 640"),
+                       frames=2)  # fmt: skip
+    h = {"color": COLOR_SIZE, "depth": DEPTH_SIZE}[kind][0]
+    with pytest.raises(DataError, match=rf"^scene 'apt1-kitchen': info.txt: {key} x .* is "
+                       rf"640x{h}, but the {kind} images are {width}x{h} \(width x height\)"):  # fmt: skip
+        prepare(PrepareConfig(root=tmp_path / "raw", out=tmp_path / "out", **OPTS))
+    assert not (tmp_path / "out" / "apt1-kitchen" / "manifest.json").exists()
+
+
 def test_kinect_depth_camera_on_twelvescenes_is_refused_naming_the_scene(tmp_path):
     _twelvescenes_room(tmp_path / "raw", _info(), frames=2)
     with pytest.raises(DataError, match=r"^scene 'apt1-kitchen': --depth-camera kinect is "

@@ -106,6 +106,24 @@ def test_prepare_keeps_frames_with_poses_and_stores_intrinsics(tmp_path):
     assert m["source"]["layout"] == "zip" and m["source"]["path"].endswith("apt1.zip")
 
 
+MSVC_INF = "-1.#INF00 -1.#INF00 -1.#INF00 -1.#INF00\n" * 4
+
+
+@pytest.mark.parametrize("pose", [MSVC_INF, "1 0 0 -1.#INF00\n0 1 0 0\n0 0 1 0\n0 0 0 1\n",
+                                  "1 0 0 inf\n0 1 0 0\n0 0 1 0\n0 0 0 1\n"],
+                         ids=["msvc", "msvc-one", "python"])  # fmt: skip
+def test_an_msvc_infinity_is_an_invalid_pose_skipped_and_counted(tmp_path, pose):
+    # DSAC*'s setup_12scenes.py: a pose file with a line containing INF has no pose.
+    files = _files(inf=())
+    files["data/frame-000004.pose.txt"] = pose.encode()
+    root = _write(tmp_path / "raw", "folder", files)
+    (path,) = prepare(PrepareConfig(root=root, out=tmp_path / "data", format="12scenes",
+                                    workers=0, image_size=8, progress=False))  # fmt: skip
+    m = json.loads(path.read_text())
+    assert m["splits"]["train"]["frames"] == 3 and [e["frame"] for e in m["skipped"]] == [4]
+    assert "holds INF values: the frame has no pose" in m["skipped"][0]["reason"]
+
+
 def test_a_bad_pose_follows_on_error(tmp_path):
     files = _files()
     files["data/frame-000004.pose.txt"] = b"1 2 3\n"

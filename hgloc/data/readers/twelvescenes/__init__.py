@@ -13,7 +13,9 @@ Layout of the four official archives (``apt1.zip``, ``apt2.zip``, ``office1.zip`
 A scene is named ``<apt>-<room>`` (``apt1-kitchen``). The split is DSAC++/DSAC*'s: the first
 ``frames=N`` frames in frame-number order (the name order of the six-digit names) are the
 test split (sequence 0, as ``split.txt`` names it), every other frame trains (sequence 1).
-Some pose files hold ``INF`` values: those frames have no pose; they are left out of both
+Some pose files hold ``INF`` values (a line containing ``INF``, the test of DSAC*'s
+``setup_12scenes.py``: the files came from an MSVC build, which wrote ``-1.#INF00``, a
+token ``float()`` rejects): those frames have no pose; they are left out of both
 splits and listed under the manifest's ``skipped``, whatever ``--on-error`` says (they are
 part of the dataset, not damage). The intrinsics of ``info.txt``
 (:func:`~hgloc.data.readers.twelvescenes.layout.parse_info`) are stored in the manifest's
@@ -25,7 +27,6 @@ inside the room (symlinks resolved). The formats and facts are in
 
 from __future__ import annotations
 
-import math
 import os
 import zipfile
 from dataclasses import dataclass
@@ -72,13 +73,11 @@ class FrameRecord(_scene.FrameRecord):
 
 
 def _has_inf(data: bytes) -> bool:
-    for tok in data.decode("utf-8-sig", errors="replace").split():
-        try:
-            if math.isinf(float(tok)):
-                return True
-        except ValueError:
-            return False  # not a pose of numbers: reading it reports the problem
-    return False
+    """Whether a pose file marks an invalid pose: any line containing ``INF`` (as DSAC*'s
+    ``setup_12scenes.py`` tests it; any case), which covers MSVC's ``-1.#INF00``,
+    ``inf`` and ``Infinity`` alike."""
+    text = data.decode("utf-8-sig", errors="replace").upper()
+    return any("INF" in line for line in text.splitlines())
 
 
 class TwelveScenesScene(SceneSource):
