@@ -1,7 +1,7 @@
 """Cost of Monte Carlo dropout (``--samples N``) against one plain forward pass.
 
 Times, on the same batch and model (eval mode, random weights), a plain forward pass (the
-baseline), ``hgloc.evaluation.uncertainty.mc_dropout_forward`` with the layers before the first
+baseline), ``hgloc.inference.dropout.mc_dropout_forward`` with the layers before the first
 dropout shared (``share="features"``, hgloc's default) and with the images repeated
 (``share="input"``, ``N`` times the work in one batch), and prints each one's time as a
 multiple of the plain pass. The cases take turns and each keeps its fastest of ``--iters``
@@ -17,7 +17,7 @@ import argparse
 import torch
 
 from benchmarks import case_rows, fastest, print_rows
-from hgloc.evaluation.uncertainty import mc_dropout_forward
+from hgloc.inference.dropout import mc_dropout_forward
 from hgloc.models import model_from_config
 
 

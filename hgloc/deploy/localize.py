@@ -20,7 +20,8 @@ side, centre crop, normalisation) and go through the model in batches of ``batch
 Sizes in messages are width x height.
 
 With ``samples=N`` (``hgloc localize --samples N``) each pose is the mean of ``N`` Monte Carlo
-dropout passes and its record adds the spread (:mod:`hgloc.evaluation.uncertainty`). :class:`LocalizeConfig`
+dropout passes and its record adds the spread (:mod:`hgloc.inference.dropout`). Poses come from
+:class:`hgloc.inference.estimator.PoseEstimator`, as eval's do. :class:`LocalizeConfig`
 and :func:`run_localize` are the ``hgloc localize`` command.
 """
 
@@ -37,7 +38,7 @@ import torch
 
 from hgloc.atomic import atomic_write, check_output, ensure_dir
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
-from hgloc.data.augment import EvalTransform, resize_smaller_side, smaller_side_size
+from hgloc.data.augment import resize_smaller_side, smaller_side_size
 from hgloc.data.images import read_image
 from hgloc.data.prepare.config import MAX_IMAGE_SIZE
 from hgloc.data.readers.posefile import name_problem, write_poses
@@ -46,12 +47,10 @@ from hgloc.devices import DEVICES, resolve_device
 from hgloc.errors import CheckpointError, DataError, HglocError
 from hgloc.evaluation.uncertainty import (
     check_samples,
-    dropout_layers,
-    mc_dropout_pose,
     samples_option,
     seed_option,
 )
-from hgloc.geometry import canonical_quaternion
+from hgloc.inference.estimator import Estimate, PoseEstimator
 from hgloc.options import check_positive, option
 from hgloc.progress import as_mode, progress, progress_option
 
@@ -133,50 +132,34 @@ def localize(config: LocalizeConfig, images: Iterable | None = None) -> Iterator
 
 
 class _Batches:
-    """Records in input order, each pending image holding its crop until its batch runs."""
+    """Records in input order, each pending image holding its rescaled image until its batch runs."""
 
-    def __init__(self, model, samples: int, seed: int):
-        self.model, self.samples, self.seed = model, samples, seed
+    def __init__(self, estimator: PoseEstimator):
+        self.estimator = estimator
         self.queue: list[dict] = []
-        self.crops: list[torch.Tensor] = []
+        self.images: list[torch.Tensor] = []
 
     def run(self) -> Iterator[dict]:
-        """Run the waiting crops through the model; yield every queued record, in order."""
-        if self.crops:
-            self._fill(*self._poses())
+        """Run the waiting images through the estimator; yield every queued record, in order."""
+        if self.images:
+            self._fill(self.estimator(self.images))
         yield from self.queue
         self.queue.clear()
-        self.crops.clear()
+        self.images.clear()
 
-    def _poses(self):
-        spread = None
-        with torch.no_grad():
-            if self.samples:
-                m = mc_dropout_pose(self.model, torch.cat(self.crops), self.samples, seed=self.seed)
-                q, t = m["q"], m["t"]
-                spread = (m["t_spread_m"].cpu(), m["r_spread_deg"].cpu())
-            else:
-                q, t = self.model(torch.cat(self.crops))
-        q, t = q.float().cpu(), t.float().cpu()
-        valid = torch.isfinite(q).all(-1) & torch.isfinite(t).all(-1)
-        valid &= q.abs().amax(-1) >= torch.finfo(q.dtype).tiny  # a zero q is no rotation
-        if bool(valid.any()):
-            q[valid] = canonical_quaternion(q[valid])
-        return q, t, valid.tolist(), spread
-
-    def _fill(self, q, t, ok: list[bool], spread) -> None:
+    def _fill(self, est: Estimate) -> None:
         pending = [rec for rec in self.queue if rec.pop("pending", False)]
         for i, rec in enumerate(pending):
-            if not ok[i]:
+            if not bool(est.valid[i]):
                 rec["error"] = (
                     "the model gave no valid pose (NaN, inf or a zero quaternion: a damaged checkpoint?)"
                 )
                 continue
-            rec["q"] = [round(float(v), 7) for v in q[i]]
-            rec["t"] = [round(float(v), 6) for v in t[i]]
-            if spread is not None:
-                rec["t_spread_m"] = round(float(spread[0][i]), 6)
-                rec["r_spread_deg"] = round(float(spread[1][i]), 6)
+            rec["q"] = [round(float(v), 7) for v in est.q[i]]
+            rec["t"] = [round(float(v), 6) for v in est.t[i]]
+            if est.spread:
+                rec["t_spread_m"] = round(float(est.spread["t_spread_m"][i]), 6)
+                rec["r_spread_deg"] = round(float(est.spread["r_spread_deg"][i]), 6)
 
 
 def _localize(config: LocalizeConfig, images: Iterable) -> Iterator[dict]:
@@ -190,14 +173,15 @@ def _localize(config: LocalizeConfig, images: Iterable) -> Iterator[dict]:
             "(a damaged or foreign checkpoint?)"
         )
     dev = torch.device(resolve_device(config.device))
-    model = model_from_checkpoint(ckpt, checkpoint).to(dev)
+    model = model_from_checkpoint(ckpt, checkpoint)
     crop_size = tuple(int(v) for v in ckpt["crop_size"])
-    augment = EvalTransform(crop_size, ckpt["stats"]["mean"], ckpt["stats"]["std"]).to(dev)
-    if config.samples and not dropout_layers(model):
-        raise HglocError(
-            f"{checkpoint}: the model has no dropout layer; --samples (Monte Carlo dropout) needs one"
+    try:
+        estimator = PoseEstimator.from_checkpoint(
+            ckpt, model, device=dev, samples=config.samples, seed=config.seed
         )
-    batches = _Batches(model, config.samples, config.seed)
+    except HglocError as err:
+        raise HglocError(f"{checkpoint}: {err}") from None
+    batches = _Batches(estimator)
     bar = progress(None, mode=config.progress, desc="localize", unit="image", total=_length(images))
     for image in images:
         bar.update(1)
@@ -212,13 +196,12 @@ def _localize(config: LocalizeConfig, images: Iterable) -> Iterator[dict]:
                 rec["error"] = problem
         batches.queue.append(rec)
         if "error" in rec:
-            if not batches.crops:
+            if not batches.images:
                 yield from batches.run()
             continue
-        x = resize_smaller_side(rgb.to(dev), image_size)
-        batches.crops.append(augment(x[None]))
+        batches.images.append(resize_smaller_side(rgb.to(dev), image_size))
         rec["pending"] = True
-        if len(batches.crops) >= config.batch_size:
+        if len(batches.images) >= config.batch_size:
             yield from batches.run()
     yield from batches.run()
     bar.close()

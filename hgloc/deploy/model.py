@@ -41,6 +41,7 @@ from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
 from hgloc.data.augment import EvalTransform, smaller_side_size
 from hgloc.deploy.localize import check_image
 from hgloc.errors import HglocError
+from hgloc.inference.estimator import PoseNetwork
 
 __all__ = [
     "DeployModel",
@@ -126,7 +127,8 @@ class DeployModel(nn.Module):
 
     The preprocessing of :func:`hgloc.deploy.localize.localize` (rescale to ``image_size`` with
     antialiased bilinear interpolation on uint8, centre crop, normalisation) followed by the
-    model and the canonical sign ``w >= 0``, for one fixed input size. ``resize="aten"`` rescales
+    network stage of the pose estimator (:class:`hgloc.inference.estimator.PoseNetwork`: the
+    model and the canonical sign ``w >= 0``), for one fixed input size. ``resize="aten"`` rescales
     with ATen's uint8 op (what localize runs); ``"exact"`` with :class:`ExactAAResize` (the
     same numbers, in operations ONNX runtimes compute exactly).
     """
@@ -139,7 +141,7 @@ class DeployModel(nn.Module):
         if resize not in ("aten", "exact"):
             raise ValueError(f"resize must be 'aten' or 'exact', got {resize!r}")
 
-        self.model = model.eval()
+        self.network = PoseNetwork(model.eval())
         self.input_size = tuple(int(v) for v in input_size)
         self.resized = smaller_side_size(*self.input_size, int(image_size))
         augment = EvalTransform(tuple(int(v) for v in crop_size), mean, std)
@@ -151,6 +153,11 @@ class DeployModel(nn.Module):
         self.resize = resize
         if resize == "exact" and self.resized != self.input_size:
             self.exact = ExactAAResize(self.input_size, self.resized)
+
+    @property
+    def model(self) -> nn.Module:
+        """The checkpoint's pose model (inside :attr:`network`)."""
+        return self.network.model
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = image.permute(0, 3, 1, 2).contiguous()
@@ -164,11 +171,7 @@ class DeployModel(nn.Module):
         h, w = self.crop_size
         x = x[:, :, y : y + h, x0 : x0 + w]
         # from_uint8 computes on x.float(): exact integers either way.
-        q, t = self.model(self.normalize.from_uint8(x))
-        q = q.float()
-        q = q / q.norm(dim=-1, keepdim=True)
-        q = torch.where(q[:, :1] < 0, -q, q)
-        return q, t.float()
+        return self.network(self.normalize.from_uint8(x))
 
 
 def source_image_size(ckpt: dict, path="checkpoint") -> tuple[tuple[int, int] | None, str]:

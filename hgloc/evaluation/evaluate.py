@@ -28,7 +28,6 @@ import torch
 
 from hgloc.atomic import check_replaceable, ensure_dir
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
-from hgloc.data.augment import EvalTransform
 from hgloc.data.shards import ShardDataset
 from hgloc.devices import DEVICES, resolve_device
 from hgloc.errors import DataError, HglocError
@@ -42,13 +41,11 @@ from hgloc.evaluation.outputs import (
 from hgloc.evaluation.truth import check_truth, trained_source, truth_summary
 from hgloc.evaluation.uncertainty import (
     check_samples,
-    mc_dropout_forward,
     samples_option,
     seed_option,
-    summarize_samples,
     uncertainty_summary,
 )
-from hgloc.geometry import canonical_quaternion
+from hgloc.inference.estimator import Estimate, PoseEstimator
 from hgloc.metrics import pose_errors, summarize
 from hgloc.options import check_positive, names, option
 from hgloc.paper import paper_note, paper_row
@@ -152,51 +149,50 @@ def predict(
     progress: bool | str = False,
     samples: int = 0,
     seed: int = 0,
+    refiner=None,
 ) -> dict[str, torch.Tensor]:
     """Return predictions over a :class:`~hgloc.data.ShardDataset` with centre crops.
 
     Returns a dict of CPU tensors: ``q_pred (N, 4)`` (unit, ``w >= 0``; NaN rows for an
     invalid output), ``t_pred (N, 3)``, ``q_true``, ``t_true``, ``seq (N,)``, ``frame (N,)``.
     With ``samples >= 2`` the predicted pose is the mean of that many Monte Carlo dropout
-    passes (:func:`hgloc.evaluation.uncertainty.mc_dropout_forward`, masks from ``seed``) and the dict
+    passes (:func:`hgloc.inference.dropout.mc_dropout_forward`, masks from ``seed``) and the dict
     also holds ``t_spread_m (N,)``, ``r_spread_deg (N,)`` and the plain pass's ``q_single``,
-    ``t_single``. ``progress``: a :data:`hgloc.progress.PROGRESS_MODES` value or a bool. The
-    model is left in eval mode.
+    ``t_single``. With a ``refiner`` (:class:`hgloc.refine.Refiner`) the predicted pose is the
+    refined one and the dict adds the network's ``q_network``, ``t_network`` and ``refined``
+    (a list: one refiner result per frame, None where the network gave no pose). Every pose
+    comes from :class:`hgloc.inference.estimator.PoseEstimator`. ``progress``: a
+    :data:`hgloc.progress.PROGRESS_MODES` value or a bool. The model is left in eval mode
+    (in training mode if it came so).
     """
     from torch.utils.data import DataLoader
 
     check_samples(samples)
-    augment = EvalTransform(tuple(crop_size), mean, std).to(device)
     was_training = model.training
-    model.eval()
-    keys = ["q_pred", "t_pred", "q_true", "t_true", "seq", "frame"]
-    if samples:
-        keys += ["t_spread_m", "r_spread_deg", "q_single", "t_single"]
-    out: dict[str, list] = {k: [] for k in keys}
+    estimator = PoseEstimator(
+        model, crop_size, mean, std, device=device, samples=samples, seed=seed, refiner=refiner
+    )
+    out: dict[str, list] = {}
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers)
     for batch in progress_bar(loader, progress, "evaluate"):
-        rows = _predict_batch(model, augment(batch["image"].to(device)), samples, seed)
+        rows = _rows(estimator(batch["image"]))
         rows.update(q_true=batch["q"], t_true=batch["t"], seq=torch.as_tensor(batch["seq"]),
                     frame=torch.as_tensor(batch["frame"]))  # fmt: skip
         for k, v in rows.items():
-            out[k].append(v)
+            out.setdefault(k, []).append(v)
     if was_training:
         model.train()
-    if not out["q_pred"]:
+    if not out:
         raise DataError("no frames to evaluate (empty split)")
-    return {k: torch.cat(v) for k, v in out.items()}
+    return {k: (sum(v, []) if k == "refined" else torch.cat(v)) for k, v in out.items()}
 
 
-def _predict_batch(model, x: torch.Tensor, samples: int, seed: int) -> dict[str, torch.Tensor]:
-    """Return the predicted rows of one batch of crops ``x`` (CPU tensors, keys of :func:`predict`)."""
-    q, t = model(x)
-    q1 = canonical_quaternion(q.float(), invalid="nan").cpu()
-    t1 = t.float().cpu()
-    if not samples:
-        return {"q_pred": q1, "t_pred": t1}
-    m = summarize_samples(*mc_dropout_forward(model, x, samples, seed=seed))
-    return {"q_pred": m["q"].cpu(), "t_pred": m["t"].cpu(), "t_spread_m": m["t_spread_m"].cpu(),
-            "r_spread_deg": m["r_spread_deg"].cpu(), "q_single": q1, "t_single": t1}  # fmt: skip
+def _rows(est: Estimate) -> dict:
+    """The rows of :func:`predict`'s dict of one batch's :class:`Estimate`."""
+    rows = {"q_pred": est.q, "t_pred": est.t, **est.spread}
+    if est.refined is not None:
+        rows.update(q_network=est.q_network, t_network=est.t_network, refined=est.refined)
+    return rows
 
 
 def progress_bar(iterable, mode, desc: str):
