@@ -32,13 +32,20 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "Check",
+    "HelpFormatter",
     "add_options",
+    "at_least",
+    "check_fields",
     "check_positive",
     "from_args",
+    "in_range",
     "names",
     "option",
     "parse_ints",
     "parse_size",
+    "path_kind",
+    "positive",
 ]
 
 _MISSING = dataclasses.MISSING
@@ -57,8 +64,9 @@ def option(
     cli: bool = True,
     default_factory: Callable[[], Any] | None = None,
     switches: dict[str, tuple[Any, str]] | None = None,
+    check: Check | None = None,
 ) -> Any:
-    """Return a dataclass field carrying its command-line description.
+    """Return a dataclass field carrying its command-line description and its check.
 
     Args:
         default: the default; omitted for a required setting.
@@ -73,10 +81,13 @@ def option(
         default_factory: as in :func:`dataclasses.field`, for mutable defaults.
         switches: further flags that each set the field to one value, ``{flag: (value,
             help)}`` (``--no-progress`` is ``--progress off``).
+        check: the value's check (:func:`positive`, :func:`at_least`, :func:`in_range`,
+            :func:`path_kind`), run by :func:`check_fields` with ``choices``; ``None`` (a
+            field's "unset") always passes.
     """
     meta = {"help": help, "choices": choices, "parse": parse, "flag": flag,
             "positional": positional, "nargs": nargs, "metavar": metavar, "cli": cli,
-            "switches": switches or {}}  # fmt: skip
+            "switches": switches or {}, "check": check}  # fmt: skip
     if default_factory is not None:
         return dataclasses.field(default_factory=default_factory, metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -107,14 +118,118 @@ def names(text: str) -> list[str]:
     return [v.strip() for v in text.split(",") if v.strip()]
 
 
+class Check:
+    """A setting's check: ``test(value)`` true, else ``"<name> must be <what>, got <value>"``.
+
+    Args:
+        test: returns True for a valid value (never called with ``None``).
+        what: the rule in words, completing "``--epochs`` must be ...".
+    """
+
+    def __init__(self, test: Callable[[Any], bool], what: str) -> None:
+        self.test, self.what = test, what
+
+    def __call__(self, name: str, value: Any) -> Any:
+        """Return ``value`` if valid.
+
+        Raises:
+            ValueError: naming ``name``, the rule and the value.
+        """
+        if value is not None and not self.test(value):
+            raise ValueError(f"{name} must be {self.what}, got {value!r}")
+        return value
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def at_least(low: int, what: str | None = None) -> Check:
+    """An integer ``>= low`` (a bool is not one); ``what`` replaces "at least <low>"."""
+    return Check(lambda v: _is_int(v) and v >= low, what or f"at least {low}")
+
+
+def positive(what: str = "a positive number") -> Check:
+    """A finite number ``> 0``."""
+    return Check(lambda v: _is_number(v) and 0 < v < float("inf"), what)
+
+
+def in_range(low: float, high: float, what: str | None = None) -> Check:
+    """A number in ``[low, high]`` (NaN is not)."""
+    return Check(lambda v: _is_number(v) and low <= v <= high, what or f"in [{low}, {high}]")
+
+
+def path_kind(kind: str) -> Check:
+    """An existing path of ``kind``: ``"file"``, ``"dir"``, or ``"parent"`` (its folder exists).
+
+    Raises:
+        ValueError: an unknown ``kind``.
+    """
+    tests = {"file": Path.is_file, "dir": Path.is_dir, "parent": lambda p: p.parent.is_dir()}
+    if kind not in tests:
+        raise ValueError(f"unknown path kind {kind!r}; valid: {', '.join(tests)}")
+    words = {"file": "an existing file", "dir": "an existing folder",
+             "parent": "a path in an existing folder"}  # fmt: skip
+    return Check(lambda v: tests[kind](Path(v)), words[kind])
+
+
+_POSITIVE_INT = at_least(1, "a positive integer")
+
+
 def check_positive(name: str, value) -> None:
     """Check a setting that must be a positive integer (``batch_size``; a bool is not one).
 
     Raises:
         ValueError: naming the setting.
     """
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if value is None or not _POSITIVE_INT.test(value):  # here None is not "unset"
+        raise ValueError(f"{name} must be {_POSITIVE_INT.what}, got {value!r}")
+
+
+def _flag(f: dataclasses.Field) -> str:
+    if not f.metadata.get("cli", False) or f.metadata.get("positional"):
+        return f.name
+    return f.metadata.get("flag") or f"--{f.name.replace('_', '-')}"
+
+
+def check_fields(config) -> None:
+    """Run every field's ``check`` and ``choices`` of dataclass ``config``, in field order.
+
+    The messages name the command-line flag (``--epochs``), or the field for settings the
+    CLI does not take.
+
+    Raises:
+        ValueError: the first failing field, its rule and its value.
+    """
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        check, choices = f.metadata.get("check"), f.metadata.get("choices")
+        if check is not None:
+            check(_flag(f), value)
+        if choices is not None and value is not None and value not in choices:
+            raise ValueError(
+                f"{_flag(f)} must be one of {', '.join(map(str, choices))}, got {value!r}"
+            )
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """``--help`` with each default printed once.
+
+    argparse's ArgumentDefaultsHelpFormatter appends ``(default: X)`` to every option; this one
+    does not when the help text says its default already (``(default: every prepared
+    scene)``, ``default: from the training poses``) nor when the default is ``None`` (an
+    unset setting, which the help text explains).
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "(default" in text or "default:" in text or action.default is None:
+            return text
+        return super()._get_help_string(action)
 
 
 def _base_type(hint) -> Any:

@@ -20,9 +20,9 @@ from hgloc.deploy.localize import LocalizeConfig, run_localize
 from hgloc.errors import HglocError
 from hgloc.evaluation.evaluate import EvalConfig, evaluate_many
 from hgloc.evaluation.score import ScoreConfig, run_score
-from hgloc.models import describe_presets
+from hgloc.models import describe_encoders, describe_presets
 from hgloc.models.options import ModelOverrides
-from hgloc.options import add_options, from_args
+from hgloc.options import HelpFormatter, add_options, from_args
 from hgloc.reporting.tables import eval_lines, presets_table
 from hgloc.synth.synthesize import SynthConfig, run_synth
 from hgloc.training.config import TrainConfig
@@ -72,7 +72,7 @@ def _subcommands() -> list[tuple[str, str, str | None, list]]:
          "medians, missing frames)", _SCORE, [ScoreConfig]),
         ("views", "write warped views of a scene prepared with --depth as PNGs with their "
          "poses (what train --novel-views trains on)", None, [ViewsConfig]),
-        ("models", "list model presets with parameter counts", None, []),
+        ("models", "list model presets and encoders with parameter counts", None, []),
     ]  # fmt: skip
 
 
@@ -80,14 +80,15 @@ def _parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(
         prog="hgloc",
+        allow_abbrev=False,
         description="Image-based camera localization with hourglass networks (Melekhov et al., ICCVW 2017).",
     )
     p.add_argument("--version", action="version", version=f"hgloc {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, help, description, options in _subcommands():
         s = sub.add_parser(
-            name, help=help, description=description,
-            formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+            name, help=help, description=description, formatter_class=HelpFormatter,
+            allow_abbrev=False,  # a new flag must never change what an abbreviation meant
         )  # fmt: skip
         for cls in options:
             if isinstance(cls, tuple):
@@ -175,6 +176,12 @@ def _cmd_models(a) -> int:
         "has 205.5M parameters (~0.8 GB of fp32 weights; Adam triples that); '--head spp' replaces\n"
         "the conv module with spatial pyramid pooling (~27-30M parameters in all)."
     )
+    encoders = [
+        {**row, "channels": row["channels"] and ",".join(map(str, row["channels"]))}
+        for row in describe_encoders()
+    ]
+    print("\nencoders (hgloc train --encoder NAME; the presets' is resnet34):")
+    print(presets_table(encoders).rstrip("\n"))
     return 0
 
 

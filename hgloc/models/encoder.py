@@ -1,19 +1,23 @@
-"""ResNet34 encoder: torchvision's ResNet34 without ``avgpool`` and ``fc`` (paper, Table 2).
+"""torchvision ResNet encoders: ResNet18/34/50 without ``avgpool`` and ``fc`` (paper, Table 2).
 
 The encoder returns the outputs of its four residual stages, which feed the decoder's skip
-connections. At a ``224 x 224`` input they are ``64x56x56``, ``128x28x28``, ``256x14x14`` and
-``512x7x7`` (strides 4, 8, 16 and 32).
+connections. At a ``224 x 224`` input ResNet34's are ``64x56x56``, ``128x28x28``,
+``256x14x14`` and ``512x7x7`` (strides 4, 8, 16 and 32); ResNet18 has the same widths,
+ResNet50 four times them (256, 512, 1024, 2048: :data:`RESNETS`).
 
 Weights (``weights=``):
 
-- ``"imagenet"``: torchvision's ``ResNet34_Weights.IMAGENET1K_V1``, read from torch.hub's cache
-  (``torch.hub.get_dir()/checkpoints/resnet34-b627a593.pth``, i.e. under ``$TORCH_HOME``).
-  When the file is not cached, torchvision is asked to download it; if that fails (offline)
-  a :class:`~hgloc.errors.CheckpointError` names the expected file and the alternatives.
-- a path: a state dict saved with ``torch.save`` -- a plain torchvision ResNet34 state dict
-  (``fc.*`` keys are ignored), this encoder's own, or a whole hgloc model's (keys prefixed
-  ``encoder.``; the other keys are ignored).
+- ``"imagenet"``: torchvision's ``ResNet<N>_Weights.IMAGENET1K_V1``, read from torch.hub's
+  cache (``torch.hub.get_dir()/checkpoints/resnet34-b627a593.pth`` for ResNet34, i.e. under
+  ``$TORCH_HOME``). When the file is not cached, torchvision is asked to download it; if that
+  fails (offline) a :class:`~hgloc.errors.CheckpointError` names the expected file and the
+  alternatives.
+- a path: a state dict saved with ``torch.save`` -- a plain torchvision ResNet state dict of
+  the same depth (``fc.*`` keys are ignored), this encoder's own, or a whole hgloc model's
+  (keys prefixed ``encoder.``; the other keys are ignored).
 - ``None``: random initialisation (torchvision's), with a warning unless ``warn=False``.
+
+The encoders are registered by name in :mod:`hgloc.models.encoders`.
 """
 
 from __future__ import annotations
@@ -27,55 +31,76 @@ from urllib.parse import urlparse
 
 import torch
 from torch import nn
-from torchvision.models import ResNet34_Weights, resnet34
+from torchvision.models import (
+    ResNet18_Weights,
+    ResNet34_Weights,
+    ResNet50_Weights,
+    resnet18,
+    resnet34,
+    resnet50,
+)
 
 from hgloc.errors import CheckpointError
 
 __all__ = [
-    "STAGE_CHANNELS",
+    "RESNETS",
     "STAGE_STRIDES",
-    "ResNet34Encoder",
+    "ResNetEncoder",
     "imagenet_cache_path",
     "load_encoder_state_dict",
 ]
 
-#: Channels of the four residual stages' outputs.
-STAGE_CHANNELS: tuple[int, int, int, int] = (64, 128, 256, 512)
 #: Downsampling factor of each stage's output relative to the input image.
 STAGE_STRIDES: tuple[int, int, int, int] = (4, 8, 16, 32)
 
-_IMAGENET = ResNet34_Weights.IMAGENET1K_V1
+#: torchvision ResNet name -> (constructor, ImageNet weights, channels of the four stages).
+RESNETS = {
+    "resnet18": (resnet18, ResNet18_Weights.IMAGENET1K_V1, (64, 128, 256, 512)),
+    "resnet34": (resnet34, ResNet34_Weights.IMAGENET1K_V1, (64, 128, 256, 512)),
+    "resnet50": (resnet50, ResNet50_Weights.IMAGENET1K_V1, (256, 512, 1024, 2048)),
+}
+
 _LAYERS = ("conv1", "bn1", "relu", "maxpool", "layer1", "layer2", "layer3", "layer4")
 _DROPPED_PREFIXES = ("fc.",)
 
 
-def imagenet_cache_path() -> Path:
-    """Return where torch.hub caches torchvision's ImageNet ResNet34 weights.
+def _arch(arch: str) -> tuple:
+    if arch not in RESNETS:
+        raise ValueError(f"unknown torchvision ResNet {arch!r}; valid: {', '.join(RESNETS)}")
+    return RESNETS[arch]
 
-    ``torch.hub.get_dir()/checkpoints/<file name of ResNet34_Weights.IMAGENET1K_V1.url>``,
+
+def imagenet_cache_path(arch: str = "resnet34") -> Path:
+    """Return where torch.hub caches torchvision's ImageNet weights of ResNet ``arch``.
+
+    ``torch.hub.get_dir()/checkpoints/<file name of ResNet<N>_Weights.IMAGENET1K_V1.url>``,
     which follows ``$TORCH_HOME`` (default ``~/.cache/torch``).
+
+    Args:
+        arch: ``resnet18``, ``resnet34`` (the paper's) or ``resnet50``.
     """
-    file_name = os.path.basename(urlparse(_IMAGENET.url).path)
+    file_name = os.path.basename(urlparse(_arch(arch)[1].url).path)
     return Path(torch.hub.get_dir()) / "checkpoints" / file_name
 
 
-def _download_imagenet_state_dict() -> dict[str, torch.Tensor]:
+def _download_imagenet_state_dict(arch: str) -> dict[str, torch.Tensor]:
     # A separate function so that tests can simulate being offline without a network call.
-    return _IMAGENET.get_state_dict(progress=True)
+    return _arch(arch)[1].get_state_dict(progress=True)
 
 
-def _imagenet_state_dict() -> dict[str, torch.Tensor]:
-    path = imagenet_cache_path()
+def _imagenet_state_dict(arch: str) -> dict[str, torch.Tensor]:
+    path = imagenet_cache_path(arch)
     if path.is_file():
         return _read_state_dict(path)
+    url = _arch(arch)[1].url
     try:
-        return _download_imagenet_state_dict()
+        return _download_imagenet_state_dict(arch)
     except Exception as exc:  # offline, proxy, disk full: all end the same way for the user
         raise CheckpointError(
-            f"ImageNet weights for ResNet34 are not cached at {path} and could not be "
-            f"downloaded from {_IMAGENET.url} ({type(exc).__name__}: {exc}). Either place "
+            f"ImageNet weights for {arch} are not cached at {path} and could not be "
+            f"downloaded from {url} ({type(exc).__name__}: {exc}). Either place "
             f"that file there (set TORCH_HOME to choose the cache folder), pass "
-            f"weights=<path to a ResNet34 state dict>, or pass weights=None for a random "
+            f"weights=<path to a {arch} state dict>, or pass weights=None for a random "
             f"initialisation (accuracy on real data needs pretrained weights)."
         ) from exc
 
@@ -118,14 +143,16 @@ def _encoder_keys(state_dict: Mapping[str, torch.Tensor]) -> dict[str, torch.Ten
 
 
 def load_encoder_state_dict(
-    encoder: ResNet34Encoder, state_dict: Mapping[str, torch.Tensor], source: str
+    encoder: nn.Module, state_dict: Mapping[str, torch.Tensor], source: str, what: str = "ResNet34"
 ) -> None:
     """Copy ``state_dict`` into ``encoder``; raise :class:`CheckpointError` naming ``source``.
 
     Args:
         encoder: the encoder to fill.
-        state_dict: a torchvision ResNet34 state dict, optionally prefixed ``encoder.``.
+        state_dict: the encoder's state dict (for a ResNet: torchvision's), optionally
+            prefixed ``encoder.``.
         source: the file (or description) the weights came from, for error messages.
+        what: the encoder's name in the message (``"resnet18"``...).
     """
     weights = _encoder_keys(state_dict)
     own = encoder.state_dict()
@@ -141,53 +168,82 @@ def load_encoder_state_dict(
                 )
                 parts.append(f"{label} keys: {shown}")
         raise CheckpointError(
-            f"{source} is not a ResNet34 state dict (plain or with an 'encoder.' prefix): "
+            f"{source} is not a {what} state dict (plain or with an 'encoder.' prefix): "
             + "; ".join(parts)
         )
     encoder.load_state_dict(weights, strict=True)
 
 
-class ResNet34Encoder(nn.Module):
-    """ResNet34 without ``avgpool`` and ``fc``, returning the four residual stages' outputs.
+def _random_init_warning(what: str) -> None:
+    warnings.warn(
+        f"{what} encoder initialised randomly (weights=None); accuracy on real data needs "
+        "pretrained weights (weights='imagenet' or a state dict path).",
+        UserWarning,
+        stacklevel=4,
+    )
 
-    Parameter names match torchvision's ``resnet34`` (``conv1.weight``, ``layer1.0...``), so
-    its state dicts load directly.
+
+def read_weights_file(weights: str | os.PathLike, what: str) -> dict[str, torch.Tensor]:
+    """Return the state dict in the file ``weights`` (tensors only, never unpickled code).
 
     Args:
+        weights: the path given as ``weights=`` / ``--encoder-weights``.
+        what: the encoder's name, for the message.
+
+    Raises:
+        CheckpointError: the file is missing or holds no state dict.
+    """
+    path = Path(weights)
+    if not path.is_file():
+        raise CheckpointError(
+            f"encoder weights file {path} does not exist; pass weights='imagenet', "
+            f"weights=None or the path of a {what} state dict"
+        )
+    return _read_state_dict(path)
+
+
+class ResNetEncoder(nn.Module):
+    """A torchvision ResNet without ``avgpool`` and ``fc``, returning its four stages' outputs.
+
+    Parameter names match torchvision's (``conv1.weight``, ``layer1.0...``), so its state
+    dicts load directly.
+
+    Args:
+        arch: ``resnet18``, ``resnet34`` (the paper's) or ``resnet50``.
         weights: ``"imagenet"``, ``None`` or a path to a state dict (see the module docstring).
         warn: warn when ``weights`` is ``None`` (builders pass ``False`` when a checkpoint's
             state dict is loaded afterwards).
+
+    Attributes:
+        out_channels: channels of the four stages (:data:`RESNETS`).
+        strides: :data:`STAGE_STRIDES`.
 
     Raises:
         CheckpointError: the ImageNet weights are unavailable or a weights file does not fit.
     """
 
-    out_channels = STAGE_CHANNELS
     strides = STAGE_STRIDES
 
-    def __init__(self, weights: str | os.PathLike | None = "imagenet", warn: bool = True) -> None:
+    def __init__(
+        self,
+        arch: str = "resnet34",
+        weights: str | os.PathLike | None = "imagenet",
+        warn: bool = True,
+    ) -> None:
         super().__init__()
-        net = resnet34(weights=None)
+        build, _, channels = _arch(arch)
+        self.out_channels = channels
+        net = build(weights=None)
         for name in _LAYERS:
             setattr(self, name, getattr(net, name))
         if weights is None:
             if warn:
-                warnings.warn(
-                    "ResNet34 encoder initialised randomly (weights=None); accuracy on real "
-                    "data needs pretrained weights (weights='imagenet' or a state dict path).",
-                    UserWarning,
-                    stacklevel=2,
-                )
+                _random_init_warning(arch)
         elif isinstance(weights, str) and weights == "imagenet":
-            load_encoder_state_dict(self, _imagenet_state_dict(), str(imagenet_cache_path()))
+            state = _imagenet_state_dict(arch)
+            load_encoder_state_dict(self, state, str(imagenet_cache_path(arch)), arch)
         else:
-            path = Path(weights)
-            if not path.is_file():
-                raise CheckpointError(
-                    f"encoder weights file {path} does not exist; pass weights='imagenet', "
-                    f"weights=None or the path of a ResNet34 state dict"
-                )
-            load_encoder_state_dict(self, _read_state_dict(path), str(path))
+            load_encoder_state_dict(self, read_weights_file(weights, arch), str(weights), arch)
 
     def forward(self, image_B3HW: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """Return the four stage outputs for a batch of images.
@@ -196,9 +252,10 @@ class ResNet34Encoder(nn.Module):
             image_B3HW: float images ``(B, 3, H, W)``, normalised.
 
         Returns:
-            ``(stage1, stage2, stage3, stage4)`` of shapes ``(B, 64, H/4, W/4)``,
-            ``(B, 128, H/8, W/8)``, ``(B, 256, H/16, W/16)``, ``(B, 512, H/32, W/32)``
-            (sizes rounded up when ``H``, ``W`` are not multiples of 32).
+            ``(stage1, stage2, stage3, stage4)`` of shapes ``(B, C1, H/4, W/4)``,
+            ``(B, C2, H/8, W/8)``, ``(B, C3, H/16, W/16)``, ``(B, C4, H/32, W/32)`` with
+            ``out_channels`` ``(C1, C2, C3, C4)`` (sizes rounded up when ``H``, ``W`` are not
+            multiples of 32).
         """
         x = self.maxpool(self.relu(self.bn1(self.conv1(image_B3HW))))
         s1 = self.layer1(x)

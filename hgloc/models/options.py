@@ -16,6 +16,11 @@ __all__ = ["ModelOverrides"]
 class ModelOverrides:
     """Options that replace a preset's defaults; None keeps the preset's value."""
 
+    encoder: str | None = option(
+        None,
+        help="override the preset's encoder (resnet34): resnet18, resnet50, any registered "
+        "encoder, or timm:NAME with the timm extra ('hgloc models' lists them)",
+    )
     fusion: str | None = option(None, choices=FUSIONS, help="override the preset's skip fusion")
     head: str | None = option(None, choices=HEADS, help="override the preset's head")
     spp_levels: tuple[int, ...] | None = option(

@@ -21,7 +21,7 @@ class PoseModel(nn.Module):
     """Encoder, optional decoder, head and regressor: an image batch to a camera pose.
 
     Args:
-        encoder: returns the four stage maps (:class:`~hgloc.models.encoder.ResNet34Encoder`).
+        encoder: returns the four stage maps (an encoder of :mod:`hgloc.models.encoders`).
         decoder: merges the stages into one map; ``None`` uses the last stage (``resnet34-pose``).
         head: turns the map into a vector with an ``out_features`` attribute.
         regressor: :class:`~hgloc.models.heads.PoseRegressor`.

@@ -1,7 +1,10 @@
 """The model registry: named presets, ``build_model`` and self-describing configs.
 
 The network itself is :class:`hgloc.models.pose.PoseModel`; this module only knows how
-to assemble one from a preset name and options.
+to assemble one from a preset name and options. Every preset takes an ``encoder`` option
+(``resnet34`` by default, the paper's; any name of :mod:`hgloc.models.encoders`), so a
+model's config records its encoder and a checkpoint without that key (before hgloc 0.3)
+rebuilds a ResNet34.
 
 One dict, :data:`PRESETS`, maps a preset name to its defaults and builder; train, eval, the
 CLI and the recipes all go through it. Every built model carries ``model.config``, a plain
@@ -20,7 +23,7 @@ import torch
 from torch import nn
 
 from hgloc.models.decoder import FUSIONS, HourglassDecoder
-from hgloc.models.encoder import ResNet34Encoder
+from hgloc.models.encoders import build_encoder, check_encoder
 from hgloc.models.heads import HEADS, ConvHead, GlobalPoolHead, PoseRegressor, SPPHead
 from hgloc.models.pose import PoseModel
 from hgloc.options import check_positive
@@ -38,7 +41,9 @@ __all__ = [
 ]
 
 
-Builder = Callable[[dict[str, Any], ResNet34Encoder], PoseModel]
+Builder = Callable[[dict[str, Any], nn.Module], PoseModel]
+#: ``(option name, value) -> canonical JSON-able value``, raising ValueError naming the option.
+Validator = Callable[[str, Any], Any]
 
 
 @dataclass(frozen=True)
@@ -51,6 +56,8 @@ class Preset:
         defaults: option name -> default; the options a preset accepts are exactly these keys.
         build: ``(resolved options, encoder) -> PoseModel``.
         input_multiple: ``input_size`` must be a multiple of it (32 where skips must align).
+        validators: checks of options the shared ones (:data:`VALIDATORS`) lack, or that
+            replace them for this preset.
     """
 
     name: str
@@ -58,6 +65,11 @@ class Preset:
     defaults: Mapping[str, Any]
     build: Builder = field(repr=False)
     input_multiple: int = 1
+    validators: Mapping[str, Validator] = field(default_factory=dict, repr=False)
+
+    def validator(self, option: str) -> Validator:
+        """Return the check of ``option`` (its own, else the shared one)."""
+        return self.validators.get(option) or VALIDATORS[option]
 
 
 #: The one registry: preset name -> :class:`Preset`.
@@ -65,9 +77,20 @@ PRESETS: dict[str, Preset] = {}
 
 
 def register_preset(preset: Preset) -> Preset:
-    """Add ``preset`` to :data:`PRESETS` (names must be new) and return it."""
+    """Add ``preset`` to :data:`PRESETS` and return it.
+
+    Raises:
+        ValueError: the name is taken, or an option has no validator (the message names it
+            and the options that have one).
+    """
     if preset.name in PRESETS:
         raise ValueError(f"preset {preset.name!r} is already registered")
+    unchecked = sorted(set(preset.defaults) - set(VALIDATORS) - set(preset.validators))
+    if unchecked:
+        raise ValueError(
+            f"preset {preset.name!r}: option(s) {', '.join(unchecked)} have no validator; "
+            f"give one in Preset(validators=...) (shared validators: {', '.join(VALIDATORS)})"
+        )
     PRESETS[preset.name] = preset
     return preset
 
@@ -120,7 +143,9 @@ def _weights(name: str, value: Any) -> str | None:
     raise ValueError(f"{name} must be 'imagenet', None or a path, got {value!r}")
 
 
-_VALIDATORS: dict[str, Callable[[str, Any], Any]] = {
+#: The checks of the options the built-in presets share: option -> :data:`Validator`.
+VALIDATORS: dict[str, Validator] = {
+    "encoder": check_encoder,
     "fusion": _choice(FUSIONS),
     "head": _choice(HEADS),
     "spp_levels": _spp_levels,
@@ -142,7 +167,7 @@ def _resolve(name: str, options: Mapping[str, Any]) -> tuple[Preset, dict[str, A
             f"valid options: {', '.join(sorted(preset.defaults))}"
         )
     merged = {**preset.defaults, **options}
-    config = {key: _VALIDATORS[key](key, merged[key]) for key in sorted(merged)}
+    config = {key: preset.validator(key)(key, merged[key]) for key in sorted(merged)}
     if any(side % preset.input_multiple for side in config["input_size"]):
         raise ValueError(
             f"input_size={config['input_size']} must be multiples of {preset.input_multiple} "
@@ -153,7 +178,7 @@ def _resolve(name: str, options: Mapping[str, Any]) -> tuple[Preset, dict[str, A
 
 def _build(name: str, options: Mapping[str, Any], encoder_weights: Any, warn: bool) -> PoseModel:
     preset, config = _resolve(name, options)
-    encoder = ResNet34Encoder(encoder_weights(config), warn=warn)
+    encoder = build_encoder(config["encoder"], encoder_weights(config), warn=warn)
     model = preset.build(config, encoder)
     model.config = {"name": name, **config}
     return model
@@ -165,8 +190,10 @@ def build_model(name: str, **options: Any) -> PoseModel:
     Args:
         name: one of :func:`list_presets` (``resnet34-pose``, ``hourglass-pose``,
             ``hourglasssum-pose``).
-        **options: ``weights`` (``"imagenet"`` default, ``None`` or a state dict path),
-            ``dropout`` (0.5), ``hidden`` (2048), ``input_size`` ``(H, W)`` (224, 224); the
+        **options: ``encoder`` (``"resnet34"`` default, ``resnet18``, ``resnet50``,
+            ``timm:NAME``: :mod:`hgloc.models.encoders`), ``weights`` (``"imagenet"``
+            default, ``None`` or a state dict path), ``dropout`` (0.5), ``hidden`` (2048),
+            ``input_size`` ``(H, W)`` (224, 224); the
             hourglass presets also take ``fusion`` (``none|concat|sum``), ``head``
             (``conv|spp``) and ``spp_levels`` ((1, 2, 4)).
 
@@ -174,7 +201,7 @@ def build_model(name: str, **options: Any) -> PoseModel:
         ValueError: unknown preset or option, or an invalid value (the message lists the
             valid ones).
         CheckpointError: the encoder weights are unavailable (see
-            :class:`~hgloc.models.encoder.ResNet34Encoder`).
+            :class:`~hgloc.models.encoder.ResNetEncoder`).
 
     Example:
         >>> model = build_model("hourglasssum-pose", weights=None, head="spp")  # doctest: +SKIP
@@ -243,6 +270,7 @@ def describe_presets(input_size: Sequence[int] = (224, 224)) -> list[dict[str, A
 # ---- presets ---------------------------------------------------------------------------------
 
 _COMMON = {
+    "encoder": "resnet34",
     "weights": "imagenet",
     "dropout": DROPOUT,
     "hidden": HIDDEN,
@@ -250,7 +278,7 @@ _COMMON = {
 }
 
 
-def _build_resnet_pose(config: dict[str, Any], encoder: ResNet34Encoder) -> PoseModel:
+def _build_resnet_pose(config: dict[str, Any], encoder: nn.Module) -> PoseModel:
     head = GlobalPoolHead(encoder.out_channels[-1])
     regressor = PoseRegressor(head.out_features, config["hidden"], config["dropout"])
     return PoseModel(encoder, None, head, regressor)
@@ -262,7 +290,7 @@ _HEAD_BUILDERS: dict[str, Callable[[int, dict[str, Any]], nn.Module]] = {
 }
 
 
-def _build_hourglass(config: dict[str, Any], encoder: ResNet34Encoder) -> PoseModel:
+def _build_hourglass(config: dict[str, Any], encoder: nn.Module) -> PoseModel:
     decoder = HourglassDecoder(config["fusion"], encoder.out_channels)
     head = _HEAD_BUILDERS[config["head"]](decoder.out_channels, config)
     regressor = PoseRegressor(head.out_features, config["hidden"], config["dropout"])

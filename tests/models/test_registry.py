@@ -99,6 +99,7 @@ def test_model_from_config_round_trip(tmp_path, monkeypatch):
     assert config == {
         "name": "hourglasssum-pose",
         "dropout": 0.2,
+        "encoder": "resnet34",
         "fusion": "sum",
         "head": "spp",
         "hidden": 64,
@@ -108,7 +109,7 @@ def test_model_from_config_round_trip(tmp_path, monkeypatch):
     }
     # Rebuilding never needs ImageNet weights, even when the config recorded them.
     monkeypatch.setenv("TORCH_HOME", str(tmp_path))
-    monkeypatch.setattr(encoder_module, "_download_imagenet_state_dict", lambda: 1 / 0)
+    monkeypatch.setattr(encoder_module, "_download_imagenet_state_dict", lambda arch: 1 / 0)
     config["weights"] = "imagenet"
     twin = model_from_config(config)
     assert twin.config == config
@@ -137,7 +138,7 @@ def test_unknown_preset():
 
 def test_unknown_option():
     with pytest.raises(
-        ValueError, match="unknown option.*fuse.*valid options: dropout, fusion, head"
+        ValueError, match="unknown option.*fuse.*valid options: dropout, encoder, fusion, head"
     ):
         build_model("hourglass-pose", fuse="sum")
     with pytest.raises(
