@@ -24,10 +24,55 @@ from hgloc.data.prepare.schema import MANIFEST_NAME
 from hgloc.errors import DataError
 from hgloc.views import moved_label, random_perturbation, warp_view
 
-__all__ = ["NovelViews", "depth_camera"]
+__all__ = ["NovelViews", "check_depth", "depth_camera", "smallest_fraction"]
 
 #: Pose sets whose poses are those of the camera the manifest's ``label_from_color`` is for.
 _OWN_POSES = (None, "original")
+#: Frames whose depth :func:`check_depth` reads (evenly spaced over the split).
+DEPTH_SAMPLES = 32
+#: A stored depth of 65535 mm is no measurement (the raw maps' invalid code); prepare
+#: writes 0 for it, but a shard written otherwise may hold it.
+_NO_DEPTH = 65535
+
+
+def smallest_fraction(batch: int) -> float:
+    """The smallest ``--novel-views`` that replaces one frame of a ``batch``-frame batch."""
+    return 0.5 / batch
+
+
+def check_depth(dataset, min_valid: float, where: str, samples: int = DEPTH_SAMPLES) -> float:
+    """Return the best valid-depth fraction of up to ``samples`` frames of ``dataset``.
+
+    A warped view has depth only where its frame had some, so when no sampled frame has
+    depth on at least ``min_valid`` of its pixels (and on any pixel at all), every view
+    would be dropped (or, at ``min_valid`` 0, be the fill colour): training with novel
+    views would silently be training without them.
+
+    Args:
+        dataset: a split read with depth (``ShardDataset(..., depth=True)``): its samples
+            have ``depth`` ``(1, H, W)`` millimetres.
+        min_valid: ``--view-min-valid``.
+        where: the prepared scene, for messages.
+        samples: how many frames, evenly spaced, are read.
+
+    Raises:
+        DataError: naming ``where``, when the depth leaves no usable view.
+    """
+    n = len(dataset)
+    picks = sorted({int(i) for i in torch.linspace(0, max(n - 1, 0), min(samples, n))})
+    best = 0.0
+    for i in picks:
+        d = dataset[i]["depth"]
+        best = max(best, ((d > 0) & (d < _NO_DEPTH)).float().mean().item())
+    if best == 0.0 or best < min_valid:
+        raise DataError(
+            f"{where}: --novel-views: the depth maps leave no usable view: of {len(picks)} "
+            f"training frames read, the best has depth on {100 * best:.1f}% of its pixels "
+            f"(0 and {_NO_DEPTH} are no measurement), --view-min-valid {min_valid:g} needs "
+            f"{100 * min_valid:g}% and a view needs some: prepare the scene with depth maps "
+            "that have measurements (`hgloc prepare --depth`), or train without --novel-views"
+        )
+    return best
 
 
 def depth_camera(manifest: dict, where, pose_source: str | None = None) -> dict:
@@ -92,7 +137,7 @@ class NovelViews:
         motion = random_perturbation(generator, n, self.shift_m, self.rot_deg, device=device)
         K = self.K.to(device).expand(n, 3, 3)
         fill = self.mean.to(device)
-        depth = depth_mm.float() / 1000.0
+        depth = torch.where(depth_mm >= _NO_DEPTH, 0, depth_mm).float() / 1000.0
         warped, valid = warp_view(image_u8.float() / 255, depth, K, motion, fill=fill)
         out = (warped * 255).round_().clamp_(0, 255).to(torch.uint8)
         label = self.label_from_color

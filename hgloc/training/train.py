@@ -44,7 +44,7 @@ from hgloc import __version__
 from hgloc.atomic import atomic_write, remove_stale_temps
 from hgloc.checkpoint import data_description, restore_training_state
 from hgloc.data.augment import TrainAugment
-from hgloc.data.novel_views import NovelViews
+from hgloc.data.novel_views import NovelViews, check_depth, smallest_fraction
 from hgloc.data.prepare.stats import default_beta_from_poses
 from hgloc.data.shards import ShardDataset
 from hgloc.data.splits import Holdout, holdout, parse_val
@@ -114,10 +114,17 @@ def _check_config(config: TrainConfig, world: int) -> None:
     parse_val(config.val)
 
 
-def _check_views(config: TrainConfig) -> None:
+def _check_views(config: TrainConfig, world: int) -> None:
     """Reject bad ``--novel-views``/``--view-*`` values before any work."""
     if not 0 <= config.novel_views <= 1:
         raise ValueError(f"--novel-views must be a fraction in [0, 1], got {config.novel_views}")
+    per_rank = config.batch_size // world  # each process replaces its share of its batch
+    if 0 < config.novel_views < smallest_fraction(per_rank):
+        raise ValueError(
+            f"--novel-views {config.novel_views:g} replaces round({config.novel_views:g} x "
+            f"{per_rank}) = 0 frames of each batch of {per_rank} per process: give at least "
+            f"{smallest_fraction(per_rank):g} (one frame), or 0 for none"
+        )
     if not (config.view_shift >= 0 and config.view_rot >= 0):
         raise ValueError(
             f"--view-shift ({config.view_shift}) and --view-rot ({config.view_rot}) must be >= 0"
@@ -130,6 +137,8 @@ def _novel_views(config: TrainConfig, full_train: ShardDataset) -> NovelViews | 
     """The batch's novel views (``--novel-views``), or None when off."""
     if config.novel_views <= 0:
         return None
+    where = f"{config.data}/{config.scene}"
+    check_depth(full_train, config.view_min_valid, where)  # before any training step
     cam = full_train.camera
     return NovelViews(cam["K"], cam["label_from_color"], full_train.mean,
                       fraction=config.novel_views, shift_m=config.view_shift,
@@ -285,11 +294,12 @@ def _start_folder(out: Path, config: TrainConfig, full: dict, start: int) -> Non
 
 def _train(config: TrainConfig, d: DistInfo, stop: signals.StopSignals) -> Path:
     _check_config(config, d.world)
-    _check_views(config)
+    _check_views(config, d.world)
     out = Path(config.out)
     check_out(out, config)
     device = _device(config, d)
     full_train, test_ds, split, train_ds = _datasets(config, d)
+    views = _novel_views(config, full_train)
     precision = resolve_precision(device, config.precision)
     config, beta_source = _resolve_beta(config, full_train)
     model, loss_fn, opt, sched = build_training(config, device)
@@ -318,7 +328,7 @@ def _train(config: TrainConfig, d: DistInfo, stop: signals.StopSignals) -> Path:
     run = Run(
         config=config, d=d, device=device, precision=precision,
         trained=Trained(net=net, model=model, loss_fn=loss_fn, opt=opt, sched=sched),
-        data=RunData(train_ds, augment, evaluator, _novel_views(config, full_train)),
+        data=RunData(train_ds, augment, evaluator, views),
         files=Checkpoints(
             out=out, full_config=full, stats=stats, validation=split.description, best=best,
             saved=(start - 1, position["step"] if position else 0) if config.resume else None,

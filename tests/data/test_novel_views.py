@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from hgloc.data.novel_views import NovelViews, depth_camera
+from hgloc.data.novel_views import NovelViews, check_depth, depth_camera, smallest_fraction
 from hgloc.errors import DataError
 
 K = torch.tensor([[40.0, 0, 20], [0, 40.0, 15], [0, 0, 1]])
@@ -59,3 +59,48 @@ def test_depth_camera_label_convention():
     cam = depth_camera({"depth": block}, "x", "original")
     assert torch.equal(cam["K"], K) and cam["label_from_color"][0, 3] == 0.1
     assert depth_camera({"depth": block}, "x", "dslam")["label_from_color"] is None
+
+
+class _Frames:
+    """A split of ``n`` frames whose depth is ``depth_of(i)`` (H, W) millimetres."""
+
+    def __init__(self, n, depth_of):
+        self.n, self.depth_of, self.read = n, depth_of, []
+
+    def __len__(self):
+        return self.n
+
+    def __getitem__(self, i):
+        self.read.append(i)
+        return {"depth": self.depth_of(i)[None]}
+
+
+@pytest.mark.parametrize("value", [0, 65535])
+def test_check_depth_refuses_depth_that_leaves_no_view(value):
+    frames = _Frames(100, lambda i: torch.full((6, 8), value, dtype=torch.int32))
+    with pytest.raises(DataError, match=r"^DATA/s: --novel-views: the depth maps leave no usable "
+                       r"view: of 32 training frames read, the best has depth on 0.0% "):  # fmt: skip
+        check_depth(frames, 0.0, "DATA/s")
+    assert len(frames.read) == 32 and frames.read[0] == 0 and frames.read[-1] == 99
+
+
+def test_check_depth_compares_the_best_frame_with_min_valid():
+    def quarter(i):  # depth on a quarter of the pixels, more on frame 7
+        d = torch.zeros(4, 4, dtype=torch.int32)
+        d[: 2 if i == 7 else 1] = 1500
+        return d
+
+    assert check_depth(_Frames(8, quarter), 0.5, "x") == 0.5
+    with pytest.raises(DataError, match=r"best has depth on 50.0% .*--view-min-valid 0.6 needs"):
+        check_depth(_Frames(8, quarter), 0.6, "x")
+
+
+def test_stored_65535_is_no_depth_when_warping():
+    image, depth, q, t = _batch(depth_mm=65535)
+    *_, frac = _views().warp(image, depth, q, t, torch.Generator().manual_seed(1))
+    assert torch.equal(frac, torch.zeros(4))
+
+
+def test_smallest_fraction_is_one_frame_of_the_batch():
+    views = _views(fraction=smallest_fraction(8))
+    assert views.count(8) == 1 and _views(fraction=0.99 * smallest_fraction(8)).count(8) == 0

@@ -11,6 +11,7 @@ import struct
 import zlib
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 
@@ -19,7 +20,9 @@ from hgloc.data.images import MAX_PIXELS, decode_color, decode_depth, header_siz
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.errors import DataError
+from hgloc.synth import synth_scene
 from tests.data.scene_tree import png_bytes
+from tests.helpers import train_cli
 
 OPTS = {"workers": 0, "image_size": 16, "progress": False}
 NAMES = ["db/a.png", "db/b.png", "query/c.png"]
@@ -194,3 +197,40 @@ def test_train_and_score_refuse_a_hand_edited_manifest_by_key(tiny_data, tmp_pat
         err = capsys.readouterr().err
         assert f"{path}: {message}" in err and "diverged" not in err, err
     assert not (tmp_path / "run" / "last.pt").exists()
+
+
+@pytest.fixture(scope="module")
+def depth_data(tmp_path_factory):
+    """A tiny synthetic scene prepared with depth (the one of tests/conftest.py's tiny_data)."""
+    root = tmp_path_factory.mktemp("untrusted-depth")
+    synth_scene(root / "raw", scene="tinyroom", train_seqs=(1, 2), test_seqs=(3,), frames=12,
+                seed=0, image_size=(48, 64), progress=False)  # fmt: skip
+    prepare(PrepareConfig(root=root / "raw", out=root / "data", workers=0, image_size=32,
+                          depth=True, progress=False))  # fmt: skip
+    return root / "data", "tinyroom"
+
+
+@pytest.mark.parametrize("value", [0, 65535])
+def test_train_novel_views_on_depth_without_measurements_stops_before_training(
+    depth_data, tmp_path, capsys, value
+):
+    data, scene = depth_data
+    copy = tmp_path / "data"
+    shutil.copytree(data, copy)
+    for shard in (copy / scene).glob("train-*.h5"):
+        with h5py.File(shard, "r+") as f:
+            f["depth"][...] = value
+    argv = train_cli(copy, scene, tmp_path / "run", "--epochs", "1", "--novel-views", "0.5")
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert f"{copy}/{scene}: --novel-views: the depth maps leave no usable view" in err, err
+    assert "Traceback" not in err and not (tmp_path / "run" / "config.json").exists()
+
+
+def test_train_novel_views_that_round_to_no_frame_is_a_usage_error(tiny_data, tmp_path, capsys):
+    data, scene = tiny_data
+    argv = train_cli(data, scene, tmp_path / "run", "--epochs", "1", "--novel-views", "0.01")
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "--novel-views 0.01 replaces round(0.01 x 8) = 0 frames of each batch of 8" in err
+    assert "give at least 0.0625 (one frame)" in err and not (tmp_path / "run").exists()
