@@ -33,7 +33,7 @@ __all__ = [
     "DATA_KEYS", "FORMAT", "VERSION", "assert_finite_state", "atomic_save",
     "check_finite_weights", "data_description", "data_fingerprint", "is_torch_checkpoint",
     "load_checkpoint", "make_checkpoint", "match_state_layout", "model_from_checkpoint",
-    "nonfinite_parameters", "restore_training_state", "save_run_checkpoint",
+    "nonfinite_parameters", "restore_training_state", "save_run_checkpoint", "trained_pose_source",
 ]  # fmt: skip
 
 FORMAT = "hgloc-checkpoint"
@@ -92,6 +92,17 @@ def data_description(manifest: Mapping, pose_source: str | None = None) -> dict:
         "dataset": manifest.get("dataset", "7scenes"),
         "data_fingerprint": data_fingerprint(manifest),
     }
+
+
+def trained_pose_source(ckpt: Mapping) -> str:
+    """Return the pose set (``prepare --pose-source``) the checkpoint ``ckpt`` was trained on.
+
+    Its ``train_config["pose_source"]`` (or the :data:`DATA_KEYS` copy); a checkpoint written
+    before checkpoints named their pose set was trained on ``"original"``, the dataset's own
+    poses (the only set there was): never the manifest's first set, which may be another.
+    """
+    named = (ckpt.get("train_config") or {}).get("pose_source") or ckpt.get("pose_source")
+    return named if isinstance(named, str) and named else "original"
 
 
 def _unwrap(model: torch.nn.Module) -> torch.nn.Module:

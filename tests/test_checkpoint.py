@@ -326,3 +326,17 @@ def test_data_fingerprint_follows_the_content_not_the_folder():
         m = _manifest()
         change(m)
         assert data_fingerprint(m) != base
+
+
+@pytest.mark.parametrize(
+    ("ckpt", "source"),
+    [
+        ({"train_config": {"pose_source": "sfm"}}, "sfm"),
+        ({"train_config": {"epochs": 3}, "pose_source": "dslam"}, "dslam"),
+        ({"train_config": {"epochs": 3}}, "original"),  # before pose sets: the only set
+        ({"train_config": None}, "original"),
+        ({}, "original"),
+    ],
+)
+def test_trained_pose_source_of_old_checkpoints_is_original(ckpt, source):
+    assert checkpoint.trained_pose_source(ckpt) == source

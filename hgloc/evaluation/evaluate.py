@@ -26,8 +26,8 @@ from pathlib import Path
 
 import torch
 
-from hgloc.atomic import check_replaceable, ensure_dir
-from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
+from hgloc.atomic import check_owned, ensure_dir
+from hgloc.checkpoint import load_checkpoint, model_from_checkpoint, trained_pose_source
 from hgloc.data.shards import ShardDataset
 from hgloc.devices import DEVICES, resolve_device
 from hgloc.errors import DataError, HglocError
@@ -38,7 +38,7 @@ from hgloc.evaluation.outputs import (
     write_predictions,
     write_summary,
 )
-from hgloc.evaluation.truth import check_truth, trained_source, truth_summary
+from hgloc.evaluation.truth import check_truth, truth_summary
 from hgloc.evaluation.uncertainty import (
     check_samples,
     samples_option,
@@ -51,7 +51,7 @@ from hgloc.options import check_positive, names, option
 from hgloc.paper import paper_note, paper_row
 from hgloc.progress import as_mode, progress, progress_option
 from hgloc.reporting.plots import eval_plots
-from hgloc.reporting.tables import is_our_table, results_table, truth_table, write_table
+from hgloc.reporting.tables import results_table, truth_table, write_table
 
 __all__ = [
     "EvalConfig",
@@ -245,6 +245,7 @@ def evaluate(config: EvalConfig) -> dict:
     )  # fmt: skip
     t_err, r_err = pose_errors(pred["q_pred"], pred["t_pred"], pred["q_true"], pred["t_true"])
     summary = _summary(ckpt, checkpoint, scene, ds.manifest, t_err, r_err, config.samples)
+    summary["pose_source"] = ds.pose_source  # the set scored against: the one trained on
     if config.samples:
         summary["uncertainty"] = _uncertainty(pred, t_err, r_err, config.samples, config.seed)
     if config.truth:
@@ -255,9 +256,9 @@ def evaluate(config: EvalConfig) -> dict:
 
 
 def _test_split(data, scene: str, ckpt: dict, checkpoint) -> ShardDataset:
-    """Return the test split of ``scene`` in the pose set the checkpoint was trained on,
-    checked to have the checkpoint's smaller side."""
-    ds = ShardDataset(data, scene, "test", pose_source=trained_source(ckpt))
+    """Return the test split of ``scene`` in the pose set the checkpoint was trained on
+    (``original`` for a checkpoint from before pose sets), checked to have its smaller side."""
+    ds = ShardDataset(data, scene, "test", pose_source=trained_pose_source(ckpt))
     if min(ds.image_size) != ckpt["image_size"]:
         raise DataError(
             f"{data}/{scene}: images have smaller side {min(ds.image_size)}, but {checkpoint} "
@@ -353,7 +354,9 @@ def evaluate_many(
         ensure_dir(config.table.parent, "--table folder", create=False)
         if config.table.is_dir():
             raise HglocError(f"{config.table}: is a folder; --table needs a file name")
-        check_replaceable(config.table, is_our_table, "a results table written by hgloc")
+        check_owned(
+            [config.table], what="a results table written by hgloc", hint="choose another --table"
+        )
     for _, _, out in jobs:
         if out is not None:
             check_outputs(out, config.samples)

@@ -1,16 +1,21 @@
-"""The files ``hgloc eval`` writes, their writers, and the recognisers that let them be replaced.
+"""The files ``hgloc eval`` writes, their writers, and the recognisers of their formats.
 
 :func:`hgloc.evaluation.evaluate.evaluate` writes into its output folder (docs/outputs.md):
 
-- ``summary.json`` (:func:`write_summary`; recognised by :func:`is_our_summary`),
-- ``errors.csv``: per-frame errors and poses (:func:`write_errors`; :func:`is_our_errors_csv`),
+- ``summary.json`` (:func:`write_summary`),
+- ``errors.csv``: per-frame errors and poses (:func:`write_errors`),
 - ``predictions.txt``: the predicted poses as a pose list of :mod:`hgloc.data.readers.posefile`, named
-  like the 7-Scenes files (:func:`write_predictions`, :func:`frame_name`; :func:`is_our_pose_list`),
+  like the 7-Scenes files (:func:`write_predictions`, :func:`frame_name`),
 - ``estimates.txt``: the same poses world-to-camera (the visual-localization benchmark's format),
-- the plots of :func:`hgloc.reporting.plots.eval_plots` (recognised by :func:`hgloc.reporting.png.is_our_png`).
+- the plots of :func:`hgloc.reporting.plots.eval_plots`.
 
-:func:`output_files` lists them all with their recognisers, and :func:`check_outputs` checks,
-before any work, that evaluating into a folder replaces none that hgloc did not write.
+Which of them may be replaced is decided by the folder's record of what hgloc wrote
+(:mod:`hgloc.atomic`, ``.hgloc-outputs.json``), never by their content: a published
+``chess_hloc.txt`` copied in as ``estimates.txt`` is a valid pose list, and is refused. Every
+writer here records its file; :func:`output_files` lists them all and :func:`check_outputs`
+checks, before any work, that evaluating into a folder replaces none that hgloc did not write.
+The recognisers (:func:`is_our_summary`, :func:`is_our_errors_csv`, :func:`is_our_pose_list`)
+tell the formats apart for readers (``localize --output``), not ownership.
 """
 
 from __future__ import annotations
@@ -18,21 +23,20 @@ from __future__ import annotations
 import csv
 import json
 import warnings
-from collections.abc import Callable
 from pathlib import Path
 
 import torch
 
-from hgloc.atomic import atomic_write, check_replaceable, ensure_dir
+from hgloc.atomic import atomic_write, check_owned, ensure_dir, record_outputs
 from hgloc.data.readers.posefile import read_poses, write_poses
 from hgloc.data.readers.sevenscenes.layout import frame_stem, sequence_dirname
 from hgloc.data.readers.twelvescenes import layout as twelvescenes
 from hgloc.errors import HglocError
-from hgloc.reporting.png import is_our_png
 
 __all__ = [
     "CSV_HEADER",
     "SPREAD_COLUMNS",
+    "WHAT",
     "check_outputs",
     "frame_name",
     "is_our_errors_csv",
@@ -93,55 +97,47 @@ def is_our_pose_list(path) -> bool:
     return True
 
 
-def output_files(samples: int = 0) -> dict[str, tuple[Callable[[Path], bool], str]]:
-    """Return the files :func:`hgloc.evaluation.evaluate.evaluate` writes: ``name -> (is_ours, what)``."""
-    png = (is_our_png, "a plot written by hgloc")
-    files = {
-        "summary.json": (is_our_summary, "an hgloc evaluation summary"),
-        "errors.csv": (is_our_errors_csv, "an hgloc errors.csv"),
-        "predictions.txt": (is_our_pose_list, "a pose list"),
-        "estimates.txt": (is_our_pose_list, "a pose list"),
-        "cdf.png": png,
-        "hist.png": png,
-        "trajectory.png": png,
-        "errors_over_time.png": png,
-    }
-    if samples:
-        files["uncertainty.png"] = png
-    return files
+#: What the refusals call eval's files.
+WHAT = "a file hgloc eval wrote"
+
+
+def output_files(samples: int = 0) -> tuple[str, ...]:
+    """Return the names of the files :func:`hgloc.evaluation.evaluate.evaluate` writes."""
+    files = ("summary.json", "errors.csv", "predictions.txt", "estimates.txt", "cdf.png",
+             "hist.png", "trajectory.png", "errors_over_time.png")  # fmt: skip
+    return (*files, "uncertainty.png") if samples else files
 
 
 def check_outputs(out, samples: int = 0) -> None:
     """Check, before any work, that evaluating into folder ``out`` replaces only hgloc's files.
 
+    A file replaced must be listed unchanged in the folder's record
+    (:func:`hgloc.atomic.check_owned`); a folder written by an older hgloc has no record.
+
     Raises:
-        HglocError: ``out`` cannot be a folder (a file is in the way, no permission), or one
-            of the files it would write exists and is something else (it names the file).
+        HglocError: ``out`` cannot be a folder (a file is in the way, no permission), or
+            files it would write exist that hgloc did not write (naming every one of them).
     """
     out = Path(out)
     ensure_dir(out, "--out folder", create=False)
-    for name, (is_ours, what) in output_files(samples).items():
-        path = out / name
-        if path.is_dir():
-            raise HglocError(f"{path}: is a folder; refusing to replace it with {what}")
-        check_replaceable(path, is_ours, what)
+    check_owned([out / name for name in output_files(samples)], what=WHAT)
 
 
 # -- writers ---------------------------------------------------------------------------------
 
 
 def write_summary(path: Path, summary: dict) -> None:
-    """Write ``summary.json`` atomically (refusing to replace a file that is not one)."""
+    """Write ``summary.json`` atomically and record it (refusing a file hgloc did not write)."""
     text = json.dumps(summary, indent=2) + "\n"
-    atomic_write(path, lambda p: p.write_text(text), is_ours=is_our_summary,
-                 what="an hgloc evaluation summary")  # fmt: skip
+    atomic_write(path, lambda p: p.write_text(text), record=True, what=WHAT)
 
 
 def write_errors(path: Path, pred: dict, t_err, r_err) -> None:
     """Write ``errors.csv``: per frame its errors, predicted and true poses (and spreads).
 
     ``pred`` is what :func:`hgloc.evaluation.evaluate.predict` returns; the spread columns
-    (:data:`SPREAD_COLUMNS`) are written when it holds ``t_spread_m``.
+    (:data:`SPREAD_COLUMNS`) are written when it holds ``t_spread_m``. Recorded as hgloc's;
+    an existing file hgloc did not write is refused.
     """
     spread = "t_spread_m" in pred
 
@@ -172,7 +168,7 @@ def write_errors(path: Path, pred: dict, t_err, r_err) -> None:
                     ]
                 w.writerow(row)
 
-    atomic_write(path, write, is_ours=is_our_errors_csv, what="an hgloc errors.csv")
+    atomic_write(path, write, record=True, what=WHAT)
 
 
 def frame_name(seq: int, frame: int, dataset: str = "7scenes") -> str:
@@ -218,5 +214,7 @@ def write_predictions(
         }
         for i in torch.nonzero(ok).flatten().tolist()
     ]
-    check_replaceable(path, is_our_pose_list, "a pose list")
-    return write_poses(path, records, convention, "txt")
+    check_owned([path], what=WHAT)
+    written = write_poses(path, records, convention, "txt")
+    record_outputs([path])
+    return written

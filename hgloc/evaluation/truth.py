@@ -5,7 +5,9 @@
 for the same test frames; the predictions are made once and measured against each set. The
 summary gains a ``truth`` block: ``{"trained_on": source, "sources": {source:
 summarize(...)}}`` (:func:`hgloc.metrics.summarize`), and ``hgloc eval`` prints one table
-with a column per source (:func:`hgloc.reporting.tables.truth_table`).
+with a column per source (:func:`hgloc.reporting.tables.truth_table`). ``trained_on`` is
+:func:`hgloc.checkpoint.trained_pose_source`: a checkpoint from before pose sets were recorded
+was trained on ``original``, and is scored against it whatever the manifest lists first.
 
 ``hgloc score --truth DIR``: :func:`dataset_truth` reads the test split of a dataset folder
 as ``{scene: {benchmark name: (q, t)}}``, camera-to-world (:mod:`hgloc.evaluation.score`'s
@@ -45,12 +47,7 @@ from hgloc.evaluation.outputs import frame_name
 from hgloc.geometry import compose_poses, matrix_to_pose
 from hgloc.metrics import pose_errors, summarize
 
-__all__ = ["check_truth", "dataset_truth", "trained_source", "truth_summary"]
-
-
-def trained_source(ckpt: dict) -> str | None:
-    """Return the pose set a checkpoint was trained on (None: written before pose sets)."""
-    return (ckpt.get("train_config") or {}).get("pose_source")
+__all__ = ["check_truth", "dataset_truth", "truth_summary"]
 
 
 def check_truth(ds: ShardDataset, sources) -> None:

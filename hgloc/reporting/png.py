@@ -1,5 +1,7 @@
-"""The PNG files hgloc writes: saved atomically with a ``Software: hgloc ...`` text chunk, and
-recognised by it, so that a rerun replaces its own plots and never a user's picture."""
+"""The PNG files hgloc writes: saved atomically with a ``Software: hgloc ...`` text chunk and
+recorded in their folder's record of hgloc's outputs (:mod:`hgloc.atomic`), so that a rerun
+replaces its own plots and never a user's picture: the ``Software`` chunk is no proof (any
+matplotlib figure carries one), the record is; :func:`is_our_png` only tells the mark."""
 
 from __future__ import annotations
 
@@ -52,10 +54,11 @@ def is_our_png(path) -> bool:
 
 
 def save_png(fig, path) -> Path:
-    """Save a matplotlib figure as a PNG atomically (``Software: hgloc ...``) and close it.
+    """Save a matplotlib figure as a PNG atomically (``Software: hgloc ...``), record it, close it.
 
     Raises:
-        HglocError: ``path`` exists and is not a PNG hgloc wrote (see :func:`is_our_png`).
+        HglocError: ``path`` exists and hgloc's record does not list it unchanged
+            (:func:`hgloc.atomic.is_recorded`: a user's picture, or a plot of hgloc 0.1.0).
     """
     import matplotlib
     import matplotlib.pyplot as plt
@@ -65,7 +68,7 @@ def save_png(fig, path) -> Path:
         return atomic_write(
             path,
             lambda p: fig.savefig(p, dpi=_DPI, format="png", metadata=meta, bbox_inches="tight"),
-            is_ours=is_our_png, what="a plot written by hgloc",
+            record=True, what="a plot written by hgloc",
         )  # fmt: skip
     finally:
         plt.close(fig)

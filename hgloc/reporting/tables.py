@@ -10,10 +10,10 @@ Tables (strings, markdown):
 - :func:`eval_lines`, :func:`baseline_line`: what ``hgloc eval`` prints per result;
 - :func:`presets_table`: ``hgloc models``' aligned columns of model presets.
 
-Files hgloc may replace. Every writer here refuses to replace a file it did not make
-(:func:`hgloc.atomic.atomic_write` with ``is_ours``): a PNG must carry a ``Software`` text
-chunk naming hgloc or matplotlib (what these plots write; :func:`is_our_png`), a table must
-start with one of the headers written here (:func:`is_our_table`).
+Files hgloc may replace. Every writer here and in :mod:`hgloc.reporting.png` refuses to
+replace a file it did not make, by the folder's record of what hgloc wrote
+(:func:`hgloc.atomic.atomic_write` with ``record=True``), never by the file's look: a table
+that starts with one of the headers written here (:func:`is_our_table`) may be a user's copy.
 """
 
 from __future__ import annotations
@@ -250,12 +250,13 @@ def is_our_table(path) -> bool:
 
 
 def write_table(path, text: str) -> Path:
-    """Write a table atomically, refusing to replace a file that is not a table hgloc wrote.
+    """Write a table atomically and record it, refusing a file hgloc did not write.
 
     Raises:
-        HglocError: ``path`` exists and is something else (a checkpoint, a note...) or a folder.
+        HglocError: ``path`` exists and hgloc's record does not list it unchanged (a
+            checkpoint, a note, a table of hgloc 0.1.0...), or is a folder.
     """
     return atomic_write(
-        path, lambda p: p.write_text(text, encoding="utf-8"), is_ours=is_our_table,
+        path, lambda p: p.write_text(text, encoding="utf-8"), record=True,
         what="a results table written by hgloc",
     )  # fmt: skip

@@ -1,4 +1,4 @@
-"""hgloc.evaluation.outputs: the files hgloc eval writes, their writers and the recognisers that let them be replaced."""
+"""hgloc.evaluation.outputs: the files hgloc eval writes, their writers, the record that lets them be replaced, and the recognisers of their formats."""
 
 from __future__ import annotations
 
@@ -61,7 +61,7 @@ def test_summary_recogniser(tmp_path):
     for foreign in ("[1, 2]\n", '{"scene": "chess"}\n', "not json"):
         path.write_text(foreign)
         assert not results.is_our_summary(path)
-    with pytest.raises(HglocError, match="exists and is not an hgloc evaluation summary"):
+    with pytest.raises(HglocError, match="exists and is not a file hgloc eval wrote"):
         results.write_summary(path, {"scene": "chess", "frames": 3})
     assert path.read_text() == "not json"
     assert not results.is_our_summary(tmp_path / "missing.json")
@@ -85,7 +85,7 @@ def test_predictions_leave_out_non_finite_poses(tmp_path):
 
 def test_output_files_and_check_outputs(tmp_path):
     assert "uncertainty.png" not in results.output_files()
-    assert list(results.output_files(samples=4))[-1] == "uncertainty.png"
+    assert results.output_files(samples=4)[-1] == "uncertainty.png"
     out = tmp_path / "eval"
     results.check_outputs(out)  # a folder that does not exist yet is fine
     assert not out.exists()
@@ -95,8 +95,66 @@ def test_output_files_and_check_outputs(tmp_path):
         results.check_outputs(out)
     (out / "cdf.png").rmdir()
     (out / "predictions.txt").write_bytes(b"\x00")
-    with pytest.raises(HglocError, match="predictions.txt: exists and is not a pose list"):
+    with pytest.raises(HglocError, match="predictions.txt: exists and is not a file hgloc eval"):
         results.check_outputs(out)
     (tmp_path / "file").write_text("x")
     with pytest.raises(HglocError):
         results.check_outputs(tmp_path / "file")
+
+
+def _published(n: int) -> str:
+    """A pose file as the benchmark publishes them (``chess_hloc.txt``): name, q, t."""
+    return "".join(f"seq-03/frame-{i:06d}.color.png 1 0 0 0 0.1 0.2 0.3\n" for i in range(n))
+
+
+def test_writers_record_their_files_and_refuse_a_published_pose_list(tmp_path):
+    """A published chess_hloc.txt copied in as estimates.txt reads as a pose list: it was replaced."""
+    from hgloc.atomic import read_record
+
+    out = tmp_path / "eval"
+    out.mkdir()
+    published = out / "estimates.txt"
+    published.write_text(_published(5))
+    before = published.read_bytes()
+    assert results.is_our_pose_list(published)  # its shape says "ours": no proof
+    with pytest.raises(HglocError, match=f"{published}: exists and is not a file hgloc eval"):
+        results.check_outputs(out)
+    with pytest.raises(HglocError, match="remove it or pick another --out"):
+        results.write_predictions(published, _pred(), "world_to_cam", warn=False)
+    assert published.read_bytes() == before
+    published.unlink()
+    results.write_summary(out / "summary.json", {"scene": "chess", "frames": 3})
+    results.write_errors(out / "errors.csv", _pred(), torch.zeros(3), torch.zeros(3))
+    results.write_predictions(out / "predictions.txt", _pred())
+    results.write_predictions(published, _pred(), "world_to_cam", warn=False)
+    assert set(read_record(out)) == {"summary.json", "errors.csv", "predictions.txt",
+                                     "estimates.txt"}  # fmt: skip
+    results.check_outputs(out)  # a rerun replaces its own files
+    results.write_summary(out / "summary.json", {"scene": "fire", "frames": 3})
+    (out / "errors.csv").write_text((out / "errors.csv").read_text() + "3,1,0,0\n")  # edited
+    with pytest.raises(HglocError, match="errors.csv: exists and is not"):
+        results.check_outputs(out)
+
+
+def test_eval_refuses_a_published_estimates_file_and_reruns_over_its_own(tiny_data, tiny_run,
+                                                                         tmp_path, capsys):  # fmt: skip
+    from hgloc.atomic import read_record
+    from hgloc.cli.main import main
+
+    data, _ = tiny_data
+    out = tmp_path / "eval"
+    out.mkdir()
+    published = out / "estimates.txt"
+    published.write_text(_published(2000))
+    before = published.read_bytes()
+    argv = ["eval", "--checkpoint", str(tiny_run / "final.pt"), "--data", str(data),
+            "--out", str(out), "--device", "cpu", "--progress", "off"]  # fmt: skip
+    assert main(argv) == 1
+    assert f"{published}: exists and is not" in capsys.readouterr().err
+    assert published.read_bytes() == before and sorted(p.name for p in out.iterdir()) == [
+        "estimates.txt"
+    ]
+    published.unlink()
+    assert main(argv) == 0 and main(argv) == 0  # the rerun replaces what the first wrote
+    written = {p.name for p in out.iterdir()} - {".hgloc-outputs.json"}
+    assert written == set(results.output_files()) == set(read_record(out))

@@ -3,6 +3,7 @@ the dataset truths of hgloc score --truth DIR (7-Scenes, 12-Scenes, prepared sce
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -13,10 +14,16 @@ from hgloc.data.readers.sevenscenes.layout import COLOR_FROM_DEPTH, format_pose,
 from hgloc.data.shards import ShardDataset
 from hgloc.errors import DataError
 from hgloc.evaluation import truth
-from hgloc.evaluation.truth import check_truth, trained_source, truth_summary
+from hgloc.evaluation.truth import check_truth, truth_summary
 from hgloc.geometry import matrix_to_pose
 from hgloc.metrics import pose_errors, summarize
-from tests.helpers import random_poses, sevenscenes_pose_folder, twelvescenes_pose_folder
+from tests.helpers import (
+    random_poses,
+    sevenscenes_pose_folder,
+    tiny_checkpoint,
+    twelvescenes_pose_folder,
+    write_pgt_files,
+)
 
 SEQ, FRAME = np.array([3, 3, 4]), np.array([0, 1, 0])
 Q_TRUE = torch.tensor([[1.0, 0, 0, 0]] * 3)
@@ -69,17 +76,35 @@ def _pred(t_shift=(0.0, 0.0, 0.0)):
     }
 
 
-@pytest.mark.parametrize(
-    ("ckpt", "source"),
-    [
-        ({"train_config": {"pose_source": "sfm"}}, "sfm"),
-        ({"train_config": {"epochs": 3}}, None),
-        ({"train_config": None}, None),
-        ({}, None),
-    ],
-)
-def test_trained_source(ckpt, source):
-    assert trained_source(ckpt) == source
+@pytest.fixture(scope="module")
+def sfm_first(tmp_path_factory):
+    """A tiny scene prepared with ``--pose-source sfm,original``, its sfm poses 100 m away."""
+    from hgloc.cli.main import main
+    from hgloc.synth import synth_scene
+
+    root = tmp_path_factory.mktemp("sfm_first")
+    synth_scene(root / "raw", scene="room", train_seqs=(1,), test_seqs=(3,), frames=4,
+                seed=0, image_size=(48, 64), progress=False)  # fmt: skip
+    write_pgt_files(root / "raw" / "room", root / "pgt" / "sfm" / "7scenes", shift=(100, 0, 0))
+    assert main(["prepare", "--root", str(root / "raw"), "--out", str(root / "data"),
+                 "--workers", "0", "--image-size", "32", "--no-progress",
+                 "--pose-source", "sfm,original", "--pgt", str(root / "pgt")]) == 0  # fmt: skip
+    return root / "data"
+
+
+def test_checkpoint_from_before_pose_sets_is_scored_against_original(sfm_first, tmp_path):
+    """It scored against the manifest's first set (here sfm, 100 m off) instead."""
+    from hgloc.evaluation.evaluate import EvalConfig, evaluate
+
+    old = tiny_checkpoint((sfm_first, "room"), tmp_path / "old.pt")  # no pose_source at all
+    out = tmp_path / "eval"
+    summary = evaluate(EvalConfig(checkpoint=old, data=sfm_first, out=out, device="cpu",
+                                  truth=("sfm", "original"), progress="off"))  # fmt: skip
+    block = summary["truth"]
+    assert summary["pose_source"] == "original" and block["trained_on"] == "original"
+    assert summary["median_translation_m"] == block["sources"]["original"]["median_translation_m"]
+    assert block["sources"]["sfm"]["median_translation_m"] > 50 > summary["median_translation_m"]
+    assert json.loads((out / "summary.json").read_text())["pose_source"] == "original"
 
 
 def test_check_truth_accepts_the_sets_the_scene_has(shards):
