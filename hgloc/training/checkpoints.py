@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from hgloc.checkpoint import save_run_checkpoint
+from hgloc.checkpoint import save_run_checkpoint, trained_pose_source
 from hgloc.errors import CheckpointError
 from hgloc.training.config import TrainConfig
 from hgloc.training.distributed import DistInfo
@@ -148,7 +148,9 @@ def read_position(
 
     ``data``: this run's :func:`hgloc.checkpoint.data_description`, whose fingerprint must be
     the stopped run's (a ``last.pt`` without one is not checked for it), and whose pose set
-    must be the one the run trained on (checked at any resume, mid-epoch or not).
+    must be the one the run trained on (checked at any resume, mid-epoch or not; a
+    ``last.pt`` written before checkpoints named their pose set trained on ``original``,
+    :func:`hgloc.checkpoint.trained_pose_source`, and is never continued on another set).
 
     Raises:
         CheckpointError: the position cannot be continued exactly with this configuration
@@ -157,13 +159,10 @@ def read_position(
     """
     # mmap: only the small position is read; the weights were loaded already.
     ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
-    trained, now = (
-        (ckpt.get("train_config") or {}).get("pose_source"),
-        (data or {}).get("pose_source"),
-    )
-    if trained and now and trained != now:  # any resume, at an epoch end too
+    trained, now = trained_pose_source(ckpt), (data or {}).get("pose_source")
+    if now and trained != now:  # any resume, at an epoch end too
         raise CheckpointError(f"--resume: {path} was trained on the {trained} poses, not the {now} "
-                              "ones (--pose-source)")  # fmt: skip
+                              f"ones (--pose-source): continue it with --pose-source {trained}")  # fmt: skip
     pos = ckpt.get("position")
     if pos is None:
         return None

@@ -139,3 +139,13 @@ def test_read_position_refuses_another_pose_set_at_any_resume(tmp_path):
                        r"original ones \(--pose-source\)"):  # fmt: skip
         read_position(path, cfg(), DistInfo(), {"pose_source": "original"})
     assert read_position(path, cfg(), DistInfo(), {"pose_source": "sfm"}) is None
+
+
+def test_resume_of_a_run_from_before_pose_sets_stays_on_original(tmp_path):
+    """Such a last.pt was not checked: the run went on with the manifest's first set (sfm)."""
+    path = tmp_path / "last.pt"
+    torch.save({"epoch": 8, "train_config": {"epochs": 9}}, path)  # no pose_source anywhere
+    with pytest.raises(CheckpointError, match=r"last.pt was trained on the original poses, not "
+                       r"the sfm ones \(--pose-source\): continue it with --pose-source original"):  # fmt: skip
+        read_position(path, cfg(), DistInfo(), {"pose_source": "sfm"})
+    assert read_position(path, cfg(), DistInfo(), {"pose_source": "original"}) is None
