@@ -1,0 +1,139 @@
+"""Pose refinement (hgloc.refine) on genuine 7-Scenes frames: errors after, accepted share, time.
+
+Each frame of a folder of consecutive 7-Scenes frames (``frame-XXXXXX.{color.png,
+depth.png,pose.txt}``, e.g. ten redkitchen frames) is a query against the others at least
+``--gap`` frames away, prepared as ``hgloc prepare --depth`` prepares a scene: colour
+rescaled to the shards' size (smaller side ``--size``), the raw depth registered to the
+colour camera at that size with the Kinect calibration, the labels the depth camera's poses
+(``label_from_color = inv(COLOR_FROM_DEPTH)``). Coarse poses are the true pose moved by
+``shift`` metres along a random direction and rotated by ``angle`` degrees about a random
+axis (``--trials`` draws per query, seeded), for 0.1 m / 5, 0.25 m / 10 and 0.5 m / 20
+degrees; printed per level and retrieval: median translation and rotation error after
+refinement (rejected queries keep the coarse pose), the accepted share, median inliers and
+seconds per query (CPU, one thread, query features included).
+
+    python -m benchmarks.refine --frames /path/redkitchen-10 [--json OUT.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from benchmarks import print_rows, write_json_report
+from hgloc.data.augment import resize_smaller_side
+from hgloc.data.images import decode_color, decode_depth
+from hgloc.data.prepare.depth import manifest_block, register_to_shard
+from hgloc.data.readers.sevenscenes.layout import parse_pose
+from hgloc.geometry import matrix_to_pose, pose_to_matrix, rotation_error_deg, translation_error
+from hgloc.refine import ReferenceSet, RefineConfig, Refiner
+from hgloc.views import perturbation
+
+LEVELS = ((0.1, 5.0), (0.25, 10.0), (0.5, 20.0))
+
+
+def load_frames(folder, size: int = 256) -> dict:
+    """Return the frames of ``folder`` (searched recursively) as ``prepare --depth`` stores them."""
+    paths = sorted(Path(folder).rglob("frame-*.color.png"))
+    if not paths:
+        raise SystemExit(f"{folder}: no frame-*.color.png")
+    images, depths, poses = [], [], []
+    for p in paths:
+        stem = p.name[: -len(".color.png")]
+        color = decode_color(p.read_bytes(), str(p))
+        small = resize_smaller_side(color, size)
+        raw = decode_depth((p.parent / f"{stem}.depth.png").read_bytes(), stem)
+        depth = register_to_shard(raw, "kinect", tuple(color.shape[-2:]), tuple(small.shape[-2:]))
+        images.append(small)
+        depths.append(torch.from_numpy(depth.astype(np.float64) / 1000.0))
+        poses.append(parse_pose((p.parent / f"{stem}.pose.txt").read_text(), stem))
+    block = manifest_block("kinect", tuple(color.shape[-2:]), tuple(small.shape[-2:]))
+    k = block["intrinsics"]
+    K = torch.tensor([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1]], dtype=torch.float64)
+    q, t = matrix_to_pose(torch.from_numpy(np.stack(poses)))
+    return {"images": torch.stack(images), "depths": torch.stack(depths), "q": q, "t": t, "K": K,
+            "label_from_color": torch.tensor(block["label_from_color"], dtype=torch.float64),
+            "names": [p.name for p in paths]}  # fmt: skip
+
+
+def coarse_poses(q, t, shift: float, angle: float, trials: int, seed: int = 0):
+    """``(trials, R)`` lists of poses moved by ``shift`` m and ``angle`` degrees (camera frame)."""
+    g = torch.Generator().manual_seed(seed)
+    out = []
+    for _ in range(trials):
+        d = torch.randn(len(q), 3, generator=g, dtype=torch.float64)
+        a = torch.randn(len(q), 3, generator=g, dtype=torch.float64)
+        P = perturbation(shift * d / d.norm(dim=1, keepdim=True),
+                         np.radians(angle) * a / a.norm(dim=1, keepdim=True))  # fmt: skip
+        out.append(matrix_to_pose(pose_to_matrix(q, t) @ P))
+    return out
+
+
+def run_level(refs, data, config, shift, angle, trials, gap) -> dict:
+    """Refine every frame from ``trials`` coarse poses; the row of one level."""
+    q, t = data["q"], data["t"]
+    t_err, r_err, accepted, inliers, seconds = [], [], 0, [], []
+    for qc, tc in coarse_poses(q, t, shift, angle, trials):
+        for i in range(len(q)):
+            others = [j for j in range(len(q)) if abs(i - j) >= gap]
+            refiner = Refiner(refs.subset(others), config)
+            start = time.perf_counter()
+            res = refiner.refine(data["images"][i], qc[i], tc[i])
+            seconds.append(time.perf_counter() - start)
+            t_err.append(float(translation_error(res.t, t[i])) * 100)
+            r_err.append(float(rotation_error_deg(res.q, q[i])))
+            accepted += res.accepted
+            inliers.append(res.inliers)
+    n = len(t_err)
+    return {"coarse": f"{shift:g} m / {angle:g} deg", "retrieval": config.retrieval, "queries": n,
+            "median_cm": statistics.median(t_err), "median_deg": statistics.median(r_err),
+            "accepted": accepted / n, "inliers": statistics.median(inliers),
+            "s_per_query": statistics.median(seconds)}  # fmt: skip
+
+
+def main(argv=None) -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", required=True, help="folder of consecutive 7-Scenes frames")
+    parser.add_argument("--size", type=int, default=256, help="smaller side of the shards")
+    parser.add_argument("--max-keypoints", type=int, default=1000, help="SIFT features per image")
+    parser.add_argument(
+        "--gap", type=int, default=4, help="fewest frames between query and reference"
+    )
+    parser.add_argument("--trials", type=int, default=3, help="coarse poses per query and level")
+    parser.add_argument(
+        "--retrieval", default="frustum,distance", help="comma-separated retrievals"
+    )
+    parser.add_argument(
+        "--min-inliers", type=int, default=RefineConfig.min_inliers, help="acceptance"
+    )
+    parser.add_argument("--json", help="also write the rows to this JSON file")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    data = load_frames(args.frames, args.size)
+    start = time.perf_counter()
+    refs = ReferenceSet.from_frames(data["images"], data["depths"], data["q"], data["t"], data["K"],
+                                    data["label_from_color"], max_keypoints=args.max_keypoints)  # fmt: skip
+    per_frame = (time.perf_counter() - start) / len(refs)
+    print(f"{len(refs)} frames {tuple(data['images'].shape[-2:])}, reference features "
+          f"{per_frame:.2f} s/frame, {refs._arrays['offsets'][-1] / len(refs):.0f} lifted keypoints/frame")  # fmt: skip
+    rows = []
+    for shift, angle in LEVELS:
+        for retrieval in args.retrieval.split(","):
+            config = RefineConfig(retrieval=retrieval, min_inliers=args.min_inliers)
+            rows.append(run_level(refs, data, config, shift, angle, args.trials, args.gap))
+    print_rows(rows, [("coarse", "coarse", "16s"), ("retrieval", "retrieval", "9s"),
+                      ("queries", "queries", "7d"), ("median cm", "median_cm", "9.2f"),
+                      ("median deg", "median_deg", "10.2f"), ("accepted", "accepted", "8.2f"),
+                      ("inliers", "inliers", "7.0f"), ("s/query", "s_per_query", "7.2f")])  # fmt: skip
+    if args.json:
+        write_json_report(args.json, {"frames": data["names"], "rows": rows, "argv": vars(args)})
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,96 @@
+"""The reference features of a prepared scene, cached in one HDF5 file beside its shards.
+
+``DIR/<scene>/features-<kind>-<max_keypoints>.h5`` (:func:`cache_path`) holds, for every
+training frame in shard order, the keypoints that lifted to a 3D point
+(:func:`hgloc.refine.lifting.lift_keypoints`) and their descriptors and colour-camera points:
+
+- attributes ``format`` (:data:`FORMAT`), ``version``, ``scene``, ``data_fingerprint``
+  (:func:`hgloc.checkpoint.data_fingerprint` of the manifest it was built from),
+  ``features``, ``max_keypoints``, ``edge``;
+- ``offsets (R + 1,) int64``: frame ``i``'s rows are ``offsets[i]:offsets[i + 1]``;
+- ``keypoints (N, 2) float32`` ``(u, v)`` pixels, ``descriptors (N, D) float16``,
+  ``points (N, 3) float32`` metres in the frame's colour camera (so one cache serves every
+  pose set of the scene), ``seq (R,)``, ``frame (R,)`` int64.
+
+The file is written atomically (:func:`hgloc.atomic.atomic_write`): it is complete or absent.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from hgloc.atomic import atomic_write
+from hgloc.errors import DataError
+
+__all__ = ["FORMAT", "VERSION", "cache_path", "is_cache", "read_cache", "write_cache"]
+
+FORMAT = "hgloc-refine-features"
+VERSION = 1
+_ARRAYS = ("offsets", "keypoints", "descriptors", "points", "seq", "frame")
+
+
+def cache_path(data_root, scene: str, features: str, max_keypoints: int) -> Path:
+    """Return ``data_root/scene/features-<features>-<max_keypoints>.h5``."""
+    return Path(data_root) / scene / f"features-{features}-{int(max_keypoints)}.h5"
+
+
+def is_cache(path: Path) -> bool:
+    """Whether ``path`` is a reference feature cache (one hgloc may replace)."""
+    try:
+        with h5py.File(path, "r") as f:
+            return f.attrs.get("format") == FORMAT
+    except Exception:  # not HDF5, unreadable, a folder
+        return False
+
+
+def write_cache(path: Path, attrs: dict, arrays: dict[str, np.ndarray]) -> Path:
+    """Write a cache file atomically; ``arrays`` has every name of the module doc."""
+
+    def write(tmp: Path) -> None:
+        with h5py.File(tmp, "w") as f:
+            f.attrs.update({"format": FORMAT, "version": VERSION, **attrs})
+            for name in _ARRAYS:
+                f.create_dataset(name, data=arrays[name])
+
+    return atomic_write(path, write, is_ours=is_cache, what="a reference feature cache")
+
+
+def read_cache(path: Path, scene: str, fingerprint: str, settings: dict) -> dict | None:
+    """Return the cache's arrays (``descriptors`` read into memory), or None when stale.
+
+    Stale: built from other data (another ``data_fingerprint``), with other ``settings``
+    (``features``, ``max_keypoints``, ``edge``) or by another cache version.
+
+    Raises:
+        DataError: the file is not a cache, or is one of another scene.
+    """
+    if not is_cache(path):
+        raise DataError(f"{path}: not a reference feature cache of hgloc; move it away")
+    with h5py.File(path, "r") as f:
+        got = f.attrs.get("scene")
+        if got != scene:
+            raise DataError(
+                f"{path}: a reference feature cache of scene {got!r}, not {scene!r}; remove it"
+            )
+        same = (
+            int(f.attrs.get("version", -1)) == VERSION
+            and f.attrs.get("data_fingerprint") == fingerprint
+        )
+        same = same and all(_same(f.attrs.get(k), v) for k, v in settings.items())
+        if not same:
+            return None
+        missing = [name for name in _ARRAYS if name not in f]
+        if missing:
+            raise DataError(f"{path}: reference feature cache lacks {missing}; remove it")
+        return {name: f[name][()] for name in _ARRAYS}
+
+
+def _same(stored, wanted) -> bool:
+    if isinstance(wanted, float):
+        return stored is not None and float(stored) == wanted
+    if isinstance(wanted, int):
+        return stored is not None and int(stored) == wanted
+    return stored == wanted

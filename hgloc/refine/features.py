@@ -1,0 +1,180 @@
+"""Local features of the refinement: kornia SIFT (no weights) or DISK + LightGlue (weights on disk).
+
+:class:`FeatureExtractor` turns ``(3, H, W)`` uint8 RGB images into keypoints and
+descriptors, and matches two frames' features:
+
+- ``"sift"`` (the default): :class:`kornia.feature.SIFTFeature` (DoG detector, RootSIFT
+  descriptors, at most ``max_keypoints`` per image; needs no weights), matched with
+  :func:`kornia.feature.match_smnn` (mutual nearest neighbours passing Lowe's ratio test).
+- ``"disk"``: :class:`kornia.feature.DISK` matched with :class:`kornia.feature.LightGlue`,
+  only with their weights already on disk: the files kornia's own downloads leave in the torch
+  hub cache (:func:`hub_weight_paths`), or files given as ``weights``. Nothing is ever
+  downloaded: a missing file is a :class:`~hgloc.errors.DataError` saying where to put it.
+
+Keypoints are ``(N, 2)`` float32 ``(u, v)`` pixels with pixel centres at integer
+coordinates (kornia's convention, the one of the manifest's intrinsics).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import kornia.feature as KF
+import torch
+from kornia.color import rgb_to_grayscale
+
+from hgloc.errors import DataError
+from hgloc.refine.config import FEATURES
+from hgloc.shapes import check_shape
+
+__all__ = ["FeatureExtractor", "Features", "hub_weight_paths"]
+
+#: ``{kind: (file name in <torch hub>/checkpoints, where kornia downloads it from)}``.
+_HUB_FILES = {
+    "disk": ("depth-save.pth", "https://huggingface.co/kornia/disk (depth-save.pth)"),
+    "lightglue": (
+        "disk_lightglue_v0-1_arxiv-pth",
+        "https://github.com/cvg/LightGlue/releases (v0.1_arxiv/disk_lightglue.pth)",
+    ),
+}
+
+Features = dict  # {"keypoints": (N, 2) float32, "descriptors": (N, D) float32, "scores": (N,)}
+
+
+def hub_weight_paths() -> dict[str, Path]:
+    """Return where DISK's and LightGlue's weights are looked for in the torch hub cache.
+
+    ``{"disk": <hub>/checkpoints/depth-save.pth, "lightglue": <hub>/checkpoints/
+    disk_lightglue_v0-1_arxiv-pth}``, the names kornia's ``DISK.from_pretrained("depth")``
+    and ``LightGlue("disk")`` cache their downloads under (``<hub>`` is
+    :func:`torch.hub.get_dir`, ``$TORCH_HOME/hub``).
+    """
+    checkpoints = Path(torch.hub.get_dir()) / "checkpoints"
+    return {kind: checkpoints / name for kind, (name, _) in _HUB_FILES.items()}
+
+
+def _weight_files(weights: dict | None) -> dict[str, Path]:
+    """The DISK and LightGlue files to load: given ones first, else the hub cache's."""
+    given = {k: Path(os.fspath(v)) for k, v in (weights or {}).items()}
+    unknown = sorted(set(given) - set(_HUB_FILES))
+    if unknown:
+        raise ValueError(f"weights keys must be among {sorted(_HUB_FILES)}, got {unknown}")
+    files = {**hub_weight_paths(), **given}
+    missing = [kind for kind, path in files.items() if not path.is_file()]
+    if missing:
+        lines = "; ".join(
+            f"{kind}: {files[kind]} (from {_HUB_FILES[kind][1]}, or pass weights={{{kind!r}: FILE}})"
+            for kind in missing
+        )
+        raise DataError(
+            f"DISK + LightGlue weights not found, and hgloc never downloads them: {lines}"
+        )
+    return files
+
+
+def _load_state(path: Path) -> dict:
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # a truncated or foreign file
+        raise DataError(f"{path}: not a torch weights file ({err})") from err
+
+
+def _load_disk(path: Path) -> torch.nn.Module:
+    state = _load_state(path)
+    disk = KF.DISK()
+    try:
+        disk.load_state_dict(state.get("extractor", state))
+    except (RuntimeError, AttributeError) as err:
+        raise DataError(f"{path}: not DISK weights ({str(err).splitlines()[0]})") from err
+    return disk.eval()
+
+
+def _load_lightglue(path: Path) -> torch.nn.Module:
+    state = _load_state(path)
+    glue = KF.LightGlue(None, input_dim=128)  # LightGlue("disk")'s architecture, no download
+    for i in range(glue.conf.n_layers):  # the released files' older key names, as kornia renames
+        for old, new in ((f"self_attn.{i}", f"transformers.{i}.self_attn"),
+                         (f"cross_attn.{i}", f"transformers.{i}.cross_attn")):  # fmt: skip
+            state = {k.replace(old, new): v for k, v in state.items()}
+    missing, unexpected = glue.load_state_dict(state, strict=False)
+    learned = set(dict(glue.named_parameters()))
+    if any(k in learned for k in missing) or unexpected:
+        raise DataError(f"{path}: not LightGlue weights for DISK (missing {len(missing)} tensors)")
+    return glue.eval()
+
+
+class FeatureExtractor:
+    """Detect, describe and match local features of uint8 RGB frames.
+
+    Args:
+        kind: one of :data:`~hgloc.refine.config.FEATURES`.
+        max_keypoints: most keypoints kept per image (the strongest).
+        weights: ``"disk"``: ``{"disk": FILE, "lightglue": FILE}`` overriding the hub cache
+            files (:func:`hub_weight_paths`); ignored by ``"sift"``.
+        ratio: Lowe's ratio of the SIFT matcher.
+
+    Raises:
+        DataError: ``"disk"`` without its weight files (the message names where they go).
+    """
+
+    def __init__(self, kind: str = "sift", max_keypoints: int = 1000, weights: dict | None = None,
+                 ratio: float = 0.9):  # fmt: skip
+        if kind not in FEATURES:
+            raise ValueError(f"features must be one of {FEATURES}, got {kind!r}")
+        if max_keypoints < 8:
+            raise ValueError(f"max_keypoints must be >= 8, got {max_keypoints}")
+        self.kind, self.max_keypoints, self.ratio = kind, int(max_keypoints), float(ratio)
+        if kind == "sift":
+            self._detector = KF.SIFTFeature(num_features=self.max_keypoints, upright=False,
+                                            rootsift=True)  # fmt: skip
+            self._matcher = None
+        else:
+            files = _weight_files(weights)
+            self._detector, self._matcher = (
+                _load_disk(files["disk"]),
+                _load_lightglue(files["lightglue"]),
+            )
+
+    @torch.inference_mode()
+    def extract(self, image: torch.Tensor) -> Features:
+        """Return the features of one ``(3, H, W)`` uint8 RGB image.
+
+        Returns:
+            ``{"keypoints": (N, 2) float32 (u, v), "descriptors": (N, D) float32,
+            "scores": (N,) float32}``, ``N <= max_keypoints`` (SIFT's empty slots dropped).
+        """
+        check_shape(image, "3, H, W", "image")
+        x = image[None].float() / 255.0
+        if self.kind == "sift":
+            lafs, responses, descs = self._detector(rgb_to_grayscale(x))
+            keep = responses[0] > 0
+            kp, desc, score = KF.get_laf_center(lafs)[0][keep], descs[0][keep], responses[0][keep]
+        else:
+            f = self._detector(x, n=self.max_keypoints, pad_if_not_divisible=True)[0]
+            kp, desc, score = f.keypoints, f.descriptors, f.detection_scores
+        return {"keypoints": kp.float().contiguous(), "descriptors": desc.float().contiguous(),
+                "scores": score.float().contiguous()}  # fmt: skip
+
+    @torch.inference_mode()
+    def match(
+        self, a: Features, b: Features, size: tuple[int, int], ratio: float | None = None
+    ) -> torch.Tensor:
+        """Return ``(M, 2)`` int64 index pairs ``(i in a, j in b)`` of matched features.
+
+        Args:
+            a, b: :meth:`extract` outputs of two images.
+            size: ``(H, W)`` of both images (LightGlue normalises keypoints by it).
+            ratio: the SIFT matcher's Lowe ratio (None: the extractor's ``ratio``).
+        """
+        if len(a["descriptors"]) == 0 or len(b["descriptors"]) == 0:
+            return torch.zeros((0, 2), dtype=torch.int64)
+        if self._matcher is None:
+            _, idx = KF.match_smnn(
+                a["descriptors"], b["descriptors"], self.ratio if ratio is None else ratio
+            )
+            return idx.long().reshape(-1, 2)
+        wh = torch.tensor([[size[1], size[0]]], dtype=torch.float32)
+        data = {name: {"keypoints": f["keypoints"][None], "descriptors": f["descriptors"][None],
+                       "image_size": wh} for name, f in (("image0", a), ("image1", b))}  # fmt: skip
+        return self._matcher(data)["matches"][0].long().reshape(-1, 2)

@@ -1,0 +1,174 @@
+"""The map a query is refined against: training frames with features lifted to 3D.
+
+A :class:`ReferenceSet` holds, for each reference frame ``i``, its keypoints that have a 3D
+point (:func:`hgloc.refine.lifting.lift_keypoints`), their descriptors, the points in the
+frame's colour camera, and the frame's pose ``world_from_label``. It is built from a
+prepared scene's **training split only** (:meth:`ReferenceSet.open`, features cached beside
+the shards, :mod:`hgloc.refine.cache`) or from frames in memory (:meth:`ReferenceSet.from_frames`).
+
+Conventions: ``world_from_label`` is the labels' pose (``q`` wxyz ``w >= 0``, ``t`` metres);
+``label_from_color`` ``(4, 4)`` is the colour camera (the one the images and the depth
+maps are in) in the label camera's frame (7-Scenes' original poses: the depth camera's,
+``inv(COLOR_FROM_DEPTH)``; identity for 12-Scenes, synth scenes and pGT pose sets), so
+``world_from_color = world_from_label @ label_from_color``; ``K`` ``(3, 3)`` is the colour
+camera's at ``image_size`` ``(H, W)``, pixel centres at integer coordinates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from hgloc.geometry import pose_to_matrix
+from hgloc.progress import progress
+from hgloc.refine.build import frame_arrays, open_arrays, pack
+from hgloc.refine.features import FeatureExtractor
+from hgloc.refine.lifting import EDGE_TOLERANCE, to_world
+
+__all__ = ["SAMPLES", "ReferenceSet"]
+
+#: Lifted points per frame kept for retrieval (:func:`hgloc.refine.retrieval.frustum_scores`).
+SAMPLES = 64
+
+
+class ReferenceSet:
+    """Reference frames: poses, and keypoints with descriptors and 3D points.
+
+    Build with :meth:`open` or :meth:`from_frames`; the constructor takes packed arrays
+    (:mod:`hgloc.refine.cache`'s layout).
+
+    Attributes:
+        world_from_label: ``(R, 4, 4)`` float64 reference poses.
+        world_from_color: ``(R, 4, 4)`` float64 their colour cameras.
+        label_from_color: ``(4, 4)`` float64.
+        K: ``(3, 3)`` float64 colour intrinsics at ``image_size``.
+        image_size: ``(H, W)`` of the reference (and query) images.
+        extractor: the :class:`~hgloc.refine.features.FeatureExtractor` the features came from.
+        seq, frame: ``(R,)`` int64 frame numbers; scene: the scene name (or None).
+        samples: ``(R, SAMPLES, 3)`` float64 world points, ``sample_valid`` ``(R, SAMPLES)`` bool.
+    """
+
+    def __init__(self, arrays: dict, q, t, K, image_size, extractor: FeatureExtractor,
+                 label_from_color=None, scene: str | None = None):  # fmt: skip
+        self._arrays = arrays
+        self.K = torch.as_tensor(K, dtype=torch.float64)
+        self.image_size = tuple(int(v) for v in image_size)
+        self.extractor, self.scene = extractor, scene
+        eye = torch.eye(4, dtype=torch.float64)
+        self.label_from_color = (
+            eye
+            if label_from_color is None
+            else torch.as_tensor(label_from_color, dtype=torch.float64)
+        )
+        q, t = torch.as_tensor(q, dtype=torch.float64), torch.as_tensor(t, dtype=torch.float64)
+        self.world_from_label = pose_to_matrix(q, t).reshape(-1, 4, 4)
+        self.world_from_color = self.world_from_label @ self.label_from_color
+        self.seq, self.frame = arrays["seq"], arrays["frame"]
+        if len(self.seq) != len(self.world_from_label):
+            raise ValueError(
+                f"{len(self.seq)} frames of features, {len(self.world_from_label)} poses"
+            )
+        self.samples, self.sample_valid = self._samples()
+
+    def __len__(self) -> int:
+        return len(self.world_from_label)
+
+    def _samples(self) -> tuple[torch.Tensor, torch.Tensor]:
+        R, off = len(self), self._arrays["offsets"]
+        samples = torch.zeros((R, SAMPLES, 3), dtype=torch.float64)
+        valid = torch.zeros((R, SAMPLES), dtype=torch.bool)
+        for i in range(R):
+            n = int(off[i + 1] - off[i])
+            if n:
+                pick = np.linspace(0, n - 1, min(n, SAMPLES)).round().astype(np.int64) + off[i]
+                pts = torch.from_numpy(self._arrays["points"][pick].astype(np.float64))
+                samples[i, : len(pick)] = to_world(pts, self.world_from_color[i])
+                valid[i, : len(pick)] = True
+        return samples, valid
+
+    def features(self, i: int) -> tuple[dict, torch.Tensor]:
+        """Return frame ``i``'s ``(features, world points (N, 3) float64)``.
+
+        ``features`` is a :meth:`~hgloc.refine.features.FeatureExtractor.extract` dict
+        (descriptors back to float32) of the keypoints that have a 3D point.
+        """
+        lo, hi = (int(v) for v in self._arrays["offsets"][i : i + 2])
+        a = self._arrays
+        f = {"keypoints": torch.from_numpy(a["keypoints"][lo:hi]),
+             "descriptors": torch.from_numpy(a["descriptors"][lo:hi].astype(np.float32))}  # fmt: skip
+        pts = torch.from_numpy(a["points"][lo:hi].astype(np.float64))
+        return f, to_world(pts, self.world_from_color[i])
+
+    def subset(self, indices) -> ReferenceSet:
+        """Return a reference set of the frames ``indices`` only (features not recomputed)."""
+        idx = [int(i) for i in indices]
+        off, a = self._arrays["offsets"], self._arrays
+        rows = np.concatenate(
+            [np.arange(off[i], off[i + 1]) for i in idx] or [np.zeros(0, np.int64)]
+        )
+        counts = [int(off[i + 1] - off[i]) for i in idx]
+        arrays = {k: a[k][rows] for k in ("keypoints", "descriptors", "points")}
+        arrays.update(offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+                      seq=a["seq"][idx], frame=a["frame"][idx])  # fmt: skip
+        T = self.world_from_label[idx]
+        out = ReferenceSet.__new__(ReferenceSet)
+        out.__dict__.update(self.__dict__, _arrays=arrays, seq=arrays["seq"], frame=arrays["frame"],
+                            world_from_label=T, world_from_color=T @ self.label_from_color)  # fmt: skip
+        out.samples, out.sample_valid = self.samples[idx], self.sample_valid[idx]
+        return out
+
+    @classmethod
+    def from_frames(cls, images, depths, q, t, K, label_from_color=None, *, features: str = "sift",
+                    max_keypoints: int = 1000, weights: dict | None = None,
+                    edge: float = EDGE_TOLERANCE, progress_mode="off") -> ReferenceSet:  # fmt: skip
+        """Build a reference set from frames in memory (features computed now, not cached).
+
+        Args:
+            images: ``(R, 3, H, W)`` uint8 RGB; depths: ``(R, H, W)`` metres in the colour camera.
+            q, t: ``(R, 4)``, ``(R, 3)`` the frames' ``world_from_label`` poses.
+            K: ``(3, 3)`` colour intrinsics at ``(H, W)``; label_from_color: ``(4, 4)`` or None.
+            features, max_keypoints, weights: the :class:`~hgloc.refine.features.FeatureExtractor`.
+            edge: :func:`~hgloc.refine.lifting.lift_keypoints`' depth-edge tolerance.
+        """
+        extractor = FeatureExtractor(features, max_keypoints, weights)
+        K = torch.as_tensor(K, dtype=torch.float64)
+        frames = [frame_arrays(extractor, images[i], torch.as_tensor(depths[i]), K, edge)
+                  for i in progress(range(len(images)), mode=progress_mode, desc="reference features")]  # fmt: skip
+        D = frames[0][1].shape[1] if frames else 128
+        arrays = pack(frames, np.arange(len(images)), np.arange(len(images)), D)
+        return cls(arrays, q, t, K, images.shape[-2:], extractor, label_from_color)
+
+    @classmethod
+    def open(cls, data_root, scene: str, features: str = "sift", max_keypoints: int = 1000, *,
+             pose_source: str | None = None, weights: dict | None = None,
+             edge: float = EDGE_TOLERANCE, rebuild: bool = True, progress="auto") -> ReferenceSet:  # fmt: skip
+        """Open the training split of a prepared scene with depth as a reference set.
+
+        Features come from the cache beside the shards (:func:`hgloc.refine.cache.cache_path`)
+        when it was built from the same data and settings; otherwise they are computed (one
+        pass over the training frames) and the cache (re)written atomically. ``cache_path``
+        and ``built`` (whether this call computed the features) are set on the result.
+
+        Args:
+            data_root: the ``hgloc prepare`` output folder; scene: the scene's name.
+            features, max_keypoints, weights: the :class:`~hgloc.refine.features.FeatureExtractor`.
+            pose_source: the pose set of the labels (None: the manifest's first, as
+                :class:`~hgloc.data.shards.ShardDataset`).
+            edge: :func:`~hgloc.refine.lifting.lift_keypoints`' depth-edge tolerance.
+            rebuild: recompute a stale cache; False: a stale cache is a DataError.
+            progress: a :data:`hgloc.progress.PROGRESS_MODES` value for the feature pass.
+
+        Raises:
+            DataError: no such scene or pose set, no ``train`` split or no frames in it, no
+                registered depth (``hgloc prepare --depth``), a cache file of another scene
+                or not a cache, a stale cache with ``rebuild=False``.
+        """
+        extractor = FeatureExtractor(features, max_keypoints, weights)
+        ds, arrays, path, built = open_arrays(
+            data_root, scene, extractor, pose_source, edge, rebuild, progress
+        )
+        q, t = ds.poses()
+        refs = cls(arrays, q, t, ds.camera["K"], ds.image_size, extractor,
+                   ds.camera["label_from_color"], scene)  # fmt: skip
+        refs.cache_path, refs.built, refs.pose_source = path, built, ds.pose_source
+        return refs
