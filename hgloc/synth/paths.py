@@ -37,7 +37,7 @@ from hgloc.errors import DataError
 from hgloc.geometry import pose_to_matrix
 from hgloc.synth.room import DEFAULT_ROOM, Room
 
-__all__ = ["PATH_CONVENTIONS", "CameraPath", "fit_room", "read_path"]
+__all__ = ["PATH_CONVENTIONS", "CameraPath", "fit_room", "path_convention", "read_path"]
 
 #: ``--trajectory-convention``: ``auto`` reads a 9-column visloc/pGT list
 #: (``name q t f``) as world-to-camera and anything else as hgloc's camera-to-world lists.
@@ -49,6 +49,9 @@ WALL_MARGIN_M = 1.0
 CAMERA_CLEARANCE_M = 0.3
 #: Height of the cameras' median above the floor (a hand-held camera), metres.
 EYE_HEIGHT_M = 1.3
+#: Below this mean squared component, two directions are both perpendicular to every
+#: camera's x axis (up is then ambiguous from the x axes alone; about 1.8 degrees RMS).
+_AMBIGUOUS = 1e-3
 
 
 @dataclass(frozen=True)
@@ -71,6 +74,18 @@ def _columns(path: Path) -> int:
         if line.strip() and not line.lstrip().startswith("#"):
             return len(line.split())
     raise DataError(f"{path}: no poses in the trajectory file")
+
+
+def path_convention(path: str | os.PathLike, convention: str = "auto") -> str:
+    """Return the convention :func:`read_path` reads ``path`` in (``cam_to_world`` or
+    ``world_to_cam``): ``auto`` takes a 9-column visloc/pGT list as world-to-camera, a scene
+    folder and any other pose file as camera-to-world."""
+    path = Path(path)
+    if convention != "auto":
+        return convention
+    if path.is_file() and _columns(path) == len(PGT_COLUMNS):
+        return "world_to_cam"
+    return "cam_to_world"
 
 
 def _from_scene_dir(path: Path, split: str) -> dict[int, tuple[list[int], list[np.ndarray]]]:
@@ -187,8 +202,18 @@ def _up_direction(world_from_cam: torch.Tensor) -> np.ndarray:
     """
     R = world_from_cam[:, :3, :3].numpy()
     x, y = R[:, :, 0], R[:, :, 1]
-    _, vectors = np.linalg.eigh(x.T @ x)
+    values, vectors = np.linalg.eigh(x.T @ x)
     up = vectors[:, 0]
+    if values[1] < _AMBIGUOUS * len(R):
+        # The x axes span at most a line (one camera, or all facing one way): every direction
+        # perpendicular to it fits, so take the one nearest the cameras' mean image-up.
+        span = vectors[:, 2]
+        up = -y.mean(axis=0)
+        up = up - (up @ span) * span
+        if np.linalg.norm(up) < 1e-9:
+            raise DataError("the cameras' orientations do not tell the world's up (their "
+                            "image-down axes lie along their image-right axes)")  # fmt: skip
+        return up / np.linalg.norm(up)
     return -up if float(up @ y.mean(axis=0)) > 0 else up
 
 

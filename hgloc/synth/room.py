@@ -113,6 +113,11 @@ DEFAULT_ROOM = Room(
 # while staying sharper than the 64-128 px images the networks see.
 _TEXELS_PER_M = 128
 _ATLAS_WIDTH = 2048
+#: Most texels of a room's atlas (2048 x 2048, ~50 MB as float32 RGB). A room too large for
+#: 128 texels/m within it (or with a face wider than the atlas) gets a lower density, the
+#: same on every face, so any room a path needs renders with bounded memory; the default
+#: room (~1.2 M texels) keeps 128.
+MAX_ATLAS_TEXELS = _ATLAS_WIDTH * _ATLAS_WIDTH
 # The scene's look is fixed: its textures come from this seed, never from synth_scene's seed.
 _SCENE_SEED = 7
 
@@ -153,8 +158,9 @@ def _faces(room: Room) -> list[dict]:
 
 def _value_noise(gen: torch.Generator, shape: tuple[int, int], size_m, cell_m: float):
     """Return smooth noise in [-1, 1] of ``shape`` from a random lattice with ``cell_m`` spacing."""
-    gh = max(2, math.ceil(size_m[1] / cell_m) + 1)
-    gw = max(2, math.ceil(size_m[0] / cell_m) + 1)
+    # No finer than the texels: a huge face's lattice would otherwise outgrow memory.
+    gh = max(2, min(math.ceil(size_m[1] / cell_m) + 1, shape[0]))
+    gw = max(2, min(math.ceil(size_m[0] / cell_m) + 1, shape[1]))
     lattice = torch.rand(1, 1, gh, gw, generator=gen) * 2 - 1
     return F.interpolate(lattice, size=shape, mode="bicubic", align_corners=True)[0, 0]
 
@@ -250,16 +256,24 @@ def _add_poster(albedo, a, b, size, gen: torch.Generator) -> torch.Tensor:
     return torch.where(inside, art, albedo)
 
 
+def texels_per_m(faces: list[dict]) -> float:
+    """Return the atlas density of a room's faces: 128 texels/m, lower for a room whose
+    faces would need more than :data:`MAX_ATLAS_TEXELS` or one wider than the atlas."""
+    area = sum(f["size"][0] * f["size"][1] for f in faces)
+    widest = max(f["size"][0] for f in faces)
+    fits = min(math.sqrt(MAX_ATLAS_TEXELS / max(area, 1e-9)), _ATLAS_WIDTH / max(widest, 1e-9))
+    return float(_TEXELS_PER_M) if fits >= _TEXELS_PER_M else fits
+
+
 @functools.lru_cache(maxsize=2)
 def _scene(room: Room) -> dict[str, torch.Tensor]:
     """Return the scene's face tables and texture atlas (built once per room, read-only)."""
     faces = _faces(room)
     gen = torch.Generator().manual_seed(_SCENE_SEED)
     styles = _ROOM_STYLES + [_BOX_STYLES[m] for m in room.looks for _ in range(6)]
-    shapes = [
-        (max(4, round(f["size"][1] * _TEXELS_PER_M)), max(4, round(f["size"][0] * _TEXELS_PER_M)))
-        for f in faces
-    ]
+    density = texels_per_m(faces)
+    shapes = [(max(4, round(f["size"][1] * density)), max(4, round(f["size"][0] * density)))
+              for f in faces]  # fmt: skip
     # Shelf packing: faces left to right in rows; one atlas serves one grid_sample per frame.
     rects, x, y, row_h = [], 0, 0, 0
     for h, w in shapes:

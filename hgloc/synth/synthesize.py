@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import warnings
 from collections import deque
 from collections.abc import Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -19,7 +20,7 @@ from hgloc.errors import DataError, HglocError
 from hgloc.options import option, parse_ints
 from hgloc.progress import progress as progress_bar
 from hgloc.progress import progress_option
-from hgloc.synth.paths import PATH_CONVENTIONS, CameraPath, fit_room, read_path
+from hgloc.synth.paths import PATH_CONVENTIONS, CameraPath, fit_room, path_convention, read_path
 from hgloc.synth.render import check_image_size, intrinsics_matrix, render_frames
 from hgloc.synth.trajectories import DEFAULT_FRAMES, trajectory
 from hgloc.synth.writer import LAYOUTS, Frame, layout_groups, replace_problem, write_tree
@@ -158,6 +159,19 @@ def _check_args(train_seqs, test_seqs, frames, scene: str, layout: str) -> tuple
     return train, test
 
 
+def _check_conventions(train: Path, test: Path, convention: str) -> None:
+    """Warn when ``auto`` reads the train and test trajectories in different conventions."""
+    read_as = [path_convention(p, convention) for p in (train, test)]
+    if read_as[0] != read_as[1]:
+        warnings.warn(
+            f"--trajectory-convention auto reads {train} as {read_as[0]} and {test} as "
+            f"{read_as[1]} (a 9-column visloc/pGT list is world-to-camera, other pose lists "
+            "camera-to-world): if both files hold one convention, say which with "
+            "--trajectory-convention, or the two splits are rendered in different worlds",
+            stacklevel=3,
+        )
+
+
 def _recorded(trajectory, test_trajectory, every, convention, changed: bool):
     """Return ``({"train": paths, "test": paths}, room_from_world, room)`` or None (no
     ``trajectory``); raise ValueError/DataError on options that do not go together."""
@@ -175,6 +189,7 @@ def _recorded(trajectory, test_trajectory, every, convention, changed: bool):
     test_from = trajectory if test_trajectory is None else Path(test_trajectory)
     paths = {"train": read_path(trajectory, "train", convention, every),
              "test": read_path(test_from, "test", convention, every)}  # fmt: skip
+    _check_conventions(trajectory, test_from, convention)
     both = sorted(set(paths["train"]) & set(paths["test"]))
     if both:
         raise DataError(f"{trajectory} and {test_from} both hold sequence(s) {both}: the "

@@ -17,7 +17,13 @@ from hgloc.data.readers.sevenscenes.layout import parse_pose, parse_split
 from hgloc.errors import DataError
 from hgloc.geometry import matrix_to_pose
 from hgloc.synth import synth_scene, trajectory
-from hgloc.synth.paths import CAMERA_CLEARANCE_M, WALL_MARGIN_M, fit_room, read_path
+from hgloc.synth.paths import (
+    CAMERA_CLEARANCE_M,
+    WALL_MARGIN_M,
+    fit_room,
+    path_convention,
+    read_path,
+)
 
 SMALL = (30, 40)
 
@@ -136,7 +142,10 @@ def test_synth_along_recorded_paths_writes_their_poses_and_names(tmp_path):
     args = ["synth", str(tmp_path / "out"), "--scene", "rec", "--trajectory",
             str(tmp_path / "train.txt"), "--test-trajectory", str(tmp_path / "test.txt"),
             "--every", "2", "--progress", "off"]  # fmt: skip
-    assert main(args) == 0
+    # auto reads the pGT list as world-to-camera and the pose list as camera-to-world: said.
+    with pytest.warns(UserWarning, match=r"auto reads .*train.txt as world_to_cam and .*test.txt "
+                      "as cam_to_world"):  # fmt: skip
+        assert main(args) == 0
     scene = tmp_path / "out" / "rec"
     assert parse_split((scene / "TrainSplit.txt").read_text()) == [1, 2]
     assert parse_split((scene / "TestSplit.txt").read_text()) == [5]
@@ -182,3 +191,51 @@ def test_trajectory_option_errors(tmp_path, kwargs, error, message):
 def test_every_without_trajectory_is_refused(tmp_path):
     with pytest.raises(ValueError, match="only with trajectory"):
         synth_scene(tmp_path, every=2, image_size=SMALL, progress=False)
+
+
+def _line(path, seq: int, xs, q=(1.0, 0.0, 0.0, 0.0)) -> None:
+    """A camera-to-world pose list of cameras at ``(x, 0, 0)``, all with orientation ``q``."""
+    records = [{"image": f"seq-{seq:02d}/frame-{i:06d}.color.png", "q": torch.tensor(q),
+                "t": torch.tensor([float(x), 0.0, 0.0])} for i, x in enumerate(xs)]  # fmt: skip
+    write_poses(path, records, convention="cam_to_world")
+
+
+@pytest.mark.parametrize("metres", [20.0, 5000.0])
+def test_cameras_far_apart_render_in_a_room_sized_to_the_path(tmp_path, metres):
+    # 20 m raised RuntimeError (a face wider than the 2048-texel atlas), 5 km allocated
+    # 6.7 GB and crashed.
+    _line(tmp_path / "train.txt", 1, [0.0, metres])
+    _line(tmp_path / "test.txt", 2, [metres / 2])
+    scene = synth_scene(tmp_path / "out", trajectory=tmp_path / "train.txt",
+                        test_trajectory=tmp_path / "test.txt", image_size=SMALL,
+                        progress=False)  # fmt: skip
+    got = parse_pose((scene / "seq-01" / "frame-000001.pose.txt").read_text())
+    assert np.allclose(got[:3, 3], [metres, 0, 0], atol=1e-3)
+    image = np.asarray(Image.open(scene / "seq-02" / "frame-000000.color.png"), dtype=float)
+    assert image.shape == (*SMALL, 3) and image.std() > 1.0  # a room, not an empty frame
+
+
+def test_one_train_and_one_test_camera_get_their_up():
+    # Both cameras level and facing one way (identity: image-down is world +y): every
+    # direction across their x axes fits, the image-up -y is the one taken.
+    T = torch.eye(4, dtype=torch.float64).repeat(2, 1, 1)
+    T[1, 0, 3] = 3.0
+    room_from_world, _ = fit_room(T)
+    assert torch.allclose(
+        room_from_world[2, :3], torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64)
+    )
+    # A pitched pair (the same yaw) still gets the up of its image-up, not of its view axis.
+    a = math.radians(30.0)
+    pitch = torch.tensor([[1.0, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]],
+                         dtype=torch.float64)  # fmt: skip
+    T[:, :3, :3] = pitch
+    up = fit_room(T)[0][2, :3]
+    assert float(up @ torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64)) > math.cos(a) - 1e-9
+
+
+def test_path_convention_under_auto(tmp_path):
+    _write_pgt(tmp_path / "pgt.txt", _recorded((1,), 3))
+    _write_list(tmp_path / "list.txt", _recorded((2,), 3))
+    assert path_convention(tmp_path / "pgt.txt") == "world_to_cam"
+    assert path_convention(tmp_path / "list.txt") == "cam_to_world"
+    assert path_convention(tmp_path / "pgt.txt", "cam_to_world") == "cam_to_world"

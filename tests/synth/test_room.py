@@ -5,6 +5,8 @@ The full atlas takes seconds to build; the table test builds it at a low texel d
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import pytest
 import torch
@@ -89,3 +91,23 @@ def test_scene_table_maps_every_face_to_its_tile(monkeypatch):
         assert ou == pytest.approx(-face["origin"][0] * su, abs=1e-4)
         assert x0 + w <= room._ATLAS_WIDTH and y0 + h <= atlas.shape[2]
         assert row[10:] == face["normal"].tolist()
+
+
+def test_the_default_rooms_atlas_is_unchanged():
+    # sha256 of the default room's atlas and face table before large rooms got their density.
+    tables = room.scene_tables()
+    assert tables["atlas"].shape == (1, 3, 1050, 2048)
+    digest = hashlib.sha256(tables["atlas"].numpy().tobytes()).hexdigest()
+    assert digest == "aadaa0a6be79f3d83846eae825b76a8d8b68d06914191a82582153df0905ac53"
+    digest = hashlib.sha256(tables["table"].numpy().tobytes()).hexdigest()
+    assert digest == "dc5bf04eb02a1d3367186cb5d13c24468044e391ae351db9f7ccba1b9b9ffa76"
+    assert room.texels_per_m(room._faces(room.DEFAULT_ROOM)) == room._TEXELS_PER_M
+
+
+@pytest.mark.parametrize("half", [10.0, 2500.0])
+def test_a_large_room_gets_a_lower_density_and_a_bounded_atlas(half):
+    big = room.DEFAULT_ROOM.resized(((-half, -2.0, 0.0), (half, 2.0, 2.6)))
+    density = room.texels_per_m(room._faces(big))
+    assert density < room._TEXELS_PER_M and 2 * half * density <= room._ATLAS_WIDTH + 1e-6
+    atlas = room._scene.__wrapped__(big)["atlas"]
+    assert atlas.shape[3] == room._ATLAS_WIDTH and atlas[0, 0].numel() <= 2 * room.MAX_ATLAS_TEXELS
