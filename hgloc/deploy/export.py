@@ -5,8 +5,12 @@ Writes into ``DIR``:
 - ``model.pt2``: a ``torch.export`` program (``torch.export.load("model.pt2").module()``);
 - ``model.onnx``: the same computation as ONNX (opset 18; needs the optional extra
   ``pip install 'hgloc[export]'``: onnx, onnxscript, onnxruntime);
-- ``model.json``: what the model takes and returns, its conventions, the scene, the
-  preprocessing folded into it, and provenance.
+- ``model.json``: what the model takes and returns, its conventions, the scene, the pose set
+  it was trained on (``pose_source``), the preprocessing folded into it, and provenance.
+
+Each file is recorded in the folder's record of what hgloc wrote (:mod:`hgloc.atomic`): a
+rerun replaces its own files, and any other file of those names (a user's, one edited since,
+one of an hgloc without the record) is refused before any work, every one named.
 
 Each is the :class:`hgloc.deploy.model.DeployModel` of the checkpoint: it takes **uint8 RGB images
 ``(B, H, W, 3)``** exactly as the camera wrote them, at the size the scene was recorded at
@@ -23,14 +27,14 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
 from hgloc import __version__
-from hgloc.atomic import atomic_write, check_replaceable, ensure_dir
+from hgloc.atomic import atomic_write, check_owned, ensure_dir
+from hgloc.checkpoint import trained_pose_source
 from hgloc.data.prepare.config import MAX_IMAGE_SIZE
 from hgloc.deploy.model import DeployModel, build_deploy_model
 from hgloc.errors import CheckpointError, HglocError
@@ -50,6 +54,8 @@ EXPORT_FORMATS = ("pt2", "onnx")
 OPSET = 18
 _JSON_FORMAT = "hgloc-deployed-model"
 _ONNX_KEY = "hgloc"
+#: What the refusals call export's files.
+_WHAT = "a file hgloc export wrote"
 
 
 @dataclass(frozen=True)
@@ -115,32 +121,6 @@ def _check_sizes(checkpoint, ckpt: dict, input_size, where: str) -> None:
 
 
 # -- files ---------------------------------------------------------------------------------
-
-
-def _is_our_json(path: Path) -> bool:
-    try:
-        return json.loads(Path(path).read_text()).get("format") == _JSON_FORMAT
-    except (OSError, ValueError, AttributeError):
-        return False
-
-
-def _is_pt2(path: Path) -> bool:
-    """Whether ``path`` is a torch.export archive (a zip holding an ``archive_format`` record)."""
-    try:
-        with zipfile.ZipFile(path) as z:
-            return any(n.endswith("archive_format") for n in z.namelist())
-    except (OSError, zipfile.BadZipFile, ValueError):
-        return False
-
-
-def _is_our_onnx(path: Path) -> bool:
-    try:
-        import onnx
-
-        proto = onnx.load(str(path), load_external_data=False)
-    except Exception:  # not an ONNX file, or onnx missing
-        return False
-    return any(p.key == _ONNX_KEY for p in proto.metadata_props)
 
 
 def _example(deploy: DeployModel, batch: int = 2) -> torch.Tensor:
@@ -209,11 +189,7 @@ def _check_targets(config: ExportConfig, files: dict) -> None:
             "(or pass --formats pt2 for the torch.export program only)"
         )
     ensure_dir(config.out, "--out folder", create=False)
-    check_replaceable(files["json"], _is_our_json, "a model.json written by hgloc export")
-    if "pt2" in config.formats:
-        check_replaceable(files["pt2"], _is_pt2, "a torch.export program")
-    if "onnx" in config.formats:
-        check_replaceable(files["onnx"], _is_our_onnx, "an ONNX model written by hgloc export")
+    check_owned([files["json"], *(files[f] for f in config.formats)], what=_WHAT)
 
 
 def _exported(config: ExportConfig, deploy: DeployModel, ckpt: dict):
@@ -252,7 +228,8 @@ def export(config: ExportConfig) -> list[str]:
     Raises:
         HglocError: ONNX asked for without the ``onnx``/``onnxscript`` packages (checked before
             any work); no input size; an exported model that does not reproduce the
-            checkpoint; an output file that exists and is not one hgloc exported.
+            checkpoint; output files that exist and that hgloc's record does not list
+            unchanged (every one named).
         CheckpointError: a bad checkpoint.
     """
 
@@ -266,18 +243,17 @@ def export(config: ExportConfig) -> list[str]:
     ensure_dir(out, "--out folder")
     lines = []
     if program is not None:
-        atomic_write(files["pt2"], lambda p: torch.export.save(program, p), is_ours=_is_pt2,
-                     what="a torch.export program")  # fmt: skip
+        atomic_write(files["pt2"], lambda p: torch.export.save(program, p), record=True,
+                     what=_WHAT)  # fmt: skip
         lines.append(f"wrote {files['pt2']} (torch.export)")
     if proto is not None:
         import onnx
 
-        atomic_write(files["onnx"], lambda p: onnx.save(proto, str(p)), is_ours=_is_our_onnx,
-                     what="an ONNX model written by hgloc export")  # fmt: skip
+        atomic_write(files["onnx"], lambda p: onnx.save(proto, str(p)), record=True,
+                     what=_WHAT)  # fmt: skip
         lines.append(f"wrote {files['onnx']} (ONNX opset {OPSET})")
     text = json.dumps(info, indent=2) + "\n"
-    atomic_write(files["json"], lambda p: p.write_text(text), is_ours=_is_our_json,
-                 what="a model.json written by hgloc export")  # fmt: skip
+    atomic_write(files["json"], lambda p: p.write_text(text), record=True, what=_WHAT)
     h, w = deploy.input_size
     lines.append(f"wrote {files['json']} (input uint8 (B, {h}, {w}, 3) RGB; outputs q, t)")
     return lines
@@ -291,6 +267,8 @@ def _model_json(
         "format": _JSON_FORMAT,
         "version": 1,
         "scene": ckpt.get("scene"),
+        # The pose set the labels came from (prepare --pose-source): which camera, which truth.
+        "pose_source": trained_pose_source(ckpt),
         "input": {
             "name": "image",
             "dtype": "uint8",

@@ -108,6 +108,34 @@ def test_model_json(exported):
     assert info["preprocessing_inside"]["resize"]["to"] == [32, 42]
     assert info["preprocessing_inside"]["center_crop"] == {"size": [32, 32], "top_left": [0, 5]}
     assert (out / "model.pt2").stat().st_size > 0
+    assert info["pose_source"] == "original"  # a checkpoint from before pose sets
+
+
+def test_model_json_names_the_pose_set(tiny_data, tmp_path):
+    ckpt = tiny_checkpoint(tiny_data, tmp_path / "m.pt", train_config={"pose_source": "sfm"})
+    out = tmp_path / "deploy"
+    argv = ["export", str(ckpt), "--out", str(out), "--formats", "pt2", "--no-check"]
+    assert main([*argv, "--input-size", "48x64"]) == 0
+    assert json.loads((out / "model.json").read_text())["pose_source"] == "sfm"
+
+
+def test_rerun_replaces_its_own_files_and_refuses_foreign_ones(tiny_data, tmp_path, capsys):
+    """A torch.export archive of someone else's model used to be replaced: it looked like ours."""
+    from hgloc.atomic import read_record
+
+    ckpt = _checkpoint(tiny_data, tmp_path / "m.pt")
+    out = tmp_path / "deploy"
+    argv = ["export", str(ckpt), "--out", str(out), "--formats", "pt2", "--no-check"]
+    assert main(argv) == 0 and main(argv) == 0  # the rerun replaces what the first wrote
+    assert set(read_record(out)) == {"model.json", "model.pt2"}
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    (theirs / "model.pt2").write_bytes((out / "model.pt2").read_bytes())  # a valid program
+    (theirs / "model.json").write_text('{"format": "hgloc-deployed-model"}\n')
+    assert main([*argv[:3], str(theirs), *argv[4:]]) == 1
+    err = capsys.readouterr().err
+    assert f"2 files exist that are not a file hgloc export wrote: {theirs / 'model.json'}, " in err
+    assert (theirs / "model.json").read_text() == '{"format": "hgloc-deployed-model"}\n'
 
 
 def test_pt2_without_hgloc_agrees_with_localize(exported, frames, tmp_path):
@@ -149,10 +177,7 @@ def test_refuses_foreign_files_and_missing_onnx(tiny_data, tmp_path, capsys, mon
     out.mkdir()
     (out / "model.json").write_text('{"mine": true}\n')
     assert main(["export", str(ckpt), "--out", str(out), "--formats", "pt2"]) == 1
-    assert (
-        "model.json: exists and is not a model.json written by hgloc export"
-        in capsys.readouterr().err
-    )
+    assert "model.json: exists and is not a file hgloc export wrote" in capsys.readouterr().err
     assert (out / "model.json").read_text() == '{"mine": true}\n'
     assert sorted(p.name for p in out.iterdir()) == ["model.json"]
     monkeypatch.setattr(ex, "_onnx_available", lambda: False)
