@@ -15,14 +15,8 @@ import json
 from dataclasses import dataclass
 
 from hgloc.experiments.grid import GRID_BETAS, SMOKE_GRID_BETAS, grid_variants, train_grid
-from hgloc.experiments.jobs import train_jobs
-from hgloc.experiments.recipe import (
-    RecipeConfig,
-    evaluate_run,
-    resolve_data,
-    run_recipe,
-    train_variant,
-)
+from hgloc.experiments.launch import RunsPending
+from hgloc.experiments.recipe import RecipeConfig, resolve_data, run_recipe, run_runs
 from hgloc.experiments.variants import Variant
 from hgloc.metrics import format_result
 from hgloc.options import option
@@ -54,39 +48,23 @@ def variants(config: BetaGridConfig) -> list[Variant]:
 def run_grid(config: BetaGridConfig, grid_variants: list[Variant]) -> list[dict]:
     """Train the grid with validation, choose per scene, retrain and evaluate the choices.
 
-    With ``--jobs N`` (N > 1) the grid's trainings of every scene run N at once, then the
-    chosen betas' retrainings (:func:`hgloc.experiments.jobs.train_jobs`); the choices are the same.
+    Both stages go to the recipe's launcher (``--launcher``, ``--jobs``); with
+    ``--launcher slurm`` the retrainings are submitted by the run after the grid finished.
     """
     if config.seeds != 1:
         raise SystemExit("beta_grid: --seeds is not supported (it trains with --seed only)")
     data, scenes = resolve_data(config)
-    concurrent = config.jobs > 1
     chosen = {
         scene: (grid, best, variant, config.out / "runs" / "chosen" / variant.label / scene)
         for scene, (grid, best, variant) in train_grid(config, data, scenes, grid_variants).items()
     }
-
-    fresh = {}  # run -> summary of the runs evaluated just now
-
-    def evaluate_fresh(scene, variant, run) -> dict:
-        fresh[run] = evaluate_run(config, data, scene, run)
-        return fresh[run]
-
-    if concurrent:
-        todo = [(s, v, r) for s, (_, _, v, r) in chosen.items()
-                if not (r / "eval" / "summary.json").exists()]  # fmt: skip
-        train_jobs(config, data, todo, on_done=evaluate_fresh)
+    items = [(variant, scene, run, config.seed) for scene, (_, _, variant, run) in chosen.items()]
+    try:
+        done = run_runs(config, data, items)
+    except RunsPending as err:  # the report needs every scene's choice: no partial table
+        raise RunsPending(str(err), failed=err.failed) from None
     summaries, choice = [], {}
-    for scene, (grid, best, variant, run) in chosen.items():
-        done = run / "eval" / "summary.json"
-        if run in fresh:
-            summary = fresh[run]
-        elif done.exists():
-            print(f"skip chosen/{variant.label}/{scene}: done ({done})")
-            summary = json.loads(done.read_text())
-        else:
-            train_variant(config, data, scene, variant, run)
-            summary = evaluate_fresh(scene, variant, run)
+    for summary, (scene, (grid, best, variant, _)) in zip(done, chosen.items()):
         choice[scene] = {"beta": best["beta"], "val_score": best["val"]["score"],
                          "validation": best["validation"], "grid": grid}  # fmt: skip
         summaries.append({**summary, "variant": f"{variant.label} (chosen)", "grid": grid,

@@ -21,12 +21,14 @@ from dataclasses import dataclass
 from hgloc.experiments.grid import GRID_BETAS, SMOKE_GRID_BETAS, grid_variants, train_grid
 from hgloc.experiments.recipe import (
     RecipeConfig,
+    finish_runs,
     protocol_note,
+    recipe_run,
     resolve_data,
     run_recipe,
     run_variants,
 )
-from hgloc.experiments.variants import Variant
+from hgloc.experiments.variants import Variant, seed_runs
 from hgloc.metrics import format_result
 from hgloc.options import option
 from hgloc.paper import paper_result
@@ -59,12 +61,14 @@ def run_table1(config: Table1Config, variants: list[Variant]) -> list[dict]:
     data, scenes = resolve_data(config)
     betas = grid_variants(SMOKE_GRID_BETAS if config.smoke else GRID_BETAS)
     chosen = train_grid(config, data, scenes, betas)
-    summaries, choice = [], {}
+    runs, choice = [], {}
     for scene, (grid, best, _) in chosen.items():
         one = dataclasses.replace(config, scenes=scene, beta=best["beta"])
-        summaries += run_variants(one, variants)
+        runs += [(recipe_run(one, data, sc, v, folder), v, seed)
+                 for v, sc, folder, seed in seed_runs(one, variants, [scene])]  # fmt: skip
         choice[scene] = {"beta": best["beta"], "val_score": best["val"]["score"],
                          "validation": best["validation"], "grid": grid}  # fmt: skip
+    summaries = finish_runs(config, runs)  # one launch (one Slurm array) for every scene
     config.out.mkdir(parents=True, exist_ok=True)
     (config.out / "beta_choice.json").write_text(json.dumps(choice, indent=2) + "\n")
     return summaries

@@ -11,8 +11,8 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from hgloc.experiments.jobs import train_jobs
-from hgloc.experiments.recipe import train_variant
+from hgloc.experiments.launch import launch
+from hgloc.experiments.recipe import recipe_run
 from hgloc.experiments.variants import Variant
 
 __all__ = [
@@ -56,22 +56,24 @@ def train_grid(config, data: Path, scenes: Sequence[str], variants: Sequence[Var
     (finished runs are kept) and choose per scene; return ``{scene: (grid, best, variant)}``.
 
     ``grid`` lists ``{"beta", "val", "validation"}`` per variant, ``best`` its chosen entry
-    (:func:`choose`), ``variant`` the chosen variant (without the held-out frames). With
-    ``--jobs N`` (N > 1) the trainings of every scene run N at once; the choices are the same.
+    (:func:`choose`), ``variant`` the chosen variant (without the held-out frames). The
+    trainings of every scene go to the recipe's launcher at once
+    (:func:`hgloc.experiments.launch.launch`); the choices are the same by any launcher.
+
+    Raises:
+        RunsPending: ``--launcher slurm``: the grid was submitted (or is not finished yet).
     """
     held = {v.label: dataclasses.replace(v, train={**v.train, "val": "auto"}) for v in variants}
-
-    def grid_run(v, scene):
-        return config.out / "runs" / "val" / v.label / scene
-
-    if config.jobs > 1:
-        todo = [(s, held[v.label], grid_run(v, s)) for s in scenes for v in variants]
-        train_jobs(config, data, todo)
+    runs = {(scene, v.label): recipe_run(config, data, scene, held[v.label],
+                                         config.out / "runs" / "val" / v.label / scene,
+                                         evaluate=False)
+            for scene in scenes for v in variants}  # fmt: skip
+    launch(config, [r for r in runs.values() if not r.done()], config.out, config.recipe)
     chosen = {}
     for scene in scenes:
         grid = []
         for v in variants:
-            run = train_variant(config, data, scene, held[v.label], grid_run(v, scene))
+            run = runs[scene, v.label].folder
             saved = json.loads((run / "config.json").read_text())
             grid.append({"beta": v.train["beta"], "val": end_of_schedule_validation(run),
                          "validation": saved["validation"]})  # fmt: skip

@@ -8,6 +8,7 @@ writes its ``last.pt``), and a child whose parent dies gets a SIGTERM (Linux:
 ``PR_SET_PDEATHSIG``, see :data:`hgloc.training.signals.PARENT_ENV`). :func:`train_jobs` is the
 recipes' use of it; the command of each child is :func:`hgloc.training.signals.train_argv` of its
 :class:`~hgloc.training.train.TrainConfig`, checked to parse back into the same configuration.
+The ``local`` launcher (:mod:`hgloc.experiments.launch`) is its use by the recipes.
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from hgloc.errors import HglocError, Preempted
-from hgloc.experiments.variants import train_config
 from hgloc.training.command import train_argv
 from hgloc.training.signals import EXIT_PREEMPTED, PARENT_ENV, StopSignals
 
@@ -190,30 +190,21 @@ class _Pool:
             )
 
 
-def train_jobs(config, data, items, on_done: Callable | None = None) -> None:
-    """Train recipe runs as ``--jobs`` children: ``items`` are ``(scene, variant, run)``.
+def train_jobs(runs, max_jobs: int, gpus: Sequence[str] = (), on_done: Callable | None = None):
+    """Train ``runs`` (:class:`~hgloc.experiments.launch.Run`) as child processes, ``max_jobs``
+    at once: the ``local`` launcher, ``--jobs N``.
 
-    ``config`` is the recipe's :class:`~hgloc.experiments.recipe.RecipeConfig` (its
-    ``jobs``, ``gpus`` and ``device`` decide where the children run).
-
-    Each child is ``python -m hgloc train`` with the configuration
-    :func:`hgloc.experiments.recipe.train_variant` would use (resuming a run that has a
-    ``last.pt``), with ``--progress off``, its output in ``RUN/train.log``. Runs with a
-    ``final.pt`` are skipped. ``on_done(scene, variant, run)`` runs in this process when a
-    child succeeds (the recipes evaluate there while the other children train).
+    Each child is ``python -m hgloc train`` with the run's configuration (``--progress off``),
+    its output in ``RUN/train.log``. Runs with a ``final.pt`` are skipped. ``on_done(run)``
+    runs in this process when a child succeeds (the recipes evaluate there while the other
+    children train).
     """
     jobs = []
-    for scene, variant, run in items:
-        if (Path(run) / "final.pt").exists():
+    for run in runs:
+        if (run.folder / "final.pt").exists():
             continue
-        child = dataclasses.replace(
-            train_config(config, data, scene, variant, Path(run)), progress="off"
-        )
+        child = dataclasses.replace(run.train, progress="off")
         argv = [sys.executable, "-m", "hgloc", "train", *train_argv(child)]
-        done = None if on_done is None else (lambda s=scene, v=variant, r=run: on_done(s, v, r))
-        name = f"{variant.label}/{scene}"
-        if Path(run).name.startswith("seed-"):  # --seeds N: one job per seed
-            name += f"/{Path(run).name}"
-        jobs.append(Job(name, argv, Path(run) / "train.log", on_done=done))
-    gpus = [] if config.device == "cpu" else visible_gpus(config.gpus)
-    run_jobs(jobs, config.jobs, gpus)
+        done = None if on_done is None else (lambda r=run: on_done(r))
+        jobs.append(Job(run.name, argv, run.folder / "train.log", on_done=done))
+    run_jobs(jobs, max_jobs, gpus)

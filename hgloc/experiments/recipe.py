@@ -25,9 +25,17 @@ from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.data.prepare.schema import list_prepared_scenes
 from hgloc.devices import DEVICES
-from hgloc.errors import HglocError, Preempted
-from hgloc.evaluation.evaluate import EvalConfig, evaluate
-from hgloc.experiments.jobs import train_jobs
+from hgloc.errors import HglocError
+from hgloc.experiments.betas import beta_of, check_beta
+from hgloc.experiments.launch import (
+    LaunchOptions,
+    Run,
+    RunsPending,
+    evaluate_one,
+    launch,
+    train_one,
+)
+from hgloc.experiments.slurm import check_recipe_folder
 from hgloc.experiments.variants import (
     SMOKE_EPOCHS,
     SMOKE_TRAIN,
@@ -35,8 +43,15 @@ from hgloc.experiments.variants import (
     seed_runs,
     train_config,
 )
-from hgloc.options import add_options, check_positive, from_args, option, parse_size
-from hgloc.paper import BATCH_SIZE, CROP_SIZE, EPOCHS, PAPER_BETA_NOTE, PAPER_BETA_SOURCE
+from hgloc.options import (
+    HelpFormatter,
+    add_options,
+    check_positive,
+    from_args,
+    option,
+    parse_size,
+)
+from hgloc.paper import BATCH_SIZE, CROP_SIZE, EPOCHS
 from hgloc.progress import progress_option
 from hgloc.reporting.plots import bar_plot
 from hgloc.reporting.seeds import seed_groups, spread
@@ -45,15 +60,17 @@ from hgloc.synth import synth_scene
 from hgloc.synth.writer import LAYOUTS
 from hgloc.training.config import parse_beta
 from hgloc.training.precision import PRECISIONS
-from hgloc.training.train import train
 
 __all__ = [
     "RecipeConfig",
     "evaluate_run",
+    "finish_runs",
     "recipe_parser",
     "protocol_note",
+    "recipe_run",
     "resolve_data",
     "run_recipe",
+    "run_runs",
     "run_variants",
     "train_variant",
     "write_report",
@@ -61,11 +78,12 @@ __all__ = [
 
 
 @dataclass(frozen=True)
-class RecipeConfig:
+class RecipeConfig(LaunchOptions):
     """The options every recipe shares (its ``--help``); a recipe with flags of its own
     subclasses it (``recipes/beta_grid.py``'s ``--betas``) and passes the subclass to
     :func:`run_recipe`. ``None`` settings mean the paper's value, or ``--smoke``'s: the
-    ``resolved_*`` methods say which."""
+    ``resolved_*`` methods say which. The launcher's options (``--launcher``, ``--slurm-*``)
+    come from :class:`~hgloc.experiments.launch.LaunchOptions`."""
 
     out: Path = option(help="output folder (runs, table, plot)")
     data: Path = option(Path("cache/7scenes"), help="folder written by 'hgloc prepare'")
@@ -122,8 +140,14 @@ class RecipeConfig:
         help="runs per variant and scene, seeds --seed .. --seed+N-1 (with N > 1 in "
         "OUT/runs/<variant>/<scene>/seed-K); tables then show mean ± std over the N seeds",
     )
+    collect: bool = option(
+        False, help="submit nothing: build the table from the finished runs of --out and list "
+        "the others (queued, running, failed with their logs); see docs/cluster.md"
+    )  # fmt: skip
+    recipe: str = option("recipe", cli=False, help="the recipe's name (run_recipe sets it)")
 
     def __post_init__(self):
+        super().__post_init__()
         fix = object.__setattr__
         fix(self, "out", Path(self.out))
         fix(self, "data", Path(self.data))
@@ -178,7 +202,7 @@ def recipe_parser(
     """Return the argument parser of a recipe: the options of ``config_class`` (every recipe's
     :class:`RecipeConfig` and the recipe's own), ``precision`` its ``--precision`` default."""
     p = argparse.ArgumentParser(
-        description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
+        description=description, formatter_class=HelpFormatter, allow_abbrev=False
     )
     return add_options(p, config_class, defaults={"precision": precision})
 
@@ -198,6 +222,8 @@ def _smoke_data(config: RecipeConfig) -> Path:
     layout = config.smoke_layout
     suffix = "" if layout == "7scenes" else f"-{layout}"
     raw, data = config.out / f"smoke-raw{suffix}", config.out / f"smoke-data{suffix}"
+    if config.collect or config.dry_run:  # nothing trains here: write nothing
+        return data
     markers = {"7scenes": "TestSplit.txt", "cambridge": "dataset_test.txt"}
     marker = markers.get(layout, "test_images.txt")
     if not (raw / "smokeroom" / marker).exists():
@@ -214,8 +240,7 @@ def _smoke_data(config: RecipeConfig) -> Path:
 
 def evaluate_run(config: RecipeConfig, data: Path, scene: str, run: Path) -> dict:
     """Evaluate ``run``'s ``final.pt`` on ``scene``'s test split into ``run/eval``; return the summary."""
-    return evaluate(EvalConfig(checkpoint=run / "final.pt", data=data, scene=scene,
-                               out=run / "eval", device=config.eval_device(), progress="off"))  # fmt: skip
+    return evaluate_one(recipe_run(config, data, scene, Variant(scene), Path(run)))
 
 
 def train_variant(config: RecipeConfig, data: Path, scene: str, variant: Variant, run: Path):
@@ -226,13 +251,7 @@ def train_variant(config: RecipeConfig, data: Path, scene: str, variant: Variant
             recipe resumes it.
     """
 
-    if (run / "final.pt").exists():
-        return run
-    print(f"train {variant.label}/{scene} -> {run}", flush=True)
-    try:
-        return train(train_config(config, data, scene, variant, run))
-    except Preempted as err:
-        raise Preempted(f"{err}\n(or rerun this recipe: it resumes every unfinished run)") from None
+    return train_one(recipe_run(config, data, scene, variant, Path(run), evaluate=False))
 
 
 def protocol_note(summaries: Sequence[dict]) -> str:
@@ -249,85 +268,60 @@ def protocol_note(summaries: Sequence[dict]) -> str:
 def run_variants(config: RecipeConfig, variants: Sequence[Variant]) -> list[dict]:
     """Train and evaluate every variant on every scene (skipping finished runs); return summaries.
 
+    Runs live in ``OUT/runs/<label>/<scene>`` (``.../seed-K`` with ``--seeds N``, N > 1);
+    :func:`run_runs` does them by the recipe's launcher.
+    """
+    data, scenes = resolve_data(config)
+    return run_runs(config, data, seed_runs(config, variants, scenes))
+
+
+def recipe_run(config: RecipeConfig, data: Path, scene: str, variant: Variant, folder: Path,
+               evaluate: bool = True) -> Run:  # fmt: skip
+    """Return the :class:`~hgloc.experiments.launch.Run` of ``variant`` on ``scene`` in ``folder``."""
+    runs = config.out / "runs"
+    name = folder.relative_to(runs).as_posix() if folder.is_relative_to(runs) else None
+    name = name or f"{variant.label}/{scene}"
+    train = train_config(config, data, scene, variant, folder)
+    return Run(name, train, evaluate=evaluate, eval_device=config.eval_device())
+
+
+def run_runs(config: RecipeConfig, data: Path, items) -> list[dict]:
+    """Train and evaluate ``items`` (``(variant, scene, folder, seed)``) by the recipe's
+    launcher (:func:`hgloc.experiments.launch.launch`), skipping the finished ones; return
+    their summaries in order.
+
     Each summary gains ``variant`` (the label), ``seed``, and the run's ``beta`` and
     ``beta_source`` (from its ``config.json`` for runs evaluated before summaries had them).
-    Runs live in ``OUT/runs/<label>/<scene>`` (``.../seed-K`` with ``--seeds N``, N > 1).
-    With ``--jobs N`` (N > 1) up to N trainings run at once as child processes
-    (:func:`hgloc.experiments.jobs.train_jobs`), each evaluated here as soon as it finishes.
 
     Raises:
         HglocError: a finished run was trained with another beta rule than asked now.
+        RunsPending: with ``--launcher slurm``: runs submitted or not finished yet (the
+            finished ones' summaries travel with it, for ``--collect``'s table).
     """
+    runs = [(recipe_run(config, data, scene, variant, folder), variant, seed)
+            for variant, scene, folder, seed in items]  # fmt: skip
+    return finish_runs(config, runs)
 
-    data, scenes = resolve_data(config)
-    runs = seed_runs(config, variants, scenes)
 
-    fresh = {}  # run -> summary of the runs evaluated just now
-
-    def evaluate_fresh(scene, variant, run) -> dict:
-        fresh[run] = evaluate_run(config, data, scene, run)
-        return fresh[run]
-
-    if config.jobs > 1:
-        todo = [(s, v, r) for v, s, r, _ in runs if not (r / "eval" / "summary.json").exists()]
-        train_jobs(config, data, todo, on_done=evaluate_fresh)
-    summaries = []
-    for variant, scene, run, seed in runs:
-        done = run / "eval" / "summary.json"
-        if run in fresh:
-            summary = fresh[run]
-        elif done.exists():
-            summary = json.loads(done.read_text())
-            where = variant.label + f"/{scene}" + (f"/{run.name}" if config.seeds > 1 else "")
-            print(f"skip {where}: done ({done})")
-            _check_beta(train_config(config, data, scene, variant, run), summary, run)
-        else:
-            train_variant(config, data, scene, variant, run)
-            summary = evaluate_fresh(scene, variant, run)
-        summaries.append({**summary, **_beta_of(summary, run), "variant": variant.label,
-                          "seed": seed})  # fmt: skip
+def finish_runs(config: RecipeConfig, runs: Sequence[tuple[Run, Variant, int]]) -> list[dict]:
+    """:func:`run_runs` for runs already made: ``(run, variant, seed)``; one launch for all."""
+    done = {}
+    for run, _, _ in runs:
+        if run.done():
+            done[run.folder] = json.loads((run.folder / "eval" / "summary.json").read_text())
+            print(f"skip {run.name}: done ({run.folder / 'eval' / 'summary.json'})")
+            check_beta(run.train, done[run.folder], run.folder)
+    pending = None
+    try:
+        done.update(launch(config, [r for r, _, _ in runs if not r.done()], config.out,
+                           config.recipe))  # fmt: skip
+    except RunsPending as err:
+        pending = err
+    summaries = [{**done[r.folder], **beta_of(done[r.folder], r.folder), "variant": v.label,
+                  "seed": seed} for r, v, seed in runs if r.folder in done]  # fmt: skip
+    if pending is not None:
+        raise RunsPending(str(pending), summaries, pending.failed) from None
     return summaries
-
-
-#: ``beta_source`` as ``config.json`` wrote it before the rules were named.
-_LEGACY_BETA_SOURCES = {
-    "--beta": "given",
-    "hgloc.paper.DEFAULT_BETA (balanced at the paper's errors)": PAPER_BETA_SOURCE,
-    "manifest default_beta (training-set spread)": "training poses",
-}
-
-
-def _beta_of(summary: dict, run: Path) -> dict:
-    """Return the run's ``beta``, ``beta_source`` (and ``beta_note``): the summary's, else
-    its ``config.json``'s (named by today's rules)."""
-    if "beta_source" in summary:
-        saved = summary
-    else:
-        path = run / "config.json"
-        saved = json.loads(path.read_text()) if path.exists() else {}
-    if "beta_source" not in saved:
-        return {}
-    source = _LEGACY_BETA_SOURCES.get(saved["beta_source"], saved["beta_source"])
-    beta = {"beta": saved.get("beta"), "beta_source": source}
-    return {**beta, "beta_note": PAPER_BETA_NOTE} if source == PAPER_BETA_SOURCE else beta
-
-
-def _check_beta(wanted, summary: dict, run: Path) -> None:
-    """Refuse a finished run whose beta came by another rule (or number) than ``wanted``'s
-    (its TrainConfig): skipping it would report one beta under another's name."""
-    got = _beta_of(summary, run)
-    if not got:
-        return
-    rule = wanted.beta_rule()
-    same = got["beta_source"] == rule
-    if same and rule == "given":
-        same = float(got["beta"]) == float(wanted.beta)
-    if not same:
-        asked = wanted.beta if rule == "given" else rule
-        raise HglocError(
-            f"{run} was trained with beta {got['beta']} ({got['beta_source']}), not the beta "
-            f"asked for now ({asked}): give another --out, or the --beta it was run with"
-        )
 
 
 def write_report(
@@ -383,18 +377,30 @@ def run_recipe(
 
     parser = recipe_parser(doc.strip().splitlines()[0], precision, config_class)
     try:
-        config = from_args(config_class, parser.parse_args(argv))
+        config = from_args(config_class, parser.parse_args(argv), recipe=name)
     except ValueError as err:  # a setting the library rejects: a usage error
         print(f"{name}: error: {err}", file=sys.stderr)
         raise SystemExit(2) from None
     try:
-        summaries = (run or run_variants)(config, variants(config))
-        md, png = write_report(
-            config.out, name, title, summaries, markdown(summaries) if markdown else None
-        )
+        if config.collect:
+            check_recipe_folder(config.out, name)
+        try:
+            summaries, pending = (run or run_variants)(config, variants(config)), None
+        except RunsPending as err:  # --launcher slurm: submitted, or not all finished yet
+            summaries, pending = err.summaries if config.collect else [], err
+        if summaries:
+            md, png = write_report(
+                config.out, name, title, summaries, markdown(summaries) if markdown else None
+            )
     except HglocError as err:
         print(f"{name}: error: {err}", file=sys.stderr)
         raise SystemExit(err.exit_code) from None
-    print(md.read_text())
-    print(f"wrote {md} and {png}")
+    if summaries:
+        print(md.read_text())
+        print(f"wrote {md} and {png}" + (" (the finished runs only)" if pending else ""))
+    if pending is not None:
+        print(pending)
+        if pending.exit_code:
+            raise SystemExit(pending.exit_code)
+        return md if summaries else None
     return md

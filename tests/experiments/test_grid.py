@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-from types import SimpleNamespace
 
 import pytest
 
@@ -17,6 +16,7 @@ from hgloc.experiments.grid import (
     grid_variants,
     train_grid,
 )
+from hgloc.experiments.recipe import RecipeConfig
 from hgloc.experiments.variants import Variant
 
 
@@ -88,27 +88,28 @@ SCORES = {("a", 1.0): 0.4, ("a", 5.0): 0.1, ("a", 10.0): 0.3, ("b", 1.0): 0.2, (
 
 @pytest.fixture
 def fake_training(monkeypatch):
-    """train_variant and train_jobs replaced: a "run" writes the metrics and config of SCORES."""
-    calls = {"train": [], "jobs": []}
+    """The launcher replaced: each launch is recorded, and its runs write the metrics and
+    config of SCORES."""
+    calls = []
 
-    def train_variant(config, data, scene, variant, run):
-        calls["train"].append((scene, variant, run))
-        score = SCORES[scene, variant.train["beta"]]
-        _metrics(run, [{"epoch": 1, "val": {"score": 9.0}}, {"epoch": 2, "val": {"score": score}}])
-        (run / "config.json").write_text(json.dumps({"validation": {"frames": 4, "of": scene}}))
-        return run
+    def launch(options, runs, out, recipe):
+        calls.append(list(runs))
+        for run in runs:
+            score = SCORES[run.train.scene, run.train.beta]
+            _metrics(run.folder, [{"epoch": 1, "val": {"score": 9.0}},
+                                  {"epoch": 2, "val": {"score": score}}])  # fmt: skip
+            (run.folder / "final.pt").write_bytes(b"")
+            (run.folder / "config.json").write_text(
+                json.dumps({"validation": {"frames": 4, "of": run.train.scene}})
+            )
+        return {run.folder: {} for run in runs}
 
-    def train_jobs(config, data, items):
-        calls["jobs"].append(list(items))
-
-    monkeypatch.setattr(grid_module, "train_variant", train_variant)
-    monkeypatch.setattr(grid_module, "train_jobs", train_jobs)
+    monkeypatch.setattr(grid_module, "launch", launch)
     return calls
 
 
-@pytest.mark.parametrize("jobs", [1, 2])
-def test_train_grid_chooses_per_scene_on_validation(tmp_path, fake_training, jobs):
-    config = SimpleNamespace(out=tmp_path, jobs=jobs)
+def test_train_grid_chooses_per_scene_on_validation(tmp_path, fake_training):
+    config = RecipeConfig(out=tmp_path, data=tmp_path / "data")
     variants = grid_variants(SMOKE_GRID_BETAS)
     chosen = train_grid(config, tmp_path / "data", ["a", "b"], variants)
     assert list(chosen) == ["a", "b"]
@@ -119,18 +120,15 @@ def test_train_grid_chooses_per_scene_on_validation(tmp_path, fake_training, job
     assert best is grid[1] and variant is variants[1]
     # b: a tie between 1 and 5 (the first wins), 10 is NaN
     assert chosen["b"][1]["beta"] == 1.0 and chosen["b"][2] is variants[0]
-    # each variant trained with --val auto into OUT/runs/val/<label>/<scene>
+    # every variant of every scene in one launch, trained with --val auto into
+    # OUT/runs/val/<label>/<scene>, without an evaluation
+    (runs,) = fake_training
     expect = [(s, v.label, tmp_path / "runs" / "val" / v.label / s)
               for s in ("a", "b") for v in variants]  # fmt: skip
-    trained = fake_training["train"]
-    assert [(s, v.label, run) for s, v, run in trained] == expect
-    assert all(v.train == {"beta": v_beta, "val": "auto"}
-               for (_, v, _), v_beta in zip(trained, [1.0, 5.0, 10.0] * 2))  # fmt: skip
+    assert [(r.train.scene, r.name.split("/")[1], r.folder) for r in runs] == expect
+    assert all(r.train.val == "auto" and not r.evaluate for r in runs)
     # the returned variant has no held-out frames
     assert variant.train == {"beta": 5.0}
-    if jobs == 1:
-        assert fake_training["jobs"] == []
-    else:
-        (items,) = fake_training["jobs"]
-        assert [(s, v.label, run) for s, v, run in items] == expect
-        assert all(v.train["val"] == "auto" for _, v, _ in items)
+    # finished runs are not launched again
+    assert train_grid(config, tmp_path / "data", ["a", "b"], variants) == chosen
+    assert fake_training[1] == []

@@ -10,7 +10,8 @@ import json
 import pytest
 
 from hgloc.errors import DataError
-from hgloc.experiments import recipe
+from hgloc.experiments import betas, recipe
+from hgloc.experiments import launch as launch_module
 from hgloc.experiments.recipe import (
     RecipeConfig,
     protocol_note,
@@ -82,7 +83,7 @@ def test_resolve_data_nothing_prepared(tmp_path):
 
 
 def test_train_variant_skips_a_finished_run(tmp_path, monkeypatch):
-    monkeypatch.setattr(recipe, "train", lambda c: pytest.fail("trained a finished run"))
+    monkeypatch.setattr(launch_module, "train", lambda c: pytest.fail("trained a finished run"))
     (tmp_path / "final.pt").write_bytes(b"")
     assert (
         train_variant(RecipeConfig(out=tmp_path), tmp_path, "s", Variant("v"), tmp_path) == tmp_path
@@ -91,7 +92,7 @@ def test_train_variant_skips_a_finished_run(tmp_path, monkeypatch):
 
 def test_train_variant_trains_with_the_variant_config(tmp_path, monkeypatch, capsys):
     seen = []
-    monkeypatch.setattr(recipe, "train", lambda c: seen.append(c) or "RUN")
+    monkeypatch.setattr(launch_module, "train", lambda c: seen.append(c) or "RUN")
     run = tmp_path / "runs" / "v" / "s"
     got = train_variant(
         RecipeConfig(out=tmp_path), tmp_path, "s", Variant("v", train={"lr": 2.0}), run
@@ -103,10 +104,10 @@ def test_train_variant_trains_with_the_variant_config(tmp_path, monkeypatch, cap
 
 def test_train_variant_preempted_says_the_recipe_resumes(tmp_path, monkeypatch):
     def stop(c):
-        raise recipe.Preempted("hgloc train --resume")
+        raise launch_module.Preempted("hgloc train --resume")
 
-    monkeypatch.setattr(recipe, "train", stop)
-    with pytest.raises(recipe.Preempted) as info:
+    monkeypatch.setattr(launch_module, "train", stop)
+    with pytest.raises(launch_module.Preempted) as info:
         train_variant(RecipeConfig(out=tmp_path), tmp_path, "s", Variant("v"), tmp_path / "r")
     assert str(info.value) == ("hgloc train --resume\n(or rerun this recipe: it resumes every "
                                "unfinished run)")  # fmt: skip
@@ -123,8 +124,10 @@ def test_protocol_note():
 
 
 def test_run_variants_reuses_finished_evaluations(tmp_path, monkeypatch):
-    monkeypatch.setattr(recipe, "train", lambda c: pytest.fail("trained a finished run"))
-    monkeypatch.setattr(recipe, "evaluate", lambda c: pytest.fail("evaluated a finished run"))
+    monkeypatch.setattr(launch_module, "train", lambda c: pytest.fail("trained a finished run"))
+    monkeypatch.setattr(
+        launch_module, "evaluate", lambda c: pytest.fail("evaluated a finished run")
+    )
     done = tmp_path / "runs" / "v1" / "chess" / "eval"
     done.mkdir(parents=True)
     (done / "summary.json").write_text(json.dumps({"scene": "chess", "frames": 5}))
@@ -184,15 +187,15 @@ def test_a_finished_run_of_another_beta_rule_is_refused(tmp_path):
     # A run from before the rules were named: its config.json's words, counted as --beta paper.
     (run / "config.json").write_text(json.dumps(
         {"beta": 3.0, "beta_source": "hgloc.paper.DEFAULT_BETA (balanced at the paper's errors)"}))  # fmt: skip
-    assert recipe._beta_of({}, run) == {"beta": 3.0, "beta_source": "paper test results",
+    assert betas.beta_of({}, run) == {"beta": 3.0, "beta_source": "paper test results",
                                         "beta_note": "beta derived from the paper's test results"}  # fmt: skip
     default = train_config(RecipeConfig(out=tmp_path), tmp_path, "chess", Variant("a"), run)
     with pytest.raises(HglocError, match=r"trained with beta 3.0 \(paper test results\)"):
-        recipe._check_beta(default, {}, run)
+        betas.check_beta(default, {}, run)
     paper = train_config(RecipeConfig(out=tmp_path, beta="paper"), tmp_path, "chess",
                          Variant("a"), run)  # fmt: skip
-    recipe._check_beta(paper, {}, run)  # the same rule: kept
+    betas.check_beta(paper, {}, run)  # the same rule: kept
     given = {"beta": 2.0, "beta_source": "given"}
     five = train_config(RecipeConfig(out=tmp_path, beta=5.0), tmp_path, "c", Variant("a"), run)
     with pytest.raises(HglocError, match="not the beta asked for now"):
-        recipe._check_beta(five, given, run)
+        betas.check_beta(five, given, run)

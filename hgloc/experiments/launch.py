@@ -1,0 +1,247 @@
+"""Launchers: where a recipe's trainings run. One abstraction for every recipe and the grid.
+
+A :class:`Run` is a :class:`~hgloc.training.config.TrainConfig` plus its evaluation (of its
+``final.pt`` on the scene's test split, into ``RUN/eval``). :func:`launch` takes the runs
+that are not finished and returns what they give (the summary of each evaluated run, ``{}``
+for a training-only run), by one of three launchers (``--launcher``):
+
+- ``serial`` (the default): one after the other in this process;
+- ``local``: as child processes, ``--jobs N`` at once, one GPU each
+  (:mod:`hgloc.experiments.jobs`; ``--jobs N`` with N > 1 alone means ``local``);
+- ``slurm``: one Slurm job array through submitit (:mod:`hgloc.experiments.slurm`), whose
+  runs finish later: :exc:`RunsPending` says what was submitted and how to collect it.
+
+Nothing below ``hgloc.experiments`` knows about Slurm; submitit is imported only by the
+``slurm`` launcher (``pip install "hgloc[cluster]"``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from hgloc.errors import HglocError, Preempted
+from hgloc.evaluation.evaluate import EvalConfig, evaluate
+from hgloc.options import option
+from hgloc.training.config import TrainConfig
+from hgloc.training.train import train
+
+__all__ = [
+    "LAUNCHERS",
+    "LaunchOptions",
+    "Run",
+    "RunsPending",
+    "evaluate_one",
+    "launch",
+    "launch_train",
+    "launcher_name",
+    "train_one",
+]
+
+#: ``--launcher`` choices.
+LAUNCHERS = ("serial", "local", "slurm")
+
+
+def _key_value(text: str) -> str:
+    if "=" not in text or not text.split("=", 1)[0].strip():
+        raise ValueError(f"--slurm-extra {text!r}: expected KEY=VALUE (an sbatch option)")
+    return text
+
+
+@dataclass(frozen=True, kw_only=True)
+class LaunchOptions:
+    """Where trainings run: ``--launcher`` and the Slurm job array's resources.
+
+    Shared by every recipe (:class:`~hgloc.experiments.recipe.RecipeConfig` derives from
+    it) and by ``hgloc train --launcher slurm``. docs/cluster.md explains each option.
+    """
+
+    launcher: str = option(
+        "serial",
+        choices=LAUNCHERS,
+        help="serial: in this process, one run after the other; local: child processes, "
+        "--jobs at once; slurm: one Slurm job array through submitit (docs/cluster.md)",
+    )
+    slurm_partition: str | None = option(None, help="Slurm partition (default: the cluster's)")
+    slurm_time: int = option(
+        1440, help="time limit of each array task in minutes; a task that reaches it writes "
+        "last.pt and is requeued, resuming exactly"
+    )  # fmt: skip
+    slurm_gpus_per_run: int = option(
+        1, help="GPUs per run: one task per GPU on one node, the ranks of hgloc's DDP"
+    )
+    slurm_cpus_per_gpu: int = option(8, help="CPU cores per GPU (per task)")
+    slurm_mem: float | None = option(None, help="memory per run in GB (default: the cluster's)")
+    slurm_account: str | None = option(None, help="Slurm account to charge")
+    slurm_qos: str | None = option(None, help="Slurm quality of service")
+    slurm_constraint: str | None = option(None, help="Slurm node constraint (e.g. a100)")
+    slurm_array_parallelism: int = option(256, help="array tasks running at once, at most")
+    slurm_extra: tuple = option(
+        (), parse=_key_value, nargs="+", metavar="KEY=VALUE",
+        help="further sbatch options, e.g. mail-type=END exclude=node7",
+    )  # fmt: skip
+    dry_run: bool = option(
+        False, help="with --launcher slurm: print the sbatch script and the runs; submit nothing"
+    )
+    wait: bool = option(
+        False, help="with --launcher slurm: wait for the array to finish instead of returning"
+    )
+
+    def __post_init__(self):
+        checks = {"--slurm-gpus-per-run": (self.slurm_gpus_per_run, "one task per GPU"),
+                  "--slurm-time": (self.slurm_time, "minutes"),
+                  "--slurm-cpus-per-gpu": (self.slurm_cpus_per_gpu, "cores"),
+                  "--slurm-array-parallelism": (self.slurm_array_parallelism, "tasks")}  # fmt: skip
+        for flag, (value, unit) in checks.items():
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{flag} must be at least 1 ({unit}), got {value!r}")
+        if self.slurm_mem is not None and not self.slurm_mem > 0:
+            raise ValueError(f"--slurm-mem must be a positive number of GB, got {self.slurm_mem}")
+        for pair in self.slurm_extra:
+            _key_value(pair)
+
+
+@dataclass(frozen=True)
+class Run:
+    """One training and its evaluation.
+
+    Attributes:
+        name: how messages name it (``<variant>/<scene>[/seed-K]``, its folder under ``runs/``).
+        train: the training (its ``out`` is the run folder).
+        evaluate: evaluate ``final.pt`` on the test split into ``RUN/eval`` after training.
+        eval_device: the evaluation's device.
+    """
+
+    name: str
+    train: TrainConfig
+    evaluate: bool = True
+    eval_device: str = "auto"
+
+    @property
+    def folder(self) -> Path:
+        """The run folder (``train.out``)."""
+        return Path(self.train.out)
+
+    def done(self) -> bool:
+        """Whether nothing is left to do: ``eval/summary.json`` (or ``final.pt``) exists."""
+        return (self.folder / ("eval/summary.json" if self.evaluate else "final.pt")).exists()
+
+    def resumed(self) -> Run:
+        """Return this run continuing from its ``last.pt`` (a requeued task's run)."""
+        if not (self.folder / "last.pt").exists():
+            return self
+        return dataclasses.replace(
+            self, train=dataclasses.replace(self.train, resume=True, overwrite=False)
+        )
+
+
+class RunsPending(HglocError):
+    """Runs were submitted (or are still queued or running): their results come later.
+
+    ``summaries`` are the runs finished so far (``--collect`` reports them); the message
+    says what is pending and how to collect it. ``failed`` is True when a run failed.
+    """
+
+    exit_code = 0
+
+    def __init__(self, message: str, summaries: Sequence[dict] = (), failed: bool = False):
+        super().__init__(message)
+        self.summaries, self.failed = list(summaries), failed
+        if failed:
+            self.exit_code = 1
+
+
+def launcher_name(options) -> str:
+    """Return the launcher ``options`` ask for: ``--launcher``; ``--jobs N`` > 1 means local."""
+    name = getattr(options, "launcher", "serial")
+    return "local" if name == "serial" and getattr(options, "jobs", 1) > 1 else name
+
+
+def train_one(run: Run) -> Path:
+    """Train ``run`` in this process unless its ``final.pt`` exists; return its folder.
+
+    Raises:
+        Preempted: a signal stopped it after ``last.pt``; rerunning the recipe resumes it.
+    """
+    if (run.folder / "final.pt").exists():
+        return run.folder
+    print(f"train {run.name} -> {run.folder}", flush=True)
+    try:
+        return train(run.train)
+    except Preempted as err:
+        raise Preempted(f"{err}\n(or rerun this recipe: it resumes every unfinished run)") from None
+
+
+def evaluate_one(run: Run) -> dict:
+    """Evaluate ``run``'s ``final.pt`` on its scene's test split into ``RUN/eval``; return the summary."""
+    return evaluate(EvalConfig(checkpoint=run.folder / "final.pt", data=Path(run.train.data),
+                               scene=run.train.scene, out=run.folder / "eval",
+                               device=run.eval_device, progress="off"))  # fmt: skip
+
+
+def _serial(runs: Sequence[Run]) -> dict[Path, dict]:
+    got = {}
+    for run in runs:
+        train_one(run)
+        got[run.folder] = evaluate_one(run) if run.evaluate else {}
+    return got
+
+
+def _local(options, runs: Sequence[Run]) -> dict[Path, dict]:
+    from hgloc.experiments.jobs import train_jobs, visible_gpus
+
+    got = {run.folder: {} for run in runs if not run.evaluate}
+
+    def evaluate_done(run: Run) -> None:
+        if run.evaluate:
+            got[run.folder] = evaluate_one(run)
+
+    device = runs[0].train.device if runs else "cpu"
+    gpus = [] if device == "cpu" else visible_gpus(getattr(options, "gpus", None))
+    train_jobs(runs, max(1, getattr(options, "jobs", 1)), gpus, on_done=evaluate_done)
+    for run in runs:  # a run whose final.pt was there already
+        if run.evaluate and run.folder not in got:
+            got[run.folder] = evaluate_one(run)
+    return got
+
+
+def launch(options, runs: Sequence[Run], out: Path, recipe: str) -> dict[Path, dict]:
+    """Train (and evaluate) ``runs`` by the launcher ``options`` name; return their results.
+
+    Args:
+        options: :class:`LaunchOptions` (a recipe's config: also ``jobs``, ``gpus``,
+            ``collect``).
+        runs: the runs to do (finished ones are the caller's to skip).
+        out: the recipe's output folder (the Slurm launcher's ``slurm/`` folder is there).
+        recipe: the recipe's name (in the job name and ``slurm/jobs.json``).
+
+    Returns:
+        ``{run folder: summary}`` (``{}`` for a run without evaluation).
+
+    Raises:
+        RunsPending: with ``slurm``: the runs were submitted (or are queued, running, or
+            failed); nothing of theirs to report yet.
+        HglocError, Preempted: as :func:`train_one` and :func:`~hgloc.experiments.jobs.run_jobs`.
+    """
+    name = launcher_name(options)
+    if name == "slurm" or getattr(options, "collect", False):
+        from hgloc.experiments.slurm import launch_slurm
+
+        return launch_slurm(options, runs, out, recipe)
+    if not runs:
+        return {}
+    return _local(options, runs) if name == "local" else _serial(runs)
+
+
+def launch_train(config: TrainConfig, options: LaunchOptions) -> int:
+    """``hgloc train --launcher local|slurm``: the one run by that launcher; return the exit status."""
+    run = Run(Path(config.out).name, config, evaluate=False)
+    try:  # a single run's Slurm folder is RUN/slurm (no training ever removes it)
+        launch(options, [run], Path(config.out), "train")
+    except RunsPending as pending:
+        print(pending)
+        return pending.exit_code
+    print(f"run: {config.out}")
+    return 0
