@@ -8,7 +8,7 @@ from pathlib import Path
 
 from hgloc.data.readers.posefile import CSV_HEADER, NAMED_FORMATS
 from hgloc.evaluation.outputs import is_our_pose_list
-from hgloc.evaluation.score import normalise_name
+from hgloc.evaluation.score_inputs import normalise_name
 
 __all__ = ["FORMATS", "is_our_output", "visloc_name"]
 
@@ -20,7 +20,7 @@ FORMATS = {**NAMED_FORMATS, "visloc": ("txt", "world_to_cam")}
 
 def visloc_name(image) -> str:
     """Return an image's name in the ``visloc`` format: the benchmark's frame name
-    (``seq-XX/frame-XXXXXX.color.png``, :func:`hgloc.evaluation.score.normalise_name`) when the
+    (``seq-XX/frame-XXXXXX.color.png``, :func:`hgloc.evaluation.score_inputs.normalise_name`) when the
     path ends in a frame of a known layout, else the path as given."""
     return normalise_name(Path(image).as_posix())
 

@@ -8,17 +8,14 @@ estimates (hloc, DSAC*, Active Search) are scored the same way:
   centres (the data's units: metres for 7-Scenes), the rotation error the angle of
   ``R_est R_true^T`` in degrees;
 - the "pose error" of a frame is ``max(rotation error in degrees, translation error in
-  centimetres)``, and the benchmark's number is the fraction of frames whose pose error is at
-  most ``threshold`` (5: 5 cm and 5 deg);
+  centimetres)``, and the benchmark's number is the fraction of frames whose pose error is
+  strictly below ``threshold`` (5: under 5 cm and under 5 deg; ``errors < threshold``, as
+  its ``evaluate_estimates.py``);
 - every frame of the truth counts: a frame without an estimate has an infinite error (it is
   a failure, never dropped), so it lowers every recall and can raise the medians;
 - estimates of frames the truth does not hold are reported (``extra``) and not scored;
 - every frame is scored (the benchmark's script samples 1,000 per scene by default: compare
   with its ``--error_max_images -1``).
-
-Names are matched as the benchmark writes them, ``seq-03/frame-000844.color.png`` (12-Scenes:
-``data/frame-000178.color.jpg``); hgloc's own names (``seq-03/frame-000844``, or with a scene
-folder in front) are accepted for the same frame.
 
 The truth is a pose file, a folder of ``<scene>_test.txt`` pose files (``apt1_kitchen_test.txt``:
 the scene is the name before the last ``_``), or a dataset folder read by
@@ -26,6 +23,12 @@ the scene is the name before the last ``_``), or a dataset folder read by
 folder; its docstring says whose camera each gives). With several scenes, an estimate file
 ``<scene>_<method>.txt`` is scored against its scene (``-`` and ``_`` alike: ``apt1-kitchen``
 is ``apt1_kitchen``), or else against the scene a folder of its path is named after.
+
+Inputs (:mod:`hgloc.evaluation.score_inputs`, which says how names are matched): each is
+read once, streamed and bounded, in its own convention; an ambiguous one is refused without
+``--convention``. Refused too: an empty truth, the same estimates twice, estimates named for
+another scene than the truth's, a camera centre beyond 10 km. ``--json`` and ``--plot``
+(``.png`` or ``.pdf``) are checked before any work and replace only what hgloc recorded writing.
 """
 
 from __future__ import annotations
@@ -33,17 +36,27 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import re
+import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from hgloc.atomic import atomic_write
+from hgloc.atomic import atomic_write, check_owned, record_outputs
+from hgloc.data.readers.fields import check_position
 from hgloc.data.readers.pgt import POSE_SOURCES
-from hgloc.data.readers.posefile import CONVENTIONS, read_poses
-from hgloc.errors import DataError
+from hgloc.data.readers.posefile import CONVENTIONS
+from hgloc.errors import DataError, HglocError
+from hgloc.evaluation.score_inputs import (
+    check_scene_names,
+    match_scene,
+    method_of,
+    normalise_name,
+    read_input,
+    same_file,
+    truth_scene,
+)
 from hgloc.evaluation.truth import dataset_truth
 from hgloc.metrics import pose_errors
 from hgloc.options import option
@@ -52,8 +65,7 @@ from hgloc.reporting.plots import recall_curves_plot
 __all__ = [
     "RECALL_THRESHOLDS",
     "ScoreConfig",
-    "normalise_name",
-    "read_estimates",
+    "check_outputs",
     "run_score",
     "score",
     "score_frames",
@@ -63,71 +75,15 @@ __all__ = [
 #: (centimetres, degrees) pairs whose joint recall is reported (the benchmark's).
 RECALL_THRESHOLDS: tuple[tuple[float, float], ...] = ((5.0, 5.0), (10.0, 10.0), (25.0, 2.0))
 
-_FRAME_NAME = re.compile(r"(seq-\d+)/(frame-\d+)(?:\.color\.png)?$")
-_TWELVE_NAME = re.compile(r"(?:^|/)data/(frame-\d+)(?:\.color\.jpg)?$")
-
-
-def normalise_name(name: str) -> str:
-    """Return the benchmark's name of a frame: ``seq-XX/frame-XXXXXX.color.png`` (7-Scenes),
-    ``data/frame-XXXXXX.color.jpg`` (12-Scenes).
-
-    ``seq-03/frame-000844``, ``chess/seq-03/frame-000844.color.png`` and the benchmark's own
-    name all give ``seq-03/frame-000844.color.png``; ``data/frame-000178``,
-    ``apt1/kitchen/data/frame-000178.color.jpg`` and ``data/frame-000178.color.jpg`` give
-    ``data/frame-000178.color.jpg``. A name of another shape is returned as it is (stripped
-    of a leading ``./``).
-    """
-    name = name.strip().replace("\\", "/")
-    while name.startswith("./"):
-        name = name[2:]
-    m = _FRAME_NAME.search(name)
-    if m:
-        return f"{m.group(1)}/{m.group(2)}.color.png"
-    m = _TWELVE_NAME.search(name)
-    return f"data/{m.group(1)}.color.jpg" if m else name
-
-
-def read_estimates(path, convention: str = "world_to_cam") -> dict[str, tuple[list, list]]:
-    """Return ``{benchmark name: (q wxyz, t)}`` camera-to-world of a pose file.
-
-    The file is any format :func:`hgloc.data.readers.posefile.read_poses` reads (``hgloc
-    localize``'s text, CSV and JSON lines, ``hgloc eval``'s ``predictions.txt``), and the
-    benchmark's lists ``name qw qx qy qz tx ty tz [f ...]``, of which the first eight columns
-    are read (the ninth is the focal length of the ground-truth files). ``convention`` is
-    what a text file holds; JSON lines are always camera-to-world (what ``hgloc localize``
-    writes).
-
-    Raises:
-        DataError: the reader's errors (``file:line: what``), or two names of one frame.
-    """
-    path = Path(path)
-    names, q, t = _read_any(path, convention)
-    out: dict[str, tuple[list, list]] = {}
-    for name, qi, ti in zip(names, q.tolist(), t.tolist()):
-        key = normalise_name(name)
-        if key in out:
-            raise DataError(f"{path}: two poses for frame {key!r} (names differ only in form)")
-        out[key] = (qi, ti)
-    return out
-
-
-def _read_any(path: Path, convention: str):
-    try:
-        head = path.read_text(encoding="utf-8-sig", errors="replace").lstrip()[:1]
-    except OSError as err:
-        raise DataError(f"{path}: cannot read: {err.strerror or err}") from None
-    if head == "{":
-        return read_poses(path, "cam_to_world", "jsonl")
-    # The benchmark's ground-truth lists carry the focal length as a ninth column, and some
-    # published estimates (DSAC*) two more values; its evaluator reads the first eight.
-    return read_poses(path, convention, extra_columns=True)
+_WHAT = "a file hgloc score wrote"
 
 
 def score_frames(estimates: dict, truth: dict, *, threshold: float = 5.0, units_cm: float = 100.0):
     """Return the numbers of one method on one scene (a dict; see the module docstring).
 
     ``estimates`` and ``truth`` map names to camera-to-world ``(q, t)``; ``units_cm`` is
-    centimetres per unit of the poses (100 for metres).
+    centimetres per unit of the poses (100 for metres). A recall counts the frames whose
+    errors are strictly below its thresholds (the benchmark's ``errors < threshold``).
     """
     names = sorted(truth)
     missing = [n for n in names if n not in estimates]
@@ -146,7 +102,7 @@ def score_frames(estimates: dict, truth: dict, *, threshold: float = 5.0, units_
     pose_err = np.maximum(t_cm, r_err)
     n = max(len(names), 1)
     recalls = {
-        f"{cm:g}cm_{deg:g}deg": float(np.sum((t_cm <= cm) & (r_err <= deg)) / n)
+        f"{cm:g}cm_{deg:g}deg": float(np.sum((t_cm < cm) & (r_err < deg)) / n)
         for cm, deg in RECALL_THRESHOLDS
     }
     return {
@@ -160,7 +116,7 @@ def score_frames(estimates: dict, truth: dict, *, threshold: float = 5.0, units_
         "median_rotation_deg": _median(r_err),
         "recall": recalls,
         "threshold": threshold,
-        "pose_error_recall": float(np.sum(pose_err <= threshold) / n),
+        "pose_error_recall": float(np.sum(pose_err < threshold) / n),
         "pose_errors": pose_err.tolist(),
     }
 
@@ -189,14 +145,17 @@ class ScoreConfig:
         help="pose files of the methods to score (<scene>_<method>.txt, or any pose file "
         "'hgloc localize' or 'hgloc eval' writes)",
     )  # fmt: skip
-    convention: str = option(
-        "world_to_cam",
+    convention: str | None = option(
+        None,
         choices=CONVENTIONS,
-        help="what the estimates' text files hold (the benchmark's files: world_to_cam; 'hgloc "
-        "eval' predictions.txt and 'hgloc localize' txt: cam_to_world)",
+        help="what the estimates' pose lists hold when the file does not say: a file with "
+        "hgloc's '# hgloc pose list' header (predictions.txt, 'hgloc localize --format poses'), "
+        "CSV and JSON lines say it themselves; without this option a headerless list is "
+        "world_to_cam when every name is the benchmark's (seq-XX/frame-XXXXXX.color.png), "
+        "else refused",
     )
-    truth_convention: str = option(
-        "world_to_cam", choices=CONVENTIONS, help="what the truth files hold"
+    truth_convention: str | None = option(
+        None, choices=CONVENTIONS, help="what the truth's pose lists hold (as --convention)"
     )
     pose_source: str | None = option(
         None,
@@ -207,45 +166,30 @@ class ScoreConfig:
         "moved to the RGB camera by the Kinect depth-to-RGB calibration, as the pGT dslam "
         "files); a 12-Scenes folder has original only; not for pose files",
     )
-    threshold: float = option(5.0, help="pose-error recall threshold: N cm and N degrees")
-    units_cm: float = option(100.0, help="centimetres per unit of the poses (metres: 100)")
-    plot: str | None = option(None, help="write the cumulative pose-error curves to this PNG")
+    threshold: float = option(
+        5.0, help="pose-error recall threshold: under N cm and under N degrees (finite, > 0)"
+    )
+    units_cm: float = option(
+        100.0, help="centimetres per unit of the poses (metres: 100; finite, > 0)"
+    )
+    plot: str | None = option(
+        None, help="write the cumulative pose-error curves to this .png or .pdf file"
+    )
     json: str | None = option(None, help="write every number printed to this JSON file")
 
-
-def _truth_scene(path: Path) -> str:
-    """The scene of a truth file ``<scene>_test.txt``: its name before the last ``_``
-    (``apt1_kitchen_test.txt``: ``apt1_kitchen``)."""
-    return path.stem.rsplit("_", 1)[0]
-
-
-def _same_scene(a: str, b: str) -> bool:
-    # The benchmark names 12-Scenes rooms apt1_kitchen, hgloc apt1-kitchen.
-    return a.replace("-", "_") == b.replace("-", "_")
-
-
-def _named_for(stem: str, scene: str) -> bool:
-    """Whether a file name ``stem`` is ``<scene>`` or ``<scene>_<method>``."""
-    return _same_scene(stem[: len(scene)], scene) and stem[len(scene) : len(scene) + 1] in ("", "_")
-
-
-def _match_scene(path: Path, scenes) -> str | None:
-    """The scene of estimate file ``path`` among ``scenes``: the longest one its name starts
-    with before a ``_`` (``<scene>_<method>.txt``), else the nearest folder of its path named
-    as one (``runs/x/chess/eval/estimates.txt``); ``-`` and ``_`` alike. None: no scene."""
-    for scene in sorted(scenes, key=len, reverse=True):
-        if _named_for(path.stem, scene):
-            return scene
-    for part in reversed(path.parent.resolve().parts):
-        for scene in scenes:
-            if _same_scene(part, scene):
-                return scene
-    return None
-
-
-def _method_of(path: Path, scene: str) -> str:
-    rest = path.stem[len(scene) + 1 :]
-    return rest if rest and _named_for(path.stem, scene) else path.stem
+    def __post_init__(self):
+        for flag, value in (("--threshold", self.threshold), ("--units-cm", self.units_cm)):
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"{flag} must be a number, got {value!r}")
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{flag} must be a finite number above 0, got {value!r}")
+        if self.plot is not None and Path(self.plot).suffix.lower() not in (".png", ".pdf"):
+            raise ValueError(
+                f"--plot {self.plot}: must end in .png or .pdf (the figure's format), "
+                f"not {Path(self.plot).suffix or 'no suffix'!r}"
+            )
+        if self.plot is not None and self.json is not None and Path(self.plot) == Path(self.json):
+            raise ValueError(f"--plot and --json name the same file {self.plot}")
 
 
 def _truths(config: ScoreConfig) -> tuple[dict[str, dict], bool]:
@@ -253,48 +197,72 @@ def _truths(config: ScoreConfig) -> tuple[dict[str, dict], bool]:
     name (a folder of pose files, a dataset of several scenes), else every estimate is scored
     against the one scene."""
     root = Path(config.truth)
-    files = sorted(root.glob("*_test.txt")) if root.is_dir() else [root] if root.is_file() else []
+    is_dir = root.is_dir()
+    files = sorted(root.glob("*_test.txt")) if is_dir else [root] if root.exists() else []
     if files:
         if config.pose_source is not None:
             raise DataError(
                 f"{root}: --pose-source {config.pose_source} picks a pose set of a prepared "
                 "dataset or a 7-Scenes folder; a pose file holds one (pass that set's file)"
             )
-        truths = {_truth_scene(f): read_estimates(f, config.truth_convention) for f in files}
-        return truths, root.is_dir()
-    found = dataset_truth(root, config.pose_source) if root.is_dir() else None
+        truths = {}
+        for f in files:
+            truths[truth_scene(f)], _ = read_input(f, config.truth_convention,
+                                                    units_cm=config.units_cm)  # fmt: skip
+            if not truths[truth_scene(f)]:
+                raise DataError(f"{f}: the ground truth holds no pose (nothing to score against)")
+        return truths, is_dir
+    found = dataset_truth(root, config.pose_source) if is_dir else None
     if found is None:
         raise DataError(
             f"{root}: ground truth not found (a pose file, a folder of <scene>_test.txt files, "
             "a prepared dataset, a 7-Scenes scene or root, or a 12-Scenes room or root)"
         )
     truths = {scene: {normalise_name(k): v for k, v in t.items()} for scene, t in found.items()}
+    for scene, truth in truths.items():
+        if not truth:
+            raise DataError(f"{root}: scene {scene!r} has no test frame (nothing to score against)")
+        for name, (_, t) in truth.items():
+            check_position([v * config.units_cm / 100.0 for v in t], f"{root}: {scene} {name}")
     return truths, len(truths) > 1
 
 
-def score(config: ScoreConfig) -> list[dict]:
-    """Score every estimate file of ``config``; return one row per (method, scene).
-
-    Raises:
-        DataError: a file that cannot be read, or an estimate whose scene has no truth.
-    """
-    if not config.estimates:
-        raise DataError("hgloc score needs at least one estimates file")
-    truths, by_name = _truths(config)
-    rows = []
+def _estimates(config: ScoreConfig, truths: dict, by_name: bool):
+    """Yield ``(path, scene, estimates)`` of each estimate file, read once each."""
+    seen: dict[str, Path] = {}
     for est in map(Path, config.estimates):
-        scene = _match_scene(est, truths) if by_name else next(iter(truths))
+        scene = match_scene(est, truths) if by_name else next(iter(truths))
         if scene is None:
             raise DataError(
                 f"{est}: no ground truth for scene {est.stem.split('_', 1)[0]!r} in "
                 f"{config.truth} (have: {', '.join(sorted(truths))}; name the file "
                 "<scene>_<method>.txt)"
             )
-        numbers = score_frames(
-            read_estimates(est, config.convention), truths[scene],
-            threshold=config.threshold, units_cm=config.units_cm,
-        )  # fmt: skip
-        rows.append({"method": _method_of(est, scene), "scene": scene, "file": str(est), **numbers})
+        poses, rows = read_input(est, config.convention, units_cm=config.units_cm)
+        first = seen.setdefault(rows.digest, est)
+        if first is not est:
+            same = "is the same file as" if same_file(first, est) else "holds the same poses as"
+            raise DataError(f"{est}: {same} {first}; give each method's estimates once")
+        check_scene_names(est, rows, scene)
+        yield est, scene, poses
+
+
+def score(config: ScoreConfig) -> list[dict]:
+    """Score every estimate file of ``config``; return one row per (method, scene).
+
+    Raises:
+        DataError: a file that cannot be read (each is read once), an empty truth, an
+            estimate whose scene has no truth or whose names are another scene's, the same
+            estimates given twice, a camera centre beyond 10 km.
+    """
+    if not config.estimates:
+        raise DataError("hgloc score needs at least one estimates file")
+    truths, by_name = _truths(config)
+    rows = []
+    for est, scene, poses in _estimates(config, truths, by_name):
+        numbers = score_frames(poses, truths[scene], threshold=config.threshold,
+                               units_cm=config.units_cm)  # fmt: skip
+        rows.append({"method": method_of(est, scene), "scene": scene, "file": str(est), **numbers})
     _disambiguate(rows)
     return rows
 
@@ -341,7 +309,7 @@ def score_table(rows: Sequence[dict]) -> str:
     thr = rows[0]["threshold"] if rows else 5.0
     head = ["method", "scene", "frames", "scored", "missing", "extra", "median cm", "median deg"]
     head += [k.replace("cm_", " cm / ").replace("deg", " deg") for k in keys]
-    head += [f"pose error <= {thr:g}"]
+    head += [f"pose error < {thr:g}"]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for r in [*rows, *_average(rows)]:
         cells = [r["method"], r["scene"], str(r["frames"]), str(r["scored"]), str(r["missing"]),
@@ -353,15 +321,37 @@ def score_table(rows: Sequence[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _is_our_json(path: Path) -> bool:
-    try:
-        return json.loads(path.read_text()).get("written_by") == "hgloc score"
-    except (OSError, ValueError, AttributeError):
-        return False
+def check_outputs(config: ScoreConfig) -> list[Path]:
+    """Check, before any work, that ``--json`` and ``--plot`` may be written; return them.
+
+    Each must be in an existing folder, must not be one of the inputs, and may replace only
+    a file hgloc recorded writing there (:func:`hgloc.atomic.check_owned`).
+
+    Raises:
+        HglocError: naming the path and why it is refused.
+    """
+    targets = [(f, Path(v)) for f, v in (("--json", config.json), ("--plot", config.plot)) if v]
+    for flag, path in targets:
+        parent = path.parent
+        if not parent.is_dir():
+            why = "is not a folder" if parent.exists() else "does not exist (create it first)"
+            raise HglocError(f"{flag} {path}: its folder {parent} {why}")
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise HglocError(f"{flag} {path}: its folder {parent} is not writable")
+        for source in (*config.estimates, config.truth):
+            if path.exists() and same_file(path, Path(source)):
+                raise HglocError(f"{flag} {path}: is an input ({source}); refusing to replace it")
+    check_owned([p for _, p in targets], what=_WHAT, hint="choose another --json/--plot path")
+    return [p for _, p in targets]
 
 
 def run_score(config: ScoreConfig) -> list[dict]:
-    """``hgloc score``: print the table, write ``--json`` and ``--plot``; return the rows."""
+    """``hgloc score``: print the table, write ``--json`` and ``--plot``; return the rows.
+
+    The outputs are checked before anything is read (:func:`check_outputs`), and recorded in
+    their folders' records of hgloc's outputs once written.
+    """
+    check_outputs(config)
     rows = score(config)
     print(score_table(rows), end="")
     for r in rows:
@@ -375,11 +365,11 @@ def run_score(config: ScoreConfig) -> list[dict]:
     if config.plot:
         curves = {f"{r['method']} ({r['scene']})": r["pose_errors"] for r in rows}
         recall_curves_plot(Path(config.plot), curves, xlabel="pose error: max(cm, deg)")
+        record_outputs([Path(config.plot)])
     if config.json:
         report = {"written_by": "hgloc score",
                   "rows": [{k: v for k, v in r.items() if k != "pose_errors"} for r in rows],
                   "average": _average(rows)}  # fmt: skip
         text = json.dumps(report, indent=2) + "\n"
-        atomic_write(Path(config.json), lambda p: p.write_text(text), is_ours=_is_our_json,
-                     what="a score report written by hgloc score")  # fmt: skip
+        atomic_write(Path(config.json), lambda p: p.write_text(text), record=True, what=_WHAT)
     return rows

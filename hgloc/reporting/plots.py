@@ -11,10 +11,9 @@ Plots (PNG files, written atomically by :func:`hgloc.reporting.png.save_png`):
 - :func:`bar_plot`: median errors per variant and scene (the recipes' ``<name>.png``);
 - :func:`eval_plots`: all of an evaluation's plots, with the warnings for non-finite frames.
 
-Files hgloc may replace. Every writer here refuses to replace a file it did not make
-(:func:`hgloc.atomic.atomic_write` with ``is_ours``): a PNG must carry a ``Software`` text
-chunk naming hgloc or matplotlib (what these plots write; :func:`hgloc.reporting.png.is_our_png`), a table must
-start with one of the headers written here (:func:`is_our_table`).
+Files hgloc may replace: every plot is recorded in its folder's record of what hgloc wrote
+(:func:`hgloc.reporting.png.save_png`, :mod:`hgloc.atomic`), and a PNG that record does not
+list unchanged is never replaced, whatever its ``Software`` chunk says.
 """
 
 from __future__ import annotations
@@ -27,6 +26,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hgloc import __version__
+from hgloc.atomic import atomic_write
 from hgloc.metrics import cumulative_curve, format_result
 from hgloc.reporting.png import save_png
 
@@ -331,6 +332,9 @@ def recall_curves_plot(path, curves: dict, *, xlabel: str, max_value: float = 30
     """Write one cumulative curve per method (``{label: errors}``, inf = failure) to ``path``.
 
     The y axis is the fraction of all frames (failures included) with an error at most x.
+    ``path`` ending in ``.pdf`` (any case) is written as a PDF (``Creator: hgloc ...``),
+    recorded in its folder's record of hgloc's outputs (:mod:`hgloc.atomic`); any other path
+    as a PNG (:func:`hgloc.reporting.png.save_png`).
     """
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -343,4 +347,11 @@ def recall_curves_plot(path, curves: dict, *, xlabel: str, max_value: float = 30
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize="small")
     fig.tight_layout()
-    return save_png(fig, path)
+    if Path(path).suffix.lower() != ".pdf":
+        return save_png(fig, path)
+    meta = {"Creator": f"hgloc {__version__}"}
+    try:
+        return atomic_write(path, lambda p: fig.savefig(p, format="pdf", metadata=meta),
+                            record=True, what="a plot written by hgloc")  # fmt: skip
+    finally:
+        plt.close(fig)

@@ -16,7 +16,7 @@ from torchvision.io import encode_png
 
 from hgloc.checkpoint import load_checkpoint
 from hgloc.cli.main import main
-from hgloc.data.readers.posefile import read_poses, write_poses
+from hgloc.data.readers.posefile import HEADERS, read_poses, write_poses
 from hgloc.deploy.formats import visloc_name
 from hgloc.deploy.localize import MAX_ASPECT, LocalizeConfig, check_image, localize
 from hgloc.evaluation.uncertainty import MAX_SAMPLES
@@ -225,7 +225,9 @@ def test_poses_and_csv_formats(ckpt, frames, tmp_path, capsys):
     assert torch.allclose(
         t, torch.tensor([r["t"] for r in records], dtype=torch.float64), atol=1e-6
     )
-    first = out.read_text().splitlines()[0].split()
+    header, first = out.read_text().splitlines()[:2]
+    assert header == HEADERS["cam_to_world"]  # score knows this file is camera-to-world
+    first = first.split()
     assert (
         first[0] == records[0]["image"]
         and [float(v) for v in first[1:]] == records[0]["q"] + records[0]["t"]

@@ -13,7 +13,8 @@ import torch
 
 from hgloc.data.readers.sevenscenes.layout import COLOR_FROM_DEPTH
 from hgloc.errors import DataError
-from hgloc.evaluation.score import ScoreConfig, normalise_name, read_estimates, run_score, score
+from hgloc.evaluation.score import ScoreConfig, run_score, score
+from hgloc.evaluation.score_inputs import normalise_name, read_estimates
 from hgloc.geometry import invert_pose, matrix_to_pose
 from tests.helpers import sevenscenes_pose_folder, tiny_checkpoint
 

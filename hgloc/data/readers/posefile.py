@@ -18,12 +18,19 @@ Quaternions are ``(w, x, y, z)``. Readers accept blank lines, ``#`` comment line
 line ends and a UTF-8 BOM, and reject anything else with a :class:`~hgloc.errors.DataError`
 naming the file and line: a wrong column count, a value that is not a finite number, a
 quaternion whose norm is off 1 by more than :data:`UNIT_TOLERANCE`, a duplicate name.
-Values are written to 10 decimals (a round trip is exact to ~1e-10).
+Values are written to 10 decimals (a round trip is exact to ~1e-10). A ``txt`` file written
+camera-to-world (and a ``csv`` one world-to-camera) starts with a :data:`HEADERS` comment
+stating its convention, so that a reader knows it (``hgloc score``); a world-to-camera ``txt``
+file stays the benchmark's plain lines. Files are read once, streamed and bounded
+(:func:`scan_poses`): a pipe works, a named FIFO or a device is refused, and so are files over
+256 MiB and lines over 64 Ki characters.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
+import hashlib
 import io
 import json
 import math
@@ -33,7 +40,7 @@ from pathlib import Path
 import torch
 
 from hgloc.atomic import atomic_write
-from hgloc.data.readers.fields import parse_numbers, read_text_file
+from hgloc.data.readers.fields import parse_numbers, text_lines
 from hgloc.errors import DataError
 from hgloc.geometry import canonical_quaternion, invert_pose
 
@@ -41,11 +48,15 @@ __all__ = [
     "CONVENTIONS",
     "CSV_HEADER",
     "FORMATS",
+    "HEADERS",
     "NAMED_FORMATS",
     "UNIT_TOLERANCE",
+    "PoseRows",
+    "header_convention",
     "name_problem",
     "read_pose_table",
     "read_poses",
+    "scan_poses",
     "write_poses",
 ]
 
@@ -59,6 +70,17 @@ NAMED_FORMATS = {
     "colmap": ("txt", "world_to_cam"),
 }
 CSV_HEADER = ("image", "qw", "qx", "qy", "qz", "tx", "ty", "tz")
+#: The comment line that starts the files hgloc writes in its own conventions, so that a
+#: reader (``hgloc score``) knows what they hold: every ``txt`` file camera-to-world
+#: (``predictions.txt``, ``localize --format poses``) and a ``csv`` file world-to-camera. A
+#: world-to-camera ``txt`` file (``estimates.txt``, ``--format colmap|visloc``) stays the
+#: benchmark's plain lines, and a ``csv`` file without it is camera-to-world.
+HEADERS = {
+    "cam_to_world": "# hgloc pose list, camera-to-world (q: camera axes to world axes, "
+    "t: camera centre): name qw qx qy qz tx ty tz",
+    "world_to_cam": "# hgloc pose list, world-to-camera (q: world axes to camera axes, "
+    "t = -R^T c): name qw qx qy qz tx ty tz",
+}
 #: Largest accepted ``| ||q|| - 1 |`` of a quaternion read or written.
 UNIT_TOLERANCE = 1e-3
 _DECIMALS = 10
@@ -116,7 +138,16 @@ def _record_pose(rec: Mapping, index: int, convention: str) -> tuple[str, list, 
     return name, q.tolist(), t.tolist()
 
 
+def _header(convention: str, format: str) -> str | None:
+    if (format, convention) in (("txt", "cam_to_world"), ("csv", "world_to_cam")):
+        return HEADERS[convention]
+    return None
+
+
 def _lines(records: Iterable[Mapping], convention: str, format: str) -> Iterator[str]:
+    header = _header(convention, format)
+    if header is not None:
+        yield header + "\n"
     if format == "csv":
         yield ",".join(CSV_HEADER) + "\n"
     seen: set[str] = set()
@@ -165,7 +196,7 @@ def write_poses(
     """
     _check_choice(convention, CONVENTIONS, "pose convention")
     _check_choice(format, FORMATS, "pose file format")
-    header = 1 if format == "csv" else 0
+    header = (format == "csv") + (_header(convention, format) is not None)
 
     def write(f, flush: bool) -> int:
         n = 0
@@ -188,12 +219,50 @@ def write_poses(
     return count[0]
 
 
-def _content_lines(path: Path) -> Iterator[tuple[int, str]]:
-    text = read_text_file(path, "pose file")  # universal newlines: CRLF read as LF
-    for n, line in enumerate(text.split("\n"), 1):
-        line = line.strip()
-        if line and not line.startswith("#"):
-            yield n, line
+def header_convention(line: str) -> str | None:
+    """Return the convention a comment line declares (:data:`HEADERS`), or None.
+
+    ``# hgloc pose list, camera-to-world ...`` gives ``cam_to_world``, ``# hgloc pose list,
+    world-to-camera ...`` ``world_to_cam``; any other line None.
+    """
+    for convention, header in HEADERS.items():
+        if line.strip().startswith(header.split(" (", 1)[0]):
+            return convention
+    return None
+
+
+@dataclasses.dataclass(frozen=True)
+class PoseRows:
+    """The poses of a pose file as written, before any convention is applied.
+
+    Attributes:
+        path: the file.
+        names: image names in file order.
+        values: ``(N, 7)`` float64 ``qw qx qy qz tx ty tz`` as written (``q`` unit within
+            :data:`UNIT_TOLERANCE`).
+        lines: ``lines[i]`` is the line number (from 1) of ``names[i]``.
+        format: ``txt``, ``csv`` or ``jsonl``.
+        declared: the convention the file states in its :data:`HEADERS` comment, or None.
+        digest: SHA-256 (hex) of the text read (line ends as LF, BOM dropped): equal for
+            copies of one file.
+    """
+
+    path: Path
+    names: list[str]
+    values: torch.Tensor
+    lines: list[int]
+    format: str
+    declared: str | None
+    digest: str = ""
+
+    def camera_to_world(self, convention: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """Return ``(q (N, 4), t (N, 3))`` camera-to-world (``q`` wxyz, ``w >= 0``; ``t`` the
+        camera centre) of rows that hold ``convention``."""
+        _check_choice(convention, CONVENTIONS, "pose convention")
+        q, t = canonical_quaternion(self.values[:, :4]), self.values[:, 4:].clone()
+        if convention == "world_to_cam" and len(self.names):
+            q, t = invert_pose(q, t)
+        return q, t
 
 
 def _parse_jsonl(where: str, line: str) -> tuple[str, list[float]]:
@@ -201,6 +270,8 @@ def _parse_jsonl(where: str, line: str) -> tuple[str, list[float]]:
         rec = json.loads(line)
     except json.JSONDecodeError as err:
         raise DataError(f"{where}: not a JSON object: {err.msg}") from None
+    except RecursionError:
+        raise DataError(f"{where}: not a pose record (JSON nested too deeply)") from None
     if not isinstance(rec, dict):
         raise DataError(f"{where}: not a JSON object")
     if "error" in rec:
@@ -213,6 +284,70 @@ def _parse_jsonl(where: str, line: str) -> tuple[str, list[float]]:
     if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in q + t):
         raise DataError(f"{where}: q and t must hold numbers")
     return name, parse_numbers([repr(float(v)) for v in q + t], where, CSV_HEADER[1:])
+
+
+def _detect(line: str) -> str:
+    if line.startswith("{"):
+        return "jsonl"
+    return "csv" if line.replace(" ", "") == ",".join(CSV_HEADER) else "txt"
+
+
+def _parse_row(where: str, line: str, format: str, extra_columns: bool):
+    if format == "jsonl":
+        return _parse_jsonl(where, line)
+    fields = next(csv.reader([line])) if format == "csv" else line.split()
+    if format == "csv":
+        fields = [f.strip() for f in fields]
+    if len(fields) != 8 and not (extra_columns and len(fields) > 8):
+        wanted = "at least 8" if extra_columns else "8"
+        raise DataError(
+            f"{where}: expected {wanted} columns (name qw qx qy qz tx ty tz), got {len(fields)}"
+        )
+    return fields[0], parse_numbers(fields[1:8], where, CSV_HEADER[1:])
+
+
+def scan_poses(path, format: str = "auto", *, extra_columns: bool = False) -> PoseRows:
+    """Return the rows of a pose file as written, reading it once (a pipe works).
+
+    The file is streamed by :func:`hgloc.data.readers.fields.text_lines` (bounded: at most
+    :data:`~hgloc.data.readers.fields.MAX_TEXT_BYTES` bytes and lines of at most
+    :data:`~hgloc.data.readers.fields.MAX_LINE_CHARS` characters; named FIFOs and devices
+    refused). Arguments and checks are :func:`read_pose_table`'s; a :data:`HEADERS` comment
+    before the first row sets ``declared``.
+    """
+    _check_choice(format, ("auto", *FORMATS), "pose file format")
+    path = Path(path)
+    names: list[str] = []
+    values: list[list[float]] = []
+    first_line: dict[str, int] = {}
+    declared, csv_header_seen = None, False
+    digest = hashlib.sha256()
+    for n, line in text_lines(path, "pose file"):
+        digest.update(line.encode() + b"\n")
+        line, where = line.strip(), f"{path}:{n}"
+        if not line or line.startswith("#"):
+            declared = declared or (header_convention(line) if not names else None)
+            continue
+        format = _detect(line) if format == "auto" else format
+        if format == "csv" and not csv_header_seen:
+            if line.replace(" ", "") != ",".join(CSV_HEADER):
+                raise DataError(f"{where}: expected the CSV header {','.join(CSV_HEADER)}")
+            csv_header_seen = True
+            continue
+        name, vals = _parse_row(where, line, format, extra_columns)
+        norm = math.sqrt(sum(v * v for v in vals[:4]))
+        if abs(norm - 1) > UNIT_TOLERANCE:
+            raise DataError(
+                f"{where}: quaternion norm is {norm:.6g}, not 1 (tolerance {UNIT_TOLERANCE:g})"
+            )
+        if name in first_line:
+            raise DataError(f"{where}: duplicate name {name!r} (first on line {first_line[name]})")
+        first_line[name] = n
+        names.append(name)
+        values.append(vals)
+    v = torch.tensor(values, dtype=torch.float64).reshape(-1, 7)
+    fmt = "txt" if format == "auto" else format
+    return PoseRows(path, names, v, list(first_line.values()), fmt, declared, digest.hexdigest())
 
 
 def read_poses(
@@ -235,9 +370,10 @@ def read_pose_table(
     ``lines[i]`` is the line number (from 1) of ``names[i]``, for messages about the rows.
 
     Args:
-        path: the file.
+        path: the file (read once, streamed and bounded: see :func:`scan_poses`).
         convention: what the file holds: ``cam_to_world`` or ``world_to_cam`` (a COLMAP /
-            hloc / visuallocalization.net file); the latter is inverted on reading.
+            hloc / visuallocalization.net file); the latter is inverted on reading. A file
+            whose :data:`HEADERS` comment states the other convention is an error.
         format: ``txt``, ``csv``, ``jsonl``, or ``auto``: ``jsonl`` when the first content
             line starts with ``{``, ``csv`` when it is the CSV header, else ``txt``.
         extra_columns: accept ``txt`` and ``csv`` rows of more than 8 columns and read their
@@ -250,54 +386,14 @@ def read_pose_table(
         (camera centres in the world).
 
     Raises:
-        DataError: ``path:line: what is wrong`` (see the module docstring), or an
-            unreadable file.
+        DataError: ``path:line: what is wrong`` (see the module docstring), an unreadable
+            file, or a header that states another convention than ``convention``.
     """
     _check_choice(convention, CONVENTIONS, "pose convention")
-    _check_choice(format, ("auto", *FORMATS), "pose file format")
-    path = Path(path)
-    names: list[str] = []
-    values: list[list[float]] = []
-    first_line: dict[str, int] = {}
-    header = ",".join(CSV_HEADER)
-    header_seen = False
-    for n, line in _content_lines(path):
-        where = f"{path}:{n}"
-        if format == "auto":
-            if line.startswith("{"):
-                format = "jsonl"
-            elif line.replace(" ", "") == header:
-                format = "csv"
-            else:
-                format = "txt"
-        if format == "csv" and not header_seen:
-            if line.replace(" ", "") != header:
-                raise DataError(f"{where}: expected the CSV header {header}")
-            header_seen = True
-            continue
-        if format == "jsonl":
-            name, vals = _parse_jsonl(where, line)
-        else:
-            fields = next(csv.reader([line])) if format == "csv" else line.split()
-            if format == "csv":
-                fields = [f.strip() for f in fields]
-            if len(fields) != 8 and not (extra_columns and len(fields) > 8):
-                wanted = "at least 8" if extra_columns else "8"
-                raise DataError(f"{where}: expected {wanted} columns (name qw qx qy qz tx ty "
-                                f"tz), got {len(fields)}")  # fmt: skip
-            name, vals = fields[0], parse_numbers(fields[1:8], where, CSV_HEADER[1:])
-        norm = math.sqrt(sum(v * v for v in vals[:4]))
-        if abs(norm - 1) > UNIT_TOLERANCE:
-            raise DataError(
-                f"{where}: quaternion norm is {norm:.6g}, not 1 (tolerance {UNIT_TOLERANCE:g})"
-            )
-        if name in first_line:
-            raise DataError(f"{where}: duplicate name {name!r} (first on line {first_line[name]})")
-        first_line[name] = n
-        names.append(name)
-        values.append(vals)
-    v = torch.tensor(values, dtype=torch.float64).reshape(-1, 7)
-    q, t = canonical_quaternion(v[:, :4]), v[:, 4:].clone()
-    if convention == "world_to_cam" and len(names):
-        q, t = invert_pose(q, t)
-    return names, q, t, list(first_line.values())
+    rows = scan_poses(path, format, extra_columns=extra_columns)
+    if rows.declared is not None and rows.declared != convention:
+        raise DataError(
+            f"{rows.path}: its header says the poses are {rows.declared}, not {convention}"
+        )
+    q, t = rows.camera_to_world(convention)
+    return rows.names, q, t, rows.lines

@@ -8,7 +8,15 @@ import math
 import pytest
 import torch
 
-from hgloc.data.readers.posefile import NAMED_FORMATS, name_problem, read_poses, write_poses
+from hgloc.data.readers.posefile import (
+    HEADERS,
+    NAMED_FORMATS,
+    header_convention,
+    name_problem,
+    read_poses,
+    scan_poses,
+    write_poses,
+)
 from hgloc.errors import DataError
 from hgloc.geometry import canonical_quaternion, pose_to_matrix
 
@@ -66,7 +74,9 @@ def test_plain_lines_and_csv_header(tmp_path):
     assert lines[0] == "image,qw,qx,qy,qz,tx,ty,tz" and len(lines) == 3
     buf = io.StringIO()
     write_poses(buf, records)
-    fields = buf.getvalue().splitlines()[0].split()
+    header, first = buf.getvalue().splitlines()[:2]
+    assert header == HEADERS["cam_to_world"] and header_convention(header) == "cam_to_world"
+    fields = first.split()
     assert fields[0] == records[0]["image"] and len(fields) == 8
     assert all(
         abs(float(a) - b) < 1e-9 for a, b in zip(fields[1:], records[0]["q"] + records[0]["t"])
@@ -164,7 +174,7 @@ def test_writer_rejects_what_cannot_be_read_back(tmp_path):
 def test_negative_w_is_canonicalised(tmp_path):
     path = tmp_path / "p.txt"
     write_poses(path, [{"image": "a.png", "q": [-1.0, 0, 0, 0], "t": [0, 0, 0]}])
-    assert path.read_text().split()[1] == "1.0"
+    assert path.read_text().splitlines()[1].split()[1] == "1.0"
 
 
 def test_extra_columns_reads_the_first_eight_and_is_off_by_default(tmp_path):
@@ -186,3 +196,34 @@ def test_extra_columns_reads_the_first_eight_and_is_off_by_default(tmp_path):
     short.write_text("a.png 1 0 0 0 1 2\n")
     with pytest.raises(DataError, match=r"short\.txt:1: expected at least 8 columns .*, got 7"):
         read_poses(short, extra_columns=True)
+
+
+def test_hgloc_files_declare_their_convention_and_a_contradiction_is_an_error(tmp_path):
+    records = _records(2)
+    expected = {("txt", "cam_to_world"): "cam_to_world", ("csv", "world_to_cam"): "world_to_cam",
+                ("txt", "world_to_cam"): None, ("csv", "cam_to_world"): None,
+                ("jsonl", "cam_to_world"): None}  # fmt: skip
+    for (fmt, convention), declared in expected.items():
+        path = tmp_path / f"{convention}.{fmt}"
+        write_poses(path, records, convention, fmt)
+        rows = scan_poses(path)
+        assert (rows.format, rows.declared) == (fmt, declared)
+        assert rows.lines[0] == 1 + (declared is not None) + (fmt == "csv")
+        q, t = rows.camera_to_world(convention)
+        assert (t - torch.tensor([r["t"] for r in records], dtype=torch.float64)).abs().max() < 1e-6
+    with pytest.raises(DataError, match=r"cam_to_world\.txt: its header says the poses are "
+                       "cam_to_world, not world_to_cam"):  # fmt: skip
+        read_poses(tmp_path / "cam_to_world.txt", "world_to_cam")
+
+
+def test_reads_are_bounded_and_deep_json_is_a_named_error(tmp_path):
+    deep = tmp_path / "deep.jsonl"
+    deep.write_text('{"image": "a.png", "q": ' + "[" * 30000 + "]" * 30000 + "}\n")
+    with pytest.raises(DataError, match=r"deep\.jsonl:1: not a pose record \(JSON nested"):
+        read_poses(deep)
+    long = tmp_path / "long.txt"
+    long.write_text("a.png " + "1" * 70000 + "\n")
+    with pytest.raises(DataError, match=r"long\.txt:1: line longer than 65536 characters"):
+        read_poses(long)
+    with pytest.raises(DataError, match=r"/dev/zero: is a device, not a pose file"):
+        read_poses("/dev/zero")
