@@ -24,7 +24,10 @@ from hgloc.data.prepare.schema import MANIFEST_NAME
 from hgloc.errors import DataError
 from hgloc.views import moved_label, random_perturbation, warp_view
 
-__all__ = ["NovelViews", "check_depth", "depth_camera", "smallest_fraction"]
+__all__ = [
+    "MAX_VIEW_ROT_DEG", "MAX_VIEW_SHIFT_M", "NovelViews", "check_depth", "check_view_motion",
+    "depth_camera", "smallest_fraction",
+]  # fmt: skip
 
 #: Pose sets whose poses are those of the camera the manifest's ``label_from_color`` is for.
 _OWN_POSES = (None, "original")
@@ -33,6 +36,25 @@ DEPTH_SAMPLES = 32
 #: A stored depth of 65535 mm is no measurement (the raw maps' invalid code); prepare
 #: writes 0 for it, but a shard written otherwise may hold it.
 _NO_DEPTH = 65535
+
+
+#: The largest ``--view-shift`` (metres) and ``--view-rot`` (degrees) of train and views: a
+#: view moved further than a few metres or turned past 180 degrees shows nothing of its frame.
+MAX_VIEW_SHIFT_M = 10.0
+MAX_VIEW_ROT_DEG = 180.0
+
+
+def check_view_motion(shift_m: float, rot_deg: float) -> None:
+    """Check ``--view-shift`` and ``--view-rot`` (``hgloc train`` and ``hgloc views``): finite,
+    ``0 <= shift_m <= MAX_VIEW_SHIFT_M`` and ``0 <= rot_deg <= MAX_VIEW_ROT_DEG``.
+
+    Raises:
+        ValueError: naming the flag, its value and the bounds (a usage error, exit 2).
+    """
+    for flag, value, top, unit in (("--view-shift", shift_m, MAX_VIEW_SHIFT_M, "metres"),
+                                   ("--view-rot", rot_deg, MAX_VIEW_ROT_DEG, "degrees")):  # fmt: skip
+        if not 0 <= value <= top:  # NaN fails every comparison
+            raise ValueError(f"{flag} must be a finite value from 0 to {top:g} {unit}, got {value}")
 
 
 def smallest_fraction(batch: int) -> float:

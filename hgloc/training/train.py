@@ -44,7 +44,7 @@ from hgloc import __version__
 from hgloc.atomic import atomic_write, remove_stale_temps
 from hgloc.checkpoint import data_description, restore_training_state
 from hgloc.data.augment import TrainAugment
-from hgloc.data.novel_views import NovelViews, check_depth, smallest_fraction
+from hgloc.data.novel_views import NovelViews, check_depth, check_view_motion, smallest_fraction
 from hgloc.data.prepare.stats import default_beta_from_poses
 from hgloc.data.shards import ShardDataset
 from hgloc.data.splits import Holdout, holdout, parse_val
@@ -125,10 +125,7 @@ def _check_views(config: TrainConfig, world: int) -> None:
             f"{per_rank}) = 0 frames of each batch of {per_rank} per process: give at least "
             f"{smallest_fraction(per_rank):g} (one frame), or 0 for none"
         )
-    if not (config.view_shift >= 0 and config.view_rot >= 0):
-        raise ValueError(
-            f"--view-shift ({config.view_shift}) and --view-rot ({config.view_rot}) must be >= 0"
-        )
+    check_view_motion(config.view_shift, config.view_rot)
     if not 0 <= config.view_min_valid <= 1:
         raise ValueError(f"--view-min-valid must be in [0, 1], got {config.view_min_valid}")
 

@@ -104,3 +104,23 @@ def test_stored_65535_is_no_depth_when_warping():
 def test_smallest_fraction_is_one_frame_of_the_batch():
     views = _views(fraction=smallest_fraction(8))
     assert views.count(8) == 1 and _views(fraction=0.99 * smallest_fraction(8)).count(8) == 0
+
+
+@pytest.mark.parametrize(
+    ("shift", "rot", "flag"),
+    [(float("nan"), 5.0, "--view-shift"), (1e9, 5.0, "--view-shift"), (-0.1, 5.0, "--view-shift"),
+     (0.1, 720.0, "--view-rot"), (0.1, float("inf"), "--view-rot"), (0.1, float("nan"), "--view-rot")],
+)  # fmt: skip
+def test_view_motion_is_bounded_for_train_and_views(tmp_path, capsys, shift, rot, flag):
+    """train accepted --view-rot 720 and --view-shift 1e9 (only >= 0 was checked)."""
+    from hgloc.cli.main import main
+    from hgloc.data.novel_views import check_view_motion
+    from tests.helpers import train_cli
+
+    check_view_motion(10.0, 180.0)  # the bounds themselves are allowed
+    with pytest.raises(ValueError, match=f"^{flag} must be a finite value from 0 to"):
+        check_view_motion(shift, rot)
+    argv = train_cli(tmp_path / "nowhere", "room", tmp_path / "run", "--novel-views", "0.5",
+                     "--view-shift", str(shift), "--view-rot", str(rot))  # fmt: skip
+    assert main(argv) == 2
+    assert f"hgloc train: error: {flag} must be" in capsys.readouterr().err

@@ -14,7 +14,7 @@ from hgloc.data.prepare.pipeline import prepare
 from hgloc.data.readers.posefile import read_poses
 from hgloc.data.shards import ShardDataset
 from hgloc.data.views_preview import ViewsConfig, write_views
-from hgloc.errors import DataError
+from hgloc.errors import DataError, HglocError
 from hgloc.synth import synth_scene
 
 SCENE = "room"
@@ -47,10 +47,15 @@ def test_defaults():
     [
         ({"count": 0}, "--count must be at least 1, got 0"),
         ({"count": -3}, "--count must be at least 1, got -3"),
-        ({"view_shift": -0.1}, "--view-shift and --view-rot must be >= 0"),
-        ({"view_rot": -1.0}, "--view-shift and --view-rot must be >= 0"),
+        ({"count": 10_001}, "--count must be at most 10000, got 10001"),
+        ({"view_shift": -0.1}, "--view-shift must be a finite value from 0 to 10 metres, got -0.1"),
+        ({"view_shift": float("nan")}, "--view-shift must be a finite value from 0 to 10 metres, got nan"),
+        ({"view_shift": 1e9}, "--view-shift must be a finite value from 0 to 10 metres, got 1000000000.0"),
+        ({"view_rot": -1.0}, "--view-rot must be a finite value from 0 to 180 degrees, got -1.0"),
+        ({"view_rot": 720.0}, "--view-rot must be a finite value from 0 to 180 degrees, got 720.0"),
+        ({"view_rot": float("inf")}, "--view-rot must be a finite value from 0 to 180 degrees, got inf"),
     ],
-)
+)  # fmt: skip
 def test_bad_options_are_refused_before_the_data_is_read(tmp_path, kw, message):
     with pytest.raises(ValueError) as err:
         write_views(_config(tmp_path / "nowhere", tmp_path / "out", **kw))
@@ -76,7 +81,9 @@ def test_writes_views_spread_over_the_split(scenes, tmp_path):
     written = write_views(_config(data, out, count=3))
     names = ["view-0000.png", "view-0001.png", "view-0002.png"]
     assert written == [out / n for n in names] + [out / "poses.txt", out / "views.json"]
-    assert sorted(p.name for p in out.iterdir()) == sorted([*names, "poses.txt", "views.json"])
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        [*names, "poses.txt", "views.json", ".hgloc-outputs.json"]
+    )
     summary = json.loads((out / "views.json").read_text())
     assert (summary["scene"], summary["split"]) == (SCENE, "train")
     rows = summary["views"]
@@ -131,3 +138,68 @@ def test_the_seed_decides_the_motions(scenes, tmp_path):
     assert (tmp_path / "a" / "view-0000.png").read_bytes() == (
         tmp_path / "b" / "view-0000.png"
     ).read_bytes()
+
+
+@pytest.mark.parametrize(
+    ("flag", "value"),
+    [("--view-shift", "nan"), ("--view-rot", "720"), ("--view-shift", "1e9"), ("--count", "100000000")],
+)  # fmt: skip
+def test_out_of_bounds_flags_are_usage_errors_naming_the_flag(
+    scenes, tmp_path, capsys, flag, value
+):
+    from hgloc.cli.main import main
+
+    data, _ = scenes
+    argv = ["views", str(data), "--scene", SCENE, "--out", str(tmp_path / "out"), flag, value]
+    assert main(argv) == 2
+    assert f"hgloc views: error: {flag} must be" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_foreign_files_are_refused_every_one_named(scenes, tmp_path):
+    """The user's own poses.txt, view-0000.png and views.json were overwritten (exit 0)."""
+    data, _ = scenes
+    out = tmp_path / "out"
+    out.mkdir()
+    mine = {"poses.txt": b"view-0000.png 1 0 0 0 0 0 0\n", "view-0000.png": b"\x89PNG mine",
+            "views.json": b'{"scene": "room", "split": "train", "views": []}\n'}  # fmt: skip
+    for name, content in mine.items():
+        (out / name).write_bytes(content)
+    with pytest.raises(HglocError) as err:
+        write_views(_config(data, out, count=2))
+    msg = str(err.value)
+    assert msg.startswith("3 files exist that are not a file hgloc views wrote: ")
+    assert all(str(out / name) in msg for name in mine) and "pick another --out" in msg
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == mine
+
+
+def test_a_rerun_replaces_its_own_views_and_removes_the_extra_ones(scenes, tmp_path):
+    """A rerun with a smaller --count left stale views beside a shorter poses.txt."""
+    data, _ = scenes
+    out = tmp_path / "out"
+    write_views(_config(data, out, count=5))
+    (out / "view-0004.png").write_bytes(b"edited by the user")  # no longer hgloc's
+    (out / "notes.txt").write_text("mine")
+    write_views(_config(data, out, count=2, seed=1))
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [".hgloc-outputs.json", "notes.txt", "poses.txt", "view-0000.png",
+                     "view-0001.png", "view-0004.png", "views.json"]  # fmt: skip
+    assert read_poses(out / "poses.txt")[0] == ["view-0000.png", "view-0001.png"]
+    assert (out / "view-0004.png").read_bytes() == b"edited by the user"
+    with pytest.raises(HglocError, match="view-0004.png: exists and is not"):
+        write_views(_config(data, out, count=5))
+
+
+def test_views_are_written_in_chunks(scenes, tmp_path, monkeypatch):
+    """Every frame was read and warped at once: --count 100000000 grew past 8 GB."""
+    import hgloc.data.views_preview as vp
+
+    data, _ = scenes
+    monkeypatch.setattr(vp, "CHUNK", 2)
+    sizes = []
+    warp = vp.NovelViews.warp
+    monkeypatch.setattr(vp.NovelViews, "warp", lambda self, image, *a: (sizes.append(len(image)),
+                        warp(self, image, *a))[1])  # fmt: skip
+    write_views(_config(data, tmp_path / "out", count=5))
+    assert sizes == [2, 2, 1]
+    assert read_poses(tmp_path / "out" / "poses.txt")[0][-1] == "view-0004.png"
