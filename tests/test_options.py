@@ -4,19 +4,27 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
 from hgloc.options import (
+    Check,
+    HelpFormatter,
     add_options,
+    at_least,
+    check_fields,
     check_positive,
     from_args,
+    in_range,
     names,
     option,
     parse_ints,
     parse_size,
+    path_kind,
+    positive,
 )
 
 
@@ -171,3 +179,70 @@ def test_from_args_builds_the_dataclass():
 def test_from_args_ignores_unknown_names():
     cfg = from_args(Cfg, argparse.Namespace(data="d", command="train"))
     assert cfg == Cfg(data="d")
+
+
+@dataclass(frozen=True)
+class Checked:
+    epochs: int = option(1, check=at_least(1), help="epochs")
+    workers: int = option(0, check=at_least(0, "0 (in-process) or more"), help="workers")
+    lr: float = option(0.1, check=positive(), help="lr")
+    fraction: float | None = option(None, check=in_range(0, 1), help="a fraction")
+    mode: str = option("a", choices=("a", "b"), help="mode")
+    root: str = option(".", check=path_kind("dir"), help="a folder")
+    api_only: int = option(2, cli=False, check=at_least(2), help="not on the command line")
+
+
+def test_check_fields_accepts_the_defaults_and_unset_values():
+    check_fields(Checked())
+    check_fields(Checked(fraction=1.0, lr=3, workers=7))
+
+
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        ({"epochs": 0}, "--epochs must be at least 1, got 0"),
+        ({"epochs": True}, "--epochs must be at least 1, got True"),
+        ({"epochs": 2.5}, "--epochs must be at least 1, got 2.5"),
+        ({"workers": -1}, "--workers must be 0 (in-process) or more, got -1"),
+        ({"lr": 0.0}, "--lr must be a positive number, got 0.0"),
+        ({"lr": float("nan")}, "--lr must be a positive number, got nan"),
+        ({"lr": float("inf")}, "--lr must be a positive number, got inf"),
+        ({"fraction": 1.5}, "--fraction must be in [0, 1], got 1.5"),
+        ({"mode": "c"}, "--mode must be one of a, b, got 'c'"),
+        ({"root": "/no/such/folder"}, "--root must be an existing folder, got '/no/such/folder'"),
+        ({"api_only": 1}, "api_only must be at least 2, got 1"),
+    ],
+)
+def test_check_fields_names_the_flag_the_rule_and_the_value(kw, message):
+    with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
+        check_fields(Checked(**kw))
+
+
+def test_path_kinds(tmp_path):
+    (tmp_path / "f").write_text("x")
+    assert path_kind("file")("--f", str(tmp_path / "f")) == str(tmp_path / "f")
+    assert path_kind("parent")("--o", tmp_path / "new") == tmp_path / "new"
+    with pytest.raises(ValueError, match="--f must be an existing file"):
+        path_kind("file")("--f", tmp_path)
+    with pytest.raises(ValueError, match="unknown path kind 'socket'"):
+        path_kind("socket")
+
+
+def test_the_check_travels_with_the_field():
+    field = {f.name: f for f in dataclasses.fields(Checked)}["epochs"]
+    assert isinstance(field.metadata["check"], Check)
+
+
+def test_help_formatter_prints_each_default_once():
+    @dataclass(frozen=True)
+    class Helped:
+        scenes: str | None = option(None, help="scenes (default: every prepared scene)")
+        jitter: float | None = option(None, help="jitter strength, unset = off")
+        size: int = option(256, help="image size")
+        beta: float = option(1.0, help="weight; default: from the poses")
+
+    p = add_options(argparse.ArgumentParser(formatter_class=HelpFormatter), Helped)
+    text = " ".join(p.format_help().split())
+    assert "(default: every prepared scene)" in text and "(default: None)" not in text
+    assert "image size (default: 256)" in text
+    assert "default: from the poses (default" not in text and text.count("(default") == 2

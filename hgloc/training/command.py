@@ -93,7 +93,7 @@ def train_argv(config) -> list[str]:
     if unknown:
         raise ValueError(f"model option(s) {', '.join(unknown)} have no 'hgloc train' flag")
     argv = _flags(TrainConfig, values) + _flags(ModelOverrides, options)
-    parser = argparse.ArgumentParser(add_help=False)
+    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     add_options(parser, TrainConfig)
     add_options(parser, ModelOverrides)
     args = parser.parse_args(argv)

@@ -10,7 +10,16 @@ from hgloc.data.prepare.stats import FALLBACK_BETA
 from hgloc.devices import DEVICES
 from hgloc.errors import HglocError
 from hgloc.losses import LOSSES
-from hgloc.options import option, parse_ints, parse_size
+from hgloc.options import (
+    Check,
+    at_least,
+    check_fields,
+    in_range,
+    option,
+    parse_ints,
+    parse_size,
+    positive,
+)
 from hgloc.paper import (
     BATCH_SIZE,
     CROP_SIZE,
@@ -46,6 +55,14 @@ def parse_beta(text: str, words: tuple[str, ...] = ("paper",)) -> float | str:
         ) from None
 
 
+_NON_NEGATIVE = at_least(0, "0 or more", integer=False)
+_BETA = Check(lambda v: v == "paper" or positive().test(v), "positive (a number > 0) or 'paper'")
+_SIZE = Check(
+    lambda v: len(v) == 2 and all(isinstance(s, int) and s >= 1 for s in v),
+    "two positive integers (H, W)",
+)
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything a training run needs; saved as ``RUN/config.json``; ``hgloc train``'s options.
@@ -67,19 +84,22 @@ class TrainConfig:
     model_options: dict = option(
         default_factory=dict, cli=False, help="preset options (the CLI: --fusion, --head, ...)"
     )
-    epochs: int = option(EPOCHS, help="epochs (the paper: 50 + 40 + 30)")
+    epochs: int = option(EPOCHS, check=at_least(1), help="epochs (the paper: 50 + 40 + 30)")
     milestones: tuple[int, ...] | None = option(
         None,
         parse=parse_ints,
         help="epochs at which lr drops 10x (default: 50/120 and 90/120 of --epochs)",
     )
-    lr: float = option(LR, help="initial learning rate (Adam, betas 0.9/0.99)")
+    lr: float = option(LR, check=positive(), help="initial learning rate (Adam, betas 0.9/0.99)")
     lr_gamma: float = option(LR_GAMMA, cli=False, help="lr factor at each milestone")
-    weight_decay: float = option(WEIGHT_DECAY, help="Adam weight decay")
-    batch_size: int = option(BATCH_SIZE, help="global batch size, split across torchrun processes")
+    weight_decay: float = option(WEIGHT_DECAY, check=_NON_NEGATIVE, help="Adam weight decay")
+    batch_size: int = option(
+        BATCH_SIZE, check=at_least(1), help="global batch size, split across torchrun processes"
+    )
     beta: float | str | None = option(
         None,
         parse=parse_beta,
+        check=_BETA,
         help="orientation weight of the loss: a number, or 'paper' (the per-scene values derived "
         "from the paper's test results); default: from the training poses (docs/training.md)",
     )
@@ -90,13 +110,17 @@ class TrainConfig:
         "imagenet", help="imagenet (torchvision cache), none (random init), or a state-dict FILE"
     )
     crop_size: tuple[int, int] = option(
-        (CROP_SIZE, CROP_SIZE), parse=parse_size, help="training/eval crop, N or HxW"
+        (CROP_SIZE, CROP_SIZE),
+        parse=parse_size,
+        check=_SIZE,
+        help="training/eval crop, N or HxW",
     )
     jitter: float | None = option(
-        None, help="colour-jitter strength (default: off, as in the paper)"
+        None, check=_NON_NEGATIVE, help="colour-jitter strength (default: off, as in the paper)"
     )
     novel_views: float = option(
         0.0,
+        check=in_range(0, 1, "a fraction in [0, 1]"),
         help="fraction of every batch replaced by views warped from its RGB-D frames, with "
         "the moved camera's pose (0 = off; needs 'hgloc prepare --depth'; docs/training.md)",
     )
@@ -108,6 +132,7 @@ class TrainConfig:
     view_rot: float = option(5.0, help="--novel-views: largest camera rotation in degrees")
     view_min_valid: float = option(
         0.5,
+        check=in_range(0, 1),
         help="--novel-views: a warped view with fewer valid pixels than this fraction is "
         "dropped and the original frame kept",
     )
@@ -118,7 +143,11 @@ class TrainConfig:
         help="auto = bf16 autocast on GPUs with native bf16, else fp32; tf32 = fp32 storage "
         "with TF32 tensor-core math (CUDA); the pose outputs and the loss are fp32 always",
     )
-    workers: int = option(4, help="DataLoader worker processes")
+    workers: int = option(
+        4,
+        check=at_least(0, "0 (load in the main process) or more"),
+        help="DataLoader worker processes",
+    )
     in_memory: bool = option(False, help="load the shards into RAM")
     pose_source: str | None = option(
         None,
@@ -138,17 +167,21 @@ class TrainConfig:
     )
     eval_every: int = option(
         10,
+        check=at_least(0, "0 (only at the end) or more"),
         help="evaluate the --val frames (and with --monitor-test the test split) every N "
         "epochs and at the end; 0 = only at the end",
     )
     save_every_min: float = option(
         10.0,
+        check=_NON_NEGATIVE,
         help="write the resumable last.pt at the end of the first epoch ending N minutes or "
         "more after the previous write (0 = every epoch), and always at the end of the run "
         "and when SIGTERM/SIGINT stops it (see docs/training.md)",
     )
     save_every: int = option(
-        0, help="also write last.pt every N epochs (0 = by --save-every-min only)"
+        0,
+        check=at_least(0, "0 or more"),
+        help="also write last.pt every N epochs (0 = by --save-every-min only)",
     )
     compile: bool = option(
         False,
@@ -168,19 +201,15 @@ class TrainConfig:
     def check_options(self) -> None:
         """Check the settings that need no data, before anything is written (exit code 2).
 
+        Each field's own rule (``option(check=...)``, its ``choices``) is checked by
+        :func:`~hgloc.options.check_fields`; here only what involves several fields.
+
         Raises:
-            ValueError: ``--epochs`` below 1, ``--lr`` not a positive number, ``--workers``
-                negative, ``--milestones`` not strictly increasing within 1..epochs,
-                ``--eval-every``/``--save-every``/``--save-every-min`` negative.
+            ValueError: naming the flag: ``--epochs`` below 1, ``--lr`` not a positive
+                number, ``--workers`` negative, ``--milestones`` not strictly increasing within
+                1..epochs, ``--novel-views`` outside [0, 1], ...
         """
-        if isinstance(self.epochs, bool) or not isinstance(self.epochs, int) or self.epochs < 1:
-            raise ValueError(f"--epochs must be at least 1, got {self.epochs}")
-        if not (isinstance(self.lr, int | float) and 0 < self.lr < float("inf")):
-            raise ValueError(f"--lr must be a positive number, got {self.lr}")
-        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 0:
-            raise ValueError(
-                f"--workers must be 0 (load in the main process) or more, got {self.workers}"
-            )
+        check_fields(self)
         if self.milestones is not None:
             m = [int(v) for v in self.milestones]
             if any(b <= a for a, b in zip(m, m[1:])) or any(not 1 <= v <= self.epochs for v in m):
@@ -188,15 +217,6 @@ class TrainConfig:
                     f"--milestones {','.join(map(str, m))} must be strictly increasing epochs "
                     f"within 1..{self.epochs} (--epochs)"
                 )
-        if self.eval_every < 0:
-            raise ValueError(
-                f"--eval-every must be 0 (only at the end) or more, got {self.eval_every}"
-            )
-        if not self.save_every_min >= 0 or self.save_every < 0:
-            raise ValueError(
-                f"--save-every-min ({self.save_every_min}) and --save-every ({self.save_every}) "
-                "must be 0 or more"
-            )
 
     def resolved_milestones(self) -> tuple[int, ...]:
         """Return the lr milestones: given ones, or the paper's 50/90 of 120 scaled to ``epochs``."""

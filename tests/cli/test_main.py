@@ -113,3 +113,60 @@ def test_help_documents_every_flag_with_its_default(capsys):
         for flag in FLAGS_0_1.get(command, {}):
             assert flag in text, (command, flag)
         assert "(default:" in text or command == "models", command
+
+
+def test_models_lists_the_encoders_with_sizes(capsys):
+    assert main(["models"]) == 0
+    out = capsys.readouterr().out.split("encoders")[1]
+    for name, parameters in (("resnet18", "11,176,512"), ("resnet34", "21,284,672"),
+                             ("resnet50", "23,508,032")):  # fmt: skip
+        line = next(x for x in out.splitlines() if x.startswith(name + " "))
+        assert parameters in line, line
+    assert "timm:NAME" in out
+
+
+def _all_parsers() -> list[tuple[str, argparse.ArgumentParser]]:
+    from hgloc.experiments.recipe import recipe_parser
+
+    return [("hgloc", _parser()), *_subparsers().items(),
+            ("recipe", recipe_parser("a recipe"))]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "name, parser", _all_parsers(), ids=lambda v: v if isinstance(v, str) else ""
+)
+def test_no_parser_takes_an_abbreviated_flag(name, parser, capsys):
+    flags = [s for a in parser._actions for s in a.option_strings if s.startswith("--")]
+    flags = [f for f in flags if f != "--help"]
+    if not flags:
+        pytest.skip(f"{name} has no long flags")
+    flag = max(flags, key=len)
+    required = [a for a in parser._actions if a.required and a.option_strings]
+    argv = [x for a in required if flag not in a.option_strings
+            for x in (a.option_strings[0], "x")]  # fmt: skip
+    positionals = [a for a in parser._actions if not a.option_strings]
+    argv += ["models" if isinstance(a, argparse._SubParsersAction) else "x" for a in positionals]
+    assert parser.allow_abbrev is False
+    with pytest.raises(SystemExit) as exc:
+        parser.parse_args([flag[:-1], *argv])
+    assert exc.value.code == 2
+    assert "unrecognized arguments" in capsys.readouterr().err
+
+
+def test_encoder_is_not_taken_as_encoder_weights():
+    args = _parser().parse_args(["train", "--data", "d", "--scene", "s", "--out", "o",
+                                 "--encoder", "resnet18"])  # fmt: skip
+    assert args.encoder == "resnet18" and args.encoder_weights == "imagenet"
+
+
+def test_help_prints_each_default_once():
+    from hgloc.options import HelpFormatter
+
+    for command, parser in _subparsers().items():
+        text = " ".join(parser.format_help().split())
+        assert "(default: None)" not in text, command
+        formatter = HelpFormatter(f"hgloc {command}")
+        for action in parser._actions:
+            said = action.help and ("(default" in action.help or "default:" in action.help)
+            if said:  # the help says its default: nothing is appended
+                assert formatter._get_help_string(action) == action.help, (command, action.dest)
