@@ -68,7 +68,8 @@ class RunTask(submitit.helpers.Checkpointable):
         env = submitit.JobEnvironment()
         run, main = self.run, env.global_rank == 0
         if main:
-            info = {"job_id": env.job_id, "host": socket.gethostname(), "attempt": self.attempt,
+            info = {"job_id": env.job_id, "host": socket.gethostname(), "pid": os.getpid(),
+                    "attempt": self.attempt,
                     "tasks": env.num_tasks, "started": time.time()}  # fmt: skip
             run.folder.mkdir(parents=True, exist_ok=True)
             text = json.dumps(info) + "\n"
