@@ -277,3 +277,168 @@ def test_an_eval_scored_against_its_dataset_gives_exactly_the_evals_errors(tiny_
     assert main(["score", "--truth", str(data), "--pose-source", "sfm",
                  str(out / "estimates.txt")]) == 1  # fmt: skip
     assert "manifest.json: no pose set 'sfm'" in capsys.readouterr().err
+
+
+# -- issue 29: the benchmark's rules, hgloc's own files, inputs read once, checked outputs ----
+
+
+def _jsonl(path, centres, names=NAMES):
+    """A camera-to-world JSON-lines file (what localize prints): unrotated cameras."""
+    path.write_text("".join(json.dumps({"image": n, "q": [1, 0, 0, 0], "t": list(c)}) + "\n"
+                            for n, c in zip(names, centres)))  # fmt: skip
+    return path
+
+
+def test_recall_counts_errors_strictly_below_the_threshold(tmp_path):
+    # Errors exactly at a threshold (25 cm, 6.25 cm: exact in binary) are not below it.
+    truth = _jsonl(tmp_path / "chess_test.txt", [(0.0, 0.0, 0.0)] * 2)
+    est = _jsonl(tmp_path / "chess_mine.jsonl", [(0.25, 0.0, 0.0), (0.0625, 0.0, 0.0)])
+    (row,) = score(ScoreConfig(estimates=(str(est),), truth=str(truth), threshold=6.25))
+    assert row["recall"]["25cm_2deg"] == 0.5  # 6.25 cm counts, 25 cm does not
+    assert row["pose_error_recall"] == 0.0  # 6.25 is not below 6.25
+
+
+def test_hgloc_outputs_are_scored_in_their_own_convention(tmp_path, capsys):
+    # eval's predictions.txt and localize --format csv are camera-to-world: scored against
+    # estimates.txt (the same poses world-to-camera) every error is zero.
+    from hgloc.cli.main import main
+    from hgloc.data.readers.posefile import write_poses
+    from hgloc.evaluation.outputs import write_predictions
+
+    g = torch.Generator().manual_seed(1)
+    q = torch.nn.functional.normalize(torch.randn(4, 4, generator=g), dim=-1)
+    pred = {"q_pred": q, "t_pred": torch.randn(4, 3, generator=g), "seq": [3] * 4,
+            "frame": list(range(4))}  # fmt: skip
+    out = tmp_path / "eval"
+    out.mkdir()
+    write_predictions(out / "predictions.txt", pred)
+    write_predictions(out / "estimates.txt", pred, "world_to_cam", warn=False)
+    records = [{"image": f"chess/seq-03/frame-{i:06d}.color.png", "q": q[i].tolist(),
+                "t": pred["t_pred"][i].tolist()} for i in range(4)]  # fmt: skip
+    write_poses(tmp_path / "localize.csv", records, format="csv")
+    for est in (out / "predictions.txt", tmp_path / "localize.csv"):
+        (row,) = score(ScoreConfig(estimates=(str(est),), truth=str(out / "estimates.txt")))
+        assert row["scored"] == 4 and row["median_translation_cm"] < 1e-6, est
+        assert row["median_rotation_deg"] < 1e-4, est
+    plain = tmp_path / "poses.txt"  # no header, names that are not the benchmark's
+    plain.write_text("a.png 1 0 0 0 0 0 0\n")
+    argv = ["score", "--truth", str(out / "estimates.txt"), str(plain)]
+    assert main(argv) == 1
+    assert "pass --convention cam_to_world or --convention world_to_cam" in capsys.readouterr().err
+    assert main([*argv, "--convention", "cam_to_world"]) == 0
+
+
+@pytest.mark.parametrize(
+    "flag, value", [("--threshold", "inf"), ("--threshold", "nan"), ("--threshold", "-1"),
+                    ("--threshold", "0"), ("--units-cm", "-100"), ("--units-cm", "inf")],
+)  # fmt: skip
+def test_threshold_and_units_must_be_finite_and_positive(files, capsys, flag, value):
+    from hgloc.cli.main import main
+
+    truth, est = files
+    assert main(["score", "--truth", str(truth), str(est), flag, value]) == 2
+    assert f"{flag} must be a finite number above 0, got {float(value)}" in capsys.readouterr().err
+
+
+def test_bad_inputs_are_named_errors(files, tmp_path, capsys):
+    from hgloc.cli.main import main
+
+    truth, est = files
+    empty = tmp_path / "chess_empty_test.txt"
+    empty.write_text("# nothing\n")
+    cases = {
+        "holds no pose (nothing to score against)": [str(empty), str(est)],
+        f"is the same file as {est}": [str(truth), str(est), str(_link(est, "chess_link.txt"))],
+        f"holds the same poses as {est}": [str(truth), str(est), str(_copy(est, "chess_b.txt"))],
+        "names frames of scene 'heads'": [
+            str(truth),
+            str(_jsonl(tmp_path / "h.jsonl", CENTRES, ["heads/" + n for n in NAMES])),
+        ],  # fmt: skip
+        "camera centre 20000": [str(truth), str(_jsonl(tmp_path / "far.jsonl", [(2e4, 0, 0)]))],
+        "not a pose record (JSON nested too deeply)": [str(truth), str(_deep(tmp_path, 30000))],
+        "line longer than 65536 characters": [str(truth), str(_deep(tmp_path, 100000))],
+        "/dev/zero: is a device, not a pose file": [str(truth), "/dev/zero"],
+    }
+    for message, (t, *estimates) in cases.items():
+        assert main(["score", "--truth", t, *estimates]) == 1, message
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, err
+
+
+def _link(path, name):
+    out = path.with_name(name)
+    out.symlink_to(path)
+    return out
+
+
+def _copy(path, name):
+    out = path.with_name(name)
+    out.write_bytes(path.read_bytes())
+    return out
+
+
+def _deep(tmp_path, depth):
+    path = tmp_path / f"deep{depth}.jsonl"
+    path.write_text('{"image": "a", "q": ' + "[" * depth + "]" * depth + "}\n")
+    return path
+
+
+def test_outputs_are_checked_before_any_work(files, tmp_path, capsys):
+    from hgloc.atomic import RECORD_NAME
+    from hgloc.cli.main import main
+
+    truth, est = files
+    base = ["score", "--truth", str(truth), str(est)]
+    png, pdf, report = tmp_path / "s.png", tmp_path / "s.pdf", tmp_path / "s.json"
+    assert main([*base, "--plot", str(tmp_path / "s.jpg")]) == 2
+    assert "--plot" in capsys.readouterr().err and not list(tmp_path.glob("s.*"))
+    assert main([*base, "--plot", str(png), "--json", str(tmp_path / "nope" / "s.json")]) == 1
+    assert "its folder" in capsys.readouterr().err and not png.exists()
+    assert main([*base, "--plot", str(png), "--json", str(truth / "s.json")]) == 1
+    assert "is not a folder" in capsys.readouterr().err and not png.exists()
+    report.write_text('{"written_by": "hgloc score"}\n')  # looks like ours, is not recorded
+    assert main([*base, "--plot", str(png), "--json", str(report)]) == 1
+    assert f"{report}: exists and is not" in capsys.readouterr().err and not png.exists()
+    report.unlink()
+    for _ in range(2):  # a rerun replaces what it recorded writing
+        assert main([*base, "--plot", str(pdf), "--json", str(report)]) == 0
+        assert main([*base, "--plot", str(png)]) == 0
+    assert pdf.read_bytes()[:5] == b"%PDF-" and png.read_bytes()[:4] == b"\x89PNG"
+    assert json.loads(report.read_text())["rows"][0]["method"] == "mine"
+    assert {"s.pdf", "s.png", "s.json"} <= set(json.loads((tmp_path / RECORD_NAME).read_text())[
+        "files"])  # fmt: skip
+
+
+def test_a_pipe_is_read_once_and_a_named_fifo_is_refused(files, tmp_path, capsys):
+    import os
+    import threading
+
+    from hgloc.cli.main import main
+
+    truth, est = files
+    r, w = os.pipe()  # what bash's <(cat est) hands over: /dev/fd/N
+
+    def feed():
+        with os.fdopen(w, "wb") as f:
+            f.write(est.read_bytes())
+
+    writer = threading.Thread(target=feed, daemon=True)
+    writer.start()
+    try:
+        assert main(["score", "--truth", str(truth), f"/dev/fd/{r}"]) == 0
+    finally:
+        writer.join(timeout=30)
+        os.close(r)
+    assert "| 4 | 3 | 1 | 1 | 1.5 | 3.50 |" in capsys.readouterr().out
+    fifo = tmp_path / "fifo.txt"
+    os.mkfifo(fifo)  # no writer: opening it to read would wait forever
+    codes = []
+    scorer = threading.Thread(target=lambda: codes.append(main(["score", "--truth", str(truth),
+                                                                str(fifo)])), daemon=True)  # fmt: skip
+    scorer.start()
+    scorer.join(timeout=30)
+    if scorer.is_alive():  # release the blocked reader so that the suite goes on
+        os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+        scorer.join(timeout=30)
+        pytest.fail("hgloc score waited for a writer of a named FIFO")
+    assert codes == [1] and "is a named FIFO" in capsys.readouterr().err
