@@ -1,18 +1,40 @@
-"""Shared fixtures: device/dtype parametrisation (kornia's habit) and seeded generators."""
+"""Shared fixtures: device/dtype parametrisation (kornia's habit) and seeded generators.
+
+The suite's trainings use the test-only encoder of tests/models/tiny_encoder.py (through the
+builders in tests/helpers.py); it is registered here, and named in ``HGLOC_PLUGINS`` so that
+child processes (``hgloc`` subprocesses, torchrun, recipes) register it too.
+"""
 
 from __future__ import annotations
 
 import os
 import subprocess
+from pathlib import Path
 
 import pytest
 import torch
+
+import tests.models.tiny_encoder  # noqa: F401  (registers the tiny-test encoder)
+
+_REPO = Path(__file__).resolve().parents[1]
+_PLUGIN = "tests.models.tiny_encoder"
+
+
+def _children_know_the_tiny_encoder() -> None:
+    plugins = [p for p in os.environ.get("HGLOC_PLUGINS", "").split(",") if p]
+    if _PLUGIN not in plugins:
+        os.environ["HGLOC_PLUGINS"] = ",".join([*plugins, _PLUGIN])
+    paths = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+    if str(_REPO) not in paths:
+        os.environ["PYTHONPATH"] = os.pathsep.join([str(_REPO), *paths])
 
 
 def pytest_configure(config):
     """Under xdist, split the cores between the workers: one torch thread pool per core, not
     one per worker per core (two workers' oversubscribed pools contend on every step).
-    Child processes (torchrun, recipes, hgloc) inherit OMP_NUM_THREADS."""
+    Child processes (torchrun, recipes, hgloc) inherit OMP_NUM_THREADS, HGLOC_PLUGINS and
+    PYTHONPATH."""
+    _children_know_the_tiny_encoder()
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
     if os.environ.get("PYTEST_XDIST_WORKER") and workers > 1:
         threads = max(1, (os.cpu_count() or 1) // workers)
@@ -115,13 +137,15 @@ def straight(tiny_data, tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def tiny_run(tiny_data, tmp_path_factory):
-    """A 1-epoch run on the tiny scene (SPP head, hidden 64), read-only for the tests: RUN."""
+    """A 1-epoch run on the tiny scene (tiny encoder, SPP head, hidden 64), read-only: RUN."""
     from hgloc.training.config import TrainConfig
     from hgloc.training.train import train
+    from tests.helpers import TINY_ENCODER
 
     data, scene = tiny_data
     out = tmp_path_factory.mktemp("evalrun") / "run"
+    options = {"encoder": TINY_ENCODER, "head": "spp", "hidden": 64}
     return train(TrainConfig(
-        data=str(data), scene=scene, out=str(out), model_options={"head": "spp", "hidden": 64},
+        data=str(data), scene=scene, out=str(out), model_options=options,
         encoder_weights=None, crop_size=(32, 32), batch_size=8, epochs=1, workers=0, progress=False,
     ))  # fmt: skip

@@ -15,8 +15,12 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from hgloc.training.config import TrainConfig
 
-#: A model small enough to train in seconds on CPU: SPP head, a 64-wide regressor.
-SMALL = {"head": "spp", "hidden": 64, "spp_levels": [1, 2]}
+#: The test-only encoder the trainings use (tests/models/tiny_encoder.py, registered by
+#: tests/conftest.py): a last.pt of a few hundred KB instead of ResNet34's ~290 MB.
+TINY_ENCODER = "tiny-test"
+
+#: A model small enough to train in seconds on CPU: tiny encoder, SPP head, a 64-wide regressor.
+SMALL = {"encoder": TINY_ENCODER, "head": "spp", "hidden": 64, "spp_levels": [1, 2]}
 
 
 def tiny_config(data, scene, out, **overrides) -> TrainConfig:
@@ -32,7 +36,8 @@ def tiny_config(data, scene, out, **overrides) -> TrainConfig:
 
 def train_cli(data, scene, out, *extra) -> list[str]:
     """Return ``hgloc train`` arguments for the same tiny run (add ``--epochs`` etc.)."""
-    return ["train", "--data", str(data), "--scene", scene, "--out", str(out), "--head", "spp",
+    return ["train", "--data", str(data), "--scene", scene, "--out", str(out),
+            "--encoder", TINY_ENCODER, "--head", "spp",
             "--hidden", "64", "--spp-levels", "1,2", "--encoder-weights", "none",
             "--crop-size", "32", "--batch-size", "8", "--workers", "0", "--no-progress",
             *extra]  # fmt: skip
@@ -53,9 +58,8 @@ def tiny_checkpoint(tiny_data, path, tweak=None, *, epoch: int = 1, **extra):
     data, scene = tiny_data
     manifest = load_manifest(data, scene)
     torch.manual_seed(0)
-    model = build_model(
-        "hourglasssum-pose", weights=None, head="spp", hidden=32, input_size=(32, 32)
-    )
+    model = build_model("hourglasssum-pose", weights=None, encoder=TINY_ENCODER, head="spp",
+                        hidden=32, input_size=(32, 32))  # fmt: skip
     if tweak is not None:
         tweak(model)
     stats = {"mean": manifest["mean"], "std": manifest["std"]}
@@ -171,8 +175,8 @@ def write_pgt_files(scene_dir, out_dir, *, rgb: bool = False, shift=(0.0, 0.0, 0
 
 
 #: The model options of the training tests' runs (tests/training, e2e/test_train_eval.py):
-#: SPP head, a 128-wide regressor.
-SPP_128 = {"head": "spp", "hidden": 128, "spp_levels": [1, 2]}
+#: tiny encoder, SPP head, a 128-wide regressor.
+SPP_128 = {"encoder": TINY_ENCODER, "head": "spp", "hidden": 128, "spp_levels": [1, 2]}
 
 
 def small_config(data, scene, out, **kw) -> TrainConfig:
