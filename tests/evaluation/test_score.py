@@ -354,7 +354,14 @@ def test_bad_inputs_are_named_errors(files, tmp_path, capsys):
             str(truth),
             str(_jsonl(tmp_path / "h.jsonl", CENTRES, ["heads/" + n for n in NAMES])),
         ],  # fmt: skip
-        "camera centre 20000": [str(truth), str(_jsonl(tmp_path / "far.jsonl", [(2e4, 0, 0)]))],
+        "far.jsonl:1: camera centre 20000": [
+            str(truth),
+            str(_jsonl(tmp_path / "far.jsonl", [(2e4, 0, 0)])),
+        ],
+        "chess_far_test.txt:1: camera centre -20000": [
+            str(_jsonl(tmp_path / "chess_far_test.txt", [(-2e4, 0, 0)])),
+            str(est),
+        ],
         "not a pose record (JSON nested too deeply)": [str(truth), str(_deep(tmp_path, 30000))],
         "line longer than 65536 characters": [str(truth), str(_deep(tmp_path, 100000))],
         "/dev/zero: is a device, not a pose file": [str(truth), "/dev/zero"],
