@@ -120,9 +120,9 @@ def read_input(path, convention: str | None = None, *, units_cm: float = 100.0):
     rows = scan_poses(path, extra_columns=True)
     q, t = rows.camera_to_world(input_convention(rows, convention))
     metres = t * (units_cm / 100.0)
-    far = torch.nonzero(metres.abs().amax(-1) > MAX_POSITION_M).flatten() if len(t) else []
-    for i in far[:1]:
-        check_position(metres[int(i)].tolist(), f"{rows.path}:{rows.lines[int(i)]}")
+    far = torch.nonzero(metres.abs().amax(-1) > MAX_POSITION_M).flatten().tolist() if len(t) else []
+    if far:  # the first such row, named by its line
+        check_position(metres[far[0]].tolist(), f"{rows.path}:{rows.lines[far[0]]}")
     out: dict[str, tuple[list, list]] = {}
     for name, qi, ti in zip(rows.names, q.tolist(), t.tolist()):
         key = normalise_name(name)
@@ -150,7 +150,8 @@ def truth_scene(path: Path) -> str:
 
 
 def same_scene(a: str, b: str) -> bool:
-    # The benchmark names 12-Scenes rooms apt1_kitchen, hgloc apt1-kitchen.
+    """Whether two scene names are one scene (``-`` and ``_`` alike: the benchmark names
+    12-Scenes rooms ``apt1_kitchen``, hgloc ``apt1-kitchen``)."""
     return a.replace("-", "_") == b.replace("-", "_")
 
 
@@ -174,6 +175,8 @@ def match_scene(path: Path, scenes) -> str | None:
 
 
 def method_of(path: Path, scene: str) -> str:
+    """The method of estimate file ``path`` of ``scene``: ``<method>`` of
+    ``<scene>_<method>.txt``, else the file's stem."""
     rest = path.stem[len(scene) + 1 :]
     return rest if rest and _named_for(path.stem, scene) else path.stem
 
@@ -201,6 +204,7 @@ def check_scene_names(est: Path, rows: PoseRows, scene: str) -> None:
 
 
 def same_file(a: Path, b: Path) -> bool:
+    """Whether two paths are one file (the same resolved path or inode); False if unreadable."""
     try:
         return a.resolve() == b.resolve() or os.path.samefile(a, b)
     except OSError:
