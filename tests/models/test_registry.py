@@ -9,15 +9,17 @@ import torch
 
 from hgloc.models import (
     PRESETS,
+    Preset,
     build_model,
     count_parameters,
     describe_presets,
     list_presets,
     model_from_config,
+    register_preset,
 )
 from hgloc.models import encoder as encoder_module
 
-pytestmark = pytest.mark.filterwarnings("ignore:ResNet34 encoder initialised randomly")
+pytestmark = pytest.mark.filterwarnings("ignore:.*encoder initialised randomly")
 
 SMALL = (64, 64)
 
@@ -143,7 +145,7 @@ def test_unknown_option():
         build_model("hourglass-pose", fuse="sum")
     with pytest.raises(
         ValueError,
-        match="fusion.*resnet34-pose.*valid options: dropout, hidden, input_size, weights",
+        match="fusion.*resnet34-pose.*valid options: dropout, encoder, hidden, input_size, weights",
     ):
         build_model("resnet34-pose", fusion="sum")
 
@@ -199,3 +201,67 @@ def test_rejects_bad_images():
     model = _small("resnet34-pose")
     with pytest.raises(ValueError, match=r"\(B, 3, H, W\)"):
         model(torch.zeros(2, 1, *SMALL))
+
+
+def test_resnet34_is_the_default_and_bit_identical_to_torchvisions():
+    from torchvision.models import resnet34
+
+    model = _small("hourglasssum-pose")
+    assert model.config["encoder"] == "resnet34"
+    torch.manual_seed(0)
+    reference = resnet34(weights=None).state_dict()  # drawn first, as the encoder is
+    for key, value in model.encoder.state_dict().items():
+        assert torch.equal(value, reference[key]), key
+    assert torch.equal(_small("hourglasssum-pose", encoder="resnet34").regressor.fc.weight,
+                       model.regressor.fc.weight)  # fmt: skip
+
+
+def test_a_config_without_an_encoder_rebuilds_resnet34():
+    """Checkpoints written before the encoder registry have no ``encoder`` key."""
+    with torch.device("meta"):
+        model = model_from_config({"name": "hourglass-pose", "input_size": [64, 64]})
+    assert model.config["encoder"] == "resnet34"
+    assert count_parameters(model.encoder) == 21_284_672
+
+
+@pytest.mark.parametrize(
+    "encoder, widths", [("resnet18", (64, 128, 256, 512)), ("resnet50", (256, 512, 1024, 2048))]
+)
+def test_the_decoder_follows_the_encoders_widths(encoder, widths):
+    with torch.device("meta"):
+        model = build_model("hourglass-pose", weights=None, encoder=encoder, input_size=SMALL)
+    assert model.decoder.upconv1[0].in_channels == widths[3]
+    assert model.decoder.upconv3[0].out_channels == widths[0]
+    assert model.decoder.out_channels == 2 * widths[0]  # concat fusion
+
+
+@pytest.mark.parametrize("encoder", ["resnet99", "timm:", "os:system", 3])
+def test_unknown_encoder_names_the_option_and_the_valid_ones(encoder):
+    with pytest.raises(ValueError, match=r"encoder=.* is not a registered encoder; choose one "
+                                         r"of resnet18, resnet34, resnet50, .*timm:NAME"):  # fmt: skip
+        _small(encoder=encoder)
+
+
+def test_a_preset_option_without_a_validator_is_refused_at_registration():
+    bad = Preset("odd-pose", "x", {**PRESETS["resnet34-pose"].defaults, "widths": 3},
+                 PRESETS["resnet34-pose"].build)  # fmt: skip
+    with pytest.raises(ValueError, match=r"'odd-pose': option\(s\) widths have no validator.*"
+                                         r"shared validators: encoder, fusion"):  # fmt: skip
+        register_preset(bad)
+    assert "odd-pose" not in PRESETS
+
+
+def test_a_preset_brings_its_own_validator(monkeypatch):
+    def widths(name, value):
+        if value not in (2, 3):
+            raise ValueError(f"{name} must be 2 or 3, got {value!r}")
+        return value
+
+    preset = Preset("odd-pose", "x", {**PRESETS["resnet34-pose"].defaults, "widths": 3},
+                    lambda config, encoder: PRESETS["resnet34-pose"].build(config, encoder),
+                    validators={"widths": widths})  # fmt: skip
+    monkeypatch.setitem(PRESETS, "odd-pose", preset)
+    with torch.device("meta"):
+        assert model_from_config({"name": "odd-pose", "widths": 2}).config["widths"] == 2
+        with pytest.raises(ValueError, match="widths must be 2 or 3, got 5"):
+            model_from_config({"name": "odd-pose", "widths": 5})
