@@ -95,6 +95,7 @@ def open_arrays(data_root, scene, extractor: FeatureExtractor, pose_source, edge
     fingerprint = data_fingerprint(ds.manifest)
     settings = {
         "features": extractor.kind,
+        "detector": extractor.detector,
         "max_keypoints": extractor.max_keypoints,
         "edge": float(edge),
     }

@@ -6,7 +6,7 @@ training frame in shard order, the keypoints that lifted to a 3D point
 
 - attributes ``format`` (:data:`FORMAT`), ``version``, ``scene``, ``data_fingerprint``
   (:func:`hgloc.checkpoint.data_fingerprint` of the manifest it was built from),
-  ``features``, ``max_keypoints``, ``edge``;
+  ``features``, ``detector`` (the kornia module and backend), ``max_keypoints``, ``edge``;
 - ``offsets (R + 1,) int64``: frame ``i``'s rows are ``offsets[i]:offsets[i + 1]``;
 - ``keypoints (N, 2) float32`` ``(u, v)`` pixels, ``descriptors (N, D) float16``,
   ``points (N, 3) float32`` metres in the frame's colour camera (so one cache serves every
@@ -62,7 +62,7 @@ def read_cache(path: Path, scene: str, fingerprint: str, settings: dict) -> dict
     """Return the cache's arrays (``descriptors`` read into memory), or None when stale.
 
     Stale: built from other data (another ``data_fingerprint``), with other ``settings``
-    (``features``, ``max_keypoints``, ``edge``) or by another cache version.
+    (``features``, ``detector``, ``max_keypoints``, ``edge``) or by another cache version.
 
     Raises:
         DataError: the file is not a cache, or is one of another scene.

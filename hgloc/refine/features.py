@@ -3,8 +3,10 @@
 :class:`FeatureExtractor` turns ``(3, H, W)`` uint8 RGB images into keypoints and
 descriptors, and matches two frames' features:
 
-- ``"sift"`` (the default): :class:`kornia.feature.SIFTFeature` (DoG detector, RootSIFT
-  descriptors, at most ``max_keypoints`` per image; needs no weights), matched with
+- ``"sift"`` (the default): :class:`kornia.feature.SIFTFeatureScaleSpace` (DoG scale-space
+  extrema refined to sub-pixel, RootSIFT descriptors, at most ``max_keypoints`` per image;
+  needs no weights; kornia's per-level ``SIFTFeature`` puts keypoints on the pixel grid of
+  coarse pyramid levels, a 2-4 px error that PnP feels), matched with
   :func:`kornia.feature.match_smnn` (mutual nearest neighbours passing Lowe's ratio test).
 - ``"disk"``: :class:`kornia.feature.DISK` matched with :class:`kornia.feature.LightGlue`,
   only with their weights already on disk: the files kornia's own downloads leave in the torch
@@ -38,6 +40,10 @@ _HUB_FILES = {
         "https://github.com/cvg/LightGlue/releases (v0.1_arxiv/disk_lightglue.pth)",
     ),
 }
+
+#: The descriptor backend of kornia's scale-space SIFT: "pyramid" reuses the Gaussian images
+#: (4x faster on CPU than "patch" at 1,000 features; docs/refinement.md has the comparison).
+SIFT_BACKEND = "pyramid"
 
 Features = dict  # {"keypoints": (N, 2) float32, "descriptors": (N, D) float32, "scores": (N,)}
 
@@ -125,9 +131,16 @@ class FeatureExtractor:
         if max_keypoints < 8:
             raise ValueError(f"max_keypoints must be >= 8, got {max_keypoints}")
         self.kind, self.max_keypoints, self.ratio = kind, int(max_keypoints), float(ratio)
+        #: What a cache of these features records (features of another detector are stale).
+        self.detector = (
+            f"kornia.SIFTFeatureScaleSpace/{SIFT_BACKEND}"
+            if kind == "sift"
+            else "kornia.DISK/depth"
+        )
         if kind == "sift":
-            self._detector = KF.SIFTFeature(num_features=self.max_keypoints, upright=False,
-                                            rootsift=True)  # fmt: skip
+            self._detector = KF.SIFTFeatureScaleSpace(
+                self.max_keypoints, upright=False, rootsift=True, descriptor_backend=SIFT_BACKEND
+            )
             self._matcher = None
         else:
             files = _weight_files(weights)

@@ -45,7 +45,8 @@ class ReferenceSet:
         image_size: ``(H, W)`` of the reference (and query) images.
         extractor: the :class:`~hgloc.refine.features.FeatureExtractor` the features came from.
         seq, frame: ``(R,)`` int64 frame numbers; scene: the scene name (or None).
-        samples: ``(R, SAMPLES, 3)`` float64 world points, ``sample_valid`` ``(R, SAMPLES)`` bool.
+        samples: ``(R, SAMPLES, 3)`` float64 world points, ``sample_valid`` ``(R, SAMPLES)`` bool,
+            ``sample_depth`` ``(R, SAMPLES)`` float64 their ``z`` in the frame's colour camera.
     """
 
     def __init__(self, arrays: dict, q, t, K, image_size, extractor: FeatureExtractor,
@@ -76,6 +77,7 @@ class ReferenceSet:
     def _samples(self) -> tuple[torch.Tensor, torch.Tensor]:
         R, off = len(self), self._arrays["offsets"]
         samples = torch.zeros((R, SAMPLES, 3), dtype=torch.float64)
+        self.sample_depth = torch.zeros((R, SAMPLES), dtype=torch.float64)
         valid = torch.zeros((R, SAMPLES), dtype=torch.bool)
         for i in range(R):
             n = int(off[i + 1] - off[i])
@@ -83,6 +85,7 @@ class ReferenceSet:
                 pick = np.linspace(0, n - 1, min(n, SAMPLES)).round().astype(np.int64) + off[i]
                 pts = torch.from_numpy(self._arrays["points"][pick].astype(np.float64))
                 samples[i, : len(pick)] = to_world(pts, self.world_from_color[i])
+                self.sample_depth[i, : len(pick)] = pts[:, 2]
                 valid[i, : len(pick)] = True
         return samples, valid
 
@@ -115,6 +118,7 @@ class ReferenceSet:
         out.__dict__.update(self.__dict__, _arrays=arrays, seq=arrays["seq"], frame=arrays["frame"],
                             world_from_label=T, world_from_color=T @ self.label_from_color)  # fmt: skip
         out.samples, out.sample_valid = self.samples[idx], self.sample_valid[idx]
+        out.sample_depth = self.sample_depth[idx]
         return out
 
     @classmethod

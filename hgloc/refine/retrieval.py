@@ -2,11 +2,11 @@
 
 Two scores, both from the coarse pose only (no image):
 
-- :func:`frustum_scores` (the default, ``retrieval="frustum"``): the share of a reference
-  frame's lifted 3D points (a fixed sample per frame, :class:`~hgloc.refine.references.ReferenceSet`)
-  that fall inside the coarse query camera's image, in front of it. It counts overlap of
-  what is seen, so a frame a metre away looking at the same wall beats one beside the query
-  looking elsewhere.
+- :func:`frustum_scores` (``retrieval="frustum"``): the share of a reference frame's lifted
+  3D points (a fixed sample per frame, :class:`~hgloc.refine.references.ReferenceSet`)
+  that fall inside the coarse query camera's image, in front of it, each weighted by how
+  alike its depth is in both cameras. It counts overlap of what is seen, so a frame a metre
+  away looking at the same wall beats one beside the query looking elsewhere.
 - :func:`distance_scores` (``retrieval="distance"``): camera centre distance plus
   :data:`METRES_PER_RADIAN` times the angle between the optical axes, negated (higher is
   nearer).
@@ -33,14 +33,21 @@ def frustum_scores(
     valid: torch.Tensor,
     K: torch.Tensor,
     size: tuple[int, int],
+    depths: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Return ``(R,)`` float64: each reference's share of points the query camera sees.
+    """Return ``(R,)`` float64: how much of each reference's lifted points the query camera sees.
+
+    A point counts when it projects inside the query image in front of the camera; with
+    ``depths`` (its ``z`` in the reference camera) it counts ``min(z_ref / z_query,
+    z_query / z_ref)``, so a reference seeing the same surface at another scale (a close-up
+    of a patch, whose every point the query sees) scores below one at the query's scale.
 
     Args:
         world_from_query: ``(4, 4)`` coarse pose of the query's colour camera.
         points: ``(R, S, 3)`` world points sampled from each reference's lifted keypoints.
         valid: ``(R, S)`` bool, which of ``points`` exist.
         K: ``(3, 3)`` the query's intrinsics; size: its ``(H, W)``.
+        depths: ``(R, S)`` the points' depths in their reference camera, or None.
     """
     R, S, _ = points.shape
     query_from_world = inverse_transformation(world_from_query.to(torch.float64)[None])
@@ -48,15 +55,13 @@ def frustum_scores(
     z = cam[:, 2]
     uv = project_points(cam, K.to(torch.float64)[None].expand(len(cam), 3, 3))
     H, W = size
-    seen = (
-        (z > 1e-3)
-        & (uv[:, 0] >= -0.5)
-        & (uv[:, 0] <= W - 0.5)
-        & (uv[:, 1] >= -0.5)
-        & (uv[:, 1] <= H - 0.5)
-    )
-    seen = seen.reshape(R, S) & valid
-    return seen.sum(1).to(torch.float64) / valid.sum(1).clamp(min=1).to(torch.float64)
+    inside = (uv[:, 0] >= -0.5) & (uv[:, 0] <= W - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= H - 0.5)
+    seen = ((z > 1e-3) & inside).reshape(R, S) & valid
+    weight = seen.to(torch.float64)
+    if depths is not None:
+        zq, zr = z.reshape(R, S).clamp(min=1e-3), depths.to(torch.float64).clamp(min=1e-3)
+        weight = weight * torch.minimum(zr / zq, zq / zr)
+    return weight.sum(1) / valid.sum(1).clamp(min=1).to(torch.float64)
 
 
 def distance_scores(world_from_query: torch.Tensor, world_from_refs: torch.Tensor) -> torch.Tensor:
