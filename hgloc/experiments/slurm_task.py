@@ -44,6 +44,23 @@ def _ignore_usr2() -> None:  # the child's preexec: USR2 is the task's, not the 
     signal.signal(signal.SIGUSR2, signal.SIG_IGN)
 
 
+def _reaped(pid: int, timeout: float) -> bool:
+    """Wait up to ``timeout`` s for child ``pid`` to exit; return whether it did.
+
+    ``os.waitpid``, not ``Popen.wait``: this runs in a signal handler that may have
+    interrupted the task's own ``Popen.poll``, whose lock it would wait for in vain.
+    """
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            if os.waitpid(pid, os.WNOHANG)[0] == pid:
+                return True
+        except ChildProcessError:  # reaped already
+            return True
+        time.sleep(0.05)
+    return False
+
+
 class RunTask(submitit.helpers.Checkpointable):
     """The callable submitit pickles for one array task: train ``run``, evaluate it on rank 0.
 
@@ -102,20 +119,17 @@ class RunTask(submitit.helpers.Checkpointable):
         argv = [sys.executable, "-m", "hgloc", "train", *train_argv(train)]
         print(f"[{self.run.name}] attempt {self.attempt}: {' '.join(argv)}", flush=True)
         self._child = subprocess.Popen(argv, env=env, preexec_fn=_ignore_usr2)
-        while True:
-            try:
-                return self._child.wait()
-            except InterruptedError:  # pragma: no cover (PEP 475 retries)
-                continue
+        # Polled, not wait()ed: submitit's signal handler (checkpoint) reaps the child itself.
+        while self._child.poll() is None:
+            time.sleep(0.2)
+        return self._child.returncode
 
     def checkpoint(self, *args, **kwargs) -> submitit.helpers.DelayedSubmission:
         """Stop the training (it writes ``last.pt``); return the run resuming from it."""
         child = self._child
-        if child is not None and child.poll() is None:
+        if child is not None and child.returncode is None:
             child.send_signal(signal.SIGTERM)
-            try:
-                child.wait(timeout=self.stop_wait_s)
-            except subprocess.TimeoutExpired:
+            if not _reaped(child.pid, self.stop_wait_s):
                 print(f"[{self.run.name}] the training did not stop in {self.stop_wait_s:.0f} s; "
                       "requeued from the previous last.pt", flush=True)  # fmt: skip
         again = RunTask(self.run.resumed(), self.stop_wait_s, self.requeue_wait_s)
