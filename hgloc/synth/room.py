@@ -19,7 +19,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-__all__ = ["DEFAULT_ROOM", "OBJECT_BOXES", "ROOM_BOUNDS", "Room", "scene_tables"]
+__all__ = ["DEFAULT_ROOM", "MAX_ATLAS_TEXELS", "OBJECT_BOXES", "ROOM_BOUNDS", "Room", "scene_tables",
+           "texels_per_m"]  # fmt: skip
 
 #: Room interior ``[[x, y, z]_min, [x, y, z]_max]`` in metres (world frame, z up, floor z = 0).
 ROOM_BOUNDS = np.array([[-2.0, -1.5, 0.0], [2.0, 1.5, 2.6]])
