@@ -147,6 +147,7 @@ def atomic_write(
     is_ours: Callable[[Path], bool] | None = None,
     what: str = "a file hgloc writes",
     record: bool = False,
+    sweep: bool = True,
 ) -> Path:
     """Call ``write(tmp)`` on a temporary sibling of ``path``, then rename it to ``path``.
 
@@ -163,6 +164,9 @@ def atomic_write(
         record: the ownership rule instead of a recogniser: an existing ``path`` must be
             listed unchanged in its folder's record (:func:`is_recorded`), and the new file
             is recorded there once written (:func:`record_outputs`).
+        sweep: remove the temporary files a killed writer of ``path`` left (it lists the
+            folder); False for a writer of many files that ran :func:`remove_stale_temps`
+            on the folder once before (``hgloc views``: linear, not quadratic, in the files).
 
     Raises:
         DiskFullError: ENOSPC/EDQUOT while writing, flushing or renaming ("no space left on
@@ -177,7 +181,8 @@ def atomic_write(
         check_replaceable(path, is_ours, what)
     if record:
         check_owned([path], what=what)
-    remove_stale_temps(path.parent, _glob_escape(path.name))  # what a killed writer left
+    if sweep:
+        remove_stale_temps(path.parent, _glob_escape(path.name))  # what a killed writer left
     tmp = temp_path(path)
     try:
         write(tmp)
@@ -468,8 +473,11 @@ def remove_recorded(paths) -> list[Path]:
     rerun that writes fewer outputs than the last one (``views --count``): its own old ones go.
     """
     removed = []
+    records: dict[Path, dict] = {}
     for p in map(Path, paths):
-        if p.exists() and is_recorded(p):
+        if p.parent not in records:
+            records[p.parent] = read_record(p.parent)
+        if _matches(p, records[p.parent]):
             p.unlink()
             removed.append(p)
     for folder in {p.parent for p in removed}:

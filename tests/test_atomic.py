@@ -341,3 +341,10 @@ def test_concurrent_recorders_lose_no_entry(tmp_path):
     procs = [subprocess.Popen([sys.executable, "-c", code, str(tmp_path), w]) for w in "ab"]
     assert [p.wait() for p in procs] == [0, 0]
     assert len(read_record(tmp_path)) == 30
+
+
+def test_sweep_false_leaves_the_folder_listing_to_the_caller(tmp_path):
+    stale = tmp_path / f".a.txt.tmp-{dead_pid()}.txt"
+    stale.write_text("half")
+    atomic_write(tmp_path / "a.txt", lambda p: p.write_text("x"), sweep=False)
+    assert stale.exists() and (tmp_path / "a.txt").read_text() == "x"

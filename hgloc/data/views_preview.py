@@ -36,6 +36,7 @@ from hgloc.atomic import (
     read_record,
     record_outputs,
     remove_recorded,
+    remove_stale_temps,
 )
 from hgloc.data.novel_views import NovelViews, check_view_motion
 from hgloc.data.readers.posefile import write_poses
@@ -72,7 +73,8 @@ class ViewsConfig:
 
 def _png(path: Path, image_chw: torch.Tensor) -> None:
     array = image_chw.permute(1, 2, 0).contiguous().numpy()
-    atomic_write(path, lambda tmp: Image.fromarray(array).save(tmp, format="PNG"))
+    # The folder's stale temporary files were removed once, before the first view.
+    atomic_write(path, lambda tmp: Image.fromarray(array).save(tmp, format="PNG"), sweep=False)
 
 
 def _check_options(config: ViewsConfig) -> None:
@@ -122,6 +124,7 @@ def write_views(config: ViewsConfig) -> list[Path]:
     ds = ShardDataset(config.data, config.scene, config.split, depth=True)
     try:
         ensure_dir(out, "--out folder")
+        remove_stale_temps(out)  # once for all the views (what a killed run left)
         views = NovelViews(ds.camera["K"], ds.camera["label_from_color"], ds.mean, fraction=1.0,
                            shift_m=config.view_shift, rot_deg=config.view_rot, min_valid=0.0)  # fmt: skip
         picks = np.linspace(0, len(ds) - 1, config.count).round().astype(int).tolist()

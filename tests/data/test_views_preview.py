@@ -203,3 +203,15 @@ def test_views_are_written_in_chunks(scenes, tmp_path, monkeypatch):
     write_views(_config(data, tmp_path / "out", count=5))
     assert sizes == [2, 2, 1]
     assert read_poses(tmp_path / "out" / "poses.txt")[0][-1] == "view-0004.png"
+
+
+def test_a_killed_runs_temporary_files_are_removed_once(scenes, tmp_path):
+    from tests.helpers import dead_pid
+
+    data, _ = scenes
+    out = tmp_path / "out"
+    out.mkdir()
+    stale = out / f".view-0000.png.tmp-{dead_pid()}.png"
+    stale.write_bytes(b"half")
+    write_views(_config(data, out, count=2))
+    assert not stale.exists()
