@@ -62,23 +62,24 @@ def generator() -> torch.Generator:
 
 @pytest.fixture(scope="session")
 def tiny_data(tmp_path_factory):
-    """A small synthetic scene, rendered and prepared once per session: ``(data_dir, scene)``.
+    """A small synthetic scene, rendered and prepared once per session (one for all xdist
+    workers), read-only for the tests: ``(data_dir, scene)``; the renders in ``data_dir.parent
+    / "raw"``.
 
     48x64 renders stored with smaller side 32: 2 train sequences of 12 frames, 1 test of 8.
     """
     from hgloc.data.prepare.config import PrepareConfig
     from hgloc.data.prepare.pipeline import prepare
     from hgloc.synth import synth_scene
+    from tests.helpers import shared_folder
 
-    root = tmp_path_factory.mktemp("tiny")
-    synth_scene(root / "raw", scene="tinyroom", train_seqs=(1, 2), test_seqs=(3,), frames=12,
-                seed=0, image_size=(48, 64), progress=False)  # fmt: skip
-    prepare(
-        PrepareConfig(
-            root=root / "raw", out=root / "data", workers=0, image_size=32, progress=False
-        )
-    )
-    return root / "data", "tinyroom"
+    def make(root):
+        synth_scene(root / "raw", scene="tinyroom", train_seqs=(1, 2), test_seqs=(3,),
+                    frames=12, seed=0, image_size=(48, 64), progress=False)  # fmt: skip
+        prepare(PrepareConfig(root=root / "raw", out=root / "data", workers=0, image_size=32,
+                              progress=False))  # fmt: skip
+
+    return shared_folder(tmp_path_factory, "tiny", make) / "data", "tinyroom"
 
 
 @pytest.fixture
