@@ -143,7 +143,9 @@ def test_a_truncated_shard_is_called_damaged_with_the_prepare_command(copy):
         ShardDataset(copy, "chess", "test")
     msg = str(err.value)
     assert msg.startswith(f"{shard}: damaged shard (cut short") and "not an hgloc" not in msg
-    assert f"rebuild it with `hgloc prepare --root DATASET --out {copy}` (DATASET: " in msg
+    where = load_manifest(copy, "chess")["source"]["path"]
+    assert msg.endswith(f"remove it and rebuild it with `hgloc prepare --root {where} --out "
+                        f"{copy}` and the options its manifest's `options` records")  # fmt: skip
 
 
 def test_a_manifest_naming_a_file_outside_its_folder_opens_nothing(copy, tmp_path):
