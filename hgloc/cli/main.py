@@ -20,6 +20,7 @@ from hgloc.deploy.localize import LocalizeConfig, run_localize
 from hgloc.errors import HglocError
 from hgloc.evaluation.evaluate import EvalConfig, evaluate_many
 from hgloc.evaluation.score import ScoreConfig, run_score
+from hgloc.experiments.launch import LaunchOptions, launch_train
 from hgloc.models import describe_encoders, describe_presets
 from hgloc.models.options import ModelOverrides
 from hgloc.options import HelpFormatter, add_options, from_args
@@ -60,7 +61,8 @@ def _subcommands() -> list[tuple[str, str, str | None, list]]:
         ("prepare", "turn 7-Scenes, Cambridge Landmarks, a COLMAP model or a pose list into "
          "HDF5 shards", None, [PrepareConfig]),
         ("train", "train a model on one prepared scene", None,
-         [TrainConfig, ("model options (override the preset)", ModelOverrides)]),
+         [TrainConfig, ("model options (override the preset)", ModelOverrides),
+          ("where it runs: Slurm or a child process (docs/cluster.md)", LaunchOptions)]),
         ("eval", "evaluate checkpoints on test splits", None, [EvalConfig]),
         ("localize", "predict the camera pose of image files", _LOCALIZE, [LocalizeConfig]),
         ("export", "export a checkpoint as a deployable model (torch.export .pt2, ONNX)",
@@ -109,7 +111,10 @@ def _cmd_prepare(a) -> int:
 def _cmd_train(a) -> int:
 
     overrides = from_args(ModelOverrides, a).as_options()
-    run = train(from_args(TrainConfig, a, model_options=overrides))
+    config, where = from_args(TrainConfig, a, model_options=overrides), from_args(LaunchOptions, a)
+    if where.launcher != "serial":  # --launcher slurm: submitted, it runs later
+        return launch_train(config, where)
+    run = train(config)
     print(f"run: {run}")
     return 0
 
