@@ -13,6 +13,7 @@ sbatch script and the runs; ``--wait`` waits for the array. Each task is
 from __future__ import annotations
 
 import json
+import os
 import shlex
 import shutil
 import subprocess
@@ -41,7 +42,7 @@ ACTIVE = ("PENDING", "RUNNING", "REQUEUED", "CONFIGURING", "COMPLETING", "RESIZI
           "SUSPENDED", "REQUEUE_HOLD", "REQUEUE_FED", "SIGNALING", "STAGE_OUT")  # fmt: skip
 #: Requeues after a time-out before a task is given up (preemptions do not count).
 MAX_TIMEOUTS = 20
-#: Seconds between two ``sacct`` calls with ``--wait``.
+#: Seconds between two ``sacct`` calls with ``--wait`` (``HGLOC_SLURM_POLL_S`` sets it).
 POLL_S = 30.0
 
 
@@ -86,7 +87,8 @@ def sbatch_script(params: dict, folder: Path, tasks: int) -> str:
     command = (
         f"{shlex.quote(sys.executable)} -u -m submitit.core._submit {shlex.quote(str(folder))}"
     )
-    return _make_sbatch_string(command=command, folder=folder, map_count=tasks, **sbatch)
+    array = tasks if tasks > 1 else None  # one run is a plain job, as submitit submits it
+    return _make_sbatch_string(command=command, folder=folder, map_count=array, **sbatch)
 
 
 def check_recipe_folder(out: Path, recipe: str) -> None:
@@ -223,14 +225,15 @@ def _wait(runs, record: dict, folder: Path) -> dict[Path, dict]:
         HglocError: a run did not finish; each is listed with its state and log.
     """
     ids = [record["runs"][str(r.folder)]["job_id"] for r in runs]
-    print(f"waiting for {len(ids)} task(s) (sacct every {POLL_S:g} s)", flush=True)
+    poll = float(os.environ.get("HGLOC_SLURM_POLL_S", POLL_S))
+    print(f"waiting for {len(ids)} task(s) (sacct every {poll:g} s)", flush=True)
     while True:
         states = _all_states(ids)
         ended = [(folder / f"{j}_0_result.pkl").exists() or states.get(j, "PENDING") not in ACTIVE
                  for j in ids]  # fmt: skip
         if all(ended):
             break
-        time.sleep(POLL_S)
+        time.sleep(poll)
     left = [r for r in runs if not r.done()]
     if left:
         lines, _ = _listing(left, record["runs"], _all_states(ids), folder)
@@ -269,12 +272,16 @@ def launch_slurm(options, runs, out: Path, recipe: str) -> dict[Path, dict]:
     ids = _submit(options, todo, folder, record, params) if todo else []
     if options.wait:
         return _wait(runs, record, folder)
-    return_hint = shlex.join([sys.executable, *sys.argv, "--collect"])
+    return_hint = (
+        f"its folder: {runs[0].folder} (sacct -j {ids[0].split('_')[0]})" if recipe == "train" and ids
+        else "collect the table when they are done:\n  "
+        + shlex.join([sys.executable, *sys.argv, "--collect"])
+    )  # fmt: skip
     lines, _ = _listing(runs, record["runs"], {**states, **dict.fromkeys(ids, "PENDING")}, folder)
     array = f"job array {ids[0].split('_')[0]} ({len(ids)} task(s))" if ids else "nothing"
     raise RunsPending(
         f"submitted {array}; record: {folder / JOBS_FILE}; logs: {folder}/<job>_0_log.out|err\n"
-        + "\n".join(lines) + f"\ncollect the table when they are done:\n  {return_hint}"
+        + "\n".join(lines) + f"\n{return_hint}"
     )  # fmt: skip
 
 

@@ -214,3 +214,27 @@ def test_slurm_bad_input_is_a_named_error_and_submits_nothing(tmp_path, monkeypa
     code, _, err = _recipe(monkeypatch, capsys, *base)
     assert code == 1 and "pip install 'hgloc[cluster]'" in err
     assert len(_calls({"FAKE_SLURM_DIR": str(tmp_path / "state")}, "sbatch")) == 1  # the refused
+
+
+def test_hgloc_train_launcher_slurm_submits_one_job_and_waits(tmp_path, tiny_data, monkeypatch,
+                                                              capsys):  # fmt: skip
+    from hgloc.cli.main import main
+    from tests.helpers import train_cli
+
+    for key, value in _fake_env(tmp_path).items():
+        monkeypatch.setenv(key, value)
+    monkeypatch.setenv("HGLOC_SLURM_POLL_S", "0.5")
+    data, scene = tiny_data
+    run = tmp_path / "run"
+    argv = [*train_cli(data, scene, run, "--epochs", "1", "--device", "cpu"), "--launcher",
+            "slurm", "--slurm-partition", "gpu", "--slurm-time", "20"]  # fmt: skip
+    assert main([*argv, "--slurm-gpus-per-run", "0"]) == 2  # a usage error
+    assert main([*argv, "--dry-run"]) == 0
+    text = capsys.readouterr().out
+    assert "#SBATCH --partition=gpu" in text and "--array" not in text and not run.exists()
+    assert main([*argv, "--wait"]) == 0
+    assert f"run: {run}" in capsys.readouterr().out and (run / "final.pt").exists()
+    (sbatch,) = _calls(dict(os.environ), "sbatch")
+    script = Path(sbatch[-1]).read_text()
+    assert "#SBATCH --time=20" in script and "#SBATCH --array" not in script
+    assert json.loads((run / "slurm" / "jobs.json").read_text())["recipe"] == "train"
