@@ -68,8 +68,19 @@ class Preset:
     validators: Mapping[str, Validator] = field(default_factory=dict, repr=False)
 
     def validator(self, option: str) -> Validator:
-        """Return the check of ``option`` (its own, else the shared one)."""
-        return self.validators.get(option) or VALIDATORS[option]
+        """Return the check of ``option`` (its own, else the shared one).
+
+        Raises:
+            ValueError: ``option`` has no validator (the message names the ones that have).
+        """
+        check = self.validators.get(option) or VALIDATORS.get(option)
+        if check is None:
+            known = sorted({*VALIDATORS, *self.validators})
+            raise ValueError(
+                f"preset {self.name!r}: option {option!r} has no validator; options with "
+                f"one: {', '.join(known)}"
+            )
+        return check
 
 
 #: The one registry: preset name -> :class:`Preset`.

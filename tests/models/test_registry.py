@@ -265,3 +265,12 @@ def test_a_preset_brings_its_own_validator(monkeypatch):
         assert model_from_config({"name": "odd-pose", "widths": 2}).config["widths"] == 2
         with pytest.raises(ValueError, match="widths must be 2 or 3, got 5"):
             model_from_config({"name": "odd-pose", "widths": 5})
+
+
+def test_a_preset_put_in_the_registry_by_hand_names_an_unchecked_option(monkeypatch):
+    preset = Preset("odd-pose", "x", {**PRESETS["resnet34-pose"].defaults, "widths": 3},
+                    PRESETS["resnet34-pose"].build)  # fmt: skip
+    monkeypatch.setitem(PRESETS, "odd-pose", preset)
+    with pytest.raises(ValueError, match="'odd-pose': option 'widths' has no validator; "
+                                         "options with one: dropout, encoder"):  # fmt: skip
+        model_from_config({"name": "odd-pose"})
