@@ -149,3 +149,30 @@ def test_resume_of_a_run_from_before_pose_sets_stays_on_original(tmp_path):
                        r"the sfm ones \(--pose-source\): continue it with --pose-source original"):  # fmt: skip
         read_position(path, cfg(), DistInfo(), {"pose_source": "sfm"})
     assert read_position(path, cfg(), DistInfo(), {"pose_source": "original"}) is None
+
+
+def test_resume_end_to_end_never_switches_an_old_run_to_the_first_set(tmp_path, capsys):
+    """final.pt said sfm after 8 of 9 epochs on original: the run went on with the first set."""
+    from hgloc.checkpoint import load_checkpoint
+    from hgloc.cli.main import main
+    from hgloc.synth import synth_scene
+    from tests.helpers import train_cli, write_pgt_files
+
+    synth_scene(tmp_path / "raw", scene="room", train_seqs=(1,), test_seqs=(3,), frames=4,
+                seed=0, image_size=(48, 64), progress=False)  # fmt: skip
+    write_pgt_files(tmp_path / "raw" / "room", tmp_path / "pgt" / "sfm" / "7scenes")
+    data = tmp_path / "data"
+    assert main(["prepare", "--root", str(tmp_path / "raw"), "--out", str(data), "--workers", "0",
+                 "--image-size", "32", "--no-progress", "--pose-source", "sfm,original",
+                 "--pgt", str(tmp_path / "pgt")]) == 0  # fmt: skip
+    run = tmp_path / "run"
+    args = train_cli(data, "room", run, "--val", "none", "--eval-every", "0")
+    assert main([*args, "--epochs", "1", "--pose-source", "original"]) == 0
+    last = torch.load(run / "last.pt", weights_only=True)  # as written before pose sets
+    del last["train_config"]["pose_source"], last["pose_source"]
+    torch.save(last, run / "last.pt")
+    capsys.readouterr()
+    assert main([*args, "--epochs", "2", "--resume"]) == 1
+    assert "trained on the original poses, not the sfm ones" in capsys.readouterr().err
+    assert main([*args, "--epochs", "2", "--resume", "--pose-source", "original"]) == 0
+    assert load_checkpoint(run / "final.pt")["train_config"]["pose_source"] == "original"
