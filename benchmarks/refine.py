@@ -34,11 +34,21 @@ from hgloc.geometry import matrix_to_pose, pose_to_matrix, rotation_error_deg, t
 from hgloc.refine import ReferenceSet, RefineConfig, Refiner
 from hgloc.views import perturbation
 
+#: The coarse pose errors measured, ``(metres, degrees)``; ``--levels 0.1:5,0.25:10`` picks others.
 LEVELS = ((0.1, 5.0), (0.25, 10.0), (0.5, 20.0))
 
 
-def load_frames(folder, size: int = 256) -> dict:
-    """Return the frames of ``folder`` (searched recursively) as ``prepare --depth`` stores them."""
+def parse_levels(text: str) -> list[tuple[float, float]]:
+    """``"0.1:5,0.25:10"`` -> ``[(0.1, 5.0), (0.25, 10.0)]``."""
+    return [tuple(float(v) for v in item.split(":")) for item in text.split(",") if item]
+
+
+def load_frames(folder, size: int = 256, camera: str = "kinect") -> dict:
+    """Return the frames of ``folder`` (searched recursively) as ``prepare --depth`` stores them.
+
+    ``camera`` is ``prepare --depth-camera``'s: ``kinect`` for genuine 7-Scenes frames,
+    ``synth`` for frames ``hgloc synth`` rendered (depth already in the colour camera).
+    """
     paths = sorted(Path(folder).rglob("frame-*.color.png"))
     if not paths:
         raise SystemExit(f"{folder}: no frame-*.color.png")
@@ -48,11 +58,11 @@ def load_frames(folder, size: int = 256) -> dict:
         color = decode_color(p.read_bytes(), str(p))
         small = resize_smaller_side(color, size)
         raw = decode_depth((p.parent / f"{stem}.depth.png").read_bytes(), stem)
-        depth = register_to_shard(raw, "kinect", tuple(color.shape[-2:]), tuple(small.shape[-2:]))
+        depth = register_to_shard(raw, camera, tuple(color.shape[-2:]), tuple(small.shape[-2:]))
         images.append(small)
         depths.append(torch.from_numpy(depth.astype(np.float64) / 1000.0))
         poses.append(parse_pose((p.parent / f"{stem}.pose.txt").read_text(), stem))
-    block = manifest_block("kinect", tuple(color.shape[-2:]), tuple(small.shape[-2:]))
+    block = manifest_block(camera, tuple(color.shape[-2:]), tuple(small.shape[-2:]))
     k = block["intrinsics"]
     K = torch.tensor([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1]], dtype=torch.float64)
     q, t = matrix_to_pose(torch.from_numpy(np.stack(poses)))
@@ -77,28 +87,38 @@ def coarse_poses(q, t, shift: float, angle: float, trials: int, seed: int = 0):
 def run_level(refs, data, config, shift, angle, trials, gap) -> dict:
     """Refine every frame from ``trials`` coarse poses; the row of one level."""
     q, t = data["q"], data["t"]
-    t_err, r_err, accepted, inliers, seconds = [], [], 0, [], []
+    t_err, r_err, accepted, inliers, seconds, cpu_seconds, reasons = [], [], 0, [], [], [], []
     for qc, tc in coarse_poses(q, t, shift, angle, trials):
         for i in range(len(q)):
             others = [j for j in range(len(q)) if abs(i - j) >= gap]
             refiner = Refiner(refs.subset(others), config)
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.process_time()
             res = refiner.refine(data["images"][i], qc[i], tc[i])
             seconds.append(time.perf_counter() - start)
+            cpu_seconds.append(time.process_time() - cpu)
             t_err.append(float(translation_error(res.t, t[i])) * 100)
             r_err.append(float(rotation_error_deg(res.q, q[i])))
             accepted += res.accepted
             inliers.append(res.inliers)
+            reasons.append(res.reason)
     n = len(t_err)
     return {"coarse": f"{shift:g} m / {angle:g} deg", "retrieval": config.retrieval, "queries": n,
             "median_cm": statistics.median(t_err), "median_deg": statistics.median(r_err),
             "accepted": accepted / n, "inliers": statistics.median(inliers),
-            "s_per_query": statistics.median(seconds)}  # fmt: skip
+            "s_per_query": statistics.median(seconds),
+            "cpu_s_per_query": statistics.median(cpu_seconds),
+            "reasons": {r: reasons.count(r) for r in sorted(set(reasons))}}  # fmt: skip
 
 
 def main(argv=None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", required=True, help="folder of consecutive 7-Scenes frames")
+    parser.add_argument(
+        "--depth-camera",
+        default="kinect",
+        choices=("kinect", "synth"),
+        help="kinect: genuine 7-Scenes frames; synth: frames hgloc synth rendered",
+    )
     parser.add_argument("--size", type=int, default=256, help="smaller side of the shards")
     parser.add_argument("--max-keypoints", type=int, default=1000, help="SIFT features per image")
     parser.add_argument(
@@ -111,25 +131,33 @@ def main(argv=None) -> list[dict]:
     parser.add_argument(
         "--min-inliers", type=int, default=RefineConfig.min_inliers, help="acceptance"
     )
+    parser.add_argument(
+        "--levels",
+        type=parse_levels,
+        default=list(LEVELS),
+        help="coarse pose errors, metres:degrees, comma-separated (0.1:5,0.25:10,0.5:20)",
+    )
     parser.add_argument("--json", help="also write the rows to this JSON file")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    data = load_frames(args.frames, args.size)
-    start = time.perf_counter()
+    data = load_frames(args.frames, args.size, args.depth_camera)
+    start, cpu = time.perf_counter(), time.process_time()
     refs = ReferenceSet.from_frames(data["images"], data["depths"], data["q"], data["t"], data["K"],
                                     data["label_from_color"], max_keypoints=args.max_keypoints)  # fmt: skip
     per_frame = (time.perf_counter() - start) / len(refs)
+    cpu_frame = (time.process_time() - cpu) / len(refs)
     print(f"{len(refs)} frames {tuple(data['images'].shape[-2:])}, reference features "
-          f"{per_frame:.2f} s/frame, {refs._arrays['offsets'][-1] / len(refs):.0f} lifted keypoints/frame")  # fmt: skip
+          f"{per_frame:.2f} s/frame ({cpu_frame:.2f} CPU s), {refs._arrays['offsets'][-1] / len(refs):.0f} lifted keypoints/frame")  # fmt: skip
     rows = []
-    for shift, angle in LEVELS:
+    for shift, angle in args.levels:
         for retrieval in args.retrieval.split(","):
             config = RefineConfig(retrieval=retrieval, min_inliers=args.min_inliers)
             rows.append(run_level(refs, data, config, shift, angle, args.trials, args.gap))
     print_rows(rows, [("coarse", "coarse", "16s"), ("retrieval", "retrieval", "9s"),
                       ("queries", "queries", "7d"), ("median cm", "median_cm", "9.2f"),
                       ("median deg", "median_deg", "10.2f"), ("accepted", "accepted", "8.2f"),
-                      ("inliers", "inliers", "7.0f"), ("s/query", "s_per_query", "7.2f")])  # fmt: skip
+                      ("inliers", "inliers", "7.0f"), ("s/query", "s_per_query", "7.2f"),
+                      ("cpu s", "cpu_s_per_query", "5.2f")])  # fmt: skip
     if args.json:
         write_json_report(args.json, {"frames": data["names"], "rows": rows, "argv": vars(args)})
     return rows
