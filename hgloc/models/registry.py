@@ -38,6 +38,7 @@ __all__ = [
     "list_presets",
     "model_from_config",
     "register_preset",
+    "resolve_options",
 ]
 
 
@@ -185,6 +186,23 @@ def _resolve(name: str, options: Mapping[str, Any]) -> tuple[Preset, dict[str, A
             f"for preset {name!r} (its skip connections must align), e.g. 224 or 256"
         )
     return preset, config
+
+
+def resolve_options(name: str, options: Mapping[str, Any]) -> dict[str, Any]:
+    """Return the options a model of preset ``name`` would be built with, checked, building nothing.
+
+    Args:
+        name: a registered preset.
+        options: as :func:`build_model`'s keyword options.
+
+    Returns:
+        Every option of the preset (its defaults merged under ``options``), canonical.
+
+    Raises:
+        ValueError: unknown preset or option, or an invalid value (the message lists the
+            valid ones).
+    """
+    return _resolve(name, options)[1]
 
 
 def _build(name: str, options: Mapping[str, Any], encoder_weights: Any, warn: bool) -> PoseModel:

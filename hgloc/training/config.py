@@ -10,6 +10,7 @@ from hgloc.data.prepare.stats import FALLBACK_BETA
 from hgloc.devices import DEVICES
 from hgloc.errors import HglocError
 from hgloc.losses import LOSSES
+from hgloc.models.registry import resolve_options
 from hgloc.options import (
     Check,
     at_least,
@@ -207,9 +208,12 @@ class TrainConfig:
         Raises:
             ValueError: naming the flag: ``--epochs`` below 1, ``--lr`` not a positive
                 number, ``--workers`` negative, ``--milestones`` not strictly increasing within
-                1..epochs, ``--novel-views`` outside [0, 1], ...
+                1..epochs, ``--novel-views`` outside [0, 1], an unknown ``--model``,
+                ``--encoder`` or model option, a ``--crop-size`` the model cannot take ...
         """
         check_fields(self)
+        options = {"weights": self.encoder_weights, "input_size": tuple(self.crop_size)}
+        resolve_options(self.model, {**options, **self.model_options})  # --model, --encoder, ...
         if self.milestones is not None:
             m = [int(v) for v in self.milestones]
             if any(b <= a for a, b in zip(m, m[1:])) or any(not 1 <= v <= self.epochs for v in m):

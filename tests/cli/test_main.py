@@ -170,3 +170,23 @@ def test_help_prints_each_default_once():
             said = action.help and ("(default" in action.help or "default:" in action.help)
             if said:  # the help says its default: nothing is appended
                 assert formatter._get_help_string(action) == action.help, (command, action.dest)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (
+            ["--encoder", "resnet99"],
+            "encoder='resnet99' is not a registered encoder; choose one of",
+        ),
+        (["--crop-size", "100"], "input_size=[100, 100] must be multiples of 32"),
+        (["--model", "nope-pose"], "unknown model preset 'nope-pose'; valid presets:"),
+    ],
+)
+def test_model_settings_are_usage_errors_before_any_file(extra, message, tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["train", "--data", str(tmp_path), "--scene", "s", "--out", str(out),
+            "--encoder-weights", "none", *extra]  # fmt: skip
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
