@@ -49,9 +49,10 @@ WALL_MARGIN_M = 1.0
 CAMERA_CLEARANCE_M = 0.3
 #: Height of the cameras' median above the floor (a hand-held camera), metres.
 EYE_HEIGHT_M = 1.3
-#: Below this mean squared component, two directions are both perpendicular to every
-#: camera's x axis (up is then ambiguous from the x axes alone; about 1.8 degrees RMS).
-_AMBIGUOUS = 1e-3
+#: Weight of the image-down axes in the up estimate (:func:`_up_direction`): small enough
+#: that many cameras' x axes decide (a bias of a fraction of a degree), large enough to
+#: decide where the x axes leave up ambiguous.
+UP_PRIOR = 0.01
 
 
 @dataclass(frozen=True)
@@ -196,24 +197,18 @@ def _up_direction(world_from_cam: torch.Tensor) -> np.ndarray:
     """Return the world's estimated up direction (unit ``(3,)``) from camera orientations.
 
     A hand-held camera's x axis (image right) stays close to horizontal whatever it looks
-    at, so up is the direction most nearly perpendicular to all of them: the eigenvector of
-    the smallest eigenvalue of ``sum x x^T``. Its sign makes it point against the mean
-    image-down (y) axis. Robust to the cameras' pitch, unlike the mean y axis.
+    at, so up is the direction most nearly perpendicular to all of them, and its y axis
+    (image down) points roughly down: up minimises ``sum (x . u)^2 - w sum (y . u)^2``
+    (:data:`UP_PRIOR` ``w``), the eigenvector of the smallest eigenvalue of
+    ``sum x x^T - w sum y y^T``, its sign against the mean image-down axis. With many
+    cameras looking many ways the x axes decide (robust to pitch, unlike the mean y axis);
+    with few, or all looking one way (one train and one test camera), a small roll leaves
+    the x axes nearly parallel and their common perpendicular arbitrary: the y axes decide.
     """
     R = world_from_cam[:, :3, :3].numpy()
     x, y = R[:, :, 0], R[:, :, 1]
-    values, vectors = np.linalg.eigh(x.T @ x)
+    _, vectors = np.linalg.eigh(x.T @ x - UP_PRIOR * (y.T @ y))
     up = vectors[:, 0]
-    if values[1] < _AMBIGUOUS * len(R):
-        # The x axes span at most a line (one camera, or all facing one way): every direction
-        # perpendicular to it fits, so take the one nearest the cameras' mean image-up.
-        span = vectors[:, 2]
-        up = -y.mean(axis=0)
-        up = up - (up @ span) * span
-        if np.linalg.norm(up) < 1e-9:
-            raise DataError("the cameras' orientations do not tell the world's up (their "
-                            "image-down axes lie along their image-right axes)")  # fmt: skip
-        return up / np.linalg.norm(up)
     return -up if float(up @ y.mean(axis=0)) > 0 else up
 
 

@@ -215,22 +215,25 @@ def test_cameras_far_apart_render_in_a_room_sized_to_the_path(tmp_path, metres):
     assert image.shape == (*SMALL, 3) and image.std() > 1.0  # a room, not an empty frame
 
 
+def _rot(axis: int, deg: float) -> torch.Tensor:
+    a = math.radians(deg)
+    R = torch.eye(3, dtype=torch.float64)
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    R[i, i], R[i, j], R[j, i], R[j, j] = math.cos(a), -math.sin(a), math.sin(a), math.cos(a)
+    return R
+
+
 def test_one_train_and_one_test_camera_get_their_up():
-    # Both cameras level and facing one way (identity: image-down is world +y): every
-    # direction across their x axes fits, the image-up -y is the one taken.
+    # Two hand-held cameras (world y down, as 7-Scenes; yaw about y, pitch, roll): 4 deg of
+    # yaw apart and 3 deg of roll apart, the common perpendicular of their x axes was 33 deg
+    # off the world's up.
     T = torch.eye(4, dtype=torch.float64).repeat(2, 1, 1)
-    T[1, 0, 3] = 3.0
-    room_from_world, _ = fit_room(T)
-    assert torch.allclose(
-        room_from_world[2, :3], torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64)
-    )
-    # A pitched pair (the same yaw) still gets the up of its image-up, not of its view axis.
-    a = math.radians(30.0)
-    pitch = torch.tensor([[1.0, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]],
-                         dtype=torch.float64)  # fmt: skip
-    T[:, :3, :3] = pitch
+    T[1, :3, 3] = torch.tensor([1.5, 0.0, 0.5], dtype=torch.float64)
+    for k, (yaw, pitch, roll) in enumerate([(0.0, 10.0, 2.0), (4.0, 10.0, -1.0)]):
+        T[k, :3, :3] = _rot(1, yaw) @ _rot(0, pitch) @ _rot(2, roll)
     up = fit_room(T)[0][2, :3]
-    assert float(up @ torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64)) > math.cos(a) - 1e-9
+    true_up = torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64)
+    assert math.degrees(math.acos(min(1.0, float(up @ true_up)))) < 5.0  # 3.8 deg (10 deg pitch)
 
 
 def test_path_convention_under_auto(tmp_path):
