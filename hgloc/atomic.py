@@ -28,7 +28,7 @@ updated atomically under a lock on the folder each time hgloc writes an output t
 recorded size and SHA-256: a file the user edited since is theirs. :func:`check_owned`
 checks a command's targets before any work and names every foreign file at once;
 :func:`remove_recorded` deletes hgloc's own stale outputs (and never anything else). A folder
-written by an hgloc older than the record (0.1.0 before issue 29) has none: its files are
+written by an hgloc from before the record (issue 29) has none: its files are
 foreign, and the refusal says to remove them or pick another ``--out``. A process killed
 between a rename and the record update leaves one file unrecorded: the next run names it
 (the safe direction: nothing of the user's is ever claimed).
@@ -426,7 +426,7 @@ def check_owned(
     raise HglocError(
         f"{head}; refusing to replace {it}: hgloc replaces only files that the record of "
         f"its outputs ({RECORD_NAME} in the folder) lists unchanged, and a folder written by "
-        f"hgloc 0.1.0 or older has no record (remove {it} or {hint})"
+        f"an hgloc from before that record has none (remove {it} or {hint})"
     )
 
 

@@ -292,7 +292,10 @@ def test_record_makes_ownership_not_the_shape(tmp_path):
         check_owned([ours, published, tmp_path / "new.txt"], what="an eval output")
     msg = str(err.value)
     assert msg.startswith(f"2 files exist that are not an eval output: {ours}, {published}")
-    assert "remove them or pick another --out" in msg and "0.1.0" in msg
+    assert (
+        "remove them or pick another --out" in msg
+        and "an hgloc from before that record has none" in msg
+    )
     with pytest.raises(HglocError, match="estimates.txt: exists and is not"):
         atomic_write(ours, lambda p: p.write_text("c"), record=True)
     assert ours.read_text() == "b 1 0 0 0 0 0 1\n"
@@ -304,7 +307,9 @@ def test_folder_without_record_is_foreign_and_damaged_record_is_named(tmp_path):
     old = tmp_path / "summary.json"  # written by an hgloc that kept no record
     old.write_text('{"scene": "chess", "frames": 1}\n')
     assert read_record(tmp_path) == {} and not is_recorded(old)
-    with pytest.raises(HglocError, match=f"{old}: exists and is not .* no record"):
+    with pytest.raises(
+        HglocError, match=f"{old}: exists and is not .* from before that record has none"
+    ):
         check_owned([old])
     (tmp_path / RECORD_NAME).write_text('{"version": 1, "files": {"../x": {}}}')
     with pytest.raises(HglocError, match=f"{RECORD_NAME}: is not a valid record"):

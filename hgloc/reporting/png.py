@@ -58,7 +58,7 @@ def save_png(fig, path) -> Path:
 
     Raises:
         HglocError: ``path`` exists and hgloc's record does not list it unchanged
-            (:func:`hgloc.atomic.is_recorded`: a user's picture, or a plot of hgloc 0.1.0).
+            (:func:`hgloc.atomic.is_recorded`: a user's picture, or a plot of an hgloc without the record).
     """
     import matplotlib
     import matplotlib.pyplot as plt

@@ -254,7 +254,7 @@ def write_table(path, text: str) -> Path:
 
     Raises:
         HglocError: ``path`` exists and hgloc's record does not list it unchanged (a
-            checkpoint, a note, a table of hgloc 0.1.0...), or is a folder.
+            checkpoint, a note, a table of an hgloc without the record...), or is a folder.
     """
     return atomic_write(
         path, lambda p: p.write_text(text, encoding="utf-8"), record=True,
