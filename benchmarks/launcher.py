@@ -1,0 +1,117 @@
+"""Per-task overhead of the Slurm launcher: a run through submitit vs the same run directly.
+
+One tiny run (the recipes' ``--smoke`` training of HourglassSum-Pose, then its evaluation)
+is done three ways, each in a fresh run folder, the ways taking turns:
+
+- **direct**: ``train()`` and ``evaluate()`` in this process (the ``serial`` launcher);
+- **child**: the same as a ``python -m hgloc train`` child plus the evaluation here (the
+  ``local`` launcher, ``--jobs``);
+- **submitit**: the task the ``slurm`` launcher submits (:class:`~hgloc.experiments.slurm_task.RunTask`)
+  through submitit's ``LocalExecutor``: pickling, the task's process start, the training
+  child, the evaluation in the task, the pickled result read back; what a Slurm array task
+  adds to a run, less the queue.
+
+It prints the seconds of each (the fastest of ``--repeats``), the overhead per task
+(submitit - direct) and the ratio; the target is <= 10 s or <= 1.2x. On the paper's runs
+(hours each) the same seconds are noise.
+
+    python -m benchmarks.launcher              # 3 epochs, 2 repeats, on CPU
+    python -m benchmarks.launcher --epochs 10 --repeats 3 --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from benchmarks import write_json_report
+
+
+def _scene(root: Path):
+    """Render and prepare the ``--smoke`` scene; return the recipe config and data folder."""
+    from hgloc.experiments.recipe import RecipeConfig, resolve_data
+
+    config = RecipeConfig(out=root, smoke=True, device="cpu", progress="off")
+    data, _ = resolve_data(config)
+    return config, data
+
+
+def _run(config, data, folder: Path, epochs: int):
+    from hgloc.experiments.recipe import recipe_run
+    from hgloc.experiments.variants import Variant
+
+    shutil.rmtree(folder, ignore_errors=True)
+    config = dataclasses.replace(config, epochs=epochs)
+    return recipe_run(config, data, "smokeroom", Variant("hourglasssum-pose"), folder)
+
+
+def _direct(run) -> dict:
+    from hgloc.experiments.launch import evaluate_one, train_one
+
+    train_one(run)
+    return evaluate_one(run)
+
+
+def _child(run) -> dict:
+    from hgloc.experiments.jobs import train_jobs
+    from hgloc.experiments.launch import evaluate_one
+
+    train_jobs([run], 1)
+    return evaluate_one(run)
+
+
+def _submitit(run, folder: Path) -> dict:
+    import submitit
+
+    from hgloc.experiments.slurm_task import RunTask
+
+    executor = submitit.LocalExecutor(folder=folder)
+    executor.update_parameters(timeout_min=30)
+    return executor.submit(RunTask(run)).result()
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--epochs", type=int, default=3, help="epochs of the tiny run")
+    p.add_argument("--repeats", type=int, default=2, help="runs of each way (the fastest counts)")
+    p.add_argument("--json", type=Path, default=None, help="also write the numbers here")
+    a = p.parse_args(argv)
+    root = Path(tempfile.mkdtemp(prefix="hgloc-launcher-"))
+    try:
+        config, data = _scene(root)
+        ways = {"direct": _direct, "child": _child,
+                "submitit": lambda run: _submitit(run, root / "slurm")}  # fmt: skip
+        best = dict.fromkeys(ways, float("inf"))
+        for k in range(a.repeats):
+            for name, way in ways.items():
+                run = _run(config, data, root / "runs" / name / str(k), a.epochs)
+                t0 = time.perf_counter()
+                summary = way(run)
+                best[name] = min(best[name], time.perf_counter() - t0)
+                assert summary["checkpoint_epoch"] == a.epochs, summary
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    over = best["submitit"] - best["direct"]
+    report = {"epochs": a.epochs, "repeats": a.repeats, "threads": torch.get_num_threads(),
+              "seconds": best, "overhead_s": over,
+              "ratio": best["submitit"] / best["direct"], "python": sys.version.split()[0]}  # fmt: skip
+    print(f"tiny run ({a.epochs} epochs + evaluation, CPU, {report['threads']} threads), "
+          f"fastest of {a.repeats}:")  # fmt: skip
+    for name, seconds in best.items():
+        print(f"  {name:9s} {seconds:6.2f} s  {seconds / best['direct']:.2f}x direct")
+    print(f"submitit per-task overhead: {over:.2f} s ({report['ratio']:.2f}x); target <= 10 s "
+          f"or <= 1.2x: {'met' if over <= 10 or report['ratio'] <= 1.2 else 'NOT met'}")  # fmt: skip
+    if a.json:
+        write_json_report(a.json, report)
+    return report
+
+
+if __name__ == "__main__":
+    main()
