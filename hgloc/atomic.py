@@ -370,7 +370,10 @@ def _matches(path: Path, entries: dict) -> bool:
     if entry is None or path.is_symlink() or not path.is_file():
         return False
     try:
-        return path.stat().st_size == entry["size"] and file_digest(path) == entry
+        return path.stat().st_size == entry["size"] and file_digest(path) == {
+            "sha256": entry["sha256"],
+            "size": entry["size"],
+        }
     except OSError:
         return False
 
