@@ -9,6 +9,8 @@ anything is opened (docs/security.md):
 - each split's ``frames`` is the sum of its shards' ``frames`` (whole numbers, >= 0);
 - ``image_size`` is two positive whole numbers, ``mean`` and ``std`` three finite numbers
   each, ``std > 0`` (a NaN mean would otherwise surface as a diverged training);
+- ``source_image_size``, ``default_beta`` and ``pose_sources``, where present, are two
+  positive whole numbers, a finite number > 0 and a list of distinct plain names;
 - a registered ``depth`` block has finite intrinsics with ``fx, fy > 0`` and a rigid
   ``label_from_color`` (4x4, orthonormal rotation with determinant +1, last row 0 0 0 1).
 
@@ -19,6 +21,7 @@ Every refusal is a :class:`~hgloc.errors.DataError` naming the manifest and the 
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +32,8 @@ __all__ = ["check_manifest", "check_shard_file"]
 
 #: Tolerance of the rigid-transform check (float64 values written by json, 1e-6 is loose).
 _RIGID_TOL = 1e-6
+#: A pose set's name (``original``, ``dslam``, ``sfm``): it names an HDF5 group.
+_SOURCE_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
 def _fail(path, key: str, problem: str):
@@ -143,3 +148,22 @@ def check_manifest(path, manifest: dict) -> None:
         _check_split(path, split, entry)
     if "depth" in manifest:
         _check_depth(path, manifest["depth"])
+    _check_optional(path, manifest)
+
+
+def _check_optional(path, manifest: dict) -> None:
+    """The keys later hgloc versions added: checked when present."""
+    if "source_image_size" in manifest:
+        size = manifest["source_image_size"]
+        if not isinstance(size, list) or len(size) != 2:
+            _fail(path, "source_image_size", f"{size!r} is not [H, W]")
+        for i, v in enumerate(size):
+            _whole(path, f"source_image_size[{i}]", v, low=1)
+    if "default_beta" in manifest:
+        _finite(path, "default_beta", [manifest["default_beta"]], 1, positive=True)
+    sources = manifest.get("pose_sources")
+    if sources is not None and (
+        not isinstance(sources, list) or not sources or len(set(map(str, sources))) != len(sources)
+        or not all(isinstance(v, str) and _SOURCE_RE.match(v) for v in sources)
+    ):  # fmt: skip
+        _fail(path, "pose_sources", f"{sources!r} is not a list of distinct pose-set names")

@@ -22,6 +22,7 @@ def good() -> dict:
     return {
         "schema_version": SCHEMA_VERSION, "scene": "s", "image_size": [32, 42],
         "mean": [0.4, 0.4, 0.3], "std": [0.2, 0.2, 0.1], "skipped": [], "source": {},
+        "source_image_size": [48, 64], "default_beta": 1.4, "pose_sources": ["original", "sfm"],
         "splits": {"train": {"frames": 40, "shards": [shard]},
                    "test": {"frames": 12, "shards": [{**shard, "file": "test-00000.h5",
                                                       "frames": 12}]}},
@@ -84,6 +85,12 @@ def test_shard_files_outside_the_scene_folder_are_refused(tmp_path, name):
          "depth.label_from_color: last row [0.0, 0.0, 1.0, 1.0], expected [0, 0, 0, 1]"),
         ("depth.label_from_color", [[1.0, 0], [0, 1]], "depth.label_from_color: not a 4x4"),
         ("depth.label_from_color", None, "depth.label_from_color: not a 4x4"),
+        ("source_image_size", [480, -640], "source_image_size[1]: -640 is not a whole number"),
+        ("default_beta", math.nan, "default_beta: [nan] holds nan (finite and > 0"),
+        ("default_beta", 0, "default_beta: [0] holds 0 (finite and > 0"),
+        ("pose_sources", ["original", "original"], "pose_sources: ['original', 'original'] is "
+         "not a list of distinct pose-set names"),
+        ("pose_sources", ["../x"], "pose_sources: ['../x'] is not a list of distinct"),
     ],
 )  # fmt: skip
 def test_untrusted_values_are_refused_naming_the_manifest_and_the_key(key, value, message):
