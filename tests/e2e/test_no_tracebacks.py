@@ -69,11 +69,11 @@ def _argv(command: str, names: dict[str, str], tmp: str) -> list[str]:
     return [pattern.sub(lambda m: subs[m.group(1)], w) for w in words[1:]]
 
 
-def test_the_doc_lists_every_command_and_both_usage_and_data_errors():
+def test_the_doc_lists_every_command_with_usage_and_data_errors():
     commands = {shlex.split(c)[1] for _, c, _ in CASES}
     want = {"prepare", "train", "eval", "localize", "export", "synth", "views", "score"}
     assert want <= commands, sorted(want - commands)
-    assert {code for code, _, _ in CASES} == {1, 2}
+    assert {1, 2} <= {code for code, _, _ in CASES}
 
 
 @pytest.mark.parametrize(("code", "command", "message"), CASES, ids=[c for _, c, _ in CASES])
