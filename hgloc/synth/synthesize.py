@@ -64,7 +64,9 @@ class SynthConfig:
         help="render along recorded camera paths instead of the room's own loops: the training "
         "split's poses (a pose list, a visloc/COLMAP world-to-camera list such as the pGT files, "
         "or a 7-Scenes scene folder's TrainSplit sequences); sequences and frame numbers come "
-        "from the seq-XX/frame-XXXXXX names; the room is fitted around every camera",
+        "from the seq-XX/frame-XXXXXX names; the room is fitted around every camera (any "
+        "extent within the 10 km bound: a room too large for 128 texels/m gets coarser "
+        "textures, never more than a 2048x2048 atlas)",
     )
     test_trajectory: Path | None = option(
         None,
@@ -77,7 +79,8 @@ class SynthConfig:
         "auto",
         choices=PATH_CONVENTIONS,
         help="--trajectory: how pose files store poses (auto: 9-column visloc/pGT lists "
-        "world-to-camera, others camera-to-world like hgloc's pose lists)",
+        "world-to-camera, others camera-to-world like hgloc's pose lists; a warning when "
+        "it reads --trajectory and --test-trajectory in different conventions)",
     )
     image_size: tuple[int, int] = option((480, 640), cli=False, help="(H, W) of the renders")
     progress: str = progress_option()
