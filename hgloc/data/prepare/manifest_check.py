@@ -20,6 +20,7 @@ Every refusal is a :class:`~hgloc.errors.DataError` naming the manifest and the 
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from pathlib import Path
@@ -28,12 +29,33 @@ import numpy as np
 
 from hgloc.errors import DataError
 
-__all__ = ["check_manifest", "check_shard_file"]
+__all__ = ["MAX_MANIFEST_BYTES", "check_manifest", "check_shard_file", "read_manifest_json"]
 
+#: Largest manifest read (a real one is a few KB; names of 100,000 frames a few MB).
+MAX_MANIFEST_BYTES = 64 << 20
 #: Tolerance of the rigid-transform check (float64 values written by json, 1e-6 is loose).
 _RIGID_TOL = 1e-6
 #: A pose set's name (``original``, ``dslam``, ``sfm``): it names an HDF5 group.
 _SOURCE_RE = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+def read_manifest_json(path: Path):
+    """Return the parsed JSON of manifest ``path`` (a regular file), read with bounds.
+
+    Raises:
+        DataError: naming ``path``: larger than :data:`MAX_MANIFEST_BYTES`, unreadable, not
+            UTF-8 JSON, or nested too deeply for the parser.
+    """
+    try:
+        size = path.stat().st_size
+        if size > MAX_MANIFEST_BYTES:
+            raise DataError(f"{path}: {size} bytes, more than a manifest's "
+                            f"{MAX_MANIFEST_BYTES} (not an hgloc manifest)")  # fmt: skip
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise DataError(f"{path}: unreadable manifest ({err})") from None
+    except RecursionError:
+        raise DataError(f"{path}: unreadable manifest (JSON nested too deeply)") from None
 
 
 def _fail(path, key: str, problem: str):

@@ -25,7 +25,7 @@ import h5py
 import numpy as np
 
 from hgloc.atomic import atomic_write
-from hgloc.data.prepare.manifest_check import check_manifest
+from hgloc.data.prepare.manifest_check import check_manifest, read_manifest_json
 from hgloc.errors import DataError
 
 __all__ = [
@@ -91,10 +91,7 @@ def load_manifest(root: str | os.PathLike, scene: str) -> dict:
             f"no manifest {path}: scene {scene!r} is not prepared (or its preparation did not "
             f"finish); run `hgloc prepare`. Prepared scenes in {root}: {', '.join(found) or 'none'}"
         )
-    try:
-        manifest = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise DataError(f"{path}: unreadable manifest ({err})") from None
+    manifest = read_manifest_json(path)
     if not isinstance(manifest, dict):
         raise DataError(f"{path}: not an hgloc manifest (a JSON object expected)")
     version = manifest.get("schema_version")

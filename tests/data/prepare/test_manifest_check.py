@@ -9,7 +9,7 @@ import math
 
 import pytest
 
-from hgloc.data.prepare.manifest_check import check_manifest, check_shard_file
+from hgloc.data.prepare.manifest_check import MAX_MANIFEST_BYTES, check_manifest, check_shard_file
 from hgloc.data.prepare.schema import MANIFEST_NAME, SCHEMA_VERSION, load_manifest
 from hgloc.errors import DataError
 
@@ -106,3 +106,15 @@ def test_depth_that_is_not_registered_is_left_to_depth_camera():
 
 def test_check_shard_file_returns_a_plain_name():
     assert check_shard_file("m", "k", "test-00003.h5") == "test-00003.h5"
+
+
+def test_a_manifest_nested_too_deeply_or_too_large_is_unreadable_not_a_traceback(tmp_path):
+    (tmp_path / "s").mkdir()
+    path = tmp_path / "s" / MANIFEST_NAME
+    path.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(DataError, match=r"manifest.json: unreadable manifest \(JSON nested too "):
+        load_manifest(tmp_path, "s")
+    with open(path, "wb") as f:
+        f.truncate(MAX_MANIFEST_BYTES + 1)  # sparse: no disk used
+    with pytest.raises(DataError, match=rf"manifest.json: {MAX_MANIFEST_BYTES + 1} bytes, more "):
+        load_manifest(tmp_path, "s")
