@@ -130,10 +130,8 @@ def list_prepared_scenes(root: str | os.PathLike) -> list[str]:
 def is_manifest(path: Path) -> bool:
     """Whether ``path`` is a manifest that prepare wrote (a JSON object with its keys)."""
     try:
-        if path.stat().st_size > 64 << 20:
-            return False
-        m = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError):
+        m = read_manifest_json(path)
+    except DataError:
         return False
     return isinstance(m, dict) and {"schema_version", "scene", "splits"} <= m.keys()
 

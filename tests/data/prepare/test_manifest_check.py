@@ -10,7 +10,7 @@ import math
 import pytest
 
 from hgloc.data.prepare.manifest_check import MAX_MANIFEST_BYTES, check_manifest, check_shard_file
-from hgloc.data.prepare.schema import MANIFEST_NAME, SCHEMA_VERSION, load_manifest
+from hgloc.data.prepare.schema import MANIFEST_NAME, SCHEMA_VERSION, is_manifest, load_manifest
 from hgloc.errors import DataError
 
 EYE = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
@@ -114,6 +114,7 @@ def test_a_manifest_nested_too_deeply_or_too_large_is_unreadable_not_a_traceback
     path.write_text("[" * 100_000 + "]" * 100_000)
     with pytest.raises(DataError, match=r"manifest.json: unreadable manifest \(JSON nested too "):
         load_manifest(tmp_path, "s")
+    assert not is_manifest(path)  # prepare's check of what is in its way
     with open(path, "wb") as f:
         f.truncate(MAX_MANIFEST_BYTES + 1)  # sparse: no disk used
     with pytest.raises(DataError, match=rf"manifest.json: {MAX_MANIFEST_BYTES + 1} bytes, more "):
