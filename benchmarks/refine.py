@@ -147,7 +147,7 @@ def main(argv=None) -> list[dict]:
     per_frame = (time.perf_counter() - start) / len(refs)
     cpu_frame = (time.process_time() - cpu) / len(refs)
     print(f"{len(refs)} frames {tuple(data['images'].shape[-2:])}, reference features "
-          f"{per_frame:.2f} s/frame ({cpu_frame:.2f} CPU s), {refs._arrays['offsets'][-1] / len(refs):.0f} lifted keypoints/frame")  # fmt: skip
+          f"{per_frame:.2f} s/frame ({cpu_frame:.2f} CPU s), {refs.keypoint_counts().mean():.0f} lifted keypoints/frame")  # fmt: skip
     rows = []
     for shift, angle in args.levels:
         for retrieval in args.retrieval.split(","):

@@ -17,7 +17,7 @@ __all__ = ["FEATURES", "REASONS", "RETRIEVALS", "RefineConfig", "RefineResult"]
 #: Local features a reference set can be built with (:mod:`hgloc.refine.features`).
 FEATURES = ("sift", "disk")
 #: How references are chosen (:mod:`hgloc.refine.retrieval`).
-RETRIEVALS = ("frustum", "distance")
+RETRIEVALS = ("distance", "frustum")
 #: Every :attr:`RefineResult.reason`; only ``"accepted"`` keeps the refined pose.
 REASONS = ("accepted", "no reference", "too few matches", "too few inliers", "moved too far")
 
@@ -30,9 +30,12 @@ class RefineConfig:
 
     Attributes:
         references: K, the training frames matched against each query.
-        retrieval: ``"frustum"`` (the share of a frame's lifted points the coarse query
-            camera sees, :func:`hgloc.refine.retrieval.frustum_scores`) or ``"distance"``
-            (camera centre distance plus viewing angle).
+        retrieval: how the candidates (frames with lifted points in the coarse view) are
+            ranked: ``"distance"`` (camera centre distance plus viewing angle,
+            :func:`hgloc.refine.retrieval.distance_scores`; the default: more inliers than
+            ``"frustum"`` on the synthetic room, the same on genuine frames) or ``"frustum"``
+            (the share of a frame's lifted points the coarse camera sees,
+            :func:`hgloc.refine.retrieval.frustum_scores`).
         ratio: Lowe's ratio of the mutual-nearest-neighbour matcher (smaller is stricter).
         min_inliers: fewest PnP inliers for a refined pose to be kept.
         max_move_m: largest translation from the coarse pose a kept pose may have, metres.
@@ -42,7 +45,7 @@ class RefineConfig:
     """
 
     references: int = 3
-    retrieval: str = "frustum"
+    retrieval: str = "distance"
     ratio: float = 0.9
     min_inliers: int = 30
     max_move_m: float = 1.0

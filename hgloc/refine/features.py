@@ -30,7 +30,7 @@ from hgloc.errors import DataError
 from hgloc.refine.config import FEATURES
 from hgloc.shapes import check_shape
 
-__all__ = ["FeatureExtractor", "Features", "hub_weight_paths"]
+__all__ = ["SIFT_BACKEND", "FeatureExtractor", "Features", "hub_weight_paths"]
 
 #: ``{kind: (file name in <torch hub>/checkpoints, where kornia downloads it from)}``.
 _HUB_FILES = {

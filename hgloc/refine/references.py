@@ -47,6 +47,9 @@ class ReferenceSet:
         seq, frame: ``(R,)`` int64 frame numbers; scene: the scene name (or None).
         samples: ``(R, SAMPLES, 3)`` float64 world points, ``sample_valid`` ``(R, SAMPLES)`` bool,
             ``sample_depth`` ``(R, SAMPLES)`` float64 their ``z`` in the frame's colour camera.
+        cache_path: the feature cache read or written (:meth:`open`; None otherwise).
+        built: whether the features were computed when this set was made (not read from a cache).
+        pose_source: the pose set of the labels (:meth:`open`; None otherwise).
     """
 
     def __init__(self, arrays: dict, q, t, K, image_size, extractor: FeatureExtractor,
@@ -70,9 +73,14 @@ class ReferenceSet:
                 f"{len(self.seq)} frames of features, {len(self.world_from_label)} poses"
             )
         self.samples, self.sample_valid = self._samples()
+        self.cache_path, self.built, self.pose_source = None, True, None  # open() sets them
 
     def __len__(self) -> int:
         return len(self.world_from_label)
+
+    def keypoint_counts(self) -> np.ndarray:
+        """Return ``(R,)`` int64: each frame's keypoints that have a 3D point."""
+        return np.diff(self._arrays["offsets"])
 
     def _samples(self) -> tuple[torch.Tensor, torch.Tensor]:
         R, off = len(self), self._arrays["offsets"]

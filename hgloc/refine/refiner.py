@@ -4,8 +4,8 @@
 method's) in the labels' convention and gives a :class:`~hgloc.refine.config.RefineResult`:
 
 1. the coarse colour camera ``world_from_color = world_from_label @ label_from_color``;
-2. the ``references`` training frames that best see what it sees
-   (:mod:`hgloc.refine.retrieval`; none: ``"no reference"``);
+2. the ``references`` training frames nearest to it among those with lifted points in its
+   view (:meth:`Refiner.retrieve`, :mod:`hgloc.refine.retrieval`; none: ``"no reference"``);
 3. the query's features (:class:`~hgloc.refine.features.FeatureExtractor`) matched to each
    reference's, whose keypoints carry world points (:mod:`hgloc.refine.lifting`); fewer
    than ``min_inliers`` correspondences: ``"too few matches"``;
@@ -48,14 +48,22 @@ class Refiner:
         self.references, self.config = references, config or RefineConfig()
 
     def retrieve(self, world_from_color: torch.Tensor) -> list[int]:
-        """Return the indices of the references for a coarse ``(4, 4)`` colour camera, best first."""
+        """Return the indices of the references for a coarse ``(4, 4)`` colour camera, best first.
+
+        Only frames with some of their lifted points in the coarse camera's view are
+        candidates (a positive :func:`~hgloc.refine.retrieval.frustum_scores`); they are
+        ranked by :func:`~hgloc.refine.retrieval.distance_scores` (``retrieval="distance"``)
+        or by the frustum score itself, ties broken by distance (``"frustum"``).
+        """
         refs, cfg = self.references, self.config
         near = distance_scores(world_from_color, refs.world_from_color)
-        if cfg.retrieval == "distance":
-            return nearest_frames(near, cfg.references)
         seen = frustum_scores(
-            world_from_color, refs.samples, refs.sample_valid, refs.K, refs.image_size
-        )
+            world_from_color, refs.samples, refs.sample_valid, refs.K, refs.image_size,
+            refs.sample_depth,
+        )  # fmt: skip
+        if cfg.retrieval == "distance":
+            candidates = torch.nonzero(seen > 0).flatten()
+            return [int(candidates[i]) for i in nearest_frames(near[candidates], cfg.references)]
         return nearest_frames(seen, cfg.references, tiebreak=near, minimum=0.0)
 
     def _check(self, image: torch.Tensor) -> None:

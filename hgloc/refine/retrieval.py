@@ -11,6 +11,9 @@ Two scores, both from the coarse pose only (no image):
   :data:`METRES_PER_RADIAN` times the angle between the optical axes, negated (higher is
   nearer).
 
+:meth:`hgloc.refine.refiner.Refiner.retrieve` takes as candidates the frames with a positive
+frustum score (some of their points in the coarse view) and ranks them by either.
+
 Cameras are ``world_from_color`` ``(4, 4)`` matrices (the colour camera, OpenCV axes), in the
 labels' world frame.
 """

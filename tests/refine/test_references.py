@@ -49,7 +49,7 @@ def test_the_training_split_only_with_its_poses_and_camera(depth_refs, depth_sce
         120,
         160,
     )
-    assert int(depth_refs._arrays["offsets"][-1]) > 20 * 20  # keypoints with depth
+    assert (depth_refs.keypoint_counts() > 20).all()  # keypoints with depth, in every frame
 
 
 def test_the_cache_is_reused_then_rebuilt_when_stale(scene_copy, depth_refs, monkeypatch):
