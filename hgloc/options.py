@@ -148,9 +148,13 @@ def _is_number(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
-def at_least(low: int, what: str | None = None) -> Check:
-    """An integer ``>= low`` (a bool is not one); ``what`` replaces "at least <low>"."""
-    return Check(lambda v: _is_int(v) and v >= low, what or f"at least {low}")
+def at_least(low: float, what: str | None = None, *, integer: bool = True) -> Check:
+    """An integer (``integer=False``: any number) ``>= low``; a bool is neither, NaN fails.
+
+    ``what`` replaces the words "at least <low>" of the message.
+    """
+    kind = _is_int if integer else _is_number
+    return Check(lambda v: kind(v) and v >= low, what or f"at least {low}")
 
 
 def positive(what: str = "a positive number") -> Check:
