@@ -32,45 +32,38 @@ from pathlib import Path
 import torch
 
 from benchmarks import write_json_report
+from hgloc.experiments.jobs import train_jobs
+from hgloc.experiments.recipe import RecipeConfig, recipe_run, resolve_data
+from hgloc.experiments.runs import evaluate_one, train_one
+from hgloc.experiments.slurm_task import RunTask
+from hgloc.experiments.variants import Variant
 
 
 def _scene(root: Path):
     """Render and prepare the ``--smoke`` scene; return the recipe config and data folder."""
-    from hgloc.experiments.recipe import RecipeConfig, resolve_data
-
     config = RecipeConfig(out=root, smoke=True, device="cpu", progress="off")
     data, _ = resolve_data(config)
     return config, data
 
 
 def _run(config, data, folder: Path, epochs: int):
-    from hgloc.experiments.recipe import recipe_run
-    from hgloc.experiments.variants import Variant
-
     shutil.rmtree(folder, ignore_errors=True)
     config = dataclasses.replace(config, epochs=epochs)
     return recipe_run(config, data, "smokeroom", Variant("hourglasssum-pose"), folder)
 
 
 def _direct(run) -> dict:
-    from hgloc.experiments.launch import evaluate_one, train_one
-
     train_one(run)
     return evaluate_one(run)
 
 
 def _child(run) -> dict:
-    from hgloc.experiments.jobs import train_jobs
-    from hgloc.experiments.launch import evaluate_one
-
     train_jobs([run], 1)
     return evaluate_one(run)
 
 
 def _submitit(run, folder: Path) -> dict:
     import submitit
-
-    from hgloc.experiments.slurm_task import RunTask
 
     executor = submitit.LocalExecutor(folder=folder)
     executor.update_parameters(timeout_min=30)

@@ -15,8 +15,8 @@ import json
 from dataclasses import dataclass
 
 from hgloc.experiments.grid import GRID_BETAS, SMOKE_GRID_BETAS, grid_variants, train_grid
-from hgloc.experiments.launch import RunsPending
 from hgloc.experiments.recipe import RecipeConfig, resolve_data, run_recipe, run_runs
+from hgloc.experiments.runs import RunsPending
 from hgloc.experiments.variants import Variant
 from hgloc.metrics import format_result
 from hgloc.options import option

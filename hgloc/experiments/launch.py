@@ -1,7 +1,6 @@
 """Launchers: where a recipe's trainings run. One abstraction for every recipe and the grid.
 
-A :class:`Run` is a :class:`~hgloc.training.config.TrainConfig` plus its evaluation (of its
-``final.pt`` on the scene's test split, into ``RUN/eval``). :func:`launch` takes the runs
+A :class:`~hgloc.experiments.runs.Run` is a training plus its evaluation. :func:`launch` takes the runs
 that are not finished and returns what they give (the summary of each evaluated run, ``{}``
 for a training-only run), by one of three launchers (``--launcher``):
 
@@ -9,7 +8,8 @@ for a training-only run), by one of three launchers (``--launcher``):
 - ``local``: as child processes, ``--jobs N`` at once, one GPU each
   (:mod:`hgloc.experiments.jobs`; ``--jobs N`` with N > 1 alone means ``local``);
 - ``slurm``: one Slurm job array through submitit (:mod:`hgloc.experiments.slurm`), whose
-  runs finish later: :exc:`RunsPending` says what was submitted and how to collect it.
+  runs finish later: :exc:`~hgloc.experiments.runs.RunsPending` says what was submitted and
+  how to collect it.
 
 Nothing below ``hgloc.experiments`` knows about Slurm; submitit is imported only by the
 ``slurm`` launcher (``pip install "hgloc[cluster]"``).
@@ -17,28 +17,17 @@ Nothing below ``hgloc.experiments`` knows about Slurm; submitit is imported only
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from hgloc.errors import HglocError, Preempted
-from hgloc.evaluation.evaluate import EvalConfig, evaluate
+from hgloc.experiments.jobs import train_jobs, visible_gpus
+from hgloc.experiments.runs import Run, RunsPending, evaluate_one, train_one
+from hgloc.experiments.slurm import launch_slurm
 from hgloc.options import option
 from hgloc.training.config import TrainConfig
-from hgloc.training.train import train
 
-__all__ = [
-    "LAUNCHERS",
-    "LaunchOptions",
-    "Run",
-    "RunsPending",
-    "evaluate_one",
-    "launch",
-    "launch_train",
-    "launcher_name",
-    "train_one",
-]
+__all__ = ["LAUNCHERS", "LaunchOptions", "launch", "launch_train", "launcher_name"]
 
 #: ``--launcher`` choices.
 LAUNCHERS = ("serial", "local", "slurm")
@@ -103,82 +92,10 @@ class LaunchOptions:
             _key_value(pair)
 
 
-@dataclass(frozen=True)
-class Run:
-    """One training and its evaluation.
-
-    Attributes:
-        name: how messages name it (``<variant>/<scene>[/seed-K]``, its folder under ``runs/``).
-        train: the training (its ``out`` is the run folder).
-        evaluate: evaluate ``final.pt`` on the test split into ``RUN/eval`` after training.
-        eval_device: the evaluation's device.
-    """
-
-    name: str
-    train: TrainConfig
-    evaluate: bool = True
-    eval_device: str = "auto"
-
-    @property
-    def folder(self) -> Path:
-        """The run folder (``train.out``)."""
-        return Path(self.train.out)
-
-    def done(self) -> bool:
-        """Whether nothing is left to do: ``eval/summary.json`` (or ``final.pt``) exists."""
-        return (self.folder / ("eval/summary.json" if self.evaluate else "final.pt")).exists()
-
-    def resumed(self) -> Run:
-        """Return this run continuing from its ``last.pt`` (a requeued task's run)."""
-        if not (self.folder / "last.pt").exists():
-            return self
-        return dataclasses.replace(
-            self, train=dataclasses.replace(self.train, resume=True, overwrite=False)
-        )
-
-
-class RunsPending(HglocError):
-    """Runs were submitted (or are still queued or running): their results come later.
-
-    ``summaries`` are the runs finished so far (``--collect`` reports them); the message
-    says what is pending and how to collect it. ``failed`` is True when a run failed.
-    """
-
-    exit_code = 0
-
-    def __init__(self, message: str, summaries: Sequence[dict] = (), failed: bool = False):
-        super().__init__(message)
-        self.summaries, self.failed = list(summaries), failed
-        if failed:
-            self.exit_code = 1
-
-
 def launcher_name(options) -> str:
     """Return the launcher ``options`` ask for: ``--launcher``; ``--jobs N`` > 1 means local."""
     name = getattr(options, "launcher", "serial")
     return "local" if name == "serial" and getattr(options, "jobs", 1) > 1 else name
-
-
-def train_one(run: Run) -> Path:
-    """Train ``run`` in this process unless its ``final.pt`` exists; return its folder.
-
-    Raises:
-        Preempted: a signal stopped it after ``last.pt``; rerunning the recipe resumes it.
-    """
-    if (run.folder / "final.pt").exists():
-        return run.folder
-    print(f"train {run.name} -> {run.folder}", flush=True)
-    try:
-        return train(run.train)
-    except Preempted as err:
-        raise Preempted(f"{err}\n(or rerun this recipe: it resumes every unfinished run)") from None
-
-
-def evaluate_one(run: Run) -> dict:
-    """Evaluate ``run``'s ``final.pt`` on its scene's test split into ``RUN/eval``; return the summary."""
-    return evaluate(EvalConfig(checkpoint=run.folder / "final.pt", data=Path(run.train.data),
-                               scene=run.train.scene, out=run.folder / "eval",
-                               device=run.eval_device, progress="off"))  # fmt: skip
 
 
 def _serial(runs: Sequence[Run]) -> dict[Path, dict]:
@@ -190,8 +107,6 @@ def _serial(runs: Sequence[Run]) -> dict[Path, dict]:
 
 
 def _local(options, runs: Sequence[Run]) -> dict[Path, dict]:
-    from hgloc.experiments.jobs import train_jobs, visible_gpus
-
     got = {run.folder: {} for run in runs if not run.evaluate}
 
     def evaluate_done(run: Run) -> None:
@@ -227,8 +142,6 @@ def launch(options, runs: Sequence[Run], out: Path, recipe: str) -> dict[Path, d
     """
     name = launcher_name(options)
     if name == "slurm" or getattr(options, "collect", False):
-        from hgloc.experiments.slurm import launch_slurm
-
         return launch_slurm(options, runs, out, recipe)
     if not runs:
         return {}

@@ -27,14 +27,8 @@ from hgloc.data.prepare.schema import list_prepared_scenes
 from hgloc.devices import DEVICES
 from hgloc.errors import HglocError
 from hgloc.experiments.betas import beta_of, check_beta
-from hgloc.experiments.launch import (
-    LaunchOptions,
-    Run,
-    RunsPending,
-    evaluate_one,
-    launch,
-    train_one,
-)
+from hgloc.experiments.launch import LaunchOptions, launch
+from hgloc.experiments.runs import Run, RunsPending, evaluate_one, train_one
 from hgloc.experiments.slurm import check_recipe_folder
 from hgloc.experiments.variants import (
     SMOKE_EPOCHS,

@@ -24,7 +24,8 @@ from pathlib import Path
 
 from hgloc.atomic import atomic_write
 from hgloc.errors import HglocError
-from hgloc.experiments.launch import RunsPending
+from hgloc.experiments.runs import RunsPending
+from hgloc.experiments.slurm_task import RunTask
 
 __all__ = [
     "ACTIVE",
@@ -193,8 +194,6 @@ def _submit(options, todo, folder: Path, record: dict, params: dict) -> list[str
     if missing:
         raise HglocError(f"--launcher slurm: {', '.join(missing)} not found on PATH: submit "
                          "from a Slurm login node (--dry-run prints the script anywhere)")  # fmt: skip
-    from hgloc.experiments.slurm_task import RunTask
-
     folder.mkdir(parents=True, exist_ok=True)
     before = set(folder.iterdir())
     executor = submitit.SlurmExecutor(folder=folder, max_num_timeout=MAX_TIMEOUTS)

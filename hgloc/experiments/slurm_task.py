@@ -1,8 +1,10 @@
 """One Slurm array task: a run trained and evaluated in the task's process.
 
 This module runs on the compute node, unpickled by submitit (``python -m
-submitit.core._submit``), and imports submitit at once: only the ``slurm`` launcher
-(:mod:`hgloc.experiments.slurm`) imports it.
+submitit.core._submit``); it imports submitit only when a task runs (the launchers import it
+where submitit is not installed). :class:`RunTask` is checkpointable the way submitit
+recognises it: a callable with a ``checkpoint`` method (``submitit.helpers.Checkpointable``'s
+protocol).
 
 The time limit: Slurm sends ``USR2`` ``signal_delay_s`` before it (``--signal``), and
 submitit's handler would checkpoint and requeue at once, at any bytecode of a training
@@ -22,11 +24,9 @@ import signal
 import socket
 import time
 
-import submitit
-
 from hgloc.atomic import atomic_write
 from hgloc.errors import Preempted
-from hgloc.experiments.launch import Run, evaluate_one
+from hgloc.experiments.runs import Run, evaluate_one
 from hgloc.training.command import train_argv
 from hgloc.training.train import train
 
@@ -36,7 +36,7 @@ __all__ = ["TASK_FILE", "RunTask"]
 TASK_FILE = "slurm-task.json"
 
 
-class RunTask(submitit.helpers.Checkpointable):
+class RunTask:
     """The callable submitit pickles for one array task: train ``run``, evaluate it on rank 0.
 
     Args:
@@ -51,6 +51,8 @@ class RunTask(submitit.helpers.Checkpointable):
 
     def __call__(self) -> dict:
         """Train (unless ``final.pt`` exists) and evaluate; return the summary (``{}`` off rank 0)."""
+        import submitit
+
         env = submitit.JobEnvironment()
         run, main = self.run, env.global_rank == 0
         if main:
@@ -93,8 +95,11 @@ class RunTask(submitit.helpers.Checkpointable):
         finally:
             signal.signal(signal.SIGUSR2, requeue)
 
-    def checkpoint(self, *args, **kwargs) -> submitit.helpers.DelayedSubmission:
-        """Return the run resuming from its ``last.pt``, for submitit to requeue."""
+    def checkpoint(self, *args, **kwargs):
+        """Return the run resuming from its ``last.pt`` (a ``DelayedSubmission``), for submitit
+        to requeue."""
+        import submitit
+
         again = RunTask(self.run.resumed(), self.requeue_wait_s)
         again.attempt = self.attempt + 1
         print(f"[{self.run.name}] requeued: attempt {again.attempt} resumes from last.pt",

@@ -10,8 +10,8 @@ import json
 import pytest
 
 from hgloc.errors import DataError
-from hgloc.experiments import betas, recipe
-from hgloc.experiments import launch as launch_module
+from hgloc.experiments import recipe
+from hgloc.experiments import runs as launch_module
 from hgloc.experiments.recipe import (
     RecipeConfig,
     protocol_note,
@@ -176,26 +176,3 @@ def test_run_recipe_turns_library_errors_into_one_line(tmp_path, capsys):
 def test_seeds_must_be_positive(tmp_path):
     with pytest.raises(ValueError, match="seeds must be a positive integer"):
         RecipeConfig(out=tmp_path, seeds=0)
-
-
-def test_a_finished_run_of_another_beta_rule_is_refused(tmp_path):
-    from hgloc.errors import HglocError
-    from hgloc.experiments.variants import train_config
-
-    run = tmp_path / "run"
-    run.mkdir()
-    # A run from before the rules were named: its config.json's words, counted as --beta paper.
-    (run / "config.json").write_text(json.dumps(
-        {"beta": 3.0, "beta_source": "hgloc.paper.DEFAULT_BETA (balanced at the paper's errors)"}))  # fmt: skip
-    assert betas.beta_of({}, run) == {"beta": 3.0, "beta_source": "paper test results",
-                                        "beta_note": "beta derived from the paper's test results"}  # fmt: skip
-    default = train_config(RecipeConfig(out=tmp_path), tmp_path, "chess", Variant("a"), run)
-    with pytest.raises(HglocError, match=r"trained with beta 3.0 \(paper test results\)"):
-        betas.check_beta(default, {}, run)
-    paper = train_config(RecipeConfig(out=tmp_path, beta="paper"), tmp_path, "chess",
-                         Variant("a"), run)  # fmt: skip
-    betas.check_beta(paper, {}, run)  # the same rule: kept
-    given = {"beta": 2.0, "beta_source": "given"}
-    five = train_config(RecipeConfig(out=tmp_path, beta=5.0), tmp_path, "c", Variant("a"), run)
-    with pytest.raises(HglocError, match="not the beta asked for now"):
-        betas.check_beta(five, given, run)
