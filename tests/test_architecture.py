@@ -156,11 +156,11 @@ def test_api_table_names_import_from_their_home():
 def test_every_public_object_has_one_home():
     # A function or class listed in two modules' __all__ is a re-export (an alias of a
     # moved name). The package facades are the exception by design: hgloc.models (what users
-    # build with), hgloc.refine (the refinement library's names) and the lazily
+    # build with), hgloc.refine (the refinement library's names), hgloc.inference (the pose estimator) and the lazily
     # resolved names of hgloc.data and hgloc.synth.
     homes: dict[int, list[str]] = {}
     for name in sorted(_modules()):
-        facades = ("hgloc.models", "hgloc.data", "hgloc.synth", "hgloc.refine")
+        facades = ("hgloc.models", "hgloc.data", "hgloc.synth", "hgloc.refine", "hgloc.inference")
         if name in facades or name.endswith("__main__"):
             continue
         mod = importlib.import_module(name)

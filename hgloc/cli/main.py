@@ -17,6 +17,7 @@ from hgloc.data.prepare.pipeline import prepare
 from hgloc.data.views_preview import ViewsConfig, write_views
 from hgloc.deploy.export import ExportConfig, export
 from hgloc.deploy.localize import LocalizeConfig, run_localize
+from hgloc.deploy.refine import RefineEstimatesConfig, run_refine
 from hgloc.errors import HglocError
 from hgloc.evaluation.evaluate import EvalConfig, evaluate_many
 from hgloc.evaluation.score import ScoreConfig, run_score
@@ -53,6 +54,14 @@ _SCORE = (
     "dataset or a 7-Scenes or 12-Scenes folder (see --truth). See docs/outputs.md."
 )
 
+_REFINE = (
+    "Refine the poses of ESTIMATES (visloc lines 'name qw qx qy qz tx ty tz', world-to-camera, "
+    "in the data's pose set and camera: hgloc eval's estimates.txt or any method's) against "
+    "the training frames of a scene prepared with --depth, and write them in the same format "
+    "(every estimate kept: refined where accepted, as given otherwise), for hgloc score. "
+    "See docs/refinement.md."
+)
+
 
 def _subcommands() -> list[tuple[str, str, str | None, list]]:
     """``(name, help, description, options)``; options: config classes, or (group, class)."""
@@ -72,6 +81,8 @@ def _subcommands() -> list[tuple[str, str, str | None, list]]:
         ("demo", "synth -> prepare -> train -> eval on CPU in a few minutes", None, [DemoConfig]),
         ("score", "score pose estimates of any method against a ground truth (recalls, "
          "medians, missing frames)", _SCORE, [ScoreConfig]),
+        ("refine", "refine any method's pose estimates against a scene's training RGB-D "
+         "(features, depth-lifted points, PnP-RANSAC)", _REFINE, [RefineEstimatesConfig]),
         ("views", "write warped views of a scene prepared with --depth as PNGs with their "
          "poses (what train --novel-views trains on)", None, [ViewsConfig]),
         ("models", "list model presets and encoders with parameter counts", None, []),
@@ -166,6 +177,12 @@ def _cmd_score(a) -> int:
     return 0
 
 
+def _cmd_refine(a) -> int:
+
+    run_refine(from_args(RefineEstimatesConfig, a))
+    return 0
+
+
 def _cmd_views(a) -> int:
 
     for path in write_views(from_args(ViewsConfig, a)):
@@ -199,6 +216,7 @@ COMMANDS = {
     "synth": _cmd_synth,
     "demo": _cmd_demo,
     "score": _cmd_score,
+    "refine": _cmd_refine,
     "views": _cmd_views,
     "models": _cmd_models,
 }

@@ -37,7 +37,7 @@ from pathlib import Path
 import torch
 
 from hgloc.atomic import atomic_write, check_output, ensure_dir
-from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
+from hgloc.checkpoint import load_checkpoint, model_from_checkpoint, trained_pose_source
 from hgloc.data.augment import resize_smaller_side, smaller_side_size
 from hgloc.data.images import read_image
 from hgloc.data.prepare.config import MAX_IMAGE_SIZE
@@ -51,6 +51,13 @@ from hgloc.evaluation.uncertainty import (
     seed_option,
 )
 from hgloc.inference.estimator import Estimate, PoseEstimator
+from hgloc.inference.refinement import (
+    build_refiner,
+    features_option,
+    max_keypoints_option,
+    min_inliers_option,
+    references_option,
+)
 from hgloc.options import check_positive, option
 from hgloc.progress import as_mode, progress, progress_option
 
@@ -157,9 +164,22 @@ class _Batches:
                 continue
             rec["q"] = [round(float(v), 7) for v in est.q[i]]
             rec["t"] = [round(float(v), 6) for v in est.t[i]]
+            if est.refined is not None:
+                rec["refined"] = _refined_record(est, i)
             if est.spread:
                 rec["t_spread_m"] = round(float(est.spread["t_spread_m"][i]), 6)
                 rec["r_spread_deg"] = round(float(est.spread["r_spread_deg"][i]), 6)
+
+
+def _refined_record(est: Estimate, i: int) -> dict:
+    """The ``refined`` block of a record: what refinement did, and the network's pose."""
+    res = est.refined[i]
+    return {
+        "accepted": bool(res.accepted), "reason": res.reason, "inliers": int(res.inliers),
+        "matches": int(res.matches),
+        "q_network": [round(float(v), 7) for v in est.q_network[i]],
+        "t_network": [round(float(v), 6) for v in est.t_network[i]],
+    }  # fmt: skip
 
 
 def _localize(config: LocalizeConfig, images: Iterable) -> Iterator[dict]:
@@ -181,6 +201,10 @@ def _localize(config: LocalizeConfig, images: Iterable) -> Iterator[dict]:
         )
     except HglocError as err:
         raise HglocError(f"{checkpoint}: {err}") from None
+    refine_size = None
+    if config.refine:
+        estimator.refiner = _refiner(config, ckpt)
+        refine_size = estimator.refiner.references.image_size
     batches = _Batches(estimator)
     bar = progress(None, mode=config.progress, desc="localize", unit="image", total=_length(images))
     for image in images:
@@ -199,12 +223,42 @@ def _localize(config: LocalizeConfig, images: Iterable) -> Iterator[dict]:
             if not batches.images:
                 yield from batches.run()
             continue
-        batches.images.append(resize_smaller_side(rgb.to(dev), image_size))
+        resized = resize_smaller_side(rgb.to(dev), image_size)
+        if refine_size is not None and tuple(resized.shape[-2:]) != refine_size:
+            rec["error"] = _size_problem(rgb.shape[-2:], resized.shape[-2:], refine_size)
+            if not batches.images:
+                yield from batches.run()
+            continue
+        batches.images.append(resized)
         rec["pending"] = True
         if len(batches.images) >= config.batch_size:
             yield from batches.run()
     yield from batches.run()
     bar.close()
+
+
+def _refiner(config: LocalizeConfig, ckpt: dict):
+    """The refiner of ``--refine``: the checkpoint's scene (or ``--scene``) of ``--data``."""
+    scene = config.scene or ckpt["scene"]
+    if scene != ckpt["scene"]:
+        raise HglocError(
+            f"--scene {scene}: {config.checkpoint} was trained on {ckpt['scene']!r}; its poses "
+            "are in that scene's frame and can only be refined against it"
+        )
+    return build_refiner(
+        config.data, scene, pose_source=trained_pose_source(ckpt), features=config.features,
+        references=config.references, max_keypoints=config.max_keypoints,
+        min_inliers=config.min_inliers, progress=config.progress,
+    )  # fmt: skip
+
+
+def _size_problem(size, resized, wanted) -> str:
+    """Why an image cannot be refined: its rescaled size is not the references' (W x H)."""
+    return (
+        f"{size[1]}x{size[0]} rescales to {resized[1]}x{resized[0]}, but the reference frames "
+        f"of --refine are {wanted[1]}x{wanted[0]} (the intrinsics are for that size): an image "
+        "of another camera or aspect ratio cannot be refined"
+    )
 
 
 def _length(items) -> int | None:
@@ -240,11 +294,35 @@ class LocalizeConfig:
         "other formats hold the mean pose only)"
     )
     seed: int = seed_option()
+    refine: bool = option(
+        False,
+        help="refine each pose against the training frames' RGB-D of --data (hgloc.refine: "
+        "features matched, lifted with depth, PnP-RANSAC); jsonl records add 'refined'",
+    )
+    data: Path | None = option(
+        None,
+        help="with --refine: the folder 'hgloc prepare --depth' wrote (its training split is the map)",
+    )
+    scene: str | None = option(None, help="with --refine: the scene (default: the checkpoint's)")
+    features: str = features_option()
+    references: int = references_option()
+    max_keypoints: int = max_keypoints_option()
+    min_inliers: int = min_inliers_option()
     progress: str = progress_option()
 
     def __post_init__(self):
         fix = object.__setattr__
         fix(self, "checkpoint", Path(self.checkpoint))
+        if self.data is not None:
+            fix(self, "data", Path(self.data))
+        if self.refine and self.data is None:
+            raise ValueError(
+                "--refine needs --data: the prepared scene whose training frames are the map"
+            )
+        if not self.refine and (self.data is not None or self.scene is not None):
+            raise ValueError("--data and --scene are for --refine only")
+        for key in ("references", "max_keypoints", "min_inliers"):
+            check_positive(key, getattr(self, key))
         images = [self.images] if isinstance(self.images, (str, os.PathLike)) else self.images
         fix(self, "images", tuple(Path(p) for p in images))
         if self.output is not None:
@@ -275,6 +353,11 @@ def _check_names(config: LocalizeConfig) -> None:
         seen.add(name)
 
 
+def _full_records(config: LocalizeConfig) -> bool:
+    """Whether records go out whole (spreads, refinement) rather than as ``image, q, t``."""
+    return bool(config.samples or config.refine) and FORMATS[config.format][0] == "jsonl"
+
+
 def _jsonl_with_spread(f, records: Iterable[dict]) -> int:
     n = 0
     for rec in records:
@@ -303,7 +386,7 @@ class _NothingProduced(Exception):
 def _write_output(config: LocalizeConfig, poses: Iterable[dict], stderr) -> int:
     """Write the poses to ``config.output`` atomically; leave it untouched if there are none."""
     fmt, convention = FORMATS[config.format]
-    spread = bool(config.samples) and fmt == "jsonl"
+    spread = _full_records(config)
     count: list[int] = []
 
     def write(tmp):
@@ -359,6 +442,6 @@ def run_localize(config: LocalizeConfig, *, stdout=None, stderr=None) -> tuple[i
 
     if config.output is not None:
         return _write_output(config, poses(), stderr), failed
-    if config.samples and fmt == "jsonl":
+    if _full_records(config):
         return _jsonl_with_spread(stdout, poses()), failed
     return write_poses(stdout, poses(), convention, fmt), failed

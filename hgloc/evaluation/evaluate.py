@@ -46,6 +46,14 @@ from hgloc.evaluation.uncertainty import (
     uncertainty_summary,
 )
 from hgloc.inference.estimator import Estimate, PoseEstimator
+from hgloc.inference.refinement import (
+    build_refiner,
+    features_option,
+    max_keypoints_option,
+    min_inliers_option,
+    references_option,
+    refinement_summary,
+)
 from hgloc.metrics import pose_errors, summarize
 from hgloc.options import check_positive, names, option
 from hgloc.paper import paper_note, paper_row
@@ -96,6 +104,17 @@ class EvalConfig:
         "--pose-source: original, dslam, sfm), one table column each and summary.json "
         "'truth'; the main result is always the set the model was trained on",
     )
+    refine: bool = option(
+        False,
+        help="also refine every pose against the scene's training frames' RGB-D (prepare "
+        "--depth; hgloc.refine): summary.json, errors.csv and the table give the refined and "
+        "the network's results, estimates.txt the refined poses, estimates_network.txt the "
+        "network's",
+    )
+    features: str = features_option()
+    references: int = references_option()
+    max_keypoints: int = max_keypoints_option()
+    min_inliers: int = min_inliers_option()
     progress: str = progress_option()
 
     def __post_init__(self):
@@ -117,6 +136,8 @@ class EvalConfig:
         if not self.checkpoint:
             raise ValueError("at least one checkpoint is needed")
         check_positive("batch_size", self.batch_size)
+        for key in ("references", "max_keypoints", "min_inliers"):
+            check_positive(key, getattr(self, key))
         check_samples(self.samples)
         if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 0:
             raise ValueError(f"workers must be an integer >= 0, got {self.workers!r}")
@@ -160,7 +181,8 @@ def predict(
     also holds ``t_spread_m (N,)``, ``r_spread_deg (N,)`` and the plain pass's ``q_single``,
     ``t_single``. With a ``refiner`` (:class:`hgloc.refine.Refiner`) the predicted pose is the
     refined one and the dict adds the network's ``q_network``, ``t_network`` and ``refined``
-    (a list: one refiner result per frame, None where the network gave no pose). Every pose
+    (a list: one refiner result per frame, None where the network gave no pose) and
+    ``refine_seconds`` (0-dim, the refinement's wall time). Every pose
     comes from :class:`hgloc.inference.estimator.PoseEstimator`. ``progress``: a
     :data:`hgloc.progress.PROGRESS_MODES` value or a bool. The model is left in eval mode
     (in training mode if it came so).
@@ -184,7 +206,10 @@ def predict(
         model.train()
     if not out:
         raise DataError("no frames to evaluate (empty split)")
-    return {k: (sum(v, []) if k == "refined" else torch.cat(v)) for k, v in out.items()}
+    pred = {k: (sum(v, []) if k == "refined" else torch.cat(v)) for k, v in out.items()}
+    if refiner is not None:
+        pred["refine_seconds"] = torch.tensor(estimator.refine_seconds)
+    return pred
 
 
 def _rows(est: Estimate) -> dict:
@@ -230,7 +255,7 @@ def evaluate(config: EvalConfig) -> dict:
         )
     ((checkpoint, scene, out),) = jobs
     if out is not None:
-        check_outputs(out, config.samples)
+        check_outputs(out, config.samples, refine=config.refine)
     ckpt = load_checkpoint(checkpoint)
     model = model_from_checkpoint(ckpt, checkpoint)
     scene = scene or ckpt["scene"]
@@ -238,14 +263,18 @@ def evaluate(config: EvalConfig) -> dict:
     ds = _test_split(config.data, scene, ckpt, checkpoint)
     if config.truth:
         check_truth(ds, config.truth)
+    refiner = _refiner(config, scene, ds) if config.refine else None
     pred = predict(
         model.to(dev), ds, tuple(ckpt["crop_size"]), ckpt["stats"]["mean"], ckpt["stats"]["std"],
         dev, batch_size=config.batch_size, workers=config.workers, progress=config.progress,
-        samples=config.samples, seed=config.seed,
+        samples=config.samples, seed=config.seed, refiner=refiner,
     )  # fmt: skip
     t_err, r_err = pose_errors(pred["q_pred"], pred["t_pred"], pred["q_true"], pred["t_true"])
     summary = _summary(ckpt, checkpoint, scene, ds.manifest, t_err, r_err, config.samples)
     summary["pose_source"] = ds.pose_source  # the set scored against: the one trained on
+    if refiner is not None:
+        summary["pose_estimate"] += ", refined against the training frames' RGB-D"
+        summary["refinement"] = _refinement(pred, refiner)
     if config.samples:
         summary["uncertainty"] = _uncertainty(pred, t_err, r_err, config.samples, config.seed)
     if config.truth:
@@ -253,6 +282,31 @@ def evaluate(config: EvalConfig) -> dict:
     if out is not None:
         summary["outputs"] = [str(p) for p in _write_outputs(out, summary, pred, t_err, r_err)]
     return summary
+
+
+def _refiner(config: EvalConfig, scene: str, ds: ShardDataset):
+    """The refiner of ``--refine``: the scene's training split in the test split's pose set."""
+    return build_refiner(
+        config.data, scene, pose_source=ds.pose_source, features=config.features,
+        references=config.references, max_keypoints=config.max_keypoints,
+        min_inliers=config.min_inliers, progress=config.progress,
+    )  # fmt: skip
+
+
+def _refinement(pred: dict, refiner) -> dict:
+    """The summary's ``refinement`` block: what was refined, the settings, the network's result."""
+    t_net, r_net = pose_errors(pred["q_network"], pred["t_network"], pred["q_true"], pred["t_true"])
+    refs = refiner.references
+    return {
+        **refinement_summary(pred["refined"], float(pred["refine_seconds"])),
+        "settings": {
+            **dataclasses.asdict(refiner.config),
+            "features": refs.extractor.kind,
+            "max_keypoints": refs.extractor.max_keypoints,
+            "reference_frames": len(refs),
+        },  # fmt: skip
+        "network": summarize(t_net, r_net),
+    }
 
 
 def _test_split(data, scene: str, ckpt: dict, checkpoint) -> ShardDataset:
@@ -316,9 +370,13 @@ def _write_outputs(out: Path, summary: dict, pred: dict, t_err, r_err) -> list[P
     dataset = summary.get("dataset", "7scenes")  # names the frames (12-Scenes: data/...)
     write_predictions(out / "predictions.txt", pred, dataset=dataset)
     write_predictions(out / "estimates.txt", pred, "world_to_cam", warn=False, dataset=dataset)
-    written = [
-        out / name for name in ("summary.json", "errors.csv", "predictions.txt", "estimates.txt")
-    ]
+    names = ["summary.json", "errors.csv", "predictions.txt", "estimates.txt"]
+    if "q_network" in pred:
+        network = {**pred, "q_pred": pred["q_network"], "t_pred": pred["t_network"]}
+        write_predictions(out / "estimates_network.txt", network, "world_to_cam", warn=False,
+                          dataset=dataset)  # fmt: skip
+        names.append("estimates_network.txt")
+    written = [out / name for name in names]
     title = f"{summary['model']} ({summary['scene']})"
     return written + eval_plots(out, title, pred, t_err, r_err, summary.get("uncertainty"))
 

@@ -32,9 +32,11 @@ from hgloc.data.readers.posefile import read_poses, write_poses
 from hgloc.data.readers.sevenscenes.layout import frame_stem, sequence_dirname
 from hgloc.data.readers.twelvescenes import layout as twelvescenes
 from hgloc.errors import HglocError
+from hgloc.metrics import pose_errors
 
 __all__ = [
     "CSV_HEADER",
+    "REFINE_COLUMNS",
     "SPREAD_COLUMNS",
     "WHAT",
     "check_outputs",
@@ -52,6 +54,12 @@ __all__ = [
 CSV_HEADER = ("seq", "frame", "translation_error_m", "rotation_error_deg")
 #: The last columns of ``errors.csv`` with Monte Carlo dropout (``--samples``).
 SPREAD_COLUMNS = ("translation_spread_m", "rotation_spread_deg")
+#: errors.csv's further columns with ``--refine``: the network's errors and pose, and what
+#: refinement did (``accepted`` or why the network's pose was kept; its PnP inliers).
+REFINE_COLUMNS = (
+    "network_translation_error_m", "network_rotation_error_deg", "refinement", "inliers",
+    *(f"q_network_{c}" for c in "wxyz"), *(f"t_network_{c}" for c in "xyz"),
+)  # fmt: skip
 
 
 # -- recognisers: what may be replaced -------------------------------------------------------
@@ -101,14 +109,15 @@ def is_our_pose_list(path) -> bool:
 WHAT = "a file hgloc eval wrote"
 
 
-def output_files(samples: int = 0) -> tuple[str, ...]:
+def output_files(samples: int = 0, refine: bool = False) -> tuple[str, ...]:
     """Return the names of the files :func:`hgloc.evaluation.evaluate.evaluate` writes."""
     files = ("summary.json", "errors.csv", "predictions.txt", "estimates.txt", "cdf.png",
              "hist.png", "trajectory.png", "errors_over_time.png")  # fmt: skip
-    return (*files, "uncertainty.png") if samples else files
+    files = (*files, "uncertainty.png") if samples else files
+    return (*files, "estimates_network.txt") if refine else files
 
 
-def check_outputs(out, samples: int = 0) -> None:
+def check_outputs(out, samples: int = 0, refine: bool = False) -> None:
     """Check, before any work, that evaluating into folder ``out`` replaces only hgloc's files.
 
     A file replaced must be listed unchanged in the folder's record
@@ -120,7 +129,7 @@ def check_outputs(out, samples: int = 0) -> None:
     """
     out = Path(out)
     ensure_dir(out, "--out folder", create=False)
-    check_owned([out / name for name in output_files(samples)], what=WHAT)
+    check_owned([out / name for name in output_files(samples, refine)], what=WHAT)
 
 
 # -- writers ---------------------------------------------------------------------------------
@@ -140,6 +149,7 @@ def write_errors(path: Path, pred: dict, t_err, r_err) -> None:
     an existing file hgloc did not write is refused.
     """
     spread = "t_spread_m" in pred
+    network = _network_columns(pred) if "q_network" in pred else None
 
     def write(tmp):
         with open(tmp, "w", newline="") as f:
@@ -151,6 +161,7 @@ def write_errors(path: Path, pred: dict, t_err, r_err) -> None:
                 + [f"q_true_{c}" for c in "wxyz"]
                 + [f"t_true_{c}" for c in "xyz"]
                 + (list(SPREAD_COLUMNS) if spread else [])
+                + (list(REFINE_COLUMNS) if network else [])
             )
             for i in range(len(t_err)):
                 row = [
@@ -166,9 +177,25 @@ def write_errors(path: Path, pred: dict, t_err, r_err) -> None:
                         f"{float(pred['t_spread_m'][i]):.6f}",
                         f"{float(pred['r_spread_deg'][i]):.6f}",
                     ]
+                if network:
+                    row += network[i]
                 w.writerow(row)
 
     atomic_write(path, write, record=True, what=WHAT)
+
+
+def _network_columns(pred: dict) -> list[list[str]]:
+    """Per frame the :data:`REFINE_COLUMNS` of a refined prediction."""
+    t_net, r_net = pose_errors(pred["q_network"], pred["t_network"], pred["q_true"], pred["t_true"])
+    rows = []
+    for i, res in enumerate(pred["refined"]):
+        rows.append([
+            f"{float(t_net[i]):.6f}", f"{float(r_net[i]):.6f}",
+            "no pose" if res is None else res.reason, "0" if res is None else str(res.inliers),
+            *(f"{float(v):.7f}" for v in pred["q_network"][i]),
+            *(f"{float(v):.7f}" for v in pred["t_network"][i]),
+        ])  # fmt: skip
+    return rows
 
 
 def frame_name(seq: int, frame: int, dataset: str = "7scenes") -> str:

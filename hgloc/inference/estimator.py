@@ -27,6 +27,7 @@ the checkpoint's ``image_size``): a shard's frames as they are, a camera's image
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -135,6 +136,8 @@ class PoseEstimator:
     ):
         self.device = torch.device(device)
         self.samples, self.seed, self.refiner = int(samples), int(seed), refiner
+        #: Wall time spent in :meth:`refine` so far, seconds.
+        self.refine_seconds = 0.0
         self.net = None if model is None else PoseNetwork(model).to(self.device).eval()
         self.crop_size = tuple(int(v) for v in crop_size)
         self.augment = None
@@ -203,17 +206,19 @@ class PoseEstimator:
         """
         if self.refiner is None:
             raise ValueError("this PoseEstimator has no refiner")
+        start = time.perf_counter()
         q, t = coarse.q.clone(), coarse.t.clone()
         results: list[Any] = []
         for i in range(q.shape[0]):
             if not bool(coarse.valid[i]):
                 results.append(None)
                 continue
-            res = self.refiner.refine(images[i], coarse.q[i], coarse.t[i])
+            res = self.refiner.refine(images[i].cpu(), coarse.q[i], coarse.t[i])
             results.append(res)
             if res.accepted:
                 q[i] = canonical_quaternion(torch.as_tensor(res.q).float())
                 t[i] = torch.as_tensor(res.t).float()
+        self.refine_seconds += time.perf_counter() - start
         return replace(coarse, q=q, t=t, q_network=coarse.q, t_network=coarse.t, refined=results)
 
     @staticmethod

@@ -42,6 +42,7 @@ __all__ = [
     "eval_lines",
     "is_our_table",
     "presets_table",
+    "refinement_line",
     "results_table",
     "truth_table",
     "variants_table",
@@ -181,6 +182,13 @@ def eval_lines(summary: dict) -> list[str]:
     ]
     if s.get("beta_note"):
         lines.append(f"  beta {s.get('beta')}: {s['beta_note']}")
+    if s.get("refinement"):
+        r = s["refinement"]
+        net = r["network"]
+        lines.append(
+            f"  {refinement_line(r)}; the network alone: "
+            f"{format_result(net['median_translation_m'], net['median_rotation_deg'], unit=s.get('units', 'm'))}"
+        )
     u = s.get("uncertainty")
     if u:
         curve = u["sparsification"]
@@ -260,3 +268,16 @@ def write_table(path, text: str) -> Path:
         path, lambda p: p.write_text(text, encoding="utf-8"), record=True,
         what="a results table written by hgloc",
     )  # fmt: skip
+
+
+def refinement_line(summary: dict) -> str:
+    """Return the printed line of a refinement summary (:func:`hgloc.inference.refinement.refinement_summary`)."""
+    others = ", ".join(f"{k} {v}" for k, v in summary["reasons"].items() if v and k != "accepted")
+    inl = summary["median_inliers"]
+    cost = summary["seconds_per_query"]
+    return (
+        f"refined: {summary['accepted']}/{summary['queries']} poses accepted"
+        + (f" (kept the network's: {others})" if others else "")
+        + (f", median {inl:.0f} inliers" if inl is not None and inl == inl else "")
+        + (f", {cost:.2f} s/query" if cost is not None else "")
+    )

@@ -1,0 +1,135 @@
+"""The refinement settings eval, localize and refine share, the refiner they build, its summary.
+
+``hgloc eval --refine``, ``hgloc localize --refine --data DIR`` and ``hgloc refine`` take the
+same flags (declared once here): ``--features`` (``sift``: kornia's SIFT, no weights;
+``disk``: DISK + LightGlue, weights from the torch hub cache or given files),
+``--references K`` (training frames matched per query), ``--max-keypoints`` and
+``--min-inliers``. :func:`build_refiner` opens the scene's reference set (the training split
+with its registered depth, :meth:`hgloc.refine.ReferenceSet.open`; features cached beside the
+shards) and returns the :class:`hgloc.refine.Refiner` that
+:class:`hgloc.inference.estimator.PoseEstimator` calls. :func:`refinement_summary` counts what
+happened to every pose (kept, or why not) for ``summary.json`` and the printed line.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from hgloc.options import option
+from hgloc.refine import FEATURES, REASONS, ReferenceSet, RefineConfig, Refiner
+
+__all__ = [
+    "MAX_KEYPOINTS",
+    "build_refiner",
+    "features_option",
+    "max_keypoints_option",
+    "min_inliers_option",
+    "references_option",
+    "refinement_summary",
+]
+
+_DEFAULTS = RefineConfig()
+#: Keypoints per image of a reference set and a query (the measured default, docs/refinement.md).
+MAX_KEYPOINTS = 1000
+
+
+def features_option():
+    """The ``features`` field: the local features refinement matches."""
+    return option(
+        "sift", choices=FEATURES,
+        help="local features of the refinement: sift (kornia's SIFT, no weights to download) or disk "
+        "(kornia's DISK + LightGlue, weights from the torch hub cache)",
+    )  # fmt: skip
+
+
+def references_option():
+    """The ``references`` field: K, the training frames matched against each query."""
+    return option(
+        _DEFAULTS.references, help="training frames matched against each query by the refinement"
+    )
+
+
+def max_keypoints_option():
+    """The ``max_keypoints`` field: keypoints per image, references and queries alike."""
+    return option(
+        MAX_KEYPOINTS, help="keypoints per image in the refinement, references and queries"
+    )
+
+
+def min_inliers_option():
+    """The ``min_inliers`` field: fewest PnP inliers for a refined pose to be kept."""
+    return option(
+        _DEFAULTS.min_inliers,
+        help="fewest PnP inliers for a refined pose to be kept; with fewer the coarse pose stays",
+    )
+
+
+def build_refiner(
+    data, scene: str, *, pose_source: str | None, features: str = "sift",
+    references: int = _DEFAULTS.references, max_keypoints: int = MAX_KEYPOINTS,
+    min_inliers: int = _DEFAULTS.min_inliers, progress="auto",
+) -> Refiner:  # fmt: skip
+    """Return the refiner of ``scene`` of the prepared data ``data``.
+
+    Args:
+        data: the ``hgloc prepare`` output folder.
+        scene: the scene; its training split (with registered depth) is the map.
+        pose_source: the pose set the poses to refine are in (the checkpoint's); None: the
+            manifest's first.
+        features: :data:`hgloc.refine.FEATURES` name.
+        references: K training frames matched per query.
+        max_keypoints: keypoints per image.
+        min_inliers: fewest PnP inliers for a refined pose to be kept.
+        progress: a :data:`hgloc.progress.PROGRESS_MODES` value for a first feature pass.
+
+    Raises:
+        DataError: no such scene or pose set, no depth (``hgloc prepare --depth``), a cache
+            of another scene, missing DISK/LightGlue weights; ValueError: bad settings.
+        HglocError: pycolmap is not installed.
+    """
+    config = RefineConfig(references=int(references), min_inliers=int(min_inliers))
+    if int(max_keypoints) < 8:
+        raise ValueError(f"max_keypoints must be at least 8, got {max_keypoints!r}")
+    refs = ReferenceSet.open(
+        Path(data), scene, features, int(max_keypoints), pose_source=pose_source, progress=progress
+    )
+    return Refiner(refs, config)
+
+
+def refinement_summary(results: Sequence, seconds: float | None = None) -> dict:
+    """Return what refinement did to every pose: counts by reason, inlier statistics, cost.
+
+    Args:
+        results: one :class:`hgloc.refine.RefineResult` per query, ``None`` for a query
+            with no network pose (counted as ``"no pose"``).
+        seconds: the refinement's wall time (for ``seconds_per_query``), or None.
+
+    Returns:
+        ``{"queries", "accepted", "accepted_fraction", "reasons": {reason: count},
+        "median_inliers", "median_matches", "seconds_per_query"}``; the medians over the
+        queries that reached PnP (NaN-free: None when there are none).
+    """
+    reasons = {r: 0 for r in REASONS}
+    reasons["no pose"] = 0
+    inliers, matches = [], []
+    for res in results:
+        if res is None:
+            reasons["no pose"] += 1
+            continue
+        reasons[res.reason] = reasons.get(res.reason, 0) + 1
+        matches.append(res.matches)
+        if res.inliers:
+            inliers.append(res.inliers)
+    n = len(results)
+    return {
+        "queries": n,
+        "accepted": reasons["accepted"],
+        "accepted_fraction": reasons["accepted"] / n if n else 0.0,
+        "reasons": reasons,
+        "median_inliers": float(np.median(inliers)) if inliers else None,
+        "median_matches": float(np.median(matches)) if matches else None,
+        "seconds_per_query": round(seconds / n, 4) if seconds is not None and n else None,
+    }
