@@ -11,7 +11,7 @@ hourglasssum-pose, conv head, ~230M parameters) at batch 40 and 224x224 crops:
 - **checkpoint** write seconds: the resumable ``last.pt`` (weights + Adam state, 2.76 GB for
   the paper's model) and the lean ``final.pt``, written atomically and fsynced by
   ``hgloc.training.train`` itself, plus the device-to-host snapshot a background writer would need;
-- **evaluation** images/s (centre crops, float32, ``hgloc.evaluation.evaluate.predict``) and the fixed
+- **evaluation** images/s (centre crops, float32, ``hgloc.evaluation.predict.predict``) and the fixed
   cost of one ``evaluate`` (model load, files, plots);
 - **setup**: a process start (``import hgloc.training.train``) and the model build,
 
@@ -222,7 +222,8 @@ def checkpoint_seconds(run, folder: Path, repeats: int) -> dict:
 def eval_rates(net, data: Path, scene: str, size: int, device: torch.device, folder: Path) -> dict:
     """Evaluation images/s (``predict``) and the fixed seconds of one ``evaluate`` call."""
     from hgloc.data.shards import ShardDataset
-    from hgloc.evaluation.evaluate import EvalConfig, evaluate, predict
+    from hgloc.evaluation.evaluate import EvalConfig, evaluate
+    from hgloc.evaluation.predict import predict
 
     ds = ShardDataset(data, scene, "train")
     predict(net, ds, (size, size), ds.mean, ds.std, device)  # warm-up

@@ -144,7 +144,7 @@ def write_summary(path: Path, summary: dict) -> None:
 def write_errors(path: Path, pred: dict, t_err, r_err) -> None:
     """Write ``errors.csv``: per frame its errors, predicted and true poses (and spreads).
 
-    ``pred`` is what :func:`hgloc.evaluation.evaluate.predict` returns; the spread columns
+    ``pred`` is what :func:`hgloc.evaluation.predict.predict` returns; the spread columns
     (:data:`SPREAD_COLUMNS`) are written when it holds ``t_spread_m``. Recorded as hgloc's;
     an existing file hgloc did not write is refused.
     """

@@ -66,7 +66,7 @@ def check_truth(ds: ShardDataset, sources) -> None:
 
 
 def truth_summary(ds: ShardDataset, sources, pred: dict) -> dict:
-    """Return the ``truth`` block of predictions ``pred`` (:func:`~hgloc.evaluation.evaluate.predict`
+    """Return the ``truth`` block of predictions ``pred`` (:func:`~hgloc.evaluation.predict.predict`
     over ``ds``) measured against each pose set in ``sources`` of the same test frames.
 
     Raises:

@@ -1,7 +1,7 @@
 """The one pose estimator: images in, camera poses and their diagnostics out.
 
 Every pose hgloc reports comes from here: ``hgloc eval`` (and the validation during
-training, through :func:`hgloc.evaluation.evaluate.predict`), ``hgloc localize``, ``hgloc
+training, through :func:`hgloc.evaluation.predict.predict`), ``hgloc localize``, ``hgloc
 refine``, and the exported model (:class:`hgloc.deploy.model.DeployModel` wraps
 :class:`PoseNetwork`, the network stage, with its preprocessing). pixloc's habit: a new step
 is added once, here, and every entry point has it.

@@ -11,7 +11,7 @@ from torch.utils.data import Subset
 from hgloc.data.shards import ShardDataset
 from hgloc.data.splits import Holdout
 from hgloc.evaluation.baseline import mean_pose
-from hgloc.evaluation.evaluate import predict
+from hgloc.evaluation.predict import predict
 from hgloc.metrics import pose_errors, summarize
 
 __all__ = ["Evaluator", "validation_score"]

@@ -11,7 +11,8 @@ import torch
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
 from hgloc.data.shards import ShardDataset
 from hgloc.evaluation.baseline import mean_pose_baseline
-from hgloc.evaluation.evaluate import EvalConfig, predict
+from hgloc.evaluation.evaluate import EvalConfig
+from hgloc.evaluation.predict import predict
 from hgloc.metrics import pose_errors, summarize
 from hgloc.training.train import train
 from tests import helpers
