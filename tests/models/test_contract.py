@@ -20,7 +20,7 @@ from tests.models.tiny_encoder import TINY
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*encoder initialised randomly")
 
-SIZE = (64, 64)
+SIZE = (32, 32)  # the smallest the four strides allow: stage 4 is 1x1
 #: One concrete member of each encoder family; a new family fails until it is given one.
 FAMILY_SAMPLES = {"timm": "timm:test_resnet"}
 #: Families whose package is an optional extra: skipped where it is not installed.
@@ -84,7 +84,7 @@ def _check_contract(model, tmp_path) -> None:
 @pytest.mark.parametrize("encoder", _encoders())
 def test_every_encoder_keeps_the_contract(encoder, tmp_path):
     model = _model("hourglasssum-pose", encoder, head="spp", spp_levels=(1, 2))
-    stages = model.encoder(torch.zeros(1, 3, *SIZE))
+    stages = model.encoder(torch.zeros(2, 3, *SIZE))
     assert [s.shape[1] for s in stages] == list(model.encoder.out_channels)
     assert [SIZE[0] // s.shape[-1] for s in stages] == [4, 8, 16, 32]
     assert model.config["encoder"] == encoder
