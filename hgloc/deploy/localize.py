@@ -37,7 +37,7 @@ from pathlib import Path
 import torch
 
 from hgloc.atomic import atomic_write, check_output, ensure_dir
-from hgloc.checkpoint import load_checkpoint, model_from_checkpoint, trained_pose_source
+from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
 from hgloc.data.augment import resize_smaller_side, smaller_side_size
 from hgloc.data.images import read_image
 from hgloc.data.prepare.config import MAX_IMAGE_SIZE
@@ -52,11 +52,13 @@ from hgloc.evaluation.uncertainty import (
 )
 from hgloc.inference.estimator import Estimate, PoseEstimator
 from hgloc.inference.refinement import (
-    build_refiner,
+    checkpoint_refiner,
     features_option,
     max_keypoints_option,
     min_inliers_option,
     references_option,
+    refined_record,
+    size_problem,
 )
 from hgloc.options import check_positive, option
 from hgloc.progress import as_mode, progress, progress_option
@@ -165,21 +167,10 @@ class _Batches:
             rec["q"] = [round(float(v), 7) for v in est.q[i]]
             rec["t"] = [round(float(v), 6) for v in est.t[i]]
             if est.refined is not None:
-                rec["refined"] = _refined_record(est, i)
+                rec["refined"] = refined_record(est, i)
             if est.spread:
                 rec["t_spread_m"] = round(float(est.spread["t_spread_m"][i]), 6)
                 rec["r_spread_deg"] = round(float(est.spread["r_spread_deg"][i]), 6)
-
-
-def _refined_record(est: Estimate, i: int) -> dict:
-    """The ``refined`` block of a record: what refinement did, and the network's pose."""
-    res = est.refined[i]
-    return {
-        "accepted": bool(res.accepted), "reason": res.reason, "inliers": int(res.inliers),
-        "matches": int(res.matches),
-        "q_network": [round(float(v), 7) for v in est.q_network[i]],
-        "t_network": [round(float(v), 6) for v in est.t_network[i]],
-    }  # fmt: skip
 
 
 def _localize(config: LocalizeConfig, images: Iterable) -> Iterator[dict]:
@@ -203,7 +194,9 @@ def _localize(config: LocalizeConfig, images: Iterable) -> Iterator[dict]:
         raise HglocError(f"{checkpoint}: {err}") from None
     refine_size = None
     if config.refine:
-        estimator.refiner = _refiner(config, ckpt)
+        estimator.refiner = checkpoint_refiner(
+            ckpt, config.checkpoint, config.data, config.scene, config
+        )
         refine_size = estimator.refiner.references.image_size
     batches = _Batches(estimator)
     bar = progress(None, mode=config.progress, desc="localize", unit="image", total=_length(images))
@@ -225,7 +218,7 @@ def _localize(config: LocalizeConfig, images: Iterable) -> Iterator[dict]:
             continue
         resized = resize_smaller_side(rgb.to(dev), image_size)
         if refine_size is not None and tuple(resized.shape[-2:]) != refine_size:
-            rec["error"] = _size_problem(rgb.shape[-2:], resized.shape[-2:], refine_size)
+            rec["error"] = size_problem(rgb.shape[-2:], resized.shape[-2:], refine_size)
             if not batches.images:
                 yield from batches.run()
             continue
@@ -235,30 +228,6 @@ def _localize(config: LocalizeConfig, images: Iterable) -> Iterator[dict]:
             yield from batches.run()
     yield from batches.run()
     bar.close()
-
-
-def _refiner(config: LocalizeConfig, ckpt: dict):
-    """The refiner of ``--refine``: the checkpoint's scene (or ``--scene``) of ``--data``."""
-    scene = config.scene or ckpt["scene"]
-    if scene != ckpt["scene"]:
-        raise HglocError(
-            f"--scene {scene}: {config.checkpoint} was trained on {ckpt['scene']!r}; its poses "
-            "are in that scene's frame and can only be refined against it"
-        )
-    return build_refiner(
-        config.data, scene, pose_source=trained_pose_source(ckpt), features=config.features,
-        references=config.references, max_keypoints=config.max_keypoints,
-        min_inliers=config.min_inliers, progress=config.progress,
-    )  # fmt: skip
-
-
-def _size_problem(size, resized, wanted) -> str:
-    """Why an image cannot be refined: its rescaled size is not the references' (W x H)."""
-    return (
-        f"{size[1]}x{size[0]} rescales to {resized[1]}x{resized[0]}, but the reference frames "
-        f"of --refine are {wanted[1]}x{wanted[0]} (the intrinsics are for that size): an image "
-        "of another camera or aspect ratio cannot be refined"
-    )
 
 
 def _length(items) -> int | None:

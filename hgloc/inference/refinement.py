@@ -18,17 +18,22 @@ from pathlib import Path
 
 import numpy as np
 
+from hgloc.checkpoint import trained_pose_source
+from hgloc.errors import HglocError
 from hgloc.options import option
 from hgloc.refine import FEATURES, REASONS, ReferenceSet, RefineConfig, Refiner
 
 __all__ = [
     "MAX_KEYPOINTS",
     "build_refiner",
+    "checkpoint_refiner",
     "features_option",
     "max_keypoints_option",
     "min_inliers_option",
     "references_option",
+    "refined_record",
     "refinement_summary",
+    "size_problem",
 ]
 
 _DEFAULTS = RefineConfig()
@@ -133,3 +138,52 @@ def refinement_summary(results: Sequence, seconds: float | None = None) -> dict:
         "median_matches": float(np.median(matches)) if matches else None,
         "seconds_per_query": round(seconds / n, 4) if seconds is not None and n else None,
     }
+
+
+def checkpoint_refiner(ckpt: dict, checkpoint, data, scene: str | None, settings) -> Refiner:
+    """Return the refiner of a checkpoint's poses: its scene (or ``scene``) of ``data``.
+
+    ``settings`` has the refinement fields (``features``, ``references``, ``max_keypoints``,
+    ``min_inliers``, ``progress``: a command's config). The poses are refined in the pose set
+    the checkpoint was trained on (:func:`hgloc.checkpoint.trained_pose_source`).
+
+    Raises:
+        HglocError: ``scene`` is not the checkpoint's (its poses are in that scene's frame).
+        DataError, ValueError: as :func:`build_refiner`.
+    """
+    scene = scene or ckpt["scene"]
+    if scene != ckpt["scene"]:
+        raise HglocError(
+            f"--scene {scene}: {checkpoint} was trained on {ckpt['scene']!r}; its poses are in "
+            "that scene's frame and can only be refined against it"
+        )
+    return build_refiner(
+        data, scene, pose_source=trained_pose_source(ckpt), features=settings.features,
+        references=settings.references, max_keypoints=settings.max_keypoints,
+        min_inliers=settings.min_inliers, progress=settings.progress,
+    )  # fmt: skip
+
+
+def size_problem(size, resized, wanted) -> str:
+    """Why an image cannot be refined: rescaled, it is not the references' size (messages W x H)."""
+    return (
+        f"{size[1]}x{size[0]} rescales to {resized[1]}x{resized[0]}, but the reference frames "
+        f"of --refine are {wanted[1]}x{wanted[0]} (the intrinsics are for that size): an image "
+        "of another camera or aspect ratio cannot be refined"
+    )
+
+
+def refined_record(est, i: int) -> dict:
+    """The ``refined`` block of a localize record: what refinement did, and the network's pose.
+
+    Args:
+        est: an :class:`hgloc.inference.estimator.Estimate` with refinement results.
+        i: the image's index in it.
+    """
+    res = est.refined[i]
+    return {
+        "accepted": bool(res.accepted), "reason": res.reason, "inliers": int(res.inliers),
+        "matches": int(res.matches),
+        "q_network": [round(float(v), 7) for v in est.q_network[i]],
+        "t_network": [round(float(v), 6) for v in est.t_network[i]],
+    }  # fmt: skip
