@@ -53,8 +53,9 @@ def _render(args, raw: Path, demo: DemoConfig) -> None:
 
 def _prepared(raw: Path, out: Path, scene: str, size: int, depth: bool) -> Path:
     if not (out / scene / "manifest.json").exists():
+        camera = {"depth_camera": "synth"} if depth else {}
         prepare(PrepareConfig(root=raw, out=out, scenes=[scene], image_size=size, depth=depth,
-                              depth_camera="synth" if depth else "auto", progress="off"))  # fmt: skip
+                              progress="off", **camera))  # fmt: skip
     return out
 
 

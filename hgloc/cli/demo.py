@@ -19,6 +19,7 @@ from hgloc.data.prepare.pipeline import prepare
 from hgloc.devices import DEVICES
 from hgloc.evaluation.baseline import mean_pose_baseline
 from hgloc.evaluation.evaluate import EvalConfig, evaluate
+from hgloc.evaluation.outputs import check_outputs
 from hgloc.options import option
 from hgloc.progress import progress_option
 from hgloc.reporting.tables import demo_table
@@ -66,6 +67,7 @@ def run_demo(config: DemoConfig = DemoConfig()) -> int:
     c, out, device, progress = config, Path(config.out), config.device, config.progress
     t0 = time.perf_counter()
     raw, data, run, ev = out / "raw", out / "data", out / "run", out / "eval"
+    check_outputs(ev)  # before minutes of training: an eval folder hgloc cannot replace fails now
     if not (raw / c.scene / "TestSplit.txt").exists():
         _step(
             f"rendering {3 * c.frames} synthetic frames in the 7-Scenes layout -> {raw / c.scene}",

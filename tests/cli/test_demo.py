@@ -12,6 +12,7 @@ import pytest
 
 from hgloc.cli import demo
 from hgloc.cli.demo import DemoConfig, run_demo
+from hgloc.errors import HglocError
 from hgloc.options import add_options, from_args
 
 
@@ -90,3 +91,12 @@ def test_run_demo_reuses_a_rendered_scene(tmp_path, stages):
     (tmp_path / "raw" / "synthroom" / "TestSplit.txt").write_text("sequence3\n")
     run_demo(dataclasses.replace(DemoConfig(), out=str(tmp_path), progress="off"))
     assert calls["synth"] == [] and len(calls["prepare"]) == 1
+
+
+def test_an_eval_folder_hgloc_cannot_replace_fails_before_training(tmp_path, stages):
+    calls, _ = stages
+    (tmp_path / "eval").mkdir()
+    (tmp_path / "eval" / "summary.json").write_text("{}\n")  # no record: not hgloc's
+    with pytest.raises(HglocError, match="summary.json"):
+        run_demo(DemoConfig(out=str(tmp_path), progress="off"))
+    assert calls["synth"] == [] and calls["train"] == []
