@@ -9,6 +9,8 @@ import sys
 
 import pytest
 
+from tests.helpers import train_cli
+
 
 def _free_port() -> int:
     import socket
@@ -28,10 +30,8 @@ def test_ddp_two_gloo_processes(tiny_data, tmp_path):
     run = tmp_path / "ddp"
     cmd = [
         sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", str(_free_port()),
-        "-m", "hgloc", "train", "--data", str(data), "--scene", scene, "--out", str(run),
-        "--head", "spp", "--hidden", "128", "--spp-levels", "1,2", "--encoder-weights", "none",
-        "--crop-size", "32", "--epochs", "2", "--batch-size", "8", "--workers", "0", "--device", "cpu",
-        "--loss", "learned", "--no-progress",
+        "-m", "hgloc", *train_cli(data, scene, run, "--hidden", "128", "--epochs", "2",
+                                  "--device", "cpu", "--loss", "learned"),
     ]  # fmt: skip
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)

@@ -13,8 +13,8 @@ from hgloc.data.prepare.pipeline import prepare
 from hgloc.deploy.localize import LocalizeConfig, localize
 from hgloc.evaluation.evaluate import EvalConfig, evaluate
 from hgloc.synth import synth_scene
-from hgloc.training.config import TrainConfig
 from hgloc.training.train import train
+from tests.helpers import tiny_config
 
 _COLMAP = pytest.param(
     "colmap",
@@ -33,13 +33,7 @@ def test_train_eval_localize(layout, tmp_path):
     (manifest,) = prepare(PrepareConfig(root=root, out=tmp_path / "data", workers=0, image_size=32, progress=False, **extra))  # fmt: skip
     m = json.loads(manifest.read_text())
     assert m["dataset"] == layout and m["splits"]["train"]["frames"] == 16
-    config = TrainConfig(
-        data=str(tmp_path / "data"), scene="room", out=str(tmp_path / "run"),
-        model="hourglasssum-pose", model_options={"head": "spp", "hidden": 64, "spp_levels": [1, 2]},
-        encoder_weights=None, crop_size=(32, 32), batch_size=8, epochs=1, workers=0,
-        eval_every=0, progress=False, seed=0,
-    )  # fmt: skip
-    run = train(config)
+    run = train(tiny_config(tmp_path / "data", "room", tmp_path / "run", epochs=1, seed=0))
     summary = evaluate(EvalConfig(checkpoint=run / "final.pt", data=tmp_path / "data", scene="room", out=tmp_path / "eval", device="cpu", progress=False))  # fmt: skip
     assert math.isfinite(summary["median_translation_m"])
     assert math.isfinite(summary["median_rotation_deg"])
