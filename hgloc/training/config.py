@@ -108,7 +108,9 @@ class TrainConfig:
         "beta", choices=LOSSES, help="fixed-beta loss or learned homoscedastic weighting"
     )
     encoder_weights: str | None = option(
-        "imagenet", help="imagenet (torchvision cache), none (random init), or a state-dict FILE"
+        "imagenet",
+        help="imagenet (torchvision's cache, downloaded if missing; timm:NAME encoders: the "
+        "Hugging Face or torch.hub cache only), none (random init), or a state-dict FILE",
     )
     crop_size: tuple[int, int] = option(
         (CROP_SIZE, CROP_SIZE),
