@@ -7,7 +7,8 @@ epochs on a small synthetic scene on the device (exercising autocast, channels_l
 pinned memory and evaluation there) and reports its images/s, the same with half of every
 batch replaced by novel views warped on the device (``--novel-views 0.5``, the cost of
 ``hgloc.views`` in training) beside ``warp_view``'s own rate (``benchmarks.novel_views``),
-then measures the Table 1
+the cost of ``--refine`` per query (features, matching and PnP run on the CPU) beside one
+network forward on the device, then measures the Table 1
 time budget (``benchmarks.table1_budget``: step, loader, checkpoint and evaluation rates and
 the projected wall time of the whole table; with ``--compile``'s step). Writes everything
 as JSON.
@@ -101,6 +102,52 @@ def _end_to_end(device: str, quick: bool, tmp: Path) -> dict:
     }
 
 
+def _refine_cost(device: str, quick: bool, tmp: Path) -> dict:
+    """Seconds per query of ``--refine`` (features, matching, PnP: on the CPU) beside one
+    network forward of the paper's model on ``device``, on a synthetic RGB-D room."""
+    from hgloc.data.prepare.config import PrepareConfig
+    from hgloc.data.prepare.pipeline import prepare
+    from hgloc.data.shards import ShardDataset
+    from hgloc.inference.estimator import PoseEstimator
+    from hgloc.models import build_model
+    from hgloc.refine import ReferenceSet, Refiner
+    from hgloc.synth import synth_scene
+
+    render, side, frames = ((120, 160), 120, 6) if quick else ((480, 640), 256, 30)
+    synth_scene(tmp / "rraw", scene="room", train_seqs=(1,), test_seqs=(2,), frames=frames,
+                image_size=render, progress=False)  # fmt: skip
+    prepare(PrepareConfig(root=tmp / "rraw", out=tmp / "rdata", image_size=side, depth=True,
+                          depth_camera="synth", workers=0, progress="off"))  # fmt: skip
+    t0 = time.perf_counter()
+    refs = ReferenceSet.open(tmp / "rdata", "room", progress="off")
+    build_s = time.perf_counter() - t0
+    estimator = PoseEstimator(None, refiner=Refiner(refs))
+    test = ShardDataset(tmp / "rdata", "room", "test")
+    q, t = test.poses()
+    images = [test[i]["image"] for i in range(min(len(test), 1 if quick else 10))]
+    t[: len(images), 0] += 0.1  # 10 cm off: what a good APR gives
+    t0 = time.perf_counter()
+    est = estimator.refine(images, PoseEstimator.given(q[: len(images)], t[: len(images)]))
+    per_query = (time.perf_counter() - t0) / len(images)
+    size = 64 if quick else 224
+    net = build_model("hourglasssum-pose", weights=None, input_size=(size, size)).to(device).eval()
+    x = torch.randn(1, 3, size, size, device=device)
+    with torch.no_grad():
+        net(x)
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        for _ in range(5):
+            net(x)
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+    forward = (time.perf_counter() - t0) / 5
+    return {"reference_frames": len(refs), "image_size": list(refs.image_size),
+            "build_s": round(build_s, 2), "refine_s_per_query": round(per_query, 3),
+            "network_forward_s": round(forward, 4), "ratio": round(per_query / forward, 1),
+            "accepted": sum(bool(r.accepted) for r in est.refined), "queries": len(images)}  # fmt: skip
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(
         description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
@@ -138,6 +185,9 @@ def main(argv=None) -> dict:
     report["warp_view"] = novel_views.cost(a.device, batch=4 if a.quick else 40,
                                            size=(64, 85) if a.quick else (256, 341))  # fmt: skip
     print("warp_view:", json.dumps(report["warp_view"]), flush=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        report["refine"] = _refine_cost(a.device, a.quick, Path(tmp))
+    print("refine:", json.dumps(report["refine"]), flush=True)
     # The Table 1 time budget: step, loader, checkpoint and evaluation rates of this machine
     # and the projected wall time of the whole table (docs/performance.md).
     budget = ["--device", a.device, "--ckpt-dir", tempfile.gettempdir()]

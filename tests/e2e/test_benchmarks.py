@@ -20,6 +20,9 @@ def test_gpu_check_dry_run(tmp_path):
     assert saved["end_to_end"]["precision"] == "fp32" and saved["end_to_end"]["eval_frames"] == 6
     assert len(saved["end_to_end"]["novel_views_images_per_s_by_epoch"]) == 2
     assert saved["warp_view"][0]["case"].startswith("warp_view 4x3x64x85 on cpu")
+    refine = saved["refine"]
+    assert refine["queries"] == 1 and refine["reference_frames"] == 6
+    assert refine["refine_s_per_query"] > 0 and refine["network_forward_s"] > 0
     budget = saved["table1_budget"]
     assert budget["note"].startswith("NOTE: measured at batch 8, crop 32")
     before, after = budget["projection"][0], budget["projection"][-1]
