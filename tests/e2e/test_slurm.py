@@ -216,7 +216,7 @@ def test_slurm_bad_input_is_a_named_error_and_submits_nothing(tmp_path, monkeypa
     assert len(_calls({"FAKE_SLURM_DIR": str(tmp_path / "state")}, "sbatch")) == 1  # the refused
 
 
-def test_hgloc_train_launcher_slurm_submits_one_job_and_waits(tmp_path, tiny_data, monkeypatch,
+def test_hgloc_train_launcher_slurm_submits_one_ddp_job_and_waits(tmp_path, tiny_data, monkeypatch,
                                                               capsys):  # fmt: skip
     from hgloc.cli.main import main
     from tests.helpers import train_cli
@@ -232,9 +232,13 @@ def test_hgloc_train_launcher_slurm_submits_one_job_and_waits(tmp_path, tiny_dat
     assert main([*argv, "--dry-run"]) == 0
     text = capsys.readouterr().out
     assert "#SBATCH --partition=gpu" in text and "--array" not in text and not run.exists()
-    assert main([*argv, "--wait"]) == 0
+    # Two tasks of one job: the two ranks of hgloc's DDP (gloo on CPU), rendezvous from Slurm's
+    # environment (SLURM_PROCID, SLURM_NTASKS, SLURM_JOB_NODELIST).
+    assert main([*argv, "--slurm-gpus-per-run", "2", "--wait"]) == 0
     assert f"run: {run}" in capsys.readouterr().out and (run / "final.pt").exists()
+    assert json.loads((run / "config.json").read_text())["world_size"] == 2
     (sbatch,) = _calls(dict(os.environ), "sbatch")
     script = Path(sbatch[-1]).read_text()
     assert "#SBATCH --time=20" in script and "#SBATCH --array" not in script
+    assert "#SBATCH --ntasks-per-node=2" in script and "#SBATCH --gpus-per-node=2" in script
     assert json.loads((run / "slurm" / "jobs.json").read_text())["recipe"] == "train"
