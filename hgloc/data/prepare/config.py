@@ -16,6 +16,7 @@ from hgloc.progress import as_mode, progress_option
 __all__ = [
     "COMPRESSIONS",
     "DEPTH_CAMERAS",
+    "INFO_CAMERA",
     "MAX_IMAGE_SIZE",
     "MAX_WORKERS",
     "ON_ERROR",
@@ -27,7 +28,10 @@ COMPRESSIONS = ("none", "lzf", "gzip")
 #: ``--depth-camera`` values: the Kinect's own depth camera (7-Scenes: registered to the
 #: colour camera), one camera for depth and colour (``hgloc synth``'s scenes), or the
 #: cameras of a 12-Scenes room's ``info.txt``; see :mod:`hgloc.data.prepare.depth`.
-DEPTH_CAMERAS = ("kinect", "synth", "12scenes")
+#: The depth camera whose intrinsics are the scene's own (``SceneSource.intrinsics``, a
+#: 12-Scenes room's ``info.txt``); a format names it as its descriptor's ``depth_camera``.
+INFO_CAMERA = "12scenes"
+DEPTH_CAMERAS = ("kinect", "synth", INFO_CAMERA)
 #: ``--on-error`` values: stop at the first bad frame, or leave it out and list it.
 ON_ERROR = ("fail", "skip")
 #: Largest ``image_size`` (stored smaller side, pixels); the stored longer side may be at

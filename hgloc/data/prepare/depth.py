@@ -46,7 +46,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from hgloc.data.prepare.config import DEPTH_CAMERAS
+from hgloc.data.prepare.config import DEPTH_CAMERAS, INFO_CAMERA
 from hgloc.data.readers.sevenscenes.layout import (
     COLOR_FROM_DEPTH,
     COLOR_INTRINSICS,
@@ -93,7 +93,7 @@ def _source_cameras(camera: str, color_size, info: dict | None = None):
         k = KINECT_INTRINSICS
         color = {"fx": k["fx"] * sx, "fy": k["fy"] * sy, "cx": k["cx"] * sx, "cy": k["cy"] * sy}
         return None, None, color, np.eye(4)
-    if camera == "12scenes":
+    if camera == INFO_CAMERA:
         if info is None:
             raise ValueError("the 12scenes depth camera needs the room's info.txt cameras (info)")
         _check_info_size(info, "color", color_size, ("m_colorWidth", "m_colorHeight"))
@@ -116,7 +116,7 @@ def _check_info_size(info: dict, kind: str, size, keys) -> None:
 
 def _info_key(camera: str, info: dict | None) -> str | None:
     """``info`` as a hashable key of the cache (only the ``12scenes`` camera reads it)."""
-    return json.dumps(info, sort_keys=True) if camera == "12scenes" and info is not None else None
+    return json.dumps(info, sort_keys=True) if camera == INFO_CAMERA and info is not None else None
 
 
 @functools.lru_cache(maxsize=8)
@@ -125,7 +125,7 @@ def _cameras(camera: str, depth_size, color_size, shard_size, info_key: str | No
     info = None if info_key is None else json.loads(info_key)
     k_depth, k_size, k_color, color_from_depth = _source_cameras(camera, color_size, info)
     # The depth camera: its own at the depth map's real size, or the colour camera itself.
-    if camera == "12scenes":
+    if camera == INFO_CAMERA:
         keys = ("m_depthWidth", "m_depthHeight")
         _check_info_size(info, "depth", depth_size, keys)
     if k_depth is None:

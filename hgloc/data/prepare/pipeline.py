@@ -27,6 +27,7 @@ from hgloc.data.images import decode_color
 from hgloc.data.prepare.config import (
     COMPRESSIONS,
     DEPTH_CAMERAS,
+    INFO_CAMERA,
     MAX_IMAGE_SIZE,
     ON_ERROR,
     PrepareConfig,
@@ -43,6 +44,7 @@ from hgloc.data.readers.formats import (
     detect_format,
     open_sources,
 )
+from hgloc.data.readers.registry import find_format
 from hgloc.data.readers.synthmark import is_synthetic
 from hgloc.data.readers.twelvescenes.layout import INFO_FILE, color_from_depth
 from hgloc.errors import DataError
@@ -180,29 +182,30 @@ def _depth_camera(asked: str | None, src: SceneSource) -> str:
     """Return the depth camera of a scene prepared with depth (:mod:`hgloc.data.prepare.depth`).
 
     ``asked`` (``--depth-camera``) wins; without it ``synth`` for a scene ``hgloc synth``
-    wrote (:func:`~hgloc.data.readers.synthmark.is_synthetic`), else ``12scenes`` for a
-    12-Scenes room and ``kinect`` for a 7-Scenes scene.
+    wrote (:func:`~hgloc.data.readers.synthmark.is_synthetic`), else the format's own
+    (its descriptor's ``depth_camera``: ``12scenes`` for a 12-Scenes room), else ``kinect``.
 
     Raises:
         DataError: naming the scene: ``kinect`` for a 12-Scenes room, ``12scenes`` for a
             scene that is not one, or (``12scenes``) a room whose ``info.txt`` extrinsics are
             not the identity (:func:`~hgloc.data.readers.twelvescenes.layout.color_from_depth`).
     """
-    twelve = src.dataset == "12scenes"
-    own = "12scenes" if twelve else "kinect"
+    fmt = find_format(src.dataset)
+    own = fmt.depth_camera if fmt is not None and fmt.depth_camera else "kinect"
     camera = asked or ("synth" if is_synthetic(src.path) else own)
-    if twelve and camera == "kinect":
+    if own == INFO_CAMERA and camera == "kinect":
         raise DataError(
             f"scene {src.name!r}: --depth-camera kinect is 7-Scenes' Kinect calibration, not "
-            f"this 12-Scenes room's (its cameras are in {src.describe(name=INFO_FILE)}): leave "
-            "--depth-camera out or pass --depth-camera 12scenes"
+            f"this {fmt.title} {fmt.unit}'s (its cameras are in "
+            f"{src.describe(name=INFO_FILE)}): leave --depth-camera out or pass --depth-camera "
+            f"{INFO_CAMERA}"
         )
-    if camera == "12scenes":
-        if not twelve:
+    if camera == INFO_CAMERA:
+        if own != INFO_CAMERA:
             raise DataError(
-                f"scene {src.name!r} ({src.path}): --depth-camera 12scenes takes the cameras of "
-                f"a 12-Scenes room's {INFO_FILE}, and this is a {src.dataset} scene: leave "
-                "--depth-camera out or pass kinect or synth"
+                f"scene {src.name!r} ({src.path}): --depth-camera {INFO_CAMERA} takes the "
+                f"cameras of a 12-Scenes room's {INFO_FILE}, and this is a {src.dataset} scene: "
+                "leave --depth-camera out or pass kinect or synth"
             )
         color_from_depth(src.intrinsics, src.describe(name=INFO_FILE))  # refused before work
     return camera

@@ -28,6 +28,7 @@ from hgloc.data.readers.pgt import (
     pgt_frame_name,
     read_pgt,
 )
+from hgloc.data.readers.registry import formats, get_format
 from hgloc.errors import DataError
 
 __all__ = ["PoseSets", "check_pose_sources"]
@@ -51,9 +52,10 @@ def check_pose_sources(sources, pgt: Path | None, fmt: str) -> tuple[str, ...] |
         )
     if len(set(sources)) != len(sources):
         raise ValueError(f"--pose-source names a source twice: {','.join(sources)}")
-    if fmt != "7scenes":
+    if not get_format(fmt).pgt:
+        covered = " and ".join(f.title for f in formats() if f.pgt)
         raise ValueError(
-            f"--pose-source and --pgt are for 7-Scenes only (the pGT files cover its scenes); "
+            f"--pose-source and --pgt are for {covered} only (the pGT files cover its scenes); "
             f"this is --format {fmt}"
         )
     wanted = [s for s in sources if s in PGT_SOURCES]

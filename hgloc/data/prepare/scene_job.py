@@ -23,6 +23,7 @@ import numpy as np
 
 from hgloc.atomic import atomic_write, check_replaceable, remove_stale_temps
 from hgloc.data.augment import smaller_side_size
+from hgloc.data.prepare.config import INFO_CAMERA
 from hgloc.data.prepare.depth import manifest_block
 from hgloc.data.prepare.guard import GuardedFile
 from hgloc.data.prepare.posesets import PoseSets
@@ -127,7 +128,7 @@ class SceneJob:
         key = [SCHEMA_VERSION, _options(opts), size, rows]
         if self.pose_sets is not None:
             key.append(list(self.pose_sets.sources))
-        if opts.depth and opts.depth_camera == "12scenes":  # the depth's cameras: info.txt
+        if opts.depth and opts.depth_camera == INFO_CAMERA:  # the depth's cameras: info.txt
             key.append(self.src.intrinsics)
         return hashlib.sha256(json.dumps(key).encode()).hexdigest()
 
@@ -200,7 +201,7 @@ class SceneJob:
     def _depth_block(self, shard_size) -> dict:
         """The manifest's ``depth`` block: the camera used and its intrinsics at ``shard_size``."""
         camera = self.s.opts.depth_camera or "kinect"
-        info = self.src.intrinsics if camera == "12scenes" else None
+        info = self.src.intrinsics if camera == INFO_CAMERA else None
         return manifest_block(camera, self.source_size, shard_size, info)
 
     def _manifest(self, plan: dict, listing_skipped: list[dict]) -> dict:

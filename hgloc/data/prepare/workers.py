@@ -12,6 +12,7 @@ import torch
 
 from hgloc.data.augment import DEFAULT_IMAGE_SIZE, resize_smaller_side
 from hgloc.data.images import decode_color, decode_depth
+from hgloc.data.prepare.config import INFO_CAMERA
 from hgloc.data.prepare.depth import register_to_shard
 from hgloc.data.prepare.stats import pixel_sums
 from hgloc.data.readers.base import FrameRecord, SceneSource
@@ -64,7 +65,7 @@ def _work(src: SceneSource, rec: FrameRecord, opts: ShardOptions) -> dict:
             kind = "depth"
             raw = decode_depth(src.read_depth(rec), src.describe(rec, "depth"))
             camera = opts.depth_camera or "kinect"
-            info = src.intrinsics if camera == "12scenes" else None  # the room's info.txt
+            info = src.intrinsics if camera == INFO_CAMERA else None  # the room's info.txt
             out["depth"] = register_to_shard(
                 raw, camera, tuple(img.shape[-2:]), hwc.shape[:2], info
             )

@@ -41,6 +41,7 @@ from hgloc.data.readers.access import (
 )
 from hgloc.data.readers.fields import MAX_POSITION_M, parse_numbers
 from hgloc.data.readers.imagelist import ImageListScene, Row, canonical_qt
+from hgloc.data.readers.registry import FormatDescriptor, register_format
 from hgloc.errors import DataError
 
 __all__ = [
@@ -251,3 +252,19 @@ def open_scene(root: str | os.PathLike, name: str) -> CambridgeScene:
         f"scene {name!r} not found in {root} (expected {root / name}/ or {root / name}.zip "
         f"with dataset_train.txt/dataset_test.txt; found: {', '.join(found) or 'no scene'})"
     )
+
+
+register_format(
+    FormatDescriptor(
+        name="cambridge",
+        title="Cambridge Landmarks",
+        what="Cambridge Landmarks scenes (dataset_train.txt/dataset_test.txt)",
+        markers=tuple(SPLIT_FILES.values()),
+        find_scenes=find_scenes,
+        open_scene=open_scene,
+        missing="folders <Scene>/ or archives <Scene>.zip holding dataset_train.txt and "
+        "dataset_test.txt",
+        order=1,
+        synth_zip="zip",
+    )
+)

@@ -27,6 +27,12 @@ from hgloc.data.readers.access import FolderTree, check_scene_name
 from hgloc.data.readers.imagelist import ImageListScene, split_rows
 from hgloc.data.readers.posefile import UNIT_TOLERANCE
 from hgloc.data.readers.poselist import check_scale
+from hgloc.data.readers.registry import (
+    FormatDescriptor,
+    Selection,
+    register_format,
+    single_scene,
+)
 from hgloc.errors import DataError, HglocError
 from hgloc.geometry import invert_pose, matrix_to_pose
 
@@ -297,3 +303,33 @@ def open_model(
     scene.units = "m" if scale is not None else "model units"
     scene.images = images
     return scene
+
+
+def _detect(root: Path) -> list[str]:
+    model = find_model(root)
+    return [] if model is None else [str(model)]
+
+
+def _open_format(desc: FormatDescriptor, sel: Selection, stack: contextlib.ExitStack) -> list:
+    """``prepare --format colmap``: the one scene of ``--root``'s model."""
+    name = single_scene(sel.scenes, desc.name)
+    if sel.root is None:
+        raise DataError(f"--format {desc.name} needs --root (the project or model folder)")
+    split = {"test_list": sel.test_list, "test_glob": sel.test_glob}
+    src = open_model(sel.root, name, images=sel.images, split=split, scale=sel.scale)
+    return [stack.enter_context(src)]
+
+
+register_format(
+    FormatDescriptor(
+        name="colmap",
+        title="COLMAP",
+        what="a COLMAP model (sparse/0 with cameras and images files)",
+        open=_open_format,
+        detect=_detect,
+        order=2,
+        options=frozenset({"images", "test_list", "test_glob", "scale"}),
+        test_split=False,
+        require=require_pycolmap,
+    )
+)

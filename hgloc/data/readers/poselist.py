@@ -11,6 +11,7 @@ translations beyond :data:`~hgloc.data.readers.fields.MAX_POSITION_M` are refuse
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 from pathlib import Path
@@ -18,6 +19,12 @@ from pathlib import Path
 from hgloc.data.readers.access import FolderTree, check_scene_name
 from hgloc.data.readers.imagelist import ImageListScene, split_rows
 from hgloc.data.readers.posefile import read_pose_table
+from hgloc.data.readers.registry import (
+    FormatDescriptor,
+    Selection,
+    register_format,
+    single_scene,
+)
 from hgloc.errors import DataError
 
 __all__ = ["POSES_FILE", "PoseListScene", "check_scale", "open_pose_list"]
@@ -80,3 +87,33 @@ def open_pose_list(
     scene = PoseListScene(poses, name, FolderTree(images, f"scene {name!r}: "), rows)
     scene.images = images
     return scene
+
+
+def _detect(root: Path) -> list[str]:
+    return [str(root / POSES_FILE)] if (root / POSES_FILE).is_file() else []
+
+
+def _open_format(desc: FormatDescriptor, sel: Selection, stack: contextlib.ExitStack) -> list:
+    """``prepare --format poses``: ``--poses`` (default ``ROOT/poses.txt``) and its images."""
+    name = single_scene(sel.scenes, desc.name)
+    if sel.poses is None and sel.root is None:
+        raise DataError(f"--format {desc.name} needs --poses FILE --images DIR (or --root)")
+    poses = sel.poses if sel.poses is not None else Path(sel.root) / POSES_FILE
+    images = sel.images if sel.images is not None else Path(poses).parent / "images"
+    split = {"test_list": sel.test_list, "test_glob": sel.test_glob}
+    src = open_pose_list(poses, images, name, split=split, scale=sel.scale)
+    return [stack.enter_context(src)]
+
+
+register_format(
+    FormatDescriptor(
+        name="poses",
+        title="pose list",
+        what="a pose list (poses.txt beside images/)",
+        open=_open_format,
+        detect=_detect,
+        order=3,
+        options=frozenset({"poses", "images", "test_list", "test_glob", "scale"}),
+        test_split=False,
+    )
+)

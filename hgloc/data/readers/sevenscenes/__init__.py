@@ -22,6 +22,7 @@ import os
 from pathlib import Path
 
 from hgloc.data.readers.access import check_scene_name, find_scene_names
+from hgloc.data.readers.registry import FormatDescriptor, register_format
 from hgloc.data.readers.sevenscenes.folders import FolderScene, is_scene_dir
 from hgloc.data.readers.sevenscenes.layout import SevenScenesSource
 from hgloc.data.readers.sevenscenes.zips import ZipScene, is_scene_zip
@@ -67,3 +68,24 @@ def open_scene(root: str | os.PathLike, name: str) -> SevenScenesSource:
         f"scene {name!r} not found in {root} (expected {root / name}/ or {root / name}.zip "
         f"with TrainSplit.txt/TestSplit.txt; found: {', '.join(found) or 'no scene'})"
     )
+
+
+register_format(
+    FormatDescriptor(
+        name="7scenes",
+        title="7-Scenes",
+        what="7-Scenes scenes (TrainSplit.txt/TestSplit.txt)",
+        markers=("TrainSplit.txt", "TestSplit.txt"),
+        find_scenes=find_scenes,
+        open_scene=open_scene,
+        missing="folders <scene>/ or archives <scene>.zip holding TrainSplit.txt and TestSplit.txt",
+        order=0,
+        options=frozenset({"depth"}),
+        has_depth=True,
+        depth_camera="kinect",
+        pgt=True,
+        paper=True,
+        truth=("original", "dslam"),
+        synth_zip="nested-zip",
+    )
+)

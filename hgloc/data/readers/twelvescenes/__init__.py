@@ -43,6 +43,7 @@ from hgloc.data.readers.access import (
 )
 from hgloc.data.readers.base import Listing, Problems, SceneSource
 from hgloc.data.readers.fields import check_position
+from hgloc.data.readers.registry import FormatDescriptor, register_format
 from hgloc.data.readers.sevenscenes.layout import parse_pose
 from hgloc.data.readers.twelvescenes.layout import (
     DATA_DIR,
@@ -54,6 +55,7 @@ from hgloc.data.readers.twelvescenes.layout import (
     frame_name,
     parse_info,
     parse_split,
+    scene_parts,
 )
 from hgloc.errors import DataError
 from hgloc.geometry import matrix_to_pose
@@ -313,3 +315,42 @@ def open_scene(root: str | os.PathLike, name: str) -> TwelveScenesScene:
     if prefix is None:
         return TwelveScenesScene(path, name, FolderTree(path, label))
     return TwelveScenesScene(path, name, ZipTree(path, prefix, label))
+
+
+def _frame_name(seq: int, frame: int) -> str:
+    """The benchmark's name: ``data/frame-XXXXXX.color.jpg`` (frames numbered over the room)."""
+    return frame_name(int(frame))
+
+
+def _scene_folders(scene: str) -> tuple[str, ...]:
+    """``hgloc synth``'s folders of a room ``<apt>-<room>``: ``(apt, room)``."""
+    parts = scene_parts(scene)
+    if parts is None:
+        raise ValueError(
+            f"the 12scenes layout names a room <apt>-<room> (apt1-kitchen), got scene {scene!r}"
+        )
+    return parts
+
+
+register_format(
+    FormatDescriptor(
+        name="12scenes",
+        title="12-Scenes",
+        what="12-Scenes rooms (<apt>/<room>/split.txt, <apt>.zip)",
+        detect=find_scenes,
+        find_scenes=find_scenes,
+        open_scene=open_scene,
+        unit="room",
+        missing="archives <apt>.zip or folders <apt>/<room>/ holding split.txt and info.txt "
+        "(rooms are named <apt>-<room>)",
+        order=4,
+        options=frozenset({"depth"}),
+        has_depth=True,
+        intrinsics=True,
+        depth_camera="12scenes",
+        truth=("original",),
+        frame_name=_frame_name,
+        synth_zip="zip",
+        scene_folders=_scene_folders,
+    )
+)

@@ -1,0 +1,248 @@
+"""The dataset formats: one :class:`FormatDescriptor` per format, registered by its reader.
+
+Each reader module ends with ``register_format(FormatDescriptor(...))``; everything that
+depends on the format (``prepare --format``'s choices, detection and options, the frame
+names of ``estimates.txt``, ``hgloc score --truth``'s raw folders, ``hgloc synth``'s layouts,
+the paper's rows) asks the descriptor, never compares the format's name. The built-in readers
+are imported (and so registered) by :mod:`hgloc.data.readers.formats`; a plug-in format
+registers from its own module::
+
+    register_format(FormatDescriptor(name="mine", title="My data", what="...", open=open_mine))
+
+This module imports no reader (the readers import it).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hgloc.errors import DataError
+
+__all__ = [
+    "DEFAULT_FORMAT",
+    "OPTIONS",
+    "FormatDescriptor",
+    "FormatNames",
+    "Selection",
+    "format_names",
+    "find_format",
+    "formats",
+    "get_format",
+    "open_collection",
+    "register_format",
+    "single_scene",
+    "unregister_format",
+]
+
+#: The format of a manifest that names none (prepared before ``dataset`` was recorded), and
+#: ``hgloc synth``'s default layout.
+DEFAULT_FORMAT = "7scenes"
+
+#: ``prepare`` input options a format may take (:attr:`FormatDescriptor.options`).
+OPTIONS = ("depth", "poses", "images", "test_list", "test_glob", "scale")
+
+
+@dataclass(frozen=True)
+class Selection:
+    """What picks the scenes of a run besides the format (``prepare``'s input options)."""
+
+    root: Path | None = None
+    scenes: tuple[str, ...] | None = None
+    poses: Path | None = None
+    images: Path | None = None
+    test_list: Path | None = None
+    test_glob: str | None = None
+    scale: float | None = None
+
+
+@dataclass(frozen=True)
+class FormatDescriptor:
+    """Everything hgloc knows of one dataset format.
+
+    Attributes:
+        name: the ``--format`` value and the manifest's ``dataset``.
+        title: the dataset's name in messages (``7-Scenes``).
+        what: what detection looks for, in messages (``7-Scenes scenes (TrainSplit.txt/...)``).
+        open: ``open(descriptor, selection, stack) -> [SceneSource]``: the selected scenes,
+            each entered into the :class:`contextlib.ExitStack` (default
+            :func:`open_collection`, for formats with ``find_scenes``/``open_scene``).
+        markers: files a scene folder or archive ``<scene>.zip`` holds (any one marks it);
+            detection looks for them in ``--root`` and its entries.
+        detect: ``detect(root) -> [what was found]`` for formats not found by ``markers``
+            (an empty list: none).
+        find_scenes: ``find_scenes(root) -> [scene names]``; open_scene:
+            ``open_scene(root, name) -> SceneSource`` (formats holding many scenes).
+        unit: what one scene is called (``scene``, ``room``); missing: what a ``--root``
+            without any was expected to hold.
+        order: where it is listed (``--format`` choices, messages); ties by registration.
+        options: the ``prepare`` options it takes (names of :data:`OPTIONS`).
+        has_depth: its frames have depth maps (``prepare --depth``, synth writes them).
+        test_split: it defines its own test split (else ``--test-list``/``--test-glob``).
+        intrinsics: its scenes carry their cameras (``SceneSource.intrinsics``).
+        depth_camera: ``prepare --depth``'s default camera for it (``kinect``...).
+        pgt: the visual-localization pGT files cover its scenes (``--pose-source dslam|sfm``).
+        paper: the paper's data set (Table 1 rows, ``--beta paper``).
+        truth: the pose sets a raw folder of it gives ``hgloc score --truth`` (empty: none).
+        frame_name: ``frame_name(seq, frame) -> benchmark name``; None: 7-Scenes' names.
+        require: ``require(what)`` checks an optional dependency before any work (raises
+            :class:`~hgloc.errors.HglocError` saying what to install), or None.
+        synth_zip: ``hgloc synth --zipped``'s container (``zip``, ``nested-zip``), or None.
+        scene_folders: ``scene_folders(scene) -> folder parts`` of a synthesized scene
+            (``apt1-kitchen`` -> ``(apt1, kitchen)``); None: ``(scene,)``.
+    """
+
+    name: str
+    title: str
+    what: str
+    open: Callable = field(default=None, repr=False)  # type: ignore[assignment]
+    markers: tuple[str, ...] = ()
+    detect: Callable[[Path], list[str]] | None = field(default=None, repr=False)
+    find_scenes: Callable | None = field(default=None, repr=False)
+    open_scene: Callable | None = field(default=None, repr=False)
+    unit: str = "scene"
+    missing: str = ""
+    order: int = 100
+    options: frozenset[str] = frozenset()
+    has_depth: bool = False
+    test_split: bool = True
+    intrinsics: bool = False
+    depth_camera: str | None = None
+    pgt: bool = False
+    paper: bool = False
+    truth: tuple[str, ...] = ()
+    frame_name: Callable[[int, int], str] | None = field(default=None, repr=False)
+    require: Callable[[str], object] | None = field(default=None, repr=False)
+    synth_zip: str | None = None
+    scene_folders: Callable[[str], tuple[str, ...]] | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if not self.name or not self.name.replace("-", "").replace("_", "").isalnum():
+            raise ValueError(f"format name must be a plain word, got {self.name!r}")
+        unknown = sorted(set(self.options) - set(OPTIONS))
+        if unknown:
+            raise ValueError(
+                f"format {self.name!r}: unknown option(s) {', '.join(unknown)}: expected "
+                f"names of {', '.join(OPTIONS)}"
+            )
+        object.__setattr__(self, "options", frozenset(self.options))
+        if self.open is None:
+            if self.find_scenes is None or self.open_scene is None:
+                raise ValueError(f"format {self.name!r}: give open, or find_scenes and open_scene")
+            object.__setattr__(self, "open", open_collection)
+
+
+_REGISTRY: dict[str, tuple[int, FormatDescriptor]] = {}
+
+
+def register_format(desc: FormatDescriptor, *, replace: bool = False) -> FormatDescriptor:
+    """Register ``desc`` under ``desc.name``; return it.
+
+    Raises:
+        ValueError: the name is taken (pass ``replace=True`` to replace it).
+    """
+    if desc.name in _REGISTRY and not replace:
+        raise ValueError(f"format {desc.name!r} is already registered")
+    index = _REGISTRY[desc.name][0] if desc.name in _REGISTRY else len(_REGISTRY)
+    _REGISTRY[desc.name] = (index, desc)
+    return desc
+
+
+def unregister_format(name: str) -> None:
+    """Remove format ``name`` (a plug-in's, in tests); unknown names are ignored."""
+    _REGISTRY.pop(name, None)
+
+
+def formats() -> list[FormatDescriptor]:
+    """Return every registered format, in listing order (``order``, then registration)."""
+    ranked = sorted(_REGISTRY.values(), key=lambda item: (item[1].order, item[0]))
+    return [desc for _, desc in ranked]
+
+
+def format_names() -> tuple[str, ...]:
+    """Return the registered format names, in listing order (the ``--format`` choices)."""
+    return tuple(desc.name for desc in formats())
+
+
+def get_format(name: str) -> FormatDescriptor:
+    """Return the descriptor of format ``name``.
+
+    Raises:
+        ValueError: an unknown name; the message lists the registered ones.
+    """
+    item = _REGISTRY.get(name)
+    if item is None:
+        raise ValueError(f"unknown format {name!r}: expected one of {', '.join(format_names())}")
+    return item[1]
+
+
+def find_format(name: str | None) -> FormatDescriptor | None:
+    """Return the descriptor of ``name``, or None (a manifest naming an unregistered format)."""
+    item = _REGISTRY.get(name)
+    return None if item is None else item[1]
+
+
+class FormatNames(Sequence):
+    """The registered format names as a live sequence (a format registered later is in it).
+
+    Used where a tuple of names is taken once, at import (``option(choices=...)``); its
+    ``repr`` and equality are those of the tuple.
+    """
+
+    def __getitem__(self, index):
+        return format_names()[index]
+
+    def __len__(self) -> int:
+        return len(_REGISTRY)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(format_names())
+
+    def __contains__(self, name) -> bool:
+        return name in _REGISTRY
+
+    def __eq__(self, other) -> bool:
+        return tuple(self) == (tuple(other) if isinstance(other, Sequence) else other)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return repr(format_names())
+
+
+def _names(found: list[str], scenes, root) -> list[str]:
+    names = list(found) if scenes is None else list(dict.fromkeys(scenes))
+    unknown = [s for s in names if s not in found]
+    if unknown:
+        raise DataError(
+            f"scene(s) {', '.join(unknown)} not found in {root} (found: {', '.join(found)})"
+        )
+    return names
+
+
+def open_collection(desc: FormatDescriptor, sel: Selection, stack: contextlib.ExitStack):
+    """Open the selected scenes of a format holding many (``find_scenes``, ``open_scene``).
+
+    Raises:
+        DataError: no ``--root``, no scene there, or a selected scene that is not there.
+    """
+    if sel.root is None:
+        raise DataError(f"--format {desc.name} needs --root FOLDER")
+    found = desc.find_scenes(sel.root)
+    if not found:
+        raise DataError(f"no {desc.title} {desc.unit} in {sel.root}: expected {desc.missing}")
+    names = _names(found, sel.scenes, sel.root)
+    return [stack.enter_context(desc.open_scene(sel.root, n)) for n in names]
+
+
+def single_scene(scenes, fmt: str) -> str | None:
+    """Return the one scene name of a single-scene format (or None).
+
+    Raises:
+        ValueError: more than one name.
+    """
+    if scenes and len(scenes) > 1:
+        raise ValueError(f"--format {fmt} prepares one scene: give at most one --scenes name")
+    return scenes[0] if scenes else None
