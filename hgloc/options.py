@@ -200,11 +200,14 @@ def _flag(f: dataclasses.Field) -> str:
     return f.metadata.get("flag") or f"--{f.name.replace('_', '-')}"
 
 
-def check_fields(config) -> None:
+def check_fields(config, *, by: str = "flag") -> None:
     """Run every field's ``check`` and ``choices`` of dataclass ``config``, in field order.
 
-    The messages name the command-line flag (``--epochs``), or the field for settings the
-    CLI does not take.
+    Args:
+        config: a dataclass instance whose fields were declared with :func:`option`.
+        by: how the messages name a setting: ``"flag"``, its command-line flag
+            (``--epochs``; the field for settings the CLI does not take), or ``"field"``
+            (``batch_size``, as the Python API calls it).
 
     Raises:
         ValueError: the first failing field, its rule and its value.
@@ -212,12 +215,11 @@ def check_fields(config) -> None:
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)
         check, choices = f.metadata.get("check"), f.metadata.get("choices")
+        name = _flag(f) if by == "flag" else f.name
         if check is not None:
-            check(_flag(f), value)
+            check(name, value)
         if choices is not None and value is not None and value not in choices:
-            raise ValueError(
-                f"{_flag(f)} must be one of {', '.join(map(str, choices))}, got {value!r}"
-            )
+            raise ValueError(f"{name} must be one of {', '.join(map(str, choices))}, got {value!r}")
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):

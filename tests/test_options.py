@@ -246,3 +246,23 @@ def test_help_formatter_prints_each_default_once():
     assert "(default: every prepared scene)" in text and "(default: None)" not in text
     assert "image size (default: 256)" in text
     assert "default: from the poses (default" not in text and text.count("(default") == 2
+
+
+def test_check_fields_can_name_the_field_as_the_python_api_does():
+    with pytest.raises(ValueError, match=r"^epochs must be at least 1, got 0$"):
+        check_fields(Checked(epochs=0), by="field")
+    with pytest.raises(ValueError, match=r"^mode must be one of a, b, got 'c'$"):
+        check_fields(Checked(mode="c"), by="field")
+
+
+@pytest.mark.parametrize(
+    "module, cls, name",
+    [("hgloc.training.config", "TrainConfig", "epochs"),
+     ("hgloc.training.config", "TrainConfig", "workers")],
+)  # fmt: skip
+def test_the_configs_declare_their_checks_with_the_option(module, cls, name):
+    import importlib
+
+    config = getattr(importlib.import_module(module), cls)
+    field = {f.name: f for f in dataclasses.fields(config)}[name]
+    assert isinstance(field.metadata["check"], Check)
