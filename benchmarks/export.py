@@ -59,7 +59,7 @@ def run(
 
 
 def main(argv=None) -> list[dict]:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     p.add_argument("--input", type=parse_size, default=(480, 640), help="camera image HxW")
     p.add_argument("--image-size", type=int, default=256, help="stored smaller side")
     p.add_argument("--crop", type=int, default=224)

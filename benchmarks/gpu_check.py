@@ -150,7 +150,9 @@ def _refine_cost(device: str, quick: bool, tmp: Path) -> dict:
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(
-        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+        allow_abbrev=False,
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--device", default="cuda", help="cuda (the point of it) or cpu (a dry run)")
     p.add_argument(

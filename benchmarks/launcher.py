@@ -12,8 +12,9 @@ is done three ways, each in a fresh run folder, the ways taking turns:
   adds to a run, less the queue.
 
 It prints the seconds of each (the fastest of ``--repeats``), the overhead per task
-(submitit - direct) and the ratio; the target is <= 10 s or <= 1.2x. On the paper's runs
-(hours each) the same seconds are noise.
+(submitit - direct, and submitit - child: a cluster task starts a process either way) and
+the ratios; the target is <= 10 s or <= 1.2x. On the paper's runs (an hour or more each)
+the same seconds are noise.
 
     python -m benchmarks.launcher              # 3 epochs, 2 repeats, on CPU
     python -m benchmarks.launcher --epochs 10 --repeats 3 --json out.json
@@ -67,11 +68,14 @@ def _submitit(run, folder: Path) -> dict:
 
     executor = submitit.LocalExecutor(folder=folder)
     executor.update_parameters(timeout_min=30)
-    return executor.submit(RunTask(run)).result()
+    job = executor.submit(RunTask(run))
+    while not job.paths.result_pickle.exists():  # job.result() polls every second
+        time.sleep(0.05)
+    return job.result()
 
 
 def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     p.add_argument("--epochs", type=int, default=3, help="epochs of the tiny run")
     p.add_argument("--repeats", type=int, default=2, help="runs of each way (the fastest counts)")
     p.add_argument("--json", type=Path, default=None, help="also write the numbers here")
@@ -91,16 +95,22 @@ def main(argv=None) -> dict:
                 assert summary["checkpoint_epoch"] == a.epochs, summary
     finally:
         shutil.rmtree(root, ignore_errors=True)
-    over = best["submitit"] - best["direct"]
+    over, over_child = best["submitit"] - best["direct"], best["submitit"] - best["child"]
     report = {"epochs": a.epochs, "repeats": a.repeats, "threads": torch.get_num_threads(),
-              "seconds": best, "overhead_s": over,
-              "ratio": best["submitit"] / best["direct"], "python": sys.version.split()[0]}  # fmt: skip
+              "seconds": best, "overhead_s": over, "ratio": best["submitit"] / best["direct"],
+              "overhead_vs_child_s": over_child, "ratio_vs_child": best["submitit"] / best["child"],
+              "python": sys.version.split()[0]}  # fmt: skip
     print(f"tiny run ({a.epochs} epochs + evaluation, CPU, {report['threads']} threads), "
           f"fastest of {a.repeats}:")  # fmt: skip
     for name, seconds in best.items():
         print(f"  {name:9s} {seconds:6.2f} s  {seconds / best['direct']:.2f}x direct")
-    print(f"submitit per-task overhead: {over:.2f} s ({report['ratio']:.2f}x); target <= 10 s "
-          f"or <= 1.2x: {'met' if over <= 10 or report['ratio'] <= 1.2 else 'NOT met'}")  # fmt: skip
+    for what, s, r in (
+        ("this process", over, report["ratio"]),
+        ("a fresh hgloc train process", over_child, report["ratio_vs_child"]),
+    ):
+        met = "met" if s <= 10 or r <= 1.2 else "NOT met"
+        print(f"submitit per-task overhead vs {what}: {s:+.2f} s ({r:.2f}x); target <= 10 s "
+              f"or <= 1.2x: {met}")  # fmt: skip
     if a.json:
         write_json_report(a.json, report)
     return report

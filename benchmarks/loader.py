@@ -148,7 +148,7 @@ def run(root: Path, scene: str, out: Path, workers: int, epochs: int) -> list[di
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     p.add_argument(
         "--frames", type=int, default=200, help="synthetic train frames (default: %(default)s)"
     )

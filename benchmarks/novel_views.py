@@ -149,7 +149,7 @@ def cost(device: str, batch: int = 40, size=(256, 341), repeats: int = 3) -> lis
 
 
 def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     p.add_argument("--frames", type=Path, help="a folder of consecutive genuine 7-Scenes frames")
     p.add_argument("--device", default="cpu", help="device of the cost measurement")
     p.add_argument("--json", type=Path, help="write the numbers to this JSON file")

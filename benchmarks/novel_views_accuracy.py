@@ -87,7 +87,7 @@ def _spread(values: list[float]) -> tuple[float, float]:
 
 
 def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     p.add_argument("--scenes", default=",".join(SCENES), help="comma-separated: demo, chess-paths")
     p.add_argument("--paths", type=Path, help="folder of chess_train.txt and chess_test.txt")
     p.add_argument("--every", type=int, default=10, help="chess-paths: every N-th recorded frame")

@@ -115,7 +115,7 @@ def run(root: Path, scene: str, tmp: Path, workers: int, with_zip: bool = True) 
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     p.add_argument(
         "--frames", type=int, default=200, help="synthetic train frames (default: %(default)s)"
     )

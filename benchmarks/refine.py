@@ -211,7 +211,7 @@ def photometric_rows(refs, data, trials: int, gap: int) -> list[dict]:
 
 
 def main(argv=None) -> list[dict]:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     parser.add_argument("--frames", required=True, help="folder of consecutive 7-Scenes frames")
     parser.add_argument(
         "--depth-camera",

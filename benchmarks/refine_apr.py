@@ -79,7 +79,7 @@ def _network(args, data: Path, demo: DemoConfig) -> Path:
 
 
 def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     p.add_argument("--scene", default="chess-paths", choices=("chess-paths", "demo"))
     p.add_argument("--paths", type=Path, help="folder of chess_train.txt and chess_test.txt")
     p.add_argument("--every", type=int, default=10, help="chess-paths: every N-th recorded frame")

@@ -15,7 +15,7 @@ from benchmarks import loader, model, prepare, table1_budget, train_step
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     p.add_argument("--full", action="store_true", help="use each benchmark's default sizes")
     a = p.parse_args(argv)
     quick = not a.full

@@ -442,7 +442,9 @@ def measure(a) -> dict:
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(
-        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+        allow_abbrev=False,
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--device", default="cpu", help="cuda (the point of it) or cpu")
     p.add_argument("--batch", type=int, default=None, help="batch (default: 40 on CUDA, 4 on CPU)")

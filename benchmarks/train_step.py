@@ -99,7 +99,9 @@ def run(
 
 def main(argv=None) -> list[dict]:
     p = argparse.ArgumentParser(
-        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+        allow_abbrev=False,
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--model", default="hourglasssum-pose", help="preset")
     p.add_argument(

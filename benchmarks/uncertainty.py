@@ -53,7 +53,7 @@ def run(
 
 
 def main(argv=None) -> list[dict]:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     p.add_argument("--samples", type=int, default=20)
     p.add_argument("--size", type=int, default=224, help="crop size of the model's input")
     p.add_argument("--batch", type=int, default=4)

@@ -190,3 +190,22 @@ def test_model_settings_are_usage_errors_before_any_file(extra, message, tmp_pat
     assert main(argv) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_every_argument_parser_in_the_repository_refuses_abbreviations():
+    import ast
+
+    from tests.helpers import REPO
+
+    found, lax = 0, []
+    for folder in ("hgloc", "benchmarks", "recipes"):
+        for path in sorted((REPO / folder).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text())):
+                func = getattr(node, "func", None)
+                if isinstance(node, ast.Call) and getattr(func, "attr", None) == "ArgumentParser":
+                    found += 1
+                    off = any(k.arg == "allow_abbrev" and getattr(k.value, "value", None) is False
+                              for k in node.keywords)  # fmt: skip
+                    if not off:
+                        lax.append(f"{path.relative_to(REPO)}:{node.lineno}")
+    assert found >= 3 and not lax, lax
