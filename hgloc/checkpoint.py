@@ -25,6 +25,7 @@ import torch
 
 from hgloc import __version__
 from hgloc.atomic import atomic_write, remove_stale_temps
+from hgloc.data.readers.formats import DEFAULT_FORMAT
 from hgloc.errors import CheckpointError
 from hgloc.models import model_from_config
 from hgloc.paper import IMAGE_SIZE
@@ -89,7 +90,7 @@ def data_description(manifest: Mapping, pose_source: str | None = None) -> dict:
         "units": manifest.get("units", "m"),
         "pose_source": pose_source or "original",
         "intrinsics": manifest.get("intrinsics"),
-        "dataset": manifest.get("dataset", "7scenes"),
+        "dataset": manifest.get("dataset", DEFAULT_FORMAT),
         "data_fingerprint": data_fingerprint(manifest),
     }
 

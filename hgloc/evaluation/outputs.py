@@ -28,9 +28,9 @@ from pathlib import Path
 import torch
 
 from hgloc.atomic import atomic_write, check_owned, ensure_dir, record_outputs
+from hgloc.data.readers.formats import DEFAULT_FORMAT, find_format
 from hgloc.data.readers.posefile import read_poses, write_poses
 from hgloc.data.readers.sevenscenes.layout import frame_stem, sequence_dirname
-from hgloc.data.readers.twelvescenes import layout as twelvescenes
 from hgloc.errors import HglocError
 from hgloc.metrics import pose_errors
 
@@ -198,12 +198,13 @@ def _network_columns(pred: dict) -> list[list[str]]:
     return rows
 
 
-def frame_name(seq: int, frame: int, dataset: str = "7scenes") -> str:
+def frame_name(seq: int, frame: int, dataset: str = DEFAULT_FORMAT) -> str:
     """Return the benchmark's name of a frame: ``seq-XX/frame-XXXXXX.color.png`` (7-Scenes and
-    every dataset but 12-Scenes), ``data/frame-XXXXXX.color.jpg`` for ``dataset="12scenes"``
-    (its frames are numbered over the whole room)."""
-    if dataset == "12scenes":
-        return twelvescenes.frame_name(int(frame))
+    every dataset whose descriptor has no ``frame_name``), ``data/frame-XXXXXX.color.jpg`` for
+    ``dataset="12scenes"`` (its frames are numbered over the whole room)."""
+    fmt = find_format(dataset)
+    if fmt is not None and fmt.frame_name is not None:
+        return fmt.frame_name(int(seq), int(frame))
     return f"{sequence_dirname(int(seq))}/{frame_stem(int(frame))}.color.png"
 
 
@@ -213,7 +214,7 @@ def write_predictions(
     convention: str = "cam_to_world",
     *,
     warn: bool = True,
-    dataset: str = "7scenes",
+    dataset: str = DEFAULT_FORMAT,
 ) -> int:
     """Write the finite predicted poses as a pose list; return the number of poses written.
 

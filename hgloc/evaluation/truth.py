@@ -38,8 +38,8 @@ import numpy as np
 import torch
 
 from hgloc.data.prepare.schema import MANIFEST_NAME, list_prepared_scenes, pose_sources
-from hgloc.data.readers import sevenscenes, twelvescenes
 from hgloc.data.readers.base import Problems
+from hgloc.data.readers.formats import DEFAULT_FORMAT, FormatDescriptor, formats
 from hgloc.data.readers.sevenscenes.layout import COLOR_FROM_DEPTH
 from hgloc.data.shards import ShardDataset
 from hgloc.errors import DataError
@@ -96,7 +96,8 @@ def dataset_truth(path, pose_source: str | None = None) -> dict[str, dict] | Non
 
     Returns:
         None when ``path`` is none of a prepared dataset, a 7-Scenes scene or root, or a
-        12-Scenes room, apartment or root (tried in that order).
+        12-Scenes room, apartment or root (tried in that order: the prepared data, then
+        every format whose descriptor has ``truth`` forms, in listing order).
 
     Raises:
         DataError: naming the file: a pose set the folder does not have, or what the readers
@@ -109,29 +110,28 @@ def dataset_truth(path, pose_source: str | None = None) -> dict[str, dict] | Non
     prepared = list_prepared_scenes(path)
     if prepared:
         return {scene: _prepared_truth(path, scene, pose_source) for scene in prepared}
-    for reader in (sevenscenes, twelvescenes):
-        scenes = reader.find_scenes(path)
+    for fmt in formats():
+        scenes = fmt.find_scenes(path) if fmt.truth and fmt.find_scenes is not None else []
         if scenes:
-            return {scene: _raw_truth(path, reader, scene, pose_source) for scene in scenes}
+            return {scene: _raw_truth(path, fmt, scene, pose_source) for scene in scenes}
     return None
 
 
 def _prepared_truth(root: Path, scene: str, pose_source: str | None) -> dict:
     ds = ShardDataset(root, scene, "test", pose_source=pose_source)
-    dataset = ds.manifest.get("dataset", "7scenes")
+    dataset = ds.manifest.get("dataset", DEFAULT_FORMAT)
     (seq, frame), (q, t) = ds.frame_ids(), ds.poses()
     ds.close()
     names = [frame_name(s, f, dataset) for s, f in zip(seq.tolist(), frame.tolist())]
     return dict(zip(names, zip(q.double().tolist(), t.double().tolist())))
 
 
-def _raw_truth(root: Path, reader, scene: str, pose_source: str | None) -> dict:
-    with reader.open_scene(root, scene) as src:
-        allowed = ("original", "dslam") if src.dataset == "7scenes" else ("original",)
+def _raw_truth(root: Path, fmt: FormatDescriptor, scene: str, pose_source: str | None) -> dict:
+    with fmt.open_scene(root, scene) as src:
+        allowed = fmt.truth  # dslam: the Kinect's RGB camera (7-Scenes' COLOR_FROM_DEPTH)
         if pose_source not in (None, *allowed):
-            kind = "7-Scenes" if src.dataset == "7scenes" else "12-Scenes"
             raise DataError(
-                f"{src.path}: --pose-source {pose_source}: a {kind} folder gives "
+                f"{src.path}: --pose-source {pose_source}: a {fmt.title} folder gives "
                 f"{' and '.join(allowed)} poses; for {pose_source}, pass its pGT files "
                 f"(<scene>_test.txt) or a scene prepared with --pose-source {pose_source}"
             )

@@ -24,6 +24,7 @@ from pathlib import Path
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.data.prepare.schema import list_prepared_scenes
+from hgloc.data.readers.formats import DEFAULT_FORMAT, get_format
 from hgloc.devices import DEVICES
 from hgloc.errors import HglocError
 from hgloc.experiments.betas import beta_of, check_beta
@@ -51,7 +52,7 @@ from hgloc.reporting.plots import bar_plot
 from hgloc.reporting.seeds import seed_groups, spread
 from hgloc.reporting.tables import variants_table
 from hgloc.synth import synth_scene
-from hgloc.synth.writer import LAYOUTS
+from hgloc.synth.writer import LAYOUTS, TEST_LIST
 from hgloc.training.config import parse_beta
 from hgloc.training.precision import PRECISIONS
 
@@ -105,7 +106,7 @@ class RecipeConfig(LaunchOptions):
     )
     smoke: bool = option(False, help="tiny synthetic end-to-end check (well under a minute)")
     smoke_layout: str = option(
-        "7scenes",
+        DEFAULT_FORMAT,
         choices=LAYOUTS,
         help="with --smoke: the dataset layout the synthetic scene is written in and read from",
     )
@@ -214,17 +215,18 @@ def resolve_data(config: RecipeConfig) -> tuple[Path, list[str]]:
 def _smoke_data(config: RecipeConfig) -> Path:
     """Render the ``--smoke`` scene in ``--smoke-layout`` and prepare it; return the data folder."""
     layout = config.smoke_layout
-    suffix = "" if layout == "7scenes" else f"-{layout}"
+    fmt = get_format(layout)
+    suffix = "" if layout == DEFAULT_FORMAT else f"-{layout}"
     raw, data = config.out / f"smoke-raw{suffix}", config.out / f"smoke-data{suffix}"
     if config.collect or config.dry_run:  # nothing trains here: write nothing
         return data
-    markers = {"7scenes": "TestSplit.txt", "cambridge": "dataset_test.txt"}
-    marker = markers.get(layout, "test_images.txt")
+    # the test split's file: the dataset's own (TestSplit.txt...), else synth's test list
+    marker = fmt.markers[-1] if fmt.markers else TEST_LIST
     if not (raw / "smokeroom" / marker).exists():
         synth_scene(raw, scene="smokeroom", train_seqs=(1,), test_seqs=(2,), frames=10,
                     seed=config.seed, image_size=(48, 64), progress="off", layout=layout,
                     overwrite=True)  # fmt: skip
-    listed = layout in ("colmap", "poses")
+    listed = not fmt.test_split  # the split comes from --test-list
     split = {"test_list": raw / "smokeroom" / "test_images.txt"} if listed else {}
     root = raw / "smokeroom" if split else raw
     prepare(PrepareConfig(root=root, out=data, scenes=["smokeroom"], format=layout, workers=0,

@@ -14,8 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hgloc.data.readers.colmap import require_pycolmap
-from hgloc.data.readers.twelvescenes.layout import scene_parts
+from hgloc.data.readers.formats import DEFAULT_FORMAT, get_format
 from hgloc.errors import DataError, HglocError
 from hgloc.options import option, parse_ints
 from hgloc.progress import progress as progress_bar
@@ -44,7 +43,7 @@ class SynthConfig:
     frames: int = option(DEFAULT_FRAMES, help="frames per sequence")
     seed: int = option(0, help="random seed")
     layout: str = option(
-        "7scenes",
+        DEFAULT_FORMAT,
         choices=LAYOUTS,
         help="the dataset layout to write: 7scenes (the demo's), cambridge (dataset_*.txt), "
         "colmap (sparse/0 via pycolmap, images/, test_images.txt), poses (poses.txt, images/, "
@@ -202,19 +201,26 @@ def _recorded(trajectory, test_trajectory, every, convention, changed: bool):
     return paths, room_from_world, room
 
 
+def _folders(scene: str, layout: str) -> tuple[str, ...]:
+    """Return the folders of ``scene`` in ``layout`` (12-Scenes' ``apt1-kitchen``: apt1, kitchen)."""
+    fmt = get_format(layout)
+    return (scene,) if fmt.scene_folders is None else tuple(fmt.scene_folders(scene))
+
+
 def _target(out: Path, scene: str, layout: str, zipped: bool) -> tuple[Path, str]:
-    """Return the path a layout writes to and its container."""
-    if layout == "12scenes":  # a room <apt>-<room>: OUT/<apt>/<room>/ or OUT/<apt>.zip
-        parts = scene_parts(scene)
-        if parts is None:
-            raise ValueError(f"the 12scenes layout names a room <apt>-<room> (apt1-kitchen), "
-                             f"got scene {scene!r}")  # fmt: skip
-        return (out / f"{parts[0]}.zip", "zip") if zipped else (out / parts[0] / parts[1], "folder")
+    """Return the path a layout writes to and its container.
+
+    A scene in several folders (a 12-Scenes room ``<apt>-<room>``) is ``OUT/<apt>/<room>/``,
+    zipped ``OUT/<apt>.zip``; any other ``OUT/<scene>/`` or ``OUT/<scene>.zip``.
+    """
+    fmt, parts = get_format(layout), _folders(scene, layout)
     if not zipped:
-        return out / scene, "folder"
-    if layout not in ("7scenes", "cambridge"):
-        raise ValueError(f"zipped applies to the 7scenes and cambridge layouts, not {layout!r}")
-    return out / f"{scene}.zip", ("nested-zip" if layout == "7scenes" else "zip")
+        return out.joinpath(*parts), "folder"
+    if fmt.synth_zip is None:
+        # the formats of a scene archive <scene>.zip (a 12-Scenes room zips as its <apt>.zip)
+        zips = [n for n in LAYOUTS if get_format(n).synth_zip and not get_format(n).scene_folders]
+        raise ValueError(f"zipped applies to the {' and '.join(zips)} layouts, not {layout!r}")
+    return out / f"{parts[0]}.zip", fmt.synth_zip
 
 
 def synth_scene(
@@ -229,7 +235,7 @@ def synth_scene(
     image_size: tuple[int, int] = (480, 640),
     progress: bool = True,
     overwrite: bool = False,
-    layout: str = "7scenes",
+    layout: str = DEFAULT_FORMAT,
     trajectory=None,
     test_trajectory=None,
     every: int = 1,
@@ -297,15 +303,16 @@ def synth_scene(
     image_size = check_image_size(image_size)
     out = Path(out)
     target, container = _target(out, scene, layout, zipped)
-    if layout == "colmap":
-        require_pycolmap("hgloc synth --layout colmap")
+    if get_format(layout).require is not None:
+        get_format(layout).require(f"hgloc synth --layout {layout}")
     if (target.exists() or target.is_symlink()) and not overwrite:
         raise FileExistsError(f"{target} already exists (pass overwrite=True to replace it)")
     problem = replace_problem(target)
     if problem is not None:  # --overwrite replaces only a scene synth wrote, nothing else
         raise HglocError(f"{problem}; --overwrite replaces only a scene hgloc synth wrote")
     K = intrinsics_matrix(image_size)
-    prefix = f"{scene_parts(scene)[1]}/" if layout == "12scenes" and zipped else ""
+    parts = _folders(scene, layout)  # zipped OUT/<apt>.zip holds <room>/...
+    prefix = "".join(f"{p}/" for p in parts[1:]) if zipped else ""
     splits = {"train": train, "test": test}
     total = sum(len(p.frames) for p in paths.values()) or (len(train) + len(test)) * int(frames)
     # One render thread plus one encoding thread fill two cores; torch's own pool on top of
@@ -318,7 +325,7 @@ def synth_scene(
             progress_bar(total=total, mode=progress, unit="frame", desc=f"synth {scene}") as bar,
         ):
             job = {"frames": int(frames), "seed": seed, "image_size": image_size, "K": K,
-                   "pool": pool, "bar": bar, "depth": layout in ("7scenes", "12scenes"),
+                   "pool": pool, "bar": bar, "depth": get_format(layout).has_depth,
                    "paths": paths, "room_from_world": room_from_world, "room": room}  # fmt: skip
             groups = layout_groups(layout, splits, lambda seq: _sequence_frames(seq, job),
                                    K=K.numpy(), image_size=image_size, prefix=prefix)  # fmt: skip

@@ -28,7 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from hgloc.data.readers import cambridge
-from hgloc.data.readers.colmap import require_pycolmap, write_model
+from hgloc.data.readers.colmap import write_model
+from hgloc.data.readers.formats import format_names, get_format
 from hgloc.data.readers.posefile import write_poses
 from hgloc.data.readers.sevenscenes.layout import (
     SPLIT_FILES,
@@ -59,8 +60,6 @@ __all__ = [
     "ZIP_COMMENT",
 ]
 
-#: ``hgloc synth --layout`` values: the dataset layouts a scene can be written in.
-LAYOUTS = ("7scenes", "cambridge", "colmap", "poses", "12scenes")
 #: In the ``colmap`` and ``poses`` layouts: the test images, one name a line (for
 #: ``prepare --test-list``), the image folder, the pose list and the model folder.
 TEST_LIST = "test_images.txt"
@@ -269,18 +268,13 @@ def layout_groups(
 
 
 def _layout_groups(layout: str, splits, frames, camera: dict) -> list[Group]:
-    if layout == "12scenes":
-        return _twelvescenes(splits, frames, camera["K"], camera["image_size"])
-    if layout == "7scenes":
-        return _sevenscenes(splits, frames)
-    if layout == "cambridge":
-        return _cambridge(splits, frames)
-    if layout == "poses":
-        return _poses(splits, frames)
-    if layout == "colmap":
-        require_pycolmap("hgloc synth --layout colmap")  # before any rendering
-        return _colmap(splits, frames, camera["K"], camera["image_size"])
-    raise ValueError(f"unknown layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
+    write = _WRITERS.get(layout)
+    if write is None:
+        raise ValueError(f"unknown layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
+    fmt = get_format(layout)
+    if fmt.require is not None:
+        fmt.require(f"hgloc synth --layout {layout}")  # before any rendering
+    return write(splits, frames, camera)
 
 
 def group_files(files: Mapping[str, bytes]) -> list[Group]:
@@ -432,3 +426,19 @@ def write_tree(
         else:
             partial.unlink(missing_ok=True)
     return target
+
+
+#: The writer of each dataset format's layout (keyed by its registered name):
+#: ``write(splits, frames, camera) -> groups``.
+_WRITERS: dict[str, Callable[..., list[Group]]] = {
+    "7scenes": lambda splits, frames, camera: _sevenscenes(splits, frames),
+    "cambridge": lambda splits, frames, camera: _cambridge(splits, frames),
+    "colmap": lambda splits, frames, cam: _colmap(splits, frames, cam["K"], cam["image_size"]),
+    "poses": lambda splits, frames, camera: _poses(splits, frames),
+    "12scenes": lambda splits, frames, cam: _twelvescenes(
+        splits, frames, cam["K"], cam["image_size"]
+    ),
+}
+#: ``hgloc synth --layout`` values: the dataset formats a scene can be written in (registry
+#: order).
+LAYOUTS = tuple(name for name in format_names() if name in _WRITERS)

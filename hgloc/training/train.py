@@ -46,6 +46,7 @@ from hgloc.checkpoint import data_description, restore_training_state
 from hgloc.data.augment import TrainAugment
 from hgloc.data.novel_views import NovelViews, check_depth, check_view_motion, smallest_fraction
 from hgloc.data.prepare.stats import default_beta_from_poses
+from hgloc.data.readers.formats import DEFAULT_FORMAT, find_format
 from hgloc.data.shards import ShardDataset
 from hgloc.data.splits import Holdout, holdout, parse_val
 from hgloc.devices import resolve_device
@@ -177,7 +178,8 @@ def _resolve_beta(config: TrainConfig, full_train: ShardDataset) -> tuple[TrainC
         HglocError: ``--beta paper`` on data that is not 7-Scenes.
     """
     rule, manifest = config.beta_rule(), full_train.manifest
-    if rule == PAPER_BETA_SOURCE and manifest.get("dataset", "7scenes") != "7scenes":
+    fmt = find_format(manifest.get("dataset", DEFAULT_FORMAT))
+    if rule == PAPER_BETA_SOURCE and (fmt is None or not fmt.paper):
         raise HglocError(
             f"--beta paper: the paper's values are for 7-Scenes, not {manifest.get('dataset')} data"
         )

@@ -42,9 +42,9 @@ from hgloc.data.readers.formats import (
     Selection,
     check_options,
     detect_format,
+    find_format,
     open_sources,
 )
-from hgloc.data.readers.registry import find_format
 from hgloc.data.readers.synthmark import is_synthetic
 from hgloc.data.readers.twelvescenes.layout import INFO_FILE, color_from_depth
 from hgloc.errors import DataError

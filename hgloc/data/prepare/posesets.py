@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from hgloc.data.readers.base import SPLITS, FrameRecord, Listing, Problems, SceneSource
+from hgloc.data.readers.formats import formats, get_format
 from hgloc.data.readers.pgt import (
     PGT_SOURCES,
     POSE_SOURCES,
@@ -28,7 +29,6 @@ from hgloc.data.readers.pgt import (
     pgt_frame_name,
     read_pgt,
 )
-from hgloc.data.readers.registry import formats, get_format
 from hgloc.errors import DataError
 
 __all__ = ["PoseSets", "check_pose_sources"]

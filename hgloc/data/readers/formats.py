@@ -1,7 +1,8 @@
 """``prepare --format``: which dataset a folder holds, and opening its scenes.
 
 The formats are the descriptors of :mod:`hgloc.data.readers.registry`; importing this
-module imports every built-in reader, which registers its format:
+module imports every built-in reader, which registers its format (import the registry's
+functions from here, and every built-in format is registered):
 
 - ``7scenes``: :mod:`hgloc.data.readers.sevenscenes` (``TrainSplit.txt``/``TestSplit.txt``);
 - ``cambridge``: :mod:`hgloc.data.readers.cambridge` (``dataset_train.txt``/``dataset_test.txt``);
@@ -21,15 +22,30 @@ from pathlib import Path
 from hgloc.data.readers import cambridge, colmap, poselist, sevenscenes, twelvescenes  # noqa: F401
 from hgloc.data.readers.access import check_scene_name, clean_member, zip_prefix
 from hgloc.data.readers.registry import (
+    DEFAULT_FORMAT,
+    FormatDescriptor,
     FormatNames,
     Selection,
+    find_format,
     format_names,
     formats,
     get_format,
 )
 from hgloc.errors import DataError
 
-__all__ = ["FORMATS", "Selection", "check_options", "detect_format", "open_sources"]
+__all__ = [
+    "DEFAULT_FORMAT",
+    "FORMATS",
+    "FormatDescriptor",
+    "Selection",
+    "check_options",
+    "detect_format",
+    "find_format",
+    "format_names",
+    "formats",
+    "get_format",
+    "open_sources",
+]
 
 #: ``--format`` values: every registered format (a live view of the registry).
 FORMATS = FormatNames()
