@@ -5,7 +5,8 @@ training frame in shard order, the keypoints that lifted to a 3D point
 (:func:`hgloc.refine.lifting.lift_keypoints`) and their descriptors and colour-camera points:
 
 - attributes ``format`` (:data:`FORMAT`), ``version``, ``scene``, ``data_fingerprint``
-  (:func:`hgloc.checkpoint.data_fingerprint` of the manifest it was built from),
+  (:func:`hgloc.checkpoint.data_fingerprint` of the manifest's training split it was built
+  from, :func:`hgloc.refine.build.train_fingerprint`),
   ``features``, ``detector`` (the kornia module and backend), ``max_keypoints``, ``edge``;
 - ``offsets (R + 1,) int64``: frame ``i``'s rows are ``offsets[i]:offsets[i + 1]``;
 - ``keypoints (N, 2) float32`` ``(u, v)`` pixels, ``descriptors (N, D) float16``,

@@ -67,16 +67,20 @@ def test_the_cache_is_reused_then_rebuilt_when_stale(scene_copy, depth_refs, mon
     assert not ReferenceSet.open(data, scene, max_keypoints=KEYPOINTS, progress="off").built
 
 
-def test_a_changed_manifest_makes_the_cache_stale(scene_copy, depth_refs, monkeypatch):
+def test_a_changed_training_split_makes_the_cache_stale_a_changed_test_split_does_not(
+    scene_copy, depth_refs, monkeypatch
+):
     data, scene = scene_copy
     calls = _spy_compute(monkeypatch, depth_refs)
     path = data / scene / "manifest.json"
     manifest = json.loads(path.read_text())
-    manifest["splits"]["test"]["shards"][0]["fingerprint"] = "f" * 64
+    manifest["splits"]["test"]["shards"][0]["fingerprint"] = "f" * 64  # test poses rewritten
     path.write_text(json.dumps(manifest))
-    assert ReferenceSet.open(
-        data, scene, max_keypoints=KEYPOINTS, progress="off"
-    ).built and calls == [scene]
+    assert not ReferenceSet.open(data, scene, max_keypoints=KEYPOINTS, progress="off").built
+    manifest["splits"]["train"]["shards"][0]["fingerprint"] = "e" * 64
+    path.write_text(json.dumps(manifest))
+    assert ReferenceSet.open(data, scene, max_keypoints=KEYPOINTS, progress="off").built
+    assert calls == [scene]
 
 
 def test_a_cache_of_another_scene_is_refused(scene_copy, depth_refs):
