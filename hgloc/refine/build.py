@@ -21,7 +21,7 @@ from hgloc.refine.cache import cache_path, read_cache, write_cache
 from hgloc.refine.features import FeatureExtractor
 from hgloc.refine.lifting import lift_keypoints
 
-__all__ = ["frame_arrays", "open_arrays", "pack", "train_fingerprint"]
+__all__ = ["DEPTH_DATASETS", "NEEDS", "frame_arrays", "open_arrays", "pack"]
 
 
 def frame_arrays(extractor: FeatureExtractor, image, depth_m, K, edge: float):
@@ -50,16 +50,32 @@ def pack(frames: list[tuple], seq, frame, D: int) -> dict:
             "seq": np.asarray(seq, np.int64), "frame": np.asarray(frame, np.int64)}  # fmt: skip
 
 
+#: What refinement needs, said whenever a scene has neither.
+NEEDS = (
+    "refinement needs registered depth (7-Scenes, 12-Scenes, synth: prepare --depth) "
+    "or a COLMAP model's points3D"
+)
+#: The datasets whose frames carry depth for ``hgloc prepare --depth`` to register.
+DEPTH_DATASETS = ("7scenes", "12scenes")
+
+
+def _no_depth(where: str, dataset) -> str:
+    """Why a scene without registered depth cannot be refined, by its manifest's ``dataset``."""
+    if dataset in DEPTH_DATASETS or dataset is None:
+        return (f"{where}: no depth registered to the colour camera (refinement lifts the "
+                f"training frames' keypoints with it; {NEEDS}): prepare the scene again with "
+                "`hgloc prepare --depth`")  # fmt: skip
+    return (f"{where}: the scene (dataset {dataset!r}) has no depth and no COLMAP model with "
+            f"3D points; {NEEDS}, so its poses cannot be refined")  # fmt: skip
+
+
 def _training_split(data_root, scene: str, pose_source) -> ShardDataset:
     """The training split with depth, or a DataError saying what is missing."""
     manifest = load_manifest(data_root, scene)
     where = f"{data_root}/{scene}/{MANIFEST_NAME}"
     block = manifest.get("depth")
     if not isinstance(block, dict) or block.get("registered") is not True:
-        raise DataError(
-            f"{where}: no depth registered to the colour camera (refinement lifts the training "
-            "frames' keypoints with it): prepare the scene again with `hgloc prepare --depth`"
-        )
+        raise DataError(_no_depth(where, manifest.get("dataset")))
     if "train" not in manifest.get("splits", {}):
         raise DataError(f"{where}: no train split, so no reference frames to refine against")
     ds = ShardDataset(data_root, scene, "train", pose_source=pose_source, depth=True)

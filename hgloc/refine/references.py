@@ -19,9 +19,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from hgloc.data.prepare.schema import load_manifest
 from hgloc.geometry import pose_to_matrix
 from hgloc.progress import progress
 from hgloc.refine.build import frame_arrays, open_arrays, pack
+from hgloc.refine.colmap_refs import colmap_arrays, is_colmap_scene
 from hgloc.refine.features import FeatureExtractor
 from hgloc.refine.lifting import EDGE_TOLERANCE, to_world
 
@@ -154,12 +156,14 @@ class ReferenceSet:
     def open(cls, data_root, scene: str, features: str = "sift", max_keypoints: int = 1000, *,
              pose_source: str | None = None, weights: dict | None = None,
              edge: float = EDGE_TOLERANCE, rebuild: bool = True, progress="auto") -> ReferenceSet:  # fmt: skip
-        """Open the training split of a prepared scene with depth as a reference set.
+        """Open the training split of a prepared scene with depth (or a COLMAP model) as references.
 
         Features come from the cache beside the shards (:func:`hgloc.refine.cache.cache_path`)
         when it was built from the same data and settings; otherwise they are computed (one
         pass over the training frames) and the cache (re)written atomically. ``cache_path``
-        and ``built`` (whether this call computed the features) are set on the result.
+        and ``built`` (whether this call computed the features) are set on the result. A
+        COLMAP scene without depth takes its 3D points from its model's ``points3D``
+        (:mod:`hgloc.refine.colmap_refs`).
 
         Args:
             data_root: the ``hgloc prepare`` output folder; scene: the scene's name.
@@ -172,15 +176,20 @@ class ReferenceSet:
 
         Raises:
             DataError: no such scene or pose set, no ``train`` split or no frames in it, no
-                registered depth (``hgloc prepare --depth``), a cache file of another scene
+                registered depth (``hgloc prepare --depth``) and no COLMAP model with points3D
+                (:func:`hgloc.refine.colmap_refs.colmap_arrays`), a cache file of another scene
                 or not a cache, a stale cache with ``rebuild=False``.
+            HglocError: a COLMAP scene without pycolmap.
         """
         extractor = FeatureExtractor(features, max_keypoints, weights)
-        ds, arrays, path, built = open_arrays(
-            data_root, scene, extractor, pose_source, edge, rebuild, progress
-        )
+        args = (data_root, scene, extractor, pose_source, edge, rebuild, progress)
+        if is_colmap_scene(load_manifest(data_root, scene)):  # no depth: the model's points3D
+            ds, arrays, path, built, camera = colmap_arrays(*args)
+        else:
+            ds, arrays, path, built = open_arrays(*args)
+            camera = ds.camera
         q, t = ds.poses()
-        refs = cls(arrays, q, t, ds.camera["K"], ds.image_size, extractor,
-                   ds.camera["label_from_color"], scene)  # fmt: skip
+        refs = cls(arrays, q, t, camera["K"], ds.image_size, extractor,
+                   camera["label_from_color"], scene)  # fmt: skip
         refs.cache_path, refs.built, refs.pose_source = path, built, ds.pose_source
         return refs
