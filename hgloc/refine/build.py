@@ -21,7 +21,7 @@ from hgloc.refine.cache import cache_path, read_cache, write_cache
 from hgloc.refine.features import FeatureExtractor
 from hgloc.refine.lifting import lift_keypoints
 
-__all__ = ["DEPTH_DATASETS", "NEEDS", "frame_arrays", "open_arrays", "pack"]
+__all__ = ["DEPTH_DATASETS", "NEEDS", "frame_arrays", "open_arrays", "pack", "train_fingerprint"]
 
 
 def frame_arrays(extractor: FeatureExtractor, image, depth_m, K, edge: float):
