@@ -28,6 +28,7 @@ import torch
 
 from hgloc.atomic import check_owned, ensure_dir
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint, trained_pose_source
+from hgloc.data.readers.formats import DEFAULT_FORMAT, find_format
 from hgloc.data.shards import ShardDataset
 from hgloc.devices import DEVICES, resolve_device
 from hgloc.errors import DataError, HglocError
@@ -255,7 +256,7 @@ def _summary(ckpt: dict, checkpoint, scene: str, manifest: dict, t_err, r_err, s
     """Return the summary of one evaluation (without its uncertainty block and outputs)."""
     # The translation unit of the prepared data ("m", or "model units" for an unscaled
     # COLMAP model); the paper's row only for 7-Scenes, the data set it reports.
-    dataset = manifest.get("dataset", "7scenes")
+    dataset = manifest.get("dataset", DEFAULT_FORMAT)
     return {
         "scene": scene,
         "model": ckpt["model_config"].get("name", "model"),
@@ -279,9 +280,10 @@ def _paper_block(ckpt: dict, scene: str, manifest: dict, dataset: str) -> dict:
     for a beta derived from the paper's test results, ``beta_note``."""
     train = ckpt.get("train_config") or {}
     args = (scene, ckpt["model_config"], train, manifest)
-    seven = dataset == "7scenes"
-    block = {"paper": paper_row(*args) if seven else None}
-    note = paper_note(*args) if seven else None
+    fmt = find_format(dataset)
+    paper = fmt is not None and fmt.paper  # the paper's data set (descriptor.paper)
+    block = {"paper": paper_row(*args) if paper else None}
+    note = paper_note(*args) if paper else None
     if note:
         block["paper_note"] = note
     if "beta_source" in train:
@@ -297,7 +299,7 @@ def _write_outputs(out: Path, summary: dict, pred: dict, t_err, r_err) -> list[P
     # The summary first: a plot that cannot be drawn never costs the numbers.
     write_summary(out / "summary.json", summary)
     write_errors(out / "errors.csv", pred, t_err, r_err)
-    dataset = summary.get("dataset", "7scenes")  # names the frames (12-Scenes: data/...)
+    dataset = summary.get("dataset", DEFAULT_FORMAT)  # names the frames (12-Scenes: data/...)
     write_predictions(out / "predictions.txt", pred, dataset=dataset)
     write_predictions(out / "estimates.txt", pred, "world_to_cam", warn=False, dataset=dataset)
     names = ["summary.json", "errors.csv", "predictions.txt", "estimates.txt"]
