@@ -60,7 +60,7 @@ from hgloc.inference.refinement import (
     refined_record,
     size_problem,
 )
-from hgloc.options import check_positive, option
+from hgloc.options import at_least, check_fields, option
 from hgloc.progress import as_mode, progress, progress_option
 
 __all__ = [
@@ -246,7 +246,9 @@ class LocalizeConfig:
         (), positional=True, nargs="+", help="image files (PNG, JPEG or WebP)"
     )
     device: str = option("auto", choices=DEVICES, help="device")
-    batch_size: int = option(16, help="images per forward pass")
+    batch_size: int = option(
+        16, check=at_least(1, "a positive integer"), help="images per forward pass"
+    )
     format: str = option(
         "jsonl",
         choices=tuple(FORMATS),
@@ -290,17 +292,15 @@ class LocalizeConfig:
             )
         if not self.refine and (self.data is not None or self.scene is not None):
             raise ValueError("--data and --scene are for --refine only")
-        for key in ("references", "max_keypoints", "min_inliers"):
-            check_positive(key, getattr(self, key))
         images = [self.images] if isinstance(self.images, (str, os.PathLike)) else self.images
         fix(self, "images", tuple(Path(p) for p in images))
         if self.output is not None:
             fix(self, "output", Path(self.output))
-        check_positive("batch_size", self.batch_size)
         check_samples(self.samples)
         fix(self, "progress", as_mode(self.progress))
         if self.format not in FORMATS:
             raise ValueError(f"unknown format {self.format!r}: expected {', '.join(FORMATS)}")
+        check_fields(self, by="field")  # batch_size, device: their option(check=...), choices
 
 
 def _name(config: LocalizeConfig, image) -> str:

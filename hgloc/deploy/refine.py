@@ -38,7 +38,7 @@ from hgloc.inference.refinement import (
     references_option,
     refinement_summary,
 )
-from hgloc.options import check_positive, option
+from hgloc.options import check_fields, option
 from hgloc.progress import as_mode, progress, progress_option
 from hgloc.reporting.tables import refinement_line
 
@@ -75,10 +75,8 @@ class RefineEstimatesConfig:
         fix = object.__setattr__
         for key in ("estimates", "data", "images", "output"):
             fix(self, key, Path(getattr(self, key)))
-        check_positive("references", self.references)
-        check_positive("max_keypoints", self.max_keypoints)
-        check_positive("min_inliers", self.min_inliers)
         fix(self, "progress", as_mode(self.progress))
+        check_fields(self)  # the refinement fields' option(check=...)
 
 
 def _scene(config: RefineEstimatesConfig) -> str:

@@ -56,7 +56,7 @@ from hgloc.inference.refinement import (
     refinement_summary,
 )
 from hgloc.metrics import pose_errors, summarize
-from hgloc.options import check_positive, names, option
+from hgloc.options import at_least, check_fields, names, option
 from hgloc.paper import paper_note, paper_row
 from hgloc.progress import as_mode, progress_option
 from hgloc.reporting.plots import eval_plots
@@ -89,9 +89,13 @@ class EvalConfig:
     )
     table: Path | None = option(None, help="also write one markdown table of all results here")
     baseline: bool = option(False, help="add the mean-pose baseline's row for each scene")
-    batch_size: int = option(64, help="evaluation batch size")
+    batch_size: int = option(
+        64, check=at_least(1, "a positive integer"), help="evaluation batch size"
+    )
     device: str = option("auto", choices=DEVICES, help="evaluation device")
-    workers: int = option(0, help="DataLoader worker processes")
+    workers: int = option(
+        0, check=at_least(0, "an integer >= 0"), help="DataLoader worker processes"
+    )
     samples: int = samples_option(
         " (dropout on, BatchNorm in eval mode); report their mean pose, its spread, and how "
         "well the spread predicts the error (summary.json 'uncertainty', uncertainty.png)"
@@ -135,15 +139,9 @@ class EvalConfig:
                 fix(self, key, Path(getattr(self, key)))
         if not self.checkpoint:
             raise ValueError("at least one checkpoint is needed")
-        check_positive("batch_size", self.batch_size)
-        for key in ("references", "max_keypoints", "min_inliers"):
-            check_positive(key, getattr(self, key))
         check_samples(self.samples)
-        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 0:
-            raise ValueError(f"workers must be an integer >= 0, got {self.workers!r}")
-        if self.device not in DEVICES:
-            raise ValueError(f"unknown device {self.device!r}: expected {', '.join(DEVICES)}")
         fix(self, "progress", as_mode(self.progress))
+        check_fields(self, by="field")  # batch_size, workers, device: their option(check=...)
 
     def jobs(self) -> list[tuple[Path, str | None, Path | None]]:
         """Return ``(checkpoint, scene or None, output folder or None)`` per evaluation."""

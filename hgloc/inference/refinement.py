@@ -20,7 +20,7 @@ import numpy as np
 
 from hgloc.checkpoint import trained_pose_source
 from hgloc.errors import HglocError
-from hgloc.options import option
+from hgloc.options import at_least, option
 from hgloc.refine import FEATURES, REASONS, ReferenceSet, RefineConfig, Refiner
 
 __all__ = [
@@ -53,21 +53,24 @@ def features_option():
 def references_option():
     """The ``references`` field: K, the training frames matched against each query."""
     return option(
-        _DEFAULTS.references, help="training frames matched against each query by the refinement"
-    )
+        _DEFAULTS.references, check=at_least(1),
+        help="training frames matched against each query by the refinement",
+    )  # fmt: skip
 
 
 def max_keypoints_option():
     """The ``max_keypoints`` field: keypoints per image, references and queries alike."""
     return option(
-        MAX_KEYPOINTS, help="keypoints per image in the refinement, references and queries"
-    )
+        MAX_KEYPOINTS, check=at_least(8),
+        help="keypoints per image in the refinement, references and queries",
+    )  # fmt: skip
 
 
 def min_inliers_option():
     """The ``min_inliers`` field: fewest PnP inliers for a refined pose to be kept."""
     return option(
         _DEFAULTS.min_inliers,
+        check=at_least(4, "at least 4 (PnP needs 4 points)"),
         help="fewest PnP inliers for a refined pose to be kept; with fewer the coarse pose stays",
     )
 

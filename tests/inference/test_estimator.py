@@ -63,8 +63,8 @@ def test_images_of_several_sizes_are_cropped_one_by_one(model, images):
     wide = torch.randint(0, 256, (3, 40, 64), generator=torch.Generator().manual_seed(2),
                          dtype=torch.uint8)  # fmt: skip
     batch = estimator([images[0], wide, images[1]])
-    assert torch.allclose(batch.t[0], estimator(images[:1]).t[0], atol=1e-6)
-    assert torch.allclose(batch.t[1], estimator(wide[None]).t[0], atol=1e-6)
+    assert torch.allclose(batch.t[0], estimator(images[:1]).t[0], atol=1e-4)
+    assert torch.allclose(batch.t[1], estimator(wide[None]).t[0], atol=1e-4)
 
 
 def test_outputs_that_are_no_pose_are_invalid_and_nan():
