@@ -45,6 +45,7 @@ from hgloc.checkpoint import data_fingerprint
 from hgloc.data.prepare.depth import scale_intrinsics
 from hgloc.data.prepare.schema import MANIFEST_NAME, load_manifest
 from hgloc.data.readers.colmap import require_pycolmap
+from hgloc.data.readers.formats import find_format
 from hgloc.data.shards import ShardDataset
 from hgloc.errors import DataError
 from hgloc.geometry import matrix_to_pose, pose_to_matrix, rotation_error_deg
@@ -66,7 +67,8 @@ def is_colmap_scene(manifest: dict) -> bool:
     """Whether a manifest is a COLMAP scene without registered depth (refined from its model)."""
     block = manifest.get("depth")
     depth = isinstance(block, dict) and block.get("registered") is True
-    return manifest.get("dataset") == "colmap" and not depth
+    fmt = find_format(manifest.get("dataset"))
+    return fmt is not None and fmt.points3d and not depth  # a model with points3D
 
 
 def _model_folder(manifest: dict, where: str) -> Path:
@@ -173,9 +175,9 @@ def _matched(ds: ShardDataset, obs: dict, model: Path) -> tuple[list[dict], floa
     off_deg = rotation_error_deg(q_model, q)
     off_m = (c_model * scale - t).norm(dim=1)
     extent = max(float(t.norm(dim=1).max()), 1.0)
-    bad = torch.nonzero((off_deg > _POSE_DEG) | (off_m > _POSE_REL * extent)).flatten()
-    if len(bad) or scale <= 0:
-        i = int(bad[0]) if len(bad) else 0
+    worst = torch.maximum(off_deg / _POSE_DEG, off_m / (_POSE_REL * extent))
+    if bool((worst > 1).any()) or scale <= 0:
+        i = int(worst.argmax())  # the image that moved, not one the scale fit pulled along
         raise DataError(
             f"{model}: image {names[i]!r} has another pose in the model than in the prepared "
             f"shards ({float(off_deg[i]):.3g} deg, {float(off_m[i]):.3g} m apart at scale "

@@ -330,6 +330,7 @@ register_format(
         order=2,
         options=frozenset({"images", "test_list", "test_glob", "scale"}),
         test_split=False,
+        points3d=True,
         require=require_pycolmap,
     )
 )

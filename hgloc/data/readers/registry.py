@@ -69,8 +69,8 @@ class FormatDescriptor:
         open: ``open(descriptor, selection, stack) -> [SceneSource]``: the selected scenes,
             each entered into the :class:`contextlib.ExitStack` (default
             :func:`open_collection`, for formats with ``find_scenes``/``open_scene``).
-        markers: files a scene folder or archive ``<scene>.zip`` holds (any one marks it);
-            detection looks for them in ``--root`` and its entries.
+        markers: files a scene folder or archive ``<scene>.zip`` holds (any one marks it; the
+            test split's file last); detection looks for them in ``--root`` and its entries.
         detect: ``detect(root) -> [what was found]`` for formats not found by ``markers``
             (an empty list: none).
         find_scenes: ``find_scenes(root) -> [scene names]``; open_scene:
@@ -84,6 +84,8 @@ class FormatDescriptor:
         intrinsics: its scenes carry their cameras (``SceneSource.intrinsics``).
         depth_camera: ``prepare --depth``'s default camera for it (``kinect``...).
         pgt: the visual-localization pGT files cover its scenes (``--pose-source dslam|sfm``).
+        points3d: its scenes come with a triangulated point model (COLMAP's ``points3D``),
+            which refinement can lift keypoints with when there is no depth.
         paper: the paper's data set (Table 1 rows, ``--beta paper``).
         truth: the pose sets a raw folder of it gives ``hgloc score --truth`` (empty: none).
         frame_name: ``frame_name(seq, frame) -> benchmark name``; None: 7-Scenes' names.
@@ -111,6 +113,7 @@ class FormatDescriptor:
     intrinsics: bool = False
     depth_camera: str | None = None
     pgt: bool = False
+    points3d: bool = False
     paper: bool = False
     truth: tuple[str, ...] = ()
     frame_name: Callable[[int, int], str] | None = field(default=None, repr=False)
