@@ -95,3 +95,38 @@ def test_too_few_inliers_and_moved_too_far_keep_the_coarse_pose(depth_refs, quer
     monkeypatch.setattr(refiner_module, "solve_pnp", few)
     res = Refiner(depth_refs, RefineConfig(min_inliers=12)).refine(images[3], q0[3], t0[3])
     assert res.reason == "too few inliers" and res.inliers == 5 and torch.equal(res.q, q0[3])
+
+
+def test_labels_of_another_camera_are_composed_both_ways(depth_scene):
+    """A label camera 4 cm and 3 deg off the colour one (as 7-Scenes' depth camera): the
+    refined label is the true colour pose times inv(label_from_color), not the colour pose."""
+    from hgloc.refine import ReferenceSet
+
+    data, scene, _ = depth_scene
+    train = ShardDataset(data, scene, "train", depth=True)
+    frames = [train[i] for i in range(10)]  # sequence 1
+    images = torch.stack([f["image"] for f in frames])
+    depths = torch.stack([f["depth"][0] / 1000.0 for f in frames]).double()
+    q_col, t_col = (torch.stack([f[k] for f in frames]).double() for k in ("q", "t"))
+    label_from_color = perturbation(
+        torch.tensor([[0.04, 0.0, 0.0]]), torch.tensor([[0.0, 0.05, 0.0]])
+    )[0].double()
+    world_from_label = pose_to_matrix(q_col, t_col) @ torch.linalg.inv(label_from_color)
+    q_lab, t_lab = matrix_to_pose(world_from_label)
+    refs = ReferenceSet.from_frames(images, depths, q_lab, t_lab, train.camera["K"], label_from_color,
+                                    max_keypoints=300)  # fmt: skip
+    query = 5
+    refiner = Refiner(
+        refs.subset([i for i in range(len(frames)) if i != query]), RefineConfig(min_inliers=12)
+    )
+    moved = (
+        pose_to_matrix(q_lab[query], t_lab[query])
+        @ perturbation(torch.tensor([[0.1, 0.0, 0.05]]), torch.tensor([[0.0, 0.0, 0.06]]))[
+            0
+        ].double()
+    )
+    res = refiner.refine(images[query], *matrix_to_pose(moved))
+    assert res.accepted
+    assert float(translation_error(res.t, t_lab[query])) < 0.01
+    assert float(rotation_error_deg(res.q, q_lab[query])) < 0.5
+    assert float(rotation_error_deg(res.q, q_col[query])) > 2.5  # not the colour camera's
