@@ -14,6 +14,7 @@ from hgloc import __version__
 from hgloc.cli.demo import DemoConfig, run_demo
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
+from hgloc.data.readers.formats import formats
 from hgloc.data.views_preview import ViewsConfig, write_views
 from hgloc.deploy.export import ExportConfig, export
 from hgloc.deploy.localize import LocalizeConfig, run_localize
@@ -27,6 +28,7 @@ from hgloc.models.options import ModelOverrides
 from hgloc.options import HelpFormatter, add_options, from_args
 from hgloc.reporting.tables import eval_lines, presets_table
 from hgloc.synth.synthesize import SynthConfig, run_synth
+from hgloc.synth.writer import LAYOUTS
 from hgloc.training.config import TrainConfig
 from hgloc.training.train import train
 
@@ -67,8 +69,8 @@ def _subcommands() -> list[tuple[str, str, str | None, list]]:
     """``(name, help, description, options)``; options: config classes, or (group, class)."""
 
     return [
-        ("prepare", "turn 7-Scenes, Cambridge Landmarks, a COLMAP model or a pose list into "
-         "HDF5 shards", None, [PrepareConfig]),
+        ("prepare", "turn a dataset into HDF5 shards: "
+         f"{', '.join(f.title for f in formats())} (--format)", None, [PrepareConfig]),
         ("train", "train a model on one prepared scene", None,
          [TrainConfig, ("model options (override the preset)", ModelOverrides),
           ("where it runs: Slurm or a child process (docs/cluster.md)", LaunchOptions)]),
@@ -76,8 +78,8 @@ def _subcommands() -> list[tuple[str, str, str | None, list]]:
         ("localize", "predict the camera pose of image files", _LOCALIZE, [LocalizeConfig]),
         ("export", "export a checkpoint as a deployable model (torch.export .pt2, ONNX)",
          _EXPORT, [ExportConfig]),
-        ("synth", "render a synthetic scene in a dataset's layout (7-Scenes, Cambridge, "
-         "COLMAP, poses)", None, [SynthConfig]),
+        ("synth", f"render a synthetic scene in a dataset's layout ({', '.join(LAYOUTS)})",
+         None, [SynthConfig]),
         ("demo", "synth -> prepare -> train -> eval on CPU in a few minutes", None, [DemoConfig]),
         ("score", "score pose estimates of any method against a ground truth (recalls, "
          "medians, missing frames)", _SCORE, [ScoreConfig]),

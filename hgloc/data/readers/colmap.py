@@ -323,7 +323,7 @@ def _open_format(desc: FormatDescriptor, sel: Selection, stack: contextlib.ExitS
 register_format(
     FormatDescriptor(
         name="colmap",
-        title="COLMAP",
+        title="COLMAP model",
         what="a COLMAP model (sparse/0 with cameras and images files)",
         open=_open_format,
         detect=_detect,
