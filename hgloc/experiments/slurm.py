@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import shlex
 import shutil
 import subprocess
@@ -147,13 +148,27 @@ def _log(folder: Path, job_id: str) -> Path:
     return folder / f"{job_id}_0_log.err"
 
 
+def _task_error(folder: Path, job_id: str) -> str | None:
+    """The last line of a task's error, from submitit's result file (None: no error there)."""
+    path = folder / f"{job_id}_0_result.pkl"
+    try:
+        with open(path, "rb") as fh:
+            outcome, value = pickle.load(fh)  # the task's own file: ("error", traceback)
+    except (OSError, ValueError, pickle.UnpicklingError, EOFError, TypeError):
+        return None
+    lines = [line for line in str(value).splitlines() if line.strip()]
+    return lines[-1].strip() if outcome == "error" and lines else None
+
+
 def _status(run, entry: dict | None, states: dict, folder: Path) -> str:
     if entry is None:
         return "not submitted"
-    state = states.get(entry["job_id"], "UNKNOWN")
-    if state in ACTIVE:
-        return f"{state.lower()} (job {entry['job_id']})"
-    return f"failed: {state} (job {entry['job_id']}; log {_log(folder, entry['job_id'])})"
+    job = entry["job_id"]
+    state, error = states.get(job, "UNKNOWN"), _task_error(folder, job)
+    if state in ACTIVE and error is None:
+        return f"{state.lower()} (job {job})"
+    why = "error" if state in ACTIVE else state
+    return f"failed: {why} (job {job}; log {_log(folder, job)})" + (f": {error}" if error else "")
 
 
 def _squeue(job_ids: Sequence[str]) -> dict[str, str]:

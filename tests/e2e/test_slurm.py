@@ -242,3 +242,22 @@ def test_hgloc_train_launcher_slurm_submits_one_ddp_job_and_waits(tmp_path, tiny
     assert "#SBATCH --time=20" in script and "#SBATCH --array" not in script
     assert "#SBATCH --ntasks-per-node=2" in script and "#SBATCH --gpus-per-node=2" in script
     assert json.loads((run / "slurm" / "jobs.json").read_text())["recipe"] == "train"
+
+
+def test_a_failed_task_is_not_requeued_and_is_reported_with_its_log(tmp_path, monkeypatch,
+                                                                    capsys):  # fmt: skip
+    from hgloc.cli.main import main
+    from tests.helpers import train_cli
+
+    for key, value in _fake_env(tmp_path).items():
+        monkeypatch.setenv(key, value)
+    monkeypatch.setenv("HGLOC_SLURM_POLL_S", "0.5")
+    run = tmp_path / "run"
+    argv = [*train_cli(tmp_path / "no-data", "chess", run, "--device", "cpu"), "--launcher",
+            "slurm", "--wait"]  # fmt: skip
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    log = run / "slurm" / "1000_0_log.err"
+    assert "1 run(s) did not finish:\n  run: failed: " in err and f"(job 1000; log {log})" in err
+    assert "DataError" in err and "DataError" in log.read_text()  # the task's error, its log
+    assert _calls(dict(os.environ), "scontrol") == []  # not requeued

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+from types import SimpleNamespace
 
 import pytest
 
@@ -71,3 +72,38 @@ def test_states_from_sacct_then_squeue(tmp_path, monkeypatch):
     got = _all_states(["1000_0", "1000_1", "1000_2", "1000_9"])
     assert got == {"1000_0": "COMPLETED", "1000_1": "RUNNING", "1000_2": "FAILED"}
     assert _all_states([]) == {}
+
+
+def test_a_queued_or_running_run_is_not_submitted_again_a_failed_one_is(tmp_path, monkeypatch):
+    from hgloc.experiments import slurm
+    from hgloc.experiments.runs import Run
+    from hgloc.experiments.slurm import launch_slurm
+    from hgloc.training.config import TrainConfig
+
+    runs = [Run(n, TrainConfig(data=str(tmp_path), scene="s", out=str(tmp_path / n)))
+            for n in ("queued", "failed", "new")]  # fmt: skip
+    (tmp_path / "slurm").mkdir()
+    record = {"recipe": "r", "arrays": [], "runs": {
+        str(tmp_path / "queued"): {"name": "queued", "job_id": "7_0"},
+        str(tmp_path / "failed"): {"name": "failed", "job_id": "7_1"}}}  # fmt: skip
+    (tmp_path / "slurm" / "jobs.json").write_text(json.dumps(record))
+    monkeypatch.setattr(slurm, "_all_states", lambda ids: {"7_0": "PENDING", "7_1": "FAILED"})
+    submitted = []
+
+    def submit(options, todo, folder, record, params):
+        submitted.append([r.name for r in todo])
+        return ["8_0", "8_1"]
+
+    monkeypatch.setattr(slurm, "_submit", submit)
+    with pytest.raises(slurm.RunsPending, match="submitted job array 8 \\(2 task\\(s\\)\\)"):
+        launch_slurm(LaunchOptions(launcher="slurm"), runs, tmp_path, "r")
+    assert submitted == [["failed", "new"]]
+    collect = SimpleNamespace(collect=True)
+    with pytest.raises(slurm.RunsPending) as info:
+        launch_slurm(collect, runs, tmp_path, "r")
+    assert info.value.failed and info.value.exit_code == 1
+    assert "  queued: pending (job 7_0)" in str(info.value)
+    assert f"  failed: failed: FAILED (job 7_1; log {tmp_path / 'slurm' / '7_1_0_log.err'})" in str(
+        info.value
+    )
+    assert "  new: not submitted" in str(info.value)
