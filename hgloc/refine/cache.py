@@ -48,7 +48,12 @@ def is_cache(path: Path) -> bool:
 
 
 def write_cache(path: Path, attrs: dict, arrays: dict[str, np.ndarray]) -> Path:
-    """Write a cache file atomically; ``arrays`` has every name of the module doc."""
+    """Write a cache file atomically; ``arrays`` has every name of the module doc.
+
+    Raises:
+        DataError: the folder cannot be written (read-only data): names the file.
+        DiskFullError: no space left (:func:`hgloc.atomic.atomic_write`); nothing is left behind.
+    """
 
     def write(tmp: Path) -> None:
         with h5py.File(tmp, "w") as f:
@@ -56,7 +61,14 @@ def write_cache(path: Path, attrs: dict, arrays: dict[str, np.ndarray]) -> Path:
             for name in _ARRAYS:
                 f.create_dataset(name, data=arrays[name])
 
-    return atomic_write(path, write, is_ours=is_cache, what="a reference feature cache")
+    try:
+        return atomic_write(path, write, is_ours=is_cache, what="a reference feature cache")
+    except PermissionError as err:
+        raise DataError(
+            f"{path}: cannot write the reference feature cache ({err.strerror or err}); the "
+            "features are computed once per scene and kept beside its shards: make the folder "
+            "writable, or prepare the scene into one that is"
+        ) from err
 
 
 def read_cache(path: Path, scene: str, fingerprint: str, settings: dict) -> dict | None:

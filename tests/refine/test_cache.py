@@ -63,3 +63,19 @@ def test_foreign_files_are_neither_read_nor_replaced(tmp_path):
     with pytest.raises(HglocError):
         _write(path)
     assert path.read_text() == "my notes"
+
+
+def test_a_read_only_folder_is_a_named_error_and_leaves_nothing(tmp_path, monkeypatch):
+    from hgloc.refine import cache
+
+    real = h5py.File
+
+    def read_only(name, mode="r", *args, **kwargs):
+        if mode != "r":
+            raise PermissionError(13, "Permission denied")
+        return real(name, mode, *args, **kwargs)
+
+    monkeypatch.setattr(cache.h5py, "File", read_only)
+    with pytest.raises(DataError, match=r"c\.h5: cannot write the reference feature cache"):
+        _write(tmp_path / "c.h5")
+    assert list(tmp_path.iterdir()) == []
