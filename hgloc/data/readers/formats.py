@@ -42,6 +42,7 @@ __all__ = [
     "detect_format",
     "find_format",
     "format_names",
+    "format_table",
     "formats",
     "get_format",
     "open_sources",
@@ -175,3 +176,26 @@ def open_sources(fmt: str, sel: Selection, stack: contextlib.ExitStack) -> list:
     for scene in sel.scenes or ():  # each names the output folder --out/<scene>
         check_scene_name(scene, "--scenes")
     return desc.open(desc, sel, stack)
+
+
+def format_table() -> str:
+    """Return the registered formats as a markdown table (docs/data-format.md holds it).
+
+    One row per format: its name, the ``prepare`` options it takes, whether it has depth, its
+    own test split and its cameras, the pose sets ``hgloc score --truth`` reads from a raw
+    folder of it, and ``hgloc synth --zipped``'s container.
+    """
+    rows = [
+        "| `--format` | dataset | prepare options | depth | own test split | cameras "
+        "| `score --truth` raw | `synth --zipped` |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    yes = {True: "yes", False: "no"}
+    for f in formats():
+        options = ", ".join(f"`--{o.replace('_', '-')}`" for o in sorted(f.options)) or "-"
+        truth = ", ".join(f"`{t}`" for t in f.truth) or "-"
+        rows.append(
+            f"| `{f.name}` | {f.title} | {options} | {yes[f.has_depth]} | {yes[f.test_split]} "
+            f"| {yes[f.intrinsics]} | {truth} | {f'`{f.synth_zip}`' if f.synth_zip else '-'} |"
+        )
+    return "\n".join(rows) + "\n"

@@ -13,6 +13,7 @@ from hgloc.data.readers.formats import (
     Selection,
     check_options,
     detect_format,
+    format_table,
     open_sources,
 )
 from hgloc.data.readers.registry import (
@@ -150,3 +151,10 @@ def test_no_format_name_is_compared_outside_the_readers():
             if pattern.search(line.split("#")[0]):
                 found.append(f"{path.relative_to(PACKAGE.parent)}:{number}: {line.strip()}")
     assert found == [], "compare descriptors, not names:\n" + "\n".join(found)
+
+
+def test_the_docs_table_is_the_registry():
+    docs = (PACKAGE.parent / "docs" / "data-format.md").read_text()
+    table = format_table()
+    assert table in docs, "docs/data-format.md: paste hgloc.data.readers.formats.format_table()"
+    assert all(f"| `{name}` |" in table for name in BUILTIN)
