@@ -14,6 +14,7 @@ import torch
 
 from hgloc.checkpoint import data_fingerprint
 from hgloc.data.prepare.schema import MANIFEST_NAME, load_manifest
+from hgloc.data.readers.formats import find_format
 from hgloc.data.shards import ShardDataset
 from hgloc.errors import DataError
 from hgloc.progress import progress
@@ -21,7 +22,7 @@ from hgloc.refine.cache import cache_path, read_cache, write_cache
 from hgloc.refine.features import FeatureExtractor
 from hgloc.refine.lifting import lift_keypoints
 
-__all__ = ["DEPTH_DATASETS", "NEEDS", "frame_arrays", "open_arrays", "pack", "train_fingerprint"]
+__all__ = ["NEEDS", "frame_arrays", "open_arrays", "pack", "train_fingerprint"]
 
 
 def frame_arrays(extractor: FeatureExtractor, image, depth_m, K, edge: float):
@@ -55,18 +56,17 @@ NEEDS = (
     "refinement needs registered depth (7-Scenes, 12-Scenes, synth: prepare --depth) "
     "or a COLMAP model's points3D"
 )
-#: The datasets whose frames carry depth for ``hgloc prepare --depth`` to register.
-DEPTH_DATASETS = ("7scenes", "12scenes")
 
 
 def _no_depth(where: str, dataset) -> str:
     """Why a scene without registered depth cannot be refined, by its manifest's ``dataset``."""
-    if dataset in DEPTH_DATASETS or dataset is None:
+    fmt = find_format(dataset)
+    if fmt is None or fmt.has_depth:  # its frames have depth: prepare can register it
         return (f"{where}: no depth registered to the colour camera (refinement lifts the "
                 f"training frames' keypoints with it; {NEEDS}): prepare the scene again with "
                 "`hgloc prepare --depth`")  # fmt: skip
-    return (f"{where}: the scene (dataset {dataset!r}) has no depth and no COLMAP model with "
-            f"3D points; {NEEDS}, so its poses cannot be refined")  # fmt: skip
+    return (f"{where}: the scene ({fmt.title}, dataset {dataset!r}) has no depth and no COLMAP "
+            f"model with 3D points; {NEEDS}, so its poses cannot be refined")  # fmt: skip
 
 
 def _training_split(data_root, scene: str, pose_source) -> ShardDataset:

@@ -148,7 +148,7 @@ def test_coarse_poses_come_back_near_the_truth(colmap_scene, colmap_refs):
         0.2 * d / d.norm(dim=1, keepdim=True), torch.pi / 22.5 * a / a.norm(dim=1, keepdim=True)
     )
     q0, t0 = matrix_to_pose(pose_to_matrix(q, t) @ P)
-    results = Refiner(colmap_refs, RefineConfig(min_inliers=12)).refine_many(images, q0, t0)
+    results = Refiner(colmap_refs, RefineConfig()).refine_many(images, q0, t0)
     t_err = [float(translation_error(r.t, t[i])) for i, r in enumerate(results)]
     r_err = [float(rotation_error_deg(r.q, q[i])) for i, r in enumerate(results)]
     before_t = statistics.median(float(v) for v in translation_error(t0, t))
@@ -177,3 +177,110 @@ def test_the_cache_is_reused_and_stale_when_the_model_changes(colmap_scene, colm
     with pytest.raises(DataError, match="stale"):
         ReferenceSet.open(copy, scene, max_keypoints=300, rebuild=False, progress="off")
     assert ReferenceSet.open(copy, scene, max_keypoints=300, progress="off").built
+
+
+@pytest.fixture(scope="module", params=["cambridge", "poses"])
+def modelless_scene(request, tmp_path_factory):
+    """``(data, scene, dataset)``: a Cambridge-layout or pose-list room, prepared at 32 px."""
+    from hgloc.cli.main import main
+    from hgloc.synth import synth_scene
+
+    layout = request.param
+    root = tmp_path_factory.mktemp(f"no-model-{layout}")
+    raw = synth_scene(root / "raw", scene="flat", layout=layout, train_seqs=(1,), test_seqs=(2,),
+                      frames=3, seed=0, image_size=(48, 64), progress=False)  # fmt: skip
+    extra = ["--test-list", str(raw / "test_images.txt")] if layout == "poses" else []
+    code = main(["prepare", "--root", str(raw), "--out", str(root / "data"), "--format", layout,
+                 *extra, "--workers", "0", "--image-size", "32", "--progress", "off"])  # fmt: skip
+    assert code == 0
+    return root / "data", "flat", layout
+
+
+def test_a_scene_without_depth_or_model_is_refused_naming_what_is_missing(modelless_scene):
+    from hgloc.inference.refinement import build_refiner
+
+    data, scene, dataset = modelless_scene
+    with pytest.raises(DataError, match=rf"manifest\.json: .*dataset '{dataset}'.* {NEEDS}") as e:
+        build_refiner(data, scene, pose_source=None, progress="off")
+    assert "prepare the scene again with" not in str(e.value)  # no --depth to give it
+    assert not list((data / scene).glob("features-*"))
+
+
+def test_eval_refine_refuses_it_before_any_work(modelless_scene, tmp_path, capsys):
+    from hgloc.cli.main import main
+    from tests.helpers import tiny_checkpoint
+
+    data, scene, dataset = modelless_scene
+    ckpt = tiny_checkpoint((data, scene), tmp_path / "final.pt")
+    out = tmp_path / "eval"
+    code = main(["eval", "--checkpoint", str(ckpt), "--data", str(data), "--out", str(out),
+                 "--refine", "--progress", "off"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 1 and f"dataset '{dataset}'" in err and "a COLMAP model's points3D" in err
+    assert "Traceback" not in err and not (out.exists() and any(out.iterdir()))
+
+
+def test_a_colmap_model_without_points3d_is_refused(colmap_scene, tmp_path):
+    """synth's own COLMAP model has poses only: what is missing is named, nothing written."""
+    from hgloc.data.readers.colmap import write_model
+    from hgloc.inference.refinement import build_refiner
+
+    data, scene, project = colmap_scene
+    copy = tmp_path / "data"
+    shutil.copytree(data, copy)
+    rec = pycolmap.Reconstruction(str(project / "sparse" / "0"))
+    names = [im.name for _, im in sorted(rec.images.items())]
+    mats = [np.linalg.inv(np.vstack([im.cam_from_world().matrix(), [0, 0, 0, 1]]))
+            for _, im in sorted(rec.images.items())]  # fmt: skip
+    q, t = matrix_to_pose(torch.from_numpy(np.stack(mats)))
+    K = np.asarray(rec.cameras[1].calibration_matrix())
+    write_model(tmp_path / "bare", names, q.numpy(), t.numpy(), K, SIZE)
+    manifest = json.loads((copy / scene / "manifest.json").read_text())
+    manifest["source"]["path"] = str(tmp_path / "bare")
+    (copy / scene / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(DataError, match=rf"bare: the COLMAP model has no points3D .*{NEEDS}"):
+        build_refiner(copy, scene, pose_source=None, progress="off")
+    manifest["source"]["path"] = str(tmp_path / "gone")
+    (copy / scene / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(DataError, match=r"gone\) is not there"):
+        build_refiner(copy, scene, pose_source=None, progress="off")
+    assert not list((copy / scene).glob("features-*"))
+
+
+def test_a_model_whose_poses_are_not_the_shards_is_refused(colmap_scene, tmp_path):
+    from hgloc.refine import ReferenceSet
+
+    data, scene, project = colmap_scene
+    copy, model = tmp_path / "data", tmp_path / "model"
+    shutil.copytree(data, copy)
+    rec = pycolmap.Reconstruction(str(project / "sparse" / "0"))
+    image = rec.images[3]
+    pose = image.cam_from_world()
+    moved = pycolmap.Rigid3d(pose.rotation, np.asarray(pose.translation) + [0.0, 0.0, 0.1])
+    rec.frames[image.frame_id].rig_from_world = moved
+    model.mkdir()
+    rec.write_binary(str(model))
+    manifest = json.loads((copy / scene / "manifest.json").read_text())
+    manifest["source"]["path"] = str(model)
+    (copy / scene / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(DataError, match=rf"image '{image.name}' has another pose in the model"):
+        ReferenceSet.open(copy, scene, max_keypoints=300, progress="off")
+
+
+def test_frame_points_take_the_nearest_observation_within_reach_and_skip_depth_edges():
+    from hgloc.refine.colmap_refs import frame_points
+
+    K = torch.tensor([[100.0, 0, 50], [0, 100.0, 40], [0, 0, 1]], dtype=torch.float64)
+    obs_uv = torch.tensor([[10.0, 10.0], [30.0, 30.0], [31.0, 30.0]], dtype=torch.float64)
+    z = torch.tensor([2.0, 1.0, 3.0], dtype=torch.float64)
+    obs_cam = torch.cat([(obs_uv - K[:2, 2]) / 100.0 * z[:, None], z[:, None]], 1)
+    kp = torch.tensor([[11.0, 10.0], [10.0, 13.0], [30.5, 30.0], [60.0, 60.0]])
+    points, valid = frame_points(kp, obs_uv, obs_cam, K)
+    assert valid.tolist() == [True, False, False, False]  # 3 px too far; an edge; none near
+    expected = torch.tensor(
+        [(11.0 - 50) / 100 * 2, (10.0 - 40) / 100 * 2, 2.0], dtype=torch.float64
+    )
+    assert torch.allclose(points[0], expected)  # unprojected at the observation's depth
+    assert torch.equal(points[~valid], torch.zeros((3, 3), dtype=torch.float64))
+    points, valid = frame_points(kp[:0], obs_uv, obs_cam, K)
+    assert points.shape == (0, 3) and valid.shape == (0,)
