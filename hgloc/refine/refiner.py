@@ -89,13 +89,13 @@ class Refiner:
             DataError: ``image`` of another size than the references' (both named), or not uint8.
         """
         self._check(image)
-        return self._refine(image, self.references.extractor.extract(image), q, t)
+        return self._refine(self.references.extractor.extract(image), q, t)
 
     def refine_many(self, images, q, t) -> list[RefineResult]:
         """Return :meth:`refine` of each of ``images`` ``(B, 3, H, W)`` with ``q (B, 4)``, ``t (B, 3)``."""
         return [self.refine(images[i], q[i], t[i]) for i in range(len(images))]
 
-    def _refine(self, image, query: dict, q, t) -> RefineResult:
+    def _refine(self, query: dict, q, t) -> RefineResult:
         refs, cfg = self.references, self.config
         q0 = torch.as_tensor(q, dtype=torch.float64).reshape(4)
         t0 = torch.as_tensor(t, dtype=torch.float64).reshape(3)
