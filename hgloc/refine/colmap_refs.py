@@ -29,7 +29,8 @@ principal point likewise). Only the camera's focal lengths and principal point a
 (the shards are the images as stored, the query's PnP is pinhole): distortion is ignored.
 World points are in the model's frame times the scale, the labels' frame (COLMAP labels'
 ``label_from_color`` is the identity). The cache is ``features-colmap-<kind>-<max>.h5``,
-tied to the data fingerprint and to a hash of the model's ``images``/``points3D`` files.
+tied to the training split's fingerprint (:func:`~hgloc.refine.build.train_fingerprint`)
+and to a hash of the model's ``images``/``points3D`` files.
 """
 
 from __future__ import annotations
@@ -41,7 +42,6 @@ import numpy as np
 import torch
 from kornia.geometry.linalg import inverse_transformation, transform_points
 
-from hgloc.checkpoint import data_fingerprint
 from hgloc.data.prepare.depth import scale_intrinsics
 from hgloc.data.prepare.schema import MANIFEST_NAME, load_manifest
 from hgloc.data.readers.colmap import require_pycolmap
@@ -50,7 +50,7 @@ from hgloc.data.shards import ShardDataset
 from hgloc.errors import DataError
 from hgloc.geometry import matrix_to_pose, pose_to_matrix, rotation_error_deg
 from hgloc.progress import progress
-from hgloc.refine.build import NEEDS, pack
+from hgloc.refine.build import NEEDS, pack, train_fingerprint
 from hgloc.refine.cache import cache_path, read_cache, write_cache
 from hgloc.refine.features import FeatureExtractor
 from hgloc.refine.lifting import EDGE_TOLERANCE
@@ -291,7 +291,7 @@ def colmap_arrays(data_root, scene: str, extractor: FeatureExtractor, pose_sourc
     source_size = tuple(int(v) for v in frames[0]["camera"][1::-1])
     camera = {"K": K, "label_from_color": torch.eye(4, dtype=torch.float64)}
     path = cache_path(data_root, scene, f"colmap-{extractor.kind}", extractor.max_keypoints)
-    fingerprint = data_fingerprint(ds.manifest)
+    fingerprint = train_fingerprint(ds.manifest)  # a rewritten test split keeps it
     settings = {"features": extractor.kind, "detector": extractor.detector,
                 "max_keypoints": extractor.max_keypoints, "edge": float(edge),
                 "radius": float(RADIUS_PX), "model": _model_hash(model), "scale": scale}  # fmt: skip

@@ -163,6 +163,9 @@ def test_the_cache_is_reused_and_stale_when_the_model_changes(colmap_scene, colm
     _, scene, project = colmap_scene
     copy = tmp_path / "data"
     shutil.copytree(colmap_refs.cache_path.parent.parent, copy)  # with the cache it wrote
+    manifest = json.loads((copy / scene / "manifest.json").read_text())
+    manifest["splits"]["test"]["shards"][0]["fingerprint"] = "0" * 64  # the test split only
+    (copy / scene / "manifest.json").write_text(json.dumps(manifest))
     again = ReferenceSet.open(copy, scene, max_keypoints=300, progress="off")
     assert not again.built and again.cache_path == copy / scene / colmap_refs.cache_path.name
     assert np.array_equal(colmap_refs.keypoint_counts(), again.keypoint_counts())
