@@ -37,8 +37,8 @@ def test_coarse_poses_come_back_near_the_truth(depth_refs, queries):
     results = Refiner(depth_refs, RefineConfig(min_inliers=12)).refine_many(images, q0, t0)
     t_err = [float(translation_error(r.t, t[i])) for i, r in enumerate(results)]
     r_err = [float(rotation_error_deg(r.q, q[i])) for i, r in enumerate(results)]
-    assert sum(r.accepted for r in results) >= 0.7 * len(results)
-    assert statistics.median(t_err) < 0.05 and statistics.median(r_err) < 1.5
+    assert sum(r.accepted for r in results) >= 0.8 * len(results)
+    assert statistics.median(t_err) < 0.01 and statistics.median(r_err) < 0.5
     for i, r in enumerate(results):
         assert (
             r.q.dtype == torch.float64
