@@ -39,7 +39,8 @@ import torch
 
 from hgloc.data.prepare.schema import MANIFEST_NAME, list_prepared_scenes, pose_sources
 from hgloc.data.readers.base import Problems
-from hgloc.data.readers.formats import DEFAULT_FORMAT, FormatDescriptor, formats
+from hgloc.data.readers.formats import DEFAULT_FORMAT, formats
+from hgloc.data.readers.registry import FormatDescriptor
 from hgloc.data.readers.sevenscenes.layout import COLOR_FROM_DEPTH
 from hgloc.data.shards import ShardDataset
 from hgloc.errors import DataError

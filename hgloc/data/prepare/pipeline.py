@@ -39,12 +39,12 @@ from hgloc.data.readers.access import check_scene_name
 from hgloc.data.readers.base import SceneSource
 from hgloc.data.readers.formats import (
     FORMATS,
-    Selection,
     check_options,
     detect_format,
     find_format,
     open_sources,
 )
+from hgloc.data.readers.registry import Selection
 from hgloc.data.readers.synthmark import is_synthetic
 from hgloc.data.readers.twelvescenes.layout import INFO_FILE, color_from_depth
 from hgloc.errors import DataError

@@ -16,28 +16,19 @@ from __future__ import annotations
 import contextlib
 import os
 import zipfile
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 # Imported for their registrations (each module ends with register_format).
 from hgloc.data.readers import cambridge, colmap, poselist, sevenscenes, twelvescenes  # noqa: F401
 from hgloc.data.readers.access import check_scene_name, clean_member, zip_prefix
-from hgloc.data.readers.registry import (
-    DEFAULT_FORMAT,
-    FormatDescriptor,
-    FormatNames,
-    Selection,
-    find_format,
-    format_names,
-    formats,
-    get_format,
-)
+from hgloc.data.readers.registry import FormatDescriptor, Selection, registered
 from hgloc.errors import DataError
 
 __all__ = [
     "DEFAULT_FORMAT",
     "FORMATS",
-    "FormatDescriptor",
-    "Selection",
+    "FormatNames",
     "check_options",
     "detect_format",
     "find_format",
@@ -47,6 +38,66 @@ __all__ = [
     "get_format",
     "open_sources",
 ]
+
+#: The format of a manifest that names none (prepared before ``dataset`` was recorded), and
+#: ``hgloc synth``'s default layout.
+DEFAULT_FORMAT = "7scenes"
+
+
+def formats() -> list[FormatDescriptor]:
+    """Return every registered format, in listing order (the built-in ones first)."""
+    return registered()
+
+
+def format_names() -> tuple[str, ...]:
+    """Return the registered format names, in listing order (the ``--format`` choices)."""
+    return tuple(desc.name for desc in registered())
+
+
+def get_format(name: str) -> FormatDescriptor:
+    """Return the descriptor of format ``name``.
+
+    Raises:
+        ValueError: an unknown name; the message lists the registered ones.
+    """
+    desc = find_format(name)
+    if desc is None:
+        raise ValueError(f"unknown format {name!r}: expected one of {', '.join(format_names())}")
+    return desc
+
+
+def find_format(name: str | None) -> FormatDescriptor | None:
+    """Return the descriptor of ``name``, or None (a manifest naming an unregistered format)."""
+    return next((desc for desc in registered() if desc.name == name), None)
+
+
+class FormatNames(Sequence):
+    """The registered format names as a live sequence (a format registered later is in it).
+
+    Used where a tuple of names is taken once, at import (``option(choices=...)``); its
+    ``repr`` and equality are those of the tuple.
+    """
+
+    def __getitem__(self, index):
+        return format_names()[index]
+
+    def __len__(self) -> int:
+        return len(format_names())
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(format_names())
+
+    def __contains__(self, name) -> bool:
+        return find_format(name) is not None
+
+    def __eq__(self, other) -> bool:
+        return tuple(self) == (tuple(other) if isinstance(other, Sequence) else other)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return repr(format_names())
+
 
 #: ``--format`` values: every registered format (a live view of the registry).
 FORMATS = FormatNames()

@@ -4,8 +4,9 @@ Each reader module ends with ``register_format(FormatDescriptor(...))``; everyth
 depends on the format (``prepare --format``'s choices, detection and options, the frame
 names of ``estimates.txt``, ``hgloc score --truth``'s raw folders, ``hgloc synth``'s layouts,
 the paper's rows) asks the descriptor, never compares the format's name. The built-in readers
-are imported (and so registered) by :mod:`hgloc.data.readers.formats`; a plug-in format
-registers from its own module::
+are imported (and so registered) by :mod:`hgloc.data.readers.formats`, which answers the
+questions (``formats()``, ``get_format(name)``, ``FORMATS``); a plug-in format registers
+from its own module::
 
     register_format(FormatDescriptor(name="mine", title="My data", what="...", open=open_mine))
 
@@ -15,31 +16,22 @@ This module imports no reader (the readers import it).
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from hgloc.errors import DataError
 
 __all__ = [
-    "DEFAULT_FORMAT",
     "OPTIONS",
     "FormatDescriptor",
-    "FormatNames",
     "Selection",
-    "format_names",
-    "find_format",
-    "formats",
-    "get_format",
     "open_collection",
     "register_format",
+    "registered",
     "single_scene",
     "unregister_format",
 ]
-
-#: The format of a manifest that names none (prepared before ``dataset`` was recorded), and
-#: ``hgloc synth``'s default layout.
-DEFAULT_FORMAT = "7scenes"
 
 #: ``prepare`` input options a format may take (:attr:`FormatDescriptor.options`).
 OPTIONS = ("depth", "poses", "images", "test_list", "test_glob", "scale")
@@ -158,61 +150,13 @@ def unregister_format(name: str) -> None:
     _REGISTRY.pop(name, None)
 
 
-def formats() -> list[FormatDescriptor]:
-    """Return every registered format, in listing order (``order``, then registration)."""
+def registered() -> list[FormatDescriptor]:
+    """Return every registered format, in listing order (``order``, then registration).
+
+    Use :func:`hgloc.data.readers.formats.formats`, which imports the built-in readers first.
+    """
     ranked = sorted(_REGISTRY.values(), key=lambda item: (item[1].order, item[0]))
     return [desc for _, desc in ranked]
-
-
-def format_names() -> tuple[str, ...]:
-    """Return the registered format names, in listing order (the ``--format`` choices)."""
-    return tuple(desc.name for desc in formats())
-
-
-def get_format(name: str) -> FormatDescriptor:
-    """Return the descriptor of format ``name``.
-
-    Raises:
-        ValueError: an unknown name; the message lists the registered ones.
-    """
-    item = _REGISTRY.get(name)
-    if item is None:
-        raise ValueError(f"unknown format {name!r}: expected one of {', '.join(format_names())}")
-    return item[1]
-
-
-def find_format(name: str | None) -> FormatDescriptor | None:
-    """Return the descriptor of ``name``, or None (a manifest naming an unregistered format)."""
-    item = _REGISTRY.get(name)
-    return None if item is None else item[1]
-
-
-class FormatNames(Sequence):
-    """The registered format names as a live sequence (a format registered later is in it).
-
-    Used where a tuple of names is taken once, at import (``option(choices=...)``); its
-    ``repr`` and equality are those of the tuple.
-    """
-
-    def __getitem__(self, index):
-        return format_names()[index]
-
-    def __len__(self) -> int:
-        return len(_REGISTRY)
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(format_names())
-
-    def __contains__(self, name) -> bool:
-        return name in _REGISTRY
-
-    def __eq__(self, other) -> bool:
-        return tuple(self) == (tuple(other) if isinstance(other, Sequence) else other)
-
-    __hash__ = None  # type: ignore[assignment]
-
-    def __repr__(self) -> str:
-        return repr(format_names())
 
 
 def _names(found: list[str], scenes, root) -> list[str]:

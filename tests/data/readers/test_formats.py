@@ -9,11 +9,11 @@ import pytest
 
 from hgloc.data.readers.formats import (
     FORMATS,
-    Selection,
     check_options,
     detect_format,
     open_sources,
 )
+from hgloc.data.readers.registry import Selection
 from hgloc.errors import DataError
 
 

@@ -15,9 +15,10 @@ from hgloc.data.readers import cambridge, sevenscenes
 from hgloc.data.readers.access import check_scene_name, image_name_problem
 from hgloc.data.readers.base import Problems
 from hgloc.data.readers.cambridge import format_dataset, parse_dataset
-from hgloc.data.readers.formats import Selection, open_sources
+from hgloc.data.readers.formats import open_sources
 from hgloc.data.readers.imagelist import select_test
 from hgloc.data.readers.poselist import open_pose_list
+from hgloc.data.readers.registry import Selection
 from hgloc.data.readers.sevenscenes.layout import format_pose
 from hgloc.errors import DataError
 from tests.data.scene_tree import png_bytes

@@ -10,17 +10,17 @@ import pytest
 from hgloc.data.readers import registry
 from hgloc.data.readers.formats import (
     FORMATS,
-    Selection,
     check_options,
     detect_format,
+    format_names,
     format_table,
+    formats,
+    get_format,
     open_sources,
 )
 from hgloc.data.readers.registry import (
     FormatDescriptor,
-    format_names,
-    formats,
-    get_format,
+    Selection,
     register_format,
     unregister_format,
 )
