@@ -3,12 +3,13 @@
 A coarse pose (a network's) picks the training frames that see the same place; kornia
 features matched between the query and those frames, lifted to 3D with their registered
 depth, give 2D-3D correspondences; pycolmap's PnP-RANSAC solves the pose, which is kept only
-when it has enough inliers and moved a bounded amount. ``docs/refinement.md`` has the
-measurements.
+when it has enough inliers and moved a bounded amount. A scene prepared from a COLMAP model
+has no depth: its model's ``points3D`` give the 2D-3D instead (:mod:`hgloc.refine.colmap_refs`).
+``docs/refinement.md`` has the measurements.
 
 ```python
 from hgloc.refine import ReferenceSet, RefineConfig, Refiner
-refs = ReferenceSet.open(data_root, scene)           # training split, prepared with --depth
+refs = ReferenceSet.open(data_root, scene)           # training split: --depth or a COLMAP model
 res = Refiner(refs, RefineConfig()).refine(image, q, t)
 ```
 """
