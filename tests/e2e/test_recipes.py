@@ -213,8 +213,10 @@ def _jobs_smoke(out, *extra):
     return subprocess.run(cmd, capture_output=True, text=True, timeout=900)
 
 
-def test_table1_jobs_2_runs_two_trainings_at_once_with_the_same_table(tmp_path, table1_smoke):
-    two = _jobs_smoke(tmp_path / "two", "--jobs", "2")
+def test_table1_launcher_local_jobs_2_runs_two_trainings_at_once_with_the_same_table(
+    tmp_path, table1_smoke
+):
+    two = _jobs_smoke(tmp_path / "two", "--launcher", "local", "--jobs", "2")
     assert two.returncode == 0, two.stderr[-3000:]
     lines = two.stdout.splitlines()
     started = [i for i, line in enumerate(lines) if "] started (" in line]
@@ -230,7 +232,7 @@ def test_table1_jobs_2_runs_two_trainings_at_once_with_the_same_table(tmp_path, 
     # Seeded, on CPU: the same numbers, whichever way the runs were scheduled.
     one = table1_smoke[1]
     assert (tmp_path / "two" / "table1.md").read_text() == (one / "table1.md").read_text()
-    again = _jobs_smoke(tmp_path / "two", "--jobs", "2")  # finished runs are skipped
+    again = _jobs_smoke(tmp_path / "two", "--jobs", "2")  # --jobs 2 alone: local; skipped
     assert again.returncode == 0 and again.stdout.count("skip ") == 2
     assert "started" not in again.stdout
 
