@@ -41,7 +41,8 @@ from hgloc.experiments.variants import (
 from hgloc.options import (
     HelpFormatter,
     add_options,
-    check_positive,
+    at_least,
+    check_fields,
     from_args,
     option,
     parse_size,
@@ -132,6 +133,7 @@ class RecipeConfig(LaunchOptions):
     )
     seeds: int = option(
         1,
+        check=at_least(1, "a positive integer"),
         help="runs per variant and scene, seeds --seed .. --seed+N-1 (with N > 1 in "
         "OUT/runs/<variant>/<scene>/seed-K); tables then show mean ± std over the N seeds",
     )
@@ -146,7 +148,7 @@ class RecipeConfig(LaunchOptions):
         fix = object.__setattr__
         fix(self, "out", Path(self.out))
         fix(self, "data", Path(self.data))
-        check_positive("seeds", self.seeds)
+        check_fields(self)  # --seeds, --device, --precision, ... (their option(check=...), choices)
         if isinstance(self.jobs, bool) or not isinstance(self.jobs, int) or self.jobs < 1:
             raise ValueError(f"--jobs must be at least 1 (trainings at once), got {self.jobs!r}")
         if self.gpus is not None:
