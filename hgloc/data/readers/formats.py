@@ -14,6 +14,7 @@ functions from here, and every built-in format is registered):
 from __future__ import annotations
 
 import contextlib
+import importlib
 import os
 import zipfile
 from collections.abc import Iterator, Sequence
@@ -44,14 +45,38 @@ __all__ = [
 DEFAULT_FORMAT = "7scenes"
 
 
+_PLUGINS_LOADED: set[str] = set()
+
+
+def _load_plugins() -> None:
+    """Import the modules named in ``HGLOC_PLUGINS`` (once each): plug-in formats register
+    there, as plug-in encoders do (:mod:`hgloc.models.encoders`).
+
+    Raises:
+        ValueError: a module that cannot be imported, naming it.
+    """
+    for module in os.environ.get("HGLOC_PLUGINS", "").split(","):
+        module = module.strip()
+        if module and module not in _PLUGINS_LOADED:
+            _PLUGINS_LOADED.add(module)
+            try:
+                importlib.import_module(module)
+            except ImportError as err:
+                raise ValueError(
+                    f"HGLOC_PLUGINS names {module!r}, which cannot be imported: {err}"
+                ) from None
+
+
 def formats() -> list[FormatDescriptor]:
-    """Return every registered format, in listing order (the built-in ones first)."""
+    """Return every registered format, in listing order (the built-in ones first, then those
+    of the ``HGLOC_PLUGINS`` modules and any registered since)."""
+    _load_plugins()
     return registered()
 
 
 def format_names() -> tuple[str, ...]:
     """Return the registered format names, in listing order (the ``--format`` choices)."""
-    return tuple(desc.name for desc in registered())
+    return tuple(desc.name for desc in formats())
 
 
 def get_format(name: str) -> FormatDescriptor:
@@ -68,7 +93,7 @@ def get_format(name: str) -> FormatDescriptor:
 
 def find_format(name: str | None) -> FormatDescriptor | None:
     """Return the descriptor of ``name``, or None (a manifest naming an unregistered format)."""
-    return next((desc for desc in registered() if desc.name == name), None)
+    return next((desc for desc in formats() if desc.name == name), None)
 
 
 class FormatNames(Sequence):

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from hgloc.data.readers import formats as formats_module
 from hgloc.data.readers import registry
 from hgloc.data.readers.formats import (
     FORMATS,
@@ -158,3 +159,22 @@ def test_the_docs_table_is_the_registry():
     table = format_table()
     assert table in docs, "docs/data-format.md: paste hgloc.data.readers.formats.format_table()"
     assert all(f"| `{name}` |" in table for name in BUILTIN)
+
+
+def test_hgloc_plugins_register_formats(tmp_path, monkeypatch):
+    (tmp_path / "toy_plugin_fmt.py").write_text(
+        "from hgloc.data.readers.registry import FormatDescriptor, register_format\n"
+        "register_format(FormatDescriptor(name='plugfmt', title='Plug', what='plug (p.txt)',\n"
+        "                                 open=lambda desc, sel, stack: []))\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(formats_module, "_PLUGINS_LOADED", set())
+    monkeypatch.setenv("HGLOC_PLUGINS", "toy_plugin_fmt")
+    try:
+        assert "plugfmt" in FORMATS and get_format("plugfmt").title == "Plug"
+    finally:
+        unregister_format("plugfmt")
+    monkeypatch.setattr(formats_module, "_PLUGINS_LOADED", set())
+    monkeypatch.setenv("HGLOC_PLUGINS", "no_such_module_xyz")
+    with pytest.raises(ValueError, match="HGLOC_PLUGINS names 'no_such_module_xyz'"):
+        format_names()
