@@ -55,7 +55,15 @@ from hgloc.refine.cache import cache_path, read_cache, write_cache
 from hgloc.refine.features import FeatureExtractor
 from hgloc.refine.lifting import EDGE_TOLERANCE
 
-__all__ = ["RADIUS_PX", "colmap_arrays", "frame_points", "is_colmap_scene", "read_observations"]
+__all__ = [
+    "RADIUS_PX",
+    "colmap_arrays",
+    "frame_points",
+    "image_table",
+    "is_colmap_scene",
+    "load_model",
+    "observations",
+]
 
 #: Farthest an observation may be from a keypoint (shard pixels) to give it its 3D point.
 RADIUS_PX = 1.5
@@ -82,12 +90,8 @@ def _model_folder(manifest: dict, where: str) -> Path:
     return Path(path)
 
 
-def read_observations(model: Path) -> dict[str, dict]:
-    """Return ``{image name: observations}`` of a COLMAP model's registered images.
-
-    Each value is ``{"xy": (N, 2) float64 COLMAP pixels, "xyz": (N, 3) float64 model-frame
-    points, "R": (3, 3), "t": (3,) cam_from_world, "camera": (W, H, fx, fy, cx, cy)}``,
-    ``N`` the image's observations that have a 3D point.
+def load_model(model: Path):
+    """Return the ``pycolmap.Reconstruction`` of a model folder that has points3D.
 
     Raises:
         HglocError: pycolmap is not installed (the message names the extra).
@@ -103,24 +107,39 @@ def read_observations(model: Path) -> dict[str, dict]:
             f"{model}: the COLMAP model has no points3D (no triangulated point) and the scene "
             f"no depth; {NEEDS} (triangulate the model: colmap point_triangulator)"
         )
-    xyz_of = {pid: np.asarray(p.xyz, np.float64) for pid, p in rec.points3D.items()}
+    return rec
+
+
+def image_table(rec) -> dict[str, dict]:
+    """Return ``{image name: {"id", "R" (3, 3), "t" (3,), "camera"}}`` of the registered images.
+
+    ``R``, ``t`` are the image's cam_from_world (``x_cam = R x_world + t``, model units);
+    ``camera`` is ``(W, H, fx, fy, cx, cy)`` in COLMAP's pixel convention.
+    """
     out = {}
     for image in rec.images.values():
         has_pose = image.has_pose() if callable(image.has_pose) else image.has_pose
         if not has_pose:
             continue
-        seen = [(p.xy, xyz_of[p.point3D_id]) for p in image.points2D if p.point3D_id in xyz_of]
         pose = image.cam_from_world() if callable(image.cam_from_world) else image.cam_from_world
         M = np.asarray(pose.matrix(), np.float64)
         cam = rec.cameras[image.camera_id]
         K = np.asarray(cam.calibration_matrix(), np.float64)
-        out[image.name] = {
-            "xy": np.array([s[0] for s in seen], np.float64).reshape(-1, 2),
-            "xyz": np.array([s[1] for s in seen], np.float64).reshape(-1, 3),
-            "R": M[:, :3], "t": M[:, 3],
-            "camera": (int(cam.width), int(cam.height), K[0, 0], K[1, 1], K[0, 2], K[1, 2]),
-        }  # fmt: skip
+        out[image.name] = {"id": image.image_id, "R": M[:, :3], "t": M[:, 3],
+                           "camera": (int(cam.width), int(cam.height), K[0, 0], K[1, 1],
+                                      K[0, 2], K[1, 2])}  # fmt: skip
     return out
+
+
+def observations(rec, image_id: int) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``(xy (N, 2), xyz (N, 3))`` float64: an image's observations that have a 3D point.
+
+    ``xy`` in COLMAP pixels (the image corner at 0), ``xyz`` in the model's frame and units.
+    """
+    image = rec.images[image_id]
+    seen = [(p.xy, rec.point3D(p.point3D_id).xyz) for p in image.points2D if p.has_point3D()]
+    return (np.array([a for a, _ in seen], np.float64).reshape(-1, 2),
+            np.array([b for _, b in seen], np.float64).reshape(-1, 3))  # fmt: skip
 
 
 def _model_hash(model: Path) -> str:
@@ -150,7 +169,8 @@ def _training_split(data_root, scene: str, manifest: dict, pose_source) -> Shard
 
 
 def _matched(ds: ShardDataset, obs: dict, model: Path) -> tuple[list[dict], float]:
-    """The model's observations of each training frame, in shard order, and the scale.
+    """The model's images (:func:`image_table` rows) of the training frames in shard order,
+    and the scale.
 
     The scale (metres per model unit, ``prepare --scale``; 1 without it) is fitted to the
     camera centres; rotations and scaled centres must then be the shards'.
@@ -240,29 +260,33 @@ def frame_points(keypoints, obs_uv, obs_cam, K, radius: float = RADIUS_PX,
     return torch.where(valid[:, None], moved, 0.0), valid
 
 
-def _frame_arrays(extractor: FeatureExtractor, image, obs: dict, world_from_cam, scale: float,
+def _frame_arrays(extractor: FeatureExtractor, image, obs, world_from_cam, scale: float,
                   K: torch.Tensor, source_size, edge: float):  # fmt: skip
-    """One training frame's ``(keypoints, descriptors float16, points float32)`` (cache rows)."""
+    """One training frame's ``(keypoints, descriptors float16, points float32)`` (cache rows).
+
+    ``obs`` is :func:`observations`' ``(xy, xyz)`` of the frame's model image.
+    """
     f = extractor.extract(image)
     h, w = image.shape[-2:]
     H, W = source_size
-    world = torch.from_numpy(obs["xyz"]) * scale
+    world = torch.from_numpy(obs[1]) * scale
     cam = transform_points(inverse_transformation(world_from_cam[None]), world[None])[0]
     front = cam[:, 2] > 0
-    xy = torch.from_numpy(obs["xy"])[front]
+    xy = torch.from_numpy(obs[0])[front]
     uv = xy * torch.tensor([w / W, h / H], dtype=torch.float64) - 0.5  # COLMAP -> hgloc pixels
     points, valid = frame_points(f["keypoints"], uv, cam[front], K, edge=edge)
     return (f["keypoints"][valid].numpy(), f["descriptors"][valid].numpy().astype(np.float16),
             points[valid].numpy().astype(np.float32))  # fmt: skip
 
 
-def _compute(ds, frames, scale, K, source_size, extractor, edge, mode) -> dict:
+def _compute(ds, rec, frames, scale, K, source_size, extractor, edge, mode) -> dict:
     q, t = (x.double() for x in ds.poses())
     world_from_cam = pose_to_matrix(q, t)
     rows = []
     for i in progress(range(len(ds)), mode=mode, desc=f"{ds.scene} reference features (COLMAP)",
                       unit="frame"):  # fmt: skip
-        rows.append(_frame_arrays(extractor, ds[i]["image"], frames[i], world_from_cam[i], scale,
+        obs = observations(rec, frames[i]["id"])
+        rows.append(_frame_arrays(extractor, ds[i]["image"], obs, world_from_cam[i], scale,
                                   K, source_size, edge))  # fmt: skip
     D = max((fr[1].shape[1] for fr in rows if len(fr[1])), default=128)
     seq, frame = ds.frame_ids()
@@ -286,7 +310,8 @@ def colmap_arrays(data_root, scene: str, extractor: FeatureExtractor, pose_sourc
     where = f"{data_root}/{scene}/{MANIFEST_NAME}"
     model = _model_folder(manifest, where)
     ds = _training_split(data_root, scene, manifest, pose_source)
-    frames, scale = _matched(ds, read_observations(model), model)
+    rec = load_model(model)
+    frames, scale = _matched(ds, image_table(rec), model)
     K = _camera(frames, manifest, model, ds.image_size)
     source_size = tuple(int(v) for v in frames[0]["camera"][1::-1])
     camera = {"K": K, "label_from_color": torch.eye(4, dtype=torch.float64)}
@@ -306,6 +331,6 @@ def colmap_arrays(data_root, scene: str, extractor: FeatureExtractor, pose_sourc
     if path.exists() and not rebuild:
         raise DataError(f"{path}: reference feature cache is stale (built from other data, "
                         "model or settings); rebuild it (rebuild=True) or remove it")  # fmt: skip
-    arrays = _compute(ds, frames, scale, K, source_size, extractor, edge, mode)
+    arrays = _compute(ds, rec, frames, scale, K, source_size, extractor, edge, mode)
     write_cache(path, {"scene": scene, "data_fingerprint": fingerprint, **settings}, arrays)
     return ds, arrays, path, True, camera
