@@ -269,3 +269,23 @@ def test_the_configs_declare_their_checks_with_the_option(module, cls, name):
     config = getattr(importlib.import_module(module), cls)
     field = {f.name: f for f in dataclasses.fields(config)}[name]
     assert isinstance(field.metadata["check"], Check)
+
+
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        ({"loss": "l1"}, "--loss must be one of beta, learned, got 'l1'"),
+        ({"novel_views": 1.5}, "--novel-views must be a fraction in [0, 1], got 1.5"),
+        ({"view_min_valid": -0.1}, "--view-min-valid must be in [0, 1], got -0.1"),
+        ({"resume": True, "overwrite": True}, "--resume and --overwrite exclude each other"),
+        ({"val": "10%"}, "--val '10%'"),
+        ({"model_options": {"encoder": "resnet99"}}, "encoder='resnet99' is not a registered"),
+    ],
+)
+def test_a_train_config_checks_each_setting_in_check_options(kw, message):
+    """TrainConfig.check_options is where a training's settings are checked (not train.py)."""
+    from hgloc.training.config import TrainConfig
+
+    config = TrainConfig(data="d", scene="s", out="o", encoder_weights=None, **kw)
+    with pytest.raises(ValueError, match=re.escape(message)):
+        config.check_options()

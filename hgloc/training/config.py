@@ -7,6 +7,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from hgloc.data.prepare.stats import FALLBACK_BETA
+from hgloc.data.splits import parse_val
 from hgloc.devices import DEVICES
 from hgloc.errors import HglocError
 from hgloc.losses import LOSSES
@@ -214,6 +215,11 @@ class TrainConfig:
                 ``--encoder`` or model option, a ``--crop-size`` the model cannot take ...
         """
         check_fields(self)
+        if self.resume and self.overwrite:
+            raise ValueError(
+                "--resume and --overwrite exclude each other: continue a run, or replace it"
+            )
+        parse_val(self.val)
         options = {"weights": self.encoder_weights, "input_size": tuple(self.crop_size)}
         resolve_options(self.model, {**options, **self.model_options})  # --model, --encoder, ...
         if self.milestones is not None:

@@ -48,10 +48,10 @@ from hgloc.data.novel_views import NovelViews, check_depth, check_view_motion, s
 from hgloc.data.prepare.stats import default_beta_from_poses
 from hgloc.data.readers.formats import DEFAULT_FORMAT, find_format
 from hgloc.data.shards import ShardDataset
-from hgloc.data.splits import Holdout, holdout, parse_val
+from hgloc.data.splits import Holdout, holdout
 from hgloc.devices import resolve_device
 from hgloc.errors import HglocError
-from hgloc.losses import LOSSES, build_loss
+from hgloc.losses import build_loss
 from hgloc.models import build_model
 from hgloc.paper import ADAM_BETAS, PAPER_BETA_NOTE, PAPER_BETA_SOURCE
 from hgloc.training import signals
@@ -104,21 +104,13 @@ def _check_config(config: TrainConfig, world: int) -> None:
             f"--batch-size {config.batch_size} gives {config.batch_size // world} frame(s) per "
             "process: BatchNorm needs at least 2"
         )
-    if config.loss not in LOSSES:
-        raise ValueError(f"unknown loss {config.loss!r}: expected {', '.join(LOSSES)}")
-    if not config.resolved_beta() > 0:
+    if not config.resolved_beta() > 0:  # --beta paper: the scene's value, or an error now
         raise ValueError(f"--beta must be positive, got {config.beta}")
-    if config.resume and config.overwrite:
-        raise ValueError(
-            "--resume and --overwrite exclude each other: continue a run, or replace it"
-        )
-    parse_val(config.val)
 
 
 def _check_views(config: TrainConfig, world: int) -> None:
-    """Reject bad ``--novel-views``/``--view-*`` values before any work."""
-    if not 0 <= config.novel_views <= 1:
-        raise ValueError(f"--novel-views must be a fraction in [0, 1], got {config.novel_views}")
+    """Reject ``--novel-views``/``--view-*`` values that the batch per process or the motion
+    bounds rule out, before any work (their ranges are the config's checks)."""
     per_rank = config.batch_size // world  # each process replaces its share of its batch
     if 0 < config.novel_views < smallest_fraction(per_rank):
         raise ValueError(
@@ -127,8 +119,6 @@ def _check_views(config: TrainConfig, world: int) -> None:
             f"{smallest_fraction(per_rank):g} (one frame), or 0 for none"
         )
     check_view_motion(config.view_shift, config.view_rot)
-    if not 0 <= config.view_min_valid <= 1:
-        raise ValueError(f"--view-min-valid must be in [0, 1], got {config.view_min_valid}")
 
 
 def _novel_views(config: TrainConfig, full_train: ShardDataset) -> NovelViews | None:
