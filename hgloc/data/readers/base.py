@@ -1,7 +1,8 @@
 """What ``prepare`` reads, whatever the dataset: one scene's frames, their files and poses.
 
 Every reader (:mod:`~hgloc.data.readers.sevenscenes`, :mod:`~hgloc.data.readers.cambridge`,
-:mod:`~hgloc.data.readers.colmap`, :mod:`~hgloc.data.readers.poselist`) returns a :class:`SceneSource`:
+:mod:`~hgloc.data.readers.colmap`, :mod:`~hgloc.data.readers.poselist`,
+:mod:`~hgloc.data.readers.twelvescenes`) returns a :class:`SceneSource`:
 it lists the frames of a split (:meth:`SceneSource.list_split`) as :class:`FrameRecord`
 objects, reads their files and gives their camera-to-world pose
 (:meth:`SceneSource.camera_pose`). Problems found while listing go through
@@ -91,7 +92,8 @@ class SceneSource(abc.ABC):
     and is reopened there; no file handle crosses a process boundary.
 
     Attributes:
-        dataset: ``7scenes``, ``cambridge``, ``colmap`` or ``poses`` (the manifest's).
+        dataset: the name of its format's descriptor (``7scenes``, ``cambridge``, ``colmap``,
+            ``poses``, ``12scenes``; :mod:`hgloc.data.readers.registry`), the manifest's.
         layout: how the files are stored (``folder``, ``zip``), the manifest's ``source.layout``.
         units: the unit of translations, ``m`` or ``model units`` (the manifest's).
     """
