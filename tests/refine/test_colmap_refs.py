@@ -136,18 +136,14 @@ def test_the_model_gives_every_training_frame_3d_points_in_the_labels_frame(colm
 
 
 def test_coarse_poses_come_back_near_the_truth(colmap_scene, colmap_refs):
+    from benchmarks.refine import coarse_poses
     from hgloc.refine import RefineConfig, Refiner
 
     data, scene, _ = colmap_scene
     test = ShardDataset(data, scene, "test")
     images = torch.stack([test[i]["image"] for i in range(len(test))])
     q, t = (x.double() for x in test.poses())
-    g = torch.Generator().manual_seed(0)
-    d, a = (torch.randn(len(q), 3, generator=g, dtype=torch.float64) for _ in range(2))
-    P = perturbation(
-        0.2 * d / d.norm(dim=1, keepdim=True), torch.pi / 22.5 * a / a.norm(dim=1, keepdim=True)
-    )
-    q0, t0 = matrix_to_pose(pose_to_matrix(q, t) @ P)
+    ((q0, t0),) = coarse_poses(q, t, 0.2, 8.0, trials=1)  # moved 0.2 m, turned 8 deg
     results = Refiner(colmap_refs, RefineConfig()).refine_many(images, q0, t0)
     t_err = [float(translation_error(r.t, t[i])) for i, r in enumerate(results)]
     r_err = [float(rotation_error_deg(r.q, q[i])) for i, r in enumerate(results)]
