@@ -70,7 +70,7 @@ def _subcommands() -> list[tuple[str, str, str | None, list]]:
 
     return [
         ("prepare", "turn a dataset into HDF5 shards: "
-         f"{', '.join(f.title for f in formats())} (--format)", None, [PrepareConfig]),
+         f"{', '.join(f.title for f in formats(strict=False))} (--format)", None, [PrepareConfig]),
         ("train", "train a model on one prepared scene", None,
          [TrainConfig, ("model options (override the preset)", ModelOverrides),
           ("where it runs: Slurm or a child process (docs/cluster.md)", LaunchOptions)]),

@@ -29,8 +29,9 @@ import numpy as np
 
 from hgloc.data.readers import cambridge
 from hgloc.data.readers.colmap import write_model
-from hgloc.data.readers.formats import format_names, get_format
+from hgloc.data.readers.formats import get_format
 from hgloc.data.readers.posefile import write_poses
+from hgloc.data.readers.registry import registered
 from hgloc.data.readers.sevenscenes.layout import (
     SPLIT_FILES,
     format_pose,
@@ -441,4 +442,4 @@ _WRITERS: dict[str, Callable[..., list[Group]]] = {
 }
 #: ``hgloc synth --layout`` values: the dataset formats a scene can be written in (registry
 #: order).
-LAYOUTS = tuple(name for name in format_names() if name in _WRITERS)
+LAYOUTS = tuple(desc.name for desc in registered() if desc.name in _WRITERS)

@@ -48,9 +48,17 @@ DEFAULT_FORMAT = "7scenes"
 _PLUGINS_LOADED: set[str] = set()
 
 
-def _load_plugins() -> None:
+_PLUGIN_ERRORS: dict[str, str] = {}
+
+
+def _load_plugins(strict: bool = True) -> None:
     """Import the modules named in ``HGLOC_PLUGINS`` (once each): plug-in formats register
     there, as plug-in encoders do (:mod:`hgloc.models.encoders`).
+
+    Args:
+        strict: raise for a module that cannot be imported (every lookup does); the live
+            ``--format`` choices read while a parser is built do not, so that the command's
+            own error handling reports it.
 
     Raises:
         ValueError: a module that cannot be imported, naming it.
@@ -62,15 +70,25 @@ def _load_plugins() -> None:
             try:
                 importlib.import_module(module)
             except ImportError as err:
-                raise ValueError(
+                _PLUGIN_ERRORS[module] = (
                     f"HGLOC_PLUGINS names {module!r}, which cannot be imported: {err}"
-                ) from None
+                )
+        if strict and module in _PLUGIN_ERRORS:
+            raise ValueError(_PLUGIN_ERRORS[module])
 
 
-def formats() -> list[FormatDescriptor]:
+def formats(strict: bool = True) -> list[FormatDescriptor]:
     """Return every registered format, in listing order (the built-in ones first, then those
-    of the ``HGLOC_PLUGINS`` modules and any registered since)."""
-    _load_plugins()
+    of the ``HGLOC_PLUGINS`` modules and any registered since).
+
+    Args:
+        strict: raise for an ``HGLOC_PLUGINS`` module that cannot be imported (False: leave
+            its formats out; for help texts built before a command's error handling).
+
+    Raises:
+        ValueError: with ``strict``, naming the module that cannot be imported.
+    """
+    _load_plugins(strict)
     return registered()
 
 
@@ -103,25 +121,29 @@ class FormatNames(Sequence):
     ``repr`` and equality are those of the tuple.
     """
 
+    @staticmethod
+    def _names() -> tuple[str, ...]:
+        return tuple(desc.name for desc in formats(strict=False))
+
     def __getitem__(self, index):
-        return format_names()[index]
+        return self._names()[index]
 
     def __len__(self) -> int:
-        return len(format_names())
+        return len(self._names())
 
     def __iter__(self) -> Iterator[str]:
-        return iter(format_names())
+        return iter(self._names())
 
     def __contains__(self, name) -> bool:
-        return find_format(name) is not None
+        return name in self._names()
 
     def __eq__(self, other) -> bool:
-        return tuple(self) == (tuple(other) if isinstance(other, Sequence) else other)
+        return self._names() == (tuple(other) if isinstance(other, Sequence) else other)
 
     __hash__ = None  # type: ignore[assignment]
 
     def __repr__(self) -> str:
-        return repr(format_names())
+        return repr(self._names())
 
 
 #: ``--format`` values: every registered format (a live view of the registry).

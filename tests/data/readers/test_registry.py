@@ -176,5 +176,6 @@ def test_hgloc_plugins_register_formats(tmp_path, monkeypatch):
         unregister_format("plugfmt")
     monkeypatch.setattr(formats_module, "_PLUGINS_LOADED", set())
     monkeypatch.setenv("HGLOC_PLUGINS", "no_such_module_xyz")
+    assert tuple(FORMATS) == BUILTIN  # the choices a parser is built with: no error yet
     with pytest.raises(ValueError, match="HGLOC_PLUGINS names 'no_such_module_xyz'"):
-        format_names()
+        format_names()  # every lookup says it (hgloc prepare: a usage error, exit 2)
