@@ -97,7 +97,7 @@ def load_model(model: Path):
         HglocError: pycolmap is not installed (the message names the extra).
         DataError: not a readable model, or a model without any 3D point.
     """
-    pycolmap = require_pycolmap("refinement against a COLMAP model (pip install 'hgloc[refine]')")
+    pycolmap = require_pycolmap("refinement against a COLMAP model's points3D")
     try:
         rec = pycolmap.Reconstruction(str(model))
     except Exception as err:  # pycolmap raises RuntimeError/ValueError for broken models

@@ -323,3 +323,16 @@ def test_eval_refine_on_the_colmap_scene_refines_the_network_pose(colmap_scene, 
     assert (
         float(row["translation_error_m"]) < 0.02 < 0.1 < float(row["network_translation_error_m"])
     )
+
+
+def test_without_pycolmap_the_model_is_not_read_and_the_extra_is_named(tmp_path, monkeypatch):
+    import sys
+
+    from hgloc.errors import HglocError
+    from hgloc.refine.colmap_refs import load_model
+
+    monkeypatch.setitem(sys.modules, "pycolmap", None)  # import pycolmap raises ImportError
+    with pytest.raises(
+        HglocError, match=r"points3D .*pycolmap, which is not installed.*hgloc\[colmap\]"
+    ):
+        load_model(tmp_path)
