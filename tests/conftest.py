@@ -150,3 +150,26 @@ def tiny_run(tiny_data, tmp_path_factory):
         data=str(data), scene=scene, out=str(out), model_options=options,
         encoder_weights=None, crop_size=(32, 32), batch_size=8, epochs=1, workers=0, progress=False,
     ))  # fmt: skip
+
+
+@pytest.fixture(scope="session")
+def depth_scene(tmp_path_factory):
+    """``(data_dir, scene, raw_dir)``: 120x160 renders stored at that size, with registered depth.
+
+    Two training sequences of 10 frames and one test sequence of 6, built once per session for
+    every xdist worker; read-only (tests that write a feature cache copy the data first). The
+    scene of the refinement tests (tests/refine, tests/e2e/test_refine.py, hgloc refine's).
+    """
+    from hgloc.data.prepare.config import PrepareConfig
+    from hgloc.data.prepare.pipeline import prepare
+    from hgloc.synth import synth_scene
+    from tests.helpers import shared_folder
+
+    def make(root):
+        synth_scene(root / "raw", scene="refroom", train_seqs=(1, 2), test_seqs=(3,), frames=10,
+                    seed=0, image_size=(120, 160), progress=False)  # fmt: skip
+        prepare(PrepareConfig(root=root / "raw", out=root / "data", workers=0, image_size=120,
+                              depth=True, progress=False))  # fmt: skip
+
+    root = shared_folder(tmp_path_factory, "depth", make)
+    return root / "data", "refroom", root / "raw"

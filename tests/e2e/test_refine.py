@@ -24,7 +24,6 @@ from hgloc.data.shards import ShardDataset
 from hgloc.evaluation.outputs import frame_name
 from hgloc.geometry import matrix_to_pose, pose_to_matrix, rotation_error_deg
 from tests.helpers import SMALL
-from tests.refine.conftest import depth_scene  # noqa: F401  (the session's RGB-D scene)
 
 #: The test frame the constant model is made to predict near.
 K = 2
@@ -48,7 +47,7 @@ def _moved(q, t, metres: float, degrees: float, seed: int):
 
 
 @pytest.fixture(scope="module")
-def constant_checkpoint(depth_scene, tmp_path_factory):  # noqa: F811
+def constant_checkpoint(depth_scene, tmp_path_factory):
     """A checkpoint whose model outputs one pose near test frame K's, whatever the image."""
     from hgloc.checkpoint import atomic_save, make_checkpoint
     from hgloc.data.prepare.schema import load_manifest
@@ -75,7 +74,7 @@ def constant_checkpoint(depth_scene, tmp_path_factory):  # noqa: F811
 
 
 @pytest.fixture(scope="module")
-def refined_eval(depth_scene, constant_checkpoint, tmp_path_factory):  # noqa: F811
+def refined_eval(depth_scene, constant_checkpoint, tmp_path_factory):
     """``hgloc eval --refine`` of the constant model on its own copy of the data: (data, out)."""
     data, scene, _ = depth_scene
     copy = tmp_path_factory.mktemp("refined-eval") / "data"
@@ -111,11 +110,11 @@ def test_eval_refine_writes_both_results(refined_eval):
 
 
 def test_every_entry_point_refines_through_the_one_estimator(
-    depth_scene,  # noqa: F811
+    depth_scene,
     refined_eval,
     constant_checkpoint,
     tmp_path,
-    capsys,  # noqa: F811
+    capsys,
 ):
     """Frame K's refined pose is the same from eval, localize and hgloc refine."""
     _, scene, raw = depth_scene
@@ -168,7 +167,7 @@ def test_test_poses_never_reach_the_references(refined_eval, constant_checkpoint
     assert first["reasons"] == second["reasons"]
 
 
-def test_refine_brings_any_method_s_estimates_to_centimetres(depth_scene, refined_eval, tmp_path):  # noqa: F811
+def test_refine_brings_any_method_s_estimates_to_centimetres(depth_scene, refined_eval, tmp_path):
     """hgloc refine on the truth moved by 20 cm / 8 degrees: medians at least 5x smaller."""
     _, scene, raw = depth_scene
     data, _ = refined_eval
@@ -203,11 +202,11 @@ def test_refinement_needs_depth_and_says_so(tiny_data, tiny_run, tmp_path, capsy
 
 
 def test_localize_refine_refuses_another_scene_and_another_size(
-    depth_scene,  # noqa: F811
+    depth_scene,
     refined_eval,
     constant_checkpoint,
     tmp_path,
-    capsys,  # noqa: F811
+    capsys,
 ):
     _, scene, raw = depth_scene
     data, _ = refined_eval
