@@ -18,10 +18,10 @@ import importlib.util
 import torch
 
 from benchmarks import case_rows, fastest, print_rows
+from hgloc.core.options import parse_size
 from hgloc.deploy.export import export_onnx, export_program
 from hgloc.deploy.model import DeployModel
 from hgloc.models import model_from_config
-from hgloc.options import parse_size
 
 
 def run(

@@ -24,9 +24,9 @@ from pathlib import Path
 import torch
 
 from hgloc import __version__
-from hgloc.atomic import atomic_write, remove_stale_temps
+from hgloc.core.atomic import atomic_write, remove_stale_temps
+from hgloc.core.errors import CheckpointError
 from hgloc.data.readers.formats import DEFAULT_FORMAT
-from hgloc.errors import CheckpointError
 from hgloc.models import model_from_config
 from hgloc.paper import IMAGE_SIZE
 

@@ -48,7 +48,7 @@ from kornia.geometry.conversions import (
 )
 from kornia.geometry.quaternion import Quaternion
 
-from hgloc.shapes import check_shape
+from hgloc.core.shapes import check_shape
 
 __all__ = [
     "LAST_ROW_TOLERANCE",

@@ -16,7 +16,7 @@ Conventions (``docs/conventions.md``):
 - Depth is the camera-frame ``z`` in metres, ``0`` where there is no measurement.
 - Everything is batched, any device; float32 (or float64) in, the same dtype out.
 
-Only ``torch``, ``kornia``, ``hgloc.geometry`` and ``hgloc.shapes`` are imported.
+Only ``torch``, ``kornia``, ``hgloc.geometry`` and ``hgloc.core.shapes`` are imported.
 """
 
 from __future__ import annotations
@@ -30,8 +30,8 @@ from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 from kornia.geometry.depth import depth_to_3d_v2, warp_frame_depth
 from kornia.geometry.linalg import inverse_transformation, transform_points
 
+from hgloc.core.shapes import check_shape
 from hgloc.geometry import matrix_to_pose, pose_to_matrix
-from hgloc.shapes import check_shape
 
 __all__ = [
     "DEPTH_TOLERANCE",

@@ -14,12 +14,12 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 
+from hgloc.core.options import option
 from hgloc.experiments.grid import GRID_BETAS, SMOKE_GRID_BETAS, grid_variants, train_grid
 from hgloc.experiments.recipe import RecipeConfig, resolve_data, run_recipe, run_runs
 from hgloc.experiments.runs import RunsPending
 from hgloc.experiments.variants import Variant
 from hgloc.metrics import format_result
-from hgloc.options import option
 
 
 def _floats(text: str) -> list[float]:

@@ -18,6 +18,7 @@ import dataclasses
 import json
 from dataclasses import dataclass
 
+from hgloc.core.options import option
 from hgloc.experiments.grid import GRID_BETAS, SMOKE_GRID_BETAS, grid_variants, train_grid
 from hgloc.experiments.recipe import (
     RecipeConfig,
@@ -30,7 +31,6 @@ from hgloc.experiments.recipe import (
 )
 from hgloc.experiments.variants import Variant, seed_runs
 from hgloc.metrics import format_result
-from hgloc.options import option
 from hgloc.paper import paper_result
 from hgloc.reporting.seeds import DIFF_MARK, beta_footnote, differs, seeds_line, spread_result
 from hgloc.training.config import parse_beta

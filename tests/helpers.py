@@ -1,7 +1,7 @@
 """Builders shared by the tests: tiny training configs and checkpoints, temporary files.
 
 torch and hgloc.training.train are imported on demand, so that the file-safety tests
-(tests/test_atomic.py, tests/data/prepare/test_pipeline.py) stay light.
+(tests/core/test_atomic.py, tests/data/prepare/test_pipeline.py) stay light.
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ from hgloc.checkpoint import (
     make_checkpoint,
     model_from_checkpoint,
 )
-from hgloc.errors import CheckpointError, DiskFullError, HglocError
+from hgloc.core.errors import CheckpointError, DiskFullError, HglocError
 from tests.helpers import dead_pid, temps
 
 UNREADABLE = "not a readable hgloc checkpoint (corrupt, truncated, or not a checkpoint); hgloc never unpickles arbitrary objects"

@@ -335,14 +335,14 @@ def test_module_imports_only_torch_kornia_geometry_shapes():
     # Statically (a subprocess import costs seconds): hgloc.views, and the hgloc modules it
     # imports, import nothing beyond the standard library, torch, kornia, geometry and shapes.
     import hgloc
+    import hgloc.core.shapes
     import hgloc.geometry
-    import hgloc.shapes
 
     allowed = set(sys.stdlib_module_names) | {"torch", "kornia"}
-    for module in (views, hgloc.geometry, hgloc.shapes, hgloc):
+    for module in (views, hgloc.geometry, hgloc.core.shapes, hgloc):
         tree = ast.parse(Path(module.__file__).read_text())
         names = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
         names |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
         bad = {m for m in names if m.split(".")[0] not in allowed}
-        bad -= {"hgloc.geometry", "hgloc.shapes"}
+        bad -= {"hgloc.geometry", "hgloc.core.shapes"}
         assert not bad, (module.__name__, bad)

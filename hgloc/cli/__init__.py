@@ -1,2 +1,1 @@
-"""The ``hgloc`` command: :mod:`~hgloc.cli.main` (the subcommands), :mod:`~hgloc.cli.argv` (a
-configuration back into a command line) and :mod:`~hgloc.cli.demo` (``hgloc demo``)."""
+"""The ``hgloc`` command: :mod:`~hgloc.cli.main` (the subcommands) and :mod:`~hgloc.cli.demo` (``hgloc demo``)."""

@@ -14,14 +14,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from hgloc.core.devices import DEVICES
+from hgloc.core.options import option
+from hgloc.core.progress import progress_option
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
-from hgloc.devices import DEVICES
 from hgloc.evaluation.baseline import mean_pose_baseline
 from hgloc.evaluation.evaluate import EvalConfig, evaluate
 from hgloc.evaluation.outputs import check_outputs
-from hgloc.options import option
-from hgloc.progress import progress_option
 from hgloc.reporting.tables import demo_table
 from hgloc.synth import synth_scene
 from hgloc.training.config import TrainConfig

@@ -12,6 +12,8 @@ import sys
 
 from hgloc import __version__
 from hgloc.cli.demo import DemoConfig, run_demo
+from hgloc.core.errors import HglocError
+from hgloc.core.options import HelpFormatter, add_options, from_args
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.data.readers.formats import formats
@@ -19,13 +21,11 @@ from hgloc.data.views_preview import ViewsConfig, write_views
 from hgloc.deploy.export import ExportConfig, export
 from hgloc.deploy.localize import LocalizeConfig, run_localize
 from hgloc.deploy.refine import RefineEstimatesConfig, run_refine
-from hgloc.errors import HglocError
 from hgloc.evaluation.evaluate import EvalConfig, evaluate_many
 from hgloc.evaluation.score import ScoreConfig, run_score
 from hgloc.experiments.launch import LaunchOptions, launch_train
 from hgloc.models import describe_encoders, describe_presets
 from hgloc.models.options import ModelOverrides
-from hgloc.options import HelpFormatter, add_options, from_args
 from hgloc.reporting.tables import eval_lines, presets_table
 from hgloc.synth.synthesize import SynthConfig, run_synth
 from hgloc.synth.writer import LAYOUTS

@@ -5,7 +5,7 @@ Names are resolved lazily so that importing one submodule does not pull in h5py 
 
 from __future__ import annotations
 
-from hgloc.lazy import lazy_exports
+from hgloc.core.lazy import lazy_exports
 
 _EXPORTS = {
     "ShardDataset": "hgloc.data.shards",

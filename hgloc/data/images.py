@@ -16,7 +16,7 @@ import struct
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from hgloc.errors import DataError
+from hgloc.core.errors import DataError
 
 if TYPE_CHECKING:
     import numpy as np

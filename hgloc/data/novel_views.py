@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.prepare.schema import MANIFEST_NAME
-from hgloc.errors import DataError
 from hgloc.views import moved_label, random_perturbation, warp_view
 
 __all__ = [

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from hgloc.core.errors import DataError
 from hgloc.data.novel_views import depth_camera
 from hgloc.data.prepare.schema import (
     MANIFEST_NAME,
@@ -29,7 +30,6 @@ from hgloc.data.prepare.schema import (
     read_pose_set,
 )
 from hgloc.data.prepare.schema import open_shard as _open
-from hgloc.errors import DataError
 
 __all__ = ["ShardDataset"]
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hgloc.errors import HglocError
+from hgloc.core.errors import HglocError
 
 __all__ = ["Holdout", "TAIL_FRACTION", "VAL_CHOICES", "holdout", "parse_val"]
 

@@ -12,7 +12,7 @@ source frame, its pose, the valid fraction).
 
 ``K`` is at most :data:`MAX_VIEWS`; frames are warped :data:`CHUNK` at a time, so memory does
 not grow with ``K``. Every file is recorded in the folder's record of what hgloc wrote
-(:mod:`hgloc.atomic`): any of these names that hgloc did not write (or that was edited since)
+(:mod:`hgloc.core.atomic`): any of these names that hgloc did not write (or that was edited since)
 is refused before any work, every one named, and a rerun with a smaller ``K`` deletes its own
 old ``view-NNNN.png`` beyond the new ones (only those the record lists unchanged), so no stale
 view sits beside a shorter ``poses.txt``.
@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from PIL import Image
 
-from hgloc.atomic import (
+from hgloc.core.atomic import (
     atomic_write,
     check_owned,
     ensure_dir,
@@ -38,10 +38,10 @@ from hgloc.atomic import (
     remove_recorded,
     remove_stale_temps,
 )
+from hgloc.core.options import option
 from hgloc.data.novel_views import NovelViews, check_view_motion
 from hgloc.data.readers.posefile import write_poses
 from hgloc.data.shards import ShardDataset
-from hgloc.options import option
 
 __all__ = ["CHUNK", "MAX_VIEWS", "ViewsConfig", "write_views"]
 

@@ -8,7 +8,7 @@ Writes into ``DIR``:
 - ``model.json``: what the model takes and returns, its conventions, the scene, the pose set
   it was trained on (``pose_source``), the preprocessing folded into it, and provenance.
 
-Each file is recorded in the folder's record of what hgloc wrote (:mod:`hgloc.atomic`): a
+Each file is recorded in the folder's record of what hgloc wrote (:mod:`hgloc.core.atomic`): a
 rerun replaces its own files, and any other file of those names (a user's, one edited since,
 one of an hgloc without the record) is refused before any work, every one named.
 
@@ -33,12 +33,12 @@ from pathlib import Path
 import torch
 
 from hgloc import __version__
-from hgloc.atomic import atomic_write, check_owned, ensure_dir
 from hgloc.checkpoint import trained_pose_source
+from hgloc.core.atomic import atomic_write, check_owned, ensure_dir
+from hgloc.core.errors import CheckpointError, HglocError
+from hgloc.core.options import names, option, parse_size
 from hgloc.data.prepare.config import MAX_IMAGE_SIZE
 from hgloc.deploy.model import DeployModel, build_deploy_model
-from hgloc.errors import CheckpointError, HglocError
-from hgloc.options import names, option, parse_size
 
 __all__ = [
     "EXPORT_FORMATS",

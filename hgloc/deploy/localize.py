@@ -36,15 +36,17 @@ from pathlib import Path
 
 import torch
 
-from hgloc.atomic import atomic_write, check_output, ensure_dir
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
+from hgloc.core.atomic import atomic_write, check_output, ensure_dir
+from hgloc.core.devices import DEVICES, resolve_device
+from hgloc.core.errors import CheckpointError, DataError, HglocError
+from hgloc.core.options import at_least, check_fields, option
+from hgloc.core.progress import as_mode, progress, progress_option
 from hgloc.data.augment import resize_smaller_side, smaller_side_size
 from hgloc.data.images import read_image
 from hgloc.data.prepare.config import MAX_IMAGE_SIZE
 from hgloc.data.readers.posefile import name_problem, write_poses
 from hgloc.deploy.formats import FORMATS, is_our_output, visloc_name
-from hgloc.devices import DEVICES, resolve_device
-from hgloc.errors import CheckpointError, DataError, HglocError
 from hgloc.evaluation.uncertainty import (
     check_samples,
     samples_option,
@@ -60,8 +62,6 @@ from hgloc.inference.refinement import (
     refined_record,
     size_problem,
 )
-from hgloc.options import at_least, check_fields, option
-from hgloc.progress import as_mode, progress, progress_option
 
 __all__ = [
     "MAX_ASPECT",
@@ -337,7 +337,7 @@ def _jsonl_with_spread(f, records: Iterable[dict]) -> int:
 
 
 def _check_output(config: LocalizeConfig) -> None:
-    """The output rule (:func:`hgloc.atomic.check_output`) for ``--output``, before any work."""
+    """The output rule (:func:`hgloc.core.atomic.check_output`) for ``--output``, before any work."""
     out = config.output
     if out.is_dir():
         raise HglocError(f"--output {out} is a directory")

@@ -38,9 +38,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
+from hgloc.core.errors import HglocError
 from hgloc.data.augment import EvalTransform, smaller_side_size
 from hgloc.deploy.localize import check_image
-from hgloc.errors import HglocError
 from hgloc.inference.estimator import PoseNetwork
 
 __all__ = [

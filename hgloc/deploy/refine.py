@@ -23,12 +23,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from hgloc.atomic import check_output, ensure_dir, is_recorded, record_outputs
+from hgloc.core.atomic import check_output, ensure_dir, is_recorded, record_outputs
+from hgloc.core.errors import DataError, HglocError
+from hgloc.core.options import check_fields, option
+from hgloc.core.progress import as_mode, progress, progress_option
 from hgloc.data.augment import resize_smaller_side
 from hgloc.data.images import read_image
 from hgloc.data.prepare.schema import list_prepared_scenes
 from hgloc.data.readers.posefile import read_poses, write_poses
-from hgloc.errors import DataError, HglocError
 from hgloc.inference.estimator import PoseEstimator
 from hgloc.inference.refinement import (
     build_refiner,
@@ -38,8 +40,6 @@ from hgloc.inference.refinement import (
     references_option,
     refinement_summary,
 )
-from hgloc.options import check_fields, option
-from hgloc.progress import as_mode, progress, progress_option
 from hgloc.reporting.tables import refinement_line
 
 __all__ = ["RefineEstimatesConfig", "refine_estimates", "run_refine"]

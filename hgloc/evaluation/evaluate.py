@@ -26,12 +26,14 @@ from pathlib import Path
 
 import torch
 
-from hgloc.atomic import check_owned, ensure_dir
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint, trained_pose_source
+from hgloc.core.atomic import check_owned, ensure_dir
+from hgloc.core.devices import DEVICES, resolve_device
+from hgloc.core.errors import DataError, HglocError
+from hgloc.core.options import at_least, check_fields, names, option
+from hgloc.core.progress import as_mode, progress_option
 from hgloc.data.readers.formats import DEFAULT_FORMAT, find_format
 from hgloc.data.shards import ShardDataset
-from hgloc.devices import DEVICES, resolve_device
-from hgloc.errors import DataError, HglocError
 from hgloc.evaluation.baseline import mean_pose_baseline
 from hgloc.evaluation.outputs import (
     check_outputs,
@@ -56,9 +58,7 @@ from hgloc.inference.refinement import (
     refinement_summary,
 )
 from hgloc.metrics import pose_errors, summarize
-from hgloc.options import at_least, check_fields, names, option
 from hgloc.paper import paper_note, paper_row
-from hgloc.progress import as_mode, progress_option
 from hgloc.reporting.plots import eval_plots
 from hgloc.reporting.tables import results_table, truth_table, write_table
 

@@ -10,7 +10,7 @@
 - the plots of :func:`hgloc.reporting.plots.eval_plots`.
 
 Which of them may be replaced is decided by the folder's record of what hgloc wrote
-(:mod:`hgloc.atomic`, ``.hgloc-outputs.json``), never by their content: a published
+(:mod:`hgloc.core.atomic`, ``.hgloc-outputs.json``), never by their content: a published
 ``chess_hloc.txt`` copied in as ``estimates.txt`` is a valid pose list, and is refused. Every
 writer here records its file; :func:`output_files` lists them all and :func:`check_outputs`
 checks, before any work, that evaluating into a folder replaces none that hgloc did not write.
@@ -27,11 +27,11 @@ from pathlib import Path
 
 import torch
 
-from hgloc.atomic import atomic_write, check_owned, ensure_dir, record_outputs
+from hgloc.core.atomic import atomic_write, check_owned, ensure_dir, record_outputs
+from hgloc.core.errors import HglocError
 from hgloc.data.readers.formats import DEFAULT_FORMAT, find_format
 from hgloc.data.readers.posefile import read_poses, write_poses
 from hgloc.data.readers.sevenscenes.layout import frame_stem, sequence_dirname
-from hgloc.errors import HglocError
 from hgloc.metrics import pose_errors
 
 __all__ = [
@@ -121,7 +121,7 @@ def check_outputs(out, samples: int = 0, refine: bool = False) -> None:
     """Check, before any work, that evaluating into folder ``out`` replaces only hgloc's files.
 
     A file replaced must be listed unchanged in the folder's record
-    (:func:`hgloc.atomic.check_owned`); a folder written by an older hgloc has no record.
+    (:func:`hgloc.core.atomic.check_owned`); a folder written by an older hgloc has no record.
 
     Raises:
         HglocError: ``out`` cannot be a folder (a file is in the way, no permission), or

@@ -11,10 +11,10 @@ from collections.abc import Sequence
 
 import torch
 
-from hgloc.errors import DataError
+from hgloc.core.errors import DataError
+from hgloc.core.progress import progress
 from hgloc.evaluation.uncertainty import check_samples
 from hgloc.inference.estimator import Estimate, PoseEstimator
-from hgloc.progress import progress
 
 __all__ = ["predict"]
 
@@ -47,7 +47,7 @@ def predict(
     (a list: one refiner result per frame, None where the network gave no pose) and
     ``refine_seconds`` (0-dim, the refinement's wall time). Every pose
     comes from :class:`hgloc.inference.estimator.PoseEstimator`. ``progress``: a
-    :data:`hgloc.progress.PROGRESS_MODES` value or a bool. The model is left in eval mode
+    :data:`hgloc.core.progress.PROGRESS_MODES` value or a bool. The model is left in eval mode
     (in training mode if it came so).
     """
     from torch.utils.data import DataLoader
@@ -84,5 +84,5 @@ def _rows(est: Estimate) -> dict:
 
 
 def progress_bar(iterable, mode, desc: str):
-    """``hgloc.progress.progress`` over batches (``mode`` a ``--progress`` value or a bool)."""
+    """``hgloc.core.progress.progress`` over batches (``mode`` a ``--progress`` value or a bool)."""
     return progress(iterable, mode=mode, desc=desc, unit="batch", leave=False)

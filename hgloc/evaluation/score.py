@@ -43,11 +43,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hgloc.atomic import atomic_write, check_owned, record_outputs
+from hgloc.core.atomic import atomic_write, check_owned, record_outputs
+from hgloc.core.errors import DataError, HglocError
+from hgloc.core.options import option
 from hgloc.data.readers.fields import check_position
 from hgloc.data.readers.pgt import POSE_SOURCES
 from hgloc.data.readers.posefile import CONVENTIONS
-from hgloc.errors import DataError, HglocError
 from hgloc.evaluation.score_inputs import (
     check_scene_names,
     match_scene,
@@ -59,7 +60,6 @@ from hgloc.evaluation.score_inputs import (
 )
 from hgloc.evaluation.truth import dataset_truth
 from hgloc.metrics import pose_errors
-from hgloc.options import option
 from hgloc.reporting.plots import recall_curves_plot
 
 __all__ = [
@@ -325,7 +325,7 @@ def check_outputs(config: ScoreConfig) -> list[Path]:
     """Check, before any work, that ``--json`` and ``--plot`` may be written; return them.
 
     Each must be in an existing folder, must not be one of the inputs, and may replace only
-    a file hgloc recorded writing there (:func:`hgloc.atomic.check_owned`).
+    a file hgloc recorded writing there (:func:`hgloc.core.atomic.check_owned`).
 
     Raises:
         HglocError: naming the path and why it is refused.

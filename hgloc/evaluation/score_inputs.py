@@ -26,10 +26,10 @@ from pathlib import Path
 
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.fields import MAX_POSITION_M, check_position
 from hgloc.data.readers.posefile import HEADERS, PoseRows, scan_poses
 from hgloc.data.readers.twelvescenes.layout import ROOMS
-from hgloc.errors import DataError
 from hgloc.paper import SEVEN_SCENES
 
 __all__ = [

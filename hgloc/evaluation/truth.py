@@ -37,13 +37,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.prepare.schema import MANIFEST_NAME, list_prepared_scenes, pose_sources
 from hgloc.data.readers.base import Problems
 from hgloc.data.readers.formats import DEFAULT_FORMAT, formats
 from hgloc.data.readers.registry import FormatDescriptor
 from hgloc.data.readers.sevenscenes.layout import COLOR_FROM_DEPTH
 from hgloc.data.shards import ShardDataset
-from hgloc.errors import DataError
 from hgloc.evaluation.outputs import frame_name
 from hgloc.geometry import compose_poses, matrix_to_pose
 from hgloc.metrics import pose_errors, summarize

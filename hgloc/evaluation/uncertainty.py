@@ -36,7 +36,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from hgloc.options import option
+from hgloc.core.options import option
 
 __all__ = [
     "FRACTIONS",

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from hgloc.errors import HglocError
+from hgloc.core.errors import HglocError
 from hgloc.paper import PAPER_BETA_NOTE, PAPER_BETA_SOURCE
 
 __all__ = ["beta_of", "check_beta"]

@@ -6,7 +6,7 @@ with each child's output in a log file of its run folder and one prefixed line p
 on the parent's terminal. A stop signal to the parent is passed to every child once (each
 writes its ``last.pt``), and a child whose parent dies gets a SIGTERM (Linux:
 ``PR_SET_PDEATHSIG``, see :data:`hgloc.training.signals.PARENT_ENV`). :func:`train_jobs` is the
-recipes' use of it; the command of each child is :func:`hgloc.training.signals.train_argv` of its
+recipes' use of it; the command of each child is :func:`hgloc.training.command.train_argv` of its
 :class:`~hgloc.training.train.TrainConfig`, checked to parse back into the same configuration.
 The ``local`` launcher (:mod:`hgloc.experiments.launch`) is its use by the recipes.
 """
@@ -23,7 +23,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hgloc.errors import HglocError, Preempted
+from hgloc.core.errors import HglocError, Preempted
 from hgloc.training.command import train_argv
 from hgloc.training.signals import EXIT_PREEMPTED, PARENT_ENV, StopSignals
 

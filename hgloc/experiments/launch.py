@@ -21,10 +21,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from hgloc.core.options import option
 from hgloc.experiments.jobs import train_jobs, visible_gpus
 from hgloc.experiments.runs import Run, RunsPending, evaluate_one, train_one
 from hgloc.experiments.slurm import launch_slurm
-from hgloc.options import option
 from hgloc.training.config import TrainConfig
 
 __all__ = ["LAUNCHERS", "LaunchOptions", "launch", "launch_train", "launcher_name"]

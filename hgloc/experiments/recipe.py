@@ -21,12 +21,22 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from hgloc.core.devices import DEVICES
+from hgloc.core.errors import HglocError
+from hgloc.core.options import (
+    HelpFormatter,
+    add_options,
+    at_least,
+    check_fields,
+    from_args,
+    option,
+    parse_size,
+)
+from hgloc.core.progress import progress_option
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.data.prepare.schema import list_prepared_scenes
 from hgloc.data.readers.formats import DEFAULT_FORMAT, get_format
-from hgloc.devices import DEVICES
-from hgloc.errors import HglocError
 from hgloc.experiments.betas import beta_of, check_beta
 from hgloc.experiments.launch import LaunchOptions, launch
 from hgloc.experiments.runs import Run, RunsPending, evaluate_one, train_one
@@ -38,17 +48,7 @@ from hgloc.experiments.variants import (
     seed_runs,
     train_config,
 )
-from hgloc.options import (
-    HelpFormatter,
-    add_options,
-    at_least,
-    check_fields,
-    from_args,
-    option,
-    parse_size,
-)
 from hgloc.paper import BATCH_SIZE, CROP_SIZE, EPOCHS
-from hgloc.progress import progress_option
 from hgloc.reporting.plots import bar_plot
 from hgloc.reporting.seeds import seed_groups, spread
 from hgloc.reporting.tables import variants_table
@@ -367,7 +367,7 @@ def run_recipe(
         precision: the recipe's ``--precision`` default.
         run: optional ``(config, variants) -> summaries`` replacing :func:`run_variants`.
         config_class: the recipe's settings, :class:`RecipeConfig` or a subclass declaring
-            the recipe's own flags with :func:`hgloc.options.option`.
+            the recipe's own flags with :func:`hgloc.core.options.option`.
 
     Library errors (bad data, bad settings) end the recipe with one line on stderr and
     the error's exit code, not a traceback.

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from hgloc.errors import HglocError, Preempted
+from hgloc.core.errors import HglocError, Preempted
 from hgloc.evaluation.evaluate import EvalConfig, evaluate
 from hgloc.training.config import TrainConfig
 from hgloc.training.train import train

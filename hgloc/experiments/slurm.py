@@ -23,8 +23,8 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from hgloc.atomic import atomic_write
-from hgloc.errors import HglocError
+from hgloc.core.atomic import atomic_write
+from hgloc.core.errors import HglocError
 from hgloc.experiments.runs import RunsPending
 from hgloc.experiments.slurm_task import RunTask
 

@@ -10,7 +10,7 @@ The time limit: Slurm sends ``USR2`` ``signal_delay_s`` before it (``--signal``)
 submitit's handler would checkpoint and requeue at once, at any bytecode of a training
 step. The task replaces that handler for the training: ``USR2`` becomes hgloc's own stop
 request (a SIGTERM to itself: the trainer finishes the step, writes ``last.pt`` and raises
-:class:`~hgloc.errors.Preempted`), and only then submitit's handler runs, which calls
+:class:`~hgloc.core.errors.Preempted`), and only then submitit's handler runs, which calls
 :meth:`RunTask.checkpoint` (the same run, resuming from that ``last.pt``) and requeues the
 task. A preemption's SIGTERM reaches the trainer directly; the task then waits for the
 requeue. Any other failure is the task's error: not requeued, its traceback in the log.
@@ -24,8 +24,8 @@ import signal
 import socket
 import time
 
-from hgloc.atomic import atomic_write
-from hgloc.errors import Preempted
+from hgloc.core.atomic import atomic_write
+from hgloc.core.errors import Preempted
 from hgloc.experiments.runs import Run, evaluate_one
 from hgloc.training.command import train_argv
 from hgloc.training.train import train

@@ -33,9 +33,9 @@ from collections.abc import Iterator, Sequence
 import torch
 from torch import nn
 
-from hgloc.errors import HglocError
+from hgloc.core.errors import HglocError
+from hgloc.core.options import check_positive
 from hgloc.geometry import rotation_error_deg
-from hgloc.options import check_positive
 
 __all__ = [
     "CHUNK_ROWS",

@@ -35,8 +35,8 @@ from typing import Any
 import torch
 from torch import nn
 
+from hgloc.core.errors import HglocError
 from hgloc.data.augment import EvalTransform
-from hgloc.errors import HglocError
 from hgloc.geometry import canonical_quaternion
 from hgloc.inference.dropout import dropout_layers, mc_dropout_pose
 

@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from hgloc.checkpoint import trained_pose_source
-from hgloc.errors import HglocError
-from hgloc.options import at_least, option
+from hgloc.core.errors import HglocError
+from hgloc.core.options import at_least, option
 from hgloc.refine import FEATURES, REASONS, ReferenceSet, RefineConfig, Refiner
 
 __all__ = [
@@ -91,7 +91,7 @@ def build_refiner(
         references: K training frames matched per query.
         max_keypoints: keypoints per image.
         min_inliers: fewest PnP inliers for a refined pose to be kept.
-        progress: a :data:`hgloc.progress.PROGRESS_MODES` value for a first feature pass.
+        progress: a :data:`hgloc.core.progress.PROGRESS_MODES` value for a first feature pass.
 
     Raises:
         DataError: no such scene or pose set, no depth (``hgloc prepare --depth``), a cache

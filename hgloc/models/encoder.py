@@ -10,7 +10,7 @@ Weights (``weights=``):
 - ``"imagenet"``: torchvision's ``ResNet<N>_Weights.IMAGENET1K_V1``, read from torch.hub's
   cache (``torch.hub.get_dir()/checkpoints/resnet34-b627a593.pth`` for ResNet34, i.e. under
   ``$TORCH_HOME``). When the file is not cached, torchvision is asked to download it; if that
-  fails (offline) a :class:`~hgloc.errors.CheckpointError` names the expected file and the
+  fails (offline) a :class:`~hgloc.core.errors.CheckpointError` names the expected file and the
   alternatives.
 - a path: a state dict saved with ``torch.save`` -- a plain torchvision ResNet state dict of
   the same depth (``fc.*`` keys are ignored), this encoder's own, or a whole hgloc model's
@@ -40,7 +40,7 @@ from torchvision.models import (
     resnet50,
 )
 
-from hgloc.errors import CheckpointError
+from hgloc.core.errors import CheckpointError
 
 __all__ = [
     "RESNETS",

@@ -5,9 +5,9 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from hgloc.core.options import option, parse_ints
 from hgloc.models.decoder import FUSIONS
 from hgloc.models.heads import HEADS
-from hgloc.options import option, parse_ints
 
 __all__ = ["ModelOverrides"]
 

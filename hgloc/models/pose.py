@@ -10,9 +10,9 @@ from typing import Any
 import torch
 from torch import nn
 
+from hgloc.core.shapes import check_shape
 from hgloc.geometry import canonical_quaternion
 from hgloc.models.heads import PoseRegressor
-from hgloc.shapes import check_shape
 
 __all__ = ["PoseModel"]
 
@@ -27,7 +27,7 @@ class PoseModel(nn.Module):
         regressor: :class:`~hgloc.models.heads.PoseRegressor`.
 
     Attributes:
-        config: the JSON-able dict the registry built it from (set by :func:`build_model`).
+        config: the JSON-able dict the registry built it from (set by :func:`hgloc.models.build_model`).
     """
 
     def __init__(

@@ -22,11 +22,11 @@ from typing import Any
 import torch
 from torch import nn
 
+from hgloc.core.options import check_positive
 from hgloc.models.decoder import FUSIONS, HourglassDecoder
 from hgloc.models.encoders import build_encoder, check_encoder
 from hgloc.models.heads import HEADS, ConvHead, GlobalPoolHead, PoseRegressor, SPPHead
 from hgloc.models.pose import PoseModel
-from hgloc.options import check_positive
 from hgloc.paper import CROP_SIZE, DROPOUT, HIDDEN
 
 __all__ = [

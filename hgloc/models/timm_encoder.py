@@ -10,7 +10,7 @@ Weights are never downloaded:
 - ``"imagenet"``: the model's default pretrained weights, if they are in the user's caches
   already (the Hugging Face hub cache, ``$HF_HOME``, for ``hf_hub_id`` weights; torch.hub's
   ``checkpoints/`` folder for ``url`` weights); otherwise a
-  :class:`~hgloc.errors.CheckpointError` says how to get them.
+  :class:`~hgloc.core.errors.CheckpointError` says how to get them.
 - a path: a timm state dict of the same model (``.safetensors``, or ``.pth`` read with
   ``weights_only=True``); timm drops the classifier and adapts it.
 - ``None``: random initialisation (``pretrained=False``).
@@ -27,7 +27,7 @@ from urllib.parse import urlparse
 import torch
 from torch import nn
 
-from hgloc.errors import CheckpointError, HglocError
+from hgloc.core.errors import CheckpointError, HglocError
 
 __all__ = ["STRIDES", "TimmEncoder", "cached_pretrained_file"]
 

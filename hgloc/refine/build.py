@@ -13,11 +13,11 @@ import numpy as np
 import torch
 
 from hgloc.checkpoint import data_fingerprint
+from hgloc.core.errors import DataError
+from hgloc.core.progress import progress
 from hgloc.data.prepare.schema import MANIFEST_NAME, load_manifest
 from hgloc.data.readers.formats import find_format
 from hgloc.data.shards import ShardDataset
-from hgloc.errors import DataError
-from hgloc.progress import progress
 from hgloc.refine.cache import cache_path, read_cache, write_cache
 from hgloc.refine.features import FeatureExtractor
 from hgloc.refine.lifting import lift_keypoints

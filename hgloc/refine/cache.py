@@ -13,7 +13,7 @@ training frame in shard order, the keypoints that lifted to a 3D point
   ``points (N, 3) float32`` metres in the frame's colour camera (so one cache serves every
   pose set of the scene), ``seq (R,)``, ``frame (R,)`` int64.
 
-The file is written atomically (:func:`hgloc.atomic.atomic_write`): it is complete or absent.
+The file is written atomically (:func:`hgloc.core.atomic.atomic_write`): it is complete or absent.
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from hgloc.atomic import atomic_write
-from hgloc.errors import DataError
+from hgloc.core.atomic import atomic_write
+from hgloc.core.errors import DataError
 
 __all__ = ["FORMAT", "VERSION", "cache_path", "is_cache", "read_cache", "write_cache"]
 
@@ -52,7 +52,7 @@ def write_cache(path: Path, attrs: dict, arrays: dict[str, np.ndarray]) -> Path:
 
     Raises:
         DataError: the folder cannot be written (read-only data): names the file.
-        DiskFullError: no space left (:func:`hgloc.atomic.atomic_write`); nothing is left behind.
+        DiskFullError: no space left (:func:`hgloc.core.atomic.atomic_write`); nothing is left behind.
     """
 
     def write(tmp: Path) -> None:

@@ -42,14 +42,14 @@ import numpy as np
 import torch
 from kornia.geometry.linalg import inverse_transformation, transform_points
 
+from hgloc.core.errors import DataError
+from hgloc.core.progress import progress
 from hgloc.data.prepare.depth import scale_intrinsics
 from hgloc.data.prepare.schema import MANIFEST_NAME, load_manifest
 from hgloc.data.readers.colmap import require_pycolmap
 from hgloc.data.readers.formats import find_format
 from hgloc.data.shards import ShardDataset
-from hgloc.errors import DataError
 from hgloc.geometry import matrix_to_pose, pose_to_matrix, rotation_error_deg
-from hgloc.progress import progress
 from hgloc.refine.build import NEEDS, pack, train_fingerprint
 from hgloc.refine.cache import cache_path, read_cache, write_cache
 from hgloc.refine.features import FeatureExtractor

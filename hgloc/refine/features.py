@@ -11,7 +11,7 @@ descriptors, and matches two frames' features:
 - ``"disk"``: :class:`kornia.feature.DISK` matched with :class:`kornia.feature.LightGlue`,
   only with their weights already on disk: the files kornia's own downloads leave in the torch
   hub cache (:func:`hub_weight_paths`), or files given as ``weights``. Nothing is ever
-  downloaded: a missing file is a :class:`~hgloc.errors.DataError` saying where to put it.
+  downloaded: a missing file is a :class:`~hgloc.core.errors.DataError` saying where to put it.
 
 Keypoints are ``(N, 2)`` float32 ``(u, v)`` pixels with pixel centres at integer
 coordinates (kornia's convention, the one of the manifest's intrinsics).
@@ -26,9 +26,9 @@ import kornia.feature as KF
 import torch
 from kornia.color import rgb_to_grayscale
 
-from hgloc.errors import DataError
+from hgloc.core.errors import DataError
+from hgloc.core.shapes import check_shape
 from hgloc.refine.config import FEATURES
-from hgloc.shapes import check_shape
 
 __all__ = ["SIFT_BACKEND", "FeatureExtractor", "Features", "hub_weight_paths"]
 

@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from kornia.geometry.camera import unproject_points
 from kornia.geometry.linalg import transform_points
 
-from hgloc.shapes import check_shape
+from hgloc.core.shapes import check_shape
 
 __all__ = ["EDGE_TOLERANCE", "lift_keypoints", "to_world"]
 

@@ -19,9 +19,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from hgloc.core.progress import progress
 from hgloc.data.prepare.schema import load_manifest
 from hgloc.geometry import pose_to_matrix
-from hgloc.progress import progress
 from hgloc.refine.build import frame_arrays, open_arrays, pack
 from hgloc.refine.colmap_refs import colmap_arrays, is_colmap_scene
 from hgloc.refine.features import FeatureExtractor
@@ -172,7 +172,7 @@ class ReferenceSet:
                 :class:`~hgloc.data.shards.ShardDataset`).
             edge: :func:`~hgloc.refine.lifting.lift_keypoints`' depth-edge tolerance.
             rebuild: recompute a stale cache; False: a stale cache is a DataError.
-            progress: a :data:`hgloc.progress.PROGRESS_MODES` value for the feature pass.
+            progress: a :data:`hgloc.core.progress.PROGRESS_MODES` value for the feature pass.
 
         Raises:
             DataError: no such scene or pose set, no ``train`` split or no frames in it, no

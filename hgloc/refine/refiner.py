@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import torch
 
-from hgloc.errors import DataError
+from hgloc.core.errors import DataError
+from hgloc.core.shapes import check_shape
 from hgloc.geometry import matrix_to_pose, pose_to_matrix, rotation_error_deg, translation_error
 from hgloc.refine.config import RefineConfig, RefineResult
 from hgloc.refine.references import ReferenceSet
 from hgloc.refine.retrieval import distance_scores, frustum_scores, nearest_frames
 from hgloc.refine.solver import import_pycolmap, solve_pnp
-from hgloc.shapes import check_shape
 
 __all__ = ["Refiner"]
 

@@ -16,13 +16,13 @@ import importlib
 import numpy as np
 import torch
 
-from hgloc.errors import HglocError
+from hgloc.core.errors import HglocError
 
 __all__ = ["import_pycolmap", "solve_pnp"]
 
 
 def import_pycolmap():
-    """Return the pycolmap module, or raise :class:`~hgloc.errors.HglocError` saying how to install it."""
+    """Return the pycolmap module, or raise :class:`~hgloc.core.errors.HglocError` saying how to install it."""
     try:
         return importlib.import_module("pycolmap")
     except ImportError as err:

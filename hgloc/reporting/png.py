@@ -1,5 +1,5 @@
 """The PNG files hgloc writes: saved atomically with a ``Software: hgloc ...`` text chunk and
-recorded in their folder's record of hgloc's outputs (:mod:`hgloc.atomic`), so that a rerun
+recorded in their folder's record of hgloc's outputs (:mod:`hgloc.core.atomic`), so that a rerun
 replaces its own plots and never a user's picture: the ``Software`` chunk is no proof (any
 matplotlib figure carries one), the record is; :func:`is_our_png` only tells the mark."""
 
@@ -9,7 +9,7 @@ import struct
 from pathlib import Path
 
 from hgloc import __version__
-from hgloc.atomic import atomic_write
+from hgloc.core.atomic import atomic_write
 
 __all__ = ["is_our_png", "save_png"]
 
@@ -58,7 +58,7 @@ def save_png(fig, path) -> Path:
 
     Raises:
         HglocError: ``path`` exists and hgloc's record does not list it unchanged
-            (:func:`hgloc.atomic.is_recorded`: a user's picture, or a plot of an hgloc without the record).
+            (:func:`hgloc.core.atomic.is_recorded`: a user's picture, or a plot of an hgloc without the record).
     """
     import matplotlib
     import matplotlib.pyplot as plt

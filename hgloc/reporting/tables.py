@@ -12,7 +12,7 @@ Tables (strings, markdown):
 
 Files hgloc may replace. Every writer here and in :mod:`hgloc.reporting.png` refuses to
 replace a file it did not make, by the folder's record of what hgloc wrote
-(:func:`hgloc.atomic.atomic_write` with ``record=True``), never by the file's look: a table
+(:func:`hgloc.core.atomic.atomic_write` with ``record=True``), never by the file's look: a table
 that starts with one of the headers written here (:func:`is_our_table`) may be a user's copy.
 """
 
@@ -21,7 +21,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-from hgloc.atomic import atomic_write
+from hgloc.core.atomic import atomic_write
 from hgloc.metrics import format_result
 from hgloc.reporting.seeds import (
     BETA_MARK,

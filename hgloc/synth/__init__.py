@@ -13,7 +13,7 @@ Names are resolved lazily, so that importing this package pulls in neither torch
 
 from __future__ import annotations
 
-from hgloc.lazy import lazy_exports
+from hgloc.core.lazy import lazy_exports
 
 _EXPORTS = {
     "OBJECT_BOXES": "hgloc.synth.room",

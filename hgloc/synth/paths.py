@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.fields import read_text_file
 from hgloc.data.readers.pgt import PGT_COLUMNS, read_pgt
 from hgloc.data.readers.posefile import read_poses
@@ -33,7 +34,6 @@ from hgloc.data.readers.sevenscenes.layout import (
     parse_split,
     sequence_dirname,
 )
-from hgloc.errors import DataError
 from hgloc.geometry import pose_to_matrix
 from hgloc.synth.room import DEFAULT_ROOM, Room
 

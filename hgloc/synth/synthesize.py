@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hgloc.core.errors import DataError, HglocError
+from hgloc.core.options import option, parse_ints
+from hgloc.core.progress import progress as progress_bar
+from hgloc.core.progress import progress_option
 from hgloc.data.readers.formats import DEFAULT_FORMAT, get_format
-from hgloc.errors import DataError, HglocError
-from hgloc.options import option, parse_ints
-from hgloc.progress import progress as progress_bar
-from hgloc.progress import progress_option
 from hgloc.synth.paths import PATH_CONVENTIONS, CameraPath, fit_room, path_convention, read_path
 from hgloc.synth.render import check_image_size, intrinsics_matrix, render_frames
 from hgloc.synth.trajectories import DEFAULT_FRAMES, trajectory

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hgloc.core.errors import HglocError
 from hgloc.data.readers import cambridge
 from hgloc.data.readers.colmap import write_model
 from hgloc.data.readers.formats import get_format
@@ -41,7 +42,6 @@ from hgloc.data.readers.sevenscenes.layout import (
 )
 from hgloc.data.readers.synthmark import SYNTH_MARKER, SYNTH_ZIP_COMMENT
 from hgloc.data.readers.twelvescenes import layout as tw
-from hgloc.errors import HglocError
 from hgloc.geometry import matrix_to_pose
 
 __all__ = [

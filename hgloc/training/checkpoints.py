@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 
 from hgloc.checkpoint import save_run_checkpoint, trained_pose_source
-from hgloc.errors import CheckpointError
+from hgloc.core.errors import CheckpointError
 from hgloc.training.config import TrainConfig
 from hgloc.training.distributed import DistInfo
 

@@ -14,8 +14,8 @@ import os
 import shlex
 from pathlib import Path
 
+from hgloc.core.options import add_options, from_args, parse_size
 from hgloc.models.options import ModelOverrides
-from hgloc.options import add_options, from_args, parse_size
 from hgloc.training.config import TrainConfig
 
 __all__ = ["resume_command", "train_argv"]

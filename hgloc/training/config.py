@@ -6,13 +6,9 @@ import argparse
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from hgloc.data.prepare.stats import FALLBACK_BETA
-from hgloc.data.splits import parse_val
-from hgloc.devices import DEVICES
-from hgloc.errors import HglocError
-from hgloc.losses import LOSSES
-from hgloc.models.registry import resolve_options
-from hgloc.options import (
+from hgloc.core.devices import DEVICES
+from hgloc.core.errors import HglocError
+from hgloc.core.options import (
     Check,
     at_least,
     check_fields,
@@ -22,6 +18,11 @@ from hgloc.options import (
     parse_size,
     positive,
 )
+from hgloc.core.progress import as_mode, progress_option
+from hgloc.data.prepare.stats import FALLBACK_BETA
+from hgloc.data.splits import parse_val
+from hgloc.losses import LOSSES
+from hgloc.models.registry import resolve_options
 from hgloc.paper import (
     BATCH_SIZE,
     CROP_SIZE,
@@ -34,7 +35,6 @@ from hgloc.paper import (
     lr_milestones,
     paper_test_beta,
 )
-from hgloc.progress import as_mode, progress_option
 from hgloc.training.precision import PRECISIONS
 
 __all__ = ["BETA_SOURCES", "TrainConfig", "parse_beta"]
@@ -74,7 +74,7 @@ class TrainConfig:
     unless given), dropout 0.5, random 224x224 crops. ``val`` holds frames out of the
     training split (``none``, ``auto``, ``seq-N[,seq-M]``, see :mod:`hgloc.data.splits`);
     ``monitor_test`` records test-split errors every ``eval_every`` epochs, for curves only.
-    Each field's help text is its ``--help`` line (:mod:`hgloc.options`).
+    Each field's help text is its ``--help`` line (:mod:`hgloc.core.options`).
     """
 
     data: str = option(help="folder written by 'hgloc prepare'")
@@ -206,7 +206,7 @@ class TrainConfig:
         """Check the settings that need no data, before anything is written (exit code 2).
 
         Each field's own rule (``option(check=...)``, its ``choices``) is checked by
-        :func:`~hgloc.options.check_fields`; here only what involves several fields.
+        :func:`~hgloc.core.options.check_fields`; here only what involves several fields.
 
         Raises:
             ValueError: naming the flag: ``--epochs`` below 1, ``--lr`` not a positive

@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 
 from hgloc.checkpoint import load_checkpoint
-from hgloc.errors import CheckpointError, DivergenceError
+from hgloc.core.errors import CheckpointError, DivergenceError
 
 __all__ = ["CHECK_EVERY", "check_weights", "grad_norm", "raise_if_diverged"]
 

@@ -26,10 +26,10 @@ import torch
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 from tqdm.auto import tqdm
 
+from hgloc.core.errors import FolderBusyError, HglocError, Preempted
+from hgloc.core.locks import folder_lock
+from hgloc.core.progress import progress as progress_bar
 from hgloc.data.novel_views import NovelViews
-from hgloc.errors import FolderBusyError, HglocError, Preempted
-from hgloc.locks import folder_lock
-from hgloc.progress import progress as progress_bar
 from hgloc.training import signals
 from hgloc.training.checkpoints import Checkpoints, Stop, Trained, stop_position
 from hgloc.training.command import resume_command

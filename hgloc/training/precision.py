@@ -19,7 +19,7 @@ from __future__ import annotations
 from contextlib import contextmanager, nullcontext
 from typing import TYPE_CHECKING
 
-from hgloc.errors import HglocError
+from hgloc.core.errors import HglocError
 
 if TYPE_CHECKING:  # torch is imported where needed: the CLI reads PRECISIONS without it
     import torch

@@ -10,7 +10,7 @@ import json
 import shutil
 from pathlib import Path
 
-from hgloc.errors import HglocError
+from hgloc.core.errors import HglocError
 from hgloc.metrics import format_result
 
 __all__ = [

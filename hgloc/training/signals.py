@@ -3,11 +3,11 @@
 **Preemption** (docs/training.md, "Preemption"): while :class:`StopSignals` is active (it
 is, for the whole of :func:`hgloc.training.train.train`), the first SIGTERM or SIGINT only asks the
 run to stop: the trainer finishes the current step, writes a resumable ``last.pt`` and
-raises :class:`~hgloc.errors.Preempted` (exit code :data:`EXIT_PREEMPTED`, 75 =
+raises :class:`~hgloc.core.errors.Preempted` (exit code :data:`EXIT_PREEMPTED`, 75 =
 ``EX_TEMPFAIL``, so that a scheduler requeues the job), whose message is the exact
 ``hgloc train ... --resume`` command (:func:`hgloc.training.command.resume_command`). A second signal exits at
 once with ``128 + signal`` after removing this process's temporary files: files are only
-ever renamed into place complete (:func:`hgloc.atomic.atomic_write`), so the previous
+ever renamed into place complete (:func:`hgloc.core.atomic.atomic_write`), so the previous
 ``last.pt`` is what remains. Under torchrun the ranks agree on the step to stop at
 (:func:`hgloc.training.distributed.agreed`, a one-value all-reduce every few steps).
 
@@ -25,7 +25,7 @@ import threading
 from collections.abc import Callable
 from pathlib import Path
 
-from hgloc.errors import Preempted
+from hgloc.core.errors import Preempted
 
 __all__ = [
     "EXIT_PREEMPTED",

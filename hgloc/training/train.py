@@ -8,7 +8,7 @@ The protocol (docs/training.md): the result of a run is the end of its schedule,
 ``final.pt`` (lean) and ``last.pt`` (resumable). Nothing is chosen on the test split:
 ``--monitor-test`` records test errors under ``test`` for curves only. With a validation
 split held out of the training frames (``--val auto|seq-N``), ``best.pt`` is the
-checkpoint with the best validation score (see :func:`validation_score`).
+checkpoint with the best validation score (see :func:`hgloc.training.validation.validation_score`).
 
 Outputs in the run folder: ``config.json`` (everything needed to rerun), ``metrics.jsonl``
 (one record per epoch), ``last.pt`` (weights + optimiser/scheduler/RNG state: at most every
@@ -41,16 +41,16 @@ import torch
 from torch.utils.data import Subset
 
 from hgloc import __version__
-from hgloc.atomic import atomic_write, remove_stale_temps
 from hgloc.checkpoint import data_description, restore_training_state
+from hgloc.core.atomic import atomic_write, remove_stale_temps
+from hgloc.core.devices import resolve_device
+from hgloc.core.errors import HglocError
 from hgloc.data.augment import TrainAugment
 from hgloc.data.novel_views import NovelViews, check_depth, check_view_motion, smallest_fraction
 from hgloc.data.prepare.stats import default_beta_from_poses
 from hgloc.data.readers.formats import DEFAULT_FORMAT, find_format
 from hgloc.data.shards import ShardDataset
 from hgloc.data.splits import Holdout, holdout
-from hgloc.devices import resolve_device
-from hgloc.errors import HglocError
 from hgloc.losses import build_loss
 from hgloc.models import build_model
 from hgloc.paper import ADAM_BETAS, PAPER_BETA_NOTE, PAPER_BETA_SOURCE

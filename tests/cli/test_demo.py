@@ -12,8 +12,8 @@ import pytest
 
 from hgloc.cli import demo
 from hgloc.cli.demo import DemoConfig, run_demo
-from hgloc.errors import HglocError
-from hgloc.options import add_options, from_args
+from hgloc.core.errors import HglocError
+from hgloc.core.options import add_options, from_args
 
 
 def test_defaults_fit_a_cpu():

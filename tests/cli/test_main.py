@@ -97,7 +97,7 @@ def test_every_old_flag_keeps_its_default(command):
 
 
 def test_train_defaults_come_from_the_dataclass():
-    from hgloc.options import from_args
+    from hgloc.core.options import from_args
     from hgloc.training.config import TrainConfig
 
     args = _parser().parse_args(["train", "--data", "d", "--scene", "s", "--out", "o"])
@@ -160,7 +160,7 @@ def test_encoder_is_not_taken_as_encoder_weights():
 
 
 def test_help_prints_each_default_once():
-    from hgloc.options import HelpFormatter
+    from hgloc.core.options import HelpFormatter
 
     for command, parser in _subparsers().items():
         text = " ".join(parser.format_help().split())

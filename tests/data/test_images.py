@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.images import read_image
-from hgloc.errors import DataError
 
 PIL = pytest.importorskip("PIL.Image")
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.novel_views import NovelViews, check_depth, depth_camera, smallest_fraction
-from hgloc.errors import DataError
 
 K = torch.tensor([[40.0, 0, 20], [0, 40.0, 15], [0, 0, 1]])
 

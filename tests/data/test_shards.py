@@ -11,9 +11,9 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
+from hgloc.core.errors import DataError
 from hgloc.data.prepare.schema import list_prepared_scenes, load_manifest
 from hgloc.data.shards import ShardDataset
-from hgloc.errors import DataError
 from tests.data.scene_tree import FRAMES
 
 N_TRAIN = len(FRAMES[1]) + len(FRAMES[2])

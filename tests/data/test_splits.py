@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hgloc.core.errors import HglocError
 from hgloc.data.splits import TAIL_FRACTION, holdout
-from hgloc.errors import HglocError
 
 
 def test_holdout_rules():

@@ -9,12 +9,12 @@ import pytest
 import torch
 from PIL import Image
 
+from hgloc.core.errors import DataError, HglocError
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.data.readers.posefile import read_poses
 from hgloc.data.shards import ShardDataset
 from hgloc.data.views_preview import ViewsConfig, write_views
-from hgloc.errors import DataError, HglocError
 from hgloc.synth import synth_scene
 
 SCENE = "room"

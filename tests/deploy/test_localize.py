@@ -308,8 +308,8 @@ def test_samples_with_zero_dropout_and_bad_counts(ckpt, frames, tmp_path, capsys
 def test_localize_config_matches_the_command_line(ckpt, frames):
     import argparse
 
+    from hgloc.core.options import add_options, from_args
     from hgloc.deploy.localize import run_localize
-    from hgloc.options import add_options, from_args
 
     parser = add_options(argparse.ArgumentParser(), LocalizeConfig)
     config = from_args(

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from hgloc.core.errors import DataError, HglocError
 from hgloc.deploy.refine import RefineEstimatesConfig, run_refine
-from hgloc.errors import DataError, HglocError
 
 LINE = "seq-03/frame-{:06d}.color.png 1 0 0 0 0.1 0.2 0.3\n"
 

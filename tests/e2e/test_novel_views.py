@@ -11,10 +11,10 @@ import torch
 
 from hgloc.checkpoint import load_checkpoint
 from hgloc.cli.main import main
+from hgloc.core.errors import Preempted
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.data.readers.posefile import read_poses
-from hgloc.errors import Preempted
 from hgloc.synth import synth_scene
 from hgloc.training import train as train_module
 from hgloc.training.train import train

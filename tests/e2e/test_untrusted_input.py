@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 
 from hgloc.cli.main import main
+from hgloc.core.errors import DataError
 from hgloc.data.images import MAX_PIXELS, decode_color, decode_depth, header_size, read_image
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
-from hgloc.errors import DataError
 from hgloc.synth import synth_scene
 from tests.data.scene_tree import png_bytes
 from tests.helpers import train_cli

@@ -136,8 +136,8 @@ def test_eval_samples_adds_uncertainty(tiny_data, run, tmp_path, capsys):
 def test_eval_config_matches_the_command_line(tiny_data, run, tmp_path):
     import argparse
 
+    from hgloc.core.options import add_options, from_args
     from hgloc.evaluation.evaluate import EvalConfig, evaluate_many
-    from hgloc.options import add_options, from_args
 
     parser = add_options(argparse.ArgumentParser(), EvalConfig)
     config = from_args(EvalConfig, parser.parse_args(["--checkpoint", "a.pt", "b.pt", "--data", "d",

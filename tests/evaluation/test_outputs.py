@@ -8,8 +8,8 @@ import json
 import pytest
 import torch
 
+from hgloc.core.errors import HglocError
 from hgloc.data.readers.posefile import read_poses
-from hgloc.errors import HglocError
 from hgloc.evaluation import outputs as results
 
 
@@ -109,7 +109,7 @@ def _published(n: int) -> str:
 
 def test_writers_record_their_files_and_refuse_a_published_pose_list(tmp_path):
     """A published chess_hloc.txt copied in as estimates.txt reads as a pose list: it was replaced."""
-    from hgloc.atomic import read_record
+    from hgloc.core.atomic import read_record
 
     out = tmp_path / "eval"
     out.mkdir()
@@ -138,8 +138,8 @@ def test_writers_record_their_files_and_refuse_a_published_pose_list(tmp_path):
 
 def test_eval_refuses_a_published_estimates_file_and_reruns_over_its_own(tiny_data, tiny_run,
                                                                          tmp_path, capsys):  # fmt: skip
-    from hgloc.atomic import read_record
     from hgloc.cli.main import main
+    from hgloc.core.atomic import read_record
 
     data, _ = tiny_data
     out = tmp_path / "eval"

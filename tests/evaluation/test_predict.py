@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
+from hgloc.core.errors import DataError
 from hgloc.data.shards import ShardDataset
-from hgloc.errors import DataError
 from hgloc.evaluation.predict import predict
 
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.sevenscenes.layout import COLOR_FROM_DEPTH
-from hgloc.errors import DataError
 from hgloc.evaluation.score import ScoreConfig, run_score, score
 from hgloc.evaluation.score_inputs import normalise_name, read_estimates
 from hgloc.geometry import invert_pose, matrix_to_pose
@@ -391,8 +391,8 @@ def _deep(tmp_path, depth):
 
 
 def test_outputs_are_checked_before_any_work(files, tmp_path, capsys):
-    from hgloc.atomic import RECORD_NAME
     from hgloc.cli.main import main
+    from hgloc.core.atomic import RECORD_NAME
 
     truth, est = files
     base = ["score", "--truth", str(truth), str(est)]

@@ -8,8 +8,8 @@ import threading
 import pytest
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.posefile import scan_poses, write_poses
-from hgloc.errors import DataError
 from hgloc.evaluation.score_inputs import (
     check_scene_names,
     input_convention,
@@ -58,7 +58,9 @@ def test_camera_centres_beyond_10_km_are_refused_naming_the_line(tmp_path):
     far = tmp_path / "far.txt"
     far.write_text("seq-03/frame-000000.color.png 1 0 0 0 0 0 0\n"
                    "seq-03/frame-000001.color.png 1 0 0 0 -20000 0 0\n")  # fmt: skip
-    with pytest.raises(DataError, match=r"far\.txt:2: camera centre 20000 -?0 -?0 is more than 10000 m"):
+    with pytest.raises(
+        DataError, match=r"far\.txt:2: camera centre 20000 -?0 -?0 is more than 10000 m"
+    ):
         read_input(far)
     poses, _ = read_input(far, units_cm=1.0)  # centimetres: 200 m away, plausible
     assert poses["seq-03/frame-000001.color.png"][1] == [20000.0, 0.0, 0.0]

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.sevenscenes.layout import COLOR_FROM_DEPTH, format_pose, parse_pose
 from hgloc.data.shards import ShardDataset
-from hgloc.errors import DataError
 from hgloc.evaluation import truth
 from hgloc.evaluation.truth import check_truth, truth_summary
 from hgloc.geometry import matrix_to_pose

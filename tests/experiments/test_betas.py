@@ -12,7 +12,7 @@ from hgloc.experiments.variants import Variant
 
 
 def test_a_finished_run_of_another_beta_rule_is_refused(tmp_path):
-    from hgloc.errors import HglocError
+    from hgloc.core.errors import HglocError
     from hgloc.experiments.variants import train_config
 
     run = tmp_path / "run"

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from hgloc.errors import HglocError, Preempted
+from hgloc.core.errors import HglocError, Preempted
 from hgloc.experiments.jobs import Job, run_jobs, visible_gpus
 
 
@@ -21,7 +21,7 @@ def _py(code: str) -> list[str]:
 PARENT = r"""
 import sys
 from pathlib import Path
-from hgloc.errors import Preempted
+from hgloc.core.errors import Preempted
 from hgloc.experiments.jobs import Job, run_jobs
 
 folder = Path(sys.argv[1])

@@ -9,7 +9,7 @@ import json
 
 import pytest
 
-from hgloc.errors import DataError
+from hgloc.core.errors import DataError
 from hgloc.experiments import recipe
 from hgloc.experiments import runs as launch_module
 from hgloc.experiments.recipe import (

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from hgloc.errors import HglocError
+from hgloc.core.errors import HglocError
 from hgloc.experiments.launch import LaunchOptions
 from hgloc.experiments.slurm import (
     _all_states,

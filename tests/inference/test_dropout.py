@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from hgloc.errors import HglocError
+from hgloc.core.errors import HglocError
 from hgloc.evaluation.uncertainty import MAX_SAMPLES, check_samples
 from hgloc.inference import dropout
 from hgloc.inference.dropout import (

@@ -8,8 +8,8 @@ import pytest
 import torch
 from torch import nn
 
+from hgloc.core.errors import HglocError
 from hgloc.data.augment import EvalTransform
-from hgloc.errors import HglocError
 from hgloc.geometry import canonical_quaternion
 from hgloc.inference import Estimate, PoseEstimator, PoseNetwork, valid_poses
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from hgloc.errors import DataError
+from hgloc.core.errors import DataError
 from hgloc.inference.refinement import MAX_KEYPOINTS, build_refiner, refinement_summary
 from hgloc.refine import REASONS, RefineConfig
 from hgloc.reporting.tables import refinement_line

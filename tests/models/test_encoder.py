@@ -11,7 +11,7 @@ import pytest
 import torch
 from torchvision.models import ResNet34_Weights, resnet34
 
-from hgloc.errors import CheckpointError, HglocError
+from hgloc.core.errors import CheckpointError, HglocError
 from hgloc.models import build_model
 from hgloc.models import encoder as encoder_module
 from hgloc.models.encoder import ResNetEncoder, imagenet_cache_path

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import argparse
 
+from hgloc.core.options import add_options, from_args
 from hgloc.models.decoder import FUSIONS
 from hgloc.models.heads import HEADS
 from hgloc.models.options import ModelOverrides
-from hgloc.options import add_options, from_args
 
 
 def test_nothing_set_overrides_nothing():

@@ -7,7 +7,7 @@ import builtins
 import pytest
 import torch
 
-from hgloc.errors import CheckpointError, HglocError
+from hgloc.core.errors import CheckpointError, HglocError
 from hgloc.models import build_encoder, build_model
 from hgloc.models.timm_encoder import TimmEncoder, _stage_indices
 

@@ -7,7 +7,7 @@ import shutil
 
 import pytest
 
-from hgloc.errors import DataError
+from hgloc.core.errors import DataError
 from hgloc.refine.build import frame_arrays, open_arrays, pack
 from hgloc.refine.features import FeatureExtractor
 

@@ -6,7 +6,7 @@ import h5py
 import numpy as np
 import pytest
 
-from hgloc.errors import DataError, HglocError
+from hgloc.core.errors import DataError, HglocError
 from hgloc.refine.cache import cache_path, is_cache, read_cache, write_cache
 
 SETTINGS = {"features": "sift", "max_keypoints": 100, "edge": 0.05}

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.shards import ShardDataset
-from hgloc.errors import DataError
 from hgloc.geometry import matrix_to_pose, pose_to_matrix, rotation_error_deg, translation_error
 from hgloc.views import perturbation
 
@@ -328,7 +328,7 @@ def test_eval_refine_on_the_colmap_scene_refines_the_network_pose(colmap_scene, 
 def test_without_pycolmap_the_model_is_not_read_and_the_extra_is_named(tmp_path, monkeypatch):
     import sys
 
-    from hgloc.errors import HglocError
+    from hgloc.core.errors import HglocError
     from hgloc.refine.colmap_refs import load_model
 
     monkeypatch.setitem(sys.modules, "pycolmap", None)  # import pycolmap raises ImportError

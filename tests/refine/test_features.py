@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from hgloc.errors import DataError
+from hgloc.core.errors import DataError
 from hgloc.refine import features as features_module
 from hgloc.refine.features import FeatureExtractor, hub_weight_paths
 

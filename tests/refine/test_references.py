@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.shards import ShardDataset
-from hgloc.errors import DataError
 from hgloc.geometry import pose_to_matrix
 from hgloc.refine import ReferenceSet, build
 from tests.refine.conftest import KEYPOINTS

@@ -7,8 +7,8 @@ import statistics
 import pytest
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.shards import ShardDataset
-from hgloc.errors import DataError
 from hgloc.geometry import matrix_to_pose, pose_to_matrix, rotation_error_deg, translation_error
 from hgloc.refine import RefineConfig, Refiner
 from hgloc.refine import refiner as refiner_module

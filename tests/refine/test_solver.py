@@ -8,7 +8,7 @@ import pytest
 import torch
 from kornia.geometry.camera import project_points
 
-from hgloc.errors import HglocError
+from hgloc.core.errors import HglocError
 from hgloc.refine import solver
 from hgloc.refine.solver import solve_pnp
 from hgloc.views import perturbation

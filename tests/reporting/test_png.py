@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from hgloc.errors import HglocError
+from hgloc.core.errors import HglocError
 from hgloc.reporting import png
 
 

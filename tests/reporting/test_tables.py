@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from hgloc.errors import HglocError
+from hgloc.core.errors import HglocError
 from hgloc.reporting import tables
 from tests import helpers
 

@@ -11,10 +11,10 @@ import torch
 from PIL import Image
 
 from hgloc.cli.main import main
+from hgloc.core.errors import DataError
 from hgloc.data.readers.pgt import format_pgt_line
 from hgloc.data.readers.posefile import write_poses
 from hgloc.data.readers.sevenscenes.layout import parse_pose, parse_split
-from hgloc.errors import DataError
 from hgloc.geometry import matrix_to_pose
 from hgloc.synth import synth_scene, trajectory
 from hgloc.synth.paths import (

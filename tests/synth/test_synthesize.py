@@ -15,8 +15,8 @@ from PIL import Image
 from torchvision.io import ImageReadMode, decode_png
 
 from hgloc.cli.main import main
+from hgloc.core.errors import HglocError
 from hgloc.data.readers.sevenscenes.layout import format_pose, parse_pose, parse_split
-from hgloc.errors import HglocError
 from hgloc.synth import (
     INVALID_DEPTH,
     ROOM_BOUNDS,

@@ -8,7 +8,7 @@ import time
 import pytest
 import torch
 
-from hgloc.errors import CheckpointError
+from hgloc.core.errors import CheckpointError
 from hgloc.training.checkpoints import Checkpoints, Stop, Trained, read_position, stop_position
 from hgloc.training.config import TrainConfig
 from hgloc.training.distributed import DistInfo

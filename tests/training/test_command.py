@@ -25,8 +25,8 @@ def test_train_argv_rebuilds_the_configuration():
     assert argv[argv.index("--progress") + 1] == "off"
     assert "--in-memory" in argv and "--resume" not in argv
     from hgloc.cli.main import _parser
+    from hgloc.core.options import from_args
     from hgloc.models.options import ModelOverrides
-    from hgloc.options import from_args
 
     args = _parser().parse_args(["train", *argv])
     back = from_args(TrainConfig, args, model_options=from_args(ModelOverrides, args).as_options())

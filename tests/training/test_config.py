@@ -7,7 +7,7 @@ import dataclasses
 
 import pytest
 
-from hgloc.options import add_options, from_args
+from hgloc.core.options import add_options, from_args
 from hgloc.training.config import TrainConfig
 
 
@@ -62,7 +62,7 @@ def test_the_default_beta_is_the_training_poses_not_the_papers_test_results():
 
 
 def test_beta_paper_outside_7scenes_and_other_words_are_refused():
-    from hgloc.errors import HglocError
+    from hgloc.core.errors import HglocError
 
     with pytest.raises(HglocError, match="--beta paper: the paper's values are for the 7-Scenes"):
         dataclasses.replace(cfg(beta="paper"), scene="smokeroom").resolved_beta()

@@ -9,7 +9,7 @@ import torch
 
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint
 from hgloc.cli.main import main
-from hgloc.errors import DivergenceError
+from hgloc.core.errors import DivergenceError
 from hgloc.training.train import train
 from tests import helpers
 

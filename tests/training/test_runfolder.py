@@ -7,7 +7,7 @@ import types
 
 import pytest
 
-from hgloc.errors import HglocError
+from hgloc.core.errors import HglocError
 from hgloc.training.runfolder import (
     END_OF_SCHEDULE,
     RUN_FILES,

@@ -25,7 +25,7 @@ def test_a_signal_before_the_first_step_keeps_the_mid_epoch_last_pt(
 ):
     import hgloc.training.signals as preempt_module
     import hgloc.training.train as train_module
-    from hgloc.errors import Preempted
+    from hgloc.core.errors import Preempted
 
     data, scene = tiny_data
     out = tmp_path / "again"

@@ -14,7 +14,7 @@ import pytest
 import hgloc.training.train as train_module
 from hgloc.checkpoint import atomic_save, load_checkpoint
 from hgloc.cli.main import main
-from hgloc.errors import CheckpointError, HglocError, Preempted
+from hgloc.core.errors import CheckpointError, HglocError, Preempted
 from hgloc.training.train import train
 from tests import helpers
 

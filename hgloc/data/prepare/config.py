@@ -8,10 +8,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from hgloc.core.options import names, option
+from hgloc.core.progress import as_mode, progress_option
 from hgloc.data.readers.formats import FORMATS
-from hgloc.options import names, option
 from hgloc.paper import IMAGE_SIZE
-from hgloc.progress import as_mode, progress_option
 
 __all__ = [
     "COMPRESSIONS",

@@ -46,6 +46,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from hgloc.core.errors import DataError
 from hgloc.data.prepare.config import DEPTH_CAMERAS, INFO_CAMERA
 from hgloc.data.readers.sevenscenes.layout import (
     COLOR_FROM_DEPTH,
@@ -54,7 +55,6 @@ from hgloc.data.readers.sevenscenes.layout import (
     KINECT_INTRINSICS,
 )
 from hgloc.data.readers.twelvescenes.layout import color_from_depth as info_color_from_depth
-from hgloc.errors import DataError
 from hgloc.views import register_depth
 
 __all__ = ["manifest_block", "register_to_shard", "scale_intrinsics"]

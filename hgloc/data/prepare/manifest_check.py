@@ -14,7 +14,7 @@ anything is opened (docs/security.md):
 - a registered ``depth`` block has finite intrinsics with ``fx, fy > 0`` and a rigid
   ``label_from_color`` (4x4, orthonormal rotation with determinant +1, last row 0 0 0 1).
 
-Every refusal is a :class:`~hgloc.errors.DataError` naming the manifest and the key
+Every refusal is a :class:`~hgloc.core.errors.DataError` naming the manifest and the key
 (``splits.train.shards[0].file``).
 """
 
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hgloc.errors import DataError
+from hgloc.core.errors import DataError
 
 __all__ = ["MAX_MANIFEST_BYTES", "check_manifest", "check_shard_file", "read_manifest_json"]
 

@@ -9,9 +9,9 @@ inputs and options; a rerun reuses every shard whose fingerprint still matches, 
 interrupted run followed by a rerun gives the same files as one clean run, and an unchanged
 rerun rewrites nothing.
 
-Each scene's output folder is locked (:func:`hgloc.locks.folder_lock`) for the whole of its
+Each scene's output folder is locked (:func:`hgloc.core.locks.folder_lock`) for the whole of its
 preparation, so a second run on the same folder fails at once instead of deleting the first
-one's files. A full disk ends in :class:`~hgloc.errors.DiskFullError` with no temporary
+one's files. A full disk ends in :class:`~hgloc.core.errors.DiskFullError` with no temporary
 file left and every complete shard intact; files in the way that ``prepare`` did not make
 (a foreign ``manifest.json`` or ``train-00000.h5``) are never replaced or deleted.
 """
@@ -21,7 +21,9 @@ from __future__ import annotations
 import contextlib
 from pathlib import Path
 
-from hgloc.atomic import ensure_dir
+from hgloc.core.atomic import ensure_dir
+from hgloc.core.errors import DataError
+from hgloc.core.locks import folder_lock
 from hgloc.data.augment import smaller_side_size
 from hgloc.data.images import decode_color
 from hgloc.data.prepare.config import (
@@ -47,8 +49,6 @@ from hgloc.data.readers.formats import (
 from hgloc.data.readers.registry import Selection
 from hgloc.data.readers.synthmark import is_synthetic
 from hgloc.data.readers.twelvescenes.layout import INFO_FILE, color_from_depth
-from hgloc.errors import DataError
-from hgloc.locks import folder_lock
 
 __all__ = ["prepare"]
 
@@ -92,7 +92,7 @@ def prepare(config: PrepareConfig) -> list[Path]:
         image_size: smaller side of the stored images in pixels (the paper's 256; the CPU
             demo and the tests use smaller ones); 8 to :data:`MAX_IMAGE_SIZE`, checked
             against the first frame of each scene before any work.
-        progress: a :data:`hgloc.progress.PROGRESS_MODES` value: a bar per scene and split.
+        progress: a :data:`hgloc.core.progress.PROGRESS_MODES` value: a bar per scene and split.
         allow_upscale: accept an ``image_size`` above the smaller side of a scene's source
             images (upscaling adds no detail; the tests' tiny scenes rely on it).
 

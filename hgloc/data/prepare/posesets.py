@@ -7,7 +7,7 @@ truths read by :mod:`hgloc.data.readers.pgt`. The first source's pose is the sha
 (schema: :mod:`hgloc.data.prepare.schema`), and the manifest lists them as ``pose_sources``.
 
 Every frame of a split must have a line in each pGT file of that split, and every line must
-name a frame of the split: a missing or an extra frame is a :class:`~hgloc.errors.DataError`
+name a frame of the split: a missing or an extra frame is a :class:`~hgloc.core.errors.DataError`
 naming the pGT file and the scene, or, with ``--on-error skip``, a ``skipped`` entry (a
 frame without a pose is left out of the shards, so every pose set covers the same frames).
 """
@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.base import SPLITS, FrameRecord, Listing, Problems, SceneSource
 from hgloc.data.readers.formats import formats, get_format
 from hgloc.data.readers.pgt import (
@@ -29,7 +30,6 @@ from hgloc.data.readers.pgt import (
     pgt_frame_name,
     read_pgt,
 )
-from hgloc.errors import DataError
 
 __all__ = ["PoseSets", "check_pose_sources"]
 

@@ -21,7 +21,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from hgloc.atomic import atomic_write, check_replaceable, remove_stale_temps
+from hgloc.core.atomic import atomic_write, check_replaceable, remove_stale_temps
+from hgloc.core.errors import DataError
+from hgloc.core.progress import progress as progress_bar
 from hgloc.data.augment import smaller_side_size
 from hgloc.data.prepare.config import INFO_CAMERA
 from hgloc.data.prepare.depth import manifest_block
@@ -43,8 +45,6 @@ from hgloc.data.prepare.schema import (
 from hgloc.data.prepare.stats import default_beta_from_poses, image_stats
 from hgloc.data.prepare.workers import Runner, ShardOptions
 from hgloc.data.readers.base import SPLITS, FrameRecord, Problems, SceneSource
-from hgloc.errors import DataError
-from hgloc.progress import progress as progress_bar
 
 __all__ = ["SceneJob", "Settings"]
 
@@ -57,7 +57,7 @@ class Settings:
     workers: int | None
     frames_per_shard: int
     on_error: str
-    progress: str  # a hgloc.progress.PROGRESS_MODES value
+    progress: str  # a hgloc.core.progress.PROGRESS_MODES value
 
 
 def _options(opts: ShardOptions) -> dict:

@@ -24,9 +24,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from hgloc.atomic import atomic_write
+from hgloc.core.atomic import atomic_write
+from hgloc.core.errors import DataError
 from hgloc.data.prepare.manifest_check import check_manifest, read_manifest_json
-from hgloc.errors import DataError
 
 __all__ = [
     "MANIFEST_NAME",

@@ -10,13 +10,13 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.augment import DEFAULT_IMAGE_SIZE, resize_smaller_side
 from hgloc.data.images import decode_color, decode_depth
 from hgloc.data.prepare.config import INFO_CAMERA
 from hgloc.data.prepare.depth import register_to_shard
 from hgloc.data.prepare.stats import pixel_sums
 from hgloc.data.readers.base import FrameRecord, SceneSource
-from hgloc.errors import DataError
 
 __all__ = ["Runner", "ShardOptions"]
 

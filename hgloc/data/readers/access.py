@@ -25,7 +25,7 @@ import struct
 import zipfile
 from pathlib import Path
 
-from hgloc.errors import DataError
+from hgloc.core.errors import DataError
 
 __all__ = [
     "Archive",

@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from hgloc.errors import DataError
+from hgloc.core.errors import DataError
 
 __all__ = ["SPLITS", "FrameRecord", "Listing", "Problems", "SceneSource"]
 

@@ -17,7 +17,7 @@ that does not parse as a row (a typo in the first row is not taken for a header)
 name that is not a relative path inside the scene (``../x.png``, ``/abs.png``), a quaternion whose norm is off 1 by more than :data:`UNIT_TOLERANCE`, a non-finite
 value, a camera centre farther than :data:`MAX_POSITION_M` from the origin (GreatCourt's
 ``dataset_train.txt`` has one such row) or a name listed twice is a problem of that line:
-a :class:`~hgloc.errors.DataError` naming the file and line, or, with ``--on-error skip``,
+a :class:`~hgloc.core.errors.DataError` naming the file and line, or, with ``--on-error skip``,
 a ``skipped`` entry of the manifest.
 """
 
@@ -29,6 +29,7 @@ import zipfile
 from collections.abc import Iterable
 from pathlib import Path
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.access import (
     Archive,
     FolderTree,
@@ -42,7 +43,6 @@ from hgloc.data.readers.access import (
 from hgloc.data.readers.fields import MAX_POSITION_M, parse_numbers
 from hgloc.data.readers.imagelist import ImageListScene, Row, canonical_qt
 from hgloc.data.readers.registry import FormatDescriptor, register_format
-from hgloc.errors import DataError
 
 __all__ = [
     "HEADER",

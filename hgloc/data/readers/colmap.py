@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hgloc.core.errors import DataError, HglocError
 from hgloc.data.readers.access import FolderTree, check_scene_name
 from hgloc.data.readers.imagelist import ImageListScene, split_rows
 from hgloc.data.readers.posefile import UNIT_TOLERANCE
@@ -33,7 +34,6 @@ from hgloc.data.readers.registry import (
     register_format,
     single_scene,
 )
-from hgloc.errors import DataError, HglocError
 from hgloc.geometry import invert_pose, matrix_to_pose
 
 __all__ = [

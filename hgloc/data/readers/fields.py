@@ -14,7 +14,7 @@ import stat
 from collections.abc import Iterator
 from pathlib import Path
 
-from hgloc.errors import DataError
+from hgloc.core.errors import DataError
 
 __all__ = [
     "MAX_LINE_CHARS",

@@ -20,11 +20,12 @@ import zipfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
+from hgloc.core.errors import DataError
+
 # Imported for their registrations (each module ends with register_format).
 from hgloc.data.readers import cambridge, colmap, poselist, sevenscenes, twelvescenes  # noqa: F401
 from hgloc.data.readers.access import check_scene_name, clean_member, zip_prefix
 from hgloc.data.readers.registry import FormatDescriptor, Selection, registered
-from hgloc.errors import DataError
 
 __all__ = [
     "DEFAULT_FORMAT",

@@ -16,10 +16,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.access import Tree, check_image_name
 from hgloc.data.readers.base import SPLITS, FrameRecord, Listing, Problems, SceneSource
 from hgloc.data.readers.fields import check_position
-from hgloc.errors import DataError
 
 __all__ = [
     "NO_SPLIT",

@@ -18,7 +18,7 @@ Lines are read strictly: blank lines, ``#`` comments, CRLF and a UTF-8 BOM are a
 anything else wrong (not 9 columns, a name that is not ``seq-XX/frame-XXXXXX.color.png``,
 a value that is not a finite number, a quaternion off unit norm by more than
 :data:`~hgloc.data.readers.posefile.UNIT_TOLERANCE`, a non-positive focal, a frame listed
-twice) is a :class:`~hgloc.errors.DataError` naming ``FILE:LINE``.
+twice) is a :class:`~hgloc.core.errors.DataError` naming ``FILE:LINE``.
 """
 
 from __future__ import annotations
@@ -31,9 +31,9 @@ from pathlib import Path
 
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.fields import parse_numbers, read_text_file
 from hgloc.data.readers.posefile import UNIT_TOLERANCE
-from hgloc.errors import DataError
 from hgloc.geometry import canonical_quaternion, invert_pose
 
 __all__ = [

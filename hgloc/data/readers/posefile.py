@@ -15,7 +15,7 @@ Formats (``format=``):
 ``poses``, ``colmap``) to ``(format, convention)``.
 
 Quaternions are ``(w, x, y, z)``. Readers accept blank lines, ``#`` comment lines, CRLF
-line ends and a UTF-8 BOM, and reject anything else with a :class:`~hgloc.errors.DataError`
+line ends and a UTF-8 BOM, and reject anything else with a :class:`~hgloc.core.errors.DataError`
 naming the file and line: a wrong column count, a value that is not a finite number, a
 quaternion whose norm is off 1 by more than :data:`UNIT_TOLERANCE`, a duplicate name.
 Values are written to 10 decimals (a round trip is exact to ~1e-10). A ``txt`` file written
@@ -39,9 +39,9 @@ from pathlib import Path
 
 import torch
 
-from hgloc.atomic import atomic_write
+from hgloc.core.atomic import atomic_write
+from hgloc.core.errors import DataError
 from hgloc.data.readers.fields import parse_numbers, text_lines
-from hgloc.errors import DataError
 from hgloc.geometry import canonical_quaternion, invert_pose
 
 __all__ = [
@@ -179,7 +179,7 @@ def write_poses(
 
     Args:
         path_or_file: a path (written atomically: the complete file or nothing, via
-            :func:`hgloc.atomic.atomic_write`) or an open text file (written and flushed a
+            :func:`hgloc.core.atomic.atomic_write`) or an open text file (written and flushed a
             record at a time, e.g. ``sys.stdout``).
         records: mappings ``{"image", "q", "t"}`` with camera-to-world poses, as
             :func:`hgloc.deploy.localize.localize` yields (``q`` wxyz, unit within

@@ -4,7 +4,7 @@ The file is hgloc's own pose list (camera-to-world: ``q`` rotates camera axes in
 world, ``t`` is the camera centre, metres), read strictly by
 :func:`hgloc.data.readers.posefile.read_poses` (any bad line stops the run, whatever ``--on-error``).
 Images are ``--images DIR/<name>``, and a name must stay inside ``DIR`` (no ``..``, no
-absolute path, no symlink out of it: a :class:`~hgloc.errors.DataError` naming the line);
+absolute path, no symlink out of it: a :class:`~hgloc.core.errors.DataError` naming the line);
 translations beyond :data:`~hgloc.data.readers.fields.MAX_POSITION_M` are refused. The test split is chosen by ``--test-list`` or
 ``--test-glob`` (:func:`hgloc.data.readers.imagelist.select_test`), never interleaved.
 """
@@ -16,6 +16,7 @@ import math
 import os
 from pathlib import Path
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.access import FolderTree, check_scene_name
 from hgloc.data.readers.imagelist import ImageListScene, split_rows
 from hgloc.data.readers.posefile import read_pose_table
@@ -25,7 +26,6 @@ from hgloc.data.readers.registry import (
     register_format,
     single_scene,
 )
-from hgloc.errors import DataError
 
 __all__ = ["POSES_FILE", "PoseListScene", "check_scale", "open_pose_list"]
 

@@ -20,7 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hgloc.errors import DataError
+from hgloc.core.errors import DataError
 
 __all__ = [
     "OPTIONS",
@@ -82,7 +82,7 @@ class FormatDescriptor:
         truth: the pose sets a raw folder of it gives ``hgloc score --truth`` (empty: none).
         frame_name: ``frame_name(seq, frame) -> benchmark name``; None: 7-Scenes' names.
         require: ``require(what)`` checks an optional dependency before any work (raises
-            :class:`~hgloc.errors.HglocError` saying what to install), or None.
+            :class:`~hgloc.core.errors.HglocError` saying what to install), or None.
         synth_zip: ``hgloc synth --zipped``'s container (``zip``, ``nested-zip``), or None.
         scene_folders: ``scene_folders(scene) -> folder parts`` of a synthesized scene
             (``apt1-kitchen`` -> ``(apt1, kitchen)``); None: ``(scene,)``.

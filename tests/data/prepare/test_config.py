@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from hgloc.core.options import add_options, from_args
 from hgloc.data.prepare.config import COMPRESSIONS, ON_ERROR, PrepareConfig
-from hgloc.options import add_options, from_args
 
 
 def test_defaults():

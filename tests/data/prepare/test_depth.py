@@ -10,6 +10,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from hgloc.core.errors import DataError
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.depth import register_to_shard, scale_intrinsics
 from hgloc.data.prepare.pipeline import prepare
@@ -20,7 +21,6 @@ from hgloc.data.readers.sevenscenes.layout import (
     format_pose,
 )
 from hgloc.data.readers.twelvescenes.layout import format_split, parse_info
-from hgloc.errors import DataError
 from hgloc.geometry import pose_to_matrix
 from hgloc.synth import synth_scene
 from hgloc.synth.render import INVALID_DEPTH, render_frames

@@ -9,9 +9,9 @@ import math
 
 import pytest
 
+from hgloc.core.errors import DataError
 from hgloc.data.prepare.manifest_check import MAX_MANIFEST_BYTES, check_manifest, check_shard_file
 from hgloc.data.prepare.schema import MANIFEST_NAME, SCHEMA_VERSION, is_manifest, load_manifest
-from hgloc.errors import DataError
 
 EYE = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
 

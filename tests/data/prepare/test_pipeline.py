@@ -20,12 +20,12 @@ import pytest
 import torch
 
 from hgloc.cli.main import main
+from hgloc.core.errors import DataError, DiskFullError, FolderBusyError, HglocError
+from hgloc.core.locks import LOCK_NAME, folder_lock
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.data.readers.sevenscenes.layout import format_pose, format_split
-from hgloc.errors import DataError, DiskFullError, FolderBusyError, HglocError
 from hgloc.geometry import pose_to_matrix, project_to_rotation
-from hgloc.locks import LOCK_NAME, folder_lock
 from tests import helpers
 from tests.data.scene_tree import (
     FRAMES,

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.data.prepare.posesets import check_pose_sources
 from hgloc.data.readers.sevenscenes.layout import COLOR_FROM_DEPTH
 from hgloc.data.shards import ShardDataset
-from hgloc.errors import DataError
 from hgloc.geometry import compose_poses, matrix_to_pose
 from hgloc.synth import synth_scene
 from tests.helpers import write_pgt_files

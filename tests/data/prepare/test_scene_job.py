@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from hgloc.core.errors import DataError
 from hgloc.data.prepare.scene_job import SceneJob, Settings
 from hgloc.data.prepare.schema import MANIFEST_NAME, load_manifest
 from hgloc.data.prepare.workers import ShardOptions
 from hgloc.data.readers.base import FrameRecord, Listing, SceneSource
-from hgloc.errors import DataError
 
 
 def png(h, w, value) -> bytes:

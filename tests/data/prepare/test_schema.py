@@ -8,6 +8,7 @@ import h5py
 import numpy as np
 import pytest
 
+from hgloc.core.errors import DataError
 from hgloc.data.prepare.schema import (
     MANIFEST_NAME,
     SCHEMA_VERSION,
@@ -25,7 +26,6 @@ from hgloc.data.prepare.schema import (
     shard_poses,
     write_manifest,
 )
-from hgloc.errors import DataError
 
 KEYS = ("schema_version", "scene", "image_size", "mean", "std", "splits", "skipped", "source")
 

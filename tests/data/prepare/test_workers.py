@@ -8,9 +8,9 @@ import os
 import numpy as np
 from PIL import Image
 
+from hgloc.core.errors import DataError
 from hgloc.data.prepare.workers import Runner, ShardOptions
 from hgloc.data.readers.base import FrameRecord, Listing, SceneSource
-from hgloc.errors import DataError
 
 
 def png(h, w, value) -> bytes:

@@ -10,6 +10,7 @@ import zipfile
 
 import pytest
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.access import (
     Archive,
     FolderTree,
@@ -22,7 +23,6 @@ from hgloc.data.readers.access import (
     image_name_problem,
     zip_prefix,
 )
-from hgloc.errors import DataError
 
 
 @pytest.mark.parametrize(

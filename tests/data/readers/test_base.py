@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.base import SPLITS, FrameRecord, Listing, Problems, SceneSource
-from hgloc.errors import DataError
 
 
 def rec(**kw) -> FrameRecord:

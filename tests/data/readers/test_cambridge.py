@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.data.readers.cambridge import format_dataset, parse_dataset, to_pose
-from hgloc.errors import DataError
 from hgloc.geometry import pose_to_matrix
 from hgloc.synth.writer import group_files, write_tree
 from tests.data.scene_tree import png_bytes, read_manifest, read_shard

@@ -11,10 +11,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from hgloc.cli.main import main
+from hgloc.core.errors import DataError, HglocError
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.data.readers.posefile import write_poses
-from hgloc.errors import DataError, HglocError
 from hgloc.geometry import canonical_quaternion, quaternion_xyzw_to_wxyz
 from tests.data.scene_tree import png_bytes, read_manifest, read_shard
 

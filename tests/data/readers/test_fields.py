@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.fields import MAX_POSITION_M, check_position, parse_numbers
-from hgloc.errors import DataError
 
 
 def test_parse_numbers():

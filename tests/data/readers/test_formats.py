@@ -7,6 +7,7 @@ import zipfile
 
 import pytest
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.formats import (
     FORMATS,
     check_options,
@@ -14,7 +15,6 @@ from hgloc.data.readers.formats import (
     open_sources,
 )
 from hgloc.data.readers.registry import Selection
-from hgloc.errors import DataError
 
 
 def test_formats_include_the_four_readers():

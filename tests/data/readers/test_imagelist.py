@@ -6,6 +6,7 @@ import math
 
 import pytest
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.access import FolderTree
 from hgloc.data.readers.base import Problems
 from hgloc.data.readers.imagelist import (
@@ -17,7 +18,6 @@ from hgloc.data.readers.imagelist import (
     select_test,
     split_rows,
 )
-from hgloc.errors import DataError
 
 
 def test_canonical_qt():

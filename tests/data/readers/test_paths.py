@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers import cambridge, sevenscenes
 from hgloc.data.readers.access import check_scene_name, image_name_problem
 from hgloc.data.readers.base import Problems
@@ -20,7 +21,6 @@ from hgloc.data.readers.imagelist import select_test
 from hgloc.data.readers.poselist import open_pose_list
 from hgloc.data.readers.registry import Selection
 from hgloc.data.readers.sevenscenes.layout import format_pose
-from hgloc.errors import DataError
 from tests.data.scene_tree import png_bytes
 
 SECRET = b"SECRET-BYTES-OUTSIDE-THE-ROOT"

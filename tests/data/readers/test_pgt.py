@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.pgt import find_pgt_file, format_pgt_line, read_pgt
-from hgloc.errors import DataError
 from hgloc.geometry import matrix_to_pose
 from hgloc.synth import synth_scene
 from tests.helpers import write_pgt_files

@@ -8,6 +8,7 @@ import math
 import pytest
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.posefile import (
     HEADERS,
     NAMED_FORMATS,
@@ -17,7 +18,6 @@ from hgloc.data.readers.posefile import (
     scan_poses,
     write_poses,
 )
-from hgloc.errors import DataError
 from hgloc.geometry import canonical_quaternion, pose_to_matrix
 
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.base import Problems
 from hgloc.data.readers.poselist import POSES_FILE, PoseListScene, check_scale, open_pose_list
-from hgloc.errors import DataError
 
 
 def test_check_scale():

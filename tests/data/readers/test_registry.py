@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers import formats as formats_module
 from hgloc.data.readers import registry
 from hgloc.data.readers.formats import (
@@ -25,7 +26,6 @@ from hgloc.data.readers.registry import (
     register_format,
     unregister_format,
 )
-from hgloc.errors import DataError
 
 BUILTIN = ("7scenes", "cambridge", "colmap", "poses", "12scenes")
 PACKAGE = Path(registry.__file__).resolve().parents[2]  # hgloc/

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 import torch
 
+from hgloc.core.errors import DataError
 from hgloc.data.images import decode_color, decode_depth
 from hgloc.data.readers.sevenscenes import find_scenes, open_scene
 from hgloc.data.readers.sevenscenes.layout import format_pose, format_split, parse_pose
-from hgloc.errors import DataError
 from hgloc.geometry import check_pose_matrix, matrix_to_pose
 from tests.data.scene_tree import FRAMES, SIZE, png_bytes, write_folder, write_zip
 

@@ -10,6 +10,7 @@ import pytest
 import torch
 from torchvision.io import encode_jpeg
 
+from hgloc.core.errors import DataError
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.data.readers.base import Problems
@@ -23,7 +24,6 @@ from hgloc.data.readers.twelvescenes.layout import (
     parse_split,
     scene_parts,
 )
-from hgloc.errors import DataError
 from hgloc.synth.writer import group_files, write_tree
 
 K = np.array([[20.0, 0, 8], [0, 20.0, 6], [0, 0, 1]])

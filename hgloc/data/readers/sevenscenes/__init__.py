@@ -21,12 +21,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.access import check_scene_name, find_scene_names
 from hgloc.data.readers.registry import FormatDescriptor, register_format
 from hgloc.data.readers.sevenscenes.folders import FolderScene, is_scene_dir
 from hgloc.data.readers.sevenscenes.layout import SevenScenesSource
 from hgloc.data.readers.sevenscenes.zips import ZipScene, is_scene_zip
-from hgloc.errors import DataError
 
 __all__ = ["find_scenes", "open_scene"]
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.access import check_inside
 from hgloc.data.readers.sevenscenes.layout import (
     FRAME_RE,
@@ -12,7 +13,6 @@ from hgloc.data.readers.sevenscenes.layout import (
     group_frames,
     sequence_dirname,
 )
-from hgloc.errors import DataError
 
 __all__ = ["FolderScene", "is_scene_dir"]
 

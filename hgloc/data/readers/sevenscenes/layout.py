@@ -14,10 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers import base as _scene
 from hgloc.data.readers.base import Listing, Problems, SceneSource
 from hgloc.data.readers.fields import check_position
-from hgloc.errors import DataError
 from hgloc.geometry import check_pose_matrix, matrix_to_pose
 
 __all__ = [
@@ -187,7 +187,7 @@ def group_frames(names, where: str) -> dict[int, dict[str, str]]:
 
 
 class SevenScenesSource(SceneSource):
-    """One 7-Scenes scene, from a folder or an official archive (see :func:`open_scene`)."""
+    """One 7-Scenes scene, from a folder or an official archive (see :func:`hgloc.data.readers.sevenscenes.open_scene`)."""
 
     dataset = "7scenes"
 

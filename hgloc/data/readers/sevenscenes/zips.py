@@ -6,6 +6,7 @@ import re
 import zipfile
 from pathlib import Path
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.access import Archive, clean_member, zip_prefix
 from hgloc.data.readers.sevenscenes.layout import (
     FRAME_RE,
@@ -14,7 +15,6 @@ from hgloc.data.readers.sevenscenes.layout import (
     group_frames,
     sequence_dirname,
 )
-from hgloc.errors import DataError
 
 __all__ = ["ZipScene", "is_scene_zip"]
 

@@ -32,6 +32,7 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers import base as _scene
 from hgloc.data.readers.access import (
     FolderTree,
@@ -57,7 +58,6 @@ from hgloc.data.readers.twelvescenes.layout import (
     parse_split,
     scene_parts,
 )
-from hgloc.errors import DataError
 from hgloc.geometry import matrix_to_pose
 
 __all__ = ["FrameRecord", "TwelveScenesScene", "find_scenes", "open_scene"]

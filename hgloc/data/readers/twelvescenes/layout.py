@@ -11,7 +11,7 @@ import re
 
 import numpy as np
 
-from hgloc.errors import DataError
+from hgloc.core.errors import DataError
 
 __all__ = [
     "ARCHIVES",

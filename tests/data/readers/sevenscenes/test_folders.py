@@ -6,9 +6,9 @@ import os
 
 import pytest
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.base import Problems
 from hgloc.data.readers.sevenscenes.folders import FolderScene, is_scene_dir
-from hgloc.errors import DataError
 from tests.data.scene_tree import FRAMES
 
 

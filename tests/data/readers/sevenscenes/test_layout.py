@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.base import Problems
 from hgloc.data.readers.sevenscenes.folders import FolderScene
 from hgloc.data.readers.sevenscenes.layout import (
@@ -18,7 +19,6 @@ from hgloc.data.readers.sevenscenes.layout import (
     parse_split,
     sequence_dirname,
 )
-from hgloc.errors import DataError
 
 
 def test_scene_facts():

@@ -6,10 +6,10 @@ import zipfile
 
 import pytest
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.base import Problems
 from hgloc.data.readers.sevenscenes.folders import FolderScene
 from hgloc.data.readers.sevenscenes.zips import ZipScene, is_scene_zip
-from hgloc.errors import DataError
 
 
 def test_is_scene_zip(tmp_path, zip_root):

@@ -7,6 +7,7 @@ import re
 import numpy as np
 import pytest
 
+from hgloc.core.errors import DataError
 from hgloc.data.readers.twelvescenes.layout import (
     ARCHIVES,
     FRAME_RE,
@@ -21,7 +22,6 @@ from hgloc.data.readers.twelvescenes.layout import (
     parse_split,
     scene_parts,
 )
-from hgloc.errors import DataError
 
 K = np.array([[20.0, 0, 8], [0, 22.0, 6], [0, 0, 1]])
 EYE = " ".join(["1", "0", "0", "0", "0"] * 3 + ["1"])

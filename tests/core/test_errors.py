@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from hgloc import errors
-from hgloc.errors import (
+from hgloc.core import errors
+from hgloc.core.errors import (
     CheckpointError,
     DataError,
     DiskFullError,

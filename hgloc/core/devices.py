@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from hgloc.errors import HglocError
+from hgloc.core.errors import HglocError
 
 __all__ = ["DEVICES", "resolve_device"]
 

@@ -1,4 +1,4 @@
-"""hgloc.devices: --device auto|cpu|cuda."""
+"""hgloc.core.devices: --device auto|cpu|cuda."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import pytest
 def test_resolve_device(monkeypatch):
     import torch
 
-    from hgloc.devices import resolve_device
-    from hgloc.errors import HglocError
+    from hgloc.core.devices import resolve_device
+    from hgloc.core.errors import HglocError
 
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     assert resolve_device("auto") == "cpu" and resolve_device("cpu") == "cpu"

@@ -1,4 +1,4 @@
-"""hgloc.lazy: package names resolved on first use (hgloc.data, hgloc.synth)."""
+"""hgloc.core.lazy: package names resolved on first use (hgloc.data, hgloc.synth)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from hgloc.lazy import lazy_exports
+from hgloc.core.lazy import lazy_exports
 
 
 def test_lazy_exports_resolve_on_demand_and_name_the_package():

@@ -1,4 +1,4 @@
-"""hgloc.progress: progress display (bars on a terminal, plain lines in logs)."""
+"""hgloc.core.progress: progress display (bars on a terminal, plain lines in logs)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ class _Stream(io.StringIO):
 
 
 def test_progress_modes():
-    from hgloc.progress import progress_mode
+    from hgloc.core.progress import progress_mode
 
     assert progress_mode("auto", _Stream(True)) == "bar"
     assert progress_mode("auto", _Stream(False)) == "off"
@@ -29,7 +29,7 @@ def test_progress_modes():
 
 
 def test_progress_writes_no_carriage_returns_off_a_terminal():
-    from hgloc.progress import progress
+    from hgloc.core.progress import progress
 
     log = _Stream(False)
     assert list(progress(range(50), mode="auto", desc="x", file=log)) == list(range(50))

@@ -6,7 +6,7 @@ from __future__ import annotations
 import contextlib
 import time
 
-from hgloc.options import option
+from hgloc.core.options import option
 
 __all__ = [
     "LINE_INTERVAL",

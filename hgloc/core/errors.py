@@ -29,7 +29,7 @@ class DiskFullError(HglocError):
 
 
 class FolderBusyError(HglocError):
-    """An output folder is locked by another running process (``hgloc.locks.folder_lock``)."""
+    """An output folder is locked by another running process (``hgloc.core.locks.folder_lock``)."""
 
 
 class Preempted(HglocError):

@@ -1,4 +1,4 @@
-"""hgloc.locks: folder locks held by live processes, released on exit or kill, not inherited."""
+"""hgloc.core.locks: folder locks held by live processes, released on exit or kill, not inherited."""
 
 from __future__ import annotations
 
@@ -13,11 +13,11 @@ from pathlib import Path
 
 import pytest
 
-from hgloc.atomic import (
+from hgloc.core.atomic import (
     pid_alive,
 )
-from hgloc.errors import FolderBusyError, HglocError
-from hgloc.locks import LOCK_NAME, folder_lock
+from hgloc.core.errors import FolderBusyError, HglocError
+from hgloc.core.locks import LOCK_NAME, folder_lock
 from tests.helpers import REPO
 
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
@@ -25,7 +25,7 @@ ENV = {**os.environ, "PYTHONPATH": str(REPO)}
 
 _HOLD = """
 import os, sys, time
-from hgloc.locks import folder_lock
+from hgloc.core.locks import folder_lock
 with folder_lock(sys.argv[1]):
     print("locked", flush=True)
     if sys.argv[2] == "fork-and-die":
@@ -55,7 +55,7 @@ def test_lock_busy_names_holder_and_is_released_on_exit(tmp_path):
     with folder_lock(folder) as lock:
         assert lock == folder / LOCK_NAME and lock.is_file()
         proc = subprocess.run(
-            [sys.executable, "-c", f"from hgloc.locks import folder_lock\nfolder_lock({str(folder)!r}).__enter__()"],
+            [sys.executable, "-c", f"from hgloc.core.locks import folder_lock\nfolder_lock({str(folder)!r}).__enter__()"],
             env=ENV, capture_output=True, text=True, timeout=120,
         )  # fmt: skip
         assert proc.returncode == 1

@@ -11,8 +11,8 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-from hgloc.atomic import disk_full_error, ensure_dir, is_disk_full
-from hgloc.errors import FolderBusyError, HglocError
+from hgloc.core.atomic import disk_full_error, ensure_dir, is_disk_full
+from hgloc.core.errors import FolderBusyError, HglocError
 
 __all__ = ["LOCK_NAME", "folder_lock"]
 

@@ -1,14 +1,14 @@
 """Files that are never half-written: atomic writes, output folders, stale temporary files,
-full disks (folder locks are in :mod:`hgloc.locks`).
+full disks (folder locks are in :mod:`hgloc.core.locks`).
 
 Every file hgloc writes goes through :func:`atomic_write`: the content is written to a
 temporary sibling ``.<name>.tmp-<pid><suffix>`` and renamed over the target, so the target is
 either the complete new file or untouched. A full disk (``ENOSPC``, or ``EDQUOT`` for a
-quota) anywhere in the write or the rename ends in :class:`~hgloc.errors.DiskFullError`
+quota) anywhere in the write or the rename ends in :class:`~hgloc.core.errors.DiskFullError`
 ("no space left on device: PATH ...") with the temporary file removed. Temporary files left
 by a process that was killed are removed by the next writer of the folder
 (:func:`remove_stale_temps`), never those of a process that is still running. An output
-folder written by one process at a time is held with :func:`hgloc.locks.folder_lock`.
+folder written by one process at a time is held with :func:`hgloc.core.locks.folder_lock`.
 
 Outputs (docs/security.md, "Outputs: nothing that is not ours is replaced"): a path is
 written only if it does not exist or is a regular file this command wrote before. Every
@@ -48,7 +48,7 @@ import stat
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from hgloc.errors import DiskFullError, HglocError
+from hgloc.core.errors import DiskFullError, HglocError
 
 __all__ = [
     "RECORD_NAME",
@@ -510,7 +510,7 @@ def remove_stale_temps(folder, pattern: str = "*") -> list[Path]:
     ``<name>`` matches the glob ``pattern`` and whose process ``<pid>`` is no longer alive
     are removed: a killed run's leftovers go, a running writer's file stays. Process ids are
     local to a machine, so folders shared between machines should be written by one at a
-    time (``prepare`` locks them, see :func:`folder_lock`).
+    time (``prepare`` locks them, see :func:`hgloc.core.locks.folder_lock`).
     """
     folder = Path(folder)
     removed = []

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from hgloc.shapes import check_shape
+from hgloc.core.shapes import check_shape
 
 
 @pytest.mark.parametrize(

@@ -1,4 +1,4 @@
-"""Command-line options derived from config dataclasses (:mod:`hgloc.options`)."""
+"""Command-line options derived from config dataclasses (:mod:`hgloc.core.options`)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from hgloc.options import (
+from hgloc.core.options import (
     Check,
     HelpFormatter,
     add_options,

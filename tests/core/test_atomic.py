@@ -1,4 +1,4 @@
-"""hgloc.atomic: atomic writes on a full disk, foreign files, output folders, stale temps, locks."""
+"""hgloc.core.atomic: atomic writes on a full disk, foreign files, output folders, stale temps, locks."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from hgloc.atomic import (
+from hgloc.core.atomic import (
     atomic_write,
     check_output,
     check_target,
@@ -22,7 +22,7 @@ from hgloc.atomic import (
     remove_stale_temps,
     temp_path,
 )
-from hgloc.errors import DiskFullError, HglocError
+from hgloc.core.errors import DiskFullError, HglocError
 from tests.helpers import dead_pid, temps
 
 
@@ -275,7 +275,7 @@ def test_every_writer_removes_the_stale_temps_of_its_file(tmp_path, sleeper):
 
 
 def test_record_makes_ownership_not_the_shape(tmp_path):
-    from hgloc.atomic import RECORD_NAME, check_owned, is_recorded, read_record
+    from hgloc.core.atomic import RECORD_NAME, check_owned, is_recorded, read_record
 
     ours = atomic_write(tmp_path / "estimates.txt", lambda p: p.write_text("a 1 0 0 0 0 0 0\n"),
                         record=True)  # fmt: skip
@@ -302,7 +302,7 @@ def test_record_makes_ownership_not_the_shape(tmp_path):
 
 
 def test_folder_without_record_is_foreign_and_damaged_record_is_named(tmp_path):
-    from hgloc.atomic import RECORD_NAME, check_owned, is_recorded, read_record
+    from hgloc.core.atomic import RECORD_NAME, check_owned, is_recorded, read_record
 
     old = tmp_path / "summary.json"  # written by an hgloc that kept no record
     old.write_text('{"scene": "chess", "frames": 1}\n')
@@ -320,7 +320,7 @@ def test_folder_without_record_is_foreign_and_damaged_record_is_named(tmp_path):
 
 
 def test_remove_recorded_removes_only_hgloc_files(tmp_path):
-    from hgloc.atomic import read_record, record_outputs, remove_recorded
+    from hgloc.core.atomic import read_record, record_outputs, remove_recorded
 
     mine = [tmp_path / f"view-{i:04d}.png" for i in range(3)]
     for p in mine:
@@ -335,10 +335,10 @@ def test_remove_recorded_removes_only_hgloc_files(tmp_path):
 
 
 def test_concurrent_recorders_lose_no_entry(tmp_path):
-    from hgloc.atomic import read_record
+    from hgloc.core.atomic import read_record
 
     code = (
-        "import sys; from pathlib import Path; from hgloc.atomic import atomic_write\n"
+        "import sys; from pathlib import Path; from hgloc.core.atomic import atomic_write\n"
         "for i in range(15):\n"
         "    p = Path(sys.argv[1]) / f'{sys.argv[2]}-{i}.txt'\n"
         "    atomic_write(p, lambda t: t.write_text(str(i)), record=True)\n"
