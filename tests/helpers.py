@@ -302,3 +302,41 @@ def twelvescenes_pose_folder(room_dir, poses: list, test_frames: int) -> Path:
         text = format_pose(T) if T is not None else "INF INF INF INF\r\n" * 4
         (room_dir / "data" / f"frame-{n:06d}.pose.txt").write_text(text)
     return room_dir
+
+
+def dropout_model(dropout: float = 0.5):
+    """A small seeded model with a dropout layer (SPP head, hidden 32, 32x32 input), eval mode."""
+    import torch
+
+    from hgloc.models import build_model
+
+    torch.manual_seed(0)
+    return build_model(
+        "hourglasssum-pose", weights=None, head="spp", hidden=32, dropout=dropout,
+        input_size=(32, 32),
+    ).eval()  # fmt: skip
+
+
+def constant_pose_checkpoint(data, scene: str, q, t, path, image_size: int):
+    """Write a checkpoint whose model outputs the pose ``(q, t)`` whatever the image; return it.
+
+    The tiny model (:data:`SMALL`, 32x32 crops) with its regressor's weights zero and biases
+    the pose: the "network" of tests that need a coarse pose near one frame's.
+    """
+    import torch
+
+    from hgloc.checkpoint import atomic_save, make_checkpoint
+    from hgloc.data.prepare.schema import load_manifest
+    from hgloc.models import build_model
+
+    torch.manual_seed(0)
+    model = build_model("hourglasssum-pose", weights=None, input_size=(32, 32), **SMALL)
+    with torch.no_grad():
+        for fc, value in ((model.regressor.fc_q, q), (model.regressor.fc_t, t)):
+            fc.weight.zero_()
+            fc.bias.copy_(torch.as_tensor(value).float())
+    manifest = load_manifest(data, scene)
+    ckpt = make_checkpoint(model.eval(), stats={"mean": manifest["mean"], "std": manifest["std"]},
+                           crop_size=(32, 32), scene=scene, epoch=1, image_size=image_size)  # fmt: skip
+    atomic_save(ckpt, path)
+    return path

@@ -23,7 +23,7 @@ from hgloc.data.readers.posefile import read_poses
 from hgloc.data.shards import ShardDataset
 from hgloc.evaluation.outputs import frame_name
 from hgloc.geometry import matrix_to_pose, pose_to_matrix, rotation_error_deg
-from tests.helpers import SMALL
+from tests.helpers import constant_pose_checkpoint
 
 #: The test frame the constant model is made to predict near.
 K = 2
@@ -49,28 +49,12 @@ def _moved(q, t, metres: float, degrees: float, seed: int):
 @pytest.fixture(scope="module")
 def constant_checkpoint(depth_scene, tmp_path_factory):
     """A checkpoint whose model outputs one pose near test frame K's, whatever the image."""
-    from hgloc.checkpoint import atomic_save, make_checkpoint
-    from hgloc.data.prepare.schema import load_manifest
-    from hgloc.models import build_model
-
     data, scene, _ = depth_scene
     ds = ShardDataset(data, scene, "test")
     q, t = ds.poses()
     qk, tk = _moved(q[K], t[K], 0.12, 6.0, seed=1)
-    torch.manual_seed(0)
-    model = build_model("hourglasssum-pose", weights=None, input_size=(32, 32), **SMALL)
-    with torch.no_grad():
-        for fc, value in ((model.regressor.fc_q, qk), (model.regressor.fc_t, tk)):
-            fc.weight.zero_()
-            fc.bias.copy_(value.float())
-    manifest = load_manifest(data, scene)
-    ckpt = make_checkpoint(
-        model.eval(), stats={"mean": manifest["mean"], "std": manifest["std"]},
-        crop_size=(32, 32), scene=scene, epoch=1, image_size=min(ds.image_size),
-    )  # fmt: skip
     path = tmp_path_factory.mktemp("constant") / "final.pt"
-    atomic_save(ckpt, path)
-    return path
+    return constant_pose_checkpoint(data, scene, qk, tk, path, image_size=min(ds.image_size))
 
 
 @pytest.fixture(scope="module")

@@ -16,16 +16,9 @@ from hgloc.inference.dropout import (
     mc_dropout_pose,
     summarize_samples,
 )
+from tests.helpers import dropout_model
 
-
-def _model(dropout: float = 0.5):
-    from hgloc.models import build_model
-
-    torch.manual_seed(0)
-    return build_model(
-        "hourglasssum-pose", weights=None, head="spp", hidden=32, dropout=dropout,
-        input_size=(32, 32),
-    ).eval()  # fmt: skip
+_model = dropout_model
 
 
 @pytest.fixture(scope="module")

@@ -12,18 +12,12 @@ from hgloc.core.errors import HglocError
 from hgloc.data.augment import EvalTransform
 from hgloc.geometry import canonical_quaternion
 from hgloc.inference import Estimate, PoseEstimator, PoseNetwork, valid_poses
+from tests.helpers import dropout_model
 
 MEAN, STD = (0.4, 0.5, 0.6), (0.2, 0.25, 0.3)
 
 
-def _model(dropout: float = 0.5):
-    from hgloc.models import build_model
-
-    torch.manual_seed(0)
-    return build_model(
-        "hourglasssum-pose", weights=None, head="spp", hidden=32, dropout=dropout,
-        input_size=(32, 32),
-    ).eval()  # fmt: skip
+_model = dropout_model
 
 
 @pytest.fixture(scope="module")

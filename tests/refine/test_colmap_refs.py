@@ -288,11 +288,8 @@ def test_frame_points_take_the_nearest_observation_within_reach_and_skip_depth_e
 def test_eval_refine_on_the_colmap_scene_refines_the_network_pose(colmap_scene, tmp_path):
     """The estimator's refinement stage on a COLMAP scene: a constant model's pose, 12 cm and
     6 deg from test frame 2's, is refined there (eval --refine through the CLI)."""
-    from hgloc.checkpoint import atomic_save, make_checkpoint
     from hgloc.cli.main import main
-    from hgloc.data.prepare.schema import load_manifest
-    from hgloc.models import build_model
-    from tests.helpers import SMALL
+    from tests.helpers import constant_pose_checkpoint
 
     data, scene, _ = colmap_scene
     copy = tmp_path / "data"
@@ -301,16 +298,7 @@ def test_eval_refine_on_the_colmap_scene_refines_the_network_pose(colmap_scene, 
     q, t = (x.double() for x in test.poses())
     P = perturbation(torch.tensor([[0.12, 0.0, 0.0]]), torch.tensor([[0.0, 0.0, torch.pi / 30]]))
     qk, tk = matrix_to_pose(pose_to_matrix(q[2], t[2]) @ P[0].double())
-    torch.manual_seed(0)
-    model = build_model("hourglasssum-pose", weights=None, input_size=(32, 32), **SMALL)
-    with torch.no_grad():
-        for fc, value in ((model.regressor.fc_q, qk), (model.regressor.fc_t, tk)):
-            fc.weight.zero_()
-            fc.bias.copy_(value.float())
-    manifest = load_manifest(copy, scene)
-    ckpt = make_checkpoint(model.eval(), stats={"mean": manifest["mean"], "std": manifest["std"]},
-                           crop_size=(32, 32), scene=scene, epoch=1, image_size=120)  # fmt: skip
-    atomic_save(ckpt, tmp_path / "final.pt")
+    constant_pose_checkpoint(copy, scene, qk, tk, tmp_path / "final.pt", image_size=120)
     out = tmp_path / "eval"
     assert main(["eval", "--checkpoint", str(tmp_path / "final.pt"), "--data", str(copy),
                  "--out", str(out), "--refine", "--progress", "off"]) == 0  # fmt: skip
