@@ -112,7 +112,8 @@ def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
 
 def nonfinite_parameters(state: Mapping) -> tuple[list[str], int]:
     """Return ``(names, total)``: the floating-point tensors of ``state`` holding a NaN or
-    infinity, and how many floating-point tensors it has (parameters and buffers)."""
+    infinity, and how many floating-point tensors it has (parameters and buffers).
+    """
     bad, total = [], 0
     for name, v in state.items():
         if isinstance(v, torch.Tensor) and (v.is_floating_point() or v.is_complex()):
@@ -314,7 +315,6 @@ def model_from_checkpoint(ckpt: dict, path="checkpoint") -> torch.nn.Module:
         CheckpointError: the model cannot be rebuilt, its weights do not fit it, or they are
             not all finite (a diverged run: see :func:`check_finite_weights`).
     """
-
     check_finite_weights(ckpt, path)
 
     try:

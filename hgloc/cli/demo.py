@@ -62,8 +62,8 @@ def _step(msg: str, t0: float) -> None:
 
 def run_demo(config: DemoConfig = DemoConfig()) -> int:
     """Run the demo in ``config.out``; return 0 when the model beats half the mean-pose
-    errors, else 1."""
-
+    errors, else 1.
+    """
     c, out, device, progress = config, Path(config.out), config.device, config.progress
     t0 = time.perf_counter()
     raw, data, run, ev = out / "raw", out / "data", out / "run", out / "eval"

@@ -67,7 +67,6 @@ _REFINE = (
 
 def _subcommands() -> list[tuple[str, str, str | None, list]]:
     """``(name, help, description, options)``; options: config classes, or (group, class)."""
-
     return [
         ("prepare", "turn a dataset into HDF5 shards: "
          f"{', '.join(f.title for f in formats(strict=False))} (--format)", None, [PrepareConfig]),

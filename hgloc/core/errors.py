@@ -1,5 +1,6 @@
 """Exceptions that carry a user-facing message; the CLI prints them and exits with their
-``exit_code`` (1 unless a class says otherwise; the codes are listed in docs/troubleshooting.md)."""
+``exit_code`` (1 unless a class says otherwise; the codes are listed in docs/troubleshooting.md).
+"""
 
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
 """Progress display for long work: ``--progress auto|bar|lines|off`` (tqdm bars on a terminal,
-plain lines in logs)."""
+plain lines in logs).
+"""
 
 from __future__ import annotations
 
@@ -31,7 +32,6 @@ def progress_option(*, no_progress: bool = False, cli: bool = True):
     ``no_progress``: also accept ``--no-progress`` (the switch of hgloc 0.1), meaning
     ``--progress off``. ``cli``: False for a setting only the Python API sets.
     """
-
     switches = {"--no-progress": ("off", "hide progress bars (same as --progress off)")}
     return option(
         "auto",

@@ -169,7 +169,8 @@ class NovelViews:
 
     def __call__(self, image_u8, depth_mm, q, t, generator: torch.Generator):
         """Return the batch ``(image_u8, q, t)`` with its first ``count(B)`` frames replaced
-        by their warped views (those valid enough), and how many were replaced (a tensor)."""
+        by their warped views (those valid enough), and how many were replaced (a tensor).
+        """
         n = self.count(image_u8.shape[0])
         if n == 0:
             return image_u8, q, t, torch.zeros((), dtype=torch.long, device=image_u8.device)

@@ -232,7 +232,6 @@ def export(config: ExportConfig) -> list[str]:
             unchanged (every one named).
         CheckpointError: a bad checkpoint.
     """
-
     out = config.out
     files = {"json": out / "model.json", "pt2": out / "model.pt2", "onnx": out / "model.onnx"}
     _check_targets(config, files)

@@ -1,5 +1,6 @@
 """The pose files ``hgloc localize`` writes: its ``--format`` names, the benchmark's frame names
-of ``visloc``, and the recognisers that let a rerun replace its own output and nothing else."""
+of ``visloc``, and the recognisers that let a rerun replace its own output and nothing else.
+"""
 
 from __future__ import annotations
 
@@ -21,7 +22,8 @@ FORMATS = {**NAMED_FORMATS, "visloc": ("txt", "world_to_cam")}
 def visloc_name(image) -> str:
     """Return an image's name in the ``visloc`` format: the benchmark's frame name
     (``seq-XX/frame-XXXXXX.color.png``, :func:`hgloc.evaluation.score_inputs.normalise_name`) when the
-    path ends in a frame of a known layout, else the path as given."""
+    path ends in a frame of a known layout, else the path as given.
+    """
     return normalise_name(Path(image).as_posix())
 
 
@@ -50,7 +52,8 @@ def _is_our_csv(path) -> bool:
 
 def is_our_output(path, format: str) -> bool:
     """Whether ``path`` is a file ``hgloc localize --format FORMAT`` may replace: an empty
-    file or one in that format (a previous localize output), never anything else."""
+    file or one in that format (a previous localize output), never anything else.
+    """
     fmt, _ = FORMATS[format]
     if fmt == "jsonl":
         return _is_our_jsonl(path)

@@ -83,7 +83,6 @@ def check_image(height: int, width: int, image_size: int, crop_size: tuple[int, 
     crop never comes from an upsampled image), the aspect ratio at most :data:`MAX_ASPECT`,
     and the crop must fit the rescaled image.
     """
-
     smallest = max(crop_size)
     if min(height, width) < smallest:
         return (
@@ -390,7 +389,6 @@ def run_localize(config: LocalizeConfig, *, stdout=None, stderr=None) -> tuple[i
         ValueError: an image name the format cannot hold, or a repeated one (before any work).
         HglocError: ``output`` is refused (before any work, naming it); a bad checkpoint.
     """
-
     stdout = sys.stdout if stdout is None else stdout
     stderr = sys.stderr if stderr is None else stderr
     fmt, convention = FORMATS[config.format]

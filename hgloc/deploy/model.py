@@ -196,7 +196,8 @@ def source_image_size(ckpt: dict, path="checkpoint") -> tuple[tuple[int, int] | 
 def _data_folders(train_config: dict, path) -> list[Path]:
     """Where a checkpoint's training data may be: as recorded and, for a relative record
     (checkpoints before paths were recorded absolute), also relative to where the training
-    ran: the checkpoint's folder less the run's recorded relative ``--out``."""
+    ran: the checkpoint's folder less the run's recorded relative ``--out``.
+    """
     data, out = train_config.get("data"), train_config.get("out")
     if not data:
         return []
@@ -220,7 +221,6 @@ def build_deploy_model(
         CheckpointError: a bad checkpoint.
         HglocError: no input size recorded and none given, or one ``localize`` would refuse.
     """
-
     ckpt = load_checkpoint(checkpoint)
     model = model_from_checkpoint(ckpt, checkpoint)
     if input_size is not None:

@@ -35,7 +35,6 @@ def mean_pose_baseline(data, scene: str) -> dict:
     The mean orientation is the quaternion average of Markley et al. (kornia's
     ``average_quaternions``); the mean position is the centroid of the camera centres.
     """
-
     q_mean, t_mean = mean_pose(*ShardDataset(data, scene, "train").poses())
     q_test, t_test = ShardDataset(data, scene, "test").poses()
     t_err, r_err = pose_errors(q_mean.expand_as(q_test), t_mean.expand_as(t_test), q_test, t_test)

@@ -175,7 +175,6 @@ def evaluate(config: EvalConfig) -> dict:
         HglocError: an output file exists and is not hgloc's (nothing is written then).
         ValueError: several checkpoints or scenes in ``config``.
     """
-
     jobs = config.jobs()
     if len(jobs) != 1:
         raise ValueError(
@@ -240,7 +239,8 @@ def _refinement(pred: dict, refiner) -> dict:
 
 def _test_split(data, scene: str, ckpt: dict, checkpoint) -> ShardDataset:
     """Return the test split of ``scene`` in the pose set the checkpoint was trained on
-    (``original`` for a checkpoint from before pose sets), checked to have its smaller side."""
+    (``original`` for a checkpoint from before pose sets), checked to have its smaller side.
+    """
     ds = ShardDataset(data, scene, "test", pose_source=trained_pose_source(ckpt))
     if min(ds.image_size) != ckpt["image_size"]:
         raise DataError(
@@ -275,7 +275,8 @@ def _summary(ckpt: dict, checkpoint, scene: str, manifest: dict, t_err, r_err, s
 def _paper_block(ckpt: dict, scene: str, manifest: dict, dataset: str) -> dict:
     """Return the summary's ``paper`` (the paper's row, only for the paper's own variant on
     7-Scenes), ``paper_note`` (why a Table 1 scene has none), ``beta``, ``beta_source`` and,
-    for a beta derived from the paper's test results, ``beta_note``."""
+    for a beta derived from the paper's test results, ``beta_note``.
+    """
     train = ckpt.get("train_config") or {}
     args = (scene, ckpt["model_config"], train, manifest)
     fmt = find_format(dataset)

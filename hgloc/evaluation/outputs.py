@@ -92,7 +92,6 @@ def is_our_errors_csv(path) -> bool:
 
 def is_our_pose_list(path) -> bool:
     """Whether ``path`` is an empty file or a pose list that :func:`hgloc.data.readers.posefile.read_poses` accepts."""
-
     path = Path(path)
     try:
         if path.stat().st_size == 0:
@@ -201,7 +200,8 @@ def _network_columns(pred: dict) -> list[list[str]]:
 def frame_name(seq: int, frame: int, dataset: str = DEFAULT_FORMAT) -> str:
     """Return the benchmark's name of a frame: ``seq-XX/frame-XXXXXX.color.png`` (7-Scenes and
     every dataset whose descriptor has no ``frame_name``), ``data/frame-XXXXXX.color.jpg`` for
-    ``dataset="12scenes"`` (its frames are numbered over the whole room)."""
+    ``dataset="12scenes"`` (its frames are numbered over the whole room).
+    """
     fmt = find_format(dataset)
     if fmt is not None and fmt.frame_name is not None:
         return fmt.frame_name(int(seq), int(frame))
@@ -226,7 +226,6 @@ def write_predictions(
     with a warning (attributed to the caller of :func:`hgloc.evaluation.evaluate.evaluate`)
     unless ``warn`` is false (the second file of the same poses).
     """
-
     q, t = pred["q_pred"], pred["t_pred"]
     ok = torch.isfinite(q).all(-1) & torch.isfinite(t).all(-1)
     if warn and not bool(ok.all()):

@@ -195,7 +195,8 @@ class ScoreConfig:
 def _truths(config: ScoreConfig) -> tuple[dict[str, dict], bool]:
     """Return ``({scene: truth}, by_name)``: ``by_name`` when estimates pick their scene by
     name (a folder of pose files, a dataset of several scenes), else every estimate is scored
-    against the one scene."""
+    against the one scene.
+    """
     root = Path(config.truth)
     is_dir = root.is_dir()
     files = sorted(root.glob("*_test.txt")) if is_dir else [root] if root.exists() else []

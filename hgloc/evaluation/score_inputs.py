@@ -145,13 +145,15 @@ def read_estimates(path, convention: str | None = None) -> dict[str, tuple[list,
 
 def truth_scene(path: Path) -> str:
     """The scene of a truth file ``<scene>_test.txt``: its name before the last ``_``
-    (``apt1_kitchen_test.txt``: ``apt1_kitchen``)."""
+    (``apt1_kitchen_test.txt``: ``apt1_kitchen``).
+    """
     return path.stem.rsplit("_", 1)[0]
 
 
 def same_scene(a: str, b: str) -> bool:
     """Whether two scene names are one scene (``-`` and ``_`` alike: the benchmark names
-    12-Scenes rooms ``apt1_kitchen``, hgloc ``apt1-kitchen``)."""
+    12-Scenes rooms ``apt1_kitchen``, hgloc ``apt1-kitchen``).
+    """
     return a.replace("-", "_") == b.replace("-", "_")
 
 
@@ -163,7 +165,8 @@ def _named_for(stem: str, scene: str) -> bool:
 def match_scene(path: Path, scenes) -> str | None:
     """The scene of estimate file ``path`` among ``scenes``: the longest one its name starts
     with before a ``_`` (``<scene>_<method>.txt``), else the nearest folder of its path named
-    as one (``runs/x/chess/eval/estimates.txt``); ``-`` and ``_`` alike. None: no scene."""
+    as one (``runs/x/chess/eval/estimates.txt``); ``-`` and ``_`` alike. None: no scene.
+    """
     for scene in sorted(scenes, key=len, reverse=True):
         if _named_for(path.stem, scene):
             return scene
@@ -176,14 +179,16 @@ def match_scene(path: Path, scenes) -> str | None:
 
 def method_of(path: Path, scene: str) -> str:
     """The method of estimate file ``path`` of ``scene``: ``<method>`` of
-    ``<scene>_<method>.txt``, else the file's stem."""
+    ``<scene>_<method>.txt``, else the file's stem.
+    """
     rest = path.stem[len(scene) + 1 :]
     return rest if rest and _named_for(path.stem, scene) else path.stem
 
 
 def check_scene_names(est: Path, rows: PoseRows, scene: str) -> None:
     """Refuse estimates whose names carry a known scene folder other than ``scene``
-    (``heads/seq-03/...`` against chess): they would be scored as that scene's frames."""
+    (``heads/seq-03/...`` against chess): they would be scored as that scene's frames.
+    """
     if scene.replace("-", "_") not in _KNOWN_SCENES:
         return
     named = {}

@@ -1,5 +1,6 @@
 """The beta a finished run was trained with, and the check that a skipped run matches the beta
-asked for now (:func:`hgloc.experiments.recipe.run_runs`)."""
+asked for now (:func:`hgloc.experiments.recipe.run_runs`).
+"""
 
 from __future__ import annotations
 
@@ -22,7 +23,8 @@ _LEGACY_BETA_SOURCES = {
 
 def beta_of(summary: dict, run: Path) -> dict:
     """Return the run's ``beta``, ``beta_source`` (and ``beta_note``): the summary's, else
-    its ``config.json``'s (named by today's rules)."""
+    its ``config.json``'s (named by today's rules).
+    """
     if "beta_source" in summary:
         saved = summary
     else:
@@ -37,7 +39,8 @@ def beta_of(summary: dict, run: Path) -> dict:
 
 def check_beta(wanted, summary: dict, run: Path) -> None:
     """Refuse a finished run whose beta came by another rule (or number) than ``wanted``'s
-    (its TrainConfig): skipping it would report one beta under another's name."""
+    (its TrainConfig): skipping it would report one beta under another's name.
+    """
     got = beta_of(summary, run)
     if not got:
         return

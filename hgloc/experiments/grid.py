@@ -1,7 +1,8 @@
 """The validation grid search for beta (``recipes/beta_grid.py``'s protocol, and
 ``recipes/table1.py --beta grid``): each beta trains with ``--val auto`` (frames held out of
 the training split), and per scene the beta with the best validation score at the end of
-its schedule is chosen. The test split plays no part in the choice."""
+its schedule is chosen. The test split plays no part in the choice.
+"""
 
 from __future__ import annotations
 

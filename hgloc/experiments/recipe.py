@@ -79,7 +79,8 @@ class RecipeConfig(LaunchOptions):
     subclasses it (``recipes/beta_grid.py``'s ``--betas``) and passes the subclass to
     :func:`run_recipe`. ``None`` settings mean the paper's value, or ``--smoke``'s: the
     ``resolved_*`` methods say which. The launcher's options (``--launcher``, ``--slurm-*``)
-    come from :class:`~hgloc.experiments.launch.LaunchOptions`."""
+    come from :class:`~hgloc.experiments.launch.LaunchOptions`.
+    """
 
     out: Path = option(help="output folder (runs, table, plot)")
     data: Path = option(Path("cache/7scenes"), help="folder written by 'hgloc prepare'")
@@ -197,7 +198,8 @@ def recipe_parser(
     description: str, precision: str = "auto", config_class: type[RecipeConfig] = RecipeConfig
 ) -> argparse.ArgumentParser:
     """Return the argument parser of a recipe: the options of ``config_class`` (every recipe's
-    :class:`RecipeConfig` and the recipe's own), ``precision`` its ``--precision`` default."""
+    :class:`RecipeConfig` and the recipe's own), ``precision`` its ``--precision`` default.
+    """
     p = argparse.ArgumentParser(
         description=description, formatter_class=HelpFormatter, allow_abbrev=False
     )
@@ -248,7 +250,6 @@ def train_variant(config: RecipeConfig, data: Path, scene: str, variant: Variant
         Preempted: a signal stopped the training after it wrote ``last.pt``; rerunning the
             recipe resumes it.
     """
-
     return train_one(recipe_run(config, data, scene, variant, Path(run), evaluate=False))
 
 
@@ -329,7 +330,6 @@ def write_report(
 
     The markdown is a table of variants x scenes unless ``markdown`` gives the text.
     """
-
     out.mkdir(parents=True, exist_ok=True)
     lines = [f"# {title}", "", variants_table(summaries).rstrip("\n")]
     lines += ["", protocol_note(summaries), "The paper column is filled only for the paper's "
@@ -372,7 +372,6 @@ def run_recipe(
     Library errors (bad data, bad settings) end the recipe with one line on stderr and
     the error's exit code, not a traceback.
     """
-
     parser = recipe_parser(doc.strip().splitlines()[0], precision, config_class)
     try:
         config = from_args(config_class, parser.parse_args(argv), recipe=name)

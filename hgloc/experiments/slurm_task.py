@@ -97,7 +97,8 @@ class RunTask:
 
     def checkpoint(self, *args, **kwargs):
         """Return the run resuming from its ``last.pt`` (a ``DelayedSubmission``), for submitit
-        to requeue."""
+        to requeue.
+        """
         import submitit
 
         again = RunTask(self.run.resumed(), self.requeue_wait_s)

@@ -1,6 +1,7 @@
 """What a recipe compares: :class:`Variant` (a preset, its options, training overrides) and the
 training configuration of one variant on one scene (:func:`train_config`), shared by the
-in-process runs and the ``--jobs`` children."""
+in-process runs and the ``--jobs`` children.
+"""
 
 from __future__ import annotations
 
@@ -44,7 +45,6 @@ def train_config(config, data: Path, scene: str, variant: Variant, run: Path) ->
     ``config`` is the recipe's :class:`~hgloc.experiments.recipe.RecipeConfig`. A crop or
     batch size given on the command line wins over the variant's and ``--smoke``'s.
     """
-
     options, overrides = dict(variant.options), dict(variant.train)
     if config.smoke:
         options = {**SMOKE_MODEL, **options}

@@ -219,7 +219,6 @@ def summarize_samples(q: torch.Tensor, t: torch.Tensor) -> dict[str, torch.Tenso
     and ``r_spread_deg (B,)`` (root mean square deviations, see the module docstring), all
     float32. One sample gives zero spreads; an image with a non-finite sample gets NaN.
     """
-
     q_mean = chordal_mean(q)
     td = t.double()
     t_mean = td.mean(0)

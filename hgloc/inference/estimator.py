@@ -152,13 +152,15 @@ class PoseEstimator:
     def from_checkpoint(cls, ckpt: dict, model: nn.Module, **kwargs) -> PoseEstimator:
         """Return the estimator of a loaded checkpoint (:func:`hgloc.checkpoint.load_checkpoint`)
         and its model (:func:`hgloc.checkpoint.model_from_checkpoint`); ``kwargs`` as
-        :class:`PoseEstimator`'s."""
+        :class:`PoseEstimator`'s.
+        """
         stats = ckpt["stats"]
         return cls(model, tuple(ckpt["crop_size"]), stats["mean"], stats["std"], **kwargs)
 
     def __call__(self, images: torch.Tensor | Sequence[torch.Tensor]) -> Estimate:
         """Return the :class:`Estimate` of uint8 images (as :meth:`crops` takes them): the
-        network, then the refinement."""
+        network, then the refinement.
+        """
         est = self.network(images)
         return self.refine(images, est) if self.refiner is not None else est
 
@@ -186,7 +188,8 @@ class PoseEstimator:
     def crops(self, images: torch.Tensor | Sequence[torch.Tensor]) -> torch.Tensor:
         """Return the model's input ``(B, 3, h, w)`` float: centre crops of uint8 images,
         normalised. ``images``: a ``(B, 3, H, W)`` batch, or a sequence of ``(3, H, W)``
-        images of any sizes (each cropped on its own)."""
+        images of any sizes (each cropped on its own).
+        """
         if isinstance(images, torch.Tensor):
             return self.augment(images.to(self.device))
         return torch.cat([self.augment(im.to(self.device)[None]) for im in images])
@@ -224,7 +227,8 @@ class PoseEstimator:
     @staticmethod
     def given(q: torch.Tensor, t: torch.Tensor) -> Estimate:
         """Return an :class:`Estimate` of given poses ``q (B, 4)``, ``t (B, 3)`` (another
-        method's, to refine); rows that are no pose are invalid."""
+        method's, to refine); rows that are no pose are invalid.
+        """
         return _estimate(torch.as_tensor(q).float(), torch.as_tensor(t).float())
 
 

@@ -62,7 +62,6 @@ def _np(x) -> np.ndarray:
 
 def cdf_plot(path, label: str, t_err, r_err) -> Path:
     """Write the cumulative error curves (the paper's Figure 3) of finite errors to ``path``."""
-
     plt = _pyplot()
     specs = [
         ("translation error (m)", torch.as_tensor(t_err)),

@@ -1,7 +1,8 @@
 """The PNG files hgloc writes: saved atomically with a ``Software: hgloc ...`` text chunk and
 recorded in their folder's record of hgloc's outputs (:mod:`hgloc.core.atomic`), so that a rerun
 replaces its own plots and never a user's picture: the ``Software`` chunk is no proof (any
-matplotlib figure carries one), the record is; :func:`is_our_png` only tells the mark."""
+matplotlib figure carries one), the record is; :func:`is_our_png` only tells the mark.
+"""
 
 from __future__ import annotations
 

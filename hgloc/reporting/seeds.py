@@ -57,7 +57,8 @@ def differs(a: Sequence[float], b: Sequence[float]) -> bool:
 
 def spread_result(ts, rs, unit: str = "m", marks: tuple[str, str] = ("", "")) -> str:
     """Return a cell ``"0.30 ± 0.02m, 12.34 ± 1.10°"``: mean ± std of translations ``ts`` and
-    rotations ``rs`` (``marks`` appended to each part)."""
+    rotations ``rs`` (``marks`` appended to each part).
+    """
     (mt, st), sep = spread(ts), "" if unit == "m" else " "
     cell = f"{mt:.2f} ± {st:.2f}{sep}{unit}{marks[0]}"
     rots = [r for r in rs if r is not None and not math.isnan(r)]

@@ -128,7 +128,8 @@ def _seeds_table(lines: list[str], summaries: Sequence[dict]) -> str:
 def truth_table(summaries: Sequence[dict]) -> str:
     """Return a markdown table of the summaries with a ``truth`` block (``hgloc eval
     --truth``): a row per model and scene, the median errors against each pose set a column
-    (``*`` marks the set the model was trained on)."""
+    (``*`` marks the set the model was trained on).
+    """
     rows = [s for s in summaries if s.get("truth")]
     sources = list(dict.fromkeys(src for s in rows for src in s["truth"]["sources"]))
 

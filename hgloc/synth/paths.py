@@ -80,7 +80,8 @@ def _columns(path: Path) -> int:
 def path_convention(path: str | os.PathLike, convention: str = "auto") -> str:
     """Return the convention :func:`read_path` reads ``path`` in (``cam_to_world`` or
     ``world_to_cam``): ``auto`` takes a 9-column visloc/pGT list as world-to-camera, a scene
-    folder and any other pose file as camera-to-world."""
+    folder and any other pose file as camera-to-world.
+    """
     path = Path(path)
     if convention != "auto":
         return convention

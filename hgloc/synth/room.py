@@ -259,7 +259,8 @@ def _add_poster(albedo, a, b, size, gen: torch.Generator) -> torch.Tensor:
 
 def texels_per_m(faces: list[dict]) -> float:
     """Return the atlas density of a room's faces: 128 texels/m, lower for a room whose
-    faces would need more than :data:`MAX_ATLAS_TEXELS` or one wider than the atlas."""
+    faces would need more than :data:`MAX_ATLAS_TEXELS` or one wider than the atlas.
+    """
     area = sum(f["size"][0] * f["size"][1] for f in faces)
     widest = max(f["size"][0] for f in faces)
     fits = min(math.sqrt(MAX_ATLAS_TEXELS / max(area, 1e-9)), _ATLAS_WIDTH / max(widest, 1e-9))

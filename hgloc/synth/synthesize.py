@@ -176,7 +176,8 @@ def _check_conventions(train: Path, test: Path, convention: str) -> None:
 
 def _recorded(trajectory, test_trajectory, every, convention, changed: bool):
     """Return ``({"train": paths, "test": paths}, room_from_world, room)`` or None (no
-    ``trajectory``); raise ValueError/DataError on options that do not go together."""
+    ``trajectory``); raise ValueError/DataError on options that do not go together.
+    """
     if trajectory is None:
         if test_trajectory is not None or every != 1:
             raise ValueError("test_trajectory and every apply only with trajectory")

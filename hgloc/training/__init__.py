@@ -1,4 +1,5 @@
 """Training: :mod:`~hgloc.training.config` (``TrainConfig``), :mod:`~hgloc.training.train` (checks
 and building), :mod:`~hgloc.training.loop` (epochs, steps, exact resume),
 :mod:`~hgloc.training.checkpoints` (checkpoint policy), validation, divergence, precision,
-distributed, signals (preemption) and the run folder."""
+distributed, signals (preemption) and the run folder.
+"""

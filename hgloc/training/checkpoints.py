@@ -125,7 +125,8 @@ def stop_position(
 
 def _differences(ckpt: dict, config: TrainConfig, d: DistInfo, data: dict | None) -> list:
     """``(as stopped, as now)`` for each setting that differs of those an exact mid-epoch
-    resume needs unchanged: processes, ``--batch-size``, ``--seed``, ``--scene``, the data."""
+    resume needs unchanged: processes, ``--batch-size``, ``--seed``, ``--scene``, the data.
+    """
     pos = ckpt["position"]
     words = {"world": "{} process(es)", "batch_size": "--batch-size {}", "seed": "--seed {}"}
     need = {"world": d.world, "batch_size": config.batch_size, "seed": config.seed}

@@ -65,7 +65,8 @@ def epoch_seed(config: TrainConfig, epoch: int, rank: int) -> int:
 
 def views_generator(config: TrainConfig, epoch: int, rank: int, step: int) -> torch.Generator:
     """The CPU generator of step ``step``'s novel-view motions: a function of (seed, epoch,
-    rank, step) alone, so that a run resumed mid-epoch draws the motions of a straight one."""
+    rank, step) alone, so that a run resumed mid-epoch draws the motions of a straight one.
+    """
     seed = (epoch_seed(config, epoch, rank) * 1_000_033 + step * 2_654_435_761 + 1) % (2**63)
     return torch.Generator().manual_seed(seed)
 
@@ -87,7 +88,8 @@ def epoch_loader(
     ds, config: TrainConfig, d: DistInfo, epoch: int, device: torch.device, skip: int = 0
 ) -> DataLoader:
     """The epoch's loader; ``skip``: batches already trained (the shuffle is seeded, so the
-    rest of the epoch comes in the order an uninterrupted run sees it)."""
+    rest of the epoch comes in the order an uninterrupted run sees it).
+    """
     per_rank = config.batch_size // d.world
     if d.world > 1:
         sampler = DistributedSampler(

@@ -110,7 +110,8 @@ def _check_config(config: TrainConfig, world: int) -> None:
 
 def _check_views(config: TrainConfig, world: int) -> None:
     """Reject ``--novel-views``/``--view-*`` values that the batch per process or the motion
-    bounds rule out, before any work (their ranges are the config's checks)."""
+    bounds rule out, before any work (their ranges are the config's checks).
+    """
     per_rank = config.batch_size // world  # each process replaces its share of its batch
     if 0 < config.novel_views < smallest_fraction(per_rank):
         raise ValueError(

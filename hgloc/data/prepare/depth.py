@@ -84,7 +84,8 @@ def _size(camera: dict) -> tuple[int, int]:
 
 def _source_cameras(camera: str, color_size, info: dict | None = None):
     """``(depth intrinsics, the (H, W) they are given at, colour intrinsics at color_size,
-    color_from_depth)``; the first two are None where the depth camera is the colour one."""
+    color_from_depth)``; the first two are None where the depth camera is the colour one.
+    """
     if camera == "kinect":
         color = scale_intrinsics(COLOR_INTRINSICS, _KINECT_SIZE, color_size)
         return DEPTH_INTRINSICS, _KINECT_SIZE, color, np.array(COLOR_FROM_DEPTH)

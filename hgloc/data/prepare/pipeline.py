@@ -171,7 +171,8 @@ def _selection(config: PrepareConfig) -> Selection:
 
 def _settings(config: PrepareConfig, depth_camera: str | None = None) -> Settings:
     """Return how to write a scene: the :class:`Settings` (and shard options) of ``config``,
-    with the scene's ``depth_camera`` (:func:`_depth_camera`; None without ``depth``)."""
+    with the scene's ``depth_camera`` (:func:`_depth_camera`; None without ``depth``).
+    """
     camera = depth_camera if config.depth else None
     opts = ShardOptions(size=config.image_size, compression=config.compression,
                         depth=config.depth, depth_camera=camera)  # fmt: skip
@@ -239,7 +240,8 @@ def _check_image_size(size: int, source_size=None, scene: str = "", allow_upscal
 
 def _first_frame_size(src: SceneSource) -> tuple[int, int] | None:
     """Return ``(H, W)`` of a scene's first frame, or None when it cannot be read (the
-    preparation itself then reports the problem, as ``on_error`` says)."""
+    preparation itself then reports the problem, as ``on_error`` says).
+    """
     rec = src.first_record()
     if rec is None:
         return None

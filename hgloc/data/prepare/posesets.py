@@ -129,7 +129,8 @@ class PoseSets:
 
     def attach(self, res: dict, split: str) -> dict:
         """Add ``pose_sets`` (``{source: (q, t, f)}`` float32) to a decoded frame ``res`` and
-        make its ``q``/``t`` the first source's."""
+        make its ``q``/``t`` the first source's.
+        """
         rec: FrameRecord = res["rec"]
         sets = {}
         for source in self.sources:

@@ -345,7 +345,8 @@ class ShardWriter:
 
     def add(self, res: dict, seq: int, frame: int) -> None:
         """Append one frame: ``res`` holds ``image`` (H, W, 3) uint8, ``q``, ``t``, the
-        image's pixel ``sum``/``sumsq`` and, with depth, ``depth`` (H, W) uint16."""
+        image's pixel ``sum``/``sumsq`` and, with depth, ``depth`` (H, W) uint16.
+        """
         if not self.created:
             self._create(*res["image"].shape[:2])
         i, f = self.n, self.f

@@ -3,4 +3,5 @@ pose lists and 12-Scenes, each a :class:`~hgloc.data.readers.base.SceneSource` a
 registering its format's descriptor (:mod:`~hgloc.data.readers.registry`); folder/zip access
 (:mod:`~hgloc.data.readers.access`), the registry's answers and format detection
 (:mod:`~hgloc.data.readers.formats`) and the pose-file formats
-(:mod:`~hgloc.data.readers.posefile`). Torch-free."""
+(:mod:`~hgloc.data.readers.posefile`). Torch-free.
+"""

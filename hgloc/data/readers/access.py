@@ -272,7 +272,8 @@ class Tree(abc.ABC):
 
     def check(self, rel: str) -> None:
         """Raise :class:`DataError` (saying why, not where) when ``rel`` may not be read:
-        a name that is not a plain relative path (:func:`image_name_problem`)."""
+        a name that is not a plain relative path (:func:`image_name_problem`).
+        """
         problem = image_name_problem(rel)
         if problem is not None:
             raise DataError(

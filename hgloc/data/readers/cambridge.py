@@ -199,7 +199,8 @@ def _is_scene_dir(path: Path) -> bool:
 
 def _archive_prefix(path: Path) -> str | None | bool:
     """Return the folder of a Cambridge archive holding the split files, None if it is not
-    one, False when it cannot be read."""
+    one, False when it cannot be read.
+    """
     try:
         with zipfile.ZipFile(path) as z:
             names = [clean_member(n) for n in z.namelist()]

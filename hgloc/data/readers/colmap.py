@@ -70,7 +70,8 @@ def _is_model(path: Path) -> bool:
 
 def find_model(root: str | os.PathLike) -> Path | None:
     """Return the model folder of a COLMAP project: ``ROOT/sparse/0``, ``ROOT/sparse`` or
-    ``ROOT`` itself (the first holding ``cameras`` and ``images`` files), or None."""
+    ``ROOT`` itself (the first holding ``cameras`` and ``images`` files), or None.
+    """
     root = Path(root)
     for cand in (root / "sparse" / "0", root / "sparse", root):
         if cand.is_dir() and _is_model(cand):
@@ -89,7 +90,8 @@ def _project(model: Path) -> Path:
 
 def _text_locations(model: Path) -> tuple[dict[int, str], dict[int, str]]:
     """Return ``({image id: "images.txt:LINE"}, {frame id: "frames.txt:LINE"})`` of a text
-    model (empty for a binary one), for messages."""
+    model (empty for a binary one), for messages.
+    """
     images: dict[int, str] = {}
     frames: dict[int, str] = {}
     path = model / "images.txt"
@@ -114,7 +116,8 @@ def _text_locations(model: Path) -> tuple[dict[int, str], dict[int, str]]:
 def _readable(model: Path):
     """Yield ``model``, or a temporary copy of it with the UTF-8 BOMs of its text files
     dropped (COLMAP's parser takes a BOM for part of the first value); the input is never
-    modified."""
+    modified.
+    """
     texts = [p for p in model.glob("*.txt") if p.is_file()]
     if not any(p.read_bytes()[:3] == b"\xef\xbb\xbf" for p in texts):
         yield model
@@ -198,7 +201,8 @@ def read_model_table(
 
 def _check_rigid(cam_from_world, where: str) -> None:
     """Raise :class:`DataError` for a stored rotation that cannot be right (before COLMAP's
-    matrix hides it) or a non-finite translation."""
+    matrix hides it) or a non-finite translation.
+    """
     quat = np.asarray(cam_from_world.rotation.quat, dtype=np.float64)  # xyzw, as stored
     norm = float(np.linalg.norm(quat))
     if not np.isfinite(quat).all() or abs(norm - 1) > UNIT_TOLERANCE:

@@ -34,7 +34,8 @@ MAX_POSITION_M = 1e4
 
 def check_position(t, where: str, what: str = "camera centre") -> None:
     """Raise :class:`DataError` naming ``where`` when ``t`` is non-finite or farther than
-    :data:`MAX_POSITION_M` from the origin in an axis."""
+    :data:`MAX_POSITION_M` from the origin in an axis.
+    """
     values = [float(v) for v in t]
     if not all(math.isfinite(v) for v in values):
         raise DataError(f"{where}: {what} {' '.join(map(repr, values))} is not finite")
@@ -93,7 +94,8 @@ _PIPE_LINK = re.compile(r"pipe:\[\d+\]")
 
 def _is_open_pipe(path: Path) -> bool:
     """Whether ``path`` is a link to a pipe this process holds open (``/dev/fd/63`` of bash's
-    ``<(...)``, ``/dev/stdin`` of a pipeline): its writer exists, or it already ended."""
+    ``<(...)``, ``/dev/stdin`` of a pipeline): its writer exists, or it already ended.
+    """
     p = str(path)
     for _ in range(40):
         try:

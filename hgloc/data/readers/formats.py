@@ -157,8 +157,8 @@ def _marked() -> list:
 
 def _zip_kind(path: Path) -> str | None:
     """Return the format whose markers an archive holds, ``""`` for none, None when it cannot
-    be read."""
-
+    be read.
+    """
     try:
         with zipfile.ZipFile(path) as z:
             names = [clean_member(n) for n in z.namelist()]

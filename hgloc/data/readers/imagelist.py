@@ -62,7 +62,8 @@ def canonical_qt(q, t) -> tuple[float, ...]:
 
 def _number(keys: Sequence[str], start: int) -> dict[str, int]:
     """Return a number per key: the last digits of its stem when they tell every key apart
-    (and fit in int32), else its position in sorted order counted from ``start``."""
+    (and fit in int32), else its position in sorted order counted from ``start``.
+    """
     found = {k: _DIGITS.search(Path(k).stem) for k in keys}
     nums = {k: int(m.group(1)) for k, m in found.items() if m}
     if len(nums) == len(keys) and len(set(nums.values())) == len(keys):

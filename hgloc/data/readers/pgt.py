@@ -59,7 +59,8 @@ _DECIMALS = 10
 @dataclass(frozen=True)
 class PgtPose:
     """One line of a pGT file, converted: ``q`` (w, x, y, z) and ``t`` camera-to-world
-    (``w >= 0``, ``t`` the camera centre), ``f`` the RGB focal in pixels, ``line`` from 1."""
+    (``w >= 0``, ``t`` the camera centre), ``f`` the RGB focal in pixels, ``line`` from 1.
+    """
 
     name: str
     seq: int

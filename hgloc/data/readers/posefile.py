@@ -257,7 +257,8 @@ class PoseRows:
 
     def camera_to_world(self, convention: str) -> tuple[torch.Tensor, torch.Tensor]:
         """Return ``(q (N, 4), t (N, 3))`` camera-to-world (``q`` wxyz, ``w >= 0``; ``t`` the
-        camera centre) of rows that hold ``convention``."""
+        camera centre) of rows that hold ``convention``.
+        """
         _check_choice(convention, CONVENTIONS, "pose convention")
         q, t = canonical_quaternion(self.values[:, :4]), self.values[:, 4:].clone()
         if convention == "world_to_cam" and len(self.names):

@@ -71,7 +71,6 @@ def open_pose_list(
         DataError: an unreadable or malformed pose list, a missing image folder, or a bad
             test split (see :func:`~hgloc.data.readers.imagelist.select_test`).
     """
-
     poses, images = Path(poses), Path(images)
     name = check_scene_name(name or poses.resolve().parent.name)
     if not images.is_dir():

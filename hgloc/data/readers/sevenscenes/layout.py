@@ -102,7 +102,6 @@ def parse_pose(text: str, name: str = "pose") -> np.ndarray:
             fail :func:`~hgloc.geometry.check_pose_matrix` (non-finite values, a last row
             other than ``0 0 0 1``, or a rotation block that is not a rotation).
     """
-
     try:
         values = [float(tok) for tok in text.lstrip("\ufeff").split()]
     except ValueError as err:
@@ -160,7 +159,8 @@ _KIND_OF = {"color.png": "color", "depth.png": "depth", "pose.txt": "pose"}
 @dataclass(frozen=True)
 class FrameRecord(_scene.FrameRecord):
     """A 7-Scenes frame (see :class:`hgloc.data.readers.base.FrameRecord`); absent files are named
-    as the dataset would name them (``seq-01/frame-000007.pose.txt``)."""
+    as the dataset would name them (``seq-01/frame-000007.pose.txt``).
+    """
 
     def name(self, kind: str) -> str:
         return (

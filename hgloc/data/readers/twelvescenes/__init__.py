@@ -77,7 +77,8 @@ class FrameRecord(_scene.FrameRecord):
 def _has_inf(data: bytes) -> bool:
     """Whether a pose file marks an invalid pose: any line containing ``INF`` (as DSAC*'s
     ``setup_12scenes.py`` tests it; any case), which covers MSVC's ``-1.#INF00``,
-    ``inf`` and ``Infinity`` alike."""
+    ``inf`` and ``Infinity`` alike.
+    """
     text = data.decode("utf-8-sig", errors="replace").upper()
     return any("INF" in line for line in text.splitlines())
 
@@ -179,7 +180,8 @@ class TwelveScenesScene(SceneSource):
 
     def list_split(self, split: str, problems: Problems) -> Listing:
         """Return the frames of ``split``; frames whose pose holds INF go to ``skipped``
-        whatever ``--on-error``, a name that leaves the room to ``problems``."""
+        whatever ``--on-error``, a name that leaves the room to ``problems``.
+        """
         recs, no_pose = self._records(split)
         problems.entries.extend(no_pose)
         kept = []
@@ -232,7 +234,8 @@ def _is_room(path: Path) -> bool:
 def _zip_rooms(path: Path) -> dict[str, str] | None:
     """Return ``{room: prefix}`` of an apartment archive (``{"kitchen": "apt1/kitchen/"}``),
     None when it cannot be read. The rooms sit under ``<apt>/`` (the archive's name, or its
-    only top folder) or at the top."""
+    only top folder) or at the top.
+    """
     try:
         with zipfile.ZipFile(path) as z:
             names = [clean_member(n) for n in z.namelist()]

@@ -160,7 +160,8 @@ def color_from_depth(info: dict, where: str = INFO_FILE) -> np.ndarray:
 
 def format_info(K, image_size, depth_size=None) -> str:
     """Return an ``info.txt`` for colour intrinsics ``K`` (3x3) and ``image_size`` (H, W); the
-    depth camera is the same unless ``depth_size`` (H, W) is given (then scaled)."""
+    depth camera is the same unless ``depth_size`` (H, W) is given (then scaled).
+    """
     K = np.asarray(K, dtype=np.float64)
     (h, w), (dh, dw) = image_size, depth_size or image_size
 
