@@ -23,8 +23,6 @@ children included. A name read from a checkpoint never imports anything.
 
 from __future__ import annotations
 
-import importlib
-import os
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -33,6 +31,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from hgloc.core.lazy import load_plugins
 from hgloc.models.encoder import RESNETS, ResNetEncoder
 from hgloc.models.timm_encoder import TimmEncoder
 
@@ -74,8 +73,6 @@ ENCODERS: dict[str, EncoderEntry] = {}
 #: Prefixed names (``timm:NAME``): prefix -> ``(NAME, weights, warn) -> encoder``.
 ENCODER_FAMILIES: dict[str, Callable[[str, Any, bool], nn.Module]] = {}
 
-_PLUGINS_LOADED: set[str] = set()
-
 
 def register_encoder(
     name: str, description: str, channels: Sequence[int] | None = None
@@ -111,23 +108,9 @@ def register_encoder_family(prefix: str, factory: Callable[[str, Any, bool], nn.
     ENCODER_FAMILIES[prefix] = factory
 
 
-def _load_plugins() -> None:
-    """Import the modules named in ``HGLOC_PLUGINS`` (once each)."""
-    for module in os.environ.get("HGLOC_PLUGINS", "").split(","):
-        module = module.strip()
-        if module and module not in _PLUGINS_LOADED:
-            _PLUGINS_LOADED.add(module)
-            try:
-                importlib.import_module(module)
-            except ImportError as err:
-                raise ValueError(
-                    f"HGLOC_PLUGINS names {module!r}, which cannot be imported: {err}"
-                ) from None
-
-
 def encoder_names() -> list[str]:
     """Return the registered encoder names and the families as ``prefix:NAME``."""
-    _load_plugins()
+    load_plugins()
     return [*ENCODERS, *(f"{prefix}:NAME" for prefix in ENCODER_FAMILIES)]
 
 
@@ -137,7 +120,7 @@ def check_encoder(option: str, value: Any) -> str:
     Raises:
         ValueError: not a string, or neither a registered name nor ``prefix:NAME``.
     """
-    _load_plugins()
+    load_plugins()
     if isinstance(value, str):
         prefix, sep, rest = value.partition(":")
         if value in ENCODERS or (sep and rest and prefix in ENCODER_FAMILIES):
@@ -169,7 +152,7 @@ def describe_encoders() -> list[dict[str, Any]]:
     Built on the ``meta`` device (instant, no weights); the families are listed by their
     ``prefix:NAME`` form with no sizes.
     """
-    _load_plugins()
+    load_plugins()
     rows = []
     for name, entry in ENCODERS.items():
         with torch.device("meta"), warnings.catch_warnings():

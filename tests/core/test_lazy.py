@@ -29,3 +29,24 @@ def test_importing_the_data_package_stays_light():
         "assert 'h5py' in sys.modules and sorted(hgloc.data.__all__) == hgloc.data.__all__\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_plugins_are_imported_once_and_a_failure_is_kept(tmp_path, monkeypatch):
+    from hgloc.core import lazy
+
+    (tmp_path / "toy_plugin_counter.py").write_text(
+        "import builtins\nbuiltins.TOY_PLUGIN_IMPORTS = getattr(builtins, 'TOY_PLUGIN_IMPORTS', 0) + 1\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(lazy, "_LOADED", set())
+    monkeypatch.setattr(lazy, "_ERRORS", {})
+    monkeypatch.setenv("HGLOC_PLUGINS", " toy_plugin_counter , no_such_plugin_abc")
+    lazy.load_plugins(strict=False)  # the failure recorded, not raised
+    import builtins
+
+    assert builtins.TOY_PLUGIN_IMPORTS == 1
+    for _ in range(2):  # raised by every strict call, the good module not imported again
+        with pytest.raises(ValueError, match="HGLOC_PLUGINS names 'no_such_plugin_abc'"):
+            lazy.load_plugins()
+    assert builtins.TOY_PLUGIN_IMPORTS == 1
+    del builtins.TOY_PLUGIN_IMPORTS

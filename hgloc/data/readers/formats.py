@@ -14,13 +14,13 @@ functions from here, and every built-in format is registered):
 from __future__ import annotations
 
 import contextlib
-import importlib
 import os
 import zipfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from hgloc.core.errors import DataError
+from hgloc.core.lazy import load_plugins
 
 # Imported for their registrations (each module ends with register_format).
 from hgloc.data.readers import cambridge, colmap, poselist, sevenscenes, twelvescenes  # noqa: F401
@@ -46,38 +46,6 @@ __all__ = [
 DEFAULT_FORMAT = "7scenes"
 
 
-_PLUGINS_LOADED: set[str] = set()
-
-
-_PLUGIN_ERRORS: dict[str, str] = {}
-
-
-def _load_plugins(strict: bool = True) -> None:
-    """Import the modules named in ``HGLOC_PLUGINS`` (once each): plug-in formats register
-    there, as plug-in encoders do (:mod:`hgloc.models.encoders`).
-
-    Args:
-        strict: raise for a module that cannot be imported (every lookup does); the live
-            ``--format`` choices read while a parser is built do not, so that the command's
-            own error handling reports it.
-
-    Raises:
-        ValueError: a module that cannot be imported, naming it.
-    """
-    for module in os.environ.get("HGLOC_PLUGINS", "").split(","):
-        module = module.strip()
-        if module and module not in _PLUGINS_LOADED:
-            _PLUGINS_LOADED.add(module)
-            try:
-                importlib.import_module(module)
-            except ImportError as err:
-                _PLUGIN_ERRORS[module] = (
-                    f"HGLOC_PLUGINS names {module!r}, which cannot be imported: {err}"
-                )
-        if strict and module in _PLUGIN_ERRORS:
-            raise ValueError(_PLUGIN_ERRORS[module])
-
-
 def formats(strict: bool = True) -> list[FormatDescriptor]:
     """Return every registered format, in listing order (the built-in ones first, then those
     of the ``HGLOC_PLUGINS`` modules and any registered since).
@@ -89,7 +57,7 @@ def formats(strict: bool = True) -> list[FormatDescriptor]:
     Raises:
         ValueError: with ``strict``, naming the module that cannot be imported.
     """
-    _load_plugins(strict)
+    load_plugins(strict)
     return registered()
 
 

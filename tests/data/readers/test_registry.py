@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from hgloc.core import lazy
 from hgloc.core.errors import DataError
-from hgloc.data.readers import formats as formats_module
 from hgloc.data.readers import registry
 from hgloc.data.readers.formats import (
     FORMATS,
@@ -168,13 +168,13 @@ def test_hgloc_plugins_register_formats(tmp_path, monkeypatch):
         "                                 open=lambda desc, sel, stack: []))\n"
     )
     monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setattr(formats_module, "_PLUGINS_LOADED", set())
+    monkeypatch.setattr(lazy, "_LOADED", set())
     monkeypatch.setenv("HGLOC_PLUGINS", "toy_plugin_fmt")
     try:
         assert "plugfmt" in FORMATS and get_format("plugfmt").title == "Plug"
     finally:
         unregister_format("plugfmt")
-    monkeypatch.setattr(formats_module, "_PLUGINS_LOADED", set())
+    monkeypatch.setattr(lazy, "_LOADED", set())
     monkeypatch.setenv("HGLOC_PLUGINS", "no_such_module_xyz")
     assert tuple(FORMATS) == BUILTIN  # the choices a parser is built with: no error yet
     with pytest.raises(ValueError, match="HGLOC_PLUGINS names 'no_such_module_xyz'"):
