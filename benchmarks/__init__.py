@@ -52,10 +52,14 @@ def case_rows(best: dict, batch: int, baseline: str, *, ratio: str = "speedup") 
     """
     base = best[baseline]
     return [
-        {"case": k, "seconds": v, "images_per_s": batch / v,
-         "ratio": base / v if ratio == "speedup" else v / base}
+        {
+            "case": k,
+            "seconds": v,
+            "images_per_s": batch / v,
+            "ratio": base / v if ratio == "speedup" else v / base,
+        }
         for k, v in best.items()
-    ]  # fmt: skip
+    ]
 
 
 def print_rows(rows: list[dict], columns: list[tuple[str, str, str]]) -> None:
@@ -70,10 +74,15 @@ def print_rows(rows: list[dict], columns: list[tuple[str, str, str]]) -> None:
         digits = re.match(r"\D*(\d*)", spec).group(1)
         return int(digits or 0) + spec.endswith("x")
 
-    print(" ".join(
-        f"{h:{width(s)}s}" if i == 0 else f"{h:>{width(s)}s}" for i, (h, _, s) in enumerate(columns)
-    ))  # fmt: skip
+    print(
+        " ".join(
+            f"{h:{width(s)}s}" if i == 0 else f"{h:>{width(s)}s}"
+            for i, (h, _, s) in enumerate(columns)
+        )
+    )
     for r in rows:
-        print(" ".join(
-            f"{r[k]:{s[:-1]}}x" if s.endswith("x") else f"{r[k]:{s}}" for _, k, s in columns
-        ))  # fmt: skip
+        print(
+            " ".join(
+                f"{r[k]:{s[:-1]}}x" if s.endswith("x") else f"{r[k]:{s}}" for _, k, s in columns
+            )
+        )

@@ -32,12 +32,24 @@ def run(
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model = model_from_config({"name": "hourglasssum-pose", "head": "spp", "hidden": hidden,
-                                   "input_size": (crop, crop), "weights": None}).eval()  # fmt: skip
+        model = model_from_config(
+            {
+                "name": "hourglasssum-pose",
+                "head": "spp",
+                "hidden": hidden,
+                "input_size": (crop, crop),
+                "weights": None,
+            }
+        ).eval()
     stats = ([0.5, 0.45, 0.4], [0.25, 0.25, 0.25])
     eager = DeployModel(model, input_size, image_size, (crop, crop), *stats).eval()
-    x = torch.randint(0, 256, (batch, *input_size, 3), dtype=torch.uint8,
-                      generator=torch.Generator().manual_seed(0))  # fmt: skip
+    x = torch.randint(
+        0,
+        256,
+        (batch, *input_size, 3),
+        dtype=torch.uint8,
+        generator=torch.Generator().manual_seed(0),
+    )
     program = export_program(eager).module()
     cases = {
         "eager DeployModel (baseline)": lambda: eager(x),
@@ -49,8 +61,9 @@ def run(
         exact = DeployModel(
             model, input_size, image_size, (crop, crop), *stats, resize="exact"
         ).eval()
-        session = ort.InferenceSession(export_onnx(exact).SerializeToString(),
-                                       providers=["CPUExecutionProvider"])  # fmt: skip
+        session = ort.InferenceSession(
+            export_onnx(exact).SerializeToString(), providers=["CPUExecutionProvider"]
+        )
         feed = {"image": x.numpy()}
         cases["ONNX model, onnxruntime"] = lambda: session.run(None, feed)
     with torch.inference_mode():
@@ -68,11 +81,15 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--iters", type=int, default=3)
     a = p.parse_args(argv)
     rows = run(tuple(a.input), a.image_size, a.crop, a.batch, a.hidden, a.iters)
-    print(f"hourglasssum-pose head=spp hidden={a.hidden}: uint8 {a.input[0]}x{a.input[1]} -> "
-          f"{a.image_size} -> crop {a.crop}, batch {a.batch}, CPU, {torch.get_num_threads()} threads, "
-          f"torch {torch.__version__}")  # fmt: skip
-    print_rows(rows, [("case", "case", "32s"), ("img/s", "images_per_s", "8.2f"),
-                      ("x eager", "ratio", "7.2fx")])  # fmt: skip
+    print(
+        f"hourglasssum-pose head=spp hidden={a.hidden}: uint8 {a.input[0]}x{a.input[1]} -> "
+        f"{a.image_size} -> crop {a.crop}, batch {a.batch}, CPU, {torch.get_num_threads()} threads, "
+        f"torch {torch.__version__}"
+    )
+    print_rows(
+        rows,
+        [("case", "case", "32s"), ("img/s", "images_per_s", "8.2f"), ("x eager", "ratio", "7.2fx")],
+    )
     return rows
 
 

@@ -54,8 +54,15 @@ def _end_to_end(device: str, quick: bool, tmp: Path) -> dict:
     frames, render, side, crop, batch = (
         (6, (96, 128), 64, 32, 4) if quick else (60, (480, 640), 256, 224, 40)
     )
-    synth_scene(tmp / "raw", scene="gpuroom", train_seqs=(1, 2), test_seqs=(3,), frames=frames,
-                image_size=render, progress=False)  # fmt: skip
+    synth_scene(
+        tmp / "raw",
+        scene="gpuroom",
+        train_seqs=(1, 2),
+        test_seqs=(3,),
+        frames=frames,
+        image_size=render,
+        progress=False,
+    )
     prepare(
         PrepareConfig(
             root=tmp / "raw",
@@ -70,11 +77,22 @@ def _end_to_end(device: str, quick: bool, tmp: Path) -> dict:
     speeds, seconds = {}, {}
     for name, views in (("plain", 0.0), ("novel_views_0.5", 0.5)):
         start = time.perf_counter()
-        run = train(TrainConfig(
-            data=str(tmp / "data"), scene="gpuroom", out=str(tmp / f"run-{name}"),
-            encoder_weights=None, crop_size=(crop, crop), batch_size=batch, epochs=2, workers=2,
-            in_memory=True, device=device, progress=False, novel_views=views,
-        ))  # fmt: skip
+        run = train(
+            TrainConfig(
+                data=str(tmp / "data"),
+                scene="gpuroom",
+                out=str(tmp / f"run-{name}"),
+                encoder_weights=None,
+                crop_size=(crop, crop),
+                batch_size=batch,
+                epochs=2,
+                workers=2,
+                in_memory=True,
+                device=device,
+                progress=False,
+                novel_views=views,
+            )
+        )
         seconds[name] = time.perf_counter() - start
         lines = (run / "metrics.jsonl").read_text().splitlines()
         speeds[name] = [json.loads(line)["images_per_s"] for line in lines]
@@ -114,10 +132,26 @@ def _refine_cost(device: str, quick: bool, tmp: Path) -> dict:
     from hgloc.synth import synth_scene
 
     render, side, frames = ((120, 160), 120, 6) if quick else ((480, 640), 256, 30)
-    synth_scene(tmp / "rraw", scene="room", train_seqs=(1,), test_seqs=(2,), frames=frames,
-                image_size=render, progress=False)  # fmt: skip
-    prepare(PrepareConfig(root=tmp / "rraw", out=tmp / "rdata", image_size=side, depth=True,
-                          depth_camera="synth", workers=0, progress="off"))  # fmt: skip
+    synth_scene(
+        tmp / "rraw",
+        scene="room",
+        train_seqs=(1,),
+        test_seqs=(2,),
+        frames=frames,
+        image_size=render,
+        progress=False,
+    )
+    prepare(
+        PrepareConfig(
+            root=tmp / "rraw",
+            out=tmp / "rdata",
+            image_size=side,
+            depth=True,
+            depth_camera="synth",
+            workers=0,
+            progress="off",
+        )
+    )
     t0 = time.perf_counter()
     refs = ReferenceSet.open(tmp / "rdata", "room", progress="off")
     build_s = time.perf_counter() - t0
@@ -142,10 +176,16 @@ def _refine_cost(device: str, quick: bool, tmp: Path) -> dict:
         if device.startswith("cuda"):
             torch.cuda.synchronize()
     forward = (time.perf_counter() - t0) / 5
-    return {"reference_frames": len(refs), "image_size": list(refs.image_size),
-            "build_s": round(build_s, 2), "refine_s_per_query": round(per_query, 3),
-            "network_forward_s": round(forward, 4), "ratio": round(per_query / forward, 1),
-            "accepted": sum(bool(r.accepted) for r in est.refined), "queries": len(images)}  # fmt: skip
+    return {
+        "reference_frames": len(refs),
+        "image_size": list(refs.image_size),
+        "build_s": round(build_s, 2),
+        "refine_s_per_query": round(per_query, 3),
+        "network_forward_s": round(forward, 4),
+        "ratio": round(per_query / forward, 1),
+        "accepted": sum(bool(r.accepted) for r in est.refined),
+        "queries": len(images),
+    }
 
 
 def main(argv=None) -> dict:
@@ -184,8 +224,9 @@ def main(argv=None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         report["end_to_end"] = _end_to_end(a.device, a.quick, Path(tmp))
     print("end to end:", json.dumps(report["end_to_end"]))
-    report["warp_view"] = novel_views.cost(a.device, batch=4 if a.quick else 40,
-                                           size=(64, 85) if a.quick else (256, 341))  # fmt: skip
+    report["warp_view"] = novel_views.cost(
+        a.device, batch=4 if a.quick else 40, size=(64, 85) if a.quick else (256, 341)
+    )
     print("warp_view:", json.dumps(report["warp_view"]), flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         report["refine"] = _refine_cost(a.device, a.quick, Path(tmp))

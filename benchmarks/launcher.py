@@ -83,8 +83,11 @@ def main(argv=None) -> dict:
     root = Path(tempfile.mkdtemp(prefix="hgloc-launcher-"))
     try:
         config, data = _scene(root)
-        ways = {"direct": _direct, "child": _child,
-                "submitit": lambda run: _submitit(run, root / "slurm")}  # fmt: skip
+        ways = {
+            "direct": _direct,
+            "child": _child,
+            "submitit": lambda run: _submitit(run, root / "slurm"),
+        }
         best = dict.fromkeys(ways, float("inf"))
         for k in range(a.repeats):
             for name, way in ways.items():
@@ -96,12 +99,21 @@ def main(argv=None) -> dict:
     finally:
         shutil.rmtree(root, ignore_errors=True)
     over, over_child = best["submitit"] - best["direct"], best["submitit"] - best["child"]
-    report = {"epochs": a.epochs, "repeats": a.repeats, "threads": torch.get_num_threads(),
-              "seconds": best, "overhead_s": over, "ratio": best["submitit"] / best["direct"],
-              "overhead_vs_child_s": over_child, "ratio_vs_child": best["submitit"] / best["child"],
-              "python": sys.version.split()[0]}  # fmt: skip
-    print(f"tiny run ({a.epochs} epochs + evaluation, CPU, {report['threads']} threads), "
-          f"fastest of {a.repeats}:")  # fmt: skip
+    report = {
+        "epochs": a.epochs,
+        "repeats": a.repeats,
+        "threads": torch.get_num_threads(),
+        "seconds": best,
+        "overhead_s": over,
+        "ratio": best["submitit"] / best["direct"],
+        "overhead_vs_child_s": over_child,
+        "ratio_vs_child": best["submitit"] / best["child"],
+        "python": sys.version.split()[0],
+    }
+    print(
+        f"tiny run ({a.epochs} epochs + evaluation, CPU, {report['threads']} threads), "
+        f"fastest of {a.repeats}:"
+    )
     for name, seconds in best.items():
         print(f"  {name:9s} {seconds:6.2f} s  {seconds / best['direct']:.2f}x direct")
     for what, s, r in (
@@ -109,8 +121,10 @@ def main(argv=None) -> dict:
         ("a fresh hgloc train process", over_child, report["ratio_vs_child"]),
     ):
         met = "met" if s <= 10 or r <= 1.2 else "NOT met"
-        print(f"submitit per-task overhead vs {what}: {s:+.2f} s ({r:.2f}x); target <= 10 s "
-              f"or <= 1.2x: {met}")  # fmt: skip
+        print(
+            f"submitit per-task overhead vs {what}: {s:+.2f} s ({r:.2f}x); target <= 10 s "
+            f"or <= 1.2x: {met}"
+        )
     if a.json:
         write_json_report(a.json, report)
     return report

@@ -184,8 +184,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
         f"loader throughput, batch {BATCH}, 224 crops, {rows[0]['frames']} frames, "
         f"{args.workers} workers, {rows[0]['machine']}"
     )
-    print_rows(rows, [("method", "method", "32s"), ("images/s", "images_per_s", "10.1f"),
-                      ("vs PNG", "ratio_vs_png", "7.1fx")])  # fmt: skip
+    print_rows(
+        rows,
+        [
+            ("method", "method", "32s"),
+            ("images/s", "images_per_s", "10.1f"),
+            ("vs PNG", "ratio_vs_png", "7.1fx"),
+        ],
+    )
     return rows
 
 

@@ -69,8 +69,16 @@ def synthetic(gaps=(1, 3, 6), size=(120, 160), frames: int = 40) -> list[dict]:
         dst_from_src = (torch.linalg.inv(poses[b]) @ poses[a]).float()
         warped, valid = warp_view(image[a], depth[a], K.expand(len(a), 3, 3), dst_from_src)
         w, s, v = _errors(warped, valid, image[b], image[a])
-        rows.append({"case": f"synthetic, gap {gap}", "pairs": len(a), "warp_err": w,
-                     "frame_a_err": s, "ratio": w / s, "valid": v})  # fmt: skip
+        rows.append(
+            {
+                "case": f"synthetic, gap {gap}",
+                "pairs": len(a),
+                "warp_err": w,
+                "frame_a_err": s,
+                "ratio": w / s,
+                "valid": v,
+            }
+        )
     return rows
 
 
@@ -79,13 +87,15 @@ def _read_frames(folder: Path):
     if len(stems) < 2:
         raise SystemExit(f"{folder}: needs at least two frame-XXXXXX.color.png with depth and pose")
     color = torch.stack([decode_color((folder / f"{s}.color.png").read_bytes()) for s in stems])
-    depth = torch.stack([
-        torch.from_numpy(decode_depth((folder / f"{s}.depth.png").read_bytes()).astype("int32"))
-        for s in stems
-    ])  # fmt: skip
-    pose = torch.stack([
-        torch.from_numpy(parse_pose((folder / f"{s}.pose.txt").read_text())) for s in stems
-    ]).double()  # fmt: skip
+    depth = torch.stack(
+        [
+            torch.from_numpy(decode_depth((folder / f"{s}.depth.png").read_bytes()).astype("int32"))
+            for s in stems
+        ]
+    )
+    pose = torch.stack(
+        [torch.from_numpy(parse_pose((folder / f"{s}.pose.txt").read_text())) for s in stems]
+    ).double()
     return color.float() / 255, depth, pose
 
 
@@ -103,9 +113,12 @@ def genuine(folder: Path, gaps=(1, 2, 3)) -> list[dict]:
     ]
     color_from_depth = torch.tensor(COLOR_FROM_DEPTH, dtype=torch.float64)
     registered = register_depth(
-        raw, _K(DEPTH_INTRINSICS, n), _K(COLOR_INTRINSICS, n),
-        color_from_depth.float().expand(n, 4, 4), (h, w),
-    )  # fmt: skip
+        raw,
+        _K(DEPTH_INTRINSICS, n),
+        _K(COLOR_INTRINSICS, n),
+        color_from_depth.float().expand(n, 4, 4),
+        (h, w),
+    )
     world_from_color = world_from_depth @ torch.linalg.inv(color_from_depth)
     K = _K(COLOR_INTRINSICS, n)
     rows = []
@@ -113,17 +126,26 @@ def genuine(folder: Path, gaps=(1, 2, 3)) -> list[dict]:
         a = torch.arange(0, n - gap)
         b = a + gap
         views = {}
-        for name, depth, poses in (("registered", registered, world_from_color),
-                                   ("raw depth as colour", raw, world_from_depth)):  # fmt: skip
+        for name, depth, poses in (
+            ("registered", registered, world_from_color),
+            ("raw depth as colour", raw, world_from_depth),
+        ):
             dst_from_src = (torch.linalg.inv(poses[b]) @ poses[a]).float()
             views[name] = warp_view(image[a], depth[a], K[a], dst_from_src)
         # Both on the pixels valid in both views, so that neither wins by choosing its pixels.
         both = views["registered"][1] & views["raw depth as colour"][1]
         for name, (warped, valid) in views.items():
             e_w, e_s, _ = _errors(warped, both, image[b], image[a])
-            rows.append({"case": f"genuine, gap {gap}, {name}", "pairs": len(a), "warp_err": e_w,
-                         "frame_a_err": e_s, "ratio": e_w / e_s,
-                         "valid": valid.float().mean().item()})  # fmt: skip
+            rows.append(
+                {
+                    "case": f"genuine, gap {gap}, {name}",
+                    "pairs": len(a),
+                    "warp_err": e_w,
+                    "frame_a_err": e_s,
+                    "ratio": e_w / e_s,
+                    "valid": valid.float().mean().item(),
+                }
+            )
     return rows
 
 
@@ -144,8 +166,13 @@ def cost(device: str, batch: int = 40, size=(256, 341), repeats: int = 3) -> lis
         if dev.type == "cuda":
             torch.cuda.synchronize()
         best = min(best, time.perf_counter() - start)
-    return [{"case": f"warp_view {batch}x3x{size[0]}x{size[1]} on {device}", "seconds": best,
-             "views_per_s": batch / best}]  # fmt: skip
+    return [
+        {
+            "case": f"warp_view {batch}x3x{size[0]}x{size[1]} on {device}",
+            "seconds": best,
+            "views_per_s": batch / best,
+        }
+    ]
 
 
 def main(argv=None) -> dict:
@@ -160,14 +187,25 @@ def main(argv=None) -> dict:
     if args.frames is not None:
         report["genuine"] = genuine(args.frames)
     report["cost"] = [] if args.skip_cost else cost(args.device)
-    columns = [("case", "case", "34s"), ("pairs", "pairs", "5d"), ("warped", "warp_err", "7.2f"),
-               ("frame A", "frame_a_err", "7.2f"), ("ratio", "ratio", "6.3f"),
-               ("valid", "valid", "6.3f")]  # fmt: skip
+    columns = [
+        ("case", "case", "34s"),
+        ("pairs", "pairs", "5d"),
+        ("warped", "warp_err", "7.2f"),
+        ("frame A", "frame_a_err", "7.2f"),
+        ("ratio", "ratio", "6.3f"),
+        ("valid", "valid", "6.3f"),
+    ]
     print("mean absolute colour error (0..255) on the warped view's valid pixels:")
     print_rows(report["synthetic"] + report.get("genuine", []), columns)
     if report["cost"]:
-        print_rows(report["cost"], [("case", "case", "40s"), ("seconds", "seconds", "8.3f"),
-                                    ("views/s", "views_per_s", "8.1f")])  # fmt: skip
+        print_rows(
+            report["cost"],
+            [
+                ("case", "case", "40s"),
+                ("seconds", "seconds", "8.3f"),
+                ("views/s", "views_per_s", "8.1f"),
+            ],
+        )
     if args.json:
         write_json_report(args.json, report)
     return report

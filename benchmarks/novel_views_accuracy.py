@@ -48,38 +48,76 @@ def _raw_scene(name: str, raw: Path, paths: Path | None, every: int, demo: DemoC
     if (raw / name / "TestSplit.txt").exists():
         return
     if name == "demo":
-        synth_scene(raw, scene=name, frames=demo.frames, image_size=demo.render_size,
-                    progress="off")  # fmt: skip
+        synth_scene(
+            raw, scene=name, frames=demo.frames, image_size=demo.render_size, progress="off"
+        )
         return
     if paths is None:
         raise SystemExit("--scenes chess-paths needs --paths DIR (chess_train.txt, chess_test.txt)")
-    synth_scene(raw, scene=name, trajectory=paths / "chess_train.txt",
-                test_trajectory=paths / "chess_test.txt", every=every,
-                image_size=demo.render_size, progress="off")  # fmt: skip
+    synth_scene(
+        raw,
+        scene=name,
+        trajectory=paths / "chess_train.txt",
+        test_trajectory=paths / "chess_test.txt",
+        every=every,
+        image_size=demo.render_size,
+        progress="off",
+    )
 
 
 def _run(data: Path, scene: str, out: Path, seed: int, views: float, args, demo) -> dict:
     """Train and evaluate one run (or reuse a finished one); return its numbers."""
     summary_file = out / "eval" / "summary.json"
     if not summary_file.exists():
-        train(TrainConfig(
-            data=str(data), scene=scene, out=str(out / "run"), model="hourglasssum-pose",
-            model_options={"head": "spp", "hidden": demo.hidden, "spp_levels": [1, 2, 4],
-                           "dropout": demo.dropout},
-            encoder_weights=None, crop_size=(demo.crop, demo.crop), epochs=args.epochs,
-            milestones=(round(args.epochs * 0.75),), batch_size=demo.batch_size, lr=demo.lr,
-            beta=demo.beta,
-            novel_views=views, view_shift=args.view_shift, view_rot=args.view_rot,
-            device="cpu", workers=0, in_memory=True, eval_every=0, overwrite=True, seed=seed,
-            progress="off",
-        ))  # fmt: skip
-        evaluate(EvalConfig(checkpoint=out / "run" / "final.pt", data=data, scene=scene,
-                            out=out / "eval", device="cpu", progress="off"))  # fmt: skip
+        train(
+            TrainConfig(
+                data=str(data),
+                scene=scene,
+                out=str(out / "run"),
+                model="hourglasssum-pose",
+                model_options={
+                    "head": "spp",
+                    "hidden": demo.hidden,
+                    "spp_levels": [1, 2, 4],
+                    "dropout": demo.dropout,
+                },
+                encoder_weights=None,
+                crop_size=(demo.crop, demo.crop),
+                epochs=args.epochs,
+                milestones=(round(args.epochs * 0.75),),
+                batch_size=demo.batch_size,
+                lr=demo.lr,
+                beta=demo.beta,
+                novel_views=views,
+                view_shift=args.view_shift,
+                view_rot=args.view_rot,
+                device="cpu",
+                workers=0,
+                in_memory=True,
+                eval_every=0,
+                overwrite=True,
+                seed=seed,
+                progress="off",
+            )
+        )
+        evaluate(
+            EvalConfig(
+                checkpoint=out / "run" / "final.pt",
+                data=data,
+                scene=scene,
+                out=out / "eval",
+                device="cpu",
+                progress="off",
+            )
+        )
     summary = json.loads(summary_file.read_text())
     epochs = [json.loads(line) for line in (out / "run" / "metrics.jsonl").read_text().splitlines()]
     speed = statistics.median(r["images_per_s"] for r in epochs if "images_per_s" in r)
-    return {"t": summary["median_translation_m"], "r": summary["median_rotation_deg"],
-            "img_s": speed}  # fmt: skip
+    return {
+        "t": summary["median_translation_m"],
+        "r": summary["median_rotation_deg"],
+        "img_s": speed,
+    }
 
 
 def _spread(values: list[float]) -> tuple[float, float]:
@@ -107,8 +145,17 @@ def main(argv=None) -> dict:
             raise SystemExit(f"unknown scene {scene!r}: expected {', '.join(SCENES)}")
         _raw_scene(scene, raw, args.paths, args.every, demo)
         if not (data / scene / "manifest.json").exists():
-            prepare(PrepareConfig(root=raw, out=data, scenes=[scene], image_size=demo.image_size,
-                                  depth=True, depth_camera="synth", progress="off"))  # fmt: skip
+            prepare(
+                PrepareConfig(
+                    root=raw,
+                    out=data,
+                    scenes=[scene],
+                    image_size=demo.image_size,
+                    depth=True,
+                    depth_camera="synth",
+                    progress="off",
+                )
+            )
         tag = f"views{args.fraction:g}-s{args.view_shift:g}-r{args.view_rot:g}-e{args.epochs}"
         runs = {"none": [], "views": []}
         for seed in range(args.seeds):
@@ -118,24 +165,45 @@ def main(argv=None) -> dict:
                 )
                 runs[name].append(_run(data, scene, folder, seed, views, args, demo))
                 r = runs[name][-1]
-                print(f"{scene} seed {seed} {name:5s}: {r['t']:.3f} m {r['r']:.2f} deg "
-                      f"{r['img_s']:.0f} img/s", flush=True)  # fmt: skip
+                print(
+                    f"{scene} seed {seed} {name:5s}: {r['t']:.3f} m {r['r']:.2f} deg "
+                    f"{r['img_s']:.0f} img/s",
+                    flush=True,
+                )
         rows = []
         for name in ("none", "views"):
             (t, st), (r, sr) = (_spread([x[k] for x in runs[name]]) for k in ("t", "r"))
             speed = statistics.median(x["img_s"] for x in runs[name])
-            rows.append({"case": f"{scene}, {name if name == 'none' else tag}", "t": t, "t_std": st,
-                         "r": r, "r_std": sr, "img_s": speed})  # fmt: skip
+            rows.append(
+                {
+                    "case": f"{scene}, {name if name == 'none' else tag}",
+                    "t": t,
+                    "t_std": st,
+                    "r": r,
+                    "r_std": sr,
+                    "img_s": speed,
+                }
+            )
         for key in ("t", "r", "img_s"):
             rows[1][f"{key}_ratio"] = rows[1][key] / rows[0][key]
         report["scenes"][scene] = {"runs": runs, "rows": rows}
-        print_rows(rows, [("case", "case", "32s"), ("t mean m", "t", "8.3f"), ("± std", "t_std", "6.3f"),
-                          ("r mean deg", "r", "10.2f"), ("± std", "r_std", "6.2f"),
-                          ("img/s", "img_s", "6.0f")])  # fmt: skip
+        print_rows(
+            rows,
+            [
+                ("case", "case", "32s"),
+                ("t mean m", "t", "8.3f"),
+                ("± std", "t_std", "6.3f"),
+                ("r mean deg", "r", "10.2f"),
+                ("± std", "r_std", "6.2f"),
+                ("img/s", "img_s", "6.0f"),
+            ],
+        )
         v = rows[1]
-        print(f"{scene}: views/none translation {v['t_ratio']:.2f}x, rotation {v['r_ratio']:.2f}x, "
-              f"images/s {v['img_s_ratio']:.2f}x (step time {1 / v['img_s_ratio']:.2f}x) over "
-              f"{args.seeds} seed(s)")  # fmt: skip
+        print(
+            f"{scene}: views/none translation {v['t_ratio']:.2f}x, rotation {v['r_ratio']:.2f}x, "
+            f"images/s {v['img_s_ratio']:.2f}x (step time {1 / v['img_s_ratio']:.2f}x) over "
+            f"{args.seeds} seed(s)"
+        )
     if args.json:
         write_json_report(args.json, report)
     return report

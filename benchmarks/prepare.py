@@ -137,8 +137,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
             make_scene(root, frames=args.frames)
         rows = run(root, scene, tmp, args.workers, with_zip=not args.no_zip)
     print(f"prepare throughput, {rows[0]['frames']} frames of 640x480, {rows[0]['machine']}")
-    print_rows(rows, [("method", "method", "36s"), ("frames/s", "frames_per_s", "9.1f"),
-                      ("vs decode", "ratio_vs_decode", "9.2fx")])  # fmt: skip
+    print_rows(
+        rows,
+        [
+            ("method", "method", "36s"),
+            ("frames/s", "frames_per_s", "9.1f"),
+            ("vs decode", "ratio_vs_decode", "9.2fx"),
+        ],
+    )
     return rows
 
 

@@ -72,9 +72,15 @@ def load_frames(folder, size: int = 256, camera: str = "kinect") -> dict:
     k = block["intrinsics"]
     K = torch.tensor([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1]], dtype=torch.float64)
     q, t = matrix_to_pose(torch.from_numpy(np.stack(poses)))
-    return {"images": torch.stack(images), "depths": torch.stack(depths), "q": q, "t": t, "K": K,
-            "label_from_color": torch.tensor(block["label_from_color"], dtype=torch.float64),
-            "names": [p.name for p in paths]}  # fmt: skip
+    return {
+        "images": torch.stack(images),
+        "depths": torch.stack(depths),
+        "q": q,
+        "t": t,
+        "K": K,
+        "label_from_color": torch.tensor(block["label_from_color"], dtype=torch.float64),
+        "names": [p.name for p in paths],
+    }
 
 
 def coarse_poses(q, t, shift: float, angle: float, trials: int, seed: int = 0):
@@ -84,8 +90,10 @@ def coarse_poses(q, t, shift: float, angle: float, trials: int, seed: int = 0):
     for _ in range(trials):
         d = torch.randn(len(q), 3, generator=g, dtype=torch.float64)
         a = torch.randn(len(q), 3, generator=g, dtype=torch.float64)
-        P = perturbation(shift * d / d.norm(dim=1, keepdim=True),
-                         np.radians(angle) * a / a.norm(dim=1, keepdim=True))  # fmt: skip
+        P = perturbation(
+            shift * d / d.norm(dim=1, keepdim=True),
+            np.radians(angle) * a / a.norm(dim=1, keepdim=True),
+        )
         out.append(matrix_to_pose(pose_to_matrix(q, t) @ P))
     return out
 
@@ -108,12 +116,18 @@ def run_level(refs, data, config, shift, angle, trials, gap) -> dict:
             inliers.append(res.inliers)
             reasons.append(res.reason)
     n = len(t_err)
-    return {"coarse": f"{shift:g} m / {angle:g} deg", "retrieval": config.retrieval, "queries": n,
-            "median_cm": statistics.median(t_err), "median_deg": statistics.median(r_err),
-            "accepted": accepted / n, "inliers": statistics.median(inliers),
-            "s_per_query": statistics.median(seconds),
-            "cpu_s_per_query": statistics.median(cpu_seconds),
-            "reasons": {r: reasons.count(r) for r in sorted(set(reasons))}}  # fmt: skip
+    return {
+        "coarse": f"{shift:g} m / {angle:g} deg",
+        "retrieval": config.retrieval,
+        "queries": n,
+        "median_cm": statistics.median(t_err),
+        "median_deg": statistics.median(r_err),
+        "accepted": accepted / n,
+        "inliers": statistics.median(inliers),
+        "s_per_query": statistics.median(seconds),
+        "cpu_s_per_query": statistics.median(cpu_seconds),
+        "reasons": {r: reasons.count(r) for r in sorted(set(reasons))},
+    }
 
 
 # -- the second stage measured: photometric Gauss-Newton after PnP (not part of hgloc.refine) --
@@ -129,8 +143,13 @@ def _photo_points(data, j: int, gray, n: int = 4000):
     z = data["depths"][j].double()
     H, W = z.shape
     mag = spatial_gradient(gray[j : j + 1])[0, 0].norm(dim=0)
-    _, ok = lift_keypoints(torch.stack(torch.meshgrid(torch.arange(W), torch.arange(H), indexing="xy"), -1)
-                           .reshape(-1, 2).double(), z, data["K"])  # fmt: skip
+    _, ok = lift_keypoints(
+        torch.stack(torch.meshgrid(torch.arange(W), torch.arange(H), indexing="xy"), -1)
+        .reshape(-1, 2)
+        .double(),
+        z,
+        data["K"],
+    )
     idx = torch.topk(torch.where(ok, mag.flatten(), 0.0), n).indices
     uv = torch.stack([idx % W, idx // W], 1).double()
     cam, _ = lift_keypoints(uv, z, data["K"])
@@ -205,9 +224,16 @@ def photometric_rows(refs, data, trials: int, gap: int) -> list[dict]:
             for name, (qq, tt) in (("pnp", (res.q, res.t)), ("pnp + photometric", (q2, t2))):
                 errors[name][0].append(float(translation_error(tt, t[i])) * 100)
                 errors[name][1].append(float(rotation_error_deg(qq, q[i])))
-    return [{"stage": name, "queries": len(te), "median_cm": statistics.median(te),
-             "median_deg": statistics.median(re_), "extra_cpu_s": statistics.median(seconds) * (name != "pnp")}
-            for name, (te, re_) in errors.items()]  # fmt: skip
+    return [
+        {
+            "stage": name,
+            "queries": len(te),
+            "median_cm": statistics.median(te),
+            "median_deg": statistics.median(re_),
+            "extra_cpu_s": statistics.median(seconds) * (name != "pnp"),
+        }
+        for name, (te, re_) in errors.items()
+    ]
 
 
 def main(argv=None) -> list[dict]:
@@ -247,28 +273,53 @@ def main(argv=None) -> list[dict]:
     torch.set_num_threads(1)
     data = load_frames(args.frames, args.size, args.depth_camera)
     start, cpu = time.perf_counter(), time.process_time()
-    refs = ReferenceSet.from_frames(data["images"], data["depths"], data["q"], data["t"], data["K"],
-                                    data["label_from_color"], max_keypoints=args.max_keypoints)  # fmt: skip
+    refs = ReferenceSet.from_frames(
+        data["images"],
+        data["depths"],
+        data["q"],
+        data["t"],
+        data["K"],
+        data["label_from_color"],
+        max_keypoints=args.max_keypoints,
+    )
     per_frame = (time.perf_counter() - start) / len(refs)
     cpu_frame = (time.process_time() - cpu) / len(refs)
-    print(f"{len(refs)} frames {tuple(data['images'].shape[-2:])}, reference features "
-          f"{per_frame:.2f} s/frame ({cpu_frame:.2f} CPU s), {refs.keypoint_counts().mean():.0f} lifted keypoints/frame")  # fmt: skip
+    print(
+        f"{len(refs)} frames {tuple(data['images'].shape[-2:])}, reference features "
+        f"{per_frame:.2f} s/frame ({cpu_frame:.2f} CPU s), {refs.keypoint_counts().mean():.0f} lifted keypoints/frame"
+    )
     rows = []
     for shift, angle in args.levels:
         for retrieval in args.retrieval.split(","):
             config = RefineConfig(retrieval=retrieval, min_inliers=args.min_inliers)
             rows.append(run_level(refs, data, config, shift, angle, args.trials, args.gap))
-    print_rows(rows, [("coarse", "coarse", "16s"), ("retrieval", "retrieval", "9s"),
-                      ("queries", "queries", "7d"), ("median cm", "median_cm", "9.2f"),
-                      ("median deg", "median_deg", "10.2f"), ("accepted", "accepted", "8.2f"),
-                      ("inliers", "inliers", "7.0f"), ("s/query", "s_per_query", "7.2f"),
-                      ("cpu s", "cpu_s_per_query", "5.2f")])  # fmt: skip
+    print_rows(
+        rows,
+        [
+            ("coarse", "coarse", "16s"),
+            ("retrieval", "retrieval", "9s"),
+            ("queries", "queries", "7d"),
+            ("median cm", "median_cm", "9.2f"),
+            ("median deg", "median_deg", "10.2f"),
+            ("accepted", "accepted", "8.2f"),
+            ("inliers", "inliers", "7.0f"),
+            ("s/query", "s_per_query", "7.2f"),
+            ("cpu s", "cpu_s_per_query", "5.2f"),
+        ],
+    )
     report = {"frames": data["names"], "rows": rows, "argv": vars(args)}
     if args.photometric:
         report["photometric"] = photometric_rows(refs, data, args.trials, args.gap)
-        print_rows(report["photometric"], [("stage", "stage", "18s"), ("queries", "queries", "7d"),
-                                           ("median cm", "median_cm", "9.2f"), ("median deg", "median_deg", "10.2f"),
-                                           ("extra cpu s", "extra_cpu_s", "11.2f")])  # fmt: skip
+        print_rows(
+            report["photometric"],
+            [
+                ("stage", "stage", "18s"),
+                ("queries", "queries", "7d"),
+                ("median cm", "median_cm", "9.2f"),
+                ("median deg", "median_deg", "10.2f"),
+                ("extra cpu s", "extra_cpu_s", "11.2f"),
+            ],
+        )
     if args.json:
         write_json_report(args.json, report)
     return rows

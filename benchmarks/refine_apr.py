@@ -41,21 +41,37 @@ def _render(args, raw: Path, demo: DemoConfig) -> None:
     if (raw / args.scene / "TestSplit.txt").exists():
         return
     if args.scene == "demo":
-        synth_scene(raw, scene="demo", frames=demo.frames, image_size=demo.render_size,
-                    progress="off")  # fmt: skip
+        synth_scene(
+            raw, scene="demo", frames=demo.frames, image_size=demo.render_size, progress="off"
+        )
         return
     if args.paths is None:
         raise SystemExit("--scene chess-paths needs --paths DIR (chess_train.txt, chess_test.txt)")
-    synth_scene(raw, scene=args.scene, trajectory=args.paths / "chess_train.txt",
-                test_trajectory=args.paths / "chess_test.txt", every=args.every,
-                image_size=demo.render_size, progress="off")  # fmt: skip
+    synth_scene(
+        raw,
+        scene=args.scene,
+        trajectory=args.paths / "chess_train.txt",
+        test_trajectory=args.paths / "chess_test.txt",
+        every=args.every,
+        image_size=demo.render_size,
+        progress="off",
+    )
 
 
 def _prepared(raw: Path, out: Path, scene: str, size: int, depth: bool) -> Path:
     if not (out / scene / "manifest.json").exists():
         camera = {"depth_camera": "synth"} if depth else {}
-        prepare(PrepareConfig(root=raw, out=out, scenes=[scene], image_size=size, depth=depth,
-                              progress="off", **camera))  # fmt: skip
+        prepare(
+            PrepareConfig(
+                root=raw,
+                out=out,
+                scenes=[scene],
+                image_size=size,
+                depth=depth,
+                progress="off",
+                **camera,
+            )
+        )
     return out
 
 
@@ -63,18 +79,45 @@ def _network(args, data: Path, demo: DemoConfig) -> Path:
     """Train the APR and evaluate it (or reuse them); return its estimates.txt."""
     run, ev = args.work / "run", args.work / "eval"
     if not (run / "final.pt").exists():
-        train(TrainConfig(
-            data=str(data), scene=args.scene, out=str(run), model="hourglasssum-pose",
-            model_options={"head": "spp", "hidden": demo.hidden, "spp_levels": [1, 2, 4],
-                           "dropout": demo.dropout},
-            encoder_weights=None, crop_size=(demo.crop, demo.crop), epochs=args.epochs,
-            milestones=(round(args.epochs * 0.75),), batch_size=demo.batch_size, lr=demo.lr,
-            beta=demo.beta, device="cpu", workers=0, in_memory=True, eval_every=0,
-            overwrite=True, seed=0, progress="off",
-        ))  # fmt: skip
+        train(
+            TrainConfig(
+                data=str(data),
+                scene=args.scene,
+                out=str(run),
+                model="hourglasssum-pose",
+                model_options={
+                    "head": "spp",
+                    "hidden": demo.hidden,
+                    "spp_levels": [1, 2, 4],
+                    "dropout": demo.dropout,
+                },
+                encoder_weights=None,
+                crop_size=(demo.crop, demo.crop),
+                epochs=args.epochs,
+                milestones=(round(args.epochs * 0.75),),
+                batch_size=demo.batch_size,
+                lr=demo.lr,
+                beta=demo.beta,
+                device="cpu",
+                workers=0,
+                in_memory=True,
+                eval_every=0,
+                overwrite=True,
+                seed=0,
+                progress="off",
+            )
+        )
     if not (ev / "estimates.txt").exists():
-        evaluate(EvalConfig(checkpoint=run / "final.pt", data=data, scene=args.scene, out=ev,
-                            device="cpu", progress="off"))  # fmt: skip
+        evaluate(
+            EvalConfig(
+                checkpoint=run / "final.pt",
+                data=data,
+                scene=args.scene,
+                out=ev,
+                device="cpu",
+                progress="off",
+            )
+        )
     return ev / "estimates.txt"
 
 
@@ -94,30 +137,45 @@ def main(argv=None) -> dict:
     raw = args.work / "raw"
     _render(args, raw, demo)
     small = _prepared(raw, args.work / "data40", args.scene, demo.image_size, depth=False)
-    big = _prepared(raw, args.work / f"data{args.refine_size}", args.scene, args.refine_size,
-                    depth=True)  # fmt: skip
+    big = _prepared(
+        raw, args.work / f"data{args.refine_size}", args.scene, args.refine_size, depth=True
+    )
     network = _network(args, small, demo)
     named = args.work / f"{args.scene}_network.txt"
     named.write_text(network.read_text())
     refined = args.work / f"{args.scene}_refined.txt"
     start = time.perf_counter()
-    refine = run_refine(RefineEstimatesConfig(
-        estimates=named, data=big, scene=args.scene, images=raw / args.scene, output=refined,
-        progress="off",
-    ))  # fmt: skip
+    refine = run_refine(
+        RefineEstimatesConfig(
+            estimates=named,
+            data=big,
+            scene=args.scene,
+            images=raw / args.scene,
+            output=refined,
+            progress="off",
+        )
+    )
     seconds = time.perf_counter() - start
     rows = score(ScoreConfig(estimates=(str(named), str(refined)), truth=str(big / args.scene)))
     by = {r["method"]: r for r in rows if r.get("scene") == args.scene}
     net, ref = by["network"], by["refined"]
-    report = {"settings": {k: str(v) for k, v in vars(args).items()}, "rows": rows,
-              "refinement": refine, "seconds": seconds}  # fmt: skip
+    report = {
+        "settings": {k: str(v) for k, v in vars(args).items()},
+        "rows": rows,
+        "refinement": refine,
+        "seconds": seconds,
+    }
     for r in (net, ref):
-        print(f"{r['method']:8s} median {r['median_translation_cm']:.1f} cm "
-              f"{r['median_rotation_deg']:.2f} deg, 5 cm/5 deg {r['recall']['5cm_5deg']:.1%}")  # fmt: skip
+        print(
+            f"{r['method']:8s} median {r['median_translation_cm']:.1f} cm "
+            f"{r['median_rotation_deg']:.2f} deg, 5 cm/5 deg {r['recall']['5cm_5deg']:.1%}"
+        )
     t_ratio = ref["median_translation_cm"] / net["median_translation_cm"]
     r_ratio = ref["median_rotation_deg"] / net["median_rotation_deg"]
-    print(f"refined / network: translation {t_ratio:.3f}x, rotation {r_ratio:.3f}x; accepted "
-          f"{refine['accepted_fraction']:.1%}, {refine['seconds_per_query']:.2f} s/query")  # fmt: skip
+    print(
+        f"refined / network: translation {t_ratio:.3f}x, rotation {r_ratio:.3f}x; accepted "
+        f"{refine['accepted_fraction']:.1%}, {refine['seconds_per_query']:.2f} s/query"
+    )
     if args.json:
         write_json_report(args.json, report)
     print(json.dumps(refine["reasons"]))

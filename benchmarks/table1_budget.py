@@ -73,9 +73,17 @@ def _config(model: str, options: dict, size: int, batch: int, device: str, out="
     from hgloc.training.config import TrainConfig
 
     return TrainConfig(
-        data="", scene="chess", out=str(out), model=model, model_options=options,
-        encoder_weights=None, crop_size=(size, size), batch_size=batch, device=device, **kw,
-    )  # fmt: skip
+        data="",
+        scene="chess",
+        out=str(out),
+        model=model,
+        model_options=options,
+        encoder_weights=None,
+        crop_size=(size, size),
+        batch_size=batch,
+        device=device,
+        **kw,
+    )
 
 
 def _stored_side(crop: int) -> int:
@@ -97,21 +105,35 @@ def _trainer_run(cfg, device: torch.device, precision: str, compile: bool = Fals
     side = _stored_side(cfg.crop_size[0])
     net = torch.compile(model) if compile else model
     return Run(
-        config=cfg, d=DistInfo(), device=device, precision=precision,
+        config=cfg,
+        d=DistInfo(),
+        device=device,
+        precision=precision,
         trained=Trained(net=net, model=model, loss_fn=loss_fn, opt=opt, sched=sched),
         data=RunData(train_ds=None, augment=augment, evaluator=None),
         files=Checkpoints(
-            out=Path(cfg.out or "."), full_config={"model": cfg.model}, validation="",
-            best=math.inf, stats={"mean": [0.5] * 3, "std": [0.25] * 3, "image_size": side},
+            out=Path(cfg.out or "."),
+            full_config={"model": cfg.model},
+            validation="",
+            best=math.inf,
+            stats={"mean": [0.5] * 3, "std": [0.25] * 3, "image_size": side},
         ),
         preemption=Preemption(StopSignals()),
-    )  # fmt: skip
+    )
 
 
 def step_rate(
-    model: str, options: dict, size: int, batch: int, *, device: torch.device, precision: str,
-    iters: int, warmup: int, compile: bool = False,
-) -> tuple[dict, object]:  # fmt: skip
+    model: str,
+    options: dict,
+    size: int,
+    batch: int,
+    *,
+    device: torch.device,
+    precision: str,
+    iters: int,
+    warmup: int,
+    compile: bool = False,
+) -> tuple[dict, object]:
     """Time the trainer's step (:meth:`hgloc.training.loop.Run.step`); return ``(row, run)``."""
     from hgloc.training.precision import precision_context, resolve_precision
 
@@ -146,10 +168,16 @@ def step_rate(
         _sync(device)
         seconds = time.perf_counter() - start
     row = {
-        "model": model, "compile": compile, "precision": resolved, "batch": batch, "size": size,
-        "images_per_s": batch * iters / seconds, "build_s": build_s, "first_step_s": first_s,
+        "model": model,
+        "compile": compile,
+        "precision": resolved,
+        "batch": batch,
+        "size": size,
+        "images_per_s": batch * iters / seconds,
+        "build_s": build_s,
+        "first_step_s": first_s,
         "parameters": sum(p.numel() for p in run.trained.model.parameters()),
-    }  # fmt: skip
+    }
     return row, run
 
 
@@ -160,8 +188,16 @@ def make_shards(root: Path, frames: int, test_frames: int, side: int) -> tuple[P
     from hgloc.data.prepare.pipeline import prepare
 
     make_scene(root / "src", name="budget", frames=frames, test_frames=test_frames)
-    prepare(PrepareConfig(root=root / "src", out=root / "data", scenes=["budget"],
-                          workers=min(4, os.cpu_count() or 1), image_size=side, progress=False))  # fmt: skip
+    prepare(
+        PrepareConfig(
+            root=root / "src",
+            out=root / "data",
+            scenes=["budget"],
+            workers=min(4, os.cpu_count() or 1),
+            image_size=side,
+            progress=False,
+        )
+    )
     return root / "data", "budget"
 
 
@@ -173,8 +209,14 @@ def loader_rate(data: Path, scene: str, batch: int, workers: int, device: torch.
 
     ds = ShardDataset(data, scene, "train")
     pin = device.type == "cuda"
-    loader = DataLoader(ds, batch_size=batch, shuffle=True, num_workers=workers,
-                        persistent_workers=workers > 0, pin_memory=pin)  # fmt: skip
+    loader = DataLoader(
+        ds,
+        batch_size=batch,
+        shuffle=True,
+        num_workers=workers,
+        persistent_workers=workers > 0,
+        pin_memory=pin,
+    )
     for _ in loader:
         pass
     n, start = 0, time.perf_counter()
@@ -205,8 +247,12 @@ def checkpoint_seconds(run, folder: Path, repeats: int) -> dict:
     _sync(device)
     start = time.perf_counter()
     snap = [v.detach().to("cpu", copy=True) for v in net.state_dict().values()]
-    snap += [v.to("cpu", copy=True) for s in opt.state.values() for v in s.values()
-             if isinstance(v, torch.Tensor)]  # fmt: skip
+    snap += [
+        v.to("cpu", copy=True)
+        for s in opt.state.values()
+        for v in s.values()
+        if isinstance(v, torch.Tensor)
+    ]
     snapshot_s = time.perf_counter() - start
     del snap
     return {
@@ -280,8 +326,16 @@ def _makespan(durations: list[float], lanes: int) -> float:
     return max(heap)
 
 
-def project(m: dict, *, workers: int = 4, epochs: int = EPOCHS, batch: int = BATCH,
-            every_min: float | None = 10.0, jobs: int = 1, gpus: int = 1) -> dict:  # fmt: skip
+def project(
+    m: dict,
+    *,
+    workers: int = 4,
+    epochs: int = EPOCHS,
+    batch: int = BATCH,
+    every_min: float | None = 10.0,
+    jobs: int = 1,
+    gpus: int = 1,
+) -> dict:
     """Return the projected seconds of Table 1 by part, from measured rates ``m``.
 
     ``m``: ``step`` (model -> training images/s), ``loader_per_worker``, ``last_pt_s``,
@@ -375,11 +429,15 @@ def measure(a) -> dict:
     side = _stored_side(size)
     gpu = torch.cuda.get_device_name(device) if cuda else "no GPU"
     where = f"{os.cpu_count()}-core {platform.machine()} CPU, {gpu}, torch {torch.__version__}"
-    note = "" if cuda and batch == BATCH and size == 224 and not a.quick else (
-        f"NOTE: measured at batch {batch}, crop {size}"
-        + (" with a tiny SPP model (--quick)" if a.quick else "")
-        + f" on {device.type}; the paper's runs use batch 40, crop 224 on a GPU."
-    )  # fmt: skip
+    note = (
+        ""
+        if cuda and batch == BATCH and size == 224 and not a.quick
+        else (
+            f"NOTE: measured at batch {batch}, crop {size}"
+            + (" with a tiny SPP model (--quick)" if a.quick else "")
+            + f" on {device.type}; the paper's runs use batch 40, crop 224 on a GPU."
+        )
+    )
     report = {"machine": where, "device": str(device), "note": note, "batch": batch, "size": size}
     steps, setup, kept = [], {}, None
     startup = startup_seconds()
@@ -418,9 +476,12 @@ def measure(a) -> dict:
             )
         report["checkpoint"] = checkpoint_seconds(kept, tmp, repeats=1 if a.quick else 2)
         c = report["checkpoint"]
-        print(f"checkpoint: last.pt {c['last_pt_gb']:.2f} GB in {c['last_pt_s']:.2f} s, final.pt "
-              f"{c['final_pt_gb']:.2f} GB in {c['final_pt_s']:.2f} s, "
-              f"snapshot {c['snapshot_s']:.2f} s", flush=True)  # fmt: skip
+        print(
+            f"checkpoint: last.pt {c['last_pt_gb']:.2f} GB in {c['last_pt_s']:.2f} s, final.pt "
+            f"{c['final_pt_gb']:.2f} GB in {c['final_pt_s']:.2f} s, "
+            f"snapshot {c['snapshot_s']:.2f} s",
+            flush=True,
+        )
         data, scene = make_shards(tmp / "scene", frames, test_frames, side)
         report["loader"] = {
             f"workers_{w}": loader_rate(data, scene, batch, w, device) for w in (0, 1, 2)

@@ -115,11 +115,18 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--iters", type=int, default=5, help="timed steps (the fastest counts)")
     p.add_argument("--warmup", type=int, default=2, help="untimed steps")
     a = p.parse_args(argv)
-    rows = run(a.model, {"head": a.head}, a.size, a.batch, device=a.device, iters=a.iters,
-               warmup=a.warmup)  # fmt: skip
+    rows = run(
+        a.model, {"head": a.head}, a.size, a.batch, device=a.device, iters=a.iters, warmup=a.warmup
+    )
     print(f"train step ({a.model}, head {a.head}), batch {a.batch}, {a.size}x{a.size}, {a.device}")
-    print_rows(rows, [("variant", "variant", "36s"), ("images/s", "images_per_s", "9.2f"),
-                      ("ratio", "ratio", "6.2fx")])  # fmt: skip
+    print_rows(
+        rows,
+        [
+            ("variant", "variant", "36s"),
+            ("images/s", "images_per_s", "9.2f"),
+            ("ratio", "ratio", "6.2fx"),
+        ],
+    )
     return rows
 
 

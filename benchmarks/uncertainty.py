@@ -30,8 +30,15 @@ def run(
     dev = torch.device(device)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model = model_from_config({"name": "hourglasssum-pose", "head": head, "hidden": hidden,
-                                   "input_size": (size, size), "weights": None})  # fmt: skip
+        model = model_from_config(
+            {
+                "name": "hourglasssum-pose",
+                "head": head,
+                "hidden": hidden,
+                "input_size": (size, size),
+                "weights": None,
+            }
+        )
     model = model.to(dev).eval()
     x = torch.randn(batch, 3, size, size, generator=torch.Generator().manual_seed(0)).to(dev)
 
@@ -62,14 +69,24 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--iters", type=int, default=3)
     p.add_argument("--device", default="cpu")
     a = p.parse_args(argv)
-    rows = run(a.samples, a.size, a.batch, hidden=a.hidden, head=a.head, iters=a.iters,
-               device=a.device)  # fmt: skip
-    print(f"hourglasssum-pose head={a.head} hidden={a.hidden}, {a.size}x{a.size}, batch {a.batch}, "
-          f"{a.device}, {torch.get_num_threads()} threads, torch {torch.__version__}")  # fmt: skip
+    rows = run(
+        a.samples, a.size, a.batch, hidden=a.hidden, head=a.head, iters=a.iters, device=a.device
+    )
+    print(
+        f"hourglasssum-pose head={a.head} hidden={a.hidden}, {a.size}x{a.size}, batch {a.batch}, "
+        f"{a.device}, {torch.get_num_threads()} threads, torch {torch.__version__}"
+    )
     for r in rows:
         r["ms"] = r["seconds"] * 1000
-    print_rows(rows, [("case", "case", "58s"), ("ms", "ms", "10.1f"),
-                      ("img/s", "images_per_s", "8.1f"), ("x one pass", "ratio", "10.2fx")])  # fmt: skip
+    print_rows(
+        rows,
+        [
+            ("case", "case", "58s"),
+            ("ms", "ms", "10.1f"),
+            ("img/s", "images_per_s", "8.1f"),
+            ("x one pass", "ratio", "10.2fx"),
+        ],
+    )
     return rows
 
 

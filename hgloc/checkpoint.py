@@ -31,19 +31,39 @@ from hgloc.models import model_from_config
 from hgloc.paper import IMAGE_SIZE
 
 __all__ = [
-    "DATA_KEYS", "FORMAT", "VERSION", "assert_finite_state", "atomic_save",
-    "check_finite_weights", "data_description", "data_fingerprint", "is_torch_checkpoint",
-    "load_checkpoint", "make_checkpoint", "match_state_layout", "model_from_checkpoint",
-    "nonfinite_parameters", "restore_training_state", "save_run_checkpoint", "trained_pose_source",
-]  # fmt: skip
+    "DATA_KEYS",
+    "FORMAT",
+    "VERSION",
+    "assert_finite_state",
+    "atomic_save",
+    "check_finite_weights",
+    "data_description",
+    "data_fingerprint",
+    "is_torch_checkpoint",
+    "load_checkpoint",
+    "make_checkpoint",
+    "match_state_layout",
+    "model_from_checkpoint",
+    "nonfinite_parameters",
+    "restore_training_state",
+    "save_run_checkpoint",
+    "trained_pose_source",
+]
 
 FORMAT = "hgloc-checkpoint"
 VERSION = 1
 _REQUIRED = ("model_config", "model", "stats", "crop_size", "image_size")
 #: What a training run's checkpoints record of its data besides ``stats``, ``crop_size`` and
 #: ``image_size`` (:func:`data_description`); older checkpoints lack them.
-DATA_KEYS = ("source_image_size", "shard_image_size", "units", "pose_source", "intrinsics",
-             "dataset", "data_fingerprint")  # fmt: skip
+DATA_KEYS = (
+    "source_image_size",
+    "shard_image_size",
+    "units",
+    "pose_source",
+    "intrinsics",
+    "dataset",
+    "data_fingerprint",
+)
 
 
 def data_fingerprint(manifest: Mapping) -> str:
@@ -233,9 +253,11 @@ def atomic_save(obj, path) -> Path:
         assert_finite_state(obj["model"], f"{path}: the model")
     remove_stale_temps(path.parent, f"*{path.suffix}")  # what a killed writer left
     return atomic_write(
-        path, lambda tmp: _torch_save(obj, tmp), is_ours=is_torch_checkpoint,
+        path,
+        lambda tmp: _torch_save(obj, tmp),
+        is_ours=is_torch_checkpoint,
         what="a torch checkpoint",
-    )  # fmt: skip
+    )
 
 
 def load_checkpoint(path, map_location="cpu") -> dict:
@@ -333,10 +355,23 @@ def model_from_checkpoint(ckpt: dict, path="checkpoint") -> torch.nn.Module:
 
 
 def save_run_checkpoint(
-    path, model, *, train_config: dict, stats: dict, crop_size, scene: str, epoch: int,
-    epochs: int, best: float, selected_on: str, optimizer=None, scheduler=None, loss_fn=None,
-    extra: dict | None = None, data: Mapping | None = None,
-) -> Path:  # fmt: skip
+    path,
+    model,
+    *,
+    train_config: dict,
+    stats: dict,
+    crop_size,
+    scene: str,
+    epoch: int,
+    epochs: int,
+    best: float,
+    selected_on: str,
+    optimizer=None,
+    scheduler=None,
+    loss_fn=None,
+    extra: dict | None = None,
+    data: Mapping | None = None,
+) -> Path:
     """Write a training run's checkpoint; with ``optimizer`` it is resumable (a ``last.pt``).
 
     Without optimiser state it is lean (``final.pt``, ``best.pt``): weights, data settings,
@@ -346,10 +381,17 @@ def save_run_checkpoint(
     records of its data (:func:`data_description`), so that it is used without the data.
     """
     ckpt = make_checkpoint(
-        model, stats=stats, crop_size=list(crop_size), image_size=stats["image_size"],
-        scene=scene, epoch=epoch, train_config=train_config, selected_on=selected_on,
-        epochs=epochs, **dict(data or {}),
-    )  # fmt: skip
+        model,
+        stats=stats,
+        crop_size=list(crop_size),
+        image_size=stats["image_size"],
+        scene=scene,
+        epoch=epoch,
+        train_config=train_config,
+        selected_on=selected_on,
+        epochs=epochs,
+        **dict(data or {}),
+    )
     ckpt["best_val_score"] = best if math.isfinite(best) else None
     if optimizer is not None:
         ckpt["optimizer"] = optimizer.state_dict()

@@ -65,10 +65,21 @@ def run_grid(config: BetaGridConfig, grid_variants: list[Variant]) -> list[dict]
         raise RunsPending(str(err), failed=err.failed) from None
     summaries, choice = [], {}
     for summary, (scene, (grid, best, variant, _)) in zip(done, chosen.items()):
-        choice[scene] = {"beta": best["beta"], "val_score": best["val"]["score"],
-                         "validation": best["validation"], "grid": grid}  # fmt: skip
-        summaries.append({**summary, "variant": f"{variant.label} (chosen)", "grid": grid,
-                          "chosen_beta": best["beta"], "validation": best["validation"]})  # fmt: skip
+        choice[scene] = {
+            "beta": best["beta"],
+            "val_score": best["val"]["score"],
+            "validation": best["validation"],
+            "grid": grid,
+        }
+        summaries.append(
+            {
+                **summary,
+                "variant": f"{variant.label} (chosen)",
+                "grid": grid,
+                "chosen_beta": best["beta"],
+                "validation": best["validation"],
+            }
+        )
     config.out.mkdir(parents=True, exist_ok=True)
     (config.out / "beta_choice.json").write_text(json.dumps(choice, indent=2) + "\n")
     return summaries
@@ -76,9 +87,12 @@ def run_grid(config: BetaGridConfig, grid_variants: list[Variant]) -> list[dict]
 
 def markdown(summaries: list[dict]) -> str:
     """Return the report: validation medians and score per beta, test of the chosen beta."""
-    lines = ["# Beta grid: chosen on validation, reported on test", "",
-             "| scene | beta | validation median | validation score | test median (retrained on the full train split) |",
-             "| --- | ---: | --- | ---: | --- |"]  # fmt: skip
+    lines = [
+        "# Beta grid: chosen on validation, reported on test",
+        "",
+        "| scene | beta | validation median | validation score | test median (retrained on the full train split) |",
+        "| --- | ---: | --- | ---: | --- |",
+    ]
     for s in summaries:
         for g in s["grid"]:
             v = g["val"]
@@ -91,15 +105,25 @@ def markdown(summaries: list[dict]) -> str:
                 f"{format_result(v['median_translation_m'], v['median_rotation_deg'])} | "
                 f"{v['score']:.3f} | {test} |"
             )
-    lines += ["", "Selected: per scene, the beta with the lowest validation score (median "
-              "translation and rotation errors each divided by the mean-pose predictor's on the "
-              "same frames, summed) at the end of its schedule. Validation frames: "
-              + "; ".join(f"{s['scene']}: {s['validation']}" for s in summaries)
-              + ". The chosen beta was retrained on every training frame and is reported at the "
-              "end of its schedule on the test split, which no choice saw."]  # fmt: skip
+    lines += [
+        "",
+        "Selected: per scene, the beta with the lowest validation score (median "
+        "translation and rotation errors each divided by the mean-pose predictor's on the "
+        "same frames, summed) at the end of its schedule. Validation frames: "
+        + "; ".join(f"{s['scene']}: {s['validation']}" for s in summaries)
+        + ". The chosen beta was retrained on every training frame and is reported at the "
+        "end of its schedule on the test split, which no choice saw.",
+    ]
     return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":
-    run_recipe(__doc__, "beta_grid", "Beta grid (chosen on validation, test of the chosen)",
-               variants, markdown=markdown, run=run_grid, config_class=BetaGridConfig)  # fmt: skip
+    run_recipe(
+        __doc__,
+        "beta_grid",
+        "Beta grid (chosen on validation, test of the chosen)",
+        variants,
+        markdown=markdown,
+        run=run_grid,
+        config_class=BetaGridConfig,
+    )

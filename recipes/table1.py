@@ -64,10 +64,16 @@ def run_table1(config: Table1Config, variants: list[Variant]) -> list[dict]:
     runs, choice = [], {}
     for scene, (grid, best, _) in chosen.items():
         one = dataclasses.replace(config, scenes=scene, beta=best["beta"])
-        runs += [(recipe_run(one, data, sc, v, folder), v, seed)
-                 for v, sc, folder, seed in seed_runs(one, variants, [scene])]  # fmt: skip
-        choice[scene] = {"beta": best["beta"], "val_score": best["val"]["score"],
-                         "validation": best["validation"], "grid": grid}  # fmt: skip
+        runs += [
+            (recipe_run(one, data, sc, v, folder), v, seed)
+            for v, sc, folder, seed in seed_runs(one, variants, [scene])
+        ]
+        choice[scene] = {
+            "beta": best["beta"],
+            "val_score": best["val"]["score"],
+            "validation": best["validation"],
+            "grid": grid,
+        }
     summaries = finish_runs(config, runs)  # one launch (one Slurm array) for every scene
     config.out.mkdir(parents=True, exist_ok=True)
     (config.out / "beta_choice.json").write_text(json.dumps(choice, indent=2) + "\n")
@@ -89,8 +95,9 @@ def _cell(runs: list[list[float]], seeds: int, marks=("", "")) -> str:
 
 
 def _marks(runs, ref) -> tuple[str, str]:
-    return tuple(DIFF_MARK if differs([r[k] for r in runs], [r[k] for r in ref]) else ""
-                 for k in (0, 1))  # fmt: skip
+    return tuple(
+        DIFF_MARK if differs([r[k] for r in runs], [r[k] for r in ref]) else "" for k in (0, 1)
+    )
 
 
 def _paper(runs: list[dict]) -> tuple[tuple | None, str | None]:
@@ -129,8 +136,10 @@ def table1(summaries: list[dict]) -> str:
             else:
                 paper, why = _paper(by.get((scene, v.label), []))
                 papered[v.label] += paper is not None
-                got = [[s["median_translation_m"], s["median_rotation_deg"]]
-                       for s in by.get((scene, v.label), [])]  # fmt: skip
+                got = [
+                    [s["median_translation_m"], s["median_rotation_deg"]]
+                    for s in by.get((scene, v.label), [])
+                ]
                 for k, r in enumerate(got):
                     per_seed[v.label].setdefault(k, []).append(r)
             mean = [sum(c) / len(c) for c in zip(*got)] if got else None

@@ -74,10 +74,21 @@ def tiny_data(tmp_path_factory):
     from tests.helpers import shared_folder
 
     def make(root):
-        synth_scene(root / "raw", scene="tinyroom", train_seqs=(1, 2), test_seqs=(3,),
-                    frames=12, seed=0, image_size=(48, 64), progress=False)  # fmt: skip
-        prepare(PrepareConfig(root=root / "raw", out=root / "data", workers=0, image_size=32,
-                              progress=False))  # fmt: skip
+        synth_scene(
+            root / "raw",
+            scene="tinyroom",
+            train_seqs=(1, 2),
+            test_seqs=(3,),
+            frames=12,
+            seed=0,
+            image_size=(48, 64),
+            progress=False,
+        )
+        prepare(
+            PrepareConfig(
+                root=root / "raw", out=root / "data", workers=0, image_size=32, progress=False
+            )
+        )
 
     return shared_folder(tmp_path_factory, "tiny", make) / "data", "tinyroom"
 
@@ -146,10 +157,20 @@ def tiny_run(tiny_data, tmp_path_factory):
     data, scene = tiny_data
     out = tmp_path_factory.mktemp("evalrun") / "run"
     options = {"encoder": TINY_ENCODER, "head": "spp", "hidden": 64}
-    return train(TrainConfig(
-        data=str(data), scene=scene, out=str(out), model_options=options,
-        encoder_weights=None, crop_size=(32, 32), batch_size=8, epochs=1, workers=0, progress=False,
-    ))  # fmt: skip
+    return train(
+        TrainConfig(
+            data=str(data),
+            scene=scene,
+            out=str(out),
+            model_options=options,
+            encoder_weights=None,
+            crop_size=(32, 32),
+            batch_size=8,
+            epochs=1,
+            workers=0,
+            progress=False,
+        )
+    )
 
 
 @pytest.fixture(scope="session")
@@ -166,10 +187,26 @@ def depth_scene(tmp_path_factory):
     from tests.helpers import shared_folder
 
     def make(root):
-        synth_scene(root / "raw", scene="refroom", train_seqs=(1, 2), test_seqs=(3,), frames=10,
-                    seed=0, image_size=(120, 160), progress=False)  # fmt: skip
-        prepare(PrepareConfig(root=root / "raw", out=root / "data", workers=0, image_size=120,
-                              depth=True, progress=False))  # fmt: skip
+        synth_scene(
+            root / "raw",
+            scene="refroom",
+            train_seqs=(1, 2),
+            test_seqs=(3,),
+            frames=10,
+            seed=0,
+            image_size=(120, 160),
+            progress=False,
+        )
+        prepare(
+            PrepareConfig(
+                root=root / "raw",
+                out=root / "data",
+                workers=0,
+                image_size=120,
+                depth=True,
+                progress=False,
+            )
+        )
 
     root = shared_folder(tmp_path_factory, "depth", make)
     return root / "data", "refroom", root / "raw"

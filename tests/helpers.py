@@ -28,19 +28,50 @@ def tiny_config(data, scene, out, **overrides) -> TrainConfig:
     from hgloc.training.config import TrainConfig
 
     base = dict(
-        data=str(data), scene=scene, out=str(out), model_options=SMALL, encoder_weights=None,
-        crop_size=(32, 32), batch_size=8, epochs=2, workers=0, eval_every=0, progress=False,
-    )  # fmt: skip
+        data=str(data),
+        scene=scene,
+        out=str(out),
+        model_options=SMALL,
+        encoder_weights=None,
+        crop_size=(32, 32),
+        batch_size=8,
+        epochs=2,
+        workers=0,
+        eval_every=0,
+        progress=False,
+    )
     return TrainConfig(**{**base, **overrides})
 
 
 def train_cli(data, scene, out, *extra) -> list[str]:
     """Return ``hgloc train`` arguments for the same tiny run (add ``--epochs`` etc.)."""
-    return ["train", "--data", str(data), "--scene", scene, "--out", str(out),
-            "--encoder", TINY_ENCODER, "--head", "spp",
-            "--hidden", "64", "--spp-levels", "1,2", "--encoder-weights", "none",
-            "--crop-size", "32", "--batch-size", "8", "--workers", "0", "--no-progress",
-            *extra]  # fmt: skip
+    return [
+        "train",
+        "--data",
+        str(data),
+        "--scene",
+        scene,
+        "--out",
+        str(out),
+        "--encoder",
+        TINY_ENCODER,
+        "--head",
+        "spp",
+        "--hidden",
+        "64",
+        "--spp-levels",
+        "1,2",
+        "--encoder-weights",
+        "none",
+        "--crop-size",
+        "32",
+        "--batch-size",
+        "8",
+        "--workers",
+        "0",
+        "--no-progress",
+        *extra,
+    ]
 
 
 def tiny_checkpoint(tiny_data, path, tweak=None, *, epoch: int = 1, **extra):
@@ -58,13 +89,26 @@ def tiny_checkpoint(tiny_data, path, tweak=None, *, epoch: int = 1, **extra):
     data, scene = tiny_data
     manifest = load_manifest(data, scene)
     torch.manual_seed(0)
-    model = build_model("hourglasssum-pose", weights=None, encoder=TINY_ENCODER, head="spp",
-                        hidden=32, input_size=(32, 32))  # fmt: skip
+    model = build_model(
+        "hourglasssum-pose",
+        weights=None,
+        encoder=TINY_ENCODER,
+        head="spp",
+        hidden=32,
+        input_size=(32, 32),
+    )
     if tweak is not None:
         tweak(model)
     stats = {"mean": manifest["mean"], "std": manifest["std"]}
-    ckpt = make_checkpoint(model.eval(), stats=stats, crop_size=(32, 32), scene=scene,
-                           epoch=epoch, image_size=32, **extra)  # fmt: skip
+    ckpt = make_checkpoint(
+        model.eval(),
+        stats=stats,
+        crop_size=(32, 32),
+        scene=scene,
+        epoch=epoch,
+        image_size=32,
+        **extra,
+    )
     atomic_save(ckpt, path)
     return path
 
@@ -127,8 +171,16 @@ def shared_folder(tmp_path_factory, name: str, make) -> Path:
     return folder
 
 
-def write_pgt_files(scene_dir, out_dir, *, rgb: bool = False, shift=(0.0, 0.0, 0.0),
-                    drop=(), extra=(), focal: float = 525.0) -> dict:  # fmt: skip
+def write_pgt_files(
+    scene_dir,
+    out_dir,
+    *,
+    rgb: bool = False,
+    shift=(0.0, 0.0, 0.0),
+    drop=(),
+    extra=(),
+    focal: float = 525.0,
+) -> dict:
     """Write ``out_dir/<scene>_{train,test}.txt`` pGT files of a 7-Scenes folder's poses.
 
     Each frame's ``pose.txt`` (camera-to-world) is written world-to-camera, as the files of
@@ -184,10 +236,20 @@ def small_config(data, scene, out, **kw) -> TrainConfig:
     from hgloc.training.config import TrainConfig
 
     base = dict(
-        data=str(data), scene=scene, out=str(out), model="hourglasssum-pose", model_options=SPP_128,
-        encoder_weights=None, crop_size=(32, 32), batch_size=8, epochs=2, workers=0,
-        eval_every=0, progress=False, seed=1,
-    )  # fmt: skip
+        data=str(data),
+        scene=scene,
+        out=str(out),
+        model="hourglasssum-pose",
+        model_options=SPP_128,
+        encoder_weights=None,
+        crop_size=(32, 32),
+        batch_size=8,
+        epochs=2,
+        workers=0,
+        eval_every=0,
+        progress=False,
+        seed=1,
+    )
     base.update(kw)
     return TrainConfig(**base)
 
@@ -251,11 +313,19 @@ def assert_same_weights(a, b) -> None:
 def summary_record(scene="chess", model="hourglasssum-pose", **extra) -> dict:
     """An evaluation summary of fixed numbers, for the table and plot tests."""
     return {
-        "scene": scene, "model": model, "frames": 10, "median_translation_m": 0.2,
-        "median_rotation_deg": 7.5, "mean_translation_m": 0.3, "mean_rotation_deg": 9.0,
-        "accuracy": {"0.25m_10deg": 0.6}, "paper": None, "checkpoint_epoch": 3,
-        "selected_on": "final", **extra,
-    }  # fmt: skip
+        "scene": scene,
+        "model": model,
+        "frames": 10,
+        "median_translation_m": 0.2,
+        "median_rotation_deg": 7.5,
+        "mean_translation_m": 0.3,
+        "mean_rotation_deg": 9.0,
+        "accuracy": {"0.25m_10deg": 0.6},
+        "paper": None,
+        "checkpoint_epoch": 3,
+        "selected_on": "final",
+        **extra,
+    }
 
 
 def random_poses(n: int, seed: int = 0):
@@ -312,9 +382,13 @@ def dropout_model(dropout: float = 0.5):
 
     torch.manual_seed(0)
     return build_model(
-        "hourglasssum-pose", weights=None, head="spp", hidden=32, dropout=dropout,
+        "hourglasssum-pose",
+        weights=None,
+        head="spp",
+        hidden=32,
+        dropout=dropout,
         input_size=(32, 32),
-    ).eval()  # fmt: skip
+    ).eval()
 
 
 def constant_pose_checkpoint(data, scene: str, q, t, path, image_size: int):
@@ -336,7 +410,13 @@ def constant_pose_checkpoint(data, scene: str, q, t, path, image_size: int):
             fc.weight.zero_()
             fc.bias.copy_(torch.as_tensor(value).float())
     manifest = load_manifest(data, scene)
-    ckpt = make_checkpoint(model.eval(), stats={"mean": manifest["mean"], "std": manifest["std"]},
-                           crop_size=(32, 32), scene=scene, epoch=1, image_size=image_size)  # fmt: skip
+    ckpt = make_checkpoint(
+        model.eval(),
+        stats={"mean": manifest["mean"], "std": manifest["std"]},
+        crop_size=(32, 32),
+        scene=scene,
+        epoch=1,
+        image_size=image_size,
+    )
     atomic_save(ckpt, path)
     return path

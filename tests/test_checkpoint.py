@@ -284,12 +284,15 @@ def test_optimizer_state_takes_the_parameter_layout():
 def _manifest() -> dict:
     shard = {"file": "train-00000.h5", "frames": 24, "fingerprint": "abc"}
     return {
-        "scene": "chess", "dataset": "7scenes", "image_size": [256, 341],
-        "source_image_size": [480, 640], "mean": [0.5, 0.4, 0.3], "std": [0.2, 0.2, 0.2],
-        "splits": {"train": {"frames": 24, "shards": [shard]},
-                   "test": {"frames": 0, "shards": []}},
+        "scene": "chess",
+        "dataset": "7scenes",
+        "image_size": [256, 341],
+        "source_image_size": [480, 640],
+        "mean": [0.5, 0.4, 0.3],
+        "std": [0.2, 0.2, 0.2],
+        "splits": {"train": {"frames": 24, "shards": [shard]}, "test": {"frames": 0, "shards": []}},
         "source": {"path": "/somewhere/7scenes", "layout": "folders"},
-    }  # fmt: skip
+    }
 
 
 def test_data_description_records_what_the_commands_need():
@@ -300,8 +303,12 @@ def test_data_description_records_what_the_commands_need():
     assert (described["units"], described["pose_source"]) == ("m", "original")
     assert described["intrinsics"] is None and described["dataset"] == "7scenes"
     K = {"fx": 585.0, "fy": 585.0, "cx": 320.0, "cy": 240.0}
-    other = {**_manifest(), "pose_sources": ["original", "sfm"], "intrinsics": K,
-             "units": "model units"}  # fmt: skip
+    other = {
+        **_manifest(),
+        "pose_sources": ["original", "sfm"],
+        "intrinsics": K,
+        "units": "model units",
+    }
     other.pop("source_image_size")  # a manifest of an older prepare
     described = data_description(other, "sfm")  # the set trained on, not the manifest's first
     assert (described["pose_source"], described["intrinsics"]) == ("sfm", K)

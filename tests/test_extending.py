@@ -47,8 +47,13 @@ def guide_namespace(tmp_path, monkeypatch):
 
 def test_the_guide_has_a_block_per_plug_in_point():
     text = GUIDE.read_text()
-    for section in ("## An encoder", "## A head", "## A dataset format",
-                    "## A refinement method", "## A launcher"):  # fmt: skip
+    for section in (
+        "## An encoder",
+        "## A head",
+        "## A dataset format",
+        "## A refinement method",
+        "## A launcher",
+    ):
         assert section in text
     assert len(_BLOCK.findall(text)) >= 5
 

@@ -14,8 +14,15 @@ from hgloc.paper import (
     paper_test_beta,
 )
 
-MODEL = {"name": "hourglasssum-pose", "fusion": "sum", "head": "conv", "hidden": 2048,
-         "dropout": 0.5, "weights": "imagenet", "input_size": [224, 224]}  # fmt: skip
+MODEL = {
+    "name": "hourglasssum-pose",
+    "fusion": "sum",
+    "head": "conv",
+    "hidden": 2048,
+    "dropout": 0.5,
+    "weights": "imagenet",
+    "input_size": [224, 224],
+}
 TRAIN = {"loss": "beta", "encoder_weights": "imagenet"}
 
 

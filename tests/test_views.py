@@ -105,9 +105,12 @@ def test_identity_warp_returns_input(device):
     K = intrinsics(525.0).float().expand(2, 3, 3)
     fill = torch.tensor([[0.1, 0.2, 0.3], [0.4, 0.5, 0.6]])
     out, valid = warp_view(
-        image.to(device), depth.to(device), K.to(device), torch.eye(4).expand(2, 4, 4).to(device),
+        image.to(device),
+        depth.to(device),
+        K.to(device),
+        torch.eye(4).expand(2, 4, 4).to(device),
         fill=fill.to(device),
-    )  # fmt: skip
+    )
     assert out.dtype == torch.float32 and valid.dtype == torch.bool
     assert out.shape == (2, 3, H, W) and valid.shape == (2, 1, H, W)
     out, valid = out.cpu(), valid.cpu()
@@ -293,11 +296,19 @@ def test_register_depth_matches_analytic_colour_depth(device):
     # bound the error by the analytic depth's largest change over that half-pixel square
     # (its corners, +10%); truncating instead of rounding breaks this bound.
     world_from_color = torch.linalg.inv(color_from_depth)
-    bound = torch.stack([
-        (raycast(world_from_color, K_c, pixel_grid() + torch.tensor(c), box=False)[0]
-         - truth.reshape(-1)).abs()
-        for c in ((0.5, 0.5), (0.5, -0.5), (-0.5, 0.5), (-0.5, -0.5))
-    ]).amax(0).reshape(1, H, W)  # fmt: skip
+    bound = (
+        torch.stack(
+            [
+                (
+                    raycast(world_from_color, K_c, pixel_grid() + torch.tensor(c), box=False)[0]
+                    - truth.reshape(-1)
+                ).abs()
+                for c in ((0.5, 0.5), (0.5, -0.5), (-0.5, 0.5), (-0.5, -0.5))
+            ]
+        )
+        .amax(0)
+        .reshape(1, H, W)
+    )
     err = (reg - truth).abs()
     assert bool((err[covered] <= 1.1 * bound[covered] + 1e-5).all())
     assert err[covered].max() > 0  # not trivially exact

@@ -73,29 +73,70 @@ def run_demo(config: DemoConfig = DemoConfig()) -> int:
             f"rendering {3 * c.frames} synthetic frames in the 7-Scenes layout -> {raw / c.scene}",
             t0,
         )
-        synth_scene(raw, scene=c.scene, train_seqs=(1, 2), test_seqs=(3,), frames=c.frames,
-                    seed=c.seed, image_size=c.render_size, progress=progress)  # fmt: skip
+        synth_scene(
+            raw,
+            scene=c.scene,
+            train_seqs=(1, 2),
+            test_seqs=(3,),
+            frames=c.frames,
+            seed=c.seed,
+            image_size=c.render_size,
+            progress=progress,
+        )
     _step(f"preparing HDF5 shards (smaller side {c.image_size}) -> {data / c.scene}", t0)
-    prepare(PrepareConfig(root=raw, out=data, scenes=[c.scene], image_size=c.image_size,
-                          progress=progress))  # fmt: skip
+    prepare(
+        PrepareConfig(
+            root=raw, out=data, scenes=[c.scene], image_size=c.image_size, progress=progress
+        )
+    )
     _step(
         f"training hourglasssum-pose (SPP head, {c.crop}x{c.crop} crops, {c.epochs} epochs) on {device}; "
         "encoder weights: random init (the demo downloads nothing; real data needs ImageNet weights)",
         t0,
     )
-    train(TrainConfig(
-        data=str(data), scene=c.scene, out=str(run), model="hourglasssum-pose",
-        model_options={"head": "spp", "hidden": c.hidden, "spp_levels": [1, 2, 4], "dropout": c.dropout},
-        encoder_weights=None, crop_size=(c.crop, c.crop), epochs=c.epochs, milestones=c.milestones, batch_size=c.batch_size,
-        lr=c.lr, beta=c.beta, device=device, workers=0, in_memory=True, eval_every=10,
-        monitor_test=True, overwrite=True, seed=c.seed, progress=progress,
-    ))  # fmt: skip
+    train(
+        TrainConfig(
+            data=str(data),
+            scene=c.scene,
+            out=str(run),
+            model="hourglasssum-pose",
+            model_options={
+                "head": "spp",
+                "hidden": c.hidden,
+                "spp_levels": [1, 2, 4],
+                "dropout": c.dropout,
+            },
+            encoder_weights=None,
+            crop_size=(c.crop, c.crop),
+            epochs=c.epochs,
+            milestones=c.milestones,
+            batch_size=c.batch_size,
+            lr=c.lr,
+            beta=c.beta,
+            device=device,
+            workers=0,
+            in_memory=True,
+            eval_every=10,
+            monitor_test=True,
+            overwrite=True,
+            seed=c.seed,
+            progress=progress,
+        )
+    )
     _step(
         "evaluating final.pt (the end of the schedule; nothing chosen on test) on the test sequence",
         t0,
     )
-    summary = evaluate(EvalConfig(checkpoint=run / "final.pt", data=data, scene=c.scene, out=ev,
-                                  device=device, progress=progress))  # fmt: skip
+    summary = evaluate(
+        EvalConfig(
+            checkpoint=run / "final.pt",
+            data=data,
+            scene=c.scene,
+            out=ev,
+            device=device,
+            progress=progress,
+        )
+    )
     base = mean_pose_baseline(data, c.scene)
     ratio_t = summary["median_translation_m"] / base["median_translation_m"]
     ratio_r = summary["median_rotation_deg"] / base["median_rotation_deg"]

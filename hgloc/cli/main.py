@@ -68,26 +68,61 @@ _REFINE = (
 def _subcommands() -> list[tuple[str, str, str | None, list]]:
     """``(name, help, description, options)``; options: config classes, or (group, class)."""
     return [
-        ("prepare", "turn a dataset into HDF5 shards: "
-         f"{', '.join(f.title for f in formats(strict=False))} (--format)", None, [PrepareConfig]),
-        ("train", "train a model on one prepared scene", None,
-         [TrainConfig, ("model options (override the preset)", ModelOverrides),
-          ("where it runs: Slurm or a child process (docs/cluster.md)", LaunchOptions)]),
+        (
+            "prepare",
+            "turn a dataset into HDF5 shards: "
+            f"{', '.join(f.title for f in formats(strict=False))} (--format)",
+            None,
+            [PrepareConfig],
+        ),
+        (
+            "train",
+            "train a model on one prepared scene",
+            None,
+            [
+                TrainConfig,
+                ("model options (override the preset)", ModelOverrides),
+                ("where it runs: Slurm or a child process (docs/cluster.md)", LaunchOptions),
+            ],
+        ),
         ("eval", "evaluate checkpoints on test splits", None, [EvalConfig]),
         ("localize", "predict the camera pose of image files", _LOCALIZE, [LocalizeConfig]),
-        ("export", "export a checkpoint as a deployable model (torch.export .pt2, ONNX)",
-         _EXPORT, [ExportConfig]),
-        ("synth", f"render a synthetic scene in a dataset's layout ({', '.join(LAYOUTS)})",
-         None, [SynthConfig]),
+        (
+            "export",
+            "export a checkpoint as a deployable model (torch.export .pt2, ONNX)",
+            _EXPORT,
+            [ExportConfig],
+        ),
+        (
+            "synth",
+            f"render a synthetic scene in a dataset's layout ({', '.join(LAYOUTS)})",
+            None,
+            [SynthConfig],
+        ),
         ("demo", "synth -> prepare -> train -> eval on CPU in a few minutes", None, [DemoConfig]),
-        ("score", "score pose estimates of any method against a ground truth (recalls, "
-         "medians, missing frames)", _SCORE, [ScoreConfig]),
-        ("refine", "refine any method's pose estimates against a scene's training RGB-D "
-         "(features, depth-lifted points, PnP-RANSAC)", _REFINE, [RefineEstimatesConfig]),
-        ("views", "write warped views of a scene prepared with --depth as PNGs with their "
-         "poses (what train --novel-views trains on)", None, [ViewsConfig]),
+        (
+            "score",
+            "score pose estimates of any method against a ground truth (recalls, "
+            "medians, missing frames)",
+            _SCORE,
+            [ScoreConfig],
+        ),
+        (
+            "refine",
+            "refine any method's pose estimates against a scene's training RGB-D "
+            "(features, depth-lifted points, PnP-RANSAC)",
+            _REFINE,
+            [RefineEstimatesConfig],
+        ),
+        (
+            "views",
+            "write warped views of a scene prepared with --depth as PNGs with their "
+            "poses (what train --novel-views trains on)",
+            None,
+            [ViewsConfig],
+        ),
         ("models", "list model presets and encoders with parameter counts", None, []),
-    ]  # fmt: skip
+    ]
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -101,9 +136,12 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, help, description, options in _subcommands():
         s = sub.add_parser(
-            name, help=help, description=description, formatter_class=HelpFormatter,
+            name,
+            help=help,
+            description=description,
+            formatter_class=HelpFormatter,
             allow_abbrev=False,  # a new flag must never change what an abbreviation meant
-        )  # fmt: skip
+        )
         for cls in options:
             if isinstance(cls, tuple):
                 group, cls = cls

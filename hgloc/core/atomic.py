@@ -323,11 +323,16 @@ def file_digest(path) -> dict:
 
 def _valid_entry(name, entry) -> bool:
     return (
-        isinstance(name, str) and name not in ("", ".", "..") and "/" not in name
-        and isinstance(entry, dict) and isinstance(entry.get("sha256"), str)
-        and len(entry["sha256"]) == 64 and set(entry["sha256"]) <= _HEX
-        and type(entry.get("size")) is int and entry["size"] >= 0
-    )  # fmt: skip
+        isinstance(name, str)
+        and name not in ("", ".", "..")
+        and "/" not in name
+        and isinstance(entry, dict)
+        and isinstance(entry.get("sha256"), str)
+        and len(entry["sha256"]) == 64
+        and set(entry["sha256"]) <= _HEX
+        and type(entry.get("size")) is int
+        and entry["size"] >= 0
+    )
 
 
 def read_record(folder) -> dict[str, dict]:
@@ -354,8 +359,11 @@ def read_record(folder) -> dict[str, dict]:
         except (OSError, ValueError, RecursionError) as err:
             data, why = None, f"unreadable: {type(err).__name__}"
         files = data.get("files") if isinstance(data, dict) else None
-        if why is None and (not isinstance(files, dict) or data.get("version") != _RECORD_VERSION
-                            or not all(_valid_entry(n, e) for n, e in files.items())):  # fmt: skip
+        if why is None and (
+            not isinstance(files, dict)
+            or data.get("version") != _RECORD_VERSION
+            or not all(_valid_entry(n, e) for n, e in files.items())
+        ):
             why = f"not a version-{_RECORD_VERSION} record with valid entries"
     if why is not None:
         raise HglocError(
@@ -423,8 +431,11 @@ def check_owned(
     if not foreign:
         return
     one = len(foreign) == 1
-    head = (f"{foreign[0]}: exists and is not {what}" if one else
-            f"{len(foreign)} files exist that are not {what}: {', '.join(map(str, foreign))}")  # fmt: skip
+    head = (
+        f"{foreign[0]}: exists and is not {what}"
+        if one
+        else f"{len(foreign)} files exist that are not {what}: {', '.join(map(str, foreign))}"
+    )
     it = "it" if one else "them"
     raise HglocError(
         f"{head}; refusing to replace {it}: hgloc replaces only files that the record of "
@@ -451,8 +462,11 @@ def _update_record(folder: Path, change: Callable[[dict], object]) -> None:
         change(entries)
         live = {n: e for n, e in sorted(entries.items()) if (folder / n).is_file()}
         text = json.dumps({"version": _RECORD_VERSION, "files": live}, indent=1) + "\n"
-        atomic_write(folder / RECORD_NAME, lambda p: p.write_text(text, encoding="utf-8"),
-                     what="hgloc's record of its outputs")  # fmt: skip
+        atomic_write(
+            folder / RECORD_NAME,
+            lambda p: p.write_text(text, encoding="utf-8"),
+            what="hgloc's record of its outputs",
+        )
 
 
 def record_outputs(paths) -> None:

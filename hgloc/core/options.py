@@ -85,9 +85,18 @@ def option(
             :func:`path_kind`), run by :func:`check_fields` with ``choices``; ``None`` (a
             field's "unset") always passes.
     """
-    meta = {"help": help, "choices": choices, "parse": parse, "flag": flag,
-            "positional": positional, "nargs": nargs, "metavar": metavar, "cli": cli,
-            "switches": switches or {}, "check": check}  # fmt: skip
+    meta = {
+        "help": help,
+        "choices": choices,
+        "parse": parse,
+        "flag": flag,
+        "positional": positional,
+        "nargs": nargs,
+        "metavar": metavar,
+        "cli": cli,
+        "switches": switches or {},
+        "check": check,
+    }
     if default_factory is not None:
         return dataclasses.field(default_factory=default_factory, metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -176,8 +185,11 @@ def path_kind(kind: str) -> Check:
     tests = {"file": Path.is_file, "dir": Path.is_dir, "parent": lambda p: p.parent.is_dir()}
     if kind not in tests:
         raise ValueError(f"unknown path kind {kind!r}; valid: {', '.join(tests)}")
-    words = {"file": "an existing file", "dir": "an existing folder",
-             "parent": "a path in an existing folder"}  # fmt: skip
+    words = {
+        "file": "an existing file",
+        "dir": "an existing folder",
+        "parent": "a path in an existing folder",
+    }
     return Check(lambda v: tests[kind](Path(v)), words[kind])
 
 
@@ -324,8 +336,14 @@ def _add_switches(parser, dest: str, switches: dict[str, tuple[Any, str]]) -> No
     ArgumentDefaultsHelpFormatter from printing that False.
     """
     for switch, (value, help) in switches.items():
-        parser.add_argument(switch, dest=dest, action="store_const", const=value, default=False,
-                            help=f"{help}%(default).0s")  # fmt: skip
+        parser.add_argument(
+            switch,
+            dest=dest,
+            action="store_const",
+            const=value,
+            default=False,
+            help=f"{help}%(default).0s",
+        )
 
 
 def from_args(cls, args: argparse.Namespace, **overrides):

@@ -113,8 +113,16 @@ def progress(
         )
     from tqdm.auto import tqdm
 
-    return tqdm(iterable, desc=desc, total=total, unit=unit, leave=leave, file=file,
-                disable=resolved == "off", **tqdm_kwargs)  # fmt: skip
+    return tqdm(
+        iterable,
+        desc=desc,
+        total=total,
+        unit=unit,
+        leave=leave,
+        file=file,
+        disable=resolved == "off",
+        **tqdm_kwargs,
+    )
 
 
 class _ProgressLines:

@@ -25,9 +25,14 @@ from hgloc.data.prepare.schema import MANIFEST_NAME
 from hgloc.views import moved_label, random_perturbation, warp_view
 
 __all__ = [
-    "MAX_VIEW_ROT_DEG", "MAX_VIEW_SHIFT_M", "NovelViews", "check_depth", "check_view_motion",
-    "depth_camera", "smallest_fraction",
-]  # fmt: skip
+    "MAX_VIEW_ROT_DEG",
+    "MAX_VIEW_SHIFT_M",
+    "NovelViews",
+    "check_depth",
+    "check_view_motion",
+    "depth_camera",
+    "smallest_fraction",
+]
 
 #: Pose sets whose poses are those of the camera the manifest's ``label_from_color`` is for.
 _OWN_POSES = (None, "original")
@@ -51,8 +56,10 @@ def check_view_motion(shift_m: float, rot_deg: float) -> None:
     Raises:
         ValueError: naming the flag, its value and the bounds (a usage error, exit 2).
     """
-    for flag, value, top, unit in (("--view-shift", shift_m, MAX_VIEW_SHIFT_M, "metres"),
-                                   ("--view-rot", rot_deg, MAX_VIEW_ROT_DEG, "degrees")):  # fmt: skip
+    for flag, value, top, unit in (
+        ("--view-shift", shift_m, MAX_VIEW_SHIFT_M, "metres"),
+        ("--view-rot", rot_deg, MAX_VIEW_ROT_DEG, "degrees"),
+    ):
         if not 0 <= value <= top:  # NaN fails every comparison
             raise ValueError(f"{flag} must be a finite value from 0 to {top:g} {unit}, got {value}")
 
@@ -138,8 +145,17 @@ class NovelViews:
         min_valid: smallest valid fraction of a view that is used.
     """
 
-    def __init__(self, K, label_from_color, mean, *, fraction: float, shift_m: float,
-                 rot_deg: float, min_valid: float):  # fmt: skip
+    def __init__(
+        self,
+        K,
+        label_from_color,
+        mean,
+        *,
+        fraction: float,
+        shift_m: float,
+        rot_deg: float,
+        min_valid: float,
+    ):
         self.K, self.label_from_color = K.float(), label_from_color
         self.mean = torch.as_tensor(mean, dtype=torch.float32)
         self.fraction, self.shift_m, self.rot_deg = fraction, shift_m, rot_deg
@@ -163,8 +179,9 @@ class NovelViews:
         warped, valid = warp_view(image_u8.float() / 255, depth, K, motion, fill=fill)
         out = (warped * 255).round_().clamp_(0, 255).to(torch.uint8)
         label = self.label_from_color
-        q2, t2 = moved_label(q.double(), t.double(), motion.double(),
-                             None if label is None else label.to(device))  # fmt: skip
+        q2, t2 = moved_label(
+            q.double(), t.double(), motion.double(), None if label is None else label.to(device)
+        )
         return out, q2.to(q.dtype), t2.to(t.dtype), valid.flatten(1).float().mean(1)
 
     def __call__(self, image_u8, depth_mm, q, t, generator: torch.Generator):

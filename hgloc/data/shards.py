@@ -38,8 +38,10 @@ def _rebuild_command(root: Path, manifest: dict) -> str:
     """The command that rebuilds a missing or damaged shard of a prepared scene."""
     source = manifest.get("source")
     where = source.get("path") if isinstance(source, dict) else None
-    return (f"`hgloc prepare --root {where or 'DATASET'} --out {root}` and the options its "
-            "manifest's `options` records")  # fmt: skip
+    return (
+        f"`hgloc prepare --root {where or 'DATASET'} --out {root}` and the options its "
+        "manifest's `options` records"
+    )
 
 
 class ShardDataset(Dataset):

@@ -96,8 +96,16 @@ def _write_chunk(out: Path, ds, views: NovelViews, picks: list[int], first: int,
     for j, s in enumerate(samples):
         name = f"view-{first + j:04d}.png"
         _png(out / name, image[j])
-        rows.append({"image": name, "seq": s["seq"], "frame": s["frame"],
-                     "q": q[j].tolist(), "t": t[j].tolist(), "valid": float(valid[j])})  # fmt: skip
+        rows.append(
+            {
+                "image": name,
+                "seq": s["seq"],
+                "frame": s["frame"],
+                "q": q[j].tolist(),
+                "t": t[j].tolist(),
+                "valid": float(valid[j]),
+            }
+        )
     record_outputs([out / r["image"] for r in rows])
     return rows
 
@@ -125,8 +133,15 @@ def write_views(config: ViewsConfig) -> list[Path]:
     try:
         ensure_dir(out, "--out folder")
         remove_stale_temps(out)  # once for all the views (what a killed run left)
-        views = NovelViews(ds.camera["K"], ds.camera["label_from_color"], ds.mean, fraction=1.0,
-                           shift_m=config.view_shift, rot_deg=config.view_rot, min_valid=0.0)  # fmt: skip
+        views = NovelViews(
+            ds.camera["K"],
+            ds.camera["label_from_color"],
+            ds.mean,
+            fraction=1.0,
+            shift_m=config.view_shift,
+            rot_deg=config.view_rot,
+            min_valid=0.0,
+        )
         picks = np.linspace(0, len(ds) - 1, config.count).round().astype(int).tolist()
         gen = torch.Generator().manual_seed(config.seed)
         rows = []
@@ -138,7 +153,8 @@ def write_views(config: ViewsConfig) -> list[Path]:
     write_poses(out / "poses.txt", records)
     record_outputs([out / "poses.txt"])
     text = json.dumps({"scene": config.scene, "split": config.split, "views": rows}, indent=2)
-    atomic_write(out / "views.json", lambda tmp: tmp.write_text(text + "\n"), record=True,
-                 what=_WHAT)  # fmt: skip
+    atomic_write(
+        out / "views.json", lambda tmp: tmp.write_text(text + "\n"), record=True, what=_WHAT
+    )
     remove_recorded(stale)  # this run's own older views beyond --count
     return [*pngs, out / "poses.txt", out / "views.json"]

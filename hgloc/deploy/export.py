@@ -156,10 +156,15 @@ def export_onnx(deploy: DeployModel, metadata: dict | None = None):
     with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()), torch.no_grad():
         warnings.simplefilter("ignore")
         program = torch.onnx.export(
-            deploy, (_example(deploy),), dynamo=True, input_names=["image"],
-            output_names=["q", "t"], opset_version=OPSET, verbose=False,
+            deploy,
+            (_example(deploy),),
+            dynamo=True,
+            input_names=["image"],
+            output_names=["q", "t"],
+            opset_version=OPSET,
+            verbose=False,
             dynamic_shapes={"image": {0: batch}},
-        )  # fmt: skip
+        )
     proto = program.model_proto
     entry = proto.metadata_props.add()
     entry.key, entry.value = _ONNX_KEY, json.dumps(metadata or {})
@@ -205,9 +210,14 @@ def _exported(config: ExportConfig, deploy: DeployModel, ckpt: dict):
                 _check_close("model.pt2", program.module()(example), ref)
     if "onnx" in config.formats:
         exact = DeployModel(
-            deploy.model, deploy.input_size, int(ckpt["image_size"]), deploy.crop_size,
-            ckpt["stats"]["mean"], ckpt["stats"]["std"], resize="exact",
-        ).eval()  # fmt: skip
+            deploy.model,
+            deploy.input_size,
+            int(ckpt["image_size"]),
+            deploy.crop_size,
+            ckpt["stats"]["mean"],
+            ckpt["stats"]["std"],
+            resize="exact",
+        ).eval()
         proto = export_onnx(exact, {"scene": ckpt.get("scene"), "input": list(deploy.input_size)})
         if config.check and importlib.util.find_spec("onnxruntime") is not None:
             import onnxruntime as ort
@@ -242,14 +252,12 @@ def export(config: ExportConfig) -> list[str]:
     ensure_dir(out, "--out folder")
     lines = []
     if program is not None:
-        atomic_write(files["pt2"], lambda p: torch.export.save(program, p), record=True,
-                     what=_WHAT)  # fmt: skip
+        atomic_write(files["pt2"], lambda p: torch.export.save(program, p), record=True, what=_WHAT)
         lines.append(f"wrote {files['pt2']} (torch.export)")
     if proto is not None:
         import onnx
 
-        atomic_write(files["onnx"], lambda p: onnx.save(proto, str(p)), record=True,
-                     what=_WHAT)  # fmt: skip
+        atomic_write(files["onnx"], lambda p: onnx.save(proto, str(p)), record=True, what=_WHAT)
         lines.append(f"wrote {files['onnx']} (ONNX opset {OPSET})")
     text = json.dumps(info, indent=2) + "\n"
     atomic_write(files["json"], lambda p: p.write_text(text), record=True, what=_WHAT)
@@ -288,7 +296,7 @@ def _model_json(
                 "dtype": "float32",
                 "meaning": "camera centre in world coordinates, metres",
             },
-        },  # fmt: skip
+        },
         "conventions": (
             "Poses are camera-to-world (x_world = R(q) x_cam + t) in the scene's world frame; "
             "camera axes are OpenCV's (x right, y down, z forward); quaternions are "
@@ -306,7 +314,7 @@ def _model_json(
                 "std": list(ckpt["stats"]["std"]),
                 "scale": "0..1 (pixel / 255)",
             },
-        },  # fmt: skip
+        },
         "files": {f: f"model.{f}" for f in config.formats},
         "usage": {
             "pt2": "torch.export.load('model.pt2').module()(images_uint8_BHW3) -> (q, t)",

@@ -342,8 +342,12 @@ def _check_output(config: LocalizeConfig) -> None:
         raise HglocError(f"--output {out} is a directory")
     inputs = [("the checkpoint (--checkpoint)", config.checkpoint)]
     inputs += [("one of the input images", image) for image in config.images]
-    check_output(out, lambda p: is_our_output(p, config.format),
-                 f"a localize output (--format {config.format})", inputs=inputs)  # fmt: skip
+    check_output(
+        out,
+        lambda p: is_our_output(p, config.format),
+        f"a localize output (--format {config.format})",
+        inputs=inputs,
+    )
     ensure_dir(out.parent, "--output folder", create=False)
 
 
@@ -368,8 +372,11 @@ def _write_output(config: LocalizeConfig, poses: Iterable[dict], stderr) -> int:
     try:
         atomic_write(config.output, write)
     except _NothingProduced:
-        print(f"hgloc localize: no pose to write: {config.output} was left as it was",
-              file=stderr, flush=True)  # fmt: skip
+        print(
+            f"hgloc localize: no pose to write: {config.output} was left as it was",
+            file=stderr,
+            flush=True,
+        )
         return 0
     return count[0]
 

@@ -134,9 +134,16 @@ class DeployModel(nn.Module):
     """
 
     def __init__(
-        self, model: nn.Module, input_size, image_size: int, crop_size, mean, std, *,
+        self,
+        model: nn.Module,
+        input_size,
+        image_size: int,
+        crop_size,
+        mean,
+        std,
+        *,
         resize: str = "aten",
-    ):  # fmt: skip
+    ):
         super().__init__()
         if resize not in ("aten", "exact"):
             raise ValueError(f"resize must be 'aten' or 'exact', got {resize!r}")
@@ -240,7 +247,12 @@ def build_deploy_model(
             f"input size {size[0]}x{size[1]} (height x width, from {where}): {problem}"
         )
     deploy = DeployModel(
-        model, size, int(ckpt["image_size"]), crop, ckpt["stats"]["mean"], ckpt["stats"]["std"],
+        model,
+        size,
+        int(ckpt["image_size"]),
+        crop,
+        ckpt["stats"]["mean"],
+        ckpt["stats"]["std"],
         resize=resize,
-    )  # fmt: skip
+    )
     return deploy.eval(), ckpt, where

@@ -57,8 +57,10 @@ class RefineEstimatesConfig:
         help="pose estimates, world-to-camera visloc lines 'name qw qx qy qz tx ty tz' "
         "(hgloc eval's estimates.txt, any method's)",
     )
-    data: Path = option(help="folder written by 'hgloc prepare --depth': the scene's training "
-                        "frames with depth are the map")  # fmt: skip
+    data: Path = option(
+        help="folder written by 'hgloc prepare --depth': the scene's training "
+        "frames with depth are the map"
+    )
     images: Path = option(help="the folder the estimates' image names are relative to")
     output: Path = option(help="where to write the refined estimates (same format)")
     scene: str | None = option(None, help="the scene (default: the data's only scene)")
@@ -119,10 +121,15 @@ def refine_estimates(config: RefineEstimatesConfig) -> tuple[list[dict], dict]:
         raise DataError(f"{config.estimates}: no estimates to refine")
     paths = _image_paths(config, names)
     refiner = build_refiner(
-        config.data, _scene(config), pose_source=config.pose_source, features=config.features,
-        references=config.references, max_keypoints=config.max_keypoints,
-        min_inliers=config.min_inliers, progress=config.progress,
-    )  # fmt: skip
+        config.data,
+        _scene(config),
+        pose_source=config.pose_source,
+        features=config.features,
+        references=config.references,
+        max_keypoints=config.max_keypoints,
+        min_inliers=config.min_inliers,
+        progress=config.progress,
+    )
     estimator = PoseEstimator(None, refiner=refiner)
     side = min(refiner.references.image_size)
     records, results = [], []

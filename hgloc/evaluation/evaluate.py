@@ -193,10 +193,19 @@ def evaluate(config: EvalConfig) -> dict:
         check_truth(ds, config.truth)
     refiner = _refiner(config, scene, ds) if config.refine else None
     pred = predict(
-        model.to(dev), ds, tuple(ckpt["crop_size"]), ckpt["stats"]["mean"], ckpt["stats"]["std"],
-        dev, batch_size=config.batch_size, workers=config.workers, progress=config.progress,
-        samples=config.samples, seed=config.seed, refiner=refiner,
-    )  # fmt: skip
+        model.to(dev),
+        ds,
+        tuple(ckpt["crop_size"]),
+        ckpt["stats"]["mean"],
+        ckpt["stats"]["std"],
+        dev,
+        batch_size=config.batch_size,
+        workers=config.workers,
+        progress=config.progress,
+        samples=config.samples,
+        seed=config.seed,
+        refiner=refiner,
+    )
     t_err, r_err = pose_errors(pred["q_pred"], pred["t_pred"], pred["q_true"], pred["t_true"])
     summary = _summary(ckpt, checkpoint, scene, ds.manifest, t_err, r_err, config.samples)
     summary["pose_source"] = ds.pose_source  # the set scored against: the one trained on
@@ -215,10 +224,15 @@ def evaluate(config: EvalConfig) -> dict:
 def _refiner(config: EvalConfig, scene: str, ds: ShardDataset):
     """The refiner of ``--refine``: the scene's training split in the test split's pose set."""
     return build_refiner(
-        config.data, scene, pose_source=ds.pose_source, features=config.features,
-        references=config.references, max_keypoints=config.max_keypoints,
-        min_inliers=config.min_inliers, progress=config.progress,
-    )  # fmt: skip
+        config.data,
+        scene,
+        pose_source=ds.pose_source,
+        features=config.features,
+        references=config.references,
+        max_keypoints=config.max_keypoints,
+        min_inliers=config.min_inliers,
+        progress=config.progress,
+    )
 
 
 def _refinement(pred: dict, refiner) -> dict:
@@ -232,7 +246,7 @@ def _refinement(pred: dict, refiner) -> dict:
             "features": refs.extractor.kind,
             "max_keypoints": refs.extractor.max_keypoints,
             "reference_frames": len(refs),
-        },  # fmt: skip
+        },
         "network": summarize(t_net, r_net),
     }
 
@@ -304,8 +318,9 @@ def _write_outputs(out: Path, summary: dict, pred: dict, t_err, r_err) -> list[P
     names = ["summary.json", "errors.csv", "predictions.txt", "estimates.txt"]
     if "q_network" in pred:
         network = {**pred, "q_pred": pred["q_network"], "t_pred": pred["t_network"]}
-        write_predictions(out / "estimates_network.txt", network, "world_to_cam", warn=False,
-                          dataset=dataset)  # fmt: skip
+        write_predictions(
+            out / "estimates_network.txt", network, "world_to_cam", warn=False, dataset=dataset
+        )
         names.append("estimates_network.txt")
     written = [out / name for name in names]
     title = f"{summary['model']} ({summary['scene']})"
@@ -351,8 +366,14 @@ def evaluate_many(
             check_outputs(out, config.samples)
     summaries = []
     for ckpt, scene, out in jobs:
-        one = dataclasses.replace(config, checkpoint=(ckpt,), scene=None if scene is None
-                                  else (scene,), out=out, table=None, baseline=False)  # fmt: skip
+        one = dataclasses.replace(
+            config,
+            checkpoint=(ckpt,),
+            scene=None if scene is None else (scene,),
+            out=out,
+            table=None,
+            baseline=False,
+        )
         s = evaluate(one)
         summaries.append(s)
         if on_result is not None:

@@ -57,9 +57,13 @@ SPREAD_COLUMNS = ("translation_spread_m", "rotation_spread_deg")
 #: errors.csv's further columns with ``--refine``: the network's errors and pose, and what
 #: refinement did (``accepted`` or why the network's pose was kept; its PnP inliers).
 REFINE_COLUMNS = (
-    "network_translation_error_m", "network_rotation_error_deg", "refinement", "inliers",
-    *(f"q_network_{c}" for c in "wxyz"), *(f"t_network_{c}" for c in "xyz"),
-)  # fmt: skip
+    "network_translation_error_m",
+    "network_rotation_error_deg",
+    "refinement",
+    "inliers",
+    *(f"q_network_{c}" for c in "wxyz"),
+    *(f"t_network_{c}" for c in "xyz"),
+)
 
 
 # -- recognisers: what may be replaced -------------------------------------------------------
@@ -110,8 +114,16 @@ WHAT = "a file hgloc eval wrote"
 
 def output_files(samples: int = 0, refine: bool = False) -> tuple[str, ...]:
     """Return the names of the files :func:`hgloc.evaluation.evaluate.evaluate` writes."""
-    files = ("summary.json", "errors.csv", "predictions.txt", "estimates.txt", "cdf.png",
-             "hist.png", "trajectory.png", "errors_over_time.png")  # fmt: skip
+    files = (
+        "summary.json",
+        "errors.csv",
+        "predictions.txt",
+        "estimates.txt",
+        "cdf.png",
+        "hist.png",
+        "trajectory.png",
+        "errors_over_time.png",
+    )
     files = (*files, "uncertainty.png") if samples else files
     return (*files, "estimates_network.txt") if refine else files
 
@@ -188,12 +200,16 @@ def _network_columns(pred: dict) -> list[list[str]]:
     t_net, r_net = pose_errors(pred["q_network"], pred["t_network"], pred["q_true"], pred["t_true"])
     rows = []
     for i, res in enumerate(pred["refined"]):
-        rows.append([
-            f"{float(t_net[i]):.6f}", f"{float(r_net[i]):.6f}",
-            "no pose" if res is None else res.reason, "0" if res is None else str(res.inliers),
-            *(f"{float(v):.7f}" for v in pred["q_network"][i]),
-            *(f"{float(v):.7f}" for v in pred["t_network"][i]),
-        ])  # fmt: skip
+        rows.append(
+            [
+                f"{float(t_net[i]):.6f}",
+                f"{float(r_net[i]):.6f}",
+                "no pose" if res is None else res.reason,
+                "0" if res is None else str(res.inliers),
+                *(f"{float(v):.7f}" for v in pred["q_network"][i]),
+                *(f"{float(v):.7f}" for v in pred["t_network"][i]),
+            ]
+        )
     return rows
 
 

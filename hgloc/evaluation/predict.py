@@ -61,8 +61,12 @@ def predict(
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers)
     for batch in progress_bar(loader, progress, "evaluate"):
         rows = _rows(estimator(batch["image"]))
-        rows.update(q_true=batch["q"], t_true=batch["t"], seq=torch.as_tensor(batch["seq"]),
-                    frame=torch.as_tensor(batch["frame"]))  # fmt: skip
+        rows.update(
+            q_true=batch["q"],
+            t_true=batch["t"],
+            seq=torch.as_tensor(batch["seq"]),
+            frame=torch.as_tensor(batch["frame"]),
+        )
         for k, v in rows.items():
             out.setdefault(k, []).append(v)
     if was_training:

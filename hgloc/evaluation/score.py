@@ -141,10 +141,13 @@ class ScoreConfig:
         "('-' and '_' alike)"
     )
     estimates: tuple[str, ...] = option(
-        (), positional=True, nargs="+", metavar="ESTIMATES",
+        (),
+        positional=True,
+        nargs="+",
+        metavar="ESTIMATES",
         help="pose files of the methods to score (<scene>_<method>.txt, or any pose file "
         "'hgloc localize' or 'hgloc eval' writes)",
-    )  # fmt: skip
+    )
     convention: str | None = option(
         None,
         choices=CONVENTIONS,
@@ -208,8 +211,9 @@ def _truths(config: ScoreConfig) -> tuple[dict[str, dict], bool]:
             )
         truths = {}
         for f in files:
-            truths[truth_scene(f)], _ = read_input(f, config.truth_convention,
-                                                    units_cm=config.units_cm)  # fmt: skip
+            truths[truth_scene(f)], _ = read_input(
+                f, config.truth_convention, units_cm=config.units_cm
+            )
             if not truths[truth_scene(f)]:
                 raise DataError(f"{f}: the ground truth holds no pose (nothing to score against)")
         return truths, is_dir
@@ -261,8 +265,9 @@ def score(config: ScoreConfig) -> list[dict]:
     truths, by_name = _truths(config)
     rows = []
     for est, scene, poses in _estimates(config, truths, by_name):
-        numbers = score_frames(poses, truths[scene], threshold=config.threshold,
-                               units_cm=config.units_cm)  # fmt: skip
+        numbers = score_frames(
+            poses, truths[scene], threshold=config.threshold, units_cm=config.units_cm
+        )
         rows.append({"method": method_of(est, scene), "scene": scene, "file": str(est), **numbers})
     _disambiguate(rows)
     return rows
@@ -313,9 +318,16 @@ def score_table(rows: Sequence[dict]) -> str:
     head += [f"pose error < {thr:g}"]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for r in [*rows, *_average(rows)]:
-        cells = [r["method"], r["scene"], str(r["frames"]), str(r["scored"]), str(r["missing"]),
-                 str(r["extra"]), f"{r['median_translation_cm']:.1f}",
-                 f"{r['median_rotation_deg']:.2f}"]  # fmt: skip
+        cells = [
+            r["method"],
+            r["scene"],
+            str(r["frames"]),
+            str(r["scored"]),
+            str(r["missing"]),
+            str(r["extra"]),
+            f"{r['median_translation_cm']:.1f}",
+            f"{r['median_rotation_deg']:.2f}",
+        ]
         cells += [f"{100 * r['recall'][k]:.1f}%" for k in keys]
         cells += [f"{100 * r['pose_error_recall']:.1f}%"]
         lines.append("| " + " | ".join(cells) + " |")
@@ -358,19 +370,25 @@ def run_score(config: ScoreConfig) -> list[dict]:
     for r in rows:
         if r["missing"]:
             shown = ", ".join(r["missing_names"][:5]) + (" ..." if r["missing"] > 5 else "")
-            print(f"{r['method']} ({r['scene']}): {r['missing']} frame(s) without an estimate "
-                  f"(counted as failures): {shown}")  # fmt: skip
+            print(
+                f"{r['method']} ({r['scene']}): {r['missing']} frame(s) without an estimate "
+                f"(counted as failures): {shown}"
+            )
         if r["extra"]:
-            print(f"{r['method']} ({r['scene']}): {r['extra']} estimate(s) of frames the truth "
-                  "does not hold (not scored)")  # fmt: skip
+            print(
+                f"{r['method']} ({r['scene']}): {r['extra']} estimate(s) of frames the truth "
+                "does not hold (not scored)"
+            )
     if config.plot:
         curves = {f"{r['method']} ({r['scene']})": r["pose_errors"] for r in rows}
         recall_curves_plot(Path(config.plot), curves, xlabel="pose error: max(cm, deg)")
         record_outputs([Path(config.plot)])
     if config.json:
-        report = {"written_by": "hgloc score",
-                  "rows": [{k: v for k, v in r.items() if k != "pose_errors"} for r in rows],
-                  "average": _average(rows)}  # fmt: skip
+        report = {
+            "written_by": "hgloc score",
+            "rows": [{k: v for k, v in r.items() if k != "pose_errors"} for r in rows],
+            "average": _average(rows),
+        }
         text = json.dumps(report, indent=2) + "\n"
         atomic_write(Path(config.json), lambda p: p.write_text(text), record=True, what=_WHAT)
     return rows

@@ -96,10 +96,12 @@ def input_convention(rows: PoseRows, convention: str | None = None) -> str:
         return convention
     if rows.path.name != "predictions.txt" and all(map(_BENCHMARK_NAME.fullmatch, rows.names)):
         return "world_to_cam"
-    why = ("a predictions.txt without hgloc's header (an older 'hgloc eval' wrote it "
-           "camera-to-world)" if rows.path.name == "predictions.txt" else
-           f"a pose list without hgloc's header ({HEADERS['cam_to_world'].split(' (')[0]}) "
-           "whose names are not the benchmark's (seq-XX/frame-XXXXXX.color.png)")  # fmt: skip
+    why = (
+        "a predictions.txt without hgloc's header (an older 'hgloc eval' wrote it camera-to-world)"
+        if rows.path.name == "predictions.txt"
+        else f"a pose list without hgloc's header ({HEADERS['cam_to_world'].split(' (')[0]}) "
+        "whose names are not the benchmark's (seq-XX/frame-XXXXXX.color.png)"
+    )
     raise DataError(
         f"{rows.path}: {why}, so whether it holds camera-to-world or world-to-camera poses is "
         "not known: pass --convention cam_to_world or --convention world_to_cam"

@@ -111,9 +111,15 @@ def _finite(v: float) -> float | None:
 
 
 def uncertainty_summary(
-    t_err, r_err, t_spread, r_spread, *, samples: int, seed: int,
+    t_err,
+    r_err,
+    t_spread,
+    r_spread,
+    *,
+    samples: int,
+    seed: int,
     fractions: Sequence[float] = FRACTIONS,
-) -> dict:  # fmt: skip
+) -> dict:
     """Return the ``uncertainty`` block of ``summary.json``: correlations and sparsification.
 
     Keys: ``method``, ``samples``, ``seed``, ``median_translation_spread_m``,

@@ -65,10 +65,18 @@ def train_grid(config, data: Path, scenes: Sequence[str], variants: Sequence[Var
         RunsPending: ``--launcher slurm``: the grid was submitted (or is not finished yet).
     """
     held = {v.label: dataclasses.replace(v, train={**v.train, "val": "auto"}) for v in variants}
-    runs = {(scene, v.label): recipe_run(config, data, scene, held[v.label],
-                                         config.out / "runs" / "val" / v.label / scene,
-                                         evaluate=False)
-            for scene in scenes for v in variants}  # fmt: skip
+    runs = {
+        (scene, v.label): recipe_run(
+            config,
+            data,
+            scene,
+            held[v.label],
+            config.out / "runs" / "val" / v.label / scene,
+            evaluate=False,
+        )
+        for scene in scenes
+        for v in variants
+    }
     launch(config, [r for r in runs.values() if not r.done()], config.out, config.recipe)
     chosen = {}
     for scene in scenes:
@@ -76,8 +84,13 @@ def train_grid(config, data: Path, scenes: Sequence[str], variants: Sequence[Var
         for v in variants:
             run = runs[scene, v.label].folder
             saved = json.loads((run / "config.json").read_text())
-            grid.append({"beta": v.train["beta"], "val": end_of_schedule_validation(run),
-                         "validation": saved["validation"]})  # fmt: skip
+            grid.append(
+                {
+                    "beta": v.train["beta"],
+                    "val": end_of_schedule_validation(run),
+                    "validation": saved["validation"],
+                }
+            )
         best = choose(grid)
         variant = next(v for v in variants if v.train["beta"] == best["beta"])
         chosen[scene] = (grid, best, variant)

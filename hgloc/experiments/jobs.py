@@ -101,8 +101,11 @@ def run_jobs(
             if stop.requested and not forwarded:
                 forwarded = True
                 pool.kill()  # each child: finish the step, write last.pt, exit 75
-            while (pool.pending and len(pool.running) < max_jobs
-                   and not (stop.requested or pool.failed)):  # fmt: skip
+            while (
+                pool.pending
+                and len(pool.running) < max_jobs
+                and not (stop.requested or pool.failed)
+            ):
                 pool.start(pool.pending.pop(0))
             finished = [p for p in pool.running if p.poll() is not None]
             for proc in finished:
@@ -140,9 +143,13 @@ class _Pool:
         job.log.parent.mkdir(parents=True, exist_ok=True)
         log = open(job.log, "ab")
         proc = subprocess.Popen(
-            job.argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-            env=env, start_new_session=True,
-        )  # fmt: skip
+            job.argv,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env,
+            start_new_session=True,
+        )
         self.running[proc] = (job, gpu, time.perf_counter(), log)
         where = f"GPU {gpu}" if gpu is not None else "no GPU assigned"
         self.say(f"[{job.name}] started ({where}, pid {proc.pid}); output: {job.log}")

@@ -55,9 +55,10 @@ class LaunchOptions:
     )
     slurm_partition: str | None = option(None, help="Slurm partition (default: the cluster's)")
     slurm_time: int = option(
-        1440, help="time limit of each array task in minutes; a task that reaches it writes "
-        "last.pt and is requeued, resuming exactly"
-    )  # fmt: skip
+        1440,
+        help="time limit of each array task in minutes; a task that reaches it writes "
+        "last.pt and is requeued, resuming exactly",
+    )
     slurm_gpus_per_run: int = option(
         1, help="GPUs per run: one task per GPU on one node, the ranks of hgloc's DDP"
     )
@@ -68,9 +69,12 @@ class LaunchOptions:
     slurm_constraint: str | None = option(None, help="Slurm node constraint (e.g. a100)")
     slurm_array_parallelism: int = option(256, help="array tasks running at once, at most")
     slurm_extra: tuple = option(
-        (), parse=_key_value, nargs="+", metavar="KEY=VALUE",
+        (),
+        parse=_key_value,
+        nargs="+",
+        metavar="KEY=VALUE",
         help="further sbatch options, e.g. mail-type=END exclude=node7",
-    )  # fmt: skip
+    )
     dry_run: bool = option(
         False, help="with --launcher slurm: print the sbatch script and the runs; submit nothing"
     )
@@ -79,10 +83,12 @@ class LaunchOptions:
     )
 
     def __post_init__(self):
-        checks = {"--slurm-gpus-per-run": (self.slurm_gpus_per_run, "one task per GPU"),
-                  "--slurm-time": (self.slurm_time, "minutes"),
-                  "--slurm-cpus-per-gpu": (self.slurm_cpus_per_gpu, "cores"),
-                  "--slurm-array-parallelism": (self.slurm_array_parallelism, "tasks")}  # fmt: skip
+        checks = {
+            "--slurm-gpus-per-run": (self.slurm_gpus_per_run, "one task per GPU"),
+            "--slurm-time": (self.slurm_time, "minutes"),
+            "--slurm-cpus-per-gpu": (self.slurm_cpus_per_gpu, "cores"),
+            "--slurm-array-parallelism": (self.slurm_array_parallelism, "tasks"),
+        }
         for flag, (value, unit) in checks.items():
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{flag} must be at least 1 ({unit}), got {value!r}")

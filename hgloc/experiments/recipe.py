@@ -139,9 +139,10 @@ class RecipeConfig(LaunchOptions):
         "OUT/runs/<variant>/<scene>/seed-K); tables then show mean ± std over the N seeds",
     )
     collect: bool = option(
-        False, help="submit nothing: build the table from the finished runs of --out and list "
-        "the others (queued, running, failed with their logs); see docs/cluster.md"
-    )  # fmt: skip
+        False,
+        help="submit nothing: build the table from the finished runs of --out and list "
+        "the others (queued, running, failed with their logs); see docs/cluster.md",
+    )
     recipe: str = option("recipe", cli=False, help="the recipe's name (run_recipe sets it)")
 
     def __post_init__(self):
@@ -227,14 +228,33 @@ def _smoke_data(config: RecipeConfig) -> Path:
     # the test split's file: the dataset's own (TestSplit.txt...), else synth's test list
     marker = fmt.markers[-1] if fmt.markers else TEST_LIST
     if not (raw / "smokeroom" / marker).exists():
-        synth_scene(raw, scene="smokeroom", train_seqs=(1,), test_seqs=(2,), frames=10,
-                    seed=config.seed, image_size=(48, 64), progress="off", layout=layout,
-                    overwrite=True)  # fmt: skip
+        synth_scene(
+            raw,
+            scene="smokeroom",
+            train_seqs=(1,),
+            test_seqs=(2,),
+            frames=10,
+            seed=config.seed,
+            image_size=(48, 64),
+            progress="off",
+            layout=layout,
+            overwrite=True,
+        )
     listed = not fmt.test_split  # the split comes from --test-list
     split = {"test_list": raw / "smokeroom" / "test_images.txt"} if listed else {}
     root = raw / "smokeroom" if split else raw
-    prepare(PrepareConfig(root=root, out=data, scenes=["smokeroom"], format=layout, workers=0,
-                          image_size=config.image_size, progress="off", **split))  # fmt: skip
+    prepare(
+        PrepareConfig(
+            root=root,
+            out=data,
+            scenes=["smokeroom"],
+            format=layout,
+            workers=0,
+            image_size=config.image_size,
+            progress="off",
+            **split,
+        )
+    )
     return data
 
 
@@ -274,8 +294,14 @@ def run_variants(config: RecipeConfig, variants: Sequence[Variant]) -> list[dict
     return run_runs(config, data, seed_runs(config, variants, scenes))
 
 
-def recipe_run(config: RecipeConfig, data: Path, scene: str, variant: Variant, folder: Path,
-               evaluate: bool = True) -> Run:  # fmt: skip
+def recipe_run(
+    config: RecipeConfig,
+    data: Path,
+    scene: str,
+    variant: Variant,
+    folder: Path,
+    evaluate: bool = True,
+) -> Run:
     """Return the :class:`~hgloc.experiments.launch.Run` of ``variant`` on ``scene`` in ``folder``."""
     runs = config.out / "runs"
     name = folder.relative_to(runs).as_posix() if folder.is_relative_to(runs) else None
@@ -297,8 +323,10 @@ def run_runs(config: RecipeConfig, data: Path, items) -> list[dict]:
         RunsPending: with ``--launcher slurm``: runs submitted or not finished yet (the
             finished ones' summaries travel with it, for ``--collect``'s table).
     """
-    runs = [(recipe_run(config, data, scene, variant, folder), variant, seed)
-            for variant, scene, folder, seed in items]  # fmt: skip
+    runs = [
+        (recipe_run(config, data, scene, variant, folder), variant, seed)
+        for variant, scene, folder, seed in items
+    ]
     return finish_runs(config, runs)
 
 
@@ -312,12 +340,16 @@ def finish_runs(config: RecipeConfig, runs: Sequence[tuple[Run, Variant, int]]) 
             check_beta(run.train, done[run.folder], run.folder)
     pending = None
     try:
-        done.update(launch(config, [r for r, _, _ in runs if not r.done()], config.out,
-                           config.recipe))  # fmt: skip
+        done.update(
+            launch(config, [r for r, _, _ in runs if not r.done()], config.out, config.recipe)
+        )
     except RunsPending as err:
         pending = err
-    summaries = [{**done[r.folder], **beta_of(done[r.folder], r.folder), "variant": v.label,
-                  "seed": seed} for r, v, seed in runs if r.folder in done]  # fmt: skip
+    summaries = [
+        {**done[r.folder], **beta_of(done[r.folder], r.folder), "variant": v.label, "seed": seed}
+        for r, v, seed in runs
+        if r.folder in done
+    ]
     if pending is not None:
         raise RunsPending(str(pending), summaries, pending.failed) from None
     return summaries
@@ -332,10 +364,14 @@ def write_report(
     """
     out.mkdir(parents=True, exist_ok=True)
     lines = [f"# {title}", "", variants_table(summaries).rstrip("\n")]
-    lines += ["", protocol_note(summaries), "The paper column is filled only for the paper's "
-              "own variant (ImageNet encoder, fixed-beta loss, hidden 2048, dropout 0.5, concat "
-              "or sum fusion with the conv head, 224 crops, the original poses); otherwise it "
-              "says which setting differs."]  # fmt: skip
+    lines += [
+        "",
+        protocol_note(summaries),
+        "The paper column is filled only for the paper's "
+        "own variant (ImageNet encoder, fixed-beta loss, hidden 2048, dropout 0.5, concat "
+        "or sum fusion with the conv head, 224 crops, the original poses); otherwise it "
+        "says which setting differs.",
+    ]
     md = out / f"{name}.md"
     md.write_text(markdown if markdown is not None else "\n".join(lines) + "\n")
     png = out / f"{name}.png"
@@ -346,15 +382,24 @@ def write_report(
 def _bar_plot(path: Path, title: str, summaries: Sequence[dict]) -> None:
     """The bars: one per variant and scene, the mean over its seeds."""
     keys = ("median_translation_m", "median_rotation_deg")
-    means = [{**g[0], **{k: spread([s[k] for s in g])[0] for k in keys}}
-             for g in seed_groups(summaries)]  # fmt: skip
+    means = [
+        {**g[0], **{k: spread([s[k] for s in g])[0] for k in keys}} for g in seed_groups(summaries)
+    ]
     bar_plot(path, title, means)
 
 
 def run_recipe(
-    doc: str, name: str, title: str, variants, *, argv=None, markdown=None,
-    precision: str = "auto", run=None, config_class: type[RecipeConfig] = RecipeConfig,
-) -> Path:  # fmt: skip
+    doc: str,
+    name: str,
+    title: str,
+    variants,
+    *,
+    argv=None,
+    markdown=None,
+    precision: str = "auto",
+    run=None,
+    config_class: type[RecipeConfig] = RecipeConfig,
+) -> Path:
     """Parse a recipe's arguments, run its variants and write its report; return the table path.
 
     Args:

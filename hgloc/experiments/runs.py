@@ -88,6 +88,13 @@ def train_one(run: Run) -> Path:
 
 def evaluate_one(run: Run) -> dict:
     """Evaluate ``run``'s ``final.pt`` on its scene's test split into ``RUN/eval``; return the summary."""
-    return evaluate(EvalConfig(checkpoint=run.folder / "final.pt", data=Path(run.train.data),
-                               scene=run.train.scene, out=run.folder / "eval",
-                               device=run.eval_device, progress="off"))  # fmt: skip
+    return evaluate(
+        EvalConfig(
+            checkpoint=run.folder / "final.pt",
+            data=Path(run.train.data),
+            scene=run.train.scene,
+            out=run.folder / "eval",
+            device=run.eval_device,
+            progress="off",
+        )
+    )

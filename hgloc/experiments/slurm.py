@@ -40,8 +40,19 @@ __all__ = [
 #: The record of the submitted array tasks, under ``OUT/slurm/``.
 JOBS_FILE = "jobs.json"
 #: Slurm states of a task that is still going to run: not resubmitted.
-ACTIVE = ("PENDING", "RUNNING", "REQUEUED", "CONFIGURING", "COMPLETING", "RESIZING",
-          "SUSPENDED", "REQUEUE_HOLD", "REQUEUE_FED", "SIGNALING", "STAGE_OUT")  # fmt: skip
+ACTIVE = (
+    "PENDING",
+    "RUNNING",
+    "REQUEUED",
+    "CONFIGURING",
+    "COMPLETING",
+    "RESIZING",
+    "SUSPENDED",
+    "REQUEUE_HOLD",
+    "REQUEUE_FED",
+    "SIGNALING",
+    "STAGE_OUT",
+)
 #: Requeues after a time-out before a task is given up (preemptions do not count).
 MAX_TIMEOUTS = 20
 #: Seconds between two ``sacct`` calls with ``--wait`` (``HGLOC_SLURM_POLL_S`` sets it).
@@ -63,13 +74,21 @@ def sbatch_parameters(options, tasks: int, job_name: str) -> dict:
     """Return the sbatch settings of the array, as submitit's ``SlurmExecutor`` names them."""
     gpus = options.slurm_gpus_per_run
     extra = dict(pair.split("=", 1) for pair in options.slurm_extra)
-    params = {"job_name": job_name, "partition": options.slurm_partition,
-              "time": options.slurm_time, "nodes": 1, "ntasks_per_node": gpus,
-              "gpus_per_node": gpus, "cpus_per_task": options.slurm_cpus_per_gpu,
-              "account": options.slurm_account, "qos": options.slurm_qos,
-              "constraint": options.slurm_constraint, "signal_delay_s": 120,
-              "array_parallelism": min(tasks, options.slurm_array_parallelism),
-              "additional_parameters": extra}  # fmt: skip
+    params = {
+        "job_name": job_name,
+        "partition": options.slurm_partition,
+        "time": options.slurm_time,
+        "nodes": 1,
+        "ntasks_per_node": gpus,
+        "gpus_per_node": gpus,
+        "cpus_per_task": options.slurm_cpus_per_gpu,
+        "account": options.slurm_account,
+        "qos": options.slurm_qos,
+        "constraint": options.slurm_constraint,
+        "signal_delay_s": 120,
+        "array_parallelism": min(tasks, options.slurm_array_parallelism),
+        "additional_parameters": extra,
+    }
     if options.slurm_mem is not None:
         params["mem_gb"] = options.slurm_mem
     return {k: v for k, v in params.items() if v is not None}
@@ -178,8 +197,9 @@ def _squeue(job_ids: Sequence[str]) -> dict[str, str]:
         return {}
     from submitit.slurm.slurm import read_job_id
 
-    proc = subprocess.run(["squeue", "-h", "-o", "%i|%T", "-j", ",".join(arrays)],
-                          capture_output=True, text=True)  # fmt: skip
+    proc = subprocess.run(
+        ["squeue", "-h", "-o", "%i|%T", "-j", ",".join(arrays)], capture_output=True, text=True
+    )
     got = {}
     for line in proc.stdout.splitlines() if proc.returncode == 0 else []:
         jid, _, state = line.strip().partition("|")
@@ -207,8 +227,10 @@ def _submit(options, todo, folder: Path, record: dict, params: dict) -> list[str
     submitit = _submitit()
     missing = [c for c in ("sbatch", "srun") if shutil.which(c) is None]
     if missing:
-        raise HglocError(f"--launcher slurm: {', '.join(missing)} not found on PATH: submit "
-                         "from a Slurm login node (--dry-run prints the script anywhere)")  # fmt: skip
+        raise HglocError(
+            f"--launcher slurm: {', '.join(missing)} not found on PATH: submit "
+            "from a Slurm login node (--dry-run prints the script anywhere)"
+        )
     folder.mkdir(parents=True, exist_ok=True)
     before = set(folder.iterdir())
     executor = submitit.SlurmExecutor(folder=folder, max_num_timeout=MAX_TIMEOUTS)
@@ -219,13 +241,20 @@ def _submit(options, todo, folder: Path, record: dict, params: dict) -> list[str
         for path in set(folder.iterdir()) - before:  # the pickles of what was not submitted
             path.unlink(missing_ok=True) if path.is_file() else shutil.rmtree(path, True)
         why = " ".join(str(err).split())[-600:]
-        raise HglocError(f"sbatch refused the job array of {len(todo)} task(s) (partition "
-                         f"{options.slurm_partition or 'default'}): {why}; nothing was "
-                         "submitted") from None  # fmt: skip
+        raise HglocError(
+            f"sbatch refused the job array of {len(todo)} task(s) (partition "
+            f"{options.slurm_partition or 'default'}): {why}; nothing was "
+            "submitted"
+        ) from None
     ids = [job.job_id for job in jobs]
-    record["arrays"].append({"array": ids[0].split("_")[0], "tasks": len(ids),
-                             "submitted": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                             "argv": sys.argv})  # fmt: skip
+    record["arrays"].append(
+        {
+            "array": ids[0].split("_")[0],
+            "tasks": len(ids),
+            "submitted": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "argv": sys.argv,
+        }
+    )
     for run, jid in zip(todo, ids):
         record["runs"][str(run.folder)] = {"name": run.name, "job_id": jid}
     _write_jobs(folder, record)
@@ -243,8 +272,10 @@ def _wait(runs, record: dict, folder: Path) -> dict[Path, dict]:
     print(f"waiting for {len(ids)} task(s) (sacct every {poll:g} s)", flush=True)
     while True:
         states = _all_states(ids)
-        ended = [(folder / f"{j}_0_result.pkl").exists() or states.get(j, "PENDING") not in ACTIVE
-                 for j in ids]  # fmt: skip
+        ended = [
+            (folder / f"{j}_0_result.pkl").exists() or states.get(j, "PENDING") not in ACTIVE
+            for j in ids
+        ]
         if all(ended):
             break
         time.sleep(poll)
@@ -287,22 +318,27 @@ def launch_slurm(options, runs, out: Path, recipe: str) -> dict[Path, dict]:
     if options.wait:
         return _wait(runs, record, folder)
     return_hint = (
-        f"its folder: {runs[0].folder} (sacct -j {ids[0].split('_')[0]})" if recipe == "train" and ids
+        f"its folder: {runs[0].folder} (sacct -j {ids[0].split('_')[0]})"
+        if recipe == "train" and ids
         else "collect the table when they are done:\n  "
         + shlex.join([sys.executable, *sys.argv, "--collect"])
-    )  # fmt: skip
+    )
     lines, _ = _listing(runs, record["runs"], {**states, **dict.fromkeys(ids, "PENDING")}, folder)
     array = f"job array {ids[0].split('_')[0]} ({len(ids)} task(s))" if ids else "nothing"
     raise RunsPending(
         f"submitted {array}; record: {folder / JOBS_FILE}; logs: {folder}/<job>_0_log.out|err\n"
-        + "\n".join(lines) + f"\n{return_hint}"
-    )  # fmt: skip
+        + "\n".join(lines)
+        + f"\n{return_hint}"
+    )
 
 
 def _dry_run(params: dict, folder: Path, todo, runs, busy) -> str:
     head = f"--dry-run: nothing submitted. The sbatch script of the array ({len(todo)} task(s)):"
     script = sbatch_script(params, folder, len(todo)) if todo else "(nothing to submit)"
     rows = [f"  {k:>4}  {r.name}  {r.folder}" for k, r in enumerate(todo)]
-    rows += [f"     -  {r.name}  (queued or running: not submitted again)"
-             for r in runs if str(r.folder) in busy]  # fmt: skip
+    rows += [
+        f"     -  {r.name}  (queued or running: not submitted again)"
+        for r in runs
+        if str(r.folder) in busy
+    ]
     return "\n".join([head, "", script.rstrip("\n"), "", "array task  run  folder", *rows])

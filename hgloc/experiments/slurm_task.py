@@ -56,8 +56,14 @@ class RunTask:
         env = submitit.JobEnvironment()
         run, main = self.run, env.global_rank == 0
         if main:
-            info = {"job_id": env.job_id, "host": socket.gethostname(), "pid": os.getpid(),
-                    "attempt": self.attempt, "tasks": env.num_tasks, "started": time.time()}  # fmt: skip
+            info = {
+                "job_id": env.job_id,
+                "host": socket.gethostname(),
+                "pid": os.getpid(),
+                "attempt": self.attempt,
+                "tasks": env.num_tasks,
+                "started": time.time(),
+            }
             run.folder.mkdir(parents=True, exist_ok=True)
             text = json.dumps(info) + "\n"
             atomic_write(run.folder / TASK_FILE, lambda p: p.write_text(text))
@@ -89,8 +95,10 @@ class RunTask:
             while not limit and time.monotonic() < deadline:
                 time.sleep(0.2)  # a preemption: Slurm requeues the job, or sends USR2
             if not limit or not callable(requeue):
-                raise Preempted(f"{self.run.name}: stopped by a signal after writing last.pt; "
-                                "rerun the recipe to resubmit it (it resumes)") from None  # fmt: skip
+                raise Preempted(
+                    f"{self.run.name}: stopped by a signal after writing last.pt; "
+                    "rerun the recipe to resubmit it (it resumes)"
+                ) from None
             requeue(limit[0], None)  # checkpoint(), requeue, exit
         finally:
             signal.signal(signal.SIGUSR2, requeue)
@@ -103,6 +111,7 @@ class RunTask:
 
         again = RunTask(self.run.resumed(), self.requeue_wait_s)
         again.attempt = self.attempt + 1
-        print(f"[{self.run.name}] requeued: attempt {again.attempt} resumes from last.pt",
-              flush=True)  # fmt: skip
+        print(
+            f"[{self.run.name}] requeued: attempt {again.attempt} resumes from last.pt", flush=True
+        )
         return submitit.helpers.DelayedSubmission(again, *args, **kwargs)

@@ -50,12 +50,23 @@ def train_config(config, data: Path, scene: str, variant: Variant, run: Path) ->
         options = {**SMOKE_MODEL, **options}
         overrides = {**SMOKE_TRAIN, **overrides}
     base = dict(
-        data=str(data), scene=scene, out=str(run), model=variant.model, model_options=options,
-        epochs=config.resolved_epochs(), encoder_weights=config.resolved_encoder_weights(),
-        crop_size=config.resolved_crop_size(), batch_size=config.resolved_batch_size(),
-        device=config.device, workers=config.workers, seed=config.seed, beta=config.beta,
-        precision=config.precision, progress=config.progress, compile=config.compile,
-    )  # fmt: skip
+        data=str(data),
+        scene=scene,
+        out=str(run),
+        model=variant.model,
+        model_options=options,
+        epochs=config.resolved_epochs(),
+        encoder_weights=config.resolved_encoder_weights(),
+        crop_size=config.resolved_crop_size(),
+        batch_size=config.resolved_batch_size(),
+        device=config.device,
+        workers=config.workers,
+        seed=config.seed,
+        beta=config.beta,
+        precision=config.precision,
+        progress=config.progress,
+        compile=config.compile,
+    )
     given = {"crop_size": config.crop_size, "batch_size": config.batch_size}
     # An interrupted run continues from its last.pt instead of starting over; a folder a
     # run died in before its first last.pt is started afresh.

@@ -44,26 +44,29 @@ MAX_KEYPOINTS = 1000
 def features_option():
     """The ``features`` field: the local features refinement matches."""
     return option(
-        "sift", choices=FEATURES,
+        "sift",
+        choices=FEATURES,
         help="local features of the refinement: sift (kornia's SIFT, no weights to download) or disk "
         "(kornia's DISK + LightGlue, weights from the torch hub cache)",
-    )  # fmt: skip
+    )
 
 
 def references_option():
     """The ``references`` field: K, the training frames matched against each query."""
     return option(
-        _DEFAULTS.references, check=at_least(1),
+        _DEFAULTS.references,
+        check=at_least(1),
         help="training frames matched against each query by the refinement",
-    )  # fmt: skip
+    )
 
 
 def max_keypoints_option():
     """The ``max_keypoints`` field: keypoints per image, references and queries alike."""
     return option(
-        MAX_KEYPOINTS, check=at_least(8),
+        MAX_KEYPOINTS,
+        check=at_least(8),
         help="keypoints per image in the refinement, references and queries",
-    )  # fmt: skip
+    )
 
 
 def min_inliers_option():
@@ -76,10 +79,16 @@ def min_inliers_option():
 
 
 def build_refiner(
-    data, scene: str, *, pose_source: str | None, features: str = "sift",
-    references: int = _DEFAULTS.references, max_keypoints: int = MAX_KEYPOINTS,
-    min_inliers: int = _DEFAULTS.min_inliers, progress="auto",
-) -> Refiner:  # fmt: skip
+    data,
+    scene: str,
+    *,
+    pose_source: str | None,
+    features: str = "sift",
+    references: int = _DEFAULTS.references,
+    max_keypoints: int = MAX_KEYPOINTS,
+    min_inliers: int = _DEFAULTS.min_inliers,
+    progress="auto",
+) -> Refiner:
     """Return the refiner of ``scene`` of the prepared data ``data``.
 
     Args:
@@ -161,10 +170,15 @@ def checkpoint_refiner(ckpt: dict, checkpoint, data, scene: str | None, settings
             "that scene's frame and can only be refined against it"
         )
     return build_refiner(
-        data, scene, pose_source=trained_pose_source(ckpt), features=settings.features,
-        references=settings.references, max_keypoints=settings.max_keypoints,
-        min_inliers=settings.min_inliers, progress=settings.progress,
-    )  # fmt: skip
+        data,
+        scene,
+        pose_source=trained_pose_source(ckpt),
+        features=settings.features,
+        references=settings.references,
+        max_keypoints=settings.max_keypoints,
+        min_inliers=settings.min_inliers,
+        progress=settings.progress,
+    )
 
 
 def size_problem(size, resized, wanted) -> str:
@@ -185,8 +199,10 @@ def refined_record(est, i: int) -> dict:
     """
     res = est.refined[i]
     return {
-        "accepted": bool(res.accepted), "reason": res.reason, "inliers": int(res.inliers),
+        "accepted": bool(res.accepted),
+        "reason": res.reason,
+        "inliers": int(res.inliers),
         "matches": int(res.matches),
         "q_network": [round(float(v), 7) for v in est.q_network[i]],
         "t_network": [round(float(v), 6) for v in est.t_network[i]],
-    }  # fmt: skip
+    }

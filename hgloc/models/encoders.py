@@ -167,8 +167,14 @@ def describe_encoders() -> list[dict[str, Any]]:
             }
         )
     for prefix in ENCODER_FAMILIES:
-        rows.append({"name": f"{prefix}:NAME", "channels": None, "parameters": None,
-                     "description": f"any {prefix} backbone with 4 stages at strides 4-32"})  # fmt: skip
+        rows.append(
+            {
+                "name": f"{prefix}:NAME",
+                "channels": None,
+                "parameters": None,
+                "description": f"any {prefix} backbone with 4 stages at strides 4-32",
+            }
+        )
     return rows
 
 

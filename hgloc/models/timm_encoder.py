@@ -159,8 +159,9 @@ class TimmEncoder(nn.Module):
         else:
             overlay = {"file": str(file)}
             try:
-                self.body = _create(name, pretrained=True, out_indices=indices,
-                                    pretrained_cfg_overlay=overlay)  # fmt: skip
+                self.body = _create(
+                    name, pretrained=True, out_indices=indices, pretrained_cfg_overlay=overlay
+                )
             except (ValueError, RuntimeError, KeyError, OSError, AssertionError) as err:
                 raise CheckpointError(
                     f"encoder weights {file} do not fit timm:{name}: {str(err)[:300]}"

@@ -33,8 +33,11 @@ def frame_arrays(extractor: FeatureExtractor, image, depth_m, K, edge: float):
     """
     f = extractor.extract(image)
     points, valid = lift_keypoints(f["keypoints"], depth_m, K, edge)
-    return (f["keypoints"][valid].numpy(), f["descriptors"][valid].numpy().astype(np.float16),
-            points[valid].numpy().astype(np.float32))  # fmt: skip
+    return (
+        f["keypoints"][valid].numpy(),
+        f["descriptors"][valid].numpy().astype(np.float16),
+        points[valid].numpy().astype(np.float32),
+    )
 
 
 def pack(frames: list[tuple], seq, frame, D: int) -> dict:
@@ -46,9 +49,14 @@ def pack(frames: list[tuple], seq, frame, D: int) -> dict:
         parts = [fr[k] for fr in frames if len(fr[k])]
         return np.concatenate(parts).astype(dtype) if parts else np.zeros((0, width), dtype)
 
-    return {"offsets": offsets, "keypoints": cat(0, 2, np.float32),
-            "descriptors": cat(1, D, np.float16), "points": cat(2, 3, np.float32),
-            "seq": np.asarray(seq, np.int64), "frame": np.asarray(frame, np.int64)}  # fmt: skip
+    return {
+        "offsets": offsets,
+        "keypoints": cat(0, 2, np.float32),
+        "descriptors": cat(1, D, np.float16),
+        "points": cat(2, 3, np.float32),
+        "seq": np.asarray(seq, np.int64),
+        "frame": np.asarray(frame, np.int64),
+    }
 
 
 #: What refinement needs, said whenever a scene has neither.
@@ -62,11 +70,15 @@ def _no_depth(where: str, dataset) -> str:
     """Why a scene without registered depth cannot be refined, by its manifest's ``dataset``."""
     fmt = find_format(dataset)
     if fmt is None or fmt.has_depth:  # its frames have depth: prepare can register it
-        return (f"{where}: no depth registered to the colour camera (refinement lifts the "
-                f"training frames' keypoints with it; {NEEDS}): prepare the scene again with "
-                "`hgloc prepare --depth`")  # fmt: skip
-    return (f"{where}: the scene ({fmt.title}, dataset {dataset!r}) has no depth and no COLMAP "
-            f"model with 3D points; {NEEDS}, so its poses cannot be refined")  # fmt: skip
+        return (
+            f"{where}: no depth registered to the colour camera (refinement lifts the "
+            f"training frames' keypoints with it; {NEEDS}): prepare the scene again with "
+            "`hgloc prepare --depth`"
+        )
+    return (
+        f"{where}: the scene ({fmt.title}, dataset {dataset!r}) has no depth and no COLMAP "
+        f"model with 3D points; {NEEDS}, so its poses cannot be refined"
+    )
 
 
 def _training_split(data_root, scene: str, pose_source) -> ShardDataset:
@@ -108,8 +120,9 @@ def train_fingerprint(manifest: dict) -> str:
     return data_fingerprint({**manifest, "splits": {"train": manifest["splits"]["train"]}})
 
 
-def open_arrays(data_root, scene, extractor: FeatureExtractor, pose_source, edge: float,
-                rebuild: bool, mode):  # fmt: skip
+def open_arrays(
+    data_root, scene, extractor: FeatureExtractor, pose_source, edge: float, rebuild: bool, mode
+):
     """Return ``(training split, cache arrays, cache path, whether they were computed now)``.
 
     Raises:
@@ -133,8 +146,10 @@ def open_arrays(data_root, scene, extractor: FeatureExtractor, pose_source, edge
     if arrays is not None:
         return ds, arrays, path, False
     if path.exists() and not rebuild:
-        raise DataError(f"{path}: reference feature cache is stale (built from other data or "
-                        "settings); rebuild it (rebuild=True) or remove it")  # fmt: skip
+        raise DataError(
+            f"{path}: reference feature cache is stale (built from other data or "
+            "settings); rebuild it (rebuild=True) or remove it"
+        )
     arrays = _compute(ds, extractor, edge, mode)
     write_cache(path, {"scene": scene, "data_fingerprint": fingerprint, **settings}, arrays)
     return ds, arrays, path, True

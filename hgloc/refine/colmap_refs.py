@@ -125,9 +125,12 @@ def image_table(rec) -> dict[str, dict]:
         M = np.asarray(pose.matrix(), np.float64)
         cam = rec.cameras[image.camera_id]
         K = np.asarray(cam.calibration_matrix(), np.float64)
-        out[image.name] = {"id": image.image_id, "R": M[:, :3], "t": M[:, 3],
-                           "camera": (int(cam.width), int(cam.height), K[0, 0], K[1, 1],
-                                      K[0, 2], K[1, 2])}  # fmt: skip
+        out[image.name] = {
+            "id": image.image_id,
+            "R": M[:, :3],
+            "t": M[:, 3],
+            "camera": (int(cam.width), int(cam.height), K[0, 0], K[1, 1], K[0, 2], K[1, 2]),
+        }
     return out
 
 
@@ -138,8 +141,10 @@ def observations(rec, image_id: int) -> tuple[np.ndarray, np.ndarray]:
     """
     image = rec.images[image_id]
     seen = [(p.xy, rec.point3D(p.point3D_id).xyz) for p in image.points2D if p.has_point3D()]
-    return (np.array([a for a, _ in seen], np.float64).reshape(-1, 2),
-            np.array([b for _, b in seen], np.float64).reshape(-1, 3))  # fmt: skip
+    return (
+        np.array([a for a, _ in seen], np.float64).reshape(-1, 2),
+        np.array([b for _, b in seen], np.float64).reshape(-1, 3),
+    )
 
 
 def _model_hash(model: Path) -> str:
@@ -227,8 +232,9 @@ def _camera(frames: list[dict], manifest: dict, model: Path, image_size) -> torc
     )
 
 
-def frame_points(keypoints, obs_uv, obs_cam, K, radius: float = RADIUS_PX,
-                 edge: float = EDGE_TOLERANCE) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+def frame_points(
+    keypoints, obs_uv, obs_cam, K, radius: float = RADIUS_PX, edge: float = EDGE_TOLERANCE
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Return the colour-camera 3D points of keypoints near observations, and which are valid.
 
     Args:
@@ -260,8 +266,16 @@ def frame_points(keypoints, obs_uv, obs_cam, K, radius: float = RADIUS_PX,
     return torch.where(valid[:, None], moved, 0.0), valid
 
 
-def _frame_arrays(extractor: FeatureExtractor, image, obs, world_from_cam, scale: float,
-                  K: torch.Tensor, source_size, edge: float):  # fmt: skip
+def _frame_arrays(
+    extractor: FeatureExtractor,
+    image,
+    obs,
+    world_from_cam,
+    scale: float,
+    K: torch.Tensor,
+    source_size,
+    edge: float,
+):
     """One training frame's ``(keypoints, descriptors float16, points float32)`` (cache rows).
 
     ``obs`` is :func:`observations`' ``(xy, xyz)`` of the frame's model image.
@@ -275,26 +289,40 @@ def _frame_arrays(extractor: FeatureExtractor, image, obs, world_from_cam, scale
     xy = torch.from_numpy(obs[0])[front]
     uv = xy * torch.tensor([w / W, h / H], dtype=torch.float64) - 0.5  # COLMAP -> hgloc pixels
     points, valid = frame_points(f["keypoints"], uv, cam[front], K, edge=edge)
-    return (f["keypoints"][valid].numpy(), f["descriptors"][valid].numpy().astype(np.float16),
-            points[valid].numpy().astype(np.float32))  # fmt: skip
+    return (
+        f["keypoints"][valid].numpy(),
+        f["descriptors"][valid].numpy().astype(np.float16),
+        points[valid].numpy().astype(np.float32),
+    )
 
 
 def _compute(ds, rec, frames, scale, K, source_size, extractor, edge, mode) -> dict:
     q, t = (x.double() for x in ds.poses())
     world_from_cam = pose_to_matrix(q, t)
     rows = []
-    for i in progress(range(len(ds)), mode=mode, desc=f"{ds.scene} reference features (COLMAP)",
-                      unit="frame"):  # fmt: skip
+    for i in progress(
+        range(len(ds)), mode=mode, desc=f"{ds.scene} reference features (COLMAP)", unit="frame"
+    ):
         obs = observations(rec, frames[i]["id"])
-        rows.append(_frame_arrays(extractor, ds[i]["image"], obs, world_from_cam[i], scale,
-                                  K, source_size, edge))  # fmt: skip
+        rows.append(
+            _frame_arrays(
+                extractor, ds[i]["image"], obs, world_from_cam[i], scale, K, source_size, edge
+            )
+        )
     D = max((fr[1].shape[1] for fr in rows if len(fr[1])), default=128)
     seq, frame = ds.frame_ids()
     return pack(rows, seq, frame, D)
 
 
-def colmap_arrays(data_root, scene: str, extractor: FeatureExtractor, pose_source,
-                  edge: float, rebuild: bool, mode):  # fmt: skip
+def colmap_arrays(
+    data_root,
+    scene: str,
+    extractor: FeatureExtractor,
+    pose_source,
+    edge: float,
+    rebuild: bool,
+    mode,
+):
     """Return ``(training split, cache arrays, cache path, computed now, camera)`` of a COLMAP scene.
 
     ``camera`` is ``{"K": (3, 3) float64 at the shards' size, "label_from_color": (4, 4)
@@ -317,9 +345,15 @@ def colmap_arrays(data_root, scene: str, extractor: FeatureExtractor, pose_sourc
     camera = {"K": K, "label_from_color": torch.eye(4, dtype=torch.float64)}
     path = cache_path(data_root, scene, f"colmap-{extractor.kind}", extractor.max_keypoints)
     fingerprint = train_fingerprint(ds.manifest)  # a rewritten test split keeps it
-    settings = {"features": extractor.kind, "detector": extractor.detector,
-                "max_keypoints": extractor.max_keypoints, "edge": float(edge),
-                "radius": float(RADIUS_PX), "model": _model_hash(model), "scale": scale}  # fmt: skip
+    settings = {
+        "features": extractor.kind,
+        "detector": extractor.detector,
+        "max_keypoints": extractor.max_keypoints,
+        "edge": float(edge),
+        "radius": float(RADIUS_PX),
+        "model": _model_hash(model),
+        "scale": scale,
+    }
     arrays = read_cache(path, scene, fingerprint, settings) if path.exists() else None
     seq, frame = ds.frame_ids()
     if (
@@ -329,8 +363,10 @@ def colmap_arrays(data_root, scene: str, extractor: FeatureExtractor, pose_sourc
     ):
         return ds, arrays, path, False, camera
     if path.exists() and not rebuild:
-        raise DataError(f"{path}: reference feature cache is stale (built from other data, "
-                        "model or settings); rebuild it (rebuild=True) or remove it")  # fmt: skip
+        raise DataError(
+            f"{path}: reference feature cache is stale (built from other data, "
+            "model or settings); rebuild it (rebuild=True) or remove it"
+        )
     arrays = _compute(ds, rec, frames, scale, K, source_size, extractor, edge, mode)
     write_cache(path, {"scene": scene, "data_fingerprint": fingerprint, **settings}, arrays)
     return ds, arrays, path, True, camera

@@ -100,8 +100,10 @@ def _load_lightglue(path: Path) -> torch.nn.Module:
     state = _load_state(path)
     glue = KF.LightGlue(None, input_dim=128)  # LightGlue("disk")'s architecture, no download
     for i in range(glue.conf.n_layers):  # the released files' older key names, as kornia renames
-        for old, new in ((f"self_attn.{i}", f"transformers.{i}.self_attn"),
-                         (f"cross_attn.{i}", f"transformers.{i}.cross_attn")):  # fmt: skip
+        for old, new in (
+            (f"self_attn.{i}", f"transformers.{i}.self_attn"),
+            (f"cross_attn.{i}", f"transformers.{i}.cross_attn"),
+        ):
             state = {k.replace(old, new): v for k, v in state.items()}
     missing, unexpected = glue.load_state_dict(state, strict=False)
     learned = set(dict(glue.named_parameters()))
@@ -124,8 +126,13 @@ class FeatureExtractor:
         DataError: ``"disk"`` without its weight files (the message names where they go).
     """
 
-    def __init__(self, kind: str = "sift", max_keypoints: int = 1000, weights: dict | None = None,
-                 ratio: float = 0.9):  # fmt: skip
+    def __init__(
+        self,
+        kind: str = "sift",
+        max_keypoints: int = 1000,
+        weights: dict | None = None,
+        ratio: float = 0.9,
+    ):
         if kind not in FEATURES:
             raise ValueError(f"features must be one of {FEATURES}, got {kind!r}")
         if max_keypoints < 8:
@@ -166,8 +173,11 @@ class FeatureExtractor:
         else:
             f = self._detector(x, n=self.max_keypoints, pad_if_not_divisible=True)[0]
             kp, desc, score = f.keypoints, f.descriptors, f.detection_scores
-        return {"keypoints": kp.float().contiguous(), "descriptors": desc.float().contiguous(),
-                "scores": score.float().contiguous()}  # fmt: skip
+        return {
+            "keypoints": kp.float().contiguous(),
+            "descriptors": desc.float().contiguous(),
+            "scores": score.float().contiguous(),
+        }
 
     @torch.inference_mode()
     def match(
@@ -188,6 +198,12 @@ class FeatureExtractor:
             )
             return idx.long().reshape(-1, 2)
         wh = torch.tensor([[size[1], size[0]]], dtype=torch.float32)
-        data = {name: {"keypoints": f["keypoints"][None], "descriptors": f["descriptors"][None],
-                       "image_size": wh} for name, f in (("image0", a), ("image1", b))}  # fmt: skip
+        data = {
+            name: {
+                "keypoints": f["keypoints"][None],
+                "descriptors": f["descriptors"][None],
+                "image_size": wh,
+            }
+            for name, f in (("image0", a), ("image1", b))
+        }
         return self._matcher(data)["matches"][0].long().reshape(-1, 2)

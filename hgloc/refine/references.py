@@ -54,8 +54,17 @@ class ReferenceSet:
         pose_source: the pose set of the labels (:meth:`open`; None otherwise).
     """
 
-    def __init__(self, arrays: dict, q, t, K, image_size, extractor: FeatureExtractor,
-                 label_from_color=None, scene: str | None = None):  # fmt: skip
+    def __init__(
+        self,
+        arrays: dict,
+        q,
+        t,
+        K,
+        image_size,
+        extractor: FeatureExtractor,
+        label_from_color=None,
+        scene: str | None = None,
+    ):
         self._arrays = arrays
         self.K = torch.as_tensor(K, dtype=torch.float64)
         self.image_size = tuple(int(v) for v in image_size)
@@ -107,8 +116,10 @@ class ReferenceSet:
         """
         lo, hi = (int(v) for v in self._arrays["offsets"][i : i + 2])
         a = self._arrays
-        f = {"keypoints": torch.from_numpy(a["keypoints"][lo:hi]),
-             "descriptors": torch.from_numpy(a["descriptors"][lo:hi].astype(np.float32))}  # fmt: skip
+        f = {
+            "keypoints": torch.from_numpy(a["keypoints"][lo:hi]),
+            "descriptors": torch.from_numpy(a["descriptors"][lo:hi].astype(np.float32)),
+        }
         pts = torch.from_numpy(a["points"][lo:hi].astype(np.float64))
         return f, to_world(pts, self.world_from_color[i])
 
@@ -121,20 +132,41 @@ class ReferenceSet:
         )
         counts = [int(off[i + 1] - off[i]) for i in idx]
         arrays = {k: a[k][rows] for k in ("keypoints", "descriptors", "points")}
-        arrays.update(offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
-                      seq=a["seq"][idx], frame=a["frame"][idx])  # fmt: skip
+        arrays.update(
+            offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+            seq=a["seq"][idx],
+            frame=a["frame"][idx],
+        )
         T = self.world_from_label[idx]
         out = ReferenceSet.__new__(ReferenceSet)
-        out.__dict__.update(self.__dict__, _arrays=arrays, seq=arrays["seq"], frame=arrays["frame"],
-                            world_from_label=T, world_from_color=T @ self.label_from_color)  # fmt: skip
+        out.__dict__.update(
+            self.__dict__,
+            _arrays=arrays,
+            seq=arrays["seq"],
+            frame=arrays["frame"],
+            world_from_label=T,
+            world_from_color=T @ self.label_from_color,
+        )
         out.samples, out.sample_valid = self.samples[idx], self.sample_valid[idx]
         out.sample_depth = self.sample_depth[idx]
         return out
 
     @classmethod
-    def from_frames(cls, images, depths, q, t, K, label_from_color=None, *, features: str = "sift",
-                    max_keypoints: int = 1000, weights: dict | None = None,
-                    edge: float = EDGE_TOLERANCE, progress_mode="off") -> ReferenceSet:  # fmt: skip
+    def from_frames(
+        cls,
+        images,
+        depths,
+        q,
+        t,
+        K,
+        label_from_color=None,
+        *,
+        features: str = "sift",
+        max_keypoints: int = 1000,
+        weights: dict | None = None,
+        edge: float = EDGE_TOLERANCE,
+        progress_mode="off",
+    ) -> ReferenceSet:
         """Build a reference set from frames in memory (features computed now, not cached).
 
         Args:
@@ -146,16 +178,28 @@ class ReferenceSet:
         """
         extractor = FeatureExtractor(features, max_keypoints, weights)
         K = torch.as_tensor(K, dtype=torch.float64)
-        frames = [frame_arrays(extractor, images[i], torch.as_tensor(depths[i]), K, edge)
-                  for i in progress(range(len(images)), mode=progress_mode, desc="reference features")]  # fmt: skip
+        frames = [
+            frame_arrays(extractor, images[i], torch.as_tensor(depths[i]), K, edge)
+            for i in progress(range(len(images)), mode=progress_mode, desc="reference features")
+        ]
         D = frames[0][1].shape[1] if frames else 128
         arrays = pack(frames, np.arange(len(images)), np.arange(len(images)), D)
         return cls(arrays, q, t, K, images.shape[-2:], extractor, label_from_color)
 
     @classmethod
-    def open(cls, data_root, scene: str, features: str = "sift", max_keypoints: int = 1000, *,
-             pose_source: str | None = None, weights: dict | None = None,
-             edge: float = EDGE_TOLERANCE, rebuild: bool = True, progress="auto") -> ReferenceSet:  # fmt: skip
+    def open(
+        cls,
+        data_root,
+        scene: str,
+        features: str = "sift",
+        max_keypoints: int = 1000,
+        *,
+        pose_source: str | None = None,
+        weights: dict | None = None,
+        edge: float = EDGE_TOLERANCE,
+        rebuild: bool = True,
+        progress="auto",
+    ) -> ReferenceSet:
         """Open the training split of a prepared scene with depth (or a COLMAP model) as references.
 
         Features come from the cache beside the shards (:func:`hgloc.refine.cache.cache_path`)
@@ -189,7 +233,8 @@ class ReferenceSet:
             ds, arrays, path, built = open_arrays(*args)
             camera = ds.camera
         q, t = ds.poses()
-        refs = cls(arrays, q, t, camera["K"], ds.image_size, extractor,
-                   camera["label_from_color"], scene)  # fmt: skip
+        refs = cls(
+            arrays, q, t, camera["K"], ds.image_size, extractor, camera["label_from_color"], scene
+        )
         refs.cache_path, refs.built, refs.pose_source = path, built, ds.pose_source
         return refs

@@ -58,9 +58,13 @@ class Refiner:
         refs, cfg = self.references, self.config
         near = distance_scores(world_from_color, refs.world_from_color)
         seen = frustum_scores(
-            world_from_color, refs.samples, refs.sample_valid, refs.K, refs.image_size,
+            world_from_color,
+            refs.samples,
+            refs.sample_valid,
+            refs.K,
+            refs.image_size,
             refs.sample_depth,
-        )  # fmt: skip
+        )
         if cfg.retrieval == "distance":
             candidates = torch.nonzero(seen > 0).flatten()
             return [int(candidates[i]) for i in nearest_frames(near[candidates], cfg.references)]

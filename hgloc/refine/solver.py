@@ -55,9 +55,11 @@ def solve_pnp(
         return None
     k = K.to(torch.float64)
     camera = pycolmap.Camera(
-        model="PINHOLE", width=int(size[1]), height=int(size[0]),
+        model="PINHOLE",
+        width=int(size[1]),
+        height=int(size[0]),
         params=[float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2])],
-    )  # fmt: skip
+    )
     options = pycolmap.AbsolutePoseEstimationOptions()
     options.ransac.max_error = float(max_error_px)
     options.ransac.random_seed = int(seed)

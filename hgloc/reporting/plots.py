@@ -133,10 +133,26 @@ def trajectory_plot(path, label: str, seq, t_true, t_pred, t_err) -> Path:
         )
         for k, s in enumerate(sorted(set(seq.tolist()))):
             m = seq == s
-            ax.plot(tt[m, i], tt[m, j], "-", color=f"C{k % 10}", lw=1.6, zorder=2,
-                    label=f"seq-{s:02d} true path")  # fmt: skip
-        points = ax.scatter(tp[:, i], tp[:, j], c=err, cmap="viridis", vmin=0, vmax=vmax,
-                            s=10, zorder=3, edgecolors="none")  # fmt: skip
+            ax.plot(
+                tt[m, i],
+                tt[m, j],
+                "-",
+                color=f"C{k % 10}",
+                lw=1.6,
+                zorder=2,
+                label=f"seq-{s:02d} true path",
+            )
+        points = ax.scatter(
+            tp[:, i],
+            tp[:, j],
+            c=err,
+            cmap="viridis",
+            vmin=0,
+            vmax=vmax,
+            s=10,
+            zorder=3,
+            edgecolors="none",
+        )
         ax.set_xlabel(f"world {_AXES[i]} (m)")
         ax.set_ylabel(f"world {_AXES[j]} (m)")
         ax.set_aspect("equal", adjustable="datalim")
@@ -204,9 +220,23 @@ def uncertainty_plot(
     x = np.asarray(curve["fractions"]) * 100
     fig, axes = plt.subplots(2, 2, figsize=(10, 7.2))
     specs = [
-        ("translation", "m", _np(t_err), _np(t_spread), curve["translation_m"], uncertainty["spearman_translation"]),
-        ("rotation", "deg", _np(r_err), _np(r_spread), curve["rotation_deg"], uncertainty["spearman_rotation"]),
-    ]  # fmt: skip
+        (
+            "translation",
+            "m",
+            _np(t_err),
+            _np(t_spread),
+            curve["translation_m"],
+            uncertainty["spearman_translation"],
+        ),
+        (
+            "rotation",
+            "deg",
+            _np(r_err),
+            _np(r_spread),
+            curve["rotation_deg"],
+            uncertainty["spearman_rotation"],
+        ),
+    ]
     for col, (name, unit, err, spread, c, rho) in enumerate(specs):
         ax = axes[0, col]
         ok = np.isfinite(err) & np.isfinite(spread) & (err > 0) & (spread > 0)
@@ -265,23 +295,43 @@ def eval_plots(
         te, re_ = t_err[finite], r_err[finite]
         written.append(cdf_plot(out / "cdf.png", label, te, re_))
         written.append(hist_plot(out / "hist.png", label, te, re_))
-        written.append(errors_over_time_plot(
-            out / "errors_over_time.png", label, pred["seq"][finite], pred["frame"][finite], te, re_
-        ))  # fmt: skip
+        written.append(
+            errors_over_time_plot(
+                out / "errors_over_time.png",
+                label,
+                pred["seq"][finite],
+                pred["frame"][finite],
+                te,
+                re_,
+            )
+        )
     pos = torch.isfinite(pred["t_pred"]).all(-1) & torch.isfinite(t_err)
     none = "no finite predicted position: trajectory.png is not drawn"
     if _frames_kept(
         out, pos, none=none, some="with a non-finite prediction are left out of trajectory.png"
     ):
-        written.append(trajectory_plot(
-            out / "trajectory.png", label, pred["seq"][pos], pred["t_true"][pos],
-            pred["t_pred"][pos], t_err[pos],
-        ))  # fmt: skip
+        written.append(
+            trajectory_plot(
+                out / "trajectory.png",
+                label,
+                pred["seq"][pos],
+                pred["t_true"][pos],
+                pred["t_pred"][pos],
+                t_err[pos],
+            )
+        )
     if uncertainty is not None:
-        written.append(uncertainty_plot(
-            out / "uncertainty.png", label, t_err, r_err, t_spread=pred["t_spread_m"],
-            r_spread=pred["r_spread_deg"], uncertainty=uncertainty,
-        ))  # fmt: skip
+        written.append(
+            uncertainty_plot(
+                out / "uncertainty.png",
+                label,
+                t_err,
+                r_err,
+                t_spread=pred["t_spread_m"],
+                r_spread=pred["r_spread_deg"],
+                uncertainty=uncertainty,
+            )
+        )
     return written
 
 
@@ -350,7 +400,11 @@ def recall_curves_plot(path, curves: dict, *, xlabel: str, max_value: float = 30
         return save_png(fig, path)
     meta = {"Creator": f"hgloc {__version__}"}
     try:
-        return atomic_write(path, lambda p: fig.savefig(p, format="pdf", metadata=meta),
-                            record=True, what="a plot written by hgloc")  # fmt: skip
+        return atomic_write(
+            path,
+            lambda p: fig.savefig(p, format="pdf", metadata=meta),
+            record=True,
+            what="a plot written by hgloc",
+        )
     finally:
         plt.close(fig)

@@ -69,7 +69,8 @@ def save_png(fig, path) -> Path:
         return atomic_write(
             path,
             lambda p: fig.savefig(p, dpi=_DPI, format="png", metadata=meta, bbox_inches="tight"),
-            record=True, what="a plot written by hgloc",
-        )  # fmt: skip
+            record=True,
+            what="a plot written by hgloc",
+        )
     finally:
         plt.close(fig)

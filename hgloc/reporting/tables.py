@@ -74,7 +74,7 @@ def results_table(summaries: Sequence[dict]) -> str:
             f"| {s['scene']} | {s['model']}{_beta_mark(s)} | {s['frames']} | "
             f"{format_result(s['median_translation_m'], s['median_rotation_deg'], unit=s.get('units', 'm'))} | {_paper_cell(s)} | "
             f"{'—' if acc is None else f'{100 * acc:.1f}%'} |"
-        )  # fmt: skip
+        )
     return "\n".join(lines + _notes(beta_footnote(summaries, lambda s: s["model"]))) + "\n"
 
 
@@ -98,7 +98,7 @@ def variants_table(summaries: Sequence[dict]) -> str:
             f"| {s['scene']} | {s['variant']}{_beta_mark(s)} | {format_result(s['median_translation_m'], s['median_rotation_deg'], unit=s.get('units', 'm'))} | "
             f"{_paper_cell(s)} | {format_result(s['mean_translation_m'], s['mean_rotation_deg'], unit=s.get('units', 'm'))} | "
             f"{100 * s['accuracy'].get('0.25m_10deg', float('nan')):.1f}% | {s['frames']} |"
-        )  # fmt: skip
+        )
     return "\n".join(lines + _notes(beta_footnote(summaries))) + "\n"
 
 
@@ -112,15 +112,17 @@ def _seeds_table(lines: list[str], summaries: Sequence[dict]) -> str:
         def col(key, group=g):
             return [x[key] for x in group]
 
-        marks = tuple(DIFF_MARK if ref is not g and differs(col(k), col(k, ref)) else ""
-                      for k in ("median_translation_m", "median_rotation_deg"))  # fmt: skip
+        marks = tuple(
+            DIFF_MARK if ref is not g and differs(col(k), col(k, ref)) else ""
+            for k in ("median_translation_m", "median_rotation_deg")
+        )
         acc = spread([100 * x["accuracy"].get("0.25m_10deg", float("nan")) for x in g])
         lines.append(
             f"| {s['scene']} | {s['variant']}{_beta_mark(s)} | "
             f"{spread_result(col('median_translation_m'), col('median_rotation_deg'), unit, marks)} | "
             f"{_paper_cell(s)} | {spread_result(col('mean_translation_m'), col('mean_rotation_deg'), unit)} | "
             f"{acc[0]:.1f} ± {acc[1]:.1f}% | {s['frames']} |"
-        )  # fmt: skip
+        )
     notes = _notes(seeds_line(summaries), beta_footnote(summaries))
     return "\n".join(lines + notes) + "\n"
 
@@ -145,8 +147,13 @@ def truth_table(summaries: Sequence[dict]) -> str:
         cells = []
         for src in sources:
             r = s["truth"]["sources"].get(src)
-            cells.append("—" if r is None else format_result(
-                r["median_translation_m"], r["median_rotation_deg"], unit=s.get("units", "m")))  # fmt: skip
+            cells.append(
+                "—"
+                if r is None
+                else format_result(
+                    r["median_translation_m"], r["median_rotation_deg"], unit=s.get("units", "m")
+                )
+            )
         lines.append(f"| {s['scene']} | {s['model']} | {s['frames']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -155,15 +162,20 @@ def demo_table(scene: str, summary: dict, baseline: dict) -> str:
     """Return the demo's markdown table: the model beside the training set's mean pose."""
     ratio_t = summary["median_translation_m"] / baseline["median_translation_m"]
     ratio_r = summary["median_rotation_deg"] / baseline["median_rotation_deg"]
-    return "\n".join([
-        "| scene | method | median error | vs mean pose |",
-        "| --- | --- | --- | --- |",
-        f"| {scene} | hourglasssum-pose (demo) | "
-        f"{format_result(summary['median_translation_m'], summary['median_rotation_deg'], unit=summary.get('units', 'm'))} | "
-        f"{ratio_t:.2f}x, {ratio_r:.2f}x |",
-        f"| {scene} | mean pose of training set | "
-        f"{format_result(baseline['median_translation_m'], baseline['median_rotation_deg'])} | 1.00x, 1.00x |",
-    ]) + "\n"  # fmt: skip
+    return (
+        "\n".join(
+            [
+                "| scene | method | median error | vs mean pose |",
+                "| --- | --- | --- | --- |",
+                f"| {scene} | hourglasssum-pose (demo) | "
+                f"{format_result(summary['median_translation_m'], summary['median_rotation_deg'], unit=summary.get('units', 'm'))} | "
+                f"{ratio_t:.2f}x, {ratio_r:.2f}x |",
+                f"| {scene} | mean pose of training set | "
+                f"{format_result(baseline['median_translation_m'], baseline['median_rotation_deg'])} | 1.00x, 1.00x |",
+            ]
+        )
+        + "\n"
+    )
 
 
 def eval_lines(summary: dict) -> list[str]:
@@ -266,9 +278,11 @@ def write_table(path, text: str) -> Path:
             checkpoint, a note, a table of an hgloc without the record...), or is a folder.
     """
     return atomic_write(
-        path, lambda p: p.write_text(text, encoding="utf-8"), record=True,
+        path,
+        lambda p: p.write_text(text, encoding="utf-8"),
+        record=True,
         what="a results table written by hgloc",
-    )  # fmt: skip
+    )
 
 
 def refinement_line(summary: dict) -> str:

@@ -133,8 +133,10 @@ def _from_file(path: Path, convention: str) -> dict[int, tuple[list[int], list[n
             )
         key = (int(m.group(1)), int(m.group(2)))
         if key in seen:
-            raise DataError(f"{path}: {name!r} and {seen[key]!r} are the same frame {key[1]} of "
-                            f"sequence {key[0]}")  # fmt: skip
+            raise DataError(
+                f"{path}: {name!r} and {seen[key]!r} are the same frame {key[1]} of "
+                f"sequence {key[0]}"
+            )
         seen[key] = name
         frames, poses = out.setdefault(key[0], ([], []))
         frames.append(key[1])
@@ -176,8 +178,10 @@ def read_path(
     path = Path(path)
     if path.is_dir():
         if not is_scene_dir(path):
-            raise DataError(f"{path}: a folder trajectory must be a 7-Scenes scene folder "
-                            "(TrainSplit.txt, TestSplit.txt, seq-XX/)")  # fmt: skip
+            raise DataError(
+                f"{path}: a folder trajectory must be a 7-Scenes scene folder "
+                "(TrainSplit.txt, TestSplit.txt, seq-XX/)"
+            )
         raw = _from_scene_dir(path, split)
     elif path.is_file():
         raw = _from_file(path, convention)

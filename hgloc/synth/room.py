@@ -19,8 +19,15 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-__all__ = ["DEFAULT_ROOM", "MAX_ATLAS_TEXELS", "OBJECT_BOXES", "ROOM_BOUNDS", "Room", "scene_tables",
-           "texels_per_m"]  # fmt: skip
+__all__ = [
+    "DEFAULT_ROOM",
+    "MAX_ATLAS_TEXELS",
+    "OBJECT_BOXES",
+    "ROOM_BOUNDS",
+    "Room",
+    "scene_tables",
+    "texels_per_m",
+]
 
 #: Room interior ``[[x, y, z]_min, [x, y, z]_max]`` in metres (world frame, z up, floor z = 0).
 ROOM_BOUNDS = np.array([[-2.0, -1.5, 0.0], [2.0, 1.5, 2.6]])
@@ -99,8 +106,9 @@ class Room:
             gap = np.maximum(np.asarray(box_lo) - p, 0) + np.maximum(p - np.asarray(box_hi), 0)
             if len(p) == 0 or np.linalg.norm(gap, axis=1).min() > clearance:
                 keep.append(m)
-        return Room(self.bounds, tuple(self.boxes[m] for m in keep),
-                    tuple(self.looks[m] for m in keep))  # fmt: skip
+        return Room(
+            self.bounds, tuple(self.boxes[m] for m in keep), tuple(self.looks[m] for m in keep)
+        )
 
 
 #: The fixed room of :data:`ROOM_BOUNDS` and :data:`OBJECT_BOXES` (the demo's and the tests').
@@ -274,8 +282,10 @@ def _scene(room: Room) -> dict[str, torch.Tensor]:
     gen = torch.Generator().manual_seed(_SCENE_SEED)
     styles = _ROOM_STYLES + [_BOX_STYLES[m] for m in room.looks for _ in range(6)]
     density = texels_per_m(faces)
-    shapes = [(max(4, round(f["size"][1] * density)), max(4, round(f["size"][0] * density)))
-              for f in faces]  # fmt: skip
+    shapes = [
+        (max(4, round(f["size"][1] * density)), max(4, round(f["size"][0] * density)))
+        for f in faces
+    ]
     # Shelf packing: faces left to right in rows; one atlas serves one grid_sample per frame.
     rects, x, y, row_h = [], 0, 0, 0
     for h, w in shapes:

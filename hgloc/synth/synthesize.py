@@ -183,20 +183,28 @@ def _recorded(trajectory, test_trajectory, every, convention, changed: bool):
             raise ValueError("test_trajectory and every apply only with trajectory")
         return None
     if changed:
-        raise ValueError("train_seqs, test_seqs and frames do not apply with trajectory (its "
-                         "names give the sequences and frames; subsample with every)")  # fmt: skip
+        raise ValueError(
+            "train_seqs, test_seqs and frames do not apply with trajectory (its "
+            "names give the sequences and frames; subsample with every)"
+        )
     trajectory = Path(trajectory)
     if test_trajectory is None and not trajectory.is_dir():
-        raise ValueError(f"{trajectory} is a pose file: give the test split's poses as "
-                         "test_trajectory (--test-trajectory)")  # fmt: skip
+        raise ValueError(
+            f"{trajectory} is a pose file: give the test split's poses as "
+            "test_trajectory (--test-trajectory)"
+        )
     test_from = trajectory if test_trajectory is None else Path(test_trajectory)
-    paths = {"train": read_path(trajectory, "train", convention, every),
-             "test": read_path(test_from, "test", convention, every)}  # fmt: skip
+    paths = {
+        "train": read_path(trajectory, "train", convention, every),
+        "test": read_path(test_from, "test", convention, every),
+    }
     _check_conventions(trajectory, test_from, convention)
     both = sorted(set(paths["train"]) & set(paths["test"]))
     if both:
-        raise DataError(f"{trajectory} and {test_from} both hold sequence(s) {both}: the "
-                        "training and test recordings must be different sequences")  # fmt: skip
+        raise DataError(
+            f"{trajectory} and {test_from} both hold sequence(s) {both}: the "
+            "training and test recordings must be different sequences"
+        )
     poses = torch.cat([p.world_from_cam for split in paths.values() for p in split.values()])
     room_from_world, room = fit_room(poses)
     return paths, room_from_world, room
@@ -295,8 +303,13 @@ def synth_scene(
             archive without synth's comment (a real scene is never deleted).
     """
     train, test = _check_args(train_seqs, test_seqs, frames, scene, layout)
-    recorded = _recorded(trajectory, test_trajectory, every, trajectory_convention,
-                         changed=(train, test, frames) != ([1, 2], [3], DEFAULT_FRAMES))  # fmt: skip
+    recorded = _recorded(
+        trajectory,
+        test_trajectory,
+        every,
+        trajectory_convention,
+        changed=(train, test, frames) != ([1, 2], [3], DEFAULT_FRAMES),
+    )
     paths, room_from_world, room = recorded or ({}, None, None)
     if paths:
         train, test = sorted(paths["train"]), sorted(paths["test"])
@@ -325,11 +338,26 @@ def synth_scene(
             ThreadPoolExecutor(max_workers=1) as pool,
             progress_bar(total=total, mode=progress, unit="frame", desc=f"synth {scene}") as bar,
         ):
-            job = {"frames": int(frames), "seed": seed, "image_size": image_size, "K": K,
-                   "pool": pool, "bar": bar, "depth": get_format(layout).has_depth,
-                   "paths": paths, "room_from_world": room_from_world, "room": room}  # fmt: skip
-            groups = layout_groups(layout, splits, lambda seq: _sequence_frames(seq, job),
-                                   K=K.numpy(), image_size=image_size, prefix=prefix)  # fmt: skip
+            job = {
+                "frames": int(frames),
+                "seed": seed,
+                "image_size": image_size,
+                "K": K,
+                "pool": pool,
+                "bar": bar,
+                "depth": get_format(layout).has_depth,
+                "paths": paths,
+                "room_from_world": room_from_world,
+                "room": room,
+            }
+            groups = layout_groups(
+                layout,
+                splits,
+                lambda seq: _sequence_frames(seq, job),
+                K=K.numpy(),
+                image_size=image_size,
+                prefix=prefix,
+            )
             write_tree(target, groups, container)
     finally:
         torch.set_num_threads(threads)

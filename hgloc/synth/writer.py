@@ -104,8 +104,10 @@ class Frame:
 
 
 def _sevenscenes(splits: Mapping[str, Sequence[int]], frames: Callable[[int], Iterable[Frame]]):
-    top = [(SPLIT_FILES[split], format_split(list(seqs)).encode("ascii")) for split, seqs in
-           splits.items()]  # fmt: skip
+    top = [
+        (SPLIT_FILES[split], format_split(list(seqs)).encode("ascii"))
+        for split, seqs in splits.items()
+    ]
 
     def sequence(seq: int) -> Iterator[tuple[str, bytes]]:
         sdir = sequence_dirname(seq)

@@ -66,16 +66,30 @@ class Checkpoints:
     data: dict = field(default_factory=dict)  # what every checkpoint records of the data
 
     def write(
-        self, name: str, trained: Trained, config: TrainConfig, epoch: int, selected_on: str,
+        self,
+        name: str,
+        trained: Trained,
+        config: TrainConfig,
+        epoch: int,
+        selected_on: str,
         **resumable,
-    ) -> None:  # fmt: skip
+    ) -> None:
         """Write checkpoint ``name``; ``resumable``: the optimiser, schedule, ... of last.pt."""
         c = config
         save_run_checkpoint(
-            self.out / name, trained.model, train_config=self.full_config, stats=self.stats,
-            crop_size=c.crop_size, scene=c.scene, epoch=epoch, epochs=c.epochs, best=self.best,
-            selected_on=selected_on, data=self.data, **resumable,
-        )  # fmt: skip
+            self.out / name,
+            trained.model,
+            train_config=self.full_config,
+            stats=self.stats,
+            crop_size=c.crop_size,
+            scene=c.scene,
+            epoch=epoch,
+            epochs=c.epochs,
+            best=self.best,
+            selected_on=selected_on,
+            data=self.data,
+            **resumable,
+        )
 
     def due(self, config: TrainConfig, epoch: int) -> bool:
         """Whether ``last.pt`` is to be written after ``epoch``."""
@@ -117,10 +131,15 @@ def stop_position(
         ranks = [None] * d.world
         torch.distributed.all_gather_object(ranks, mine)
     return {
-        "epoch": done + 1, "step": stopped.step, "steps": stopped.steps,
-        "elapsed": stopped.elapsed, "world": d.world, "batch_size": config.batch_size,
-        "seed": config.seed, "ranks": ranks,
-    }  # fmt: skip
+        "epoch": done + 1,
+        "step": stopped.step,
+        "steps": stopped.steps,
+        "elapsed": stopped.elapsed,
+        "world": d.world,
+        "batch_size": config.batch_size,
+        "seed": config.seed,
+        "ranks": ranks,
+    }
 
 
 def _differences(ckpt: dict, config: TrainConfig, d: DistInfo, data: dict | None) -> list:
@@ -137,8 +156,12 @@ def _differences(ckpt: dict, config: TrainConfig, d: DistInfo, data: dict | None
     saved, now = ckpt.get("data_fingerprint"), (data or {}).get("data_fingerprint")
     if saved and now and saved != now:
         was = (ckpt.get("train_config") or {}).get("data", "?")
-        diffs.append((f"data {was} (fingerprint {saved})",
-                      f"data {Path(config.data).resolve()} (fingerprint {now})"))  # fmt: skip
+        diffs.append(
+            (
+                f"data {was} (fingerprint {saved})",
+                f"data {Path(config.data).resolve()} (fingerprint {now})",
+            )
+        )
     return diffs
 
 
@@ -162,8 +185,10 @@ def read_position(
     ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
     trained, now = trained_pose_source(ckpt), (data or {}).get("pose_source")
     if now and trained != now:  # any resume, at an epoch end too
-        raise CheckpointError(f"--resume: {path} was trained on the {trained} poses, not the {now} "
-                              f"ones (--pose-source): continue it with --pose-source {trained}")  # fmt: skip
+        raise CheckpointError(
+            f"--resume: {path} was trained on the {trained} poses, not the {now} "
+            f"ones (--pose-source): continue it with --pose-source {trained}"
+        )
     pos = ckpt.get("position")
     if pos is None:
         return None

@@ -205,9 +205,16 @@ class Run:
             position = stop_position(done, stopped, c, d, self.device)
         if d.main:
             self.files.write(
-                "last.pt", tr, c, done, END_OF_SCHEDULE, optimizer=tr.opt, scheduler=tr.sched,
-                loss_fn=tr.loss_fn, extra=None if position is None else {"position": position},
-            )  # fmt: skip
+                "last.pt",
+                tr,
+                c,
+                done,
+                END_OF_SCHEDULE,
+                optimizer=tr.opt,
+                scheduler=tr.sched,
+                loss_fn=tr.loss_fn,
+                extra=None if position is None else {"position": position},
+            )
             self.files.saved_at = time.monotonic()
         self.files.saved = (done, stopped.step if stopped is not None else 0)
 
@@ -286,8 +293,13 @@ def _first_bad(first_bad: torch.Tensor, step: int, values: torch.Tensor, norm: t
     """``first_bad`` (step, loss parts, norm), or this step's if it is the first non-finite one."""
     device = first_bad.device
     bad = ~(torch.isfinite(values).all() & torch.isfinite(norm))
-    now = torch.cat([torch.tensor([step], dtype=torch.float64, device=device),
-                     values.double(), norm.double().reshape(1)])  # fmt: skip
+    now = torch.cat(
+        [
+            torch.tensor([step], dtype=torch.float64, device=device),
+            values.double(),
+            norm.double().reshape(1),
+        ]
+    )
     return torch.where(bad & first_bad[0].isnan(), now, first_bad)
 
 

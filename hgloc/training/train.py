@@ -129,9 +129,15 @@ def _novel_views(config: TrainConfig, full_train: ShardDataset) -> NovelViews | 
     where = f"{config.data}/{config.scene}"
     check_depth(full_train, config.view_min_valid, where)  # before any training step
     cam = full_train.camera
-    return NovelViews(cam["K"], cam["label_from_color"], full_train.mean,
-                      fraction=config.novel_views, shift_m=config.view_shift,
-                      rot_deg=config.view_rot, min_valid=config.view_min_valid)  # fmt: skip
+    return NovelViews(
+        cam["K"],
+        cam["label_from_color"],
+        full_train.mean,
+        fraction=config.novel_views,
+        shift_m=config.view_shift,
+        rot_deg=config.view_rot,
+        min_valid=config.view_min_valid,
+    )
 
 
 def _check_data(config: TrainConfig, sizes: dict, image_size: tuple[int, int], world: int) -> None:
@@ -230,8 +236,11 @@ def build_training(config: TrainConfig, device: torch.device):
     # for 26M parameters) and is the fast path on CUDA too.
     opt = torch.optim.Adam(
         list(model.parameters()) + list(loss_fn.parameters()),
-        lr=config.lr, betas=ADAM_BETAS, weight_decay=config.weight_decay, fused=True,
-    )  # fmt: skip
+        lr=config.lr,
+        betas=ADAM_BETAS,
+        weight_decay=config.weight_decay,
+        fused=True,
+    )
     sched = torch.optim.lr_scheduler.MultiStepLR(
         opt, list(config.resolved_milestones()), config.lr_gamma
     )
@@ -248,8 +257,14 @@ def _device(config: TrainConfig, d: DistInfo) -> torch.device:
 def _datasets(config: TrainConfig, d: DistInfo):
     """Return ``(full_train, test_ds, split, train_ds)``, checked for what training needs."""
     source = config.pose_source
-    full_train = ShardDataset(config.data, config.scene, "train", in_memory=config.in_memory,
-                              pose_source=source, depth=config.novel_views > 0)  # fmt: skip
+    full_train = ShardDataset(
+        config.data,
+        config.scene,
+        "train",
+        in_memory=config.in_memory,
+        pose_source=source,
+        depth=config.novel_views > 0,
+    )
     test_ds = ShardDataset(config.data, config.scene, "test", pose_source=source)
     split = holdout(*full_train.frame_ids(), config.val, where=f"{config.data}/{config.scene}")
     train_ds = Subset(full_train, split.train.tolist()) if split.enabled else full_train
@@ -316,16 +331,23 @@ def _train(config: TrainConfig, d: DistInfo, stop: signals.StopSignals) -> Path:
     full["pose_source"] = full_train.pose_source  # the set trained on, resolved
     net = _network(model, config, d, device)
     run = Run(
-        config=config, d=d, device=device, precision=precision,
+        config=config,
+        d=d,
+        device=device,
+        precision=precision,
         trained=Trained(net=net, model=model, loss_fn=loss_fn, opt=opt, sched=sched),
         data=RunData(train_ds, augment, evaluator, views),
         files=Checkpoints(
-            out=out, full_config=full, stats=stats, validation=split.description, best=best,
+            out=out,
+            full_config=full,
+            stats=stats,
+            validation=split.description,
+            best=best,
             saved=(start - 1, position["step"] if position else 0) if config.resume else None,
             data=described,
         ),
         preemption=Preemption(stop, position),
-    )  # fmt: skip
+    )
     with contextlib.ExitStack() as stack:
         if d.main:
             stack.enter_context(run_lock(out))

@@ -45,8 +45,9 @@ def stages(monkeypatch):
     monkeypatch.setattr(demo, "synth_scene", lambda *a, **kw: calls["synth"].append((a, kw)))
     monkeypatch.setattr(demo, "prepare", lambda c: calls["prepare"].append(c))
     monkeypatch.setattr(demo, "train", lambda c: calls["train"].append(c))
-    monkeypatch.setattr(demo, "evaluate",
-                        lambda c: calls["evaluate"].append(c) or summary(*result["model"]))  # fmt: skip
+    monkeypatch.setattr(
+        demo, "evaluate", lambda c: calls["evaluate"].append(c) or summary(*result["model"])
+    )
     monkeypatch.setattr(demo, "mean_pose_baseline", lambda data, scene: summary(*result["base"]))
     monkeypatch.setattr(demo, "demo_table", lambda scene, s, b: f"TABLE {scene}")
     return calls, result
@@ -54,21 +55,30 @@ def stages(monkeypatch):
 
 def test_run_demo_hands_each_stage_the_demo_settings(tmp_path, stages, capsys):
     calls, _ = stages
-    config = DemoConfig(out=str(tmp_path), frames=5, epochs=3, milestones=(2,), seed=4,
-                        progress="off")  # fmt: skip
+    config = DemoConfig(
+        out=str(tmp_path), frames=5, epochs=3, milestones=(2,), seed=4, progress="off"
+    )
     assert run_demo(config) == 0
     ((args, kw),) = calls["synth"]
     assert args == (tmp_path / "raw",)
     assert kw["scene"] == "synthroom" and kw["frames"] == 5 and kw["seed"] == 4
     assert kw["train_seqs"] == (1, 2) and kw["test_seqs"] == (3,)
     (p,) = calls["prepare"]
-    assert (p.root, p.out, p.scenes, p.image_size) == (tmp_path / "raw", tmp_path / "data",
-                                                       ["synthroom"], 40)  # fmt: skip
+    assert (p.root, p.out, p.scenes, p.image_size) == (
+        tmp_path / "raw",
+        tmp_path / "data",
+        ["synthroom"],
+        40,
+    )
     (t,) = calls["train"]
     assert t.out == str(tmp_path / "run") and t.encoder_weights is None
     assert t.crop_size == (32, 32) and t.epochs == 3 and t.milestones == (2,)
-    assert t.model_options == {"head": "spp", "hidden": 256, "spp_levels": [1, 2, 4],
-                               "dropout": 0.2}  # fmt: skip
+    assert t.model_options == {
+        "head": "spp",
+        "hidden": 256,
+        "spp_levels": [1, 2, 4],
+        "dropout": 0.2,
+    }
     assert (t.device, t.workers, t.overwrite, t.seed, t.beta) == ("cpu", 0, True, 4, 1.0)
     (e,) = calls["evaluate"]
     assert e.checkpoint == (tmp_path / "run" / "final.pt",)

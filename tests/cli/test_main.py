@@ -45,29 +45,84 @@ def test_python_m_hgloc():
 #: A ``store_true`` flag is listed with False; ``--no-progress`` keeps its name (its
 #: destination is now ``progress``, default True).
 FLAGS_0_1 = {
-    "prepare": {"--root": None, "--out": None, "--scenes": None, "--workers": None,
-                "--frames-per-shard": 1000, "--compression": "none", "--on-error": "fail",
-                "--depth": False, "--image-size": 256, "--no-progress": False},
-    "train": {"--data": None, "--scene": None, "--model": "hourglasssum-pose", "--out": None,
-              "--epochs": 120, "--milestones": None, "--batch-size": 40, "--lr": 0.001,
-              "--weight-decay": 1e-05, "--beta": None, "--loss": "beta",
-              "--encoder-weights": "imagenet", "--crop-size": (224, 224), "--jitter": None,
-              "--fusion": None, "--head": None, "--spp-levels": None, "--hidden": None,
-              "--dropout": None, "--val": "none", "--monitor-test": False, "--resume": False,
-              "--overwrite": False, "--device": "auto", "--precision": "auto", "--workers": 4,
-              "--in-memory": False, "--eval-every": 10, "--seed": 0, "--no-progress": False},
-    "eval": {"--checkpoint": None, "--data": None, "--scene": None, "--out": None,
-             "--table": None, "--baseline": False, "--batch-size": 64, "--device": "auto",
-             "--workers": 0},
-    "localize": {"--checkpoint": None, "--device": "auto", "--batch-size": 16,
-                 "--format": "jsonl", "--output": None},
-    "synth": {"--scene": "synthroom", "--train-seqs": (1, 2), "--test-seqs": (3,),
-              "--frames": 100, "--seed": 0, "--zipped": False, "--overwrite": False,
-              "--trajectory": None, "--test-trajectory": None, "--every": 1,
-              "--trajectory-convention": "auto"},
+    "prepare": {
+        "--root": None,
+        "--out": None,
+        "--scenes": None,
+        "--workers": None,
+        "--frames-per-shard": 1000,
+        "--compression": "none",
+        "--on-error": "fail",
+        "--depth": False,
+        "--image-size": 256,
+        "--no-progress": False,
+    },
+    "train": {
+        "--data": None,
+        "--scene": None,
+        "--model": "hourglasssum-pose",
+        "--out": None,
+        "--epochs": 120,
+        "--milestones": None,
+        "--batch-size": 40,
+        "--lr": 0.001,
+        "--weight-decay": 1e-05,
+        "--beta": None,
+        "--loss": "beta",
+        "--encoder-weights": "imagenet",
+        "--crop-size": (224, 224),
+        "--jitter": None,
+        "--fusion": None,
+        "--head": None,
+        "--spp-levels": None,
+        "--hidden": None,
+        "--dropout": None,
+        "--val": "none",
+        "--monitor-test": False,
+        "--resume": False,
+        "--overwrite": False,
+        "--device": "auto",
+        "--precision": "auto",
+        "--workers": 4,
+        "--in-memory": False,
+        "--eval-every": 10,
+        "--seed": 0,
+        "--no-progress": False,
+    },
+    "eval": {
+        "--checkpoint": None,
+        "--data": None,
+        "--scene": None,
+        "--out": None,
+        "--table": None,
+        "--baseline": False,
+        "--batch-size": 64,
+        "--device": "auto",
+        "--workers": 0,
+    },
+    "localize": {
+        "--checkpoint": None,
+        "--device": "auto",
+        "--batch-size": 16,
+        "--format": "jsonl",
+        "--output": None,
+    },
+    "synth": {
+        "--scene": "synthroom",
+        "--train-seqs": (1, 2),
+        "--test-seqs": (3,),
+        "--frames": 100,
+        "--seed": 0,
+        "--zipped": False,
+        "--overwrite": False,
+        "--trajectory": None,
+        "--test-trajectory": None,
+        "--every": 1,
+        "--trajectory-convention": "auto",
+    },
     "demo": {"--out": "cache/demo", "--device": "cpu"},
     "models": {},
-}  # fmt: skip
+}
 
 
 def _subparsers() -> dict[str, argparse.ArgumentParser]:
@@ -118,8 +173,11 @@ def test_help_documents_every_flag_with_its_default(capsys):
 def test_models_lists_the_encoders_with_sizes(capsys):
     assert main(["models"]) == 0
     out = capsys.readouterr().out.split("encoders")[1]
-    for name, parameters in (("resnet18", "11,176,512"), ("resnet34", "21,284,672"),
-                             ("resnet50", "23,508,032")):  # fmt: skip
+    for name, parameters in (
+        ("resnet18", "11,176,512"),
+        ("resnet34", "21,284,672"),
+        ("resnet50", "23,508,032"),
+    ):
         line = next(x for x in out.splitlines() if x.startswith(name + " "))
         assert parameters in line, line
     assert "timm:NAME" in out
@@ -128,8 +186,7 @@ def test_models_lists_the_encoders_with_sizes(capsys):
 def _all_parsers() -> list[tuple[str, argparse.ArgumentParser]]:
     from hgloc.experiments.recipe import recipe_parser
 
-    return [("hgloc", _parser()), *_subparsers().items(),
-            ("recipe", recipe_parser("a recipe"))]  # fmt: skip
+    return [("hgloc", _parser()), *_subparsers().items(), ("recipe", recipe_parser("a recipe"))]
 
 
 @pytest.mark.parametrize(
@@ -142,8 +199,7 @@ def test_no_parser_takes_an_abbreviated_flag(name, parser, capsys):
         pytest.skip(f"{name} has no long flags")
     flag = max(flags, key=len)
     required = [a for a in parser._actions if a.required and a.option_strings]
-    argv = [x for a in required if flag not in a.option_strings
-            for x in (a.option_strings[0], "x")]  # fmt: skip
+    argv = [x for a in required if flag not in a.option_strings for x in (a.option_strings[0], "x")]
     positionals = [a for a in parser._actions if not a.option_strings]
     argv += ["models" if isinstance(a, argparse._SubParsersAction) else "x" for a in positionals]
     assert parser.allow_abbrev is False
@@ -154,8 +210,9 @@ def test_no_parser_takes_an_abbreviated_flag(name, parser, capsys):
 
 
 def test_encoder_is_not_taken_as_encoder_weights():
-    args = _parser().parse_args(["train", "--data", "d", "--scene", "s", "--out", "o",
-                                 "--encoder", "resnet18"])  # fmt: skip
+    args = _parser().parse_args(
+        ["train", "--data", "d", "--scene", "s", "--out", "o", "--encoder", "resnet18"]
+    )
     assert args.encoder == "resnet18" and args.encoder_weights == "imagenet"
 
 
@@ -185,8 +242,18 @@ def test_help_prints_each_default_once():
 )
 def test_model_settings_are_usage_errors_before_any_file(extra, message, tmp_path, capsys):
     out = tmp_path / "run"
-    argv = ["train", "--data", str(tmp_path), "--scene", "s", "--out", str(out),
-            "--encoder-weights", "none", *extra]  # fmt: skip
+    argv = [
+        "train",
+        "--data",
+        str(tmp_path),
+        "--scene",
+        "s",
+        "--out",
+        str(out),
+        "--encoder-weights",
+        "none",
+        *extra,
+    ]
     assert main(argv) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
@@ -204,8 +271,10 @@ def test_every_argument_parser_in_the_repository_refuses_abbreviations():
                 func = getattr(node, "func", None)
                 if isinstance(node, ast.Call) and getattr(func, "attr", None) == "ArgumentParser":
                     found += 1
-                    off = any(k.arg == "allow_abbrev" and getattr(k.value, "value", None) is False
-                              for k in node.keywords)  # fmt: skip
+                    off = any(
+                        k.arg == "allow_abbrev" and getattr(k.value, "value", None) is False
+                        for k in node.keywords
+                    )
                     if not off:
                         lax.append(f"{path.relative_to(REPO)}:{node.lineno}")
     assert found >= 3 and not lax, lax

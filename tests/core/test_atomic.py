@@ -277,8 +277,9 @@ def test_every_writer_removes_the_stale_temps_of_its_file(tmp_path, sleeper):
 def test_record_makes_ownership_not_the_shape(tmp_path):
     from hgloc.core.atomic import RECORD_NAME, check_owned, is_recorded, read_record
 
-    ours = atomic_write(tmp_path / "estimates.txt", lambda p: p.write_text("a 1 0 0 0 0 0 0\n"),
-                        record=True)  # fmt: skip
+    ours = atomic_write(
+        tmp_path / "estimates.txt", lambda p: p.write_text("a 1 0 0 0 0 0 0\n"), record=True
+    )
     assert is_recorded(ours) and set(read_record(tmp_path)) == {"estimates.txt"}
     rec = json.loads((tmp_path / RECORD_NAME).read_text())
     assert rec["version"] == 1 and rec["files"]["estimates.txt"]["size"] == ours.stat().st_size

@@ -18,9 +18,16 @@ from hgloc.core.errors import (
 
 @pytest.mark.parametrize(
     ("cls", "code"),
-    [(HglocError, 1), (DataError, 1), (CheckpointError, 1), (DiskFullError, 1),
-     (FolderBusyError, 1), (DivergenceError, 3), (Preempted, 75)],
-)  # fmt: skip
+    [
+        (HglocError, 1),
+        (DataError, 1),
+        (CheckpointError, 1),
+        (DiskFullError, 1),
+        (FolderBusyError, 1),
+        (DivergenceError, 3),
+        (Preempted, 75),
+    ],
+)
 def test_exit_codes(cls, code):
     assert cls.exit_code == code
     assert cls("x").exit_code == code
@@ -28,8 +35,15 @@ def test_exit_codes(cls, code):
 
 def test_every_error_is_an_hgloc_error():
     classes = [v for v in vars(errors).values() if isinstance(v, type) and issubclass(v, Exception)]
-    assert set(classes) == {HglocError, DataError, CheckpointError, DivergenceError,
-                            DiskFullError, FolderBusyError, Preempted}  # fmt: skip
+    assert set(classes) == {
+        HglocError,
+        DataError,
+        CheckpointError,
+        DivergenceError,
+        DiskFullError,
+        FolderBusyError,
+        Preempted,
+    }
     for cls in classes:
         assert issubclass(cls, HglocError)
 

@@ -55,9 +55,16 @@ def test_lock_busy_names_holder_and_is_released_on_exit(tmp_path):
     with folder_lock(folder) as lock:
         assert lock == folder / LOCK_NAME and lock.is_file()
         proc = subprocess.run(
-            [sys.executable, "-c", f"from hgloc.core.locks import folder_lock\nfolder_lock({str(folder)!r}).__enter__()"],
-            env=ENV, capture_output=True, text=True, timeout=120,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "-c",
+                f"from hgloc.core.locks import folder_lock\nfolder_lock({str(folder)!r}).__enter__()",
+            ],
+            env=ENV,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert proc.returncode == 1
         assert "FolderBusyError" in proc.stderr
         assert (

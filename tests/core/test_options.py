@@ -257,12 +257,14 @@ def test_check_fields_can_name_the_field_as_the_python_api_does():
 
 @pytest.mark.parametrize(
     "module, cls, name",
-    [("hgloc.training.config", "TrainConfig", "epochs"),
-     ("hgloc.training.config", "TrainConfig", "workers"),
-     ("hgloc.evaluation.evaluate", "EvalConfig", "batch_size"),
-     ("hgloc.evaluation.evaluate", "EvalConfig", "workers"),
-     ("hgloc.deploy.localize", "LocalizeConfig", "batch_size")],
-)  # fmt: skip
+    [
+        ("hgloc.training.config", "TrainConfig", "epochs"),
+        ("hgloc.training.config", "TrainConfig", "workers"),
+        ("hgloc.evaluation.evaluate", "EvalConfig", "batch_size"),
+        ("hgloc.evaluation.evaluate", "EvalConfig", "workers"),
+        ("hgloc.deploy.localize", "LocalizeConfig", "batch_size"),
+    ],
+)
 def test_the_configs_declare_their_checks_with_the_option(module, cls, name):
     import importlib
 

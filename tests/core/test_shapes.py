@@ -18,9 +18,15 @@ def test_accepts(shape, spec):
 
 @pytest.mark.parametrize(
     ("shape", "spec"),
-    [((3,), "*, 4"), ((4, 3), "*, 4"), ((3, 8, 9), "B, 3, H, W"), ((2, 1, 8, 9), "B, 3, H, W"),
-     ((2, 3, 8, 9, 1), "B, 3, H, W"), ((), "*, 4")],
-)  # fmt: skip
+    [
+        ((3,), "*, 4"),
+        ((4, 3), "*, 4"),
+        ((3, 8, 9), "B, 3, H, W"),
+        ((2, 1, 8, 9), "B, 3, H, W"),
+        ((2, 3, 8, 9, 1), "B, 3, H, W"),
+        ((), "*, 4"),
+    ],
+)
 def test_rejects_with_the_name_and_the_shape(shape, spec):
     with pytest.raises(ValueError, match=r"^x must have shape \(.*\), got "):
         check_shape(torch.zeros(shape), spec, "x")

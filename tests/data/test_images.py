@@ -36,14 +36,23 @@ def test_reads_rgb_and_grey_as_rgb(tmp_path):
         (lambda p: None, "no such file"),
         (lambda p: p.write_bytes(b""), "empty file"),
         (lambda p: p.write_text("not an image\n"), "cannot decode image"),
-        (lambda p: _save(p, PIL.fromarray(np.full((4, 5), 700, np.uint16)), format="PNG"),
-         "a 16-bit single-channel PNG (a depth map?)"),
-        (lambda p: _save(p, PIL.new("RGB", (4, 4), "red"), format="GIF", save_all=True,
-                         append_images=[PIL.new("RGB", (4, 4), "blue")]),
-         "an animation of 2 frames"),
+        (
+            lambda p: _save(p, PIL.fromarray(np.full((4, 5), 700, np.uint16)), format="PNG"),
+            "a 16-bit single-channel PNG (a depth map?)",
+        ),
+        (
+            lambda p: _save(
+                p,
+                PIL.new("RGB", (4, 4), "red"),
+                format="GIF",
+                save_all=True,
+                append_images=[PIL.new("RGB", (4, 4), "blue")],
+            ),
+            "an animation of 2 frames",
+        ),
     ],
     ids=["folder", "missing", "empty", "text", "depth", "animation"],
-)  # fmt: skip
+)
 def test_refusals_do_not_name_the_file(tmp_path, make, message):
     path = tmp_path / "frame.png"
     make(path)

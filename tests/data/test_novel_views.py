@@ -54,8 +54,11 @@ def test_depth_camera_refuses_scenes_without_registered_depth(depth):
 
 
 def test_depth_camera_label_convention():
-    block = {"registered": True, "intrinsics": {"fx": 40, "fy": 40, "cx": 20, "cy": 15},
-             "label_from_color": [[1, 0, 0, 0.1], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}  # fmt: skip
+    block = {
+        "registered": True,
+        "intrinsics": {"fx": 40, "fy": 40, "cx": 20, "cy": 15},
+        "label_from_color": [[1, 0, 0, 0.1], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+    }
     cam = depth_camera({"depth": block}, "x", "original")
     assert torch.equal(cam["K"], K) and cam["label_from_color"][0, 3] == 0.1
     assert depth_camera({"depth": block}, "x", "dslam")["label_from_color"] is None
@@ -78,8 +81,11 @@ class _Frames:
 @pytest.mark.parametrize("value", [0, 65535])
 def test_check_depth_refuses_depth_that_leaves_no_view(value):
     frames = _Frames(100, lambda i: torch.full((6, 8), value, dtype=torch.int32))
-    with pytest.raises(DataError, match=r"^DATA/s: --novel-views: the depth maps leave no usable "
-                       r"view: of 32 training frames read, the best has depth on 0.0% "):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"^DATA/s: --novel-views: the depth maps leave no usable "
+        r"view: of 32 training frames read, the best has depth on 0.0% ",
+    ):
         check_depth(frames, 0.0, "DATA/s")
     assert len(frames.read) == 32 and frames.read[0] == 0 and frames.read[-1] == 99
 
@@ -108,9 +114,15 @@ def test_smallest_fraction_is_one_frame_of_the_batch():
 
 @pytest.mark.parametrize(
     ("shift", "rot", "flag"),
-    [(float("nan"), 5.0, "--view-shift"), (1e9, 5.0, "--view-shift"), (-0.1, 5.0, "--view-shift"),
-     (0.1, 720.0, "--view-rot"), (0.1, float("inf"), "--view-rot"), (0.1, float("nan"), "--view-rot")],
-)  # fmt: skip
+    [
+        (float("nan"), 5.0, "--view-shift"),
+        (1e9, 5.0, "--view-shift"),
+        (-0.1, 5.0, "--view-shift"),
+        (0.1, 720.0, "--view-rot"),
+        (0.1, float("inf"), "--view-rot"),
+        (0.1, float("nan"), "--view-rot"),
+    ],
+)
 def test_view_motion_is_bounded_for_train_and_views(tmp_path, capsys, shift, rot, flag):
     """train accepted --view-rot 720 and --view-shift 1e9 (only >= 0 was checked)."""
     from hgloc.cli.main import main
@@ -120,7 +132,16 @@ def test_view_motion_is_bounded_for_train_and_views(tmp_path, capsys, shift, rot
     check_view_motion(10.0, 180.0)  # the bounds themselves are allowed
     with pytest.raises(ValueError, match=f"^{flag} must be a finite value from 0 to"):
         check_view_motion(shift, rot)
-    argv = train_cli(tmp_path / "nowhere", "room", tmp_path / "run", "--novel-views", "0.5",
-                     "--view-shift", str(shift), "--view-rot", str(rot))  # fmt: skip
+    argv = train_cli(
+        tmp_path / "nowhere",
+        "room",
+        tmp_path / "run",
+        "--novel-views",
+        "0.5",
+        "--view-shift",
+        str(shift),
+        "--view-rot",
+        str(rot),
+    )
     assert main(argv) == 2
     assert f"hgloc train: error: {flag} must be" in capsys.readouterr().err

@@ -144,8 +144,10 @@ def test_a_truncated_shard_is_called_damaged_with_the_prepare_command(copy):
     msg = str(err.value)
     assert msg.startswith(f"{shard}: damaged shard (cut short") and "not an hgloc" not in msg
     where = load_manifest(copy, "chess")["source"]["path"]
-    assert msg.endswith(f"remove it and rebuild it with `hgloc prepare --root {where} --out "
-                        f"{copy}` and the options its manifest's `options` records")  # fmt: skip
+    assert msg.endswith(
+        f"remove it and rebuild it with `hgloc prepare --root {where} --out "
+        f"{copy}` and the options its manifest's `options` records"
+    )
 
 
 def test_a_manifest_naming_a_file_outside_its_folder_opens_nothing(copy, tmp_path):
@@ -155,6 +157,9 @@ def test_a_manifest_naming_a_file_outside_its_folder_opens_nothing(copy, tmp_pat
     m = json.loads(path.read_text())
     m["splits"]["test"]["shards"][0]["file"] = "../../outside.h5"
     path.write_text(json.dumps(m))
-    with pytest.raises(DataError, match=r"manifest.json: splits.test.shards\[0\].file: "
-                       "'../../outside.h5' is not a shard file name"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"manifest.json: splits.test.shards\[0\].file: "
+        "'../../outside.h5' is not a shard file name",
+    ):
         ShardDataset(copy, "chess", "test")

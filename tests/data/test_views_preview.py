@@ -25,8 +25,16 @@ def scenes(tmp_path_factory):
     """One 5-frame train sequence (32x48 renders stored at 16x24), prepared with depth into
     ``depth/`` and without into ``plain/``."""
     root = tmp_path_factory.mktemp("views")
-    synth_scene(root / "raw", scene=SCENE, train_seqs=(1,), test_seqs=(2,), frames=5, seed=0,
-                image_size=(32, 48), progress=False)  # fmt: skip
+    synth_scene(
+        root / "raw",
+        scene=SCENE,
+        train_seqs=(1,),
+        test_seqs=(2,),
+        frames=5,
+        seed=0,
+        image_size=(32, 48),
+        progress=False,
+    )
     opts = {"root": root / "raw", "workers": 0, "image_size": 16, "progress": False}
     prepare(PrepareConfig(out=root / "depth", depth=True, depth_camera="synth", **opts))
     prepare(PrepareConfig(out=root / "plain", **opts))
@@ -49,13 +57,22 @@ def test_defaults():
         ({"count": -3}, "--count must be at least 1, got -3"),
         ({"count": 10_001}, "--count must be at most 10000, got 10001"),
         ({"view_shift": -0.1}, "--view-shift must be a finite value from 0 to 10 metres, got -0.1"),
-        ({"view_shift": float("nan")}, "--view-shift must be a finite value from 0 to 10 metres, got nan"),
-        ({"view_shift": 1e9}, "--view-shift must be a finite value from 0 to 10 metres, got 1000000000.0"),
+        (
+            {"view_shift": float("nan")},
+            "--view-shift must be a finite value from 0 to 10 metres, got nan",
+        ),
+        (
+            {"view_shift": 1e9},
+            "--view-shift must be a finite value from 0 to 10 metres, got 1000000000.0",
+        ),
         ({"view_rot": -1.0}, "--view-rot must be a finite value from 0 to 180 degrees, got -1.0"),
         ({"view_rot": 720.0}, "--view-rot must be a finite value from 0 to 180 degrees, got 720.0"),
-        ({"view_rot": float("inf")}, "--view-rot must be a finite value from 0 to 180 degrees, got inf"),
+        (
+            {"view_rot": float("inf")},
+            "--view-rot must be a finite value from 0 to 180 degrees, got inf",
+        ),
     ],
-)  # fmt: skip
+)
 def test_bad_options_are_refused_before_the_data_is_read(tmp_path, kw, message):
     with pytest.raises(ValueError) as err:
         write_views(_config(tmp_path / "nowhere", tmp_path / "out", **kw))
@@ -89,8 +106,10 @@ def test_writes_views_spread_over_the_split(scenes, tmp_path):
     rows = summary["views"]
     # 3 of 5 frames spread evenly: the first, the middle, the last
     assert [(r["image"], r["seq"], r["frame"]) for r in rows] == [
-        ("view-0000.png", 1, 0), ("view-0001.png", 1, 2), ("view-0002.png", 1, 4)
-    ]  # fmt: skip
+        ("view-0000.png", 1, 0),
+        ("view-0001.png", 1, 2),
+        ("view-0002.png", 1, 4),
+    ]
     assert all(0 < r["valid"] <= 1 for r in rows)
     # the PNGs are RGB at the stored size
     for name in names:
@@ -142,8 +161,13 @@ def test_the_seed_decides_the_motions(scenes, tmp_path):
 
 @pytest.mark.parametrize(
     ("flag", "value"),
-    [("--view-shift", "nan"), ("--view-rot", "720"), ("--view-shift", "1e9"), ("--count", "100000000")],
-)  # fmt: skip
+    [
+        ("--view-shift", "nan"),
+        ("--view-rot", "720"),
+        ("--view-shift", "1e9"),
+        ("--count", "100000000"),
+    ],
+)
 def test_out_of_bounds_flags_are_usage_errors_naming_the_flag(
     scenes, tmp_path, capsys, flag, value
 ):
@@ -161,8 +185,11 @@ def test_foreign_files_are_refused_every_one_named(scenes, tmp_path):
     data, _ = scenes
     out = tmp_path / "out"
     out.mkdir()
-    mine = {"poses.txt": b"view-0000.png 1 0 0 0 0 0 0\n", "view-0000.png": b"\x89PNG mine",
-            "views.json": b'{"scene": "room", "split": "train", "views": []}\n'}  # fmt: skip
+    mine = {
+        "poses.txt": b"view-0000.png 1 0 0 0 0 0 0\n",
+        "view-0000.png": b"\x89PNG mine",
+        "views.json": b'{"scene": "room", "split": "train", "views": []}\n',
+    }
     for name, content in mine.items():
         (out / name).write_bytes(content)
     with pytest.raises(HglocError) as err:
@@ -182,8 +209,15 @@ def test_a_rerun_replaces_its_own_views_and_removes_the_extra_ones(scenes, tmp_p
     (out / "notes.txt").write_text("mine")
     write_views(_config(data, out, count=2, seed=1))
     names = sorted(p.name for p in out.iterdir())
-    assert names == [".hgloc-outputs.json", "notes.txt", "poses.txt", "view-0000.png",
-                     "view-0001.png", "view-0004.png", "views.json"]  # fmt: skip
+    assert names == [
+        ".hgloc-outputs.json",
+        "notes.txt",
+        "poses.txt",
+        "view-0000.png",
+        "view-0001.png",
+        "view-0004.png",
+        "views.json",
+    ]
     assert read_poses(out / "poses.txt")[0] == ["view-0000.png", "view-0001.png"]
     assert (out / "view-0004.png").read_bytes() == b"edited by the user"
     with pytest.raises(HglocError, match="view-0004.png: exists and is not"):
@@ -198,8 +232,11 @@ def test_views_are_written_in_chunks(scenes, tmp_path, monkeypatch):
     monkeypatch.setattr(vp, "CHUNK", 2)
     sizes = []
     warp = vp.NovelViews.warp
-    monkeypatch.setattr(vp.NovelViews, "warp", lambda self, image, *a: (sizes.append(len(image)),
-                        warp(self, image, *a))[1])  # fmt: skip
+    monkeypatch.setattr(
+        vp.NovelViews,
+        "warp",
+        lambda self, image, *a: (sizes.append(len(image)), warp(self, image, *a))[1],
+    )
     write_views(_config(data, tmp_path / "out", count=5))
     assert sizes == [2, 2, 1]
     assert read_poses(tmp_path / "out" / "poses.txt")[0][-1] == "view-0004.png"

@@ -84,8 +84,11 @@ def _run_isolated(kind, model, frames, tmp_path):
     script.write_text(_RUNNER)
     done = subprocess.run(
         [sys.executable, "-I", str(script), kind, str(model), str(tmp_path / "images.npy")],
-        cwd=tmp_path, capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     return json.loads(done.stdout.splitlines()[-1])
 
@@ -156,11 +159,38 @@ def test_missing_source_size_and_input_size(tiny_data, tmp_path, capsys):
     assert main(["export", str(ckpt), "--out", str(tmp_path / "x"), "--formats", "pt2"]) == 1
     err = capsys.readouterr().err
     assert "bare.pt" in err and "--input-size HxW" in err and not (tmp_path / "x").exists()
-    assert main(["export", str(ckpt), "--out", str(tmp_path / "x"), "--formats", "pt2",
-                 "--input-size", "20x30"]) == 1  # fmt: skip
+    assert (
+        main(
+            [
+                "export",
+                str(ckpt),
+                "--out",
+                str(tmp_path / "x"),
+                "--formats",
+                "pt2",
+                "--input-size",
+                "20x30",
+            ]
+        )
+        == 1
+    )
     assert "smallest accepted smaller side is 32" in capsys.readouterr().err
-    assert main(["export", str(ckpt), "--out", str(tmp_path / "x"), "--formats", "pt2",
-                 "--input-size", "40x60", "--no-check"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "export",
+                str(ckpt),
+                "--out",
+                str(tmp_path / "x"),
+                "--formats",
+                "pt2",
+                "--input-size",
+                "40x60",
+                "--no-check",
+            ]
+        )
+        == 0
+    )
     info = json.loads((tmp_path / "x" / "model.json").read_text())
     assert (
         info["input"]["shape"] == ["batch", 40, 60, 3]

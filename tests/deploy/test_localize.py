@@ -83,17 +83,27 @@ def _bad_files(tmp_path, frames):
 
 
 def _cli(ckpt, frames, *extra):
-    return main(["localize", "--checkpoint", str(ckpt), "--device", "cpu", *extra,
-                 *map(str, frames)])  # fmt: skip
+    return main(
+        ["localize", "--checkpoint", str(ckpt), "--device", "cpu", *extra, *map(str, frames)]
+    )
 
 
 def test_cli_reports_each_bad_file_and_localizes_the_rest(ckpt, frames, tmp_path, capsys):
     bad = _bad_files(tmp_path, frames)
     bad["empty"][0].write_bytes(b"")
     good = frames[:3]
-    args = [str(bad["folder"][0]), str(good[0]), str(bad["missing"][0]), str(bad["tiny"][0]),
-            str(good[1]), str(bad["sliver"][0]), str(bad["text"][0]), str(bad["empty"][0]),
-            str(bad["depth"][0]), str(good[2])]  # fmt: skip
+    args = [
+        str(bad["folder"][0]),
+        str(good[0]),
+        str(bad["missing"][0]),
+        str(bad["tiny"][0]),
+        str(good[1]),
+        str(bad["sliver"][0]),
+        str(bad["text"][0]),
+        str(bad["empty"][0]),
+        str(bad["depth"][0]),
+        str(good[2]),
+    ]
     code = main(
         ["localize", "--checkpoint", str(ckpt), "--device", "cpu", "--batch-size", "2", *args]
     )

@@ -90,15 +90,22 @@ def test_an_old_checkpoint_with_relative_paths_finds_its_manifest_from_elsewhere
     assert where == f"cache/data/room/manifest.json (not readable) and {manifest} (not readable)"
     # Not under its recorded --out: only the recorded path is tried.
     assert source_image_size(ckpt, "final.pt") == (
-        None, "cache/data/room/manifest.json (not readable)"
-    )  # fmt: skip
+        None,
+        "cache/data/room/manifest.json (not readable)",
+    )
 
 
 @pytest.mark.parametrize(
     "src, dst",
-    [((48, 64), (32, 42)), ((480, 640), (40, 53)), ((480, 640), (256, 341)),
-     ((240, 320), (256, 341)), ((64, 48), (42, 32)), ((33, 57), (32, 55))],
-)  # fmt: skip
+    [
+        ((48, 64), (32, 42)),
+        ((480, 640), (40, 53)),
+        ((480, 640), (256, 341)),
+        ((240, 320), (256, 341)),
+        ((64, 48), (42, 32)),
+        ((33, 57), (32, 55)),
+    ],
+)
 def test_exact_resize_is_torch_uint8_bit_for_bit(src, dst):
     g = torch.Generator().manual_seed(src[0] * 1000 + dst[1])
     x = torch.randint(0, 256, (2, 3, *src), dtype=torch.uint8, generator=g)

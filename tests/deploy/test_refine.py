@@ -14,8 +14,9 @@ def _config(depth_scene, tmp_path, lines, **kw):
     data, scene, raw = depth_scene
     est = tmp_path / "est.txt"
     est.write_text("".join(lines))
-    base = dict(estimates=est, data=data, images=raw / scene, output=tmp_path / "out.txt",
-                progress="off")  # fmt: skip
+    base = dict(
+        estimates=est, data=data, images=raw / scene, output=tmp_path / "out.txt", progress="off"
+    )
     return RefineEstimatesConfig(**{**base, **kw})
 
 

@@ -42,9 +42,38 @@ def test_a_run_trained_with_relative_paths_works_from_another_folder(
     assert info["input"]["size_from"] == f"{checkpoint} (source_image_size)"
     frame = sorted((data.parent / "raw" / scene / "seq-03").glob("*.color.png"))[0]
     shutil.copy(frame, b / "frame.color.png")
-    assert main(["localize", "--checkpoint", checkpoint, "--device", "cpu",
-                 "--progress", "off", "frame.color.png"]) == 0  # fmt: skip
-    assert main(["eval", "--checkpoint", checkpoint, "--data", "../moved", "--out", "eval",
-                 "--device", "cpu", "--progress", "off"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "localize",
+                "--checkpoint",
+                checkpoint,
+                "--device",
+                "cpu",
+                "--progress",
+                "off",
+                "frame.color.png",
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(
+            [
+                "eval",
+                "--checkpoint",
+                checkpoint,
+                "--data",
+                "../moved",
+                "--out",
+                "eval",
+                "--device",
+                "cpu",
+                "--progress",
+                "off",
+            ]
+        )
+        == 0
+    )
     summary = json.loads((b / "eval" / "summary.json").read_text())
     assert summary["scene"] == scene and summary["units"] == "m"

@@ -31,8 +31,23 @@ def test_synth_then_prepare_cli(tmp_path, capsys):
         main(["synth", str(raw), "--scene", "clir", "--frames", "3"]) == 1
     )  # exists: no silent overwrite
     assert "already exists" in capsys.readouterr().err
-    assert main(["prepare", "--root", str(raw), "--out", str(data), "--workers", "0", "--image-size", "48",
-                 "--no-progress"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "prepare",
+                "--root",
+                str(raw),
+                "--out",
+                str(data),
+                "--workers",
+                "0",
+                "--image-size",
+                "48",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     manifest = json.loads((data / "clir" / "manifest.json").read_text())
     assert manifest["splits"]["train"]["frames"] == 3 and min(manifest["image_size"]) == 48
     assert (

@@ -29,10 +29,29 @@ def test_ddp_two_gloo_processes(tiny_data, tmp_path):
     data, scene = tiny_data
     run = tmp_path / "ddp"
     cmd = [
-        sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", str(_free_port()),
-        "-m", "hgloc", *train_cli(data, scene, run, "--hidden", "128", "--epochs", "2",
-                                  "--device", "cpu", "--loss", "learned"),
-    ]  # fmt: skip
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc-per-node",
+        "2",
+        "--master-port",
+        str(_free_port()),
+        "-m",
+        "hgloc",
+        *train_cli(
+            data,
+            scene,
+            run,
+            "--hidden",
+            "128",
+            "--epochs",
+            "2",
+            "--device",
+            "cpu",
+            "--loss",
+            "learned",
+        ),
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -37,12 +37,24 @@ def _documented(message: str, code: int) -> bool:
         (["--val", "10%"], "--val '10%': expected none, auto or seq-N"),
     ],
 )
-def test_train_argument_errors_exit_2_before_the_run_folder(tiny_data, tmp_path, capsys, extra,
-                                                             message):  # fmt: skip
+def test_train_argument_errors_exit_2_before_the_run_folder(
+    tiny_data, tmp_path, capsys, extra, message
+):
     data, scene = tiny_data
     out = tmp_path / "run"
-    argv = ["train", "--data", str(data), "--scene", scene, "--out", str(out),
-            "--encoder-weights", "none", "--no-progress", *extra]  # fmt: skip
+    argv = [
+        "train",
+        "--data",
+        str(data),
+        "--scene",
+        scene,
+        "--out",
+        str(out),
+        "--encoder-weights",
+        "none",
+        "--no-progress",
+        *extra,
+    ]
     assert main(argv) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
@@ -59,12 +71,24 @@ def test_prepare_workers_are_bounded(tmp_path, capsys, workers):
 
 
 def test_recipe_jobs_and_gpus_are_checked(tmp_path):
-    for extra, message in [(["--jobs", "-2"], "--jobs must be at least 1"),
-                           (["--gpus", "0,abc"], "--gpus '0,abc': expected comma-separated")]:  # fmt: skip
+    for extra, message in [
+        (["--jobs", "-2"], "--jobs must be at least 1"),
+        (["--gpus", "0,abc"], "--gpus '0,abc': expected comma-separated"),
+    ]:
         done = subprocess.run(
-            [sys.executable, "recipes/table1.py", "--data", str(tmp_path), "--out",
-             str(tmp_path / "out"), *extra], cwd=REPO, capture_output=True, text=True,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "recipes/table1.py",
+                "--data",
+                str(tmp_path),
+                "--out",
+                str(tmp_path / "out"),
+                *extra,
+            ],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+        )
         assert done.returncode == 2, done.stderr
         assert message in done.stderr and "Traceback" not in done.stderr
     assert not (tmp_path / "out").exists()
@@ -83,22 +107,40 @@ def test_checkpoint_with_zero_std_is_named(tiny_data, tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"{bad}: its normalisation stats are unusable" in err
     # eval and export read checkpoints through the same loader: the same named refusal.
-    for cmd in (["eval", "--checkpoint", str(bad), "--data", str(data), "--device", "cpu"],
-                ["export", str(bad), "--out", str(tmp_path / "exported")]):  # fmt: skip
+    for cmd in (
+        ["eval", "--checkpoint", str(bad), "--data", str(data), "--device", "cpu"],
+        ["export", str(bad), "--out", str(tmp_path / "exported")],
+    ):
         assert main(cmd) == 1, cmd
         assert f"{bad}: its normalisation stats are unusable" in capsys.readouterr().err
     assert _documented("CHECKPOINT: its normalisation stats are unusable", 1)
 
 
-def test_encoder_weights_refusal_names_the_file_without_torchs_advice(tiny_data, tmp_path,
-                                                                      capsys):  # fmt: skip
+def test_encoder_weights_refusal_names_the_file_without_torchs_advice(tiny_data, tmp_path, capsys):
     weights = tmp_path / "evil.pt"
     torch.save({"conv1.weight": torch.zeros(1), "extra": re.compile("x")}, weights)
     data, scene = tiny_data
     out = tmp_path / "run"
-    argv = ["train", "--data", str(data), "--scene", scene, "--out", str(out),
-            "--encoder-weights", str(weights), "--no-progress", "--workers", "0",
-            "--crop-size", "32", "--batch-size", "8", "--head", "spp"]  # fmt: skip
+    argv = [
+        "train",
+        "--data",
+        str(data),
+        "--scene",
+        scene,
+        "--out",
+        str(out),
+        "--encoder-weights",
+        str(weights),
+        "--no-progress",
+        "--workers",
+        "0",
+        "--crop-size",
+        "32",
+        "--batch-size",
+        "8",
+        "--head",
+        "spp",
+    ]
     assert main(argv) == 1
     err = capsys.readouterr().err
     assert f"encoder weights {weights}: holds objects other than tensors" in err
@@ -107,8 +149,14 @@ def test_encoder_weights_refusal_names_the_file_without_torchs_advice(tiny_data,
 
 
 def test_export_input_size_is_bounded(tmp_path, capsys):
-    argv = ["export", str(tmp_path / "m.pt"), "--out", str(tmp_path / "o"),
-            "--input-size", "5000x5000"]  # fmt: skip
+    argv = [
+        "export",
+        str(tmp_path / "m.pt"),
+        "--out",
+        str(tmp_path / "o"),
+        "--input-size",
+        "5000x5000",
+    ]
     assert main(argv) == 2
     assert "--input-size 5000x5000: each side must be at most 4096" in capsys.readouterr().err
     assert _documented("--input-size 5000x5000", 2)

@@ -27,14 +27,35 @@ _COLMAP = pytest.param(
 @pytest.mark.slow
 @pytest.mark.parametrize("layout", ["cambridge", _COLMAP])
 def test_train_eval_localize(layout, tmp_path):
-    root = synth_scene(tmp_path / "raw", scene="room", layout=layout, train_seqs=(1, 2),
-                       test_seqs=(3,), frames=8, image_size=(48, 64), progress=False)  # fmt: skip
+    root = synth_scene(
+        tmp_path / "raw",
+        scene="room",
+        layout=layout,
+        train_seqs=(1, 2),
+        test_seqs=(3,),
+        frames=8,
+        image_size=(48, 64),
+        progress=False,
+    )
     extra = {"test_list": root / "test_images.txt"} if layout == "colmap" else {}
-    (manifest,) = prepare(PrepareConfig(root=root, out=tmp_path / "data", workers=0, image_size=32, progress=False, **extra))  # fmt: skip
+    (manifest,) = prepare(
+        PrepareConfig(
+            root=root, out=tmp_path / "data", workers=0, image_size=32, progress=False, **extra
+        )
+    )
     m = json.loads(manifest.read_text())
     assert m["dataset"] == layout and m["splits"]["train"]["frames"] == 16
     run = train(tiny_config(tmp_path / "data", "room", tmp_path / "run", epochs=1, seed=0))
-    summary = evaluate(EvalConfig(checkpoint=run / "final.pt", data=tmp_path / "data", scene="room", out=tmp_path / "eval", device="cpu", progress=False))  # fmt: skip
+    summary = evaluate(
+        EvalConfig(
+            checkpoint=run / "final.pt",
+            data=tmp_path / "data",
+            scene="room",
+            out=tmp_path / "eval",
+            device="cpu",
+            progress=False,
+        )
+    )
     assert math.isfinite(summary["median_translation_m"])
     assert math.isfinite(summary["median_rotation_deg"])
     # An unscaled COLMAP model is in model units, and the paper has no row for either.

@@ -57,8 +57,15 @@ def names(tiny_data, tmp_path_factory) -> dict[str, str]:
     (root / "file.txt").write_text("not anything hgloc reads\n")
     (root / "tiny.png").write_bytes(png_bytes(np.zeros((4, 6, 3), np.uint8)))
     ckpt = tiny_checkpoint(tiny_data, root / "ckpt.pt")
-    return {"DATA": str(data), "SCENE": scene, "CKPT": str(ckpt), "FILE": str(root / "file.txt"),
-            "TINY": str(root / "tiny.png"), "DAMAGED": str(damaged), "EDITED": str(edited)}  # fmt: skip
+    return {
+        "DATA": str(data),
+        "SCENE": scene,
+        "CKPT": str(ckpt),
+        "FILE": str(root / "file.txt"),
+        "TINY": str(root / "tiny.png"),
+        "DAMAGED": str(damaged),
+        "EDITED": str(edited),
+    }
 
 
 def _argv(command: str, names: dict[str, str], tmp: str) -> list[str]:

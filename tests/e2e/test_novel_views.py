@@ -25,10 +25,27 @@ from tests.helpers import tiny_config, train_cli
 def depth_data(tmp_path_factory):
     """The tiny scene of tests/conftest.py's ``tiny_data``, prepared with depth."""
     root = tmp_path_factory.mktemp("tinydepth")
-    synth_scene(root / "raw", scene="tinyroom", train_seqs=(1, 2), test_seqs=(3,), frames=12,
-                seed=0, image_size=(48, 64), progress=False)  # fmt: skip
-    prepare(PrepareConfig(root=root / "raw", out=root / "data", workers=0, image_size=32,
-                          depth=True, depth_camera="synth", progress=False))  # fmt: skip
+    synth_scene(
+        root / "raw",
+        scene="tinyroom",
+        train_seqs=(1, 2),
+        test_seqs=(3,),
+        frames=12,
+        seed=0,
+        image_size=(48, 64),
+        progress=False,
+    )
+    prepare(
+        PrepareConfig(
+            root=root / "raw",
+            out=root / "data",
+            workers=0,
+            image_size=32,
+            depth=True,
+            depth_camera="synth",
+            progress=False,
+        )
+    )
     return root / "data", "tinyroom"
 
 
@@ -65,12 +82,31 @@ def test_novel_views_train_record_and_resume_mid_epoch_exactly(depth_data, tmp_p
     a, b = _weights(straight), _weights(resumed)
     assert all(torch.equal(a[k], b[k]) for k in a)
     # eval's summary.json says how the weights were trained.
-    assert main(["eval", "--data", str(data), "--scene", scene, "--checkpoint",
-                 str(straight / "final.pt"), "--out", str(tmp_path / "ev"),
-                 "--progress", "off"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "eval",
+                "--data",
+                str(data),
+                "--scene",
+                scene,
+                "--checkpoint",
+                str(straight / "final.pt"),
+                "--out",
+                str(tmp_path / "ev"),
+                "--progress",
+                "off",
+            ]
+        )
+        == 0
+    )
     summary = json.loads((tmp_path / "ev" / "summary.json").read_text())
-    assert summary["novel_views"] == {"novel_views": 0.5, "view_shift": 0.1, "view_rot": 5.0,
-                                      "view_min_valid": 0.5}  # fmt: skip
+    assert summary["novel_views"] == {
+        "novel_views": 0.5,
+        "view_shift": 0.1,
+        "view_rot": 5.0,
+        "view_min_valid": 0.5,
+    }
 
 
 def test_novel_views_without_depth_exit_1_before_work(tiny_data, tmp_path, capsys):
@@ -91,5 +127,9 @@ def test_views_writes_pngs_and_a_pose_list(depth_data, tmp_path, capsys):
     assert names == pngs and q.shape == (3, 4) and t.shape == (3, 3)
     rows = json.loads((out / "views.json").read_text())["views"]
     assert len(rows) == 3 and all(0 < r["valid"] <= 1 for r in rows)
-    assert main(["views", str(data.parent / "nowhere"), "--scene", scene, "--out",
-                 str(tmp_path / "v2")]) == 1  # fmt: skip
+    assert (
+        main(
+            ["views", str(data.parent / "nowhere"), "--scene", scene, "--out", str(tmp_path / "v2")]
+        )
+        == 1
+    )

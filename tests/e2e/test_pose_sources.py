@@ -16,13 +16,39 @@ from tests.helpers import tiny_config, train_cli, write_pgt_files
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     root = tmp_path_factory.mktemp("sources")
-    synth_scene(root / "raw", scene="room", train_seqs=(1, 2), test_seqs=(3,), frames=6,
-                seed=0, image_size=(48, 64), progress=False)  # fmt: skip
+    synth_scene(
+        root / "raw",
+        scene="room",
+        train_seqs=(1, 2),
+        test_seqs=(3,),
+        frames=6,
+        seed=0,
+        image_size=(48, 64),
+        progress=False,
+    )
     # An "SfM" truth 100 m away from the original: which set a run uses shows at once.
     write_pgt_files(root / "raw" / "room", root / "pgt" / "sfm" / "7scenes", shift=(100, 0, 0))
-    assert main(["prepare", "--root", str(root / "raw"), "--out", str(root / "data"),
-                 "--workers", "0", "--image-size", "32", "--no-progress",
-                 "--pose-source", "original,sfm", "--pgt", str(root / "pgt")]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "prepare",
+                "--root",
+                str(root / "raw"),
+                "--out",
+                str(root / "data"),
+                "--workers",
+                "0",
+                "--image-size",
+                "32",
+                "--no-progress",
+                "--pose-source",
+                "original,sfm",
+                "--pgt",
+                str(root / "pgt"),
+            ]
+        )
+        == 0
+    )
     return root / "data"
 
 
@@ -30,8 +56,19 @@ def test_train_pose_source_picks_the_set_and_eval_truth_prints_both(data, tmp_pa
     run = train(tiny_config(data, "room", tmp_path / "sfm", epochs=1, pose_source="sfm"))
     assert json.loads((run / "config.json").read_text())["pose_source"] == "sfm"
     assert load_checkpoint(run / "final.pt")["train_config"]["pose_source"] == "sfm"
-    argv = ["eval", "--checkpoint", str(run / "final.pt"), "--data", str(data),
-            "--device", "cpu", "--out", str(tmp_path / "ev"), "--truth", "sfm,original"]  # fmt: skip
+    argv = [
+        "eval",
+        "--checkpoint",
+        str(run / "final.pt"),
+        "--data",
+        str(data),
+        "--device",
+        "cpu",
+        "--out",
+        str(tmp_path / "ev"),
+        "--truth",
+        "sfm,original",
+    ]
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert "| scene | model | frames | truth: sfm * | truth: original |" in out

@@ -104,8 +104,9 @@ def _child(tmp_path: Path, modes: str, argv: list[str], launcher=None):
     marks = tmp_path / "marks"
     marks.mkdir(exist_ok=True)
     cmd = [*(launcher or [sys.executable]), str(script), str(marks), modes, *argv]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=_env())  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env()
+    )
     return proc, marks
 
 
@@ -146,15 +147,23 @@ def _free_port() -> int:
 
 
 def _torchrun() -> list[str]:
-    return [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2",
-            "--master-port", str(_free_port())]  # fmt: skip
+    return [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc-per-node",
+        "2",
+        "--master-port",
+        str(_free_port()),
+    ]
 
 
 def test_kill_and_resume_from_a_mid_run_last_pt(tiny_data, tmp_path, straight, writes):
     data, scene = tiny_data
     out = tmp_path / "killed"
-    proc, marks = _child(tmp_path, "hang-epoch=4", _cli(data, scene, out, "--epochs", "5",
-                                                         "--save-every", "2"))  # fmt: skip
+    proc, marks = _child(
+        tmp_path, "hang-epoch=4", _cli(data, scene, out, "--epochs", "5", "--save-every", "2")
+    )
     _wait(marks / "at-epoch", proc)
     proc.kill()  # SIGKILL in epoch 4: last.pt is epoch 2's, metrics.jsonl has epoch 3 too
     proc.communicate()
@@ -231,8 +240,13 @@ def test_torchrun_ranks_stop_at_the_same_step_and_resume_exactly(tiny_data, tmp_
     data, scene = tiny_data
     ddp = ["--device", "cpu", "--epochs", "2"]  # stopped in the last epoch, resumed to its end
     ref = tmp_path / "ref"
-    done = subprocess.run([*_torchrun(), "-m", "hgloc", *_cli(data, scene, ref, *ddp)], env=_env(),
-                          capture_output=True, text=True, timeout=900)  # fmt: skip
+    done = subprocess.run(
+        [*_torchrun(), "-m", "hgloc", *_cli(data, scene, ref, *ddp)],
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     out = tmp_path / "ddp"
     # Rank 1 alone gets SIGTERM before its 5th step (epoch 2, step 2 of 3 with 4 frames a

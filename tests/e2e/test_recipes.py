@@ -20,10 +20,22 @@ def test_recipe_small_images_one_line_error(tmp_path):
 
     recipes = REPO / "recipes"
     proc = subprocess.run(
-        [sys.executable, str(recipes / "table1.py"), "--smoke", "--out", str(tmp_path / "t"),
-         "--image-size", "24", "--device", "cpu", "--no-progress"],
-        capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+        [
+            sys.executable,
+            str(recipes / "table1.py"),
+            "--smoke",
+            "--out",
+            str(tmp_path / "t"),
+            "--image-size",
+            "24",
+            "--device",
+            "cpu",
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     assert "larger than the prepared images" in proc.stderr
     shutil.rmtree(tmp_path / "t", ignore_errors=True)
@@ -36,8 +48,17 @@ NAMES = ["table1", "ablation_fusion", "ablation_head", "baseline", "learned_weig
 
 
 def _smoke_cmd(name, out, *extra):
-    return [sys.executable, str(RECIPES / f"{name}.py"), "--smoke", "--out", str(out),
-            "--device", "cpu", "--no-progress", *extra], None  # fmt: skip
+    return [
+        sys.executable,
+        str(RECIPES / f"{name}.py"),
+        "--smoke",
+        "--out",
+        str(out),
+        "--device",
+        "cpu",
+        "--no-progress",
+        *extra,
+    ], None
 
 
 def _smoke(name, out, *extra):
@@ -56,8 +77,12 @@ def _val_scores(out: Path, scene: str = "smokeroom") -> dict[float, float]:
 #: Each recipe's variant that is the plain HourglassSum-Pose (the same TrainConfig as table1's
 #: ``hourglasssum-pose``): trained once, by the shared table1 run, and seeded into the others'
 #: folders as a finished run, which the recipe skips (its documented resume behaviour).
-DEFAULT_VARIANT = {"ablation_fusion": "fusion-sum", "ablation_head": "head-conv",
-                   "baseline": "hourglasssum-pose", "learned_weights": "beta-default"}  # fmt: skip
+DEFAULT_VARIANT = {
+    "ablation_fusion": "fusion-sum",
+    "ablation_head": "head-conv",
+    "baseline": "hourglasssum-pose",
+    "learned_weights": "beta-default",
+}
 
 
 @pytest.fixture(scope="session")
@@ -85,8 +110,11 @@ def test_recipe_smoke(name, tmp_path, table1_smoke):
         out = tmp_path / name
         seeded = out / "runs" / DEFAULT_VARIANT[name] / "smokeroom"
         # Hard links: the recipe only reads a finished run it skips.
-        shutil.copytree(table1_smoke[1] / "runs" / "hourglasssum-pose" / "smokeroom", seeded,
-                        copy_function=os.link)  # fmt: skip
+        shutil.copytree(
+            table1_smoke[1] / "runs" / "hourglasssum-pose" / "smokeroom",
+            seeded,
+            copy_function=os.link,
+        )
         cmd, proc = _smoke(name, out)
         assert proc.returncode == 0, proc.stderr[-3000:]
         skipped = [line for line in proc.stdout.splitlines() if line.startswith("skip ")]
@@ -114,10 +142,15 @@ def test_table1_has_paper_columns(tmp_path):
     table1 = runpy.run_path(str(RECIPES / "table1.py"))["table1"]
     papers = {"hourglass-pose": (0.15, 6.53), "hourglasssum-pose": (0.15, 6.17)}
     rows = [
-        {"scene": "chess", "variant": v, "median_translation_m": 0.3, "median_rotation_deg": 12.34,
-         "paper": {"median_translation_m": t, "median_rotation_deg": r}}
+        {
+            "scene": "chess",
+            "variant": v,
+            "median_translation_m": 0.3,
+            "median_rotation_deg": 12.34,
+            "paper": {"median_translation_m": t, "median_rotation_deg": r},
+        }
         for v, (t, r) in papers.items()
-    ]  # fmt: skip
+    ]
     md = table1(rows)
     assert "0.15m, 6.53°" in md and "0.15m, 6.17°" in md  # the paper's chess cells
     assert "2.00x, 1.89x" in md and "2.00x, 2.00x" in md  # measured / paper
@@ -208,8 +241,17 @@ def test_table1_smoke_on_a_cambridge_layout(tmp_path):
 
 
 def _jobs_smoke(out, *extra):
-    cmd = [sys.executable, str(RECIPES / "table1.py"), "--smoke", "--out", str(out), "--device",
-           "cpu", "--no-progress", *extra]  # fmt: skip
+    cmd = [
+        sys.executable,
+        str(RECIPES / "table1.py"),
+        "--smoke",
+        "--out",
+        str(out),
+        "--device",
+        "cpu",
+        "--no-progress",
+        *extra,
+    ]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=900)
 
 
@@ -240,8 +282,11 @@ def test_table1_launcher_local_jobs_2_runs_two_trainings_at_once_with_the_same_t
 def test_table1_seeds_2_jobs_2_prints_mean_and_std_cells(tmp_path, table1_smoke):
     out = tmp_path / "seeds"
     for variant in ("hourglass-pose", "hourglasssum-pose"):  # seed 0 is the shared run: linked
-        shutil.copytree(table1_smoke[1] / "runs" / variant / "smokeroom",
-                        out / "runs" / variant / "smokeroom" / "seed-0", copy_function=os.link)  # fmt: skip
+        shutil.copytree(
+            table1_smoke[1] / "runs" / variant / "smokeroom",
+            out / "runs" / variant / "smokeroom" / "seed-0",
+            copy_function=os.link,
+        )
     proc = _jobs_smoke(out, "--seeds", "2", "--jobs", "2")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.count("] started (") == 2  # only seed 1 of each variant trained
@@ -253,6 +298,7 @@ def test_table1_seeds_2_jobs_2_prints_mean_and_std_cells(tmp_path, table1_smoke)
     assert row.count(" ± ") == 4  # t and r of both variants: mean ± std over the seeds
     assert "| average |" in table and "mean ± std over N = 2 seeds (0, 1)" in table
     # The default beta came from the training poses, recorded as such.
-    saved = json.loads((table1_smoke[1] / "runs" / "hourglasssum-pose" / "smokeroom" /
-                        "config.json").read_text())  # fmt: skip
+    saved = json.loads(
+        (table1_smoke[1] / "runs" / "hourglasssum-pose" / "smokeroom" / "config.json").read_text()
+    )
     assert saved["beta_source"] == "training poses" and "beta_note" not in saved

@@ -64,8 +64,20 @@ def refined_eval(depth_scene, constant_checkpoint, tmp_path_factory):
     copy = tmp_path_factory.mktemp("refined-eval") / "data"
     shutil.copytree(data, copy)
     out = copy.parent / "eval"
-    code = main(["eval", "--checkpoint", str(constant_checkpoint), "--data", str(copy),
-                 "--out", str(out), "--refine", "--progress", "off"])  # fmt: skip
+    code = main(
+        [
+            "eval",
+            "--checkpoint",
+            str(constant_checkpoint),
+            "--data",
+            str(copy),
+            "--out",
+            str(out),
+            "--refine",
+            "--progress",
+            "off",
+        ]
+    )
     assert code == 0
     return copy, out
 
@@ -106,9 +118,23 @@ def test_every_entry_point_refines_through_the_one_estimator(
     from_eval = _estimates(out / "estimates.txt")
     # hgloc refine of the network's estimates: every frame as eval refined it.
     refined = tmp_path / "refined.txt"
-    assert main(["refine", str(out / "estimates_network.txt"), "--data", str(data),
-                 "--images", str(raw / scene), "--output", str(refined),
-                 "--progress", "off"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "refine",
+                str(out / "estimates_network.txt"),
+                "--data",
+                str(data),
+                "--images",
+                str(raw / scene),
+                "--output",
+                str(refined),
+                "--progress",
+                "off",
+            ]
+        )
+        == 0
+    )
     from_refine = _estimates(refined)
     assert from_refine.keys() == from_eval.keys()
     for name, (q, t) in from_eval.items():
@@ -117,8 +143,22 @@ def test_every_entry_point_refines_through_the_one_estimator(
     # hgloc localize --refine on frame K's image file: the same pose.
     image = raw / scene / frame_name(3, K)
     capsys.readouterr()
-    assert main(["localize", "--checkpoint", str(constant_checkpoint), str(image), "--refine",
-                 "--data", str(data), "--progress", "off"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "localize",
+                "--checkpoint",
+                str(constant_checkpoint),
+                str(image),
+                "--refine",
+                "--data",
+                str(data),
+                "--progress",
+                "off",
+            ]
+        )
+        == 0
+    )
     rec = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert rec["refined"]["accepted"] is True and rec["refined"]["inliers"] > 0
     q_eval, t_eval = from_eval[frame_name(3, K)]
@@ -143,8 +183,23 @@ def test_test_poses_never_reach_the_references(refined_eval, constant_checkpoint
                     v /= np.linalg.norm(v, axis=-1, keepdims=True)
                 f[key][...] = v
     again = tmp_path / "eval"
-    assert main(["eval", "--checkpoint", str(constant_checkpoint), "--data", str(copy),
-                 "--out", str(again), "--refine", "--progress", "off"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "eval",
+                "--checkpoint",
+                str(constant_checkpoint),
+                "--data",
+                str(copy),
+                "--out",
+                str(again),
+                "--refine",
+                "--progress",
+                "off",
+            ]
+        )
+        == 0
+    )
     assert (again / "estimates.txt").read_bytes() == (out / "estimates.txt").read_bytes()
     first = json.loads((out / "summary.json").read_text())["refinement"]
     second = json.loads((again / "summary.json").read_text())["refinement"]
@@ -163,11 +218,31 @@ def test_refine_brings_any_method_s_estimates_to_centimetres(depth_scene, refine
 
     moved = [_moved(q[i], t[i], 0.20, 8.0, seed=10 + i) for i in range(len(names))]
     coarse = tmp_path / "coarse.txt"
-    write_poses(coarse, [{"image": n, "q": m[0].tolist(), "t": m[1].tolist()}
-                         for n, m in zip(names, moved)], "world_to_cam")  # fmt: skip
+    write_poses(
+        coarse,
+        [{"image": n, "q": m[0].tolist(), "t": m[1].tolist()} for n, m in zip(names, moved)],
+        "world_to_cam",
+    )
     out = tmp_path / "refined.txt"
-    assert main(["refine", str(coarse), "--data", str(data), "--scene", scene, "--images",
-                 str(raw / scene), "--output", str(out), "--progress", "off"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "refine",
+                str(coarse),
+                "--data",
+                str(data),
+                "--scene",
+                scene,
+                "--images",
+                str(raw / scene),
+                "--output",
+                str(out),
+                "--progress",
+                "off",
+            ]
+        )
+        == 0
+    )
     got = _estimates(out)
     t_err = [float((got[n][1] - t[i].double()).norm()) for i, n in enumerate(names)]
     r_err = [float(rotation_error_deg(got[n][0], q[i])) for i, n in enumerate(names)]
@@ -178,8 +253,20 @@ def test_refinement_needs_depth_and_says_so(tiny_data, tiny_run, tmp_path, capsy
     """Shards without depth: a named error before any work, no output written."""
     data, scene = tiny_data
     out = tmp_path / "eval"
-    code = main(["eval", "--checkpoint", str(tiny_run / "final.pt"), "--data", str(data),
-                 "--out", str(out), "--refine", "--progress", "off"])  # fmt: skip
+    code = main(
+        [
+            "eval",
+            "--checkpoint",
+            str(tiny_run / "final.pt"),
+            "--data",
+            str(data),
+            "--out",
+            str(out),
+            "--refine",
+            "--progress",
+            "off",
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 1 and "depth" in err and "Traceback" not in err
     assert not (out / "summary.json").exists()
@@ -195,15 +282,39 @@ def test_localize_refine_refuses_another_scene_and_another_size(
     _, scene, raw = depth_scene
     data, _ = refined_eval
     image = raw / scene / frame_name(3, 0)
-    code = main(["localize", "--checkpoint", str(constant_checkpoint), str(image), "--refine",
-                 "--data", str(data), "--scene", "elsewhere", "--progress", "off"])  # fmt: skip
+    code = main(
+        [
+            "localize",
+            "--checkpoint",
+            str(constant_checkpoint),
+            str(image),
+            "--refine",
+            "--data",
+            str(data),
+            "--scene",
+            "elsewhere",
+            "--progress",
+            "off",
+        ]
+    )
     assert code == 1 and "trained on" in capsys.readouterr().err
     from PIL import Image
 
     wide = tmp_path / "wide.png"
     Image.open(image).resize((240, 120)).save(wide)
-    code = main(["localize", "--checkpoint", str(constant_checkpoint), str(wide), "--refine",
-                 "--data", str(data), "--progress", "off"])  # fmt: skip
+    code = main(
+        [
+            "localize",
+            "--checkpoint",
+            str(constant_checkpoint),
+            str(wide),
+            "--refine",
+            "--data",
+            str(data),
+            "--progress",
+            "off",
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 1 and "reference frames" in err and "160x120" in err
     assert (

@@ -31,8 +31,10 @@ submitit = pytest.importorskip("submitit")
 RECIPES = test_recipes.RECIPES
 table1_smoke = test_recipes.table1_smoke  # the shared table1 --smoke run (a fixture)
 FAKE_SLURM = REPO / "tests" / "fake_slurm"
-VARIANTS = [Variant("hourglass-pose", "hourglass-pose"),
-            Variant("hourglasssum-pose", "hourglasssum-pose")]  # fmt: skip
+VARIANTS = [
+    Variant("hourglass-pose", "hourglass-pose"),
+    Variant("hourglasssum-pose", "hourglasssum-pose"),
+]
 
 
 def _smoke_out(out: Path, shared: Path) -> Path:
@@ -61,16 +63,19 @@ def test_two_variant_table_through_submitits_local_executor(tmp_path, table1_smo
     _same_threads(monkeypatch)
     out = _smoke_out(tmp_path / "t1", table1_smoke[1])
     config = RecipeConfig(out=out, smoke=True, device="cpu", progress="off")
-    runs = [recipe_run(config, out / "smoke-data", s, v, f)
-            for v, s, f, _ in seed_runs(config, VARIANTS, ["smokeroom"])]  # fmt: skip
+    runs = [
+        recipe_run(config, out / "smoke-data", s, v, f)
+        for v, s, f, _ in seed_runs(config, VARIANTS, ["smokeroom"])
+    ]
     executor = submitit.LocalExecutor(folder=out / "slurm")
     executor.update_parameters(timeout_min=10)
     jobs = executor.submit_array([RunTask(r) for r in runs])  # pickled, run in subprocesses
     summaries = [job.result() for job in jobs]
     assert [s["model"] for s in summaries] == ["hourglass-pose", "hourglasssum-pose"]
     # The recipe then finds every run finished and builds its table: the same numbers.
-    monkeypatch.setattr(sys, "argv", ["table1.py", "--smoke", "--out", str(out), "--device",
-                                      "cpu", "--no-progress"])  # fmt: skip
+    monkeypatch.setattr(
+        sys, "argv", ["table1.py", "--smoke", "--out", str(out), "--device", "cpu", "--no-progress"]
+    )
     runpy.run_path(str(RECIPES / "table1.py"), run_name="__main__")
     assert (out / "table1.md").read_text() == (table1_smoke[1] / "table1.md").read_text()
 
@@ -84,8 +89,13 @@ def test_a_task_at_its_time_limit_is_requeued_and_ends_as_an_uninterrupted_run(
     _same_threads(monkeypatch)
     out = _smoke_out(tmp_path / "rq", table1_smoke[1])
     config = RecipeConfig(out=out, smoke=True, device="cpu", progress="off", epochs=5)
-    run = recipe_run(config, out / "smoke-data", "smokeroom", VARIANTS[1],
-                     out / "runs" / "hourglasssum-pose" / "smokeroom")  # fmt: skip
+    run = recipe_run(
+        config,
+        out / "smoke-data",
+        "smokeroom",
+        VARIANTS[1],
+        out / "runs" / "hourglasssum-pose" / "smokeroom",
+    )
     executor = submitit.LocalExecutor(folder=out / "slurm", max_num_timeout=2)
     executor.update_parameters(timeout_min=5, signal_delay_s=60)
     job = executor.submit(RunTask(run))
@@ -109,15 +119,33 @@ def test_a_task_at_its_time_limit_is_requeued_and_ends_as_an_uninterrupted_run(
 
 
 def _fake_env(tmp_path: Path) -> dict:
-    return {**os.environ, "PATH": f"{FAKE_SLURM}{os.pathsep}{os.environ['PATH']}",
-            "FAKE_SLURM_DIR": str(tmp_path / "slurm-state"), "FAKE_SLURM_PYTHON": sys.executable,
-            "OMP_NUM_THREADS": str(torch.get_num_threads())}  # fmt: skip
+    return {
+        **os.environ,
+        "PATH": f"{FAKE_SLURM}{os.pathsep}{os.environ['PATH']}",
+        "FAKE_SLURM_DIR": str(tmp_path / "slurm-state"),
+        "FAKE_SLURM_PYTHON": sys.executable,
+        "OMP_NUM_THREADS": str(torch.get_num_threads()),
+    }
 
 
 def _table1(out: Path, env: dict, *extra: str) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, str(RECIPES / "table1.py"), "--smoke", "--out", str(out), "--device",
-           "cpu", "--no-progress", "--launcher", "slurm", "--slurm-partition", "gpu",
-           "--slurm-time", "30", *extra]  # fmt: skip
+    cmd = [
+        sys.executable,
+        str(RECIPES / "table1.py"),
+        "--smoke",
+        "--out",
+        str(out),
+        "--device",
+        "cpu",
+        "--no-progress",
+        "--launcher",
+        "slurm",
+        "--slurm-partition",
+        "gpu",
+        "--slurm-time",
+        "30",
+        *extra,
+    ]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
 
 
@@ -135,8 +163,14 @@ def test_table1_on_a_fake_slurm_submit_collect_and_resubmit_nothing(tmp_path, ta
     assert "submitted job array 1000 (2 task(s))" in sub.stdout and "--collect" in sub.stdout
     (sbatch,) = _calls(env, "sbatch")
     script = Path(sbatch[-1]).read_text()
-    for line in ("--partition=gpu", "--gpus-per-node=1", "--ntasks-per-node=1",
-                 "--array=0-1%2", "--time=30", f"--output={out}/slurm/%A_%a_0_log.out"):  # fmt: skip
+    for line in (
+        "--partition=gpu",
+        "--gpus-per-node=1",
+        "--ntasks-per-node=1",
+        "--array=0-1%2",
+        "--time=30",
+        f"--output={out}/slurm/%A_%a_0_log.out",
+    ):
         assert f"#SBATCH {line}" in script
     record = json.loads((out / "slurm" / "jobs.json").read_text())
     assert record["recipe"] == "table1"
@@ -177,16 +211,41 @@ def test_table1_dry_run_prints_the_array_and_submits_nothing(tmp_path, monkeypat
     monkeypatch.setenv("PATH", f"{FAKE_SLURM}{os.pathsep}{os.environ['PATH']}")
     monkeypatch.setenv("FAKE_SLURM_DIR", str(tmp_path / "state"))
     out = tmp_path / "t1"
-    code, text, err = _recipe(monkeypatch, capsys, "--out", str(out), "--data", str(tmp_path),
-                              "--scenes", SEVEN, "--launcher", "slurm", "--dry-run",
-                              "--slurm-partition", "a100", "--slurm-gpus-per-run", "2",
-                              "--slurm-mem", "64", "--slurm-extra", "mail-type=END",
-                              "--seeds", str(seeds))  # fmt: skip
+    code, text, err = _recipe(
+        monkeypatch,
+        capsys,
+        "--out",
+        str(out),
+        "--data",
+        str(tmp_path),
+        "--scenes",
+        SEVEN,
+        "--launcher",
+        "slurm",
+        "--dry-run",
+        "--slurm-partition",
+        "a100",
+        "--slurm-gpus-per-run",
+        "2",
+        "--slurm-mem",
+        "64",
+        "--slurm-extra",
+        "mail-type=END",
+        "--seeds",
+        str(seeds),
+    )
     assert code == 0, err
     n = 14 * seeds
     assert f"#SBATCH --array=0-{n - 1}%{n}" in text
-    for line in ("--partition=a100", "--gpus-per-node=2", "--ntasks-per-node=2", "--mem=64GB",
-                 "--mail-type=END", "--signal=USR2@120", "--time=1440"):  # fmt: skip
+    for line in (
+        "--partition=a100",
+        "--gpus-per-node=2",
+        "--ntasks-per-node=2",
+        "--mem=64GB",
+        "--mail-type=END",
+        "--signal=USR2@120",
+        "--time=1440",
+    ):
         assert f"#SBATCH {line}" in text
     rows = [line.split() for line in text.splitlines() if line.startswith("  ")]
     assert [int(r[0]) for r in rows] == list(range(n)) and len({r[1] for r in rows}) == n
@@ -196,8 +255,16 @@ def test_table1_dry_run_prints_the_array_and_submits_nothing(tmp_path, monkeypat
 def test_slurm_bad_input_is_a_named_error_and_submits_nothing(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("PATH", f"{FAKE_SLURM}{os.pathsep}{os.environ['PATH']}")
     monkeypatch.setenv("FAKE_SLURM_DIR", str(tmp_path / "state"))
-    base = ["--out", str(tmp_path / "t1"), "--data", str(tmp_path), "--scenes", "chess",
-            "--launcher", "slurm"]  # fmt: skip
+    base = [
+        "--out",
+        str(tmp_path / "t1"),
+        "--data",
+        str(tmp_path),
+        "--scenes",
+        "chess",
+        "--launcher",
+        "slurm",
+    ]
     code, _, err = _recipe(monkeypatch, capsys, *base, "--slurm-gpus-per-run", "0")
     assert code == 2 and "--slurm-gpus-per-run must be at least 1" in err
     code, _, err = _recipe(monkeypatch, capsys, *base, "--slurm-partition", "nope")
@@ -206,8 +273,17 @@ def test_slurm_bad_input_is_a_named_error_and_submits_nothing(tmp_path, monkeypa
     assert not list((tmp_path / "t1").rglob("*.pkl")) and not list(tmp_path.rglob("jobs.json"))
     foreign = tmp_path / "elsewhere"
     (foreign / "runs").mkdir(parents=True)
-    code, text, err = _recipe(monkeypatch, capsys, "--out", str(foreign), "--data", str(tmp_path),
-                              "--scenes", "chess", "--collect")  # fmt: skip
+    code, text, err = _recipe(
+        monkeypatch,
+        capsys,
+        "--out",
+        str(foreign),
+        "--data",
+        str(tmp_path),
+        "--scenes",
+        "chess",
+        "--collect",
+    )
     assert code == 1 and "is not the output folder of recipe 'table1'" in err
     assert sorted(p.name for p in foreign.iterdir()) == ["runs"]  # nothing written there
     monkeypatch.setitem(sys.modules, "submitit", None)  # as if not installed
@@ -216,8 +292,9 @@ def test_slurm_bad_input_is_a_named_error_and_submits_nothing(tmp_path, monkeypa
     assert len(_calls({"FAKE_SLURM_DIR": str(tmp_path / "state")}, "sbatch")) == 1  # the refused
 
 
-def test_hgloc_train_launcher_slurm_submits_one_ddp_job_and_waits(tmp_path, tiny_data, monkeypatch,
-                                                              capsys):  # fmt: skip
+def test_hgloc_train_launcher_slurm_submits_one_ddp_job_and_waits(
+    tmp_path, tiny_data, monkeypatch, capsys
+):
     from hgloc.cli.main import main
     from tests.helpers import train_cli
 
@@ -226,8 +303,15 @@ def test_hgloc_train_launcher_slurm_submits_one_ddp_job_and_waits(tmp_path, tiny
     monkeypatch.setenv("HGLOC_SLURM_POLL_S", "0.5")
     data, scene = tiny_data
     run = tmp_path / "run"
-    argv = [*train_cli(data, scene, run, "--epochs", "1", "--device", "cpu"), "--launcher",
-            "slurm", "--slurm-partition", "gpu", "--slurm-time", "20"]  # fmt: skip
+    argv = [
+        *train_cli(data, scene, run, "--epochs", "1", "--device", "cpu"),
+        "--launcher",
+        "slurm",
+        "--slurm-partition",
+        "gpu",
+        "--slurm-time",
+        "20",
+    ]
     assert main([*argv, "--slurm-gpus-per-run", "0"]) == 2  # a usage error
     assert main([*argv, "--dry-run"]) == 0
     text = capsys.readouterr().out
@@ -244,8 +328,7 @@ def test_hgloc_train_launcher_slurm_submits_one_ddp_job_and_waits(tmp_path, tiny
     assert json.loads((run / "slurm" / "jobs.json").read_text())["recipe"] == "train"
 
 
-def test_a_failed_task_is_not_requeued_and_is_reported_with_its_log(tmp_path, monkeypatch,
-                                                                    capsys):  # fmt: skip
+def test_a_failed_task_is_not_requeued_and_is_reported_with_its_log(tmp_path, monkeypatch, capsys):
     from hgloc.cli.main import main
     from tests.helpers import train_cli
 
@@ -253,8 +336,12 @@ def test_a_failed_task_is_not_requeued_and_is_reported_with_its_log(tmp_path, mo
         monkeypatch.setenv(key, value)
     monkeypatch.setenv("HGLOC_SLURM_POLL_S", "0.5")
     run = tmp_path / "run"
-    argv = [*train_cli(tmp_path / "no-data", "chess", run, "--device", "cpu"), "--launcher",
-            "slurm", "--wait"]  # fmt: skip
+    argv = [
+        *train_cli(tmp_path / "no-data", "chess", run, "--device", "cpu"),
+        "--launcher",
+        "slurm",
+        "--wait",
+    ]
     assert main(argv) == 1
     err = capsys.readouterr().err
     log = run / "slurm" / "1000_0_log.err"

@@ -27,8 +27,16 @@ def test_training_fits_and_beats_mean_pose(tiny_data, tmp_path):
     data, scene = tiny_data
     # Without dropout the training loss is a clean signal of fitting.
     options = {**SMALL, "dropout": 0.0}
-    config = _config(data, scene, tmp_path / "run", epochs=30, milestones=(25,), beta=1.0, lr=3e-3,
-                     monitor_test=True)  # fmt: skip
+    config = _config(
+        data,
+        scene,
+        tmp_path / "run",
+        epochs=30,
+        milestones=(25,),
+        beta=1.0,
+        lr=3e-3,
+        monitor_test=True,
+    )
     run = train(dataclasses.replace(config, model_options=options))
     recs = _records(run)
     assert [r["epoch"] for r in recs] == list(range(1, 31))

@@ -33,30 +33,87 @@ def _truth(room, path, frames: int) -> None:
 @pytest.mark.slow
 def test_twelvescenes_prepare_train_eval_score(tmp_path, capsys):
     raw, data, run, out = (tmp_path / n for n in ("raw", "data", "run", "eval"))
-    assert main(["synth", str(raw), "--layout", "12scenes", "--scene", SCENE, "--frames", "3",
-                 "--train-seqs", "1,2", "--test-seqs", "3", "--progress", "off"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "synth",
+                str(raw),
+                "--layout",
+                "12scenes",
+                "--scene",
+                SCENE,
+                "--frames",
+                "3",
+                "--train-seqs",
+                "1,2",
+                "--test-seqs",
+                "3",
+                "--progress",
+                "off",
+            ]
+        )
+        == 0
+    )
     room = raw / "apt1" / "kitchen"
-    assert main(["prepare", "--root", str(raw), "--format", "12scenes", "--out", str(data),
-                 "--workers", "0", "--image-size", "32", "--no-progress"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "prepare",
+                "--root",
+                str(raw),
+                "--format",
+                "12scenes",
+                "--out",
+                str(data),
+                "--workers",
+                "0",
+                "--image-size",
+                "32",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     manifest = json.loads((data / SCENE / "manifest.json").read_text())
     assert manifest["dataset"] == "12scenes" and manifest["splits"]["test"]["frames"] == 3
     assert manifest["splits"]["train"]["frames"] == 5  # 6, less the frame with an INF pose
     assert [e["frame"] for e in manifest["skipped"]] == [3]
     assert manifest["source"]["intrinsics"]["color"]["width"] == 640
     assert main(train_cli(data, SCENE, run, "--epochs", "1")) == 0
-    assert main(["eval", "--checkpoint", str(run / "final.pt"), "--data", str(data),
-                 "--out", str(out), "--device", "cpu", "--progress", "off"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "eval",
+                "--checkpoint",
+                str(run / "final.pt"),
+                "--data",
+                str(data),
+                "--out",
+                str(out),
+                "--device",
+                "cpu",
+                "--progress",
+                "off",
+            ]
+        )
+        == 0
+    )
     summary = json.loads((out / "summary.json").read_text())
     assert summary["dataset"] == "12scenes" and summary["paper"] is None
-    names = [line.split()[0] for line in (out / "estimates.txt").read_text().splitlines()
-             if line.strip() and not line.startswith("#")]  # fmt: skip
+    names = [
+        line.split()[0]
+        for line in (out / "estimates.txt").read_text().splitlines()
+        if line.strip() and not line.startswith("#")
+    ]
     assert names == [f"data/frame-{n:06d}.color.jpg" for n in range(3)]
     truth = tmp_path / f"{SCENE}_test.txt"
     _truth(room, truth, 3)
     capsys.readouterr()
     report = tmp_path / "score.json"
-    assert main(["score", str(out / "estimates.txt"), "--truth", str(truth),
-                 "--json", str(report)]) == 0  # fmt: skip
+    assert (
+        main(["score", str(out / "estimates.txt"), "--truth", str(truth), "--json", str(report)])
+        == 0
+    )
     (row,) = json.loads(report.read_text())["rows"]
     assert row["frames"] == row["scored"] == 3 and row["missing"] == 0 and row["extra"] == 0
     assert "| estimates |" in capsys.readouterr().out
@@ -68,10 +125,27 @@ def test_synthetic_room_depth_and_novel_views(tmp_path, capsys):
     marker says synth) without --depth-camera, and trains with novel views; --depth-camera
     kinect is refused naming the room."""
     raw, data = tmp_path / "raw", tmp_path / "data"
-    synth_scene(raw, scene=SCENE, layout="12scenes", train_seqs=(1, 2), test_seqs=(3,),
-                frames=6, image_size=(48, 64), progress=False)  # fmt: skip
-    prepare = ["prepare", "--root", str(raw), "--workers", "0", "--image-size", "32",
-               "--depth", "--no-progress"]  # fmt: skip
+    synth_scene(
+        raw,
+        scene=SCENE,
+        layout="12scenes",
+        train_seqs=(1, 2),
+        test_seqs=(3,),
+        frames=6,
+        image_size=(48, 64),
+        progress=False,
+    )
+    prepare = [
+        "prepare",
+        "--root",
+        str(raw),
+        "--workers",
+        "0",
+        "--image-size",
+        "32",
+        "--depth",
+        "--no-progress",
+    ]
     capsys.readouterr()
     assert main([*prepare, "--out", str(tmp_path / "x"), "--depth-camera", "kinect"]) == 1
     err = capsys.readouterr().err

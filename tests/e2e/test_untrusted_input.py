@@ -162,8 +162,9 @@ def test_prepare_scene_name_cannot_leave_out(tmp_path, scene):
         ("mean", float("nan"), "mean: [nan, "),
     ],
 )
-def test_train_and_score_refuse_a_hand_edited_manifest_by_key(tiny_data, tmp_path, capsys, key,
-                                                              value, message):  # fmt: skip
+def test_train_and_score_refuse_a_hand_edited_manifest_by_key(
+    tiny_data, tmp_path, capsys, key, value, message
+):
     data, scene = tiny_data
     shutil.copytree(data / scene, tmp_path / "data" / scene)
     path = tmp_path / "data" / scene / "manifest.json"
@@ -191,7 +192,7 @@ def test_train_and_score_refuse_a_hand_edited_manifest_by_key(tiny_data, tmp_pat
         "--epochs",
         "1",
     ]
-    score = ["score", str(estimates), "--truth", str(tmp_path / "data" / scene)]  # fmt: skip
+    score = ["score", str(estimates), "--truth", str(tmp_path / "data" / scene)]
     for argv in (run, score):
         assert main(argv) == 1
         err = capsys.readouterr().err
@@ -203,10 +204,26 @@ def test_train_and_score_refuse_a_hand_edited_manifest_by_key(tiny_data, tmp_pat
 def depth_data(tmp_path_factory):
     """A tiny synthetic scene prepared with depth (the one of tests/conftest.py's tiny_data)."""
     root = tmp_path_factory.mktemp("untrusted-depth")
-    synth_scene(root / "raw", scene="tinyroom", train_seqs=(1, 2), test_seqs=(3,), frames=12,
-                seed=0, image_size=(48, 64), progress=False)  # fmt: skip
-    prepare(PrepareConfig(root=root / "raw", out=root / "data", workers=0, image_size=32,
-                          depth=True, progress=False))  # fmt: skip
+    synth_scene(
+        root / "raw",
+        scene="tinyroom",
+        train_seqs=(1, 2),
+        test_seqs=(3,),
+        frames=12,
+        seed=0,
+        image_size=(48, 64),
+        progress=False,
+    )
+    prepare(
+        PrepareConfig(
+            root=root / "raw",
+            out=root / "data",
+            workers=0,
+            image_size=32,
+            depth=True,
+            progress=False,
+        )
+    )
     return root / "data", "tinyroom"
 
 

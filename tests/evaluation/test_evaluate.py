@@ -24,11 +24,37 @@ def run(tiny_run):
 def test_eval_writes_documented_outputs(tiny_data, run, tmp_path, capsys):
     data, scene = tiny_data
     out = tmp_path / "eval"
-    assert main(["eval", "--checkpoint", str(run / "final.pt"), "--data", str(data), "--out", str(out),
-                 "--table", str(tmp_path / "t.md"), "--baseline", "--device", "cpu"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "eval",
+                "--checkpoint",
+                str(run / "final.pt"),
+                "--data",
+                str(data),
+                "--out",
+                str(out),
+                "--table",
+                str(tmp_path / "t.md"),
+                "--baseline",
+                "--device",
+                "cpu",
+            ]
+        )
+        == 0
+    )
     summary = json.loads((out / "summary.json").read_text())
-    for key in ("scene", "model", "frames", "median_translation_m", "median_rotation_deg",
-                "mean_translation_m", "mean_rotation_deg", "accuracy", "paper"):  # fmt: skip
+    for key in (
+        "scene",
+        "model",
+        "frames",
+        "median_translation_m",
+        "median_rotation_deg",
+        "mean_translation_m",
+        "mean_rotation_deg",
+        "accuracy",
+        "paper",
+    ):
         assert key in summary
     assert summary["frames"] == 12 and summary["paper"] is None
     rows = list(csv.DictReader((out / "errors.csv").open()))
@@ -58,8 +84,24 @@ def test_eval_writes_documented_outputs(tiny_data, run, tmp_path, capsys):
     assert torch.allclose(q, q_csv, atol=1e-6) and torch.allclose(t, t_csv, atol=1e-6)
     assert summary["pose_estimate"] == "one forward pass" and "uncertainty" not in summary
     # A second run into the same folder replaces hgloc's own files.
-    assert main(["eval", "--checkpoint", str(run / "final.pt"), "--data", str(data), "--out", str(out),
-                 "--table", str(tmp_path / "t.md"), "--device", "cpu"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "eval",
+                "--checkpoint",
+                str(run / "final.pt"),
+                "--data",
+                str(data),
+                "--out",
+                str(out),
+                "--table",
+                str(tmp_path / "t.md"),
+                "--device",
+                "cpu",
+            ]
+        )
+        == 0
+    )
 
 
 def test_eval_table_refuses_to_replace_a_checkpoint(tiny_data, run, tmp_path, capsys):
@@ -67,8 +109,21 @@ def test_eval_table_refuses_to_replace_a_checkpoint(tiny_data, run, tmp_path, ca
     data, _ = tiny_data
     ckpt = run / "final.pt"
     before = ckpt.read_bytes()
-    code = main(["eval", "--checkpoint", str(ckpt), "--data", str(data), "--table", str(ckpt),
-                 "--out", str(tmp_path / "eval"), "--device", "cpu"])  # fmt: skip
+    code = main(
+        [
+            "eval",
+            "--checkpoint",
+            str(ckpt),
+            "--data",
+            str(data),
+            "--table",
+            str(ckpt),
+            "--out",
+            str(tmp_path / "eval"),
+            "--device",
+            "cpu",
+        ]
+    )
     assert code == 1
     err = capsys.readouterr().err
     assert f"{ckpt}: exists and is not a results table written by hgloc" in err
@@ -78,9 +133,14 @@ def test_eval_table_refuses_to_replace_a_checkpoint(tiny_data, run, tmp_path, ca
 
 @pytest.mark.parametrize(
     "name, content",
-    [("summary.json", b"[1, 2]\n"), ("errors.csv", b"a,b\n1,2\n"), ("predictions.txt", b"\x00\x01"),
-     ("trajectory.png", b"\x89PNG\r\n\x1a\nnot ours"), ("cdf.png", b"GIF89a")],
-)  # fmt: skip
+    [
+        ("summary.json", b"[1, 2]\n"),
+        ("errors.csv", b"a,b\n1,2\n"),
+        ("predictions.txt", b"\x00\x01"),
+        ("trajectory.png", b"\x89PNG\r\n\x1a\nnot ours"),
+        ("cdf.png", b"GIF89a"),
+    ],
+)
 def test_eval_refuses_to_replace_foreign_outputs(tiny_data, run, tmp_path, capsys, name, content):
     data, _ = tiny_data
     out = tmp_path / "eval"
@@ -97,8 +157,26 @@ def test_eval_samples_adds_uncertainty(tiny_data, run, tmp_path, capsys):
     stats = pytest.importorskip("scipy.stats")
     data, _ = tiny_data
     out = tmp_path / "eval"
-    assert main(["eval", "--checkpoint", str(run / "final.pt"), "--data", str(data), "--out", str(out),
-                 "--samples", "4", "--device", "cpu", "--batch-size", "5"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "eval",
+                "--checkpoint",
+                str(run / "final.pt"),
+                "--data",
+                str(data),
+                "--out",
+                str(out),
+                "--samples",
+                "4",
+                "--device",
+                "cpu",
+                "--batch-size",
+                "5",
+            ]
+        )
+        == 0
+    )
     summary = json.loads((out / "summary.json").read_text())
     u = summary["uncertainty"]
     assert summary["pose_estimate"] == "mean of 4 Monte Carlo dropout passes"
@@ -121,8 +199,26 @@ def test_eval_samples_adds_uncertainty(tiny_data, run, tmp_path, capsys):
     assert "uncertainty (4 dropout samples): Spearman" in capsys.readouterr().out
     # The batch size does not change the samples (one fixed set of masks per sample).
     out2 = tmp_path / "eval2"
-    assert main(["eval", "--checkpoint", str(run / "final.pt"), "--data", str(data), "--out", str(out2),
-                 "--samples", "4", "--device", "cpu", "--batch-size", "64"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "eval",
+                "--checkpoint",
+                str(run / "final.pt"),
+                "--data",
+                str(data),
+                "--out",
+                str(out2),
+                "--samples",
+                "4",
+                "--device",
+                "cpu",
+                "--batch-size",
+                "64",
+            ]
+        )
+        == 0
+    )
     assert json.loads((out2 / "summary.json").read_text())["uncertainty"][
         "spearman_translation"
     ] == (pytest.approx(u["spearman_translation"], abs=1e-6))
@@ -140,8 +236,10 @@ def test_eval_config_matches_the_command_line(tiny_data, run, tmp_path):
     from hgloc.evaluation.evaluate import EvalConfig, evaluate_many
 
     parser = add_options(argparse.ArgumentParser(), EvalConfig)
-    config = from_args(EvalConfig, parser.parse_args(["--checkpoint", "a.pt", "b.pt", "--data", "d",
-                                                      "--scene", "x, y"]))  # fmt: skip
+    config = from_args(
+        EvalConfig,
+        parser.parse_args(["--checkpoint", "a.pt", "b.pt", "--data", "d", "--scene", "x, y"]),
+    )
     assert config.checkpoint == (Path("a.pt"), Path("b.pt")) and config.scene == ("x", "y")
     assert (config.batch_size, config.device, config.workers, config.samples) == (64, "auto", 0, 0)
     assert config.out is None and config.table is None and not config.baseline
@@ -149,10 +247,16 @@ def test_eval_config_matches_the_command_line(tiny_data, run, tmp_path):
     data, _ = tiny_data
     seen = []
     summaries = evaluate_many(
-        EvalConfig(checkpoint=[run / "final.pt", run / "last.pt"], data=data, out=tmp_path / "ev",
-                   device="cpu", baseline=True, progress="off"),
+        EvalConfig(
+            checkpoint=[run / "final.pt", run / "last.pt"],
+            data=data,
+            out=tmp_path / "ev",
+            device="cpu",
+            baseline=True,
+            progress="off",
+        ),
         on_result=seen.append,
-    )  # fmt: skip
+    )
     assert [s["model"] for s in summaries] == [
         "hourglasssum-pose",
         "hourglasssum-pose",
@@ -257,8 +361,19 @@ def test_eval_of_a_model_predicting_zero_quaternions_writes_its_summary(
     ckpt = _checkpoint(tiny_data, tmp_path / "zero.pt", _zero_q)
     out = tmp_path / "eval"
     with pytest.warns(UserWarning, match="no frame has finite errors"):
-        code = main(["eval", "--checkpoint", str(ckpt), "--data", str(data), "--out", str(out),
-                     "--device", "cpu"])  # fmt: skip
+        code = main(
+            [
+                "eval",
+                "--checkpoint",
+                str(ckpt),
+                "--data",
+                str(data),
+                "--out",
+                str(out),
+                "--device",
+                "cpu",
+            ]
+        )
     assert code == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["invalid_frames"] == summary["frames"] == 12
@@ -275,8 +390,10 @@ def test_eval_and_localize_refuse_non_finite_weights_by_name(tiny_data, tmp_path
     bad = tmp_path / "diverged.pt"
     torch.save(ckpt, bad)  # as an old, diverged run would have left it
     frame = next((data.parent / "raw" / scene / "seq-03").glob("*.color.png"))
-    for argv in (["eval", "--checkpoint", str(bad), "--data", str(data)],
-                 ["localize", "--checkpoint", str(bad), str(frame)]):  # fmt: skip
+    for argv in (
+        ["eval", "--checkpoint", str(bad), "--data", str(data)],
+        ["localize", "--checkpoint", str(bad), str(frame)],
+    ):
         assert main(argv) == 1
         err = capsys.readouterr().err
         assert "diverged.pt" in err and "non-finite weights" in err
@@ -294,14 +411,25 @@ def test_eval_table_never_replaces_a_checkpoint(tiny_data, tmp_path, capsys):
 def test_the_summarys_paper_block_and_beta_label():
     from hgloc.evaluation.evaluate import _paper_block
 
-    model = {"name": "hourglasssum-pose", "fusion": "sum", "head": "conv", "hidden": 2048,
-             "dropout": 0.5, "weights": "imagenet", "input_size": [224, 224]}  # fmt: skip
+    model = {
+        "name": "hourglasssum-pose",
+        "fusion": "sum",
+        "head": "conv",
+        "hidden": 2048,
+        "dropout": 0.5,
+        "weights": "imagenet",
+        "input_size": [224, 224],
+    }
     train = {"loss": "beta", "beta": 3.0, "beta_source": "training poses"}
     block = _paper_block({"model_config": model, "train_config": train}, "chess", {}, "7scenes")
     assert block["paper"]["method"] == "HourglassSum-Pose" and "paper_note" not in block
     assert (block["beta"], block["beta_source"]) == (3.0, "training poses")
-    learned = {**train, "loss": "learned", "beta_source": "paper test results",
-               "beta_note": "beta derived from the paper's test results"}  # fmt: skip
+    learned = {
+        **train,
+        "loss": "learned",
+        "beta_source": "paper test results",
+        "beta_note": "beta derived from the paper's test results",
+    }
     block = _paper_block({"model_config": model, "train_config": learned}, "chess", {}, "7scenes")
     assert block["paper"] is None
     assert block["paper_note"] == "paper: not this variant (loss learned)"

@@ -17,10 +17,13 @@ def _pred(n: int = 3, spread: bool = False) -> dict:
     g = torch.Generator().manual_seed(0)
     q = torch.nn.functional.normalize(torch.randn(n, 4, generator=g), dim=-1).abs()
     pred = {
-        "q_pred": q, "t_pred": torch.randn(n, 3, generator=g), "q_true": q.flip(0),
-        "t_true": torch.randn(n, 3, generator=g), "seq": torch.full((n,), 3),
+        "q_pred": q,
+        "t_pred": torch.randn(n, 3, generator=g),
+        "q_true": q.flip(0),
+        "t_true": torch.randn(n, 3, generator=g),
+        "seq": torch.full((n,), 3),
         "frame": torch.arange(n),
-    }  # fmt: skip
+    }
     if spread:
         pred["t_spread_m"], pred["r_spread_deg"] = torch.rand(n, generator=g), torch.rand(n)
     return pred
@@ -127,8 +130,12 @@ def test_writers_record_their_files_and_refuse_a_published_pose_list(tmp_path):
     results.write_errors(out / "errors.csv", _pred(), torch.zeros(3), torch.zeros(3))
     results.write_predictions(out / "predictions.txt", _pred())
     results.write_predictions(published, _pred(), "world_to_cam", warn=False)
-    assert set(read_record(out)) == {"summary.json", "errors.csv", "predictions.txt",
-                                     "estimates.txt"}  # fmt: skip
+    assert set(read_record(out)) == {
+        "summary.json",
+        "errors.csv",
+        "predictions.txt",
+        "estimates.txt",
+    }
     results.check_outputs(out)  # a rerun replaces its own files
     results.write_summary(out / "summary.json", {"scene": "fire", "frames": 3})
     (out / "errors.csv").write_text((out / "errors.csv").read_text() + "3,1,0,0\n")  # edited
@@ -136,8 +143,9 @@ def test_writers_record_their_files_and_refuse_a_published_pose_list(tmp_path):
         results.check_outputs(out)
 
 
-def test_eval_refuses_a_published_estimates_file_and_reruns_over_its_own(tiny_data, tiny_run,
-                                                                         tmp_path, capsys):  # fmt: skip
+def test_eval_refuses_a_published_estimates_file_and_reruns_over_its_own(
+    tiny_data, tiny_run, tmp_path, capsys
+):
     from hgloc.cli.main import main
     from hgloc.core.atomic import read_record
 
@@ -147,8 +155,19 @@ def test_eval_refuses_a_published_estimates_file_and_reruns_over_its_own(tiny_da
     published = out / "estimates.txt"
     published.write_text(_published(2000))
     before = published.read_bytes()
-    argv = ["eval", "--checkpoint", str(tiny_run / "final.pt"), "--data", str(data),
-            "--out", str(out), "--device", "cpu", "--progress", "off"]  # fmt: skip
+    argv = [
+        "eval",
+        "--checkpoint",
+        str(tiny_run / "final.pt"),
+        "--data",
+        str(data),
+        "--out",
+        str(out),
+        "--device",
+        "cpu",
+        "--progress",
+        "off",
+    ]
     assert main(argv) == 1
     assert f"{published}: exists and is not" in capsys.readouterr().err
     assert published.read_bytes() == before and sorted(p.name for p in out.iterdir()) == [

@@ -54,8 +54,9 @@ class _KeepAll:
 
 def test_a_refiner_adds_the_network_s_poses_and_its_results(setup):
     model, ds, crop, stats = setup
-    pred = predict(model, ds, crop, stats["mean"], stats["std"], torch.device("cpu"),
-                   refiner=_KeepAll())  # fmt: skip
+    pred = predict(
+        model, ds, crop, stats["mean"], stats["std"], torch.device("cpu"), refiner=_KeepAll()
+    )
     assert torch.equal(pred["q_network"], pred["q_pred"])  # nothing accepted: the network's
     assert len(pred["refined"]) == len(ds) and pred["refine_seconds"].ndim == 0
 

@@ -37,13 +37,20 @@ def files(tmp_path):
     truth = tmp_path / "chess_test.txt"  # the benchmark's pGT format: with the focal length
     truth.write_text("\n".join(_w2c_line(n, 0.0, c, 525.0) for n, c in zip(NAMES, CENTRES)) + "\n")
     est = tmp_path / "chess_mine.txt"
-    est.write_text("\n".join([
-        _w2c_line(NAMES[0], 0.0, CENTRES[0]),            # exact
-        _w2c_line(NAMES[1], 0.0, (1.03, 0.0, 0.0)),      # 3 cm off
-        _w2c_line(NAMES[2], 7.0, CENTRES[2]),            # 7 degrees off
-        # NAMES[3] missing: a failure
-        _w2c_line("seq-09/frame-000000.color.png", 0.0, (0.0, 0.0, 0.0)),  # not in the truth
-    ]) + "\n")  # fmt: skip
+    est.write_text(
+        "\n".join(
+            [
+                _w2c_line(NAMES[0], 0.0, CENTRES[0]),  # exact
+                _w2c_line(NAMES[1], 0.0, (1.03, 0.0, 0.0)),  # 3 cm off
+                _w2c_line(NAMES[2], 7.0, CENTRES[2]),  # 7 degrees off
+                # NAMES[3] missing: a failure
+                _w2c_line(
+                    "seq-09/frame-000000.color.png", 0.0, (0.0, 0.0, 0.0)
+                ),  # not in the truth
+            ]
+        )
+        + "\n"
+    )
     return truth, est
 
 
@@ -73,8 +80,10 @@ def test_missing_frames_lower_the_recall(files, tmp_path):
 def test_hgloc_names_and_camera_to_world_json_lines_match_the_benchmark(files, tmp_path):
     truth, _ = files
     est = tmp_path / "chess_localize.jsonl"
-    lines = [json.dumps({"image": f"chess/seq-03/frame-00000{i}", "q": [1, 0, 0, 0],
-                         "t": list(c)}) for i, c in enumerate(CENTRES)]  # fmt: skip
+    lines = [
+        json.dumps({"image": f"chess/seq-03/frame-00000{i}", "q": [1, 0, 0, 0], "t": list(c)})
+        for i, c in enumerate(CENTRES)
+    ]
     est.write_text("\n".join(lines) + "\n")
     (row,) = score(ScoreConfig(estimates=(str(est),), truth=str(truth)))
     assert row["missing"] == 0 and row["extra"] == 0 and row["pose_error_recall"] == 1.0
@@ -83,9 +92,14 @@ def test_hgloc_names_and_camera_to_world_json_lines_match_the_benchmark(files, t
 
 @pytest.mark.parametrize(
     "name",
-    ["data/frame-000178.color.jpg", "data/frame-000178", "./data/frame-000178.color.jpg",
-     "apt1/kitchen/data/frame-000178.color.jpg", "apt1-kitchen\\data\\frame-000178"],
-)  # fmt: skip
+    [
+        "data/frame-000178.color.jpg",
+        "data/frame-000178",
+        "./data/frame-000178.color.jpg",
+        "apt1/kitchen/data/frame-000178.color.jpg",
+        "apt1-kitchen\\data\\frame-000178",
+    ],
+)
 def test_twelvescenes_names_are_the_benchmarks(name):
     assert normalise_name(name) == "data/frame-000178.color.jpg"
     assert normalise_name("mydata/frame-000178.color.jpg") == "mydata/frame-000178.color.jpg"
@@ -94,8 +108,9 @@ def test_twelvescenes_names_are_the_benchmarks(name):
 def test_outputs_and_errors(files, tmp_path, capsys):
     truth, est = files
     out_json, out_png = tmp_path / "score.json", tmp_path / "score.png"
-    run_score(ScoreConfig(estimates=(str(est),), truth=str(truth), json=str(out_json),
-                          plot=str(out_png)))  # fmt: skip
+    run_score(
+        ScoreConfig(estimates=(str(est),), truth=str(truth), json=str(out_json), plot=str(out_png))
+    )
     printed = capsys.readouterr().out
     assert (
         "| mine | chess | 4 | 3 | 1 | 1 | 1.5 | 3.50 | 50.0% | 75.0% | 50.0% | 50.0% |" in printed
@@ -113,8 +128,12 @@ def test_outputs_and_errors(files, tmp_path, capsys):
     with pytest.raises(DataError, match="no ground truth for scene 'fire'"):
         score(ScoreConfig(estimates=(str(tmp_path / "fire_x.txt"),), truth=str(tmp_path)))
     dup = tmp_path / "chess_dup.txt"
-    dup.write_text(_w2c_line(NAMES[0], 0, CENTRES[0]) + "\n"
-                   + _w2c_line("seq-03/frame-000000", 0, CENTRES[0]) + "\n")  # fmt: skip
+    dup.write_text(
+        _w2c_line(NAMES[0], 0, CENTRES[0])
+        + "\n"
+        + _w2c_line("seq-03/frame-000000", 0, CENTRES[0])
+        + "\n"
+    )
     with pytest.raises(DataError, match="two poses for frame"):
         read_estimates(dup)
 
@@ -141,17 +160,22 @@ def test_eval_estimates_txt_scores_as_its_own_truth(tmp_path):
     write_predictions(tmp_path / "predictions.txt", pred)
     write_predictions(tmp_path / "estimates.txt", pred, "world_to_cam", warn=False)
     assert (tmp_path / "estimates.txt").read_text() != (tmp_path / "predictions.txt").read_text()
-    (row,) = score(ScoreConfig(estimates=(str(tmp_path / "estimates.txt"),),
-                               truth=str(tmp_path / "predictions.txt"),
-                               truth_convention="cam_to_world"))  # fmt: skip
+    (row,) = score(
+        ScoreConfig(
+            estimates=(str(tmp_path / "estimates.txt"),),
+            truth=str(tmp_path / "predictions.txt"),
+            truth_convention="cam_to_world",
+        )
+    )
     assert row["missing"] == 0 and row["extra"] == 0
     assert row["median_translation_cm"] < 1e-6 and row["median_rotation_deg"] < 1e-4
 
 
 def _twelve_line(n, centre, *extra):
     """A 12-Scenes benchmark line of frame ``n``: an unrotated camera at ``centre``."""
-    return " ".join([f"data/frame-{n:06d}.color.jpg", "1 0 0 0", *(f"{-c:g}" for c in centre),
-                     *map(str, extra)])  # fmt: skip
+    return " ".join(
+        [f"data/frame-{n:06d}.color.jpg", "1 0 0 0", *(f"{-c:g}" for c in centre), *map(str, extra)]
+    )
 
 
 def test_twelvescenes_truth_files_split_their_scene_at_the_last_underscore(tmp_path):
@@ -165,14 +189,17 @@ def test_twelvescenes_truth_files_split_their_scene_at_the_last_underscore(tmp_p
     exact = "".join(_twelve_line(n, c) + "\n" for n, c in enumerate(centres))
     hloc, ours = tmp_path / "apt1_kitchen_hloc.txt", tmp_path / "apt1-kitchen_hgloc.txt"
     hloc.write_text(exact)
-    ours.write_text(exact.replace("data/frame-000001.color.jpg 1 0 0 0 -1 ", "data/frame-000001 "
-                                  "1 0 0 0 -1.02 "))  # fmt: skip
+    ours.write_text(
+        exact.replace("data/frame-000001.color.jpg 1 0 0 0 -1 ", "data/frame-000001 1 0 0 0 -1.02 ")
+    )
     dsac = tmp_path / "apt2_luke_dsac_rgb.txt"  # DSAC*'s two extra values per line
     dsac.write_text("".join(_twelve_line(n, c, 0.5, 7) + "\n" for n, c in enumerate(centres)))
     rows = score(ScoreConfig(estimates=(str(hloc), str(ours), str(dsac)), truth=str(truth)))
     assert [(r["scene"], r["method"]) for r in rows] == [
-        ("apt1_kitchen", "hloc"), ("apt1_kitchen", "hgloc"), ("apt2_luke", "dsac_rgb")
-    ]  # fmt: skip
+        ("apt1_kitchen", "hloc"),
+        ("apt1_kitchen", "hgloc"),
+        ("apt2_luke", "dsac_rgb"),
+    ]
     assert all(r["frames"] == r["scored"] == 2 and not r["extra"] for r in rows)
     assert rows[1]["median_translation_cm"] == pytest.approx(1.0)  # (0 + 2 cm) / 2
     assert rows[0]["pose_error_recall"] == rows[2]["pose_error_recall"] == 1.0
@@ -247,35 +274,57 @@ def test_pose_source_is_refused_for_pose_files_and_a_folder_of_no_truth(files, t
         score(ScoreConfig(estimates=(str(est),), truth=str(empty)))
 
 
-def test_an_eval_scored_against_its_dataset_gives_exactly_the_evals_errors(tiny_data, tmp_path,
-                                                                            capsys):  # fmt: skip
+def test_an_eval_scored_against_its_dataset_gives_exactly_the_evals_errors(
+    tiny_data, tmp_path, capsys
+):
     from hgloc.cli.main import main
 
     data, scene = tiny_data
     ckpt = tiny_checkpoint(tiny_data, tmp_path / "model.pt")
     out = tmp_path / "eval"
-    assert main(["eval", "--checkpoint", str(ckpt), "--data", str(data), "--out", str(out),
-                 "--device", "cpu", "--progress", "off"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "eval",
+                "--checkpoint",
+                str(ckpt),
+                "--data",
+                str(data),
+                "--out",
+                str(out),
+                "--device",
+                "cpu",
+                "--progress",
+                "off",
+            ]
+        )
+        == 0
+    )
     summary = json.loads((out / "summary.json").read_text())
     with open(out / "errors.csv") as f:
-        errors = sorted(max(100 * float(r["translation_error_m"]), float(r["rotation_error_deg"]))
-                        for r in csv.DictReader(f))  # fmt: skip
+        errors = sorted(
+            max(100 * float(r["translation_error_m"]), float(r["rotation_error_deg"]))
+            for r in csv.DictReader(f)
+        )
     raw = data.parent / "raw"  # the 7-Scenes folder it was prepared from
     for truth in (data, data / scene, raw, raw / scene):
         (row,) = score(ScoreConfig(estimates=(str(out / "estimates.txt"),), truth=str(truth)))
         assert row["scene"] == scene, truth
         assert row["frames"] == row["scored"] == summary["frames"] and not row["extra"]
         assert row["median_translation_cm"] == pytest.approx(
-            100 * summary["median_translation_m"], abs=1e-3)  # fmt: skip
-        assert row["median_rotation_deg"] == pytest.approx(summary["median_rotation_deg"],
-                                                           abs=1e-3)  # fmt: skip
+            100 * summary["median_translation_m"], abs=1e-3
+        )
+        assert row["median_rotation_deg"] == pytest.approx(summary["median_rotation_deg"], abs=1e-3)
         np.testing.assert_allclose(sorted(row["pose_errors"]), errors, atol=1e-3)
     capsys.readouterr()
     assert main(["score", "--truth", str(data), str(out / "estimates.txt")]) == 0
     assert f"| estimates | {scene} | {summary['frames']} | {summary['frames']} | 0 | 0 |" in (
-        capsys.readouterr().out)  # fmt: skip
-    assert main(["score", "--truth", str(data), "--pose-source", "sfm",
-                 str(out / "estimates.txt")]) == 1  # fmt: skip
+        capsys.readouterr().out
+    )
+    assert (
+        main(["score", "--truth", str(data), "--pose-source", "sfm", str(out / "estimates.txt")])
+        == 1
+    )
     assert "manifest.json: no pose set 'sfm'" in capsys.readouterr().err
 
 
@@ -284,8 +333,12 @@ def test_an_eval_scored_against_its_dataset_gives_exactly_the_evals_errors(tiny_
 
 def _jsonl(path, centres, names=NAMES):
     """A camera-to-world JSON-lines file (what localize prints): unrotated cameras."""
-    path.write_text("".join(json.dumps({"image": n, "q": [1, 0, 0, 0], "t": list(c)}) + "\n"
-                            for n, c in zip(names, centres)))  # fmt: skip
+    path.write_text(
+        "".join(
+            json.dumps({"image": n, "q": [1, 0, 0, 0], "t": list(c)}) + "\n"
+            for n, c in zip(names, centres)
+        )
+    )
     return path
 
 
@@ -307,14 +360,24 @@ def test_hgloc_outputs_are_scored_in_their_own_convention(tmp_path, capsys):
 
     g = torch.Generator().manual_seed(1)
     q = torch.nn.functional.normalize(torch.randn(4, 4, generator=g), dim=-1)
-    pred = {"q_pred": q, "t_pred": torch.randn(4, 3, generator=g), "seq": [3] * 4,
-            "frame": list(range(4))}  # fmt: skip
+    pred = {
+        "q_pred": q,
+        "t_pred": torch.randn(4, 3, generator=g),
+        "seq": [3] * 4,
+        "frame": list(range(4)),
+    }
     out = tmp_path / "eval"
     out.mkdir()
     write_predictions(out / "predictions.txt", pred)
     write_predictions(out / "estimates.txt", pred, "world_to_cam", warn=False)
-    records = [{"image": f"chess/seq-03/frame-{i:06d}.color.png", "q": q[i].tolist(),
-                "t": pred["t_pred"][i].tolist()} for i in range(4)]  # fmt: skip
+    records = [
+        {
+            "image": f"chess/seq-03/frame-{i:06d}.color.png",
+            "q": q[i].tolist(),
+            "t": pred["t_pred"][i].tolist(),
+        }
+        for i in range(4)
+    ]
     write_poses(tmp_path / "localize.csv", records, format="csv")
     for est in (out / "predictions.txt", tmp_path / "localize.csv"):
         (row,) = score(ScoreConfig(estimates=(str(est),), truth=str(out / "estimates.txt")))
@@ -329,9 +392,16 @@ def test_hgloc_outputs_are_scored_in_their_own_convention(tmp_path, capsys):
 
 
 @pytest.mark.parametrize(
-    "flag, value", [("--threshold", "inf"), ("--threshold", "nan"), ("--threshold", "-1"),
-                    ("--threshold", "0"), ("--units-cm", "-100"), ("--units-cm", "inf")],
-)  # fmt: skip
+    "flag, value",
+    [
+        ("--threshold", "inf"),
+        ("--threshold", "nan"),
+        ("--threshold", "-1"),
+        ("--threshold", "0"),
+        ("--units-cm", "-100"),
+        ("--units-cm", "inf"),
+    ],
+)
 def test_threshold_and_units_must_be_finite_and_positive(files, capsys, flag, value):
     from hgloc.cli.main import main
 
@@ -353,7 +423,7 @@ def test_bad_inputs_are_named_errors(files, tmp_path, capsys):
         "names frames of scene 'heads'": [
             str(truth),
             str(_jsonl(tmp_path / "h.jsonl", CENTRES, ["heads/" + n for n in NAMES])),
-        ],  # fmt: skip
+        ],
         "far.jsonl:1: camera centre 20000": [
             str(truth),
             str(_jsonl(tmp_path / "far.jsonl", [(2e4, 0, 0)])),
@@ -412,8 +482,9 @@ def test_outputs_are_checked_before_any_work(files, tmp_path, capsys):
         assert main([*base, "--plot", str(png)]) == 0
     assert pdf.read_bytes()[:5] == b"%PDF-" and png.read_bytes()[:4] == b"\x89PNG"
     assert json.loads(report.read_text())["rows"][0]["method"] == "mine"
-    assert {"s.pdf", "s.png", "s.json"} <= set(json.loads((tmp_path / RECORD_NAME).read_text())[
-        "files"])  # fmt: skip
+    assert {"s.pdf", "s.png", "s.json"} <= set(
+        json.loads((tmp_path / RECORD_NAME).read_text())["files"]
+    )
 
 
 def test_a_pipe_is_read_once_and_a_named_fifo_is_refused(files, tmp_path, capsys):
@@ -440,8 +511,9 @@ def test_a_pipe_is_read_once_and_a_named_fifo_is_refused(files, tmp_path, capsys
     fifo = tmp_path / "fifo.txt"
     os.mkfifo(fifo)  # no writer: opening it to read would wait forever
     codes = []
-    scorer = threading.Thread(target=lambda: codes.append(main(["score", "--truth", str(truth),
-                                                                str(fifo)])), daemon=True)  # fmt: skip
+    scorer = threading.Thread(
+        target=lambda: codes.append(main(["score", "--truth", str(truth), str(fifo)])), daemon=True
+    )
     scorer.start()
     scorer.join(timeout=30)
     if scorer.is_alive():  # release the blocked reader so that the suite goes on

@@ -23,9 +23,14 @@ POSE = {"image": "seq-03/frame-000000.color.png", "q": [S, 0.0, 0.0, S], "t": [1
 
 
 @pytest.mark.parametrize(
-    "fmt, convention", [("txt", "cam_to_world"), ("csv", "cam_to_world"),
-                        ("jsonl", "cam_to_world"), ("txt", "world_to_cam")],
-)  # fmt: skip
+    "fmt, convention",
+    [
+        ("txt", "cam_to_world"),
+        ("csv", "cam_to_world"),
+        ("jsonl", "cam_to_world"),
+        ("txt", "world_to_cam"),
+    ],
+)
 def test_hgloc_files_are_read_in_their_own_convention(tmp_path, fmt, convention):
     # predictions.txt / localize --format poses (header), localize csv and jsonl are
     # camera-to-world; estimates.txt / --format visloc are the benchmark's world-to-camera.
@@ -40,8 +45,11 @@ def test_hgloc_files_are_read_in_their_own_convention(tmp_path, fmt, convention)
 def test_a_headerless_list_of_other_names_needs_a_convention(tmp_path):
     plain = tmp_path / "poses.txt"
     plain.write_text("a.png 0.7071067812 0 0 0.7071067812 1 2 3\n")
-    with pytest.raises(DataError, match=r"poses\.txt: a pose list without hgloc's header .* "
-                       "pass --convention cam_to_world or --convention world_to_cam"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"poses\.txt: a pose list without hgloc's header .* "
+        "pass --convention cam_to_world or --convention world_to_cam",
+    ):
         read_estimates(plain)
     assert read_estimates(plain, "cam_to_world")["a.png"][1] == [1.0, 2.0, 3.0]
     assert read_estimates(plain, "world_to_cam")["a.png"][1] != [1.0, 2.0, 3.0]
@@ -56,8 +64,10 @@ def test_a_headerless_list_of_other_names_needs_a_convention(tmp_path):
 
 def test_camera_centres_beyond_10_km_are_refused_naming_the_line(tmp_path):
     far = tmp_path / "far.txt"
-    far.write_text("seq-03/frame-000000.color.png 1 0 0 0 0 0 0\n"
-                   "seq-03/frame-000001.color.png 1 0 0 0 -20000 0 0\n")  # fmt: skip
+    far.write_text(
+        "seq-03/frame-000000.color.png 1 0 0 0 0 0 0\n"
+        "seq-03/frame-000001.color.png 1 0 0 0 -20000 0 0\n"
+    )
     with pytest.raises(
         DataError, match=r"far\.txt:2: camera centre 20000 -?0 -?0 is more than 10000 m"
     ):
@@ -70,8 +80,11 @@ def test_names_of_another_scene_are_refused(tmp_path):
     path = tmp_path / "est.txt"
     path.write_text("heads/seq-03/frame-000000.color.png 1 0 0 0 0 0 0\n")
     rows = scan_poses(path)
-    with pytest.raises(DataError, match=r"est\.txt: names frames of scene 'heads' .*not of "
-                       "'chess'"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"est\.txt: names frames of scene 'heads' .*not of "
+        "'chess'",
+    ):
         check_scene_names(path, rows, "chess")
     check_scene_names(path, rows, "heads")
     check_scene_names(path, rows, "myroom")  # not a known scene: nothing to compare

@@ -83,12 +83,38 @@ def sfm_first(tmp_path_factory):
     from hgloc.synth import synth_scene
 
     root = tmp_path_factory.mktemp("sfm_first")
-    synth_scene(root / "raw", scene="room", train_seqs=(1,), test_seqs=(3,), frames=4,
-                seed=0, image_size=(48, 64), progress=False)  # fmt: skip
+    synth_scene(
+        root / "raw",
+        scene="room",
+        train_seqs=(1,),
+        test_seqs=(3,),
+        frames=4,
+        seed=0,
+        image_size=(48, 64),
+        progress=False,
+    )
     write_pgt_files(root / "raw" / "room", root / "pgt" / "sfm" / "7scenes", shift=(100, 0, 0))
-    assert main(["prepare", "--root", str(root / "raw"), "--out", str(root / "data"),
-                 "--workers", "0", "--image-size", "32", "--no-progress",
-                 "--pose-source", "sfm,original", "--pgt", str(root / "pgt")]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "prepare",
+                "--root",
+                str(root / "raw"),
+                "--out",
+                str(root / "data"),
+                "--workers",
+                "0",
+                "--image-size",
+                "32",
+                "--no-progress",
+                "--pose-source",
+                "sfm,original",
+                "--pgt",
+                str(root / "pgt"),
+            ]
+        )
+        == 0
+    )
     return root / "data"
 
 
@@ -98,8 +124,16 @@ def test_checkpoint_from_before_pose_sets_is_scored_against_original(sfm_first, 
 
     old = tiny_checkpoint((sfm_first, "room"), tmp_path / "old.pt")  # no pose_source at all
     out = tmp_path / "eval"
-    summary = evaluate(EvalConfig(checkpoint=old, data=sfm_first, out=out, device="cpu",
-                                  truth=("sfm", "original"), progress="off"))  # fmt: skip
+    summary = evaluate(
+        EvalConfig(
+            checkpoint=old,
+            data=sfm_first,
+            out=out,
+            device="cpu",
+            truth=("sfm", "original"),
+            progress="off",
+        )
+    )
     block = summary["truth"]
     assert summary["pose_source"] == "original" and block["trained_on"] == "original"
     assert summary["median_translation_m"] == block["sources"]["original"]["median_translation_m"]
@@ -185,8 +219,10 @@ def _assert_poses(got: dict, want: dict, atol: float = 1e-9) -> None:
 
 
 def test_a_sevenscenes_root_gives_each_scenes_test_poses_of_the_depth_camera(tmp_path):
-    poses = {"chess": dict(zip([(3, 0), (3, 1), (4, 0)], random_poses(3, seed=1))),
-             "fire": dict(zip([(2, 7)], random_poses(1, seed=2)))}  # fmt: skip
+    poses = {
+        "chess": dict(zip([(3, 0), (3, 1), (4, 0)], random_poses(3, seed=1))),
+        "fire": dict(zip([(2, 7)], random_poses(1, seed=2))),
+    }
     for scene, table in poses.items():
         sevenscenes_pose_folder(tmp_path / scene, table)
     got = truth.dataset_truth(tmp_path)
@@ -215,8 +251,9 @@ def test_a_sevenscenes_folders_dslam_poses_are_the_rgb_cameras(tmp_path):
         )
     with pytest.raises(DataError) as err:
         truth.dataset_truth(scene, "sfm")
-    assert str(err.value).startswith(f"{scene}: --pose-source sfm: a 7-Scenes folder gives "
-                                     "original and dslam poses")  # fmt: skip
+    assert str(err.value).startswith(
+        f"{scene}: --pose-source sfm: a 7-Scenes folder gives original and dslam poses"
+    )
 
 
 def test_a_twelvescenes_room_leaves_out_its_frames_without_a_pose(tmp_path):
@@ -238,8 +275,10 @@ def test_a_prepared_dataset_gives_its_shards_test_poses_by_eval_names(tiny_data)
     data, scene = tiny_data
     ds = ShardDataset(data, scene, "test")
     (seq, frame), (q, t) = ds.frame_ids(), ds.poses()
-    want = {f"seq-{s:02d}/frame-{f:06d}.color.png": (qi, ti)
-            for s, f, qi, ti in zip(seq, frame, q.tolist(), t.tolist())}  # fmt: skip
+    want = {
+        f"seq-{s:02d}/frame-{f:06d}.color.png": (qi, ti)
+        for s, f, qi, ti in zip(seq, frame, q.tolist(), t.tolist())
+    }
     for path in (data, data / scene):  # the prepare output folder, or one scene of it
         got = truth.dataset_truth(path)
         assert list(got) == [scene]

@@ -61,16 +61,32 @@ _MEASURE = (
 
 def _peak_rss_mb(args: list[str]) -> float:
     """The peak RSS (MB) of ``python -m hgloc ARGS``: RUSAGE_CHILDREN of a fresh parent."""
-    done = subprocess.run([sys.executable, "-c", _MEASURE, *args], check=True, cwd=REPO,
-                          capture_output=True, text=True)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-c", _MEASURE, *args],
+        check=True,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+    )
     return int(done.stdout.split()[-1]) / 1024
 
 
 def test_eval_memory_does_not_grow_with_samples(tiny_data, tiny_run, tmp_path):
     """Peak RSS of ``eval --samples 1000`` stays within 100 MB of ``--samples 10`` (chunks)."""
     data, scene = tiny_data
-    base = ["eval", "--checkpoint", str(tiny_run / "final.pt"), "--data", str(data),
-            "--scene", scene, "--device", "cpu", "--progress", "off"]  # fmt: skip
+    base = [
+        "eval",
+        "--checkpoint",
+        str(tiny_run / "final.pt"),
+        "--data",
+        str(data),
+        "--scene",
+        scene,
+        "--device",
+        "cpu",
+        "--progress",
+        "off",
+    ]
     small = _peak_rss_mb([*base, "--out", str(tmp_path / "s10"), "--samples", "10"])
     large = _peak_rss_mb([*base, "--out", str(tmp_path / "s1000"), "--samples", str(MAX_SAMPLES)])
     print(f"peak RSS: --samples 10 {small:.0f} MB, --samples {MAX_SAMPLES} {large:.0f} MB")

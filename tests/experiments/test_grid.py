@@ -82,8 +82,14 @@ def test_end_of_schedule_validation_without_a_val_record_exits(tmp_path):
     assert str(err.value) == f"{tmp_path}/metrics.jsonl: the last epoch has no validation record"
 
 
-SCORES = {("a", 1.0): 0.4, ("a", 5.0): 0.1, ("a", 10.0): 0.3, ("b", 1.0): 0.2, ("b", 5.0): 0.2,
-          ("b", 10.0): math.nan}  # fmt: skip
+SCORES = {
+    ("a", 1.0): 0.4,
+    ("a", 5.0): 0.1,
+    ("a", 10.0): 0.3,
+    ("b", 1.0): 0.2,
+    ("b", 5.0): 0.2,
+    ("b", 10.0): math.nan,
+}
 
 
 @pytest.fixture
@@ -96,8 +102,10 @@ def fake_training(monkeypatch):
         calls.append(list(runs))
         for run in runs:
             score = SCORES[run.train.scene, run.train.beta]
-            _metrics(run.folder, [{"epoch": 1, "val": {"score": 9.0}},
-                                  {"epoch": 2, "val": {"score": score}}])  # fmt: skip
+            _metrics(
+                run.folder,
+                [{"epoch": 1, "val": {"score": 9.0}}, {"epoch": 2, "val": {"score": score}}],
+            )
             (run.folder / "final.pt").write_bytes(b"")
             (run.folder / "config.json").write_text(
                 json.dumps({"validation": {"frames": 4, "of": run.train.scene}})
@@ -115,16 +123,16 @@ def test_train_grid_chooses_per_scene_on_validation(tmp_path, fake_training):
     assert list(chosen) == ["a", "b"]
     grid, best, variant = chosen["a"]
     assert [g["beta"] for g in grid] == [1.0, 5.0, 10.0]
-    assert grid[1] == {"beta": 5.0, "val": {"score": 0.1},
-                       "validation": {"frames": 4, "of": "a"}}  # fmt: skip
+    assert grid[1] == {"beta": 5.0, "val": {"score": 0.1}, "validation": {"frames": 4, "of": "a"}}
     assert best is grid[1] and variant is variants[1]
     # b: a tie between 1 and 5 (the first wins), 10 is NaN
     assert chosen["b"][1]["beta"] == 1.0 and chosen["b"][2] is variants[0]
     # every variant of every scene in one launch, trained with --val auto into
     # OUT/runs/val/<label>/<scene>, without an evaluation
     (runs,) = fake_training
-    expect = [(s, v.label, tmp_path / "runs" / "val" / v.label / s)
-              for s in ("a", "b") for v in variants]  # fmt: skip
+    expect = [
+        (s, v.label, tmp_path / "runs" / "val" / v.label / s) for s in ("a", "b") for v in variants
+    ]
     assert [(r.train.scene, r.name.split("/")[1], r.folder) for r in runs] == expect
     assert all(r.train.val == "auto" and not r.evaluate for r in runs)
     # the returned variant has no held-out frames

@@ -77,8 +77,15 @@ def test_run_jobs_gives_each_child_a_gpu_and_its_own_log(tmp_path):
 def test_run_jobs_reports_failures_and_preemption(tmp_path):
     quiet = [].append
     with pytest.raises(HglocError, match="first bad") as exc:
-        run_jobs([Job("bad", _py("import sys; print('boom'); sys.exit(3)"), tmp_path / "b.log"),
-                  Job("late", _py("pass"), tmp_path / "l.log")], 1, [], say=quiet)  # fmt: skip
+        run_jobs(
+            [
+                Job("bad", _py("import sys; print('boom'); sys.exit(3)"), tmp_path / "b.log"),
+                Job("late", _py("pass"), tmp_path / "l.log"),
+            ],
+            1,
+            [],
+            say=quiet,
+        )
     assert exc.value.exit_code == 3 and "1 not started" in str(exc.value)
     assert not (tmp_path / "l.log").exists()
     with pytest.raises(Preempted, match="stopped trainings .*: term"):

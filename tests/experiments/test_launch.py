@@ -20,34 +20,47 @@ def test_launcher_name_jobs_above_one_means_local():
     assert launcher_name(SimpleNamespace()) == "serial"  # hgloc train's options: no jobs
 
 
-@pytest.mark.parametrize(("field", "value", "message"), [
-    ("slurm_gpus_per_run", 0, "--slurm-gpus-per-run must be at least 1"),
-    ("slurm_time", -5, "--slurm-time must be at least 1"),
-    ("slurm_array_parallelism", True, "--slurm-array-parallelism must be at least 1"),
-    ("slurm_mem", 0.0, "--slurm-mem must be a positive number of GB"),
-    ("slurm_extra", ("mail-type",), "expected KEY=VALUE"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("slurm_gpus_per_run", 0, "--slurm-gpus-per-run must be at least 1"),
+        ("slurm_time", -5, "--slurm-time must be at least 1"),
+        ("slurm_array_parallelism", True, "--slurm-array-parallelism must be at least 1"),
+        ("slurm_mem", 0.0, "--slurm-mem must be a positive number of GB"),
+        ("slurm_extra", ("mail-type",), "expected KEY=VALUE"),
+    ],
+)
 def test_launch_options_refuse_bad_values(field, value, message):
     with pytest.raises(ValueError, match=message):
         LaunchOptions(**{field: value})
 
 
 def _runs(tmp_path, n=2, evaluate=True):
-    return [Run(f"v{k}/s", TrainConfig(data=str(tmp_path), scene="s", out=str(tmp_path / f"r{k}"),
-                                        device="cpu"), evaluate=evaluate)
-            for k in range(n)]  # fmt: skip
+    return [
+        Run(
+            f"v{k}/s",
+            TrainConfig(data=str(tmp_path), scene="s", out=str(tmp_path / f"r{k}"), device="cpu"),
+            evaluate=evaluate,
+        )
+        for k in range(n)
+    ]
 
 
 def test_serial_trains_then_evaluates_each_run_in_order(tmp_path, monkeypatch):
     done = []
     monkeypatch.setattr(runs_module, "train", lambda c: done.append(("train", c.out)) or c.out)
-    monkeypatch.setattr(runs_module, "evaluate",
-                        lambda c: done.append(("eval", str(c.out.parent))) or {"n": "s"})  # fmt: skip
+    monkeypatch.setattr(
+        runs_module, "evaluate", lambda c: done.append(("eval", str(c.out.parent))) or {"n": "s"}
+    )
     runs = _runs(tmp_path)
     got = launch(LaunchOptions(), runs, tmp_path, "r")
     assert got == {r.folder: {"n": "s"} for r in runs}
-    assert done == [("train", str(tmp_path / "r0")), ("eval", str(tmp_path / "r0")),
-                    ("train", str(tmp_path / "r1")), ("eval", str(tmp_path / "r1"))]  # fmt: skip
+    assert done == [
+        ("train", str(tmp_path / "r0")),
+        ("eval", str(tmp_path / "r0")),
+        ("train", str(tmp_path / "r1")),
+        ("eval", str(tmp_path / "r1")),
+    ]
     assert launch(LaunchOptions(), [], tmp_path, "r") == {}
 
 

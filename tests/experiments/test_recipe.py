@@ -40,8 +40,10 @@ def test_resolved_settings_paper_and_smoke(tmp_path):
     assert given.resolved_batch_size() == 2
 
 
-@pytest.mark.parametrize(("given", "want"), [("imagenet", "imagenet"), ("none", None),
-                                              ("None", None), ("w.pth", "w.pth")])  # fmt: skip
+@pytest.mark.parametrize(
+    ("given", "want"),
+    [("imagenet", "imagenet"), ("none", None), ("None", None), ("w.pth", "w.pth")],
+)
 def test_resolved_encoder_weights(tmp_path, given, want):
     assert RecipeConfig(out=tmp_path, encoder_weights=given).resolved_encoder_weights() == want
 
@@ -109,14 +111,19 @@ def test_train_variant_preempted_says_the_recipe_resumes(tmp_path, monkeypatch):
     monkeypatch.setattr(launch_module, "train", stop)
     with pytest.raises(launch_module.Preempted) as info:
         train_variant(RecipeConfig(out=tmp_path), tmp_path, "s", Variant("v"), tmp_path / "r")
-    assert str(info.value) == ("hgloc train --resume\n(or rerun this recipe: it resumes every "
-                               "unfinished run)")  # fmt: skip
+    assert str(info.value) == (
+        "hgloc train --resume\n(or rerun this recipe: it resumes every unfinished run)"
+    )
     assert info.value.exit_code == 75
 
 
 def test_protocol_note():
-    note = protocol_note([{"checkpoint_epoch": 120, "selected_on": "end of schedule"},
-                          {"checkpoint_epoch": 60, "selected_on": "end of schedule"}])  # fmt: skip
+    note = protocol_note(
+        [
+            {"checkpoint_epoch": 120, "selected_on": "end of schedule"},
+            {"checkpoint_epoch": 60, "selected_on": "end of schedule"},
+        ]
+    )
     assert note == (
         "Reported: each run's checkpoint at epoch 120, 60 (selected on: end of schedule), "
         "evaluated on the whole test split of each scene. No choice was made on the test split."
@@ -136,9 +143,17 @@ def test_run_variants_reuses_finished_evaluations(tmp_path, monkeypatch):
     assert summary["scene"] == "chess" and summary["frames"] == 5 and summary["variant"] == "v1"
 
 
-SUMMARY = {"scene": "chess", "median_translation_m": 0.2, "median_rotation_deg": 8.0,
-           "mean_translation_m": 0.3, "mean_rotation_deg": 9.0, "accuracy": {}, "frames": 5,
-           "checkpoint_epoch": 2, "selected_on": "end of schedule"}  # fmt: skip
+SUMMARY = {
+    "scene": "chess",
+    "median_translation_m": 0.2,
+    "median_rotation_deg": 8.0,
+    "mean_translation_m": 0.3,
+    "mean_rotation_deg": 9.0,
+    "accuracy": {},
+    "frames": 5,
+    "checkpoint_epoch": 2,
+    "selected_on": "end of schedule",
+}
 
 
 def test_run_recipe_with_its_own_run_and_markdown(tmp_path, monkeypatch, capsys):
@@ -150,9 +165,15 @@ def test_run_recipe_with_its_own_run_and_markdown(tmp_path, monkeypatch, capsys)
         seen["config"], seen["variants"] = config, variants
         return [SUMMARY | {"variant": variants[0].label}]
 
-    md = run_recipe("Doc line.\n\nMore.", "cmp", "A title", lambda c: [Variant("x")],
-                    argv=["--out", str(tmp_path), "--epochs", "2"], run=run,
-                    markdown=lambda s: f"{len(s)} rows\n")  # fmt: skip
+    md = run_recipe(
+        "Doc line.\n\nMore.",
+        "cmp",
+        "A title",
+        lambda c: [Variant("x")],
+        argv=["--out", str(tmp_path), "--epochs", "2"],
+        run=run,
+        markdown=lambda s: f"{len(s)} rows\n",
+    )
     assert md == tmp_path / "cmp.md"
     assert md.read_text() == "1 rows\n"
     assert seen["config"].epochs == 2 and seen["config"].out == tmp_path

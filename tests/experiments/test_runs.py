@@ -10,8 +10,9 @@ from hgloc.training.config import TrainConfig
 
 
 def _run(tmp_path, evaluate=True, **train) -> Run:
-    config = TrainConfig(data=str(tmp_path), scene="s", out=str(tmp_path / "r"), overwrite=True,
-                         **train)  # fmt: skip
+    config = TrainConfig(
+        data=str(tmp_path), scene="s", out=str(tmp_path / "r"), overwrite=True, **train
+    )
     return Run("v/s", config, evaluate=evaluate)
 
 

@@ -23,22 +23,45 @@ pytest.importorskip("submitit")
 
 
 def test_sbatch_parameters_follow_the_flags():
-    options = LaunchOptions(slurm_partition="a100", slurm_time=90, slurm_gpus_per_run=4,
-                            slurm_cpus_per_gpu=6, slurm_mem=80, slurm_qos="high",
-                            slurm_array_parallelism=8, slurm_extra=("mail-type=END",))  # fmt: skip
+    options = LaunchOptions(
+        slurm_partition="a100",
+        slurm_time=90,
+        slurm_gpus_per_run=4,
+        slurm_cpus_per_gpu=6,
+        slurm_mem=80,
+        slurm_qos="high",
+        slurm_array_parallelism=8,
+        slurm_extra=("mail-type=END",),
+    )
     params = sbatch_parameters(options, 20, "hgloc-table1")
-    assert params == {"job_name": "hgloc-table1", "partition": "a100", "time": 90, "nodes": 1,
-                      "ntasks_per_node": 4, "gpus_per_node": 4, "cpus_per_task": 6,
-                      "qos": "high", "signal_delay_s": 120, "array_parallelism": 8,
-                      "additional_parameters": {"mail-type": "END"}, "mem_gb": 80}  # fmt: skip
+    assert params == {
+        "job_name": "hgloc-table1",
+        "partition": "a100",
+        "time": 90,
+        "nodes": 1,
+        "ntasks_per_node": 4,
+        "gpus_per_node": 4,
+        "cpus_per_task": 6,
+        "qos": "high",
+        "signal_delay_s": 120,
+        "array_parallelism": 8,
+        "additional_parameters": {"mail-type": "END"},
+        "mem_gb": 80,
+    }
     assert sbatch_parameters(LaunchOptions(), 3, "j")["array_parallelism"] == 3
 
 
 def test_sbatch_script_of_an_array_and_of_one_job(tmp_path):
     params = sbatch_parameters(LaunchOptions(slurm_partition="gpu", slurm_mem=64), 14, "j")
     script = sbatch_script(params, tmp_path, 14)
-    for line in ("--array=0-13%14", "--partition=gpu", "--mem=64GB", "--signal=USR2@120",
-                 f"--output={tmp_path}/%A_%a_0_log.out", f"--error={tmp_path}/%A_%a_0_log.err"):  # fmt: skip
+    for line in (
+        "--array=0-13%14",
+        "--partition=gpu",
+        "--mem=64GB",
+        "--signal=USR2@120",
+        f"--output={tmp_path}/%A_%a_0_log.out",
+        f"--error={tmp_path}/%A_%a_0_log.err",
+    ):
         assert f"#SBATCH {line}\n" in script
     assert "-m submitit.core._submit" in script
     one = sbatch_script(sbatch_parameters(LaunchOptions(), 1, "j"), tmp_path, 1)
@@ -80,12 +103,19 @@ def test_a_queued_or_running_run_is_not_submitted_again_a_failed_one_is(tmp_path
     from hgloc.experiments.slurm import launch_slurm
     from hgloc.training.config import TrainConfig
 
-    runs = [Run(n, TrainConfig(data=str(tmp_path), scene="s", out=str(tmp_path / n)))
-            for n in ("queued", "failed", "new")]  # fmt: skip
+    runs = [
+        Run(n, TrainConfig(data=str(tmp_path), scene="s", out=str(tmp_path / n)))
+        for n in ("queued", "failed", "new")
+    ]
     (tmp_path / "slurm").mkdir()
-    record = {"recipe": "r", "arrays": [], "runs": {
-        str(tmp_path / "queued"): {"name": "queued", "job_id": "7_0"},
-        str(tmp_path / "failed"): {"name": "failed", "job_id": "7_1"}}}  # fmt: skip
+    record = {
+        "recipe": "r",
+        "arrays": [],
+        "runs": {
+            str(tmp_path / "queued"): {"name": "queued", "job_id": "7_0"},
+            str(tmp_path / "failed"): {"name": "failed", "job_id": "7_1"},
+        },
+    }
     (tmp_path / "slurm" / "jobs.json").write_text(json.dumps(record))
     monkeypatch.setattr(slurm, "_all_states", lambda ids: {"7_0": "PENDING", "7_1": "FAILED"})
     submitted = []

@@ -20,12 +20,24 @@ def test_smoke_constants():
 
 
 def test_the_recipe_options_reach_the_config(tmp_path):
-    rc = RecipeConfig(out=tmp_path, epochs=7, device="cpu", workers=2, seed=3,
-                      encoder_weights="none", precision="fp32", progress="off")  # fmt: skip
+    rc = RecipeConfig(
+        out=tmp_path,
+        epochs=7,
+        device="cpu",
+        workers=2,
+        seed=3,
+        encoder_weights="none",
+        precision="fp32",
+        progress="off",
+    )
     v = Variant("sum", model="hourglass-pose", options={"fusion": "sum"}, train={"lr": 0.5})
     c = train_config(rc, Path("data"), "chess", v, tmp_path / "run")
-    assert (c.data, c.scene, c.out, c.model) == ("data", "chess", str(tmp_path / "run"),
-                                                 "hourglass-pose")  # fmt: skip
+    assert (c.data, c.scene, c.out, c.model) == (
+        "data",
+        "chess",
+        str(tmp_path / "run"),
+        "hourglass-pose",
+    )
     assert c.model_options == {"fusion": "sum"} and c.lr == 0.5
     assert (c.epochs, c.device, c.workers, c.seed, c.precision) == (7, "cpu", 2, 3, "fp32")
     assert c.encoder_weights is None
@@ -70,8 +82,10 @@ def test_seed_runs_one_seed_keeps_the_old_folders(tmp_path):
         (tmp_path / "runs" / "sum" / "chess" / "seed-3", 3),
         (tmp_path / "runs" / "sum" / "chess" / "seed-4", 4),
     ]
-    configs = [train_config(RecipeConfig(out=tmp_path, seed=3, seeds=2), Path("d"), "chess", w, r)
-               for w, _, r, _ in two]  # fmt: skip
+    configs = [
+        train_config(RecipeConfig(out=tmp_path, seed=3, seeds=2), Path("d"), "chess", w, r)
+        for w, _, r, _ in two
+    ]
     assert [c.seed for c in configs] == [3, 4] and all(w.label == "sum" for w, *_ in two)
 
 

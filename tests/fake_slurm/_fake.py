@@ -45,8 +45,7 @@ def options(script: str) -> dict[str, str]:
 
 
 def fill(pattern: str, array: str, task: str, job: str, rank: str = "0") -> str:
-    return (pattern.replace("%A", array).replace("%a", task).replace("%j", job)
-            .replace("%t", rank))  # fmt: skip
+    return pattern.replace("%A", array).replace("%a", task).replace("%j", job).replace("%t", rank)
 
 
 def sbatch(argv: list[str]) -> int:
@@ -57,8 +56,10 @@ def sbatch(argv: list[str]) -> int:
     allowed = os.environ.get("FAKE_SLURM_PARTITIONS", "gpu,cpu").split(",")
     if opts.get("partition") and opts["partition"] not in allowed:
         print("sbatch: error: invalid partition specified: " + opts["partition"], file=sys.stderr)
-        print("sbatch: error: Batch job submission failed: Invalid partition name specified",
-              file=sys.stderr)  # fmt: skip
+        print(
+            "sbatch: error: Batch job submission failed: Invalid partition name specified",
+            file=sys.stderr,
+        )
         return 1
     counter = ROOT / "next_id"
     job = int(counter.read_text()) if counter.exists() else 1000
@@ -69,9 +70,13 @@ def sbatch(argv: list[str]) -> int:
     keys = [f"{job}_{t}" if "array" in opts else str(job) for t in tasks]
     for key in keys:
         set_state(key, "PENDING")
-    subprocess.Popen([sys.executable, __file__, "_run", str(job), *keys], start_new_session=True,
-                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                     stderr=subprocess.DEVNULL)  # fmt: skip
+    subprocess.Popen(
+        [sys.executable, __file__, "_run", str(job), *keys],
+        start_new_session=True,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     print(f"Submitted batch job {job}")
     return 0
 
@@ -85,10 +90,17 @@ def run_tasks(job: str, keys: list[str]) -> None:
         while True:
             set_state(key, "RUNNING")
             own = str(int(job) + 1 + int(task)) if task else job
-            env = {**os.environ, "SLURM_JOB_ID": own,
-                   "SLURM_NTASKS": str(ntasks), "SLURM_JOB_NUM_NODES": "1", "SLURM_NODEID": "0",
-                   "SLURM_JOB_NODELIST": "localhost", "SLURM_SUBMIT_DIR": os.getcwd(),
-                   "FAKE_SLURM_ARRAY": job, "FAKE_SLURM_TASK": task}  # fmt: skip
+            env = {
+                **os.environ,
+                "SLURM_JOB_ID": own,
+                "SLURM_NTASKS": str(ntasks),
+                "SLURM_JOB_NUM_NODES": "1",
+                "SLURM_NODEID": "0",
+                "SLURM_JOB_NODELIST": "localhost",
+                "SLURM_SUBMIT_DIR": os.getcwd(),
+                "FAKE_SLURM_ARRAY": job,
+                "FAKE_SLURM_TASK": task,
+            }
             if task:
                 env.update(SLURM_ARRAY_JOB_ID=job, SLURM_ARRAY_TASK_ID=task)
             out = fill(opts.get("output", os.devnull), job, task, env["SLURM_JOB_ID"])
@@ -168,6 +180,12 @@ if __name__ == "__main__":
     if sys.argv[1] == "_run":
         run_tasks(sys.argv[2], sys.argv[3:])
         sys.exit(0)
-    command = {"sbatch": sbatch, "srun": srun, "sacct": sacct, "squeue": squeue,
-               "scancel": scancel, "scontrol": scontrol}[sys.argv[1]]  # fmt: skip
+    command = {
+        "sbatch": sbatch,
+        "srun": srun,
+        "sacct": sacct,
+        "squeue": squeue,
+        "scancel": scancel,
+        "scontrol": scontrol,
+    }[sys.argv[1]]
     sys.exit(command(sys.argv[2:]))

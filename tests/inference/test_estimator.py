@@ -54,8 +54,9 @@ def test_network_stage_is_crop_normalise_model_and_canonical_sign(model, images)
 
 def test_images_of_several_sizes_are_cropped_one_by_one(model, images):
     estimator = PoseEstimator(model, (32, 32), MEAN, STD)
-    wide = torch.randint(0, 256, (3, 40, 64), generator=torch.Generator().manual_seed(2),
-                         dtype=torch.uint8)  # fmt: skip
+    wide = torch.randint(
+        0, 256, (3, 40, 64), generator=torch.Generator().manual_seed(2), dtype=torch.uint8
+    )
     batch = estimator([images[0], wide, images[1]])
     assert torch.allclose(batch.t[0], estimator(images[:1]).t[0], atol=1e-4)
     assert torch.allclose(batch.t[1], estimator(wide[None]).t[0], atol=1e-4)
@@ -103,8 +104,12 @@ class _Shift:
     def refine(self, image, q, t):
         self.calls.append((tuple(image.shape), q.clone(), t.clone()))
         ok = len(self.calls) % 2 == 1
-        return _Result(q.double(), t.double() + torch.tensor([1.0, 0, 0]), ok,
-                       "accepted" if ok else "too few inliers")  # fmt: skip
+        return _Result(
+            q.double(),
+            t.double() + torch.tensor([1.0, 0, 0]),
+            ok,
+            "accepted" if ok else "too few inliers",
+        )
 
 
 def test_refinement_replaces_accepted_poses_and_keeps_the_network_s(model, images):
@@ -137,8 +142,9 @@ def test_the_deploy_model_runs_the_same_network_stage(model):
     deploy = DeployModel(model, (48, 64), 40, (32, 32), MEAN, STD)
     assert isinstance(deploy.network, PoseNetwork) and deploy.model is model
     assert not any(k.startswith("model.") for k in deploy.state_dict())  # one copy of weights
-    image = torch.randint(0, 256, (2, 48, 64, 3), generator=torch.Generator().manual_seed(4),
-                          dtype=torch.uint8)  # fmt: skip
+    image = torch.randint(
+        0, 256, (2, 48, 64, 3), generator=torch.Generator().manual_seed(4), dtype=torch.uint8
+    )
     from hgloc.data.augment import resize_smaller_side
 
     resized = resize_smaller_side(image.permute(0, 3, 1, 2), 40)

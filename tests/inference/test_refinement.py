@@ -24,8 +24,13 @@ class _Res:
 
 
 def test_summary_counts_every_query_by_reason():
-    results = [_Res("accepted", 120, 300), _Res("accepted", 80, 200), _Res("too few inliers", 10, 50),
-               _Res("no reference"), None]  # fmt: skip
+    results = [
+        _Res("accepted", 120, 300),
+        _Res("accepted", 80, 200),
+        _Res("too few inliers", 10, 50),
+        _Res("no reference"),
+        None,
+    ]
     s = refinement_summary(results, seconds=2.5)
     assert s["queries"] == 5 and s["accepted"] == 2 and s["accepted_fraction"] == 0.4
     assert s["reasons"]["too few inliers"] == 1 and s["reasons"]["no pose"] == 1

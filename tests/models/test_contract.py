@@ -49,8 +49,7 @@ def _presets() -> list:
 
 def _model(preset: str, encoder: str, **options):
     torch.manual_seed(0)
-    return build_model(preset, weights=None, encoder=encoder, input_size=SIZE, hidden=16,
-                       **options)  # fmt: skip
+    return build_model(preset, weights=None, encoder=encoder, input_size=SIZE, hidden=16, **options)
 
 
 def _check_contract(model, tmp_path) -> None:
@@ -71,10 +70,16 @@ def _check_contract(model, tmp_path) -> None:
     q_e, t_e = program.module()(x)
     torch.testing.assert_close((q_e, t_e), (q, t))
     path = atomic_save(
-        make_checkpoint(model, stats={"mean": [0.5] * 3, "std": [0.25] * 3}, crop_size=SIZE,
-                        scene="contract", epoch=1, image_size=SIZE[0]),
+        make_checkpoint(
+            model,
+            stats={"mean": [0.5] * 3, "std": [0.25] * 3},
+            crop_size=SIZE,
+            scene="contract",
+            epoch=1,
+            image_size=SIZE[0],
+        ),
         tmp_path / "model.pt",
-    )  # fmt: skip
+    )
     twin = model_from_checkpoint(load_checkpoint(path), path)
     assert twin.config == model.config
     with torch.no_grad():

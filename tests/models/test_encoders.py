@@ -50,8 +50,9 @@ def test_a_registered_factory_is_what_build_encoder_returns(monkeypatch):
 def test_hgloc_plugins_register_encoders_in_a_child_process():
     env = {**os.environ, "PYTHONPATH": str(REPO), "HGLOC_PLUGINS": "tests.models.tiny_encoder"}
     code = "from hgloc.models import encoder_names; print(encoder_names())"
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          env=env, cwd="/")  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd="/"
+    )
     assert proc.returncode == 0, proc.stderr
     assert "tiny-test" in proc.stdout
 
@@ -73,8 +74,21 @@ def test_train_eval_export_localize_with_another_encoder(encoder, tiny_data, tmp
     ckpt = run / "final.pt"
     assert load_checkpoint(ckpt)["model_config"]["encoder"] == encoder
     common = ["--device", "cpu", "--progress", "off"]
-    assert main(["eval", "--checkpoint", str(ckpt), "--data", str(data), "--out",
-                 str(tmp_path / "eval"), *common]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "eval",
+                "--checkpoint",
+                str(ckpt),
+                "--data",
+                str(data),
+                "--out",
+                str(tmp_path / "eval"),
+                *common,
+            ]
+        )
+        == 0
+    )
     assert json.loads((tmp_path / "eval" / "summary.json").read_text())["scene"] == scene
     assert main(["export", str(ckpt), "--out", str(tmp_path / "deploy"), "--formats", "pt2"]) == 0
     program = torch.export.load(tmp_path / "deploy" / "model.pt2").module()

@@ -212,8 +212,10 @@ def test_resnet34_is_the_default_and_bit_identical_to_torchvisions():
     reference = resnet34(weights=None).state_dict()  # drawn first, as the encoder is
     for key, value in model.encoder.state_dict().items():
         assert torch.equal(value, reference[key]), key
-    assert torch.equal(_small("hourglasssum-pose", encoder="resnet34").regressor.fc.weight,
-                       model.regressor.fc.weight)  # fmt: skip
+    assert torch.equal(
+        _small("hourglasssum-pose", encoder="resnet34").regressor.fc.weight,
+        model.regressor.fc.weight,
+    )
 
 
 def test_a_config_without_an_encoder_rebuilds_resnet34():
@@ -237,16 +239,26 @@ def test_the_decoder_follows_the_encoders_widths(encoder, widths):
 
 @pytest.mark.parametrize("encoder", ["resnet99", "timm:", "os:system", 3])
 def test_unknown_encoder_names_the_option_and_the_valid_ones(encoder):
-    with pytest.raises(ValueError, match=r"encoder=.* is not a registered encoder; choose one "
-                                         r"of resnet18, resnet34, resnet50, .*timm:NAME"):  # fmt: skip
+    with pytest.raises(
+        ValueError,
+        match=r"encoder=.* is not a registered encoder; choose one "
+        r"of resnet18, resnet34, resnet50, .*timm:NAME",
+    ):
         _small(encoder=encoder)
 
 
 def test_a_preset_option_without_a_validator_is_refused_at_registration():
-    bad = Preset("odd-pose", "x", {**PRESETS["resnet34-pose"].defaults, "widths": 3},
-                 PRESETS["resnet34-pose"].build)  # fmt: skip
-    with pytest.raises(ValueError, match=r"'odd-pose': option\(s\) widths have no validator.*"
-                                         r"shared validators: encoder, fusion"):  # fmt: skip
+    bad = Preset(
+        "odd-pose",
+        "x",
+        {**PRESETS["resnet34-pose"].defaults, "widths": 3},
+        PRESETS["resnet34-pose"].build,
+    )
+    with pytest.raises(
+        ValueError,
+        match=r"'odd-pose': option\(s\) widths have no validator.*"
+        r"shared validators: encoder, fusion",
+    ):
         register_preset(bad)
     assert "odd-pose" not in PRESETS
 
@@ -257,9 +269,13 @@ def test_a_preset_brings_its_own_validator(monkeypatch):
             raise ValueError(f"{name} must be 2 or 3, got {value!r}")
         return value
 
-    preset = Preset("odd-pose", "x", {**PRESETS["resnet34-pose"].defaults, "widths": 3},
-                    lambda config, encoder: PRESETS["resnet34-pose"].build(config, encoder),
-                    validators={"widths": widths})  # fmt: skip
+    preset = Preset(
+        "odd-pose",
+        "x",
+        {**PRESETS["resnet34-pose"].defaults, "widths": 3},
+        lambda config, encoder: PRESETS["resnet34-pose"].build(config, encoder),
+        validators={"widths": widths},
+    )
     monkeypatch.setitem(PRESETS, "odd-pose", preset)
     with torch.device("meta"):
         assert model_from_config({"name": "odd-pose", "widths": 2}).config["widths"] == 2
@@ -268,9 +284,15 @@ def test_a_preset_brings_its_own_validator(monkeypatch):
 
 
 def test_a_preset_put_in_the_registry_by_hand_names_an_unchecked_option(monkeypatch):
-    preset = Preset("odd-pose", "x", {**PRESETS["resnet34-pose"].defaults, "widths": 3},
-                    PRESETS["resnet34-pose"].build)  # fmt: skip
+    preset = Preset(
+        "odd-pose",
+        "x",
+        {**PRESETS["resnet34-pose"].defaults, "widths": 3},
+        PRESETS["resnet34-pose"].build,
+    )
     monkeypatch.setitem(PRESETS, "odd-pose", preset)
-    with pytest.raises(ValueError, match="'odd-pose': option 'widths' has no validator; "
-                                         "options with one: dropout, encoder"):  # fmt: skip
+    with pytest.raises(
+        ValueError,
+        match="'odd-pose': option 'widths' has no validator; options with one: dropout, encoder",
+    ):
         model_from_config({"name": "odd-pose"})

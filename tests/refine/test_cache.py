@@ -13,9 +13,14 @@ SETTINGS = {"features": "sift", "max_keypoints": 100, "edge": 0.05}
 
 
 def _arrays():
-    return {"offsets": np.array([0, 2, 3]), "keypoints": np.ones((3, 2), np.float32),
-            "descriptors": np.zeros((3, 128), np.float16), "points": np.ones((3, 3), np.float32),
-            "seq": np.array([1, 1]), "frame": np.array([0, 1])}  # fmt: skip
+    return {
+        "offsets": np.array([0, 2, 3]),
+        "keypoints": np.ones((3, 2), np.float32),
+        "descriptors": np.zeros((3, 128), np.float16),
+        "points": np.ones((3, 3), np.float32),
+        "seq": np.array([1, 1]),
+        "frame": np.array([0, 1]),
+    }
 
 
 def _write(path, scene="room", fingerprint="abc", **settings):

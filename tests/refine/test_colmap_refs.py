@@ -53,7 +53,7 @@ def _triangulate(project: Path) -> None:
             height=SIZE[0],
             params=[fx, fy, cx + 0.5, cy + 0.5],
         )
-    )  # fmt: skip  (COLMAP: the corner at 0)
+    )  # COLMAP: the corner at 0
     extractor, rng = FeatureExtractor("sift", 400), np.random.default_rng(0)
     for image_id, image in sorted(src.images.items()):
         M = np.asarray(image.cam_from_world().matrix())
@@ -88,12 +88,39 @@ def colmap_scene(tmp_path_factory):
     from hgloc.synth import synth_scene
 
     root = tmp_path_factory.mktemp("colmap-refs")
-    project = synth_scene(root / "raw", scene="croom", layout="colmap", train_seqs=(1, 2),
-                          test_seqs=(3,), frames=8, seed=0, image_size=SIZE, progress=False)  # fmt: skip
+    project = synth_scene(
+        root / "raw",
+        scene="croom",
+        layout="colmap",
+        train_seqs=(1, 2),
+        test_seqs=(3,),
+        frames=8,
+        seed=0,
+        image_size=SIZE,
+        progress=False,
+    )
     _triangulate(project)
-    code = main(["prepare", "--root", str(project), "--out", str(root / "data"), "--format",
-                 "colmap", "--test-list", str(project / "test_images.txt"), "--scale",
-                 str(1 / UNITS), "--workers", "0", "--image-size", "120", "--progress", "off"])  # fmt: skip
+    code = main(
+        [
+            "prepare",
+            "--root",
+            str(project),
+            "--out",
+            str(root / "data"),
+            "--format",
+            "colmap",
+            "--test-list",
+            str(project / "test_images.txt"),
+            "--scale",
+            str(1 / UNITS),
+            "--workers",
+            "0",
+            "--image-size",
+            "120",
+            "--progress",
+            "off",
+        ]
+    )
     assert code == 0
     return root / "data", "croom", project
 
@@ -121,8 +148,13 @@ def test_the_model_gives_every_training_frame_3d_points_in_the_labels_frame(colm
     from hgloc.synth.render import intrinsics_matrix
 
     K, s = intrinsics_matrix(SIZE), 120 / SIZE[0]
-    want = torch.tensor([[K[0, 0] * s, 0, (K[0, 2] + 0.5) * s - 0.5],
-                         [0, K[1, 1] * s, (K[1, 2] + 0.5) * s - 0.5], [0, 0, 1]])  # fmt: skip
+    want = torch.tensor(
+        [
+            [K[0, 0] * s, 0, (K[0, 2] + 0.5) * s - 0.5],
+            [0, K[1, 1] * s, (K[1, 2] + 0.5) * s - 0.5],
+            [0, 0, 1],
+        ]
+    )
     assert torch.allclose(refs.K, want.double(), atol=1e-9)
     # Each point, seen from its frame's colour camera, lands on its keypoint (metres: the scale).
     for i in (0, 13):
@@ -186,11 +218,36 @@ def modelless_scene(request, tmp_path_factory):
 
     layout = request.param
     root = tmp_path_factory.mktemp(f"no-model-{layout}")
-    raw = synth_scene(root / "raw", scene="flat", layout=layout, train_seqs=(1,), test_seqs=(2,),
-                      frames=3, seed=0, image_size=(48, 64), progress=False)  # fmt: skip
+    raw = synth_scene(
+        root / "raw",
+        scene="flat",
+        layout=layout,
+        train_seqs=(1,),
+        test_seqs=(2,),
+        frames=3,
+        seed=0,
+        image_size=(48, 64),
+        progress=False,
+    )
     extra = ["--test-list", str(raw / "test_images.txt")] if layout == "poses" else []
-    code = main(["prepare", "--root", str(raw), "--out", str(root / "data"), "--format", layout,
-                 *extra, "--workers", "0", "--image-size", "32", "--progress", "off"])  # fmt: skip
+    code = main(
+        [
+            "prepare",
+            "--root",
+            str(raw),
+            "--out",
+            str(root / "data"),
+            "--format",
+            layout,
+            *extra,
+            "--workers",
+            "0",
+            "--image-size",
+            "32",
+            "--progress",
+            "off",
+        ]
+    )
     assert code == 0
     return root / "data", "flat", layout
 
@@ -212,8 +269,20 @@ def test_eval_refine_refuses_it_before_any_work(modelless_scene, tmp_path, capsy
     data, scene, dataset = modelless_scene
     ckpt = tiny_checkpoint((data, scene), tmp_path / "final.pt")
     out = tmp_path / "eval"
-    code = main(["eval", "--checkpoint", str(ckpt), "--data", str(data), "--out", str(out),
-                 "--refine", "--progress", "off"])  # fmt: skip
+    code = main(
+        [
+            "eval",
+            "--checkpoint",
+            str(ckpt),
+            "--data",
+            str(data),
+            "--out",
+            str(out),
+            "--refine",
+            "--progress",
+            "off",
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 1 and f"dataset '{dataset}'" in err and "a COLMAP model's points3D" in err
     assert "Traceback" not in err and not (out.exists() and any(out.iterdir()))
@@ -229,8 +298,10 @@ def test_a_colmap_model_without_points3d_is_refused(colmap_scene, tmp_path):
     shutil.copytree(data, copy)
     rec = pycolmap.Reconstruction(str(project / "sparse" / "0"))
     names = [im.name for _, im in sorted(rec.images.items())]
-    mats = [np.linalg.inv(np.vstack([im.cam_from_world().matrix(), [0, 0, 0, 1]]))
-            for _, im in sorted(rec.images.items())]  # fmt: skip
+    mats = [
+        np.linalg.inv(np.vstack([im.cam_from_world().matrix(), [0, 0, 0, 1]]))
+        for _, im in sorted(rec.images.items())
+    ]
     q, t = matrix_to_pose(torch.from_numpy(np.stack(mats)))
     K = np.asarray(rec.cameras[1].calibration_matrix())
     write_model(tmp_path / "bare", names, q.numpy(), t.numpy(), K, SIZE)
@@ -300,8 +371,23 @@ def test_eval_refine_on_the_colmap_scene_refines_the_network_pose(colmap_scene, 
     qk, tk = matrix_to_pose(pose_to_matrix(q[2], t[2]) @ P[0].double())
     constant_pose_checkpoint(copy, scene, qk, tk, tmp_path / "final.pt", image_size=120)
     out = tmp_path / "eval"
-    assert main(["eval", "--checkpoint", str(tmp_path / "final.pt"), "--data", str(copy),
-                 "--out", str(out), "--refine", "--progress", "off"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "eval",
+                "--checkpoint",
+                str(tmp_path / "final.pt"),
+                "--data",
+                str(copy),
+                "--out",
+                str(out),
+                "--refine",
+                "--progress",
+                "off",
+            ]
+        )
+        == 0
+    )
     block = json.loads((out / "summary.json").read_text())["refinement"]
     assert block["queries"] == len(test) and block["accepted"] >= 1
     errors = (out / "errors.csv").read_text().splitlines()

@@ -104,14 +104,23 @@ def test_subset_keeps_the_chosen_frames_features(depth_refs):
 def test_from_frames_lifts_in_the_colour_camera_then_the_label_world():
     g = torch.Generator().manual_seed(0)
     small = torch.rand(1, 3, 12, 16, generator=g)
-    image = (torch.nn.functional.interpolate(small, size=(96, 128), mode="bicubic", align_corners=False)
-             .clamp(0, 1) * 255).round().to(torch.uint8)  # fmt: skip
+    image = (
+        (
+            torch.nn.functional.interpolate(
+                small, size=(96, 128), mode="bicubic", align_corners=False
+            ).clamp(0, 1)
+            * 255
+        )
+        .round()
+        .to(torch.uint8)
+    )
     K = torch.tensor([[100.0, 0, 63.5], [0, 100.0, 47.5], [0, 0, 1]], dtype=torch.float64)
     label_from_color = torch.eye(4, dtype=torch.float64)
     label_from_color[:3, 3] = torch.tensor([0.025, 0.0, 0.0])
     q, t = torch.tensor([[1.0, 0, 0, 0]]), torch.tensor([[1.0, 2.0, 3.0]])
-    refs = ReferenceSet.from_frames(image, torch.full((1, 96, 128), 2.0), q, t, K, label_from_color,
-                                    max_keypoints=100)  # fmt: skip
+    refs = ReferenceSet.from_frames(
+        image, torch.full((1, 96, 128), 2.0), q, t, K, label_from_color, max_keypoints=100
+    )
     f, world = refs.features(0)
     assert len(world) > 5 and torch.allclose(world[:, 2], torch.tensor(5.0, dtype=torch.float64))
     u = f["keypoints"][:, 0].double()

@@ -113,8 +113,9 @@ def test_labels_of_another_camera_are_composed_both_ways(depth_scene):
     )[0].double()
     world_from_label = pose_to_matrix(q_col, t_col) @ torch.linalg.inv(label_from_color)
     q_lab, t_lab = matrix_to_pose(world_from_label)
-    refs = ReferenceSet.from_frames(images, depths, q_lab, t_lab, train.camera["K"], label_from_color,
-                                    max_keypoints=300)  # fmt: skip
+    refs = ReferenceSet.from_frames(
+        images, depths, q_lab, t_lab, train.camera["K"], label_from_color, max_keypoints=300
+    )
     query = 5
     refiner = Refiner(
         refs.subset([i for i in range(len(frames)) if i != query]), RefineConfig(min_inliers=12)

@@ -23,8 +23,13 @@ def _pred(n=40, seqs=(3, 5)):
     t_true = torch.stack([torch.cos(k / 6) * 2, torch.sin(k / 6), 0.1 * torch.sin(k / 3)], -1)
     t_pred = t_true + 0.1 * torch.randn(n, 3, generator=g, dtype=torch.float64)
     seq = torch.tensor([seqs[int(i) * len(seqs) // n] for i in range(n)])
-    return {"seq": seq, "frame": torch.arange(n) % (n // len(seqs)), "t_true": t_true, "t_pred": t_pred,
-            "q_pred": torch.tensor([[1.0, 0, 0, 0]]).expand(n, 4)}  # fmt: skip
+    return {
+        "seq": seq,
+        "frame": torch.arange(n) % (n // len(seqs)),
+        "t_true": t_true,
+        "t_pred": t_pred,
+        "q_pred": torch.tensor([[1.0, 0, 0, 0]]).expand(n, 4),
+    }
 
 
 def test_view_axes_take_the_largest_spread():

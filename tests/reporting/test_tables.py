@@ -64,8 +64,12 @@ def _seeded(variant, seed, t, **extra):
 
 
 def test_variants_table_over_seeds_and_its_notes():
-    runs = [_seeded("a", 0, 0.2), _seeded("a", 1, 0.21), _seeded("b", 0, 0.5),
-            _seeded("b", 1, 0.52)]  # fmt: skip
+    runs = [
+        _seeded("a", 0, 0.2),
+        _seeded("a", 1, 0.21),
+        _seeded("b", 0, 0.5),
+        _seeded("b", 1, 0.52),
+    ]
     lines = tables.variants_table(runs).splitlines()
     assert lines[0] == tables.VARIANTS_HEADER and len(lines) == 6
     assert lines[2].startswith("| chess | a | 0.21 ± 0.01m, 7.50 ± 0.00° | — |")

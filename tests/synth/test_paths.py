@@ -31,11 +31,23 @@ SMALL = (30, 40)
 def _world_from_room() -> torch.Tensor:
     """A rigid transform that tilts the room's z-up world into a 7-Scenes-like y-down one."""
     a = math.radians(100.0)
-    R = torch.tensor([[1.0, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]],
-                     dtype=torch.float64)  # fmt: skip
+    R = torch.tensor(
+        [
+            [1.0, 0, 0],
+            [0, math.cos(a), -math.sin(a)],
+            [0, math.sin(a), math.cos(a)],
+        ],
+        dtype=torch.float64,
+    )
     b = math.radians(35.0)
-    Rz = torch.tensor([[math.cos(b), -math.sin(b), 0], [math.sin(b), math.cos(b), 0], [0, 0, 1.0]],
-                      dtype=torch.float64)  # fmt: skip
+    Rz = torch.tensor(
+        [
+            [math.cos(b), -math.sin(b), 0],
+            [math.sin(b), math.cos(b), 0],
+            [0, 0, 1.0],
+        ],
+        dtype=torch.float64,
+    )
     T = torch.eye(4, dtype=torch.float64)
     T[:3, :3], T[:3, 3] = R @ Rz, torch.tensor([0.4, -2.0, 1.5], dtype=torch.float64)
     return T
@@ -59,8 +71,10 @@ def _write_list(path, poses: dict[int, torch.Tensor], convention="cam_to_world")
     records = []
     for seq, T in poses.items():
         q, t = matrix_to_pose(T)
-        records += [{"image": f"seq-{seq:02d}/frame-{i:06d}.color.png", "q": q[i], "t": t[i]}
-                    for i in range(len(T))]  # fmt: skip
+        records += [
+            {"image": f"seq-{seq:02d}/frame-{i:06d}.color.png", "q": q[i], "t": t[i]}
+            for i in range(len(T))
+        ]
     write_poses(path, records, convention=convention)
 
 
@@ -91,15 +105,21 @@ def test_pose_lists_in_both_conventions(tmp_path, convention):
 
 def test_cambridge_names_and_bad_names(tmp_path):
     q, t = matrix_to_pose(_recorded((1,), 2)[1])
-    write_poses(tmp_path / "c.txt", [{"image": f"seq3/frame{i + 1:05d}.png", "q": q[i], "t": t[i]}
-                                     for i in range(2)])  # fmt: skip
+    write_poses(
+        tmp_path / "c.txt",
+        [{"image": f"seq3/frame{i + 1:05d}.png", "q": q[i], "t": t[i]} for i in range(2)],
+    )
     assert read_path(tmp_path / "c.txt")[3].frames == (1, 2)
     write_poses(tmp_path / "bad.txt", [{"image": "images/img_1.png", "q": q[0], "t": t[0]}])
     with pytest.raises(DataError, match=r"bad\.txt: image 'images/img_1.png' does not name"):
         read_path(tmp_path / "bad.txt")
-    write_poses(tmp_path / "dup.txt", [{"image": "seq-1/frame-7.png", "q": q[0], "t": t[0]},
-                                       {"image": "seq-01/frame-000007.color.png", "q": q[1],
-                                        "t": t[1]}])  # fmt: skip
+    write_poses(
+        tmp_path / "dup.txt",
+        [
+            {"image": "seq-1/frame-7.png", "q": q[0], "t": t[0]},
+            {"image": "seq-01/frame-000007.color.png", "q": q[1], "t": t[1]},
+        ],
+    )
     with pytest.raises(DataError, match="same frame 7 of sequence 1"):
         read_path(tmp_path / "dup.txt")
     with pytest.raises(DataError, match="no such trajectory"):
@@ -139,12 +159,26 @@ def test_synth_along_recorded_paths_writes_their_poses_and_names(tmp_path):
     train, test = _recorded((1, 2), 6), _recorded((5,), 6)
     _write_pgt(tmp_path / "train.txt", train, step=10)
     _write_list(tmp_path / "test.txt", test)
-    args = ["synth", str(tmp_path / "out"), "--scene", "rec", "--trajectory",
-            str(tmp_path / "train.txt"), "--test-trajectory", str(tmp_path / "test.txt"),
-            "--every", "2", "--progress", "off"]  # fmt: skip
+    args = [
+        "synth",
+        str(tmp_path / "out"),
+        "--scene",
+        "rec",
+        "--trajectory",
+        str(tmp_path / "train.txt"),
+        "--test-trajectory",
+        str(tmp_path / "test.txt"),
+        "--every",
+        "2",
+        "--progress",
+        "off",
+    ]
     # auto reads the pGT list as world-to-camera and the pose list as camera-to-world: said.
-    with pytest.warns(UserWarning, match=r"auto reads .*train.txt as world_to_cam and .*test.txt "
-                      "as cam_to_world"):  # fmt: skip
+    with pytest.warns(
+        UserWarning,
+        match=r"auto reads .*train.txt as world_to_cam and .*test.txt "
+        "as cam_to_world",
+    ):
         assert main(args) == 0
     scene = tmp_path / "out" / "rec"
     assert parse_split((scene / "TrainSplit.txt").read_text()) == [1, 2]
@@ -156,15 +190,23 @@ def test_synth_along_recorded_paths_writes_their_poses_and_names(tmp_path):
     got = parse_pose((scene / "seq-05" / "frame-000004.pose.txt").read_text())
     assert np.allclose(got, test[5][4].numpy(), atol=1e-6)
     # A scene folder is a trajectory too: its TrainSplit and TestSplit sequences.
-    again = synth_scene(tmp_path / "again", scene="rec", trajectory=scene, every=1,
-                        image_size=(480, 640), progress=False)  # fmt: skip
+    again = synth_scene(
+        tmp_path / "again",
+        scene="rec",
+        trajectory=scene,
+        every=1,
+        image_size=(480, 640),
+        progress=False,
+    )
     assert sorted(p.name for p in (again / "seq-05").glob("*.pose.txt")) == sorted(
         p.name for p in (scene / "seq-05").glob("*.pose.txt")
     )
     # The poses went through the files' 6 decimals, so the fitted room moved by ~1e-6 m:
     # the same image up to a few pixels on edges.
-    a, b = (np.asarray(Image.open(d / "seq-01" / "frame-000020.color.png"), dtype=float)
-            for d in (again, scene))  # fmt: skip
+    a, b = (
+        np.asarray(Image.open(d / "seq-01" / "frame-000020.color.png"), dtype=float)
+        for d in (again, scene)
+    )
     assert np.abs(a - b).mean() < 0.5
 
 
@@ -183,8 +225,13 @@ def test_trajectory_option_errors(tmp_path, kwargs, error, message):
     if kwargs["test_trajectory"] == "same":
         kwargs["test_trajectory"] = tmp_path / "train.txt"
     with pytest.raises(error, match=message):
-        synth_scene(tmp_path / "out", trajectory=tmp_path / "train.txt", image_size=SMALL,
-                    progress=False, **kwargs)  # fmt: skip
+        synth_scene(
+            tmp_path / "out",
+            trajectory=tmp_path / "train.txt",
+            image_size=SMALL,
+            progress=False,
+            **kwargs,
+        )
     assert not (tmp_path / "out" / "synthroom").exists()
 
 
@@ -195,8 +242,14 @@ def test_every_without_trajectory_is_refused(tmp_path):
 
 def _line(path, seq: int, xs, q=(1.0, 0.0, 0.0, 0.0)) -> None:
     """A camera-to-world pose list of cameras at ``(x, 0, 0)``, all with orientation ``q``."""
-    records = [{"image": f"seq-{seq:02d}/frame-{i:06d}.color.png", "q": torch.tensor(q),
-                "t": torch.tensor([float(x), 0.0, 0.0])} for i, x in enumerate(xs)]  # fmt: skip
+    records = [
+        {
+            "image": f"seq-{seq:02d}/frame-{i:06d}.color.png",
+            "q": torch.tensor(q),
+            "t": torch.tensor([float(x), 0.0, 0.0]),
+        }
+        for i, x in enumerate(xs)
+    ]
     write_poses(path, records, convention="cam_to_world")
 
 
@@ -206,9 +259,13 @@ def test_cameras_far_apart_render_in_a_room_sized_to_the_path(tmp_path, metres):
     # 6.7 GB and crashed.
     _line(tmp_path / "train.txt", 1, [0.0, metres])
     _line(tmp_path / "test.txt", 2, [metres / 2])
-    scene = synth_scene(tmp_path / "out", trajectory=tmp_path / "train.txt",
-                        test_trajectory=tmp_path / "test.txt", image_size=SMALL,
-                        progress=False)  # fmt: skip
+    scene = synth_scene(
+        tmp_path / "out",
+        trajectory=tmp_path / "train.txt",
+        test_trajectory=tmp_path / "test.txt",
+        image_size=SMALL,
+        progress=False,
+    )
     got = parse_pose((scene / "seq-01" / "frame-000001.pose.txt").read_text())
     assert np.allclose(got[:3, 3], [metres, 0, 0], atol=1e-3)
     image = np.asarray(Image.open(scene / "seq-02" / "frame-000000.color.png"), dtype=float)

@@ -41,8 +41,9 @@ def test_faces():
         assert np.abs(f["normal"]).sum() == 1.0 and min(f["size"]) > 0
 
 
-@pytest.mark.parametrize("kind", ["checker", "vstripes", "hstripes", "diagonal", "dots", "rings",
-                                  "grid"])  # fmt: skip
+@pytest.mark.parametrize(
+    "kind", ["checker", "vstripes", "hstripes", "diagonal", "dots", "rings", "grid"]
+)
 def test_patterns_are_two_tone(kind):
     a = torch.linspace(0, 2, 50).expand(50, 50)
     b = a.T.contiguous()

@@ -61,8 +61,13 @@ def test_full_resolution_layout_and_formats(tmp_path):
     assert (root / "TrainSplit.txt").read_bytes() == b"sequence1\r\nsequence3\r\n"
     assert parse_split((root / "TestSplit.txt").read_text()) == [2]
     assert sorted(p.name for p in root.iterdir()) == [
-        MARKER, "TestSplit.txt", "TrainSplit.txt", "seq-01", "seq-02", "seq-03",
-    ]  # fmt: skip
+        MARKER,
+        "TestSplit.txt",
+        "TrainSplit.txt",
+        "seq-01",
+        "seq-02",
+        "seq-03",
+    ]
     for seq_dir in sorted(root.glob("seq-*")):
         assert {p.name for p in seq_dir.iterdir()} == _frame_names(2)
         for i in range(2):
@@ -113,9 +118,11 @@ def test_zipped_layout_matches_folders(tmp_path, small_scene):
         assert outer.testzip() is None
         names = [n for n in outer.namelist() if not n.endswith("/")]
         assert sorted(names) == [
-            "synthroom/TestSplit.txt", "synthroom/TrainSplit.txt",
-            "synthroom/seq-01.zip", "synthroom/seq-02.zip",
-        ]  # fmt: skip
+            "synthroom/TestSplit.txt",
+            "synthroom/TrainSplit.txt",
+            "synthroom/seq-01.zip",
+            "synthroom/seq-02.zip",
+        ]
         assert outer.read("synthroom/TrainSplit.txt") == folder["TrainSplit.txt"]
         assert outer.read("synthroom/TestSplit.txt") == folder["TestSplit.txt"]
         for seq in ("seq-01", "seq-02"):
@@ -181,14 +188,26 @@ def test_overwrite_refuses_a_real_scene(tmp_path, capsys):
     real_zip = tmp_path / "office.zip"
     real_zip.write_bytes(b"PK not synth")
     with pytest.raises(HglocError, match="not an archive hgloc synth wrote"):
-        synth_scene(tmp_path, scene="office", zipped=True, overwrite=True, frames=1,
-                    image_size=(24, 32), progress=False)  # fmt: skip
+        synth_scene(
+            tmp_path,
+            scene="office",
+            zipped=True,
+            overwrite=True,
+            frames=1,
+            image_size=(24, 32),
+            progress=False,
+        )
     assert real_zip.read_bytes() == b"PK not synth"
 
 
 def test_synth_marks_its_scenes_and_replaces_them(tmp_path):
-    args = {"frames": 1, "image_size": (24, 32), "progress": False, "train_seqs": (1,),
-            "test_seqs": (2,)}  # fmt: skip
+    args = {
+        "frames": 1,
+        "image_size": (24, 32),
+        "progress": False,
+        "train_seqs": (1,),
+        "test_seqs": (2,),
+    }
     root = synth_scene(tmp_path, **args)
     listed = json.loads((root / MARKER).read_text())["files"]
     assert sorted(listed) == sorted(

@@ -19,8 +19,15 @@ from hgloc.synth import (
 )
 from hgloc.synth.writer import MARKER, Frame, layout_groups
 
-LAYOUT_KW = dict(scene="lay", train_seqs=(1, 2), test_seqs=(3,), frames=4, seed=5,
-                 image_size=(48, 64), progress=False)  # fmt: skip
+LAYOUT_KW = dict(
+    scene="lay",
+    train_seqs=(1, 2),
+    test_seqs=(3,),
+    frames=4,
+    seed=5,
+    image_size=(48, 64),
+    progress=False,
+)
 
 
 _COLMAP = pytest.param(
@@ -39,7 +46,16 @@ def _prepared(tmp_path: Path, layout: str) -> dict:
 
     root = synth_scene(tmp_path / layout, layout=layout, **LAYOUT_KW)
     extra = {"test_list": root / "test_images.txt"} if layout in ("colmap", "poses") else {}
-    (manifest,) = prepare(PrepareConfig(root=root, out=tmp_path / f"out-{layout}", workers=0, image_size=32, progress=False, **extra))  # fmt: skip
+    (manifest,) = prepare(
+        PrepareConfig(
+            root=root,
+            out=tmp_path / f"out-{layout}",
+            workers=0,
+            image_size=32,
+            progress=False,
+            **extra,
+        )
+    )
     out = {"manifest": json.loads(manifest.read_text())}
     for split in ("train", "test"):
         with h5py.File(manifest.parent / f"{split}-00000.h5") as f:
@@ -158,12 +174,20 @@ def test_twelvescenes_layout_numbers_frames_test_first_with_one_inf_pose():
             yield Frame(seq, i, np.diag([1.0, 1, 1, 1]) + np.eye(4, k=3) * seq, _png(seq), b"D")
 
     K = np.array([[10.0, 0, 4], [0, 10.0, 3], [0, 0, 1]])
-    groups = layout_groups("12scenes", {"train": [1, 2], "test": [3]}, frames, K=K,
-                           image_size=(6, 8), prefix="kitchen/")  # fmt: skip
+    groups = layout_groups(
+        "12scenes",
+        {"train": [1, 2], "test": [3]},
+        frames,
+        K=K,
+        image_size=(6, 8),
+        prefix="kitchen/",
+    )
     files = {rel: data for _, entries in groups for rel, data in entries}
-    assert sorted(files)[:3] == ["kitchen/data/frame-000000.color.jpg",
-                                 "kitchen/data/frame-000000.depth.png",
-                                 "kitchen/data/frame-000000.pose.txt"]  # fmt: skip
+    assert sorted(files)[:3] == [
+        "kitchen/data/frame-000000.color.jpg",
+        "kitchen/data/frame-000000.depth.png",
+        "kitchen/data/frame-000000.pose.txt",
+    ]
     assert (
         len(files) == 6 * 3 + 2 and files["kitchen/data/frame-000000.color.jpg"][:2] == b"\xff\xd8"
     )

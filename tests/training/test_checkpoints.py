@@ -81,8 +81,15 @@ def test_stop_position_single_process():
     torch.manual_seed(5)
     pos = stop_position(4, stopped(), cfg(batch_size=8, seed=2), DistInfo(), torch.device("cpu"))
     keys = ("epoch", "step", "steps", "elapsed", "world", "batch_size", "seed")
-    assert {k: pos[k] for k in keys} == {"epoch": 5, "step": 3, "steps": 10, "elapsed": 9.0,
-                                         "world": 1, "batch_size": 8, "seed": 2}  # fmt: skip
+    assert {k: pos[k] for k in keys} == {
+        "epoch": 5,
+        "step": 3,
+        "steps": 10,
+        "elapsed": 9.0,
+        "world": 1,
+        "batch_size": 8,
+        "seed": 2,
+    }
     (rank,) = pos["ranks"]
     assert torch.equal(rank["cpu_rng"], torch.get_rng_state())
     assert rank["cuda_rng"] is None and rank["seen"] == 24
@@ -107,7 +114,12 @@ def test_read_position_round_trip(tmp_path):
     config = cfg(batch_size=8, seed=1)
     got = read_position(write_position(tmp_path, config), config, DistInfo())
     assert {k: got[k] for k in ("epoch", "step", "steps", "elapsed", "seen")} == {
-        "epoch": 2, "step": 3, "steps": 10, "elapsed": 9.0, "seen": 24}  # fmt: skip
+        "epoch": 2,
+        "step": 3,
+        "steps": 10,
+        "elapsed": 9.0,
+        "seen": 24,
+    }
     assert torch.equal(got["sums"], torch.tensor([1.5, 2.5]))
     assert got["cuda_rng"] is None and got["cpu_rng"].dtype == torch.uint8
 
@@ -119,24 +131,34 @@ def test_read_position_at_an_epoch_end_is_none(tmp_path):
 
 @pytest.mark.parametrize(
     ("change", "words"),
-    [({"batch_size": 16}, "a run with --batch-size 16; continuing it exactly needs the same, "
-      "not --batch-size 8"),
-     ({"seed": 4}, "a run with --seed 4; .* not --seed 1"),
-     ({"world": 2}, r"a run with 2 process\(es\); .* not 1 process\(es\)")],
-)  # fmt: skip
+    [
+        (
+            {"batch_size": 16},
+            "a run with --batch-size 16; continuing it exactly needs the same, not --batch-size 8",
+        ),
+        ({"seed": 4}, "a run with --seed 4; .* not --seed 1"),
+        ({"world": 2}, r"a run with 2 process\(es\); .* not 1 process\(es\)"),
+    ],
+)
 def test_read_position_refuses_another_setup(tmp_path, change, words):
     config = cfg(batch_size=8, seed=1)
     path = write_position(tmp_path, config, **change)
-    with pytest.raises(CheckpointError, match=rf"--resume: .*last.pt stopped in the middle of "
-                       rf"epoch 2 \(step 3/10\) of {words}"):  # fmt: skip
+    with pytest.raises(
+        CheckpointError,
+        match=rf"--resume: .*last.pt stopped in the middle of "
+        rf"epoch 2 \(step 3/10\) of {words}",
+    ):
         read_position(path, config, DistInfo())
 
 
 def test_read_position_refuses_another_pose_set_at_any_resume(tmp_path):
     path = tmp_path / "last.pt"
     torch.save({"epoch": 3, "train_config": {"pose_source": "sfm"}}, path)  # an epoch end
-    with pytest.raises(CheckpointError, match=r"last.pt was trained on the sfm poses, not the "
-                       r"original ones \(--pose-source\)"):  # fmt: skip
+    with pytest.raises(
+        CheckpointError,
+        match=r"last.pt was trained on the sfm poses, not the "
+        r"original ones \(--pose-source\)",
+    ):
         read_position(path, cfg(), DistInfo(), {"pose_source": "original"})
     assert read_position(path, cfg(), DistInfo(), {"pose_source": "sfm"}) is None
 
@@ -145,8 +167,11 @@ def test_resume_of_a_run_from_before_pose_sets_stays_on_original(tmp_path):
     """Such a last.pt was not checked: the run went on with the manifest's first set (sfm)."""
     path = tmp_path / "last.pt"
     torch.save({"epoch": 8, "train_config": {"epochs": 9}}, path)  # no pose_source anywhere
-    with pytest.raises(CheckpointError, match=r"last.pt was trained on the original poses, not "
-                       r"the sfm ones \(--pose-source\): continue it with --pose-source original"):  # fmt: skip
+    with pytest.raises(
+        CheckpointError,
+        match=r"last.pt was trained on the original poses, not "
+        r"the sfm ones \(--pose-source\): continue it with --pose-source original",
+    ):
         read_position(path, cfg(), DistInfo(), {"pose_source": "sfm"})
     assert read_position(path, cfg(), DistInfo(), {"pose_source": "original"}) is None
 
@@ -158,13 +183,39 @@ def test_resume_end_to_end_never_switches_an_old_run_to_the_first_set(tmp_path, 
     from hgloc.synth import synth_scene
     from tests.helpers import train_cli, write_pgt_files
 
-    synth_scene(tmp_path / "raw", scene="room", train_seqs=(1,), test_seqs=(3,), frames=4,
-                seed=0, image_size=(48, 64), progress=False)  # fmt: skip
+    synth_scene(
+        tmp_path / "raw",
+        scene="room",
+        train_seqs=(1,),
+        test_seqs=(3,),
+        frames=4,
+        seed=0,
+        image_size=(48, 64),
+        progress=False,
+    )
     write_pgt_files(tmp_path / "raw" / "room", tmp_path / "pgt" / "sfm" / "7scenes")
     data = tmp_path / "data"
-    assert main(["prepare", "--root", str(tmp_path / "raw"), "--out", str(data), "--workers", "0",
-                 "--image-size", "32", "--no-progress", "--pose-source", "sfm,original",
-                 "--pgt", str(tmp_path / "pgt")]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "prepare",
+                "--root",
+                str(tmp_path / "raw"),
+                "--out",
+                str(data),
+                "--workers",
+                "0",
+                "--image-size",
+                "32",
+                "--no-progress",
+                "--pose-source",
+                "sfm,original",
+                "--pgt",
+                str(tmp_path / "pgt"),
+            ]
+        )
+        == 0
+    )
     run = tmp_path / "run"
     args = train_cli(data, "room", run, "--val", "none", "--eval-every", "0")
     assert main([*args, "--epochs", "1", "--pose-source", "original"]) == 0

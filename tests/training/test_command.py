@@ -12,13 +12,33 @@ from hgloc.training.config import TrainConfig
 
 def test_train_argv_rebuilds_the_configuration():
     config = TrainConfig(
-        data="d", scene="chess", out="runs/a b", model="hourglass-pose", epochs=7,
-        milestones=(3, 5), lr=3e-4, batch_size=8, beta=2.5, loss="learned", encoder_weights=None,
-        crop_size=(32, 48), jitter=0.2, device="cpu", precision="tf32", workers=0, in_memory=True,
-        seed=4, val="auto", monitor_test=True, eval_every=0, save_every_min=float("inf"),
-        save_every=3, compile=True, progress=False,
+        data="d",
+        scene="chess",
+        out="runs/a b",
+        model="hourglass-pose",
+        epochs=7,
+        milestones=(3, 5),
+        lr=3e-4,
+        batch_size=8,
+        beta=2.5,
+        loss="learned",
+        encoder_weights=None,
+        crop_size=(32, 48),
+        jitter=0.2,
+        device="cpu",
+        precision="tf32",
+        workers=0,
+        in_memory=True,
+        seed=4,
+        val="auto",
+        monitor_test=True,
+        eval_every=0,
+        save_every_min=float("inf"),
+        save_every=3,
+        compile=True,
+        progress=False,
         model_options={"head": "spp", "hidden": 64, "spp_levels": [1, 2], "dropout": 0.1},
-    )  # fmt: skip
+    )
     argv = train_argv(config)
     assert argv[argv.index("--crop-size") + 1] == "32x48"
     # progress=False (the 0.1 bool) is the mode "off": one flag for every command.

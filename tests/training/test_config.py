@@ -84,8 +84,9 @@ def test_the_beta_flag_takes_numbers_and_the_word_paper():
     assert parse_beta("grid", ("paper", "grid")) == "grid"
 
 
-@pytest.mark.parametrize(("given", "mode"), [(True, "auto"), (False, "off"), (None, "off"),
-                                              ("lines", "lines")])  # fmt: skip
+@pytest.mark.parametrize(
+    ("given", "mode"), [(True, "auto"), (False, "off"), (None, "off"), ("lines", "lines")]
+)
 def test_progress_of_old_config_files(given, mode):
     assert cfg(progress=given).progress == mode
 
@@ -102,9 +103,25 @@ def test_round_trips_through_asdict():
 
 def test_command_line():
     p = add_options(argparse.ArgumentParser(), TrainConfig)
-    args = p.parse_args(["--data", "d", "--scene", "s", "--out", "o", "--crop-size", "32x48",
-                         "--milestones", "3,5", "--no-progress", "--val", "auto",
-                         "--batch-size", "8"])  # fmt: skip
+    args = p.parse_args(
+        [
+            "--data",
+            "d",
+            "--scene",
+            "s",
+            "--out",
+            "o",
+            "--crop-size",
+            "32x48",
+            "--milestones",
+            "3,5",
+            "--no-progress",
+            "--val",
+            "auto",
+            "--batch-size",
+            "8",
+        ]
+    )
     c = from_args(TrainConfig, args)
     assert c.crop_size == (32, 48) and c.milestones == (3, 5) and c.batch_size == 8
     assert c.progress == "off" and c.val == "auto"

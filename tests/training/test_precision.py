@@ -18,8 +18,9 @@ def test_bf16_autocast_keeps_pose_and_loss_fp32():
     with torch.autocast("cpu", dtype=torch.bfloat16):
         q, t = model(x)
         body = model.encoder(x)[-1]
-        loss, parts = PoseLoss(beta=3.0)(q, t, torch.tensor([[1.0, 0, 0, 0]]).expand(4, 4),
-                                         torch.zeros(4, 3))  # fmt: skip
+        loss, parts = PoseLoss(beta=3.0)(
+            q, t, torch.tensor([[1.0, 0, 0, 0]]).expand(4, 4), torch.zeros(4, 3)
+        )
     assert body.dtype == torch.bfloat16  # autocast is really on for the body
     assert q.dtype == t.dtype == torch.float32
     assert loss.dtype == parts["loss_t"].dtype == parts["loss_q"].dtype == torch.float32

@@ -46,8 +46,11 @@ def test_a_file_is_not_a_folder(tmp_path):
 def test_an_existing_run_needs_resume_or_overwrite(tmp_path):
     (tmp_path / "config.json").write_text("{}")
     (tmp_path / "tb").mkdir()
-    with pytest.raises(HglocError, match=r"already holds a run \(config.json, tb\): pass "
-                       "--resume to continue it or --overwrite to replace it"):  # fmt: skip
+    with pytest.raises(
+        HglocError,
+        match=r"already holds a run \(config.json, tb\): pass "
+        "--resume to continue it or --overwrite to replace it",
+    ):
         check_out(tmp_path, opts())
     check_out(tmp_path, opts(resume=True))
     check_out(tmp_path, opts(overwrite=True))
@@ -68,8 +71,12 @@ def test_log_scalars():
     writer = types.SimpleNamespace(add_scalar=lambda k, v, e: seen.append((k, v, e)))
     record = {"epoch": 2, "loss": 0.5, "note": "x", "val": {"score": 1.0}, "test": {"t": 3}}
     log_scalars(writer, record, 2)
-    assert sorted(seen) == [("epoch", 2, 2), ("loss", 0.5, 2), ("test/t", 3, 2),
-                            ("val/score", 1.0, 2)]  # fmt: skip
+    assert sorted(seen) == [
+        ("epoch", 2, 2),
+        ("loss", 0.5, 2),
+        ("test/t", 3, 2),
+        ("val/score", 1.0, 2),
+    ]
 
 
 def test_read_metrics(tmp_path):
@@ -81,8 +88,14 @@ def test_read_metrics(tmp_path):
     assert read_metrics(path, 10) == lines
 
 
-RECORD = {"epoch": 3, "loss": 0.12345, "loss_t": 0.1, "loss_q": 0.02345, "lr": 1e-4,
-          "images_per_s": 123.6}  # fmt: skip
+RECORD = {
+    "epoch": 3,
+    "loss": 0.12345,
+    "loss_t": 0.1,
+    "loss_q": 0.02345,
+    "lr": 1e-4,
+    "images_per_s": 123.6,
+}
 
 
 def test_epoch_line():

@@ -25,11 +25,35 @@ _records = helpers.metrics_records
 def test_resume_rejects_other_model(tiny_data, tmp_path):
     data, scene = tiny_data
     train(_config(data, scene, tmp_path / "r", epochs=1))
-    code = main([
-        "train", "--data", str(data), "--scene", scene, "--out", str(tmp_path / "r"), "--model", "hourglass-pose",
-        "--head", "spp", "--hidden", "128", "--encoder-weights", "none", "--crop-size", "32", "--epochs", "2",
-        "--batch-size", "8", "--workers", "0", "--resume", "--no-progress",
-    ])  # fmt: skip
+    code = main(
+        [
+            "train",
+            "--data",
+            str(data),
+            "--scene",
+            scene,
+            "--out",
+            str(tmp_path / "r"),
+            "--model",
+            "hourglass-pose",
+            "--head",
+            "spp",
+            "--hidden",
+            "128",
+            "--encoder-weights",
+            "none",
+            "--crop-size",
+            "32",
+            "--epochs",
+            "2",
+            "--batch-size",
+            "8",
+            "--workers",
+            "0",
+            "--resume",
+            "--no-progress",
+        ]
+    )
     assert code == 1
 
 
@@ -50,8 +74,23 @@ def test_bad_scene_and_missing_shards(tiny_data, tmp_path, capsys):
     broken = tmp_path / "broken"
     (broken / scene).mkdir(parents=True)
     (broken / scene / "manifest.json").write_text((data / scene / "manifest.json").read_text())
-    assert main(["train", "--data", str(broken), "--scene", scene, "--out", str(tmp_path / "y"),
-                 "--encoder-weights", "none", "--no-progress"]) == 1  # fmt: skip
+    assert (
+        main(
+            [
+                "train",
+                "--data",
+                str(broken),
+                "--scene",
+                scene,
+                "--out",
+                str(tmp_path / "y"),
+                "--encoder-weights",
+                "none",
+                "--no-progress",
+            ]
+        )
+        == 1
+    )
     assert ".h5" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exc:
         main(["train", "--data", str(data)])
@@ -60,8 +99,22 @@ def test_bad_scene_and_missing_shards(tiny_data, tmp_path, capsys):
 
 def test_bad_settings_are_clear_errors(tiny_data, tmp_path, capsys):
     data, scene = tiny_data
-    base = ["train", "--data", str(data), "--scene", scene, "--out", str(tmp_path / "x"), "--encoder-weights",
-            "none", "--head", "spp", "--workers", "0", "--no-progress"]  # fmt: skip
+    base = [
+        "train",
+        "--data",
+        str(data),
+        "--scene",
+        scene,
+        "--out",
+        str(tmp_path / "x"),
+        "--encoder-weights",
+        "none",
+        "--head",
+        "spp",
+        "--workers",
+        "0",
+        "--no-progress",
+    ]
     for extra, message, code in [
         (["--crop-size", "64"], "larger than the prepared images", 1),  # found in the data
         (["--crop-size", "32", "--batch-size", "1"], "BatchNorm needs at least 2", 2),
@@ -136,17 +189,44 @@ def test_a_scene_with_one_training_frame_fails_before_any_file(tmp_path, capsys)
     from hgloc.data.prepare.pipeline import prepare
     from hgloc.synth import synth_scene
 
-    synth_scene(tmp_path / "raw", scene="one", train_seqs=(1,), test_seqs=(2,), frames=1,
-                seed=0, image_size=(48, 64), progress=False)  # fmt: skip
+    synth_scene(
+        tmp_path / "raw",
+        scene="one",
+        train_seqs=(1,),
+        test_seqs=(2,),
+        frames=1,
+        seed=0,
+        image_size=(48, 64),
+        progress=False,
+    )
     prepare(
         PrepareConfig(
             root=tmp_path / "raw", out=tmp_path / "data", workers=0, image_size=32, progress=False
         )
     )
     out = tmp_path / "run"
-    code = main(["train", "--data", str(tmp_path / "data"), "--scene", "one", "--out", str(out),
-                 "--encoder-weights", "none", "--head", "spp", "--crop-size", "32",
-                 "--batch-size", "8", "--workers", "0", "--no-progress"])  # fmt: skip
+    code = main(
+        [
+            "train",
+            "--data",
+            str(tmp_path / "data"),
+            "--scene",
+            "one",
+            "--out",
+            str(out),
+            "--encoder-weights",
+            "none",
+            "--head",
+            "spp",
+            "--crop-size",
+            "32",
+            "--batch-size",
+            "8",
+            "--workers",
+            "0",
+            "--no-progress",
+        ]
+    )
     assert code == 1
     assert "1 training frame(s)" in capsys.readouterr().err
     assert not out.exists()
@@ -276,8 +356,11 @@ def test_beta_resolution_and_its_source():
     q = torch.nn.functional.normalize(torch.randn(20, 4), dim=1)
     t = torch.randn(20, 3)
     old = train_module._resolve_beta(c, _Split({"dataset": "7scenes"}, (q, t)))
-    assert old == (dataclasses.replace(c, beta=default_beta_from_poses(q.numpy(), t.numpy())),
-                   "training poses")  # fmt: skip
+    assert old == (
+        dataclasses.replace(c, beta=default_beta_from_poses(q.numpy(), t.numpy())),
+        "training poses",
+    )
     with pytest.raises(HglocError, match="--beta paper: the paper's values are for 7-Scenes"):
-        train_module._resolve_beta(_config("d", "chess", "o", beta="paper"),
-                                   _Split({"dataset": "cambridge"}))  # fmt: skip
+        train_module._resolve_beta(
+            _config("d", "chess", "o", beta="paper"), _Split({"dataset": "cambridge"})
+        )

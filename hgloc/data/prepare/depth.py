@@ -70,8 +70,12 @@ def scale_intrinsics(k: dict, from_size, to_size) -> dict:
     ``(u + 0.5) s - 0.5`` (what a resize with ``align_corners=False`` does).
     """
     sy, sx = to_size[0] / from_size[0], to_size[1] / from_size[1]
-    return {"fx": k["fx"] * sx, "fy": k["fy"] * sy,
-            "cx": (k["cx"] + 0.5) * sx - 0.5, "cy": (k["cy"] + 0.5) * sy - 0.5}  # fmt: skip
+    return {
+        "fx": k["fx"] * sx,
+        "fy": k["fy"] * sy,
+        "cx": (k["cx"] + 0.5) * sx - 0.5,
+        "cy": (k["cy"] + 0.5) * sy - 0.5,
+    }
 
 
 def _matrix(k: dict) -> torch.Tensor:
@@ -158,9 +162,12 @@ def register_to_shard(
             depth images of another size than ``info.txt`` gives.
     """
     K_depth, K_target, color_from_depth, target = _cameras(
-        camera, tuple(depth_u16.shape), tuple(color_size), tuple(shard_size),
+        camera,
+        tuple(depth_u16.shape),
+        tuple(color_size),
+        tuple(shard_size),
         _info_key(camera, info),
-    )  # fmt: skip
+    )
     mm = torch.from_numpy(depth_u16.astype(np.float32))
     metres = torch.where(mm >= 65535, 0.0, mm / 1000.0)[None, None]
     z = register_depth(metres, K_depth, K_target, color_from_depth, target)

@@ -49,8 +49,10 @@ def read_manifest_json(path: Path):
     try:
         size = path.stat().st_size
         if size > MAX_MANIFEST_BYTES:
-            raise DataError(f"{path}: {size} bytes, more than a manifest's "
-                            f"{MAX_MANIFEST_BYTES} (not an hgloc manifest)")  # fmt: skip
+            raise DataError(
+                f"{path}: {size} bytes, more than a manifest's "
+                f"{MAX_MANIFEST_BYTES} (not an hgloc manifest)"
+            )
         return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise DataError(f"{path}: unreadable manifest ({err})") from None
@@ -59,8 +61,10 @@ def read_manifest_json(path: Path):
 
 
 def _fail(path, key: str, problem: str):
-    raise DataError(f"{path}: {key}: {problem}; the manifest was edited or damaged: "
-                    "prepare the scene again with `hgloc prepare`")  # fmt: skip
+    raise DataError(
+        f"{path}: {key}: {problem}; the manifest was edited or damaged: "
+        "prepare the scene again with `hgloc prepare`"
+    )
 
 
 def _is_number(v) -> bool:
@@ -78,8 +82,11 @@ def _finite(path, key: str, values, n: int, positive: bool = False) -> list[floa
         _fail(path, key, f"{values!r} is not a list of {n} numbers")
     for v in values:
         if not math.isfinite(v) or (positive and v <= 0):
-            _fail(path, key, f"{values!r} holds {v!r} (finite{' and > 0' if positive else ''} "
-                             "values expected)")  # fmt: skip
+            _fail(
+                path,
+                key,
+                f"{values!r} holds {v!r} (finite{' and > 0' if positive else ''} values expected)",
+            )
     return values
 
 
@@ -90,10 +97,22 @@ def check_shard_file(path, key: str, name) -> str:
         DataError: naming manifest ``path`` and ``key``, for a path that could leave the
             scene folder (separators, ``..``, absolute) or is not a ``.h5`` name.
     """
-    if (not isinstance(name, str) or not name or "/" in name or "\\" in name or "\0" in name
-            or name in (".", "..") or Path(name).is_absolute() or not name.endswith(".h5")):  # fmt: skip
-        _fail(path, key, f"{name!r} is not a shard file name in the scene folder (a plain "
-                         "NAME.h5 expected, no folder)")  # fmt: skip
+    if (
+        not isinstance(name, str)
+        or not name
+        or "/" in name
+        or "\\" in name
+        or "\0" in name
+        or name in (".", "..")
+        or Path(name).is_absolute()
+        or not name.endswith(".h5")
+    ):
+        _fail(
+            path,
+            key,
+            f"{name!r} is not a shard file name in the scene folder (a plain "
+            "NAME.h5 expected, no folder)",
+        )
     return name
 
 
@@ -112,8 +131,11 @@ def _check_split(path, split: str, entry) -> None:
     if frames != total:
         _fail(path, f"{key}.frames", f"says {frames} frames, its shards list {total}")
     names = entry.get("names")
-    if names is not None and (not isinstance(names, list) or len(names) != frames
-                              or not all(isinstance(n, str) for n in names)):  # fmt: skip
+    if names is not None and (
+        not isinstance(names, list)
+        or len(names) != frames
+        or not all(isinstance(n, str) for n in names)
+    ):
         _fail(path, f"{key}.names", f"not a list of {frames} frame names")
 
 
@@ -128,8 +150,11 @@ def _check_rigid(path, key: str, m) -> None:
     if not np.allclose(a[3], [0, 0, 0, 1], atol=_RIGID_TOL):
         _fail(path, key, f"last row {a[3].tolist()}, expected [0, 0, 0, 1] (a rigid transform)")
     if not np.allclose(r.T @ r, np.eye(3), atol=_RIGID_TOL) or np.linalg.det(r) < 0:
-        _fail(path, key, "its rotation is not orthonormal with determinant +1 (a rigid "
-                         "transform expected)")  # fmt: skip
+        _fail(
+            path,
+            key,
+            "its rotation is not orthonormal with determinant +1 (a rigid transform expected)",
+        )
 
 
 def _check_depth(path, block) -> None:
@@ -185,7 +210,9 @@ def _check_optional(path, manifest: dict) -> None:
         _finite(path, "default_beta", [manifest["default_beta"]], 1, positive=True)
     sources = manifest.get("pose_sources")
     if sources is not None and (
-        not isinstance(sources, list) or not sources or len(set(map(str, sources))) != len(sources)
+        not isinstance(sources, list)
+        or not sources
+        or len(set(map(str, sources))) != len(sources)
         or not all(isinstance(v, str) and _SOURCE_RE.match(v) for v in sources)
-    ):  # fmt: skip
+    ):
         _fail(path, "pose_sources", f"{sources!r} is not a list of distinct pose-set names")

@@ -115,20 +115,31 @@ def prepare(config: PrepareConfig) -> list[Path]:
     _check(config)
     ensure_dir(config.out, "output folder", create=False)
     fmt = config.format or detect_format(config.root, config.poses)
-    check_options(fmt, depth=config.depth, poses=config.poses, images=config.images,
-                  test_list=config.test_list, test_glob=config.test_glob, scale=config.scale)  # fmt: skip
+    check_options(
+        fmt,
+        depth=config.depth,
+        poses=config.poses,
+        images=config.images,
+        test_list=config.test_list,
+        test_glob=config.test_glob,
+        scale=config.scale,
+    )
     sources_asked = check_pose_sources(config.pose_source, config.pgt, fmt)
     manifests = []
     with contextlib.ExitStack() as stack:
         sources = open_sources(fmt, _selection(config), stack)
         for src in sources:  # every check before any work
             check_scene_name(src.name)  # out/<scene> is always a child of out
-            _check_image_size(config.image_size, _first_frame_size(src), src.name,
-                              config.allow_upscale)  # fmt: skip
-        cameras = [_depth_camera(config.depth_camera, src) if config.depth else None
-                   for src in sources]  # fmt: skip
-        pose_sets = [None if sources_asked is None else PoseSets(sources_asked, config.pgt, src)
-                     for src in sources]  # fmt: skip
+            _check_image_size(
+                config.image_size, _first_frame_size(src), src.name, config.allow_upscale
+            )
+        cameras = [
+            _depth_camera(config.depth_camera, src) if config.depth else None for src in sources
+        ]
+        pose_sets = [
+            None if sources_asked is None else PoseSets(sources_asked, config.pgt, src)
+            for src in sources
+        ]
         for src in sources:  # fail at once if another run holds any of them
             stack.enter_context(_lock(config.out / src.name))
         for src, sets, camera in zip(sources, pose_sets, cameras):
@@ -174,8 +185,12 @@ def _settings(config: PrepareConfig, depth_camera: str | None = None) -> Setting
     with the scene's ``depth_camera`` (:func:`_depth_camera`; None without ``depth``).
     """
     camera = depth_camera if config.depth else None
-    opts = ShardOptions(size=config.image_size, compression=config.compression,
-                        depth=config.depth, depth_camera=camera)  # fmt: skip
+    opts = ShardOptions(
+        size=config.image_size,
+        compression=config.compression,
+        depth=config.depth,
+        depth_camera=camera,
+    )
     return Settings(opts, config.workers, config.frames_per_shard, config.on_error, config.progress)
 
 

@@ -138,8 +138,11 @@ class PoseSets:
                 sets[source] = (res["q"], res["t"], np.float32(math.nan))
             else:
                 row = self.tables[source, split][rec.seq, rec.frame]
-                sets[source] = (np.asarray(row.q, np.float32), np.asarray(row.t, np.float32),
-                                np.float32(row.f))  # fmt: skip
+                sets[source] = (
+                    np.asarray(row.q, np.float32),
+                    np.asarray(row.t, np.float32),
+                    np.float32(row.f),
+                )
         q, t, _ = sets[self.sources[0]]
         return {**res, "q": q, "t": t, "pose_sets": sets}
 

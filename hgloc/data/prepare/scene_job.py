@@ -68,8 +68,9 @@ def _options(opts: ShardOptions) -> dict:
 class SceneJob:
     """The preparation of one scene into its (locked) output folder."""
 
-    def __init__(self, src: SceneSource, out_dir: Path, settings: Settings,
-                 pose_sets: PoseSets | None = None):  # fmt: skip
+    def __init__(
+        self, src: SceneSource, out_dir: Path, settings: Settings, pose_sets: PoseSets | None = None
+    ):
         self.src, self.out_dir, self.s = src, out_dir, settings
         self.pose_sets = pose_sets  # several ground truths (prepare --pose-source)
         self.source_size: tuple[int, int] | None = None  # set by the first frame kept
@@ -83,8 +84,10 @@ class SceneJob:
         problems = Problems(s.on_error)
         plan = {split: self.src.list_split(split, problems) for split in SPLITS}
         if self.pose_sets is not None:  # every frame needs a pose in every set
-            plan = {split: self.pose_sets.check(plan[split], split, problems, self.src)
-                    for split in SPLITS}  # fmt: skip
+            plan = {
+                split: self.pose_sets.check(plan[split], split, problems, self.src)
+                for split in SPLITS
+            }
         # Nothing prepare did not make is ever replaced: check what is in the way before work.
         check_replaceable(out_dir / MANIFEST_NAME, is_manifest, "an hgloc manifest")
         for split in SPLITS:
@@ -94,8 +97,13 @@ class SceneJob:
         try:
             for split in SPLITS:
                 recs = plan[split].records
-                with progress_bar(total=len(recs), desc=f"{self.src.name}/{split}", unit="frame",
-                              mode=s.progress, leave=True) as self.bar:  # fmt: skip
+                with progress_bar(
+                    total=len(recs),
+                    desc=f"{self.src.name}/{split}",
+                    unit="frame",
+                    mode=s.progress,
+                    leave=True,
+                ) as self.bar:
                     for index, start in enumerate(range(0, len(recs), s.frames_per_shard)):
                         chunk = recs[start : start + s.frames_per_shard]
                         self._add(split, self._shard(split, index, chunk))
@@ -153,8 +161,14 @@ class SceneJob:
                 with h5py.File(guard, "w") as f:
                     opts = self.s.opts
                     sets = self.pose_sets.sources if self.pose_sets is not None else ()
-                    writer = ShardWriter(f, len(recs), meta, compression=opts.compression,
-                                         depth=opts.depth, pose_sources=sets)  # fmt: skip
+                    writer = ShardWriter(
+                        f,
+                        len(recs),
+                        meta,
+                        compression=opts.compression,
+                        depth=opts.depth,
+                        pose_sources=sets,
+                    )
                     out["info"] = self._write_shard(writer, guard, recs)
                 guard.check()
             finally:
@@ -187,8 +201,15 @@ class SceneJob:
             if res["error"] is not None:
                 if self.s.on_error == "fail":
                     raise DataError(res["error"])
-                writer.skip({"split": split, "seq": rec.seq, "frame": rec.frame,
-                             "file": res["file"], "reason": res["error"]})  # fmt: skip
+                writer.skip(
+                    {
+                        "split": split,
+                        "seq": rec.seq,
+                        "frame": rec.frame,
+                        "file": res["file"],
+                        "reason": res["error"],
+                    }
+                )
                 continue
             source_size = source_size or res["source_size"]
             if self.pose_sets is not None:
@@ -216,8 +237,13 @@ class SceneJob:
             e for split in SPLITS for sh in self.shards[split] for e in sh["skipped"]
         ]
         order = {split: i for i, split in enumerate(SPLITS)}
-        skipped.sort(key=lambda e: (order[e["split"]], -1 if e["seq"] is None else e["seq"],
-                                    -1 if e["frame"] is None else e["frame"]))  # fmt: skip
+        skipped.sort(
+            key=lambda e: (
+                order[e["split"]],
+                -1 if e["seq"] is None else e["seq"],
+                -1 if e["frame"] is None else e["frame"],
+            )
+        )
         splits = {
             split: {
                 "frames": sum(sh["frames"] for sh in self.shards[split]),

@@ -60,8 +60,16 @@ POSE_SETS = "poses"
 MANIFEST_NAME = "manifest.json"
 #: Keys every manifest has (``dataset``, ``units``, ``default_beta`` and ``names`` came
 #: later and are optional when reading: a manifest without them is 7-Scenes in metres).
-MANIFEST_KEYS = ("schema_version", "scene", "image_size", "mean", "std", "splits", "skipped",
-                 "source")  # fmt: skip
+MANIFEST_KEYS = (
+    "schema_version",
+    "scene",
+    "image_size",
+    "mean",
+    "std",
+    "splits",
+    "skipped",
+    "source",
+)
 #: Shard datasets and their dtypes (None: any integer type).
 DATASETS = {"images": np.uint8, "q": np.float32, "t": np.float32, "seq": None, "frame": None}
 SHARD_RE = re.compile(r"^(train|test)-\d{5}\.h5$")
@@ -142,8 +150,9 @@ def write_manifest(path: Path, manifest: dict) -> None:
     with contextlib.suppress(OSError, UnicodeDecodeError):
         if path.is_file() and path.read_text() == text:
             return
-    atomic_write(path, lambda tmp: tmp.write_text(text), is_ours=is_manifest,
-                 what="an hgloc manifest")  # fmt: skip
+    atomic_write(
+        path, lambda tmp: tmp.write_text(text), is_ours=is_manifest, what="an hgloc manifest"
+    )
 
 
 # -- shards: reading --------------------------------------------------------------------------
@@ -174,8 +183,10 @@ def open_shard(path: Path, rebuild: str = "`hgloc prepare`") -> h5py.File:
         with contextlib.suppress(OSError), open(path, "rb") as f:
             hdf5 = f.read(8) == b"\x89HDF\r\n\x1a\n"
         if hdf5 or "truncated file" in str(err):
-            raise DataError(f"{path}: damaged shard (cut short or corrupted: {err}); remove it "
-                            f"and rebuild it with {rebuild}") from None  # fmt: skip
+            raise DataError(
+                f"{path}: damaged shard (cut short or corrupted: {err}); remove it "
+                f"and rebuild it with {rebuild}"
+            ) from None
         raise DataError(f"{path}: not a readable HDF5 shard ({err})") from None
 
 
@@ -339,8 +350,12 @@ class ShardWriter:
             f.create_dataset(name, shape=(cap,), maxshape=(None,), dtype=np.int32)
         for source in self.pose_sources:
             for name, shape in (("q", (4,)), ("t", (3,)), ("f", ())):
-                f.create_dataset(f"{POSE_SETS}/{source}/{name}", shape=(cap, *shape),
-                                 maxshape=(None, *shape), dtype=np.float32)  # fmt: skip
+                f.create_dataset(
+                    f"{POSE_SETS}/{source}/{name}",
+                    shape=(cap, *shape),
+                    maxshape=(None, *shape),
+                    dtype=np.float32,
+                )
         self.created = True
 
     def add(self, res: dict, seq: int, frame: int) -> None:
@@ -370,8 +385,9 @@ class ShardWriter:
         if not self.created:
             self._create(*image_size)
         datasets: list[h5py.Dataset] = []
-        self.f.visititems(lambda _, obj: datasets.append(obj) if isinstance(obj, h5py.Dataset)
-                          else None)  # fmt: skip
+        self.f.visititems(
+            lambda _, obj: datasets.append(obj) if isinstance(obj, h5py.Dataset) else None
+        )
         for ds in datasets:
             if ds.maxshape[0] is None:
                 ds.resize(self.n, axis=0)

@@ -235,13 +235,15 @@ def write_model(
     K = np.asarray(K, dtype=np.float64)
     h, w = (int(v) for v in image_size)
     rec = pycolmap.Reconstruction()
-    camera = pycolmap.Camera(camera_id=1, model="PINHOLE", width=w, height=h,
-                             params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]])  # fmt: skip
+    camera = pycolmap.Camera(
+        camera_id=1, model="PINHOLE", width=w, height=h, params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]]
+    )
     rec.add_camera_with_trivial_rig(camera)
     import torch
 
-    q_cw, t_cw = invert_pose(torch.as_tensor(np.asarray(q, np.float64)),
-                             torch.as_tensor(np.asarray(t, np.float64)))  # fmt: skip
+    q_cw, t_cw = invert_pose(
+        torch.as_tensor(np.asarray(q, np.float64)), torch.as_tensor(np.asarray(t, np.float64))
+    )
     for i, name in enumerate(names):
         qw, qx, qy, qz = q_cw[i].tolist()
         pose = pycolmap.Rigid3d(pycolmap.Rotation3d(np.array([qx, qy, qz, qw])), t_cw[i].numpy())

@@ -235,7 +235,7 @@ class ImageListScene(SceneSource):
             recs.append(
                 FrameRecord(
                     self.name, split, seq, frame, row.name, None, None, (stamp, "-", "-"), qt=row.qt
-                )  # fmt: skip
+                )
             )
         recs.sort(key=lambda r: (r.seq, r.frame))
         return Listing(recs, sorted({r.seq for r in recs}))

@@ -85,8 +85,9 @@ def format_pgt_line(seq: int, frame: int, q, t, f: float) -> str:
 
     The pose is inverted to the files' world-to-camera form; values to 10 decimals.
     """
-    qi, ti = invert_pose(torch.as_tensor(q, dtype=torch.float64),
-                         torch.as_tensor(t, dtype=torch.float64))  # fmt: skip
+    qi, ti = invert_pose(
+        torch.as_tensor(q, dtype=torch.float64), torch.as_tensor(t, dtype=torch.float64)
+    )
     values = [*qi.tolist(), *ti.tolist(), float(f)]
     return " ".join([pgt_frame_name(seq, frame), *map(_fmt, values)]) + "\n"
 
@@ -150,13 +151,14 @@ def read_pgt(path: str | os.PathLike) -> dict[tuple[int, int], PgtPose]:
             tuple(t[i].tolist()),
             float(v[i, 7]),
             n,
-        )  # fmt: skip
+        )
         for i, (seq, frame, n, _) in enumerate(rows)
     }
 
 
-def find_pgt_file(pgt: str | os.PathLike, source: str, scene: str, split: str,
-                  single: bool) -> Path:  # fmt: skip
+def find_pgt_file(
+    pgt: str | os.PathLike, source: str, scene: str, split: str, single: bool
+) -> Path:
     """Return the pGT file of ``source``, ``scene`` and ``split`` under ``--pgt`` folder ``pgt``.
 
     ``pgt`` is the repository's ``pgt`` folder (``PGT/<source>/7scenes/<scene>_<split>.txt``)

@@ -27,10 +27,16 @@ def test_out_is_required_and_keywords_only():
 
 
 def test_strings_become_paths_and_lists():
-    c = PrepareConfig(root="r", out="o", poses="p.txt", images="img", test_list="t.txt",
-                      scenes="chess, fire")  # fmt: skip
+    c = PrepareConfig(
+        root="r", out="o", poses="p.txt", images="img", test_list="t.txt", scenes="chess, fire"
+    )
     assert (c.root, c.out, c.poses, c.images, c.test_list) == (
-        Path("r"), Path("o"), Path("p.txt"), Path("img"), Path("t.txt"))  # fmt: skip
+        Path("r"),
+        Path("o"),
+        Path("p.txt"),
+        Path("img"),
+        Path("t.txt"),
+    )
     assert c.scenes == ["chess", "fire"]
     assert PrepareConfig(out="o", scenes=("a",)).scenes == ["a"]
 
@@ -42,8 +48,22 @@ def test_progress(given, mode):
 
 def test_command_line():
     p = add_options(argparse.ArgumentParser(), PrepareConfig)
-    args = p.parse_args(["--root", "r", "--out", "o", "--scenes", "a,b", "--no-progress",
-                         "--compression", "lzf", "--on-error", "skip", "--depth"])  # fmt: skip
+    args = p.parse_args(
+        [
+            "--root",
+            "r",
+            "--out",
+            "o",
+            "--scenes",
+            "a,b",
+            "--no-progress",
+            "--compression",
+            "lzf",
+            "--on-error",
+            "skip",
+            "--depth",
+        ]
+    )
     c = from_args(PrepareConfig, args)
     assert c.root == Path("r") and c.scenes == ["a", "b"] and c.progress == "off"
     assert (c.compression, c.on_error, c.depth) == ("lzf", "skip", True)

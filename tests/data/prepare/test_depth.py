@@ -54,10 +54,20 @@ def _k(manifest) -> dict:
 
 def test_synthetic_depth_is_the_renderers_at_shard_size(tmp_path):
     # 64x96 renders stored at 32x48: the renderer's camera (Kinect 585 scaled) for both.
-    synth_scene(tmp_path / "raw", scene="room", train_seqs=(1,), test_seqs=(2,), frames=3,
-                image_size=(64, 96), progress=False)  # fmt: skip
-    prepare(PrepareConfig(root=tmp_path / "raw", out=tmp_path / "out", image_size=32,
-                          depth_camera="synth", **OPTS))  # fmt: skip
+    synth_scene(
+        tmp_path / "raw",
+        scene="room",
+        train_seqs=(1,),
+        test_seqs=(2,),
+        frames=3,
+        image_size=(64, 96),
+        progress=False,
+    )
+    prepare(
+        PrepareConfig(
+            root=tmp_path / "raw", out=tmp_path / "out", image_size=32, depth_camera="synth", **OPTS
+        )
+    )
     manifest, depth, q, t = _shard(tmp_path / "out", "room")
     block = manifest["depth"]
     assert block["registered"] is True and block["camera"] == "synth"
@@ -85,9 +95,19 @@ def _kinect_scene(root, size=(120, 160), frames=3) -> np.ndarray:
     k_depth = scale_intrinsics(DEPTH_INTRINSICS, (480, 640), size)
     rgb, _ = render_frames(world_from_color, size, k_color)
     _, depth = render_frames(world_from_depth, size, k_depth)
-    made = {seq: [Frame(seq, i, world_from_depth[i].numpy(),
-                        png_bytes(rgb[i].permute(1, 2, 0).numpy()), png_bytes(depth[i].numpy()))
-                  for i in range(frames)] for seq in (1, 2)}  # fmt: skip
+    made = {
+        seq: [
+            Frame(
+                seq,
+                i,
+                world_from_depth[i].numpy(),
+                png_bytes(rgb[i].permute(1, 2, 0).numpy()),
+                png_bytes(depth[i].numpy()),
+            )
+            for i in range(frames)
+        ]
+        for seq in (1, 2)
+    }
     groups = layout_groups("7scenes", {"train": [1], "test": [2]}, lambda s: made[s])
     unmark(write_tree(root / "chess", groups))  # a real 7-Scenes scene: the Kinect's cameras
     return world_from_color.numpy(), depth.numpy()
@@ -127,12 +147,16 @@ def _intrinsic(k: dict) -> str:
 
 
 def _info(color_extrinsic: str = EYE) -> str:
-    lines = {"m_colorWidth": COLOR_SIZE[1], "m_colorHeight": COLOR_SIZE[0],
-             "m_depthWidth": DEPTH_SIZE[1], "m_depthHeight": DEPTH_SIZE[0],
-             "m_calibrationColorIntrinsic": _intrinsic(COLOR_K),
-             "m_calibrationColorExtrinsic": color_extrinsic,
-             "m_calibrationDepthIntrinsic": _intrinsic(DEPTH_K),
-             "m_calibrationDepthExtrinsic": EYE}  # fmt: skip
+    lines = {
+        "m_colorWidth": COLOR_SIZE[1],
+        "m_colorHeight": COLOR_SIZE[0],
+        "m_depthWidth": DEPTH_SIZE[1],
+        "m_depthHeight": DEPTH_SIZE[0],
+        "m_calibrationColorIntrinsic": _intrinsic(COLOR_K),
+        "m_calibrationColorExtrinsic": color_extrinsic,
+        "m_calibrationDepthIntrinsic": _intrinsic(DEPTH_K),
+        "m_calibrationDepthExtrinsic": EYE,
+    }
     return "".join(f"{k} = {v}\n" for k, v in lines.items())
 
 
@@ -158,8 +182,9 @@ def test_twelvescenes_registration_is_the_colour_cameras_depth(shard):
     world_from_cam = trajectory(1, frames=3, seed=3)
     _, raw = render_frames(world_from_cam, DEPTH_SIZE, DEPTH_K)
     info = parse_info(_info())
-    stored = np.stack([register_to_shard(d.numpy(), "12scenes", COLOR_SIZE, shard, info)
-                       for d in raw])  # fmt: skip
+    stored = np.stack(
+        [register_to_shard(d.numpy(), "12scenes", COLOR_SIZE, shard, info) for d in raw]
+    )
     _, truth = render_frames(world_from_cam, shard, scale_intrinsics(COLOR_K, COLOR_SIZE, shard))
     covered, spurious, far = _agreement(stored, truth.numpy())
     if shard == COLOR_SIZE:
@@ -191,16 +216,24 @@ def test_twelvescenes_prepare_depth_takes_info_txt(tmp_path):
     covered, spurious, far = _agreement(depth, truth.numpy())
     assert covered >= 0.98 and spurious <= 0.02 and far <= 0.05, (covered, spurious, far)
     # The raw depth taken as the colour camera's (the 'synth' camera's view) is far worse.
-    naive = F.interpolate(torch.from_numpy(raw[1:]).float()[:, None], size=(48, 64),
-                          mode="nearest-exact")[:, 0].numpy().astype(np.uint16)  # fmt: skip
+    naive = (
+        F.interpolate(
+            torch.from_numpy(raw[1:]).float()[:, None], size=(48, 64), mode="nearest-exact"
+        )[:, 0]
+        .numpy()
+        .astype(np.uint16)
+    )
     assert _agreement(naive, truth.numpy())[2] > 4 * far + 0.05
 
 
 def test_twelvescenes_extrinsics_other_than_identity_are_refused_before_work(tmp_path):
     _twelvescenes_room(tmp_path / "raw", _info("1 0 0 0.025 0 1 0 0 0 0 1 0 0 0 0 1"), frames=2)
     info = tmp_path / "raw" / "apt1" / "kitchen" / "info.txt"
-    with pytest.raises(DataError, match=rf"^{info}: m_calibrationColorExtrinsic is not the "
-                       "identity .*undocumented"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=rf"^{info}: m_calibrationColorExtrinsic is not the "
+        "identity .*undocumented",
+    ):
         prepare(PrepareConfig(root=tmp_path / "raw", out=tmp_path / "out", **OPTS))
     assert not (tmp_path / "out" / "apt1-kitchen").exists()
     # Without depth the extrinsics are not used: the room prepares.
@@ -211,27 +244,43 @@ def test_twelvescenes_extrinsics_other_than_identity_are_refused_before_work(tmp
 def test_an_info_txt_size_other_than_the_images_is_refused_naming_both(tmp_path, kind):
     key = {"color": "m_colorWidth", "depth": "m_depthWidth"}[kind]
     width = {"color": COLOR_SIZE, "depth": DEPTH_SIZE}[kind][1]
-    _twelvescenes_room(tmp_path / "raw", _info().replace(f"{key} = {width}", f"{key} = 640"),
-                       frames=2)  # fmt: skip
+    _twelvescenes_room(
+        tmp_path / "raw", _info().replace(f"{key} = {width}", f"{key} = 640"), frames=2
+    )
     h = {"color": COLOR_SIZE, "depth": DEPTH_SIZE}[kind][0]
-    with pytest.raises(DataError, match=rf"^scene 'apt1-kitchen': info.txt: {key} x .* is "
-                       rf"640x{h}, but the {kind} images are {width}x{h} \(width x height\)"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=rf"^scene 'apt1-kitchen': info.txt: {key} x .* is "
+        rf"640x{h}, but the {kind} images are {width}x{h} \(width x height\)",
+    ):
         prepare(PrepareConfig(root=tmp_path / "raw", out=tmp_path / "out", **OPTS))
     assert not (tmp_path / "out" / "apt1-kitchen" / "manifest.json").exists()
 
 
 def test_kinect_depth_camera_on_twelvescenes_is_refused_naming_the_scene(tmp_path):
     _twelvescenes_room(tmp_path / "raw", _info(), frames=2)
-    with pytest.raises(DataError, match=r"^scene 'apt1-kitchen': --depth-camera kinect is "
-                       r"7-Scenes' .*info\.txt\): leave --depth-camera out"):  # fmt: skip
-        prepare(PrepareConfig(root=tmp_path / "raw", out=tmp_path / "out", depth_camera="kinect",
-                              **OPTS))  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"^scene 'apt1-kitchen': --depth-camera kinect is "
+        r"7-Scenes' .*info\.txt\): leave --depth-camera out",
+    ):
+        prepare(
+            PrepareConfig(
+                root=tmp_path / "raw", out=tmp_path / "out", depth_camera="kinect", **OPTS
+            )
+        )
     _kinect_scene(tmp_path / "seven", frames=2)
-    with pytest.raises(DataError, match=r"^scene 'chess' \(.*\): --depth-camera 12scenes "
-                       "takes the cameras of a 12-Scenes room's info.txt, and this is a "
-                       "7scenes scene"):  # fmt: skip
-        prepare(PrepareConfig(root=tmp_path / "seven", out=tmp_path / "out",
-                              depth_camera="12scenes", **OPTS))  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"^scene 'chess' \(.*\): --depth-camera 12scenes "
+        "takes the cameras of a 12-Scenes room's info.txt, and this is a "
+        "7scenes scene",
+    ):
+        prepare(
+            PrepareConfig(
+                root=tmp_path / "seven", out=tmp_path / "out", depth_camera="12scenes", **OPTS
+            )
+        )
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
 
 
@@ -240,13 +289,26 @@ def test_kinect_depth_camera_on_twelvescenes_is_refused_naming_the_scene(tmp_pat
 
 @pytest.mark.parametrize(
     ("layout", "zipped", "scene"),
-    [("7scenes", False, "room"), ("7scenes", True, "room"), ("12scenes", False, "apt1-room"),
-     ("12scenes", True, "apt1-room")],
+    [
+        ("7scenes", False, "room"),
+        ("7scenes", True, "room"),
+        ("12scenes", False, "apt1-room"),
+        ("12scenes", True, "apt1-room"),
+    ],
     ids=["7scenes-folder", "7scenes-zip", "12scenes-folder", "12scenes-zip"],
-)  # fmt: skip
+)
 def test_a_scene_synth_wrote_gets_the_renderers_camera(layout, zipped, scene, tmp_path):
-    synth_scene(tmp_path / "raw", scene=scene, train_seqs=(1,), test_seqs=(2,), frames=3,
-                image_size=(24, 32), progress=False, layout=layout, zipped=zipped)  # fmt: skip
+    synth_scene(
+        tmp_path / "raw",
+        scene=scene,
+        train_seqs=(1,),
+        test_seqs=(2,),
+        frames=3,
+        image_size=(24, 32),
+        progress=False,
+        layout=layout,
+        zipped=zipped,
+    )
     prepare(PrepareConfig(root=tmp_path / "raw", out=tmp_path / "out", image_size=12, **OPTS))
     manifest, _, _, _ = _shard(tmp_path / "out", scene)
     assert manifest["depth"]["camera"] == manifest["options"]["depth_camera"] == "synth"
@@ -259,19 +321,32 @@ def test_a_scene_synth_wrote_gets_the_renderers_camera(layout, zipped, scene, tm
 
 
 def test_without_the_marker_a_sevenscenes_scene_gets_the_kinect(tmp_path):
-    synth_scene(tmp_path / "raw", scene="room", train_seqs=(1,), test_seqs=(2,), frames=2,
-                image_size=(24, 32), progress=False)  # fmt: skip
+    synth_scene(
+        tmp_path / "raw",
+        scene="room",
+        train_seqs=(1,),
+        test_seqs=(2,),
+        frames=2,
+        image_size=(24, 32),
+        progress=False,
+    )
     (tmp_path / "raw" / "room" / MARKER).unlink()
     prepare(PrepareConfig(root=tmp_path / "raw", out=tmp_path / "out", image_size=12, **OPTS))
     manifest, _, _, _ = _shard(tmp_path / "out", "room")
     assert manifest["depth"]["camera"] == "kinect"
     # --depth-camera wins over the detection.
-    prepare(PrepareConfig(root=tmp_path / "raw", out=tmp_path / "o2", image_size=12,
-                          depth_camera="synth", **OPTS))  # fmt: skip
+    prepare(
+        PrepareConfig(
+            root=tmp_path / "raw", out=tmp_path / "o2", image_size=12, depth_camera="synth", **OPTS
+        )
+    )
     assert _shard(tmp_path / "o2", "room")[0]["depth"]["camera"] == "synth"
 
 
 def test_depth_camera_needs_depth(tmp_path):
     with pytest.raises(ValueError, match="--depth-camera applies with --depth"):
-        prepare(PrepareConfig(root=tmp_path, out=tmp_path / "out", depth_camera="synth",
-                              workers=0, progress=False))  # fmt: skip
+        prepare(
+            PrepareConfig(
+                root=tmp_path, out=tmp_path / "out", depth_camera="synth", workers=0, progress=False
+            )
+        )

@@ -26,8 +26,9 @@ def test_guarded_file_stays_consistent_after_a_failed_write(tmp_path, monkeypatc
     fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_TRUNC)
     guard = G.GuardedFile(fd)
     with h5py.File(guard, "w") as f:  # written to the end, as if nobody checked
-        d = f.create_dataset("images", (8, 40, 50, 3), np.uint8, chunks=(1, 40, 50, 3),
-                             maxshape=(None, 40, 50, 3))  # fmt: skip
+        d = f.create_dataset(
+            "images", (8, 40, 50, 3), np.uint8, chunks=(1, 40, 50, 3), maxshape=(None, 40, 50, 3)
+        )
         for i, img in enumerate(images):
             d[i] = img
         d.resize(6, axis=0)

@@ -20,16 +20,28 @@ def good() -> dict:
     """A manifest as prepare writes it (two splits, depth), trimmed to what is checked."""
     shard = {"file": "train-00000.h5", "frames": 40, "fingerprint": "f"}
     return {
-        "schema_version": SCHEMA_VERSION, "scene": "s", "image_size": [32, 42],
-        "mean": [0.4, 0.4, 0.3], "std": [0.2, 0.2, 0.1], "skipped": [], "source": {},
-        "source_image_size": [48, 64], "default_beta": 1.4, "pose_sources": ["original", "sfm"],
-        "splits": {"train": {"frames": 40, "shards": [shard]},
-                   "test": {"frames": 12, "shards": [{**shard, "file": "test-00000.h5",
-                                                      "frames": 12}]}},
-        "depth": {"registered": True, "camera": "synth", "image_size": [32, 42],
-                  "intrinsics": {"fx": 38.4, "fy": 39.0, "cx": 20.8, "cy": 15.8},
-                  "label_from_color": EYE},
-    }  # fmt: skip
+        "schema_version": SCHEMA_VERSION,
+        "scene": "s",
+        "image_size": [32, 42],
+        "mean": [0.4, 0.4, 0.3],
+        "std": [0.2, 0.2, 0.1],
+        "skipped": [],
+        "source": {},
+        "source_image_size": [48, 64],
+        "default_beta": 1.4,
+        "pose_sources": ["original", "sfm"],
+        "splits": {
+            "train": {"frames": 40, "shards": [shard]},
+            "test": {"frames": 12, "shards": [{**shard, "file": "test-00000.h5", "frames": 12}]},
+        },
+        "depth": {
+            "registered": True,
+            "camera": "synth",
+            "image_size": [32, 42],
+            "intrinsics": {"fx": 38.4, "fy": 39.0, "cx": 20.8, "cy": 15.8},
+            "label_from_color": EYE,
+        },
+    }
 
 
 def _set(m: dict, key: str, value) -> dict:
@@ -48,8 +60,20 @@ def test_the_manifest_prepare_writes_is_accepted(tmp_path):
     assert load_manifest(tmp_path, "s")["splits"]["train"]["frames"] == 40
 
 
-@pytest.mark.parametrize("name", ["../../x.h5", "/etc/passwd", "/tmp/train-00000.h5",
-                                  "sub/train-00000.h5", "..", "a\\..\\b.h5", "x.txt", 3, ""])  # fmt: skip
+@pytest.mark.parametrize(
+    "name",
+    [
+        "../../x.h5",
+        "/etc/passwd",
+        "/tmp/train-00000.h5",
+        "sub/train-00000.h5",
+        "..",
+        "a\\..\\b.h5",
+        "x.txt",
+        3,
+        "",
+    ],
+)
 def test_shard_files_outside_the_scene_folder_are_refused(tmp_path, name):
     (tmp_path / "s").mkdir()
     path = tmp_path / "s" / MANIFEST_NAME
@@ -77,22 +101,34 @@ def test_shard_files_outside_the_scene_folder_are_refused(tmp_path, name):
         ("depth.intrinsics.fy", -39.0, "depth.intrinsics.fy: -39.0 (a number finite and > 0"),
         ("depth.intrinsics.cx", math.nan, "depth.intrinsics.cx: nan (a number finite expected"),
         ("depth.intrinsics.cy", "15", "depth.intrinsics.cy: '15' (a number finite expected"),
-        ("depth.label_from_color", [[2.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
-         "depth.label_from_color: its rotation is not orthonormal"),
-        ("depth.label_from_color", [[-1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
-         "depth.label_from_color: its rotation is not orthonormal with determinant +1"),
-        ("depth.label_from_color", [[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1, 1]],
-         "depth.label_from_color: last row [0.0, 0.0, 1.0, 1.0], expected [0, 0, 0, 1]"),
+        (
+            "depth.label_from_color",
+            [[2.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+            "depth.label_from_color: its rotation is not orthonormal",
+        ),
+        (
+            "depth.label_from_color",
+            [[-1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+            "depth.label_from_color: its rotation is not orthonormal with determinant +1",
+        ),
+        (
+            "depth.label_from_color",
+            [[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1, 1]],
+            "depth.label_from_color: last row [0.0, 0.0, 1.0, 1.0], expected [0, 0, 0, 1]",
+        ),
         ("depth.label_from_color", [[1.0, 0], [0, 1]], "depth.label_from_color: not a 4x4"),
         ("depth.label_from_color", None, "depth.label_from_color: not a 4x4"),
         ("source_image_size", [480, -640], "source_image_size[1]: -640 is not a whole number"),
         ("default_beta", math.nan, "default_beta: [nan] holds nan (finite and > 0"),
         ("default_beta", 0, "default_beta: [0] holds 0 (finite and > 0"),
-        ("pose_sources", ["original", "original"], "pose_sources: ['original', 'original'] is "
-         "not a list of distinct pose-set names"),
+        (
+            "pose_sources",
+            ["original", "original"],
+            "pose_sources: ['original', 'original'] is not a list of distinct pose-set names",
+        ),
         ("pose_sources", ["../x"], "pose_sources: ['../x'] is not a list of distinct"),
     ],
-)  # fmt: skip
+)
 def test_untrusted_values_are_refused_naming_the_manifest_and_the_key(key, value, message):
     with pytest.raises(DataError) as err:
         check_manifest("D/s/manifest.json", _set(good(), key, value))

@@ -521,8 +521,18 @@ def test_full_disk_patched_clear_error_exit_1(folder_root, tmp_path, monkeypatch
     prepare(PrepareConfig(root=folder_root, out=out, **OPTS))
     before = digests(out / "chess")
     _budget(monkeypatch, 1_000_000)  # one shard without depth (~0.8 MB) fits, two do not
-    args = ["prepare", "--root", str(folder_root), "--out", str(out), "--workers", "0",
-            "--frames-per-shard", "3", "--no-progress"]  # fmt: skip
+    args = [
+        "prepare",
+        "--root",
+        str(folder_root),
+        "--out",
+        str(out),
+        "--workers",
+        "0",
+        "--frames-per-shard",
+        "3",
+        "--no-progress",
+    ]
     assert main(args) == 1
     err = capsys.readouterr().err
     assert err.startswith(
@@ -597,8 +607,21 @@ def test_absurd_image_size_rejected_before_any_work(folder_root, tmp_path, capsy
     out = tmp_path / "out"
     with pytest.raises(ValueError, match="image_size must be 8 to 4096 pixels"):
         prepare(PrepareConfig(root=folder_root, out=out, **{**OPTS, "image_size": 100000}))
-    assert main(["prepare", "--root", str(folder_root), "--out", str(out), "--image-size",
-                 "100000", "--no-progress"]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "prepare",
+                "--root",
+                str(folder_root),
+                "--out",
+                str(out),
+                "--image-size",
+                "100000",
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert "4096" in capsys.readouterr().err
     assert not out.exists()
 

@@ -24,8 +24,16 @@ from tests.helpers import write_pgt_files
 @pytest.fixture(scope="module")
 def raw(tmp_path_factory):
     root = tmp_path_factory.mktemp("posesets")
-    synth_scene(root / "raw", scene="room", train_seqs=(1,), test_seqs=(2,), frames=4,
-                seed=0, image_size=(24, 32), progress=False)  # fmt: skip
+    synth_scene(
+        root / "raw",
+        scene="room",
+        train_seqs=(1,),
+        test_seqs=(2,),
+        frames=4,
+        seed=0,
+        image_size=(24, 32),
+        progress=False,
+    )
     pgt = root / "pgt"
     write_pgt_files(root / "raw" / "room", pgt / "dslam" / "7scenes", rgb=True)
     write_pgt_files(root / "raw" / "room", pgt / "sfm" / "7scenes", shift=(10.0, 0, 0))
@@ -96,16 +104,23 @@ def test_missing_and_extra_frames_are_named_or_skipped(raw, tmp_path):
     root, _ = raw
     pgt = tmp_path / "pgt"
     write_pgt_files(root / "room", pgt, drop=[(1, 2)], extra=[("test", 2, 99)])
-    with pytest.raises(DataError, match=r"scene 'room': .*room_train\.txt: no sfm pose for "
-                       r"seq-01/frame-000002\.color\.png.*raw/room/seq-01"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"scene 'room': .*room_train\.txt: no sfm pose for "
+        r"seq-01/frame-000002\.color\.png.*raw/room/seq-01",
+    ):
         _prepare(root, tmp_path / "out", pose_source="sfm", pgt=pgt)
     write_pgt_files(root / "room", pgt, extra=[("test", 2, 99)])
-    with pytest.raises(DataError, match=r"room_test\.txt:\d+: seq-02/frame-000099\.color\.png "
-                       r"is not a frame of the test split of .*raw/room"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"room_test\.txt:\d+: seq-02/frame-000099\.color\.png "
+        r"is not a frame of the test split of .*raw/room",
+    ):
         _prepare(root, tmp_path / "out", pose_source="sfm", pgt=pgt)
     write_pgt_files(root / "room", pgt, drop=[(1, 2)], extra=[("test", 2, 99)])
-    (manifest,) = _prepare(root, tmp_path / "out", pose_source="original,sfm", pgt=pgt,
-                           on_error="skip")  # fmt: skip
+    (manifest,) = _prepare(
+        root, tmp_path / "out", pose_source="original,sfm", pgt=pgt, on_error="skip"
+    )
     m = json.loads(manifest.read_text())
     assert [(e["split"], e["seq"], e["frame"]) for e in m["skipped"]] == [
         ("train", 1, 2),

@@ -35,9 +35,20 @@ class Memory(SceneSource):
         self.frames, self.sizes = frames, sizes or {}
 
     def list_split(self, split, problems):
-        recs = [FrameRecord("mem", split, s, f, n, None, None, (f"{n}-stamp", "-", "-"),
-                            qt=(1.0, 0.0, 0.0, 0.0, float(f), 0.0, 0.0))
-                for s, f, n in self.frames.get(split, [])]  # fmt: skip
+        recs = [
+            FrameRecord(
+                "mem",
+                split,
+                s,
+                f,
+                n,
+                None,
+                None,
+                (f"{n}-stamp", "-", "-"),
+                qt=(1.0, 0.0, 0.0, 0.0, float(f), 0.0, 0.0),
+            )
+            for s, f, n in self.frames.get(split, [])
+        ]
         return Listing(recs, sorted({r.seq for r in recs}))
 
     def read(self, rec, kind):
@@ -52,8 +63,9 @@ FRAMES = {"train": [(1, f, f"t{f}.png") for f in range(5)], "test": [(2, 0, "q0.
 
 
 def settings(**kw) -> Settings:
-    base = dict(opts=ShardOptions(size=4), workers=0, frames_per_shard=2, on_error="fail",
-                progress="off")  # fmt: skip
+    base = dict(
+        opts=ShardOptions(size=4), workers=0, frames_per_shard=2, on_error="fail", progress="off"
+    )
     return Settings(**{**base, **kw})
 
 
@@ -70,8 +82,12 @@ def shard_files(tmp_path):
 def test_writes_shards_and_the_manifest(tmp_path):
     path = run(tmp_path)
     assert path == tmp_path / "out" / "mem" / MANIFEST_NAME
-    assert shard_files(tmp_path) == ["test-00000.h5", "train-00000.h5", "train-00001.h5",
-                                     "train-00002.h5"]  # fmt: skip
+    assert shard_files(tmp_path) == [
+        "test-00000.h5",
+        "train-00000.h5",
+        "train-00001.h5",
+        "train-00002.h5",
+    ]
     m = load_manifest(tmp_path / "out", "mem")
     assert (m["scene"], m["dataset"], m["skipped"]) == ("mem", "test", [])
     assert m["image_size"] == [4, 6] and m["source_image_size"] == [8, 12]
@@ -118,20 +134,30 @@ def test_a_file_in_the_way_is_refused_before_any_work(tmp_path):
 
 
 def test_no_train_frame(tmp_path):
-    with pytest.raises(DataError, match=r"^scene 'mem': no usable train frame, cannot compute "
-                       "image statistics$"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"^scene 'mem': no usable train frame, cannot compute "
+        "image statistics$",
+    ):
         run(tmp_path, frames={"train": [], "test": FRAMES["test"]})
 
 
 def test_an_image_of_another_size(tmp_path):
     sizes = {"t3.png": (6, 12)}
-    with pytest.raises(DataError, match=r"^scene 'mem': mem:t3.png: image size 12x6 differs from "
-                       r"the scene's 12x8 \(width x height\)$"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"^scene 'mem': mem:t3.png: image size 12x6 differs from "
+        r"the scene's 12x8 \(width x height\)$",
+    ):
         run(tmp_path, sizes=sizes)
     run(tmp_path, sizes=sizes, on_error="skip")
     m = load_manifest(tmp_path / "out", "mem")
     assert m["splits"]["train"]["frames"] == 4
     (entry,) = m["skipped"]
     assert {k: entry[k] for k in ("split", "seq", "frame", "file")} == {
-        "split": "train", "seq": 1, "frame": 3, "file": "t3.png"}  # fmt: skip
+        "split": "train",
+        "seq": 1,
+        "frame": 3,
+        "file": "t3.png",
+    }
     assert "differs from the scene's 12x8" in entry["reason"]

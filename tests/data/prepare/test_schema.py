@@ -31,9 +31,16 @@ KEYS = ("schema_version", "scene", "image_size", "mean", "std", "splits", "skipp
 
 
 def manifest(**kw) -> dict:
-    return {**{k: None for k in KEYS}, "schema_version": SCHEMA_VERSION, "scene": "s",
-            "splits": {}, "image_size": [4, 6], "mean": [0.5] * 3, "std": [0.2] * 3,
-            **kw}  # fmt: skip
+    return {
+        **{k: None for k in KEYS},
+        "schema_version": SCHEMA_VERSION,
+        "scene": "s",
+        "splits": {},
+        "image_size": [4, 6],
+        "mean": [0.5] * 3,
+        "std": [0.2] * 3,
+        **kw,
+    }
 
 
 def test_shard_names():
@@ -52,8 +59,11 @@ def test_missing_manifest_lists_the_prepared_scenes(tmp_path):
     for name in ("b", "a"):
         (tmp_path / name).mkdir()
         (tmp_path / name / MANIFEST_NAME).write_text("{}")
-    with pytest.raises(DataError, match=rf"^no manifest {tmp_path}/x/manifest.json: scene 'x' is "
-                       r"not prepared .*Prepared scenes in .*: a, b$"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=rf"^no manifest {tmp_path}/x/manifest.json: scene 'x' is "
+        r"not prepared .*Prepared scenes in .*: a, b$",
+    ):
         load_manifest(tmp_path, "x")
     with pytest.raises(DataError, match=r"Prepared scenes in .*nope: none$"):
         load_manifest(tmp_path / "nope", "x")
@@ -61,11 +71,16 @@ def test_missing_manifest_lists_the_prepared_scenes(tmp_path):
 
 @pytest.mark.parametrize(
     ("text", "msg"),
-    [("{", r"unreadable manifest"), ("[1]", r"not an hgloc manifest \(a JSON object expected\)"),
-     (json.dumps(manifest(schema_version=999)), "schema_version 999, this hgloc reads"),
-     (json.dumps({"schema_version": SCHEMA_VERSION, "scene": "s"}),
-      "manifest lacks key\\(s\\) image_size, mean, std, splits, skipped, source$")],
-)  # fmt: skip
+    [
+        ("{", r"unreadable manifest"),
+        ("[1]", r"not an hgloc manifest \(a JSON object expected\)"),
+        (json.dumps(manifest(schema_version=999)), "schema_version 999, this hgloc reads"),
+        (
+            json.dumps({"schema_version": SCHEMA_VERSION, "scene": "s"}),
+            "manifest lacks key\\(s\\) image_size, mean, std, splits, skipped, source$",
+        ),
+    ],
+)
 def test_bad_manifests_name_the_file(tmp_path, text, msg):
     (tmp_path / "s").mkdir()
     (tmp_path / "s" / MANIFEST_NAME).write_text(text)
@@ -114,9 +129,13 @@ def test_write_manifest_refuses_a_foreign_file(tmp_path):
 
 def frame(value, h=4, w=6, depth=False):
     img = np.full((h, w, 3), value, np.uint8)
-    res = {"image": img, "q": np.array([1, 0, 0, 0], np.float32),
-           "t": np.array([value, 0, 0], np.float32),
-           "sum": np.full(3, value * h * w, np.int64), "sumsq": np.full(3, value**2 * h * w, np.int64)}  # fmt: skip
+    res = {
+        "image": img,
+        "q": np.array([1, 0, 0, 0], np.float32),
+        "t": np.array([value, 0, 0], np.float32),
+        "sum": np.full(3, value * h * w, np.int64),
+        "sumsq": np.full(3, value**2 * h * w, np.int64),
+    }
     if depth:
         res["depth"] = np.full((h, w), 1000 + value, np.uint16)
     return res
@@ -135,10 +154,16 @@ def test_shard_writer_round_trip(tmp_path):
     path = tmp_path / "train-00000.h5"
     summary = write_shard(path, depth=True)
     assert summary == {
-        "file": "train-00000.h5", "frames": 2, "fingerprint": "fp", "image_size": [4, 6],
-        "source_size": [8, 12], "sum": [72, 72, 72], "sumsq": [120, 120, 120], "count": 48,
+        "file": "train-00000.h5",
+        "frames": 2,
+        "fingerprint": "fp",
+        "image_size": [4, 6],
+        "source_size": [8, 12],
+        "sum": [72, 72, 72],
+        "sumsq": [120, 120, 120],
+        "count": 48,
         "skipped": [{"split": "train", "seq": 1, "frame": 99, "file": "x", "reason": "bad"}],
-    }  # fmt: skip
+    }
     assert is_shard(path)
     with open_shard(path) as f:
         assert check_shard(f, expected_frames=2) == 2
@@ -164,8 +189,14 @@ def test_check_shard_errors(tmp_path):
     path = tmp_path / "x.h5"
     with h5py.File(path, "w") as f:
         f["images"] = np.zeros((1, 2, 2, 3), np.uint8)
-    with open_shard(path) as f, pytest.raises(DataError, match=r"x.h5: not an hgloc shard \(no "
-                                              "schema_version attribute\\)$"):  # fmt: skip
+    with (
+        open_shard(path) as f,
+        pytest.raises(
+            DataError,
+            match=r"x.h5: not an hgloc shard \(no "
+            "schema_version attribute\\)$",
+        ),
+    ):
         check_shard(f)
     write_shard(path)
     with h5py.File(path, "a") as f:
@@ -176,20 +207,35 @@ def test_check_shard_errors(tmp_path):
     ):
         check_shard(f)
     write_shard(path)
-    with open_shard(path) as f, pytest.raises(DataError, match=r"x.h5: holds 2 frames, the "
-                                              "manifest says 5: re-run `hgloc prepare`$"):  # fmt: skip
+    with (
+        open_shard(path) as f,
+        pytest.raises(
+            DataError,
+            match=r"x.h5: holds 2 frames, the "
+            "manifest says 5: re-run `hgloc prepare`$",
+        ),
+    ):
         check_shard(f, expected_frames=5)
     with h5py.File(path, "a") as f:
         del f["q"]
         f["q"] = np.zeros((2, 4), np.float64)
-    with open_shard(path) as f, pytest.raises(DataError, match=r"dataset 'q' has dtype float64, "
-                                              "expected float32$"):  # fmt: skip
+    with (
+        open_shard(path) as f,
+        pytest.raises(
+            DataError,
+            match=r"dataset 'q' has dtype float64, "
+            "expected float32$",
+        ),
+    ):
         check_shard(f)
 
 
 def test_open_shard_errors(tmp_path):
-    with pytest.raises(DataError, match=r"^missing shard .*none.h5: rebuild it with `hgloc "
-                       "prepare`$"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"^missing shard .*none.h5: rebuild it with `hgloc "
+        "prepare`$",
+    ):
         open_shard(tmp_path / "none.h5")
     (tmp_path / "bad.h5").write_text("text")
     with pytest.raises(DataError, match=r"bad.h5: not a readable HDF5 shard"):

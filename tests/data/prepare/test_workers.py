@@ -65,8 +65,11 @@ def test_errors_are_results_naming_the_scene_and_file():
     src = Memory({"bad.png": b"not an image", "a.png": png(8, 8, 0)})
     runner = Runner(src, ShardOptions(size=4), workers=0)
     missing, bad, nopose = runner([rec(0, "gone.png"), rec(1, "bad.png"), rec(2, "a.png", qt=None)])
-    assert missing == {"rec": rec(0, "gone.png"), "error": "scene 'mem': missing file gone.png",
-                       "file": "gone.png"}  # fmt: skip
+    assert missing == {
+        "rec": rec(0, "gone.png"),
+        "error": "scene 'mem': missing file gone.png",
+        "file": "gone.png",
+    }
     assert bad["error"].startswith("scene 'mem': /m/bad.png") and bad["file"] == "bad.png"
     assert nopose["error"] == "scene 'mem': no pose for /m/a.png"
     assert nopose["file"] == "seq 1 frame 2 (pose)"

@@ -27,23 +27,33 @@ from hgloc.data.readers.access import (
 
 @pytest.mark.parametrize(
     ("name", "problem"),
-    [("a/b.png", None), ("x.jpg", None), ("", "empty"), (None, "empty"),
-     ("a\0b", "a name with a NUL character"), ("/etc/x", "an absolute path"),
-     ("C:x.png", "an absolute path"), ("\\\\srv\\x", "an absolute path"),
-     ("../x", "a path with a '..', '.' or empty component"),
-     ("a/./b", "a path with a '..', '.' or empty component"),
-     ("a//b", "a path with a '..', '.' or empty component"),
-     ("..\\x.png", "a path with a '..', '.' or empty component"),
-     ("a/", "a path with a '..', '.' or empty component")],
-)  # fmt: skip
+    [
+        ("a/b.png", None),
+        ("x.jpg", None),
+        ("", "empty"),
+        (None, "empty"),
+        ("a\0b", "a name with a NUL character"),
+        ("/etc/x", "an absolute path"),
+        ("C:x.png", "an absolute path"),
+        ("\\\\srv\\x", "an absolute path"),
+        ("../x", "a path with a '..', '.' or empty component"),
+        ("a/./b", "a path with a '..', '.' or empty component"),
+        ("a//b", "a path with a '..', '.' or empty component"),
+        ("..\\x.png", "a path with a '..', '.' or empty component"),
+        ("a/", "a path with a '..', '.' or empty component"),
+    ],
+)
 def test_image_name_problem(name, problem):
     assert image_name_problem(name) == problem
 
 
 def test_check_image_name():
     assert check_image_name("seq1/f.png", "p.txt:3") == "seq1/f.png"
-    with pytest.raises(DataError, match=r"^p.txt:3: image name '../x' is a path with a '..', '.' "
-                       "or empty component: image names must be relative paths"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"^p.txt:3: image name '../x' is a path with a '..', '.' "
+        "or empty component: image names must be relative paths",
+    ):
         check_image_name("../x", "p.txt:3")
 
 
@@ -69,8 +79,11 @@ def test_check_inside(tmp_path):
         == (tmp_path / "root" / "in").resolve()
     )
     assert check_inside(tmp_path / "root", tmp_path / "root") == (tmp_path / "root").resolve()
-    with pytest.raises(DataError, match=rf"^L: {tmp_path}/root/link resolves to "
-                       rf"{(tmp_path / 'out.txt').resolve()}, outside"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=rf"^L: {tmp_path}/root/link resolves to "
+        rf"{(tmp_path / 'out.txt').resolve()}, outside",
+    ):
         check_inside(tmp_path / "root", tmp_path / "root" / "link", "L: ")
 
 
@@ -114,8 +127,14 @@ def archive(tmp_path):
 
 def test_archive_members_and_nested(archive):
     a = Archive(archive, "scene 'x': ")
-    assert sorted(a.infos()) == ["../evil.txt", "top/a.txt", "top/deflated.zip", "top/dot.txt",
-                                 "top/stored.zip", "top/sub/"]  # fmt: skip
+    assert sorted(a.infos()) == [
+        "../evil.txt",
+        "top/a.txt",
+        "top/deflated.zip",
+        "top/dot.txt",
+        "top/stored.zip",
+        "top/sub/",
+    ]
     assert a.infos()["top/dot.txt"].filename == "./top/dot.txt"
     assert a.nested("top/stored.zip").read("f.txt") == b"S"
     assert a.nested("top/deflated.zip").read("f.txt") == b"D"
@@ -184,8 +203,11 @@ def test_folder_tree(tmp_path):
     assert t.describe("s/a.png") == str(tmp_path / "img" / "s" / "a.png")
     with pytest.raises(DataError, match=rf"^L: missing file {tmp_path}/img/nope$"):
         t.read("nope")
-    with pytest.raises(DataError, match=r"^L: .*img/link: image 'link' resolves to .*secret, "
-                       "outside the image folder"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"^L: .*img/link: image 'link' resolves to .*secret, "
+        "outside the image folder",
+    ):
         t.read("link")
     with pytest.raises(DataError, match=r"^L: .*: image name '../secret' is a path with"):
         t.read("../secret")

@@ -10,8 +10,16 @@ from hgloc.data.readers.base import SPLITS, FrameRecord, Listing, Problems, Scen
 
 
 def rec(**kw) -> FrameRecord:
-    base = dict(scene="s", split="train", seq=2, frame=7, color="a.png", depth=None, pose=None,
-                stamp=("1:2", "-", "-"))  # fmt: skip
+    base = dict(
+        scene="s",
+        split="train",
+        seq=2,
+        frame=7,
+        color="a.png",
+        depth=None,
+        pose=None,
+        stamp=("1:2", "-", "-"),
+    )
     return FrameRecord(**{**base, **kw})
 
 

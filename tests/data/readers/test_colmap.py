@@ -21,8 +21,13 @@ from tests.data.scene_tree import png_bytes, read_manifest, read_shard
 OPTS = {"workers": 0, "image_size": 16, "progress": False}
 
 
-NAMES = ["db/seq1/img_001.png", "db/seq1/img_002.png", "db/seq2/img_001.png",
-         "query/img_a.png", "query/img_b.png"]  # fmt: skip
+NAMES = [
+    "db/seq1/img_001.png",
+    "db/seq1/img_002.png",
+    "db/seq2/img_001.png",
+    "query/img_a.png",
+    "query/img_b.png",
+]
 
 
 K = np.array([[30.0, 0, 16], [0, 30, 12], [0, 0, 1]])
@@ -175,8 +180,16 @@ def test_without_pycolmap_the_message_says_what_to_install(tmp_path, monkeypatch
     monkeypatch.setitem(sys.modules, "pycolmap", None)  # import pycolmap -> ImportError
     with pytest.raises(HglocError, match=r'pip install "hgloc\[colmap\]"'):
         prepare(PrepareConfig(root=tmp_path / "proj", out=tmp_path / "out", test_glob="q*", **OPTS))
-    args = ["prepare", "--root", str(tmp_path / "proj"), "--out", str(tmp_path / "out"),
-            "--test-glob", "q*", "--no-progress"]  # fmt: skip
+    args = [
+        "prepare",
+        "--root",
+        str(tmp_path / "proj"),
+        "--out",
+        str(tmp_path / "out"),
+        "--test-glob",
+        "q*",
+        "--no-progress",
+    ]
     assert main(args) == 1
     err = capsys.readouterr().err
     assert "--format colmap reads and writes COLMAP models with pycolmap" in err
@@ -190,7 +203,16 @@ def test_without_pycolmap_the_message_says_what_to_install(tmp_path, monkeypatch
 
 def test_pose_list_round_trips_and_scales(tmp_path):
     root = pose_list(tmp_path / "myroom")
-    (m,) = prepare(PrepareConfig(root=None, out=tmp_path / "out", poses=root / "poses.txt", images=root / "images", test_glob="query/*", **OPTS))  # fmt: skip
+    (m,) = prepare(
+        PrepareConfig(
+            root=None,
+            out=tmp_path / "out",
+            poses=root / "poses.txt",
+            images=root / "images",
+            test_glob="query/*",
+            **OPTS,
+        )
+    )
     assert m.parent.name == "myroom"  # the pose file's folder
     man = read_manifest(m.parent)
     assert man["dataset"] == "poses" and man["units"] == "m"
@@ -199,7 +221,7 @@ def test_pose_list_round_trips_and_scales(tmp_path):
         PrepareConfig(
             root=root, out=tmp_path / "o2", test_glob="query/*", scale=2.0, scenes=["other"], **OPTS
         )
-    )  # fmt: skip  (format detected from poses.txt beside images/)
+    )  # format detected from poses.txt beside images/
     assert m2.parent.name == "other" and read_manifest(m2.parent)["dataset"] == "poses"
     check_poses(m2.parent, *known_poses(), scale=2.0)
     with pytest.raises(DataError, match="leak"):

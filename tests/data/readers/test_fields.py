@@ -19,9 +19,13 @@ def test_parse_numbers_stops_at_the_shorter_of_fields_and_names():
 
 @pytest.mark.parametrize(
     ("text", "msg"),
-    [("x", r"^f.txt:4: qw is not a number: 'x'$"), ("nan", r"^f.txt:4: qw is not finite: 'nan'$"),
-     ("-inf", r"^f.txt:4: qw is not finite: '-inf'$"), ("", r"^f.txt:4: qw is not a number: ''$")],
-)  # fmt: skip
+    [
+        ("x", r"^f.txt:4: qw is not a number: 'x'$"),
+        ("nan", r"^f.txt:4: qw is not finite: 'nan'$"),
+        ("-inf", r"^f.txt:4: qw is not finite: '-inf'$"),
+        ("", r"^f.txt:4: qw is not a number: ''$"),
+    ],
+)
 def test_parse_numbers_names_the_column_and_line(text, msg):
     with pytest.raises(DataError, match=msg):
         parse_numbers([text], "f.txt:4", ["qw"])
@@ -34,8 +38,11 @@ def test_check_position_accepts_up_to_the_limit():
 
 
 def test_check_position_refuses_far_positions():
-    with pytest.raises(DataError, match=r"^p.txt:2: translation 1 20000 0 is more than 10000 m "
-                       "from the origin: not a plausible position$"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"^p.txt:2: translation 1 20000 0 is more than 10000 m "
+        "from the origin: not a plausible position$",
+    ):
         check_position([1, 2e4, 0], "p.txt:2", "translation")
 
 

@@ -59,32 +59,54 @@ def test_detects_cambridge_and_pose_lists(tmp_path):
 def test_more_than_one_format_names_the_candidates(tmp_path):
     seven(tmp_path)
     (tmp_path / "poses.txt").write_text("")
-    with pytest.raises(DataError, match=r"holds more than one kind of dataset \(7-Scenes scenes "
-                       r"\(TrainSplit.txt/TestSplit.txt\): chess; a pose list .*\); pass "
-                       r"--format 7scenes\|poses to say which to prepare$"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"holds more than one kind of dataset \(7-Scenes scenes "
+        r"\(TrainSplit.txt/TestSplit.txt\): chess; a pose list .*\); pass "
+        r"--format 7scenes\|poses to say which to prepare$",
+    ):
         detect_format(tmp_path)
 
 
 def test_nothing_recognised_names_broken_archives(tmp_path):
     (tmp_path / "bad.zip").write_bytes(b"not a zip")
     (tmp_path / "other.zip").write_bytes(b"")
-    with pytest.raises(DataError, match=rf"^no dataset recognised in {tmp_path}: expected 7-Scenes"
-                       r".*; unreadable archives: bad.zip, other.zip$"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=rf"^no dataset recognised in {tmp_path}: expected 7-Scenes"
+        r".*; unreadable archives: bad.zip, other.zip$",
+    ):
         detect_format(tmp_path)
 
 
 @pytest.mark.parametrize(
     ("fmt", "given", "msg"),
-    [("cambridge", {"depth": True}, "--depth does not apply to --format cambridge: only "
-      "7-Scenes and 12-Scenes have depth maps"),
-     ("7scenes", {"test_glob": "q/*"}, "--test-glob does not apply to --format 7scenes: its "
-      "split comes from the dataset's own files"),
-     ("cambridge", {"scale": 2.0}, "--scale does not apply to --format cambridge: its poses "
-      "are in metres"),
-     ("colmap", {"poses": "p.txt"}, "--poses does not apply to --format colmap: it applies to "),
-     ("7scenes", {"images": "d"}, "--images does not apply to --format 7scenes: it applies to "
-      "depth")],
-)  # fmt: skip
+    [
+        (
+            "cambridge",
+            {"depth": True},
+            "--depth does not apply to --format cambridge: only "
+            "7-Scenes and 12-Scenes have depth maps",
+        ),
+        (
+            "7scenes",
+            {"test_glob": "q/*"},
+            "--test-glob does not apply to --format 7scenes: its "
+            "split comes from the dataset's own files",
+        ),
+        (
+            "cambridge",
+            {"scale": 2.0},
+            "--scale does not apply to --format cambridge: its poses are in metres",
+        ),
+        ("colmap", {"poses": "p.txt"}, "--poses does not apply to --format colmap: it applies to "),
+        (
+            "7scenes",
+            {"images": "d"},
+            "--images does not apply to --format 7scenes: it applies to depth",
+        ),
+    ],
+)
 def test_check_options_refuses(fmt, given, msg):
     with pytest.raises(ValueError, match="^" + msg.replace("*", r"\*")):
         check_options(fmt, **given)
@@ -103,15 +125,21 @@ def test_selection_defaults():
 
 @pytest.mark.parametrize(
     ("fmt", "sel", "err", "msg"),
-    [("7scenes", Selection(), DataError, "^--format 7scenes needs --root FOLDER$"),
-     ("cambridge", Selection(), DataError, "^--format cambridge needs --root FOLDER$"),
-     ("colmap", Selection(), DataError, r"^--format colmap needs --root \(the project"),
-     ("poses", Selection(), DataError, "^--format poses needs --poses FILE --images DIR"),
-     ("poses", Selection(scenes=("a", "b")), ValueError,
-      "^--format poses prepares one scene: give at most one --scenes name$"),
-     ("7scenes", Selection(scenes=("../x",)), DataError, "^--scenes '../x' is not a single"),
-     ("nope", Selection(), ValueError, "^unknown format 'nope': expected one of 7scenes, ")],
-)  # fmt: skip
+    [
+        ("7scenes", Selection(), DataError, "^--format 7scenes needs --root FOLDER$"),
+        ("cambridge", Selection(), DataError, "^--format cambridge needs --root FOLDER$"),
+        ("colmap", Selection(), DataError, r"^--format colmap needs --root \(the project"),
+        ("poses", Selection(), DataError, "^--format poses needs --poses FILE --images DIR"),
+        (
+            "poses",
+            Selection(scenes=("a", "b")),
+            ValueError,
+            "^--format poses prepares one scene: give at most one --scenes name$",
+        ),
+        ("7scenes", Selection(scenes=("../x",)), DataError, "^--scenes '../x' is not a single"),
+        ("nope", Selection(), ValueError, "^unknown format 'nope': expected one of 7scenes, "),
+    ],
+)
 def test_open_sources_errors(fmt, sel, err, msg):
     with contextlib.ExitStack() as stack, pytest.raises(err, match=msg):
         open_sources(fmt, sel, stack)
@@ -124,8 +152,11 @@ def test_open_sources_unknown_or_missing_scenes(tmp_path):
         with pytest.raises(DataError, match=rf"^no Cambridge Landmarks scene in {tmp_path}"):
             open_sources("cambridge", Selection(root=tmp_path), stack)
         seven(tmp_path)
-        with pytest.raises(DataError, match=rf"^scene\(s\) fire not found in {tmp_path} "
-                           r"\(found: chess\)$"):  # fmt: skip
+        with pytest.raises(
+            DataError,
+            match=rf"^scene\(s\) fire not found in {tmp_path} "
+            r"\(found: chess\)$",
+        ):
             open_sources("7scenes", Selection(root=tmp_path, scenes=("fire",)), stack)
 
 

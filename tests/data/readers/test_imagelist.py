@@ -34,8 +34,11 @@ def test_canonical_qt():
 
 def test_number_names_keeps_cambridge_numbers():
     got = number_names(["seq3/frame00012.png", "seq3/frame00002.png", "seq1/frame00001.png"])
-    assert got == {"seq3/frame00012.png": (3, 12), "seq3/frame00002.png": (3, 2),
-                   "seq1/frame00001.png": (1, 1)}  # fmt: skip
+    assert got == {
+        "seq3/frame00012.png": (3, 12),
+        "seq3/frame00002.png": (3, 2),
+        "seq1/frame00001.png": (1, 1),
+    }
 
 
 def test_number_names_falls_back_to_sorted_positions():
@@ -76,11 +79,19 @@ def test_select_test_by_list(tmp_path):
 
 @pytest.mark.parametrize(
     ("kw", "msg"),
-    [({}, rf"^scene 'x': no test split: {NO_SPLIT[:40]}"),
-     ({"test_list": "f", "test_glob": "*"}, "^scene 'x': give --test-list or --test-glob, not both$"),
-     ({"test_glob": "nope/*"}, r"^--test-glob 'nope/\*' chooses no image of scene 'x'$"),
-     ({"test_glob": "*"}, r"^--test-glob '\*' chooses every image of scene 'x': nothing is left"),],
-)  # fmt: skip
+    [
+        ({}, rf"^scene 'x': no test split: {NO_SPLIT[:40]}"),
+        (
+            {"test_list": "f", "test_glob": "*"},
+            "^scene 'x': give --test-list or --test-glob, not both$",
+        ),
+        ({"test_glob": "nope/*"}, r"^--test-glob 'nope/\*' chooses no image of scene 'x'$"),
+        (
+            {"test_glob": "*"},
+            r"^--test-glob '\*' chooses every image of scene 'x': nothing is left",
+        ),
+    ],
+)
 def test_select_test_errors(kw, msg):
     with pytest.raises(DataError, match=msg):
         select_test(NAMES, where="scene 'x'", **kw)
@@ -89,12 +100,18 @@ def test_select_test_errors(kw, msg):
 def test_select_test_list_errors(tmp_path):
     lst = tmp_path / "t.txt"
     lst.write_text("db/1.png\nquery/1.png\ndb/1.png\n")
-    with pytest.raises(DataError, match=rf"^--test-list {lst}:3: 'db/1.png' is listed twice "
-                       r"\(first on line 1\)$"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=rf"^--test-list {lst}:3: 'db/1.png' is listed twice "
+        r"\(first on line 1\)$",
+    ):
         select_test(NAMES, test_list=lst)
     lst.write_text("a\nb\nc\nd\nquery/1.png\n")
-    with pytest.raises(DataError, match=rf"^--test-list {lst}: 'a', 'b', 'c' and 1 more not among "
-                       "the 4 images of scene$"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=rf"^--test-list {lst}: 'a', 'b', 'c' and 1 more not among "
+        "the 4 images of scene$",
+    ):
         select_test(NAMES, test_list=lst)
     with pytest.raises(DataError, match=rf"^--test-list {tmp_path}/none.txt: cannot read: "):
         select_test(NAMES, test_list=tmp_path / "none.txt")
@@ -105,8 +122,9 @@ T = [[0, 0, 0], [1, 0, 0], [0, 2, 0], [0, 0, 3]]
 
 
 def test_split_rows():
-    rows = split_rows(NAMES, Q, T, split={"test_glob": "query/*"}, scene="x", source="p.txt",
-                      scale=2.0)  # fmt: skip
+    rows = split_rows(
+        NAMES, Q, T, split={"test_glob": "query/*"}, scene="x", source="p.txt", scale=2.0
+    )
     assert [r.name for r in rows["train"]] == ["db/1.png", "db/2.png"]
     assert [r.name for r in rows["test"]] == ["query/1.png", "query/2.png"]
     assert rows["train"][1] == Row(
@@ -119,13 +137,21 @@ def test_split_rows_errors_name_the_line():
     wheres = ["p.txt:1", "p.txt:2", "p.txt:3", "p.txt:4"]
     split = {"test_glob": "query/*"}
     with pytest.raises(DataError, match=r"^p.txt:2: image name '../x' is a path"):
-        split_rows(["db/1.png", "../x"], Q[:2], T[:2], split=split, scene="x", source="p",
-                   wheres=wheres)  # fmt: skip
+        split_rows(
+            ["db/1.png", "../x"], Q[:2], T[:2], split=split, scene="x", source="p", wheres=wheres
+        )
     with pytest.raises(
         DataError, match=r"^p.txt:3: image 'db/1.png' is listed twice \(first at p.txt:1\)$"
     ):
-        split_rows(["db/1.png", "query/1.png", "db/1.png"], Q[:3], T[:3], split=split,
-                   scene="x", source="p", wheres=wheres)  # fmt: skip
+        split_rows(
+            ["db/1.png", "query/1.png", "db/1.png"],
+            Q[:3],
+            T[:3],
+            split=split,
+            scene="x",
+            source="p",
+            wheres=wheres,
+        )
     with pytest.raises(DataError, match=r"^p.txt:3: translation 0 20000 0 is more than 10000 m"):
         split_rows(NAMES, Q, T, split=split, scene="x", source="p", scale=1e4, wheres=wheres)
 
@@ -136,24 +162,34 @@ def scene(tmp_path):
     for n in ("seq2/f3.png", "seq2/f1.png", "top9.png"):
         (tmp_path / "img" / n).write_bytes(n.encode())
     qt = (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    rows = {"train": [Row("seq2/f3.png", qt, "p:1"), Row("seq2/f1.png", qt, "p:2"),
-                      Row("gone.png", qt, "p:5")],
-            "test": [Row("top9.png", qt, "p:3")]}  # fmt: skip
+    rows = {
+        "train": [
+            Row("seq2/f3.png", qt, "p:1"),
+            Row("seq2/f1.png", qt, "p:2"),
+            Row("gone.png", qt, "p:5"),
+        ],
+        "test": [Row("top9.png", qt, "p:3")],
+    }
     tree = FolderTree(tmp_path / "img", "scene 'x': ")
-    return ImageListScene(tmp_path / "p.txt", "x", tree, rows,
-                          bad={"train": [(DataError("p:4: bad line"), "p:4")]})  # fmt: skip
+    return ImageListScene(
+        tmp_path / "p.txt", "x", tree, rows, bad={"train": [(DataError("p:4: bad line"), "p:4")]}
+    )
 
 
 def test_scene_lists_in_order_with_numbers(scene):
     problems = Problems("skip")
     listing = scene.list_split("train", problems)
     assert [(r.color, r.seq, r.frame) for r in listing.records] == [
-        ("gone.png", 0, 0), ("seq2/f1.png", 2, 1), ("seq2/f3.png", 2, 3)]  # fmt: skip
+        ("gone.png", 0, 0),
+        ("seq2/f1.png", 2, 1),
+        ("seq2/f3.png", 2, 3),
+    ]
     assert listing.sequences == [0, 2]
     assert listing.records[0].stamp == ("-", "-", "-")  # absent file
     assert listing.records[1].stamp[0].startswith("11:")
-    assert problems.entries == [{"split": "train", "seq": None, "frame": None, "file": "p:4",
-                                 "reason": "p:4: bad line"}]  # fmt: skip
+    assert problems.entries == [
+        {"split": "train", "seq": None, "frame": None, "file": "p:4", "reason": "p:4: bad line"}
+    ]
     test = scene.list_split("test", Problems()).records
     # top9.png shares the top level with gone.png, which has no number: sorted positions
     assert [(r.color, r.seq, r.frame, r.split) for r in test] == [("top9.png", 0, 1, "test")]
@@ -179,6 +215,9 @@ def test_scene_reads_colour_only(scene):
 def test_scene_refuses_an_image_in_both_splits(tmp_path):
     qt = (1.0, 0, 0, 0, 0, 0, 0)
     rows = {"train": [Row("a.png", qt, "p:1")], "test": [Row("a.png", qt, "p:2")]}
-    with pytest.raises(DataError, match=r"^scene 'x': 1 image\(s\) in both the train and the "
-                       "test split, e.g. 'a.png'$"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"^scene 'x': 1 image\(s\) in both the train and the "
+        "test split, e.g. 'a.png'$",
+    ):
         ImageListScene(tmp_path, "x", FolderTree(tmp_path), rows)

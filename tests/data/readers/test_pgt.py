@@ -18,8 +18,16 @@ from tests.helpers import write_pgt_files
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     root = tmp_path_factory.mktemp("pgt")
-    synth_scene(root / "raw", scene="room", train_seqs=(1,), test_seqs=(2,), frames=4,
-                seed=0, image_size=(24, 32), progress=False)  # fmt: skip
+    synth_scene(
+        root / "raw",
+        scene="room",
+        train_seqs=(1,),
+        test_seqs=(2,),
+        frames=4,
+        seed=0,
+        image_size=(24, 32),
+        progress=False,
+    )
     return root / "raw" / "room"
 
 
@@ -67,10 +75,13 @@ def test_worked_example_one_line_inverted(tmp_path):
         ("\nseq-01/frame-000000.color.png 2 0 0 0 0 0 0 525\n", r"x\.txt:2: quaternion norm"),
         ("seq-01/frame-000000.color.png 1 0 0 0 0 nan 0 525\n", r"x\.txt:1: ty is not finite"),
         ("seq-01/frame-000000.color.png 1 0 0 0 0 0 0 0\n", r"x\.txt:1: focal length"),
-        ("seq-01/frame-000000.color.png 1 0 0 0 0 0 0 525\n# c\n"
-         "seq-01/frame-000000.color.png 1 0 0 0 0 0 0 525\n", r"x\.txt:3: .*twice .*line 1"),
+        (
+            "seq-01/frame-000000.color.png 1 0 0 0 0 0 0 525\n# c\n"
+            "seq-01/frame-000000.color.png 1 0 0 0 0 0 0 525\n",
+            r"x\.txt:3: .*twice .*line 1",
+        ),
     ],
-)  # fmt: skip
+)
 def test_bad_lines_name_file_and_line(tmp_path, text, match):
     (tmp_path / "x.txt").write_text(text)
     with pytest.raises(DataError, match=match):

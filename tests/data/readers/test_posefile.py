@@ -25,8 +25,10 @@ def _records(n=6, seed=0):
     g = torch.Generator().manual_seed(seed)
     q = canonical_quaternion(torch.randn(n, 4, generator=g, dtype=torch.float64))
     t = 5 * torch.randn(n, 3, generator=g, dtype=torch.float64)
-    return [{"image": f"seq-01/frame-{i:06d}.color.png", "q": q[i].tolist(), "t": t[i].tolist()}
-            for i in range(n)]  # fmt: skip
+    return [
+        {"image": f"seq-01/frame-{i:06d}.color.png", "q": q[i].tolist(), "t": t[i].tolist()}
+        for i in range(n)
+    ]
 
 
 def _arrays(records):
@@ -87,9 +89,11 @@ def test_plain_lines_and_csv_header(tmp_path):
 
 def test_crlf_comments_blank_lines_bom_accepted(tmp_path):
     path = tmp_path / "p.txt"
-    body = ("\ufeff# name qw qx qy qz tx ty tz\r\n\r\n"
-            "a.png 1 0 0 0 1 2 3\r\n   \r\n  # another comment\r\n"
-            "b.png -0.70710678 0 0 0.70710678 0 0 0\r\n")  # fmt: skip
+    body = (
+        "\ufeff# name qw qx qy qz tx ty tz\r\n\r\n"
+        "a.png 1 0 0 0 1 2 3\r\n   \r\n  # another comment\r\n"
+        "b.png -0.70710678 0 0 0.70710678 0 0 0\r\n"
+    )
     path.write_bytes(body.encode("utf-8"))
     names, q, t = read_poses(path)
     assert names == ["a.png", "b.png"]
@@ -107,15 +111,18 @@ def test_crlf_comments_blank_lines_bom_accepted(tmp_path):
         ("# c\n\na.png 1 0 0 0 1 2 x\n", 3, "tz is not a number: 'x'"),
         ("a.png 1 0 0 0 nan 2 3\n", 1, "tx is not finite"),
         ("a.png 1 0 0 0 1 2 3\nb.png 0.9 0 0 0 1 2 3\n", 2, "quaternion norm is 0.9, not 1"),
-        ("a.png 1 0 0 0 1 2 3\n\nb.png 1 0 0 0 1 2 3\na.png 1 0 0 0 1 2 3\n", 4,
-         "duplicate name 'a.png' (first on line 1)"),
+        (
+            "a.png 1 0 0 0 1 2 3\n\nb.png 1 0 0 0 1 2 3\na.png 1 0 0 0 1 2 3\n",
+            4,
+            "duplicate name 'a.png' (first on line 1)",
+        ),
         ("a.png,1,0,0,0,1,2,3\n", 1, None),  # one column once split on whitespace
         ("image,qw,qx,qy,qz,tx,ty,tz\na.png,1,0,0,0,1,2\n", 2, "expected 8 columns"),
         ('{"image": "a.png", "q": [1, 0, 0, 0], "t": [1, 2]}\n', 1, "t 3"),
         ('{"image": "a.png", "error": "no such file"}\n', 1, "an error record"),
         ('{"image": "a.png", "q": [1, 0, 0, 0], "t": [1, 2, 3]}\nnot json\n', 2, "not a JSON"),
     ],
-)  # fmt: skip
+)
 def test_strict_errors_name_file_and_line(tmp_path, body, line, message):
     path = tmp_path / "bad.txt"
     path.write_text(body)
@@ -200,9 +207,13 @@ def test_extra_columns_reads_the_first_eight_and_is_off_by_default(tmp_path):
 
 def test_hgloc_files_declare_their_convention_and_a_contradiction_is_an_error(tmp_path):
     records = _records(2)
-    expected = {("txt", "cam_to_world"): "cam_to_world", ("csv", "world_to_cam"): "world_to_cam",
-                ("txt", "world_to_cam"): None, ("csv", "cam_to_world"): None,
-                ("jsonl", "cam_to_world"): None}  # fmt: skip
+    expected = {
+        ("txt", "cam_to_world"): "cam_to_world",
+        ("csv", "world_to_cam"): "world_to_cam",
+        ("txt", "world_to_cam"): None,
+        ("csv", "cam_to_world"): None,
+        ("jsonl", "cam_to_world"): None,
+    }
     for (fmt, convention), declared in expected.items():
         path = tmp_path / f"{convention}.{fmt}"
         write_poses(path, records, convention, fmt)
@@ -211,8 +222,11 @@ def test_hgloc_files_declare_their_convention_and_a_contradiction_is_an_error(tm
         assert rows.lines[0] == 1 + (declared is not None) + (fmt == "csv")
         q, t = rows.camera_to_world(convention)
         assert (t - torch.tensor([r["t"] for r in records], dtype=torch.float64)).abs().max() < 1e-6
-    with pytest.raises(DataError, match=r"cam_to_world\.txt: its header says the poses are "
-                       "cam_to_world, not world_to_cam"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"cam_to_world\.txt: its header says the poses are "
+        "cam_to_world, not world_to_cam",
+    ):
         read_poses(tmp_path / "cam_to_world.txt", "world_to_cam")
 
 

@@ -13,8 +13,11 @@ def test_check_scale():
     assert check_scale(None) == 1.0
     assert check_scale("2.5") == 2.5
     for bad in (0, -1, float("inf"), float("nan")):
-        with pytest.raises(ValueError, match=r"^--scale must be a positive number \(metres per "
-                           rf"model unit\), got {float(bad)}$"):  # fmt: skip
+        with pytest.raises(
+            ValueError,
+            match=r"^--scale must be a positive number \(metres per "
+            rf"model unit\), got {float(bad)}$",
+        ):
             check_scale(bad)
 
 
@@ -34,8 +37,9 @@ def project(tmp_path):
 
 
 def test_open_pose_list(project):
-    scene = open_pose_list(project / POSES_FILE, project / "images",
-                           split={"test_glob": "q/*"}, scale=2.0)  # fmt: skip
+    scene = open_pose_list(
+        project / POSES_FILE, project / "images", split={"test_glob": "q/*"}, scale=2.0
+    )
     assert isinstance(scene, PoseListScene)
     assert (scene.name, scene.dataset, scene.layout) == ("myscene", "poses", "folder")
     assert scene.images == project / "images" and scene.path == project / POSES_FILE
@@ -49,14 +53,18 @@ def test_open_pose_list(project):
 
 
 def test_the_name_can_be_given(project):
-    scene = open_pose_list(project / POSES_FILE, project / "images", "other",
-                           split={"test_glob": "q/*"})  # fmt: skip
+    scene = open_pose_list(
+        project / POSES_FILE, project / "images", "other", split={"test_glob": "q/*"}
+    )
     assert scene.name == "other"
 
 
 def test_missing_image_folder(project):
-    with pytest.raises(DataError, match=rf"^scene 'myscene': image folder {project}/imgs is not "
-                       r"a folder \(--images\)$"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=rf"^scene 'myscene': image folder {project}/imgs is not "
+        r"a folder \(--images\)$",
+    ):
         open_pose_list(project / POSES_FILE, project / "imgs", split={"test_glob": "q/*"})
 
 

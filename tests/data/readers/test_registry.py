@@ -134,8 +134,14 @@ def _comparison(names) -> re.Pattern:
 
 def test_the_pattern_finds_the_comparisons_it_is_for():
     pattern = _comparison(BUILTIN)
-    for line in ['if fmt == "7scenes":', "x != '12scenes'", 'if layout in ("colmap", "poses")',
-                 '"cambridge" not in seen', "case 'poses':", 'a == "12scenes" and b']:  # fmt: skip
+    for line in [
+        'if fmt == "7scenes":',
+        "x != '12scenes'",
+        'if layout in ("colmap", "poses")',
+        '"cambridge" not in seen',
+        "case 'poses':",
+        'a == "12scenes" and b',
+    ]:
         assert pattern.search(line), line
     for line in ['for key in ("root", "out", "poses")', 'name="7scenes",', '{"7scenes": f}']:
         assert not pattern.search(line), line

@@ -38,8 +38,10 @@ def _pose(frame: int) -> np.ndarray:
 
 def _files(frames: int = 6, test: int = 2, inf=(3,)) -> dict[str, bytes]:
     jpeg = encode_jpeg(torch.full((3, 12, 16), 100, dtype=torch.uint8)).numpy().tobytes()
-    files = {"info.txt": format_info(K, (12, 16)).encode(),
-             "split.txt": format_split(test, frames).encode()}  # fmt: skip
+    files = {
+        "info.txt": format_info(K, (12, 16)).encode(),
+        "split.txt": format_split(test, frames).encode(),
+    }
     for n in range(frames):
         files[f"data/frame-{n:06d}.color.jpg"] = jpeg
         pose = INF if n in inf else format_pose(_pose(n))
@@ -51,8 +53,9 @@ def _write(root, layout: str, files: dict, apt: str = "apt1", room: str = "kitch
     if layout == "folder":
         write_tree(root / apt / room, group_files(files))
     else:
-        write_tree(root / f"{apt}.zip", group_files({f"{room}/{k}": v for k, v in files.items()}),
-                   "zip")  # fmt: skip
+        write_tree(
+            root / f"{apt}.zip", group_files({f"{room}/{k}": v for k, v in files.items()}), "zip"
+        )
     return root
 
 
@@ -66,14 +69,26 @@ def test_rooms_split_and_inf_poses(layout, tmp_path):
         assert [(r.seq, r.frame) for r in test.records] == [(0, 0), (0, 1)]
         assert [(r.seq, r.frame) for r in train.records] == [(1, 2), (1, 4), (1, 5)]
         assert test.sequences == [0] and train.sequences == [1]
-        assert problems.entries == [{"split": "train", "seq": 1, "frame": 3,
-                                     "file": "data/frame-000003.pose.txt",
-                                     "reason": problems.entries[0]["reason"]}]  # fmt: skip
+        assert problems.entries == [
+            {
+                "split": "train",
+                "seq": 1,
+                "frame": 3,
+                "file": "data/frame-000003.pose.txt",
+                "reason": problems.entries[0]["reason"],
+            }
+        ]
         assert "INF" in problems.entries[0]["reason"]
         q, t = src.camera_pose(train.records[0])
         assert np.allclose(q, [1, 0, 0, 0]) and np.allclose(t, [0.2, 0, 1])
-        assert src.intrinsics["color"] == {"width": 16, "height": 12, "fx": 20.0, "fy": 20.0,
-                                           "cx": 8.0, "cy": 6.0}  # fmt: skip
+        assert src.intrinsics["color"] == {
+            "width": 16,
+            "height": 12,
+            "fx": 20.0,
+            "fy": 20.0,
+            "cx": 8.0,
+            "cy": 6.0,
+        }
         assert src.layout == layout
         clone = pickle.loads(pickle.dumps(src))
         assert clone.read_color(train.records[0]) == src.read_color(train.records[0])
@@ -96,8 +111,16 @@ def test_roots_apartment_and_room_folders(tmp_path):
 
 def test_prepare_keeps_frames_with_poses_and_stores_intrinsics(tmp_path):
     root = _write(tmp_path / "raw", "zip", _files())
-    (path,) = prepare(PrepareConfig(root=root, out=tmp_path / "data", format="12scenes",
-                                    workers=0, image_size=8, progress=False))  # fmt: skip
+    (path,) = prepare(
+        PrepareConfig(
+            root=root,
+            out=tmp_path / "data",
+            format="12scenes",
+            workers=0,
+            image_size=8,
+            progress=False,
+        )
+    )
     m = json.loads(path.read_text())
     assert m["dataset"] == "12scenes" and m["units"] == "m" and path.parent.name == "apt1-kitchen"
     assert m["splits"]["test"]["frames"] == 2 and m["splits"]["train"]["frames"] == 3
@@ -109,16 +132,30 @@ def test_prepare_keeps_frames_with_poses_and_stores_intrinsics(tmp_path):
 MSVC_INF = "-1.#INF00 -1.#INF00 -1.#INF00 -1.#INF00\n" * 4
 
 
-@pytest.mark.parametrize("pose", [MSVC_INF, "1 0 0 -1.#INF00\n0 1 0 0\n0 0 1 0\n0 0 0 1\n",
-                                  "1 0 0 inf\n0 1 0 0\n0 0 1 0\n0 0 0 1\n"],
-                         ids=["msvc", "msvc-one", "python"])  # fmt: skip
+@pytest.mark.parametrize(
+    "pose",
+    [
+        MSVC_INF,
+        "1 0 0 -1.#INF00\n0 1 0 0\n0 0 1 0\n0 0 0 1\n",
+        "1 0 0 inf\n0 1 0 0\n0 0 1 0\n0 0 0 1\n",
+    ],
+    ids=["msvc", "msvc-one", "python"],
+)
 def test_an_msvc_infinity_is_an_invalid_pose_skipped_and_counted(tmp_path, pose):
     # DSAC*'s setup_12scenes.py: a pose file with a line containing INF has no pose.
     files = _files(inf=())
     files["data/frame-000004.pose.txt"] = pose.encode()
     root = _write(tmp_path / "raw", "folder", files)
-    (path,) = prepare(PrepareConfig(root=root, out=tmp_path / "data", format="12scenes",
-                                    workers=0, image_size=8, progress=False))  # fmt: skip
+    (path,) = prepare(
+        PrepareConfig(
+            root=root,
+            out=tmp_path / "data",
+            format="12scenes",
+            workers=0,
+            image_size=8,
+            progress=False,
+        )
+    )
     m = json.loads(path.read_text())
     assert m["splits"]["train"]["frames"] == 3 and [e["frame"] for e in m["skipped"]] == [4]
     assert "holds INF values: the frame has no pose" in m["skipped"][0]["reason"]
@@ -129,10 +166,14 @@ def test_a_bad_pose_follows_on_error(tmp_path):
     files["data/frame-000004.pose.txt"] = b"1 2 3\n"
     root = _write(tmp_path / "raw", "folder", files)
     with pytest.raises(DataError, match=r"frame-000004\.pose\.txt.*expected 16 values"):
-        prepare(PrepareConfig(root=root, out=tmp_path / "a", workers=0, image_size=8,
-                              progress=False))  # fmt: skip
-    (path,) = prepare(PrepareConfig(root=root, out=tmp_path / "b", workers=0, image_size=8,
-                                    on_error="skip", progress=False))  # fmt: skip
+        prepare(
+            PrepareConfig(root=root, out=tmp_path / "a", workers=0, image_size=8, progress=False)
+        )
+    (path,) = prepare(
+        PrepareConfig(
+            root=root, out=tmp_path / "b", workers=0, image_size=8, on_error="skip", progress=False
+        )
+    )
     assert [e["frame"] for e in json.loads(path.read_text())["skipped"]] == [3, 4]
 
 
@@ -171,10 +212,15 @@ def test_info_txt_is_checked(change, message):
 def test_info_txt_reads_the_matrix_row_by_row():
     text = format_info(np.array([[30.0, 0, 7], [0, 31.0, 5], [0, 0, 1]]), (10, 14), (5, 7))
     info = parse_info(text)
-    assert info["color"] == {"width": 14, "height": 10, "fx": 30.0, "fy": 31.0, "cx": 7.0,
-                             "cy": 5.0}  # fmt: skip
-    assert info["depth"] == {"width": 7, "height": 5, "fx": 15.0, "fy": 15.5, "cx": 3.5,
-                             "cy": 2.5}  # fmt: skip
+    assert info["color"] == {
+        "width": 14,
+        "height": 10,
+        "fx": 30.0,
+        "fy": 31.0,
+        "cx": 7.0,
+        "cy": 5.0,
+    }
+    assert info["depth"] == {"width": 7, "height": 5, "fx": 15.0, "fy": 15.5, "cx": 3.5, "cy": 2.5}
 
 
 @pytest.mark.parametrize(

@@ -163,9 +163,16 @@ class TwelveScenesScene(SceneSource):
                 stamp = tuple((self.tree.stamp(n) or "-") if n else "-" for n in names)
                 rec = FrameRecord(self.name, split, seq, number, *names, stamp)
                 if rec.pose is not None and self._no_pose(rec):
-                    no_pose.append({"split": split, "seq": seq, "frame": number, "file": rec.pose,
-                                    "reason": f"scene {self.name!r}: {self.describe(rec, 'pose')} "
-                                    "holds INF values: the frame has no pose"})  # fmt: skip
+                    no_pose.append(
+                        {
+                            "split": split,
+                            "seq": seq,
+                            "frame": number,
+                            "file": rec.pose,
+                            "reason": f"scene {self.name!r}: {self.describe(rec, 'pose')} "
+                            "holds INF values: the frame has no pose",
+                        }
+                    )
                 else:
                     recs.append(rec)
             self._listing[split] = (recs, no_pose)
@@ -191,8 +198,9 @@ class TwelveScenesScene(SceneSource):
                     if rel is not None:
                         self.tree.check(rel)  # no symlink out of the room's folder
             except DataError as err:
-                problems.report(DataError(f"scene {self.name!r}: {err}"), split, rec.seq,
-                                rec.frame, rel)  # fmt: skip
+                problems.report(
+                    DataError(f"scene {self.name!r}: {err}"), split, rec.seq, rec.frame, rel
+                )
                 continue
             kept.append(rec)
         seqs = [self.test_seq if split == "test" else self.test_seq + 1]

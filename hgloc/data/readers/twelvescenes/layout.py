@@ -146,8 +146,9 @@ def color_from_depth(info: dict, where: str = INFO_FILE) -> np.ndarray:
     """
     for key, name in zip(_EXTRINSICS, ("color_extrinsic", "depth_extrinsic")):
         m = info.get(name)
-        if m is not None and not np.allclose(np.asarray(m, dtype=np.float64), np.eye(4),
-                                             rtol=0.0, atol=1e-6):  # fmt: skip
+        if m is not None and not np.allclose(
+            np.asarray(m, dtype=np.float64), np.eye(4), rtol=0.0, atol=1e-6
+        ):
             values = " ".join(f"{v:g}" for row in m for v in row)
             raise DataError(
                 f"{where}: {key} is not the identity ({values}): the convention of "
@@ -171,13 +172,19 @@ def format_info(K, image_size, depth_size=None) -> str:
         return " ".join(f"{v:.10g}" for v in m.flatten())
 
     eye = " ".join(f"{v:g}" for v in np.eye(4).flatten())
-    lines = [("m_versionNumber", "4"), ("m_sensorName", "hgloc synth"),
-             ("m_colorWidth", w), ("m_colorHeight", h), ("m_depthWidth", dw),
-             ("m_depthHeight", dh), ("m_depthShift", "1000"),
-             ("m_calibrationColorIntrinsic", matrix(1.0, 1.0)),
-             ("m_calibrationColorExtrinsic", eye),
-             ("m_calibrationDepthIntrinsic", matrix(dw / w, dh / h)),
-             ("m_calibrationDepthExtrinsic", eye)]  # fmt: skip
+    lines = [
+        ("m_versionNumber", "4"),
+        ("m_sensorName", "hgloc synth"),
+        ("m_colorWidth", w),
+        ("m_colorHeight", h),
+        ("m_depthWidth", dw),
+        ("m_depthHeight", dh),
+        ("m_depthShift", "1000"),
+        ("m_calibrationColorIntrinsic", matrix(1.0, 1.0)),
+        ("m_calibrationColorExtrinsic", eye),
+        ("m_calibrationDepthIntrinsic", matrix(dw / w, dh / h)),
+        ("m_calibrationDepthExtrinsic", eye),
+    ]
     return "".join(f"{k} = {v}\n" for k, v in lines)
 
 
@@ -185,8 +192,9 @@ def format_split(test_frames: int, total: int) -> str:
     """Return a ``split.txt``: ``sequence0`` the first ``test_frames``, ``sequence1`` the rest."""
     lines = [f"sequence0 [frames={test_frames}]  [start=0 ; end={test_frames - 1}]"]
     if total > test_frames:
-        lines.append(f"sequence1 [frames={total - test_frames}]  [start={test_frames} ; "
-                     f"end={total - 1}]")  # fmt: skip
+        lines.append(
+            f"sequence1 [frames={total - test_frames}]  [start={test_frames} ; end={total - 1}]"
+        )
     return "".join(f"{line}\n" for line in lines)
 
 

@@ -25,9 +25,11 @@ def test_lists_the_written_scene(folder_root):
     recs = s.list_split("train", Problems()).records
     assert [(r.seq, r.frame) for r in recs] == [(q, f) for q in (1, 2) for f in FRAMES[q]]
     r = recs[0]
-    assert (r.color, r.depth, r.pose) == ("seq-01/frame-000000.color.png",
-                                          "seq-01/frame-000000.depth.png",
-                                          "seq-01/frame-000000.pose.txt")  # fmt: skip
+    assert (r.color, r.depth, r.pose) == (
+        "seq-01/frame-000000.color.png",
+        "seq-01/frame-000000.depth.png",
+        "seq-01/frame-000000.pose.txt",
+    )
     st = (folder_root / "chess" / r.color).stat()
     assert r.stamp[0] == f"{st.st_size}:{st.st_mtime_ns}"
     assert s.read_color(r) == (folder_root / "chess" / r.color).read_bytes()
@@ -49,8 +51,11 @@ def test_symlink_out_of_the_scene_is_refused(folder_root, tmp_path):
     target = folder_root / "chess" / rec.color
     target.unlink()
     os.symlink(outside, target)
-    with pytest.raises(DataError, match=r"^scene 'chess': .*frame-000000.color.png resolves to "
-                       r".*outside.png, outside "):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"^scene 'chess': .*frame-000000.color.png resolves to "
+        r".*outside.png, outside ",
+    ):
         s.read_color(rec)
 
 

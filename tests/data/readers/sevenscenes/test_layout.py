@@ -36,8 +36,11 @@ def test_format_pose_is_the_real_files_text():
     T[0, 3] = -0.0123
     text = format_pose(T)
     first = text.split("\r\n")[0]
-    assert first == "\t".join([" 1.0000000e+000", " 0.0000000e+000", " 0.0000000e+000",
-                               "-1.2300000e-002"]) + "\t"  # fmt: skip
+    assert (
+        first
+        == "\t".join([" 1.0000000e+000", " 0.0000000e+000", " 0.0000000e+000", "-1.2300000e-002"])
+        + "\t"
+    )
     assert text.count("\r\n") == 4 and text.endswith("\t\r\n")
     with pytest.raises(ValueError, match=r"pose matrix must be 4x4, got shape \(3, 4\)"):
         format_pose(np.zeros((3, 4)))
@@ -51,10 +54,12 @@ def test_parse_pose_round_trip():
 
 @pytest.mark.parametrize(
     ("text", "msg"),
-    [("1 2 3", r"^f: malformed pose file: expected 16 values, found 3$"),
-     ("1 x", r"^f: malformed pose file \(could not convert"),
-     (" ".join(["1"] * 16), r"^f: malformed pose file: ")],
-)  # fmt: skip
+    [
+        ("1 2 3", r"^f: malformed pose file: expected 16 values, found 3$"),
+        ("1 x", r"^f: malformed pose file \(could not convert"),
+        (" ".join(["1"] * 16), r"^f: malformed pose file: "),
+    ],
+)
 def test_parse_pose_errors_name_the_file(text, msg):
     with pytest.raises(ValueError, match=msg):
         parse_pose(text, "f")
@@ -77,10 +82,13 @@ def test_record_names_absent_files_as_the_dataset_would():
 
 
 def test_group_frames():
-    names = [("frame-000001.color.png", "s/frame-000001.color.png"),
-             ("frame-000001.pose.txt", "s/frame-000001.pose.txt"),
-             ("frame-000000.depth.png", "s/frame-000000.depth.png"),
-             ("thumbs.db", "s/thumbs.db"), ("frame-1.color.jpg", "s/x")]  # fmt: skip
+    names = [
+        ("frame-000001.color.png", "s/frame-000001.color.png"),
+        ("frame-000001.pose.txt", "s/frame-000001.pose.txt"),
+        ("frame-000000.depth.png", "s/frame-000000.depth.png"),
+        ("thumbs.db", "s/thumbs.db"),
+        ("frame-1.color.jpg", "s/x"),
+    ]
     assert group_frames(names, "w") == {
         1: {"color": "s/frame-000001.color.png", "pose": "s/frame-000001.pose.txt"},
         0: {"depth": "s/frame-000000.depth.png"},
@@ -121,9 +129,12 @@ def test_split_errors(tmp_path):
     ):
         s.split_sequences("test")
     (s.path / "TestSplit.txt").write_text("sequence2\n")
-    with pytest.raises(DataError, match=r"^scene 'chess': sequence\(s\) 2 listed in both "
-                       r".*TrainSplit.txt and .*TestSplit.txt: a test sequence must not be "
-                       "trained on$"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"^scene 'chess': sequence\(s\) 2 listed in both "
+        r".*TrainSplit.txt and .*TestSplit.txt: a test sequence must not be "
+        "trained on$",
+    ):
         s.split_sequences("train")
     (s.path / "TestSplit.txt").write_text("oops\n")
     with pytest.raises(DataError, match=r"^scene 'chess': .*TestSplit.txt: line 1: expected"):
@@ -133,8 +144,11 @@ def test_split_errors(tmp_path):
 
 def test_frames_listing_and_problems(tmp_path):
     s = scene(tmp_path, train="sequence1\nsequence4\n", test="sequence2\n")
-    with pytest.raises(DataError, match=r"^scene 'chess': sequence 4 listed in TrainSplit.txt is "
-                       r"missing: .*chess/seq-04$"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"^scene 'chess': sequence 4 listed in TrainSplit.txt is "
+        r"missing: .*chess/seq-04$",
+    ):
         s.frames("train")
     problems = Problems("skip")
     listing = s.list_split("train", problems)
@@ -168,14 +182,20 @@ def test_bad_pose_files_name_the_file(tmp_path):
     s = scene(tmp_path)
     rec = s.sequence_frames(1, "train")[0]
     (s.path / rec.pose).write_text("1 2 3")
-    with pytest.raises(DataError, match=r"^scene 'chess': .*seq-01/frame-000000.pose.txt: "
-                       "malformed pose file: expected 16 values, found 3$"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"^scene 'chess': .*seq-01/frame-000000.pose.txt: "
+        "malformed pose file: expected 16 values, found 3$",
+    ):
         s.camera_pose(rec)
     T = np.eye(4)
     T[:3, 3] = [0, 0, 5e4]
     (s.path / rec.pose).write_text(format_pose(T))
-    with pytest.raises(DataError, match=r"^scene 'chess': .*frame-000000.pose.txt: translation "
-                       "0 0 50000 is more than"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=r"^scene 'chess': .*frame-000000.pose.txt: translation "
+        "0 0 50000 is more than",
+    ):
         s.camera_pose(rec)
     (s.path / rec.pose).unlink()
     missing = FrameRecord("chess", "train", 1, 0, rec.color, None, None, rec.stamp)

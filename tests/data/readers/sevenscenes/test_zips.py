@@ -76,8 +76,19 @@ def test_unreadable_archive(tmp_path):
 def test_missing_member_names_it(zip_root):
     with ZipScene(zip_root / "chess.zip", "chess") as s:
         rec = s.sequence_frames(1, "train")[0]
-        gone = type(rec)(rec.scene, rec.split, rec.seq, 99, "seq-01/frame-000099.color.png",
-                         None, None, rec.stamp)  # fmt: skip
-        with pytest.raises(DataError, match=r"^scene 'chess': cannot read .*chess.zip:chess/"
-                           r"seq-01.zip:seq-01/frame-000099.color.png: "):  # fmt: skip
+        gone = type(rec)(
+            rec.scene,
+            rec.split,
+            rec.seq,
+            99,
+            "seq-01/frame-000099.color.png",
+            None,
+            None,
+            rec.stamp,
+        )
+        with pytest.raises(
+            DataError,
+            match=r"^scene 'chess': cannot read .*chess.zip:chess/"
+            r"seq-01.zip:seq-01/frame-000099.color.png: ",
+        ):
             s.read_color(gone)

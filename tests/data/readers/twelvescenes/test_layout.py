@@ -129,9 +129,12 @@ def test_color_from_depth_is_the_identity_of_identity_or_absent_extrinsics():
 @pytest.mark.parametrize("key", ["m_calibrationColorExtrinsic", "m_calibrationDepthExtrinsic"])
 def test_color_from_depth_refuses_other_extrinsics_naming_info_txt(key):
     info = parse_info(INFO + f"{key} = 1 0 0 0.025 0 1 0 0 0 0 1 0 0 0 0 1\n")
-    with pytest.raises(DataError, match=rf"^apt1/kitchen/info.txt: {key} is not the identity "
-                       r"\(1 0 0 0.025 .*\): the convention of 12-Scenes' extrinsics .* is "
-                       "undocumented"):  # fmt: skip
+    with pytest.raises(
+        DataError,
+        match=rf"^apt1/kitchen/info.txt: {key} is not the identity "
+        r"\(1 0 0 0.025 .*\): the convention of 12-Scenes' extrinsics .* is "
+        "undocumented",
+    ):
         color_from_depth(info, "apt1/kitchen/info.txt")
 
 
