@@ -1,5 +1,6 @@
-"""Files that are never half-written: atomic writes, output folders, stale temporary files,
-full disks (folder locks are in :mod:`hgloc.core.locks`).
+"""Files that are never half-written: atomic writes, output folders, stale temps, full disks.
+
+Folder locks are in :mod:`hgloc.core.locks`.
 
 Every file hgloc writes goes through :func:`atomic_write`: the content is written to a
 temporary sibling ``.<name>.tmp-<pid><suffix>`` and renamed over the target, so the target is
@@ -85,6 +86,10 @@ def is_disk_full(err: BaseException | None) -> bool:
 
     Recognises ``OSError`` with errno ``ENOSPC``/``EDQUOT`` and, for libraries that lose the
     errno (h5py, torch's C++ writer), the words "No space left on device" in a message.
+
+    Args:
+        err: the exception to test; its ``__cause__``/``__context__`` chain is followed.
+            None gives False.
     """
     seen: set[int] = set()
     while err is not None and id(err) not in seen:
@@ -101,7 +106,13 @@ def is_disk_full(err: BaseException | None) -> bool:
 
 
 def disk_full_error(path, err: BaseException | None = None) -> DiskFullError:
-    """Return the :class:`DiskFullError` for a failed write of ``path``."""
+    """Return the :class:`~hgloc.core.errors.DiskFullError` for a failed write of ``path``.
+
+    Args:
+        path: the file that could not be written, as the message names it.
+        err: the error the write met, if any; an ``EDQUOT`` in its chain makes the message
+            say "disk quota exceeded" rather than "the file system is full".
+    """
     quota = False
     while err is not None and not quota:
         quota = isinstance(err, OSError) and err.errno == errno.EDQUOT
@@ -127,7 +138,11 @@ def _no_room_left(folder: Path) -> bool:
 
 
 def temp_path(path) -> Path:
-    """Return the temporary sibling ``.<name>.tmp-<pid><suffix>`` that :func:`atomic_write` uses."""
+    """Return the temporary sibling ``.<name>.tmp-<pid><suffix>`` that :func:`atomic_write` uses.
+
+    Args:
+        path: the file to be written; ``<pid>`` is this process's id.
+    """
     path = Path(path)
     return path.with_name(f".{path.name}.tmp-{os.getpid()}{path.suffix}")
 
@@ -209,6 +224,11 @@ def atomic_write(
 def check_replaceable(path, is_ours: Callable[[Path], bool], what: str) -> None:
     """Refuse a ``path`` that exists and that ``is_ours`` does not recognise.
 
+    Args:
+        path: the file about to be written; a missing one passes.
+        is_ours: whether an existing file is one hgloc made and may replace.
+        what: what ``is_ours`` accepts, for the message (``"an hgloc manifest"``).
+
     Raises:
         HglocError: "PATH: exists and is not <what>; refusing to replace it (move it away or
             choose another path)".
@@ -242,6 +262,10 @@ def check_target(path, what: str = "a file hgloc writes") -> None:
     device node with a regular file); a symlink whose target lies outside the folder of
     ``path`` (the write would land elsewhere, or replace the link to another file). A
     missing path, a regular file and a symlink to a regular file in the same folder pass.
+
+    Args:
+        path: the file about to be written.
+        what: what would be written there, for the message.
 
     Raises:
         HglocError: naming ``path`` and what it is.
@@ -285,6 +309,13 @@ def check_output(
     device, FIFO or outside symlink (:func:`check_target`), never one of the command's
     ``inputs`` (``(role, path)`` pairs such as ``("the checkpoint (--checkpoint)", ckpt)``).
 
+    Args:
+        path: the output file the command is about to write.
+        is_ours: whether an existing file at ``path`` is one this command wrote before.
+        what: what ``is_ours`` accepts, for the message (``"an hgloc manifest"``).
+        inputs: the command's inputs as ``(role, path)`` pairs; ``path`` may be none of them
+            (compared with ``os.path.samefile``, so links and relative paths count).
+
     Raises:
         HglocError: naming ``path`` and why it is refused.
     """
@@ -311,7 +342,11 @@ _HEX = frozenset("0123456789abcdef")
 
 
 def file_digest(path) -> dict:
-    """Return ``{"sha256": hex digest, "size": bytes}`` of the regular file ``path``."""
+    """Return ``{"sha256": hex digest, "size": bytes}`` of the regular file ``path``.
+
+    Args:
+        path: the file to hash, read in 1 MiB chunks.
+    """
     h = hashlib.sha256()
     size = 0
     with open(path, "rb") as fh:
@@ -340,6 +375,9 @@ def read_record(folder) -> dict[str, dict]:
 
     A folder without a record (nothing written there yet, or written by an older hgloc)
     gives ``{}``.
+
+    Args:
+        folder: the output folder whose :data:`RECORD_NAME` is read.
 
     Raises:
         HglocError: the record exists but is not one (not a regular file, over 64 MiB, not
@@ -391,6 +429,9 @@ def is_recorded(path) -> bool:
 
     False for a missing file, a symlink, a file not in the record, and a file whose size or
     SHA-256 differs from the record's (edited since: no longer hgloc's).
+
+    Args:
+        path: the file to test, against the record in its own folder.
 
     Raises:
         HglocError: the folder's record is damaged (:func:`read_record`).
@@ -474,6 +515,9 @@ def record_outputs(paths) -> None:
 
     One atomic rewrite of each folder's record, under a lock on the folder, so concurrent
     writers of one folder lose no entry; entries of files that are gone are dropped.
+
+    Args:
+        paths: the files just written, in any folders; each is hashed as it is now.
     """
     by_folder: dict[Path, list[Path]] = {}
     for p in map(Path, paths):
@@ -488,6 +532,12 @@ def remove_recorded(paths) -> list[Path]:
 
     A file not in the record, or changed since hgloc wrote it, is left where it is. For a
     rerun that writes fewer outputs than the last one (``views --count``): its own old ones go.
+
+    Args:
+        paths: the candidate files, in any folders; missing ones are skipped.
+
+    Returns:
+        The paths that were deleted (and dropped from their folders' records).
     """
     removed = []
     records: dict[Path, dict] = {}
@@ -503,7 +553,11 @@ def remove_recorded(paths) -> list[Path]:
 
 
 def pid_alive(pid: int) -> bool:
-    """Return whether process ``pid`` exists on this machine (a process of another user counts)."""
+    """Return whether process ``pid`` exists on this machine (a process of another user counts).
+
+    Args:
+        pid: the process id; zero or negative counts as alive (never a dead writer's).
+    """
     if pid <= 0:
         return True  # not a real process id: never treat its files as abandoned
     try:
@@ -525,6 +579,11 @@ def remove_stale_temps(folder, pattern: str = "*") -> list[Path]:
     are removed: a killed run's leftovers go, a running writer's file stays. Process ids are
     local to a machine, so folders shared between machines should be written by one at a
     time (``prepare`` locks them, see :func:`hgloc.core.locks.folder_lock`).
+
+    Args:
+        folder: the folder to sweep (not recursively); a missing one removes nothing.
+        pattern: a glob that the temporary file's ``<name>`` (the target's name) must
+            match; ``"*"`` sweeps every target's leftovers.
     """
     folder = Path(folder)
     removed = []
@@ -559,6 +618,11 @@ def ensure_dir(path, what: str = "output folder", *, create: bool = True) -> Pat
 
     With ``create=False`` nothing is made: only what would stop the creation is checked
     (an existing file in the way, a parent that is a regular file, no write permission).
+
+    Args:
+        path: the folder to create (or check).
+        what: what the folder is, as the messages begin (``"output folder"``).
+        create: make the folder (and its parents); False checks only that it could be made.
 
     Raises:
         HglocError: naming ``path`` and the problem: it, or one of its parents, is a regular

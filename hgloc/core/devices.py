@@ -15,6 +15,10 @@ DEVICES = ("auto", "cpu", "cuda")
 def resolve_device(name: str) -> str:
     """Return ``"cuda"`` or ``"cpu"`` for a ``--device`` value (``auto``, ``cpu``, ``cuda``).
 
+    Args:
+        name: the ``--device`` value, one of :data:`DEVICES`; ``auto`` picks CUDA where it is
+            available, else the CPU.
+
     Raises:
         HglocError: an unknown name, or ``cuda`` where CUDA is not available.
     """

@@ -1,5 +1,7 @@
-"""Exceptions that carry a user-facing message; the CLI prints them and exits with their
-``exit_code`` (1 unless a class says otherwise; the codes are listed in docs/troubleshooting.md).
+"""Exceptions that carry a user-facing message; the CLI prints it and exits with ``exit_code``.
+
+The exit code is 1 unless a class says otherwise; the codes are listed in
+docs/troubleshooting.md.
 """
 
 from __future__ import annotations

@@ -14,6 +14,10 @@ def lazy_exports(
 
     A package assigns both at module level; ``from package import name`` then imports the
     module that defines ``name`` only when it is asked for (PEP 562).
+
+    Args:
+        package: the package's dotted name (``__name__``), for the ``AttributeError`` message.
+        exports: each public name mapped to the dotted name of the module that defines it.
     """
 
     def __getattr__(name: str):

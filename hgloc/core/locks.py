@@ -94,6 +94,12 @@ def folder_lock(
     pid and host; the OS releases it when the process ends, however it ends (``kill -9``
     included), and the file is removed on a normal exit. Yields the lock file's path.
 
+    Args:
+        folder: the output folder to lock; created (with its parents) if missing.
+        doing: what the holder is doing to the folder, for the busy message ("is being
+            <doing> by another process").
+        hint: what the user can do about a busy folder, ending that message.
+
     Raises:
         FolderBusyError: another process holds it: "FOLDER is being <doing> by another
             process (pid N on HOST); <hint>".

@@ -103,7 +103,14 @@ def option(
 
 
 def parse_ints(text: str) -> tuple[int, ...]:
-    """Parse ``"1,2,4"`` into ``(1, 2, 4)``."""
+    """Parse ``"1,2,4"`` into ``(1, 2, 4)``.
+
+    Args:
+        text: comma-separated integers; empty items are skipped.
+
+    Raises:
+        argparse.ArgumentTypeError: an item is not an integer.
+    """
     try:
         return tuple(int(v) for v in text.split(",") if v.strip())
     except ValueError:
@@ -113,7 +120,14 @@ def parse_ints(text: str) -> tuple[int, ...]:
 
 
 def parse_size(text: str) -> tuple[int, int]:
-    """Parse ``"224"`` or ``"224x320"`` into ``(H, W)``."""
+    """Parse ``"224"`` or ``"224x320"`` into ``(H, W)``.
+
+    Args:
+        text: one size in pixels (a square) or ``HxW`` (height first); a comma also separates.
+
+    Raises:
+        argparse.ArgumentTypeError: not one or two positive integers.
+    """
     vals = parse_ints(text.replace("x", ","))
     if len(vals) == 1:
         vals = vals * 2
@@ -123,23 +137,32 @@ def parse_size(text: str) -> tuple[int, int]:
 
 
 def names(text: str) -> list[str]:
-    """Parse ``"a, b"`` into ``["a", "b"]``."""
+    """Parse ``"a, b"`` into ``["a", "b"]``.
+
+    Args:
+        text: comma-separated names; whitespace around each is stripped, empty ones dropped.
+    """
     return [v.strip() for v in text.split(",") if v.strip()]
 
 
 class Check:
-    """A setting's check: ``test(value)`` true, else ``"<name> must be <what>, got <value>"``.
-
-    Args:
-        test: returns True for a valid value (never called with ``None``).
-        what: the rule in words, completing "``--epochs`` must be ...".
-    """
+    """A setting's check: ``test(value)`` true, else ``"<name> must be <what>, got <value>"``."""
 
     def __init__(self, test: Callable[[Any], bool], what: str) -> None:
+        """Build the check.
+
+        Args:
+            test: returns True for a valid value (never called with ``None``).
+            what: the rule in words, completing "``--epochs`` must be ...".
+        """
         self.test, self.what = test, what
 
     def __call__(self, name: str, value: Any) -> Any:
-        """Return ``value`` if valid.
+        """Return ``value`` if valid (``None``, an unset setting, always is).
+
+        Args:
+            name: the setting as the message names it (``--epochs`` or ``batch_size``).
+            value: the setting's value.
 
         Raises:
             ValueError: naming ``name``, the rule and the value.
@@ -160,24 +183,41 @@ def _is_number(value) -> bool:
 def at_least(low: float, what: str | None = None, *, integer: bool = True) -> Check:
     """An integer (``integer=False``: any number) ``>= low``; a bool is neither, NaN fails.
 
-    ``what`` replaces the words "at least <low>" of the message.
+    Args:
+        low: the smallest valid value.
+        what: the rule in words for the message; None says "at least <low>".
+        integer: accept only integers; False accepts any number (int or float).
     """
     kind = _is_int if integer else _is_number
     return Check(lambda v: kind(v) and v >= low, what or f"at least {low}")
 
 
 def positive(what: str = "a positive number") -> Check:
-    """A finite number ``> 0``."""
+    """A finite number ``> 0``.
+
+    Args:
+        what: the rule in words for the message.
+    """
     return Check(lambda v: _is_number(v) and 0 < v < float("inf"), what)
 
 
 def in_range(low: float, high: float, what: str | None = None) -> Check:
-    """A number in ``[low, high]`` (NaN is not)."""
+    """A number in ``[low, high]`` (NaN is not).
+
+    Args:
+        low: the smallest valid value (included).
+        high: the largest valid value (included).
+        what: the rule in words for the message; None says "in [<low>, <high>]".
+    """
     return Check(lambda v: _is_number(v) and low <= v <= high, what or f"in [{low}, {high}]")
 
 
 def path_kind(kind: str) -> Check:
     """An existing path of ``kind``: ``"file"``, ``"dir"``, or ``"parent"`` (its folder exists).
+
+    Args:
+        kind: ``"file"`` (an existing file), ``"dir"`` (an existing folder) or ``"parent"``
+            (a path, existing or not, whose folder exists: an output file).
 
     Raises:
         ValueError: an unknown ``kind``.
@@ -198,6 +238,10 @@ _POSITIVE_INT = at_least(1, "a positive integer")
 
 def check_positive(name: str, value) -> None:
     """Check a setting that must be a positive integer (``batch_size``; a bool is not one).
+
+    Args:
+        name: the setting, as the message names it.
+        value: its value; here ``None`` fails too (it is not "unset").
 
     Raises:
         ValueError: naming the setting.
@@ -278,8 +322,16 @@ def add_options(
 ) -> argparse.ArgumentParser:
     """Add an option to ``parser`` for every command-line field of dataclass ``cls``.
 
-    ``defaults`` replaces dataclass defaults for this parser only (e.g. a recipe whose
-    precision defaults to ``tf32``). Returns ``parser``.
+    Args:
+        parser: the parser (or argument group's parser) to add the options to.
+        cls: the config dataclass, its fields declared with :func:`option`; fields with
+            ``cli=False`` get no option.
+        exclude: names of fields to leave out (a command that sets them itself).
+        defaults: ``{field: value}`` replacing dataclass defaults for this parser only (e.g.
+            a recipe whose precision defaults to ``tf32``).
+
+    Returns:
+        ``parser``.
     """
     hints = typing.get_type_hints(cls)
     defaults = defaults or {}
@@ -347,7 +399,13 @@ def _add_switches(parser, dest: str, switches: dict[str, tuple[Any, str]]) -> No
 
 
 def from_args(cls, args: argparse.Namespace, **overrides):
-    """Return ``cls`` built from the parsed ``args`` (fields absent from it keep their defaults)."""
+    """Return ``cls`` built from the parsed ``args`` (fields absent from it keep their defaults).
+
+    Args:
+        cls: the config dataclass the options were added for (:func:`add_options`).
+        args: the parsed namespace; its attributes that name fields of ``cls`` are taken.
+        **overrides: field values that replace the parsed ones.
+    """
     parsed = vars(args)
     kwargs = {f.name: parsed[f.name] for f in dataclasses.fields(cls) if f.name in parsed}
     kwargs.update(overrides)

@@ -1,5 +1,6 @@
-"""Progress display for long work: ``--progress auto|bar|lines|off`` (tqdm bars on a terminal,
-plain lines in logs).
+"""Progress display for long work: ``--progress auto|bar|lines|off``.
+
+tqdm bars on a terminal, plain lines in logs.
 """
 
 from __future__ import annotations
@@ -27,10 +28,14 @@ LINE_INTERVAL = 30.0
 
 
 def progress_option(*, no_progress: bool = False, cli: bool = True):
-    """Return the ``progress`` field of a command's config: ``--progress`` (:data:`PROGRESS_MODES`).
+    """Return the ``progress`` field of a command's config: ``--progress`` (a mode).
 
-    ``no_progress``: also accept ``--no-progress`` (the switch of hgloc 0.1), meaning
-    ``--progress off``. ``cli``: False for a setting only the Python API sets.
+    The modes are :data:`PROGRESS_MODES`; the default is ``auto``.
+
+    Args:
+        no_progress: also accept ``--no-progress`` (the switch of hgloc 0.1), meaning
+            ``--progress off``.
+        cli: False for a setting only the Python API sets.
     """
     switches = {"--no-progress": ("off", "hide progress bars (same as --progress off)")}
     return option(
@@ -48,6 +53,9 @@ def as_mode(value) -> str:
 
     True (the boolean setting of hgloc 0.1 and of config.json files it wrote) is ``auto``,
     False or None ``off``.
+
+    Args:
+        value: a mode of :data:`PROGRESS_MODES`, or a boolean or None (the old setting).
 
     Raises:
         ValueError: an unknown mode.
@@ -68,6 +76,10 @@ def progress_mode(mode="auto", stream=None) -> str:
     terminal and ``off`` otherwise, so a log never receives carriage-return frames. For
     callers with a boolean ``progress`` setting, True means ``auto`` and False or None
     ``off``.
+
+    Args:
+        mode: a ``--progress`` value (:data:`PROGRESS_MODES`), or a boolean or None.
+        stream: the stream whose being a terminal decides ``auto``; None is ``sys.stderr``.
 
     Raises:
         ValueError: an unknown mode.
@@ -97,7 +109,7 @@ def progress(
     interval: float = LINE_INTERVAL,
     **tqdm_kwargs,
 ):
-    """Wrap ``iterable`` (or count ``update()`` calls) with progress in ``mode`` (:data:`PROGRESS_MODES`).
+    """Wrap ``iterable`` (or count ``update()`` calls) with progress shown in ``mode``.
 
     A drop-in for ``tqdm(iterable, desc=..., total=..., unit=..., leave=..., disable=...)``:
     the object returned iterates, and has ``update``, ``set_postfix``, ``set_description``,
@@ -105,6 +117,17 @@ def progress(
     arguments go to it); ``off`` is tqdm disabled; ``lines`` prints
     ``desc: n/total (p%) [elapsed, rate unit/s] postfix`` to ``file`` (default stderr) at
     most every ``interval`` seconds and once at the end.
+
+    Args:
+        iterable: what to iterate; None for a counter advanced by ``update(n)``.
+        mode: a ``--progress`` value (:data:`PROGRESS_MODES`; :func:`progress_mode`).
+        desc: the label before the count; None for none.
+        total: the expected number of items; None takes ``len(iterable)`` where it has one.
+        unit: the items' name in the rate (``"it"``, ``"img"``).
+        leave: keep the finished tqdm bar on screen (``bar`` only).
+        file: the stream written to; None is stderr.
+        interval: seconds between two lines in ``lines`` mode.
+        **tqdm_kwargs: further keyword arguments for tqdm (``bar`` and ``off`` only).
     """
     resolved = progress_mode(mode, file)
     if resolved == "lines":

@@ -18,7 +18,17 @@ def _parse(spec: str) -> tuple[bool, list[int | None]]:
 
 
 def check_shape(x, spec: str, name: str) -> None:
-    """Raise ValueError naming ``name`` unless ``x.shape`` matches ``spec`` (see the module doc)."""
+    """Raise ValueError naming ``name`` unless ``x.shape`` matches ``spec`` (see the module doc).
+
+    Args:
+        x: a tensor or array (anything with ``.shape``).
+        spec: the expected shape, comma-separated: integers, names (any size) and a leading
+            ``*`` (any number of leading dimensions), e.g. ``"*, 4"`` or ``"B, 3, H, W"``.
+        name: what ``x`` is, as the error message names it (``"quaternion"``).
+
+    Raises:
+        ValueError: ``x.shape`` does not match ``spec``.
+    """
     star, dims = _parse(spec)
     shape = tuple(x.shape)
     tail = shape[len(shape) - len(dims) :] if len(dims) <= len(shape) else None
