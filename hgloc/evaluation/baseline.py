@@ -20,6 +20,10 @@ def mean_pose(q: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Ten
 
     The mean orientation is the quaternion average of Markley et al. (kornia's
     ``average_quaternions``, sign-invariant); the mean position is the centroid.
+
+    Args:
+        q: the orientations ``(N, 4)``, unit ``(w, x, y, z)`` quaternions (either sign).
+        t: the positions ``(N, 3)``, camera centres in metres.
     """
     from kornia.geometry.quaternion import Quaternion, average_quaternions
 
@@ -34,6 +38,14 @@ def mean_pose_baseline(data, scene: str) -> dict:
 
     The mean orientation is the quaternion average of Markley et al. (kornia's
     ``average_quaternions``); the mean position is the centroid of the camera centres.
+
+    Args:
+        data: the prepared dataset folder (``hgloc prepare``'s output) holding ``scene``.
+        scene: the scene's name, a folder of ``data`` with its ``train`` and ``test`` splits.
+
+    Returns:
+        :func:`hgloc.metrics.summarize`'s summary of the test frames' errors, with
+        ``scene``, ``model`` (``"mean-pose"``) and ``paper`` (None) added.
     """
     q_mean, t_mean = mean_pose(*ShardDataset(data, scene, "train").poses())
     q_test, t_test = ShardDataset(data, scene, "test").poses()

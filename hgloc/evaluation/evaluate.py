@@ -122,6 +122,11 @@ class EvalConfig:
     progress: str = progress_option()
 
     def __post_init__(self):
+        """Normalise the fields (paths, comma-separated names, the progress mode) and check them.
+
+        Raises:
+            ValueError: no checkpoint, a bad ``samples``, or a field its option refuses.
+        """
         fix = object.__setattr__
         ckpts = [self.checkpoint] if isinstance(self.checkpoint, (str, Path)) else self.checkpoint
         fix(self, "checkpoint", tuple(Path(c) for c in ckpts))
@@ -158,7 +163,7 @@ class EvalConfig:
 
 
 def evaluate(config: EvalConfig) -> dict:
-    """Evaluate ``config``'s checkpoint on the test split of its scene (default: the checkpoint's).
+    """Evaluate ``config``'s checkpoint on the test split of one scene (default: its own).
 
     ``config`` names one checkpoint and at most one scene (:func:`evaluate_many` runs
     several); its ``table`` and ``baseline`` are :func:`evaluate_many`'s. Writes the files of
@@ -169,6 +174,9 @@ def evaluate(config: EvalConfig) -> dict:
     or None), with ``samples >= 2`` an ``uncertainty`` block
     (:func:`hgloc.evaluation.uncertainty.uncertainty_summary` plus the plain pass's medians), and, in the
     returned dict only, ``outputs``: the files written.
+
+    Args:
+        config: one checkpoint and at most one scene (its ``out`` None: no files written).
 
     Raises:
         CheckpointError, DataError: a bad checkpoint, or data that does not fit it.
@@ -252,8 +260,10 @@ def _refinement(pred: dict, refiner) -> dict:
 
 
 def _test_split(data, scene: str, ckpt: dict, checkpoint) -> ShardDataset:
-    """Return the test split of ``scene`` in the pose set the checkpoint was trained on
-    (``original`` for a checkpoint from before pose sets), checked to have its smaller side.
+    """Return the test split of ``scene`` in the pose set the checkpoint was trained on.
+
+    That is ``original`` for a checkpoint from before pose sets; the split is checked to have
+    the checkpoint's smaller side.
     """
     ds = ShardDataset(data, scene, "test", pose_source=trained_pose_source(ckpt))
     if min(ds.image_size) != ckpt["image_size"]:
@@ -287,9 +297,11 @@ def _summary(ckpt: dict, checkpoint, scene: str, manifest: dict, t_err, r_err, s
 
 
 def _paper_block(ckpt: dict, scene: str, manifest: dict, dataset: str) -> dict:
-    """Return the summary's ``paper`` (the paper's row, only for the paper's own variant on
-    7-Scenes), ``paper_note`` (why a Table 1 scene has none), ``beta``, ``beta_source`` and,
-    for a beta derived from the paper's test results, ``beta_note``.
+    """Return the summary's block on the paper's numbers and the checkpoint's beta.
+
+    The keys: ``paper`` (the paper's row, only for the paper's own variant on 7-Scenes),
+    ``paper_note`` (why a Table 1 scene has none), ``beta``, ``beta_source`` and, for a beta
+    derived from the paper's test results, ``beta_note``.
     """
     train = ckpt.get("train_config") or {}
     args = (scene, ckpt["model_config"], train, manifest)
@@ -350,6 +362,10 @@ def evaluate_many(
     each baseline (the CLI prints there). Returns the summaries in that order: one per job
     (:func:`evaluate`), then with ``baseline`` one per scene (:func:`mean_pose_baseline`).
 
+    Args:
+        config: the checkpoints, scenes and outputs of ``hgloc eval``.
+        on_result: called with each summary as soon as it is made, or None.
+
     Raises:
         HglocError: as :func:`evaluate`; ``table`` exists and is not a table hgloc wrote.
     """
@@ -394,7 +410,7 @@ def evaluate_many(
 
 
 def _provenance(ckpt: dict) -> dict:
-    """Return what a report must say about a checkpoint: which epoch, chosen how, in what precision."""
+    """Return what a report must say of a checkpoint: which epoch, chosen how, what precision."""
     train_config = ckpt.get("train_config", {})
     block = {
         "checkpoint_epoch": ckpt.get("epoch"),

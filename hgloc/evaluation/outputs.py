@@ -78,7 +78,11 @@ def _head(path, n: int = 4096) -> bytes:
 
 
 def is_our_summary(path) -> bool:
-    """Whether ``path`` is a ``summary.json`` that hgloc wrote (a JSON object with ``scene`` and ``frames``)."""
+    """Whether ``path`` is a ``summary.json`` hgloc wrote: a JSON object with ``scene``, ``frames``.
+
+    Args:
+        path: the file to look at (a missing or unreadable one is not).
+    """
     path = Path(path)
     try:
         if path.stat().st_size > 64 << 20 or not _head(path, 64).lstrip().startswith(b"{"):
@@ -90,12 +94,22 @@ def is_our_summary(path) -> bool:
 
 
 def is_our_errors_csv(path) -> bool:
-    """Whether ``path`` is an ``errors.csv`` that hgloc wrote (its header)."""
+    """Whether ``path`` is an ``errors.csv`` that hgloc wrote (its header).
+
+    Args:
+        path: the file to look at (a missing or unreadable one is not).
+    """
     return _head(path, 256).startswith(",".join(CSV_HEADER).encode() + b",")
 
 
 def is_our_pose_list(path) -> bool:
-    """Whether ``path`` is an empty file or a pose list that :func:`hgloc.data.readers.posefile.read_poses` accepts."""
+    """Whether ``path`` is an empty file or a pose list that ``read_poses`` accepts.
+
+    The reader is :func:`hgloc.data.readers.posefile.read_poses` (``format="txt"``).
+
+    Args:
+        path: the file to look at (a missing or unreadable one is not).
+    """
     path = Path(path)
     try:
         if path.stat().st_size == 0:
@@ -113,7 +127,13 @@ WHAT = "a file hgloc eval wrote"
 
 
 def output_files(samples: int = 0, refine: bool = False) -> tuple[str, ...]:
-    """Return the names of the files :func:`hgloc.evaluation.evaluate.evaluate` writes."""
+    """Return the names of the files :func:`hgloc.evaluation.evaluate.evaluate` writes.
+
+    Args:
+        samples: the Monte Carlo dropout passes (``--samples``); non-zero adds
+            ``uncertainty.png``.
+        refine: with ``--refine``, which adds ``estimates_network.txt``.
+    """
     files = (
         "summary.json",
         "errors.csv",
@@ -134,6 +154,11 @@ def check_outputs(out, samples: int = 0, refine: bool = False) -> None:
     A file replaced must be listed unchanged in the folder's record
     (:func:`hgloc.core.atomic.check_owned`); a folder written by an older hgloc has no record.
 
+    Args:
+        out: the output folder (need not exist yet).
+        samples: the Monte Carlo dropout passes, as :func:`output_files`.
+        refine: with ``--refine``, as :func:`output_files`.
+
     Raises:
         HglocError: ``out`` cannot be a folder (a file is in the way, no permission), or
             files it would write exist that hgloc did not write (naming every one of them).
@@ -147,7 +172,12 @@ def check_outputs(out, samples: int = 0, refine: bool = False) -> None:
 
 
 def write_summary(path: Path, summary: dict) -> None:
-    """Write ``summary.json`` atomically and record it (refusing a file hgloc did not write)."""
+    """Write ``summary.json`` atomically and record it (refusing a file hgloc did not write).
+
+    Args:
+        path: the file to write (``OUT/summary.json``).
+        summary: the summary, JSON-serialisable (written indented, ending in a newline).
+    """
     text = json.dumps(summary, indent=2) + "\n"
     atomic_write(path, lambda p: p.write_text(text), record=True, what=WHAT)
 
@@ -158,6 +188,12 @@ def write_errors(path: Path, pred: dict, t_err, r_err) -> None:
     ``pred`` is what :func:`hgloc.evaluation.predict.predict` returns; the spread columns
     (:data:`SPREAD_COLUMNS`) are written when it holds ``t_spread_m``. Recorded as hgloc's;
     an existing file hgloc did not write is refused.
+
+    Args:
+        path: the file to write (``OUT/errors.csv``).
+        pred: the predictions, as :func:`hgloc.evaluation.predict.predict` returns them.
+        t_err: the per-frame translation errors ``(N,)``, metres.
+        r_err: the per-frame rotation errors ``(N,)``, degrees.
     """
     spread = "t_spread_m" in pred
     network = _network_columns(pred) if "q_network" in pred else None
@@ -214,9 +250,16 @@ def _network_columns(pred: dict) -> list[list[str]]:
 
 
 def frame_name(seq: int, frame: int, dataset: str = DEFAULT_FORMAT) -> str:
-    """Return the benchmark's name of a frame: ``seq-XX/frame-XXXXXX.color.png`` (7-Scenes and
-    every dataset whose descriptor has no ``frame_name``), ``data/frame-XXXXXX.color.jpg`` for
-    ``dataset="12scenes"`` (its frames are numbered over the whole room).
+    """Return the benchmark's name of a frame, the name ``estimates.txt`` gives it.
+
+    ``seq-XX/frame-XXXXXX.color.png`` for 7-Scenes and every dataset whose descriptor has no
+    ``frame_name``; ``data/frame-XXXXXX.color.jpg`` for ``dataset="12scenes"`` (its frames are
+    numbered over the whole room).
+
+    Args:
+        seq: the sequence number (7-Scenes' ``seq-XX``; unused for 12-Scenes).
+        frame: the frame number within the sequence (12-Scenes: within the room).
+        dataset: the dataset format's name, as the manifest's ``dataset``.
     """
     fmt = find_format(dataset)
     if fmt is not None and fmt.frame_name is not None:
@@ -241,6 +284,15 @@ def write_predictions(
     for 12-Scenes ``data/frame-XXXXXX.color.jpg``. Frames without a finite predicted pose are left out,
     with a warning (attributed to the caller of :func:`hgloc.evaluation.evaluate.evaluate`)
     unless ``warn`` is false (the second file of the same poses).
+
+    Args:
+        path: the file to write (``predictions.txt``, ``estimates.txt``); recorded as hgloc's,
+            an existing file hgloc did not write is refused.
+        pred: the predictions, as :func:`hgloc.evaluation.predict.predict` returns them (its
+            ``q_pred``, ``t_pred``, ``seq`` and ``frame`` are written).
+        convention: ``"cam_to_world"`` (hgloc's) or ``"world_to_cam"`` (the benchmark's).
+        warn: warn about frames left out.
+        dataset: the dataset format's name, which names the frames (:func:`frame_name`).
     """
     q, t = pred["q_pred"], pred["t_pred"]
     ok = torch.isfinite(q).all(-1) & torch.isfinite(t).all(-1)

@@ -1,4 +1,4 @@
-"""Predictions over a prepared split: :func:`predict`, what eval and the validation during training score.
+"""Predictions over a prepared split: :func:`predict`, what eval and training's validation score.
 
 Every pose comes from :class:`hgloc.inference.estimator.PoseEstimator` (the network, the
 optional refinement): :func:`predict` runs it over a :class:`~hgloc.data.ShardDataset`'s frames
@@ -49,6 +49,25 @@ def predict(
     comes from :class:`hgloc.inference.estimator.PoseEstimator`. ``progress``: a
     :data:`hgloc.core.progress.PROGRESS_MODES` value or a bool. The model is left in eval mode
     (in training mode if it came so).
+
+    Args:
+        model: the pose model, returning ``(q, t)`` of normalised crops.
+        dataset: the split's frames, a :class:`~hgloc.data.ShardDataset` (uint8 images at the
+            stored size, with ``q``, ``t``, ``seq`` and ``frame``).
+        crop_size: ``(h, w)`` of the centre crop the model takes, pixels.
+        mean: the training scene's RGB mean (0..1 scale), 3 numbers.
+        std: its RGB standard deviation, 3 numbers.
+        device: where the model runs.
+        batch_size: frames per forward pass.
+        workers: DataLoader worker processes (0: load in this process).
+        progress: a ``--progress`` mode, or a bool (True: ``auto``, False: ``off``).
+        samples: 0 (one plain pass) or the number of Monte Carlo dropout passes (at least 2).
+        seed: the seed of the dropout masks.
+        refiner: refines each valid network pose (:class:`hgloc.refine.Refiner`), or None.
+
+    Raises:
+        DataError: the split has no frames.
+        ValueError: ``samples`` is 1, negative or too many (:func:`check_samples`).
     """
     from torch.utils.data import DataLoader
 
@@ -88,5 +107,11 @@ def _rows(est: Estimate) -> dict:
 
 
 def progress_bar(iterable, mode, desc: str):
-    """``hgloc.core.progress.progress`` over batches (``mode`` a ``--progress`` value or a bool)."""
+    """``hgloc.core.progress.progress`` over batches (``mode`` a ``--progress`` value or a bool).
+
+    Args:
+        iterable: the batches (a DataLoader).
+        mode: a :data:`hgloc.core.progress.PROGRESS_MODES` value, or a bool (True: ``auto``).
+        desc: the label shown before the bar.
+    """
     return progress(iterable, mode=mode, desc=desc, unit="batch", leave=False)

@@ -84,6 +84,14 @@ def score_frames(estimates: dict, truth: dict, *, threshold: float = 5.0, units_
     ``estimates`` and ``truth`` map names to camera-to-world ``(q, t)``; ``units_cm`` is
     centimetres per unit of the poses (100 for metres). A recall counts the frames whose
     errors are strictly below its thresholds (the benchmark's ``errors < threshold``).
+
+    Args:
+        estimates: the method's poses, ``{name: (q, t)}``: ``q`` ``(w, x, y, z)``, ``t`` the
+            camera centre, camera-to-world.
+        truth: the true poses of the scene's test frames, the same way; its names are the
+            frames scored.
+        threshold: the pose-error recall's threshold: under this many cm and degrees.
+        units_cm: centimetres per unit of the poses (100 for metres).
     """
     names = sorted(truth)
     missing = [n for n in names if n not in estimates]
@@ -181,6 +189,12 @@ class ScoreConfig:
     json: str | None = option(None, help="write every number printed to this JSON file")
 
     def __post_init__(self):
+        """Check ``threshold``, ``units_cm`` and the ``plot`` and ``json`` paths.
+
+        Raises:
+            ValueError: a threshold or unit that is not a finite number above 0, a ``plot``
+                not ending in ``.png`` or ``.pdf``, or ``plot`` and ``json`` the same file.
+        """
         for flag, value in (("--threshold", self.threshold), ("--units-cm", self.units_cm)):
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ValueError(f"{flag} must be a number, got {value!r}")
@@ -196,9 +210,10 @@ class ScoreConfig:
 
 
 def _truths(config: ScoreConfig) -> tuple[dict[str, dict], bool]:
-    """Return ``({scene: truth}, by_name)``: ``by_name`` when estimates pick their scene by
-    name (a folder of pose files, a dataset of several scenes), else every estimate is scored
-    against the one scene.
+    """Return ``({scene: truth}, by_name)``: the truths, and how estimates find their scene.
+
+    ``by_name`` when estimates pick their scene by name (a folder of pose files, a dataset of
+    several scenes), else every estimate is scored against the one scene.
     """
     root = Path(config.truth)
     is_dir = root.is_dir()
@@ -255,6 +270,12 @@ def _estimates(config: ScoreConfig, truths: dict, by_name: bool):
 def score(config: ScoreConfig) -> list[dict]:
     """Score every estimate file of ``config``; return one row per (method, scene).
 
+    A row is :func:`score_frames`'s numbers with ``method``, ``scene`` and ``file``. Two files
+    of one method and scene have the folders that tell them apart added to ``method``.
+
+    Args:
+        config: the truth, the estimate files and how to read and score them.
+
     Raises:
         DataError: a file that cannot be read (each is read once), an empty truth, an
             estimate whose scene has no truth or whose names are another scene's, the same
@@ -310,7 +331,12 @@ def _average(rows: Sequence[dict]) -> list[dict]:
 
 
 def score_table(rows: Sequence[dict]) -> str:
-    """Return the markdown table ``hgloc score`` prints (rows and per-method averages)."""
+    """Return the markdown table ``hgloc score`` prints (rows and per-method averages).
+
+    Args:
+        rows: :func:`score`'s rows; a method with rows on several scenes gets an ``average``
+            row (the sums of the counts, the means of the medians and recalls).
+    """
     keys = [f"{cm:g}cm_{deg:g}deg" for cm, deg in RECALL_THRESHOLDS]
     thr = rows[0]["threshold"] if rows else 5.0
     head = ["method", "scene", "frames", "scored", "missing", "extra", "median cm", "median deg"]
@@ -340,6 +366,9 @@ def check_outputs(config: ScoreConfig) -> list[Path]:
     Each must be in an existing folder, must not be one of the inputs, and may replace only
     a file hgloc recorded writing there (:func:`hgloc.core.atomic.check_owned`).
 
+    Args:
+        config: its ``json`` and ``plot`` (either None: not written) and the inputs.
+
     Raises:
         HglocError: naming the path and why it is refused.
     """
@@ -363,6 +392,13 @@ def run_score(config: ScoreConfig) -> list[dict]:
 
     The outputs are checked before anything is read (:func:`check_outputs`), and recorded in
     their folders' records of hgloc's outputs once written.
+
+    Args:
+        config: ``hgloc score``'s options.
+
+    Raises:
+        DataError: as :func:`score`.
+        HglocError: as :func:`check_outputs`.
     """
     check_outputs(config)
     rows = score(config)

@@ -1,5 +1,7 @@
-"""``hgloc score``'s inputs: the benchmark's frame names, each pose file read once in its own
-convention, and which scene a file is.
+"""``hgloc score``'s inputs: frame names, pose files and the scene each file is of.
+
+The benchmark's frame names, each pose file read once in its own convention, and which scene
+a file is:
 
 - Names (:func:`normalise_name`) are matched as the visual-localization benchmark writes them,
   ``seq-03/frame-000844.color.png`` (12-Scenes ``data/frame-000178.color.jpg``); hgloc's own
@@ -56,14 +58,19 @@ _KNOWN_SCENES = frozenset(SEVEN_SCENES) | {f"{a}_{r}" for a, rooms in ROOMS.item
 
 
 def normalise_name(name: str) -> str:
-    """Return the benchmark's name of a frame: ``seq-XX/frame-XXXXXX.color.png`` (7-Scenes),
-    ``data/frame-XXXXXX.color.jpg`` (12-Scenes).
+    """Return the benchmark's name of a frame.
 
+    The benchmark names 7-Scenes frames ``seq-XX/frame-XXXXXX.color.png`` and 12-Scenes
+    frames ``data/frame-XXXXXX.color.jpg``.
     ``seq-03/frame-000844``, ``chess/seq-03/frame-000844.color.png`` and the benchmark's own
     name all give ``seq-03/frame-000844.color.png``; ``data/frame-000178``,
     ``apt1/kitchen/data/frame-000178.color.jpg`` and ``data/frame-000178.color.jpg`` give
     ``data/frame-000178.color.jpg``. A name of another shape is returned as it is (stripped
     of a leading ``./``).
+
+    Args:
+        name: a frame's name in a pose file (either path separator, ``/`` or Windows';
+            surrounding whitespace ignored).
     """
     name = name.strip().replace("\\", "/")
     while name.startswith("./"):
@@ -83,6 +90,11 @@ def input_convention(rows: PoseRows, convention: str | None = None) -> str:
     when given (``--convention``); ``world_to_cam`` when every name is the benchmark's
     (``seq-03/frame-000844.color.png``, ``data/frame-000178.color.jpg``: its estimates and pGT
     files, ``hgloc eval``'s ``estimates.txt``).
+
+    Args:
+        rows: the file as :func:`hgloc.data.readers.posefile.scan_poses` read it.
+        convention: ``--convention``: what a headerless text list holds, or None (not
+            given).
 
     Raises:
         DataError: a headerless list of other names (or a headerless ``predictions.txt``,
@@ -115,6 +127,11 @@ def read_input(path, convention: str | None = None, *, units_cm: float = 100.0):
     reads; columns after the eighth ignored, as the benchmark's reader does), in the
     convention :func:`input_convention` finds; ``rows`` is what was read.
 
+    Args:
+        path: the pose file (a pipe or ``<(...)`` too).
+        convention: what a headerless text list holds, as :func:`input_convention`.
+        units_cm: centimetres per unit of the poses (100 for metres), for the 10 km check.
+
     Raises:
         DataError: the reader's errors (``file:line: what``), an unknown convention, two
             names of one frame, or a camera centre beyond 10 km (``units_cm`` per unit).
@@ -141,20 +158,33 @@ def read_estimates(path, convention: str | None = None) -> dict[str, tuple[list,
     reads (``hgloc localize``'s text, CSV and JSON lines, ``hgloc eval``'s ``predictions.txt``
     and ``estimates.txt``) and the benchmark's lists ``name qw qx qy qz tx ty tz [f ...]``.
     ``convention`` is what a headerless text file holds (:func:`input_convention`).
+
+    Args:
+        path: the pose file.
+        convention: ``cam_to_world``, ``world_to_cam``, or None (found from the file).
     """
     return read_input(path, convention)[0]
 
 
 def truth_scene(path: Path) -> str:
-    """The scene of a truth file ``<scene>_test.txt``: its name before the last ``_``
-    (``apt1_kitchen_test.txt``: ``apt1_kitchen``).
+    """Return the scene of a truth file ``<scene>_test.txt``: its name before the last ``_``.
+
+    ``apt1_kitchen_test.txt`` is of ``apt1_kitchen``.
+
+    Args:
+        path: the truth file.
     """
     return path.stem.rsplit("_", 1)[0]
 
 
 def same_scene(a: str, b: str) -> bool:
-    """Whether two scene names are one scene (``-`` and ``_`` alike: the benchmark names
-    12-Scenes rooms ``apt1_kitchen``, hgloc ``apt1-kitchen``).
+    """Whether two scene names are one scene (``-`` and ``_`` alike).
+
+    The benchmark names 12-Scenes rooms ``apt1_kitchen``, hgloc ``apt1-kitchen``.
+
+    Args:
+        a: one scene name.
+        b: the other.
     """
     return a.replace("-", "_") == b.replace("-", "_")
 
@@ -165,9 +195,15 @@ def _named_for(stem: str, scene: str) -> bool:
 
 
 def match_scene(path: Path, scenes) -> str | None:
-    """The scene of estimate file ``path`` among ``scenes``: the longest one its name starts
-    with before a ``_`` (``<scene>_<method>.txt``), else the nearest folder of its path named
-    as one (``runs/x/chess/eval/estimates.txt``); ``-`` and ``_`` alike. None: no scene.
+    """Return the scene of estimate file ``path`` among ``scenes``, or None.
+
+    The longest scene its name starts with before a ``_`` (``<scene>_<method>.txt``), else
+    the nearest folder of its path named as one (``runs/x/chess/eval/estimates.txt``); ``-``
+    and ``_`` alike. None: no scene.
+
+    Args:
+        path: the estimate file.
+        scenes: the scene names the truth holds.
     """
     for scene in sorted(scenes, key=len, reverse=True):
         if _named_for(path.stem, scene):
@@ -180,16 +216,31 @@ def match_scene(path: Path, scenes) -> str | None:
 
 
 def method_of(path: Path, scene: str) -> str:
-    """The method of estimate file ``path`` of ``scene``: ``<method>`` of
-    ``<scene>_<method>.txt``, else the file's stem.
+    """Return the method of estimate file ``path`` of ``scene``, its label in the table.
+
+    ``<method>`` of ``<scene>_<method>.txt``, else the file's stem.
+
+    Args:
+        path: the estimate file.
+        scene: its scene (:func:`match_scene`'s).
     """
     rest = path.stem[len(scene) + 1 :]
     return rest if rest and _named_for(path.stem, scene) else path.stem
 
 
 def check_scene_names(est: Path, rows: PoseRows, scene: str) -> None:
-    """Refuse estimates whose names carry a known scene folder other than ``scene``
-    (``heads/seq-03/...`` against chess): they would be scored as that scene's frames.
+    """Refuse estimates whose names carry a known scene folder other than ``scene``.
+
+    Such names (``heads/seq-03/...`` against chess) would be scored as ``scene``'s frames.
+    Only a known scene (7-Scenes', 12-Scenes') is checked.
+
+    Args:
+        est: the estimate file, for the message.
+        rows: its rows as read.
+        scene: the scene it is scored against.
+
+    Raises:
+        DataError: naming the other scene and one of its names.
     """
     if scene.replace("-", "_") not in _KNOWN_SCENES:
         return
@@ -211,7 +262,12 @@ def check_scene_names(est: Path, rows: PoseRows, scene: str) -> None:
 
 
 def same_file(a: Path, b: Path) -> bool:
-    """Whether two paths are one file (the same resolved path or inode); False if unreadable."""
+    """Whether two paths are one file (the same resolved path or inode); False if unreadable.
+
+    Args:
+        a: one path.
+        b: the other.
+    """
     try:
         return a.resolve() == b.resolve() or os.path.samefile(a, b)
     except OSError:

@@ -54,6 +54,10 @@ __all__ = ["check_truth", "dataset_truth", "truth_summary"]
 def check_truth(ds: ShardDataset, sources) -> None:
     """Check that the scene of ``ds`` has every pose set in ``sources``, before any work.
 
+    Args:
+        ds: the test split of the scene evaluated.
+        sources: the pose set names ``--truth`` asks for (``original``, ``dslam``, ``sfm``).
+
     Raises:
         DataError: naming the manifest and the sets it has.
     """
@@ -67,8 +71,15 @@ def check_truth(ds: ShardDataset, sources) -> None:
 
 
 def truth_summary(ds: ShardDataset, sources, pred: dict) -> dict:
-    """Return the ``truth`` block of predictions ``pred`` (:func:`~hgloc.evaluation.predict.predict`
-    over ``ds``) measured against each pose set in ``sources`` of the same test frames.
+    """Return the ``truth`` block: predictions measured against each of several pose sets.
+
+    The block is ``{"trained_on": ds.pose_source, "sources": {source: summarize(...)}}``, one
+    :func:`hgloc.metrics.summarize` per set, of the same test frames.
+
+    Args:
+        ds: the split the predictions were made over.
+        sources: the pose set names to measure against (:func:`check_truth` checked them).
+        pred: :func:`~hgloc.evaluation.predict.predict`'s dict over ``ds``.
 
     Raises:
         DataError: a pose set whose frames are not the predictions' (a damaged scene).
@@ -94,6 +105,12 @@ def dataset_truth(path, pose_source: str | None = None) -> dict[str, dict] | Non
 
     ``q`` (wxyz, ``w >= 0``) and ``t`` (the camera centre) are camera-to-world lists; which
     camera, and what ``pose_source`` may be, the module docstring says per kind of folder.
+
+    Args:
+        path: a prepared dataset (one scene or the ``prepare`` output folder), or a raw
+            dataset folder (a 7-Scenes scene or root; a 12-Scenes room, apartment or root).
+        pose_source: the pose set to read (``original``, ``dslam``, ``sfm``); None for the
+            default: a prepared scene's first, a raw folder's ``original``.
 
     Returns:
         None when ``path`` is none of a prepared dataset, a 7-Scenes scene or root, or a

@@ -1,5 +1,7 @@
-"""Per-image pose uncertainty by Monte Carlo dropout (Kendall & Cipolla, "Modelling
-uncertainty in deep learning for camera relocalization", ICRA 2016: Bayesian PoseNet).
+"""Per-image pose uncertainty by Monte Carlo dropout, as in Bayesian PoseNet.
+
+The method of Kendall & Cipolla, "Modelling uncertainty in deep learning for camera
+relocalization", ICRA 2016 (Bayesian PoseNet).
 
 ``hgloc localize --samples N`` and ``hgloc eval --samples N`` run each image through ``N``
 *thinned* networks: the model in eval mode (BatchNorm uses its running statistics) with its
@@ -57,7 +59,11 @@ MAX_SAMPLES = 1000
 
 
 def rankdata(x) -> np.ndarray:
-    """Return the ranks (1..n, ties averaged) of the 1-D array ``x``: scipy's ``rankdata``."""
+    """Return the ranks (1..n, ties averaged) of the 1-D array ``x``: scipy's ``rankdata``.
+
+    Args:
+        x: the values, any array-like (flattened).
+    """
     x = np.asarray(x, dtype=np.float64).ravel()
     order = np.argsort(x, kind="mergesort")
     ranks = np.empty(len(x), dtype=np.float64)
@@ -73,6 +79,10 @@ def spearman(x, y) -> float:
 
     The Pearson correlation of their ranks (ties averaged), as ``scipy.stats.spearmanr``;
     NaN with fewer than 3 finite pairs or when either side is constant.
+
+    Args:
+        x: the first values ``(N,)`` (array-like or tensor; flattened).
+        y: the second values, as many as ``x``.
     """
     x = np.asarray(torch.as_tensor(x).double().cpu(), dtype=np.float64).ravel()
     y = np.asarray(torch.as_tensor(y).double().cpu(), dtype=np.float64).ravel()
@@ -91,6 +101,15 @@ def sparsification(error, order_by, fractions: Sequence[float] = FRACTIONS) -> l
     For each fraction ``f`` the first ``max(1, floor(f * n + 0.5))`` frames in the order of
     ``order_by`` (ascending; NaN counts as the largest) are kept. NaN errors count as ``inf``
     (as in :func:`hgloc.metrics.summarize`). Medians are numpy's (mean of the middle two).
+
+    Args:
+        error: the per-frame errors ``(N,)`` (metres or degrees).
+        order_by: the per-frame keys ``(N,)`` to keep the smallest of (a spread, or ``error``
+            itself for the oracle curve).
+        fractions: the fractions of the frames kept, each in ``(0, 1]``.
+
+    Returns:
+        One median per fraction; all NaN when there are no frames.
     """
     err = np.asarray(torch.as_tensor(error).double().cpu(), dtype=np.float64).ravel()
     key = np.asarray(torch.as_tensor(order_by).double().cpu(), dtype=np.float64).ravel()
@@ -129,6 +148,15 @@ def uncertainty_summary(
     ``translation_m`` and ``rotation_deg`` the curve ordered by spread (``by_spread``) and by
     the error itself (``oracle``); ``most_certain_25pct``: the median errors of the quarter of
     the frames with the smallest spread.
+
+    Args:
+        t_err: the per-frame translation errors ``(N,)``, metres.
+        r_err: the per-frame rotation errors ``(N,)``, degrees.
+        t_spread: the per-frame translation spreads ``(N,)``, metres.
+        r_spread: the per-frame rotation spreads ``(N,)``, degrees.
+        samples: the Monte Carlo dropout passes per image, recorded in the block.
+        seed: the seed of the dropout masks, recorded in the block.
+        fractions: the fractions of the frames kept in the sparsification curves.
     """
     t_spread_np = np.asarray(torch.as_tensor(t_spread).double(), dtype=np.float64)
     r_spread_np = np.asarray(torch.as_tensor(r_spread).double(), dtype=np.float64)
@@ -169,6 +197,10 @@ def samples_option(effect: str):
     ``effect`` is what the command makes of the passes, set into the shared help text
     ("Monte Carlo dropout: N >= 2 stochastic forward passes per image{effect}; 0 = one
     plain pass"). Check the value with :func:`check_samples`.
+
+    Args:
+        effect: what follows "per image" in the help text, its own punctuation and
+            leading space included (``"; the pose is their mean ..."``).
     """
     return option(
         0,
@@ -184,6 +216,9 @@ def seed_option():
 
 def check_samples(samples) -> None:
     """Check a ``samples`` setting: 0 (one plain pass) or at least 2 passes.
+
+    Args:
+        samples: the number of Monte Carlo dropout passes asked for.
 
     Raises:
         ValueError: ``samples`` is 1, negative, above :data:`MAX_SAMPLES` or not an integer.
