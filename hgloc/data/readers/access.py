@@ -46,11 +46,18 @@ _DRIVE = re.compile(r"^[A-Za-z]:")
 
 
 def image_name_problem(name: str) -> str | None:
-    """Return why ``name`` cannot be an image name relative to its root, or None.
+    r"""Return why ``name`` cannot be an image name relative to its root, or None.
 
     A name must be a relative path of plain components: not empty, not absolute (``/x``,
-    ``C:x``), no ``..``, ``.`` or empty component, no NUL; ``\\`` counts as a separator too
-    (``..\\x.png`` is refused), so that no name can step outside its root.
+    ``C:x``), no ``..``, ``.`` or empty component, no NUL; ``\`` counts as a separator too
+    (``..\x.png`` is refused), so that no name can step outside its root.
+
+    Args:
+        name: an image name as a dataset's table gives it (a non-string counts as empty).
+
+    Returns:
+        None for an acceptable name, else what is wrong with it as a phrase that follows
+        ``image name 'NAME' is`` (``empty``, ``an absolute path``, ...).
     """
     if not isinstance(name, str) or not name:
         return "empty"
@@ -67,6 +74,10 @@ def image_name_problem(name: str) -> str | None:
 def check_image_name(name: str, where: str) -> str:
     """Return ``name`` when :func:`image_name_problem` finds nothing.
 
+    Args:
+        name: an image name as a dataset's table gives it.
+        where: the file and line it comes from, the message's prefix.
+
     Raises:
         DataError: ``WHERE: image name 'NAME' is ...: not a relative path inside the image
             folder`` (``where`` names the file and line).
@@ -81,10 +92,14 @@ def check_image_name(name: str, where: str) -> str:
 
 
 def check_scene_name(name, what: str = "scene name") -> str:
-    """Return ``name`` when it is a single path component (it names ``--out/<name>``).
+    r"""Return ``name`` when it is a single path component (it names ``--out/<name>``).
+
+    Args:
+        name: the scene name to check (a non-string is refused).
+        what: what the name is, the message's prefix (``"archive X.zip: scene name"``).
 
     Raises:
-        DataError: an empty name, ``.``, ``..``, or one holding ``/``, ``\\`` or NUL.
+        DataError: an empty name, ``.``, ``..``, or one holding ``/``, ``\`` or NUL.
     """
     if not isinstance(name, str) or name in ("", ".", "..") or any(c in name for c in "/\\\0"):
         raise DataError(
@@ -96,6 +111,13 @@ def check_scene_name(name, what: str = "scene name") -> str:
 
 def check_inside(root: str | os.PathLike, path: str | os.PathLike, label: str = "") -> Path:
     """Return ``path`` resolved (symlinks too) when it lies inside ``root`` (resolved).
+
+    ``root`` itself counts as inside.
+
+    Args:
+        root: the folder that nothing outside of is read (a scene's folder).
+        path: the file or folder about to be read.
+        label: prefix of the error message (``"scene 'chess': "``).
 
     Raises:
         DataError: ``<label>PATH resolves to REAL, outside ROOT``.
@@ -111,7 +133,11 @@ def check_inside(root: str | os.PathLike, path: str | os.PathLike, label: str = 
 
 
 def clean_member(name: str) -> str:
-    """Return a zip member name with ``\\`` as ``/`` and no leading ``./`` or ``/``."""
+    r"""Return a zip member name with ``\`` as ``/`` and no leading ``./`` or ``/``.
+
+    Args:
+        name: a member name as the archive stores it (``ZipInfo.filename``).
+    """
     name = name.replace("\\", "/")
     while name.startswith("./"):
         name = name[2:]
@@ -121,8 +147,17 @@ def clean_member(name: str) -> str:
 def zip_prefix(names, stem: str, markers) -> str | None:
     """Return the folder inside an archive that holds one of ``markers`` (``chess/``), or None.
 
-    ``names`` are cleaned member names. The folder must be at the top (``<dir>/marker``) or
-    the archive root; ``stem`` (the archive's name) wins when several folders qualify.
+    The folder must be at the top (``<dir>/marker``) or the archive root; ``stem`` (the
+    archive's name) wins when several folders qualify, then the root.
+
+    Args:
+        names: the archive's member names, cleaned (:func:`clean_member`).
+        stem: the archive's file name without ``.zip``, preferred as the folder.
+        markers: the file names that mark a scene folder (``TrainSplit.txt``, ...).
+
+    Returns:
+        The folder with a trailing ``/`` (``"chess/"``), ``""`` for the archive root, or None
+        when no folder qualifies or several do and neither ``stem`` nor the root is one.
     """
     dirs = set()
     for clean in names:
@@ -174,19 +209,21 @@ class _Slice:
 
 
 class Archive:
-    """A zip archive opened lazily in each process that reads it.
-
-    Args:
-        path: the archive.
-        label: prefix of error messages (``"scene 'chess': "``).
-    """
+    """A zip archive opened lazily in each process that reads it."""
 
     def __init__(self, path: str | os.PathLike, label: str = ""):
+        """Remember the archive; it is opened on the first read.
+
+        Args:
+            path: the archive.
+            label: prefix of error messages (``"scene 'chess': "``).
+        """
         self.path, self.label = Path(path), label
         self._zip = self._fd = self._pid = None
         self._nested: dict[str, zipfile.ZipFile] = {}
 
     def __getstate__(self) -> dict:
+        """Return the state to pickle, without handles (the unpickled copy reopens them)."""
         return {**self.__dict__, "_zip": None, "_fd": None, "_pid": None, "_nested": {}}
 
     def _check_pid(self) -> None:
@@ -218,6 +255,10 @@ class Archive:
 
         Stored (uncompressed) members are read with random access straight from the outer
         file; compressed ones through a seekable stream, which works but is slower.
+
+        Args:
+            member: the nested archive's member name as the outer archive stores it
+                (``ZipInfo.filename``, not cleaned), such as ``chess/seq-01.zip``.
 
         Raises:
             DataError: ``<label>broken sequence archive PATH:member: why``.
@@ -256,23 +297,49 @@ class Tree(abc.ABC):
     """The files of one scene by relative name (``seq1/frame00001.png``)."""
 
     def __init__(self, path: str | os.PathLike, label: str = ""):
+        """Remember where the files are; nothing is opened yet.
+
+        Args:
+            path: the folder, or the archive, that holds the files.
+            label: prefix of error messages (``"scene 'chess': "``).
+        """
         self.path, self.label = Path(path), label
 
     @abc.abstractmethod
     def stamp(self, rel: str) -> str | None:
-        """Return ``size:mtime_ns`` (folders) or ``size:crc32`` (archives), None when absent."""
+        """Return ``size:mtime_ns`` (folders) or ``size:crc32`` (archives), None when absent.
+
+        Args:
+            rel: the file's name relative to the tree (``seq1/frame00001.png``).
+        """
 
     @abc.abstractmethod
     def read(self, rel: str) -> bytes:
-        """Return a file's bytes. Raises :class:`DataError` naming it when absent or unreadable."""
+        """Return the bytes of file ``rel``.
+
+        Args:
+            rel: the file's name relative to the tree.
+
+        Raises:
+            DataError: naming the file, when it is absent, unreadable or may not be read.
+        """
 
     @abc.abstractmethod
     def describe(self, rel: str) -> str:
-        """Return a user-facing location of ``rel`` for messages."""
+        """Return a user-facing location of ``rel`` for messages.
+
+        Args:
+            rel: a file's name relative to the tree.
+        """
 
     def check(self, rel: str) -> None:
-        """Raise :class:`DataError` (saying why, not where) when ``rel`` may not be read:
-        a name that is not a plain relative path (:func:`image_name_problem`).
+        """Raise :class:`DataError` (saying why, not where) when ``rel`` may not be read.
+
+        Here: a name that is not a plain relative path (:func:`image_name_problem`); layouts
+        may refuse more.
+
+        Args:
+            rel: a file's name relative to the tree, as a dataset's table gives it.
         """
         problem = image_name_problem(rel)
         if problem is not None:
@@ -282,7 +349,11 @@ class Tree(abc.ABC):
             )
 
     def read_text(self, rel: str) -> str | None:
-        """Return a text file (UTF-8, BOM dropped, undecodable bytes replaced) or None when absent."""
+        """Return a text file (UTF-8, BOM dropped, undecodable bytes replaced), None when absent.
+
+        Args:
+            rel: the file's name relative to the tree.
+        """
         if self.stamp(rel) is None:
             return None
         data = self.read(rel)
@@ -298,6 +369,14 @@ class FolderTree(Tree):
     layout = "folder"
 
     def check(self, rel):
+        """Refuse what :meth:`Tree.check` refuses, and a file that resolves outside the folder.
+
+        Args:
+            rel: a file's name relative to the folder; symlinks are followed to decide.
+
+        Raises:
+            DataError: saying why, not where.
+        """
         super().check(rel)
         real_root = self.path.resolve()
         real = (self.path / rel).resolve()
@@ -308,6 +387,11 @@ class FolderTree(Tree):
             )
 
     def stamp(self, rel):
+        """Return ``size:mtime_ns`` of a regular file, None when absent or refused by :meth:`check`.
+
+        Args:
+            rel: the file's name relative to the folder.
+        """
         try:
             self.check(rel)
             st = (self.path / rel).stat()
@@ -316,6 +400,14 @@ class FolderTree(Tree):
         return f"{st.st_size}:{st.st_mtime_ns}" if os.path.isfile(self.path / rel) else None
 
     def read(self, rel):
+        """Return the bytes of file ``rel``, after :meth:`check`.
+
+        Args:
+            rel: the file's name relative to the folder.
+
+        Raises:
+            DataError: ``<label>PATH: why`` (refused), ``missing file PATH`` or ``cannot read``.
+        """
         path = self.path / rel
         try:
             self.check(rel)
@@ -329,6 +421,11 @@ class FolderTree(Tree):
             raise DataError(f"{self.label}cannot read {path}: {err.strerror or err}") from None
 
     def describe(self, rel):
+        """Return the file's path, ``FOLDER/rel``.
+
+        Args:
+            rel: a file's name relative to the folder.
+        """
         return str(self.path / rel)
 
 
@@ -338,12 +435,21 @@ class ZipTree(Tree):
     layout = "zip"
 
     def __init__(self, path, prefix: str = "", label: str = ""):
+        """Remember the archive and prefix; the archive is opened on the first read.
+
+        Args:
+            path: the archive.
+            prefix: the folder inside the archive that holds the files, with a trailing ``/``
+                (``"KingsCollege/"``), or ``""`` for the archive root (:func:`zip_prefix`).
+            label: prefix of error messages (``"scene 'chess': "``).
+        """
         super().__init__(path, label)
         self.prefix = prefix
         self.archive = Archive(path, label)
         self._index: dict[str, zipfile.ZipInfo] | None = None
 
     def __getstate__(self) -> dict:
+        """Return the state to pickle, without the member index (rebuilt on use)."""
         return {**self.__dict__, "_index": None}
 
     def index(self) -> dict[str, zipfile.ZipInfo]:
@@ -360,10 +466,23 @@ class ZipTree(Tree):
         return self._index
 
     def stamp(self, rel):
+        """Return ``size:crc32`` (CRC in 8 hex digits) of member ``prefix + rel``, None when absent.
+
+        Args:
+            rel: the file's name relative to the prefix.
+        """
         info = self.index().get(rel)
         return None if info is None else f"{info.file_size}:{info.CRC:08x}"
 
     def read(self, rel):
+        """Return the bytes of member ``prefix + rel``, read in place.
+
+        Args:
+            rel: the file's name relative to the prefix.
+
+        Raises:
+            DataError: ``<label>missing file ARCHIVE:member`` or ``cannot read ...: why``.
+        """
         info = self.index().get(rel)
         if info is None:
             raise DataError(f"{self.label}missing file {self.describe(rel)}")
@@ -375,17 +494,30 @@ class ZipTree(Tree):
             raise DataError(f"{self.label}cannot read {self.describe(rel)}: {err}") from None
 
     def describe(self, rel):
+        """Return ``ARCHIVE:prefix/rel``, the member's location.
+
+        Args:
+            rel: a file's name relative to the prefix.
+        """
         return f"{self.path}:{self.prefix}{rel}"
 
     def close(self):
+        """Close the archive's handles of this process (they reopen on the next read)."""
         self.archive.close()
 
 
 def find_scene_names(root, dataset: str, is_scene_dir, is_scene_zip) -> list[str]:
     """Return the sorted names of the scenes under ``root``: folders and ``<name>.zip`` archives.
 
-    ``is_scene_dir(path)`` and ``is_scene_zip(path)`` say whether a folder or archive holds
-    a scene of this dataset; a ``root`` that is itself a scene folder gives its own name.
+    A ``root`` that is itself a scene folder gives its own name; every name is checked by
+    :func:`check_scene_name`.
+
+    Args:
+        root: the dataset's folder.
+        dataset: the dataset's name for messages (``7-Scenes``, ``Cambridge Landmarks``).
+        is_scene_dir: ``is_scene_dir(path) -> bool``, whether a folder holds a scene of this
+            dataset.
+        is_scene_zip: ``is_scene_zip(path) -> bool``, whether a ``.zip`` archive holds one.
 
     Raises:
         DataError: ``root`` is not a folder (``dataset`` names the kind of root).

@@ -58,7 +58,15 @@ class FrameRecord:
     qt: tuple[float, ...] | None = None
 
     def name(self, kind: str) -> str:
-        """Return the file name of ``kind`` (``color``, ``depth`` or ``pose``) of this frame."""
+        """Return the file name of ``kind`` of this frame, for messages.
+
+        Args:
+            kind: ``color``, ``depth`` or ``pose``.
+
+        Returns:
+            The name relative to the scene, or ``seq S frame F (kind)`` when the frame has no
+            such file (an absent file, an inline pose).
+        """
         return getattr(self, kind) or f"seq {self.seq} frame {self.frame} ({kind})"
 
 
@@ -73,11 +81,25 @@ class Problems:
     """Listing problems: raised at once (``fail``) or kept as ``skipped`` entries (``skip``)."""
 
     def __init__(self, on_error: str = "fail"):
+        """Start with no recorded problems.
+
+        Args:
+            on_error: ``fail`` raises each problem as it is reported; anything else (``skip``,
+                the CLI's ``--on-error``) records it in ``entries``.
+        """
         self.on_error = on_error
         self.entries: list[dict] = []
 
     def report(self, error: DataError, split: str, seq, frame, file: str) -> None:
-        """Raise ``error`` (``fail``), or record ``{split, seq, frame, file, reason}``."""
+        """Raise ``error`` (``fail``), or record ``{split, seq, frame, file, reason}``.
+
+        Args:
+            error: the problem; raised as it is, or recorded as its message (``reason``).
+            split: ``train`` or ``test``.
+            seq: the sequence number, or None when the problem concerns no single sequence.
+            frame: the frame number, or None when the problem concerns no single frame.
+            file: the file (or ``file:line``) at fault, as the entry's ``file``.
+        """
         if self.on_error == "fail":
             raise error
         self.entries.append(
@@ -103,14 +125,22 @@ class SceneSource(abc.ABC):
     units = "m"
 
     def __init__(self, path: Path, name: str):
+        """Remember where the scene is; nothing is opened yet.
+
+        Args:
+            path: the scene's folder or archive.
+            name: the scene's name (it names ``--out/<name>`` and appears in messages).
+        """
         self.path = Path(path)
         self.name = name
         self._pid = None
 
     def __repr__(self) -> str:
+        """Return ``ClassName('path', 'name')``."""
         return f"{type(self).__name__}({str(self.path)!r}, {self.name!r})"
 
     def __getstate__(self) -> dict:
+        """Return the state to pickle, with every open handle dropped (reopened on use)."""
         state = self.__dict__.copy()
         for key in self._handle_keys():
             state[key] = None
@@ -121,9 +151,11 @@ class SceneSource(abc.ABC):
         return ()
 
     def __enter__(self) -> SceneSource:
+        """Return the source itself; leaving the ``with`` block closes its handles."""
         return self
 
     def __exit__(self, *exc) -> None:
+        """Close the source's handles (:meth:`close`); an exception propagates."""
         self.close()
 
     def close(self) -> None:  # noqa: B027 - a no-op for layouts without handles
@@ -136,21 +168,39 @@ class SceneSource(abc.ABC):
 
         Problems that concern single frames or sequences go to ``problems``; problems with
         the scene as a whole (a missing split file) raise :class:`DataError`.
+
+        Args:
+            split: ``train`` or ``test`` (:data:`SPLITS`).
+            problems: where per-frame and per-sequence problems are reported.
         """
 
     @abc.abstractmethod
     def read(self, rec: FrameRecord, kind: str) -> bytes:
-        """Return the raw bytes of ``kind`` (``color``, ``depth``, ``pose``) of frame ``rec``."""
+        """Return the raw bytes of ``kind`` (``color``, ``depth``, ``pose``) of frame ``rec``.
+
+        Args:
+            rec: a frame listed by :meth:`list_split`.
+            kind: ``color``, ``depth`` or ``pose``.
+        """
 
     @abc.abstractmethod
     def describe(self, rec: FrameRecord | None = None, kind: str = "color", name: str = "") -> str:
-        """Return a user-facing location of a file of this scene, for messages."""
+        """Return a user-facing location of a file of this scene, for messages.
+
+        Args:
+            rec: the frame whose file is meant, or None to name ``name`` instead.
+            kind: which file of ``rec``: ``color``, ``depth`` or ``pose``.
+            name: a file or folder name relative to the scene, used when ``rec`` is None.
+        """
 
     def camera_pose(self, rec: FrameRecord) -> tuple[np.ndarray, np.ndarray]:
         """Return the camera-to-world pose ``(q (4,), t (3,))`` float64 of ``rec`` (``w >= 0``).
 
         The default returns the inline pose ``rec.qt``; datasets with per-frame pose files
         override it.
+
+        Args:
+            rec: a frame listed by :meth:`list_split`.
 
         Raises:
             DataError: naming the file, when the pose cannot be read.
@@ -178,9 +228,23 @@ class SceneSource(abc.ABC):
         return self.read(rec, kind)
 
     def read_color(self, rec: FrameRecord) -> bytes:
-        """Return the encoded bytes (PNG, JPEG) of the colour image of ``rec``."""
+        """Return the encoded bytes (PNG, JPEG) of the colour image of ``rec``.
+
+        Args:
+            rec: a frame listed by :meth:`list_split`.
+
+        Raises:
+            DataError: naming the file, when the frame has none or it cannot be read.
+        """
         return self._require(rec, "color")
 
     def read_depth(self, rec: FrameRecord) -> bytes:
-        """Return the PNG bytes of the depth image of ``rec``."""
+        """Return the PNG bytes of the depth image of ``rec``.
+
+        Args:
+            rec: a frame listed by :meth:`list_split`.
+
+        Raises:
+            DataError: naming the file, when the frame has none or it cannot be read.
+        """
         return self._require(rec, "depth")

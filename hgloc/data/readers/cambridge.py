@@ -14,8 +14,9 @@ stores it. hgloc's camera-to-world orientation is its conjugate and ``t = (X, Y,
 Reading is tolerant of what the real files contain (the exact header lines of
 :data:`HEADER`, or none; blank lines; CRLF; a BOM) and strict about the rest: any other line
 that does not parse as a row (a typo in the first row is not taken for a header), an image
-name that is not a relative path inside the scene (``../x.png``, ``/abs.png``), a quaternion whose norm is off 1 by more than :data:`UNIT_TOLERANCE`, a non-finite
-value, a camera centre farther than :data:`MAX_POSITION_M` from the origin (GreatCourt's
+name that is not a relative path inside the scene (``../x.png``, ``/abs.png``), a quaternion
+whose norm is off 1 by more than :data:`UNIT_TOLERANCE`, a non-finite value, a camera centre
+farther than :data:`MAX_POSITION_M` from the origin (GreatCourt's
 ``dataset_train.txt`` has one such row) or a name listed twice is a problem of that line:
 a :class:`~hgloc.core.errors.DataError` naming the file and line, or, with ``--on-error skip``,
 a ``skipped`` entry of the manifest.
@@ -78,13 +79,25 @@ def to_pose(centre, q_world_to_cam) -> tuple[float, ...]:
 
     The orientation is the conjugate of the row's world-to-camera quaternion (normalised,
     ``w >= 0``); the translation is the camera centre itself.
+
+    Args:
+        centre: the row's ``X Y Z``, the camera centre in world coordinates (metres).
+        q_world_to_cam: the row's ``W P Q R``, the w-first quaternion of the world-to-camera
+            rotation.
     """
     w, x, y, z = (float(v) for v in q_world_to_cam)
     return canonical_qt((w, -x, -y, -z), centre)
 
 
 def from_pose(q_cam_to_world, t) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """Return a Cambridge row's ``(centre (3,), world-to-camera q (4,))`` of an hgloc pose."""
+    """Return a Cambridge row's ``(centre (3,), world-to-camera q (4,))`` of an hgloc pose.
+
+    The inverse of :func:`to_pose` (the quaternion is conjugated, not normalised).
+
+    Args:
+        q_cam_to_world: hgloc's camera-to-world quaternion ``(w, x, y, z)``.
+        t: hgloc's camera-to-world translation (the camera centre, metres).
+    """
     w, x, y, z = (float(v) for v in q_cam_to_world)
     return tuple(float(v) for v in t), (w, -x, -y, -z)
 
@@ -93,7 +106,16 @@ def format_dataset(rows: Iterable, decimals: int = 6, newline: str = "\n") -> st
     """Return the text of a ``dataset_*.txt`` for rows ``(name, centre (3,), q_w2c (4,))``.
 
     The official files print 6 decimals; ``hgloc synth`` writes 10 so that a round trip
-    through the file is exact to ~1e-10.
+    through the file is exact to ~1e-10. The :data:`HEADER` lines and a blank line come
+    first.
+
+    Args:
+        rows: ``(name, centre, q_w2c)`` per image: its name relative to the scene, the camera
+            centre (metres) and the world-to-camera quaternion ``(w, x, y, z)``, as
+            :func:`from_pose` gives them.
+        decimals: digits after the decimal point of every value.
+        newline: the line ending, also after the last line (LF by default; CRLF as Windows
+            files have it).
     """
     lines = [*HEADER, ""]
     for name, centre, q in rows:
@@ -115,11 +137,19 @@ def parse_dataset(
     whitespace aside) before the first data row, and may be missing; blank lines are
     skipped. Every other line is a data row ``image X Y Z W P Q R``, and one that does not
     parse (a first field that does not name a ``.png``/``.jpg`` image, a wrong count, ...) is
-    a problem of that line: a typo in the first row is never taken for a header. ``rows``
-    carry hgloc's camera-to-world pose (:func:`to_pose`); ``problems`` are
-    ``(DataError, "file:line")`` pairs, the error naming the file (``where``), the line and
-    what is wrong; ``file`` (default: the last part of ``where``) is the short name that the
-    manifest's ``skipped`` entries give.
+    a problem of that line: a typo in the first row is never taken for a header.
+
+    Args:
+        text: the file's text (a leading BOM is dropped; CRLF line ends are read too).
+        where: the file as messages name it (its path, or ``ARCHIVE:member``).
+        file: the short name the manifest's ``skipped`` entries give (``dataset_train.txt``);
+            None: the last part of ``where``.
+
+    Returns:
+        ``rows``, one :class:`~hgloc.data.readers.imagelist.Row` per good line with hgloc's
+        camera-to-world pose (:func:`to_pose`), in file order; ``problems``, one
+        ``(DataError, "file:line")`` pair per bad line, the error naming ``where``, the line
+        and what is wrong.
     """
     rows: list[Row] = []
     problems: list[tuple] = []
@@ -182,6 +212,17 @@ class CambridgeScene(ImageListScene):
     dataset = "cambridge"
 
     def __init__(self, path: Path, name: str, tree):
+        """Read both split files of the scene; the images are read later.
+
+        Args:
+            path: the scene's folder or archive, as the manifest names the source.
+            name: scene name.
+            tree: a ``FolderTree`` or ``ZipTree`` over the scene's files, whose root holds
+                ``dataset_train.txt`` and ``dataset_test.txt``.
+
+        Raises:
+            DataError: a missing split file, or an image listed in both splits.
+        """
         label = f"scene {name!r}: "
         rows, bad = {}, {}
         for split, fname in SPLIT_FILES.items():
@@ -198,8 +239,10 @@ def _is_scene_dir(path: Path) -> bool:
 
 
 def _archive_prefix(path: Path) -> str | None | bool:
-    """Return the folder of a Cambridge archive holding the split files, None if it is not
-    one, False when it cannot be read.
+    """Return the folder inside a Cambridge archive that holds the split files (``""``: root).
+
+    None when the archive is not a Cambridge scene (:func:`zip_prefix`), False when it cannot
+    be read.
     """
     try:
         with zipfile.ZipFile(path) as z:
@@ -210,7 +253,12 @@ def _archive_prefix(path: Path) -> str | None | bool:
 
 
 def is_scene_zip(path: Path) -> bool | None:
-    """Return whether an archive is a Cambridge scene, None when it cannot be read."""
+    """Return whether an archive is a Cambridge scene, None when it cannot be read.
+
+    Args:
+        path: a ``.zip`` file; it is a scene when it holds a split file at its root or in one
+            top-level folder.
+    """
     prefix = _archive_prefix(path)
     return None if prefix is False else prefix is not None
 
@@ -222,6 +270,9 @@ def find_scenes(root: str | os.PathLike) -> list[str]:
     ``dataset_train.txt`` or ``dataset_test.txt`` (any name, not only the six); a ``root``
     that is itself a scene folder gives its own name.
 
+    Args:
+        root: the dataset folder (or one scene's folder).
+
     Raises:
         DataError: ``root`` is not a folder.
     """
@@ -229,7 +280,13 @@ def find_scenes(root: str | os.PathLike) -> list[str]:
 
 
 def open_scene(root: str | os.PathLike, name: str) -> CambridgeScene:
-    """Return scene ``name`` under ``root``: the folder ``ROOT/<name>/`` or else ``ROOT/<name>.zip``.
+    """Return scene ``name`` under ``root``: folder ``ROOT/<name>/``, else ``ROOT/<name>.zip``.
+
+    A ``root`` that is itself the scene's folder (named ``name``) is taken first.
+
+    Args:
+        root: the dataset folder.
+        name: the scene's name, a single path component (``KingsCollege``).
 
     Raises:
         DataError: no such scene, an archive that cannot be opened, or a missing split file.

@@ -52,7 +52,12 @@ class Row(NamedTuple):
 
 
 def canonical_qt(q, t) -> tuple[float, ...]:
-    """Return ``(qw, qx, qy, qz, tx, ty, tz)`` floats with ``q`` normalised and ``w >= 0``."""
+    """Return ``(qw, qx, qy, qz, tx, ty, tz)`` floats with ``q`` normalised and ``w >= 0``.
+
+    Args:
+        q: a w-first quaternion ``(w, x, y, z)`` of any non-zero norm.
+        t: the translation, 3 values, kept as they are.
+    """
     q = np.asarray(q, dtype=np.float64)
     q = q / np.linalg.norm(q)
     if q[0] < 0:
@@ -61,8 +66,10 @@ def canonical_qt(q, t) -> tuple[float, ...]:
 
 
 def _number(keys: Sequence[str], start: int) -> dict[str, int]:
-    """Return a number per key: the last digits of its stem when they tell every key apart
-    (and fit in int32), else its position in sorted order counted from ``start``.
+    """Return a number per key: the last digits of its stem, or else its sorted position.
+
+    The digits are used when they tell every key apart (and fit in int32); otherwise every
+    key gets its position in sorted order counted from ``start``.
     """
     found = {k: _DIGITS.search(Path(k).stem) for k in keys}
     nums = {k: int(m.group(1)) for k, m in found.items() if m}
@@ -82,6 +89,10 @@ def number_names(names: Iterable[str]) -> dict[str, tuple[int, int]]:
     tells them apart, else the position (from 0) in sorted order. So Cambridge's
     ``seqN/frameXXXXX.png`` keep their numbers, and any other naming still gets unique,
     stable numbers (what ``--val auto`` and the shards' ``seq``/``frame`` need).
+
+    Args:
+        names: image names relative to the image folder, ``/``-separated (of both splits;
+            a repeated name counts once).
     """
     folders: dict[str, list[str]] = {}
     for name in dict.fromkeys(names):
@@ -166,6 +177,17 @@ def split_rows(
     ``wheres[i]`` (file and line; default ``source:name``) in messages. Used by the COLMAP
     and pose-list readers.
 
+    Args:
+        names: the table's image names, in table order.
+        q: ``(N, 4)`` camera-to-world quaternions ``(w, x, y, z)``, one per name, any sign and
+            norm (they are normalised).
+        t: ``(N, 3)`` camera-to-world translations in the table's units.
+        split: ``{"test_list": FILE or None, "test_glob": PATTERN or None}``.
+        scene: the scene name, for messages.
+        source: the table's file, naming rows in messages when ``wheres`` is None.
+        scale: metres per table unit; translations are multiplied by it (1: unchanged).
+        wheres: per name, where it is (``images.txt:12``), or None for ``source:name``.
+
     Raises:
         DataError: naming the file and line, for an image name that is not a relative path
             inside the image folder, a name listed twice, or a translation farther than
@@ -190,20 +212,25 @@ def split_rows(
 
 
 class ImageListScene(SceneSource):
-    """A scene whose poses come from a table and whose images are files of a :class:`Tree`.
-
-    Args:
-        path: what the manifest names as the source (a folder, archive, model or pose file).
-        name: scene name.
-        tree: where the images are, by the table's names.
-        rows: ``{split: [Row, ...]}``.
-        bad: ``{split: [(DataError, file), ...]}``: table lines that could not be read; they
-            go to ``problems`` on listing (raised, or skipped with ``--on-error skip``).
-    """
+    """A scene whose poses come from a table and whose images are files of a :class:`Tree`."""
 
     named = True  # the manifest lists image names (they are not implied by seq/frame)
 
     def __init__(self, path, name: str, tree: Tree, rows: dict, bad: dict | None = None):
+        """Build the scene from its rows, already parsed.
+
+        Args:
+            path: what the manifest names as the source (a folder, archive, model or pose file).
+            name: scene name.
+            tree: where the images are, by the table's names.
+            rows: ``{split: [Row, ...]}``; a split left out has no rows.
+            bad: ``{split: [(DataError, file), ...]}``: table lines that could not be read; they
+                go to ``problems`` on listing (raised, or skipped with ``--on-error skip``).
+                None: no such line.
+
+        Raises:
+            DataError: an image listed in both splits.
+        """
         super().__init__(Path(path), name)
         self.tree = tree
         self.rows = {split: list(rows.get(split, [])) for split in SPLITS}
@@ -218,9 +245,20 @@ class ImageListScene(SceneSource):
         self.numbers = number_names(r.name for split in SPLITS for r in self.rows[split])
 
     def close(self) -> None:
+        """Close the image tree's handles (they reopen on the next read)."""
         self.tree.close()
 
     def list_split(self, split: str, problems: Problems) -> Listing:
+        """Return the rows of ``split`` as frames, sorted by (sequence, frame) number.
+
+        The table lines that could not be read, and names the tree refuses
+        (:meth:`Tree.check`), go to ``problems``; an image missing from the tree is still
+        listed (stamp ``-``), and fails when it is read.
+
+        Args:
+            split: ``train`` or ``test``.
+            problems: where bad lines and refused names are reported.
+        """
         for err, file in self.bad[split]:
             problems.report(err, split, None, None, file)
         recs = []
@@ -241,9 +279,22 @@ class ImageListScene(SceneSource):
         return Listing(recs, sorted({r.seq for r in recs}))
 
     def read(self, rec, kind):
+        """Return the bytes of the image of ``rec``: these scenes have no other file.
+
+        Args:
+            rec: a frame listed by :meth:`list_split`.
+            kind: ``color``; any other kind raises :class:`DataError`.
+        """
         if kind != "color":
             raise DataError(f"scene {self.name!r}: {self.dataset} has no {kind} files")
         return self.tree.read(rec.color)
 
     def describe(self, rec=None, kind="color", name=""):
+        """Return the location of the image of ``rec`` (or of ``name``) in the tree.
+
+        Args:
+            rec: the frame whose image is meant, or None to name ``name`` instead.
+            kind: ignored: a frame's only file is its image.
+            name: a name relative to the tree, used when ``rec`` is None.
+        """
         return self.tree.describe(rec.color if rec is not None else name)
