@@ -72,6 +72,12 @@ def data_fingerprint(manifest: Mapping) -> str:
     Over the scene name, the stored image size, the mean/std and, per split, the frame count
     and each shard's file name, frame count and fingerprint: a copy of the data in another
     folder has the same fingerprint, a re-prepared or changed scene another.
+
+    Args:
+        manifest: the prepared scene's parsed ``manifest.json``.
+
+    Returns:
+        The first 16 hex digits of the SHA-256 of those fields.
     """
     splits = {
         name: {
@@ -102,6 +108,11 @@ def data_description(manifest: Mapping, pose_source: str | None = None) -> dict:
     trained on, ``pose_source`` as :class:`~hgloc.data.shards.ShardDataset` resolved it, else
     ``"original"``); ``intrinsics`` (the manifest's, else None);
     ``dataset``; ``data_fingerprint`` (:func:`data_fingerprint`).
+
+    Args:
+        manifest: the prepared scene's parsed ``manifest.json``.
+        pose_source: the pose set the run trains on, as the dataset resolved it; None
+            records ``"original"``.
     """
     size = manifest.get("source_image_size")
     return {
@@ -121,6 +132,9 @@ def trained_pose_source(ckpt: Mapping) -> str:
     Its ``train_config["pose_source"]`` (or the :data:`DATA_KEYS` copy); a checkpoint written
     before checkpoints named their pose set was trained on ``"original"``, the dataset's own
     poses (the only set there was): never the manifest's first set, which may be another.
+
+    Args:
+        ckpt: a loaded checkpoint dict (:func:`load_checkpoint`).
     """
     named = (ckpt.get("train_config") or {}).get("pose_source") or ckpt.get("pose_source")
     return named if isinstance(named, str) and named else "original"
@@ -131,8 +145,14 @@ def _unwrap(model: torch.nn.Module) -> torch.nn.Module:
 
 
 def nonfinite_parameters(state: Mapping) -> tuple[list[str], int]:
-    """Return ``(names, total)``: the floating-point tensors of ``state`` holding a NaN or
-    infinity, and how many floating-point tensors it has (parameters and buffers).
+    """Return ``(names, total)``: the non-finite tensors of ``state``, and the number of tensors.
+
+    ``names`` are the floating-point (or complex) tensors holding a NaN or an infinity;
+    ``total`` counts all floating-point tensors, parameters and buffers alike.
+
+    Args:
+        state: a state dict, name -> tensor; entries that are not floating-point tensors
+            are ignored.
     """
     bad, total = [], 0
     for name, v in state.items():
@@ -154,6 +174,10 @@ def assert_finite_state(state: Mapping, what: str = "the model") -> bool:
     For training loops: call it on ``model.state_dict()`` before writing a checkpoint (or
     after an optimiser step) to stop a diverged run before its weights reach a file.
 
+    Args:
+        state: a state dict (``model.state_dict()``).
+        what: what the state is of, as the message begins (``"the model"``).
+
     Raises:
         CheckpointError: "<what> has non-finite weights in N of M parameters [names]
             (a diverged run?); refusing to write a checkpoint of it".
@@ -169,6 +193,10 @@ def assert_finite_state(state: Mapping, what: str = "the model") -> bool:
 
 def check_finite_weights(ckpt: Mapping, path="checkpoint") -> None:
     """Check that a loaded checkpoint's model weights are all finite.
+
+    Args:
+        ckpt: a loaded checkpoint dict; its ``model`` state dict is checked.
+        path: the checkpoint's file, as the message names it.
 
     Raises:
         CheckpointError: "<path>: holds non-finite weights in N of M parameters (a diverged
@@ -186,7 +214,18 @@ def check_finite_weights(ckpt: Mapping, path="checkpoint") -> None:
 def make_checkpoint(
     model, *, stats: dict, crop_size, scene: str, epoch: int, image_size: int = IMAGE_SIZE, **extra
 ) -> dict:
-    """Return the checkpoint dict of ``model`` (its ``config`` and weights) plus its data settings.
+    """Return the checkpoint dict of ``model`` (its ``config`` and weights) and its data settings.
+
+    Args:
+        model: an hgloc model with a ``config`` dict (or a DDP/DataParallel wrapper of one);
+            its weights are copied to the CPU.
+        stats: the training images' per-channel normalisation, ``{"mean": [3], "std": [3]}``
+            on the 0..1 scale.
+        crop_size: ``(H, W)`` of the network's input crops, pixels.
+        scene: the scene trained on (``"chess"``).
+        epoch: the number of epochs completed.
+        image_size: the smaller image side, pixels, that images are resized to before cropping.
+        **extra: further keys of plain types (``train_config``, the :data:`DATA_KEYS`, ...).
 
     Raises:
         CheckpointError: the model's weights are not all finite (see :func:`assert_finite_state`).
@@ -216,6 +255,9 @@ def is_torch_checkpoint(path) -> bool:
     """Return whether ``path`` looks like a file written by :func:`torch.save` (zip format).
 
     Cheap: reads the zip magic and the archive's central directory, never the tensors.
+
+    Args:
+        path: the file to test; a missing or unreadable one gives False.
     """
     try:
         with open(path, "rb") as fh:
@@ -241,6 +283,10 @@ def atomic_save(obj, path) -> Path:
     Temporary files of dead processes left in the folder (``.<name>.pt.tmp-<pid>.pt``, same
     suffix as ``path``) are removed first; a running writer's never are.
 
+    Args:
+        obj: what to save (a checkpoint dict: then its ``model`` weights must be finite).
+        path: the file to write; an existing one must be a torch checkpoint.
+
     Raises:
         CheckpointError: ``obj`` is a checkpoint dict whose ``model`` weights are not all
             finite.
@@ -262,6 +308,12 @@ def atomic_save(obj, path) -> Path:
 
 def load_checkpoint(path, map_location="cpu") -> dict:
     """Return the checkpoint dict at ``path``, checked for hgloc's format.
+
+    Loaded with ``weights_only=True``; the normalisation stats are checked too.
+
+    Args:
+        path: the checkpoint file.
+        map_location: as in :func:`torch.load`: where the tensors are loaded (the CPU).
 
     Raises:
         CheckpointError: the file is missing, corrupt, not an hgloc checkpoint, or of an
@@ -333,6 +385,10 @@ def _unreadable(path: Path, err: Exception) -> str:
 def model_from_checkpoint(ckpt: dict, path="checkpoint") -> torch.nn.Module:
     """Return the model a checkpoint describes, with its weights loaded, in eval mode.
 
+    Args:
+        ckpt: a loaded checkpoint dict (:func:`load_checkpoint`).
+        path: the checkpoint's file, as the messages name it.
+
     Raises:
         CheckpointError: the model cannot be rebuilt, its weights do not fit it, or they are
             not all finite (a diverged run: see :func:`check_finite_weights`).
@@ -376,9 +432,31 @@ def save_run_checkpoint(
 
     Without optimiser state it is lean (``final.pt``, ``best.pt``): weights, data settings,
     ``epoch`` of ``epochs``, ``selected_on`` (``"end of schedule"`` or ``"validation: ..."``)
-    and the best validation score so far (None when there is none). ``extra``: more keys
-    of plain types (the trainer's mid-epoch ``position``). ``data``: what the checkpoint
-    records of its data (:func:`data_description`), so that it is used without the data.
+    and the best validation score so far (None when there is none).
+
+    Args:
+        path: the checkpoint file to write (:func:`atomic_save`).
+        model: the model being trained (a DDP wrapper is unwrapped).
+        train_config: the run's full configuration (``config.json``), plain types only.
+        stats: the training images' ``mean`` and ``std`` (0..1 scale) and ``image_size``
+            (the smaller image side, pixels).
+        crop_size: ``(H, W)`` of the training crops, pixels.
+        scene: the scene trained on.
+        epoch: the number of epochs completed.
+        epochs: the number of epochs the schedule has.
+        best: the best validation score so far (lower is better); ``inf`` is recorded as None.
+        selected_on: why this checkpoint was written: ``"end of schedule"`` or
+            ``"validation: ..."``.
+        optimizer: the optimiser; given, the checkpoint is resumable and ``scheduler``,
+            ``loss_fn`` and the CPU RNG state are saved with it.
+        scheduler: the learning-rate scheduler (with ``optimizer``).
+        loss_fn: the loss module, whose state holds learned weights (with ``optimizer``).
+        extra: more keys of plain types (the trainer's mid-epoch ``position``).
+        data: what the checkpoint records of its data (:func:`data_description`), so that
+            it is used without the data.
+
+    Returns:
+        ``path``.
     """
     ckpt = make_checkpoint(
         model,
@@ -408,6 +486,9 @@ def match_state_layout(opt: torch.optim.Optimizer) -> None:
     ``load_state_dict`` keeps the saved tensors' strides, but the fused Adam kernel assumes
     each buffer has its parameter's layout (channels_last on CUDA, contiguous on CPU): a
     resume on the other kind of device would otherwise silently corrupt updates.
+
+    Args:
+        opt: the optimiser, after ``load_state_dict``; its state is changed in place.
     """
     for group in opt.param_groups:
         for p in group["params"]:
@@ -420,9 +501,18 @@ def match_state_layout(opt: torch.optim.Optimizer) -> None:
 def restore_training_state(path: Path, model, loss_fn, opt, sched, config) -> tuple[int, float]:
     """Load a ``last.pt`` into a run's objects; return ``(first epoch to run, best score)``.
 
-    ``config`` is the resumed run's :class:`~hgloc.training.train.TrainConfig`: its model, loss and
-    validation split must be the checkpoint's; its schedule (a resumed run may extend
-    ``epochs``), learning rate and weight decay apply from here on.
+    The resumed run's model, loss and validation split must be the checkpoint's; its
+    schedule (a resumed run may extend ``epochs``), learning rate and weight decay apply
+    from here on.
+
+    Args:
+        path: the run's ``last.pt``.
+        model: the run's freshly built model (unwrapped), whose ``config`` must equal the
+            checkpoint's.
+        loss_fn: the run's loss module.
+        opt: the run's optimiser.
+        sched: the run's ``MultiStepLR`` scheduler; its milestones are reset to ``config``'s.
+        config: the resumed run's :class:`~hgloc.training.train.TrainConfig`.
 
     Raises:
         CheckpointError: no file, no optimiser state, or a checkpoint of another run.

@@ -85,7 +85,13 @@ _LOW_PRECISION = (torch.float16, torch.bfloat16)
 
 
 def as_tensor(x, dtype: torch.dtype | None = None) -> torch.Tensor:
-    """Return ``x`` as a floating-point tensor (numpy arrays and lists are converted)."""
+    """Return ``x`` as a floating-point tensor (numpy arrays and lists are converted).
+
+    Args:
+        x: a tensor, numpy array, list or number; a tensor is not copied.
+        dtype: the dtype to convert to; None keeps a floating dtype and gives integers the
+            default dtype (``torch.get_default_dtype()``).
+    """
     t = x if isinstance(x, torch.Tensor) else torch.as_tensor(x)
     if dtype is not None:
         return t.to(dtype)
@@ -150,6 +156,11 @@ def normalize_quaternion(q: torch.Tensor, invalid: str = "raise") -> torch.Tenso
     never synchronises with the device: the form for network outputs and losses, where a
     diverged model must surface as a non-finite loss, not as an exception mid-step.
 
+    Args:
+        q: quaternions ``(*, 4)``, in any component order and of any finite scale.
+        invalid: ``"raise"`` (ValueError for a (near) zero quaternion) or ``"nan"`` (a NaN
+            row for it).
+
     Raises:
         ValueError: with ``invalid="raise"``, a quaternion of (near) zero norm (see the
             module docstring).
@@ -163,11 +174,15 @@ def _canonical(u: torch.Tensor) -> torch.Tensor:
 
 
 def canonical_quaternion(q: torch.Tensor, invalid: str = "raise") -> torch.Tensor:
-    """Return the unit ``(w, x, y, z)`` quaternion ``(*, 4)`` of the same rotation with ``w >= 0``.
+    """Return the unit wxyz quaternion ``(*, 4)`` of the same rotation, with ``w >= 0``.
 
     ``q`` and ``-q`` are the same rotation; the canonical representative makes regression
-    targets unique. The input is normalised first; ``invalid`` as in
-    :func:`normalize_quaternion`.
+    targets unique. The input is normalised first.
+
+    Args:
+        q: ``(w, x, y, z)`` quaternions ``(*, 4)``, not necessarily unit.
+        invalid: ``"raise"`` or ``"nan"`` for a (near) zero quaternion, as in
+            :func:`normalize_quaternion`.
 
     Raises:
         ValueError: with ``invalid="raise"``, a quaternion of (near) zero norm.
@@ -183,14 +198,22 @@ def _invalid(mode: str) -> str:
 
 
 def quaternion_xyzw_to_wxyz(q_xyzw: torch.Tensor) -> torch.Tensor:
-    """Reorder scipy-style ``(x, y, z, w)`` quaternions ``(*, 4)`` to hgloc's ``(w, x, y, z)``."""
+    """Reorder scipy-style ``(x, y, z, w)`` quaternions ``(*, 4)`` to hgloc's ``(w, x, y, z)``.
+
+    Args:
+        q_xyzw: quaternions ``(*, 4)``, real part last (scipy's ``Rotation.as_quat()``).
+    """
     q = as_tensor(q_xyzw)
     _check_last(q, (4,), "quaternion")
     return torch.cat([q[..., 3:], q[..., :3]], dim=-1)
 
 
 def quaternion_wxyz_to_xyzw(q_wxyz: torch.Tensor) -> torch.Tensor:
-    """Reorder hgloc's ``(w, x, y, z)`` quaternions ``(*, 4)`` to scipy-style ``(x, y, z, w)``."""
+    """Reorder hgloc's ``(w, x, y, z)`` quaternions ``(*, 4)`` to scipy-style ``(x, y, z, w)``.
+
+    Args:
+        q_wxyz: quaternions ``(*, 4)``, real part first (hgloc's and kornia's order).
+    """
     q = as_tensor(q_wxyz)
     _check_last(q, (4,), "quaternion")
     return torch.cat([q[..., 1:], q[..., :1]], dim=-1)
@@ -203,7 +226,14 @@ def _rotation_check(R: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def rotation_matrix_check(R: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Return ``(max |R^T R - I|, det R)`` per matrix for ``R`` of shape ``(*, 3, 3)``."""
+    """Return ``(max |R^T R - I|, det R)`` per matrix for ``R`` of shape ``(*, 3, 3)``.
+
+    Args:
+        R: the matrices to measure, ``(*, 3, 3)``; a rotation gives ``(0, 1)``.
+
+    Returns:
+        Two tensors ``(*,)``: the largest absolute entry of ``R^T R - I``, and the determinant.
+    """
     (R,), out = _inputs(R)
     _check_last(R, (3, 3), "rotation matrix")
     ortho, det = _rotation_check(R)
@@ -229,6 +259,11 @@ def project_to_rotation(R: torch.Tensor, iterations: int = 50) -> torch.Tensor:
     ``X <- (X + X^-T) / 2``, which converges quadratically (3-4 steps for real 7-Scenes
     poses) and, unlike an SVD, has well-defined gradients at exact rotations, whose
     singular values coincide. kornia has no such projection.
+
+    Args:
+        R: matrices ``(*, 3, 3)`` with positive determinant (near-rotations).
+        iterations: the most Newton steps; the iteration stops earlier once no entry changes
+            by more than 4 machine epsilons.
     """
     (X,), out = _inputs(R)
     return _project(X, iterations).to(out)
@@ -238,10 +273,15 @@ def check_pose_matrix(T: torch.Tensor, tolerance: float = ROTATION_TOLERANCE) ->
     """Check camera-to-world matrices ``(*, 4, 4)`` or ``(*, 3, 4)``; return None or raise.
 
     The one validation of pose matrices, shared by :func:`matrix_to_pose` and the 7-Scenes
-    reader (:func:`hgloc.data.readers.sevenscenes.layout.parse_pose`). A matrix passes when it has the
-    right shape, only finite values, a last row (4x4 only) within :data:`LAST_ROW_TOLERANCE`
-    of ``0 0 0 1``, and a rotation block with ``max |R^T R - I|`` and ``|det R - 1|`` at most
-    ``tolerance``. float16/bfloat16 are checked in float32.
+    reader (:func:`hgloc.data.readers.sevenscenes.layout.parse_pose`). A matrix passes when it
+    has the right shape, only finite values, a last row (4x4 only) within
+    :data:`LAST_ROW_TOLERANCE` of ``0 0 0 1``, and a rotation block with ``max |R^T R - I|``
+    and ``|det R - 1|`` at most ``tolerance``. float16/bfloat16 are checked in float32.
+
+    Args:
+        T: ``world_from_cam`` matrices ``(*, 4, 4)`` or ``(*, 3, 4)`` (tensor or array).
+        tolerance: largest accepted ``max |R^T R - I|`` and ``|det R - 1|`` of the rotation
+            block (the default, :data:`ROTATION_TOLERANCE`, accepts real 7-Scenes files).
 
     Raises:
         ValueError: naming the first failed check (and, for a batch, the index of the first
@@ -316,9 +356,15 @@ def _matrix(u: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
 
 
 def pose_to_matrix(q: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    """Return the ``(*, 4, 4)`` camera-to-world matrix of ``q`` ``(*, 4)`` wxyz and ``t`` ``(*, 3)``.
+    """Return the ``(*, 4, 4)`` camera-to-world matrix of the pose ``(q, t)``.
 
-    ``q`` need not be unit (it is normalised). The inverse of :func:`matrix_to_pose`.
+    The inverse of :func:`matrix_to_pose`. The leading dimensions of ``q`` and ``t``
+    broadcast.
+
+    Args:
+        q: ``(w, x, y, z)`` quaternions ``(*, 4)`` rotating camera axes into world axes; need
+            not be unit (they are normalised).
+        t: camera centres ``(*, 3)`` in world coordinates (metres).
 
     Raises:
         ValueError: a quaternion of (near) zero norm (see the module docstring).
@@ -357,6 +403,12 @@ def compose_poses(
     With ``T1 = a_from_b`` and ``T2 = b_from_c`` the result is ``a_from_c``. Quaternions are
     wxyz ``(*, 4)``, translations ``(*, 3)``; the result's ``q`` is canonical (``w >= 0``).
 
+    Args:
+        q1: rotation of pose 1 (``a_from_b``), wxyz ``(*, 4)``, normalised first.
+        t1: translation of pose 1, ``(*, 3)``.
+        q2: rotation of pose 2 (``b_from_c``), wxyz ``(*, 4)``, normalised first.
+        t2: translation of pose 2, ``(*, 3)``.
+
     Raises:
         ValueError: a quaternion of (near) zero norm (see the module docstring).
     """
@@ -367,6 +419,10 @@ def compose_poses(
 
 def invert_pose(q: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Return the inverse pose ``(q^-1, -R^T t)``: ``world_from_cam`` becomes ``cam_from_world``.
+
+    Args:
+        q: wxyz quaternions ``(*, 4)``, normalised first; the result's is canonical (``w >= 0``).
+        t: translations ``(*, 3)``.
 
     Raises:
         ValueError: a quaternion of (near) zero norm (see the module docstring).
@@ -380,6 +436,14 @@ def relative_pose(
     q1: torch.Tensor, t1: torch.Tensor, q2: torch.Tensor, t2: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Return ``T1^-1 @ T2`` as ``(q, t)``: pose 2 expressed in the frame of pose 1.
+
+    With two camera-to-world poses the result is ``cam1_from_cam2``.
+
+    Args:
+        q1: rotation of pose 1, wxyz ``(*, 4)``, normalised first.
+        t1: translation of pose 1, ``(*, 3)``.
+        q2: rotation of pose 2, wxyz ``(*, 4)``, normalised first.
+        t2: translation of pose 2, ``(*, 3)``.
 
     Raises:
         ValueError: a quaternion of (near) zero norm (see the module docstring).
@@ -405,13 +469,16 @@ def safe_norm(v: torch.Tensor) -> torch.Tensor:
     """Return the Euclidean norm over the last dimension, with gradient 0 (not NaN) at 0.
 
     Computed scale-safely: no overflow for huge or underflow for tiny finite ``v``.
+
+    Args:
+        v: vectors ``(*, D)``; the result is ``(*,)``.
     """
     (v,), out = _inputs(v)
     return _norm(v).to(out)
 
 
 def rotation_error_deg(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
-    """Return the angle in degrees ``(*,)`` of the rotation between orientations ``q1`` and ``q2``.
+    """Return the angle ``(*,)`` in degrees of the rotation between orientations ``q1``, ``q2``.
 
     Quaternions are wxyz ``(*, 4)`` and are normalised first. The angle is
     ``2 * atan2(||v||, |w|)`` of the relative quaternion ``q1^-1 * q2 = (w, v)``: it treats
@@ -421,6 +488,10 @@ def rotation_error_deg(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
 
     An element where either quaternion has (near) zero norm, or is non-finite, is NaN (not
     0); the gradients of the other elements are unaffected.
+
+    Args:
+        q1: one orientation, wxyz ``(*, 4)`` (e.g. the estimate).
+        q2: the other, wxyz ``(*, 4)`` (e.g. the ground truth); the error is symmetric.
     """
     (q1, q2), out = _inputs(q1, q2)
     u1 = _unit_quaternion(q1, out, "q1", invalid="nan")
@@ -433,6 +504,10 @@ def translation_error(t1: torch.Tensor, t2: torch.Tensor) -> torch.Tensor:
     """Return the Euclidean distance ``(*,)`` between translations ``(*, 3)`` (metres).
 
     The gradient at ``t1 == t2`` is 0 rather than NaN; the norm is scale-safe.
+
+    Args:
+        t1: one set of camera centres ``(*, 3)`` (e.g. the estimate), metres.
+        t2: the other ``(*, 3)`` (e.g. the ground truth), metres.
     """
     (t1, t2), out = _inputs(t1, t2)
     _check_last(t1, (3,), "t1")

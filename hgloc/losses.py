@@ -28,23 +28,42 @@ class PoseLoss(nn.Module):
     predictions; norms are Euclidean and the result is the mean over the batch. The paper
     tunes ``beta`` between 1 and 10.
 
-    Args:
-        beta: weight of the orientation term.
-
     Forward returns ``(total, {"loss_t": ..., "loss_q": ...})`` with scalar tensors.
     """
 
     def __init__(self, beta: float = 1.0) -> None:
+        """Build the loss.
+
+        Args:
+            beta: weight of the orientation term; must be positive.
+
+        Raises:
+            ValueError: ``beta`` is not positive.
+        """
         super().__init__()
         if not beta > 0:
             raise ValueError(f"beta must be positive, got {beta}")
         self.beta = float(beta)
 
     def forward(self, q_pred, t_pred, q_true, t_true):
+        """Return the batch loss and its two terms.
+
+        Args:
+            q_pred: predicted quaternions, wxyz ``(B, 4)``, not necessarily unit (normalised
+                here; a (near) zero one gives a NaN loss rather than an exception).
+            t_pred: predicted camera centres ``(B, 3)``, metres.
+            q_true: ground-truth unit wxyz quaternions ``(B, 4)`` with ``w >= 0``.
+            t_true: ground-truth camera centres ``(B, 3)``, metres.
+
+        Returns:
+            ``(total, {"loss_t": ..., "loss_q": ...})``: scalar tensors, the terms being the
+            batch means of the translation and orientation distances.
+        """
         loss_t, loss_q = _pose_terms(q_pred, t_pred, q_true, t_true)
         return loss_t + self.beta * loss_q, {"loss_t": loss_t, "loss_q": loss_q}
 
     def extra_repr(self) -> str:
+        """Return ``beta=<beta>``, shown in the module's ``repr``."""
         return f"beta={self.beta:g}"
 
 
@@ -60,11 +79,30 @@ class LearnedPoseLoss(nn.Module):
     """
 
     def __init__(self, s_t: float = 0.0, s_q: float = -3.0) -> None:
+        """Build the loss with its two learnable log-variances.
+
+        Args:
+            s_t: initial log-variance of the translation term.
+            s_q: initial log-variance of the orientation term.
+        """
         super().__init__()
         self.s_t = nn.Parameter(torch.tensor(float(s_t)))
         self.s_q = nn.Parameter(torch.tensor(float(s_q)))
 
     def forward(self, q_pred, t_pred, q_true, t_true):
+        """Return the weighted batch loss, its two terms and the current log-variances.
+
+        Args:
+            q_pred: predicted quaternions, wxyz ``(B, 4)``, not necessarily unit (normalised
+                here; a (near) zero one gives a NaN loss rather than an exception).
+            t_pred: predicted camera centres ``(B, 3)``, metres.
+            q_true: ground-truth unit wxyz quaternions ``(B, 4)`` with ``w >= 0``.
+            t_true: ground-truth camera centres ``(B, 3)``, metres.
+
+        Returns:
+            ``(total, {"loss_t", "loss_q", "s_t", "s_q"})``: scalar tensors; ``s_t`` and
+            ``s_q`` are detached copies of the parameters, for logging.
+        """
         loss_t, loss_q = _pose_terms(q_pred, t_pred, q_true, t_true)
         s_t, s_q = self.s_t.to(loss_t.dtype), self.s_q.to(loss_q.dtype)
         total = loss_t * torch.exp(-s_t) + s_t + loss_q * torch.exp(-s_q) + s_q
@@ -78,7 +116,16 @@ class LearnedPoseLoss(nn.Module):
 
 
 def build_loss(kind: str, beta: float = 1.0) -> nn.Module:
-    """Return the loss named ``kind``: ``"beta"`` (:class:`PoseLoss`) or ``"learned"``."""
+    """Return the loss named ``kind``: ``"beta"`` (:class:`PoseLoss`) or ``"learned"``.
+
+    Args:
+        kind: a ``--loss`` value (:data:`LOSSES`): ``"beta"`` or ``"learned"``
+            (:class:`LearnedPoseLoss`, initialised as in its paper).
+        beta: the orientation weight of ``"beta"``; ignored by ``"learned"``.
+
+    Raises:
+        ValueError: an unknown ``kind``, or a ``beta`` that is not positive.
+    """
     if kind == "beta":
         return PoseLoss(beta)
     if kind == "learned":

@@ -37,6 +37,12 @@ def pose_errors(
     inputs (float16/bfloat16 are computed in float32). A frame whose predicted or true
     quaternion has (near) zero norm gets a NaN rotation error (see :mod:`hgloc.geometry`);
     :func:`summarize` counts such frames as invalid.
+
+    Args:
+        q_pred: estimated orientations, wxyz ``(*, 4)``.
+        t_pred: estimated camera centres ``(*, 3)``, metres.
+        q_true: ground-truth orientations, wxyz ``(*, 4)``.
+        t_true: ground-truth camera centres ``(*, 3)``, metres.
     """
     ts = [as_tensor(x) for x in (q_pred, t_pred, q_true, t_true)]
     out = functools.reduce(torch.promote_types, (t.dtype for t in ts))
@@ -45,7 +51,12 @@ def pose_errors(
 
 
 def threshold_key(metres: float, degrees: float) -> str:
-    """Return the summary key of an accuracy threshold, e.g. ``"0.05m_5deg"``."""
+    """Return the summary key of an accuracy threshold, e.g. ``"0.05m_5deg"``.
+
+    Args:
+        metres: the translation threshold.
+        degrees: the rotation threshold.
+    """
     return f"{metres:g}m_{degrees:g}deg"
 
 
@@ -114,6 +125,15 @@ def cumulative_curve(errors, max_value: float | None = None, num: int = 200):
     finite error), ready for ``plt.plot(x, fraction)`` as in the paper's Figure 3.
     Non-finite errors (invalid frames) are never <= x but stay in the denominator, so with
     any of them the curve never reaches 1; with only non-finite errors it is 0 on ``[0, 1]``.
+
+    Args:
+        errors: per-frame errors ``(N,)`` (metres or degrees); tensor, array or list.
+        max_value: the grid's right end; None takes the largest finite error (or 1 when
+            there is no positive one).
+        num: the number of grid points.
+
+    Raises:
+        ValueError: ``errors`` is empty.
     """
     e = _errors(errors)
     if e.size == 0:
@@ -133,6 +153,11 @@ def format_result(translation_m: float, rotation_deg: float | None, unit: str = 
     ``unit`` names the translation's unit, the prepared scene's manifest ``units``: ``"m"``
     is written right after the number as in the paper; any other (``"model units"`` for an
     unscaled COLMAP model) after a space: ``"0.23 model units, 9.53°"``.
+
+    Args:
+        translation_m: the translation error (Table 1's median), in ``unit``; 2 decimals.
+        rotation_deg: the rotation error in degrees; None or NaN writes ``N/A``.
+        unit: the translation's unit (the manifest's ``units``).
     """
     value = f"{translation_m:.2f}{unit}" if unit == "m" else f"{translation_m:.2f} {unit}"
     if rotation_deg is None or (isinstance(rotation_deg, float) and math.isnan(rotation_deg)):

@@ -67,6 +67,9 @@ def lr_milestones(epochs: int = EPOCHS) -> tuple[int, int]:
     """Return the epochs at which the lr drops: the paper's 50 and 90 of 120, scaled to ``epochs``.
 
     At least 1 each (MultiStepLR applies a milestone of 0 before the first epoch).
+
+    Args:
+        epochs: the run's number of epochs (the paper's :data:`EPOCHS`, 120, by default).
     """
     first, second = LR_STAGES[0], LR_STAGES[0] + LR_STAGES[1]
     return (max(1, round(epochs * first / EPOCHS)), max(1, round(epochs * second / EPOCHS)))
@@ -93,7 +96,11 @@ PAPER_BETA_NOTE = "beta derived from the paper's test results"
 
 
 def paper_test_beta(scene: str) -> float | None:
-    """Return :data:`PAPER_TEST_BETA`'s value for ``scene``, None for a scene outside 7-Scenes."""
+    """Return :data:`PAPER_TEST_BETA`'s value for ``scene``, None for a scene outside 7-Scenes.
+
+    Args:
+        scene: a 7-Scenes folder name (``"redkitchen"``).
+    """
     return PAPER_TEST_BETA.get(scene)
 
 
@@ -195,6 +202,14 @@ def paper_result(scene: str, method: str) -> tuple[float, float | None] | None:
 
     ``method`` is a Table 1 column name ("HourglassSum-Pose") or an hgloc preset name
     ("hourglasssum-pose"); ``scene`` a 7-Scenes folder name ("redkitchen") or "average".
+
+    Args:
+        scene: a 7-Scenes folder name, or ``"average"`` for the printed average row.
+        method: a Table 1 method name or an hgloc preset name (:data:`PRESET_TO_METHOD`).
+
+    Returns:
+        ``(translation m, rotation deg)`` medians, the rotation None for VidLoc; None for an
+        unknown method or scene.
     """
     method = PRESET_TO_METHOD.get(method, method)
     if scene == "average":
@@ -245,8 +260,14 @@ def paper_mismatch(
     """Return the first setting in which a run differs from the paper's model, or None.
 
     ``"loss learned"``, ``"hidden 64"``, ``"poses <source>"``... (:data:`PAPER_SETTINGS`, in
-    order). ``train_config`` is the run's training config (a checkpoint's ``train_config``);
-    without one the loss is ``not recorded``. ``manifest`` the prepared scene's manifest.
+    order).
+
+    Args:
+        model_config: the run's model config (a checkpoint's ``model_config``).
+        train_config: the run's training config (a checkpoint's ``train_config``); without
+            one the loss is ``"not recorded"``.
+        manifest: the prepared scene's manifest, whose ``pose_source`` names the poses
+            trained on (``"original"`` when absent); None for none.
     """
     data = {**(manifest or {}), **(train_config or {})}
     for label, where, key, paper in PAPER_SETTINGS:
@@ -272,6 +293,13 @@ def paper_method(
     setting of :data:`PAPER_SETTINGS` must be the paper's too (:func:`paper_mismatch`), so
     ``hourglasssum-pose`` with ``fusion=none``, ``head=spp``, the learned loss, a random
     encoder or ``hidden=64`` maps to None. Without ``train_config`` only the model is checked.
+
+    Args:
+        model_config: the run's model config (a checkpoint's ``model_config``), with at
+            least ``fusion`` and ``head``.
+        train_config: the run's training config (a checkpoint's ``train_config``); None
+            checks only the model (and the poses).
+        manifest: the prepared scene's manifest (its ``pose_source``), or None.
     """
     if train_config is None:
         train_config = {"loss": "beta"}
@@ -290,6 +318,14 @@ def paper_row(
 
     None when the run is not the paper's variant (:func:`paper_method`), or the scene is not
     in Table 1.
+
+    Args:
+        scene: a 7-Scenes folder name, or ``"average"``.
+        model_config: the run's model config (a checkpoint's ``model_config``), with at
+            least ``fusion`` and ``head``.
+        train_config: the run's training config (a checkpoint's ``train_config``); None
+            checks only the model (and the poses).
+        manifest: the prepared scene's manifest (its ``pose_source``), or None.
     """
     method = paper_method(model_config, train_config, manifest)
     result = paper_result(scene, method) if method else None
@@ -308,6 +344,14 @@ def paper_note(
 
     ``"paper: not this variant (loss learned)"``: the first differing setting. None when the
     run has its paper row, or the scene is not in Table 1 (nothing to compare with).
+
+    Args:
+        scene: a 7-Scenes folder name.
+        model_config: the run's model config (a checkpoint's ``model_config``), with at
+            least ``fusion`` and ``head``.
+        train_config: the run's training config (a checkpoint's ``train_config``); None
+            checks only the model (and the poses).
+        manifest: the prepared scene's manifest (its ``pose_source``), or None.
     """
     if scene not in PAPER_TABLE1["HourglassSum-Pose"]:
         return None
