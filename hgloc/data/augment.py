@@ -34,6 +34,11 @@ def smaller_side_size(height: int, width: int, size: int = DEFAULT_IMAGE_SIZE) -
     """Return ``(h, w)`` with the smaller side ``size`` and the aspect kept (640x480 -> 341x256).
 
     The longer side is truncated, as ``torchvision.transforms.Resize(size)`` does.
+
+    Args:
+        height: the image's height in pixels.
+        width: the image's width in pixels.
+        size: the smaller side of the result in pixels (default: the paper's 256).
     """
     if height <= width:
         return size, int(size * width / height)
@@ -125,15 +130,8 @@ class TrainAugment(_CropNormalize):
     """Training pipeline: random crop, optional colour jitter, normalisation with scene stats.
 
     Crop boxes are sampled by ``kornia.augmentation.RandomCrop`` and applied by slicing the
-    uint8 batch before conversion to float. The paper uses random 224x224 crops of the 256-rescaled images and no colour
-    augmentation, hence ``jitter=None`` by default.
-
-    Args:
-        crop_size: ``(h, w)`` of the crops.
-        mean, std: per-channel statistics on the 0..1 scale (the manifest's); required.
-        jitter: ``None`` (off); a float ``x`` (brightness, contrast and saturation ``x``, hue
-            0: what ``hgloc train --jitter x`` passes); or kornia ``ColorJitter`` arguments: a
-            dict such as ``{"brightness": 0.2, "contrast": 0.2}`` or a tuple ``(b, c, s, h)``.
+    uint8 batch before conversion to float. The paper uses random 224x224 crops of the
+    256-rescaled images and no colour augmentation, hence ``jitter=None`` by default.
 
     Input uint8 ``(B, 3, H, W)`` on any device; output float32 ``(B, 3, h, w)`` there.
     """
@@ -145,6 +143,21 @@ class TrainAugment(_CropNormalize):
         std: Sequence[float] | None = None,
         jitter: float | dict | Sequence[float] | None = None,
     ):
+        """Build the pipeline.
+
+        Args:
+            crop_size: ``(h, w)`` of the crops in pixels.
+            mean: per-channel (RGB) means on the 0..1 scale (the manifest's); required.
+            std: per-channel (RGB) standard deviations on the 0..1 scale (the manifest's),
+                all > 0; required.
+            jitter: ``None`` (off); a float ``x`` (brightness, contrast and saturation ``x``,
+                hue 0: what ``hgloc train --jitter x`` passes); or kornia ``ColorJitter``
+                arguments: a dict such as ``{"brightness": 0.2, "contrast": 0.2}`` or a tuple
+                ``(b, c, s, h)``.
+
+        Raises:
+            ValueError: ``mean`` or ``std`` missing, not 3 values, or a ``std`` not > 0.
+        """
         super().__init__(K.RandomCrop, crop_size, mean, std)
         if jitter is None:
             self.jitter = None
@@ -157,6 +170,18 @@ class TrainAugment(_CropNormalize):
             self.jitter = K.ColorJitter(*jitter, p=1.0)
 
     def forward(self, images_u8: torch.Tensor) -> torch.Tensor:
+        """Return the batch randomly cropped, jittered (if on) and normalised.
+
+        Args:
+            images_u8: uint8 images ``(B, 3, H, W)``, at least the crop size, on any device.
+
+        Returns:
+            float32 ``(B, 3, h, w)`` on the batch's device, one crop box drawn per image.
+
+        Raises:
+            ValueError: ``images_u8`` is not a uint8 ``(B, 3, H, W)`` batch, or is smaller
+                than the crop.
+        """
         _check_batch(images_u8)
         x_u8 = _crop_u8(images_u8, self.crop, self.crop_size)
         if self.jitter is None:
@@ -172,8 +197,31 @@ class EvalTransform(_CropNormalize):
     """
 
     def __init__(self, crop_size: tuple[int, int] = (CROP_SIZE, CROP_SIZE), mean=None, std=None):
+        """Build the transform.
+
+        Args:
+            crop_size: ``(h, w)`` of the centre crop in pixels.
+            mean: per-channel (RGB) means on the 0..1 scale (the manifest's); required.
+            std: per-channel (RGB) standard deviations on the 0..1 scale (the manifest's),
+                all > 0; required.
+
+        Raises:
+            ValueError: ``mean`` or ``std`` missing, not 3 values, or a ``std`` not > 0.
+        """
         super().__init__(K.CenterCrop, crop_size, mean, std)
 
     def forward(self, images_u8: torch.Tensor) -> torch.Tensor:
+        """Return the batch centre-cropped and normalised.
+
+        Args:
+            images_u8: uint8 images ``(B, 3, H, W)``, at least the crop size, on any device.
+
+        Returns:
+            float32 ``(B, 3, h, w)`` on the batch's device.
+
+        Raises:
+            ValueError: ``images_u8`` is not a uint8 ``(B, 3, H, W)`` batch, or is smaller
+                than the crop.
+        """
         _check_batch(images_u8)
         return self.normalize.from_uint8(_crop_u8(images_u8, self.crop, self.crop_size))

@@ -86,6 +86,9 @@ def header_size(data: bytes) -> tuple[int, int] | None:
 
     Reads the PNG IHDR chunk, the JPEG frame header (SOF), the GIF logical screen or the
     WebP VP8/VP8L/VP8X header; None when the bytes are none of these (or too short to say).
+
+    Args:
+        data: the file's bytes (its first few hundred suffice, the whole file does too).
     """
     if data.startswith(_PNG_SIGNATURE) and len(data) >= 24 and data[12:16] == b"IHDR":
         w, h = struct.unpack(">II", data[16:24])
@@ -103,7 +106,13 @@ def header_size(data: bytes) -> tuple[int, int] | None:
 def check_pixels(data: bytes, name: str = "image", limit: int | None = None) -> None:
     """Refuse an image whose header claims more than ``limit`` (:data:`MAX_PIXELS`) pixels.
 
-    Also refuses ISO-BMFF images (AVIF, HEIC), whose size this module does not read.
+    Also refuses ISO-BMFF images (AVIF, HEIC), whose size this module does not read. Bytes
+    whose header is not recognised pass (the decoder then refuses them).
+
+    Args:
+        data: the encoded image's bytes.
+        name: what the messages call the image (a path, a frame name).
+        limit: the most pixels (width x height) allowed; None for :data:`MAX_PIXELS`.
 
     Raises:
         DataError: ``NAME: the image header claims WxH pixels (N Mpx), more than the limit``.
@@ -138,6 +147,10 @@ def decode_color(data: bytes, name: str = "image") -> torch.Tensor:
 
     Grey images become RGB; 16-bit colour PNGs are reduced to 8 bits (``v // 257``).
 
+    Args:
+        data: the encoded image's bytes (the whole file).
+        name: what the error messages call the image (a path, a frame name).
+
     Raises:
         DataError: naming ``name``, when the bytes are not a decodable image, or their
             header claims more than :data:`MAX_PIXELS` pixels (checked before decoding).
@@ -157,6 +170,10 @@ def decode_color(data: bytes, name: str = "image") -> torch.Tensor:
 
 def decode_depth(data: bytes, name: str = "depth") -> np.ndarray:
     """Return the depth map ``(H, W)`` uint16 (millimetres; 0 and 65535 invalid) of PNG bytes.
+
+    Args:
+        data: the PNG file's bytes.
+        name: what the error messages call the depth map (a path, a frame name).
 
     Raises:
         DataError: naming ``name``, when the bytes are not a single-channel 16-bit PNG.
@@ -185,6 +202,9 @@ def _png_depth_and_colour(data: bytes) -> tuple[int, int] | None:
 
 def read_image(path) -> torch.Tensor:
     """Return the RGB image ``(3, H, W)`` uint8 of the file at ``path``.
+
+    Args:
+        path: the image file (``str`` or ``Path``): PNG, JPEG, GIF or WebP.
 
     Raises:
         DataError: with a message (not naming the file) saying why it cannot be read:

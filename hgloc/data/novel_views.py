@@ -50,8 +50,14 @@ MAX_VIEW_ROT_DEG = 180.0
 
 
 def check_view_motion(shift_m: float, rot_deg: float) -> None:
-    """Check ``--view-shift`` and ``--view-rot`` (``hgloc train`` and ``hgloc views``): finite,
-    ``0 <= shift_m <= MAX_VIEW_SHIFT_M`` and ``0 <= rot_deg <= MAX_VIEW_ROT_DEG``.
+    """Check ``--view-shift`` and ``--view-rot`` of ``hgloc train`` and ``hgloc views``.
+
+    Both must be finite, with ``0 <= shift_m <= MAX_VIEW_SHIFT_M`` and
+    ``0 <= rot_deg <= MAX_VIEW_ROT_DEG``.
+
+    Args:
+        shift_m: ``--view-shift``, the largest camera-centre displacement in metres.
+        rot_deg: ``--view-rot``, the largest camera rotation in degrees.
 
     Raises:
         ValueError: naming the flag, its value and the bounds (a usage error, exit 2).
@@ -65,7 +71,11 @@ def check_view_motion(shift_m: float, rot_deg: float) -> None:
 
 
 def smallest_fraction(batch: int) -> float:
-    """The smallest ``--novel-views`` that replaces one frame of a ``batch``-frame batch."""
+    """The smallest ``--novel-views`` that replaces one frame of a ``batch``-frame batch.
+
+    Args:
+        batch: the batch size in frames.
+    """
     return 0.5 / batch
 
 
@@ -134,16 +144,7 @@ def depth_camera(manifest: dict, where, pose_source: str | None = None) -> dict:
 
 
 class NovelViews:
-    """Replace ``fraction`` of a uint8 batch by warped views, with their labels.
-
-    Args:
-        K: ``(3, 3)`` colour intrinsics at the stored image size (:func:`depth_camera`).
-        label_from_color: ``(4, 4)`` or None (identity), see :func:`hgloc.views.moved_pose`.
-        mean: the scene's per-channel mean, 0..1 scale: the value of invalid pixels.
-        fraction: share of each batch replaced, in ``[0, 1]`` (rounded to whole frames).
-        shift_m, rot_deg: largest camera displacement (metres) and rotation (degrees).
-        min_valid: smallest valid fraction of a view that is used.
-    """
+    """Replace ``fraction`` of a uint8 batch by warped views, with their labels."""
 
     def __init__(
         self,
@@ -156,20 +157,45 @@ class NovelViews:
         rot_deg: float,
         min_valid: float,
     ):
+        """Build the replacer.
+
+        Args:
+            K: ``(3, 3)`` colour intrinsics at the stored image size, pixels
+                (:func:`depth_camera`).
+            label_from_color: ``(4, 4)`` colour camera in the label camera's frame, or None
+                (identity), see :func:`hgloc.views.moved_pose`.
+            mean: the scene's per-channel (RGB) mean, 0..1 scale: the value of invalid pixels.
+            fraction: share of each batch replaced, in ``[0, 1]`` (rounded to whole frames).
+            shift_m: largest camera-centre displacement, metres (``--view-shift``).
+            rot_deg: largest camera rotation, degrees (``--view-rot``).
+            min_valid: smallest valid-pixel fraction of a view that is used (smaller ones
+                are dropped and their frame kept).
+        """
         self.K, self.label_from_color = K.float(), label_from_color
         self.mean = torch.as_tensor(mean, dtype=torch.float32)
         self.fraction, self.shift_m, self.rot_deg = fraction, shift_m, rot_deg
         self.min_valid = min_valid
 
     def count(self, batch: int) -> int:
-        """Frames replaced in a batch of ``batch`` (``round(fraction * batch)``, half up)."""
+        """Frames replaced in a batch of ``batch`` (``round(fraction * batch)``, half up).
+
+        Args:
+            batch: the batch size in frames.
+        """
         return min(batch, int(self.fraction * batch + 0.5))
 
     def warp(self, image_u8, depth_mm, q, t, generator: torch.Generator):
         """Return ``(image_u8, q, t, valid fraction (n,))`` of ``n`` warped views (all of them).
 
-        ``image_u8`` ``(n, 3, H, W)``, ``depth_mm`` ``(n, 1, H, W)`` millimetres (0 = none),
-        ``q`` ``(n, 4)``, ``t`` ``(n, 3)``; the motions are drawn from ``generator`` (CPU).
+        No view is dropped here: :meth:`__call__` compares the valid fractions to
+        ``min_valid``.
+
+        Args:
+            image_u8: uint8 frames ``(n, 3, H, W)``.
+            depth_mm: their depth ``(n, 1, H, W)`` in millimetres (0 and 65535: none).
+            q: ``(n, 4)`` label quaternions (camera-to-world, w first).
+            t: ``(n, 3)`` label camera centres, metres.
+            generator: the CPU generator the camera motions are drawn from.
         """
         n, device = image_u8.shape[0], image_u8.device
         motion = random_perturbation(generator, n, self.shift_m, self.rot_deg, device=device)
@@ -185,8 +211,21 @@ class NovelViews:
         return out, q2.to(q.dtype), t2.to(t.dtype), valid.flatten(1).float().mean(1)
 
     def __call__(self, image_u8, depth_mm, q, t, generator: torch.Generator):
-        """Return the batch ``(image_u8, q, t)`` with its first ``count(B)`` frames replaced
-        by their warped views (those valid enough), and how many were replaced (a tensor).
+        """Return the batch with its first ``count(B)`` frames replaced by their warped views.
+
+        Only views valid on at least ``min_valid`` of their pixels replace their frame; the
+        inputs are not modified (the result is a copy when anything is replaced).
+
+        Args:
+            image_u8: uint8 batch ``(B, 3, H, W)``.
+            depth_mm: its depth ``(B, 1, H, W)`` in millimetres (0 and 65535: none).
+            q: ``(B, 4)`` label quaternions (camera-to-world, w first).
+            t: ``(B, 3)`` label camera centres, metres.
+            generator: the CPU generator the camera motions are drawn from.
+
+        Returns:
+            ``(image_u8, q, t, replaced)``: the batch and its labels, and how many frames
+            were replaced (a 0-dim long tensor on the batch's device).
         """
         n = self.count(image_u8.shape[0])
         if n == 0:

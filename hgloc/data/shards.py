@@ -52,27 +52,14 @@ class ShardDataset(Dataset):
     ``world_from_cam``). HDF5 files are opened lazily in each process, so the dataset is safe
     with ``DataLoader(num_workers > 0)``: no h5py handle is pickled.
 
-    Args:
-        root: the ``prepare`` output folder.
-        scene: scene name.
-        split: ``train`` or ``test``.
-        in_memory: load every image of the split into one contiguous uint8 tensor up front.
-        pose_source: the pose set whose ``q``/``t`` the samples carry (one of the manifest's
-            ``pose_sources``, ``prepare --pose-source``); None: the first, the shards' own
-            ``q``/``t``.
-        depth: also give each sample's ``depth`` ``(1, H, W)`` int32 millimetres in the colour
-            camera (``hgloc prepare --depth``; a :class:`DataError` naming it otherwise), and
-            set ``camera`` (:func:`hgloc.data.novel_views.depth_camera`).
-
     Attributes:
         manifest: the scene's manifest (dict).
         mean, std: per-channel image statistics of the train split, 0..1 scale (tuples of 3).
         image_size: ``(H, W)`` of the stored images.
         scene, split: as given.
         pose_source: the pose set read (the manifest's first when None was given).
-
-    Raises:
-        DataError: naming the file, for a missing/bad manifest, split or shard.
+        camera: with ``depth``, ``{"K", "label_from_color"}`` of
+            :func:`hgloc.data.novel_views.depth_camera`; None without.
     """
 
     def __init__(
@@ -84,6 +71,25 @@ class ShardDataset(Dataset):
         pose_source: str | None = None,
         depth: bool = False,
     ):
+        """Open a split: read its manifest and every shard's poses and frame numbers.
+
+        Args:
+            root: the ``prepare`` output folder.
+            scene: scene name.
+            split: ``train`` or ``test``.
+            in_memory: load every image of the split into one contiguous uint8 tensor up
+                front (and, with ``depth``, every depth map); otherwise each sample is read
+                from its shard.
+            pose_source: the pose set whose ``q``/``t`` the samples carry (one of the
+                manifest's ``pose_sources``, ``prepare --pose-source``); None: the first, the
+                shards' own ``q``/``t``.
+            depth: also give each sample's ``depth`` ``(1, H, W)`` int32 millimetres in the
+                colour camera (``hgloc prepare --depth``; a :class:`DataError` naming it
+                otherwise), and set ``camera`` (:func:`hgloc.data.novel_views.depth_camera`).
+
+        Raises:
+            DataError: naming the file, for a missing/bad manifest, split, pose set or shard.
+        """
         self.root, self.scene, self.split = Path(root), scene, split
         self.manifest = load_manifest(root, scene)
         sources = pose_sources(self.manifest)
@@ -145,9 +151,11 @@ class ShardDataset(Dataset):
         return torch.from_numpy(out) if name == "images" else out
 
     def __len__(self) -> int:
+        """The number of frames in the split."""
         return self._offsets[-1]
 
     def __getstate__(self) -> dict:
+        """The state to pickle, without the open HDF5 handles (each process opens its own)."""
         state = self.__dict__.copy()
         state["_handles"] = {}
         return state
@@ -176,6 +184,11 @@ class ShardDataset(Dataset):
         return torch.from_numpy(d.astype(np.int32))[None]
 
     def __getitem__(self, i: int) -> dict:
+        """Return frame ``i`` (negative counts from the end) as the sample the class describes.
+
+        Raises:
+            IndexError: ``i`` outside ``-len(self) <= i < len(self)``.
+        """
         n = len(self)
         if not -n <= i < n:
             raise IndexError(f"index {i} out of range for {n} frames of {self.scene}/{self.split}")
@@ -207,12 +220,14 @@ class ShardDataset(Dataset):
         self._handles = {}
 
     def __del__(self):
+        """Close the HDF5 files this process opened."""
         try:
             self.close()
         except Exception:  # interpreter shutdown
             pass
 
     def __repr__(self) -> str:
+        """``ShardDataset('ROOT', 'scene', 'split', frames=N)``."""
         return (
             f"ShardDataset({str(self.root)!r}, {self.scene!r}, {self.split!r}, frames={len(self)})"
         )

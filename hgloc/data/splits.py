@@ -41,11 +41,20 @@ class Holdout:
 
     @property
     def enabled(self) -> bool:
+        """Whether any frame is held out (False for ``--val none``)."""
         return self.val.size > 0
 
 
 def parse_val(spec: str) -> str | tuple[int, ...]:
     """Return ``"none"``, ``"auto"`` or the sequence numbers of a ``--val`` value.
+
+    Args:
+        spec: the ``--val`` value: ``none``, ``auto`` or ``seq-N[,seq-M]`` (case and
+            surrounding spaces ignored; ``seq2``, ``seq-02`` and ``seq-2`` are the same).
+
+    Returns:
+        ``"none"``, ``"auto"``, or a tuple of the sequence numbers, duplicates dropped, in
+        the order given.
 
     Raises:
         ValueError: anything else, with the accepted forms (an argument error: exit code 2).
@@ -70,7 +79,8 @@ def holdout(seq: np.ndarray, frame: np.ndarray, spec: str, where: str = "scene")
     """Split training frames (their sequence and frame numbers) by a ``--val`` spec.
 
     Args:
-        seq, frame: ``(N,)`` integer sequence and frame numbers of the training split.
+        seq: ``(N,)`` integer sequence numbers of the training split's frames.
+        frame: ``(N,)`` integer frame numbers within their sequences.
         spec: ``none``, ``auto`` or ``seq-N[,seq-M]``.
         where: names the scene in error messages.
 

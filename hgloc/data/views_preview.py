@@ -113,6 +113,10 @@ def _write_chunk(out: Path, ds, views: NovelViews, picks: list[int], first: int,
 def write_views(config: ViewsConfig) -> list[Path]:
     """Write the views of ``config`` and return the files written (PNGs, then the lists).
 
+    Args:
+        config: ``hgloc views``' options (the prepared scene, ``--out``, ``--count``, the
+            camera motion's bounds and seed).
+
     Raises:
         DataError: the scene is not prepared, or has no registered depth (the message names
             ``hgloc prepare --depth``).

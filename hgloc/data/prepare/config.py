@@ -146,6 +146,12 @@ class PrepareConfig:
     )
 
     def __post_init__(self):
+        """Normalise paths, ``scenes``, ``pose_source`` and ``progress``; check ``workers``.
+
+        Raises:
+            ValueError: ``workers`` not an int from 0 to :data:`MAX_WORKERS`, or an unknown
+                ``progress`` mode.
+        """
         fix = object.__setattr__
         for key in ("root", "out", "poses", "images", "test_list", "pgt"):
             if getattr(self, key) is not None:

@@ -68,6 +68,11 @@ def scale_intrinsics(k: dict, from_size, to_size) -> dict:
 
     Pixel centres are at integer coordinates, so a rescale by ``s`` maps ``u`` to
     ``(u + 0.5) s - 0.5`` (what a resize with ``align_corners=False`` does).
+
+    Args:
+        k: pinhole intrinsics ``{"fx", "fy", "cx", "cy"}`` in pixels at ``from_size``.
+        from_size: ``(H, W)`` the intrinsics are given at, pixels.
+        to_size: ``(h, w)`` of the rescaled image, pixels.
     """
     sy, sx = to_size[0] / from_size[0], to_size[1] / from_size[1]
     return {
@@ -87,7 +92,9 @@ def _size(camera: dict) -> tuple[int, int]:
 
 
 def _source_cameras(camera: str, color_size, info: dict | None = None):
-    """``(depth intrinsics, the (H, W) they are given at, colour intrinsics at color_size,
+    """The source cameras of a ``--depth-camera``, as a 4-tuple.
+
+    ``(depth intrinsics, the (H, W) they are given at, colour intrinsics at color_size,
     color_from_depth)``; the first two are None where the depth camera is the colour one.
     """
     if camera == "kinect":
@@ -179,10 +186,16 @@ def register_to_shard(
 def manifest_block(camera: str, color_size, shard_size, info: dict | None = None) -> dict:
     """The manifest's ``depth`` entry of a scene prepared with depth (docs/data-format.md).
 
-    ``camera`` is the one used (a :data:`DEPTH_CAMERAS` value; ``info`` as for
-    :func:`register_to_shard`); ``intrinsics`` are the colour camera's at the shard size
-    ``[h, w]``; ``label_from_color`` is the colour camera in the frame of the camera the
-    stored poses describe (what :func:`hgloc.views.moved_label` takes).
+    The entry's ``intrinsics`` are the colour camera's at the shard size ``[h, w]``; its
+    ``label_from_color`` is the colour camera in the frame of the camera the stored poses
+    describe (what :func:`hgloc.views.moved_label` takes).
+
+    Args:
+        camera: the depth camera used, a :data:`DEPTH_CAMERAS` value.
+        color_size: ``(H, W)`` of the scene's colour images, pixels.
+        shard_size: ``(h, w)`` of the stored images, pixels.
+        info: with ``camera="12scenes"``: the room's cameras, as for
+            :func:`register_to_shard`; read by no other.
     """
     _, _, k_color, color_from_depth = _source_cameras(camera, color_size, info)
     k = scale_intrinsics(k_color, color_size, shard_size)

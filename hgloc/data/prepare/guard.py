@@ -20,6 +20,12 @@ class GuardedFile:
     """
 
     def __init__(self, fd: int):
+        """Wrap an open file descriptor, positioned at offset 0.
+
+        Args:
+            fd: a descriptor opened for reading and writing (``os.O_RDWR``); the caller
+                keeps it and closes it after the HDF5 file is closed.
+        """
         self.fd, self.pos = fd, 0
         self.error: OSError | None = None
         self._mem: list[tuple[int, bytes]] = []  # writes after the failure, in order
@@ -37,6 +43,13 @@ class GuardedFile:
             self._size = self._disk = os.fstat(self.fd).st_size
 
     def seek(self, offset: int, whence: int = 0) -> int:
+        """Move the position, as ``io.IOBase.seek``; return the new position.
+
+        Args:
+            offset: bytes from the reference point ``whence`` selects.
+            whence: 0 from the start, 1 from the current position, 2 from the end (the end
+                includes what went to memory after a failure).
+        """
         if whence == 0:
             self.pos = offset
         elif whence == 1:
@@ -46,12 +59,23 @@ class GuardedFile:
         return self.pos
 
     def tell(self) -> int:
+        """Return the current position in bytes."""
         return self.pos
 
     def _eof(self) -> int:
         return os.fstat(self.fd).st_size if self.error is None else self._size
 
     def write(self, data) -> int:
+        """Write ``data`` at the position, to disk or (after a failure) to memory.
+
+        Never raises an ``OSError``: the first one is kept in :attr:`error`.
+
+        Args:
+            data: a bytes-like object.
+
+        Returns:
+            ``len(data)`` in bytes, always (HDF5 sees every write succeed).
+        """
         view = memoryview(data).cast("B")
         n = len(view)
         if self.error is None:
@@ -68,6 +92,14 @@ class GuardedFile:
         return n
 
     def readinto(self, buf) -> int:
+        """Read into ``buf`` from the position, the memory-held writes overlaid after a failure.
+
+        Args:
+            buf: a writable bytes-like object; up to ``len(buf)`` bytes are read.
+
+        Returns:
+            The number of bytes read (fewer than ``len(buf)`` at the end of the file).
+        """
         view = memoryview(buf).cast("B")
         start = self.pos
         if self.error is None:
@@ -85,11 +117,21 @@ class GuardedFile:
         return got
 
     def read(self, n: int = -1) -> bytes:
+        """Return up to ``n`` bytes from the position.
+
+        Args:
+            n: the most bytes to read; negative or None: up to the end of the file.
+        """
         n = max(self._eof() - self.pos, 0) if n is None or n < 0 else n
         buf = bytearray(n)
         return bytes(buf[: self.readinto(buf)])
 
     def truncate(self, size: int | None = None) -> int:
+        """Resize the file to ``size`` bytes (in memory after a failure); return the size.
+
+        Args:
+            size: the new size in bytes; None: the current position.
+        """
         size = self.pos if size is None else size
         if self.error is None:
             try:
@@ -102,15 +144,19 @@ class GuardedFile:
         return size
 
     def flush(self) -> None:
+        """Do nothing: every write went to the OS (or to memory) already."""
         pass  # unbuffered: every write went to the OS already
 
     def readable(self) -> bool:
+        """Return True: the file can be read."""
         return True
 
     def writable(self) -> bool:
+        """Return True: the file can be written."""
         return True
 
     def seekable(self) -> bool:
+        """Return True: the file supports :meth:`seek`."""
         return True
 
 

@@ -1,11 +1,11 @@
-"""A manifest is untrusted input: every value train, eval and score act on, checked.
+r"""A manifest is untrusted input: every value train, eval and score act on, checked.
 
 A ``manifest.json`` may have been edited by hand or come with a downloaded dataset, so
 :func:`hgloc.data.prepare.schema.load_manifest` checks what the readers act on before
 anything is opened (docs/security.md):
 
 - shard ``file`` entries are plain names of ``.h5`` files in the scene folder (no ``/``,
-  ``\\``, ``..`` or absolute path: a manifest never makes hgloc open a file elsewhere);
+  ``\``, ``..`` or absolute path: a manifest never makes hgloc open a file elsewhere);
 - each split's ``frames`` is the sum of its shards' ``frames`` (whole numbers, >= 0);
 - ``image_size`` is two positive whole numbers, ``mean`` and ``std`` three finite numbers
   each, ``std > 0`` (a NaN mean would otherwise surface as a diverged training);
@@ -41,6 +41,9 @@ _SOURCE_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 
 def read_manifest_json(path: Path):
     """Return the parsed JSON of manifest ``path`` (a regular file), read with bounds.
+
+    Args:
+        path: the manifest file.
 
     Raises:
         DataError: naming ``path``: larger than :data:`MAX_MANIFEST_BYTES`, unreadable, not
@@ -92,6 +95,12 @@ def _finite(path, key: str, values, n: int, positive: bool = False) -> list[floa
 
 def check_shard_file(path, key: str, name) -> str:
     """Return shard file name ``name`` after checking it is a plain ``.h5`` name.
+
+    Args:
+        path: the manifest, for the message.
+        key: the entry's key in the manifest, for the message
+            (``splits.train.shards[0].file``).
+        name: the entry's value, the shard's file name as the manifest gives it.
 
     Raises:
         DataError: naming manifest ``path`` and ``key``, for a path that could leave the

@@ -56,7 +56,9 @@ __all__ = ["prepare"]
 def prepare(config: PrepareConfig) -> list[Path]:
     """Prepare shards of the scenes of a dataset and return the paths of their manifests.
 
-    Args (the fields of ``config``, :class:`~hgloc.data.prepare.config.PrepareConfig`):
+    The fields of ``config`` (:class:`~hgloc.data.prepare.config.PrepareConfig`, the flags of
+    ``hgloc prepare``):
+
         root: 7-Scenes: a folder of scene folders (``chess/seq-01/...``) or of official
             archives (``chess.zip`` holding ``chess/seq-01.zip``), or one scene folder.
             Cambridge Landmarks: likewise with ``KingsCollege/`` or ``KingsCollege.zip``.
@@ -95,6 +97,9 @@ def prepare(config: PrepareConfig) -> list[Path]:
         progress: a :data:`hgloc.core.progress.PROGRESS_MODES` value: a bar per scene and split.
         allow_upscale: accept an ``image_size`` above the smaller side of a scene's source
             images (upscaling adds no detail; the tests' tiny scenes rely on it).
+
+    Args:
+        config: what to prepare and how (its fields above).
 
     Returns:
         ``out/<scene>/manifest.json`` of each prepared scene, in order.
@@ -181,8 +186,10 @@ def _selection(config: PrepareConfig) -> Selection:
 
 
 def _settings(config: PrepareConfig, depth_camera: str | None = None) -> Settings:
-    """Return how to write a scene: the :class:`Settings` (and shard options) of ``config``,
-    with the scene's ``depth_camera`` (:func:`_depth_camera`; None without ``depth``).
+    """Return how to write a scene: the :class:`Settings` (and shard options) of ``config``.
+
+    The shard options take the scene's ``depth_camera`` (:func:`_depth_camera`; None without
+    ``depth``).
     """
     camera = depth_camera if config.depth else None
     opts = ShardOptions(
@@ -254,8 +261,9 @@ def _check_image_size(size: int, source_size=None, scene: str = "", allow_upscal
 
 
 def _first_frame_size(src: SceneSource) -> tuple[int, int] | None:
-    """Return ``(H, W)`` of a scene's first frame, or None when it cannot be read (the
-    preparation itself then reports the problem, as ``on_error`` says).
+    """Return ``(H, W)`` of a scene's first frame, or None when it cannot be read.
+
+    When it cannot, the preparation itself then reports the problem, as ``on_error`` says.
     """
     rec = src.first_record()
     if rec is None:

@@ -37,6 +37,12 @@ __all__ = ["PoseSets", "check_pose_sources"]
 def check_pose_sources(sources, pgt: Path | None, fmt: str) -> tuple[str, ...] | None:
     """Return the pose sets asked for, or None for the dataset's own poses alone (the default).
 
+    Args:
+        sources: ``--pose-source``: names of :data:`~hgloc.data.readers.pgt.POSE_SOURCES`,
+            the shards' ``q``/``t`` first; None: ``original`` alone.
+        pgt: the ``--pgt`` folder of the pGT files; None without pGT sources.
+        fmt: the ``--format`` of the dataset (only 7-Scenes has pGT files).
+
     Raises:
         ValueError: an unknown or repeated source, ``--pgt`` without a pGT source or the
             reverse, either outside 7-Scenes, or a ``--pgt`` that is not a folder.
@@ -69,19 +75,20 @@ def check_pose_sources(sources, pgt: Path | None, fmt: str) -> tuple[str, ...] |
 
 
 class PoseSets:
-    """The pose sets of one scene: its pGT files, read and checked before any work.
-
-    Args:
-        sources: the sources, the shards' ``q``/``t`` first (:func:`check_pose_sources`).
-        pgt: the ``--pgt`` folder (None when every source is ``original``).
-        src: the scene.
-
-    Raises:
-        DataError: a pGT file that is missing or does not read (:func:`read_pgt`), whatever
-            ``--on-error``.
-    """
+    """The pose sets of one scene: its pGT files, read and checked before any work."""
 
     def __init__(self, sources: tuple[str, ...], pgt: Path | None, src: SceneSource):
+        """Read every pGT file of the scene (each split of each pGT source).
+
+        Args:
+            sources: the sources, the shards' ``q``/``t`` first (:func:`check_pose_sources`).
+            pgt: the ``--pgt`` folder (None when every source is ``original``).
+            src: the scene.
+
+        Raises:
+            DataError: a pGT file that is missing or does not read (:func:`read_pgt`),
+                whatever ``--on-error``.
+        """
         self.sources, self.scene = tuple(sources), src.name
         single = sum(s in PGT_SOURCES for s in sources) == 1
         self.files: dict[tuple[str, str], Path] = {}
@@ -96,6 +103,15 @@ class PoseSets:
         """Return ``listing`` without the frames some pGT file has no pose for.
 
         Missing and extra frames go to ``problems`` (raised under ``fail``).
+
+        Args:
+            listing: the frames the scene's reader listed for ``split``.
+            split: ``train`` or ``test``.
+            problems: where each missing or extra frame is reported (``--on-error``).
+            src: the scene, for the messages.
+
+        Raises:
+            DataError: under ``--on-error fail``, the first missing or extra frame.
         """
         records = listing.records
         keys = {(r.seq, r.frame) for r in records}
@@ -128,8 +144,15 @@ class PoseSets:
         return Listing(kept, listing.sequences)
 
     def attach(self, res: dict, split: str) -> dict:
-        """Add ``pose_sets`` (``{source: (q, t, f)}`` float32) to a decoded frame ``res`` and
-        make its ``q``/``t`` the first source's.
+        """Return a decoded frame with every pose set, its ``q``/``t`` the first source's.
+
+        ``pose_sets`` is ``{source: (q, t, f)}`` float32 (``f`` the RGB focal length in
+        pixels, NaN for ``original``); ``res`` itself is not modified.
+
+        Args:
+            res: a decoded frame of :class:`~hgloc.data.prepare.workers.Runner` (``rec``,
+                ``q``, ``t``, ...), one :meth:`check` kept.
+            split: the frame's split, ``train`` or ``test``.
         """
         rec: FrameRecord = res["rec"]
         sets = {}
@@ -147,7 +170,15 @@ class PoseSets:
         return {**res, "q": q, "t": t, "pose_sets": sets}
 
     def fingerprint_row(self, rec: FrameRecord) -> list:
-        """Return what a frame's shard content takes from the pGT files (for the fingerprint)."""
+        """Return what a frame's shard content takes from the pGT files (for the fingerprint).
+
+        Args:
+            rec: the frame.
+
+        Returns:
+            ``[source, qw, qx, qy, qz, tx, ty, tz, f]`` per pGT source (none for
+            ``original``).
+        """
         row = []
         for source in self.sources:
             if source != "original":

@@ -71,6 +71,15 @@ class SceneJob:
     def __init__(
         self, src: SceneSource, out_dir: Path, settings: Settings, pose_sets: PoseSets | None = None
     ):
+        """Set up the job; nothing is read or written before :meth:`run`.
+
+        Args:
+            src: the scene's source (a reader's :class:`~hgloc.data.readers.base.SceneSource`).
+            out_dir: the scene's output folder (``OUT/<scene>``), existing and locked.
+            settings: how the scene is prepared.
+            pose_sets: the pose sets of ``prepare --pose-source``; None for the scene's own
+                poses only.
+        """
         self.src, self.out_dir, self.s = src, out_dir, settings
         self.pose_sets = pose_sets  # several ground truths (prepare --pose-source)
         self.source_size: tuple[int, int] | None = None  # set by the first frame kept
@@ -79,6 +88,16 @@ class SceneJob:
         self.bar = None
 
     def run(self) -> Path:
+        """Prepare the scene: write (or reuse) its shards, then its manifest.
+
+        Returns:
+            The path of the manifest written.
+
+        Raises:
+            DataError: a bad frame with ``on_error="fail"``, or no usable training frame.
+            HglocError: a file in the way (a manifest or shard name) that prepare did not
+                write.
+        """
         out_dir, s = self.out_dir, self.s
         remove_stale_temps(out_dir)  # what a killed run left; never a live process's file
         problems = Problems(s.on_error)

@@ -76,7 +76,12 @@ SHARD_RE = re.compile(r"^(train|test)-\d{5}\.h5$")
 
 
 def shard_name(split: str, index: int) -> str:
-    """Return the file name of shard ``index`` of ``split`` (``train-00000.h5``)."""
+    """Return the file name of shard ``index`` of ``split`` (``train-00000.h5``).
+
+    Args:
+        split: ``train`` or ``test``.
+        index: the shard's 0-based index within its split.
+    """
     return f"{split}-{index:05d}.h5"
 
 
@@ -85,6 +90,10 @@ def shard_name(split: str, index: int) -> str:
 
 def load_manifest(root: str | os.PathLike, scene: str) -> dict:
     """Return the manifest of prepared scene ``scene`` under ``root``, checked.
+
+    Args:
+        root: the ``prepare`` output folder.
+        scene: the scene's name (its folder under ``root``).
 
     Raises:
         DataError: naming the file, when it is missing, not JSON, of another schema version,
@@ -123,12 +132,19 @@ def pose_sources(manifest: dict) -> list[str]:
     """Return the pose sets of a prepared scene, the shards' ``q``/``t`` first.
 
     A manifest without ``pose_sources`` (one pose set, any schema version) has ``original``.
+
+    Args:
+        manifest: a scene's manifest (:func:`load_manifest`).
     """
     return list(manifest.get("pose_sources") or ["original"])
 
 
 def list_prepared_scenes(root: str | os.PathLike) -> list[str]:
-    """Return the sorted names of the scenes under ``root`` that have a manifest."""
+    """Return the sorted names of the scenes under ``root`` that have a manifest.
+
+    Args:
+        root: the ``prepare`` output folder; a missing one has no scenes.
+    """
     root = Path(root)
     if not root.is_dir():
         return []
@@ -136,7 +152,11 @@ def list_prepared_scenes(root: str | os.PathLike) -> list[str]:
 
 
 def is_manifest(path: Path) -> bool:
-    """Whether ``path`` is a manifest that prepare wrote (a JSON object with its keys)."""
+    """Whether ``path`` is a manifest that prepare wrote (a JSON object with its keys).
+
+    Args:
+        path: the file to look at (an unreadable or missing one is not a manifest).
+    """
     try:
         m = read_manifest_json(path)
     except DataError:
@@ -145,7 +165,15 @@ def is_manifest(path: Path) -> bool:
 
 
 def write_manifest(path: Path, manifest: dict) -> None:
-    """Write ``manifest`` atomically, and only when its text changes."""
+    """Write ``manifest`` atomically, and only when its text changes.
+
+    Args:
+        path: the manifest file (``ROOT/<scene>/manifest.json``).
+        manifest: the manifest, written as indented JSON.
+
+    Raises:
+        HglocError: ``path`` exists and is not a manifest prepare wrote (it is not replaced).
+    """
     text = json.dumps(manifest, indent=2) + "\n"
     with contextlib.suppress(OSError, UnicodeDecodeError):
         if path.is_file() and path.read_text() == text:
@@ -159,7 +187,11 @@ def write_manifest(path: Path, manifest: dict) -> None:
 
 
 def is_shard(path: Path) -> bool:
-    """Whether ``path`` is an HDF5 shard that prepare wrote (its schema attributes)."""
+    """Whether ``path`` is an HDF5 shard that prepare wrote (its schema attributes).
+
+    Args:
+        path: the file to look at (an unreadable, missing or non-HDF5 one is not a shard).
+    """
     try:
         with h5py.File(path, "r") as f:
             return "schema_version" in f.attrs and "fingerprint" in f.attrs
@@ -169,6 +201,10 @@ def is_shard(path: Path) -> bool:
 
 def open_shard(path: Path, rebuild: str = "`hgloc prepare`") -> h5py.File:
     """Return a shard opened read-only; ``rebuild`` is the command that rebuilds it.
+
+    Args:
+        path: the shard file.
+        rebuild: the command the messages give for rebuilding it.
 
     Raises:
         DataError: naming it when missing, damaged (an HDF5 file cut short or corrupted;
@@ -192,6 +228,10 @@ def open_shard(path: Path, rebuild: str = "`hgloc prepare`") -> h5py.File:
 
 def check_shard(f: h5py.File, expected_frames: int | None = None) -> int:
     """Return the frame count of an open shard after checking its schema and datasets.
+
+    Args:
+        f: the open shard (:func:`open_shard`).
+        expected_frames: the frame count the manifest gives for it; None: not checked.
 
     Raises:
         DataError: naming the file, for a foreign file, another schema version, or missing,
@@ -225,6 +265,13 @@ def check_shard(f: h5py.File, expected_frames: int | None = None) -> int:
 
 def read_pose_set(f: h5py.File, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Return ``(q (N, 4), t (N, 3), f (N,))`` float32 of pose set ``source`` of an open shard.
+
+    ``q`` wxyz, ``t`` the camera centre (camera-to-world), ``f`` the RGB focal length in
+    pixels (NaN where the source gives none).
+
+    Args:
+        f: the open shard.
+        source: the pose set's name (one of the manifest's ``pose_sources``).
 
     Raises:
         DataError: naming the file, when the shard lacks the set or it has the wrong shape.
@@ -263,6 +310,13 @@ def read_shard_summary(path: Path, fingerprint: str) -> dict | None:
 
     The summary: ``file``, ``frames``, ``fingerprint``, ``image_size``, ``source_size``,
     ``sum``/``sumsq``/``count`` (pixel statistics) and ``skipped`` (its skipped frames).
+    None also when the file is missing, unreadable, of another schema version or damaged:
+    the shard is then rewritten.
+
+    Args:
+        path: the shard file.
+        fingerprint: the fingerprint the shard must carry to be reused (of its frames and
+            options).
     """
     if not path.is_file():
         return None
@@ -279,7 +333,14 @@ def read_shard_summary(path: Path, fingerprint: str) -> dict | None:
 
 
 def shard_poses(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Return ``(q (N, 4), t (N, 3))`` float32 of a shard, without reading its images."""
+    """Return ``(q (N, 4), t (N, 3))`` float32 of a shard, without reading its images.
+
+    Args:
+        path: the shard file.
+
+    Raises:
+        DataError: the shard is missing, damaged or not HDF5 (:func:`open_shard`).
+    """
     with open_shard(path) as f:
         return f["q"][()], f["t"][()]
 
@@ -298,17 +359,7 @@ class ShardMeta:
 
 
 class ShardWriter:
-    """Appends frames to one shard, whose datasets are created at the first frame's size.
-
-    Args:
-        f: the open (new) HDF5 file.
-        capacity: most frames (datasets are created this long, then trimmed).
-        meta: the shard's scene, split, index and fingerprint.
-        compression: ``none``, ``lzf`` or ``gzip`` for images and depth.
-        depth: whether frames carry depth maps.
-        pose_sources: the pose sets of each frame (``res["pose_sets"]``: ``{source: (q, t,
-            f)}``), stored under ``poses/<source>/``; empty for one pose set.
-    """
+    """Appends frames to one shard, whose datasets are created at the first frame's size."""
 
     def __init__(
         self,
@@ -320,6 +371,17 @@ class ShardWriter:
         depth: bool = False,
         pose_sources: tuple[str, ...] = (),
     ):
+        """Prepare to write a shard; nothing is written before the first frame.
+
+        Args:
+            f: the open (new) HDF5 file.
+            capacity: most frames (datasets are created this long, then trimmed).
+            meta: the shard's scene, split, index and fingerprint.
+            compression: ``none``, ``lzf`` or ``gzip`` for images and depth.
+            depth: whether frames carry depth maps.
+            pose_sources: the pose sets of each frame (``res["pose_sets"]``: ``{source: (q,
+                t, f)}``), stored under ``poses/<source>/``; empty for one pose set.
+        """
         self.f, self.cap, self.meta, self.n = f, max(capacity, 1), meta, 0
         self.compression, self.depth = compression, depth
         self.pose_sources = tuple(pose_sources)
@@ -359,8 +421,15 @@ class ShardWriter:
         self.created = True
 
     def add(self, res: dict, seq: int, frame: int) -> None:
-        """Append one frame: ``res`` holds ``image`` (H, W, 3) uint8, ``q``, ``t``, the
-        image's pixel ``sum``/``sumsq`` and, with depth, ``depth`` (H, W) uint16.
+        """Append one frame; the first one sets the size of the image and depth datasets.
+
+        Args:
+            res: the decoded frame: ``image`` (H, W, 3) uint8, ``q`` (4,) and ``t`` (3,)
+                (camera-to-world, wxyz), the image's per-channel pixel ``sum``/``sumsq``
+                (:func:`~hgloc.data.prepare.stats.pixel_sums`), with depth ``depth`` (H, W)
+                uint16 millimetres, and with several pose sets ``pose_sets``.
+            seq: the frame's sequence number.
+            frame: the frame's number within its sequence.
         """
         if not self.created:
             self._create(*res["image"].shape[:2])
@@ -377,11 +446,25 @@ class ShardWriter:
         self.n += 1
 
     def skip(self, entry: dict) -> None:
-        """Record a frame left out (``{split, seq, frame, file, reason}``)."""
+        """Record a frame left out; the list is the shard's ``skipped`` attribute.
+
+        Args:
+            entry: ``{split, seq, frame, file, reason}`` of the frame.
+        """
         self.skipped.append(entry)
 
     def finish(self, image_size: tuple[int, int], source_size: tuple[int, int] | None) -> dict:
-        """Trim the datasets, write the attributes and return the shard's summary."""
+        """Trim the datasets, write the attributes and return the shard's summary.
+
+        Args:
+            image_size: ``(h, w)`` of the stored images, pixels (``(0, 0)`` when no frame was
+                kept; the datasets are then created empty).
+            source_size: ``(H, W)`` of the source images, pixels; None when no frame was kept
+                (stored as ``(0, 0)``).
+
+        Returns:
+            The summary :func:`read_shard_summary` returns for the file.
+        """
         if not self.created:
             self._create(*image_size)
         datasets: list[h5py.Dataset] = []

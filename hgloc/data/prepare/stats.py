@@ -16,7 +16,15 @@ _LEVELS = np.arange(256, dtype=np.int64)
 
 
 def pixel_sums(hwc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Return per-channel ``(sum x, sum x^2)`` int64 of a uint8 ``(H, W, 3)`` image (exact)."""
+    """Return per-channel ``(sum x, sum x^2)`` int64 of a uint8 ``(H, W, 3)`` image (exact).
+
+    Args:
+        hwc: a uint8 RGB image ``(H, W, 3)``, values 0..255.
+
+    Returns:
+        ``(sum, sumsq)``, each int64 ``(3,)``: the sums of the pixel values and of their
+        squares, per channel, on the 0..255 scale.
+    """
     flat = hwc.reshape(-1, 3)
     hist = np.stack([np.bincount(flat[:, c], minlength=256) for c in range(3)])
     return hist @ _LEVELS, hist @ (_LEVELS * _LEVELS)
@@ -25,8 +33,15 @@ def pixel_sums(hwc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def image_stats(shards: Iterable[dict]) -> tuple[list[float], list[float]]:
     """Return per-channel mean and std on the 0..1 scale from exact integer pixel sums.
 
-    ``shards`` are summaries with ``sum``, ``sumsq`` (per channel) and ``count`` (pixels
-    per channel); ``std`` is the population standard deviation.
+    ``std`` is the population standard deviation.
+
+    Args:
+        shards: one summary per shard, each with ``sum`` and ``sumsq`` (3 ints: the
+            per-channel sums of :func:`pixel_sums`, 0..255 scale) and ``count`` (pixels per
+            channel); at least one pixel in all.
+
+    Returns:
+        ``(mean, std)``, each a list of 3 floats (RGB) on the 0..1 scale.
     """
     s, ss, n = [0, 0, 0], [0, 0, 0], 0
     for info in shards:

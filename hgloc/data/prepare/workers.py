@@ -86,11 +86,24 @@ class Runner:
     """
 
     def __init__(self, src: SceneSource, opts: ShardOptions, workers: int | None):
+        """Set up the runner; no process starts before the first call.
+
+        Args:
+            src: the scene whose frames are decoded (pickled into each worker process).
+            opts: how each frame is converted (stored size, depth).
+            workers: decoding processes; 0 or 1: in-process; None: one per CPU core this
+                process may run on.
+        """
         self.src, self.opts = src, opts
         self.workers = len(os.sched_getaffinity(0)) if workers is None else int(workers)
         self.pool = None
 
     def __call__(self, recs: list[FrameRecord]) -> Iterator[dict]:
+        """Return an iterator of the results of ``recs``, in order (see the class).
+
+        Args:
+            recs: the frames to decode.
+        """
         if self.workers <= 1:
             return (_work(self.src, r, self.opts) for r in recs)
         if self.pool is None:
@@ -103,6 +116,7 @@ class Runner:
         return (res for batch in self.pool.imap(_work_batch, batches) for res in batch)
 
     def close(self) -> None:
+        """Stop the worker processes, if any were started (a later call starts new ones)."""
         if self.pool is not None:
             self.pool.terminate()
             self.pool.join()
