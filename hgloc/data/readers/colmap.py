@@ -53,7 +53,11 @@ _MODEL_FILES = (("cameras.bin", "images.bin"), ("cameras.txt", "images.txt"))
 
 
 def require_pycolmap(what: str = "--format colmap"):
-    """Return the ``pycolmap`` module, or raise :class:`HglocError` saying what to install."""
+    """Return the ``pycolmap`` module, or raise :class:`HglocError` saying what to install.
+
+    Args:
+        what: what needs pycolmap, the message's start (``--format colmap``).
+    """
     try:
         import pycolmap
     except ImportError:
@@ -69,8 +73,13 @@ def _is_model(path: Path) -> bool:
 
 
 def find_model(root: str | os.PathLike) -> Path | None:
-    """Return the model folder of a COLMAP project: ``ROOT/sparse/0``, ``ROOT/sparse`` or
-    ``ROOT`` itself (the first holding ``cameras`` and ``images`` files), or None.
+    """Return the model folder of a COLMAP project, or None when there is none.
+
+    The first of ``ROOT/sparse/0``, ``ROOT/sparse`` and ``ROOT`` itself that holds
+    ``cameras.bin`` and ``images.bin`` (or ``cameras.txt`` and ``images.txt``).
+
+    Args:
+        root: the project folder, or the model folder itself.
     """
     root = Path(root)
     for cand in (root / "sparse" / "0", root / "sparse", root):
@@ -89,8 +98,9 @@ def _project(model: Path) -> Path:
 
 
 def _text_locations(model: Path) -> tuple[dict[int, str], dict[int, str]]:
-    """Return ``({image id: "images.txt:LINE"}, {frame id: "frames.txt:LINE"})`` of a text
-    model (empty for a binary one), for messages.
+    """Return ``({image id: "images.txt:LINE"}, {frame id: "frames.txt:LINE"})``, for messages.
+
+    Both are empty for a binary model.
     """
     images: dict[int, str] = {}
     frames: dict[int, str] = {}
@@ -114,9 +124,9 @@ def _text_locations(model: Path) -> tuple[dict[int, str], dict[int, str]]:
 
 @contextlib.contextmanager
 def _readable(model: Path):
-    """Yield ``model``, or a temporary copy of it with the UTF-8 BOMs of its text files
-    dropped (COLMAP's parser takes a BOM for part of the first value); the input is never
-    modified.
+    """Yield ``model``, or a temporary copy of it without the UTF-8 BOMs of its text files.
+
+    COLMAP's parser takes a BOM for part of the first value; the input is never modified.
     """
     texts = [p for p in model.glob("*.txt") if p.is_file()]
     if not any(p.read_bytes()[:3] == b"\xef\xbb\xbf" for p in texts):
@@ -136,6 +146,9 @@ def read_model(model: str | os.PathLike) -> tuple[list[str], np.ndarray, np.ndar
     """Return ``(names, q (N, 4), t (N, 3))``: camera-to-world poses of the registered images.
 
     :func:`read_model_table` without the locations; the checks and errors are the same.
+
+    Args:
+        model: the model folder (``sparse/0``, text or binary; :func:`find_model`).
     """
     names, q, t, _ = read_model_table(model)
     return names, q, t
@@ -149,6 +162,10 @@ def read_model_table(
     ``q`` is camera-to-world wxyz with ``w >= 0``, ``t`` the camera centre (model units),
     float64, in image id order; ``wheres[i]`` names the image's row (``images.txt:LINE``,
     or ``images.bin (image id N)``). A UTF-8 BOM at the start of a text file is accepted.
+    Images without a pose (not registered) are left out.
+
+    Args:
+        model: the model folder (``sparse/0``, text or binary; :func:`find_model`).
 
     Raises:
         HglocError: pycolmap is not installed (the message says what to install).
@@ -200,8 +217,10 @@ def read_model_table(
 
 
 def _check_rigid(cam_from_world, where: str) -> None:
-    """Raise :class:`DataError` for a stored rotation that cannot be right (before COLMAP's
-    matrix hides it) or a non-finite translation.
+    """Raise :class:`DataError` for a stored pose that cannot be a rigid motion.
+
+    A quaternion that is not finite or off unit norm (checked before COLMAP's matrix hides
+    it), or a non-finite translation.
     """
     quat = np.asarray(cam_from_world.rotation.quat, dtype=np.float64)  # xyzw, as stored
     norm = float(np.linalg.norm(quat))
@@ -223,10 +242,15 @@ def write_model(
     Args:
         model: the folder (created); ``cameras``, ``images``, ``points3D`` (empty), and with
             pycolmap 4 ``rigs`` and ``frames``, as ``.bin`` (or ``.txt`` with ``binary=False``).
-        names: image names.
-        q, t: ``(N, 4)`` wxyz and ``(N, 3)`` camera-to-world poses (``t`` the centres).
+        names: image names, relative to the image folder; image ids are 1, 2, ... in order.
+        q: ``(N, 4)`` camera-to-world quaternions ``(w, x, y, z)``.
+        t: ``(N, 3)`` camera-to-world translations (the camera centres).
         K: ``(3, 3)`` intrinsics (a ``PINHOLE`` camera: fx, fy, cx, cy).
         image_size: ``(H, W)`` of the images.
+        binary: write ``.bin`` files; False writes ``.txt`` files.
+
+    Returns:
+        The model folder.
     """
     pycolmap = require_pycolmap("writing a COLMAP model")
 

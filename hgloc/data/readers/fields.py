@@ -1,7 +1,8 @@
 """Strict parsing of the numbers in text pose files (Cambridge ``dataset_*.txt``, pose lists).
 
-Kept apart from the readers so that each of them (hgloc.data.readers.cambridge, hgloc.data.readers.posefile)
-says the same thing about a bad field, and so that the dataset readers stay free of torch.
+Kept apart from the readers so that each of them (hgloc.data.readers.cambridge,
+hgloc.data.readers.posefile) says the same thing about a bad field, and so that the dataset
+readers stay free of torch.
 """
 
 from __future__ import annotations
@@ -33,8 +34,15 @@ MAX_POSITION_M = 1e4
 
 
 def check_position(t, where: str, what: str = "camera centre") -> None:
-    """Raise :class:`DataError` naming ``where`` when ``t`` is non-finite or farther than
-    :data:`MAX_POSITION_M` from the origin in an axis.
+    """Raise :class:`DataError` naming ``where`` when ``t`` is not a plausible position.
+
+    That is: a value that is not finite, or farther than :data:`MAX_POSITION_M` from the
+    origin in an axis.
+
+    Args:
+        t: the position, 3 values (metres; model units for a COLMAP model without ``--scale``).
+        where: the file and line, the message's prefix.
+        what: what the values are, for the message (``camera centre``, ``translation``).
     """
     values = [float(v) for v in t]
     if not all(math.isfinite(v) for v in values):
@@ -48,6 +56,12 @@ def check_position(t, where: str, what: str = "camera centre") -> None:
 
 def parse_numbers(fields: list[str], where: str, names) -> list[float]:
     """Return ``fields`` as finite floats.
+
+    Args:
+        fields: the text fields of one line.
+        where: the file and line, the message's prefix.
+        names: the column names, one per field (``"XYZWPQR"`` names each by a letter); a
+            field past the last name is not read.
 
     Raises:
         DataError: a field that is not a finite number, naming its column (``names[i]``)
@@ -67,6 +81,10 @@ def parse_numbers(fields: list[str], where: str, names) -> list[float]:
 
 def read_text_file(path: Path, what: str) -> str:
     """Return a UTF-8 text file's content (a BOM dropped, universal newlines).
+
+    Args:
+        path: the file.
+        what: what the file is, for messages (``pose file``).
 
     Raises:
         DataError: ``PATH: ...`` naming ``what`` (e.g. "pose file"): missing, a folder, not
@@ -93,8 +111,10 @@ _PIPE_LINK = re.compile(r"pipe:\[\d+\]")
 
 
 def _is_open_pipe(path: Path) -> bool:
-    """Whether ``path`` is a link to a pipe this process holds open (``/dev/fd/63`` of bash's
-    ``<(...)``, ``/dev/stdin`` of a pipeline): its writer exists, or it already ended.
+    """Whether ``path`` is a link to a pipe this process holds open.
+
+    Such as ``/dev/fd/63`` of bash's ``<(...)`` or ``/dev/stdin`` of a pipeline: its writer
+    exists, or it already ended.
     """
     p = str(path)
     for _ in range(40):
@@ -175,6 +195,12 @@ def text_lines(
     open (``/dev/fd/N``, ``/dev/stdin``) are read; a named FIFO is refused without being
     opened (reading it would wait for a writer forever if none comes), and so are devices
     (``/dev/zero``), sockets and folders.
+
+    Args:
+        path: the file (a regular file, or a pipe this process holds open).
+        what: what the file is, for messages (``pose file``).
+        max_bytes: the most bytes read before the file is refused (:data:`MAX_TEXT_BYTES`).
+        max_line: the longest line accepted, characters (:data:`MAX_LINE_CHARS`).
 
     Raises:
         DataError: ``PATH: ...`` naming ``what``: missing, not a regular file or open pipe,

@@ -47,8 +47,10 @@ DEFAULT_FORMAT = "7scenes"
 
 
 def formats(strict: bool = True) -> list[FormatDescriptor]:
-    """Return every registered format, in listing order (the built-in ones first, then those
-    of the ``HGLOC_PLUGINS`` modules and any registered since).
+    """Return every registered format, in listing order.
+
+    The built-in ones come first, then those of the ``HGLOC_PLUGINS`` modules and any
+    registered since (:func:`hgloc.data.readers.registry.registered`).
 
     Args:
         strict: raise for an ``HGLOC_PLUGINS`` module that cannot be imported (False: leave
@@ -69,6 +71,9 @@ def format_names() -> tuple[str, ...]:
 def get_format(name: str) -> FormatDescriptor:
     """Return the descriptor of format ``name``.
 
+    Args:
+        name: a ``--format`` value (``7scenes``, ``cambridge``, ...).
+
     Raises:
         ValueError: an unknown name; the message lists the registered ones.
     """
@@ -79,7 +84,11 @@ def get_format(name: str) -> FormatDescriptor:
 
 
 def find_format(name: str | None) -> FormatDescriptor | None:
-    """Return the descriptor of ``name``, or None (a manifest naming an unregistered format)."""
+    """Return the descriptor of ``name``, or None (a manifest naming an unregistered format).
+
+    Args:
+        name: a format name (a manifest's ``dataset``); None finds nothing.
+    """
     return next((desc for desc in formats() if desc.name == name), None)
 
 
@@ -95,23 +104,29 @@ class FormatNames(Sequence):
         return tuple(desc.name for desc in formats(strict=False))
 
     def __getitem__(self, index):
+        """Return the name (or, for a slice, the tuple of names) at ``index``."""
         return self._names()[index]
 
     def __len__(self) -> int:
+        """Return how many formats are registered now."""
         return len(self._names())
 
     def __iter__(self) -> Iterator[str]:
+        """Iterate over the names registered now, in listing order."""
         return iter(self._names())
 
     def __contains__(self, name) -> bool:
+        """Return whether ``name`` is a registered format now."""
         return name in self._names()
 
     def __eq__(self, other) -> bool:
+        """Compare as the tuple of names (equal to a sequence of the same names, in order)."""
         return self._names() == (tuple(other) if isinstance(other, Sequence) else other)
 
     __hash__ = None  # type: ignore[assignment]
 
     def __repr__(self) -> str:
+        """Return the ``repr`` of the tuple of names."""
         return repr(self._names())
 
 
@@ -124,8 +139,9 @@ def _marked() -> list:
 
 
 def _zip_kind(path: Path) -> str | None:
-    """Return the format whose markers an archive holds, ``""`` for none, None when it cannot
-    be read.
+    """Return the format whose markers an archive holds (see :func:`zip_prefix`).
+
+    ``""`` when it holds none, None when it cannot be read.
     """
     try:
         with zipfile.ZipFile(path) as z:
@@ -173,8 +189,11 @@ def detect_format(root: str | os.PathLike | None, poses: str | os.PathLike | Non
     """Return the format of ``root`` (``prepare`` without ``--format``).
 
     ``--poses FILE`` means the first format taking ``--poses`` (``poses``). Otherwise the
-    folder (or its entries) is matched
-    against every format; exactly one must match.
+    folder (or its entries) is matched against every format; exactly one must match.
+
+    Args:
+        root: ``--root``, the folder to look in; None only with ``poses``.
+        poses: ``--poses``, a pose list file; when given, ``root`` is not looked at.
 
     Raises:
         DataError: no folder, nothing recognised (unreadable archives are named), or more than
@@ -208,6 +227,11 @@ def detect_format(root: str | os.PathLike | None, poses: str | os.PathLike | Non
 def check_options(fmt: str, **given) -> None:
     """Reject options ``fmt`` does not take (``depth=True``, ``scale=2.0``...) before any work.
 
+    Args:
+        fmt: a ``--format`` value.
+        **given: ``prepare``'s input options by name (:data:`~hgloc.data.readers.registry.OPTIONS`);
+            a value of None or False counts as not given.
+
     Raises:
         ValueError: ``--FLAG does not apply to --format FMT: why``; an unknown format.
     """
@@ -233,6 +257,11 @@ def open_sources(fmt: str, sel: Selection, stack: contextlib.ExitStack) -> list:
     """Return the opened :class:`~hgloc.data.readers.base.SceneSource` of every selected scene.
 
     Each is entered into ``stack`` (closed with it); the format's descriptor opens them.
+
+    Args:
+        fmt: a ``--format`` value.
+        sel: the input options that pick the scenes (``--root``, ``--scenes``, ...).
+        stack: where each opened source is entered.
 
     Raises:
         DataError: no scene, an unknown scene name, or unreadable input.

@@ -114,6 +114,12 @@ class FormatDescriptor:
     scene_folders: Callable[[str], tuple[str, ...]] | None = field(default=None, repr=False)
 
     def __post_init__(self):
+        """Check the name and options, and default ``open`` to :func:`open_collection`.
+
+        Raises:
+            ValueError: a name that is not a plain word, an option not in :data:`OPTIONS`,
+                or neither ``open`` nor both ``find_scenes`` and ``open_scene``.
+        """
         if not self.name or not self.name.replace("-", "").replace("_", "").isalnum():
             raise ValueError(f"format name must be a plain word, got {self.name!r}")
         unknown = sorted(set(self.options) - set(OPTIONS))
@@ -135,6 +141,11 @@ _REGISTRY: dict[str, tuple[int, FormatDescriptor]] = {}
 def register_format(desc: FormatDescriptor, *, replace: bool = False) -> FormatDescriptor:
     """Register ``desc`` under ``desc.name``; return it.
 
+    Args:
+        desc: the format's descriptor.
+        replace: replace a format registered under the same name; it keeps its place in
+            registration order.
+
     Raises:
         ValueError: the name is taken (pass ``replace=True`` to replace it).
     """
@@ -146,7 +157,11 @@ def register_format(desc: FormatDescriptor, *, replace: bool = False) -> FormatD
 
 
 def unregister_format(name: str) -> None:
-    """Remove format ``name`` (a plug-in's, in tests); unknown names are ignored."""
+    """Remove format ``name`` (a plug-in's, in tests); unknown names are ignored.
+
+    Args:
+        name: the format's name (``FormatDescriptor.name``).
+    """
     _REGISTRY.pop(name, None)
 
 
@@ -172,6 +187,16 @@ def _names(found: list[str], scenes, root) -> list[str]:
 def open_collection(desc: FormatDescriptor, sel: Selection, stack: contextlib.ExitStack):
     """Open the selected scenes of a format holding many (``find_scenes``, ``open_scene``).
 
+    The default ``FormatDescriptor.open``.
+
+    Args:
+        desc: the format, with ``find_scenes`` and ``open_scene``.
+        sel: the input options: ``--root``, and ``--scenes`` (None: every scene found).
+        stack: where each opened source is entered (closed with it).
+
+    Returns:
+        The opened sources, in the order of ``--scenes`` (or of ``find_scenes``).
+
     Raises:
         DataError: no ``--root``, no scene there, or a selected scene that is not there.
     """
@@ -186,6 +211,10 @@ def open_collection(desc: FormatDescriptor, sel: Selection, stack: contextlib.Ex
 
 def single_scene(scenes, fmt: str) -> str | None:
     """Return the one scene name of a single-scene format (or None).
+
+    Args:
+        scenes: ``--scenes``, None or empty when not given.
+        fmt: the format's name, for the message.
 
     Raises:
         ValueError: more than one name.
