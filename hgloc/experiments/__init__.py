@@ -1,3 +1,5 @@
-"""Experiments: the machinery behind ``recipes/`` (:mod:`~hgloc.experiments.recipe`,
-:mod:`~hgloc.experiments.variants`) and ``--jobs`` (:mod:`~hgloc.experiments.jobs`).
+"""Experiments: the machinery behind ``recipes/`` and ``--jobs``.
+
+The recipes' runs and reports are :mod:`~hgloc.experiments.recipe` and
+:mod:`~hgloc.experiments.variants`; ``--jobs`` is :mod:`~hgloc.experiments.jobs`.
 """

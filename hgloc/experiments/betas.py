@@ -1,5 +1,7 @@
-"""The beta a finished run was trained with, and the check that a skipped run matches the beta
-asked for now (:func:`hgloc.experiments.recipe.run_runs`).
+"""The beta a finished run was trained with, and the check that it is the beta asked for now.
+
+A finished run is skipped (:func:`hgloc.experiments.recipe.run_runs`) only when its beta came
+by the rule (or is the number) asked for now.
 """
 
 from __future__ import annotations
@@ -22,8 +24,14 @@ _LEGACY_BETA_SOURCES = {
 
 
 def beta_of(summary: dict, run: Path) -> dict:
-    """Return the run's ``beta``, ``beta_source`` (and ``beta_note``): the summary's, else
-    its ``config.json``'s (named by today's rules).
+    """Return the run's ``beta``, ``beta_source`` (and ``beta_note``), or ``{}`` if unrecorded.
+
+    They are the summary's, else its ``config.json``'s, the source named by today's rules
+    (``config.json`` files of older hgloc spell them otherwise).
+
+    Args:
+        summary: the run's evaluation summary (``RUN/eval/summary.json``).
+        run: the run folder, holding ``config.json``.
     """
     if "beta_source" in summary:
         saved = summary
@@ -38,8 +46,18 @@ def beta_of(summary: dict, run: Path) -> dict:
 
 
 def check_beta(wanted, summary: dict, run: Path) -> None:
-    """Refuse a finished run whose beta came by another rule (or number) than ``wanted``'s
-    (its TrainConfig): skipping it would report one beta under another's name.
+    """Refuse a finished run whose beta came by another rule (or number) than ``wanted``'s.
+
+    Skipping it would report one beta under another's name. A run that recorded no beta
+    passes.
+
+    Args:
+        wanted: the run's :class:`~hgloc.training.config.TrainConfig` as asked for now.
+        summary: the finished run's evaluation summary.
+        run: the run folder.
+
+    Raises:
+        HglocError: the beta differs, naming both.
     """
     got = beta_of(summary, run)
     if not got:

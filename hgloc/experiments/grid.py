@@ -1,7 +1,9 @@
-"""The validation grid search for beta (``recipes/beta_grid.py``'s protocol, and
-``recipes/table1.py --beta grid``): each beta trains with ``--val auto`` (frames held out of
-the training split), and per scene the beta with the best validation score at the end of
-its schedule is chosen. The test split plays no part in the choice.
+"""The validation grid search for beta, chosen per scene on frames held out of training.
+
+The protocol of ``recipes/beta_grid.py`` and ``recipes/table1.py --beta grid``: each beta
+trains with ``--val auto`` (frames held out of the training split), and per scene the beta
+with the best validation score at the end of its schedule is chosen. The test split plays
+no part in the choice.
 """
 
 from __future__ import annotations
@@ -31,12 +33,24 @@ SMOKE_GRID_BETAS = (1.0, 5.0, 10.0)
 
 
 def grid_variants(betas: Sequence[float], model: str = "hourglasssum-pose") -> list[Variant]:
-    """Return one variant per beta, labelled ``beta-<b>``."""
+    """Return one variant per beta, labelled ``beta-<b>``.
+
+    Args:
+        betas: the betas of the grid (:data:`GRID_BETAS`, :data:`SMOKE_GRID_BETAS`).
+        model: the model preset every variant trains.
+    """
     return [Variant(f"beta-{b:g}", model, train={"beta": float(b)}) for b in betas]
 
 
 def end_of_schedule_validation(run: Path) -> dict:
-    """Return the ``val`` record of the last epoch in ``run/metrics.jsonl``."""
+    """Return the ``val`` record of the last epoch in ``run/metrics.jsonl``.
+
+    Args:
+        run: a finished run folder trained with validation frames.
+
+    Raises:
+        SystemExit: the last epoch has no validation record.
+    """
     records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     last = records[-1]
     if "val" not in last:
@@ -45,7 +59,14 @@ def end_of_schedule_validation(run: Path) -> dict:
 
 
 def choose(grid: list[dict]) -> dict:
-    """Return the grid entry with the lowest finite validation score (the first on ties)."""
+    """Return the grid entry with the lowest finite validation score (the first on ties).
+
+    Args:
+        grid: one entry per beta, each with ``val["score"]`` (:func:`train_grid`'s ``grid``).
+
+    Raises:
+        SystemExit: no entry has a finite score.
+    """
     finite = [g for g in grid if math.isfinite(g["val"]["score"])]
     if not finite:
         raise SystemExit("no beta reached a finite validation score")
@@ -53,13 +74,21 @@ def choose(grid: list[dict]) -> dict:
 
 
 def train_grid(config, data: Path, scenes: Sequence[str], variants: Sequence[Variant]) -> dict:
-    """Train every variant of the grid with ``--val auto`` in ``OUT/runs/val/<label>/<scene>``
-    (finished runs are kept) and choose per scene; return ``{scene: (grid, best, variant)}``.
+    """Train the grid's variants on held-out validation and choose per scene.
+
+    Every variant trains with ``--val auto`` in ``OUT/runs/val/<label>/<scene>`` (finished
+    runs are kept); returns ``{scene: (grid, best, variant)}``.
 
     ``grid`` lists ``{"beta", "val", "validation"}`` per variant, ``best`` its chosen entry
     (:func:`choose`), ``variant`` the chosen variant (without the held-out frames). The
     trainings of every scene go to the recipe's launcher at once
     (:func:`hgloc.experiments.launch.launch`); the choices are the same by any launcher.
+
+    Args:
+        config: the recipe's :class:`~hgloc.experiments.recipe.RecipeConfig`.
+        data: the prepared dataset folder.
+        scenes: the scenes to choose a beta for.
+        variants: the grid (:func:`grid_variants`), each with its ``beta`` training override.
 
     Raises:
         RunsPending: ``--launcher slurm``: the grid was submitted (or is not finished yet).

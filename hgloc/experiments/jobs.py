@@ -51,6 +51,10 @@ def visible_gpus(gpus: str | None = None) -> list[str]:
 
     The ids are those ``CUDA_VISIBLE_DEVICES`` takes (as this process sees them: the
     entries of its own ``CUDA_VISIBLE_DEVICES`` when that is set).
+
+    Args:
+        gpus: ``--gpus``: comma-separated CUDA device ids (indices or ``GPU-``/``MIG-``
+            UUIDs), or None (every visible GPU; none when torch sees none).
     """
     if gpus:
         return [g.strip() for g in str(gpus).split(",") if g.strip()]
@@ -86,6 +90,13 @@ def run_jobs(
     terminal's Ctrl-C reaches the parent only, which passes it on once) and its output in
     ``job.log`` (appended). ``job.on_done()`` runs here when a child exits 0, while the
     others go on. After a failure no new child starts; the running ones finish.
+
+    Args:
+        jobs: the children to run, started in this order.
+        max_jobs: children running at once, at least 1.
+        gpus: CUDA device ids to spread the children over (several share one when there
+            are more children than ids); empty: ``CUDA_VISIBLE_DEVICES`` is left as it is.
+        say: prints one line of progress (started, finished, failed, the failed log's end).
 
     Raises:
         Preempted: a stop signal reached this process or a child; every child that was
@@ -198,13 +209,23 @@ class _Pool:
 
 
 def train_jobs(runs, max_jobs: int, gpus: Sequence[str] = (), on_done: Callable | None = None):
-    """Train ``runs`` (:class:`~hgloc.experiments.launch.Run`) as child processes, ``max_jobs``
-    at once: the ``local`` launcher, ``--jobs N``.
+    """Train ``runs`` as child processes, ``max_jobs`` at once: the ``local`` launcher.
+
+    That is ``--jobs N``.
 
     Each child is ``python -m hgloc train`` with the run's configuration (``--progress off``),
     its output in ``RUN/train.log``. Runs with a ``final.pt`` are skipped. ``on_done(run)``
     runs in this process when a child succeeds (the recipes evaluate there while the other
     children train).
+
+    Args:
+        runs: the runs to train (:class:`~hgloc.experiments.launch.Run`).
+        max_jobs: trainings at once.
+        gpus: CUDA device ids to spread them over, as :func:`run_jobs`.
+        on_done: called with the run when its training succeeded, or None.
+
+    Raises:
+        Preempted, HglocError: as :func:`run_jobs`.
     """
     jobs = []
     for run in runs:

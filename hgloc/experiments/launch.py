@@ -83,6 +83,12 @@ class LaunchOptions:
     )
 
     def __post_init__(self):
+        """Check the Slurm resources and ``slurm_extra``.
+
+        Raises:
+            ValueError: a count below 1, a memory that is not positive, or an extra option
+                that is not ``KEY=VALUE``.
+        """
         checks = {
             "--slurm-gpus-per-run": (self.slurm_gpus_per_run, "one task per GPU"),
             "--slurm-time": (self.slurm_time, "minutes"),
@@ -99,7 +105,12 @@ class LaunchOptions:
 
 
 def launcher_name(options) -> str:
-    """Return the launcher ``options`` ask for: ``--launcher``; ``--jobs N`` > 1 means local."""
+    """Return the launcher ``options`` ask for: ``--launcher``; ``--jobs N`` > 1 means local.
+
+    Args:
+        options: :class:`LaunchOptions`, or any object with ``launcher`` and ``jobs`` (both
+            optional: ``serial`` and 1).
+    """
     name = getattr(options, "launcher", "serial")
     return "local" if name == "serial" and getattr(options, "jobs", 1) > 1 else name
 
@@ -155,7 +166,16 @@ def launch(options, runs: Sequence[Run], out: Path, recipe: str) -> dict[Path, d
 
 
 def launch_train(config: TrainConfig, options: LaunchOptions) -> int:
-    """``hgloc train --launcher local|slurm``: the one run by that launcher; return the exit status."""
+    """``hgloc train --launcher local|slurm``: the one run by that launcher; return its exit status.
+
+    Args:
+        config: the training (its ``out`` is the run folder and holds ``slurm/``).
+        options: the launcher and its Slurm resources.
+
+    Returns:
+        0 once trained (or, with Slurm, submitted); :exc:`~hgloc.experiments.runs.RunsPending`'s
+        exit code when a run failed.
+    """
     run = Run(Path(config.out).name, config, evaluate=False)
     try:  # a single run's Slurm folder is RUN/slurm (no training ever removes it)
         launch(options, [run], Path(config.out), "train")

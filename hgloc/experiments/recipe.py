@@ -75,9 +75,10 @@ __all__ = [
 
 @dataclass(frozen=True)
 class RecipeConfig(LaunchOptions):
-    """The options every recipe shares (its ``--help``); a recipe with flags of its own
-    subclasses it (``recipes/beta_grid.py``'s ``--betas``) and passes the subclass to
-    :func:`run_recipe`. ``None`` settings mean the paper's value, or ``--smoke``'s: the
+    """The options every recipe shares (its ``--help``).
+
+    A recipe with flags of its own subclasses it (``recipes/beta_grid.py``'s ``--betas``) and
+    passes the subclass to :func:`run_recipe`. ``None`` settings mean the paper's value, or ``--smoke``'s: the
     ``resolved_*`` methods say which. The launcher's options (``--launcher``, ``--slurm-*``)
     come from :class:`~hgloc.experiments.launch.LaunchOptions`.
     """
@@ -146,6 +147,12 @@ class RecipeConfig(LaunchOptions):
     recipe: str = option("recipe", cli=False, help="the recipe's name (run_recipe sets it)")
 
     def __post_init__(self):
+        """Check the launcher's options and these, and make ``out`` and ``data`` paths.
+
+        Raises:
+            ValueError: a field its option refuses, ``jobs`` below 1, or ``gpus`` that are
+                not CUDA device ids.
+        """
         super().__post_init__()
         fix = object.__setattr__
         fix(self, "out", Path(self.out))
@@ -198,8 +205,12 @@ class RecipeConfig(LaunchOptions):
 def recipe_parser(
     description: str, precision: str = "auto", config_class: type[RecipeConfig] = RecipeConfig
 ) -> argparse.ArgumentParser:
-    """Return the argument parser of a recipe: the options of ``config_class`` (every recipe's
-    :class:`RecipeConfig` and the recipe's own), ``precision`` its ``--precision`` default.
+    """Return the argument parser of a recipe: the options of ``config_class``.
+
+    Args:
+        description: the ``--help`` description (the recipe docstring's first line).
+        precision: the recipe's ``--precision`` default.
+        config_class: :class:`RecipeConfig`, or a subclass adding the recipe's own options.
     """
     p = argparse.ArgumentParser(
         description=description, formatter_class=HelpFormatter, allow_abbrev=False
@@ -208,7 +219,15 @@ def recipe_parser(
 
 
 def resolve_data(config: RecipeConfig) -> tuple[Path, list[str]]:
-    """Return ``(data_dir, scenes)``; with ``--smoke``, render and prepare a tiny scene first."""
+    """Return ``(data_dir, scenes)``; with ``--smoke``, render and prepare a tiny scene first.
+
+    Args:
+        config: the recipe's options: ``data`` and ``scenes`` (none: every prepared scene), or
+            ``smoke``.
+
+    Raises:
+        SystemExit: no prepared scene in ``data``.
+    """
     if config.smoke:
         return _smoke_data(config), ["smokeroom"]
     scenes = config.scene_list() or list_prepared_scenes(config.data)
@@ -259,12 +278,29 @@ def _smoke_data(config: RecipeConfig) -> Path:
 
 
 def evaluate_run(config: RecipeConfig, data: Path, scene: str, run: Path) -> dict:
-    """Evaluate ``run``'s ``final.pt`` on ``scene``'s test split into ``run/eval``; return the summary."""
+    """Evaluate ``run``'s ``final.pt`` on ``scene``'s test split into ``run/eval``.
+
+    Args:
+        config: the recipe's options (the evaluation's device).
+        data: the prepared dataset folder.
+        scene: the scene to evaluate on.
+        run: the run folder, holding ``final.pt``.
+
+    Returns:
+        The summary (:func:`hgloc.evaluation.evaluate.evaluate`'s).
+    """
     return evaluate_one(recipe_run(config, data, scene, Variant(scene), Path(run)))
 
 
 def train_variant(config: RecipeConfig, data: Path, scene: str, variant: Variant, run: Path):
     """Train ``variant`` on ``scene`` into ``run`` unless its ``final.pt`` exists; return ``run``.
+
+    Args:
+        config: the recipe's options.
+        data: the prepared dataset folder.
+        scene: the scene to train on.
+        variant: what to train.
+        run: the run folder (a ``last.pt`` there is resumed).
 
     Raises:
         Preempted: a signal stopped the training after it wrote ``last.pt``; rerunning the
@@ -274,7 +310,12 @@ def train_variant(config: RecipeConfig, data: Path, scene: str, variant: Variant
 
 
 def protocol_note(summaries: Sequence[dict]) -> str:
-    """Return the sentence a report needs: what was selected, and on which frames."""
+    """Return the sentence a report needs: what was selected, and on which frames.
+
+    Args:
+        summaries: the runs' evaluation summaries (their ``checkpoint_epoch`` and
+            ``selected_on``).
+    """
     epochs = sorted({str(s.get("checkpoint_epoch")) for s in summaries})
     chosen = sorted({str(s.get("selected_on")) for s in summaries})
     return (
@@ -289,6 +330,13 @@ def run_variants(config: RecipeConfig, variants: Sequence[Variant]) -> list[dict
 
     Runs live in ``OUT/runs/<label>/<scene>`` (``.../seed-K`` with ``--seeds N``, N > 1);
     :func:`run_runs` does them by the recipe's launcher.
+
+    Args:
+        config: the recipe's options.
+        variants: the variants to compare.
+
+    Raises:
+        RunsPending: as :func:`run_runs`.
     """
     data, scenes = resolve_data(config)
     return run_runs(config, data, seed_runs(config, variants, scenes))
@@ -302,7 +350,18 @@ def recipe_run(
     folder: Path,
     evaluate: bool = True,
 ) -> Run:
-    """Return the :class:`~hgloc.experiments.launch.Run` of ``variant`` on ``scene`` in ``folder``."""
+    """Return the :class:`~hgloc.experiments.launch.Run` of ``variant`` on ``scene``.
+
+    Its name is ``folder`` under ``OUT/runs`` (else ``<label>/<scene>``).
+
+    Args:
+        config: the recipe's options.
+        data: the prepared dataset folder.
+        scene: the scene to train (and evaluate) on.
+        variant: what to train.
+        folder: the run folder.
+        evaluate: evaluate ``final.pt`` into ``folder/eval`` after training.
+    """
     runs = config.out / "runs"
     name = folder.relative_to(runs).as_posix() if folder.is_relative_to(runs) else None
     name = name or f"{variant.label}/{scene}"
@@ -311,12 +370,17 @@ def recipe_run(
 
 
 def run_runs(config: RecipeConfig, data: Path, items) -> list[dict]:
-    """Train and evaluate ``items`` (``(variant, scene, folder, seed)``) by the recipe's
-    launcher (:func:`hgloc.experiments.launch.launch`), skipping the finished ones; return
-    their summaries in order.
+    """Train and evaluate ``items`` by the recipe's launcher; return their summaries in order.
+
+    The launcher is :func:`hgloc.experiments.launch.launch`'s; finished runs are skipped.
 
     Each summary gains ``variant`` (the label), ``seed``, and the run's ``beta`` and
     ``beta_source`` (from its ``config.json`` for runs evaluated before summaries had them).
+
+    Args:
+        config: the recipe's options.
+        data: the prepared dataset folder.
+        items: ``(variant, scene, folder, seed)`` per run, as :func:`seed_runs` lists them.
 
     Raises:
         HglocError: a finished run was trained with another beta rule than asked now.
@@ -331,7 +395,16 @@ def run_runs(config: RecipeConfig, data: Path, items) -> list[dict]:
 
 
 def finish_runs(config: RecipeConfig, runs: Sequence[tuple[Run, Variant, int]]) -> list[dict]:
-    """:func:`run_runs` for runs already made: ``(run, variant, seed)``; one launch for all."""
+    """:func:`run_runs` for runs already made: ``(run, variant, seed)``; one launch for all.
+
+    Args:
+        config: the recipe's options (the launcher's).
+        runs: ``(run, variant, seed)`` per run; the summaries come back in this order.
+
+    Raises:
+        HglocError: a finished run was trained with another beta rule than asked now.
+        RunsPending: as :func:`run_runs`.
+    """
     done = {}
     for run, _, _ in runs:
         if run.done():
@@ -358,9 +431,20 @@ def finish_runs(config: RecipeConfig, runs: Sequence[tuple[Run, Variant, int]]) 
 def write_report(
     out: Path, name: str, title: str, summaries: Sequence[dict], markdown: str | None = None
 ) -> tuple[Path, Path]:
-    """Write ``OUT/<name>.md`` and ``OUT/<name>.png`` (median errors per variant and scene, as bars).
+    """Write ``OUT/<name>.md`` and ``OUT/<name>.png`` (median errors per variant and scene).
 
-    The markdown is a table of variants x scenes unless ``markdown`` gives the text.
+    The markdown is a table of variants x scenes unless ``markdown`` gives the text; the
+    plot has a bar per variant and scene, the mean over its seeds.
+
+    Args:
+        out: the recipe's output folder (created if missing).
+        name: file stem of the outputs.
+        title: the report's heading and the plot's title.
+        summaries: the runs' evaluation summaries (with ``variant`` and ``seed``).
+        markdown: the report's whole text instead of the table, or None.
+
+    Returns:
+        The paths ``(md, png)``.
     """
     out.mkdir(parents=True, exist_ok=True)
     lines = [f"# {title}", "", variants_table(summaries).rstrip("\n")]

@@ -65,6 +65,13 @@ class RunsPending(HglocError):
     exit_code = 0
 
     def __init__(self, message: str, summaries: Sequence[dict] = (), failed: bool = False):
+        """Build the exception.
+
+        Args:
+            message: what is pending and how to collect it.
+            summaries: the evaluation summaries of the runs finished so far.
+            failed: a run failed (the exit code is then 1, else 0).
+        """
         super().__init__(message)
         self.summaries, self.failed = list(summaries), failed
         if failed:
@@ -73,6 +80,9 @@ class RunsPending(HglocError):
 
 def train_one(run: Run) -> Path:
     """Train ``run`` in this process unless its ``final.pt`` exists; return its folder.
+
+    Args:
+        run: the run to train (its ``train`` configuration).
 
     Raises:
         Preempted: a signal stopped it after ``last.pt``; rerunning the recipe resumes it.
@@ -87,7 +97,14 @@ def train_one(run: Run) -> Path:
 
 
 def evaluate_one(run: Run) -> dict:
-    """Evaluate ``run``'s ``final.pt`` on its scene's test split into ``RUN/eval``; return the summary."""
+    """Evaluate ``run``'s ``final.pt`` on its scene's test split into ``RUN/eval``.
+
+    Args:
+        run: a trained run (its data, scene and evaluation device).
+
+    Returns:
+        The summary (:func:`hgloc.evaluation.evaluate.evaluate`'s).
+    """
     return evaluate(
         EvalConfig(
             checkpoint=run.folder / "final.pt",

@@ -71,7 +71,16 @@ def _submitit():
 
 
 def sbatch_parameters(options, tasks: int, job_name: str) -> dict:
-    """Return the sbatch settings of the array, as submitit's ``SlurmExecutor`` names them."""
+    """Return the sbatch settings of the array, as submitit's ``SlurmExecutor`` names them.
+
+    One node per run, one task and one GPU per rank; unset options (None) are left to the
+    cluster's defaults.
+
+    Args:
+        options: the ``--slurm-*`` options (:class:`~hgloc.experiments.launch.LaunchOptions`).
+        tasks: the array's tasks (runs), which bound its parallelism.
+        job_name: the Slurm job name (``hgloc-<recipe>``).
+    """
     gpus = options.slurm_gpus_per_run
     extra = dict(pair.split("=", 1) for pair in options.slurm_extra)
     params = {
@@ -99,6 +108,11 @@ def sbatch_script(params: dict, folder: Path, tasks: int) -> str:
 
     submitit has no public call for an array's script; ``_make_sbatch_string`` is the function
     its ``SlurmExecutor`` writes it with (submitit 1.5).
+
+    Args:
+        params: :func:`sbatch_parameters`'s settings.
+        folder: submitit's folder (``OUT/slurm``).
+        tasks: the array's tasks (1: a plain job, no array).
     """
     from submitit.slurm.slurm import _convert_mem, _make_sbatch_string
 
@@ -114,6 +128,10 @@ def sbatch_script(params: dict, folder: Path, tasks: int) -> str:
 
 def check_recipe_folder(out: Path, recipe: str) -> None:
     """Refuse ``--collect`` on a folder no run of ``recipe`` wrote (nothing is written there).
+
+    Args:
+        out: the recipe's ``--out`` folder.
+        recipe: the recipe's name.
 
     Raises:
         HglocError: neither ``OUT/slurm/jobs.json`` of ``recipe`` nor ``OUT/<recipe>.md``.
@@ -291,8 +309,19 @@ def _result(run) -> dict:
 
 
 def launch_slurm(options, runs, out: Path, recipe: str) -> dict[Path, dict]:
-    """The ``slurm`` launcher (:func:`hgloc.experiments.launch.launch`): submit ``runs``
-    (the unfinished ones) as one array unless a task of theirs is queued or running.
+    """The ``slurm`` launcher: submit the unfinished ``runs`` as one Slurm job array.
+
+    :func:`hgloc.experiments.launch.launch` calls it; a run a task of which is queued or
+    running is not submitted again.
+
+    Args:
+        options: the launcher's options (``--slurm-*``, ``dry_run``, ``wait``, ``collect``).
+        runs: the unfinished runs.
+        out: the recipe's output folder (submitit's folder is ``OUT/slurm``).
+        recipe: the recipe's name (``train`` for ``hgloc train --launcher slurm``).
+
+    Returns:
+        With ``--wait``, ``{run folder: summary}`` once every run finished; ``{}`` for no runs.
 
     Raises:
         RunsPending: submitted (or ``--collect``/``--dry-run``, or still running): the message

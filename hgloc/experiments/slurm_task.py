@@ -37,20 +37,27 @@ TASK_FILE = "slurm-task.json"
 
 
 class RunTask:
-    """The callable submitit pickles for one array task: train ``run``, evaluate it on rank 0.
-
-    Args:
-        run: the run.
-        requeue_wait_s: after the training stopped by a signal that was not the time limit's
-            (a preemption), how long to wait for Slurm's requeue (or a ``USR2``) before failing.
-    """
+    """The callable submitit pickles for one array task: train ``run``, evaluate it on rank 0."""
 
     def __init__(self, run: Run, requeue_wait_s: float = 60.0):
+        """Build the task of ``run``'s first attempt.
+
+        Args:
+            run: the run.
+            requeue_wait_s: after the training stopped by a signal that was not the time
+                limit's (a preemption), how long to wait for Slurm's requeue (or a ``USR2``)
+                before failing, seconds.
+        """
         self.run, self.requeue_wait_s = run, requeue_wait_s
         self.attempt = 1
 
     def __call__(self) -> dict:
-        """Train (unless ``final.pt`` exists) and evaluate; return the summary (``{}`` off rank 0)."""
+        """Train (unless ``final.pt`` exists) and evaluate; return the summary (``{}`` off rank 0).
+
+        Raises:
+            Preempted: stopped by a signal that was not the time limit's, and not requeued
+                within ``requeue_wait_s``.
+        """
         import submitit
 
         env = submitit.JobEnvironment()
@@ -104,8 +111,15 @@ class RunTask:
             signal.signal(signal.SIGUSR2, requeue)
 
     def checkpoint(self, *args, **kwargs):
-        """Return the run resuming from its ``last.pt`` (a ``DelayedSubmission``), for submitit
-        to requeue.
+        """Return the run resuming from its ``last.pt``, for submitit to requeue.
+
+        The result is a ``submitit.helpers.DelayedSubmission`` of a new task, its attempt
+        counted on.
+
+        Args:
+            *args: the task's call arguments as submitit passes them (none: the task takes
+                none); passed on to the resubmitted task.
+            **kwargs: likewise.
         """
         import submitit
 

@@ -1,6 +1,8 @@
-"""What a recipe compares: :class:`Variant` (a preset, its options, training overrides) and the
-training configuration of one variant on one scene (:func:`train_config`), shared by the
-in-process runs and the ``--jobs`` children.
+"""What a recipe compares: :class:`Variant`, and one variant's training on one scene.
+
+A :class:`Variant` is a preset, its options and training overrides; :func:`train_config` is
+the training configuration of one variant on one scene, shared by the in-process runs and
+the ``--jobs`` children.
 """
 
 from __future__ import annotations
@@ -39,11 +41,18 @@ SMOKE_EPOCHS = 1
 
 
 def train_config(config, data: Path, scene: str, variant: Variant, run: Path) -> TrainConfig:
-    """Return the training configuration of ``variant`` on ``scene`` in ``run`` (resuming a
-    ``last.pt`` left there), as the recipe's options give it.
+    """Return the training configuration of ``variant`` on ``scene`` in ``run``.
 
-    ``config`` is the recipe's :class:`~hgloc.experiments.recipe.RecipeConfig`. A crop or
-    batch size given on the command line wins over the variant's and ``--smoke``'s.
+    The configuration resumes a ``last.pt`` left in ``run`` (else starts afresh, replacing
+    what is there), as the recipe's options give it. A crop or batch size given on the
+    command line wins over the variant's and ``--smoke``'s.
+
+    Args:
+        config: the recipe's :class:`~hgloc.experiments.recipe.RecipeConfig`.
+        data: the prepared dataset folder.
+        scene: the scene to train on.
+        variant: its preset, model options and training overrides.
+        run: the run folder (the training's ``out``).
     """
     options, overrides = dict(variant.options), dict(variant.train)
     if config.smoke:
@@ -83,6 +92,12 @@ def seed_runs(config, variants, scenes) -> list[tuple[Variant, str, Path, int]]:
     ``--seeds N`` runs seeds ``--seed`` .. ``--seed + N - 1``: with N > 1 each variant
     carries its seed as a training override and runs in ``OUT/runs/<label>/<scene>/seed-K``;
     with N = 1 in ``OUT/runs/<label>/<scene>`` (the folders of recipes before ``--seeds``).
+
+    Args:
+        config: the recipe's :class:`~hgloc.experiments.recipe.RecipeConfig` (its ``out``,
+            ``seed`` and ``seeds``).
+        variants: the variants to run.
+        scenes: the scenes to run each on.
     """
     runs = []
     for v in variants:
