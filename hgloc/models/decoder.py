@@ -39,6 +39,9 @@ def xavier_init(module: nn.Module) -> None:
     """Xavier-uniform weights and zero biases for every (transposed) conv and linear layer.
 
     The paper initialises the decoder and regressor "according to Glorot and Bengio".
+
+    Args:
+        module: the module whose layers (its own and its submodules') are initialised in place.
     """
     for m in module.modules():
         if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d, nn.Linear)):
@@ -48,7 +51,12 @@ def xavier_init(module: nn.Module) -> None:
 
 
 def upconv_relu_bn(in_channels: int, out_channels: int) -> nn.Sequential:
-    """Return a 4x4 stride-2 transposed conv (doubles H and W), ReLU, BatchNorm."""
+    """Return a 4x4 stride-2 transposed conv (doubles H and W), ReLU, BatchNorm.
+
+    Args:
+        in_channels: channels of the input map.
+        out_channels: channels of the output map (and of the BatchNorm).
+    """
     return nn.Sequential(
         nn.ConvTranspose2d(in_channels, out_channels, kernel_size=4, stride=2, padding=1),
         nn.ReLU(inplace=True),
@@ -57,7 +65,12 @@ def upconv_relu_bn(in_channels: int, out_channels: int) -> nn.Sequential:
 
 
 def conv_relu_bn(in_channels: int, out_channels: int) -> nn.Sequential:
-    """Return a 3x3 stride-1 conv (keeps H and W), ReLU, BatchNorm."""
+    """Return a 3x3 stride-1 conv (keeps H and W), ReLU, BatchNorm.
+
+    Args:
+        in_channels: channels of the input map.
+        out_channels: channels of the output map (and of the BatchNorm).
+    """
     return nn.Sequential(
         nn.Conv2d(in_channels, out_channels, kernel_size=3, stride=1, padding=1),
         nn.ReLU(inplace=True),
@@ -68,10 +81,6 @@ def conv_relu_bn(in_channels: int, out_channels: int) -> nn.Sequential:
 class HourglassDecoder(nn.Module):
     """Up-convolutions from stride 32 to stride 4 with skip fusion from the encoder stages.
 
-    Args:
-        fusion: ``"concat"``, ``"sum"`` or ``"none"``.
-        stage_channels: channels of the encoder's four stages (ResNet34: 64, 128, 256, 512).
-
     Attributes:
         out_channels: channels of the returned map (concat 128, sum and none 64 for ResNet34).
     """
@@ -79,6 +88,15 @@ class HourglassDecoder(nn.Module):
     def __init__(
         self, fusion: str = "concat", stage_channels: Sequence[int] = (64, 128, 256, 512)
     ) -> None:
+        """Build the decoder, Xavier-initialised.
+
+        Args:
+            fusion: ``"concat"``, ``"sum"`` or ``"none"`` (:data:`FUSIONS`).
+            stage_channels: channels of the encoder's four stages (ResNet34: 64, 128, 256, 512).
+
+        Raises:
+            ValueError: an unknown ``fusion``.
+        """
         super().__init__()
         if fusion not in FUSIONS:
             raise ValueError(f"unknown fusion {fusion!r}; valid: {', '.join(FUSIONS)}")

@@ -208,18 +208,9 @@ class ResNetEncoder(nn.Module):
     Parameter names match torchvision's (``conv1.weight``, ``layer1.0...``), so its state
     dicts load directly.
 
-    Args:
-        arch: ``resnet18``, ``resnet34`` (the paper's) or ``resnet50``.
-        weights: ``"imagenet"``, ``None`` or a path to a state dict (see the module docstring).
-        warn: warn when ``weights`` is ``None`` (builders pass ``False`` when a checkpoint's
-            state dict is loaded afterwards).
-
     Attributes:
         out_channels: channels of the four stages (:data:`RESNETS`).
         strides: :data:`STAGE_STRIDES`.
-
-    Raises:
-        CheckpointError: the ImageNet weights are unavailable or a weights file does not fit.
     """
 
     strides = STAGE_STRIDES
@@ -230,6 +221,19 @@ class ResNetEncoder(nn.Module):
         weights: str | os.PathLike | None = "imagenet",
         warn: bool = True,
     ) -> None:
+        """Build the encoder and load its weights.
+
+        Args:
+            arch: ``resnet18``, ``resnet34`` (the paper's) or ``resnet50``.
+            weights: ``"imagenet"``, ``None`` or a path to a state dict (see the module
+                docstring).
+            warn: warn when ``weights`` is ``None`` (builders pass ``False`` when a
+                checkpoint's state dict is loaded afterwards).
+
+        Raises:
+            CheckpointError: the ImageNet weights are unavailable or a weights file does not
+                fit.
+        """
         super().__init__()
         build, _, channels = _arch(arch)
         self.out_channels = channels

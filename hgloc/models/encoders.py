@@ -100,6 +100,11 @@ def register_encoder(
 def register_encoder_family(prefix: str, factory: Callable[[str, Any, bool], nn.Module]) -> None:
     """Register the names ``<prefix>:NAME``, built by ``factory(NAME, weights, warn)``.
 
+    Args:
+        prefix: the family's name before the colon (``"timm"``); must be new.
+        factory: builds the encoder ``NAME`` with ``weights`` (``"imagenet"``, ``None`` or a
+            path) and ``warn`` (as for :func:`register_encoder`'s factories).
+
     Raises:
         ValueError: the prefix is taken.
     """
@@ -117,6 +122,10 @@ def encoder_names() -> list[str]:
 def check_encoder(option: str, value: Any) -> str:
     """Return ``value`` if it names an encoder, else raise naming ``option`` and the valid ones.
 
+    Args:
+        option: the setting, as the message names it (``"--encoder"``, ``"encoder"``).
+        value: the value to check: a registered name or ``prefix:NAME`` of a family.
+
     Raises:
         ValueError: not a string, or neither a registered name nor ``prefix:NAME``.
     """
@@ -133,6 +142,12 @@ def check_encoder(option: str, value: Any) -> str:
 
 def build_encoder(name: str, weights: Any = None, warn: bool = True) -> nn.Module:
     """Return a new encoder ``name`` with ``weights`` (``"imagenet"``, ``None`` or a path).
+
+    Args:
+        name: a registered encoder name or ``prefix:NAME`` (:func:`encoder_names`).
+        weights: ``"imagenet"``, ``None`` (random initialisation) or the path of a state dict.
+        warn: warn when the encoder is initialised randomly; False when a checkpoint's
+            weights are loaded into it afterwards.
 
     Raises:
         ValueError: an unknown name (the message lists the valid ones).

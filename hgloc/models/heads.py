@@ -33,11 +33,6 @@ HEADS: tuple[str, ...] = ("conv", "spp")
 class ConvHead(nn.Module):
     """The final conv module (to ``channels``) at stride 4, flattened.
 
-    Args:
-        in_channels: channels of the decoder's map.
-        input_size: ``(H, W)`` of the images the model takes; fixes the FC input size.
-        channels: output channels of the conv module (the paper: 32).
-
     Attributes:
         out_features: ``channels * (H/4) * (W/4)``.
     """
@@ -48,6 +43,14 @@ class ConvHead(nn.Module):
         input_size: Sequence[int] = (CROP_SIZE, CROP_SIZE),
         channels: int = 32,
     ) -> None:
+        """Build the head, Xavier-initialised.
+
+        Args:
+            in_channels: channels of the decoder's map.
+            input_size: ``(H, W)`` of the images the model takes, pixels; fixes the FC input
+                size (the paper's 224x224 crops by default).
+            channels: output channels of the conv module (the paper: 32).
+        """
         super().__init__()
         h, w = input_size
         self.map_size = (h // 4, w // 4)
@@ -56,7 +59,14 @@ class ConvHead(nn.Module):
         xavier_init(self)
 
     def forward(self, x_BCHW: torch.Tensor) -> torch.Tensor:
-        """Return ``(B, out_features)`` from the decoder's map ``(B, C, H/4, W/4)``."""
+        """Return ``(B, out_features)`` from the decoder's map ``(B, C, H/4, W/4)``.
+
+        Args:
+            x_BCHW: the decoder's map, ``C = in_channels``, of the size the head was built for.
+
+        Raises:
+            ValueError: the map's size is not that of the ``input_size`` built for.
+        """
         if tuple(x_BCHW.shape[-2:]) != self.map_size:
             raise ValueError(
                 f"the conv head was built for {self.map_size[0] * 4}x{self.map_size[1] * 4} "
@@ -69,21 +79,27 @@ class ConvHead(nn.Module):
 class SPPHead(nn.Module):
     """Spatial pyramid pooling: adaptive max pooling to ``l x l`` bins per level, concatenated.
 
-    Args:
-        in_channels: channels of the pooled map.
-        levels: bins per side at each pyramid level, default ``(1, 2, 4)``.
-
     Attributes:
         out_features: ``in_channels * sum(l * l for l in levels)``, independent of ``H, W``.
     """
 
     def __init__(self, in_channels: int, levels: Sequence[int] = (1, 2, 4)) -> None:
+        """Build the head (it has no weights).
+
+        Args:
+            in_channels: channels of the pooled map.
+            levels: bins per side at each pyramid level, default ``(1, 2, 4)``.
+        """
         super().__init__()
         self.levels = tuple(int(level) for level in levels)
         self.out_features = in_channels * sum(level * level for level in self.levels)
 
     def forward(self, x_BCHW: torch.Tensor) -> torch.Tensor:
-        """Return ``(B, out_features)`` for a map ``(B, C, H, W)`` of any size."""
+        """Return ``(B, out_features)`` for a map ``(B, C, H, W)`` of any size.
+
+        Args:
+            x_BCHW: the map to pool, ``C = in_channels``.
+        """
         pooled = [torch.flatten(F.adaptive_max_pool2d(x_BCHW, lv), 1) for lv in self.levels]
         return torch.cat(pooled, dim=1)
 
@@ -96,24 +112,34 @@ class GlobalPoolHead(nn.Module):
     """
 
     def __init__(self, in_channels: int) -> None:
+        """Build the head (it has no weights).
+
+        Args:
+            in_channels: channels of the pooled map (the last encoder stage: 512).
+        """
         super().__init__()
         self.out_features = in_channels
 
     def forward(self, x_BCHW: torch.Tensor) -> torch.Tensor:
-        """Return the spatial mean ``(B, C)``."""
+        """Return the spatial mean ``(B, C)``.
+
+        Args:
+            x_BCHW: the map to pool, ``(B, C, H, W)``.
+        """
         return x_BCHW.mean(dim=(-2, -1))
 
 
 class PoseRegressor(nn.Module):
-    """FC(hidden) + BatchNorm1d + ReLU + dropout, then FC_q (4) and FC_t (3), Xavier-initialised.
-
-    Args:
-        in_features: size of the head's vector.
-        hidden: width of the localization layer (the paper: 2048).
-        dropout: dropout probability after it (the paper: 0.5).
-    """
+    """FC(hidden) + BatchNorm1d + ReLU + dropout, then FC_q (4) and FC_t (3), Xavier-initialised."""
 
     def __init__(self, in_features: int, hidden: int = HIDDEN, dropout: float = DROPOUT) -> None:
+        """Build the regressor, Xavier-initialised.
+
+        Args:
+            in_features: size of the head's vector (its ``out_features``).
+            hidden: width of the localization layer (the paper: 2048).
+            dropout: dropout probability after it (the paper: 0.5).
+        """
         super().__init__()
         self.fc = nn.Linear(in_features, hidden)
         self.bn = nn.BatchNorm1d(hidden)
@@ -129,6 +155,9 @@ class PoseRegressor(nn.Module):
         In training mode BatchNorm1d needs ``B > 1``. Under autocast the output layers
         FC_q and FC_t run in float32 (autocast disabled, their input cast up), so the pose
         is never rounded to bf16: ~1 cm on a 4 m translation, ~0.4 deg on q.
+
+        Args:
+            x_BF: the head's vectors ``(B, in_features)``.
         """
         h = self.dropout(self.relu(self.bn(self.fc(x_BF))))
         with torch.autocast(h.device.type, enabled=False):

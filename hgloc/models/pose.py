@@ -20,14 +20,9 @@ __all__ = ["PoseModel"]
 class PoseModel(nn.Module):
     """Encoder, optional decoder, head and regressor: an image batch to a camera pose.
 
-    Args:
-        encoder: returns the four stage maps (an encoder of :mod:`hgloc.models.encoders`).
-        decoder: merges the stages into one map; ``None`` uses the last stage (``resnet34-pose``).
-        head: turns the map into a vector with an ``out_features`` attribute.
-        regressor: :class:`~hgloc.models.heads.PoseRegressor`.
-
     Attributes:
-        config: the JSON-able dict the registry built it from (set by :func:`hgloc.models.build_model`).
+        config: the JSON-able dict the registry built it from (set by
+            :func:`hgloc.models.build_model`).
     """
 
     def __init__(
@@ -37,6 +32,15 @@ class PoseModel(nn.Module):
         head: nn.Module,
         regressor: PoseRegressor,
     ) -> None:
+        """Assemble the network from its parts; ``config`` starts empty.
+
+        Args:
+            encoder: returns the four stage maps (an encoder of :mod:`hgloc.models.encoders`).
+            decoder: merges the stages into one map; ``None`` uses the last stage
+                (``resnet34-pose``).
+            head: turns the map into a vector with an ``out_features`` attribute.
+            regressor: :class:`~hgloc.models.heads.PoseRegressor`.
+        """
         super().__init__()
         self.encoder = encoder
         self.decoder = decoder

@@ -71,6 +71,9 @@ class Preset:
     def validator(self, option: str) -> Validator:
         """Return the check of ``option`` (its own, else the shared one).
 
+        Args:
+            option: an option name of the preset (``"fusion"``).
+
         Raises:
             ValueError: ``option`` has no validator (the message names the ones that have).
         """
@@ -90,6 +93,10 @@ PRESETS: dict[str, Preset] = {}
 
 def register_preset(preset: Preset) -> Preset:
     """Add ``preset`` to :data:`PRESETS` and return it.
+
+    Args:
+        preset: the new preset; its name must be new and each of its options must have a
+            validator (its own or one of :data:`VALIDATORS`).
 
     Raises:
         ValueError: the name is taken, or an option has no validator (the message names it
@@ -270,7 +277,12 @@ def list_presets() -> list[str]:
 
 
 def count_parameters(model: nn.Module, trainable_only: bool = False) -> int:
-    """Return the number of parameters (elements) of ``model``."""
+    """Return the number of parameters (elements) of ``model``.
+
+    Args:
+        model: any module (on the ``meta`` device too).
+        trainable_only: count only the parameters with ``requires_grad``.
+    """
     return sum(p.numel() for p in model.parameters() if p.requires_grad or not trainable_only)
 
 
@@ -278,6 +290,10 @@ def describe_presets(input_size: Sequence[int] = (224, 224)) -> list[dict[str, A
     """Return one JSON-able row per preset: name, fusion, head, parameters, description.
 
     Models are built on the ``meta`` device, so this is instant and allocates no weights.
+
+    Args:
+        input_size: ``(H, W)`` pixels the presets with an ``input_size`` option are built
+            for (the conv head's parameter count depends on it).
     """
     rows = []
     for name, preset in PRESETS.items():

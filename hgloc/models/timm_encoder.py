@@ -51,6 +51,13 @@ def cached_pretrained_file(name: str) -> Path | None:
     Looks in the Hugging Face hub cache (``hf_hub_id`` weights, ``model.safetensors`` or
     ``pytorch_model.bin``) and in torch.hub's ``checkpoints/`` (``url`` weights); downloads
     nothing.
+
+    Args:
+        name: a timm model name (``convnext_tiny``); None is returned for a model timm has no
+            pretrained config for.
+
+    Raises:
+        HglocError: timm is not installed.
     """
     cfg = _timm().models.get_pretrained_cfg(name)
     if cfg is None:
@@ -124,24 +131,26 @@ def _create(name: str, **kwargs) -> nn.Module:
 class TimmEncoder(nn.Module):
     """A timm backbone's feature maps at strides 4, 8, 16 and 32.
 
-    Args:
-        name: a timm model name (``resnet18``, ``efficientnet_b0``, ``convnext_tiny`` ...).
-        weights: ``"imagenet"`` (from the caches only), ``None`` or a state-dict path.
-        warn: warn when ``weights`` is ``None``.
-
     Attributes:
         out_channels: widths of the four stages (timm's ``feature_info.channels()``).
         strides: :data:`STRIDES`.
-
-    Raises:
-        HglocError: timm is not installed.
-        ValueError: an unknown model, or one without a map at each stride.
-        CheckpointError: the weights are not cached or do not fit.
     """
 
     strides = STRIDES
 
     def __init__(self, name: str, weights: Any = None, warn: bool = True) -> None:
+        """Build the backbone with ``features_only`` and load its weights.
+
+        Args:
+            name: a timm model name (``resnet18``, ``efficientnet_b0``, ``convnext_tiny`` ...).
+            weights: ``"imagenet"`` (from the caches only), ``None`` or a state-dict path.
+            warn: warn when ``weights`` is ``None``.
+
+        Raises:
+            HglocError: timm is not installed.
+            ValueError: an unknown model, or one without a map at each stride.
+            CheckpointError: the weights are not cached or do not fit.
+        """
         super().__init__()
         with torch.device("meta"):  # discovers the feature maps without allocating them
             probe = _create(name, pretrained=False)
@@ -169,5 +178,9 @@ class TimmEncoder(nn.Module):
         self.out_channels = tuple(self.body.feature_info.channels())
 
     def forward(self, image_B3HW: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """Return the four maps ``(B, C_i, H/s_i, W/s_i)`` for ``s_i`` in 4, 8, 16, 32."""
+        """Return the four maps ``(B, C_i, H/s_i, W/s_i)`` for ``s_i`` in 4, 8, 16, 32.
+
+        Args:
+            image_B3HW: float images ``(B, 3, H, W)``, normalised.
+        """
         return tuple(self.body(image_B3HW))
