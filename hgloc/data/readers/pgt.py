@@ -58,8 +58,16 @@ _DECIMALS = 10
 
 @dataclass(frozen=True)
 class PgtPose:
-    """One line of a pGT file, converted: ``q`` (w, x, y, z) and ``t`` camera-to-world
-    (``w >= 0``, ``t`` the camera centre), ``f`` the RGB focal in pixels, ``line`` from 1.
+    """One line of a pGT file, converted to hgloc's camera-to-world pose.
+
+    Attributes:
+        name: the frame's name as the files write it (``seq-03/frame-000844.color.png``).
+        seq: sequence number (``3`` for ``seq-03``).
+        frame: frame number within the sequence.
+        q: camera-to-world quaternion ``(w, x, y, z)``, ``w >= 0``.
+        t: camera-to-world translation, the camera centre (metres).
+        f: the RGB focal length in pixels.
+        line: the line's number in the file, from 1.
     """
 
     name: str
@@ -72,7 +80,12 @@ class PgtPose:
 
 
 def pgt_frame_name(seq: int, frame: int) -> str:
-    """Return a frame's name as the pGT files write it (``seq-03/frame-000844.color.png``)."""
+    """Return a frame's name as the pGT files write it (``seq-03/frame-000844.color.png``).
+
+    Args:
+        seq: sequence number.
+        frame: frame number within the sequence.
+    """
     return f"seq-{seq:02d}/frame-{frame:06d}.color.png"
 
 
@@ -81,9 +94,16 @@ def _fmt(v: float) -> str:
 
 
 def format_pgt_line(seq: int, frame: int, q, t, f: float) -> str:
-    """Return the pGT line (with ``\\n``) of a camera-to-world pose ``q`` (4,), ``t`` (3,).
+    r"""Return the pGT line (with ``\n``) of a camera-to-world pose ``q`` (4,), ``t`` (3,).
 
     The pose is inverted to the files' world-to-camera form; values to 10 decimals.
+
+    Args:
+        seq: sequence number.
+        frame: frame number within the sequence.
+        q: camera-to-world quaternion ``(w, x, y, z)``.
+        t: camera-to-world translation, the camera centre (metres).
+        f: the RGB focal length in pixels, written as the last column.
     """
     qi, ti = invert_pose(
         torch.as_tensor(q, dtype=torch.float64), torch.as_tensor(t, dtype=torch.float64)
@@ -118,6 +138,9 @@ def _parse_line(where: str, line: str) -> tuple[int, int, list[float]]:
 
 def read_pgt(path: str | os.PathLike) -> dict[tuple[int, int], PgtPose]:
     """Return ``{(seq, frame): PgtPose}`` of a pGT file, poses inverted to camera-to-world.
+
+    Args:
+        path: a pGT file (``pgt/sfm/7scenes/chess_test.txt``).
 
     Raises:
         DataError: ``path:line: what is wrong`` (see the module docstring), or an unreadable
@@ -164,6 +187,13 @@ def find_pgt_file(
     ``pgt`` is the repository's ``pgt`` folder (``PGT/<source>/7scenes/<scene>_<split>.txt``)
     or, when only one pGT source is asked for (``single``), also a folder holding
     ``<scene>_<split>.txt`` directly.
+
+    Args:
+        pgt: the ``--pgt`` folder.
+        source: the pose set, ``dslam`` or ``sfm`` (:data:`PGT_SOURCES`).
+        scene: the 7-Scenes scene (``chess``).
+        split: ``train`` or ``test``.
+        single: only one pGT source is asked for, so ``PGT/<scene>_<split>.txt`` is tried too.
 
     Raises:
         DataError: no such file, naming every path tried.

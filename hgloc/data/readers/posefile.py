@@ -96,6 +96,16 @@ def name_problem(name: str, format: str = "txt") -> str | None:
 
     ``txt`` names must be non-empty and hold no whitespace; ``csv`` names no line breaks
     and no surrounding whitespace; in both a leading ``#`` would read back as a comment.
+
+    Args:
+        name: the image name to write.
+        format: ``txt``, ``csv`` or ``jsonl`` (which holds any name).
+
+    Returns:
+        None when the name can be written, else why not, for a message.
+
+    Raises:
+        ValueError: an unknown ``format``.
     """
     _check_choice(format, FORMATS, "pose file format")
     if format == "jsonl":
@@ -224,6 +234,9 @@ def header_convention(line: str) -> str | None:
 
     ``# hgloc pose list, camera-to-world ...`` gives ``cam_to_world``, ``# hgloc pose list,
     world-to-camera ...`` ``world_to_cam``; any other line None.
+
+    Args:
+        line: a line of a pose file (surrounding whitespace is ignored).
     """
     for convention, header in HEADERS.items():
         if line.strip().startswith(header.split(" (", 1)[0]):
@@ -256,8 +269,16 @@ class PoseRows:
     digest: str = ""
 
     def camera_to_world(self, convention: str) -> tuple[torch.Tensor, torch.Tensor]:
-        """Return ``(q (N, 4), t (N, 3))`` camera-to-world (``q`` wxyz, ``w >= 0``; ``t`` the
-        camera centre) of rows that hold ``convention``.
+        """Return ``(q (N, 4), t (N, 3))`` camera-to-world of rows that hold ``convention``.
+
+        ``q`` is wxyz with ``w >= 0``, ``t`` the camera centre; float64.
+
+        Args:
+            convention: what the rows hold, ``cam_to_world`` (returned as written, the sign
+                of ``q`` made ``w >= 0``) or ``world_to_cam`` (each pose inverted).
+
+        Raises:
+            ValueError: an unknown ``convention``.
         """
         _check_choice(convention, CONVENTIONS, "pose convention")
         q, t = canonical_quaternion(self.values[:, :4]), self.values[:, 4:].clone()
@@ -315,6 +336,18 @@ def scan_poses(path, format: str = "auto", *, extra_columns: bool = False) -> Po
     :data:`~hgloc.data.readers.fields.MAX_LINE_CHARS` characters; named FIFOs and devices
     refused). Arguments and checks are :func:`read_pose_table`'s; a :data:`HEADERS` comment
     before the first row sets ``declared``.
+
+    Args:
+        path: the file.
+        format: ``txt``, ``csv``, ``jsonl``, or ``auto`` (told by the first content line; an
+            empty file reads as ``txt``).
+        extra_columns: accept ``txt`` and ``csv`` rows of more than 8 columns and read their
+            first 8.
+
+    Raises:
+        DataError: ``path:line: what is wrong`` (see the module docstring), or an unreadable
+            file.
+        ValueError: an unknown ``format``.
     """
     _check_choice(format, ("auto", *FORMATS), "pose file format")
     path = Path(path)
@@ -358,6 +391,14 @@ def read_poses(
 
     :func:`read_pose_table` without the line numbers; the arguments, checks and errors are
     the same.
+
+    Args:
+        path: the file (read once, streamed and bounded: see :func:`scan_poses`).
+        convention: what the file holds, ``cam_to_world`` or ``world_to_cam`` (inverted on
+            reading).
+        format: ``txt``, ``csv``, ``jsonl``, or ``auto`` (told by the first content line).
+        extra_columns: accept ``txt`` and ``csv`` rows of more than 8 columns and read their
+            first 8.
     """
     names, q, t, _ = read_pose_table(path, convention, format, extra_columns=extra_columns)
     return names, q, t

@@ -2,11 +2,12 @@
 
 The file is hgloc's own pose list (camera-to-world: ``q`` rotates camera axes into the
 world, ``t`` is the camera centre, metres), read strictly by
-:func:`hgloc.data.readers.posefile.read_poses` (any bad line stops the run, whatever ``--on-error``).
-Images are ``--images DIR/<name>``, and a name must stay inside ``DIR`` (no ``..``, no
-absolute path, no symlink out of it: a :class:`~hgloc.core.errors.DataError` naming the line);
-translations beyond :data:`~hgloc.data.readers.fields.MAX_POSITION_M` are refused. The test split is chosen by ``--test-list`` or
-``--test-glob`` (:func:`hgloc.data.readers.imagelist.select_test`), never interleaved.
+:func:`hgloc.data.readers.posefile.read_poses` (any bad line stops the run, whatever
+``--on-error``). Images are ``--images DIR/<name>``, and a name must stay inside ``DIR`` (no
+``..``, no absolute path, no symlink out of it: a :class:`~hgloc.core.errors.DataError`
+naming the line); translations beyond :data:`~hgloc.data.readers.fields.MAX_POSITION_M` are
+refused. The test split is chosen by ``--test-list`` or ``--test-glob``
+(:func:`hgloc.data.readers.imagelist.select_test`), never interleaved.
 """
 
 from __future__ import annotations
@@ -34,7 +35,14 @@ POSES_FILE = "poses.txt"
 
 
 def check_scale(scale) -> float:
-    """Return ``scale`` (metres per unit of the input's translations) as a float, checked."""
+    """Return ``scale`` (metres per unit of the input's translations) as a float, checked.
+
+    Args:
+        scale: ``--scale``, metres per unit; None means 1 (the translations are metres).
+
+    Raises:
+        ValueError: a scale that is not a finite positive number.
+    """
     if scale is None:
         return 1.0
     scale = float(scale)

@@ -27,6 +27,9 @@ def is_synthetic(path: str | os.PathLike) -> bool:
     That is a folder holding :data:`SYNTH_MARKER`, or an archive whose comment is
     :data:`SYNTH_ZIP_COMMENT` (the whole archive: a 12-Scenes ``<apt>.zip`` of synthetic
     rooms). Anything else, an unreadable archive included, is not.
+
+    Args:
+        path: a scene's folder, or an archive.
     """
     path = Path(path)
     if path.is_dir():
