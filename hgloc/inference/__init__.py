@@ -1,4 +1,4 @@
-"""From images to poses: the one pose estimator (network, optional refinement) and Monte Carlo dropout.
+"""From images to poses: the one pose estimator (network, optional refinement), MC dropout.
 
 :class:`~hgloc.inference.estimator.PoseEstimator` is what eval, localize, refine and the
 exported model (its :class:`~hgloc.inference.estimator.PoseNetwork`) get their poses from;

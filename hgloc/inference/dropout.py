@@ -58,6 +58,9 @@ CHUNK_ROWS = 2048
 def dropout_layers(model: nn.Module) -> list[nn.Dropout]:
     """Return the element-wise dropout layers (``nn.Dropout``) of ``model``, in module order.
 
+    Args:
+        model: the pose model (its submodules are searched).
+
     Raises:
         HglocError: the model has another kind of dropout (``Dropout2d``, ``AlphaDropout``...),
             which Monte Carlo sampling here does not support.
@@ -76,7 +79,14 @@ def dropout_layers(model: nn.Module) -> list[nn.Dropout]:
 
 
 def sample_seed(seed: int, sample: int) -> int:
-    """Return the generator seed of sample ``sample``'s dropout masks under run seed ``seed``."""
+    """Return the generator seed of sample ``sample``'s dropout masks under run seed ``seed``.
+
+    A 63-bit hash of both, so that nearby seeds and samples give unrelated masks.
+
+    Args:
+        seed: the run's seed (``--seed``).
+        sample: the sample's index, from 0.
+    """
     digest = hashlib.blake2b(f"hgloc-mc:{int(seed)}:{int(sample)}".encode(), digest_size=8).digest()
     return int.from_bytes(digest, "little") & (2**63 - 1)
 
@@ -153,6 +163,16 @@ def mc_dropout_forward(
     batch the model takes. Sample ``k`` uses masks ``sample_seed(seed, first_sample +
     k)``, so ``samples=1, first_sample=k`` is pass ``k`` of ``samples=N`` on its own.
 
+    Args:
+        model: the pose model, ``x -> (q, t)``, with ``nn.Dropout`` layers; it runs in eval
+            mode (and is put back in its mode afterwards).
+        x: the normalised float crops ``(B, 3, h, w)``.
+        samples: the number of thinned networks ``S``, at least 1.
+        seed: the run's seed of the dropout masks.
+        first_sample: the index of the first sample (the chunks' offset).
+        share: ``"features"`` (the layers before the first dropout run once), ``"input"``
+            (the images are repeated) or ``"auto"`` (``features``, else ``input``).
+
     Raises:
         HglocError: the model has no dropout layer, or one of another kind.
         ValueError: ``samples`` < 1 or an unknown ``share``.
@@ -197,6 +217,10 @@ def chordal_mean(q: torch.Tensor) -> torch.Tensor:
     The eigenvector of ``sum_s q_s q_s^T`` (members normalised first) with the largest
     eigenvalue, computed in float64: sign-invariant, the mean of scipy's ``Rotation.mean`` and
     kornia's ``average_quaternions``. An image with a non-finite or zero member gets NaN.
+
+    Args:
+        q: ``S`` wxyz quaternions per image, ``(S, B, 4)``, not necessarily unit; the result
+            has their dtype.
     """
     qd = q.double()
     norm = qd.norm(dim=-1, keepdim=True)
@@ -215,9 +239,16 @@ def chordal_mean(q: torch.Tensor) -> torch.Tensor:
 def summarize_samples(q: torch.Tensor, t: torch.Tensor) -> dict[str, torch.Tensor]:
     """Return the mean pose and its spread of pose samples ``q (S, B, 4)``, ``t (S, B, 3)``.
 
-    Returns ``q (B, 4)`` (chordal mean, ``w >= 0``), ``t (B, 3)`` (mean), ``t_spread_m (B,)``
-    and ``r_spread_deg (B,)`` (root mean square deviations, see the module docstring), all
-    float32. One sample gives zero spreads; an image with a non-finite sample gets NaN.
+    One sample gives zero spreads; an image with a non-finite sample gets NaN.
+
+    Args:
+        q: sampled quaternions, wxyz ``(S, B, 4)``.
+        t: sampled camera centres ``(S, B, 3)``, metres.
+
+    Returns:
+        ``{"q", "t", "t_spread_m", "r_spread_deg"}``, float32: ``q (B, 4)`` the chordal mean
+        (``w >= 0``), ``t (B, 3)`` the mean, and ``(B,)`` the root mean square deviations
+        from them in metres and degrees (see the module docstring).
     """
     q_mean = chordal_mean(q)
     td = t.double()
@@ -236,5 +267,12 @@ def summarize_samples(q: torch.Tensor, t: torch.Tensor) -> dict[str, torch.Tenso
 def mc_dropout_pose(
     model: nn.Module, x: torch.Tensor, samples: int, **kwargs
 ) -> dict[str, torch.Tensor]:
-    """Return :func:`summarize_samples` of :func:`mc_dropout_forward` (keyword arguments go to it)."""
+    """Return :func:`summarize_samples` of :func:`mc_dropout_forward`: the mean pose and spread.
+
+    Args:
+        model: the pose model, with ``nn.Dropout`` layers.
+        x: the normalised float crops ``(B, 3, h, w)``.
+        samples: the number of Monte Carlo dropout passes.
+        **kwargs: the keyword arguments of :func:`mc_dropout_forward` (``seed``, ``share``, ...).
+    """
     return summarize_samples(*mc_dropout_forward(model, x, samples, **kwargs))

@@ -51,10 +51,20 @@ class PoseNetwork(nn.Module):
     """
 
     def __init__(self, model: nn.Module):
+        """Wrap ``model``.
+
+        Args:
+            model: the pose model: normalised crops ``(B, 3, h, w)`` -> raw ``(q, t)``.
+        """
         super().__init__()
         self.model = model
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Return ``q (B, 4)`` unit wxyz with ``w >= 0`` and ``t (B, 3)`` metres, float32.
+
+        Args:
+            x: normalised float crops ``(B, 3, h, w)`` (:meth:`PoseEstimator.crops`).
+        """
         q, t = self.model(x)
         q = q.float()
         q = q / q.norm(dim=-1, keepdim=True)
@@ -65,6 +75,10 @@ def valid_poses(q: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     """Return ``(B,)`` bool: rows of ``q (B, 4)``, ``t (B, 3)`` that are a pose.
 
     A pose has finite numbers and a quaternion that is not zero.
+
+    Args:
+        q: quaternions ``(B, 4)``, wxyz, not necessarily unit.
+        t: camera centres ``(B, 3)``.
     """
     ok = torch.isfinite(q).all(-1) & torch.isfinite(t).all(-1)
     return ok & (q.abs().amax(-1) >= torch.finfo(q.dtype).tiny)
@@ -96,6 +110,7 @@ class Estimate:
     refined: list[Any] | None = None
 
     def __post_init__(self):
+        """Default ``q_network`` and ``t_network`` to ``q`` and ``t`` (a pose not refined)."""
         if self.q_network is None:
             self.q_network = self.q
         if self.t_network is None:
@@ -103,24 +118,7 @@ class Estimate:
 
 
 class PoseEstimator:
-    """Images -> :class:`Estimate`: the network, then the optional refinement.
-
-    Args:
-        model: the pose model (``PoseModel``; anything returning ``(q, t)`` of normalised
-            crops), or None for an estimator that only refines given poses.
-        crop_size: ``(h, w)`` of the centre crop the model takes.
-        mean: the training scene's RGB mean (0..1 scale), 3 numbers.
-        std: its RGB standard deviation, 3 numbers.
-        device: where the model runs.
-        samples: 0 (one plain pass) or the number of Monte Carlo dropout passes.
-        seed: the seed of the dropout masks.
-        refiner: an object with ``refine(image (3, H, W) uint8, q (4,), t (3,))`` returning
-            a result with ``q``, ``t`` and ``accepted`` (:class:`hgloc.refine.Refiner`), or
-            None.
-
-    Raises:
-        HglocError: ``samples`` for a model without dropout layers.
-    """
+    """Images -> :class:`Estimate`: the network, then the optional refinement."""
 
     def __init__(
         self,
@@ -134,6 +132,24 @@ class PoseEstimator:
         seed: int = 0,
         refiner=None,
     ):
+        """Build the estimator; the model is moved to ``device`` and put in eval mode.
+
+        Args:
+            model: the pose model (``PoseModel``; anything returning ``(q, t)`` of normalised
+                crops), or None for an estimator that only refines given poses.
+            crop_size: ``(h, w)`` of the centre crop the model takes, pixels.
+            mean: the training scene's RGB mean (0..1 scale), 3 numbers.
+            std: its RGB standard deviation, 3 numbers.
+            device: where the model runs.
+            samples: 0 (one plain pass) or the number of Monte Carlo dropout passes.
+            seed: the seed of the dropout masks.
+            refiner: an object with ``refine(image (3, H, W) uint8, q (4,), t (3,))`` returning
+                a result with ``q``, ``t`` and ``accepted`` (:class:`hgloc.refine.Refiner`), or
+                None.
+
+        Raises:
+            HglocError: ``samples`` for a model without dropout layers.
+        """
         self.device = torch.device(device)
         self.samples, self.seed, self.refiner = int(samples), int(seed), refiner
         #: Wall time spent in :meth:`refine` so far, seconds.
@@ -150,23 +166,38 @@ class PoseEstimator:
 
     @classmethod
     def from_checkpoint(cls, ckpt: dict, model: nn.Module, **kwargs) -> PoseEstimator:
-        """Return the estimator of a loaded checkpoint (:func:`hgloc.checkpoint.load_checkpoint`)
-        and its model (:func:`hgloc.checkpoint.model_from_checkpoint`); ``kwargs`` as
-        :class:`PoseEstimator`'s.
+        """Return the estimator of a loaded checkpoint and its model, with its crop and stats.
+
+        Args:
+            ckpt: the checkpoint dict (:func:`hgloc.checkpoint.load_checkpoint`); its
+                ``crop_size`` and ``stats`` are used.
+            model: its model (:func:`hgloc.checkpoint.model_from_checkpoint`).
+            **kwargs: the keyword arguments of :class:`PoseEstimator` (``device``,
+                ``samples``, ``seed``, ``refiner``).
         """
         stats = ckpt["stats"]
         return cls(model, tuple(ckpt["crop_size"]), stats["mean"], stats["std"], **kwargs)
 
     def __call__(self, images: torch.Tensor | Sequence[torch.Tensor]) -> Estimate:
-        """Return the :class:`Estimate` of uint8 images (as :meth:`crops` takes them): the
-        network, then the refinement.
+        """Return the :class:`Estimate` of uint8 images: the network, then the refinement.
+
+        Args:
+            images: uint8 RGB, a ``(B, 3, H, W)`` batch or a sequence of ``(3, H, W)``
+                images (as :meth:`crops` takes them).
         """
         est = self.network(images)
         return self.refine(images, est) if self.refiner is not None else est
 
     @torch.no_grad()
     def network(self, images: torch.Tensor | Sequence[torch.Tensor]) -> Estimate:
-        """Return the network's :class:`Estimate` of uint8 images (as :meth:`crops` takes them)."""
+        """Return the network's :class:`Estimate` of uint8 images (as :meth:`crops` takes them).
+
+        Args:
+            images: uint8 RGB, a ``(B, 3, H, W)`` batch or a sequence of ``(3, H, W)`` images.
+
+        Raises:
+            ValueError: the estimator has no model.
+        """
         if self.net is None:
             raise ValueError("this PoseEstimator has no model: it only refines given poses")
         x = self.crops(images)
@@ -186,9 +217,11 @@ class PoseEstimator:
         return _estimate(q, t, spread)
 
     def crops(self, images: torch.Tensor | Sequence[torch.Tensor]) -> torch.Tensor:
-        """Return the model's input ``(B, 3, h, w)`` float: centre crops of uint8 images,
-        normalised. ``images``: a ``(B, 3, H, W)`` batch, or a sequence of ``(3, H, W)``
-        images of any sizes (each cropped on its own).
+        """Return the model's input ``(B, 3, h, w)`` float: normalised centre crops of uint8 images.
+
+        Args:
+            images: uint8 RGB, a ``(B, 3, H, W)`` batch, or a sequence of ``(3, H, W)``
+                images of any sizes (each cropped on its own).
         """
         if isinstance(images, torch.Tensor):
             return self.augment(images.to(self.device))
@@ -226,8 +259,13 @@ class PoseEstimator:
 
     @staticmethod
     def given(q: torch.Tensor, t: torch.Tensor) -> Estimate:
-        """Return an :class:`Estimate` of given poses ``q (B, 4)``, ``t (B, 3)`` (another
-        method's, to refine); rows that are no pose are invalid.
+        """Return an :class:`Estimate` of given poses (another method's, to refine).
+
+        Rows that are no pose are invalid.
+
+        Args:
+            q: quaternions ``(B, 4)``, wxyz, camera-to-world; made canonical here.
+            t: camera centres ``(B, 3)``, metres.
         """
         return _estimate(torch.as_tensor(q).float(), torch.as_tensor(t).float())
 

@@ -104,7 +104,8 @@ def build_refiner(
 
     Raises:
         DataError: no such scene or pose set, no depth (``hgloc prepare --depth``), a cache
-            of another scene, missing DISK/LightGlue weights; ValueError: bad settings.
+            of another scene, missing DISK/LightGlue weights.
+        ValueError: bad settings (``max_keypoints`` under 8, ...).
         HglocError: pycolmap is not installed.
     """
     config = RefineConfig(references=int(references), min_inliers=int(min_inliers))
@@ -155,9 +156,16 @@ def refinement_summary(results: Sequence, seconds: float | None = None) -> dict:
 def checkpoint_refiner(ckpt: dict, checkpoint, data, scene: str | None, settings) -> Refiner:
     """Return the refiner of a checkpoint's poses: its scene (or ``scene``) of ``data``.
 
-    ``settings`` has the refinement fields (``features``, ``references``, ``max_keypoints``,
-    ``min_inliers``, ``progress``: a command's config). The poses are refined in the pose set
-    the checkpoint was trained on (:func:`hgloc.checkpoint.trained_pose_source`).
+    The poses are refined in the pose set the checkpoint was trained on
+    (:func:`hgloc.checkpoint.trained_pose_source`).
+
+    Args:
+        ckpt: the loaded checkpoint dict (its ``scene``, and its pose set).
+        checkpoint: the checkpoint's path, as the message names it.
+        data: the ``hgloc prepare`` output folder holding the scene.
+        scene: the scene to refine in (``--scene``); None takes the checkpoint's.
+        settings: a command's config with the refinement fields (``features``,
+            ``references``, ``max_keypoints``, ``min_inliers``, ``progress``).
 
     Raises:
         HglocError: ``scene`` is not the checkpoint's (its poses are in that scene's frame).
@@ -182,7 +190,15 @@ def checkpoint_refiner(ckpt: dict, checkpoint, data, scene: str | None, settings
 
 
 def size_problem(size, resized, wanted) -> str:
-    """Why an image cannot be refined: rescaled, it is not the references' size (messages W x H)."""
+    """Why an image cannot be refined: rescaled, it is not the references' size.
+
+    The message writes sizes as ``WxH``.
+
+    Args:
+        size: ``(H, W)`` of the image as read, pixels.
+        resized: ``(H, W)`` after rescaling to the checkpoint's ``image_size``.
+        wanted: ``(H, W)`` of the reference frames (what their intrinsics are for).
+    """
     return (
         f"{size[1]}x{size[0]} rescales to {resized[1]}x{resized[0]}, but the reference frames "
         f"of --refine are {wanted[1]}x{wanted[0]} (the intrinsics are for that size): an image "
