@@ -82,6 +82,12 @@ class ExportConfig:
     )
 
     def __post_init__(self):
+        """Make paths of ``checkpoint`` and ``out``, and check ``formats`` and ``input_size``.
+
+        Raises:
+            ValueError: an unknown or no format; an input size that is not two positive
+                sides of at most :data:`~hgloc.data.prepare.config.MAX_IMAGE_SIZE` pixels.
+        """
         fix = object.__setattr__
         fix(self, "checkpoint", Path(self.checkpoint))
         fix(self, "out", Path(self.out))
@@ -133,6 +139,10 @@ def export_program(deploy: DeployModel):
 
     The weights are frozen (``requires_grad=False``) first, so the program's outputs are plain
     tensors for inference (no autograd graph, ``.numpy()`` works).
+
+    Args:
+        deploy: the model to export (its weights are frozen in place); the batch may be 1 to
+            4096 images.
     """
     for param in deploy.parameters():
         param.requires_grad_(False)
@@ -147,6 +157,11 @@ def export_onnx(deploy: DeployModel, metadata: dict | None = None):
     """Return the ONNX ``ModelProto`` of ``deploy`` (opset :data:`OPSET`, dynamic batch).
 
     Build ``deploy`` with ``resize="exact"`` for a resize that matches torch's bit for bit.
+
+    Args:
+        deploy: the model to export; the batch may be 1 to 4096 images.
+        metadata: stored as JSON in the model's ``metadata_props`` under the key ``hgloc``
+            (None: ``{}``).
     """
     import contextlib
     import io
@@ -187,7 +202,7 @@ def _onnx_available() -> bool:
 
 
 def _check_targets(config: ExportConfig, files: dict) -> None:
-    """Refuse (before any work) missing ONNX packages, a missing --out, files hgloc did not write."""
+    """Refuse before any work: missing ONNX packages, a missing --out, files hgloc did not write."""
     if "onnx" in config.formats and not _onnx_available():
         raise HglocError(
             "ONNX export needs the onnx and onnxscript packages: pip install 'hgloc[export]' "
@@ -234,6 +249,9 @@ def export(config: ExportConfig) -> list[str]:
 
     Everything is built (and, with ``check``, compared with the checkpoint's own model on a
     random image: 1e-4 on q and t) before the first file is written.
+
+    Args:
+        config: the checkpoint, the output folder, the formats and the input size.
 
     Raises:
         HglocError: ONNX asked for without the ``onnx``/``onnxscript`` packages (checked before

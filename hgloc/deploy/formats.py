@@ -1,5 +1,7 @@
-"""The pose files ``hgloc localize`` writes: its ``--format`` names, the benchmark's frame names
-of ``visloc``, and the recognisers that let a rerun replace its own output and nothing else.
+"""The pose files ``hgloc localize`` writes: its ``--format`` names and their recognisers.
+
+The ``--format`` names, the benchmark's frame names of ``visloc``, and the recognisers that
+let a rerun replace its own output and nothing else.
 """
 
 from __future__ import annotations
@@ -20,9 +22,14 @@ FORMATS = {**NAMED_FORMATS, "visloc": ("txt", "world_to_cam")}
 
 
 def visloc_name(image) -> str:
-    """Return an image's name in the ``visloc`` format: the benchmark's frame name
-    (``seq-XX/frame-XXXXXX.color.png``, :func:`hgloc.evaluation.score_inputs.normalise_name`) when the
-    path ends in a frame of a known layout, else the path as given.
+    """Return an image's name in the ``visloc`` format.
+
+    That is the benchmark's frame name (``seq-XX/frame-XXXXXX.color.png``,
+    :func:`hgloc.evaluation.score_inputs.normalise_name`) when the path ends in a frame of a
+    known layout, else the path as given (with ``/`` separators).
+
+    Args:
+        image: the image file's path, as given to ``hgloc localize``.
     """
     return normalise_name(Path(image).as_posix())
 
@@ -51,8 +58,14 @@ def _is_our_csv(path) -> bool:
 
 
 def is_our_output(path, format: str) -> bool:
-    """Whether ``path`` is a file ``hgloc localize --format FORMAT`` may replace: an empty
-    file or one in that format (a previous localize output), never anything else.
+    """Whether ``path`` is a file ``hgloc localize --format FORMAT`` may replace.
+
+    That is an empty file or one in that format (a previous localize output), never anything
+    else.
+
+    Args:
+        path: the existing ``--output`` file.
+        format: the ``--format`` name, a key of :data:`FORMATS`.
     """
     fmt, _ = FORMATS[format]
     if fmt == "jsonl":

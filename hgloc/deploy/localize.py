@@ -1,5 +1,6 @@
-"""Poses of image files: ``localize(LocalizeConfig(checkpoint=...), images)``, one record per
-file, in order.
+"""Poses of image files: ``localize(LocalizeConfig(checkpoint=...), images)``.
+
+One record per file, in order.
 
 Every file is checked before it reaches the model, and a file that cannot be localized
 gives an ``{"image", "error"}`` record while the others go on. Refused:
@@ -82,6 +83,15 @@ def check_image(height: int, width: int, image_size: int, crop_size: tuple[int, 
     ``(h, w)`` centre crop. The smaller side must be at least ``max(crop_size)`` (so the
     crop never comes from an upsampled image), the aspect ratio at most :data:`MAX_ASPECT`,
     and the crop must fit the rescaled image.
+
+    Args:
+        height: the image's height, pixels.
+        width: its width, pixels.
+        image_size: the checkpoint's smaller side after rescaling, pixels.
+        crop_size: ``(h, w)`` of the checkpoint's centre crop, pixels.
+
+    Returns:
+        The reason (sizes given as width x height), or None when the image is accepted.
     """
     smallest = max(crop_size)
     if min(height, width) < smallest:
@@ -140,7 +150,7 @@ def localize(config: LocalizeConfig, images: Iterable | None = None) -> Iterator
 
 
 class _Batches:
-    """Records in input order, each pending image holding its rescaled image until its batch runs."""
+    """Records in input order; each pending image's rescaled image is held until its batch runs."""
 
     def __init__(self, estimator: PoseEstimator):
         self.estimator = estimator
@@ -281,6 +291,12 @@ class LocalizeConfig:
     progress: str = progress_option()
 
     def __post_init__(self):
+        """Make paths of the path fields and check the settings, before any work.
+
+        Raises:
+            ValueError: ``refine`` without ``data``, ``data`` or ``scene`` without ``refine``,
+                a bad ``samples``, an unknown ``format``, or a field its option refuses.
+        """
         fix = object.__setattr__
         fix(self, "checkpoint", Path(self.checkpoint))
         if self.data is not None:
@@ -336,7 +352,7 @@ def _jsonl_with_spread(f, records: Iterable[dict]) -> int:
 
 
 def _check_output(config: LocalizeConfig) -> None:
-    """The output rule (:func:`hgloc.core.atomic.check_output`) for ``--output``, before any work."""
+    """Check ``--output`` by the output rule (:func:`hgloc.core.atomic.check_output`) first."""
     out = config.output
     if out.is_dir():
         raise HglocError(f"--output {out} is a directory")
@@ -391,6 +407,11 @@ def run_localize(config: LocalizeConfig, *, stdout=None, stderr=None) -> tuple[i
     written only if missing or a previous localize output of that format, never the
     checkpoint, an input image, a device, a FIFO or a symlink out of its folder, and left
     untouched when no image gave a pose.
+
+    Args:
+        config: the checkpoint, the images and how to write their poses.
+        stdout: where the poses go without ``output`` (default: ``sys.stdout``).
+        stderr: where the failed images are reported (default: ``sys.stderr``).
 
     Raises:
         ValueError: an image name the format cannot hold, or a repeated one (before any work).

@@ -59,6 +59,10 @@ def aa_resize_weights(n_in: int, n_out: int) -> tuple[torch.Tensor, int]:
     PIL's support and centring, the triangle filter, weights normalised in float64 then
     rounded to integers at the largest precision (bits) under which the largest fits int16.
     An output sample is ``clamp((W @ x + 2**(precision - 1)) >> precision, 0, 255)``.
+
+    Args:
+        n_in: the input length along the axis, pixels.
+        n_out: the output length, pixels.
     """
     import math
 
@@ -102,6 +106,12 @@ class ExactAAResize(nn.Module):
     """
 
     def __init__(self, in_size, out_size):
+        """Build the resize of one fixed size to another.
+
+        Args:
+            in_size: ``(H, W)`` of the input, pixels.
+            out_size: ``(h, w)`` of the output, pixels (an axis of equal size is not resized).
+        """
         super().__init__()
         (H, W), (h, w) = tuple(in_size), tuple(out_size)
         self.passes = []
@@ -115,6 +125,11 @@ class ExactAAResize(nn.Module):
             self.passes.append(("h", float(2 ** (ph - 1)), float(2**ph)))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Return ``x`` ``(B, C, H, W)`` resized to ``(B, C, h, w)``, float64 integers 0..255.
+
+        Args:
+            x: images ``(B, C, H, W)`` holding uint8 values, any dtype.
+        """
         y = x.to(torch.float64)
         for axis, half, one in self.passes:
             y = y @ self.w_t if axis == "w" else self.h @ y
@@ -144,6 +159,20 @@ class DeployModel(nn.Module):
         *,
         resize: str = "aten",
     ):
+        """Build the model of one fixed input size.
+
+        Args:
+            model: the checkpoint's pose model (put in eval mode).
+            input_size: ``(H, W)`` of the camera images it takes, pixels.
+            image_size: the checkpoint's smaller side after rescaling, pixels.
+            crop_size: ``(h, w)`` of the checkpoint's centre crop, pixels.
+            mean: the training scene's RGB mean (0..1 scale), 3 numbers.
+            std: its RGB standard deviation, 3 numbers.
+            resize: ``"aten"`` (ATen's uint8 op) or ``"exact"`` (:class:`ExactAAResize`).
+
+        Raises:
+            ValueError: another ``resize``.
+        """
         super().__init__()
         if resize not in ("aten", "exact"):
             raise ValueError(f"resize must be 'aten' or 'exact', got {resize!r}")
@@ -167,6 +196,11 @@ class DeployModel(nn.Module):
         return self.network.model
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Return the camera-to-world poses ``(q (B, 4), t (B, 3))`` float32 of camera images.
+
+        Args:
+            image: uint8 RGB images ``(B, H, W, 3)`` at ``input_size``.
+        """
         x = image.permute(0, 3, 1, 2).contiguous()
         if self.resized != self.input_size and self.resize == "exact":
             x = self.exact(x)
@@ -182,7 +216,16 @@ class DeployModel(nn.Module):
 
 
 def source_image_size(ckpt: dict, path="checkpoint") -> tuple[tuple[int, int] | None, str]:
-    """Return ``((H, W) or None, where it came from)``: the recorded source image size."""
+    """Return ``((H, W) or None, where it came from)``: the recorded source image size.
+
+    The checkpoint's ``source_image_size``, else its training data's manifest (the folders
+    of ``train_config.data``; see the module docstring); None when neither has it.
+
+    Args:
+        ckpt: the loaded checkpoint dict.
+        path: the checkpoint file, for messages and to find a relative ``data`` of an older
+            run.
+    """
     if ckpt.get("source_image_size"):
         return tuple(int(v) for v in ckpt["source_image_size"]), f"{path} (source_image_size)"
     scene = ckpt.get("scene")
@@ -201,9 +244,11 @@ def source_image_size(ckpt: dict, path="checkpoint") -> tuple[tuple[int, int] | 
 
 
 def _data_folders(train_config: dict, path) -> list[Path]:
-    """Where a checkpoint's training data may be: as recorded and, for a relative record
-    (checkpoints before paths were recorded absolute), also relative to where the training
-    ran: the checkpoint's folder less the run's recorded relative ``--out``.
+    """Return where a checkpoint's training data may be: as recorded, and for old runs more.
+
+    For a relative record (checkpoints before paths were recorded absolute), also relative
+    to where the training ran: the checkpoint's folder less the run's recorded relative
+    ``--out``.
     """
     data, out = train_config.get("data"), train_config.get("out")
     if not data:
@@ -223,6 +268,12 @@ def build_deploy_model(
     checkpoint, input_size=None, resize: str = "aten"
 ) -> tuple[DeployModel, dict, str]:
     """Return ``(DeployModel, checkpoint dict, where the input size came from)``.
+
+    Args:
+        checkpoint: the checkpoint file.
+        input_size: ``(H, W)`` of the camera images, pixels; None: the recorded source size
+            (:func:`source_image_size`).
+        resize: the model's resize, ``"aten"`` or ``"exact"`` (:class:`DeployModel`).
 
     Raises:
         CheckpointError: a bad checkpoint.

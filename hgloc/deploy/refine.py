@@ -74,6 +74,11 @@ class RefineEstimatesConfig:
     progress: str = progress_option()
 
     def __post_init__(self):
+        """Make paths of the path fields, resolve ``progress`` and check the refinement's fields.
+
+        Raises:
+            ValueError: a field its option refuses, or an unknown progress mode.
+        """
         fix = object.__setattr__
         for key in ("estimates", "data", "images", "output"):
             fix(self, key, Path(getattr(self, key)))
@@ -112,6 +117,10 @@ def refine_estimates(config: RefineEstimatesConfig) -> tuple[list[dict], dict]:
 
     Records are ``{"image": name, "q", "t"}`` in the input's order, refined where accepted.
 
+    Args:
+        config: the estimates file, the prepared scene and its images, the refinement's
+            settings.
+
     Raises:
         DataError: a bad estimates file, missing images, an image of another size than the
             scene's, no scene or depth (see :func:`hgloc.inference.refinement.build_refiner`).
@@ -147,8 +156,13 @@ def refine_estimates(config: RefineEstimatesConfig) -> tuple[list[dict], dict]:
 def run_refine(config: RefineEstimatesConfig, *, stderr=None) -> dict:
     """Run ``hgloc refine``: write the refined estimates; return the refinement summary.
 
+    Args:
+        config: ``hgloc refine``'s options.
+        stderr: where the one line of results goes (default: ``sys.stderr``).
+
     Raises:
-        HglocError: the output is refused (before any work, naming it); DataError: bad input.
+        HglocError: the output is refused (before any work, naming it).
+        DataError: bad input, as :func:`refine_estimates`.
     """
     stderr = sys.stderr if stderr is None else stderr
     out = config.output
