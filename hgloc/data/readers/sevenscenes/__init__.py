@@ -39,6 +39,9 @@ def find_scenes(root: str | os.PathLike) -> list[str]:
     ``root`` that is itself a scene folder gives its own name. An archive that cannot be read
     is listed so that opening it reports the problem.
 
+    Args:
+        root: the dataset folder (or one scene's folder).
+
     Raises:
         DataError: ``root`` is not a folder.
     """
@@ -50,7 +53,12 @@ def find_scenes(root: str | os.PathLike) -> list[str]:
 def open_scene(root: str | os.PathLike, name: str) -> SevenScenesSource:
     """Return the :class:`SevenScenesSource` of scene ``name`` under ``root``.
 
-    The extracted folder ``ROOT/<name>/`` is preferred over the archive ``ROOT/<name>.zip``.
+    The extracted folder ``ROOT/<name>/`` is preferred over the archive ``ROOT/<name>.zip``;
+    a ``root`` that is itself the scene's folder (named ``name``) is taken first.
+
+    Args:
+        root: the dataset folder.
+        name: the scene's name, a single path component (``chess``).
 
     Raises:
         DataError: no such scene, or an archive that cannot be opened.

@@ -35,6 +35,11 @@ class FolderScene(SevenScenesSource):
             ) from None
 
     def has_sequence(self, seq: int) -> bool:
+        """Return whether the folder ``seq-XX`` of sequence ``seq`` exists.
+
+        Args:
+            seq: sequence number (``1`` for ``seq-01``).
+        """
         return (self.path / sequence_dirname(seq)).is_dir()
 
     def _sequence_files(self, seq):
@@ -50,6 +55,15 @@ class FolderScene(SevenScenesSource):
         return group_frames(names, self.describe(name=sdir)), stamps
 
     def read(self, rec, kind):
+        """Return the bytes of file ``kind`` of ``rec``; nothing outside the scene folder is read.
+
+        Args:
+            rec: a frame listed by :meth:`list_split`.
+            kind: ``color``, ``depth`` or ``pose``.
+
+        Raises:
+            DataError: the file resolves outside the scene folder, or cannot be read.
+        """
         path = self.path / rec.name(kind)
         real = check_inside(self.path, path, f"scene {self.name!r}: ")  # no symlink out
         try:
@@ -60,9 +74,20 @@ class FolderScene(SevenScenesSource):
             ) from None
 
     def describe(self, rec=None, kind="color", name=""):
+        """Return the path of file ``kind`` of ``rec`` (or of ``name``) in the scene folder.
+
+        Args:
+            rec: the frame whose file is meant, or None to name ``name`` instead.
+            kind: which file of ``rec``: ``color``, ``depth`` or ``pose``.
+            name: a name relative to the scene folder, used when ``rec`` is None.
+        """
         return str(self.path / (rec.name(kind) if rec is not None else name))
 
 
 def is_scene_dir(path) -> bool:
-    """Return whether ``path`` is a scene folder (it holds a split file)."""
+    """Return whether ``path`` is a scene folder (it holds a split file).
+
+    Args:
+        path: a folder (a ``pathlib.Path``).
+    """
     return any((path / f).is_file() for f in SPLIT_FILES.values())

@@ -1,7 +1,8 @@
 """Microsoft 7-Scenes: file formats, scene facts, frame records and the layout's scene source.
 
-The folders and the official archives are read by :mod:`~hgloc.data.readers.sevenscenes.folders`
-and :mod:`~hgloc.data.readers.sevenscenes.zips`; images are decoded by :mod:`hgloc.data.images`.
+The folders and the official archives are read by
+:mod:`~hgloc.data.readers.sevenscenes.folders` and
+:mod:`~hgloc.data.readers.sevenscenes.zips`; images are decoded by :mod:`hgloc.data.images`.
 
 The layout of a scene on disk is described in :mod:`hgloc.data.readers.sevenscenes`.
 """
@@ -74,7 +75,11 @@ _SEQUENCE_RE = re.compile(r"^\s*sequence\s*(\d+)\s*$", re.IGNORECASE)
 
 
 def format_pose_value(v: float) -> str:
-    """Return one pose value as the real files write it: ``%.7e``, 3-digit exponent, width 15."""
+    """Return one pose value as the real files write it: ``%.7e``, 3-digit exponent, width 15.
+
+    Args:
+        v: one entry of the pose matrix.
+    """
     mantissa, exponent = f"{v:.7e}".split("e")
     return f"{mantissa}e{exponent[0]}{int(exponent[1:]):03d}".rjust(15)
 
@@ -83,6 +88,13 @@ def format_pose(world_from_cam: np.ndarray) -> str:
     """Return the text of a ``frame-XXXXXX.pose.txt`` file for a 4x4 matrix.
 
     Each value is followed by a TAB and each row ends in CRLF, as in the real dataset.
+
+    Args:
+        world_from_cam: the ``(4, 4)`` camera-to-world matrix (the depth camera's in the real
+            dataset; translation in metres).
+
+    Raises:
+        ValueError: a matrix that is not 4x4.
     """
     T = np.asarray(world_from_cam, dtype=np.float64)
     if T.shape != (4, 4):
@@ -96,6 +108,10 @@ def parse_pose(text: str, name: str = "pose") -> np.ndarray:
     The matrix is checked by :func:`hgloc.geometry.check_pose_matrix`, the validation that
     :func:`hgloc.geometry.matrix_to_pose` applies too (imported here, so that the format
     primitives of this module need no torch until a pose is parsed).
+
+    Args:
+        text: the file's text (a leading BOM is dropped; any whitespace separates values).
+        name: the file, for messages.
 
     Raises:
         ValueError: naming ``name``, when the text does not hold exactly 16 numbers or they
@@ -117,12 +133,26 @@ def parse_pose(text: str, name: str = "pose") -> np.ndarray:
 
 
 def format_split(sequences: list[int]) -> str:
-    """Return the text of a ``TrainSplit.txt``/``TestSplit.txt`` listing ``sequences``."""
+    """Return the text of a ``TrainSplit.txt``/``TestSplit.txt`` listing ``sequences``.
+
+    Args:
+        sequences: sequence numbers, written in this order as ``sequenceN`` lines (CRLF).
+    """
     return "".join(f"sequence{s}\r\n" for s in sequences)
 
 
 def parse_split(text: str, name: str = "split file") -> list[int]:
-    """Return the sequence numbers listed in a split file's text (``sequence1`` ...)."""
+    """Return the sequence numbers listed in a split file's text (``sequence1`` ...).
+
+    Args:
+        text: the file's text; blank lines are skipped, a leading BOM is dropped, and
+            ``sequenceN`` is read case-insensitively with optional spaces.
+        name: the file, for messages.
+
+    Raises:
+        ValueError: naming ``name`` and the line, for a line that is not ``sequenceN``, or
+            a file that lists no sequence.
+    """
     seqs = []
     for lineno, line in enumerate(text.lstrip("\ufeff").splitlines(), 1):
         if not line.strip():
@@ -137,12 +167,20 @@ def parse_split(text: str, name: str = "split file") -> list[int]:
 
 
 def sequence_dirname(seq: int) -> str:
-    """Return the folder name of sequence ``seq`` (``seq-01``)."""
+    """Return the folder name of sequence ``seq`` (``seq-01``).
+
+    Args:
+        seq: sequence number.
+    """
     return f"seq-{seq:02d}"
 
 
 def frame_stem(frame: int) -> str:
-    """Return the file stem of frame ``frame`` (``frame-000000``)."""
+    """Return the file stem of frame ``frame`` (``frame-000000``).
+
+    Args:
+        frame: frame number within its sequence.
+    """
     return f"frame-{frame:06d}"
 
 
@@ -158,11 +196,21 @@ _KIND_OF = {"color.png": "color", "depth.png": "depth", "pose.txt": "pose"}
 
 @dataclass(frozen=True)
 class FrameRecord(_scene.FrameRecord):
-    """A 7-Scenes frame (see :class:`hgloc.data.readers.base.FrameRecord`); absent files are named
-    as the dataset would name them (``seq-01/frame-000007.pose.txt``).
+    """A 7-Scenes frame (see :class:`hgloc.data.readers.base.FrameRecord`).
+
+    Absent files are named as the dataset would name them (``seq-01/frame-000007.pose.txt``).
     """
 
     def name(self, kind: str) -> str:
+        """Return the file name of ``kind`` of this frame, as the dataset names it.
+
+        Args:
+            kind: ``color``, ``depth`` or ``pose``.
+
+        Returns:
+            The name relative to the scene (a member name in an archive), or, for an absent
+            file, the name it would have (``seq-01/frame-000007.pose.txt``).
+        """
         return (
             getattr(self, kind)
             or f"{sequence_dirname(self.seq)}/{frame_stem(self.frame)}{_SUFFIX[kind]}"
@@ -170,7 +218,16 @@ class FrameRecord(_scene.FrameRecord):
 
 
 def group_frames(names, where: str) -> dict[int, dict[str, str]]:
-    """Return ``{frame: {kind: name}}`` from ``(basename, full name)`` pairs."""
+    """Return ``{frame: {kind: name}}`` from ``(basename, full name)`` pairs.
+
+    Args:
+        names: ``(basename, full name)`` pairs of a sequence's files; basenames that are not
+            ``frame-XXXXXX.{color.png,depth.png,pose.txt}`` are ignored.
+        where: the sequence's folder or archive, for messages.
+
+    Raises:
+        DataError: two files for the same frame and kind (``frame-7`` and ``frame-007``).
+    """
     frames: dict[int, dict[str, str]] = {}
     for base, full in names:
         m = FRAME_RE.match(base)
@@ -187,7 +244,10 @@ def group_frames(names, where: str) -> dict[int, dict[str, str]]:
 
 
 class SevenScenesSource(SceneSource):
-    """One 7-Scenes scene, from a folder or an official archive (see :func:`hgloc.data.readers.sevenscenes.open_scene`)."""
+    """One 7-Scenes scene, from a folder or an official archive.
+
+    See :func:`hgloc.data.readers.sevenscenes.open_scene`.
+    """
 
     dataset = "7scenes"
 
@@ -202,11 +262,24 @@ class SevenScenesSource(SceneSource):
 
     @abc.abstractmethod
     def has_sequence(self, seq: int) -> bool:
-        """Return whether sequence ``seq`` is present."""
+        """Return whether sequence ``seq`` is present.
+
+        Args:
+            seq: sequence number (``1`` for ``seq-01``).
+        """
 
     # -- shared -------------------------------------------------------------------------
     def split_sequences(self, split: str) -> list[int]:
-        """Return the sequence numbers of ``split`` (``train``/``test``) from its split file."""
+        """Return the sequence numbers of ``split`` (``train``/``test``) from its split file.
+
+        Args:
+            split: ``train`` or ``test``.
+
+        Raises:
+            ValueError: an unknown split.
+            DataError: a missing or malformed split file, or a sequence that both split files
+                list.
+        """
         if split not in SPLIT_FILES:
             raise ValueError(f"split must be one of {sorted(SPLIT_FILES)}, got {split!r}")
         fname = SPLIT_FILES[split]
@@ -236,6 +309,10 @@ class SevenScenesSource(SceneSource):
     def sequence_frames(self, seq: int, split: str) -> list[FrameRecord]:
         """Return the frames of sequence ``seq``, ordered by frame number.
 
+        Args:
+            seq: sequence number.
+            split: the split that lists it (``train`` or ``test``), recorded in each frame.
+
         Raises:
             DataError: the sequence is missing, its archive is broken, or it holds no frame.
         """
@@ -258,7 +335,16 @@ class SevenScenesSource(SceneSource):
         return recs
 
     def frames(self, split: str) -> list[FrameRecord]:
-        """Return every frame of ``split``, ordered by sequence then frame number."""
+        """Return every frame of ``split``, ordered by sequence then frame number.
+
+        Unlike :meth:`list_split`, any problem raises.
+
+        Args:
+            split: ``train`` or ``test``.
+
+        Raises:
+            DataError: a bad split file, or a missing or broken sequence.
+        """
         return [
             r
             for seq in sorted(self.split_sequences(split))
@@ -266,7 +352,15 @@ class SevenScenesSource(SceneSource):
         ]
 
     def list_split(self, split: str, problems: Problems) -> Listing:
-        """Return the frames of ``split``; a missing or broken sequence goes to ``problems``."""
+        """Return the frames of ``split``; a missing or broken sequence goes to ``problems``.
+
+        Args:
+            split: ``train`` or ``test``.
+            problems: where missing or broken sequences are reported.
+
+        Raises:
+            DataError: a missing or malformed split file.
+        """
         seqs = sorted(set(self.split_sequences(split)))
         recs: list[FrameRecord] = []
         for seq in seqs:
@@ -277,6 +371,10 @@ class SevenScenesSource(SceneSource):
         return Listing(recs, seqs)
 
     def first_record(self) -> FrameRecord | None:
+        """Return the first frame of the scene (train first), or None when listing fails.
+
+        Only the first sequence of the split is listed, not the whole split.
+        """
         for split in _scene.SPLITS:
             try:
                 for seq in sorted(set(self.split_sequences(split))):
@@ -289,6 +387,9 @@ class SevenScenesSource(SceneSource):
 
     def read_pose(self, rec: FrameRecord) -> np.ndarray:
         """Return the 4x4 float64 ``world_from_cam`` matrix of ``rec``.
+
+        Args:
+            rec: a frame listed by :meth:`list_split`.
 
         Raises:
             DataError: naming the file, when it is missing or :func:`parse_pose` rejects it
@@ -303,7 +404,18 @@ class SevenScenesSource(SceneSource):
             raise DataError(f"scene {self.name!r}: {err}") from None
 
     def camera_pose(self, rec: FrameRecord) -> tuple[np.ndarray, np.ndarray]:
-        """Return ``(q, t)`` float64 of the pose file (projected onto a rotation, ``w >= 0``)."""
+        """Return ``(q, t)`` float64 of the pose file (projected onto a rotation, ``w >= 0``).
+
+        ``q`` ``(4,)`` is the camera-to-world quaternion ``(w, x, y, z)``, ``t`` ``(3,)`` the
+        camera centre (metres).
+
+        Args:
+            rec: a frame listed by :meth:`list_split`.
+
+        Raises:
+            DataError: naming the file: missing, malformed, or a translation beyond
+                :data:`~hgloc.data.readers.fields.MAX_POSITION_M`.
+        """
         import torch
 
         T = self.read_pose(rec)

@@ -1,4 +1,7 @@
-"""7-Scenes' official archives, read in place: ``<scene>.zip`` nesting one ``seq-XX.zip`` per sequence."""
+"""7-Scenes' official archives, read in place.
+
+Each ``<scene>.zip`` nests one ``seq-XX.zip`` per sequence.
+"""
 
 from __future__ import annotations
 
@@ -34,6 +37,15 @@ class ZipScene(SevenScenesSource):
     layout = "zip"
 
     def __init__(self, path: Path, name: str):
+        """Open the archive and index its sequences (nested archives are opened on use).
+
+        Args:
+            path: the scene's archive ``ROOT/<scene>.zip``.
+            name: scene name; the folder named so is preferred inside the archive.
+
+        Raises:
+            DataError: the archive cannot be opened, or holds no split file.
+        """
         super().__init__(path, name)
         self.archive = Archive(path, f"scene {name!r}: ")
         infos = self.archive.infos()
@@ -58,6 +70,7 @@ class ZipScene(SevenScenesSource):
             self.sequences[s] = None
 
     def close(self):
+        """Close the archive's handles of this process (they reopen on the next read)."""
         self.archive.close()
 
     def _read_text(self, name):
@@ -74,6 +87,11 @@ class ZipScene(SevenScenesSource):
             ) from None
 
     def has_sequence(self, seq):
+        """Return whether the archive holds sequence ``seq`` (nested ``seq-XX.zip`` or folder).
+
+        Args:
+            seq: sequence number (``1`` for ``seq-01``).
+        """
         return seq in self.sequences
 
     def _sequence_files(self, seq):
@@ -94,6 +112,15 @@ class ZipScene(SevenScenesSource):
         return group_frames(names, self.describe(name=sequence_dirname(seq))), stamps
 
     def read(self, rec, kind):
+        """Return the bytes of file ``kind`` of ``rec``, read in place.
+
+        Args:
+            rec: a frame listed by :meth:`list_split`.
+            kind: ``color``, ``depth`` or ``pose``.
+
+        Raises:
+            DataError: naming the member, when the archive or the member cannot be read.
+        """
         member = getattr(rec, kind)
         try:
             nested = self.sequences.get(rec.seq)
@@ -107,6 +134,18 @@ class ZipScene(SevenScenesSource):
             ) from None
 
     def describe(self, rec=None, kind="color", name=""):
+        """Return a file's location in the archive, for messages.
+
+        ``ARCHIVE:NESTED:member`` for a file of a nested sequence archive (``NESTED`` its
+        member name, ``chess/seq-01.zip``), ``ARCHIVE:member`` for one extracted inside the
+        archive, ``ARCHIVE:PREFIXname`` for ``name``.
+
+        Args:
+            rec: the frame whose file is meant, or None to name ``name`` instead.
+            kind: which file of ``rec``: ``color``, ``depth`` or ``pose``.
+            name: a name relative to the scene's folder in the archive, used when ``rec`` is
+                None.
+        """
         if rec is None:
             return f"{self.path}:{self.prefix}{name}"
         member = self.sequences.get(rec.seq)
@@ -115,7 +154,12 @@ class ZipScene(SevenScenesSource):
 
 
 def is_scene_zip(path: Path) -> bool | None:
-    """Return whether an archive is a 7-Scenes scene, None when it cannot be read."""
+    """Return whether an archive is a 7-Scenes scene, None when it cannot be read.
+
+    Args:
+        path: a ``.zip`` file; it is a scene when it holds a split file at its root or in one
+            top-level folder.
+    """
     try:
         with zipfile.ZipFile(path) as z:
             names = [clean_member(n) for n in z.namelist()]
