@@ -1,1 +1,4 @@
-"""Every table (:mod:`~hgloc.reporting.tables`) and plot (:mod:`~hgloc.reporting.plots`) hgloc shows."""
+"""Every table and plot hgloc shows.
+
+The tables are :mod:`~hgloc.reporting.tables`, the plots :mod:`~hgloc.reporting.plots`.
+"""

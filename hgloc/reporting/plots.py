@@ -1,5 +1,6 @@
-"""Every plot hgloc shows (``hgloc eval``, the recipes, the demo); the tables are in
-:mod:`hgloc.reporting.tables`.
+"""Every plot hgloc shows: ``hgloc eval``'s, the recipes' and the demo's.
+
+The tables are in :mod:`hgloc.reporting.tables`.
 
 Plots (PNG files, written atomically by :func:`hgloc.reporting.png.save_png`):
 
@@ -61,7 +62,14 @@ def _np(x) -> np.ndarray:
 
 
 def cdf_plot(path, label: str, t_err, r_err) -> Path:
-    """Write the cumulative error curves (the paper's Figure 3) of finite errors to ``path``."""
+    """Write the cumulative error curves (the paper's Figure 3) of finite errors to ``path``.
+
+    Args:
+        path: the PNG file (``cdf.png``); returned.
+        label: the curves' legend entry (the model and scene).
+        t_err: the per-frame translation errors ``(N,)``, metres.
+        r_err: the per-frame rotation errors ``(N,)``, degrees.
+    """
     plt = _pyplot()
     specs = [
         ("translation error (m)", torch.as_tensor(t_err)),
@@ -80,7 +88,14 @@ def cdf_plot(path, label: str, t_err, r_err) -> Path:
 
 
 def hist_plot(path, label: str, t_err, r_err) -> Path:
-    """Write error histograms (the paper's Figure 4) of finite errors to ``path``."""
+    """Write error histograms (the paper's Figure 4) of finite errors to ``path``.
+
+    Args:
+        path: the PNG file (``hist.png``); returned.
+        label: what the title names (the model and scene).
+        t_err: the per-frame translation errors ``(N,)``, metres.
+        r_err: the per-frame rotation errors ``(N,)``, degrees.
+    """
     plt = _pyplot()
     specs = [("rotation error (deg)", _np(r_err)), ("translation error (m)", _np(t_err))]
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
@@ -102,6 +117,12 @@ def view_axes(t_true) -> tuple[tuple[int, int], tuple[int, int]]:
     ``a, b`` are the two axes along which the true camera centres spread most (standard
     deviation), ``c`` the remaining one: the first view looks along ``c`` (a top view for a
     hand-held camera whose height changes least), the second along ``b``.
+
+    Args:
+        t_true: the true camera centres ``(N, 3)`` (any shape ending in 3).
+
+    Returns:
+        Axis indices (0, 1, 2 for x, y, z) of the two views' horizontal and vertical axes.
     """
     spread = _np(t_true).reshape(-1, 3).std(0)
     order = [int(i) for i in np.argsort(-spread, kind="mergesort")]
@@ -116,6 +137,14 @@ def trajectory_plot(path, label: str, seq, t_true, t_pred, t_err) -> Path:
     by a short grey segment. The views are the plane of the two axes of largest spread and
     the plane of the largest and the smallest (:func:`view_axes`), with equal aspect, in
     metres. Frames whose prediction is not finite must be left out by the caller.
+
+    Args:
+        path: the PNG file; returned.
+        label: what the title names (the model and scene).
+        seq: each frame's sequence number ``(N,)``.
+        t_true: the true camera centres ``(N, 3)``, metres (world frame).
+        t_pred: the predicted camera centres ``(N, 3)``, metres.
+        t_err: the translation errors ``(N,)``, metres (the points' colours).
     """
     from matplotlib.collections import LineCollection
 
@@ -174,6 +203,14 @@ def errors_over_time_plot(path, label: str, seq, frame, t_err, r_err) -> Path:
     One panel per sequence: translation error (m, left axis) and rotation error (degrees,
     right axis), each sequence's medians as dashed lines. Non-finite errors are left out by
     the caller.
+
+    Args:
+        path: the PNG file; returned.
+        label: what the title names (the model and scene).
+        seq: each frame's sequence number ``(N,)``.
+        frame: each frame's index in its sequence ``(N,)`` (the x axis).
+        t_err: the per-frame translation errors ``(N,)``, metres.
+        r_err: the per-frame rotation errors ``(N,)``, degrees.
     """
     plt = _pyplot()
     seq, frame, te, re_ = _np(seq).astype(int), _np(frame).astype(int), _np(t_err), _np(r_err)
@@ -214,6 +251,15 @@ def uncertainty_plot(
     Top: each frame's spread against its error (log axes), with the Spearman correlation.
     Bottom: median error of the most certain X% of frames (ordered by spread), beside the
     oracle ordering by the error itself and the median of all frames.
+
+    Args:
+        path: the PNG file; returned.
+        label: what the title names (the model and scene).
+        t_err: the per-frame translation errors ``(N,)``, metres.
+        r_err: the per-frame rotation errors ``(N,)``, degrees.
+        t_spread: the per-frame translation spreads ``(N,)``, metres.
+        r_spread: the per-frame rotation spreads ``(N,)``, degrees.
+        uncertainty: :func:`hgloc.evaluation.uncertainty.uncertainty_summary`'s block.
     """
     plt = _pyplot()
     curve = uncertainty["sparsification"]
@@ -284,6 +330,15 @@ def eval_plots(
     ``uncertainty``, and ``pred`` holding ``t_spread_m``/``r_spread_deg``) those with finite
     errors and spreads. Left-out frames are counted in a warning; a plot with no frame left
     is not drawn (a warning says so).
+
+    Args:
+        out: the output folder.
+        label: what the titles name (the model and scene).
+        pred: :func:`hgloc.evaluation.predict.predict`'s dict (``seq``, ``frame``, ``t_pred``,
+            ``t_true``, and the spreads for ``uncertainty.png``).
+        t_err: the per-frame translation errors ``(N,)``, metres.
+        r_err: the per-frame rotation errors ``(N,)``, degrees.
+        uncertainty: the summary's ``uncertainty`` block, or None (no ``uncertainty.png``).
     """
     out = Path(out)
     t_err, r_err = torch.as_tensor(t_err), torch.as_tensor(r_err)
@@ -353,7 +408,14 @@ def _frames_kept(out, mask, *, none: str, some: str) -> bool:
 
 
 def bar_plot(path, title: str, summaries: Sequence[dict]) -> Path:
-    """Write the median errors per variant (bars) and scene (groups) to ``path`` (a PNG)."""
+    """Write the median errors per variant (bars) and scene (groups) to ``path`` (a PNG).
+
+    Args:
+        path: the PNG file; returned.
+        title: the figure's title.
+        summaries: one per variant and scene, with ``variant``, ``scene`` and the median
+            errors (a missing pair is no bar).
+    """
     plt = _pyplot()
     scenes = list(dict.fromkeys(s["scene"] for s in summaries))
     variants = list(dict.fromkeys(s["variant"] for s in summaries))
@@ -384,6 +446,12 @@ def recall_curves_plot(path, curves: dict, *, xlabel: str, max_value: float = 30
     ``path`` ending in ``.pdf`` (any case) is written as a PDF (``Creator: hgloc ...``),
     recorded in its folder's record of hgloc's outputs (:mod:`hgloc.core.atomic`); any other path
     as a PNG (:func:`hgloc.reporting.png.save_png`).
+
+    Args:
+        path: the PNG or PDF file; returned.
+        curves: ``{label: errors}``, one curve per method (``inf``: a failed frame).
+        xlabel: the x axis' label (the error and its unit).
+        max_value: the x axis' end, in the errors' unit.
     """
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))

@@ -1,7 +1,9 @@
-"""The PNG files hgloc writes: saved atomically with a ``Software: hgloc ...`` text chunk and
-recorded in their folder's record of hgloc's outputs (:mod:`hgloc.core.atomic`), so that a rerun
-replaces its own plots and never a user's picture: the ``Software`` chunk is no proof (any
-matplotlib figure carries one), the record is; :func:`is_our_png` only tells the mark.
+"""The PNG files hgloc writes, saved atomically, marked and recorded as hgloc's.
+
+Each is saved atomically with a ``Software: hgloc ...`` text chunk and recorded in its
+folder's record of hgloc's outputs (:mod:`hgloc.core.atomic`), so that a rerun replaces its
+own plots and never a user's picture: the ``Software`` chunk is no proof (any matplotlib
+figure carries one), the record is; :func:`is_our_png` only tells the mark.
 """
 
 from __future__ import annotations
@@ -46,6 +48,9 @@ def is_our_png(path) -> bool:
 
     matplotlib is accepted too: plots written before hgloc named itself there carry
     matplotlib's own ``Software`` chunk.
+
+    Args:
+        path: the file to look at (a missing, unreadable or non-PNG one is not).
     """
     text = _png_text(path)
     if text is None:
@@ -57,9 +62,14 @@ def is_our_png(path) -> bool:
 def save_png(fig, path) -> Path:
     """Save a matplotlib figure as a PNG atomically (``Software: hgloc ...``), record it, close it.
 
+    Args:
+        fig: the figure (closed afterwards, written or not).
+        path: the PNG file to write; returned.
+
     Raises:
         HglocError: ``path`` exists and hgloc's record does not list it unchanged
-            (:func:`hgloc.core.atomic.is_recorded`: a user's picture, or a plot of an hgloc without the record).
+            (:func:`hgloc.core.atomic.is_recorded`: a user's picture, or a plot of an hgloc
+            without the record).
     """
     import matplotlib
     import matplotlib.pyplot as plt

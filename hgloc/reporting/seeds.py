@@ -1,5 +1,7 @@
-"""Numbers with their spread: runs of several seeds grouped, their mean ± std, the cells and
-marks the tables show (``--seeds N`` of the recipes), and the beta footnote.
+"""Numbers with their spread over seeds, the marks the tables show, and the beta footnote.
+
+Runs of several seeds (``--seeds N`` of the recipes) are grouped, and the tables show their
+mean ± std, cells and marks.
 
 A difference between two variants is marked only when it exceeds both spreads: ``|mean_a -
 mean_b| > std_a`` and ``> std_b`` (sample standard deviations over the seeds; never with a
@@ -31,7 +33,11 @@ BETA_MARK = "†"
 
 
 def seed_groups(summaries: Sequence[dict]) -> list[list[dict]]:
-    """Return the summaries grouped by ``(scene, variant)``, groups in first-seen order."""
+    """Return the summaries grouped by ``(scene, variant)``, groups in first-seen order.
+
+    Args:
+        summaries: evaluation summaries; one without ``variant`` is grouped by its ``model``.
+    """
     groups: dict[tuple, list[dict]] = {}
     for s in summaries:
         groups.setdefault((s["scene"], s.get("variant", s.get("model"))), []).append(s)
@@ -39,7 +45,11 @@ def seed_groups(summaries: Sequence[dict]) -> list[list[dict]]:
 
 
 def spread(values: Sequence[float]) -> tuple[float, float]:
-    """Return ``(mean, sample std)`` of ``values`` (std 0 for a single value)."""
+    """Return ``(mean, sample std)`` of ``values`` (std 0 for a single value).
+
+    Args:
+        values: at least one number.
+    """
     vals = [float(v) for v in values]
     mean = sum(vals) / len(vals)
     if len(vals) < 2:
@@ -48,7 +58,12 @@ def spread(values: Sequence[float]) -> tuple[float, float]:
 
 
 def differs(a: Sequence[float], b: Sequence[float]) -> bool:
-    """Whether the means of ``a`` and ``b`` differ by more than both spreads (2+ values each)."""
+    """Whether the means of ``a`` and ``b`` differ by more than both spreads (2+ values each).
+
+    Args:
+        a: one variant's values over its seeds.
+        b: the other's.
+    """
     if len(a) < 2 or len(b) < 2:
         return False
     (ma, sa), (mb, sb) = spread(a), spread(b)
@@ -56,8 +71,14 @@ def differs(a: Sequence[float], b: Sequence[float]) -> bool:
 
 
 def spread_result(ts, rs, unit: str = "m", marks: tuple[str, str] = ("", "")) -> str:
-    """Return a cell ``"0.30 ± 0.02m, 12.34 ± 1.10°"``: mean ± std of translations ``ts`` and
-    rotations ``rs`` (``marks`` appended to each part).
+    """Return a cell ``"0.30 ± 0.02m, 12.34 ± 1.10°"``: mean ± std of translations and rotations.
+
+    Args:
+        ts: the translation errors over the seeds, in ``unit``.
+        rs: the rotation errors over the seeds, degrees; None or NaN ones are left out (none
+            left: ``N/A``).
+        unit: the translation unit; ``m`` is written without a space, another with one.
+        marks: appended to the translation part and the rotation part (:data:`DIFF_MARK`).
     """
     (mt, st), sep = spread(ts), "" if unit == "m" else " "
     cell = f"{mt:.2f} ± {st:.2f}{sep}{unit}{marks[0]}"
@@ -69,7 +90,11 @@ def spread_result(ts, rs, unit: str = "m", marks: tuple[str, str] = ("", "")) ->
 
 
 def seeds_line(summaries: Sequence[dict]) -> str:
-    """Return the sentence that says what a cell over seeds is, or "" for one seed per run."""
+    """Return the sentence that says what a cell over seeds is, or "" for one seed per run.
+
+    Args:
+        summaries: the runs' evaluation summaries (with ``seed``).
+    """
     groups = seed_groups(summaries)
     n = max((len(g) for g in groups), default=1)
     if n < 2:
@@ -84,7 +109,12 @@ def seeds_line(summaries: Sequence[dict]) -> str:
 def beta_footnote(
     summaries: Sequence[dict], name=lambda s: s.get("variant", s.get("model"))
 ) -> str:
-    """Return the footnote naming the runs whose beta came from the paper's test results, or ""."""
+    """Return the footnote naming the runs whose beta came from the paper's test results, or "".
+
+    Args:
+        summaries: the runs' evaluation summaries (with ``beta_source``).
+        name: a summary's label in the footnote (default: its ``variant``, else ``model``).
+    """
     marked = [s for s in summaries if s.get("beta_source") == PAPER_BETA_SOURCE]
     if not marked:
         return ""

@@ -1,5 +1,6 @@
-"""Every table hgloc shows (``hgloc eval``, the recipes, the CLI and the demo); the plots are in
-:mod:`hgloc.reporting.plots`.
+"""Every table hgloc shows: ``hgloc eval``'s, the recipes', the CLI's and the demo's.
+
+The plots are in :mod:`hgloc.reporting.plots`.
 
 Tables (strings, markdown):
 
@@ -66,7 +67,12 @@ def _paper_cell(s: dict) -> str:
 
 
 def results_table(summaries: Sequence[dict]) -> str:
-    """Return a markdown table of summaries: measured medians beside the paper's Table 1 row."""
+    """Return a markdown table of summaries: measured medians beside the paper's Table 1 row.
+
+    Args:
+        summaries: :func:`hgloc.evaluation.evaluate.evaluate`'s summaries and mean-pose
+            baselines, a row each in this order.
+    """
     lines = [RESULTS_HEADER, "| --- | --- | ---: | --- | --- | ---: |"]
     for s in summaries:
         acc = s["accuracy"].get("0.25m_10deg")
@@ -89,7 +95,15 @@ def _notes(*notes: str) -> list[str]:
 
 
 def variants_table(summaries: Sequence[dict]) -> str:
-    """Return the recipes' markdown table: one row per summary (which carries ``variant``)."""
+    """Return the recipes' markdown table: one row per summary (which carries ``variant``).
+
+    With several seeds of a variant and scene, one row per group instead: mean ± std over
+    the seeds, :data:`~hgloc.reporting.seeds.DIFF_MARK` where it differs from the scene's
+    first variant by more than both spreads.
+
+    Args:
+        summaries: the runs' evaluation summaries with ``variant`` (and ``seed``).
+    """
     lines = [VARIANTS_HEADER, "| --- | --- | --- | --- | --- | ---: | ---: |"]
     if any(len(g) > 1 for g in seed_groups(summaries)):
         return _seeds_table(lines, summaries)
@@ -128,9 +142,13 @@ def _seeds_table(lines: list[str], summaries: Sequence[dict]) -> str:
 
 
 def truth_table(summaries: Sequence[dict]) -> str:
-    """Return a markdown table of the summaries with a ``truth`` block (``hgloc eval
-    --truth``): a row per model and scene, the median errors against each pose set a column
-    (``*`` marks the set the model was trained on).
+    """Return a markdown table of the summaries with a ``truth`` block (``hgloc eval --truth``).
+
+    A row per model and scene, the median errors against each pose set a column (``*`` marks
+    the set the model was trained on, when every row was trained on it).
+
+    Args:
+        summaries: evaluation summaries; those without a ``truth`` block are left out.
     """
     rows = [s for s in summaries if s.get("truth")]
     sources = list(dict.fromkeys(src for s in rows for src in s["truth"]["sources"]))
@@ -159,7 +177,13 @@ def truth_table(summaries: Sequence[dict]) -> str:
 
 
 def demo_table(scene: str, summary: dict, baseline: dict) -> str:
-    """Return the demo's markdown table: the model beside the training set's mean pose."""
+    """Return the demo's markdown table: the model beside the training set's mean pose.
+
+    Args:
+        scene: the scene's name, the rows' first cell.
+        summary: the demo model's evaluation summary.
+        baseline: the mean-pose baseline's summary of the same scene (the ratios' reference).
+    """
     ratio_t = summary["median_translation_m"] / baseline["median_translation_m"]
     ratio_r = summary["median_rotation_deg"] / baseline["median_rotation_deg"]
     return (
@@ -182,6 +206,10 @@ def eval_lines(summary: dict) -> list[str]:
     """Return what ``hgloc eval`` prints for one summary (without a newline each).
 
     A mean-pose baseline (a summary without ``checkpoint``) gets :func:`baseline_line`.
+
+    Args:
+        summary: one evaluation's summary (with its refinement, uncertainty, truth and
+            outputs, where present), or a baseline's.
     """
     s = summary
     if "checkpoint" not in s:
@@ -226,7 +254,11 @@ def eval_lines(summary: dict) -> list[str]:
 
 
 def baseline_line(baseline: dict) -> str:
-    """Return what ``hgloc eval --baseline`` prints for a mean-pose baseline summary."""
+    """Return what ``hgloc eval --baseline`` prints for a mean-pose baseline summary.
+
+    Args:
+        baseline: :func:`hgloc.evaluation.baseline.mean_pose_baseline`'s summary.
+    """
     b = baseline
     return (
         f"{b['scene']:<12} {'mean-pose':<20} "
@@ -238,6 +270,9 @@ def presets_table(rows: Sequence[dict]) -> str:
     """Return rows of equal keys (``hgloc.models.describe_presets()``) as aligned text columns.
 
     None is shown as ``-`` and integers with thousands separators; trailing spaces are cut.
+
+    Args:
+        rows: dicts with the same keys in the same order (the first row's are the header).
     """
     if not rows:
         return ""
@@ -256,6 +291,9 @@ def is_our_table(path) -> bool:
     """Whether ``path`` is a markdown table hgloc wrote (it starts with one of the headers here).
 
     Also true for a recipe report (``# title`` then the variants table).
+
+    Args:
+        path: the file to look at (a missing, unreadable or non-UTF-8 one is not).
     """
     try:
         with open(path, "rb") as fh:
@@ -273,6 +311,10 @@ def is_our_table(path) -> bool:
 def write_table(path, text: str) -> Path:
     """Write a table atomically and record it, refusing a file hgloc did not write.
 
+    Args:
+        path: the file to write; returned.
+        text: the table (markdown).
+
     Raises:
         HglocError: ``path`` exists and hgloc's record does not list it unchanged (a
             checkpoint, a note, a table of an hgloc without the record...), or is a folder.
@@ -286,7 +328,11 @@ def write_table(path, text: str) -> Path:
 
 
 def refinement_line(summary: dict) -> str:
-    """Return the printed line of a refinement summary (:func:`hgloc.inference.refinement.refinement_summary`)."""
+    """Return the printed line of a refinement summary: accepted poses, inliers, cost.
+
+    Args:
+        summary: :func:`hgloc.inference.refinement.refinement_summary`'s block.
+    """
     others = ", ".join(f"{k} {v}" for k, v in summary["reasons"].items() if v and k != "accepted")
     inl = summary["median_inliers"]
     cost = summary["seconds_per_query"]
