@@ -71,13 +71,23 @@ class FrameRecord(_scene.FrameRecord):
     """A 12-Scenes frame; absent files are named as the dataset would name them."""
 
     def name(self, kind: str) -> str:
+        """Return the file name of ``kind`` of this frame, as the dataset names it.
+
+        Args:
+            kind: ``color``, ``depth`` or ``pose``.
+
+        Returns:
+            The name relative to the room (``data/frame-000178.color.jpg``), or, for an
+            absent file, the name it would have.
+        """
         return getattr(self, kind) or frame_name(self.frame, kind)
 
 
 def _has_inf(data: bytes) -> bool:
-    """Whether a pose file marks an invalid pose: any line containing ``INF`` (as DSAC*'s
-    ``setup_12scenes.py`` tests it; any case), which covers MSVC's ``-1.#INF00``,
-    ``inf`` and ``Infinity`` alike.
+    """Whether a pose file marks an invalid pose: any line containing ``INF``, in any case.
+
+    As DSAC*'s ``setup_12scenes.py`` tests it; this covers MSVC's ``-1.#INF00``, ``inf`` and
+    ``Infinity`` alike.
     """
     text = data.decode("utf-8-sig", errors="replace").upper()
     return any("INF" in line for line in text.splitlines())
@@ -94,6 +104,17 @@ class TwelveScenesScene(SceneSource):
     dataset = "12scenes"
 
     def __init__(self, path: Path, name: str, tree: Tree):
+        """Read the room's ``info.txt`` and ``split.txt``; the frames are listed later.
+
+        Args:
+            path: the room's folder, or its apartment's archive.
+            name: scene name, ``<apt>-<room>``.
+            tree: a ``FolderTree`` or ``ZipTree`` over the room's files (``info.txt``,
+                ``split.txt``, ``data/``).
+
+        Raises:
+            DataError: a missing or bad ``info.txt`` or ``split.txt``.
+        """
         super().__init__(path, name)
         self.tree, self.layout = tree, tree.layout
         self._listing: dict[str, tuple] = {}
@@ -109,6 +130,7 @@ class TwelveScenesScene(SceneSource):
         return ("_listing",)
 
     def close(self):
+        """Close the tree's handles (they reopen on the next read)."""
         self.tree.close()
 
     def _data_names(self) -> list[str]:
@@ -186,8 +208,22 @@ class TwelveScenesScene(SceneSource):
             return False  # unreadable: decoding the frame reports it (as --on-error says)
 
     def list_split(self, split: str, problems: Problems) -> Listing:
-        """Return the frames of ``split``; frames whose pose holds INF go to ``skipped``
-        whatever ``--on-error``, a name that leaves the room to ``problems``.
+        """Return the frames of ``split``, in frame order, all of one sequence number.
+
+        The test split is ``split.txt``'s first sequence (0 in the real files), the train
+        split the number after it.
+
+        Frames whose pose file holds INF go to ``problems.entries`` (the manifest's
+        ``skipped``) whatever ``--on-error``; a name that leaves the room goes to ``problems``.
+
+        Args:
+            split: ``train`` or ``test``.
+            problems: where frames without a pose and refused names are reported.
+
+        Raises:
+            ValueError: an unknown split.
+            DataError: a frame number too large, two files for one frame and kind, or no
+                more frames than ``split.txt``'s test split takes (nothing to train on).
         """
         recs, no_pose = self._records(split)
         problems.entries.extend(no_pose)
@@ -207,13 +243,40 @@ class TwelveScenesScene(SceneSource):
         return Listing(kept, seqs)
 
     def read(self, rec, kind):
+        """Return the bytes of file ``kind`` of ``rec``.
+
+        Args:
+            rec: a frame listed by :meth:`list_split`.
+            kind: ``color``, ``depth`` or ``pose``.
+
+        Raises:
+            DataError: naming the file, when it is absent, unreadable or may not be read.
+        """
         return self.tree.read(rec.name(kind))
 
     def describe(self, rec=None, kind="color", name=""):
+        """Return the location of file ``kind`` of ``rec`` (or of ``name``) in the room.
+
+        Args:
+            rec: the frame whose file is meant, or None to name ``name`` instead.
+            kind: which file of ``rec``: ``color``, ``depth`` or ``pose``.
+            name: a name relative to the room, used when ``rec`` is None.
+        """
         return self.tree.describe(rec.name(kind) if rec is not None else name)
 
     def camera_pose(self, rec):
-        """Return ``(q, t)`` float64 of the pose file (projected onto a rotation, ``w >= 0``)."""
+        """Return ``(q, t)`` float64 of the pose file (projected onto a rotation, ``w >= 0``).
+
+        ``q`` ``(4,)`` is the camera-to-world quaternion ``(w, x, y, z)``, ``t`` ``(3,)`` the
+        camera centre (metres).
+
+        Args:
+            rec: a frame listed by :meth:`list_split`.
+
+        Raises:
+            DataError: naming the file: missing, holding INF values, malformed, or a
+                translation beyond :data:`~hgloc.data.readers.fields.MAX_POSITION_M`.
+        """
         import torch
 
         where = self.describe(rec, "pose")
@@ -240,7 +303,8 @@ def _is_room(path: Path) -> bool:
 
 
 def _zip_rooms(path: Path) -> dict[str, str] | None:
-    """Return ``{room: prefix}`` of an apartment archive (``{"kitchen": "apt1/kitchen/"}``),
+    """Return ``{room: prefix}`` of an apartment archive (``{"kitchen": "apt1/kitchen/"}``).
+
     None when it cannot be read. The rooms sit under ``<apt>/`` (the archive's name, or its
     only top folder) or at the top.
     """
@@ -263,7 +327,7 @@ def _zip_rooms(path: Path) -> dict[str, str] | None:
 
 
 def _rooms(root: Path) -> dict[str, tuple[Path, str | None]]:
-    """Return ``{scene: (folder or archive, archive prefix or None)}`` of every room under ``root``."""
+    """Return ``{scene: (folder or archive, archive prefix or None)}`` of the rooms in ``root``."""
     found: dict[str, tuple[Path, str | None]] = {}
     if _is_room(root):
         return {f"{root.resolve().parent.name}-{root.resolve().name}": (root, None)}
@@ -294,6 +358,9 @@ def find_scenes(root: str | os.PathLike) -> list[str]:
     ``<apt>/<room>/`` or archives ``<apt>.zip``, be one apartment folder, or one room (then
     named after its folder and its parent). Names are checked (:func:`check_scene_name`).
 
+    Args:
+        root: the dataset folder, an apartment folder, or one room's folder.
+
     Raises:
         DataError: ``root`` is not a folder, or a room's name is not one folder name.
     """
@@ -307,6 +374,11 @@ def find_scenes(root: str | os.PathLike) -> list[str]:
 
 def open_scene(root: str | os.PathLike, name: str) -> TwelveScenesScene:
     """Return room ``name`` (``apt1-kitchen``) under ``root``: a folder, else ``<apt>.zip``.
+
+    Args:
+        root: what :func:`find_scenes` takes: the dataset folder, an apartment folder or a
+            room's folder.
+        name: the room's scene name, ``<apt>-<room>``.
 
     Raises:
         DataError: no such room, an archive that cannot be opened, or a missing or bad

@@ -55,12 +55,22 @@ _EXTRINSICS = ("m_calibrationColorExtrinsic", "m_calibrationDepthExtrinsic")
 
 
 def frame_name(frame: int, kind: str = "color") -> str:
-    """Return a frame's file name in its room, ``data/frame-000178.color.jpg`` (the benchmark's)."""
+    """Return a frame's file name in its room, ``data/frame-000178.color.jpg`` (the benchmark's).
+
+    Args:
+        frame: frame number, counted over the room.
+        kind: ``color``, ``depth`` or ``pose``.
+    """
     return f"{DATA_DIR}/frame-{int(frame):06d}{_SUFFIX[kind]}"
 
 
 def scene_parts(name: str) -> tuple[str, str] | None:
-    """Return ``(apt, room)`` of a scene name ``<apt>-<room>`` (split at the first ``-``), or None."""
+    """Return ``(apt, room)`` of a scene name ``<apt>-<room>``, or None when it is not one.
+
+    Args:
+        name: a scene name; it is split at the first ``-`` (``office2-5a``), and both parts
+            must be non-empty.
+    """
     apt, dash, room = str(name).partition("-")
     return (apt, room) if dash and apt and room else None
 
@@ -92,12 +102,18 @@ def _camera(m: list[float], width: int, height: int, at: str) -> dict:
 
 
 def parse_info(text: str, where: str = INFO_FILE) -> dict:
-    """Return the cameras of an ``info.txt``: ``{"color": {width, height, fx, fy, cx, cy},
-    "depth": {...}}`` plus ``color_extrinsic``/``depth_extrinsic`` (4x4 lists) when given.
+    """Return the cameras of an ``info.txt``, colour and depth.
+
+    The result is ``{"color": {width, height, fx, fy, cx, cy}, "depth": {...}}`` (pixels)
+    plus ``color_extrinsic``/``depth_extrinsic`` (4x4 lists) when given.
 
     Each non-blank line is ``key = value``; the intrinsic matrices are 16 numbers row by row
     (``fx = [0]``, ``cx = [2]``, ``fy = [5]``, ``cy = [6]``). Keys hgloc does not use are
     kept unread.
+
+    Args:
+        text: the file's text (a leading BOM is dropped).
+        where: the file, for messages.
 
     Raises:
         DataError: naming ``where`` and the line: a line without ``=``, a key given twice, a
@@ -140,6 +156,10 @@ def color_from_depth(info: dict, where: str = INFO_FILE) -> np.ndarray:
     says what a non-identity one would mean (which camera to which, in which direction), so
     one is refused rather than guessed.
 
+    Args:
+        info: a room's cameras, as :func:`parse_info` returns them.
+        where: the room's ``info.txt``, for messages.
+
     Raises:
         DataError: naming ``where`` (the room's ``info.txt``): an extrinsic that is not the
             identity.
@@ -160,8 +180,15 @@ def color_from_depth(info: dict, where: str = INFO_FILE) -> np.ndarray:
 
 
 def format_info(K, image_size, depth_size=None) -> str:
-    """Return an ``info.txt`` for colour intrinsics ``K`` (3x3) and ``image_size`` (H, W); the
-    depth camera is the same unless ``depth_size`` (H, W) is given (then scaled).
+    """Return the text of an ``info.txt`` for one colour camera (and its depth camera).
+
+    Both extrinsics are the identity and ``m_depthShift`` is 1000 (millimetres).
+
+    Args:
+        K: the colour camera's ``(3, 3)`` intrinsics (pixels).
+        image_size: ``(H, W)`` of the colour images.
+        depth_size: ``(H, W)`` of the depth maps, whose intrinsics are ``K`` scaled to that
+            size; None: the colour camera's size and intrinsics.
     """
     K = np.asarray(K, dtype=np.float64)
     (h, w), (dh, dw) = image_size, depth_size or image_size
@@ -189,7 +216,12 @@ def format_info(K, image_size, depth_size=None) -> str:
 
 
 def format_split(test_frames: int, total: int) -> str:
-    """Return a ``split.txt``: ``sequence0`` the first ``test_frames``, ``sequence1`` the rest."""
+    """Return a ``split.txt``: ``sequence0`` the first ``test_frames``, ``sequence1`` the rest.
+
+    Args:
+        test_frames: how many frames, first in order, are the test split.
+        total: how many frames the room has; no ``sequence1`` line when none is left.
+    """
     lines = [f"sequence0 [frames={test_frames}]  [start=0 ; end={test_frames - 1}]"]
     if total > test_frames:
         lines.append(
@@ -199,14 +231,19 @@ def format_split(test_frames: int, total: int) -> str:
 
 
 def parse_split(text: str, where: str = SPLIT_FILE) -> tuple[int, int]:
-    """Return ``(sequence, N)`` of a ``split.txt``: its first line's sequence number and frame
-    count (the first ``N`` frames are the test split).
+    """Return ``(sequence, N)`` of a ``split.txt``: its first line's sequence and frame count.
 
-    Every non-blank line must be ``sequenceK [frames=F]  [start=S ; end=E]`` with ``F = E -
-    S + 1``, the first starting at 0 and each next one where the last ended.
+    The first ``N`` frames are the test split. Every non-blank line must be
+    ``sequenceK [frames=F]  [start=S ; end=E]`` with ``F = E - S + 1``, the first starting
+    at 0 and each next one where the last ended.
+
+    Args:
+        text: the file's text (a leading BOM is dropped).
+        where: the file, for messages.
 
     Raises:
-        DataError: naming ``where`` and the line, otherwise.
+        DataError: naming ``where`` and the line, for a line that is not of that form or
+            does not fit; or a file that lists no sequence.
     """
     first, expected = None, 0
     for lineno, raw in enumerate(text.lstrip("\ufeff").splitlines(), 1):
