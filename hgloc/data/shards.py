@@ -209,7 +209,7 @@ class ShardDataset(Dataset):
         return self._q.clone(), self._t.clone()
 
     def frame_ids(self) -> tuple[np.ndarray, np.ndarray]:
-        """Return ``(seq (N,), frame (N,))`` int64 numbers of every frame, without reading images."""
+        """Return ``(seq (N,), frame (N,))`` int64 numbers of every frame, reading no image."""
         return self._seq.copy(), self._frame.copy()
 
     def close(self) -> None:

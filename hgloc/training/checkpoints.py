@@ -49,6 +49,7 @@ class Trained:
     params: list = field(init=False, repr=False)  # what the optimiser updates (gradient norm)
 
     def __post_init__(self) -> None:
+        """Collect :attr:`params` from the optimiser's parameter groups."""
         self.params = [p for g in self.opt.param_groups for p in g["params"]]
 
 
@@ -74,7 +75,18 @@ class Checkpoints:
         selected_on: str,
         **resumable,
     ) -> None:
-        """Write checkpoint ``name``; ``resumable``: the optimiser, schedule, ... of last.pt."""
+        """Write checkpoint ``name`` into the run folder (:func:`save_run_checkpoint`).
+
+        Args:
+            name: the file name in the run folder: ``last.pt``, ``best.pt`` or ``final.pt``.
+            trained: the model (and, for ``last.pt``, what ``resumable`` takes from it).
+            config: the run's configuration (crop size, scene, number of epochs).
+            epoch: the number of epochs completed.
+            selected_on: why it is written: ``"end of schedule"`` or ``"validation: ..."``.
+            **resumable: for ``last.pt``: ``optimizer``, ``scheduler``, ``loss_fn`` and
+                ``extra`` (the mid-epoch ``position``), as :func:`save_run_checkpoint`
+                takes them; none for a lean checkpoint.
+        """
         c = config
         save_run_checkpoint(
             self.out / name,
@@ -92,14 +104,32 @@ class Checkpoints:
         )
 
     def due(self, config: TrainConfig, epoch: int) -> bool:
-        """Whether ``last.pt`` is to be written after ``epoch``."""
+        """Whether ``last.pt`` is to be written after ``epoch``.
+
+        It is after the last epoch, every ``--save-every`` epochs, and once
+        ``--save-every-min`` minutes have passed since the last write (:attr:`saved_at`).
+
+        Args:
+            config: the run's configuration.
+            epoch: the epoch just completed (1-based).
+        """
         c = config
         if epoch == c.epochs or (c.save_every and epoch % c.save_every == 0):
             return True
         return time.monotonic() - self.saved_at >= c.save_every_min * 60
 
     def improved(self, config: TrainConfig, record: dict, epoch: int) -> bool:
-        """Whether ``record``'s validation makes a ``best.pt`` (:attr:`best` is updated)."""
+        """Whether ``record``'s validation makes a ``best.pt`` (:attr:`best` is updated).
+
+        A finite score below :attr:`best` does; so does the last epoch's, whatever its
+        score, when no ``best.pt`` was written before (every validated run has one).
+
+        Args:
+            config: the run's configuration.
+            record: the epoch's ``metrics.jsonl`` record; without ``val`` (no validation
+                this epoch) it never makes one.
+            epoch: the epoch just completed (1-based).
+        """
         if "val" not in record:
             return False
         score = record["val"]["score"]
@@ -119,6 +149,17 @@ def stop_position(
     """The position ``last.pt`` records for a run stopped in epoch ``done + 1``.
 
     Under torchrun every rank must call it: each rank's RNG states and loss sums are gathered.
+
+    Args:
+        done: the number of whole epochs completed.
+        stopped: where the epoch stopped (step, steps, the running loss sums).
+        config: the run's configuration (its batch size and seed are recorded).
+        d: this process's rank and the world size.
+        device: the training device; on CUDA its RNG state is recorded too.
+
+    Returns:
+        ``{epoch, step, steps, elapsed, world, batch_size, seed, ranks}``, ``ranks`` one
+        ``{cpu_rng, cuda_rng, sums, seen}`` per rank, in rank order.
     """
     mine = {
         "cpu_rng": torch.get_rng_state(),
@@ -143,8 +184,10 @@ def stop_position(
 
 
 def _differences(ckpt: dict, config: TrainConfig, d: DistInfo, data: dict | None) -> list:
-    """``(as stopped, as now)`` for each setting that differs of those an exact mid-epoch
-    resume needs unchanged: processes, ``--batch-size``, ``--seed``, ``--scene``, the data.
+    """``(as stopped, as now)`` for each setting that an exact mid-epoch resume needs unchanged.
+
+    The settings: processes, ``--batch-size``, ``--seed``, ``--scene``, the data; only those
+    that differ are listed.
     """
     pos = ckpt["position"]
     words = {"world": "{} process(es)", "batch_size": "--batch-size {}", "seed": "--seed {}"}
@@ -170,11 +213,21 @@ def read_position(
 ) -> dict | None:
     """Return this rank's mid-epoch position stored in ``last.pt`` (None at an epoch end).
 
-    ``data``: this run's :func:`hgloc.checkpoint.data_description`, whose fingerprint must be
-    the stopped run's (a ``last.pt`` without one is not checked for it), and whose pose set
-    must be the one the run trained on (checked at any resume, mid-epoch or not; a
-    ``last.pt`` written before checkpoints named their pose set trained on ``original``,
-    :func:`hgloc.checkpoint.trained_pose_source`, and is never continued on another set).
+    Args:
+        path: the run's ``last.pt``.
+        config: the resuming run's configuration (batch size, seed, scene, data).
+        d: this process's rank and the world size.
+        data: this run's :func:`hgloc.checkpoint.data_description`, whose fingerprint must
+            be the stopped run's (a ``last.pt`` without one is not checked for it), and whose
+            pose set must be the one the run trained on (checked at any resume, mid-epoch or
+            not; a ``last.pt`` written before checkpoints named their pose set trained on
+            ``original``, :func:`hgloc.checkpoint.trained_pose_source`, and is never
+            continued on another set). None: neither is checked.
+
+    Returns:
+        ``{epoch, step, steps, elapsed, seen, sums, cpu_rng, cuda_rng}``: the epoch (1-based)
+        and step it stopped after, and this rank's running sums and RNG states; None when
+        ``last.pt`` was written at the end of an epoch.
 
     Raises:
         CheckpointError: the position cannot be continued exactly with this configuration

@@ -82,6 +82,9 @@ def train_argv(config) -> list[str]:
     the model-override flags (``--head``, ``--hidden``, ...). The result is parsed back with
     ``hgloc train``'s own options and compared with ``config``.
 
+    Args:
+        config: the :class:`~hgloc.training.config.TrainConfig` to rebuild.
+
     Raises:
         ValueError: a setting has no flag (a model option the command line does not take,
             or one only the Python API sets).
@@ -106,7 +109,15 @@ def train_argv(config) -> list[str]:
 
 
 def resume_command(config, world: int = 1) -> str:
-    """Return the shell command that continues ``config``'s run from its ``last.pt``."""
+    """Return the shell command that continues ``config``'s run from its ``last.pt``.
+
+    A configuration the command line cannot express gets a sentence instead: call
+    ``train()`` with ``resume=True``.
+
+    Args:
+        config: the run's :class:`~hgloc.training.config.TrainConfig`.
+        world: the number of processes; above 1 the command is a ``torchrun`` launch.
+    """
     cfg = dataclasses.replace(config, resume=True, overwrite=False)
     try:
         argv = train_argv(cfg)

@@ -1,4 +1,4 @@
-"""``TrainConfig``: every setting of a training run, ``hgloc train``'s options, ``RUN/config.json``."""
+"""``TrainConfig``: every setting of a training run (``hgloc train``'s options, ``config.json``)."""
 
 from __future__ import annotations
 
@@ -45,7 +45,21 @@ BETA_SOURCES = ("given", "training poses", PAPER_BETA_SOURCE)
 
 
 def parse_beta(text: str, words: tuple[str, ...] = ("paper",)) -> float | str:
-    """Parse ``--beta``: a number, or one of ``words`` (``paper``; the recipes' table1 adds ``grid``)."""
+    """Parse ``--beta``: a number, or one of ``words``.
+
+    ``words`` is ``paper`` alone for ``hgloc train``; the recipes' table1 adds ``grid``.
+
+    Args:
+        text: the flag's value; words are matched ignoring case and surrounding spaces.
+        words: the words accepted besides a number.
+
+    Returns:
+        The word (lower case), or the number as a float.
+
+    Raises:
+        argparse.ArgumentTypeError: neither a number nor one of ``words`` (argparse's usage
+            error).
+    """
     word = str(text).strip().lower()
     if word in words:
         return word
@@ -197,6 +211,11 @@ class TrainConfig:
     progress: str = progress_option(no_progress=True)
 
     def __post_init__(self):
+        """Normalise ``progress`` (hgloc 0.1's true/false are ``auto``/``off``); check ``beta``.
+
+        Raises:
+            ValueError: ``beta`` a string other than ``paper``, or an unknown ``progress``.
+        """
         # A config.json of hgloc 0.1 holds progress true/false: the modes auto/off.
         object.__setattr__(self, "progress", as_mode(self.progress))
         if isinstance(self.beta, str) and self.beta != "paper":
@@ -231,7 +250,7 @@ class TrainConfig:
                 )
 
     def resolved_milestones(self) -> tuple[int, ...]:
-        """Return the lr milestones: given ones, or the paper's 50/90 of 120 scaled to ``epochs``."""
+        """Return the lr milestones: given, or the paper's 50 and 90 of 120 scaled to ``epochs``."""
         if self.milestones is not None:
             return tuple(int(m) for m in self.milestones)
         return lr_milestones(self.epochs)
@@ -243,9 +262,15 @@ class TrainConfig:
         return PAPER_BETA_SOURCE if self.beta == "paper" else "given"
 
     def resolved_beta(self, manifest: Mapping | None = None) -> float:
-        """Return the beta: a given number; ``paper``: :data:`hgloc.paper.PAPER_TEST_BETA`;
-        default: the training poses' (``manifest``'s ``default_beta``, written by ``hgloc
-        prepare``; without a manifest :data:`~hgloc.data.prepare.stats.FALLBACK_BETA`).
+        """Return the loss's beta, by the rule of :meth:`beta_rule`.
+
+        A given number; ``paper``: the scene's :data:`hgloc.paper.PAPER_TEST_BETA`; default:
+        the training poses' (``manifest``'s ``default_beta``, written by ``hgloc prepare``;
+        without it :data:`~hgloc.data.prepare.stats.FALLBACK_BETA`).
+
+        Args:
+            manifest: the scene's manifest, read for ``default_beta`` by the default rule
+                only; None: :data:`~hgloc.data.prepare.stats.FALLBACK_BETA` then.
 
         Raises:
             HglocError: ``paper`` for a scene the paper has no value for.

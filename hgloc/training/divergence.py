@@ -1,4 +1,4 @@
-"""Stopping a diverging run: non-finite losses, gradients and weights, found without a sync per step."""
+"""Stopping a diverging run: non-finite losses, gradients and weights, with no sync per step."""
 
 from __future__ import annotations
 
@@ -14,6 +14,11 @@ __all__ = ["CHECK_EVERY", "check_weights", "grad_norm", "raise_if_diverged"]
 
 
 def grad_norm(params) -> torch.Tensor:
+    """Return the total 2-norm of the parameters' gradients, as a 0-dim tensor (no sync).
+
+    Args:
+        params: the parameters; those without a gradient are left out (none: 0).
+    """
     grads = [p.grad for p in params if p.grad is not None]
     if not grads:
         return torch.zeros(())
@@ -27,6 +32,19 @@ CHECK_EVERY = 10
 
 
 def raise_if_diverged(first_bad: torch.Tensor, config, epoch: int, steps: int):
+    """Raise when a non-finite step was recorded (a sync: it reads ``first_bad``).
+
+    Args:
+        first_bad: ``(5,)`` float64: the first non-finite step of the epoch, its loss,
+            loss_t, loss_q and gradient norm; all NaN when there was none.
+        config: the run's configuration (its folder, ``--lr`` and ``--precision``).
+        epoch: the epoch (1-based), for the message.
+        steps: the epoch's number of steps, for the message.
+
+    Raises:
+        DivergenceError: naming the step and its values, the last good ``last.pt`` and
+            what to try.
+    """
     step, loss, loss_t, loss_q, norm = first_bad.tolist()
     if math.isnan(step):
         return
@@ -40,6 +58,11 @@ def raise_if_diverged(first_bad: torch.Tensor, config, epoch: int, steps: int):
 
 
 def last_good(out: Path) -> str:
+    """Return the sentence of a divergence message that names the last good checkpoint.
+
+    Args:
+        out: the run folder; its ``last.pt``, if any, holds the last good state.
+    """
     path = out / "last.pt"
     if path.is_file():
         try:
@@ -51,6 +74,16 @@ def last_good(out: Path) -> str:
 
 
 def check_weights(model: torch.nn.Module, out: Path, epoch: int) -> None:
+    """Refuse weights that became non-finite, before anything is saved.
+
+    Args:
+        model: the model trained.
+        out: the run folder, for the message (:func:`last_good`).
+        epoch: the epoch (1-based), for the message.
+
+    Raises:
+        DivergenceError: how many parameter tensors hold a NaN or infinity.
+    """
     bad = sum(int(not bool(torch.isfinite(p).all())) for p in model.parameters())
     if bad:
         raise DivergenceError(

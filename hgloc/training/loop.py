@@ -58,14 +58,33 @@ STOP_CHECK_EVERY = CHECK_EVERY
 
 
 def epoch_seed(config: TrainConfig, epoch: int, rank: int) -> int:
-    # Every source of randomness in an epoch (shuffling, crops, dropout) derives from
-    # (seed, epoch, rank), so resuming at an epoch boundary reproduces a straight run.
+    """Return the seed of one rank's epoch, a function of ``(seed, epoch, rank)`` alone.
+
+    Every source of randomness in an epoch (shuffling, crops, dropout) derives from it, so
+    resuming at an epoch boundary reproduces a straight run.
+
+    Args:
+        config: the run's configuration (its ``--seed``).
+        epoch: the epoch (1-based).
+        rank: the process's global rank (0 in a single process).
+
+    Returns:
+        A non-negative int below ``2**63``.
+    """
     return (config.seed * 1_000_003 + epoch * 7919 + rank * 104_729) % (2**63)
 
 
 def views_generator(config: TrainConfig, epoch: int, rank: int, step: int) -> torch.Generator:
-    """The CPU generator of step ``step``'s novel-view motions: a function of (seed, epoch,
-    rank, step) alone, so that a run resumed mid-epoch draws the motions of a straight one.
+    """The CPU generator of step ``step``'s novel-view motions.
+
+    It is seeded from ``(seed, epoch, rank, step)`` alone, so that a run resumed mid-epoch
+    draws the motions of a straight one.
+
+    Args:
+        config: the run's configuration (its ``--seed``).
+        epoch: the epoch (1-based).
+        rank: the process's global rank.
+        step: the step within the epoch (1-based).
     """
     seed = (epoch_seed(config, epoch, rank) * 1_000_033 + step * 2_654_435_761 + 1) % (2**63)
     return torch.Generator().manual_seed(seed)
@@ -87,8 +106,19 @@ class _Skip(torch.utils.data.Sampler):
 def epoch_loader(
     ds, config: TrainConfig, d: DistInfo, epoch: int, device: torch.device, skip: int = 0
 ) -> DataLoader:
-    """The epoch's loader; ``skip``: batches already trained (the shuffle is seeded, so the
-    rest of the epoch comes in the order an uninterrupted run sees it).
+    """The epoch's loader of this rank's batches, shuffled with a seed of the epoch.
+
+    Each rank gets batches of ``batch_size // world`` frames; the last, incomplete batch is
+    dropped unless it is the only one (a batch of one frame would break BatchNorm).
+
+    Args:
+        ds: the training frames (a :class:`~hgloc.data.ShardDataset` or a ``Subset`` of one).
+        config: the run's configuration (batch size, seed, loader workers).
+        d: this process's rank and the world size (a ``DistributedSampler`` under torchrun).
+        epoch: the epoch (1-based), which seeds the shuffle.
+        device: the training device; batches are pinned in memory for CUDA.
+        skip: batches of this epoch already trained (a mid-epoch resume): the shuffle is
+            seeded, so the rest of the epoch comes in the order an uninterrupted run sees it.
     """
     per_rank = config.batch_size // d.world
     if d.world > 1:
@@ -117,7 +147,17 @@ def epoch_loader(
 
 @contextlib.contextmanager
 def run_lock(out: Path):
-    """Hold the run folder's lock: two trainings never write one folder."""
+    """Hold the run folder's lock: two trainings never write one folder.
+
+    Where the folder cannot be locked (a file system without ``flock``), a warning is given
+    and the training goes on without the lock.
+
+    Args:
+        out: the run folder.
+
+    Raises:
+        FolderBusyError: another process holds the lock (trains into ``out``).
+    """
     try:
         lock = folder_lock(out, doing="trained", hint="wait for it or use another --out")
         lock.__enter__()
@@ -169,9 +209,17 @@ class Run:
         """One optimisation step on a uint8 batch already on the device.
 
         Augment, forward under autocast, the loss in float32 (the quaternion normalisation
-        inside it too), backward, gradient averaging under torchrun, optimiser step. Returns
-        ``(values, norm)`` on the device, unsynchronised: ``values`` = (loss, loss_t, loss_q)
-        and the gradient norm, for the divergence check.
+        inside it too), backward, gradient averaging under torchrun, optimiser step.
+
+        Args:
+            image: this rank's uint8 batch ``(B, 3, H, W)``, before the crop and
+                normalisation.
+            q_true: ``(B, 4)`` label quaternions (camera-to-world, w first).
+            t_true: ``(B, 3)`` label camera centres (the scene's units, metres for most).
+
+        Returns:
+            ``(values, norm)`` on the device, unsynchronised: ``values`` = (loss, loss_t,
+            loss_q), ``(3,)``, and the gradient norm, for the divergence check.
         """
         tr = self.trained
         x = self.data.augment(image)
@@ -190,7 +238,13 @@ class Run:
         return values, norm
 
     def save(self, name: str, epoch: int, selected_on: str) -> None:
-        """Write the lean checkpoint ``name`` (``final.pt``, ``best.pt``): weights, no optimiser."""
+        """Write the lean checkpoint ``name`` (``final.pt``, ``best.pt``): weights, no optimiser.
+
+        Args:
+            name: the file name in the run folder.
+            epoch: the number of epochs completed.
+            selected_on: why it is written: ``"end of schedule"`` or ``"validation: ..."``.
+        """
         self.files.write(name, self.trained, self.config, epoch, selected_on)
 
     def save_last(self, done: int, stopped: Stop | None = None) -> None:
@@ -198,6 +252,11 @@ class Run:
 
         Rank 0 writes; with ``stopped`` under torchrun every rank must call it (each rank's
         RNG states and loss sums are gathered), and every rank waits for the write.
+
+        Args:
+            done: the number of whole epochs completed.
+            stopped: where the next epoch stopped (its position is recorded); None: at an
+                epoch's end.
         """
         c, d, tr = self.config, self.d, self.trained
         position = None
@@ -219,7 +278,18 @@ class Run:
         self.files.saved = (done, stopped.step if stopped is not None else 0)
 
     def preempt(self, done: int, stopped: Stop | None = None) -> None:
-        """Write ``last.pt`` (unless it holds this state already) and raise Preempted."""
+        """Write ``last.pt`` (unless it holds this state already) and raise Preempted.
+
+        Under torchrun every rank calls it, and none returns before rank 0 has written.
+
+        Args:
+            done: the number of whole epochs completed.
+            stopped: where the next epoch stopped; None: at an epoch's end (or before the
+                first step of a restored mid-epoch position).
+
+        Raises:
+            Preempted: always, with where the run stopped and the command that resumes it.
+        """
         c, d = self.config, self.d
         pending = self.preemption.position  # restored, its epoch not started: still there
         if stopped is not None:
@@ -243,6 +313,20 @@ class Run:
         )
 
     def epoch(self, epoch: int) -> None:
+        """Train epoch ``epoch``, then validate, log and write what is due.
+
+        A restored mid-epoch position of this epoch is continued; after the epoch the weights
+        are checked, the schedule steps, rank 0 validates (``best.pt`` on a better score),
+        appends to ``metrics.jsonl`` and writes ``last.pt`` (when due) and ``final.pt``
+        (after the last epoch).
+
+        Args:
+            epoch: the epoch (1-based, at most ``config.epochs``).
+
+        Raises:
+            DivergenceError: a non-finite loss, gradient or weight.
+            Preempted: a stop signal, after ``last.pt`` was written.
+        """
         c, d, model, out = self.config, self.d, self.trained.model, self.files.out
         torch.manual_seed(epoch_seed(c, epoch, d.rank))
         position = self.preemption.position
@@ -279,6 +363,7 @@ class Run:
             self.preempt(epoch)  # a signal during the epoch's last step, evaluation or writes
 
     def close(self) -> None:
+        """Close the TensorBoard writer, if any."""
         if self.writer is not None:
             self.writer.close()
 
@@ -317,6 +402,25 @@ def _epoch_record(run: Run, epoch: int, sums: torch.Tensor, seen: int, elapsed: 
 
 
 def train_epoch(run: Run, loader: DataLoader, epoch: int, resume: dict | None = None) -> dict:
+    """Run the steps of one epoch and return its ``metrics.jsonl`` record (no validation).
+
+    Args:
+        run: the run (model, optimiser, data, stop signals).
+        loader: the epoch's loader (:func:`epoch_loader`, past the ``resume`` steps).
+        epoch: the epoch (1-based).
+        resume: the restored mid-epoch position of this epoch
+            (:func:`~hgloc.training.checkpoints.read_position`): its steps count as done and
+            its loss sums, elapsed time and RNG states are continued; None from the start.
+
+    Returns:
+        ``{epoch, lr, time_s, loss, loss_t, loss_q, images_per_s}`` (and ``s_t``, ``s_q``
+        with the learned loss), the losses averaged over every rank's frames.
+
+    Raises:
+        Stop: a stop signal was agreed after a step before the epoch's last.
+        DivergenceError: a non-finite loss or gradient (checked every
+            :data:`~hgloc.training.divergence.CHECK_EVERY` steps and at the end).
+    """
     device, config, d = run.device, run.config, run.d
     run.trained.net.train()
     first_bad = torch.full((5,), math.nan, dtype=torch.float64, device=device)  # step, parts, norm

@@ -31,7 +31,15 @@ PRECISIONS = ("auto", "fp32", "tf32", "bf16")
 
 
 def resolve_precision(device: torch.device, precision: str) -> str:
-    """Return ``"fp32"``, ``"tf32"`` or ``"bf16"`` for a ``--precision`` value on ``device``."""
+    """Return ``"fp32"``, ``"tf32"`` or ``"bf16"`` for a ``--precision`` value on ``device``.
+
+    Args:
+        device: the training device (``auto`` asks a CUDA device its compute capability).
+        precision: a :data:`PRECISIONS` value.
+
+    Raises:
+        HglocError: an unknown precision.
+    """
     if precision not in PRECISIONS:
         raise HglocError(f"unknown precision {precision!r}: expected {', '.join(PRECISIONS)}")
     if precision == "auto":
@@ -47,7 +55,12 @@ def resolve_precision(device: torch.device, precision: str) -> str:
 
 
 def autocast(device: torch.device, resolved: str):
-    """Return the autocast context of a resolved precision (a no-op unless ``bf16``)."""
+    """Return the autocast context of a resolved precision (a no-op unless ``bf16``).
+
+    Args:
+        device: the device the forward pass runs on.
+        resolved: a :func:`resolve_precision` result.
+    """
     if resolved != "bf16":
         return nullcontext()
     import torch
@@ -57,7 +70,14 @@ def autocast(device: torch.device, resolved: str):
 
 @contextmanager
 def precision_context(device: torch.device, resolved: str):
-    """Set the float32 matmul/convolution math of ``resolved`` on CUDA; restore it on exit."""
+    """Set the float32 matmul/convolution math of ``resolved`` on CUDA; restore it on exit.
+
+    TF32 is on for ``tf32`` only; on a CPU device nothing is changed.
+
+    Args:
+        device: the training device.
+        resolved: a :func:`resolve_precision` result.
+    """
     if device.type != "cuda":
         yield
         return

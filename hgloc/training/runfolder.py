@@ -33,7 +33,17 @@ END_OF_SCHEDULE = "end of schedule"
 
 
 def check_out(out: Path, config) -> None:
-    """Refuse an output folder that cannot be one, or that holds a run we were not told to touch."""
+    """Refuse an output folder that cannot be one, or that holds a run we were not told to touch.
+
+    Args:
+        out: the run folder (``--out``); it may not exist yet.
+        config: the run's configuration: with ``resume`` an existing folder is continued,
+            with ``overwrite`` its run is replaced.
+
+    Raises:
+        HglocError: ``out`` or the nearest existing parent is not a folder, or ``out``
+            holds a run's files (:data:`RUN_FILES`) without ``--resume`` or ``--overwrite``.
+    """
     if out.exists() and not out.is_dir():
         raise HglocError(f"--out {out}: exists and is not a folder")
     parent = out
@@ -52,6 +62,11 @@ def check_out(out: Path, config) -> None:
 
 
 def remove_run(out: Path) -> None:
+    """Delete a run's files (:data:`RUN_FILES`) from its folder, and nothing else.
+
+    Args:
+        out: the run folder.
+    """
     for name in RUN_FILES:
         p = out / name
         if p.is_dir():
@@ -61,6 +76,13 @@ def remove_run(out: Path) -> None:
 
 
 def log_scalars(writer, record: dict, epoch: int) -> None:
+    """Write an epoch record's numbers as TensorBoard scalars (``val/...``, ``test/...``).
+
+    Args:
+        writer: the TensorBoard ``SummaryWriter`` (:func:`tensorboard`).
+        record: the epoch's ``metrics.jsonl`` record.
+        epoch: the epoch (1-based), the scalars' step.
+    """
     scalars = {k: v for k, v in record.items() if isinstance(v, (int, float))}
     for split in ("val", "test"):
         scalars.update({f"{split}/{k}": v for k, v in record.get(split, {}).items()})
@@ -69,6 +91,11 @@ def log_scalars(writer, record: dict, epoch: int) -> None:
 
 
 def tensorboard(out: Path):
+    """Return a TensorBoard writer of ``out/tb``, or None when TensorBoard is not installed.
+
+    Args:
+        out: the run folder.
+    """
     try:
         from torch.utils.tensorboard import SummaryWriter
     except Exception:  # tensorboard is optional
@@ -77,6 +104,14 @@ def tensorboard(out: Path):
 
 
 def read_metrics(path: Path, upto_epoch: int) -> list[str]:
+    """Return the lines of ``metrics.jsonl`` up to an epoch (what a resumed run keeps).
+
+    Lines that do not parse (one half-written when a run was killed) are left out.
+
+    Args:
+        path: the ``metrics.jsonl`` file; a missing one has no lines.
+        upto_epoch: the last epoch kept (the epochs ``last.pt`` holds).
+    """
     if not path.exists():
         return []
     kept = []
@@ -90,6 +125,12 @@ def read_metrics(path: Path, upto_epoch: int) -> list[str]:
 
 
 def epoch_line(record: dict, epochs: int) -> str:
+    """Return the one-line summary of an epoch printed to the terminal.
+
+    Args:
+        record: the epoch's ``metrics.jsonl`` record (with ``val``/``test`` when evaluated).
+        epochs: the number of epochs of the schedule.
+    """
     line = (
         f"epoch {record['epoch']}/{epochs}  loss {record['loss']:.4f} "
         f"(t {record['loss_t']:.4f}, q {record['loss_q']:.4f})  lr {record['lr']:.0e}  "

@@ -81,6 +81,13 @@ class StopSignals:
     """
 
     def __init__(self, on_second: Callable[[], None] | None = None, what: str = "training"):
+        """Set up the context; no handler is installed before it is entered.
+
+        Args:
+            on_second: called on a second signal, just before the process exits (cleanup
+                that must not wait); None: nothing.
+            what: what is being stopped, for the message printed on the first signal.
+        """
         self.on_second = on_second
         self.what = what
         self.signum: int | None = None
@@ -88,10 +95,12 @@ class StopSignals:
 
     @property
     def requested(self) -> bool:
+        """Whether a stop signal was received (or the ``--jobs`` parent was gone already)."""
         return self.signum is not None
 
     @property
     def name(self) -> str:
+        """The name of the signal received (``SIGTERM``), or ``"a signal"`` before any."""
         return signal.Signals(self.signum).name if self.signum is not None else "a signal"
 
     def _handle(self, signum, frame) -> None:
@@ -111,6 +120,7 @@ class StopSignals:
             os._exit(128 + signum)
 
     def __enter__(self) -> StopSignals:
+        """Install the handlers (in the main thread only) and return the context."""
         if threading.current_thread() is threading.main_thread():
             for s in STOP_SIGNALS:
                 self._old[s] = signal.signal(s, self._handle)
@@ -119,13 +129,20 @@ class StopSignals:
         return self
 
     def __exit__(self, *exc) -> None:
+        """Restore the previous handlers; exceptions propagate."""
         for s, handler in self._old.items():
             signal.signal(s, handler)
         self._old.clear()
 
 
 def remove_own_temps(folder) -> None:
-    """Remove this process's temporary files in ``folder`` (``.<name>.tmp-<pid><suffix>``)."""
+    """Remove this process's temporary files in ``folder`` (``.<name>.tmp-<pid><suffix>``).
+
+    Errors are ignored: it runs in a signal handler, just before the process exits.
+
+    Args:
+        folder: the folder whose temporary files are removed (not its subfolders).
+    """
     try:
         for p in Path(folder).glob(f".*.tmp-{os.getpid()}*"):
             p.unlink(missing_ok=True)
@@ -139,6 +156,9 @@ def ignore_stop_signals(worker_id: int = 0) -> None:
     A terminal's Ctrl-C and a scheduler's SIGTERM reach every process of the job; a worker
     that died of it would break the step the trainer is finishing. Workers still exit when
     the trainer does (DataLoader's watchdog).
+
+    Args:
+        worker_id: the DataLoader worker's index (passed by the DataLoader; not used).
     """
     for s in STOP_SIGNALS:
         signal.signal(s, signal.SIG_IGN)

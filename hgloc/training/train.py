@@ -69,6 +69,10 @@ __all__ = ["build_training", "train"]
 def train(config: TrainConfig) -> Path:
     """Train one model on one scene; return the run folder.
 
+    Args:
+        config: every setting of the run (``hgloc train``'s options); under ``torchrun``
+            every process gets the same.
+
     Raises:
         ValueError: a bad setting found before any data is read (an argument error: ``hgloc
             train`` exits 2): ``--beta``, ``--batch-size``, ``--resume`` with
@@ -109,8 +113,9 @@ def _check_config(config: TrainConfig, world: int) -> None:
 
 
 def _check_views(config: TrainConfig, world: int) -> None:
-    """Reject ``--novel-views``/``--view-*`` values that the batch per process or the motion
-    bounds rule out, before any work (their ranges are the config's checks).
+    """Reject ``--novel-views``/``--view-*`` values that the per-process batch or bounds rule out.
+
+    Checked before any work; their ranges are the config's checks.
     """
     per_rank = config.batch_size // world  # each process replaces its share of its batch
     if 0 < config.novel_views < smallest_fraction(per_rank):
@@ -215,6 +220,11 @@ def build_training(config: TrainConfig, device: torch.device):
     What :func:`train` trains, built the same way for anyone who times or inspects it
     (``benchmarks/table1_budget.py``): seeded initialisation, channels_last on CUDA, fused
     Adam (0.9, 0.99) over the model's and the loss's parameters, the multi-step schedule.
+
+    Args:
+        config: the run's configuration (model, loss and its resolved beta, lr, schedule,
+            seed).
+        device: where the model and the loss are built.
 
     Raises:
         HglocError: an unknown preset or option, or sizes the model cannot take.

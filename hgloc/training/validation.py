@@ -24,6 +24,10 @@ def validation_score(errors: dict, baseline: dict) -> float:
     the mean-pose predictor (the training frames' mean pose) on the same validation frames:
     each error is measured against what knowing nothing about the image achieves, so
     neither metres nor degrees dominate. A perfect model scores 0, the mean pose 2.
+
+    Args:
+        errors: the model's :func:`errors_summary` on the validation frames.
+        baseline: the mean pose's :func:`errors_summary` on the same frames.
     """
     eps = 1e-9
     return errors["median_translation_m"] / max(baseline["median_translation_m"], eps) + errors[
@@ -35,6 +39,16 @@ class Evaluator:
     """Errors on the held-out validation frames (with their score) and the monitored test split."""
 
     def __init__(self, config, full_train: ShardDataset, test_ds, split: Holdout):
+        """Set up validation; the mean-pose baseline is measured here, once.
+
+        Args:
+            config: the run's configuration (``--eval-every``, ``--monitor-test``, the crop
+                size, the number of epochs).
+            full_train: the whole training split, held-out frames included.
+            test_ds: the test split, evaluated only with ``--monitor-test``.
+            split: which training frames are held out (:func:`hgloc.data.splits.holdout`);
+                none: no validation.
+        """
         self.config, self.split, self.test_ds = config, split, test_ds
         self.val_ds = Subset(full_train, split.val.tolist()) if split.enabled else None
         self.baseline = None
@@ -46,11 +60,24 @@ class Evaluator:
         self.mean, self.std = full_train.mean, full_train.std
 
     def due(self, epoch: int) -> bool:
+        """Whether to evaluate after ``epoch``: every ``--eval-every`` epochs and at the end.
+
+        Never without validation frames or ``--monitor-test``.
+
+        Args:
+            epoch: the epoch just completed (1-based).
+        """
         every = self.config.eval_every
         active = self.val_ds is not None or self.config.monitor_test
         return active and (epoch == self.config.epochs or bool(every and epoch % every == 0))
 
     def __call__(self, model, device) -> dict:
+        """Return ``{"val": errors and score, "test": errors}`` of ``model``, each if enabled.
+
+        Args:
+            model: the model trained (not a DDP wrapper); left in eval mode.
+            device: where the model and the batches are.
+        """
         record = {}
         if self.val_ds is not None:
             val = self._run(model, self.val_ds, device)
@@ -66,6 +93,18 @@ class Evaluator:
 
 
 def errors_summary(q_pred, t_pred, q_true, t_true) -> dict:
+    """Return the median and mean translation (metres) and rotation (degrees) errors.
+
+    Args:
+        q_pred: ``(N, 4)`` predicted quaternions, wxyz.
+        t_pred: ``(N, 3)`` predicted camera centres, metres.
+        q_true: ``(N, 4)`` true quaternions, wxyz.
+        t_true: ``(N, 3)`` true camera centres, metres.
+
+    Returns:
+        ``median_translation_m``, ``median_rotation_deg``, ``mean_translation_m`` and
+        ``mean_rotation_deg`` of :func:`hgloc.metrics.summarize`.
+    """
     s = summarize(*pose_errors(q_pred, t_pred, q_true, t_true))
     keys = (
         "median_translation_m",
