@@ -30,6 +30,14 @@ def frame_arrays(extractor: FeatureExtractor, image, depth_m, K, edge: float):
 
     Only the keypoints with a 3D point (:func:`~hgloc.refine.lifting.lift_keypoints` of
     ``depth_m`` ``(H, W)`` metres with ``K``) are kept; points are in the colour camera.
+
+    Args:
+        extractor: the reference set's feature extractor.
+        image: the frame's uint8 RGB image ``(3, H, W)``.
+        depth_m: its depth registered to the colour camera, ``(H, W)`` metres, ``0`` = none.
+        K: ``(3, 3)`` colour intrinsics at ``(H, W)``.
+        edge: largest relative 3x3 depth spread of a kept keypoint
+            (:data:`hgloc.refine.lifting.EDGE_TOLERANCE`).
     """
     f = extractor.extract(image)
     points, valid = lift_keypoints(f["keypoints"], depth_m, K, edge)
@@ -41,7 +49,17 @@ def frame_arrays(extractor: FeatureExtractor, image, depth_m, K, edge: float):
 
 
 def pack(frames: list[tuple], seq, frame, D: int) -> dict:
-    """Return the cache layout's arrays of :func:`frame_arrays` outputs, in order."""
+    """Return the cache layout's arrays of :func:`frame_arrays` outputs, in order.
+
+    Args:
+        frames: one :func:`frame_arrays` triple per frame, in the reference set's order.
+        seq: each frame's sequence number ``(R,)``.
+        frame: each frame's number within its sequence ``(R,)``.
+        D: the descriptor width (the shape of ``descriptors`` when no frame has any).
+
+    Returns:
+        The arrays of :mod:`hgloc.refine.cache`'s layout, ``offsets`` to ``frame``.
+    """
     counts = [len(kp) for kp, _, _ in frames]
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
 
@@ -116,6 +134,9 @@ def train_fingerprint(manifest: dict) -> str:
 
     The references are the training frames only, so a re-prepared or rewritten test split
     (another fingerprint of the whole scene) leaves their cache valid.
+
+    Args:
+        manifest: the prepared scene's parsed manifest, with a ``train`` split.
     """
     return data_fingerprint({**manifest, "splits": {"train": manifest["splits"]["train"]}})
 
@@ -124,6 +145,18 @@ def open_arrays(
     data_root, scene, extractor: FeatureExtractor, pose_source, edge: float, rebuild: bool, mode
 ):
     """Return ``(training split, cache arrays, cache path, whether they were computed now)``.
+
+    A valid cache (same training data, settings and frames) is read; otherwise the features
+    are computed and the cache written, if ``rebuild`` allows replacing a stale one.
+
+    Args:
+        data_root: the ``hgloc prepare`` output folder.
+        scene: the scene; its training split, with registered depth, is read.
+        extractor: the feature extractor (its kind and ``max_keypoints`` name the cache).
+        pose_source: the pose set of the split's labels; None: the manifest's first.
+        edge: largest relative 3x3 depth spread of a kept keypoint.
+        rebuild: recompute and replace a stale cache; False raises for one.
+        mode: the ``--progress`` mode of the feature pass.
 
     Raises:
         DataError: as :meth:`hgloc.refine.references.ReferenceSet.open` says.

@@ -13,7 +13,8 @@ training frame in shard order, the keypoints that lifted to a 3D point
   ``points (N, 3) float32`` metres in the frame's colour camera (so one cache serves every
   pose set of the scene), ``seq (R,)``, ``frame (R,)`` int64.
 
-The file is written atomically (:func:`hgloc.core.atomic.atomic_write`): it is complete or absent.
+The file is written atomically (:func:`hgloc.core.atomic.atomic_write`): it is complete or
+absent.
 """
 
 from __future__ import annotations
@@ -34,12 +35,23 @@ _ARRAYS = ("offsets", "keypoints", "descriptors", "points", "seq", "frame")
 
 
 def cache_path(data_root, scene: str, features: str, max_keypoints: int) -> Path:
-    """Return ``data_root/scene/features-<features>-<max_keypoints>.h5``."""
+    """Return ``data_root/scene/features-<features>-<max_keypoints>.h5``.
+
+    Args:
+        data_root: the ``hgloc prepare`` output folder.
+        scene: the scene's folder name.
+        features: the features' kind (:data:`hgloc.refine.config.FEATURES`).
+        max_keypoints: keypoints per image the features were extracted with.
+    """
     return Path(data_root) / scene / f"features-{features}-{int(max_keypoints)}.h5"
 
 
 def is_cache(path: Path) -> bool:
-    """Whether ``path`` is a reference feature cache (one hgloc may replace)."""
+    """Whether ``path`` is a reference feature cache (one hgloc may replace).
+
+    Args:
+        path: the file to test: an HDF5 file whose ``format`` attribute is :data:`FORMAT`.
+    """
     try:
         with h5py.File(path, "r") as f:
             return f.attrs.get("format") == FORMAT
@@ -50,9 +62,19 @@ def is_cache(path: Path) -> bool:
 def write_cache(path: Path, attrs: dict, arrays: dict[str, np.ndarray]) -> Path:
     """Write a cache file atomically; ``arrays`` has every name of the module doc.
 
+    Args:
+        path: the cache file (:func:`cache_path`); an existing one must be a cache.
+        attrs: the attributes besides ``format`` and ``version``: ``scene``,
+            ``data_fingerprint``, ``features``, ``detector``, ``max_keypoints``, ``edge``.
+        arrays: name -> array for every array of the layout (``offsets`` to ``frame``).
+
+    Returns:
+        ``path``.
+
     Raises:
         DataError: the folder cannot be written (read-only data): names the file.
-        DiskFullError: no space left (:func:`hgloc.core.atomic.atomic_write`); nothing is left behind.
+        DiskFullError: no space left (:func:`hgloc.core.atomic.atomic_write`); nothing is
+            left behind.
     """
 
     def write(tmp: Path) -> None:
@@ -76,6 +98,13 @@ def read_cache(path: Path, scene: str, fingerprint: str, settings: dict) -> dict
 
     Stale: built from other data (another ``data_fingerprint``), with other ``settings``
     (``features``, ``detector``, ``max_keypoints``, ``edge``) or by another cache version.
+
+    Args:
+        path: the cache file.
+        scene: the scene it must be of.
+        fingerprint: the training split's fingerprint it must have been built from
+            (:func:`hgloc.refine.build.train_fingerprint`).
+        settings: the attributes it must have, ``{name: value}``.
 
     Raises:
         DataError: the file is not a cache, or is one of another scene.

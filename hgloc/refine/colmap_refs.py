@@ -72,7 +72,11 @@ _POSE_DEG, _POSE_REL = 0.05, 1e-3
 
 
 def is_colmap_scene(manifest: dict) -> bool:
-    """Whether a manifest is a COLMAP scene without registered depth (refined from its model)."""
+    """Whether a manifest is a COLMAP scene without registered depth (refined from its model).
+
+    Args:
+        manifest: the prepared scene's parsed manifest (its ``dataset`` and ``depth``).
+    """
     block = manifest.get("depth")
     depth = isinstance(block, dict) and block.get("registered") is True
     fmt = find_format(manifest.get("dataset"))
@@ -92,6 +96,9 @@ def _model_folder(manifest: dict, where: str) -> Path:
 
 def load_model(model: Path):
     """Return the ``pycolmap.Reconstruction`` of a model folder that has points3D.
+
+    Args:
+        model: the COLMAP model folder (``cameras``, ``images``, ``points3D`` files).
 
     Raises:
         HglocError: pycolmap is not installed (the message names the extra).
@@ -115,6 +122,10 @@ def image_table(rec) -> dict[str, dict]:
 
     ``R``, ``t`` are the image's cam_from_world (``x_cam = R x_world + t``, model units);
     ``camera`` is ``(W, H, fx, fy, cx, cy)`` in COLMAP's pixel convention.
+
+    Args:
+        rec: a ``pycolmap.Reconstruction`` (:func:`load_model`); images without a pose are
+            left out.
     """
     out = {}
     for image in rec.images.values():
@@ -138,6 +149,10 @@ def observations(rec, image_id: int) -> tuple[np.ndarray, np.ndarray]:
     """Return ``(xy (N, 2), xyz (N, 3))`` float64: an image's observations that have a 3D point.
 
     ``xy`` in COLMAP pixels (the image corner at 0), ``xyz`` in the model's frame and units.
+
+    Args:
+        rec: a ``pycolmap.Reconstruction``.
+        image_id: the model's id of the image (:func:`image_table`'s ``"id"``).
     """
     image = rec.images[image_id]
     seen = [(p.xy, rec.point3D(p.point3D_id).xyz) for p in image.points2D if p.has_point3D()]
@@ -174,11 +189,11 @@ def _training_split(data_root, scene: str, manifest: dict, pose_source) -> Shard
 
 
 def _matched(ds: ShardDataset, obs: dict, model: Path) -> tuple[list[dict], float]:
-    """The model's images (:func:`image_table` rows) of the training frames in shard order,
-    and the scale.
+    """The model's images (:func:`image_table` rows) of the training frames, and the scale.
 
-    The scale (metres per model unit, ``prepare --scale``; 1 without it) is fitted to the
-    camera centres; rotations and scaled centres must then be the shards'.
+    The rows are in shard order. The scale (metres per model unit, ``prepare --scale``; 1
+    without it) is fitted to the camera centres; rotations and scaled centres must then be
+    the shards'.
     """
     names = ds.manifest["splits"]["train"]["names"]
     missing = [n for n in names if n not in obs]
@@ -241,8 +256,11 @@ def frame_points(
         keypoints: ``(M, 2)`` ``(u, v)`` pixels (hgloc's convention) of one frame.
         obs_uv: ``(N, 2)`` its observations' pixels, same convention and size.
         obs_cam: ``(N, 3)`` their 3D points in the frame's camera (``z > 0``).
-        K: ``(3, 3)`` the frame's intrinsics; radius: :data:`RADIUS_PX`; edge: the largest
-            relative depth spread of the observations within ``radius``.
+        K: ``(3, 3)`` the frame's intrinsics.
+        radius: farthest an observation may be from a keypoint to give it its point,
+            pixels (:data:`RADIUS_PX`).
+        edge: the largest relative depth spread of the two nearest observations within
+            ``radius``; a keypoint with a larger one is dropped (as on a depth edge).
 
     Returns:
         ``(points (M, 3) float64, valid (M,) bool)``: a valid keypoint's point is its nearest
@@ -323,10 +341,20 @@ def colmap_arrays(
     rebuild: bool,
     mode,
 ):
-    """Return ``(training split, cache arrays, cache path, computed now, camera)`` of a COLMAP scene.
+    """Return ``(training split, arrays, cache path, computed now, camera)`` of a COLMAP scene.
 
     ``camera`` is ``{"K": (3, 3) float64 at the shards' size, "label_from_color": (4, 4)
     identity}``; the arrays are :mod:`hgloc.refine.cache`'s layout (see the module doc).
+
+    Args:
+        data_root: the ``hgloc prepare`` output folder.
+        scene: the scene, prepared with ``--format colmap``; its model is the manifest's
+            ``source.path``.
+        extractor: the feature extractor (its kind and ``max_keypoints`` name the cache).
+        pose_source: the pose set of the split's labels; None: the manifest's first.
+        edge: the largest relative depth spread of nearby observations (:func:`frame_points`).
+        rebuild: recompute and replace a stale cache; False raises for one.
+        mode: the ``--progress`` mode of the feature pass.
 
     Raises:
         HglocError: pycolmap is not installed.

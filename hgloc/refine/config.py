@@ -1,4 +1,6 @@
-"""The settings of a refinement (:class:`RefineConfig`) and what one query gives (:class:`RefineResult`).
+"""The settings of a refinement and what one query gives.
+
+:class:`RefineConfig` holds the settings, :class:`RefineResult` the outcome of one query.
 
 Poses are in the labels' convention throughout (``docs/conventions.md``): ``q`` ``(4,)`` wxyz
 unit quaternion with ``w >= 0`` and ``t`` ``(3,)`` metres of ``world_from_label``, the pose of
@@ -54,6 +56,11 @@ class RefineConfig:
     seed: int = 0
 
     def __post_init__(self):
+        """Check the settings.
+
+        Raises:
+            ValueError: a setting out of its range, naming it.
+        """
         if self.references < 1:
             raise ValueError(f"references must be >= 1, got {self.references}")
         if self.retrieval not in RETRIEVALS:

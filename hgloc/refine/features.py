@@ -113,18 +113,7 @@ def _load_lightglue(path: Path) -> torch.nn.Module:
 
 
 class FeatureExtractor:
-    """Detect, describe and match local features of uint8 RGB frames.
-
-    Args:
-        kind: one of :data:`~hgloc.refine.config.FEATURES`.
-        max_keypoints: most keypoints kept per image (the strongest).
-        weights: ``"disk"``: ``{"disk": FILE, "lightglue": FILE}`` overriding the hub cache
-            files (:func:`hub_weight_paths`); ignored by ``"sift"``.
-        ratio: Lowe's ratio of the SIFT matcher.
-
-    Raises:
-        DataError: ``"disk"`` without its weight files (the message names where they go).
-    """
+    """Detect, describe and match local features of uint8 RGB frames."""
 
     def __init__(
         self,
@@ -133,6 +122,19 @@ class FeatureExtractor:
         weights: dict | None = None,
         ratio: float = 0.9,
     ):
+        """Build the detector (and, for ``"disk"``, load DISK and LightGlue from disk).
+
+        Args:
+            kind: one of :data:`~hgloc.refine.config.FEATURES`.
+            max_keypoints: most keypoints kept per image (the strongest); at least 8.
+            weights: ``"disk"``: ``{"disk": FILE, "lightglue": FILE}`` overriding the hub cache
+                files (:func:`hub_weight_paths`); ignored by ``"sift"``.
+            ratio: Lowe's ratio of the SIFT matcher.
+
+        Raises:
+            ValueError: an unknown ``kind``, or ``max_keypoints`` under 8.
+            DataError: ``"disk"`` without its weight files (the message names where they go).
+        """
         if kind not in FEATURES:
             raise ValueError(f"features must be one of {FEATURES}, got {kind!r}")
         if max_keypoints < 8:
@@ -160,6 +162,9 @@ class FeatureExtractor:
     def extract(self, image: torch.Tensor) -> Features:
         """Return the features of one ``(3, H, W)`` uint8 RGB image.
 
+        Args:
+            image: the uint8 RGB image ``(3, H, W)``.
+
         Returns:
             ``{"keypoints": (N, 2) float32 (u, v), "descriptors": (N, D) float32,
             "scores": (N,) float32}``, ``N <= max_keypoints`` (SIFT's empty slots dropped).
@@ -186,7 +191,8 @@ class FeatureExtractor:
         """Return ``(M, 2)`` int64 index pairs ``(i in a, j in b)`` of matched features.
 
         Args:
-            a, b: :meth:`extract` outputs of two images.
+            a: :meth:`extract` output of the first image.
+            b: :meth:`extract` output of the second.
             size: ``(H, W)`` of both images (LightGlue normalises keypoints by it).
             ratio: the SIFT matcher's Lowe ratio (None: the extractor's ``ratio``).
         """

@@ -58,6 +58,11 @@ def lift_keypoints(
 
 
 def to_world(points: torch.Tensor, world_from_color: torch.Tensor) -> torch.Tensor:
-    """Return ``(N, 3)`` points moved from a colour camera frame to the world by ``(4, 4)``."""
+    """Return ``(N, 3)`` points moved from a colour camera frame to the world by ``(4, 4)``.
+
+    Args:
+        points: ``(N, 3)`` points in the colour camera frame (:func:`lift_keypoints`).
+        world_from_color: ``(4, 4)`` rigid transform, the colour camera's camera-to-world pose.
+    """
     check_shape(world_from_color, "4, 4", "world_from_color")
     return transform_points(world_from_color[None].to(points.dtype), points[None])[0]

@@ -4,7 +4,8 @@ A :class:`ReferenceSet` holds, for each reference frame ``i``, its keypoints tha
 point (:func:`hgloc.refine.lifting.lift_keypoints`), their descriptors, the points in the
 frame's colour camera, and the frame's pose ``world_from_label``. It is built from a
 prepared scene's **training split only** (:meth:`ReferenceSet.open`, features cached beside
-the shards, :mod:`hgloc.refine.cache`) or from frames in memory (:meth:`ReferenceSet.from_frames`).
+the shards, :mod:`hgloc.refine.cache`) or from frames in memory
+(:meth:`ReferenceSet.from_frames`).
 
 Conventions: ``world_from_label`` is the labels' pose (``q`` wxyz ``w >= 0``, ``t`` metres);
 ``label_from_color`` ``(4, 4)`` is the colour camera (the one the images and the depth
@@ -65,6 +66,25 @@ class ReferenceSet:
         label_from_color=None,
         scene: str | None = None,
     ):
+        """Build the set from packed feature arrays and the frames' poses.
+
+        Args:
+            arrays: the packed arrays of :mod:`hgloc.refine.cache`'s layout (``offsets``,
+                ``keypoints``, ``descriptors``, ``points``, ``seq``, ``frame``), one frame
+                per pose.
+            q: ``(R, 4)`` wxyz quaternions of the frames' ``world_from_label`` poses.
+            t: ``(R, 3)`` their camera centres, metres.
+            K: ``(3, 3)`` colour intrinsics at ``image_size``.
+            image_size: ``(H, W)`` of the reference (and query) images, pixels.
+            extractor: the :class:`~hgloc.refine.features.FeatureExtractor` the features
+                came from (queries are described with it).
+            label_from_color: ``(4, 4)`` colour camera in the label camera's frame; None is
+                the identity.
+            scene: the scene's name, or None.
+
+        Raises:
+            ValueError: the arrays hold another number of frames than there are poses.
+        """
         self._arrays = arrays
         self.K = torch.as_tensor(K, dtype=torch.float64)
         self.image_size = tuple(int(v) for v in image_size)
@@ -87,6 +107,7 @@ class ReferenceSet:
         self.cache_path, self.built, self.pose_source = None, True, None  # open() sets them
 
     def __len__(self) -> int:
+        """Return ``R``, the number of reference frames."""
         return len(self.world_from_label)
 
     def keypoint_counts(self) -> np.ndarray:
@@ -113,6 +134,9 @@ class ReferenceSet:
 
         ``features`` is a :meth:`~hgloc.refine.features.FeatureExtractor.extract` dict
         (descriptors back to float32) of the keypoints that have a 3D point.
+
+        Args:
+            i: the frame's index in the set, ``0 <= i < R``.
         """
         lo, hi = (int(v) for v in self._arrays["offsets"][i : i + 2])
         a = self._arrays
@@ -124,7 +148,11 @@ class ReferenceSet:
         return f, to_world(pts, self.world_from_color[i])
 
     def subset(self, indices) -> ReferenceSet:
-        """Return a reference set of the frames ``indices`` only (features not recomputed)."""
+        """Return a reference set of the frames ``indices`` only (features not recomputed).
+
+        Args:
+            indices: indices of frames of this set, in the order the new set has them.
+        """
         idx = [int(i) for i in indices]
         off, a = self._arrays["offsets"], self._arrays
         rows = np.concatenate(
@@ -170,11 +198,20 @@ class ReferenceSet:
         """Build a reference set from frames in memory (features computed now, not cached).
 
         Args:
-            images: ``(R, 3, H, W)`` uint8 RGB; depths: ``(R, H, W)`` metres in the colour camera.
-            q, t: ``(R, 4)``, ``(R, 3)`` the frames' ``world_from_label`` poses.
-            K: ``(3, 3)`` colour intrinsics at ``(H, W)``; label_from_color: ``(4, 4)`` or None.
-            features, max_keypoints, weights: the :class:`~hgloc.refine.features.FeatureExtractor`.
+            images: ``(R, 3, H, W)`` uint8 RGB.
+            depths: ``(R, H, W)`` depth registered to the colour camera, metres, ``0`` = none.
+            q: ``(R, 4)`` wxyz quaternions of the frames' ``world_from_label`` poses.
+            t: ``(R, 3)`` their camera centres, metres.
+            K: ``(3, 3)`` colour intrinsics at ``(H, W)``.
+            label_from_color: ``(4, 4)`` colour camera in the label camera's frame, or None
+                (identity).
+            features: the :class:`~hgloc.refine.features.FeatureExtractor`'s ``kind``.
+            max_keypoints: most keypoints per frame.
+            weights: the ``"disk"`` weight files, ``{"disk": FILE, "lightglue": FILE}``, or
+                None for the hub cache's (as :class:`~hgloc.refine.features.FeatureExtractor`).
             edge: :func:`~hgloc.refine.lifting.lift_keypoints`' depth-edge tolerance.
+            progress_mode: a :data:`hgloc.core.progress.PROGRESS_MODES` value for the feature
+                pass (``"off"`` by default).
         """
         extractor = FeatureExtractor(features, max_keypoints, weights)
         K = torch.as_tensor(K, dtype=torch.float64)
@@ -210,8 +247,12 @@ class ReferenceSet:
         (:mod:`hgloc.refine.colmap_refs`).
 
         Args:
-            data_root: the ``hgloc prepare`` output folder; scene: the scene's name.
-            features, max_keypoints, weights: the :class:`~hgloc.refine.features.FeatureExtractor`.
+            data_root: the ``hgloc prepare`` output folder.
+            scene: the scene's name.
+            features: the :class:`~hgloc.refine.features.FeatureExtractor`'s ``kind``.
+            max_keypoints: most keypoints per frame (a cache is kept per value).
+            weights: the ``"disk"`` weight files, ``{"disk": FILE, "lightglue": FILE}``, or
+                None for the hub cache's (as :class:`~hgloc.refine.features.FeatureExtractor`).
             pose_source: the pose set of the labels (None: the manifest's first, as
                 :class:`~hgloc.data.shards.ShardDataset`).
             edge: :func:`~hgloc.refine.lifting.lift_keypoints`' depth-edge tolerance.

@@ -11,7 +11,8 @@ method's) in the labels' convention and gives a :class:`~hgloc.refine.config.Ref
    than ``min_inliers`` correspondences: ``"too few matches"``;
 4. PnP-RANSAC (:func:`hgloc.refine.solver.solve_pnp`), fewer than ``min_inliers`` inliers:
    ``"too few inliers"``;
-5. back to the labels' convention, ``world_from_label = world_from_color @ inv(label_from_color)``;
+5. back to the labels' convention,
+   ``world_from_label = world_from_color @ inv(label_from_color)``;
    a move from the coarse pose over ``max_move_m`` or ``max_move_deg``: ``"moved too far"``.
 
 Only ``"accepted"`` replaces the coarse pose; every other outcome returns it unchanged.
@@ -33,17 +34,18 @@ __all__ = ["Refiner"]
 
 
 class Refiner:
-    """Refine coarse poses of query images against one :class:`ReferenceSet`.
-
-    Args:
-        references: the map (:meth:`ReferenceSet.open`).
-        config: a :class:`~hgloc.refine.config.RefineConfig`.
-
-    Raises:
-        HglocError: pycolmap is not installed (``pip install 'hgloc[refine]'``).
-    """
+    """Refine coarse poses of query images against one :class:`ReferenceSet`."""
 
     def __init__(self, references: ReferenceSet, config: RefineConfig | None = None):
+        """Build the refiner; pycolmap is imported now, before any query.
+
+        Args:
+            references: the map (:meth:`ReferenceSet.open`).
+            config: a :class:`~hgloc.refine.config.RefineConfig`; None takes its defaults.
+
+        Raises:
+            HglocError: pycolmap is not installed (``pip install 'hgloc[refine]'``).
+        """
         import_pycolmap()  # fail before any query, not at the first PnP
         self.references, self.config = references, config or RefineConfig()
 
@@ -54,6 +56,14 @@ class Refiner:
         candidates (a positive :func:`~hgloc.refine.retrieval.frustum_scores`); they are
         ranked by :func:`~hgloc.refine.retrieval.distance_scores` (``retrieval="distance"``)
         or by the frustum score itself, ties broken by distance (``"frustum"``).
+
+        Args:
+            world_from_color: ``(4, 4)`` coarse camera-to-world pose of the query's colour
+                camera.
+
+        Returns:
+            At most ``config.references`` indices into the reference set; empty when no
+            frame sees any of the coarse view.
         """
         refs, cfg = self.references, self.config
         near = distance_scores(world_from_color, refs.world_from_color)
@@ -87,7 +97,8 @@ class Refiner:
 
         Args:
             image: ``(3, H, W)`` uint8 RGB at the references' ``image_size``.
-            q: ``(4,)`` wxyz coarse rotation; t: ``(3,)`` metres (``world_from_label``).
+            q: ``(4,)`` wxyz coarse rotation (``world_from_label``).
+            t: ``(3,)`` coarse camera centre, metres.
 
         Raises:
             DataError: ``image`` of another size than the references' (both named), or not uint8.
@@ -96,7 +107,14 @@ class Refiner:
         return self._refine(self.references.extractor.extract(image), q, t)
 
     def refine_many(self, images, q, t) -> list[RefineResult]:
-        """Return :meth:`refine` of each of ``images`` ``(B, 3, H, W)`` with ``q (B, 4)``, ``t (B, 3)``."""
+        """Return :meth:`refine` of each query image with its coarse pose, in order.
+
+        Args:
+            images: ``(B, 3, H, W)`` uint8 RGB (or a sequence of ``(3, H, W)``) at the
+                references' ``image_size``.
+            q: ``(B, 4)`` wxyz coarse rotations (``world_from_label``).
+            t: ``(B, 3)`` coarse camera centres, metres.
+        """
         return [self.refine(images[i], q[i], t[i]) for i in range(len(images))]
 
     def _refine(self, query: dict, q, t) -> RefineResult:

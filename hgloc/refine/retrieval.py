@@ -49,7 +49,8 @@ def frustum_scores(
         world_from_query: ``(4, 4)`` coarse pose of the query's colour camera.
         points: ``(R, S, 3)`` world points sampled from each reference's lifted keypoints.
         valid: ``(R, S)`` bool, which of ``points`` exist.
-        K: ``(3, 3)`` the query's intrinsics; size: its ``(H, W)``.
+        K: ``(3, 3)`` the query's intrinsics at ``size``.
+        size: ``(H, W)`` of the query image, pixels.
         depths: ``(R, S)`` the points' depths in their reference camera, or None.
     """
     R, S, _ = points.shape
@@ -68,7 +69,12 @@ def frustum_scores(
 
 
 def distance_scores(world_from_query: torch.Tensor, world_from_refs: torch.Tensor) -> torch.Tensor:
-    """Return ``(R,)`` float64: minus (centre distance + :data:`METRES_PER_RADIAN` x axis angle)."""
+    """Return ``(R,)`` float64: minus (centre distance + :data:`METRES_PER_RADIAN` x axis angle).
+
+    Args:
+        world_from_query: ``(4, 4)`` coarse pose of the query's colour camera.
+        world_from_refs: ``(R, 4, 4)`` the references' colour cameras (``world_from_color``).
+    """
     q, refs = world_from_query.to(torch.float64), world_from_refs.to(torch.float64)
     dist = (refs[:, :3, 3] - q[:3, 3]).norm(dim=1)
     cos = (refs[:, :3, 2] * q[:3, 2]).sum(1).clamp(-1.0, 1.0)
@@ -84,6 +90,12 @@ def nearest_frames(
     (whole frames inside the view), so the refiner passes :func:`distance_scores`. With
     ``minimum`` (the refiner's ``0`` for frustum scores: frames that see nothing of the
     query's view) no frame scoring at or below it is returned.
+
+    Args:
+        scores: ``(R,)`` one score per frame, higher is better.
+        k: the most indices returned.
+        tiebreak: ``(R,)`` a second score ordering equal ``scores`` (higher wins), or None.
+        minimum: frames scoring at or below it are left out; None keeps every one.
     """
     if len(scores) == 0:
         return []

@@ -22,7 +22,11 @@ __all__ = ["import_pycolmap", "solve_pnp"]
 
 
 def import_pycolmap():
-    """Return the pycolmap module, or raise :class:`~hgloc.core.errors.HglocError` saying how to install it."""
+    """Return the pycolmap module, or raise an error saying how to install it.
+
+    Raises:
+        HglocError: pycolmap is not installed (``pip install 'hgloc[refine]'``).
+    """
     try:
         return importlib.import_module("pycolmap")
     except ImportError as err:
