@@ -1,1 +1,4 @@
-"""The ``hgloc`` command: :mod:`~hgloc.cli.main` (the subcommands) and :mod:`~hgloc.cli.demo` (``hgloc demo``)."""
+"""The ``hgloc`` command.
+
+The subcommands are :mod:`~hgloc.cli.main`'s; ``hgloc demo`` is :mod:`~hgloc.cli.demo`.
+"""

@@ -4,8 +4,8 @@ synth (7-Scenes layout) -> prepare (HDF5 shards) -> train -> eval, then the resu
 mean-pose baseline. The demo shrinks the paper's setup to fit a laptop CPU: images stored
 with smaller side 40 instead of 256, 32x32 crops instead of 224, the SPP head with a
 256-wide regressor and dropout 0.2, random encoder initialisation (no ImageNet weights are
-downloaded) and a 60-epoch schedule with one lr drop. Real 7-Scenes needs the full preset and pretrained weights
-(see docs/reproducing.md).
+downloaded) and a 60-epoch schedule with one lr drop. Real 7-Scenes needs the full preset and
+pretrained weights (see docs/reproducing.md).
 """
 
 from __future__ import annotations
@@ -61,8 +61,16 @@ def _step(msg: str, t0: float) -> None:
 
 
 def run_demo(config: DemoConfig = DemoConfig()) -> int:
-    """Run the demo in ``config.out``; return 0 when the model beats half the mean-pose
-    errors, else 1.
+    """Run the demo in ``config.out``; return 0 when the model beats half the mean-pose errors.
+
+    Both median errors (translation and rotation) must be at most half the mean-pose
+    baseline's; else the return is 1. A rendering already in ``OUT/raw`` is reused.
+
+    Args:
+        config: the working folder, device, progress and the demo's sizes.
+
+    Raises:
+        HglocError: ``OUT/eval`` holds files hgloc did not write (checked before any work).
     """
     c, out, device, progress = config, Path(config.out), config.device, config.progress
     t0 = time.perf_counter()

@@ -262,7 +262,14 @@ COMMANDS = {
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the ``hgloc`` command line; return the exit status."""
+    """Run the ``hgloc`` command line; return the exit status.
+
+    A library error is one line on stderr and its exit code (an :exc:`HglocError`'s own, 1 for
+    a file in the way, 2 for a value the library rejects), not a traceback; Ctrl-C gives 130.
+
+    Args:
+        argv: the arguments after ``hgloc`` (None: ``sys.argv[1:]``).
+    """
     args = _parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)
