@@ -1,5 +1,6 @@
-"""Synthetic data: a small textured room rendered along hand-held trajectories, written in the
-layout of a real dataset (tests, demo).
+"""Synthetic data: a small textured room rendered along hand-held trajectories.
+
+The frames are written in the layout of a real dataset (for the tests and the demo).
 
 - :mod:`hgloc.synth.room`: the room (a 4 x 3 x 2.6 m box with furniture, z up, floor at
   ``z = 0``) and its procedural textures;

@@ -78,9 +78,17 @@ def _columns(path: Path) -> int:
 
 
 def path_convention(path: str | os.PathLike, convention: str = "auto") -> str:
-    """Return the convention :func:`read_path` reads ``path`` in (``cam_to_world`` or
-    ``world_to_cam``): ``auto`` takes a 9-column visloc/pGT list as world-to-camera, a scene
-    folder and any other pose file as camera-to-world.
+    """Return the convention :func:`read_path` reads ``path`` in, ``auto`` resolved.
+
+    The result is ``cam_to_world`` or ``world_to_cam``. ``auto`` takes a 9-column visloc/pGT
+    list as world-to-camera, a scene folder and any other pose file as camera-to-world.
+
+    Args:
+        path: a pose file or a 7-Scenes scene folder.
+        convention: ``auto``, or the convention to return as it is.
+
+    Raises:
+        DataError: ``auto`` for a file with no poses (or that cannot be read).
     """
     path = Path(path)
     if convention != "auto":

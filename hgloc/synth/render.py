@@ -221,7 +221,11 @@ def render_frames(
 
 
 def check_image_size(image_size) -> tuple[int, int]:
-    """Return ``(H, W)`` as ints, or raise ``ValueError`` for anything but two positive sizes."""
+    """Return ``(H, W)`` as ints, or raise ``ValueError`` for anything but two positive sizes.
+
+    Args:
+        image_size: ``(H, W)``, pixels (any pair of integer-like values).
+    """
     try:
         height, width = (int(v) for v in image_size)
     except (TypeError, ValueError):

@@ -77,6 +77,13 @@ class Room:
         Horizontal box coordinates scale with the room about its centre (a cabinet against a
         wall stays against it, the table stays in the middle); heights stay, except that a
         box reaching the ceiling (the pillar) reaches the new one.
+
+        Args:
+            bounds: ``((x, y, z)_min, (x, y, z)_max)`` of the new interior, metres, each side
+                positive.
+
+        Raises:
+            ValueError: bounds of another shape, or an empty or inverted side.
         """
         lo, hi = np.asarray(self.bounds[0]), np.asarray(self.bounds[1])
         new_lo, new_hi = (np.asarray(b, dtype=np.float64) for b in bounds)
@@ -266,8 +273,13 @@ def _add_poster(albedo, a, b, size, gen: torch.Generator) -> torch.Tensor:
 
 
 def texels_per_m(faces: list[dict]) -> float:
-    """Return the atlas density of a room's faces: 128 texels/m, lower for a room whose
-    faces would need more than :data:`MAX_ATLAS_TEXELS` or one wider than the atlas.
+    """Return the atlas density of a room's faces, texels per metre: 128, or lower if too big.
+
+    Lower for a room whose faces would need more than :data:`MAX_ATLAS_TEXELS` or one wider
+    than the atlas.
+
+    Args:
+        faces: the room's faces, each a dict with its ``size`` ``(width, height)`` in metres.
     """
     area = sum(f["size"][0] * f["size"][1] for f in faces)
     widest = max(f["size"][0] for f in faces)
@@ -315,5 +327,8 @@ def scene_tables(room: Room | None = None) -> dict[str, torch.Tensor]:
     """Return the face tables and texture atlas of ``room`` (default: :data:`DEFAULT_ROOM`).
 
     Cached per room; read-only.
+
+    Args:
+        room: the room to render, or None for the default room.
     """
     return _scene(DEFAULT_ROOM if room is None else room)

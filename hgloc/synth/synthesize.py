@@ -86,7 +86,17 @@ class SynthConfig:
 
 
 def run_synth(config: SynthConfig) -> Path:
-    """Run :func:`synth_scene` with the settings of ``config`` (what ``hgloc synth`` does)."""
+    """Run :func:`synth_scene` with the settings of ``config`` (what ``hgloc synth`` does).
+
+    Args:
+        config: ``hgloc synth``'s options, one per :func:`synth_scene` argument.
+
+    Returns:
+        The scene folder or archive written.
+
+    Raises:
+        ValueError, DataError, HglocError, FileExistsError: as :func:`synth_scene`.
+    """
     kwargs = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
     return synth_scene(kwargs.pop("out"), **kwargs)
 
@@ -175,8 +185,10 @@ def _check_conventions(train: Path, test: Path, convention: str) -> None:
 
 
 def _recorded(trajectory, test_trajectory, every, convention, changed: bool):
-    """Return ``({"train": paths, "test": paths}, room_from_world, room)`` or None (no
-    ``trajectory``); raise ValueError/DataError on options that do not go together.
+    """Return ``({"train": paths, "test": paths}, room_from_world, room)``, or None.
+
+    None when there is no ``trajectory``; ValueError or DataError on options that do not go
+    together.
     """
     if trajectory is None:
         if test_trajectory is not None or every != 1:
@@ -211,7 +223,7 @@ def _recorded(trajectory, test_trajectory, every, convention, changed: bool):
 
 
 def _folders(scene: str, layout: str) -> tuple[str, ...]:
-    """Return the folders of ``scene`` in ``layout`` (12-Scenes' ``apt1-kitchen``: apt1, kitchen)."""
+    """Return the folders of ``scene`` in ``layout`` (12-Scenes' ``apt1-kitchen``: apt1/kitchen)."""
     fmt = get_format(layout)
     return (scene,) if fmt.scene_folders is None else tuple(fmt.scene_folders(scene))
 

@@ -123,7 +123,12 @@ def _sevenscenes(splits: Mapping[str, Sequence[int]], frames: Callable[[int], It
 
 
 def image_name(seq: int, frame: int) -> str:
-    """Return the image name of a frame in the non-7-Scenes layouts (Cambridge's naming)."""
+    """Return the image name of a frame in the non-7-Scenes layouts (Cambridge's naming).
+
+    Args:
+        seq: the sequence number (``seq<N>``, unpadded).
+        frame: the frame number (``frame<NNNNN>.png``, five digits).
+    """
     return f"seq{seq}/frame{frame:05d}.png"
 
 
@@ -281,7 +286,15 @@ def _layout_groups(layout: str, splits, frames, camera: dict) -> list[Group]:
 
 
 def group_files(files: Mapping[str, bytes]) -> list[Group]:
-    """Return ``{relative name: bytes}`` as groups: top-level files, then one per folder."""
+    """Return ``{relative name: bytes}`` as groups: top-level files, then one per folder.
+
+    Args:
+        files: the files' contents by their ``/``-separated path in the output.
+
+    Returns:
+        ``[(top-level folder, [(name, bytes), ...]), ...]``: first ``""`` (the top-level
+        files), then the folders in sorted order.
+    """
     groups: dict[str, list[tuple[str, bytes]]] = {"": []}
     for rel, data in files.items():
         head = rel.split("/")[0] if "/" in rel else ""
@@ -353,6 +366,9 @@ def replace_problem(target) -> str | None:
 
     A folder must hold :data:`MARKER` and no file it does not list; a file must be an
     archive whose comment is :data:`ZIP_COMMENT`. Anything else (a real scene) is refused.
+
+    Args:
+        target: the scene folder or archive about to be written; a missing one may be.
     """
     target = Path(target)
     if target.is_symlink() or not target.exists():
