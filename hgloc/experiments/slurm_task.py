@@ -113,8 +113,8 @@ class RunTask:
     def checkpoint(self, *args, **kwargs):
         """Return the run resuming from its ``last.pt``, for submitit to requeue.
 
-        The result is a ``submitit.helpers.DelayedSubmission`` of a new task, its attempt
-        counted on.
+        The result is a ``submitit.helpers.DelayedSubmission`` of a new task whose attempt
+        number is one higher.
 
         Args:
             *args: the task's call arguments as submitit passes them (none: the task takes

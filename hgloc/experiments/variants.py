@@ -44,7 +44,7 @@ def train_config(config, data: Path, scene: str, variant: Variant, run: Path) ->
     """Return the training configuration of ``variant`` on ``scene`` in ``run``.
 
     The configuration resumes a ``last.pt`` left in ``run`` (else starts afresh, replacing
-    what is there), as the recipe's options give it. A crop or batch size given on the
+    the run's files there: ``overwrite``), as the recipe's options give it. A crop or batch size given on the
     command line wins over the variant's and ``--smoke``'s.
 
     Args:
