@@ -4,10 +4,10 @@ The paper's Table 1 has two hourglass methods: Hourglass-Pose (skip fusion by
 concatenation, the final conv module) and HourglassSum-Pose (element-wise sum, conv
 module). Any other variant (no skips, the SPP head, the plain ResNet34 regressor) has no
 paper row, whatever preset it was built from; nor does a variant that differs from the
-paper's model in any other defining setting (:data:`PAPER_SETTINGS`: ImageNet encoder, the
-beta loss, hidden 2048, dropout 0.5, 224 crops, the original 7-Scenes poses). This module is
-the one home of the paper's facts: Table 1 (:data:`PAPER_TABLE1`, its average row), the
-variant mapping, and the per-scene beta derived from the paper's test results
+paper's model in any other defining setting (:data:`PAPER_SETTINGS`: the ImageNet ResNet34
+encoder, the beta loss, hidden 2048, dropout 0.5, 224 crops, the original 7-Scenes poses).
+This module is the one home of the paper's facts: Table 1 (:data:`PAPER_TABLE1`, its average
+row), the variant mapping, and the per-scene beta derived from the paper's test results
 (:data:`PAPER_TEST_BETA`, used only when asked for: ``--beta paper``). It imports nothing
 from hgloc.
 """
@@ -226,6 +226,7 @@ PAPER_VARIANTS = {("concat", "conv"): "Hourglass-Pose", ("sum", "conv"): "Hourgl
 #: model config), ``"train"`` (a run's training config) or ``"data"`` (the poses trained on:
 #: the training config's or the manifest's ``pose_source``, "original" when absent).
 PAPER_SETTINGS = (
+    ("encoder", "model", "encoder", "resnet34"),
     ("encoder weights", "model", "weights", "imagenet"),
     ("loss", "train", "loss", "beta"),
     ("hidden", "model", "hidden", HIDDEN),
@@ -237,6 +238,9 @@ PAPER_SETTINGS = (
 )
 #: The file name of torchvision's ImageNet ResNet34 weights (``--encoder-weights FILE`` offline).
 _IMAGENET_FILE = "resnet34-b627a593.pth"
+#: A model config without the key has this value: configs from before the encoder registry
+#: were all ResNet34's.
+_ABSENT = {"encoder": "resnet34"}
 
 
 def _matches(key: str, value, paper) -> bool:
@@ -278,7 +282,7 @@ def paper_mismatch(
             given = model_config if where == "model" else data
             if where == "train" and key not in given:
                 return f"{label} not recorded"
-            value = given.get(key)  # a model without it (no decoder: fusion none)
+            value = given.get(key, _ABSENT.get(key))  # no decoder: fusion None, "none"
         if not _matches(key, value, paper):
             return f"{label} {_show(value)}"
     return None

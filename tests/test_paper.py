@@ -37,6 +37,8 @@ def test_the_paper_row_for_the_papers_variant():
     offline = {**MODEL, "weights": "/w/resnet34-b627a593.pth"}
     assert paper_method(offline, TRAIN) == "HourglassSum-Pose"
     assert paper_note("chess", MODEL, TRAIN) is None
+    # A config that names its encoder (since the registry) or not (before it: ResNet34's).
+    assert paper_method({**MODEL, "encoder": "resnet34"}, TRAIN) == "HourglassSum-Pose"
     assert paper_row("smokeroom", MODEL, TRAIN) is None and paper_note("smokeroom", MODEL) is None
 
 
@@ -45,6 +47,8 @@ def test_the_paper_row_for_the_papers_variant():
     [
         ({"fusion": "none"}, {}, None, "fusion none"),
         ({"head": "spp"}, {}, None, "head spp"),
+        ({"encoder": "resnet18"}, {}, None, "encoder resnet18"),
+        ({"encoder": "timm:resnet34"}, {}, None, "encoder timm:resnet34"),
         ({"weights": None}, {}, None, "encoder weights none"),
         ({"weights": "/w/other.pth"}, {}, None, "encoder weights /w/other.pth"),
         ({}, {"loss": "learned"}, None, "loss learned"),

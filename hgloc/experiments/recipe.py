@@ -48,6 +48,7 @@ from hgloc.experiments.variants import (
     seed_runs,
     train_config,
 )
+from hgloc.models.encoders import check_encoder
 from hgloc.paper import BATCH_SIZE, CROP_SIZE, EPOCHS
 from hgloc.reporting.plots import bar_plot
 from hgloc.reporting.seeds import seed_groups, spread
@@ -92,6 +93,12 @@ class RecipeConfig(LaunchOptions):
     device: str = option("auto", choices=DEVICES, help="device")
     workers: int = option(4, help="DataLoader workers")
     encoder_weights: str = option("imagenet", help="imagenet, none, or a state-dict file")
+    encoder: str | None = option(
+        None,
+        check=lambda name, value: value if value is None else check_encoder(name, value),
+        help="every variant's encoder, as 'hgloc train --encoder' takes it (default: each "
+        "variant's own, the paper's resnet34; 'hgloc models' lists them)",
+    )
     seed: int = option(0, help="random seed")
     crop_size: tuple[int, int] | None = option(
         None,
@@ -452,7 +459,7 @@ def write_report(
         "",
         protocol_note(summaries),
         "The paper column is filled only for the paper's "
-        "own variant (ImageNet encoder, fixed-beta loss, hidden 2048, dropout 0.5, concat "
+        "own variant (ImageNet ResNet34 encoder, fixed-beta loss, hidden 2048, dropout 0.5, concat "
         "or sum fusion with the conv head, 224 crops, the original poses); otherwise it "
         "says which setting differs.",
     ]

@@ -44,8 +44,8 @@ def train_config(config, data: Path, scene: str, variant: Variant, run: Path) ->
     """Return the training configuration of ``variant`` on ``scene`` in ``run``.
 
     The configuration resumes a ``last.pt`` left in ``run`` (else starts afresh, replacing
-    the run's files there: ``overwrite``), as the recipe's options give it. A crop or batch size given on the
-    command line wins over the variant's and ``--smoke``'s.
+    the run's files there: ``overwrite``), as the recipe's options give it. A crop or batch
+    size or an encoder given on the command line wins over the variant's and ``--smoke``'s.
 
     Args:
         config: the recipe's :class:`~hgloc.experiments.recipe.RecipeConfig`.
@@ -58,6 +58,8 @@ def train_config(config, data: Path, scene: str, variant: Variant, run: Path) ->
     if config.smoke:
         options = {**SMOKE_MODEL, **options}
         overrides = {**SMOKE_TRAIN, **overrides}
+    if getattr(config, "encoder", None) is not None:  # --encoder: every variant's
+        options["encoder"] = config.encoder
     base = dict(
         data=str(data),
         scene=scene,

@@ -397,7 +397,7 @@ def _epoch_record(run: Run, epoch: int, sums: torch.Tensor, seen: int, elapsed: 
     record.update({k: v / frames for k, v in zip(("loss", "loss_t", "loss_q"), totals)})
     record["images_per_s"] = totals[3] / elapsed if elapsed > 0 else 0.0
     if hasattr(loss_fn, "s_t"):
-        record["s_t"], record["s_q"] = float(loss_fn.s_t), float(loss_fn.s_q)
+        record["s_t"], record["s_q"] = float(loss_fn.s_t.detach()), float(loss_fn.s_q.detach())
     return record
 
 

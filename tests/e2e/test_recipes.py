@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
+import runpy
 import shutil
 import subprocess
 import sys
@@ -15,27 +18,7 @@ from tests.helpers import REPO, shared_folder
 
 
 def test_recipe_small_images_one_line_error(tmp_path):
-    import subprocess
-    import sys
-
-    recipes = REPO / "recipes"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            str(recipes / "table1.py"),
-            "--smoke",
-            "--out",
-            str(tmp_path / "t"),
-            "--image-size",
-            "24",
-            "--device",
-            "cpu",
-            "--no-progress",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    proc = run_here("table1", "--out", str(tmp_path / "t"), "--image-size", "24", *SMOKE)
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     assert "larger than the prepared images" in proc.stderr
     shutil.rmtree(tmp_path / "t", ignore_errors=True)
@@ -47,23 +30,41 @@ RECIPES = REPO / "recipes"
 NAMES = ["table1", "ablation_fusion", "ablation_head", "baseline", "learned_weights"]
 
 
+#: Every smoke run trains the test-only tiny encoder (tests/models/tiny_encoder.py, known to
+#: child processes through HGLOC_PLUGINS): a run's last.pt is ~1 MB instead of ResNet34's.
+SMOKE = ("--smoke", "--device", "cpu", "--no-progress", "--encoder", "tiny-test")
+
+
 def _smoke_cmd(name, out, *extra):
-    return [
-        sys.executable,
-        str(RECIPES / f"{name}.py"),
-        "--smoke",
-        "--out",
-        str(out),
-        "--device",
-        "cpu",
-        "--no-progress",
-        *extra,
-    ], None
+    """The command line of ``recipes/<name>.py --smoke`` (for the runs that need a process)."""
+    return [sys.executable, str(RECIPES / f"{name}.py"), "--out", str(out), *SMOKE, *extra]
+
+
+def run_here(name: str, *argv: str) -> subprocess.CompletedProcess:
+    """Run ``recipes/<name>.py ARGV`` in this process, as ``python recipes/<name>.py`` would.
+
+    Its exit status, stdout and stderr come back as a subprocess's would: the recipes'
+    behaviour is tested without paying a new interpreter and torch import per run.
+    """
+    out, err = io.StringIO(), io.StringIO()
+    saved, sys.argv = sys.argv, [f"{name}.py", *argv]
+    code = 0
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            runpy.run_path(str(RECIPES / f"{name}.py"), run_name="__main__")
+    except SystemExit as end:
+        if isinstance(end.code, str):  # the interpreter would print it and exit 1
+            err.write(end.code + "\n")
+        code = end.code if isinstance(end.code, int) else (0 if end.code is None else 1)
+    finally:
+        sys.argv = saved
+    return subprocess.CompletedProcess([name, *argv], code, out.getvalue(), err.getvalue())
 
 
 def _smoke(name, out, *extra):
-    cmd, _ = _smoke_cmd(name, out, *extra)
-    return cmd, subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    """``recipes/<name>.py --smoke`` in this process: ``(rerun, result)``; ``rerun()`` runs it again."""
+    argv = ("--out", str(out), *SMOKE, *extra)
+    return (lambda: run_here(name, *argv)), run_here(name, *argv)
 
 
 def _val_scores(out: Path, scene: str = "smokeroom") -> dict[float, float]:
@@ -87,7 +88,7 @@ DEFAULT_VARIANT = {
 
 @pytest.fixture(scope="session")
 def table1_smoke(tmp_path_factory):
-    """``recipes/table1.py --smoke`` run once per session (across xdist workers): ``(cmd, out)``.
+    """``recipes/table1.py --smoke`` run once per session (across xdist workers): ``(rerun, out)``.
 
     Shared, read-only, by test_recipe_smoke[table1], the other recipes' smoke tests (the
     default variant's run) and the --jobs test (the one-at-a-time table).
@@ -98,14 +99,13 @@ def table1_smoke(tmp_path_factory):
         assert proc.returncode == 0, proc.stderr[-3000:]
 
     folder = shared_folder(tmp_path_factory, "table1-smoke", make)
-    cmd, _ = _smoke_cmd("table1", folder / "table1")
-    return cmd, folder / "table1"
+    return (lambda: run_here("table1", "--out", str(folder / "table1"), *SMOKE)), folder / "table1"
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_recipe_smoke(name, tmp_path, table1_smoke):
     if name == "table1":
-        cmd, out = table1_smoke
+        rerun, out = table1_smoke
     else:
         out = tmp_path / name
         seeded = out / "runs" / DEFAULT_VARIANT[name] / "smokeroom"
@@ -115,7 +115,7 @@ def test_recipe_smoke(name, tmp_path, table1_smoke):
             seeded,
             copy_function=os.link,
         )
-        cmd, proc = _smoke(name, out)
+        rerun, proc = _smoke(name, out)
         assert proc.returncode == 0, proc.stderr[-3000:]
         skipped = [line for line in proc.stdout.splitlines() if line.startswith("skip ")]
         assert skipped == [
@@ -132,7 +132,7 @@ def test_recipe_smoke(name, tmp_path, table1_smoke):
         assert summary["checkpoint"].endswith("final.pt")
     assert "No choice was made on the test split" in table
     # Rerunning skips the finished runs.
-    again = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+    again = rerun()
     assert again.returncode == 0 and again.stdout.count("skip ") == len(runs)
 
 
@@ -166,7 +166,7 @@ def test_beta_grid_chooses_on_validation_only(tmp_path):
     import numpy as np
 
     out = tmp_path / "grid"
-    cmd, proc = _smoke("beta_grid", out)
+    rerun, proc = _smoke("beta_grid", out)
     assert proc.returncode == 0, proc.stderr[-3000:]
     choice = json.loads((out / "beta_choice.json").read_text())["smokeroom"]
     scores = _val_scores(out)
@@ -202,9 +202,9 @@ def test_beta_grid_chooses_on_validation_only(tmp_path):
         json.loads((other / "beta_choice.json").read_text())["smokeroom"]["beta"] == choice["beta"]
     )
     assert _val_scores(other) == scores
-    rerun = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    assert rerun.returncode == 0 and "skip chosen/" in rerun.stdout
-    assert not [line for line in rerun.stdout.splitlines() if line.startswith("train ")]
+    again = rerun()
+    assert again.returncode == 0 and "skip chosen/" in again.stdout
+    assert not [line for line in again.stdout.splitlines() if line.startswith("train ")]
 
 
 def test_table1_beta_grid_trains_both_models_with_the_beta_chosen_on_validation(tmp_path):
@@ -225,7 +225,9 @@ def test_table1_beta_grid_trains_both_models_with_the_beta_chosen_on_validation(
 
 
 def test_recipe_errors_are_one_line(tmp_path):
-    cmd, proc = _smoke("table1", tmp_path / "big", "--crop-size", "64")
+    # A process: what a user's shell shows (one line, no traceback), exit 1.
+    cmd = _smoke_cmd("table1", tmp_path / "big", "--crop-size", "64")
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 1
     assert "Traceback" not in proc.stderr
     assert proc.stderr.strip().startswith("table1: error: --crop-size 64x64 is larger")
@@ -241,18 +243,8 @@ def test_table1_smoke_on_a_cambridge_layout(tmp_path):
 
 
 def _jobs_smoke(out, *extra):
-    cmd = [
-        sys.executable,
-        str(RECIPES / "table1.py"),
-        "--smoke",
-        "--out",
-        str(out),
-        "--device",
-        "cpu",
-        "--no-progress",
-        *extra,
-    ]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    """table1 --smoke with --jobs: the recipe here, its trainings in child processes."""
+    return run_here("table1", "--out", str(out), *SMOKE, *extra)
 
 
 def test_table1_launcher_local_jobs_2_runs_two_trainings_at_once_with_the_same_table(

@@ -62,7 +62,7 @@ def test_two_variant_table_through_submitits_local_executor(tmp_path, table1_smo
 
     _same_threads(monkeypatch)
     out = _smoke_out(tmp_path / "t1", table1_smoke[1])
-    config = RecipeConfig(out=out, smoke=True, device="cpu", progress="off")
+    config = RecipeConfig(out=out, smoke=True, device="cpu", progress="off", encoder="tiny-test")
     runs = [
         recipe_run(config, out / "smoke-data", s, v, f)
         for v, s, f, _ in seed_runs(config, VARIANTS, ["smokeroom"])
@@ -73,9 +73,7 @@ def test_two_variant_table_through_submitits_local_executor(tmp_path, table1_smo
     summaries = [job.result() for job in jobs]
     assert [s["model"] for s in summaries] == ["hourglass-pose", "hourglasssum-pose"]
     # The recipe then finds every run finished and builds its table: the same numbers.
-    monkeypatch.setattr(
-        sys, "argv", ["table1.py", "--smoke", "--out", str(out), "--device", "cpu", "--no-progress"]
-    )
+    monkeypatch.setattr(sys, "argv", ["table1.py", "--out", str(out), *test_recipes.SMOKE])
     runpy.run_path(str(RECIPES / "table1.py"), run_name="__main__")
     assert (out / "table1.md").read_text() == (table1_smoke[1] / "table1.md").read_text()
 
@@ -88,7 +86,9 @@ def test_a_task_at_its_time_limit_is_requeued_and_ends_as_an_uninterrupted_run(
 
     _same_threads(monkeypatch)
     out = _smoke_out(tmp_path / "rq", table1_smoke[1])
-    config = RecipeConfig(out=out, smoke=True, device="cpu", progress="off", epochs=5)
+    config = RecipeConfig(
+        out=out, smoke=True, device="cpu", progress="off", encoder="tiny-test", epochs=5
+    )
     run = recipe_run(
         config,
         out / "smoke-data",
@@ -132,12 +132,9 @@ def _table1(out: Path, env: dict, *extra: str) -> subprocess.CompletedProcess:
     cmd = [
         sys.executable,
         str(RECIPES / "table1.py"),
-        "--smoke",
         "--out",
         str(out),
-        "--device",
-        "cpu",
-        "--no-progress",
+        *test_recipes.SMOKE,
         "--launcher",
         "slurm",
         "--slurm-partition",

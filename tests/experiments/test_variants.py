@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from hgloc.experiments.recipe import RecipeConfig
 from hgloc.experiments.variants import SMOKE_EPOCHS, SMOKE_MODEL, SMOKE_TRAIN, Variant, train_config
 
@@ -94,3 +96,17 @@ def test_the_recipe_beta_reaches_the_variants_without_their_own(tmp_path):
     assert train_config(rc, Path("d"), "chess", Variant("a"), tmp_path / "r").beta == "paper"
     own = Variant("b", train={"beta": 5.0})
     assert train_config(rc, Path("d"), "chess", own, tmp_path / "r").beta == 5.0
+
+
+def test_the_recipes_encoder_is_every_variants(tmp_path):
+    plain = train_config(RecipeConfig(out=tmp_path), tmp_path, "s", Variant("x"), tmp_path / "r")
+    assert "encoder" not in plain.model_options  # the preset's own: the paper's resnet34
+    rc = RecipeConfig(out=tmp_path, encoder="resnet18")
+    v = Variant("spp", options={"head": "spp", "encoder": "resnet50"})
+    c = train_config(rc, tmp_path, "s", v, tmp_path / "r")
+    assert c.model_options == {"head": "spp", "encoder": "resnet18"}  # the command line wins
+
+
+def test_an_unknown_recipe_encoder_names_the_flag_and_the_encoders(tmp_path):
+    with pytest.raises(ValueError, match=r"--encoder='vgg' is not a registered encoder.*resnet18"):
+        RecipeConfig(out=tmp_path, encoder="vgg")
