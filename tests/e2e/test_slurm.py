@@ -87,7 +87,14 @@ def test_a_task_at_its_time_limit_is_requeued_and_ends_as_an_uninterrupted_run(
     _same_threads(monkeypatch)
     out = _smoke_out(tmp_path / "rq", table1_smoke[1])
     config = RecipeConfig(
-        out=out, smoke=True, device="cpu", progress="off", encoder="tiny-test", epochs=5
+        # ResNet34 (the default encoder), not the tiny one: its epochs take long enough that
+        # the signal after the first one reliably meets a running training (the tiny
+        # encoder's 5 epochs can end before the signal arrives).
+        out=out,
+        smoke=True,
+        device="cpu",
+        progress="off",
+        epochs=5,
     )
     run = recipe_run(
         config,
