@@ -60,14 +60,8 @@ def generator() -> torch.Generator:
     return torch.Generator().manual_seed(0)
 
 
-@pytest.fixture(scope="session")
-def tiny_data(tmp_path_factory):
-    """A small synthetic scene, rendered and prepared once per session (one for all xdist
-    workers), read-only for the tests: ``(data_dir, scene)``; the renders in ``data_dir.parent
-    / "raw"``.
-
-    48x64 renders stored with smaller side 32: 2 train sequences of 12 frames, 1 test of 8.
-    """
+def _tiny_scene(tmp_path_factory, name: str, **prepare_options):
+    """Render the tiny scene and prepare it once per session under ``name``: ``(data, scene)``."""
     from hgloc.data.prepare.config import PrepareConfig
     from hgloc.data.prepare.pipeline import prepare
     from hgloc.synth import synth_scene
@@ -84,13 +78,31 @@ def tiny_data(tmp_path_factory):
             image_size=(48, 64),
             progress=False,
         )
-        prepare(
-            PrepareConfig(
-                root=root / "raw", out=root / "data", workers=0, image_size=32, progress=False
-            )
-        )
+        options = dict(workers=0, image_size=32, progress=False, **prepare_options)
+        prepare(PrepareConfig(root=root / "raw", out=root / "data", **options))
 
-    return shared_folder(tmp_path_factory, "tiny", make) / "data", "tinyroom"
+    return shared_folder(tmp_path_factory, name, make) / "data", "tinyroom"
+
+
+@pytest.fixture(scope="session")
+def tiny_data(tmp_path_factory):
+    """A small synthetic scene, rendered and prepared once per session (one for all xdist
+    workers), read-only for the tests: ``(data_dir, scene)``; the renders in ``data_dir.parent
+    / "raw"``.
+
+    48x64 renders stored with smaller side 32: 2 train sequences of 12 frames, 1 test of 8.
+    """
+    return _tiny_scene(tmp_path_factory, "tiny")
+
+
+@pytest.fixture(scope="session")
+def tiny_depth_data(tmp_path_factory):
+    """:func:`tiny_data`'s scene prepared with its registered depth, once per session.
+
+    Read-only for the tests (copy it to change it): ``(data_dir, scene)``; the novel views'
+    and the untrusted depth's tests use it.
+    """
+    return _tiny_scene(tmp_path_factory, "tiny-depth", depth=True, depth_camera="synth")
 
 
 @pytest.fixture

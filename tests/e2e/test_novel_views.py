@@ -12,41 +12,10 @@ import torch
 from hgloc.checkpoint import load_checkpoint
 from hgloc.cli.main import main
 from hgloc.core.errors import Preempted
-from hgloc.data.prepare.config import PrepareConfig
-from hgloc.data.prepare.pipeline import prepare
 from hgloc.data.readers.posefile import read_poses
-from hgloc.synth import synth_scene
 from hgloc.training import train as train_module
 from hgloc.training.train import train
 from tests.helpers import tiny_config, train_cli
-
-
-@pytest.fixture(scope="module")
-def depth_data(tmp_path_factory):
-    """The tiny scene of tests/conftest.py's ``tiny_data``, prepared with depth."""
-    root = tmp_path_factory.mktemp("tinydepth")
-    synth_scene(
-        root / "raw",
-        scene="tinyroom",
-        train_seqs=(1, 2),
-        test_seqs=(3,),
-        frames=12,
-        seed=0,
-        image_size=(48, 64),
-        progress=False,
-    )
-    prepare(
-        PrepareConfig(
-            root=root / "raw",
-            out=root / "data",
-            workers=0,
-            image_size=32,
-            depth=True,
-            depth_camera="synth",
-            progress=False,
-        )
-    )
-    return root / "data", "tinyroom"
 
 
 def _weights(run):
@@ -56,10 +25,12 @@ def _weights(run):
 VIEWS = {"novel_views": 0.5, "seed": 3}
 
 
-def test_novel_views_train_record_and_resume_mid_epoch_exactly(depth_data, tmp_path, monkeypatch):
+def test_novel_views_train_record_and_resume_mid_epoch_exactly(
+    tiny_depth_data, tmp_path, monkeypatch
+):
     """Stopped by SIGTERM after step 1 of epoch 2 and resumed, a run with novel views equals
     one never stopped: each step's motions derive from (seed, epoch, rank, step) alone."""
-    data, scene = depth_data
+    data, scene = tiny_depth_data
     straight = train(tiny_config(data, scene, tmp_path / "a", **VIEWS))
     config = json.loads((straight / "config.json").read_text())
     assert (config["novel_views"], config["view_shift"], config["view_rot"]) == (0.5, 0.1, 5.0)
@@ -117,8 +88,8 @@ def test_novel_views_without_depth_exit_1_before_work(tiny_data, tmp_path, capsy
     assert not (tmp_path / "run" / "config.json").exists()
 
 
-def test_views_writes_pngs_and_a_pose_list(depth_data, tmp_path, capsys):
-    data, scene = depth_data
+def test_views_writes_pngs_and_a_pose_list(tiny_depth_data, tmp_path, capsys):
+    data, scene = tiny_depth_data
     out = tmp_path / "views"
     assert main(["views", str(data), "--scene", scene, "--out", str(out), "--count", "3"]) == 0
     pngs = sorted(p.name for p in out.glob("*.png"))

@@ -20,7 +20,6 @@ from hgloc.core.errors import DataError
 from hgloc.data.images import MAX_PIXELS, decode_color, decode_depth, header_size, read_image
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
-from hgloc.synth import synth_scene
 from tests.data.scene_tree import png_bytes
 from tests.helpers import train_cli
 
@@ -200,38 +199,11 @@ def test_train_and_score_refuse_a_hand_edited_manifest_by_key(
     assert not (tmp_path / "run" / "last.pt").exists()
 
 
-@pytest.fixture(scope="module")
-def depth_data(tmp_path_factory):
-    """A tiny synthetic scene prepared with depth (the one of tests/conftest.py's tiny_data)."""
-    root = tmp_path_factory.mktemp("untrusted-depth")
-    synth_scene(
-        root / "raw",
-        scene="tinyroom",
-        train_seqs=(1, 2),
-        test_seqs=(3,),
-        frames=12,
-        seed=0,
-        image_size=(48, 64),
-        progress=False,
-    )
-    prepare(
-        PrepareConfig(
-            root=root / "raw",
-            out=root / "data",
-            workers=0,
-            image_size=32,
-            depth=True,
-            progress=False,
-        )
-    )
-    return root / "data", "tinyroom"
-
-
 @pytest.mark.parametrize("value", [0, 65535])
 def test_train_novel_views_on_depth_without_measurements_stops_before_training(
-    depth_data, tmp_path, capsys, value
+    tiny_depth_data, tmp_path, capsys, value
 ):
-    data, scene = depth_data
+    data, scene = tiny_depth_data
     copy = tmp_path / "data"
     shutil.copytree(data, copy)
     for shard in (copy / scene).glob("train-*.h5"):
