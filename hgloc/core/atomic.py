@@ -49,7 +49,7 @@ import stat
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from hgloc.core.errors import DiskFullError, HglocError
+from hgloc.core.errors import DiskFullError, HglocError, WriteError
 
 __all__ = [
     "RECORD_NAME",
@@ -124,11 +124,32 @@ def disk_full_error(path, err: BaseException | None = None) -> DiskFullError:
     )
 
 
+def write_error(path, tmp, err: OSError) -> WriteError:
+    """Return the :class:`~hgloc.core.errors.WriteError` for ``path``, whose write met ``err``.
+
+    Args:
+        path: the file that could not be written, as the message names it.
+        tmp: its temporary sibling (an error about it is about ``path``).
+        err: the error the write met; the file it names, when another one (an input the
+            write read), is named too.
+    """
+    reason = err.strerror or str(err)
+    if err.filename is not None and str(err.filename) not in (str(tmp), str(path)):
+        reason = f"{err.filename}: {reason}"
+    return WriteError(f"cannot write {path}: {reason} (nothing was written or replaced)")
+
+
 def _no_room_left(folder: Path) -> bool:
-    """Whether ``folder``'s file system has (almost) no block left for this user."""
+    """Whether ``folder``'s file system has (almost) no block left for this user.
+
+    A file system without blocks at all (``/proc``, ``/sys``: no storage to be full) never
+    is: a write failing there failed for another reason, which its own error says.
+    """
     try:
         st = os.statvfs(folder)
     except OSError:
+        return False
+    if st.f_blocks == 0:
         return False
     free = st.f_bfree if os.geteuid() == 0 else st.f_bavail  # root may use reserved blocks
     return free * st.f_frsize < 64 * 1024
@@ -186,6 +207,8 @@ def atomic_write(
     Raises:
         DiskFullError: ENOSPC/EDQUOT while writing, flushing or renaming ("no space left on
             device: PATH ...").
+        WriteError: any other ``OSError`` of the write ("cannot write PATH: REASON"; an
+            ``OSError`` too).
         HglocError: ``path`` is not a file that may be written (:func:`check_target`: a
             folder, a device, a FIFO, a symlink out of its folder), or exists and
             ``is_ours`` rejects it, or (``record``) hgloc has no record of writing it.
@@ -210,6 +233,8 @@ def atomic_write(
             isinstance(err, (OSError, RuntimeError)) and _no_room_left(path.parent)
         ):
             raise disk_full_error(path, err) from err
+        if isinstance(err, OSError):
+            raise write_error(path, tmp, err) from err
         raise
     finally:
         with contextlib.suppress(FileNotFoundError):

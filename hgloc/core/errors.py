@@ -31,6 +31,14 @@ class DiskFullError(HglocError):
     """A write failed for want of space (ENOSPC) or quota (EDQUOT); nothing was replaced."""
 
 
+class WriteError(HglocError, OSError):
+    """A write failed for another reason than space; nothing was replaced.
+
+    No such folder, no permission, a read-only or pseudo file system (``/proc``): the message
+    names the file and the reason. An ``OSError`` too, for callers that catch one.
+    """
+
+
 class FolderBusyError(HglocError):
     """An output folder is locked by another running process (``hgloc.core.locks.folder_lock``)."""
 

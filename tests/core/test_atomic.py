@@ -22,7 +22,7 @@ from hgloc.core.atomic import (
     remove_stale_temps,
     temp_path,
 )
-from hgloc.core.errors import DiskFullError, HglocError
+from hgloc.core.errors import DiskFullError, HglocError, WriteError
 from tests.helpers import dead_pid, temps
 
 
@@ -99,9 +99,35 @@ def test_other_errors_pass_through_and_temp_removed(tmp_path):
     path = tmp_path / "x.txt"
     with pytest.raises(ZeroDivisionError):
         atomic_write(path, lambda p: (p.write_text("half"), 1 / 0))
-    with pytest.raises(PermissionError):
-        atomic_write(path, lambda p: _fail_in_write(p, PermissionError(errno.EACCES, "nope")))
     assert not path.exists() and temps(tmp_path) == []
+
+
+def test_an_os_error_is_a_write_error_naming_the_file(tmp_path):
+    path = tmp_path / "x.txt"
+    denied = PermissionError(errno.EACCES, "Permission denied", str(temp_path(path)))
+    with pytest.raises(WriteError, match=rf"cannot write {path}: Permission denied \(nothing"):
+        atomic_write(path, lambda p: _fail_in_write(p, denied))
+    assert not path.exists() and temps(tmp_path) == []
+    # Still an OSError (callers that catch one do), and an input the write read is named.
+    missing = FileNotFoundError(errno.ENOENT, "No such file or directory", "/in/put.png")
+    with pytest.raises(OSError, match=r"x.txt: /in/put.png: No such file or directory"):
+        atomic_write(path, lambda p: _fail_in_write(p, missing))
+
+
+def test_a_pseudo_file_system_is_not_full(monkeypatch, tmp_path):
+    # /proc and /sys have no blocks at all: a write failing there is not "no space left".
+    blockless = os.statvfs_result((4096, 4096, 0, 0, 0, 0, 0, 0, 0, 255))
+    monkeypatch.setattr(os, "statvfs", lambda folder: blockless)
+    path = tmp_path / "x.json"
+    with pytest.raises(WriteError) as err:
+        atomic_write(path, lambda p: _fail_in_write(p, OSError(errno.EINVAL, "Invalid argument")))
+    assert not isinstance(err.value, DiskFullError) and "no space" not in str(err.value)
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs Linux's /proc")
+def test_writing_into_proc_says_why_and_not_no_space():
+    with pytest.raises(WriteError, match=r"cannot write /proc/x.json: "):
+        atomic_write(Path("/proc/x.json"), lambda p: p.write_text("{}"))
 
 
 def test_is_ours_refuses_foreign_file_before_writing(tmp_path):

@@ -13,6 +13,7 @@ from hgloc.core.errors import (
     FolderBusyError,
     HglocError,
     Preempted,
+    WriteError,
 )
 
 
@@ -43,6 +44,7 @@ def test_every_error_is_an_hgloc_error():
         DiskFullError,
         FolderBusyError,
         Preempted,
+        WriteError,
     }
     for cls in classes:
         assert issubclass(cls, HglocError)
