@@ -15,6 +15,7 @@ import hashlib
 import json
 import math
 import os
+from collections import Counter
 from dataclasses import asdict
 from pathlib import Path
 
@@ -250,6 +251,7 @@ class SceneJob:
         if sum(sh["frames"] for sh in train) == 0:
             raise DataError(
                 f"scene {src.name!r}: no usable train frame, cannot compute image statistics"
+                + _why_none(src.name, listing_skipped, train)
             )
         mean, std = image_stats(train)
         skipped = list(listing_skipped) + [
@@ -310,3 +312,21 @@ class SceneJob:
             "options": {**_options(opts), "frames_per_shard": self.s.frames_per_shard},
             **extra,
         }
+
+
+def _why_none(scene: str, listing_skipped: list[dict], train: list[dict]) -> str:
+    """Why no training frame was kept (``--on-error skip``): the most common reason, counted.
+
+    One reason for every frame (an ``info.txt`` that does not fit the images, a depth camera
+    the scene has not) would otherwise be hidden behind "no usable train frame".
+    """
+    skipped = [e for e in listing_skipped if e["split"] == "train"]
+    skipped += [e for sh in train for e in sh["skipped"]]
+    if not skipped:
+        return ""
+    counts = Counter(e["reason"] for e in skipped)  # first seen first among equals
+    reason, n = counts.most_common(1)[0]
+    reason = reason.removeprefix(f"scene {scene!r}: ")
+    rest = len(skipped) - n
+    other = f"; {rest} for other reasons" if rest else ""
+    return f": all {len(skipped)} were skipped, {n} because {reason}{other}"

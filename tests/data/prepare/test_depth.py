@@ -255,6 +255,16 @@ def test_an_info_txt_size_other_than_the_images_is_refused_naming_both(tmp_path,
     ):
         prepare(PrepareConfig(root=tmp_path / "raw", out=tmp_path / "out", **OPTS))
     assert not (tmp_path / "out" / "apt1-kitchen" / "manifest.json").exists()
+    # --on-error skip skips every frame for it, and says so: the reason, counted.
+    with pytest.raises(
+        DataError,
+        match=rf"no usable train frame, cannot compute image statistics: all \d+ were skipped, "
+        rf"\d+ because info.txt: {key} x .* is 640x{h}, but the {kind} images",
+    ):
+        prepare(
+            PrepareConfig(root=tmp_path / "raw", out=tmp_path / "skip", on_error="skip", **OPTS)
+        )
+    assert not (tmp_path / "skip" / "apt1-kitchen" / "manifest.json").exists()
 
 
 def test_kinect_depth_camera_on_twelvescenes_is_refused_naming_the_scene(tmp_path):
