@@ -7,8 +7,9 @@ epochs on a small synthetic scene on the device (exercising autocast, channels_l
 pinned memory and evaluation there) and reports its images/s, the same with half of every
 batch replaced by novel views warped on the device (``--novel-views 0.5``, the cost of
 ``hgloc.views`` in training) beside ``warp_view``'s own rate (``benchmarks.novel_views``),
-the cost of ``--refine`` per query (features, matching and PnP run on the CPU) beside one
-network forward on the device, then measures the Table 1
+the cost of ``--refine`` per query (features and matching on the device, PnP on the CPU;
+and with the features on the CPU, for the ratio) beside one network forward on the device,
+then measures the Table 1
 time budget (``benchmarks.table1_budget``: step, loader, checkpoint and evaluation rates and
 the projected wall time of the whole table; with ``--compile``'s step). Writes everything
 as JSON.
@@ -121,8 +122,11 @@ def _end_to_end(device: str, quick: bool, tmp: Path) -> dict:
 
 
 def _refine_cost(device: str, quick: bool, tmp: Path) -> dict:
-    """Seconds per query of ``--refine`` (features, matching, PnP: on the CPU) beside one
-    network forward of the paper's model on ``device``, on a synthetic RGB-D room."""
+    """Seconds per query of ``--refine`` beside one network forward on ``device``.
+
+    Features and matching run on ``device`` (PnP on the CPU), and again on the CPU for the
+    ratio; a synthetic RGB-D room, the paper's model.
+    """
     from hgloc.data.prepare.config import PrepareConfig
     from hgloc.data.prepare.pipeline import prepare
     from hgloc.data.shards import ShardDataset
@@ -152,17 +156,22 @@ def _refine_cost(device: str, quick: bool, tmp: Path) -> dict:
             progress="off",
         )
     )
-    t0 = time.perf_counter()
-    refs = ReferenceSet.open(tmp / "rdata", "room", progress="off")
-    build_s = time.perf_counter() - t0
-    estimator = PoseEstimator(None, refiner=Refiner(refs))
     test = ShardDataset(tmp / "rdata", "room", "test")
     q, t = test.poses()
     images = [test[i]["image"] for i in range(min(len(test), 1 if quick else 10))]
     t[: len(images), 0] += 0.1  # 10 cm off: what a good APR gives
-    t0 = time.perf_counter()
-    est = estimator.refine(images, PoseEstimator.given(q[: len(images)], t[: len(images)]))
-    per_query = (time.perf_counter() - t0) / len(images)
+    costs = {}
+    for where in dict.fromkeys([device, "cpu"]):  # the features on the device, then the CPU's
+        for cache in (tmp / "rdata" / "room").glob("features-*.h5"):
+            cache.unlink()  # each device builds the references itself
+        t0 = time.perf_counter()
+        refs = ReferenceSet.open(tmp / "rdata", "room", progress="off", device=where)
+        build_s = time.perf_counter() - t0
+        estimator = PoseEstimator(None, refiner=Refiner(refs))
+        t0 = time.perf_counter()
+        est = estimator.refine(images, PoseEstimator.given(q[: len(images)], t[: len(images)]))
+        costs[where] = (build_s, (time.perf_counter() - t0) / len(images), est)
+    build_s, per_query, est = costs[device]
     size = 64 if quick else 224
     net = build_model("hourglasssum-pose", weights=None, input_size=(size, size)).to(device).eval()
     x = torch.randn(1, 3, size, size, device=device)
@@ -185,6 +194,12 @@ def _refine_cost(device: str, quick: bool, tmp: Path) -> dict:
         "ratio": round(per_query / forward, 1),
         "accepted": sum(bool(r.accepted) for r in est.refined),
         "queries": len(images),
+        "features_device": device,
+        "cpu_features": {
+            "build_s": round(costs["cpu"][0], 2),
+            "refine_s_per_query": round(costs["cpu"][1], 3),
+            "per_query_vs_device": round(costs["cpu"][1] / per_query, 2),
+        },
     }
 
 

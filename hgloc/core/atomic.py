@@ -136,7 +136,9 @@ def write_error(path, tmp, err: OSError) -> WriteError:
     reason = err.strerror or str(err)
     if err.filename is not None and str(err.filename) not in (str(tmp), str(path)):
         reason = f"{err.filename}: {reason}"
-    return WriteError(f"cannot write {path}: {reason} (nothing was written or replaced)")
+    error = WriteError(f"cannot write {path}: {reason} (nothing was written or replaced)")
+    error.errno = err.errno  # what went wrong, for callers (``str`` stays the message)
+    return error
 
 
 def _no_room_left(folder: Path) -> bool:

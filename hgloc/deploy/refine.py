@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hgloc.core.atomic import check_output, ensure_dir, is_recorded, record_outputs
+from hgloc.core.devices import DEVICES
 from hgloc.core.errors import DataError, HglocError
 from hgloc.core.options import check_fields, option
 from hgloc.core.progress import as_mode, progress, progress_option
@@ -33,12 +34,12 @@ from hgloc.data.prepare.schema import list_prepared_scenes
 from hgloc.data.readers.posefile import read_poses, write_poses
 from hgloc.inference.estimator import PoseEstimator
 from hgloc.inference.refinement import (
-    build_refiner,
     features_option,
     max_keypoints_option,
     min_inliers_option,
     references_option,
     refinement_summary,
+    settings_refiner,
 )
 from hgloc.reporting.tables import refinement_line
 
@@ -71,6 +72,11 @@ class RefineEstimatesConfig:
     references: int = references_option()
     max_keypoints: int = max_keypoints_option()
     min_inliers: int = min_inliers_option()
+    device: str = option(
+        "auto",
+        choices=DEVICES,
+        help="where the features are computed and matched (PnP runs on the CPU)",
+    )
     progress: str = progress_option()
 
     def __post_init__(self):
@@ -129,16 +135,7 @@ def refine_estimates(config: RefineEstimatesConfig) -> tuple[list[dict], dict]:
     if not names:
         raise DataError(f"{config.estimates}: no estimates to refine")
     paths = _image_paths(config, names)
-    refiner = build_refiner(
-        config.data,
-        _scene(config),
-        pose_source=config.pose_source,
-        features=config.features,
-        references=config.references,
-        max_keypoints=config.max_keypoints,
-        min_inliers=config.min_inliers,
-        progress=config.progress,
-    )
+    refiner = settings_refiner(config.data, _scene(config), config.pose_source, config)
     estimator = PoseEstimator(None, refiner=refiner)
     side = min(refiner.references.image_size)
     records, results = [], []

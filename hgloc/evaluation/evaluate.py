@@ -50,12 +50,12 @@ from hgloc.evaluation.uncertainty import (
     uncertainty_summary,
 )
 from hgloc.inference.refinement import (
-    build_refiner,
     features_option,
     max_keypoints_option,
     min_inliers_option,
     references_option,
     refinement_summary,
+    settings_refiner,
 )
 from hgloc.metrics import pose_errors, summarize
 from hgloc.paper import paper_note, paper_row
@@ -231,16 +231,7 @@ def evaluate(config: EvalConfig) -> dict:
 
 def _refiner(config: EvalConfig, scene: str, ds: ShardDataset):
     """The refiner of ``--refine``: the scene's training split in the test split's pose set."""
-    return build_refiner(
-        config.data,
-        scene,
-        pose_source=ds.pose_source,
-        features=config.features,
-        references=config.references,
-        max_keypoints=config.max_keypoints,
-        min_inliers=config.min_inliers,
-        progress=config.progress,
-    )
+    return settings_refiner(config.data, scene, ds.pose_source, config)
 
 
 def _refinement(pred: dict, refiner) -> dict:

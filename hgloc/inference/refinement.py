@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from hgloc.checkpoint import trained_pose_source
+from hgloc.core.devices import resolve_device
 from hgloc.core.errors import HglocError
 from hgloc.core.options import at_least, option
 from hgloc.refine import FEATURES, REASONS, ReferenceSet, RefineConfig, Refiner
@@ -33,6 +34,7 @@ __all__ = [
     "references_option",
     "refined_record",
     "refinement_summary",
+    "settings_refiner",
     "size_problem",
 ]
 
@@ -88,6 +90,7 @@ def build_refiner(
     max_keypoints: int = MAX_KEYPOINTS,
     min_inliers: int = _DEFAULTS.min_inliers,
     progress="auto",
+    device="cpu",
 ) -> Refiner:
     """Return the refiner of ``scene`` of the prepared data ``data``.
 
@@ -101,6 +104,8 @@ def build_refiner(
         max_keypoints: keypoints per image.
         min_inliers: fewest PnP inliers for a refined pose to be kept.
         progress: a :data:`hgloc.core.progress.PROGRESS_MODES` value for a first feature pass.
+        device: where features are computed and matched (``"cpu"``, ``"cuda"``); PnP-RANSAC
+            runs on the CPU (pycolmap).
 
     Raises:
         DataError: no such scene or pose set, no depth (``hgloc prepare --depth``), a cache
@@ -112,9 +117,43 @@ def build_refiner(
     if int(max_keypoints) < 8:
         raise ValueError(f"max_keypoints must be at least 8, got {max_keypoints!r}")
     refs = ReferenceSet.open(
-        Path(data), scene, features, int(max_keypoints), pose_source=pose_source, progress=progress
+        Path(data),
+        scene,
+        features,
+        int(max_keypoints),
+        pose_source=pose_source,
+        progress=progress,
+        device=device,
     )
     return Refiner(refs, config)
+
+
+def settings_refiner(data, scene: str, pose_source: str | None, settings) -> Refiner:
+    """Return :func:`build_refiner` with a command's refinement settings.
+
+    Args:
+        data: the ``hgloc prepare`` output folder.
+        scene: the scene to refine in.
+        pose_source: the pose set the poses are in; None: the manifest's first.
+        settings: a command's config with the refinement fields (``features``,
+            ``references``, ``max_keypoints``, ``min_inliers``, ``progress``) and its
+            ``device`` (``auto`` picks CUDA where there is one).
+
+    Raises:
+        DataError, ValueError, HglocError: as :func:`build_refiner`; HglocError also for
+            ``device`` ``cuda`` without CUDA.
+    """
+    return build_refiner(
+        data,
+        scene,
+        pose_source=pose_source,
+        features=settings.features,
+        references=settings.references,
+        max_keypoints=settings.max_keypoints,
+        min_inliers=settings.min_inliers,
+        progress=settings.progress,
+        device=resolve_device(settings.device),
+    )
 
 
 def refinement_summary(results: Sequence, seconds: float | None = None) -> dict:
@@ -164,8 +203,8 @@ def checkpoint_refiner(ckpt: dict, checkpoint, data, scene: str | None, settings
         checkpoint: the checkpoint's path, as the message names it.
         data: the ``hgloc prepare`` output folder holding the scene.
         scene: the scene to refine in (``--scene``); None takes the checkpoint's.
-        settings: a command's config with the refinement fields (``features``,
-            ``references``, ``max_keypoints``, ``min_inliers``, ``progress``).
+        settings: a command's config with the refinement fields and ``device``
+            (:func:`settings_refiner`).
 
     Raises:
         HglocError: ``scene`` is not the checkpoint's (its poses are in that scene's frame).
@@ -177,16 +216,7 @@ def checkpoint_refiner(ckpt: dict, checkpoint, data, scene: str | None, settings
             f"--scene {scene}: {checkpoint} was trained on {ckpt['scene']!r}; its poses are in "
             "that scene's frame and can only be refined against it"
         )
-    return build_refiner(
-        data,
-        scene,
-        pose_source=trained_pose_source(ckpt),
-        features=settings.features,
-        references=settings.references,
-        max_keypoints=settings.max_keypoints,
-        min_inliers=settings.min_inliers,
-        progress=settings.progress,
-    )
+    return settings_refiner(data, scene, trained_pose_source(ckpt), settings)
 
 
 def size_problem(size, resized, wanted) -> str:

@@ -19,13 +19,14 @@ absent.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import h5py
 import numpy as np
 
 from hgloc.core.atomic import atomic_write
-from hgloc.core.errors import DataError
+from hgloc.core.errors import DataError, WriteError
 
 __all__ = ["FORMAT", "VERSION", "cache_path", "is_cache", "read_cache", "write_cache"]
 
@@ -85,9 +86,10 @@ def write_cache(path: Path, attrs: dict, arrays: dict[str, np.ndarray]) -> Path:
 
     try:
         return atomic_write(path, write, is_ours=is_cache, what="a reference feature cache")
-    except PermissionError as err:
+    except WriteError as err:  # no permission, a read-only file system, ...
+        why = os.strerror(err.errno) if err.errno else str(err)
         raise DataError(
-            f"{path}: cannot write the reference feature cache ({err.strerror or err}); the "
+            f"{path}: cannot write the reference feature cache ({why}); the "
             "features are computed once per scene and kept beside its shards: make the folder "
             "writable, or prepare the scene into one that is"
         ) from err

@@ -121,6 +121,7 @@ class FeatureExtractor:
         max_keypoints: int = 1000,
         weights: dict | None = None,
         ratio: float = 0.9,
+        device="cpu",
     ):
         """Build the detector (and, for ``"disk"``, load DISK and LightGlue from disk).
 
@@ -130,6 +131,8 @@ class FeatureExtractor:
             weights: ``"disk"``: ``{"disk": FILE, "lightglue": FILE}`` overriding the hub cache
                 files (:func:`hub_weight_paths`); ignored by ``"sift"``.
             ratio: Lowe's ratio of the SIFT matcher.
+            device: where detection, description and matching run (``"cpu"``, ``"cuda"``, a
+                :class:`torch.device`); features come back on the CPU either way.
 
         Raises:
             ValueError: an unknown ``kind``, or ``max_keypoints`` under 8.
@@ -140,6 +143,7 @@ class FeatureExtractor:
         if max_keypoints < 8:
             raise ValueError(f"max_keypoints must be >= 8, got {max_keypoints}")
         self.kind, self.max_keypoints, self.ratio = kind, int(max_keypoints), float(ratio)
+        self.device = torch.device(device)
         #: What a cache of these features records (features of another detector are stale).
         self.detector = (
             f"kornia.SIFTFeatureScaleSpace/{SIFT_BACKEND}"
@@ -149,13 +153,13 @@ class FeatureExtractor:
         if kind == "sift":
             self._detector = KF.SIFTFeatureScaleSpace(
                 self.max_keypoints, upright=False, rootsift=True, descriptor_backend=SIFT_BACKEND
-            )
+            ).to(self.device)
             self._matcher = None
         else:
             files = _weight_files(weights)
             self._detector, self._matcher = (
-                _load_disk(files["disk"]),
-                _load_lightglue(files["lightglue"]),
+                _load_disk(files["disk"]).to(self.device),
+                _load_lightglue(files["lightglue"]).to(self.device),
             )
 
     @torch.inference_mode()
@@ -170,7 +174,7 @@ class FeatureExtractor:
             "scores": (N,) float32}``, ``N <= max_keypoints`` (SIFT's empty slots dropped).
         """
         check_shape(image, "3, H, W", "image")
-        x = image[None].float() / 255.0
+        x = image[None].to(self.device).float() / 255.0
         if self.kind == "sift":
             lafs, responses, descs = self._detector(rgb_to_grayscale(x))
             keep = responses[0] > 0
@@ -179,9 +183,9 @@ class FeatureExtractor:
             f = self._detector(x, n=self.max_keypoints, pad_if_not_divisible=True)[0]
             kp, desc, score = f.keypoints, f.descriptors, f.detection_scores
         return {
-            "keypoints": kp.float().contiguous(),
-            "descriptors": desc.float().contiguous(),
-            "scores": score.float().contiguous(),
+            "keypoints": kp.float().cpu().contiguous(),
+            "descriptors": desc.float().cpu().contiguous(),
+            "scores": score.float().cpu().contiguous(),
         }
 
     @torch.inference_mode()
@@ -198,18 +202,21 @@ class FeatureExtractor:
         """
         if len(a["descriptors"]) == 0 or len(b["descriptors"]) == 0:
             return torch.zeros((0, 2), dtype=torch.int64)
+        dev = self.device
         if self._matcher is None:
             _, idx = KF.match_smnn(
-                a["descriptors"], b["descriptors"], self.ratio if ratio is None else ratio
+                a["descriptors"].to(dev),
+                b["descriptors"].to(dev),
+                self.ratio if ratio is None else ratio,
             )
-            return idx.long().reshape(-1, 2)
-        wh = torch.tensor([[size[1], size[0]]], dtype=torch.float32)
+            return idx.long().reshape(-1, 2).cpu()
+        wh = torch.tensor([[size[1], size[0]]], dtype=torch.float32, device=dev)
         data = {
             name: {
-                "keypoints": f["keypoints"][None],
-                "descriptors": f["descriptors"][None],
+                "keypoints": f["keypoints"][None].to(dev),
+                "descriptors": f["descriptors"][None].to(dev),
                 "image_size": wh,
             }
             for name, f in (("image0", a), ("image1", b))
         }
-        return self._matcher(data)["matches"][0].long().reshape(-1, 2)
+        return self._matcher(data)["matches"][0].long().reshape(-1, 2).cpu()

@@ -194,6 +194,7 @@ class ReferenceSet:
         weights: dict | None = None,
         edge: float = EDGE_TOLERANCE,
         progress_mode="off",
+        device="cpu",
     ) -> ReferenceSet:
         """Build a reference set from frames in memory (features computed now, not cached).
 
@@ -212,8 +213,9 @@ class ReferenceSet:
             edge: :func:`~hgloc.refine.lifting.lift_keypoints`' depth-edge tolerance.
             progress_mode: a :data:`hgloc.core.progress.PROGRESS_MODES` value for the feature
                 pass (``"off"`` by default).
+            device: where the features are computed and matched (the extractor's).
         """
-        extractor = FeatureExtractor(features, max_keypoints, weights)
+        extractor = FeatureExtractor(features, max_keypoints, weights, device=device)
         K = torch.as_tensor(K, dtype=torch.float64)
         frames = [
             frame_arrays(extractor, images[i], torch.as_tensor(depths[i]), K, edge)
@@ -236,6 +238,7 @@ class ReferenceSet:
         edge: float = EDGE_TOLERANCE,
         rebuild: bool = True,
         progress="auto",
+        device="cpu",
     ) -> ReferenceSet:
         """Open the training split of a prepared scene with depth (or a COLMAP model) as references.
 
@@ -258,6 +261,8 @@ class ReferenceSet:
             edge: :func:`~hgloc.refine.lifting.lift_keypoints`' depth-edge tolerance.
             rebuild: recompute a stale cache; False: a stale cache is a DataError.
             progress: a :data:`hgloc.core.progress.PROGRESS_MODES` value for the feature pass.
+            device: where the features are computed and matched (the extractor's); a cache
+                built on one device serves any other.
 
         Raises:
             DataError: no such scene or pose set, no ``train`` split or no frames in it, no
@@ -266,7 +271,7 @@ class ReferenceSet:
                 or not a cache, a stale cache with ``rebuild=False``.
             HglocError: a COLMAP scene without pycolmap.
         """
-        extractor = FeatureExtractor(features, max_keypoints, weights)
+        extractor = FeatureExtractor(features, max_keypoints, weights, device=device)
         args = (data_root, scene, extractor, pose_source, edge, rebuild, progress)
         if is_colmap_scene(load_manifest(data_root, scene)):  # no depth: the model's points3D
             ds, arrays, path, built, camera = colmap_arrays(*args)

@@ -105,8 +105,9 @@ def test_other_errors_pass_through_and_temp_removed(tmp_path):
 def test_an_os_error_is_a_write_error_naming_the_file(tmp_path):
     path = tmp_path / "x.txt"
     denied = PermissionError(errno.EACCES, "Permission denied", str(temp_path(path)))
-    with pytest.raises(WriteError, match=rf"cannot write {path}: Permission denied \(nothing"):
+    with pytest.raises(WriteError, match=rf"cannot write {path}: Permission denied \(nothing") as e:
         atomic_write(path, lambda p: _fail_in_write(p, denied))
+    assert e.value.errno == errno.EACCES and str(e.value).startswith("cannot write")
     assert not path.exists() and temps(tmp_path) == []
     # Still an OSError (callers that catch one do), and an input the write read is named.
     missing = FileNotFoundError(errno.ENOENT, "No such file or directory", "/in/put.png")

@@ -23,6 +23,7 @@ def test_gpu_check_dry_run(tmp_path):
     refine = saved["refine"]
     assert refine["queries"] == 1 and refine["reference_frames"] == 6
     assert refine["refine_s_per_query"] > 0 and refine["network_forward_s"] > 0
+    assert refine["features_device"] == "cpu" and refine["cpu_features"]["build_s"] > 0
     budget = saved["table1_budget"]
     assert budget["note"].startswith("NOTE: measured at batch 8, crop 32")
     before, after = budget["projection"][0], budget["projection"][-1]

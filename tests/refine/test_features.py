@@ -30,10 +30,10 @@ def test_sift_gives_at_most_max_keypoints_inside_the_image():
     )
 
 
-def test_matching_a_shifted_image_finds_the_shift():
+def test_matching_a_shifted_image_finds_the_shift(device):
     img = _texture()
     shifted = torch.roll(img, shifts=(0, 5), dims=(1, 2))
-    ex = FeatureExtractor("sift", max_keypoints=200)
+    ex = FeatureExtractor("sift", max_keypoints=200, device=device)
     a, b = ex.extract(img), ex.extract(shifted)
     pairs = ex.match(a, b, (96, 128))
     assert len(pairs) >= 10
@@ -41,6 +41,16 @@ def test_matching_a_shifted_image_finds_the_shift():
     inside = a["keypoints"][pairs[:, 0], 0] < 115  # away from the wrapped columns
     assert torch.allclose(d[inside].median(0).values, torch.tensor([5.0, 0.0]), atol=0.5)
     assert len(ex.match(a, b, (96, 128), ratio=0.3)) < len(pairs)
+    # Computed on the device, handed back on the CPU (the cache, PnP).
+    assert {t.device.type for t in (*a.values(), pairs)} == {"cpu"}
+
+
+def test_a_cpu_extractor_given_as_a_device_is_the_default_one():
+    img = _texture()
+    here, default = FeatureExtractor(device=torch.device("cpu")), FeatureExtractor()
+    assert here.device == default.device == torch.device("cpu")
+    a, b = here.extract(img), default.extract(img)
+    assert all(torch.equal(a[k], b[k]) for k in a)
 
 
 def test_disk_without_weights_names_where_to_put_them(tmp_path, monkeypatch):
