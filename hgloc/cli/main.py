@@ -16,7 +16,7 @@ from hgloc.core.errors import HglocError
 from hgloc.core.options import HelpFormatter, add_options, from_args
 from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
-from hgloc.data.readers.formats import formats
+from hgloc.data.readers.formats import formats, get_format
 from hgloc.data.views_preview import ViewsConfig, write_views
 from hgloc.deploy.export import ExportConfig, export
 from hgloc.deploy.localize import LocalizeConfig, run_localize
@@ -24,6 +24,7 @@ from hgloc.deploy.refine import RefineEstimatesConfig, run_refine
 from hgloc.evaluation.evaluate import EvalConfig, evaluate_many
 from hgloc.evaluation.score import ScoreConfig, run_score
 from hgloc.experiments.launch import LaunchOptions, launch_train
+from hgloc.inference.refinement import PrepareFeatures, build_feature_caches
 from hgloc.models import describe_encoders, describe_presets
 from hgloc.models.options import ModelOverrides
 from hgloc.reporting.tables import eval_lines, presets_table
@@ -73,7 +74,10 @@ def _subcommands() -> list[tuple[str, str, str | None, list]]:
             "turn a dataset into HDF5 shards: "
             f"{', '.join(f.title for f in formats(strict=False))} (--format)",
             None,
-            [PrepareConfig],
+            [
+                PrepareConfig,
+                ("reference features for --refine (docs/refinement.md)", PrepareFeatures),
+            ],
         ),
         (
             "train",
@@ -153,8 +157,25 @@ def _parser() -> argparse.ArgumentParser:
 
 def _cmd_prepare(a) -> int:
 
-    for p in prepare(from_args(PrepareConfig, a)):
+    config = from_args(PrepareConfig, a)
+    refs = from_args(PrepareFeatures, a)
+    fmt = get_format(config.format) if config.format else None
+    if refs.features and not config.depth and fmt is not None and not fmt.points3d:
+        print(
+            "hgloc prepare: error: --features builds the references from registered depth: "
+            f"add --depth (a --format {fmt.name} scene has no 3D points otherwise)",
+            file=sys.stderr,
+        )
+        return 2
+    manifests = prepare(config)
+    for p in manifests:
         print(p)
+    if refs.features:
+        scenes = [p.parent.name for p in manifests]
+        for p in build_feature_caches(
+            config.out, scenes, refs.features, refs.max_keypoints, progress=config.progress
+        ):
+            print(p)
     return 0
 
 

@@ -14,6 +14,7 @@ happened to every pose (kept, or why not) for ``summary.json`` and the printed l
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -21,11 +22,13 @@ import numpy as np
 from hgloc.checkpoint import trained_pose_source
 from hgloc.core.devices import resolve_device
 from hgloc.core.errors import HglocError
-from hgloc.core.options import at_least, option
+from hgloc.core.options import at_least, check_fields, option
 from hgloc.refine import FEATURES, REASONS, ReferenceSet, RefineConfig, Refiner
 
 __all__ = [
     "MAX_KEYPOINTS",
+    "PrepareFeatures",
+    "build_feature_caches",
     "build_refiner",
     "checkpoint_refiner",
     "features_option",
@@ -78,6 +81,60 @@ def min_inliers_option():
         check=at_least(4, "at least 4 (PnP needs 4 points)"),
         help="fewest PnP inliers for a refined pose to be kept; with fewer the coarse pose stays",
     )
+
+
+@dataclass(frozen=True)
+class PrepareFeatures:
+    """``hgloc prepare --features``: build the reference feature caches ``--refine`` reads.
+
+    Without it the first ``--refine`` of a scene builds its cache (one pass over the training
+    frames); with it ``hgloc prepare`` does, right after the shards (on a CPU node, say, before
+    the GPU jobs).
+    """
+
+    features: str | None = option(
+        None,
+        choices=FEATURES,
+        help="also build each scene's reference feature cache for --refine now (sift or disk; "
+        "needs --depth, or a COLMAP model's points3D); default: the first --refine builds it",
+    )
+    max_keypoints: int = max_keypoints_option()
+
+    def __post_init__(self):
+        """Check the fields (their ``option(check=...)`` and choices).
+
+        Raises:
+            ValueError: a field its option refuses.
+        """
+        check_fields(self)
+
+
+def build_feature_caches(
+    data, scenes: Sequence[str], features: str, max_keypoints: int, *, progress="auto", device="cpu"
+) -> list[Path]:
+    """Build (or find up to date) the reference feature cache of each scene; return the files.
+
+    The cache :meth:`hgloc.refine.ReferenceSet.open` reads: the same file ``--refine`` would
+    write at its first use (its points are in the colour camera, whatever the pose set).
+
+    Args:
+        data: the ``hgloc prepare`` output folder.
+        scenes: the prepared scenes.
+        features: :data:`hgloc.refine.FEATURES` name.
+        max_keypoints: keypoints per image (the cache is kept per value).
+        progress: a :data:`hgloc.core.progress.PROGRESS_MODES` value for the feature pass.
+        device: where the features are computed.
+
+    Raises:
+        DataError: a scene without registered depth or a COLMAP model (as
+            :meth:`hgloc.refine.ReferenceSet.open`), missing DISK/LightGlue weights.
+    """
+    return [
+        ReferenceSet.open(
+            Path(data), scene, features, int(max_keypoints), progress=progress, device=device
+        ).cache_path
+        for scene in scenes
+    ]
 
 
 def build_refiner(

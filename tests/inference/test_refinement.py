@@ -66,3 +66,27 @@ def test_too_few_keypoints_are_refused(tiny_data):
     data, scene = tiny_data
     with pytest.raises(ValueError, match="max_keypoints"):
         build_refiner(data, scene, pose_source=None, max_keypoints=4)
+
+
+def test_prepare_features_builds_the_cache_that_refine_then_reads(
+    tiny_depth_data, tmp_path, capsys
+):
+    from hgloc.cli.main import main
+
+    raw = tiny_depth_data[0].parent / "raw"
+    out = tmp_path / "data"
+    argv = ["prepare", "--root", str(raw), "--out", str(out), "--depth", "--image-size", "32"]
+    assert main([*argv, "--features", "sift", "--max-keypoints", "200", "--progress", "off"]) == 0
+    cache = out / "tinyroom" / "features-sift-200.h5"
+    assert str(cache) in capsys.readouterr().out.splitlines()
+    refiner = build_refiner(out, "tinyroom", pose_source=None, max_keypoints=200, progress="off")
+    assert refiner.references.cache_path == cache and refiner.references.built is False
+
+
+def test_prepare_features_of_a_format_without_depth_or_points_is_refused_first(tmp_path, capsys):
+    from hgloc.cli.main import main
+
+    argv = ["prepare", "--root", str(tmp_path), "--out", str(tmp_path / "out")]
+    assert main([*argv, "--format", "cambridge", "--features", "sift"]) == 2
+    assert "--features builds the references from registered depth" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
