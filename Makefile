@@ -14,7 +14,8 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-test: $(STAMP)  # the import layers (pyproject.toml), then the suite on every core
+test: $(STAMP)  # ruff (lint with the docstring rules, format), the import layers, then the suite
+	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .
 	$(VENV)/bin/lint-imports --no-cache
 	$(PY) -m pytest -q -n auto
 
