@@ -12,7 +12,7 @@ source frame, its pose, the valid fraction).
 
 ``K`` is at most :data:`MAX_VIEWS`; frames are warped :data:`CHUNK` at a time, so memory does
 not grow with ``K``. Every file is recorded in the folder's record of what hgloc wrote
-(:mod:`hgloc.core.atomic`): any of these names that hgloc did not write (or that was edited since)
+(:mod:`hgloc.core.ownership`): any of these names that hgloc did not write (or that was edited since)
 is refused before any work, every one named, and a rerun with a smaller ``K`` deletes its own
 old ``view-NNNN.png`` beyond the new ones (only those the record lists unchanged), so no stale
 view sits beside a shorter ``poses.txt``.
@@ -29,16 +29,15 @@ import numpy as np
 import torch
 from PIL import Image
 
-from hgloc.core.atomic import (
-    atomic_write,
+from hgloc.core.atomic import atomic_write, ensure_dir, remove_stale_temps
+from hgloc.core.options import option
+from hgloc.core.ownership import (
     check_owned,
-    ensure_dir,
     read_record,
     record_outputs,
     remove_recorded,
-    remove_stale_temps,
+    write_recorded,
 )
-from hgloc.core.options import option
 from hgloc.data.novel_views import NovelViews, check_view_motion
 from hgloc.data.readers.posefile import write_poses
 from hgloc.data.shards import ShardDataset
@@ -157,8 +156,6 @@ def write_views(config: ViewsConfig) -> list[Path]:
     write_poses(out / "poses.txt", records)
     record_outputs([out / "poses.txt"])
     text = json.dumps({"scene": config.scene, "split": config.split, "views": rows}, indent=2)
-    atomic_write(
-        out / "views.json", lambda tmp: tmp.write_text(text + "\n"), record=True, what=_WHAT
-    )
+    write_recorded(out / "views.json", lambda tmp: tmp.write_text(text + "\n"), what=_WHAT)
     remove_recorded(stale)  # this run's own older views beyond --count
     return [*pngs, out / "poses.txt", out / "views.json"]

@@ -8,7 +8,7 @@ Writes into ``DIR``:
 - ``model.json``: what the model takes and returns, its conventions, the scene, the pose set
   it was trained on (``pose_source``), the preprocessing folded into it, and provenance.
 
-Each file is recorded in the folder's record of what hgloc wrote (:mod:`hgloc.core.atomic`): a
+Each file is recorded in the folder's record of what hgloc wrote (:mod:`hgloc.core.ownership`): a
 rerun replaces its own files, and any other file of those names (a user's, one edited since,
 one of an hgloc without the record) is refused before any work, every one named.
 
@@ -34,9 +34,10 @@ import torch
 
 from hgloc import __version__
 from hgloc.checkpoint import trained_pose_source
-from hgloc.core.atomic import atomic_write, check_owned, ensure_dir
+from hgloc.core.atomic import ensure_dir
 from hgloc.core.errors import CheckpointError, HglocError
 from hgloc.core.options import names, option, parse_size
+from hgloc.core.ownership import check_owned, write_recorded
 from hgloc.data.prepare.config import MAX_IMAGE_SIZE
 from hgloc.deploy.model import DeployModel, build_deploy_model
 
@@ -270,15 +271,15 @@ def export(config: ExportConfig) -> list[str]:
     ensure_dir(out, "--out folder")
     lines = []
     if program is not None:
-        atomic_write(files["pt2"], lambda p: torch.export.save(program, p), record=True, what=_WHAT)
+        write_recorded(files["pt2"], lambda p: torch.export.save(program, p), what=_WHAT)
         lines.append(f"wrote {files['pt2']} (torch.export)")
     if proto is not None:
         import onnx
 
-        atomic_write(files["onnx"], lambda p: onnx.save(proto, str(p)), record=True, what=_WHAT)
+        write_recorded(files["onnx"], lambda p: onnx.save(proto, str(p)), what=_WHAT)
         lines.append(f"wrote {files['onnx']} (ONNX opset {OPSET})")
     text = json.dumps(info, indent=2) + "\n"
-    atomic_write(files["json"], lambda p: p.write_text(text), record=True, what=_WHAT)
+    write_recorded(files["json"], lambda p: p.write_text(text), what=_WHAT)
     h, w = deploy.input_size
     lines.append(f"wrote {files['json']} (input uint8 (B, {h}, {w}, 3) RGB; outputs q, t)")
     return lines

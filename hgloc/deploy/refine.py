@@ -23,10 +23,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from hgloc.core.atomic import check_output, ensure_dir, is_recorded, record_outputs
+from hgloc.core.atomic import check_output, ensure_dir
 from hgloc.core.devices import DEVICES
 from hgloc.core.errors import DataError, HglocError
 from hgloc.core.options import check_fields, option
+from hgloc.core.ownership import is_recorded, record_outputs
 from hgloc.core.progress import as_mode, progress, progress_option
 from hgloc.data.augment import resize_smaller_side
 from hgloc.data.images import read_image

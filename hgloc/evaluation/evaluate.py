@@ -27,10 +27,11 @@ from pathlib import Path
 import torch
 
 from hgloc.checkpoint import load_checkpoint, model_from_checkpoint, trained_pose_source
-from hgloc.core.atomic import check_owned, ensure_dir
+from hgloc.core.atomic import ensure_dir
 from hgloc.core.devices import DEVICES, resolve_device
 from hgloc.core.errors import DataError, HglocError
 from hgloc.core.options import at_least, check_fields, names, option
+from hgloc.core.ownership import check_owned
 from hgloc.core.progress import as_mode, progress_option
 from hgloc.data.readers.formats import DEFAULT_FORMAT, find_format
 from hgloc.data.shards import ShardDataset

@@ -10,7 +10,7 @@
 - the plots of :func:`hgloc.reporting.plots.eval_plots`.
 
 Which of them may be replaced is decided by the folder's record of what hgloc wrote
-(:mod:`hgloc.core.atomic`, ``.hgloc-outputs.json``), never by their content: a published
+(:mod:`hgloc.core.ownership`, ``.hgloc-outputs.json``), never by their content: a published
 ``chess_hloc.txt`` copied in as ``estimates.txt`` is a valid pose list, and is refused. Every
 writer here records its file; :func:`output_files` lists them all and :func:`check_outputs`
 checks, before any work, that evaluating into a folder replaces none that hgloc did not write.
@@ -27,8 +27,9 @@ from pathlib import Path
 
 import torch
 
-from hgloc.core.atomic import atomic_write, check_owned, ensure_dir, record_outputs
+from hgloc.core.atomic import ensure_dir
 from hgloc.core.errors import HglocError
+from hgloc.core.ownership import check_owned, record_outputs, write_recorded
 from hgloc.data.readers.formats import DEFAULT_FORMAT, find_format
 from hgloc.data.readers.posefile import read_poses, write_poses
 from hgloc.data.readers.sevenscenes.layout import frame_stem, sequence_dirname
@@ -152,7 +153,7 @@ def check_outputs(out, samples: int = 0, refine: bool = False) -> None:
     """Check, before any work, that evaluating into folder ``out`` replaces only hgloc's files.
 
     A file replaced must be listed unchanged in the folder's record
-    (:func:`hgloc.core.atomic.check_owned`); a folder written by an older hgloc has no record.
+    (:func:`hgloc.core.ownership.check_owned`); a folder written by an older hgloc has no record.
 
     Args:
         out: the output folder (need not exist yet).
@@ -179,7 +180,7 @@ def write_summary(path: Path, summary: dict) -> None:
         summary: the summary, JSON-serialisable (written indented, ending in a newline).
     """
     text = json.dumps(summary, indent=2) + "\n"
-    atomic_write(path, lambda p: p.write_text(text), record=True, what=WHAT)
+    write_recorded(path, lambda p: p.write_text(text), what=WHAT)
 
 
 def write_errors(path: Path, pred: dict, t_err, r_err) -> None:
@@ -228,7 +229,7 @@ def write_errors(path: Path, pred: dict, t_err, r_err) -> None:
                     row += network[i]
                 w.writerow(row)
 
-    atomic_write(path, write, record=True, what=WHAT)
+    write_recorded(path, write, what=WHAT)
 
 
 def _network_columns(pred: dict) -> list[list[str]]:

@@ -43,9 +43,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hgloc.core.atomic import atomic_write, check_owned, record_outputs
 from hgloc.core.errors import DataError, HglocError
 from hgloc.core.options import option
+from hgloc.core.ownership import check_owned, record_outputs, write_recorded
 from hgloc.data.readers.fields import check_position
 from hgloc.data.readers.pgt import POSE_SOURCES
 from hgloc.data.readers.posefile import CONVENTIONS
@@ -364,7 +364,7 @@ def check_outputs(config: ScoreConfig) -> list[Path]:
     """Check, before any work, that ``--json`` and ``--plot`` may be written; return them.
 
     Each must be in an existing folder, must not be one of the inputs, and may replace only
-    a file hgloc recorded writing there (:func:`hgloc.core.atomic.check_owned`).
+    a file hgloc recorded writing there (:func:`hgloc.core.ownership.check_owned`).
 
     Args:
         config: its ``json`` and ``plot`` (either None: not written) and the inputs.
@@ -426,5 +426,5 @@ def run_score(config: ScoreConfig) -> list[dict]:
             "average": _average(rows),
         }
         text = json.dumps(report, indent=2) + "\n"
-        atomic_write(Path(config.json), lambda p: p.write_text(text), record=True, what=_WHAT)
+        write_recorded(Path(config.json), lambda p: p.write_text(text), what=_WHAT)
     return rows

@@ -13,7 +13,7 @@ Plots (PNG files, written atomically by :func:`hgloc.reporting.png.save_png`):
 - :func:`eval_plots`: all of an evaluation's plots, with the warnings for non-finite frames.
 
 Files hgloc may replace: every plot is recorded in its folder's record of what hgloc wrote
-(:func:`hgloc.reporting.png.save_png`, :mod:`hgloc.core.atomic`), and a PNG that record does not
+(:func:`hgloc.reporting.png.save_png`, :mod:`hgloc.core.ownership`), and a PNG that record does not
 list unchanged is never replaced, whatever its ``Software`` chunk says.
 """
 
@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from hgloc import __version__
-from hgloc.core.atomic import atomic_write
+from hgloc.core.ownership import write_recorded
 from hgloc.metrics import cumulative_curve, format_result
 from hgloc.reporting.png import save_png
 
@@ -444,7 +444,7 @@ def recall_curves_plot(path, curves: dict, *, xlabel: str, max_value: float = 30
 
     The y axis is the fraction of all frames (failures included) with an error at most x.
     ``path`` ending in ``.pdf`` (any case) is written as a PDF (``Creator: hgloc ...``),
-    recorded in its folder's record of hgloc's outputs (:mod:`hgloc.core.atomic`); any other path
+    recorded in its folder's record of hgloc's outputs (:mod:`hgloc.core.ownership`); any other path
     as a PNG (:func:`hgloc.reporting.png.save_png`).
 
     Args:
@@ -468,10 +468,9 @@ def recall_curves_plot(path, curves: dict, *, xlabel: str, max_value: float = 30
         return save_png(fig, path)
     meta = {"Creator": f"hgloc {__version__}"}
     try:
-        return atomic_write(
+        return write_recorded(
             path,
             lambda p: fig.savefig(p, format="pdf", metadata=meta),
-            record=True,
             what="a plot written by hgloc",
         )
     finally:

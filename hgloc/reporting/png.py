@@ -1,7 +1,7 @@
 """The PNG files hgloc writes, saved atomically, marked and recorded as hgloc's.
 
 Each is saved atomically with a ``Software: hgloc ...`` text chunk and recorded in its
-folder's record of hgloc's outputs (:mod:`hgloc.core.atomic`), so that a rerun replaces its
+folder's record of hgloc's outputs (:mod:`hgloc.core.ownership`), so that a rerun replaces its
 own plots and never a user's picture: the ``Software`` chunk is no proof (any matplotlib
 figure carries one), the record is; :func:`is_our_png` only tells the mark.
 """
@@ -12,7 +12,7 @@ import struct
 from pathlib import Path
 
 from hgloc import __version__
-from hgloc.core.atomic import atomic_write
+from hgloc.core.ownership import write_recorded
 
 __all__ = ["is_our_png", "save_png"]
 
@@ -68,7 +68,7 @@ def save_png(fig, path) -> Path:
 
     Raises:
         HglocError: ``path`` exists and hgloc's record does not list it unchanged
-            (:func:`hgloc.core.atomic.is_recorded`: a user's picture, or a plot of an hgloc
+            (:func:`hgloc.core.ownership.is_recorded`: a user's picture, or a plot of an hgloc
             without the record).
     """
     import matplotlib
@@ -76,10 +76,9 @@ def save_png(fig, path) -> Path:
 
     meta = {"Software": f"hgloc {__version__} (matplotlib {matplotlib.__version__})"}
     try:
-        return atomic_write(
+        return write_recorded(
             path,
             lambda p: fig.savefig(p, dpi=_DPI, format="png", metadata=meta, bbox_inches="tight"),
-            record=True,
             what="a plot written by hgloc",
         )
     finally:

@@ -13,7 +13,7 @@ Tables (strings, markdown):
 
 Files hgloc may replace. Every writer here and in :mod:`hgloc.reporting.png` refuses to
 replace a file it did not make, by the folder's record of what hgloc wrote
-(:func:`hgloc.core.atomic.atomic_write` with ``record=True``), never by the file's look: a table
+(:func:`hgloc.core.ownership.write_recorded`), never by the file's look: a table
 that starts with one of the headers written here (:func:`is_our_table`) may be a user's copy.
 """
 
@@ -22,7 +22,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-from hgloc.core.atomic import atomic_write
+from hgloc.core.ownership import write_recorded
 from hgloc.metrics import format_result
 from hgloc.reporting.seeds import (
     BETA_MARK,
@@ -319,10 +319,9 @@ def write_table(path, text: str) -> Path:
         HglocError: ``path`` exists and hgloc's record does not list it unchanged (a
             checkpoint, a note, a table of an hgloc without the record...), or is a folder.
     """
-    return atomic_write(
+    return write_recorded(
         path,
         lambda p: p.write_text(text, encoding="utf-8"),
-        record=True,
         what="a results table written by hgloc",
     )
 

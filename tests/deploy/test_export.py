@@ -124,7 +124,7 @@ def test_model_json_names_the_pose_set(tiny_data, tmp_path):
 
 def test_rerun_replaces_its_own_files_and_refuses_foreign_ones(tiny_data, tmp_path, capsys):
     """A torch.export archive of someone else's model used to be replaced: it looked like ours."""
-    from hgloc.core.atomic import read_record
+    from hgloc.core.ownership import read_record
 
     ckpt = _checkpoint(tiny_data, tmp_path / "m.pt")
     out = tmp_path / "deploy"

@@ -112,7 +112,7 @@ def _published(n: int) -> str:
 
 def test_writers_record_their_files_and_refuse_a_published_pose_list(tmp_path):
     """A published chess_hloc.txt copied in as estimates.txt reads as a pose list: it was replaced."""
-    from hgloc.core.atomic import read_record
+    from hgloc.core.ownership import read_record
 
     out = tmp_path / "eval"
     out.mkdir()
@@ -147,7 +147,7 @@ def test_eval_refuses_a_published_estimates_file_and_reruns_over_its_own(
     tiny_data, tiny_run, tmp_path, capsys
 ):
     from hgloc.cli.main import main
-    from hgloc.core.atomic import read_record
+    from hgloc.core.ownership import read_record
 
     data, _ = tiny_data
     out = tmp_path / "eval"

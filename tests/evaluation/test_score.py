@@ -462,7 +462,7 @@ def _deep(tmp_path, depth):
 
 def test_outputs_are_checked_before_any_work(files, tmp_path, capsys):
     from hgloc.cli.main import main
-    from hgloc.core.atomic import RECORD_NAME
+    from hgloc.core.ownership import RECORD_NAME
 
     truth, est = files
     base = ["score", "--truth", str(truth), str(est)]
