@@ -38,7 +38,6 @@ from hgloc.data.prepare.config import PrepareConfig
 from hgloc.data.prepare.pipeline import prepare
 from hgloc.evaluation.evaluate import EvalConfig, evaluate
 from hgloc.synth import synth_scene
-from hgloc.training.config import TrainConfig
 from hgloc.training.train import train
 
 SCENES = ("demo", "chess-paths")
@@ -70,32 +69,17 @@ def _run(data: Path, scene: str, out: Path, seed: int, views: float, args, demo)
     summary_file = out / "eval" / "summary.json"
     if not summary_file.exists():
         train(
-            TrainConfig(
-                data=str(data),
+            demo.train_config(
+                data,
+                out / "run",
                 scene=scene,
-                out=str(out / "run"),
-                model="hourglasssum-pose",
-                model_options={
-                    "head": "spp",
-                    "hidden": demo.hidden,
-                    "spp_levels": [1, 2, 4],
-                    "dropout": demo.dropout,
-                },
-                encoder_weights=None,
-                crop_size=(demo.crop, demo.crop),
                 epochs=args.epochs,
                 milestones=(round(args.epochs * 0.75),),
-                batch_size=demo.batch_size,
-                lr=demo.lr,
-                beta=demo.beta,
                 novel_views=views,
                 view_shift=args.view_shift,
                 view_rot=args.view_rot,
                 device="cpu",
-                workers=0,
-                in_memory=True,
                 eval_every=0,
-                overwrite=True,
                 seed=seed,
                 progress="off",
             )

@@ -33,7 +33,6 @@ from hgloc.deploy.refine import RefineEstimatesConfig, run_refine
 from hgloc.evaluation.evaluate import EvalConfig, evaluate
 from hgloc.evaluation.score import ScoreConfig, score
 from hgloc.synth import synth_scene
-from hgloc.training.config import TrainConfig
 from hgloc.training.train import train
 
 
@@ -80,29 +79,14 @@ def _network(args, data: Path, demo: DemoConfig) -> Path:
     run, ev = args.work / "run", args.work / "eval"
     if not (run / "final.pt").exists():
         train(
-            TrainConfig(
-                data=str(data),
+            demo.train_config(
+                data,
+                run,
                 scene=args.scene,
-                out=str(run),
-                model="hourglasssum-pose",
-                model_options={
-                    "head": "spp",
-                    "hidden": demo.hidden,
-                    "spp_levels": [1, 2, 4],
-                    "dropout": demo.dropout,
-                },
-                encoder_weights=None,
-                crop_size=(demo.crop, demo.crop),
                 epochs=args.epochs,
                 milestones=(round(args.epochs * 0.75),),
-                batch_size=demo.batch_size,
-                lr=demo.lr,
-                beta=demo.beta,
                 device="cpu",
-                workers=0,
-                in_memory=True,
                 eval_every=0,
-                overwrite=True,
                 seed=0,
                 progress="off",
             )

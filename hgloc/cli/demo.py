@@ -55,6 +55,45 @@ class DemoConfig:
     beta: float = option(1.0, cli=False, help="loss beta")
     seed: int = option(0, cli=False, help="random seed")
 
+    def train_config(self, data, out, **overrides) -> TrainConfig:
+        """Return the demo's training: its model, crops and schedule, on CPU, in memory.
+
+        The benchmarks that measure on the demo's model (``benchmarks/novel_views_accuracy.py``,
+        ``benchmarks/refine_apr.py``) train with it too.
+
+        Args:
+            data: the prepared data folder.
+            out: the run folder (replaced: ``overwrite``).
+            **overrides: :class:`~hgloc.training.config.TrainConfig` fields that differ
+                (``epochs``, ``milestones``, ``novel_views``, ``eval_every``, ``seed``, ...).
+        """
+        settings = dict(
+            data=str(data),
+            scene=self.scene,
+            out=str(out),
+            model="hourglasssum-pose",
+            model_options={
+                "head": "spp",
+                "hidden": self.hidden,
+                "spp_levels": [1, 2, 4],
+                "dropout": self.dropout,
+            },
+            encoder_weights=None,
+            crop_size=(self.crop, self.crop),
+            epochs=self.epochs,
+            milestones=self.milestones,
+            batch_size=self.batch_size,
+            lr=self.lr,
+            beta=self.beta,
+            device=self.device,
+            workers=0,
+            in_memory=True,
+            overwrite=True,
+            seed=self.seed,
+            progress=self.progress,
+        )
+        return TrainConfig(**{**settings, **overrides})
+
 
 def _step(msg: str, t0: float) -> None:
     print(f"[{time.perf_counter() - t0:6.1f}s] {msg}", flush=True)
@@ -102,35 +141,7 @@ def run_demo(config: DemoConfig = DemoConfig()) -> int:
         "encoder weights: random init (the demo downloads nothing; real data needs ImageNet weights)",
         t0,
     )
-    train(
-        TrainConfig(
-            data=str(data),
-            scene=c.scene,
-            out=str(run),
-            model="hourglasssum-pose",
-            model_options={
-                "head": "spp",
-                "hidden": c.hidden,
-                "spp_levels": [1, 2, 4],
-                "dropout": c.dropout,
-            },
-            encoder_weights=None,
-            crop_size=(c.crop, c.crop),
-            epochs=c.epochs,
-            milestones=c.milestones,
-            batch_size=c.batch_size,
-            lr=c.lr,
-            beta=c.beta,
-            device=device,
-            workers=0,
-            in_memory=True,
-            eval_every=10,
-            monitor_test=True,
-            overwrite=True,
-            seed=c.seed,
-            progress=progress,
-        )
-    )
+    train(c.train_config(data, run, device=device, eval_every=10, monitor_test=True))
     _step(
         "evaluating final.pt (the end of the schedule; nothing chosen on test) on the test sequence",
         t0,
