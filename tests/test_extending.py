@@ -10,6 +10,7 @@ import pytest
 from hgloc.cli.main import _parser
 from hgloc.data.readers.formats import FORMATS, format_names
 from hgloc.data.readers.registry import unregister_format
+from hgloc.experiments.launch import LAUNCHERS
 from hgloc.models import ENCODERS
 from hgloc.models.registry import PRESETS
 from tests.helpers import REPO
@@ -25,10 +26,17 @@ def _prepare_format_choices() -> list[str]:
     return list(next(a for a in sub._actions if a.dest == "format").choices)
 
 
+def _train_launcher_choices() -> list[str]:
+    """The ``--launcher`` choices of the ``hgloc train`` parser built now."""
+    parser = _parser()
+    sub = next(a for a in parser._actions if a.dest == "command").choices["train"]
+    return list(next(a for a in sub._actions if a.dest == "launcher").choices)
+
+
 @pytest.fixture
 def guide_namespace(tmp_path, monkeypatch):
     """Run every python block of the guide in one namespace; undo its registrations."""
-    before = (set(ENCODERS), set(PRESETS), format_names())
+    before = (set(ENCODERS), set(PRESETS), format_names(), set(LAUNCHERS))
     monkeypatch.chdir(tmp_path)
     namespace: dict = {}
     try:
@@ -42,7 +50,9 @@ def guide_namespace(tmp_path, monkeypatch):
             del PRESETS[name]
         for name in set(format_names()) - set(before[2]):
             unregister_format(name)
-    assert (set(ENCODERS), set(PRESETS), format_names()) == before
+        for name in set(LAUNCHERS) - before[3]:
+            del LAUNCHERS[name]
+    assert (set(ENCODERS), set(PRESETS), format_names(), set(LAUNCHERS)) == before
 
 
 def test_the_guide_has_a_block_per_plug_in_point():
@@ -58,7 +68,7 @@ def test_the_guide_has_a_block_per_plug_in_point():
     assert len(_BLOCK.findall(text)) >= 5
 
 
-def test_the_guide_registers_an_encoder_a_head_and_a_format(guide_namespace, tmp_path):
+def test_the_guide_registers_an_encoder_a_head_a_format_and_a_launcher(guide_namespace, tmp_path):
     ns = guide_namespace
     assert "toynet" in ENCODERS and "hourglassmax-pose" in PRESETS
     assert ns["model"].config["encoder"] == "toynet"
@@ -67,8 +77,10 @@ def test_the_guide_registers_an_encoder_a_head_and_a_format(guide_namespace, tmp
     assert manifest["dataset"] == "toycsv" and manifest["scene"] == "desk"
     assert (manifest["splits"]["train"]["frames"], manifest["splits"]["test"]["frames"]) == (4, 2)
     assert ns["refined"].refined[0].reason == "accepted"
+    assert LAUNCHERS["threads"] is ns["threads"] and "threads" in _train_launcher_choices()
 
 
 def test_the_registrations_are_gone_afterwards():
     assert "toycsv" not in FORMATS and "toycsv" not in _prepare_format_choices()
     assert "toynet" not in ENCODERS and "hourglassmax-pose" not in PRESETS
+    assert "threads" not in LAUNCHERS and "threads" not in _train_launcher_choices()

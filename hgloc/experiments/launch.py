@@ -2,7 +2,7 @@
 
 A :class:`~hgloc.experiments.runs.Run` is a training plus its evaluation. :func:`launch` takes the runs
 that are not finished and returns what they give (the summary of each evaluated run, ``{}``
-for a training-only run), by one of three launchers (``--launcher``):
+for a training-only run), by a launcher (``--launcher``), one of :data:`LAUNCHERS`:
 
 - ``serial`` (the default): one after the other in this process;
 - ``local``: as child processes, ``--jobs N`` at once, one GPU each
@@ -12,25 +12,65 @@ for a training-only run), by one of three launchers (``--launcher``):
   how to collect it.
 
 Nothing below ``hgloc.experiments`` knows about Slurm; submitit is imported only by the
-``slurm`` launcher (``pip install "hgloc[cluster]"``).
+``slurm`` launcher (``pip install "hgloc[cluster]"``). Another launcher is one function and
+one :func:`register_launcher` (docs/extending.md); a module named in ``HGLOC_PLUGINS``
+registers it for the command line.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from hgloc.core.errors import HglocError
+from hgloc.core.lazy import load_plugins
 from hgloc.core.options import option
 from hgloc.experiments.jobs import train_jobs, visible_gpus
 from hgloc.experiments.runs import Run, RunsPending, evaluate_one, train_one
 from hgloc.experiments.slurm import launch_slurm
 from hgloc.training.config import TrainConfig
 
-__all__ = ["LAUNCHERS", "LaunchOptions", "launch", "launch_train", "launcher_name"]
+__all__ = [
+    "LAUNCHERS",
+    "Launcher",
+    "LaunchOptions",
+    "launch",
+    "launch_train",
+    "launcher_name",
+    "register_launcher",
+]
 
-#: ``--launcher`` choices.
-LAUNCHERS = ("serial", "local", "slurm")
+#: A launcher: ``(options, runs, out, recipe) -> {run folder: summary}`` (``{}`` for a
+#: training-only run), as :func:`launch` documents its arguments.
+Launcher = Callable[..., dict]
+#: The registered launchers by name, in registration order: the ``--launcher`` choices (a
+#: live mapping: a launcher registered later is a choice too).
+LAUNCHERS: dict[str, Launcher] = {}
+
+
+def register_launcher(name: str, launcher: Launcher, *, replace: bool = False) -> Launcher:
+    """Register ``launcher`` as ``--launcher NAME``; return it.
+
+    Args:
+        name: the ``--launcher`` value (lowercase letters, digits, ``-`` and ``_``).
+        launcher: ``launcher(options, runs, out, recipe)``: trains (and evaluates) the runs
+            that are not finished and returns ``{run.folder: summary}``; it may raise
+            :exc:`~hgloc.experiments.runs.RunsPending` for runs that finish later.
+        replace: allow replacing a registered launcher of that name.
+
+    Raises:
+        ValueError: a bad name, a name taken (without ``replace``), or a launcher that is
+            not callable.
+    """
+    if not name or not all(c.islower() or c.isdigit() or c in "-_" for c in name):
+        raise ValueError(f"launcher name {name!r}: lowercase letters, digits, '-' or '_'")
+    if name in LAUNCHERS and not replace:
+        raise ValueError(f"launcher {name!r} is registered already (replace=True to replace it)")
+    if not callable(launcher):
+        raise ValueError(f"launcher {name!r}: {launcher!r} is not callable")
+    LAUNCHERS[name] = launcher
+    return launcher
 
 
 def _key_value(text: str) -> str:
@@ -115,7 +155,8 @@ def launcher_name(options) -> str:
     return "local" if name == "serial" and getattr(options, "jobs", 1) > 1 else name
 
 
-def _serial(runs: Sequence[Run]) -> dict[Path, dict]:
+def _serial(options, runs: Sequence[Run], out: Path, recipe: str) -> dict[Path, dict]:
+    """One run after the other in this process."""
     got = {}
     for run in runs:
         train_one(run)
@@ -123,7 +164,10 @@ def _serial(runs: Sequence[Run]) -> dict[Path, dict]:
     return got
 
 
-def _local(options, runs: Sequence[Run]) -> dict[Path, dict]:
+def _local(options, runs: Sequence[Run], out: Path, recipe: str) -> dict[Path, dict]:
+    """Child processes, ``--jobs`` at once, one GPU each (:mod:`hgloc.experiments.jobs`)."""
+    if not runs:
+        return {}
     got = {run.folder: {} for run in runs if not run.evaluate}
 
     def evaluate_done(run: Run) -> None:
@@ -137,6 +181,11 @@ def _local(options, runs: Sequence[Run]) -> dict[Path, dict]:
         if run.evaluate and run.folder not in got:
             got[run.folder] = evaluate_one(run)
     return got
+
+
+register_launcher("serial", _serial)
+register_launcher("local", _local)
+register_launcher("slurm", launch_slurm)
 
 
 def launch(options, runs: Sequence[Run], out: Path, recipe: str) -> dict[Path, dict]:
@@ -155,14 +204,16 @@ def launch(options, runs: Sequence[Run], out: Path, recipe: str) -> dict[Path, d
     Raises:
         RunsPending: with ``slurm``: the runs were submitted (or are queued, running, or
             failed); nothing of theirs to report yet.
-        HglocError, Preempted: as :func:`train_one` and :func:`~hgloc.experiments.jobs.run_jobs`.
+        HglocError, Preempted: as :func:`train_one` and :func:`~hgloc.experiments.jobs.run_jobs`;
+            HglocError also for a launcher name that is not registered.
     """
-    name = launcher_name(options)
-    if name == "slurm" or getattr(options, "collect", False):
-        return launch_slurm(options, runs, out, recipe)
-    if not runs:
-        return {}
-    return _local(options, runs) if name == "local" else _serial(runs)
+    name = "slurm" if getattr(options, "collect", False) else launcher_name(options)
+    load_plugins()
+    if name not in LAUNCHERS:
+        raise HglocError(
+            f"--launcher {name}: not a registered launcher; choose one of {', '.join(LAUNCHERS)}"
+        )
+    return LAUNCHERS[name](options, runs, out, recipe)
 
 
 def launch_train(config: TrainConfig, options: LaunchOptions) -> int:

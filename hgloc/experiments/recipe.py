@@ -23,6 +23,7 @@ from pathlib import Path
 
 from hgloc.core.devices import DEVICES
 from hgloc.core.errors import HglocError
+from hgloc.core.lazy import load_plugins
 from hgloc.core.options import (
     HelpFormatter,
     add_options,
@@ -219,6 +220,7 @@ def recipe_parser(
         precision: the recipe's ``--precision`` default.
         config_class: :class:`RecipeConfig`, or a subclass adding the recipe's own options.
     """
+    load_plugins(strict=False)  # HGLOC_PLUGINS' launchers, encoders, formats: choices too
     p = argparse.ArgumentParser(
         description=description, formatter_class=HelpFormatter, allow_abbrev=False
     )

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
 
+from hgloc.core.errors import HglocError
 from hgloc.experiments import launch as launch_module
 from hgloc.experiments import runs as runs_module
 from hgloc.experiments.launch import LaunchOptions, launch, launch_train, launcher_name
@@ -90,3 +92,48 @@ def test_launch_train_prints_what_a_pending_launch_says(tmp_path, monkeypatch, c
     config = _runs(tmp_path, 1)[0].train
     assert launch_train(config, LaunchOptions(launcher="slurm")) == 0
     assert capsys.readouterr().out == "submitted job 7\n"
+
+
+@pytest.fixture
+def registry():
+    """The launcher registry, restored after the test."""
+    saved = dict(launch_module.LAUNCHERS)
+    yield launch_module.LAUNCHERS
+    launch_module.LAUNCHERS.clear()
+    launch_module.LAUNCHERS.update(saved)
+
+
+def test_a_registered_launcher_is_a_choice_and_launch_calls_it(registry, tmp_path):
+    from hgloc.experiments.recipe import RecipeConfig, recipe_parser
+
+    assert list(registry) == ["serial", "local", "slurm"]  # the built-in ones, in this order
+    seen = []
+
+    def mine(options, runs, out, recipe):
+        seen.append((options.launcher, [r.name for r in runs], out, recipe))
+        return {r.folder: {"by": "mine"} for r in runs}
+
+    assert launch_module.register_launcher("mine", mine) is mine
+    runs = _runs(tmp_path, n=1)
+    options = RecipeConfig(out=tmp_path, launcher="mine")
+    assert launch(options, runs, tmp_path, "r") == {runs[0].folder: {"by": "mine"}}
+    assert seen == [("mine", ["v0/s"], tmp_path, "r")]
+    args = recipe_parser("a recipe").parse_args(["--out", str(tmp_path), "--launcher", "mine"])
+    assert args.launcher == "mine"  # a --launcher choice as soon as it is registered
+
+
+def test_register_launcher_refuses_what_would_shadow_or_break(registry):
+    register = launch_module.register_launcher
+    with pytest.raises(ValueError, match="registered already"):
+        register("serial", lambda *a: {})
+    with pytest.raises(ValueError, match="lowercase letters"):
+        register("My Launcher", lambda *a: {})
+    with pytest.raises(ValueError, match="is not callable"):
+        register("mine", "not a function")
+    replaced = register("serial", lambda *a: {"x": 1}, replace=True)
+    assert launch(LaunchOptions(), [], Path("."), "r") == replaced()
+
+
+def test_an_unregistered_launcher_is_a_named_error(tmp_path):
+    with pytest.raises(HglocError, match=r"--launcher gone: not a registered launcher; choose"):
+        launch(SimpleNamespace(launcher="gone"), [], tmp_path, "r")
