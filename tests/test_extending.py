@@ -1,4 +1,4 @@
-"""docs/extending.md's examples run as written: a toy encoder, head, format and refiner."""
+"""docs/extending.md's examples run as written: a toy of every plug-in point."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from hgloc.data.readers.registry import unregister_format
 from hgloc.experiments.launch import LAUNCHERS
 from hgloc.models import ENCODERS
 from hgloc.models.registry import PRESETS
+from hgloc.refine import FEATURES
 from tests.helpers import REPO
 
 GUIDE = REPO / "docs" / "extending.md"
@@ -26,17 +27,22 @@ def _prepare_format_choices() -> list[str]:
     return list(next(a for a in sub._actions if a.dest == "format").choices)
 
 
+def _choices(command: str, dest: str) -> list[str]:
+    """The choices of ``hgloc COMMAND``'s option ``dest`` in the parser built now."""
+    parser = _parser()
+    sub = next(a for a in parser._actions if a.dest == "command").choices[command]
+    return list(next(a for a in sub._actions if a.dest == dest).choices)
+
+
 def _train_launcher_choices() -> list[str]:
     """The ``--launcher`` choices of the ``hgloc train`` parser built now."""
-    parser = _parser()
-    sub = next(a for a in parser._actions if a.dest == "command").choices["train"]
-    return list(next(a for a in sub._actions if a.dest == "launcher").choices)
+    return _choices("train", "launcher")
 
 
 @pytest.fixture
 def guide_namespace(tmp_path, monkeypatch):
     """Run every python block of the guide in one namespace; undo its registrations."""
-    before = (set(ENCODERS), set(PRESETS), format_names(), set(LAUNCHERS))
+    before = (set(ENCODERS), set(PRESETS), format_names(), set(LAUNCHERS), set(FEATURES))
     monkeypatch.chdir(tmp_path)
     namespace: dict = {}
     try:
@@ -52,7 +58,9 @@ def guide_namespace(tmp_path, monkeypatch):
             unregister_format(name)
         for name in set(LAUNCHERS) - before[3]:
             del LAUNCHERS[name]
-    assert (set(ENCODERS), set(PRESETS), format_names(), set(LAUNCHERS)) == before
+        for name in set(FEATURES) - before[4]:
+            del FEATURES[name]
+    assert (set(ENCODERS), set(PRESETS), format_names(), set(LAUNCHERS), set(FEATURES)) == before
 
 
 def test_the_guide_has_a_block_per_plug_in_point():
@@ -78,9 +86,12 @@ def test_the_guide_registers_an_encoder_a_head_a_format_and_a_launcher(guide_nam
     assert (manifest["splits"]["train"]["frames"], manifest["splits"]["test"]["frames"]) == (4, 2)
     assert ns["refined"].refined[0].reason == "accepted"
     assert LAUNCHERS["threads"] is ns["threads"] and "threads" in _train_launcher_choices()
+    assert FEATURES["sift-strict"] is ns["StrictSift"] and len(ns["feats"]["keypoints"]) > 0
+    assert "sift-strict" in _choices("eval", "features")
 
 
 def test_the_registrations_are_gone_afterwards():
     assert "toycsv" not in FORMATS and "toycsv" not in _prepare_format_choices()
     assert "toynet" not in ENCODERS and "hourglassmax-pose" not in PRESETS
     assert "threads" not in LAUNCHERS and "threads" not in _train_launcher_choices()
+    assert "sift-strict" not in FEATURES and "sift-strict" not in _choices("eval", "features")

@@ -14,8 +14,8 @@ res = Refiner(refs, RefineConfig()).refine(image, q, t)
 ```
 """
 
-from hgloc.refine.config import FEATURES, REASONS, RETRIEVALS, RefineConfig, RefineResult
-from hgloc.refine.features import FeatureExtractor, hub_weight_paths
+from hgloc.refine.config import REASONS, RETRIEVALS, RefineConfig, RefineResult
+from hgloc.refine.features import FEATURES, FeatureExtractor, hub_weight_paths, register_features
 from hgloc.refine.lifting import lift_keypoints
 from hgloc.refine.references import ReferenceSet
 from hgloc.refine.refiner import Refiner
@@ -32,5 +32,6 @@ __all__ = [
     "Refiner",
     "hub_weight_paths",
     "lift_keypoints",
+    "register_features",
     "solve_pnp",
 ]

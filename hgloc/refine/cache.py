@@ -41,7 +41,7 @@ def cache_path(data_root, scene: str, features: str, max_keypoints: int) -> Path
     Args:
         data_root: the ``hgloc prepare`` output folder.
         scene: the scene's folder name.
-        features: the features' kind (:data:`hgloc.refine.config.FEATURES`).
+        features: the features' kind (:data:`hgloc.refine.features.FEATURES`).
         max_keypoints: keypoints per image the features were extracted with.
     """
     return Path(data_root) / scene / f"features-{features}-{int(max_keypoints)}.h5"

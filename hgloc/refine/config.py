@@ -14,10 +14,8 @@ from dataclasses import dataclass, field
 
 import torch
 
-__all__ = ["FEATURES", "REASONS", "RETRIEVALS", "RefineConfig", "RefineResult"]
+__all__ = ["REASONS", "RETRIEVALS", "RefineConfig", "RefineResult"]
 
-#: Local features a reference set can be built with (:mod:`hgloc.refine.features`).
-FEATURES = ("sift", "disk")
 #: How references are chosen (:mod:`hgloc.refine.retrieval`).
 RETRIEVALS = ("distance", "frustum")
 #: Every :attr:`RefineResult.reason`; only ``"accepted"`` keeps the refined pose.

@@ -15,11 +15,16 @@ descriptors, and matches two frames' features:
 
 Keypoints are ``(N, 2)`` float32 ``(u, v)`` pixels with pixel centres at integer
 coordinates (kornia's convention, the one of the manifest's intrinsics).
+
+Both are backends in :data:`FEATURES`, the ``--features`` choices; another is a class with
+the same four members (:class:`SiftBackend` shows them) and one :func:`register_features`
+(docs/extending.md).
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import kornia.feature as KF
@@ -27,10 +32,19 @@ import torch
 from kornia.color import rgb_to_grayscale
 
 from hgloc.core.errors import DataError
+from hgloc.core.lazy import load_plugins
 from hgloc.core.shapes import check_shape
-from hgloc.refine.config import FEATURES
 
-__all__ = ["SIFT_BACKEND", "FeatureExtractor", "Features", "hub_weight_paths"]
+__all__ = [
+    "FEATURES",
+    "SIFT_BACKEND",
+    "DiskLightGlueBackend",
+    "FeatureExtractor",
+    "Features",
+    "SiftBackend",
+    "hub_weight_paths",
+    "register_features",
+]
 
 #: ``{kind: (file name in <torch hub>/checkpoints, where kornia downloads it from)}``.
 _HUB_FILES = {
@@ -112,8 +126,156 @@ def _load_lightglue(path: Path) -> torch.nn.Module:
     return glue.eval()
 
 
+class SiftBackend:
+    """kornia's scale-space SIFT (RootSIFT), matched by mutual nearest neighbours and a ratio.
+
+    What every backend has: ``detector`` (what a feature cache records: features of another
+    detector are stale), ``to(device)``, ``extract`` and ``match``; built as
+    ``Backend(max_keypoints, weights)``.
+    """
+
+    detector = f"kornia.SIFTFeatureScaleSpace/{SIFT_BACKEND}"
+
+    def __init__(self, max_keypoints: int, weights: dict | None = None) -> None:
+        """Build the detector (SIFT needs no weights).
+
+        Args:
+            max_keypoints: most keypoints kept per image (the strongest).
+            weights: ignored.
+        """
+        self.module = KF.SIFTFeatureScaleSpace(
+            max_keypoints, upright=False, rootsift=True, descriptor_backend=SIFT_BACKEND
+        )
+
+    def to(self, device) -> SiftBackend:
+        """Move the detector to ``device``; return the backend.
+
+        Args:
+            device: a ``torch.device`` or its name.
+        """
+        self.module.to(device)
+        return self
+
+    def extract(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Return ``(keypoints (N, 2), descriptors (N, 128), scores (N,))`` of one image.
+
+        Args:
+            x: the image ``(1, 3, H, W)``, float RGB in ``[0, 1]``, on the backend's device.
+        """
+        lafs, responses, descs = self.module(rgb_to_grayscale(x))
+        keep = responses[0] > 0  # the empty slots of an image with fewer keypoints
+        return KF.get_laf_center(lafs)[0][keep], descs[0][keep], responses[0][keep]
+
+    def match(self, a: Features, b: Features, size: tuple[int, int], ratio: float) -> torch.Tensor:
+        """Return ``(M, 2)`` index pairs of mutual nearest neighbours passing Lowe's ratio.
+
+        Args:
+            a: the first image's features, on the backend's device.
+            b: the second image's.
+            size: ``(H, W)`` of both images (unused by SIFT).
+            ratio: Lowe's ratio (smaller is stricter).
+        """
+        _, idx = KF.match_smnn(a["descriptors"], b["descriptors"], ratio)
+        return idx.long().reshape(-1, 2)
+
+
+class DiskLightGlueBackend:
+    """kornia's DISK matched by LightGlue, with their weights from disk only."""
+
+    detector = "kornia.DISK/depth"
+
+    def __init__(self, max_keypoints: int, weights: dict | None = None) -> None:
+        """Load DISK and LightGlue from the given files or the torch hub cache.
+
+        Args:
+            max_keypoints: most keypoints kept per image.
+            weights: ``{"disk": FILE, "lightglue": FILE}`` overriding the hub cache's files
+                (:func:`hub_weight_paths`), or None.
+
+        Raises:
+            DataError: a weight file missing (the message names where it goes) or not
+                DISK's or LightGlue's.
+        """
+        files = _weight_files(weights)
+        self.max_keypoints = int(max_keypoints)
+        self.disk, self.glue = _load_disk(files["disk"]), _load_lightglue(files["lightglue"])
+
+    def to(self, device) -> DiskLightGlueBackend:
+        """Move both networks to ``device``; return the backend.
+
+        Args:
+            device: a ``torch.device`` or its name.
+        """
+        self.disk.to(device)
+        self.glue.to(device)
+        return self
+
+    def extract(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Return ``(keypoints (N, 2), descriptors (N, 128), scores (N,))`` of one image.
+
+        Args:
+            x: the image ``(1, 3, H, W)``, float RGB in ``[0, 1]``, on the backend's device.
+        """
+        f = self.disk(x, n=self.max_keypoints, pad_if_not_divisible=True)[0]
+        return f.keypoints, f.descriptors, f.detection_scores
+
+    def match(self, a: Features, b: Features, size: tuple[int, int], ratio: float) -> torch.Tensor:
+        """Return ``(M, 2)`` index pairs LightGlue matches.
+
+        Args:
+            a: the first image's features, on the backend's device.
+            b: the second image's.
+            size: ``(H, W)`` of both images (LightGlue normalises keypoints by it).
+            ratio: unused (LightGlue decides by itself).
+        """
+        device = a["descriptors"].device
+        wh = torch.tensor([[size[1], size[0]]], dtype=torch.float32, device=device)
+        data = {
+            name: {
+                "keypoints": f["keypoints"][None],
+                "descriptors": f["descriptors"][None],
+                "image_size": wh,
+            }
+            for name, f in (("image0", a), ("image1", b))
+        }
+        return self.glue(data)["matches"][0].long().reshape(-1, 2)
+
+
+#: The local features by name (the ``--features`` choices, a live mapping): name -> backend
+#: class, built as ``Backend(max_keypoints, weights)``.
+FEATURES: dict[str, Callable] = {}
+
+
+def register_features(name: str, backend: Callable, *, replace: bool = False) -> Callable:
+    """Register a local-feature backend as ``--features NAME``; return it.
+
+    Args:
+        name: the ``--features`` value, also in the cache's file name (lowercase letters,
+            digits, ``-``, ``_``).
+        backend: a class (or factory) taking ``(max_keypoints, weights)`` whose instances
+            have ``detector``, ``to``, ``extract`` and ``match`` as :class:`SiftBackend`'s.
+        replace: allow replacing a registered backend of that name.
+
+    Raises:
+        ValueError: a bad name, a name taken (without ``replace``), or a backend that is not
+            callable.
+    """
+    if not name or not all(c.islower() or c.isdigit() or c in "-_" for c in name):
+        raise ValueError(f"features name {name!r}: lowercase letters, digits, '-' or '_'")
+    if name in FEATURES and not replace:
+        raise ValueError(f"features {name!r} are registered already (replace=True to replace)")
+    if not callable(backend):
+        raise ValueError(f"features {name!r}: {backend!r} is not callable")
+    FEATURES[name] = backend
+    return backend
+
+
+register_features("sift", SiftBackend)
+register_features("disk", DiskLightGlueBackend)
+
+
 class FeatureExtractor:
-    """Detect, describe and match local features of uint8 RGB frames."""
+    """Detect, describe and match local features of uint8 RGB frames (a :data:`FEATURES` backend)."""
 
     def __init__(
         self,
@@ -123,10 +285,10 @@ class FeatureExtractor:
         ratio: float = 0.9,
         device="cpu",
     ):
-        """Build the detector (and, for ``"disk"``, load DISK and LightGlue from disk).
+        """Build the backend ``kind`` (for ``"disk"``, loading DISK and LightGlue from disk).
 
         Args:
-            kind: one of :data:`~hgloc.refine.config.FEATURES`.
+            kind: one of :data:`FEATURES` (``sift``, ``disk``, or a registered one).
             max_keypoints: most keypoints kept per image (the strongest); at least 8.
             weights: ``"disk"``: ``{"disk": FILE, "lightglue": FILE}`` overriding the hub cache
                 files (:func:`hub_weight_paths`); ignored by ``"sift"``.
@@ -138,29 +300,16 @@ class FeatureExtractor:
             ValueError: an unknown ``kind``, or ``max_keypoints`` under 8.
             DataError: ``"disk"`` without its weight files (the message names where they go).
         """
+        load_plugins()  # HGLOC_PLUGINS' backends
         if kind not in FEATURES:
-            raise ValueError(f"features must be one of {FEATURES}, got {kind!r}")
+            raise ValueError(f"features must be one of {tuple(FEATURES)}, got {kind!r}")
         if max_keypoints < 8:
             raise ValueError(f"max_keypoints must be >= 8, got {max_keypoints}")
         self.kind, self.max_keypoints, self.ratio = kind, int(max_keypoints), float(ratio)
         self.device = torch.device(device)
+        self._backend = FEATURES[kind](self.max_keypoints, weights).to(self.device)
         #: What a cache of these features records (features of another detector are stale).
-        self.detector = (
-            f"kornia.SIFTFeatureScaleSpace/{SIFT_BACKEND}"
-            if kind == "sift"
-            else "kornia.DISK/depth"
-        )
-        if kind == "sift":
-            self._detector = KF.SIFTFeatureScaleSpace(
-                self.max_keypoints, upright=False, rootsift=True, descriptor_backend=SIFT_BACKEND
-            ).to(self.device)
-            self._matcher = None
-        else:
-            files = _weight_files(weights)
-            self._detector, self._matcher = (
-                _load_disk(files["disk"]).to(self.device),
-                _load_lightglue(files["lightglue"]).to(self.device),
-            )
+        self.detector = self._backend.detector
 
     @torch.inference_mode()
     def extract(self, image: torch.Tensor) -> Features:
@@ -171,17 +320,10 @@ class FeatureExtractor:
 
         Returns:
             ``{"keypoints": (N, 2) float32 (u, v), "descriptors": (N, D) float32,
-            "scores": (N,) float32}``, ``N <= max_keypoints`` (SIFT's empty slots dropped).
+            "scores": (N,) float32}`` on the CPU, ``N <= max_keypoints``.
         """
         check_shape(image, "3, H, W", "image")
-        x = image[None].to(self.device).float() / 255.0
-        if self.kind == "sift":
-            lafs, responses, descs = self._detector(rgb_to_grayscale(x))
-            keep = responses[0] > 0
-            kp, desc, score = KF.get_laf_center(lafs)[0][keep], descs[0][keep], responses[0][keep]
-        else:
-            f = self._detector(x, n=self.max_keypoints, pad_if_not_divisible=True)[0]
-            kp, desc, score = f.keypoints, f.descriptors, f.detection_scores
+        kp, desc, score = self._backend.extract(image[None].to(self.device).float() / 255.0)
         return {
             "keypoints": kp.float().cpu().contiguous(),
             "descriptors": desc.float().cpu().contiguous(),
@@ -202,21 +344,6 @@ class FeatureExtractor:
         """
         if len(a["descriptors"]) == 0 or len(b["descriptors"]) == 0:
             return torch.zeros((0, 2), dtype=torch.int64)
-        dev = self.device
-        if self._matcher is None:
-            _, idx = KF.match_smnn(
-                a["descriptors"].to(dev),
-                b["descriptors"].to(dev),
-                self.ratio if ratio is None else ratio,
-            )
-            return idx.long().reshape(-1, 2).cpu()
-        wh = torch.tensor([[size[1], size[0]]], dtype=torch.float32, device=dev)
-        data = {
-            name: {
-                "keypoints": f["keypoints"][None].to(dev),
-                "descriptors": f["descriptors"][None].to(dev),
-                "image_size": wh,
-            }
-            for name, f in (("image0", a), ("image1", b))
-        }
-        return self._matcher(data)["matches"][0].long().reshape(-1, 2).cpu()
+        a, b = ({k: v.to(self.device) for k, v in f.items()} for f in (a, b))
+        pairs = self._backend.match(a, b, size, self.ratio if ratio is None else ratio)
+        return pairs.cpu()

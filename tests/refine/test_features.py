@@ -94,3 +94,31 @@ def test_unknown_kind_and_weights_keys_are_refused():
         FeatureExtractor("orb")
     with pytest.raises(ValueError, match="weights keys"):
         FeatureExtractor("disk", weights={"superpoint": "x"})
+
+
+def test_a_registered_backend_is_a_features_choice_and_runs_in_the_extractor():
+    from hgloc.refine.features import FEATURES, SiftBackend, register_features
+
+    calls = []
+
+    class Counting(SiftBackend):
+        detector = "counting-sift"
+
+        def extract(self, x):
+            calls.append(tuple(x.shape))
+            return super().extract(x)
+
+    try:
+        register_features("counting", Counting)
+        ex = FeatureExtractor("counting", max_keypoints=50)
+        assert ex.detector == "counting-sift"  # what its cache records
+        f = ex.extract(_texture())
+        assert calls == [(1, 3, 96, 128)] and len(f["keypoints"]) > 0
+        with pytest.raises(ValueError, match="registered already"):
+            register_features("counting", Counting)
+        with pytest.raises(ValueError, match="lowercase letters"):
+            register_features("Not Valid", Counting)
+    finally:
+        FEATURES.pop("counting", None)
+    with pytest.raises(ValueError, match=r"features must be one of \('sift', 'disk'\), got 'x'"):
+        FeatureExtractor("x")
