@@ -161,12 +161,10 @@ def _cmd_prepare(a) -> int:
     refs = from_args(PrepareFeatures, a)
     fmt = get_format(config.format) if config.format else None
     if refs.features and not config.depth and fmt is not None and not fmt.points3d:
-        print(
-            "hgloc prepare: error: --features builds the references from registered depth: "
-            f"add --depth (a --format {fmt.name} scene has no 3D points otherwise)",
-            file=sys.stderr,
+        raise ValueError(  # before any work: a usage error
+            "--features builds the references from registered depth: "
+            f"add --depth (a --format {fmt.name} scene has no 3D points otherwise)"
         )
-        return 2
     manifests = prepare(config)
     for p in manifests:
         print(p)
