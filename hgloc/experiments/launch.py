@@ -26,6 +26,7 @@ from pathlib import Path
 from hgloc.core.errors import HglocError
 from hgloc.core.lazy import load_plugins
 from hgloc.core.options import option
+from hgloc.core.registry import register
 from hgloc.experiments.jobs import train_jobs, visible_gpus
 from hgloc.experiments.runs import Run, RunsPending, evaluate_one, train_one
 from hgloc.experiments.slurm import launch_slurm
@@ -63,14 +64,7 @@ def register_launcher(name: str, launcher: Launcher, *, replace: bool = False) -
         ValueError: a bad name, a name taken (without ``replace``), or a launcher that is
             not callable.
     """
-    if not name or not all(c.islower() or c.isdigit() or c in "-_" for c in name):
-        raise ValueError(f"launcher name {name!r}: lowercase letters, digits, '-' or '_'")
-    if name in LAUNCHERS and not replace:
-        raise ValueError(f"launcher {name!r} is registered already (replace=True to replace it)")
-    if not callable(launcher):
-        raise ValueError(f"launcher {name!r}: {launcher!r} is not callable")
-    LAUNCHERS[name] = launcher
-    return launcher
+    return register(LAUNCHERS, "launcher", name, launcher, replace=replace)
 
 
 def _key_value(text: str) -> str:

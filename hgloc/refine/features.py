@@ -33,6 +33,7 @@ from kornia.color import rgb_to_grayscale
 
 from hgloc.core.errors import DataError
 from hgloc.core.lazy import load_plugins
+from hgloc.core.registry import register
 from hgloc.core.shapes import check_shape
 
 __all__ = [
@@ -260,14 +261,7 @@ def register_features(name: str, backend: Callable, *, replace: bool = False) ->
         ValueError: a bad name, a name taken (without ``replace``), or a backend that is not
             callable.
     """
-    if not name or not all(c.islower() or c.isdigit() or c in "-_" for c in name):
-        raise ValueError(f"features name {name!r}: lowercase letters, digits, '-' or '_'")
-    if name in FEATURES and not replace:
-        raise ValueError(f"features {name!r} are registered already (replace=True to replace)")
-    if not callable(backend):
-        raise ValueError(f"features {name!r}: {backend!r} is not callable")
-    FEATURES[name] = backend
-    return backend
+    return register(FEATURES, "features", name, backend, replace=replace)
 
 
 register_features("sift", SiftBackend)
