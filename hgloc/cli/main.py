@@ -27,6 +27,7 @@ from hgloc.experiments.launch import LaunchOptions, launch_train
 from hgloc.inference.refinement import PrepareFeatures, build_feature_caches
 from hgloc.models import describe_encoders, describe_presets
 from hgloc.models.options import ModelOverrides
+from hgloc.refine import FeatureExtractor
 from hgloc.reporting.tables import eval_lines, presets_table
 from hgloc.synth.synthesize import SynthConfig, run_synth
 from hgloc.synth.writer import LAYOUTS
@@ -165,6 +166,8 @@ def _cmd_prepare(a) -> int:
             "--features builds the references from registered depth: "
             f"add --depth (a --format {fmt.name} scene has no 3D points otherwise)"
         )
+    if refs.features:
+        FeatureExtractor(refs.features, refs.max_keypoints)  # missing DISK weights: now, not after
     manifests = prepare(config)
     for p in manifests:
         print(p)

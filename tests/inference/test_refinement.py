@@ -90,3 +90,17 @@ def test_prepare_features_of_a_format_without_depth_or_points_is_refused_first(t
     assert main([*argv, "--format", "cambridge", "--features", "sift"]) == 2
     assert "--features builds the references from registered depth" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_prepare_features_disk_without_weights_fails_before_preparing(
+    tiny_depth_data, tmp_path, monkeypatch, capsys
+):
+    from hgloc.cli.main import main
+    from hgloc.refine import features as features_module
+
+    monkeypatch.setattr(features_module.torch.hub, "get_dir", lambda: str(tmp_path / "hub"))
+    raw = tiny_depth_data[0].parent / "raw"
+    argv = ["prepare", "--root", str(raw), "--out", str(tmp_path / "out"), "--depth"]
+    assert main([*argv, "--features", "disk", "--progress", "off"]) == 1
+    assert "never downloads them" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()  # nothing prepared first
