@@ -54,3 +54,13 @@ def test_an_unknown_scene_is_named(depth_scene, tmp_path):
         run_refine(config)
     with pytest.raises(ValueError, match="references"):
         _config(depth_scene, tmp_path, [LINE.format(0)], references=0)
+
+
+def test_device_cuda_without_cuda_is_named_before_any_work(depth_scene, tmp_path, monkeypatch):
+    import torch
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    config = _config(depth_scene, tmp_path, [LINE.format(0)], device="cuda")
+    with pytest.raises(HglocError, match="--device cuda was asked for, but CUDA is not available"):
+        run_refine(config)
+    assert not config.output.exists()

@@ -237,6 +237,8 @@ def test_refine_brings_any_method_s_estimates_to_centimetres(depth_scene, refine
                 str(raw / scene),
                 "--output",
                 str(out),
+                "--device",
+                "cpu",  # the features' device (PnP is pycolmap's, on the CPU)
                 "--progress",
                 "off",
             ]
