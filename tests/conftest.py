@@ -60,8 +60,14 @@ def generator() -> torch.Generator:
     return torch.Generator().manual_seed(0)
 
 
-def _tiny_scene(tmp_path_factory, name: str, **prepare_options):
-    """Render the tiny scene and prepare it once per session under ``name``: ``(data, scene)``."""
+def _shared_scene(
+    tmp_path_factory, name: str, scene: str, frames: int, render: tuple, **prepare_options
+):
+    """Render ``scene`` and prepare it once per session under ``name``: the shared folder.
+
+    Two training sequences and one test sequence of ``frames`` renders at ``render`` (H, W);
+    ``prepare_options`` are PrepareConfig's (``image_size``, ``depth``, ...).
+    """
     from hgloc.data.prepare.config import PrepareConfig
     from hgloc.data.prepare.pipeline import prepare
     from hgloc.synth import synth_scene
@@ -70,18 +76,26 @@ def _tiny_scene(tmp_path_factory, name: str, **prepare_options):
     def make(root):
         synth_scene(
             root / "raw",
-            scene="tinyroom",
+            scene=scene,
             train_seqs=(1, 2),
             test_seqs=(3,),
-            frames=12,
+            frames=frames,
             seed=0,
-            image_size=(48, 64),
+            image_size=render,
             progress=False,
         )
-        options = dict(workers=0, image_size=32, progress=False, **prepare_options)
+        options = dict(workers=0, progress=False, **prepare_options)
         prepare(PrepareConfig(root=root / "raw", out=root / "data", **options))
 
-    return shared_folder(tmp_path_factory, name, make) / "data", "tinyroom"
+    return shared_folder(tmp_path_factory, name, make)
+
+
+def _tiny_scene(tmp_path_factory, name: str, **prepare_options):
+    """The tiny scene (48x64 renders stored at 32) under ``name``: ``(data, scene)``."""
+    root = _shared_scene(
+        tmp_path_factory, name, "tinyroom", 12, (48, 64), image_size=32, **prepare_options
+    )
+    return root / "data", "tinyroom"
 
 
 @pytest.fixture(scope="session")
@@ -193,32 +207,7 @@ def depth_scene(tmp_path_factory):
     every xdist worker; read-only (tests that write a feature cache copy the data first). The
     scene of the refinement tests (tests/refine, tests/e2e/test_refine.py, hgloc refine's).
     """
-    from hgloc.data.prepare.config import PrepareConfig
-    from hgloc.data.prepare.pipeline import prepare
-    from hgloc.synth import synth_scene
-    from tests.helpers import shared_folder
-
-    def make(root):
-        synth_scene(
-            root / "raw",
-            scene="refroom",
-            train_seqs=(1, 2),
-            test_seqs=(3,),
-            frames=10,
-            seed=0,
-            image_size=(120, 160),
-            progress=False,
-        )
-        prepare(
-            PrepareConfig(
-                root=root / "raw",
-                out=root / "data",
-                workers=0,
-                image_size=120,
-                depth=True,
-                progress=False,
-            )
-        )
-
-    root = shared_folder(tmp_path_factory, "depth", make)
+    root = _shared_scene(
+        tmp_path_factory, "depth", "refroom", 10, (120, 160), image_size=120, depth=True
+    )
     return root / "data", "refroom", root / "raw"
